@@ -1,0 +1,1 @@
+"""The agent role and the paper's control law."""

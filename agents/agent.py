@@ -1,0 +1,158 @@
+"""The agent role: one robot's controller, independent of how its messages travel.
+
+An :class:`Agent` is fed measurements (and, for the communicated law, its neighbour's input)
+with ``push_*``, says with ``waiting_for`` what it still needs before it may act at a tick in
+lockstep, and computes its command with ``act``. The in-process engine and the agent process
+both drive this same class.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from typing import Callable
+
+from agents import control
+from swarm import keys
+from swarm.bus import Bus
+from swarm.messages import Command, Peer, Sense, WireError, decode
+from swarm.scenario import Scenario
+
+
+class Agent:
+    """Agent index ``i`` (id i + 1). Index 0 is the leader, which tracks its own reference."""
+
+    def __init__(self, scenario: Scenario, i: int):
+        cfg = scenario.cfg
+        self.s = scenario
+        self.i = i
+        self.id = i + 1
+        self.leader = i == 0
+        agent = cfg["agents"][i]
+        ctl = cfg["controller"]
+        self.kp = agent["gains"]["kp"]
+        self.kv = agent["gains"]["kv"]
+        self.ko = agent["gains"]["ko"] if ctl["barrier"] == "divergent_flow" else 0.0
+        self.barrier = ctl["barrier"]
+        self.communicated = ctl["nominal"] == "communicated"
+        self.r = ctl["r"]
+        self.eta = ctl["eta"]
+        self.d_floor = ctl["d_floor"]
+        self.a_max = ctl.get("a_max")
+        self.parent = int(scenario.parent[i])
+        self.has_children = bool(scenario.children(i))
+        self.sense = scenario.receiver("sense", i)
+        self.peer = (scenario.receiver("peer", i)
+                     if self.communicated and not self.leader else None)
+        self.zero = np.zeros(3)
+        if not self.leader:
+            f = scenario.formation
+            self.omega = f.omega[i] if f.rotating(i) else None
+
+    def push_sense(self, msg: Sense) -> None:
+        self.sense.push(msg.seq, msg)
+
+    def push_peer(self, msg: Peer) -> None:
+        if self.peer is not None:
+            self.peer.push(msg.seq, msg)
+
+    def waiting_for(self, k: int) -> str | None:
+        """What is missing to act at tick k in lockstep ('sense', 'peer') or None."""
+        if self.sense.waiting_for(k) is not None:
+            return "sense"
+        if self.peer is not None and self.peer.waiting_for(k) is not None:
+            return "peer"
+        return None
+
+    def act(self, k: int) -> tuple[Command, Peer | None]:
+        """The command for control tick k (k a multiple of the control period)."""
+        seq = k // self.s.period
+        t = k * self.s.dt
+        meas = self.sense.take(k)
+        phi = 0.0
+        if meas is None:
+            u = self.zero  # nothing measured yet: no thrust rather than a guess
+        elif self.leader:
+            f = self.s.formation.leader
+            u = control.leader_input(meas.a, meas.b, f.position(t), f.velocity(t),
+                                     f.acceleration(t), self.kp, self.kv)
+        else:
+            u, phi = self._follower_input(meas, k, t)
+        u = control.saturate(u, self.a_max)
+        peer = Peer(self.id, seq, k, u) if self.communicated and self.has_children else None
+        return Command(self.id, seq, k, u, float(phi)), peer
+
+    def _follower_input(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
+        f = self.s.formation
+        if self.peer is not None:
+            held = self.peer.take(k)
+            # Before the neighbour's first input arrives, use its desired input u*_{i-1}.
+            u_nb = held.u if held is not None else f.desired_input(self.parent, t)
+        else:
+            u_nb = f.desired_input(self.parent, t)
+        u = control.nominal(meas.a, meas.b, f.edge(self.i, t), self.omega,
+                            None if self.omega is None else self.zero, u_nb,
+                            self.kp, self.kv, self.eta)
+        rel = control.relative_state(meas.a, meas.b, self.r)
+        phi = float(control.divergent_flow(rel, self.d_floor))
+        if self.ko:
+            u = u + control.barrier_term(rel, self.ko, self.d_floor)
+        return u, phi
+
+
+class AgentRole:
+    """An Agent on a bus: it consumes its measurements (and its neighbour's input) and publishes
+    its command (and, for the communicated law, its input to its followers)."""
+
+    def __init__(self, scenario: Scenario, i: int, bus: Bus, run_id: str,
+                 on_wire_error: Callable[[WireError], None] | None = None):
+        self.s = scenario
+        self.agent = Agent(scenario, i)
+        a = self.agent
+        exprs = [keys.sense(run_id, a.id)]
+        self.peer_key = None
+        if a.peer is not None:
+            self.peer_key = keys.peer(run_id, a.parent + 1)
+            exprs.append(self.peer_key)
+        self.sense_key = exprs[0]
+        self.inbox = bus.inbox(exprs)
+        self.pub_cmd = bus.publisher(keys.cmd(run_id, a.id))
+        self.pub_peer = bus.publisher(keys.peer(run_id, a.id)) if a.has_children and \
+            a.communicated else None
+        self.on_wire_error = on_wire_error
+        self.k = 0
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.s.ticks
+
+    def handle(self, key: str, payload: bytes) -> None:
+        try:
+            if key == self.sense_key:
+                msg = decode(payload, Sense)
+                if msg.agent != self.agent.id:
+                    raise WireError("wrong_sender", f"sense for agent {msg.agent} on {key}")
+                self.agent.push_sense(msg)
+            elif key == self.peer_key:
+                peer = decode(payload, Peer)
+                if peer.agent != self.agent.parent + 1:
+                    raise WireError("wrong_sender", f"input of agent {peer.agent} on {key}")
+                self.agent.push_peer(peer)
+            else:
+                raise WireError("unexpected_key", key)
+        except WireError as err:
+            if self.on_wire_error is None:
+                raise
+            self.on_wire_error(err)
+
+    def progress(self) -> bool:
+        """Act at every control tick whose inputs have arrived; True if anything happened."""
+        moved = False
+        while self.k < self.s.ticks and self.agent.waiting_for(self.k) is None:
+            cmd, peer = self.agent.act(self.k)
+            self.pub_cmd(cmd.to_msgpack())
+            if peer is not None and self.pub_peer is not None:
+                self.pub_peer(peer.to_msgpack())
+            self.k += self.s.period
+            moved = True
+        return moved

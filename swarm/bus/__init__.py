@@ -1,0 +1,61 @@
+"""The transport seam: a small publish/subscribe interface with two implementations.
+
+- :class:`swarm.bus.memory.MemoryBus`: in-memory, single process, deterministic; the
+  in-process engine and most tests use it.
+- :class:`swarm.bus.zenoh_bus.ZenohBus`: Zenoh 1.x peer sessions on loopback (or configured
+  endpoints); one per process of ``swarm up``.
+
+Everything above this seam (roles, control law, links, monitor checks) sees only bytes on
+keys. Keys read like paths: ``swarm/<run-id>/agent/<id>/sense`` (see docs/architecture.md).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Callable
+
+
+class Inbox(ABC):
+    """One FIFO fed by one or more subscriptions, in arrival order.
+
+    Items are (key, payload) for data subscriptions, or (key, "put" | "delete") for
+    liveliness watches (payload is then a str)."""
+
+    @abstractmethod
+    def get(self, timeout: float | None = None) -> tuple[str, bytes | str] | None:
+        """The next item, waiting up to ``timeout`` seconds (None: forever); None on timeout."""
+
+    @abstractmethod
+    def get_nowait(self) -> tuple[str, bytes | str] | None:
+        """The next item if one is already there, else None."""
+
+
+class Bus(ABC):
+    """A session on the message bus; a context manager that closes everything it declared."""
+
+    @abstractmethod
+    def publisher(self, key: str) -> Callable[[bytes], None]:
+        """Declare a publisher on ``key`` once; the returned function puts one payload."""
+
+    @abstractmethod
+    def inbox(self, key_exprs: list[str]) -> Inbox:
+        """Subscribe to every key expression (wildcards allowed) and merge them into one FIFO."""
+
+    @abstractmethod
+    def token(self, key: str) -> None:
+        """Declare a liveliness token on ``key``, held until close()."""
+
+    @abstractmethod
+    def watch(self, key_expr: str, inbox: Inbox | None = None) -> Inbox:
+        """Liveliness events of tokens matching ``key_expr`` (existing ones included) as
+        (key, "put") and (key, "delete") items, into ``inbox`` if given, else a new one."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Undeclare everything and close the session; idempotent."""
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,107 @@
+"""An in-memory bus: every MemoryBus opened on one MemoryNetwork hears the others, at once and
+in publication order. Single-threaded use only (the in-process engine)."""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Callable
+
+from swarm.bus import Bus, Inbox
+
+
+def key_matches(expr: str, key: str) -> bool:
+    """Zenoh-style matching: '*' is one chunk, '**' any number of chunks (including none)."""
+    e, k = expr.split("/"), key.split("/")
+
+    def match(i: int, j: int) -> bool:
+        if i == len(e):
+            return j == len(k)
+        if e[i] == "**":
+            return any(match(i + 1, jj) for jj in range(j, len(k) + 1))
+        if j == len(k):
+            return False
+        return (e[i] == "*" or e[i] == k[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)
+
+
+class MemoryInbox(Inbox):
+    def __init__(self) -> None:
+        self.items: deque = deque()
+
+    def get(self, timeout: float | None = None):
+        return self.items.popleft() if self.items else None
+
+    def get_nowait(self):
+        return self.items.popleft() if self.items else None
+
+
+class MemoryNetwork:
+    """The shared medium of a set of MemoryBus sessions."""
+
+    def __init__(self) -> None:
+        self.subscriptions: list[tuple[str, MemoryInbox]] = []
+        self.watches: list[tuple[str, MemoryInbox]] = []
+        self.tokens: dict[str, int] = {}
+        self._routes: dict[str, list[MemoryInbox]] = {}
+
+    def route(self, key: str) -> list[MemoryInbox]:
+        if key not in self._routes:
+            self._routes[key] = [box for expr, box in self.subscriptions if key_matches(expr, key)]
+        return self._routes[key]
+
+    def liveliness(self, key: str, what: str) -> None:
+        for expr, box in self.watches:
+            if key_matches(expr, key):
+                box.items.append((key, what))
+
+
+class MemoryBus(Bus):
+    def __init__(self, network: MemoryNetwork):
+        self.net = network
+        self._tokens: list[str] = []
+        self._boxes: list[MemoryInbox] = []
+        self.closed = False
+
+    def publisher(self, key: str) -> Callable[[bytes], None]:
+        net = self.net
+
+        def put(payload: bytes) -> None:
+            for box in net.route(key):
+                box.items.append((key, payload))
+
+        return put
+
+    def inbox(self, key_exprs: list[str]) -> MemoryInbox:
+        box = MemoryInbox()
+        self.net.subscriptions.extend((expr, box) for expr in key_exprs)
+        self.net._routes.clear()
+        self._boxes.append(box)
+        return box
+
+    def token(self, key: str) -> None:
+        self._tokens.append(key)
+        self.net.tokens[key] = self.net.tokens.get(key, 0) + 1
+        self.net.liveliness(key, "put")
+
+    def watch(self, key_expr: str, inbox: Inbox | None = None) -> MemoryInbox:
+        box = inbox if isinstance(inbox, MemoryInbox) else MemoryInbox()
+        self.net.watches.append((key_expr, box))
+        for key in self.net.tokens:
+            if key_matches(key_expr, key):
+                box.items.append((key, "put"))
+        return box
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for key in self._tokens:
+            self.net.tokens[key] -= 1
+            if not self.net.tokens[key]:
+                del self.net.tokens[key]
+                self.net.liveliness(key, "delete")
+        self.net.subscriptions = [(e, b) for e, b in self.net.subscriptions
+                                  if b not in self._boxes]
+        self.net.watches = [(e, b) for e, b in self.net.watches if b not in self._boxes]
+        self.net._routes.clear()

@@ -1,0 +1,148 @@
+"""The `swarm` command line. It only parses and dispatches; every role has its own main()."""
+
+from __future__ import annotations
+
+import sys
+from datetime import datetime
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from swarm import config as config_mod
+from swarm.config import ConfigError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Emulate leader-follower formations with constructive barrier feedback.")
+
+
+class Engine(str, Enum):
+    processes = "processes"
+    inprocess = "inprocess"
+
+
+class Mode(str, Enum):
+    lockstep = "lockstep"
+    realtime = "realtime"
+
+
+def fail(message: str, code: int = 2) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def load_config(path: Path, overrides: list[str], mode: Optional[Mode] = None) -> dict:
+    try:
+        if mode is not None:
+            overrides = [*overrides, f"run.mode={mode.value}"]
+        return config_mod.load(path, overrides)
+    except ConfigError as exc:
+        fail(f"{path}: {exc}" if exc.path else str(exc))
+        raise  # unreachable: fail() exits
+
+
+def prepare_out(out: Optional[Path], cfg: dict) -> Path:
+    if out is None:
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        out = Path("runs") / f"{cfg['run']['name']}-{stamp}"
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out}: expected a directory, found a file")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        fail(f"--out {out}: cannot create it ({exc.strerror})")
+    return out
+
+
+SetOpt = Annotated[list[str], typer.Option("--set", help="Override a key: dotted.key=value "
+                                                          "(repeatable), e.g. run.dt=0.002")]
+OutOpt = Annotated[Optional[Path], typer.Option("--out", help="Run directory (default "
+                                                               "runs/<name>-<timestamp>)")]
+
+
+@app.command()
+def up(
+    config: Annotated[Path, typer.Argument(help="The run's TOML config.")],
+    engine: Annotated[Engine, typer.Option(help="processes: one OS process per role over "
+                                                "Zenoh; inprocess: one process, in memory")
+                      ] = Engine.processes,
+    out: OutOpt = None,
+    set_: SetOpt = [],
+    mode: Annotated[Optional[Mode], typer.Option(help="Override run.mode")] = None,
+    fail_on_collision: Annotated[bool, typer.Option(help="Exit 3 if some d_i <= 0 was seen")
+                                 ] = False,
+    plots: Annotated[bool, typer.Option(help="Draw the figures at the end")] = True,
+    live: Annotated[bool, typer.Option(help="Show the monitor's live view (processes)")] = True,
+    run_id: Annotated[Optional[str], typer.Option(help="Key prefix swarm/<run-id>/ (default: "
+                                                       "fresh)")] = None,
+    listen: Annotated[list[str], typer.Option(help="Zenoh endpoint the hub listens on")] = [],
+    connect: Annotated[list[str], typer.Option(help="Zenoh endpoint to connect to")] = [],
+) -> None:
+    """Run a config: the world, every agent and the monitor, and leave a run directory."""
+    cfg = load_config(config, set_, mode)
+    if engine is Engine.inprocess and cfg["run"]["mode"] == "realtime":
+        fail("run.mode = 'realtime' needs --engine processes (the in-process engine is "
+             "lockstep only)")
+    directory = prepare_out(out, cfg)
+    from swarm.recorder import write_config
+
+    write_config(directory, cfg)
+    if engine is Engine.inprocess:
+        from swarm import inprocess
+
+        summary = inprocess.run(cfg, directory)
+        code = 0
+    else:
+        from swarm import supervisor
+
+        summary, code = supervisor.run(cfg, directory, run_id=run_id, listen=listen,
+                                       connect=connect, live=live)
+    if plots and summary.get("ticks", 0) > 1:
+        from swarm.plot import plot_run
+
+        plot_run(directory)
+    _print_summary(directory, summary)
+    if code:
+        raise typer.Exit(code)
+    if fail_on_collision and summary.get("monitor", summary).get("collided"):
+        raise typer.Exit(3)
+
+
+def _print_summary(directory: Path, s: dict) -> None:
+    from rich.console import Console
+
+    con = Console(stderr=False)
+    if "min_d" not in s:
+        con.print(f"[red]no trajectory recorded[/red] -> {directory}")
+        return
+    verdict = "[red]COLLISION[/red]" if s["collided"] else "[green]no collision[/green]"
+    mins = ", ".join(f"d{k} {v:.3f}" for k, v in s["min_d"].items())
+    con.print(f"{verdict}  min {mins}  | min pair distance {s['min_pair_distance']:.3f} m  "
+              f"| final tracking error {s['final_tracking_error']:.2e} m  "
+              f"| {s['ticks']} ticks at {s.get('ticks_per_second') or 0:.0f} ticks/s")
+    con.print(f"run directory: {directory}")
+
+
+@app.command()
+def plot(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory")],
+    overlay: Annotated[Optional[Path], typer.Option(help="A second run drawn dashed (e.g. "
+                                                         "barrier off)")] = None,
+) -> None:
+    """Redraw a run's figures, optionally over a second run the way the paper's Fig. 5-6 do."""
+    from swarm.plot import plot_run
+
+    for d in [run_dir] + ([overlay] if overlay else []):
+        if not (d / "trajectory.npz").is_file():
+            fail(f"{d}: expected a run directory with trajectory.npz")
+    for path in plot_run(run_dir, overlay):
+        typer.echo(path)
+
+
+def main() -> None:  # pragma: no cover - console entry for `python -m swarm`
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(app())

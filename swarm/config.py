@@ -1,0 +1,401 @@
+"""Run configuration: TOML in, one validated and fully defaulted dict out.
+
+Everything a run needs is checked here, once, before any process starts. A mistake raises
+:class:`ConfigError` with the key path, what was expected and what was found, e.g.
+``agents[2].gains.kp: expected a number > 0, got -3``. ``agents[k]`` is the k-th ``[[agents]]``
+table counted from 0, so agents[0] is agent 1 (the leader).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import tomli_w
+
+REQUIRED = object()
+LINK_CLASSES = ("sense", "command", "peer")
+
+
+class ConfigError(ValueError):
+    """A user mistake in a config, a sweep file or an override; str() is the whole message."""
+
+    def __init__(self, path: str, message: str):
+        self.path = path
+        super().__init__(f"{path}: {message}" if path else message)
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, list):
+        return f"a list of {len(value)}"
+    if isinstance(value, bool):
+        return str(value).lower()
+    return str(value)
+
+
+# ---- leaf checkers: (path, value) -> normalized value ----------------------------------------
+
+Checker = Callable[[str, Any], Any]
+
+
+def number(low: float | None = None, *, strict: bool = True, high: float | None = None,
+           high_strict: bool = False, integer: bool = False) -> Checker:
+    if integer:
+        what = "an integer"
+    else:
+        what = "a number"
+    bounds = []
+    if low is not None:
+        bounds.append(f"{'>' if strict else '>='} {low:g}")
+    if high is not None:
+        bounds.append(f"{'<' if high_strict else '<='} {high:g}")
+    expected = what + (" " + " and ".join(bounds) if bounds else "")
+
+    def check(path: str, value: Any) -> Any:
+        ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
+        if isinstance(value, bool) or not ok_type:
+            raise ConfigError(path, f"expected {expected}, got {_show(value)}")
+        if not integer and not math.isfinite(value):
+            raise ConfigError(path, f"expected {expected}, got {_show(value)}")
+        if low is not None and (value <= low if strict else value < low):
+            raise ConfigError(path, f"expected {expected}, got {_show(value)}")
+        if high is not None and (value >= high if high_strict else value > high):
+            raise ConfigError(path, f"expected {expected}, got {_show(value)}")
+        return int(value) if integer else float(value)
+
+    return check
+
+
+def choice(*options: str) -> Checker:
+    def check(path: str, value: Any) -> Any:
+        if value not in options:
+            listed = " | ".join(repr(o) for o in options)
+            raise ConfigError(path, f"expected one of {listed}, got {_show(value)}")
+        return value
+
+    return check
+
+
+def text(path: str, value: Any) -> str:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(path, f"expected a non-empty string, got {_show(value)}")
+    return value
+
+
+def vec3(path: str, value: Any) -> list[float]:
+    if (
+        not isinstance(value, list)
+        or len(value) != 3
+        or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in value)
+        or not all(math.isfinite(x) for x in value)
+    ):
+        raise ConfigError(path, f"expected a list of 3 finite numbers, got {_show(value)}")
+    return [float(x) for x in value]
+
+
+def unit_vec3(path: str, value: Any) -> list[float]:
+    v = vec3(path, value)
+    n = math.sqrt(sum(x * x for x in v))
+    if n < 1e-9:
+        raise ConfigError(path, f"expected a non-zero direction, got {_show(value)}")
+    return [x / n for x in v]
+
+
+def strings(path: str, value: Any) -> list[str]:
+    if not isinstance(value, list) or not all(isinstance(x, str) and x for x in value):
+        raise ConfigError(path, f"expected a list of strings, got {_show(value)}")
+    return list(value)
+
+
+@dataclass(frozen=True)
+class Table:
+    """A TOML table with known keys: name -> (checker or Table, default or REQUIRED or None).
+
+    A default of None means optional with no value (the key is absent from the result)."""
+
+    fields: dict[str, tuple[Any, Any]]
+
+    def __call__(self, path: str, value: Any) -> dict:
+        if value is None:
+            value = {}
+        if not isinstance(value, dict):
+            raise ConfigError(path, f"expected a table, got {_show(value)}")
+        unknown = sorted(set(value) - set(self.fields))
+        if unknown:
+            known = ", ".join(self.fields)
+            raise ConfigError(_join(path, unknown[0]), f"unknown key (known keys here: {known})")
+        out: dict[str, Any] = {}
+        for key, (check, default) in self.fields.items():
+            sub = _join(path, key)
+            if key in value:
+                out[key] = check(sub, value[key])
+            elif default is REQUIRED:
+                raise ConfigError(sub, "missing (this key is required)")
+            elif isinstance(check, Table) and isinstance(default, dict):
+                out[key] = check(sub, default)
+            elif default is not None:
+                out[key] = default
+        return out
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+POSITIVE = number(0.0)
+NON_NEGATIVE = number(0.0, strict=False)
+PROBABILITY = number(0.0, strict=False, high=1.0)
+
+BURST = Table({
+    "p_good_to_bad": (PROBABILITY, REQUIRED),
+    "p_bad_to_good": (number(0.0, high=1.0), REQUIRED),
+    "loss_good": (PROBABILITY, 0.0),
+    "loss_bad": (PROBABILITY, 1.0),
+})
+
+
+def _link(defaults: bool) -> Table:
+    """A link class; per-agent overrides have no defaults so that they inherit the global one."""
+    d = (lambda v: v) if defaults else (lambda v: None)
+    return Table({
+        "latency": (NON_NEGATIVE, d(0.0)),
+        "jitter": (NON_NEGATIVE, d(0.0)),
+        "jitter_dist": (choice("uniform", "exponential"), d("uniform")),
+        "dropout": (number(0.0, strict=False, high=1.0, high_strict=True), d(0.0)),
+        "burst": (BURST, None),
+    })
+
+
+LINKS = Table({name: (_link(True), {}) for name in LINK_CLASSES})
+AGENT_LINKS = Table({name: (_link(False), None) for name in LINK_CLASSES})
+
+GAINS = Table({
+    "kp": (POSITIVE, REQUIRED),
+    "kv": (POSITIVE, REQUIRED),
+    "ko": (NON_NEGATIVE, 0.0),
+})
+
+EDGE = Table({
+    "c": (POSITIVE, REQUIRED),
+    "g": (unit_vec3, REQUIRED),
+    "omega": (vec3, None),
+})
+
+AGENT = Table({
+    "p0": (vec3, REQUIRED),
+    "v0": (vec3, [0.0, 0.0, 0.0]),
+    "parent": (number(0.0, integer=True), None),
+    "edge": (EDGE, None),
+    "gains": (GAINS, None),
+    "links": (AGENT_LINKS, None),
+})
+
+SCHEMA = Table({
+    "run": (Table({
+        "name": (text, "run"),
+        "duration": (POSITIVE, REQUIRED),
+        "dt": (POSITIVE, REQUIRED),
+        "control_dt": (POSITIVE, None),
+        "seed": (number(0, strict=False, integer=True), 0),
+        "mode": (choice("lockstep", "realtime"), "lockstep"),
+    }), REQUIRED),
+    "controller": (Table({
+        "nominal": (choice("distributed", "communicated"), "distributed"),
+        "barrier": (choice("divergent_flow", "none"), "divergent_flow"),
+        "r": (POSITIVE, REQUIRED),
+        "eta": (POSITIVE, 1.0),
+        "d_floor": (POSITIVE, 1e-6),
+        "a_max": (POSITIVE, None),
+    }), REQUIRED),
+    "leader": (Table({
+        "trajectory": (choice("static", "line", "circle", "helix"), "static"),
+        "start": (vec3, None),
+        "velocity": (vec3, None),
+        "center": (vec3, None),
+        "radius": (POSITIVE, None),
+        "omega": (number(), None),
+        "phase": (number(), 0.0),
+        "climb": (number(), 0.0),
+    }), {}),
+    "formation": (Table({"omega": (vec3, [0.0, 0.0, 0.0])}), {}),
+    "sensing": (Table({
+        "position_noise": (NON_NEGATIVE, 0.0),
+        "velocity_noise": (NON_NEGATIVE, 0.0),
+    }), {}),
+    "links": (LINKS, {}),
+    "metrics": (Table({"settle_tol": (POSITIVE, 0.05)}), {}),
+    "transport": (Table({
+        "listen": (strings, []),
+        "connect": (strings, []),
+    }), {}),
+    "agents": (lambda path, value: value, REQUIRED),
+})
+
+LEADER_NEEDS = {"line": ("velocity",), "circle": ("center", "radius", "omega"),
+                "helix": ("center", "radius", "omega")}
+
+
+def validate(raw: Any) -> dict:
+    """Check a parsed TOML document and return the resolved config (defaults filled in)."""
+    cfg = SCHEMA("", raw)
+    agents_raw = cfg["agents"]
+    if not isinstance(agents_raw, list) or not all(isinstance(a, dict) for a in agents_raw):
+        raise ConfigError("agents", f"expected an array of tables [[agents]], got "
+                                    f"{_show(agents_raw)}")
+    if len(agents_raw) < 2:
+        raise ConfigError("agents", f"expected at least 2 agents (a leader and a follower), "
+                                    f"got {len(agents_raw)}")
+    r = cfg["controller"]["r"]
+    agents = []
+    for k, a in enumerate(agents_raw):
+        path = f"agents[{k}]"
+        agent = AGENT(path, a)
+        agent_id = k + 1
+        if k == 0:
+            for key in ("edge", "parent"):
+                if key in agent:
+                    raise ConfigError(f"{path}.{key}", "the leader (agent 1) has no neighbour; "
+                                                       "remove this key")
+            gains = agent.get("gains", {"kp": 4.0, "kv": 4.0, "ko": 0.0})
+            agent["gains"] = gains
+        else:
+            for key in ("edge", "gains"):
+                if key not in agent:
+                    raise ConfigError(f"{path}.{key}", "missing (every follower needs it)")
+            parent = agent.get("parent", agent_id - 1)
+            if not 1 <= parent < agent_id:
+                raise ConfigError(f"{path}.parent", f"expected the id of an agent before this "
+                                                    f"one (1..{agent_id - 1}), got {parent}")
+            agent["parent"] = parent
+            if agent["edge"]["c"] <= r:
+                raise ConfigError(f"{path}.edge.c", f"expected a desired distance c > r = {r:g}, "
+                                                    f"got {agent['edge']['c']:g}")
+        agents.append(agent)
+    for k, agent in enumerate(agents[1:], start=1):
+        pp = agents[agent["parent"] - 1]["p0"]
+        dist = math.dist(agent["p0"], pp)
+        if dist - r <= 0:
+            raise ConfigError(f"agents[{k}].p0", f"expected a start with d_{k + 1}(0) = "
+                                                 f"|p_{k + 1} - p_{agent['parent']}| - r > 0, "
+                                                 f"got d = {dist - r:g}")
+    cfg["agents"] = agents
+    run = cfg["run"]
+    steps = run["duration"] / run["dt"]
+    if steps > 1e8:
+        raise ConfigError("run.duration", f"expected at most 1e8 steps of run.dt, got {steps:g}")
+    control_dt = run.get("control_dt", run["dt"])
+    ratio = control_dt / run["dt"]
+    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+        raise ConfigError("run.control_dt", f"expected a whole multiple of run.dt = "
+                                            f"{run['dt']:g}, got {control_dt:g}")
+    run["control_dt"] = control_dt
+    leader = cfg["leader"]
+    for key in LEADER_NEEDS.get(leader["trajectory"], ()):
+        if key not in leader:
+            raise ConfigError(f"leader.{key}", f"missing (trajectory "
+                                               f"{leader['trajectory']!r} needs it)")
+    return cfg
+
+
+# ---- overrides --------------------------------------------------------------------------------
+
+
+def parse_path(dotted: str) -> list[str | int]:
+    """'agents[2].gains.kp' -> ['agents', 2, 'gains', 'kp']."""
+    out: list[str | int] = []
+    for part in dotted.split("."):
+        name, _, rest = part.partition("[")
+        if not name and not out:
+            raise ConfigError(dotted, "expected a dotted key such as run.dt or agents[1].gains.kp")
+        if name:
+            out.append(name)
+        while rest:
+            idx, sep, rest = rest.partition("]")
+            if not sep or not idx.isdigit():
+                raise ConfigError(dotted, "expected an index like agents[1]")
+            out.append(int(idx))
+            rest = rest.lstrip("[")
+    if not out or any(p == "" for p in out):
+        raise ConfigError(dotted, "expected a dotted key such as run.dt or agents[1].gains.kp")
+    return out
+
+
+def parse_value(text_value: str) -> Any:
+    """A TOML value ('0.02', '[1, 0, 0]', 'true', '"x"'); anything else is taken as a string."""
+    try:
+        return tomllib.loads(f"v = {text_value}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text_value
+
+
+def set_path(doc: dict, dotted: str, value: Any) -> None:
+    """Set a dotted key in a raw document, creating tables on the way."""
+    keys = parse_path(dotted)
+    node: Any = doc
+    where = ""
+    for key, nxt in zip(keys, keys[1:] + [None]):
+        if isinstance(key, int):
+            if not isinstance(node, list) or key >= len(node):
+                size = len(node) if isinstance(node, list) else 0
+                raise ConfigError(f"{where}[{key}]", f"no such entry (there are {size})")
+            where = f"{where}[{key}]"
+        else:
+            if not isinstance(node, dict):
+                raise ConfigError(where, f"expected a table to hold {key!r}")
+            where = _join(where, key)
+        if nxt is None:
+            node[key] = value
+            return
+        if isinstance(key, str) and key not in node:
+            node[key] = [] if isinstance(nxt, int) else {}
+        node = node[key]
+
+
+def apply_overrides(doc: dict, overrides: list[str]) -> None:
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError("--set", f"expected dotted.key=value, got {item!r}")
+        set_path(doc, key.strip(), parse_value(value.strip()))
+
+
+def read_toml(path: Path) -> dict:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError("", f"{path}: no such file") from None
+    except OSError as exc:
+        raise ConfigError("", f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError("", f"{path}: expected a UTF-8 TOML file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("", f"{path}: not valid TOML ({exc})") from None
+
+
+def load(path: str | Path, overrides: list[str] | None = None) -> dict:
+    """Read, override and validate a config file."""
+    doc = read_toml(Path(path))
+    apply_overrides(doc, overrides or [])
+    return validate(doc)
+
+
+def dumps(cfg: dict) -> str:
+    """The resolved config as TOML; load(dumps(cfg)) == cfg."""
+    return tomli_w.dumps(cfg)
+
+
+def link_params(cfg: dict, link_class: str, agent_index: int) -> dict:
+    """The effective parameters of a link class for one agent: global values, per-agent overrides."""
+    merged = dict(cfg["links"][link_class])
+    override = cfg["agents"][agent_index].get("links", {}).get(link_class, {})
+    merged.update(override)
+    return merged

@@ -1,0 +1,70 @@
+"""The in-process engine: the world and every agent in one process, over a MemoryBus.
+
+The roles are the same classes the processes engine runs; a deterministic scheduler hands each
+role its messages and lets it advance as far as they allow. It is the reference the Zenoh
+emulator must equal, and the fast path for tests and sweeps.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from agents.agent import AgentRole
+from swarm.bus.memory import MemoryBus, MemoryNetwork
+from swarm.monitor import SafetyMonitor
+from swarm.recorder import Recorder
+from swarm.scenario import Scenario
+from world.world import WorldRole
+
+
+class Deadlock(RuntimeError):
+    """No role can advance and no message is in flight: a bug, never a user mistake."""
+
+
+def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | None = None,
+             run_id: str = "inprocess") -> dict:
+    """Run every tick; frames go to the recorder (and monitor). Returns run statistics."""
+    net = MemoryNetwork()
+
+    def on_frame(frame):
+        recorder.add(frame)
+        if monitor is not None:
+            monitor.check(frame)
+
+    world = WorldRole(scenario, MemoryBus(net), run_id, on_frame=on_frame)
+    agents = [AgentRole(scenario, i, MemoryBus(net), run_id) for i in range(scenario.n)]
+    roles = [world, *agents]
+    start = time.perf_counter()
+    while not world.done:
+        moved = False
+        for role in roles:
+            while (item := role.inbox.get_nowait()) is not None:
+                role.handle(*item)
+                moved = True
+            moved = role.progress() or moved
+        if not moved:
+            raise Deadlock(f"no role can advance at tick {world.k}: world waits for "
+                           f"{world.world.waiting_for(world.k)}")
+    wall = time.perf_counter() - start
+    return {
+        "engine": "inprocess",
+        "wall_time": wall,
+        "ticks_per_second": scenario.ticks / wall if wall > 0 else None,
+        "links": {
+            "command": world.world.link_stats(),
+            "sense": {str(a.agent.id): a.agent.sense.stats.summary(scenario.dt) for a in agents},
+            "peer": {str(a.agent.id): a.agent.peer.stats.summary(scenario.dt)
+                     for a in agents if a.agent.peer is not None},
+        },
+    }
+
+
+def run(cfg: dict, out: Path) -> dict:
+    """Run a validated config in process, write the run directory, return the summary."""
+    scenario = Scenario.from_config(cfg)
+    recorder = Recorder(scenario)
+    monitor = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
+    stats = simulate(scenario, recorder, monitor)
+    stats["monitor"] = monitor.verdict()
+    return recorder.finish(out, stats)

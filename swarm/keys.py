@@ -1,0 +1,47 @@
+"""Every Zenoh key of a run, under swarm/<run-id>/ so that two runs never hear each other."""
+
+from __future__ import annotations
+
+
+def prefix(run_id: str) -> str:
+    return f"swarm/{run_id}"
+
+
+def sense(run_id: str, agent_id: int | str) -> str:
+    """World -> agent: its measurement (Sense)."""
+    return f"swarm/{run_id}/agent/{agent_id}/sense"
+
+
+def cmd(run_id: str, agent_id: int | str) -> str:
+    """Agent -> world: its command (Command)."""
+    return f"swarm/{run_id}/agent/{agent_id}/cmd"
+
+
+def peer(run_id: str, agent_id: int | str) -> str:
+    """Agent -> its followers: its input u_i (Peer), for the communicated law."""
+    return f"swarm/{run_id}/agent/{agent_id}/u"
+
+
+def frame(run_id: str) -> str:
+    """World -> monitor and recorder: ground truth of each tick (Frame)."""
+    return f"swarm/{run_id}/world/frame"
+
+
+def alerts(run_id: str) -> str:
+    """Monitor -> anyone: an edge or a pair crossed the safety distance (JSON)."""
+    return f"swarm/{run_id}/monitor/alerts"
+
+
+def control(run_id: str) -> str:
+    """Supervisor or world -> everyone: start and stop (Control)."""
+    return f"swarm/{run_id}/ctl"
+
+
+def report(run_id: str, role: str, ident: int | str) -> str:
+    """A process -> the supervisor: ready, done, error (Report)."""
+    return f"swarm/{run_id}/report/{role}/{ident}"
+
+
+def alive(run_id: str, role: str, ident: int | str) -> str:
+    """The liveliness token of one process."""
+    return f"swarm/{run_id}/alive/{role}/{ident}"

@@ -1,0 +1,179 @@
+"""Emulated links: latency, jitter, dropout and Gilbert-Elliott burst loss, decided by a seeded
+schedule, and the receiver that holds the freshest message that has arrived.
+
+A link carries one message per control period, numbered by its sequence number ``seq``
+(message ``seq`` is sent at tick ``seq * period``). Its fate is a pure function of the run seed,
+the link and ``seq``: dropped, or delivered ``delay`` ticks after it was sent, where
+
+    delay [s] = latency + jitter sample,  jitter ~ U(0, jitter) ("uniform") or
+                                              Exp(mean = jitter) ("exponential")
+    delay [ticks] = ceil(delay / dt)      (a message is usable at the first tick at or after
+                                           its arrival time)
+    dropped = U < dropout  or  burst loss (Gilbert-Elliott: in state good a message is lost with
+              probability loss_good, in state bad with loss_bad; after each message the chain
+              moves good -> bad with p_good_to_bad, bad -> good with p_bad_to_good)
+
+Because the schedule is known in advance, a lockstep receiver knows which message it must hold at
+tick j before that message has arrived, and waits for exactly that one: this is what makes the
+process engine equal the in-process engine bit for bit, whatever the real transport does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+LINK_CLASS_INDEX = {"sense": 1, "command": 2, "peer": 3}
+_BLOCK = 1024
+
+
+def link_rng(seed: int, link_class: str, agent_id: int) -> np.random.Generator:
+    """The random stream of one link: independent of every other link and of the sensor noise."""
+    return np.random.default_rng(np.random.SeedSequence([seed, LINK_CLASS_INDEX[link_class],
+                                                         agent_id]))
+
+
+class LinkModel:
+    """The seeded schedule of one link. ``fate(seq)`` is None (dropped) or the delay in ticks."""
+
+    def __init__(self, params: dict, dt: float, rng: np.random.Generator):
+        self.latency = params["latency"]
+        self.jitter = params["jitter"]
+        self.exponential = params["jitter_dist"] == "exponential"
+        self.dropout = params["dropout"]
+        self.burst = params.get("burst")
+        self.dt = dt
+        self.rng = rng
+        self.bad = False
+        self._fates: list[int | None] = []
+        self._draws = np.empty((0, 4))
+        self.perfect = (self.latency == 0 and self.jitter == 0 and self.dropout == 0
+                        and self.burst is None)
+
+    def fate(self, seq: int) -> int | None:
+        while len(self._fates) <= seq:
+            self._fates.append(self._next())
+        return self._fates[seq]
+
+    def _next(self) -> int | None:
+        if self.perfect:
+            return 0
+        if not len(self._draws):
+            self._draws = self.rng.random((_BLOCK, 4))
+        u_drop, u_loss, u_step, u_jitter = self._draws[0]
+        self._draws = self._draws[1:]
+        lost = u_drop < self.dropout
+        if self.burst is not None:
+            b = self.burst
+            lost = lost or u_loss < (b["loss_bad"] if self.bad else b["loss_good"])
+            self.bad = (u_step >= b["p_bad_to_good"]) if self.bad else (u_step < b["p_good_to_bad"])
+        if lost:
+            return None
+        if self.exponential:
+            jitter = -self.jitter * math.log1p(-u_jitter)
+        else:
+            jitter = self.jitter * u_jitter
+        return max(0, math.ceil((self.latency + jitter) / self.dt - 1e-9))
+
+    def lookahead(self) -> int:
+        """The smallest delay in ticks any message can have (what PDES calls lookahead)."""
+        return 0 if self.perfect else max(0, math.ceil(self.latency / self.dt - 1e-9))
+
+
+@dataclass
+class LinkStats:
+    sent: int = 0
+    dropped: int = 0
+    delivered: int = 0
+    ages: list[int] = field(default_factory=list)
+
+    def summary(self, dt: float) -> dict:
+        out: dict[str, Any] = {"sent": self.sent, "dropped": self.dropped,
+                               "delivered": self.delivered}
+        if self.ages:
+            a = np.asarray(self.ages, dtype=float) * dt
+            out["age_s"] = {f"p{q}": float(np.percentile(a, q)) for q in (50, 90, 99)}
+            out["age_s"]["max"] = float(a.max())
+        return out
+
+
+class Receiver:
+    """The receiving end of one link: it buffers what arrives and holds the freshest message.
+
+    ``period``: ticks between two sends; ``push(seq, payload)``: a message has arrived;
+    ``waiting_for(j)``: in lockstep, the seq that must arrive before tick j can be served (None
+    if nothing is missing); ``take(j)``: the payload held at tick j (None before the first).
+    """
+
+    def __init__(self, model: LinkModel, period: int):
+        self.model = model
+        self.period = period
+        self.stats = LinkStats()
+        self._scheduled: list[tuple[int, int]] = []  # (deliver tick, seq), not yet due
+        self._next_seq = 0  # the first seq not yet scheduled
+        self._due_seq = -1  # the freshest seq whose delivery tick has come
+        self._held_seq = -1
+        self._held: Any = None
+        self._buffer: dict[int, Any] = {}
+
+    def push(self, seq: int, payload: Any) -> None:
+        if seq > self._held_seq:
+            self._buffer[seq] = payload
+
+    def _advance(self, j: int) -> None:
+        while self._next_seq * self.period <= j:
+            seq = self._next_seq
+            self._next_seq += 1
+            self.stats.sent += 1
+            delay = self.model.fate(seq)
+            if delay is None:
+                self.stats.dropped += 1
+            else:
+                self._scheduled.append((seq * self.period + delay, seq))
+        if self._scheduled:
+            still = []
+            for tick, seq in self._scheduled:
+                if tick <= j:
+                    self.stats.delivered += 1
+                    self._due_seq = max(self._due_seq, seq)
+                else:
+                    still.append((tick, seq))
+            self._scheduled = still
+
+    def waiting_for(self, j: int) -> int | None:
+        self._advance(j)
+        if self._due_seq > self._held_seq and self._due_seq not in self._buffer:
+            return self._due_seq
+        return None
+
+    def take(self, j: int) -> Any:
+        if self.waiting_for(j) is not None:
+            raise RuntimeError(f"message {self._due_seq} due at tick {j} has not arrived")
+        if self._due_seq > self._held_seq:
+            self._held_seq = self._due_seq
+            self._held = self._buffer[self._due_seq]
+            for seq in [s for s in self._buffer if s <= self._held_seq]:
+                del self._buffer[seq]
+        if self._held_seq >= 0:
+            self.stats.ages.append(j - self._held_seq * self.period)
+        return self._held
+
+    def take_arrived(self, now_tick: float) -> Any:
+        """Realtime: hold the freshest message that has really arrived and whose emulated delay
+        has elapsed by (fractional) tick ``now_tick``. Dropped messages are discarded."""
+        self._advance(int(now_tick))
+        best = self._held_seq
+        for seq in self._buffer:
+            delay = self.model.fate(seq)
+            if delay is not None and seq * self.period + delay <= now_tick and seq > best:
+                best = seq
+        if best > self._held_seq:
+            self._held_seq, self._held = best, self._buffer[best]
+            for seq in [s for s in self._buffer if s <= best]:
+                del self._buffer[seq]
+        if self._held_seq >= 0:
+            self.stats.ages.append(int(now_tick) - self._held_seq * self.period)
+        return self._held

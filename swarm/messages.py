@@ -1,0 +1,187 @@
+"""Messages between processes: small frozen values with an explicit msgpack form.
+
+Every message travels as a msgpack array ``[SCHEMA_VERSION, tag, field, ...]``. Vectors travel
+as lists of floats (msgpack doubles, so float64 values cross the wire bit for bit).
+:func:`decode` checks the version, the tag, the field count and the types, and raises
+:class:`WireError` (with a ``kind`` for per-kind counting) on anything else.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+MAX_MESSAGE_BYTES = 1 << 20
+#: Anything larger in magnitude than this in a state or command is treated as corrupt.
+ABSURD = 1e9
+
+
+class WireError(ValueError):
+    """A message that is not one of ours; ``kind`` names what was wrong with it."""
+
+    def __init__(self, kind: str, detail: str):
+        self.kind = kind
+        super().__init__(f"{kind}: {detail}")
+
+
+_KINDS = {"int": int, "float": float, "str": str}
+
+
+@dataclass(frozen=True)
+class Message:
+    TAG: ClassVar[str] = ""
+    VECTORS: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    def spec(cls) -> list[tuple[str, type | None]]:
+        """(name, scalar type or None for a vector) per field, computed once per class."""
+        cached = cls.__dict__.get("_spec")
+        if cached is None:
+            cached = [(f.name, None if f.name in cls.VECTORS else _KINDS[str(f.type)])
+                      for f in fields(cls)]
+            setattr(cls, "_spec", cached)
+        return cached
+
+    def to_msgpack(self) -> bytes:
+        body: list[Any] = [SCHEMA_VERSION, self.TAG]
+        for name, kind in self.spec():
+            v = getattr(self, name)
+            body.append(np.asarray(v, dtype=float).ravel().tolist() if kind is None else v)
+        return msgpack.packb(body, use_bin_type=True)
+
+    @classmethod
+    def from_fields(cls, items: list[Any]) -> "Message":
+        spec = cls.spec()
+        if len(items) != len(spec):
+            raise WireError("malformed", f"{cls.TAG}: expected {len(spec)} fields, "
+                                         f"got {len(items)}")
+        values = {}
+        for (name, kind), v in zip(spec, items):
+            if kind is None:
+                try:
+                    arr = np.array(v, dtype=float)
+                except (TypeError, ValueError):
+                    raise WireError("malformed", f"{cls.TAG}.{name}: expected floats") from None
+                if arr.ndim != 1 or not isinstance(v, list) or (v and type(v[0]) is not float):
+                    raise WireError("malformed", f"{cls.TAG}.{name}: expected a list of floats")
+                if not np.isfinite(arr).all():
+                    raise WireError("non_finite", f"{cls.TAG}.{name}")
+                if arr.size and np.abs(arr).max() > ABSURD:
+                    raise WireError("absurd", f"{cls.TAG}.{name}: |x| > {ABSURD:g}")
+                values[name] = arr
+            else:
+                if kind is float and type(v) is int:
+                    v = float(v)
+                if type(v) is not kind:
+                    raise WireError("malformed", f"{cls.TAG}.{name}: expected {kind.__name__}")
+                if kind is float and not math.isfinite(v):
+                    raise WireError("non_finite", f"{cls.TAG}.{name}")
+                values[name] = v
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class Sense(Message):
+    """World -> agent: the measurement sampled at ``tick``. For a follower, a = e_i [m] and
+    b = nu_i [m/s] relative to its parent; for the leader, a = p_1 [m] and b = v_1 [m/s];
+    world frame."""
+
+    TAG: ClassVar[str] = "sense"
+    VECTORS: ClassVar[tuple[str, ...]] = ("a", "b")
+    agent: int
+    seq: int
+    tick: int
+    a: np.ndarray
+    b: np.ndarray
+
+
+@dataclass(frozen=True)
+class Command(Message):
+    """Agent -> world: the input u_i [m/s^2, world frame] computed at ``tick``, and phi_i [1/s]
+    as the agent estimated it (0 for the leader)."""
+
+    TAG: ClassVar[str] = "cmd"
+    VECTORS: ClassVar[tuple[str, ...]] = ("u",)
+    agent: int
+    seq: int
+    tick: int
+    u: np.ndarray
+    phi: float
+
+
+@dataclass(frozen=True)
+class Peer(Message):
+    """Agent i-1 -> agent i: its input u_{i-1} [m/s^2], for the communicated nominal law."""
+
+    TAG: ClassVar[str] = "peer"
+    VECTORS: ClassVar[tuple[str, ...]] = ("u",)
+    agent: int
+    seq: int
+    tick: int
+    u: np.ndarray
+
+
+@dataclass(frozen=True)
+class Frame(Message):
+    """World -> monitor and recorder: the ground truth at ``tick``: p, v [m, m/s] (N*3, agent id
+    order, world frame) and the input u [m/s^2] applied over [t, t + dt)."""
+
+    TAG: ClassVar[str] = "frame"
+    VECTORS: ClassVar[tuple[str, ...]] = ("p", "v", "u")
+    tick: int
+    t: float
+    p: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+
+
+@dataclass(frozen=True)
+class Control(Message):
+    """Supervisor or world -> everyone: lifecycle. ``what`` is 'start' or 'stop'; ``info`` a
+    short reason or a JSON document."""
+
+    TAG: ClassVar[str] = "ctl"
+    what: str
+    info: str
+
+
+@dataclass(frozen=True)
+class Report(Message):
+    """A process -> the supervisor: ``what`` is 'ready', 'done' (info: JSON statistics) or
+    'error' (info: role, exception and traceback)."""
+
+    TAG: ClassVar[str] = "report"
+    role: str
+    ident: int
+    what: str
+    info: str
+
+
+TYPES: dict[str, type[Message]] = {
+    cls.TAG: cls for cls in (Sense, Command, Peer, Frame, Control, Report)
+}
+
+
+def decode(data: bytes, expect: type[Message] | None = None) -> Message:
+    """Parse one message from the wire; raises WireError on anything that is not one of ours."""
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise WireError("oversized", f"{len(data)} bytes > {MAX_MESSAGE_BYTES}")
+    try:
+        body = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise WireError("malformed", f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(body, list) or len(body) < 2:
+        raise WireError("malformed", "expected [version, tag, ...]")
+    version, tag = body[0], body[1]
+    if version != SCHEMA_VERSION:
+        raise WireError("unknown_version", f"schema version {version!r}, expected "
+                                           f"{SCHEMA_VERSION}")
+    cls = TYPES.get(tag) if isinstance(tag, str) else None
+    if cls is None or (expect is not None and cls is not expect):
+        raise WireError("unexpected_type", f"tag {tag!r}")
+    return cls.from_fields(body[2:])

@@ -1,0 +1,107 @@
+"""Recording: frames into arrays, and the files every run leaves.
+
+A run directory holds ``config.toml`` (resolved), ``trajectory.npz``, ``summary.json`` and the
+figures. With a journal path, each frame is also appended to ``frames.msgpack`` as it arrives
+(one msgpack message per frame, flushed), so an interrupted run still leaves a readable
+trajectory up to its last tick: :func:`read_journal` turns it back into arrays.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import IO, Any
+
+import msgpack
+import numpy as np
+
+from swarm import config as config_mod
+from swarm.messages import Frame, WireError, decode
+from swarm.metrics import edge_gaps, summarize
+from swarm.scenario import Scenario
+
+JOURNAL = "frames.msgpack"
+
+
+class Recorder:
+    def __init__(self, scenario: Scenario, journal: Path | None = None):
+        self.s = scenario
+        t, n = scenario.ticks, scenario.n
+        self.t = np.zeros(t)
+        self.p = np.zeros((t, n, 3))
+        self.v = np.zeros((t, n, 3))
+        self.u = np.zeros((t, n, 3))
+        self.seen = np.zeros(t, dtype=bool)
+        self.count = 0
+        self._journal: IO[bytes] | None = open(journal, "ab") if journal else None
+
+    def add(self, frame: Frame) -> None:
+        k = frame.tick
+        if not 0 <= k < self.s.ticks or self.seen[k]:
+            return
+        n = self.s.n
+        self.t[k] = frame.t
+        self.p[k] = np.reshape(frame.p, (n, 3))
+        self.v[k] = np.reshape(frame.v, (n, 3))
+        self.u[k] = np.reshape(frame.u, (n, 3))
+        self.seen[k] = True
+        self.count += 1
+        if self._journal is not None:
+            self._journal.write(frame.to_msgpack())
+            self._journal.flush()
+
+    def close(self) -> None:
+        if self._journal is not None:
+            self._journal.close()
+            self._journal = None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The recorded ticks (a prefix if the run was cut short), with derived d, phi, p*."""
+        upto = int(np.argmin(self.seen)) if not self.seen.all() else self.s.ticks
+        t, p, v, u = self.t[:upto], self.p[:upto], self.v[:upto], self.u[:upto]
+        r = self.s.cfg["controller"]["r"]
+        d, phi = edge_gaps(p, v, self.s.parent, r)
+        return {"t": t, "p": p, "v": v, "u": u, "d": d, "phi": phi,
+                "p_star": self.s.formation.desired_positions(t),
+                "parent": self.s.parent, "r": np.array(r)}
+
+    def finish(self, out: Path, extra: dict[str, Any]) -> dict:
+        """Write trajectory.npz and summary.json; returns the summary."""
+        self.close()
+        arrays = self.arrays()
+        np.savez_compressed(out / "trajectory.npz", **arrays)
+        summary: dict[str, Any] = {"ticks": int(len(arrays["t"])),
+                                   "ticks_expected": self.s.ticks}
+        if len(arrays["t"]):
+            summary.update(summarize(self.s, arrays["t"], arrays["p"], arrays["v"],
+                                     arrays["u"], arrays["d"], arrays["p_star"]))
+        summary.update(extra)
+        summary["config"] = self.s.cfg
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json))
+        return summary
+
+
+def _json(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(type(x).__name__)
+
+
+def write_config(out: Path, cfg: dict) -> None:
+    (out / "config.toml").write_text(config_mod.dumps(cfg))
+
+
+def read_journal(path: Path, scenario: Scenario) -> Recorder:
+    """Rebuild a Recorder from frames.msgpack; a torn last record (a crash mid-write) is
+    ignored."""
+    rec = Recorder(scenario)
+    unpacker = msgpack.Unpacker(raw=False)
+    unpacker.feed(path.read_bytes())
+    for body in unpacker:
+        try:
+            rec.add(decode(msgpack.packb(body), Frame))
+        except WireError:
+            break
+    return rec

@@ -1,0 +1,1 @@
+"""The world role: dynamics and sensing."""

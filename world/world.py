@@ -1,0 +1,110 @@
+"""The world role: ground truth, dynamics and sensing; it does no control.
+
+:class:`World` holds the state of every agent, samples their measurements, applies the freshest
+command that has arrived over each command link (holding the last one) and integrates one step.
+:class:`WorldRole` connects it to a bus: it publishes measurements and ground-truth frames and
+consumes commands, advancing as far as the commands it holds allow (lockstep).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from swarm import keys
+from swarm.bus import Bus
+from swarm.messages import Command, Frame, Sense, WireError, decode
+from swarm.scenario import Scenario
+from world import dynamics
+from world.sensing import Sensor
+
+
+class World:
+    def __init__(self, scenario: Scenario):
+        self.s = scenario
+        self.p, self.v = scenario.initial_state()
+        self.u = np.zeros_like(self.p)
+        sensing = scenario.cfg["sensing"]
+        self.sensor = Sensor(scenario.parent, sensing["position_noise"],
+                             sensing["velocity_noise"], scenario.noise_rng())
+        self.commands = [scenario.receiver("command", i) for i in range(scenario.n)]
+
+    def sense(self, k: int) -> list[Sense]:
+        """The measurements sampled at tick k (a control tick), one per agent."""
+        seq = k // self.s.period
+        e, nu = self.sensor.measure(self.p, self.v)
+        return [Sense(i + 1, seq, k, e[i], nu[i]) for i in range(self.s.n)]
+
+    def push_command(self, msg: Command) -> None:
+        self.commands[msg.agent - 1].push(msg.seq, msg)
+
+    def waiting_for(self, k: int) -> list[int]:
+        """Ids of the agents whose command due at tick k has not arrived (lockstep)."""
+        return [i + 1 for i, rx in enumerate(self.commands) if rx.waiting_for(k) is not None]
+
+    def step(self, k: int) -> Frame:
+        """Apply the commands held at tick k, return the frame of tick k, integrate to k + 1."""
+        for i, rx in enumerate(self.commands):
+            held = rx.take(k)
+            if held is not None:
+                self.u[i] = held.u
+        frame = Frame(k, k * self.s.dt, self.p.copy(), self.v.copy(), self.u.copy())
+        if k + 1 < self.s.ticks:
+            self.p, self.v = dynamics.step(self.p, self.v, self.u, self.s.dt)
+        return frame
+
+    def link_stats(self) -> dict:
+        return {str(i + 1): rx.stats.summary(self.s.dt) for i, rx in enumerate(self.commands)}
+
+
+class WorldRole:
+    """A World on a bus. ``on_frame`` receives each frame; by default frames are published."""
+
+    def __init__(self, scenario: Scenario, bus: Bus, run_id: str,
+                 on_frame: Callable[[Frame], None] | None = None,
+                 on_wire_error: Callable[[WireError], None] | None = None):
+        self.s = scenario
+        self.world = World(scenario)
+        self.pub_sense = [bus.publisher(keys.sense(run_id, i + 1)) for i in range(scenario.n)]
+        if on_frame is None:
+            pub_frame = bus.publisher(keys.frame(run_id))
+            on_frame = lambda f: pub_frame(f.to_msgpack())  # noqa: E731
+        self.on_frame = on_frame
+        self.on_wire_error = on_wire_error
+        self.inbox = bus.inbox([keys.cmd(run_id, "*")])
+        self.k = 0
+        self._sensed = -1
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.s.ticks
+
+    def handle(self, key: str, payload: bytes) -> None:
+        try:
+            msg = decode(payload, Command)
+            if not 1 <= msg.agent <= self.s.n or key.rsplit("/", 2)[-2] != str(msg.agent):
+                raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
+        except WireError as err:
+            if self.on_wire_error is None:
+                raise
+            self.on_wire_error(err)
+            return
+        self.world.push_command(msg)
+
+    def progress(self) -> bool:
+        """Advance every tick the held commands allow; True if anything happened."""
+        moved = False
+        while self.k < self.s.ticks:
+            k = self.k
+            if self._sensed < k and k % self.s.period == 0:
+                for i, msg in enumerate(self.world.sense(k)):
+                    self.pub_sense[i](msg.to_msgpack())
+                self._sensed = k
+                moved = True
+            if self.world.waiting_for(k):
+                return moved
+            self.on_frame(self.world.step(k))
+            self.k += 1
+            moved = True
+        return moved
