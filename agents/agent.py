@@ -22,8 +22,9 @@ from swarm.scenario import Scenario
 class Agent:
     """Agent index ``i`` (id i + 1). Index 0 is the leader, which tracks its own reference."""
 
-    def __init__(self, scenario: Scenario, i: int):
+    def __init__(self, scenario: Scenario, i: int, realtime: bool = False):
         cfg = scenario.cfg
+        self.realtime = realtime
         self.s = scenario
         self.i = i
         self.id = i + 1
@@ -50,10 +51,17 @@ class Agent:
             self.omega = f.omega[i] if f.rotating(i) else None
 
     def push_sense(self, msg: Sense) -> None:
-        self.sense.push(msg.seq, msg)
+        if self.realtime:
+            self.sense.push_arrived(msg.seq, msg)
+        else:
+            self.sense.push(msg.seq, msg)
 
     def push_peer(self, msg: Peer) -> None:
-        if self.peer is not None:
+        if self.peer is None:
+            return
+        if self.realtime:
+            self.peer.push_arrived(msg.seq, msg)
+        else:
             self.peer.push(msg.seq, msg)
 
     def waiting_for(self, k: int) -> str | None:
@@ -64,14 +72,34 @@ class Agent:
             return "peer"
         return None
 
-    def act(self, k: int) -> tuple[Command, Peer | None]:
-        """The command for control tick k (k a multiple of the control period)."""
-        seq = k // self.s.period
+    def act(self, k: int, sent: float | None = None) -> tuple[Command, Peer | None]:
+        """Lockstep: the command for control tick k (a multiple of the control period); ``sent``
+        is the run time it leaves at (default: the tick's sim time)."""
         t = k * self.s.dt
-        meas = self.sense.take(k)
+        return self._act(self.sense.take(k), k, k // self.s.period, t,
+                         t if sent is None else sent)
+
+    def act_realtime(self, now: float) -> tuple[Command, Peer | None] | None:
+        """Realtime: the command for the freshest measurement usable at run time ``now`` [s],
+        or None if it was already answered. Its seq is the measurement's."""
+        before = self.sense._held_seq
+        meas = self.sense.take_arrived(now)
+        if meas is None or meas.seq == before:
+            return None
+        k = int(now / self.s.dt)
+        return self._act(meas, k, meas.seq, now, now)
+
+    def _held_peer(self, k: int, now: float) -> Peer | None:
+        assert self.peer is not None
+        return self.peer.take_arrived(now) if self.realtime else self.peer.take(k)
+
+    def _act(self, meas: Sense | None, k: int, seq: int, t: float, sent: float
+             ) -> tuple[Command, Peer | None]:
         phi = 0.0
         if meas is None:
             u = self.zero  # nothing measured yet: no thrust rather than a guess
+            if self.peer is not None:
+                self._held_peer(k, t)  # keep the peer link's bookkeeping in step
         elif self.leader:
             f = self.s.formation.leader
             u = control.leader_input(meas.a, meas.b, f.position(t), f.velocity(t),
@@ -79,13 +107,13 @@ class Agent:
         else:
             u, phi = self._follower_input(meas, k, t)
         u = control.saturate(u, self.a_max)
-        peer = Peer(self.id, seq, k, u) if self.communicated and self.has_children else None
-        return Command(self.id, seq, k, u, float(phi)), peer
+        peer = Peer(self.id, seq, k, sent, u) if self.communicated and self.has_children else None
+        return Command(self.id, seq, k, sent, u, float(phi)), peer
 
     def _follower_input(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
         f = self.s.formation
         if self.peer is not None:
-            held = self.peer.take(k)
+            held = self._held_peer(k, t)
             # Before the neighbour's first input arrives, use its desired input u*_{i-1}.
             u_nb = held.u if held is not None else f.desired_input(self.parent, t)
         else:
@@ -105,9 +133,10 @@ class AgentRole:
     its command (and, for the communicated law, its input to its followers)."""
 
     def __init__(self, scenario: Scenario, i: int, bus: Bus, run_id: str,
-                 on_wire_error: Callable[[WireError], None] | None = None):
+                 on_wire_error: Callable[[WireError], None] | None = None,
+                 realtime: bool = False):
         self.s = scenario
-        self.agent = Agent(scenario, i)
+        self.agent = Agent(scenario, i, realtime)
         a = self.agent
         exprs = [keys.sense(run_id, a.id)]
         self.peer_key = None

@@ -140,6 +140,100 @@ def plot(
         typer.echo(path)
 
 
+# ---- the processes of a run, also started by hand for runs across machines -------------------
+
+RunIdOpt = Annotated[str, typer.Option("--run-id", help="The run's id: every key lives under "
+                                                        "swarm/<run-id>/")]
+ListenOpt = Annotated[list[str], typer.Option("--listen", help="Zenoh endpoint to listen on "
+                                                               "(default tcp/127.0.0.1:0)")]
+ConnectOpt = Annotated[list[str], typer.Option("--connect", help="Zenoh endpoint to connect to "
+                                                                 "(the hub)")]
+SupervisedOpt = Annotated[bool, typer.Option("--supervised", hidden=True)]
+
+
+def _child(role: str, ident: int, supervised: bool, body) -> None:
+    """Run one role in this process: signals, parent death, error reporting, exit code."""
+    import signal
+
+    from swarm import node as node_mod
+
+    if supervised:
+        node_mod.die_with_parent()
+        # Ctrl-C reaches the whole process group; the supervisor coordinates the stop.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, _raise_stop)
+    else:
+        node_mod.raise_stop_on_signals()
+    holder: list = []
+    code = node_mod.run_child(role, ident, lambda: body(holder),
+                              lambda: holder[0] if holder else None)
+    raise typer.Exit(code)
+
+
+def _raise_stop(signum: int, _frame: object) -> None:
+    from swarm.node import Stop
+
+    raise Stop("SIGTERM")
+
+
+def _endpoints(cfg: dict, listen: list[str], connect: list[str]) -> tuple[list[str], list[str]]:
+    return (listen or cfg["transport"]["listen"] or ["tcp/127.0.0.1:0"],
+            connect or cfg["transport"]["connect"])
+
+
+@app.command("world")
+def world_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt, set_: SetOpt = [],
+              listen: ListenOpt = [], connect: ConnectOpt = [],
+              supervised: SupervisedOpt = False) -> None:
+    """Run the world process of a run (dynamics and sensing)."""
+    cfg = load_config(config, set_)
+    lis, con = _endpoints(cfg, listen, connect)
+    from world import process
+
+    _child("world", 0, supervised, lambda h: process.main(cfg, run_id, lis, con, h))
+
+
+@app.command("agent")
+def agent_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt,
+              id: Annotated[int, typer.Option("--id", help="Agent id, 1 = the leader")],
+              set_: SetOpt = [], listen: ListenOpt = [], connect: ConnectOpt = [],
+              supervised: SupervisedOpt = False) -> None:
+    """Run one agent's process (its controller)."""
+    cfg = load_config(config, set_)
+    if not 1 <= id <= len(cfg["agents"]):
+        fail(f"--id {id}: expected an agent id in 1..{len(cfg['agents'])}")
+    lis, con = _endpoints(cfg, listen, connect)
+    from agents import process
+
+    _child("agent", id, supervised, lambda h: process.main(cfg, id, run_id, lis, con, h))
+
+
+@app.command("monitor")
+def monitor_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt, set_: SetOpt = [],
+                listen: ListenOpt = [], connect: ConnectOpt = [],
+                live: Annotated[bool, typer.Option(help="Live terminal view")] = True,
+                supervised: SupervisedOpt = False) -> None:
+    """Run the monitor process: checks d_i > 0 and every pair on every tick, in real time."""
+    cfg = load_config(config, set_)
+    lis, con = _endpoints(cfg, listen, connect)
+    from swarm import monitor
+
+    _child("monitor", 0, supervised, lambda h: monitor.main(cfg, run_id, lis, con, h, live))
+
+
+@app.command("recorder", hidden=True)
+def recorder_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt,
+                 out: Annotated[Path, typer.Option("--out")], set_: SetOpt = [],
+                 listen: ListenOpt = [], connect: ConnectOpt = [],
+                 supervised: SupervisedOpt = False) -> None:
+    """Run the recorder process: journals every frame to OUT/frames.msgpack."""
+    cfg = load_config(config, set_)
+    lis, con = _endpoints(cfg, listen, connect)
+    from swarm import recorder
+
+    _child("recorder", 0, supervised, lambda h: recorder.main(cfg, run_id, out, lis, con, h))
+
+
 def main() -> None:  # pragma: no cover - console entry for `python -m swarm`
     app()
 

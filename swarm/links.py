@@ -161,19 +161,37 @@ class Receiver:
             self.stats.ages.append(j - self._held_seq * self.period)
         return self._held
 
-    def take_arrived(self, now_tick: float) -> Any:
+    def take_arrived(self, now: float) -> Any:
         """Realtime: hold the freshest message that has really arrived and whose emulated delay
-        has elapsed by (fractional) tick ``now_tick``. Dropped messages are discarded."""
-        self._advance(int(now_tick))
+        has elapsed by run time ``now`` [s], counted from the time it was sent (its ``t``).
+        Dropped messages are discarded; statistics count real arrivals."""
+        dt = self.model.dt
         best = self._held_seq
-        for seq in self._buffer:
+        for seq, payload in self._buffer.items():
+            if seq <= best:
+                continue
             delay = self.model.fate(seq)
-            if delay is not None and seq * self.period + delay <= now_tick and seq > best:
+            if delay is not None and payload.t + delay * dt <= now + 1e-9:
                 best = seq
         if best > self._held_seq:
             self._held_seq, self._held = best, self._buffer[best]
+            self.stats.delivered += 1
             for seq in [s for s in self._buffer if s <= best]:
                 del self._buffer[seq]
-        if self._held_seq >= 0:
-            self.stats.ages.append(int(now_tick) - self._held_seq * self.period)
+        if self._held is not None:
+            self.stats.ages.append(int(round((now - self._held.t) / dt)))
         return self._held
+
+    def push_arrived(self, seq: int, payload: Any) -> None:
+        """Realtime: a message has really arrived; emulated drops are decided here."""
+        self.stats.sent += 1
+        if self.model.fate(seq) is None:
+            self.stats.dropped += 1
+        elif seq > self._held_seq:
+            self._buffer[seq] = payload
+
+    def next_due(self) -> float | None:
+        """Realtime: the run time at which the earliest buffered message becomes usable."""
+        dt = self.model.dt
+        times = [p.t + (self.model.fate(s) or 0) * dt for s, p in self._buffer.items()]
+        return min(times) if times else None

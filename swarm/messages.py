@@ -87,7 +87,9 @@ class Message:
 
 @dataclass(frozen=True)
 class Sense(Message):
-    """World -> agent: the measurement sampled at ``tick``. For a follower, a = e_i [m] and
+    """World -> agent: the measurement sampled at ``tick``, sent at run time ``t`` [s] (sim
+    time in lockstep, wall time since the start in realtime; the same holds for Command and
+    Peer). For a follower, a = e_i [m] and
     b = nu_i [m/s] relative to its parent; for the leader, a = p_1 [m] and b = v_1 [m/s];
     world frame."""
 
@@ -96,6 +98,7 @@ class Sense(Message):
     agent: int
     seq: int
     tick: int
+    t: float
     a: np.ndarray
     b: np.ndarray
 
@@ -110,6 +113,7 @@ class Command(Message):
     agent: int
     seq: int
     tick: int
+    t: float
     u: np.ndarray
     phi: float
 
@@ -123,6 +127,7 @@ class Peer(Message):
     agent: int
     seq: int
     tick: int
+    t: float
     u: np.ndarray
 
 

@@ -80,3 +80,112 @@ class SafetyMonitor:
             "alerts": len(self.alerts),
             "first_alerts": [a.as_dict() for a in self.alerts[:20]],
         }
+
+
+# ---- the monitor process ----------------------------------------------------------------------
+
+
+def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: list,
+         live: bool = False, wire_timeout: float = 60.0) -> dict:
+    """Check every frame the world publishes as it arrives, publish alerts, show a live view;
+    returns the verdict (partial if the run is stopped early)."""
+    import json
+    import sys
+    import time
+
+    from swarm import keys
+    from swarm.bus.zenoh_bus import ZenohBus
+    from swarm.messages import WireError, decode
+    from swarm.node import POLL, Node, Stop
+    from swarm.scenario import Scenario
+
+    scenario = Scenario.from_config(cfg)
+    mon = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
+    with ZenohBus(listen=listen, connect=connect) as bus:
+        node = Node(bus, run_id, "monitor", 0)
+        holder.append(node)
+        inbox = bus.inbox([keys.frame(run_id)])
+        pub_alert = bus.publisher(keys.alerts(run_id))
+        node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
+        view = LiveView(scenario, mon) if live and sys.stdout.isatty() else None
+        stopped = None
+        try:
+            if view:
+                view.start()
+            last_draw = 0.0
+            while mon.last_tick < scenario.ticks - 1:
+                item = inbox.get(timeout=POLL)
+                while item is not None:
+                    key, payload = item
+                    try:
+                        frame = decode(payload, Frame) if isinstance(payload, bytes) else None
+                    except WireError as err:
+                        node.wire_errors(err)
+                        frame = None
+                    if frame is not None:
+                        for alert in mon.check(frame):
+                            pub_alert(json.dumps(alert.as_dict()).encode())
+                            print(f"[monitor] ALERT t={alert.t:.3f} s {alert.kind} "
+                                  f"{alert.ids[0]}-{alert.ids[1]}: "
+                                  f"{'d' if alert.kind == 'edge' else 'dist - r'} = "
+                                  f"{alert.value:.4f} m", file=sys.stderr, flush=True)
+                    item = inbox.get_nowait()
+                node.poll_control()
+                if view and time.monotonic() - last_draw > 0.25:
+                    view.update()
+                    last_draw = time.monotonic()
+        except Stop as why:
+            stopped = str(why)
+        finally:
+            if view:
+                view.stop()
+        verdict = mon.verdict()
+        if stopped:
+            verdict["stopped"] = stopped
+        stats = {"monitor": verdict, "wire_errors": node.wire_errors.counts}
+        node.report("done", stats)
+        return stats
+
+
+class LiveView:
+    """A rich table of each edge's d_i, refreshed a few times a second; above 16 edges it
+    summarizes (closest edges, min/median) instead of listing them all."""
+
+    def __init__(self, scenario, mon: SafetyMonitor):
+        from rich.live import Live
+
+        self.s = scenario
+        self.mon = mon
+        self.live = Live(self._table(), refresh_per_second=4, transient=False)
+
+    def _table(self):
+        from rich.table import Table as RichTable
+
+        mon = self.mon
+        t = RichTable(title=f"swarm monitor: tick {max(mon.last_tick, 0)} / {self.s.ticks - 1}")
+        t.add_column("edge")
+        t.add_column("d_i now [m]", justify="right")
+        t.add_column("min d_i [m]", justify="right")
+        order = np.argsort(mon.last_d)
+        shown = order if len(order) <= 16 else order[:8]
+        for j in shown:
+            now, low = mon.last_d[j], mon.min_d[j]
+            style = "red" if low <= 0 else ("yellow" if low < 0.05 else "green")
+            t.add_row(f"{j + 2}->{self.s.parent[j + 1] + 1}", f"{now:.3f}",
+                      f"[{style}]{low:.3f}[/{style}]")
+        if len(order) > 16:
+            t.add_row(f"... {len(order) - 8} more", f"median {np.median(mon.last_d):.3f}",
+                      f"min {mon.min_d.min():.3f}")
+        t.caption = (f"min pair distance {mon.min_pair:.3f} m (r = {mon.r:g}) | "
+                     f"alerts {len(mon.alerts)}")
+        return t
+
+    def start(self) -> None:
+        self.live.start()
+
+    def update(self) -> None:
+        self.live.update(self._table())
+
+    def stop(self) -> None:
+        self.update()
+        self.live.stop()

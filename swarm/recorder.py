@@ -105,3 +105,46 @@ def read_journal(path: Path, scenario: Scenario) -> Recorder:
         except WireError:
             break
     return rec
+
+
+# ---- the recorder process ---------------------------------------------------------------------
+
+
+def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str],
+         holder: list, wire_timeout: float = 60.0) -> dict:
+    """Append every frame the world publishes to out/frames.msgpack as it arrives, out of the
+    world's hot loop; the supervisor turns the journal into trajectory.npz at the end."""
+    from swarm import keys
+    from swarm.bus.zenoh_bus import ZenohBus
+    from swarm.node import POLL, Node, Stop
+
+    ticks = Scenario.from_config(cfg).ticks
+    written = 0
+    last = -1
+    with ZenohBus(listen=listen, connect=connect) as bus, open(out / JOURNAL, "ab") as journal:
+        node = Node(bus, run_id, "recorder", 0)
+        holder.append(node)
+        inbox = bus.inbox([keys.frame(run_id)])
+        node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
+        try:
+            while last < ticks - 1:
+                item = inbox.get(timeout=POLL)
+                while item is not None:
+                    _, payload = item
+                    if isinstance(payload, bytes):
+                        try:
+                            frame = decode(payload, Frame)
+                        except WireError as err:
+                            node.wire_errors(err)
+                        else:
+                            journal.write(payload)
+                            written += 1
+                            last = max(last, frame.tick)
+                    item = inbox.get_nowait()
+                journal.flush()
+                node.poll_control()
+        except Stop:
+            pass
+        stats = {"frames_written": written, "wire_errors": node.wire_errors.counts}
+        node.report("done", stats)
+        return stats

@@ -21,8 +21,9 @@ from world.sensing import Sensor
 
 
 class World:
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, realtime: bool = False):
         self.s = scenario
+        self.realtime = realtime
         self.p, self.v = scenario.initial_state()
         self.u = np.zeros_like(self.p)
         sensing = scenario.cfg["sensing"]
@@ -30,23 +31,30 @@ class World:
                              sensing["velocity_noise"], scenario.noise_rng())
         self.commands = [scenario.receiver("command", i) for i in range(scenario.n)]
 
-    def sense(self, k: int) -> list[Sense]:
-        """The measurements sampled at tick k (a control tick), one per agent."""
+    def sense(self, k: int, sent: float | None = None) -> list[Sense]:
+        """The measurements sampled at tick k (a control tick), one per agent; ``sent`` is the
+        run time they leave at (default: the tick's sim time)."""
         seq = k // self.s.period
+        t = k * self.s.dt if sent is None else sent
         e, nu = self.sensor.measure(self.p, self.v)
-        return [Sense(i + 1, seq, k, e[i], nu[i]) for i in range(self.s.n)]
+        return [Sense(i + 1, seq, k, t, e[i], nu[i]) for i in range(self.s.n)]
 
     def push_command(self, msg: Command) -> None:
-        self.commands[msg.agent - 1].push(msg.seq, msg)
+        rx = self.commands[msg.agent - 1]
+        if self.realtime:
+            rx.push_arrived(msg.seq, msg)
+        else:
+            rx.push(msg.seq, msg)
 
     def waiting_for(self, k: int) -> list[int]:
         """Ids of the agents whose command due at tick k has not arrived (lockstep)."""
         return [i + 1 for i, rx in enumerate(self.commands) if rx.waiting_for(k) is not None]
 
-    def step(self, k: int) -> Frame:
-        """Apply the commands held at tick k, return the frame of tick k, integrate to k + 1."""
+    def step(self, k: int, now: float | None = None) -> Frame:
+        """Apply the commands held at tick k, return the frame of tick k, integrate to k + 1.
+        In realtime, ``now`` [s] is the run time: the commands are those arrived by then."""
         for i, rx in enumerate(self.commands):
-            held = rx.take(k)
+            held = rx.take(k) if now is None else rx.take_arrived(now)
             if held is not None:
                 self.u[i] = held.u
         frame = Frame(k, k * self.s.dt, self.p.copy(), self.v.copy(), self.u.copy())
@@ -63,12 +71,14 @@ class WorldRole:
 
     def __init__(self, scenario: Scenario, bus: Bus, run_id: str,
                  on_frame: Callable[[Frame], None] | None = None,
-                 on_wire_error: Callable[[WireError], None] | None = None):
+                 on_wire_error: Callable[[WireError], None] | None = None,
+                 realtime: bool = False):
         self.s = scenario
-        self.world = World(scenario)
+        self.world = World(scenario, realtime)
         self.pub_sense = [bus.publisher(keys.sense(run_id, i + 1)) for i in range(scenario.n)]
+        self.pub_frame = None
         if on_frame is None:
-            pub_frame = bus.publisher(keys.frame(run_id))
+            pub_frame = self.pub_frame = bus.publisher(keys.frame(run_id))
             on_frame = lambda f: pub_frame(f.to_msgpack())  # noqa: E731
         self.on_frame = on_frame
         self.on_wire_error = on_wire_error

@@ -1,0 +1,318 @@
+"""The Zenoh implementation of the bus: one Zenoh 1.x peer session per process.
+
+Topology (no multicast scouting, loopback by default)
+-----------------------------------------------------
+Multicast discovery is switched off, so processes find each other through one *hub*:
+
+- the hub (supervisor or world) listens on a fixed port that it picked beforehand::
+
+      port = free_port()
+      hub = ZenohBus(listen=[f"tcp/127.0.0.1:{port}"])
+
+- every other process listens on an ephemeral port and connects to the hub::
+
+      bus = ZenohBus(connect=[f"tcp/127.0.0.1:{port}"])      # listen defaults to :0
+
+  Zenoh's gossip (on by default for peers) then tells the peers about each other and they
+  open direct links, so data does not have to go through the hub.
+
+A listener on ``tcp/127.0.0.1:0`` cannot be a hub because zenoh-python has no call that
+returns the port the OS chose; hence :func:`free_port`.
+
+Choices, and the measurements behind them (2 cores, loopback, see benchmarks/raw_fanout.py)
+-------------------------------------------------------------------------------------------
+- Inboxes: every subscription gets Zenoh's default FIFO channel and one daemon *pump* thread
+  that blocks in ``handler.recv()`` (GIL released while waiting) and moves each sample into the
+  inbox's ``queue.SimpleQueue``. ``get(timeout)`` is then a plain ``SimpleQueue.get``. Measured
+  in the lockstep fan-out loop (median of 5 runs, ticks/s, N repliers):
+
+  ==========================================  ======  ======  ======
+  strategy                                      N=1     N=4     N=8
+  ==========================================  ======  ======  ======
+  one FIFO, blocking ``recv()`` (reference)     5761    2745    1254
+  FIFO + pump thread -> SimpleQueue (chosen)    5437    2626    1186
+  ``Callback(indirect=True)`` -> SimpleQueue    3785    2559    1232
+  ``Callback(indirect=False)`` -> SimpleQueue   3952    1851    1104
+  FIFOs polled with ``try_recv`` + back-off     4019    1286      -
+  ==========================================  ======  ======  ======
+
+  The single blocking ``recv()`` cannot merge several subscriptions nor time out (there is no
+  ``recv(timeout)``); the pump costs about 5 % against it. ``indirect=False`` callbacks run on
+  Zenoh's network thread and fight the main thread for the GIL (30 % slower at N=4).
+  ``indirect=True`` callbacks are as fast as the pump but a process that exits with one still
+  declared hangs forever (reproduced here); a process that exits with a pump still running
+  exits at once, so forgetting close() cannot hang the interpreter.
+- Publishers: ``express=True`` (no batching), ``CongestionControl.BLOCK`` (lockstep must not
+  lose a message), ``Priority.REAL_TIME`` (measured no slower: medians 11.4k vs 9.1k ticks/s
+  at N=1, 2456 vs 2238 at N=4, 1210 vs 1176 at N=8).
+
+Ordering: items of one subscription reach the inbox in Zenoh's delivery order (so one
+publisher's messages on one key stay in order). Items of *different* subscriptions of one
+inbox (e.g. a data key and a liveliness watch) are moved by different pump threads and can
+interleave differently from their arrival at the socket; Zenoh does not order data against
+liveliness either (they travel at different priorities), so do not rely on it.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import queue
+import socket
+import threading
+import weakref
+from typing import Any, Callable
+
+import zenoh
+
+from swarm.bus import Bus, Inbox
+
+__all__ = ["ZenohBus", "ZenohInbox", "free_port"]
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago on ``host``, for the hub's listen endpoint.
+
+    The socket is closed before returning, so another process could in principle take the port
+    before the hub binds it; on a quiet loopback this does not happen in practice, and the hub's
+    ``zenoh.open`` fails loudly if it does."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+class _Closed:
+    """Sentinel put into an inbox when its bus closes, so that a blocked get() wakes up."""
+
+
+_CLOSED = _Closed()
+
+
+class ZenohInbox(Inbox):
+    """One FIFO (a ``queue.SimpleQueue``) that pump threads of one or more subscriptions feed.
+
+    ``SimpleQueue`` because it is the cheapest thread-safe FIFO with a blocking, timed get()
+    (implemented in C, re-entrant, unbounded: a pump never blocks on it)."""
+
+    def __init__(self) -> None:
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._put = self._q.put
+
+    def get(self, timeout: float | None = None) -> tuple[str, bytes | str] | None:
+        """The next item, waiting up to ``timeout`` seconds (None: forever); None on timeout,
+        and None at once after the bus that made this inbox was closed and it ran dry."""
+        try:
+            if timeout is None:
+                item = self._q.get()
+            else:
+                item = self._q.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            return None
+        if item is _CLOSED:
+            self._put(_CLOSED)  # keep waking every other waiter, and every later call
+            return None
+        return item
+
+    def get_nowait(self) -> tuple[str, bytes | str] | None:
+        """The next item if one is already there, else None."""
+        try:
+            item = self._q.get_nowait()
+        except queue.Empty:
+            return None
+        if item is _CLOSED:
+            self._put(_CLOSED)
+            return None
+        return item
+
+
+def _pump_data(handler: Any, put: Callable[[Any], None]) -> None:
+    """Move samples from a subscriber's Zenoh FIFO into an inbox until the FIFO closes.
+
+    ``handler.recv()`` is called on the handler object, not on the Subscriber: a thread blocked
+    in ``Subscriber.recv()`` keeps the Subscriber borrowed and ``undeclare()`` from another thread
+    then fails with ``RuntimeError: Already borrowed``. Undeclaring (or closing the session)
+    closes the channel; recv() drains what is left and then raises ZError, ending the thread."""
+    recv = handler.recv
+    try:
+        while True:
+            sample = recv()
+            put((str(sample.key_expr), sample.payload.to_bytes()))
+    except zenoh.ZError:
+        return
+
+
+def _pump_liveliness(handler: Any, put: Callable[[Any], None]) -> None:
+    """Like :func:`_pump_data` for a liveliness subscriber: items are (key, "put"|"delete")."""
+    recv = handler.recv
+    put_kind = zenoh.SampleKind.PUT
+    try:
+        while True:
+            sample = recv()
+            put((str(sample.key_expr), "put" if sample.kind == put_kind else "delete"))
+    except zenoh.ZError:
+        return
+
+
+_open_buses: "weakref.WeakSet[ZenohBus]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_forgotten_buses() -> None:
+    """Close sessions a program forgot to close, so that its peers see its liveliness tokens go
+    at once rather than after the link lease. (Not needed to exit: pumps are daemon threads.)"""
+    for bus in list(_open_buses):
+        try:
+            bus.close()
+        except Exception:  # interpreter shutdown: best effort only
+            pass
+
+
+class ZenohBus(Bus):
+    """A Zenoh peer session and everything declared on it; see the module docstring.
+
+    ``listen``: endpoints to listen on (default ``["tcp/127.0.0.1:0"]``, fine for every process
+    but the hub); ``connect``: endpoints to connect to (the hub's); ``extra``: further config
+    entries, key path -> JSON-able value (e.g. ``{"transport/auth/usrpwd/user": "a"}`` or TLS
+    under ``transport/link/tls``), applied last so they may override the defaults."""
+
+    def __init__(
+        self,
+        listen: list[str] | None = None,
+        connect: list[str] | None = None,
+        extra: dict[str, Any] | None = None,
+    ) -> None:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps("peer"))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(False))
+        conf.insert_json5("listen/endpoints",
+                          json.dumps(list(listen) if listen else ["tcp/127.0.0.1:0"]))
+        if connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        for key, value in (extra or {}).items():
+            conf.insert_json5(key, json.dumps(value))
+        self._lock = threading.Lock()
+        self._publishers: dict[str, Any] = {}
+        self._puts: dict[str, Callable[[bytes], None]] = {}
+        self._subscribers: list[Any] = []
+        self._pumps: list[threading.Thread] = []
+        self._tokens: list[Any] = []
+        self._boxes: list[ZenohInbox] = []
+        self.closed = False
+        self.session = zenoh.open(conf)
+        #: This session's Zenoh id (hex string), e.g. to tell processes apart in logs.
+        self.zid: str = str(self.session.zid())
+        _open_buses.add(self)
+
+    # -- publishing ---------------------------------------------------------------------------
+
+    def publisher(self, key: str) -> Callable[[bytes], None]:
+        """Declare (once per key) an express, blocking, real-time-priority publisher on ``key``
+        and return its ``put``; calling it after close() raises."""
+        with self._lock:
+            self._check_open()
+            put = self._puts.get(key)
+            if put is None:
+                pub = self.session.declare_publisher(
+                    key,
+                    express=True,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    priority=zenoh.Priority.REAL_TIME,
+                )
+                self._publishers[key] = pub
+                put = self._puts[key] = pub.put  # the bound method: no extra Python frame
+            return put
+
+    # -- receiving ----------------------------------------------------------------------------
+
+    def inbox(self, key_exprs: list[str]) -> ZenohInbox:
+        """One FIFO fed by a subscription on each key expression (wildcards allowed)."""
+        if isinstance(key_exprs, str):
+            raise TypeError("inbox() takes a list of key expressions, not a str")
+        box = ZenohInbox()
+        with self._lock:
+            self._check_open()
+            self._boxes.append(box)
+            for expr in key_exprs:
+                sub = self.session.declare_subscriber(expr)
+                self._start_pump(sub, _pump_data, box, expr)
+        return box
+
+    def token(self, key: str) -> None:
+        """Declare a liveliness token on ``key``, held until close() (or until the process dies:
+        a killed process's token vanishes at its peers within milliseconds)."""
+        with self._lock:
+            self._check_open()
+            self._tokens.append(self.session.liveliness().declare_token(key))
+
+    def watch(self, key_expr: str, inbox: Inbox | None = None) -> ZenohInbox:
+        """Liveliness events of tokens matching ``key_expr``, existing ones first (history), as
+        (key, "put") / (key, "delete") items, into ``inbox`` (a ZenohInbox) or a new inbox."""
+        if inbox is not None and not isinstance(inbox, ZenohInbox):
+            raise TypeError(f"watch() needs a ZenohInbox, got {type(inbox).__name__}")
+        with self._lock:
+            self._check_open()
+            box = inbox if inbox is not None else ZenohInbox()
+            if inbox is None:
+                self._boxes.append(box)
+            sub = self.session.liveliness().declare_subscriber(key_expr, history=True)
+            self._start_pump(sub, _pump_liveliness, box, key_expr)
+        return box
+
+    def _start_pump(self, sub: Any, pump: Callable[[Any, Callable[[Any], None]], None],
+                    box: ZenohInbox, expr: str) -> None:
+        """Keep ``sub`` for close() and start its daemon pump thread (daemon: never blocks exit)."""
+        self._subscribers.append(sub)
+        thread = threading.Thread(target=pump, args=(sub.handler, box._put),
+                                  name=f"zenoh-pump {expr}", daemon=True)
+        thread.start()
+        self._pumps.append(thread)
+
+    # -- closing ------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Undeclare subscribers, publishers and tokens, then close the session; idempotent.
+
+        Undeclaring before closing is what the Zenoh notes ask for (a subscriber still declared
+        at exit can hang the interpreter); it also ends the pump threads, which are joined
+        briefly so that everything received before close() is in the inboxes afterwards."""
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+            _open_buses.discard(self)
+            try:
+                for sub in self._subscribers:
+                    _quietly(sub.undeclare)
+                for pub in self._publishers.values():
+                    _quietly(pub.undeclare)
+                for tok in self._tokens:
+                    _quietly(tok.undeclare)
+            finally:
+                self.session.close()
+            for thread in self._pumps:
+                thread.join(timeout=1.0)
+            for box in self._boxes:
+                box._put(_CLOSED)
+            self._subscribers.clear()
+            self._publishers.clear()
+            self._puts.clear()
+            self._tokens.clear()
+            self._pumps.clear()
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise RuntimeError("ZenohBus is closed")
+
+    def __enter__(self) -> "ZenohBus":
+        return self
+
+    def __repr__(self) -> str:
+        return f"ZenohBus(zid={self.zid}{', closed' if self.closed else ''})"
+
+
+def _quietly(undeclare: Callable[[], None]) -> None:
+    """Undeclare, ignoring the error Zenoh raises for an entity that is already gone."""
+    try:
+        undeclare()
+    except zenoh.ZError:
+        pass

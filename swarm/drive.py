@@ -1,0 +1,79 @@
+"""How a role runs inside its own process: lockstep (advance as messages allow) or realtime
+(on the wall clock). Both loops only move messages between the bus and the role objects."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Protocol
+
+from swarm.node import POLL, Node
+
+
+class Role(Protocol):
+    inbox: Any
+
+    @property
+    def done(self) -> bool: ...
+
+    def handle(self, key: str, payload: bytes) -> None: ...
+
+    def progress(self) -> bool: ...
+
+
+def handle_items(role: Role, items: list) -> None:
+    for key, payload in items:
+        if isinstance(payload, bytes):
+            role.handle(key, payload)
+
+
+def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None) -> None:
+    """Advance the role until done; raise TimeoutError if nothing moves for stall_timeout s
+    (a lost process or message), naming what it waits for."""
+    last = time.monotonic()
+    while not role.done:
+        moved = role.progress()
+        item = role.inbox.get_nowait() if moved else role.inbox.get(timeout=POLL)
+        while item is not None:
+            key, payload = item
+            if isinstance(payload, bytes):
+                role.handle(key, payload)
+            moved = True
+            item = role.inbox.get_nowait()
+        node.poll_control()
+        now = time.monotonic()
+        if moved:
+            last = now
+        elif now - last > stall_timeout:
+            what = waiting() if waiting else "its inputs"
+            raise TimeoutError(f"stalled for {stall_timeout:g} s waiting for {what}")
+
+
+class RunClock:
+    """Run time in realtime mode: seconds since the start epoch the coordinator announced
+    (t0, a time.time() value so that processes on several machines agree if their clocks do),
+    read on the monotonic clock."""
+
+    def __init__(self, t0: float):
+        self.origin = time.monotonic() + (t0 - time.time())
+
+    def now(self) -> float:
+        return time.monotonic() - self.origin
+
+    def wait_until(self, node: Node, role: Role, t: float, wake_on_message: bool = False
+                   ) -> None:
+        """Serve the role's inbox until run time t (messages are handled as they come); with
+        wake_on_message, return as soon as a message was handled."""
+        while True:
+            left = t - self.now()
+            if left <= 0:
+                break
+            item = role.inbox.get(timeout=min(left, POLL))
+            got = item is not None
+            while item is not None:
+                key, payload = item
+                if isinstance(payload, bytes):
+                    role.handle(key, payload)
+                item = role.inbox.get_nowait()
+            node.poll_control()
+            if got and wake_on_message:
+                break

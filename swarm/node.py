@@ -1,0 +1,187 @@
+"""What every process of ``swarm up`` shares: its bus session, presence, the wiring handshake,
+the lifecycle (start, stop, the supervisor's death) and error reporting.
+
+The wiring handshake. Zenoh drops a publication that no known subscriber matches, and peers
+learn about each other's subscriptions asynchronously (gossip). Lockstep must lose nothing, so
+before tick 0 every publisher repeats a ``probe`` on each of its data keys, and every subscriber
+reports ``wired`` once it has heard a probe on each key it needs. The supervisor sends ``start``
+when every process is wired: from then on every route exists. The repetition is a retransmit
+timer (a probe can itself be dropped for the same reason), not a wait standing in for
+synchronization: nothing proceeds until the probes have been heard.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import signal
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Callable
+
+from swarm import keys
+from swarm.bus import Bus, Inbox
+from swarm.messages import Control, Report, WireError, decode
+
+PROBE_PERIOD = 0.02  # s between two probes while wiring
+POLL = 0.05  # s: the longest a blocked process takes to notice a stop
+
+
+class Stop(Exception):
+    """The run is over for this process (stop message, signal or the supervisor is gone)."""
+
+
+def die_with_parent() -> None:
+    """Ask Linux to send SIGTERM to this process when its parent dies (PR_SET_PDEATHSIG), so
+    that no child outlives a supervisor killed with SIGKILL."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL("libc.so.6", use_errno=True)
+            libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+        except OSError:
+            pass
+
+
+def raise_stop_on_signals() -> None:
+    def handler(signum: int, _frame: object) -> None:
+        raise Stop(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+@dataclass
+class WireErrors:
+    """Messages dropped for being malformed, counted per kind and logged once per kind."""
+
+    role: str
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def __call__(self, err: WireError) -> None:
+        if err.kind == "unexpected_type" and "'ctl'" in str(err):
+            return  # a late probe, harmless
+        n = self.counts.get(err.kind, 0)
+        self.counts[err.kind] = n + 1
+        if n == 0:
+            print(f"[{self.role}] dropped a message: {err} (further ones of this kind are only "
+                  f"counted)", file=sys.stderr, flush=True)
+
+
+class Node:
+    """One process's membership of a run: role name and id, its session, control inbox."""
+
+    def __init__(self, bus: Bus, run_id: str, role: str, ident: int, supervised: bool = True):
+        self.bus = bus
+        self.run_id = run_id
+        self.role = role
+        self.ident = ident
+        self.supervised = supervised
+        self.ctl: Inbox = bus.inbox([keys.control(run_id)])
+        if supervised:
+            bus.watch(keys.alive(run_id, "supervisor", 0), self.ctl)
+        bus.token(keys.alive(run_id, role, ident))
+        self.report_pub = bus.publisher(keys.report(run_id, role, ident))
+        self.start_info: dict = {}
+        self.stopping = False
+        self.wire_errors = WireErrors(f"{role} {ident}" if role == "agent" else role)
+
+    def report(self, what: str, info: dict | str = "") -> None:
+        text = info if isinstance(info, str) else json.dumps(info)
+        self.report_pub(Report(self.role, self.ident, what, text).to_msgpack())
+
+    def _on_control(self, item: tuple[str, bytes | str]) -> None:
+        key, payload = item
+        if isinstance(payload, str):  # liveliness of the supervisor
+            if payload == "delete":
+                raise Stop("the supervisor is gone")
+            return
+        try:
+            msg = decode(payload, Control)
+        except WireError as err:
+            self.wire_errors(err)
+            return
+        if msg.what == "stop":
+            raise Stop(msg.info or "stop")
+        if msg.what == "start":
+            self.start_info = json.loads(msg.info) if msg.info else {}
+
+    def poll_control(self) -> None:
+        """Raise Stop if a stop arrived or the supervisor vanished."""
+        while (item := self.ctl.get_nowait()) is not None:
+            self._on_control(item)
+
+    def wire(self, data: Inbox, publish: dict[str, Callable[[bytes], None]],
+             expect: set[str], timeout: float) -> list[tuple[str, bytes | str]]:
+        """Run the wiring handshake until ``start``; returns data items that arrived meanwhile
+        (none in practice, kept rather than lost). ``publish``: key -> put function of this
+        process's data keys; ``expect``: the concrete keys it must hear a probe on. The control
+        key counts too: the coordinator probes it."""
+        probe = Control("probe", f"{self.role}/{self.ident}").to_msgpack()
+        expect = set(expect) | {keys.control(self.run_id)}
+        heard: set[str] = set()
+        early: list[tuple[str, bytes | str]] = []
+        deadline = time.monotonic() + timeout
+        next_probe = 0.0
+        while True:
+            now = time.monotonic()
+            if now > deadline:
+                missing = sorted(expect - heard)
+                raise TimeoutError(f"not wired after {timeout:g} s; never heard a probe on "
+                                   f"{missing or 'every key, but no start came'}")
+            if now >= next_probe:
+                for put in publish.values():
+                    put(probe)
+                if heard >= expect:
+                    self.report("wired")
+                next_probe = now + PROBE_PERIOD
+            item = data.get(timeout=PROBE_PERIOD / 2)
+            while item is not None:
+                key, payload = item
+                if isinstance(payload, bytes) and _is_control(payload):
+                    heard.add(key)
+                else:
+                    early.append(item)
+                item = data.get_nowait()
+            while (c := self.ctl.get_nowait()) is not None:
+                key, payload = c
+                if isinstance(payload, bytes) and _is_control(payload):
+                    msg = decode(payload, Control)
+                    if msg.what == "probe":
+                        heard.add(key)
+                        continue
+                self._on_control(c)
+                if self.start_info:
+                    return early
+
+
+def _is_control(payload: bytes) -> bool:
+    try:
+        decode(payload, Control)
+        return True
+    except WireError:
+        return False
+
+
+def run_child(role: str, ident: int, body: Callable[[], dict], node_getter: Callable[[], Node | None]
+              ) -> int:
+    """Run a child's body (which reports 'done' itself, while its session is open); report
+    'error' with the traceback if it raises. Returns the process exit code."""
+    try:
+        body()
+        return 0
+    except Stop:
+        return 0
+    except Exception as exc:  # a child must report every failure, not die silently
+        tb = traceback.format_exc()
+        print(f"[{role} {ident}] failed: {type(exc).__name__}: {exc}\n{tb}", file=sys.stderr,
+              flush=True)
+        node = node_getter()
+        if node is not None:
+            try:
+                node.report("error", {"role": role, "id": ident, "type": type(exc).__name__,
+                                      "message": str(exc), "traceback": tb})
+            except Exception:
+                pass
+        return 1

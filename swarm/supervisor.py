@@ -1,0 +1,282 @@
+"""The supervisor of ``swarm up --engine processes``: it does no physics and no control.
+
+It opens the hub session, starts one fresh interpreter per role (world, every agent, monitor,
+recorder), runs the wiring handshake (see swarm.node), announces the start, watches the children
+and their reports, and ends the run however it ends: the world's last tick, Ctrl-C, SIGTERM, or
+a child that fails or dies. Ending is: stop message, grace period, SIGTERM, SIGKILL, and every
+child reaped. Children also die with it if it is killed (PR_SET_PDEATHSIG and its liveliness
+token). At the end it turns the recorder's journal into trajectory.npz and summary.json.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from swarm import keys
+from swarm.bus.zenoh_bus import ZenohBus, free_port
+from swarm.messages import Control, Report, WireError, decode
+from swarm.node import PROBE_PERIOD
+from swarm.recorder import JOURNAL, Recorder, read_journal
+from swarm.scenario import Scenario
+
+GRACE = 3.0  # s a child has to exit after the stop message, then SIGTERM, then SIGKILL
+EXIT_FAILED = 4  # a child failed or died
+WIRE_TIMEOUT = 60.0
+
+
+@dataclass
+class Child:
+    role: str
+    ident: int
+    proc: subprocess.Popen
+    wired: bool = False
+    done: dict | None = None
+    error: dict | None = None
+    exited: int | None = None
+
+    @property
+    def name(self) -> str:
+        return f"{self.role} {self.ident}" if self.role == "agent" else self.role
+
+
+@dataclass
+class Events:
+    """events.jsonl: what happened to the run's processes, with run and wall time."""
+
+    path: Path
+    t0: float = field(default_factory=time.monotonic)
+
+    def __call__(self, event: str, **info: Any) -> None:
+        rec = {"event": event, "wall_time": time.time(),
+               "since_start_s": round(time.monotonic() - self.t0, 4), **info}
+        with open(self.path, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+
+
+class Interrupted(Exception):
+    def __init__(self, signum: int):
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+
+def _rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+def spawn(role: str, args: list[str]) -> subprocess.Popen:
+    """A fresh interpreter (never a fork of this process, which holds a Zenoh session)."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "swarm", role, *args], env=env,
+                            stdin=subprocess.DEVNULL)
+
+
+def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | None = None,
+        connect: list[str] | None = None, live: bool = True) -> tuple[dict, int]:
+    """Run a validated config as processes; returns (summary, exit code)."""
+    scenario = Scenario.from_config(cfg)
+    run_id = run_id or f"{cfg['run']['name']}-{secrets.token_hex(4)}"
+    hub = (listen or [f"tcp/127.0.0.1:{free_port()}"])
+    links = list(connect or cfg["transport"]["connect"]) or hub
+    events = Events(out / "events.jsonl")
+    journal = out / JOURNAL
+    if journal.exists():
+        journal.unlink()
+    cfg_path = out / "config.toml"
+    common = [str(cfg_path), "--run-id", run_id, "--supervised"]
+    for ep in links:
+        common += ["--connect", ep]
+    started = time.monotonic()
+    children: list[Child] = []
+    interrupted: list[int] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        interrupted.append(signum)
+        raise Interrupted(signum)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    code = 0
+    stats: dict[str, Any] = {"engine": "processes", "run_id": run_id, "mode": cfg["run"]["mode"],
+                             "endpoints": {"hub": hub, "connect": links}}
+    try:
+        with ZenohBus(listen=hub, connect=[ep for ep in (connect or []) if ep not in hub]
+                      ) as bus:
+            bus.token(keys.alive(run_id, "supervisor", 0))
+            reports = bus.inbox([keys.report(run_id, "*", "*")])
+            bus.watch(keys.alive(run_id, "*", "*"), reports)
+            ctl = bus.publisher(keys.control(run_id))
+            try:
+                children.append(Child("world", 0, spawn("world", common)))
+                for i in range(scenario.n):
+                    children.append(Child("agent", i + 1,
+                                          spawn("agent", [*common, "--id", str(i + 1)])))
+                children.append(Child("monitor", 0, spawn(
+                    "monitor", [*common, *(["--live"] if live else ["--no-live"])])))
+                children.append(Child("recorder", 0, spawn("recorder", [*common, "--out",
+                                                                        str(out)])))
+                for c in children:
+                    events("spawned", role=c.role, id=c.ident, pid=c.proc.pid)
+                _wire(children, reports, ctl, events)
+                stats["startup_s"] = time.monotonic() - started
+                ctl(Control("start", json.dumps({"t0": time.time() + 0.2})).to_msgpack())
+                events("started", startup_s=round(stats["startup_s"], 4))
+                failed = _watch(children, reports, events, cfg["run"]["mode"])
+                if failed:
+                    code = EXIT_FAILED
+                stats["rss_mb"] = {c.name: _rss_mb(c.proc.pid) for c in children}
+            except Interrupted as why:
+                events("interrupted", signal=str(why))
+                code = 128 + why.signum
+            except _Failure as why:
+                code = EXIT_FAILED
+                print(f"error: {why}", file=sys.stderr, flush=True)
+            finally:
+                _stop(children, ctl, reports, events)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        for c in children:  # belt and braces: nothing outlives the run
+            if c.proc.poll() is None:
+                c.proc.kill()
+                c.proc.wait()
+    summary = _finish(scenario, out, journal, children, stats)
+    return summary, code
+
+
+class _Failure(Exception):
+    pass
+
+
+def _drain(children: list[Child], reports: Any, events: Events, timeout: float) -> None:
+    """Take report and presence items for up to ``timeout`` s (returns at the first one)."""
+    item = reports.get(timeout=timeout)
+    while item is not None:
+        key, payload = item
+        if isinstance(payload, bytes):
+            try:
+                rep = decode(payload, Report)
+            except WireError:
+                item = reports.get_nowait()
+                continue
+            for c in children:
+                if c.role == rep.role and c.ident == rep.ident:
+                    if rep.what == "wired":
+                        c.wired = True
+                    elif rep.what == "done":
+                        c.done = json.loads(rep.info) if rep.info else {}
+                    elif rep.what == "error":
+                        c.error = json.loads(rep.info)
+                        events("error", role=c.role, id=c.ident, type=c.error.get("type"),
+                               message=c.error.get("message"))
+        item = reports.get_nowait()
+
+
+def _check_exits(children: list[Child], events: Events) -> list[Child]:
+    dead = []
+    for c in children:
+        if c.exited is None and c.proc.poll() is not None:
+            c.exited = c.proc.returncode
+            events("exited", role=c.role, id=c.ident, pid=c.proc.pid, code=c.exited)
+            if c.exited != 0 or c.done is None:
+                dead.append(c)
+    return dead
+
+
+def _wire(children: list[Child], reports: Any, ctl: Any, events: Events) -> None:
+    probe = Control("probe", "supervisor/0").to_msgpack()
+    deadline = time.monotonic() + WIRE_TIMEOUT
+    while not all(c.wired for c in children):
+        ctl(probe)
+        _drain(children, reports, events, PROBE_PERIOD)
+        dead = _check_exits(children, events)
+        if dead:
+            raise _Failure(_describe(dead[0]) + " before the run started")
+        if time.monotonic() > deadline:
+            late = [c.name for c in children if not c.wired]
+            raise _Failure(f"processes not wired after {WIRE_TIMEOUT:g} s: {', '.join(late)}")
+
+
+def _describe(c: Child) -> str:
+    if c.error:
+        return f"{c.name} failed: {c.error.get('type')}: {c.error.get('message')}"
+    if c.exited is not None and c.exited < 0:
+        return f"{c.name} (pid {c.proc.pid}) was killed by {signal.Signals(-c.exited).name}"
+    return f"{c.name} (pid {c.proc.pid}) exited with code {c.exited}"
+
+
+def _watch(children: list[Child], reports: Any, events: Events, mode: str) -> bool:
+    """Until the world, monitor and recorder are done (and in lockstep every agent); True if
+    a child failed or died first."""
+    needed = [c for c in children if c.role != "agent" or mode == "lockstep"]
+    while not all(c.done is not None for c in needed):
+        _drain(children, reports, events, 0.05)
+        dead = _check_exits(children, events) + [c for c in children if c.error]
+        if dead:
+            print(f"error: {_describe(dead[0])}; ending the run", file=sys.stderr, flush=True)
+            return True
+    return False
+
+
+def _stop(children: list[Child], ctl: Any, reports: Any, events: Events) -> None:
+    """Stop message, grace period, SIGTERM, SIGKILL; returns when every child is reaped."""
+    try:
+        ctl(Control("stop", "end of run").to_msgpack())
+    except Exception:
+        pass
+    deadline = time.monotonic() + GRACE
+    while any(c.proc.poll() is None for c in children) and time.monotonic() < deadline:
+        try:
+            _drain(children, reports, events, 0.05)
+        except Interrupted:
+            break
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        alive = [c for c in children if c.proc.poll() is None]
+        for c in alive:
+            events("signal", role=c.role, id=c.ident, pid=c.proc.pid, signal=sig.name)
+            c.proc.send_signal(sig)
+        for c in alive:
+            try:
+                c.proc.wait(timeout=GRACE)
+            except subprocess.TimeoutExpired:
+                pass
+    _check_exits(children, events)
+
+
+def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
+            stats: dict) -> dict:
+    rec = read_journal(journal, scenario) if journal.exists() else Recorder(scenario)
+    reports = {c.name: c.done or {} for c in children}
+    world = reports.get("world", {})
+    for key in ("wall_time", "ticks_per_second", "lateness_s", "late_ticks",
+                "late_ticks_fraction"):
+        if key in world:
+            stats[key] = world[key]
+    links: dict[str, dict] = {"command": world.get("links", {}).get("command", {}),
+                              "sense": {}, "peer": {}}
+    for c in children:
+        if c.role == "agent" and c.done:
+            for cls in ("sense", "peer"):
+                if cls in c.done.get("links", {}):
+                    links[cls][str(c.ident)] = c.done["links"][cls]
+    stats["links"] = links
+    if "monitor" in reports.get("monitor", {}):
+        stats["monitor"] = reports["monitor"]["monitor"]
+    stats["wire_errors"] = {name: r.get("wire_errors", {}) for name, r in reports.items()
+                            if r.get("wire_errors")}
+    stats["processes"] = {c.name: {"pid": c.proc.pid, "exit_code": c.exited,
+                                   "error": c.error} for c in children}
+    return rec.finish(out, stats)

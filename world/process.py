@@ -1,0 +1,66 @@
+"""The world process of ``swarm up``: the World on a Zenoh session."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swarm import drive, keys
+from swarm.bus.zenoh_bus import ZenohBus
+from swarm.node import Node
+from swarm.scenario import Scenario
+from world.world import WorldRole
+
+
+def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: list,
+         wire_timeout: float = 60.0, stall_timeout: float = 30.0) -> dict:
+    """Run the world until its last tick; returns its statistics. ``holder`` receives the Node
+    (so that a failure can still be reported)."""
+    scenario = Scenario.from_config(cfg)
+    realtime = cfg["run"]["mode"] == "realtime"
+    with ZenohBus(listen=listen, connect=connect) as bus:
+        node = Node(bus, run_id, "world", 0)
+        holder.append(node)
+        role = WorldRole(scenario, bus, run_id, on_wire_error=node.wire_errors,
+                         realtime=realtime)
+        publish = {keys.sense(run_id, i + 1): pub for i, pub in enumerate(role.pub_sense)}
+        publish[keys.frame(run_id)] = role.pub_frame
+        expect = {keys.cmd(run_id, i + 1) for i in range(scenario.n)}
+        drive.handle_items(role, node.wire(role.inbox, publish, expect, wire_timeout))
+        stats: dict = {"mode": cfg["run"]["mode"]}
+        if realtime:
+            stats.update(_realtime(node, role, drive.RunClock(node.start_info["t0"])))
+        else:
+            import time
+
+            start = time.perf_counter()
+            drive.lockstep(node, role, stall_timeout,
+                           lambda: f"commands of agents {role.world.waiting_for(role.k)} "
+                                   f"at tick {role.k}")
+            wall = time.perf_counter() - start
+            stats.update(wall_time=wall, ticks_per_second=scenario.ticks / wall)
+        stats["links"] = {"command": role.world.link_stats()}
+        stats["wire_errors"] = node.wire_errors.counts
+        node.report("done", stats)
+        return stats
+
+
+def _realtime(node: Node, role: WorldRole, clock: drive.RunClock) -> dict:
+    """Tick at t_k = k dt on the wall clock and never wait for commands."""
+    s = role.s
+    world = role.world
+    lateness = np.zeros(s.ticks)
+    for k in range(s.ticks):
+        clock.wait_until(node, role, k * s.dt)
+        now = clock.now()
+        lateness[k] = now - k * s.dt
+        if k % s.period == 0:
+            for i, msg in enumerate(world.sense(k, sent=now)):
+                role.pub_sense[i](msg.to_msgpack())
+        role.on_frame(world.step(k, now=clock.now()))
+        role.k = k + 1
+    wall = clock.now()
+    q = {f"p{p}": float(np.percentile(lateness, p)) for p in (50, 90, 99)}
+    q["max"] = float(lateness.max())
+    return {"wall_time": wall, "ticks_per_second": s.ticks / wall if wall > 0 else None,
+            "lateness_s": q, "late_ticks": int(np.sum(lateness > s.dt)),
+            "late_ticks_fraction": float(np.mean(lateness > s.dt))}
