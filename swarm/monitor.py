@@ -106,29 +106,35 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         holder.append(node)
         inbox = bus.inbox([keys.frame(run_id)])
         pub_alert = bus.publisher(keys.alerts(run_id))
-        node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
+        early = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
         view = LiveView(scenario, mon) if live and sys.stdout.isatty() else None
         stopped = None
+
+        def check(payload: bytes | str) -> None:
+            try:
+                frame = decode(payload, Frame) if isinstance(payload, bytes) else None
+            except WireError as err:
+                node.wire_errors(err)
+                return
+            if frame is None:
+                return
+            for alert in mon.check(frame):
+                pub_alert(json.dumps(alert.as_dict()).encode())
+                print(f"[monitor] ALERT t={alert.t:.3f} s {alert.kind} "
+                      f"{alert.ids[0]}-{alert.ids[1]}: "
+                      f"{'d' if alert.kind == 'edge' else 'dist - r'} = "
+                      f"{alert.value:.4f} m", file=sys.stderr, flush=True)
+
         try:
             if view:
                 view.start()
+            for _, payload in early:
+                check(payload)
             last_draw = 0.0
-            while mon.last_tick < scenario.ticks - 1:
+            while mon.ticks_checked < scenario.ticks:
                 item = inbox.get(timeout=POLL)
                 while item is not None:
-                    key, payload = item
-                    try:
-                        frame = decode(payload, Frame) if isinstance(payload, bytes) else None
-                    except WireError as err:
-                        node.wire_errors(err)
-                        frame = None
-                    if frame is not None:
-                        for alert in mon.check(frame):
-                            pub_alert(json.dumps(alert.as_dict()).encode())
-                            print(f"[monitor] ALERT t={alert.t:.3f} s {alert.kind} "
-                                  f"{alert.ids[0]}-{alert.ids[1]}: "
-                                  f"{'d' if alert.kind == 'edge' else 'dist - r'} = "
-                                  f"{alert.value:.4f} m", file=sys.stderr, flush=True)
+                    check(item[1])
                     item = inbox.get_nowait()
                 node.poll_control()
                 if view and time.monotonic() - last_draw > 0.25:

@@ -120,15 +120,15 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
 
     ticks = Scenario.from_config(cfg).ticks
     written = 0
-    last = -1
     with ZenohBus(listen=listen, connect=connect) as bus, open(out / JOURNAL, "ab") as journal:
         node = Node(bus, run_id, "recorder", 0)
         holder.append(node)
         inbox = bus.inbox([keys.frame(run_id)])
-        node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
+        pending = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
+        seen = set()
         try:
-            while last < ticks - 1:
-                item = inbox.get(timeout=POLL)
+            while len(seen) < ticks:
+                item = pending.pop(0) if pending else inbox.get(timeout=POLL)
                 while item is not None:
                     _, payload = item
                     if isinstance(payload, bytes):
@@ -139,8 +139,8 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
                         else:
                             journal.write(payload)
                             written += 1
-                            last = max(last, frame.tick)
-                    item = inbox.get_nowait()
+                            seen.add(frame.tick)
+                    item = pending.pop(0) if pending else inbox.get_nowait()
                 journal.flush()
                 node.poll_control()
         except Stop:

@@ -154,6 +154,12 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 c.proc.kill()
                 c.proc.wait()
     summary = _finish(scenario, out, journal, children, stats)
+    if code == 0:
+        checked = summary.get("monitor", {}).get("ticks_checked")
+        if summary["ticks"] < scenario.ticks or checked != scenario.ticks:
+            print(f"error: the run is incomplete: {summary['ticks']} of {scenario.ticks} ticks "
+                  f"recorded, {checked} checked by the monitor", file=sys.stderr, flush=True)
+            code = EXIT_FAILED
     return summary, code
 
 
