@@ -18,7 +18,7 @@ def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list
         raise ValueError(f"--id {agent_id}: expected an agent id in 1..{scenario.n}")
     realtime = cfg["run"]["mode"] == "realtime"
     with ZenohBus(listen=listen, connect=connect) as bus:
-        node = Node(bus, run_id, "agent", agent_id)
+        node = Node(bus, run_id, "agent", agent_id, cfg)
         holder.append(node)
         role = AgentRole(scenario, agent_id - 1, bus, run_id, on_wire_error=node.wire_errors,
                          realtime=realtime)

@@ -78,9 +78,20 @@ def up(
                                                        "fresh)")] = None,
     listen: Annotated[list[str], typer.Option(help="Zenoh endpoint the hub listens on")] = [],
     connect: Annotated[list[str], typer.Option(help="Zenoh endpoint to connect to")] = [],
+    external: Annotated[list[str], typer.Option(help="A role started by hand, elsewhere: "
+                                                     "world, monitor, recorder or agent:<id> "
+                                                     "(repeatable)")] = [],
 ) -> None:
     """Run a config: the world, every agent and the monitor, and leave a run directory."""
     cfg = load_config(config, set_, mode)
+    if external and engine is Engine.inprocess:
+        fail("--external needs --engine processes")
+    from swarm.supervisor import parse_external
+
+    try:
+        external_roles = parse_external(external, len(cfg["agents"]))
+    except ValueError as exc:
+        fail(str(exc))
     if engine is Engine.inprocess and cfg["run"]["mode"] == "realtime":
         fail("run.mode = 'realtime' needs --engine processes (the in-process engine is "
              "lockstep only)")
@@ -97,7 +108,7 @@ def up(
         from swarm import supervisor
 
         summary, code = supervisor.run(cfg, directory, run_id=run_id, listen=listen,
-                                       connect=connect, live=live)
+                                       connect=connect, live=live, external=external_roles)
     if plots and summary.get("ticks", 0) > 1:
         from swarm.plot import plot_run
 

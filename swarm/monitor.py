@@ -102,7 +102,7 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
     scenario = Scenario.from_config(cfg)
     mon = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
     with ZenohBus(listen=listen, connect=connect) as bus:
-        node = Node(bus, run_id, "monitor", 0)
+        node = Node(bus, run_id, "monitor", 0, cfg)
         holder.append(node)
         inbox = bus.inbox([keys.frame(run_id)])
         pub_alert = bus.publisher(keys.alerts(run_id))

@@ -29,6 +29,17 @@ PROBE_PERIOD = 0.02  # s between two probes while wiring
 POLL = 0.05  # s: the longest a blocked process takes to notice a stop
 
 
+def config_digest(cfg: dict) -> str:
+    """A short fingerprint of a resolved config: every process of a run must share it."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()
+
+
+class ConfigMismatch(RuntimeError):
+    """A process joined a run with a different config than the supervisor's."""
+
+
 class Stop(Exception):
     """The run is over for this process (stop message, signal or the supervisor is gone)."""
 
@@ -72,15 +83,14 @@ class WireErrors:
 class Node:
     """One process's membership of a run: role name and id, its session, control inbox."""
 
-    def __init__(self, bus: Bus, run_id: str, role: str, ident: int, supervised: bool = True):
+    def __init__(self, bus: Bus, run_id: str, role: str, ident: int, cfg: dict):
         self.bus = bus
+        self.config_digest = config_digest(cfg)
         self.run_id = run_id
         self.role = role
         self.ident = ident
-        self.supervised = supervised
         self.ctl: Inbox = bus.inbox([keys.control(run_id)])
-        if supervised:
-            bus.watch(keys.alive(run_id, "supervisor", 0), self.ctl)
+        bus.watch(keys.alive(run_id, "supervisor", 0), self.ctl)
         bus.token(keys.alive(run_id, role, ident))
         self.report_pub = bus.publisher(keys.report(run_id, role, ident))
         self.start_info: dict = {}
@@ -105,7 +115,14 @@ class Node:
         if msg.what == "stop":
             raise Stop(msg.info or "stop")
         if msg.what == "start":
-            self.start_info = json.loads(msg.info) if msg.info else {}
+            info = json.loads(msg.info) if msg.info else {}
+            theirs = info.get("config_digest")
+            if theirs and theirs != self.config_digest:
+                raise ConfigMismatch(
+                    f"this process's resolved config differs from the supervisor's (digest "
+                    f"{self.config_digest[:12]} vs {theirs[:12]}): start it with the same "
+                    f"config file and --set overrides")
+            self.start_info = info
 
     def poll_control(self) -> None:
         """Raise Stop if a stop arrived or the supervisor vanished."""
@@ -175,7 +192,9 @@ def run_child(role: str, ident: int, body: Callable[[], dict], node_getter: Call
         return 0
     except Exception as exc:  # a child must report every failure, not die silently
         tb = traceback.format_exc()
-        print(f"[{role} {ident}] failed: {type(exc).__name__}: {exc}\n{tb}", file=sys.stderr,
+        # A user's mistake or a lost peer gets one line; anything else is a bug: full traceback.
+        detail = "" if isinstance(exc, (ConfigMismatch, TimeoutError)) else "\n" + tb
+        print(f"[{role} {ident}] failed: {type(exc).__name__}: {exc}{detail}", file=sys.stderr,
               flush=True)
         node = node_getter()
         if node is not None:

@@ -121,7 +121,7 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
     ticks = Scenario.from_config(cfg).ticks
     written = 0
     with ZenohBus(listen=listen, connect=connect) as bus, open(out / JOURNAL, "ab") as journal:
-        node = Node(bus, run_id, "recorder", 0)
+        node = Node(bus, run_id, "recorder", 0, cfg)
         holder.append(node)
         inbox = bus.inbox([keys.frame(run_id)])
         pending = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)

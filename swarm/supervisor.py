@@ -24,7 +24,7 @@ from typing import Any
 from swarm import keys
 from swarm.bus.zenoh_bus import ZenohBus, free_port
 from swarm.messages import Control, Report, WireError, decode
-from swarm.node import PROBE_PERIOD
+from swarm.node import PROBE_PERIOD, config_digest
 from swarm.recorder import JOURNAL, Recorder, read_journal
 from swarm.scenario import Scenario
 
@@ -35,17 +35,27 @@ WIRE_TIMEOUT = 60.0
 
 @dataclass
 class Child:
+    """A process of the run: spawned here (proc) or started by hand elsewhere (proc None)."""
+
     role: str
     ident: int
-    proc: subprocess.Popen
+    proc: subprocess.Popen | None
     wired: bool = False
     done: dict | None = None
     error: dict | None = None
     exited: int | None = None
+    lost: bool = False  # its liveliness token vanished before it reported done
 
     @property
     def name(self) -> str:
         return f"{self.role} {self.ident}" if self.role == "agent" else self.role
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc else None
+
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
 
 
 @dataclass
@@ -85,9 +95,29 @@ def spawn(role: str, args: list[str]) -> subprocess.Popen:
                             stdin=subprocess.DEVNULL)
 
 
+def parse_external(items: list[str], n: int) -> set[tuple[str, int]]:
+    """'agent:3', 'world', 'monitor' -> {(role, id)}; raises ValueError with a clear message."""
+    out = set()
+    for item in items:
+        role, _, ident = item.partition(":")
+        if role == "agent":
+            if not ident.isdigit() or not 1 <= int(ident) <= n:
+                raise ValueError(f"--external {item!r}: expected agent:<id> with id in 1..{n}")
+            out.add(("agent", int(ident)))
+        elif role in ("world", "monitor", "recorder") and not ident:
+            out.add((role, 0))
+        else:
+            raise ValueError(f"--external {item!r}: expected world, monitor, recorder or "
+                             f"agent:<id>")
+    return out
+
+
 def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | None = None,
-        connect: list[str] | None = None, live: bool = True) -> tuple[dict, int]:
-    """Run a validated config as processes; returns (summary, exit code)."""
+        connect: list[str] | None = None, live: bool = True,
+        external: set[tuple[str, int]] = frozenset()) -> tuple[dict, int]:
+    """Run a validated config as processes; returns (summary, exit code). Roles in
+    ``external`` are not spawned: they are started by hand (possibly on other machines) with
+    the same run id and connect to this supervisor's hub."""
     scenario = Scenario.from_config(cfg)
     run_id = run_id or f"{cfg['run']['name']}-{secrets.token_hex(4)}"
     hub = (listen or [f"tcp/127.0.0.1:{free_port()}"])
@@ -119,25 +149,30 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
             reports = bus.inbox([keys.report(run_id, "*", "*")])
             bus.watch(keys.alive(run_id, "*", "*"), reports)
             ctl = bus.publisher(keys.control(run_id))
+            roles = [("world", 0, [])]
+            roles += [("agent", i + 1, ["--id", str(i + 1)]) for i in range(scenario.n)]
+            roles += [("monitor", 0, ["--live"] if live else ["--no-live"]),
+                      ("recorder", 0, ["--out", str(out)])]
             try:
-                children.append(Child("world", 0, spawn("world", common)))
-                for i in range(scenario.n):
-                    children.append(Child("agent", i + 1,
-                                          spawn("agent", [*common, "--id", str(i + 1)])))
-                children.append(Child("monitor", 0, spawn(
-                    "monitor", [*common, *(["--live"] if live else ["--no-live"])])))
-                children.append(Child("recorder", 0, spawn("recorder", [*common, "--out",
-                                                                        str(out)])))
-                for c in children:
-                    events("spawned", role=c.role, id=c.ident, pid=c.proc.pid)
+                for role, ident, extra in roles:
+                    if (role, ident) in external:
+                        children.append(Child(role, ident, None))
+                        events("external", role=role, id=ident)
+                    else:
+                        children.append(Child(role, ident, spawn(role, [*common, *extra])))
+                        events("spawned", role=role, id=ident, pid=children[-1].pid)
+                if external:
+                    print(f"waiting for processes started by hand: run id {run_id}, hub "
+                          f"{', '.join(hub)}", file=sys.stderr, flush=True)
                 _wire(children, reports, ctl, events)
                 stats["startup_s"] = time.monotonic() - started
-                ctl(Control("start", json.dumps({"t0": time.time() + 0.2})).to_msgpack())
+                start = {"t0": time.time() + 0.2, "config_digest": config_digest(cfg)}
+                ctl(Control("start", json.dumps(start)).to_msgpack())
                 events("started", startup_s=round(stats["startup_s"], 4))
                 failed = _watch(children, reports, events, cfg["run"]["mode"])
                 if failed:
                     code = EXIT_FAILED
-                stats["rss_mb"] = {c.name: _rss_mb(c.proc.pid) for c in children}
+                stats["rss_mb"] = {c.name: _rss_mb(c.pid) for c in children if c.pid}
             except Interrupted as why:
                 events("interrupted", signal=str(why))
                 code = 128 + why.signum
@@ -150,7 +185,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
         for s, h in old.items():
             signal.signal(s, h)
         for c in children:  # belt and braces: nothing outlives the run
-            if c.proc.poll() is None:
+            if c.running():
                 c.proc.kill()
                 c.proc.wait()
     summary = _finish(scenario, out, journal, children, stats)
@@ -172,7 +207,13 @@ def _drain(children: list[Child], reports: Any, events: Events, timeout: float) 
     item = reports.get(timeout=timeout)
     while item is not None:
         key, payload = item
-        if isinstance(payload, bytes):
+        if payload == "delete":  # a liveliness token vanished: alive/<role>/<id>
+            parts = key.split("/")
+            for c in children:
+                if (c.role, str(c.ident)) == (parts[-2], parts[-1]) and c.done is None:
+                    c.lost = True
+                    events("lost", role=c.role, id=c.ident, pid=c.pid)
+        elif isinstance(payload, bytes):
             try:
                 rep = decode(payload, Report)
             except WireError:
@@ -192,13 +233,16 @@ def _drain(children: list[Child], reports: Any, events: Events, timeout: float) 
 
 
 def _check_exits(children: list[Child], events: Events) -> list[Child]:
+    """Children that died or vanished before reporting done (exit codes are recorded)."""
     dead = []
     for c in children:
-        if c.exited is None and c.proc.poll() is not None:
+        if c.proc is not None and c.exited is None and c.proc.poll() is not None:
             c.exited = c.proc.returncode
-            events("exited", role=c.role, id=c.ident, pid=c.proc.pid, code=c.exited)
+            events("exited", role=c.role, id=c.ident, pid=c.pid, code=c.exited)
             if c.exited != 0 or c.done is None:
                 dead.append(c)
+        elif c.proc is None and c.lost:
+            dead.append(c)
     return dead
 
 
@@ -219,9 +263,11 @@ def _wire(children: list[Child], reports: Any, ctl: Any, events: Events) -> None
 def _describe(c: Child) -> str:
     if c.error:
         return f"{c.name} failed: {c.error.get('type')}: {c.error.get('message')}"
+    if c.proc is None:
+        return f"{c.name} (started by hand) vanished"
     if c.exited is not None and c.exited < 0:
-        return f"{c.name} (pid {c.proc.pid}) was killed by {signal.Signals(-c.exited).name}"
-    return f"{c.name} (pid {c.proc.pid}) exited with code {c.exited}"
+        return f"{c.name} (pid {c.pid}) was killed by {signal.Signals(-c.exited).name}"
+    return f"{c.name} (pid {c.pid}) exited with code {c.exited}"
 
 
 def _watch(children: list[Child], reports: Any, events: Events, mode: str) -> bool:
@@ -244,15 +290,15 @@ def _stop(children: list[Child], ctl: Any, reports: Any, events: Events) -> None
     except Exception:
         pass
     deadline = time.monotonic() + GRACE
-    while any(c.proc.poll() is None for c in children) and time.monotonic() < deadline:
+    while any(c.running() for c in children) and time.monotonic() < deadline:
         try:
             _drain(children, reports, events, 0.05)
         except Interrupted:
             break
     for sig in (signal.SIGTERM, signal.SIGKILL):
-        alive = [c for c in children if c.proc.poll() is None]
+        alive = [c for c in children if c.running()]
         for c in alive:
-            events("signal", role=c.role, id=c.ident, pid=c.proc.pid, signal=sig.name)
+            events("signal", role=c.role, id=c.ident, pid=c.pid, signal=sig.name)
             c.proc.send_signal(sig)
         for c in alive:
             try:
@@ -283,6 +329,7 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
         stats["monitor"] = reports["monitor"]["monitor"]
     stats["wire_errors"] = {name: r.get("wire_errors", {}) for name, r in reports.items()
                             if r.get("wire_errors")}
-    stats["processes"] = {c.name: {"pid": c.proc.pid, "exit_code": c.exited,
-                                   "error": c.error} for c in children}
+    stats["processes"] = {c.name: {"pid": c.pid, "exit_code": c.exited, "error": c.error,
+                                   "external": c.proc is None, "lost": c.lost}
+                          for c in children}
     return rec.finish(out, stats)

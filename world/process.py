@@ -18,7 +18,7 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
     scenario = Scenario.from_config(cfg)
     realtime = cfg["run"]["mode"] == "realtime"
     with ZenohBus(listen=listen, connect=connect) as bus:
-        node = Node(bus, run_id, "world", 0)
+        node = Node(bus, run_id, "world", 0, cfg)
         holder.append(node)
         role = WorldRole(scenario, bus, run_id, on_wire_error=node.wire_errors,
                          realtime=realtime)
