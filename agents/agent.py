@@ -13,6 +13,7 @@ import numpy as np
 from typing import Callable
 
 from agents import control
+from agents.cbf import SafetyFilter
 from swarm import keys
 from swarm.bus import Bus
 from swarm.messages import Command, Peer, Sense, WireError, decode
@@ -34,6 +35,13 @@ class Agent:
         self.kp = agent["gains"]["kp"]
         self.kv = agent["gains"]["kv"]
         self.ko = agent["gains"]["ko"] if ctl["barrier"] == "divergent_flow" else 0.0
+        self.cbf = (SafetyFilter(ctl["r"], ctl["a_max"], ctl["gamma"])
+                    if ctl["barrier"] == "cbf_qp" and i > 0 else None)
+        self.range_flow = ctl["flow_source"] == "range"
+        self.flow_tau = ctl["flow_filter_tau"]
+        self.predict = ctl["predict"] == "constant_velocity"
+        self._range_prev: tuple[int, float] | None = None  # (tick, d) of the last measurement
+        self._d_dot_hat = 0.0
         self.barrier = ctl["barrier"]
         self.communicated = ctl["nominal"] == "communicated"
         self.r = ctl["r"]
@@ -49,6 +57,13 @@ class Agent:
         if not self.leader:
             f = scenario.formation
             self.omega = f.omega[i] if f.rotating(i) else None
+
+    def stats(self) -> dict:
+        """Controller statistics for summary.json (the CBF-QP's solves and fallbacks)."""
+        if self.cbf is None:
+            return {}
+        return {"qp_solves": self.cbf.solves, "qp_infeasible": self.cbf.infeasible,
+                "qp_active": self.cbf.active}
 
     def push_sense(self, msg: Sense) -> None:
         if self.realtime:
@@ -110,6 +125,22 @@ class Agent:
         peer = Peer(self.id, seq, k, sent, u) if self.communicated and self.has_children else None
         return Command(self.id, seq, k, sent, u, float(phi)), peer
 
+    def _range_rate(self, tick: int, d: float) -> float:
+        """d_i' estimated from range alone: a first-order low-pass (time constant
+        flow_filter_tau) of the finite difference of successive measured d_i. A held (repeated)
+        measurement leaves the estimate as it was."""
+        prev = self._range_prev
+        if prev is None:
+            self._range_prev = (tick, d)
+            return 0.0
+        if tick > prev[0]:
+            dt = (tick - prev[0]) * self.s.dt
+            raw = (d - prev[1]) / dt
+            w = dt / (self.flow_tau + dt)
+            self._d_dot_hat += w * (raw - self._d_dot_hat)
+            self._range_prev = (tick, d)
+        return self._d_dot_hat
+
     def _follower_input(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
         f = self.s.formation
         if self.peer is not None:
@@ -118,13 +149,22 @@ class Agent:
             u_nb = held.u if held is not None else f.desired_input(self.parent, t)
         else:
             u_nb = f.desired_input(self.parent, t)
-        u = control.nominal(meas.a, meas.b, f.edge(self.i, t), self.omega,
+        e, nu = meas.a, meas.b
+        if self.predict:
+            # Latency-aware: carry the measurement forward by its age at constant velocity.
+            e = e + nu * ((k - meas.tick) * self.s.dt)
+        u = control.nominal(e, nu, f.edge(self.i, t), self.omega,
                             None if self.omega is None else self.zero, u_nb,
                             self.kp, self.kv, self.eta)
-        rel = control.relative_state(meas.a, meas.b, self.r)
+        rel = control.relative_state(e, nu, self.r)
+        if self.range_flow:
+            rel = control.RelativeState(rel.e, rel.nu, rel.g, rel.d,
+                                        np.asarray(self._range_rate(meas.tick, float(rel.d))))
         phi = float(control.divergent_flow(rel, self.d_floor))
         if self.ko:
             u = u + control.barrier_term(rel, self.ko, self.d_floor)
+        elif self.cbf is not None:
+            u = self.cbf.filter(u, e, nu, u_nb)
         return u, phi
 
 

@@ -34,7 +34,7 @@ def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list
             drive.lockstep(node, role, stall_timeout,
                            lambda: f"{a.waiting_for(role.k)} at tick {role.k}")
         stats = {"links": {"sense": a.sense.stats.summary(scenario.dt)},
-                 "wire_errors": node.wire_errors.counts}
+                 "controller": a.stats(), "wire_errors": node.wire_errors.counts}
         if a.peer is not None:
             stats["links"]["peer"] = a.peer.stats.summary(scenario.dt)
         node.report("done", stats)

@@ -1,3 +1,3 @@
-from swarm.cli import app
+from swarm.cli import main
 
-app()
+main()

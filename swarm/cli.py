@@ -37,8 +37,10 @@ def load_config(path: Path, overrides: list[str], mode: Optional[Mode] = None) -
         if mode is not None:
             overrides = [*overrides, f"run.mode={mode.value}"]
         return config_mod.load(path, overrides)
+    except config_mod.OverrideError as exc:
+        fail(str(exc))
     except ConfigError as exc:
-        fail(f"{path}: {exc}" if exc.path else str(exc))
+        fail(f"{path}: {exc}" if exc.path and not exc.path.startswith("--set") else str(exc))
         raise  # unreachable: fail() exits
 
 
@@ -151,6 +153,48 @@ def plot(
         typer.echo(path)
 
 
+@app.command()
+def sweep(
+    sweep_file: Annotated[Path, typer.Argument(help="The sweep's TOML file")],
+    out: Annotated[Path, typer.Option("--out", help="The sweep's directory (reuse it to "
+                                                    "resume)")],
+    jobs: Annotated[Optional[int], typer.Option(help="Runs in parallel (default: the number "
+                                                     "of cores)")] = None,
+    engine: Annotated[Engine, typer.Option(help="Engine of every run")] = Engine.inprocess,
+    report_: Annotated[bool, typer.Option("--report/--no-report", help="Write the report at "
+                                                                       "the end")] = True,
+) -> None:
+    """Run a base config over a grid, a list or random samples of dotted keys, with seeds."""
+    from swarm import sweep as sweep_mod
+
+    try:
+        sw = sweep_mod.load(sweep_file)
+    except ConfigError as exc:
+        fail(f"{sweep_file}: {exc}")
+    if jobs is not None and jobs < 1:
+        fail(f"--jobs {jobs}: expected an integer >= 1")
+    prepare_out(out, {"run": {"name": sw.name}})
+    ran, skipped = sweep_mod.execute(sw, out, jobs, engine.value)
+    typer.echo(f"{ran} runs done now, {skipped} already done; results: {out / 'results.csv'}")
+    if report_:
+        from swarm.report import report as write_report
+
+        typer.echo(f"report: {write_report(out)}")
+
+
+@app.command()
+def report(out: Annotated[Path, typer.Argument(help="A sweep directory")]) -> None:
+    """Draw a sweep's figures and write its report.md."""
+    if not (out / "results.csv").is_file():
+        fail(f"{out}: expected a sweep directory with results.csv")
+    from swarm.report import report as write_report
+
+    try:
+        typer.echo(write_report(out))
+    except ValueError as exc:
+        fail(str(exc))
+
+
 # ---- the processes of a run, also started by hand for runs across machines -------------------
 
 RunIdOpt = Annotated[str, typer.Option("--run-id", help="The run's id: every key lives under "
@@ -245,9 +289,24 @@ def recorder_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt,
     _child("recorder", 0, supervised, lambda h: recorder.main(cfg, run_id, out, lis, con, h))
 
 
-def main() -> None:  # pragma: no cover - console entry for `python -m swarm`
-    app()
+def main() -> None:
+    """The console entry: usage mistakes get one line on stderr and exit 2, like config ones."""
+    try:
+        from typer import _click as click  # typer >= 0.20 vendors click
+    except ImportError:  # pragma: no cover
+        import click  # type: ignore[no-redef]
+
+    try:
+        code = app(standalone_mode=False)
+    except click.exceptions.UsageError as exc:
+        where = exc.ctx.command_path if exc.ctx else "swarm"
+        typer.echo(f"error: {exc.format_message()} (see '{where} --help')", err=True)
+        sys.exit(2)
+    except click.exceptions.Abort:
+        typer.echo("error: aborted", err=True)
+        sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
+    main()

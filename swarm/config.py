@@ -28,6 +28,14 @@ class ConfigError(ValueError):
         super().__init__(f"{path}: {message}" if path else message)
 
 
+def _finite(x: Any) -> bool:
+    """math.isfinite that also says no to integers too large for a float."""
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
+
+
 def _show(value: Any) -> str:
     if isinstance(value, str):
         return repr(value)
@@ -37,7 +45,8 @@ def _show(value: Any) -> str:
         return f"a list of {len(value)}"
     if isinstance(value, bool):
         return str(value).lower()
-    return str(value)
+    text = str(value) if not isinstance(value, int) or abs(value) < 10**30 else "a huge integer"
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 # ---- leaf checkers: (path, value) -> normalized value ----------------------------------------
@@ -62,7 +71,7 @@ def number(low: float | None = None, *, strict: bool = True, high: float | None 
         ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
         if isinstance(value, bool) or not ok_type:
             raise ConfigError(path, f"expected {expected}, got {_show(value)}")
-        if not integer and not math.isfinite(value):
+        if not _finite(value) or (integer and abs(value) > 2**63):
             raise ConfigError(path, f"expected {expected}, got {_show(value)}")
         if low is not None and (value <= low if strict else value < low):
             raise ConfigError(path, f"expected {expected}, got {_show(value)}")
@@ -94,7 +103,7 @@ def vec3(path: str, value: Any) -> list[float]:
         not isinstance(value, list)
         or len(value) != 3
         or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in value)
-        or not all(math.isfinite(x) for x in value)
+        or not all(_finite(x) for x in value)
     ):
         raise ConfigError(path, f"expected a list of 3 finite numbers, got {_show(value)}")
     return [float(x) for x in value]
@@ -105,6 +114,8 @@ def unit_vec3(path: str, value: Any) -> list[float]:
     n = math.sqrt(sum(x * x for x in v))
     if n < 1e-9:
         raise ConfigError(path, f"expected a non-zero direction, got {_show(value)}")
+    if abs(n - 1.0) < 1e-12:
+        return v  # already unit: normalizing again would move the last bit (not idempotent)
     return [x / n for x in v]
 
 
@@ -191,7 +202,7 @@ EDGE = Table({
 AGENT = Table({
     "p0": (vec3, REQUIRED),
     "v0": (vec3, [0.0, 0.0, 0.0]),
-    "parent": (number(0.0, integer=True), None),
+    "parent": (number(integer=True), None),
     "edge": (EDGE, None),
     "gains": (GAINS, None),
     "links": (AGENT_LINKS, None),
@@ -208,11 +219,15 @@ SCHEMA = Table({
     }), REQUIRED),
     "controller": (Table({
         "nominal": (choice("distributed", "communicated"), "distributed"),
-        "barrier": (choice("divergent_flow", "none"), "divergent_flow"),
+        "barrier": (choice("divergent_flow", "none", "cbf_qp"), "divergent_flow"),
         "r": (POSITIVE, REQUIRED),
         "eta": (POSITIVE, 1.0),
         "d_floor": (POSITIVE, 1e-6),
         "a_max": (POSITIVE, None),
+        "gamma": (POSITIVE, 1.0),
+        "flow_source": (choice("velocity", "range"), "velocity"),
+        "flow_filter_tau": (NON_NEGATIVE, 0.02),
+        "predict": (choice("none", "constant_velocity"), "none"),
     }), REQUIRED),
     "leader": (Table({
         "trajectory": (choice("static", "line", "circle", "helix"), "static"),
@@ -282,20 +297,25 @@ def validate(raw: Any) -> dict:
         pp = agents[agent["parent"] - 1]["p0"]
         dist = math.dist(agent["p0"], pp)
         if dist - r <= 0:
-            raise ConfigError(f"agents[{k}].p0", f"expected a start with d_{k + 1}(0) = "
-                                                 f"|p_{k + 1} - p_{agent['parent']}| - r > 0, "
-                                                 f"got d = {dist - r:g}")
+            raise ConfigError(f"agents[{k}].p0", f"agent {k + 1} starts {dist:.4g} m from its "
+                                                 f"neighbour, agent {agent['parent']}: expected "
+                                                 f"more than r = {r:g} m (d_{k + 1}(0) > 0)")
     cfg["agents"] = agents
     run = cfg["run"]
     steps = run["duration"] / run["dt"]
-    if steps > 1e8:
-        raise ConfigError("run.duration", f"expected at most 1e8 steps of run.dt, got {steps:g}")
+    if not steps <= 1e8:
+        raise ConfigError("run.dt", f"expected a step giving at most 1e8 steps over "
+                                    f"run.duration = {run['duration']:g} s, got {run['dt']:g}")
     control_dt = run.get("control_dt", run["dt"])
     ratio = control_dt / run["dt"]
-    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+    if not (1 - 1e-9 <= ratio <= steps + 1) or abs(ratio - round(ratio)) > 1e-9 * ratio:
         raise ConfigError("run.control_dt", f"expected a whole multiple of run.dt = "
-                                            f"{run['dt']:g}, got {control_dt:g}")
+                                            f"{run['dt']:g} (at least run.dt, at most "
+                                            f"run.duration), got {control_dt:g}")
     run["control_dt"] = control_dt
+    if cfg["controller"]["barrier"] == "cbf_qp" and "a_max" not in cfg["controller"]:
+        raise ConfigError("controller.a_max", "missing (barrier 'cbf_qp' needs the actuator "
+                                              "bound a_max of its braking-distance barrier)")
     leader = cfg["leader"]
     for key in LEADER_NEEDS.get(leader["trajectory"], ()):
         if key not in leader:
@@ -312,16 +332,18 @@ def parse_path(dotted: str) -> list[str | int]:
     out: list[str | int] = []
     for part in dotted.split("."):
         name, _, rest = part.partition("[")
-        if not name and not out:
+        if not name and not out or not part:
             raise ConfigError(dotted, "expected a dotted key such as run.dt or agents[1].gains.kp")
         if name:
             out.append(name)
         while rest:
             idx, sep, rest = rest.partition("]")
-            if not sep or not idx.isdigit():
+            if not sep or not (idx.isascii() and idx.isdigit()) or len(idx) > 6:
                 raise ConfigError(dotted, "expected an index like agents[1]")
             out.append(int(idx))
-            rest = rest.lstrip("[")
+            if rest and not rest.startswith("["):
+                raise ConfigError(dotted, "expected a '.' or '[' after an index")
+            rest = rest[1:]
     if not out or any(p == "" for p in out):
         raise ConfigError(dotted, "expected a dotted key such as run.dt or agents[1].gains.kp")
     return out
@@ -331,7 +353,7 @@ def parse_value(text_value: str) -> Any:
     """A TOML value ('0.02', '[1, 0, 0]', 'true', '"x"'); anything else is taken as a string."""
     try:
         return tomllib.loads(f"v = {text_value}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, ValueError, RecursionError):
         return text_value
 
 
@@ -363,7 +385,14 @@ def apply_overrides(doc: dict, overrides: list[str]) -> None:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise ConfigError("--set", f"expected dotted.key=value, got {item!r}")
-        set_path(doc, key.strip(), parse_value(value.strip()))
+        try:
+            set_path(doc, key.strip(), parse_value(value.strip()))
+        except ConfigError as exc:
+            raise ConfigError(f"--set {item}", str(exc)) from None
+
+
+class OverrideError(ConfigError):
+    """A validation error on a key that a --set override wrote."""
 
 
 def read_toml(path: Path) -> dict:
@@ -378,14 +407,26 @@ def read_toml(path: Path) -> dict:
     except UnicodeDecodeError:
         raise ConfigError("", f"{path}: expected a UTF-8 TOML file") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("", f"{path}: not valid TOML ({exc})") from None
+        raise ConfigError("", f"{path}: not valid TOML: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # tomllib's limits (huge ints, deep nesting)
+        raise ConfigError("", f"{path}: not valid TOML: {type(exc).__name__}") from None
 
 
 def load(path: str | Path, overrides: list[str] | None = None) -> dict:
     """Read, override and validate a config file."""
     doc = read_toml(Path(path))
-    apply_overrides(doc, overrides or [])
-    return validate(doc)
+    overrides = overrides or []
+    apply_overrides(doc, overrides)
+    try:
+        return validate(doc)
+    except ConfigError as exc:
+        for item in overrides:
+            key = item.partition("=")[0].strip()
+            if exc.path == key or exc.path.startswith(key + ".") or key.startswith(exc.path +
+                                                                                    "."):
+                raise OverrideError(exc.path, f"{str(exc)[len(exc.path) + 2:]} (from --set "
+                                              f"{item})") from None
+        raise
 
 
 def dumps(cfg: dict) -> str:

@@ -51,6 +51,7 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
         "engine": "inprocess",
         "wall_time": wall,
         "ticks_per_second": scenario.ticks / wall if wall > 0 else None,
+        "controller": {str(a.agent.id): a.agent.stats() for a in agents if a.agent.stats()},
         "links": {
             "command": world.world.link_stats(),
             "sense": {str(a.agent.id): a.agent.sense.stats.summary(scenario.dt) for a in agents},

@@ -19,6 +19,9 @@ SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 1 << 20
 #: Anything larger in magnitude than this in a state or command is treated as corrupt.
 ABSURD = 1e9
+#: Scalars (ticks, sequence numbers, times, phi) above this are corrupt too.
+ABSURD_SCALAR = 1e15
+MAX_TEXT = 1 << 16
 
 
 class WireError(ValueError):
@@ -67,7 +70,8 @@ class Message:
                     arr = np.array(v, dtype=float)
                 except (TypeError, ValueError):
                     raise WireError("malformed", f"{cls.TAG}.{name}: expected floats") from None
-                if arr.ndim != 1 or not isinstance(v, list) or (v and type(v[0]) is not float):
+                if (arr.ndim != 1 or not isinstance(v, list)
+                        or not all(type(x) is float for x in v)):
                     raise WireError("malformed", f"{cls.TAG}.{name}: expected a list of floats")
                 if not np.isfinite(arr).all():
                     raise WireError("non_finite", f"{cls.TAG}.{name}")
@@ -81,6 +85,10 @@ class Message:
                     raise WireError("malformed", f"{cls.TAG}.{name}: expected {kind.__name__}")
                 if kind is float and not math.isfinite(v):
                     raise WireError("non_finite", f"{cls.TAG}.{name}")
+                if kind is not str and abs(v) > ABSURD_SCALAR:
+                    raise WireError("absurd", f"{cls.TAG}.{name}: |x| > {ABSURD_SCALAR:g}")
+                if kind is str and len(v) > MAX_TEXT:
+                    raise WireError("oversized", f"{cls.TAG}.{name}: {len(v)} characters")
                 values[name] = v
         return cls(**values)
 
@@ -183,7 +191,7 @@ def decode(data: bytes, expect: type[Message] | None = None) -> Message:
     if not isinstance(body, list) or len(body) < 2:
         raise WireError("malformed", "expected [version, tag, ...]")
     version, tag = body[0], body[1]
-    if version != SCHEMA_VERSION:
+    if type(version) is not int or version != SCHEMA_VERSION:
         raise WireError("unknown_version", f"schema version {version!r}, expected "
                                            f"{SCHEMA_VERSION}")
     cls = TYPES.get(tag) if isinstance(tag, str) else None

@@ -325,6 +325,8 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
                 if cls in c.done.get("links", {}):
                     links[cls][str(c.ident)] = c.done["links"][cls]
     stats["links"] = links
+    stats["controller"] = {str(c.ident): c.done["controller"] for c in children
+                           if c.role == "agent" and c.done and c.done.get("controller")}
     if "monitor" in reports.get("monitor", {}):
         stats["monitor"] = reports["monitor"]["monitor"]
     stats["wire_errors"] = {name: r.get("wire_errors", {}) for name, r in reports.items()

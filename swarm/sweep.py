@@ -1,0 +1,308 @@
+"""Experiments: one base config run over many points of dotted keys, with seeds as repeats.
+
+A sweep file (TOML) names a base config (relative to the sweep file) and the points::
+
+    base = "../paper.toml"
+    repeats = 5                   # seeds per point: run.seed + 0 .. repeats - 1
+    [grid]                        # the full product of these lists
+    "links.sense.latency" = [0.0, 0.01, 0.02]
+    "controller.barrier" = ["divergent_flow", "none"]
+    [[points]]                    # and/or an explicit list of points
+    "links.sense.dropout" = 0.3
+    [random]                      # and/or random samples, uniform in [low, high]
+    samples = 20
+    "links.sense.latency" = [0.0, 0.1]
+    [initial]                     # random initial conditions for every run
+    position_spread = 1.0         # m: each follower's p0 moved uniformly in a cube of this half-width
+    velocity_spread = 0.5         # m/s: same for v0
+    min_gap = 0.05                # m: redrawn until every d_i(0) >= min_gap
+
+Every run gets its own directory under ``OUT/runs/``, as ``swarm up`` writes it; a run whose
+summary.json exists is not run again, so an interrupted sweep resumes where it stopped.
+``OUT/results.csv`` has one row per run.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import hashlib
+import itertools
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm import config as config_mod
+from swarm.config import ConfigError
+
+SWEEP_KEYS = {"base", "name", "repeats", "seeds", "grid", "points", "random", "initial",
+              "duration"}
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run of a sweep: the point's overrides (dotted key -> value) and its seed."""
+
+    index: int
+    point: tuple[tuple[str, Any], ...]
+    seed: int
+
+    @property
+    def key(self) -> str:
+        text = json.dumps([list(self.point), self.seed], sort_keys=True, default=str)
+        return hashlib.sha1(text.encode()).hexdigest()[:10]
+
+    @property
+    def dirname(self) -> str:
+        return f"{self.index:05d}-{self.key}"
+
+
+@dataclass
+class Sweep:
+    path: Path
+    name: str
+    base: dict  # the raw base document
+    swept: list[str]
+    runs: list[Run]
+    initial: dict | None
+
+
+def _expect(cond: bool, path: str, message: str) -> None:
+    if not cond:
+        raise ConfigError(path, message)
+
+
+def load(path: str | Path) -> Sweep:
+    """Read and validate a sweep file, and every config it will run (before anything runs)."""
+    path = Path(path)
+    doc = config_mod.read_toml(path)
+    unknown = sorted(set(doc) - SWEEP_KEYS)
+    _expect(not unknown, unknown[0] if unknown else "",
+            f"unknown key (known keys: {', '.join(sorted(SWEEP_KEYS))})")
+    _expect("base" in doc, "base", "missing (the config this sweep varies, relative to the "
+                                   "sweep file)")
+    _expect(isinstance(doc["base"], str), "base", "expected a path string")
+    base_path = (path.parent / doc["base"]).resolve()
+    base = config_mod.read_toml(base_path)
+    points: list[dict[str, Any]] = []
+    grid = doc.get("grid", {})
+    _expect(isinstance(grid, dict), "grid", "expected a table of dotted keys to lists")
+    for key, values in grid.items():
+        _expect(isinstance(values, list) and len(values) > 0, f"grid.{key!r}",
+                "expected a non-empty list of values")
+    if grid:
+        names = list(grid)
+        for combo in itertools.product(*(grid[n] for n in names)):
+            points.append(dict(zip(names, combo)))
+    explicit = doc.get("points", [])
+    _expect(isinstance(explicit, list) and all(isinstance(p, dict) for p in explicit),
+            "points", "expected an array of tables [[points]]")
+    points += [dict(p) for p in explicit]
+    rand = doc.get("random")
+    if rand is not None:
+        points += _random_points(rand, doc)
+    if not points and "initial" in doc:
+        points = [{}]
+    _expect(bool(points), "grid", "the sweep has no points: give a non-empty [grid], "
+                                  "[[points]], [random] or [initial]")
+    repeats = doc.get("repeats", 1)
+    _expect(isinstance(repeats, int) and not isinstance(repeats, bool) and repeats >= 1,
+            "repeats", f"expected an integer >= 1, got {repeats!r}")
+    seeds = doc.get("seeds")
+    if seeds is not None:
+        _expect(isinstance(seeds, list) and seeds and all(isinstance(s, int) for s in seeds),
+                "seeds", "expected a non-empty list of integers")
+    else:
+        first = base.get("run", {}).get("seed", 0)
+        first = first if isinstance(first, int) else 0
+        seeds = [first + r for r in range(repeats)]
+    extra = {"run.duration": doc["duration"]} if "duration" in doc else {}
+    swept = sorted({k for p in points for k in p})
+    runs = []
+    for point in points:
+        for seed in seeds:
+            items = tuple(sorted({**extra, **point}.items()))
+            runs.append(Run(len(runs), items, seed))
+    initial = doc.get("initial")
+    if initial is not None:
+        _expect(isinstance(initial, dict), "initial", "expected a table")
+        bad = sorted(set(initial) - {"position_spread", "velocity_spread", "min_gap"})
+        _expect(not bad, f"initial.{bad[0]}" if bad else "", "unknown key (known: "
+                "position_spread, velocity_spread, min_gap)")
+    sweep = Sweep(path, doc.get("name", path.stem), base, swept, runs, initial)
+    for run in runs:  # every point must be a valid config: fail before the first run
+        try:
+            resolve(sweep, run)
+        except ConfigError as exc:
+            raise ConfigError(exc.path, f"{exc} (in the sweep point "
+                                        f"{dict(run.point)}, seed {run.seed})") from None
+    return sweep
+
+
+def _random_points(rand: Any, doc: dict) -> list[dict[str, Any]]:
+    _expect(isinstance(rand, dict), "random", "expected a table")
+    n = rand.get("samples")
+    _expect(isinstance(n, int) and n >= 1, "random.samples", f"expected an integer >= 1, "
+                                                             f"got {n!r}")
+    ranges = {k: v for k, v in rand.items() if k != "samples"}
+    _expect(bool(ranges), "random", "expected at least one \"dotted.key\" = [low, high]")
+    for k, v in ranges.items():
+        _expect(isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float))
+                                                           for x in v) and v[0] <= v[1],
+                f"random.{k!r}", "expected [low, high] with low <= high")
+    rng = np.random.default_rng(np.random.SeedSequence([doc.get("sample_seed", 0), 99]))
+    return [{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()} for _ in range(n)]
+
+
+def resolve(sweep: Sweep, run: Run) -> dict:
+    """The validated config of one run."""
+    doc = copy.deepcopy(sweep.base)
+    for key, value in run.point:
+        config_mod.set_path(doc, key, value)
+    config_mod.set_path(doc, "run.seed", run.seed)
+    if sweep.initial is not None:
+        _random_start(doc, sweep.initial, run.seed)
+    return config_mod.validate(doc)
+
+
+def _random_start(doc: dict, spec: dict, seed: int) -> None:
+    """Move every follower's start at random, redrawing until every d_i(0) >= min_gap."""
+    agents = doc.get("agents")
+    if not isinstance(agents, list):
+        return  # validate() will say what is wrong
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
+    ps, vs = spec.get("position_spread", 1.0), spec.get("velocity_spread", 0.0)
+    gap = spec.get("min_gap", 0.05)
+    r = doc.get("controller", {}).get("r", 0.0)
+    base = [(list(a.get("p0", [0, 0, 0])), list(a.get("v0", [0, 0, 0]))) for a in agents]
+    for _ in range(1000):
+        p0 = [np.asarray(p, float) + (rng.uniform(-ps, ps, 3) if i else 0.0)
+              for i, (p, _) in enumerate(base)]
+        parents = [a.get("parent", i) - 1 if i else -1 for i, a in enumerate(agents)]
+        if all(np.linalg.norm(p0[i] - p0[parents[i]]) - r >= gap
+               for i in range(1, len(agents)) if 0 <= parents[i] < len(agents)):
+            break
+    else:
+        raise ConfigError("initial", f"could not draw a start with every d_i(0) >= {gap:g} in "
+                                     f"1000 tries: lower position_spread or min_gap")
+    for i, a in enumerate(agents):
+        a["p0"] = [float(x) for x in p0[i]]
+        if i and vs:
+            a["v0"] = [float(x) for x in np.asarray(base[i][1], float) + rng.uniform(-vs, vs, 3)]
+
+
+# ---- running ---------------------------------------------------------------------------------
+
+
+def run_one(args: tuple[str, str, str]) -> dict:
+    """Worker: run one config in process and return its results row (fresh interpreter)."""
+    cfg_text, out_dir, engine = args
+    import tomllib
+
+    from swarm import inprocess
+    from swarm.recorder import write_config
+
+    cfg = config_mod.validate(tomllib.loads(cfg_text))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_config(out, cfg)
+    if engine == "inprocess":
+        summary = inprocess.run(cfg, out)
+    else:
+        import subprocess
+        import sys
+
+        proc = subprocess.run([sys.executable, "-m", "swarm", "up", str(out / "config.toml"),
+                               "--out", str(out), "--no-plots", "--no-live"],
+                              capture_output=True, text=True)
+        if not (out / "summary.json").exists():
+            raise RuntimeError(f"swarm up failed for {out}: {proc.stderr.strip()[-500:]}")
+        summary = json.loads((out / "summary.json").read_text())
+    (out / "done").write_text("")
+    return summary
+
+
+def row(sweep: Sweep, run: Run, summary: dict) -> dict[str, Any]:
+    """One line of results.csv."""
+    point = dict(run.point)
+    out: dict[str, Any] = {k: point.get(k, "") for k in sweep.swept}
+    out["seed"] = run.seed
+    out["run"] = run.dirname
+    out["collided"] = summary.get("collided")
+    min_d = summary.get("min_d", {})
+    out["min_d"] = min(min_d.values()) if min_d else math.nan
+    for k, v in min_d.items():
+        out[f"min_d_{k}"] = v
+    for k in ("min_pair_distance", "settling_time", "final_tracking_error", "peak_u"):
+        out[k] = summary.get(k)
+    sp = summary.get("set_points", {})
+    out["edges_unstable"] = sum(1 for v in sp.values() if v == "unstable")
+    out["converged"] = bool(sp) and all(v == "desired" for v in sp.values())
+    for cls in ("sense", "command", "peer"):
+        out[f"dropped_{cls}"] = sum(s.get("dropped", 0) for s in
+                                    summary.get("links", {}).get(cls, {}).values())
+    ctl = summary.get("controller", {})
+    out["qp_infeasible"] = sum(c.get("qp_infeasible", 0) for c in ctl.values())
+    out["qp_solves"] = sum(c.get("qp_solves", 0) for c in ctl.values())
+    out["wall_time"] = summary.get("wall_time")
+    return out
+
+
+def write_results(sweep: Sweep, out: Path) -> Path:
+    rows = []
+    for run in sweep.runs:
+        s = out / "runs" / run.dirname / "summary.json"
+        if s.exists():
+            rows.append(row(sweep, run, json.loads(s.read_text())))
+    fields: list[str] = []
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    path = out / "results.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def execute(sweep: Sweep, out: Path, jobs: int | None = None, engine: str = "inprocess",
+            progress: bool = True) -> tuple[int, int]:
+    """Run every run not already done; returns (ran now, skipped as done)."""
+    import multiprocessing as mp
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sweep.toml").write_text(sweep.path.read_text())
+    todo = []
+    for run in sweep.runs:
+        d = out / "runs" / run.dirname
+        if (d / "done").exists() and (d / "summary.json").exists():
+            continue
+        todo.append((config_mod.dumps(resolve(sweep, run)), str(d), engine))
+    skipped = len(sweep.runs) - len(todo)
+    jobs = jobs or os.cpu_count() or 1
+    if not todo:
+        write_results(sweep, out)
+        return 0, skipped
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+
+    columns = [TextColumn(f"sweep {sweep.name}"), BarColumn(), MofNCompleteColumn(),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    ctx = mp.get_context("spawn")  # never fork: children may open Zenoh sessions
+    with Progress(*columns, disable=not progress) as bar:
+        task = bar.add_task("runs", total=len(todo))
+        if jobs == 1:
+            for item in todo:
+                run_one(item)
+                bar.advance(task)
+        else:
+            with ctx.Pool(min(jobs, len(todo))) as pool:
+                for _ in pool.imap_unordered(run_one, todo):
+                    bar.advance(task)
+    write_results(sweep, out)
+    return len(todo), skipped
