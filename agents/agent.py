@@ -16,7 +16,7 @@ from agents import control
 from agents.cbf import SafetyFilter
 from swarm import keys
 from swarm.bus import Bus
-from swarm.messages import Command, Peer, Sense, WireError, decode
+from swarm.messages import Command, Peer, Sense, WireError, receive
 from swarm.scenario import Scenario
 
 
@@ -186,8 +186,10 @@ class AgentRole:
         self.sense_key = exprs[0]
         self.inbox = bus.inbox(exprs)
         self.pub_cmd = bus.publisher(keys.cmd(run_id, a.id))
-        self.pub_peer = bus.publisher(keys.peer(run_id, a.id)) if a.has_children and \
-            a.communicated else None
+        self.send_cmd = bus.message_publisher(keys.cmd(run_id, a.id))
+        talks = a.has_children and a.communicated
+        self.pub_peer = bus.publisher(keys.peer(run_id, a.id)) if talks else None
+        self.send_peer = bus.message_publisher(keys.peer(run_id, a.id)) if talks else None
         self.on_wire_error = on_wire_error
         self.k = 0
 
@@ -198,12 +200,12 @@ class AgentRole:
     def handle(self, key: str, payload: bytes) -> None:
         try:
             if key == self.sense_key:
-                msg = decode(payload, Sense)
+                msg = receive(payload, Sense)
                 if msg.agent != self.agent.id:
                     raise WireError("wrong_sender", f"sense for agent {msg.agent} on {key}")
                 self.agent.push_sense(msg)
             elif key == self.peer_key:
-                peer = decode(payload, Peer)
+                peer = receive(payload, Peer)
                 if peer.agent != self.agent.parent + 1:
                     raise WireError("wrong_sender", f"input of agent {peer.agent} on {key}")
                 self.agent.push_peer(peer)
@@ -219,9 +221,9 @@ class AgentRole:
         moved = False
         while self.k < self.s.ticks and self.agent.waiting_for(self.k) is None:
             cmd, peer = self.agent.act(self.k)
-            self.pub_cmd(cmd.to_msgpack())
-            if peer is not None and self.pub_peer is not None:
-                self.pub_peer(peer.to_msgpack())
+            self.send_cmd(cmd)
+            if peer is not None and self.send_peer is not None:
+                self.send_peer(peer)
             self.k += self.s.period
             moved = True
         return moved

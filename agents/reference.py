@@ -51,11 +51,12 @@ def _t(t: Array) -> Array:
 def static(point: Array) -> Trajectory:
     point = np.asarray(point, dtype=float)
     zero = np.zeros(3)
-    return Trajectory(
-        position=lambda t: point + 0.0 * _t(t),
-        velocity=lambda t: zero + 0.0 * _t(t),
-        acceleration=lambda t: zero + 0.0 * _t(t),
-    )
+
+    def const(value: Array) -> Callable[[Array], Array]:
+        # A scalar t (the agents' hot path) gets the constant itself; arrays broadcast.
+        return lambda t: value if np.ndim(t) == 0 else value + 0.0 * _t(t)
+
+    return Trajectory(position=const(point), velocity=const(zero), acceleration=const(zero))
 
 
 def line(start: Array, velocity: Array) -> Trajectory:
@@ -131,14 +132,18 @@ class Formation:
             i = self.parent[i]
         return out[::-1]
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_rotating", tuple(bool(np.any(w)) for w in self.omega))
+
     def rotating(self, i: int) -> bool:
-        return bool(np.any(self.omega[i]))
+        return self._rotating[i]  # type: ignore[attr-defined]
 
     def edge(self, i: int, t: Array) -> Array:
         """e*_i(t) = c_i exp(t Omega*_i) g*_i(0) [m]."""
-        tt = np.asarray(t, dtype=float)[..., None]
         if not self.rotating(i):
-            return self.c[i] * self.g0[i] + 0.0 * tt
+            fixed = self.c[i] * self.g0[i]
+            return fixed if np.ndim(t) == 0 else fixed + 0.0 * _t(t)
+        tt = np.asarray(t, dtype=float)[..., None]
         return self.c[i] * rotate(self.omega[i] * tt, self.g0[i])
 
     def edge_velocity(self, i: int, t: Array) -> Array:

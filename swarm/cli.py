@@ -296,14 +296,15 @@ def main() -> None:
     except ImportError:  # pragma: no cover
         import click  # type: ignore[no-redef]
 
+    abort = getattr(click.exceptions, "Abort", KeyboardInterrupt)
     try:
         code = app(standalone_mode=False)
     except click.exceptions.UsageError as exc:
         where = exc.ctx.command_path if exc.ctx else "swarm"
         typer.echo(f"error: {exc.format_message()} (see '{where} --help')", err=True)
         sys.exit(2)
-    except click.exceptions.Abort:
-        typer.echo("error: aborted", err=True)
+    except (abort, KeyboardInterrupt):
+        typer.echo("error: interrupted", err=True)
         sys.exit(130)
     sys.exit(code if isinstance(code, int) else 0)
 

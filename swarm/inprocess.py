@@ -23,9 +23,11 @@ class Deadlock(RuntimeError):
 
 
 def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | None = None,
-             run_id: str = "inprocess") -> dict:
-    """Run every tick; frames go to the recorder (and monitor). Returns run statistics."""
-    net = MemoryNetwork()
+             run_id: str = "inprocess", serialize: bool = False) -> dict:
+    """Run every tick; frames go to the recorder (and monitor). Returns run statistics.
+    With ``serialize``, every message crosses the in-memory bus as msgpack bytes, as over
+    Zenoh (slower, same result)."""
+    net = MemoryNetwork(objects=not serialize)
 
     def on_frame(frame):
         recorder.add(frame)

@@ -180,6 +180,16 @@ TYPES: dict[str, type[Message]] = {
 }
 
 
+def receive(payload: Any, expect: type[Message]) -> Any:
+    """A received payload as a message of type ``expect``: bytes are decoded (and checked);
+    a Message handed over by an in-memory bus is only type-checked."""
+    if isinstance(payload, Message):
+        if type(payload) is not expect:
+            raise WireError("unexpected_type", f"tag {payload.TAG!r}")
+        return payload
+    return decode(payload, expect)
+
+
 def decode(data: bytes, expect: type[Message] | None = None) -> Message:
     """Parse one message from the wire; raises WireError on anything that is not one of ours."""
     if len(data) > MAX_MESSAGE_BYTES:

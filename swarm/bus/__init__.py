@@ -12,7 +12,7 @@ keys. Keys read like paths: ``swarm/<run-id>/agent/<id>/sense`` (see docs/archit
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Callable
+from typing import Any, Callable
 
 
 class Inbox(ABC):
@@ -36,6 +36,12 @@ class Bus(ABC):
     @abstractmethod
     def publisher(self, key: str) -> Callable[[bytes], None]:
         """Declare a publisher on ``key`` once; the returned function puts one payload."""
+
+    def message_publisher(self, key: str) -> Callable[[Any], None]:
+        """Like publisher(), for Message values: they are encoded with to_msgpack() unless the
+        bus can carry them as they are (MemoryBus, which skips the wire format)."""
+        put = self.publisher(key)
+        return lambda msg: put(msg.to_msgpack())
 
     @abstractmethod
     def inbox(self, key_exprs: list[str]) -> Inbox:

@@ -4,7 +4,7 @@ in publication order. Single-threaded use only (the in-process engine)."""
 from __future__ import annotations
 
 from collections import deque
-from typing import Callable
+from typing import Any, Callable
 
 from swarm.bus import Bus, Inbox
 
@@ -37,9 +37,12 @@ class MemoryInbox(Inbox):
 
 
 class MemoryNetwork:
-    """The shared medium of a set of MemoryBus sessions."""
+    """The shared medium of a set of MemoryBus sessions. With ``objects`` (the default),
+    message_publisher() hands Message values over as they are, skipping msgpack: they are
+    immutable values, and msgpack carries float64 exactly, so nothing but speed changes."""
 
-    def __init__(self) -> None:
+    def __init__(self, objects: bool = True) -> None:
+        self.objects = objects
         self.subscriptions: list[tuple[str, MemoryInbox]] = []
         self.watches: list[tuple[str, MemoryInbox]] = []
         self.tokens: dict[str, int] = {}
@@ -71,6 +74,11 @@ class MemoryBus(Bus):
                 box.items.append((key, payload))
 
         return put
+
+    def message_publisher(self, key: str) -> Callable[[Any], None]:
+        if not self.net.objects:
+            return super().message_publisher(key)
+        return self.publisher(key)  # the Message itself is the payload
 
     def inbox(self, key_exprs: list[str]) -> MemoryInbox:
         box = MemoryInbox()

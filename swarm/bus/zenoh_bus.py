@@ -36,8 +36,9 @@ Choices, and the measurements behind them (2 cores, loopback, see benchmarks/raw
   FIFOs polled with ``try_recv`` + back-off     4019    1286      -
   ==========================================  ======  ======  ======
 
-  The single blocking ``recv()`` cannot merge several subscriptions nor time out (there is no
-  ``recv(timeout)``); the pump costs about 5 % against it. ``indirect=False`` callbacks run on
+  (N=1 runs are bimodal, 3.5k-15k ticks/s whatever the strategy; N=4 and N=8 are stable to
+  about 10 %.) The single blocking ``recv()`` cannot merge several subscriptions nor time out
+  (there is no ``recv(timeout)``); the pump costs about 5 % against it. ``indirect=False`` callbacks run on
   Zenoh's network thread and fight the main thread for the GIL (30 % slower at N=4).
   ``indirect=True`` callbacks are as fast as the pump but a process that exits with one still
   declared hangs forever (reproduced here); a process that exits with a pump still running
