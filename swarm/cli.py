@@ -304,9 +304,20 @@ def main() -> None:
         typer.echo(f"error: {exc.format_message()} (see '{where} --help')", err=True)
         sys.exit(2)
     except (abort, KeyboardInterrupt):
+        code = 130
         typer.echo("error: interrupted", err=True)
-        sys.exit(130)
-    sys.exit(code if isinstance(code, int) else 0)
+    _exit_quietly(code if isinstance(code, int) else 0)
+
+
+def _exit_quietly(code: int) -> None:
+    """Exit with ``code`` even if Ctrl-C keeps coming while the interpreter shuts down (it
+    restores the default SIGINT action then, which would turn the exit code into -2)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    sys.exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -65,9 +65,9 @@ class RunClock:
         wake_on_message, return as soon as a message was handled."""
         while True:
             left = t - self.now()
-            if left <= 0:
-                break
-            item = role.inbox.get(timeout=min(left, POLL))
+            # When late, still take what has arrived: a late world must apply fresh commands.
+            item = role.inbox.get(timeout=min(left, POLL)) if left > 0 else \
+                role.inbox.get_nowait()
             got = item is not None
             while item is not None:
                 key, payload = item
@@ -75,5 +75,5 @@ class RunClock:
                     role.handle(key, payload)
                 item = role.inbox.get_nowait()
             node.poll_control()
-            if got and wake_on_message:
+            if left <= 0 or (got and wake_on_message):
                 break

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import os
 import signal
 import sys
 import time
@@ -44,15 +45,30 @@ class Stop(Exception):
     """The run is over for this process (stop message, signal or the supervisor is gone)."""
 
 
+def supervisor_pid() -> int | None:
+    """The pid of the supervisor that spawned this process (None when started by hand)."""
+    text = os.environ.get("SWARM_SUPERVISOR_PID", "")
+    return int(text) if text.isdigit() else None
+
+
 def die_with_parent() -> None:
     """Ask Linux to send SIGTERM to this process when its parent dies (PR_SET_PDEATHSIG), so
-    that no child outlives a supervisor killed with SIGKILL."""
+    that no child outlives a supervisor killed with SIGKILL; and exit now if the parent already
+    died before the request was made (the kernel would never send that signal)."""
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL("libc.so.6", use_errno=True)
             libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
         except OSError:
             pass
+    parent = supervisor_pid()
+    if parent is not None and os.getppid() != parent:
+        sys.exit(1)
+
+
+def parent_gone() -> bool:
+    parent = supervisor_pid()
+    return parent is not None and os.getppid() != parent
 
 
 def raise_stop_on_signals() -> None:
@@ -128,6 +144,8 @@ class Node:
         """Raise Stop if a stop arrived or the supervisor vanished."""
         while (item := self.ctl.get_nowait()) is not None:
             self._on_control(item)
+        if parent_gone():
+            raise Stop("the supervisor is gone")
 
     def wire(self, data: Inbox, publish: dict[str, Callable[[bytes], None]],
              expect: set[str], timeout: float) -> list[tuple[str, bytes | str]]:
@@ -161,6 +179,8 @@ class Node:
                 else:
                     early.append(item)
                 item = data.get_nowait()
+            if parent_gone():
+                raise Stop("the supervisor is gone")
             while (c := self.ctl.get_nowait()) is not None:
                 key, payload = c
                 if isinstance(payload, bytes) and _is_control(payload):

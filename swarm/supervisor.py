@@ -89,8 +89,9 @@ def _rss_mb(pid: int) -> float | None:
 
 
 def spawn(role: str, args: list[str]) -> subprocess.Popen:
-    """A fresh interpreter (never a fork of this process, which holds a Zenoh session)."""
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    """A fresh interpreter (never a fork of this process, which holds a Zenoh session). It
+    learns our pid so that it can tell, from its first instruction on, if we are gone."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1", SWARM_SUPERVISOR_PID=str(os.getpid()))
     return subprocess.Popen([sys.executable, "-m", "swarm", role, *args], env=env,
                             stdin=subprocess.DEVNULL)
 
@@ -136,7 +137,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
 
     def on_signal(signum: int, _frame: object) -> None:
         interrupted.append(signum)
-        raise Interrupted(signum)
+        if len(interrupted) == 1:  # the first one starts the stop; later ones are only noted
+            raise Interrupted(signum)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
@@ -182,13 +184,15 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
             finally:
                 _stop(children, ctl, reports, events)
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         for c in children:  # belt and braces: nothing outlives the run
             if c.running():
                 c.proc.kill()
                 c.proc.wait()
-    summary = _finish(scenario, out, journal, children, stats)
+    try:
+        summary = _finish(scenario, out, journal, children, stats)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
     if code == 0:
         checked = summary.get("monitor", {}).get("ticks_checked")
         if summary["ticks"] < scenario.ticks or checked != scenario.ticks:

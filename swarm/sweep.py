@@ -4,6 +4,9 @@ A sweep file (TOML) names a base config (relative to the sweep file) and the poi
 
     base = "../paper.toml"
     repeats = 5                   # seeds per point: run.seed + 0 .. repeats - 1
+    duration = 10.0               # optional: run.duration of every run
+    [set]                         # optional: fixed overrides of every run
+    "controller.a_max" = 20.0
     [grid]                        # the full product of these lists
     "links.sense.latency" = [0.0, 0.01, 0.02]
     "controller.barrier" = ["divergent_flow", "none"]
@@ -41,7 +44,7 @@ from swarm import config as config_mod
 from swarm.config import ConfigError
 
 SWEEP_KEYS = {"base", "name", "repeats", "seeds", "grid", "points", "random", "initial",
-              "duration"}
+              "duration", "set", "sample_seed"}
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,10 @@ def load(path: str | Path) -> Sweep:
         first = first if isinstance(first, int) else 0
         seeds = [first + r for r in range(repeats)]
     extra = {"run.duration": doc["duration"]} if "duration" in doc else {}
+    fixed = doc.get("set", {})
+    _expect(isinstance(fixed, dict), "set", "expected a table of \"dotted.key\" = value "
+                                            "applied to every run")
+    extra.update(fixed)
     swept = sorted({k for p in points for k in p})
     runs = []
     for point in points:
