@@ -22,6 +22,12 @@ class Engine(str, Enum):
     inprocess = "inprocess"
 
 
+class SweepEngine(str, Enum):
+    batch = "batch"
+    inprocess = "inprocess"
+    processes = "processes"
+
+
 class Mode(str, Enum):
     lockstep = "lockstep"
     realtime = "realtime"
@@ -160,7 +166,10 @@ def sweep(
                                                     "resume)")],
     jobs: Annotated[Optional[int], typer.Option(help="Runs in parallel (default: the number "
                                                      "of cores)")] = None,
-    engine: Annotated[Engine, typer.Option(help="Engine of every run")] = Engine.inprocess,
+    engine: Annotated[SweepEngine, typer.Option(
+        help="batch: runs that differ only in seed, links and noise share one vectorized "
+             "simulation (the same results as inprocess); inprocess; processes")
+    ] = SweepEngine.batch,
     report_: Annotated[bool, typer.Option("--report/--no-report", help="Write the report at "
                                                                        "the end")] = True,
 ) -> None:
@@ -170,7 +179,7 @@ def sweep(
     try:
         sw = sweep_mod.load(sweep_file)
     except ConfigError as exc:
-        fail(f"{sweep_file}: {exc}")
+        fail(f"{sweep_file}: {exc}" if exc.path else str(exc))
     if jobs is not None and jobs < 1:
         fail(f"--jobs {jobs}: expected an integer >= 1")
     prepare_out(out, {"run": {"name": sw.name}})

@@ -78,6 +78,39 @@ class LinkModel:
             jitter = self.jitter * u_jitter
         return max(0, math.ceil((self.latency + jitter) / self.dt - 1e-9))
 
+    def schedule(self, n: int) -> np.ndarray:
+        """The fates of messages 0 .. n-1 at once, as fate() would give them one by one
+        (the same random draws in the same order): delay in ticks, -1 for dropped."""
+        done = len(self._fates)
+        if n > done:
+            if self.perfect:
+                self._fates.extend([0] * (n - done))
+            elif self.burst is not None:
+                for seq in range(done, n):
+                    self.fate(seq)
+            else:
+                self._fates.extend(self._vector_fates(n - done))
+        return np.array([-1 if f is None else f for f in self._fates[:n]], dtype=np.int64)
+
+    def _vector_fates(self, count: int) -> list[int | None]:
+        """_next() for ``count`` messages without burst loss, vectorized over whole blocks."""
+        rows = [self._draws]
+        have = len(self._draws)
+        while have < count:
+            block = self.rng.random((_BLOCK, 4))
+            rows.append(block)
+            have += _BLOCK
+        draws = np.concatenate(rows)
+        self._draws = draws[count:]
+        u = draws[:count]
+        lost = u[:, 0] < self.dropout
+        if self.exponential:
+            jitter = -self.jitter * np.log1p(-u[:, 3])
+        else:
+            jitter = self.jitter * u[:, 3]
+        delay = np.maximum(0, np.ceil((self.latency + jitter) / self.dt - 1e-9)).astype(np.int64)
+        return [None if x else int(d) for x, d in zip(lost, delay)]
+
     def lookahead(self) -> int:
         """The smallest delay in ticks any message can have (what PDES calls lookahead)."""
         return 0 if self.perfect else max(0, math.ceil(self.latency / self.dt - 1e-9))

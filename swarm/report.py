@@ -103,22 +103,29 @@ def _grid(rows: list[dict], kx: str, ky: str, metric: str) -> tuple[list, list, 
 def _heatmaps(out: Path, groups: dict, kx: str, ky: str, metric: str, label: str,
               facet: str | None) -> Path:
     names = sorted(groups)
-    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names) + 1, 3.8), squeeze=False)
-    cmap = "Reds" if metric == "collided" else "viridis"
-    vmin, vmax = (0.0, 1.0) if metric == "collided" else (None, None)
-    if metric != "collided":
-        vals = [float(r[metric]) for g in groups.values() for r in g if _num(r[metric]) is not None]
-        vmin, vmax = (min(vals), max(vals)) if vals else (None, None)
+    from matplotlib.colors import Normalize, TwoSlopeNorm
+
+    fig, axes = plt.subplots(1, len(names), figsize=(4.6 * len(names) + 1.2, 4.2),
+                             squeeze=False)
+    if metric == "collided":
+        cmap, norm = "Reds", Normalize(0.0, 1.0)
+    else:
+        # Diverging around d = 0: green is safe, red is a collision.
+        vals = [float(r[metric]) for g in groups.values() for r in g
+                if _num(r[metric]) is not None and not math.isnan(float(r[metric]))]
+        lo, hi = (min(vals), max(vals)) if vals else (-1.0, 1.0)
+        lo, hi = min(lo, -1e-6), max(hi, 1e-6)
+        cmap, norm = "RdYlGn", TwoSlopeNorm(vcenter=0.0, vmin=lo, vmax=hi)
     for ax, name in zip(axes[0], names):
         xs, ys, z = _grid(groups[name], kx, ky, metric)
-        im = ax.imshow(z, origin="lower", aspect="auto", cmap=cmap, vmin=vmin, vmax=vmax)
+        im = ax.imshow(z, origin="lower", aspect="auto", cmap=cmap, norm=norm)
         ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs], rotation=60, fontsize=7)
         ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys], fontsize=7)
         ax.set_xlabel(kx)
         ax.set_ylabel(ky)
         ax.set_title(f"{facet} = {name}" if facet else label, fontsize=9)
         fig.colorbar(im, ax=ax, label=label)
-    fig.suptitle(f"{label} over {kx} x {ky}")
+    fig.suptitle(f"{label} over {kx} x {ky}", fontsize=10)
     fig.tight_layout()
     path = out / f"heatmap-{metric}.png"
     fig.savefig(path, dpi=110)
@@ -153,7 +160,7 @@ def _min_d_against(out: Path, groups: dict, kx: str, facet: str | None) -> Path:
 
 
 def _table(groups: dict, facet: str | None) -> list[str]:
-    head = [facet or "runs", "runs", "collision rate", "mean min d [m]", "worst min d [m]",
+    head = [facet or "group", "runs", "collision rate", "mean min d [m]", "worst min d [m]",
             "converged", "median settling [s]", "QP infeasible"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name in sorted(groups):

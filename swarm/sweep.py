@@ -206,6 +206,57 @@ def _random_start(doc: dict, spec: dict, seed: int) -> None:
 # ---- running ---------------------------------------------------------------------------------
 
 
+def run_chunk(items: list[tuple[str, str]]) -> int:
+    """Worker: run configs of one batch group together with the batch engine."""
+    import tomllib
+
+    from swarm import batch
+    from swarm.recorder import write_config
+
+    cfgs = [config_mod.validate(tomllib.loads(text)) for text, _ in items]
+    outs = [Path(d) for _, d in items]
+    for cfg, out in zip(cfgs, outs):
+        out.mkdir(parents=True, exist_ok=True)
+        write_config(out, cfg)
+    batch.run(cfgs, outs)
+    for out in outs:
+        (out / "done").write_text("")
+    return len(items)
+
+
+def _work(item: tuple) -> int:
+    if item[0] == "chunk":
+        return run_chunk(item[1])
+    run_one(item[1])
+    return 1
+
+
+def plan(todo: list[tuple[str, str, str]], engine: str, jobs: int) -> list[tuple]:
+    """Work items: with the batch engine, runs that can share a batch are grouped (split in
+    ``jobs`` chunks or more, at most MAX_BATCH each); the others run one by one."""
+    if engine != "batch":
+        return [("one", t) for t in todo]
+    import tomllib
+
+    from swarm.batch import group_key
+
+    groups: dict[str, list[tuple[str, str]]] = {}
+    items: list[tuple] = []
+    for text, out, _ in todo:
+        key = group_key(config_mod.validate(tomllib.loads(text)))
+        if key is None:
+            items.append(("one", (text, out, "inprocess")))
+        else:
+            groups.setdefault(key, []).append((text, out))
+    for members in groups.values():
+        size = min(MAX_BATCH, max(1, math.ceil(len(members) / jobs)))
+        items += [("chunk", members[i:i + size]) for i in range(0, len(members), size)]
+    return items
+
+
+MAX_BATCH = 50
+
+
 def run_one(args: tuple[str, str, str]) -> dict:
     """Worker: run one config in process and return its results row (fresh interpreter)."""
     cfg_text, out_dir, engine = args
@@ -301,15 +352,15 @@ def execute(sweep: Sweep, out: Path, jobs: int | None = None, engine: str = "inp
     columns = [TextColumn(f"sweep {sweep.name}"), BarColumn(), MofNCompleteColumn(),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
     ctx = mp.get_context("spawn")  # never fork: children may open Zenoh sessions
+    items = plan(todo, engine, jobs)
     with Progress(*columns, disable=not progress) as bar:
         task = bar.add_task("runs", total=len(todo))
-        if jobs == 1:
-            for item in todo:
-                run_one(item)
-                bar.advance(task)
+        if jobs == 1 or len(items) == 1:
+            for item in items:
+                bar.advance(task, _work(item))
         else:
-            with ctx.Pool(min(jobs, len(todo))) as pool:
-                for _ in pool.imap_unordered(run_one, todo):
-                    bar.advance(task)
+            with ctx.Pool(min(jobs, len(items))) as pool:
+                for n in pool.imap_unordered(_work, items):
+                    bar.advance(task, n)
     write_results(sweep, out)
     return len(todo), skipped

@@ -1,0 +1,310 @@
+"""The batch engine: many lockstep runs of one formation at once, for sweeps.
+
+Runs whose configs differ only in their seed, their links and their sensor noise (the usual
+robustness sweep) share every array operation: the state is (B, N, 3) for B runs, and each
+tick costs one pass over the agents whatever B is. It computes exactly what the in-process
+engine computes, bit for bit (a test checks it): the same control-law functions (agents.control
+broadcasts over the run axis), the same dynamics, the same seeded link schedules
+(LinkModel.schedule draws what LinkModel.fate would), the same noise streams.
+
+How the links become arrays: a receiver holds, at tick j, the freshest message m whose delivery
+tick m P + delay(m) is <= j (P the control period). That is a running maximum over a scatter
+of the schedule, computed once per link before the loop; the loop then only copies a message
+into the held state when its receiver's held seq changes. Messages wait in ring buffers as long
+as the longest delay of the group.
+
+The CBF-QP (a QP per agent and tick) is not batched: sweeps run those points in process.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agents import control
+from swarm.metrics import edge_gaps
+from swarm.monitor import Alert
+from swarm.recorder import Recorder
+from swarm.scenario import Scenario
+from world import dynamics
+
+
+def group_key(cfg: dict) -> str | None:
+    """Configs with the same key can share a batch; None if the config cannot be batched."""
+    if cfg["controller"]["barrier"] == "cbf_qp" or cfg["run"]["mode"] != "lockstep":
+        return None
+    c = copy.deepcopy(cfg)
+    for key in ("seed", "name"):
+        c["run"].pop(key, None)
+    c.pop("links", None)
+    c.pop("sensing", None)
+    for a in c["agents"]:
+        a.pop("links", None)
+    return json.dumps(c, sort_keys=True)
+
+
+def _held(model, n_msgs: int, period: int, ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """(held seq at every tick (-1: none yet), fates) of one link."""
+    fates = model.schedule(n_msgs)
+    best = np.full(ticks, -1, dtype=np.int64)
+    seqs = np.nonzero(fates >= 0)[0]
+    due = seqs * period + fates[seqs]
+    ok = due < ticks
+    np.maximum.at(best, due[ok], seqs[ok])
+    return np.maximum.accumulate(best), fates
+
+
+def _link_stats(held: np.ndarray, fates: np.ndarray, period: int, takes: np.ndarray,
+                dt: float) -> dict:
+    """What Receiver.stats.summary() says after take() at each tick in ``takes``."""
+    from swarm.links import LinkStats
+
+    last = int(takes[-1])
+    n = last // period + 1
+    f = fates[:n]
+    sent_ticks = np.arange(n) * period
+    st = LinkStats(sent=n, dropped=int(np.sum(f < 0)),
+                   delivered=int(np.sum((f >= 0) & (sent_ticks + f <= last))))
+    h = held[takes]
+    have = h >= 0
+    st.ages = list((takes[have] - h[have] * period).tolist())
+    return st.summary(dt)
+
+
+class Batch:
+    def __init__(self, cfgs: list[dict]):
+        self.cfgs = cfgs
+        self.scenarios = [Scenario.from_config(c) for c in cfgs]
+        s = self.s = self.scenarios[0]
+        self.B, self.N, self.T, self.P, self.dt = len(cfgs), s.n, s.ticks, s.period, s.dt
+        self.M = (self.T - 1) // self.P + 1  # messages per link
+        ctl = s.cfg["controller"]
+        self.ctl = ctl
+        self.r, self.eta, self.d_floor = ctl["r"], ctl["eta"], ctl["d_floor"]
+        self.a_max = ctl.get("a_max")
+        self.communicated = ctl["nominal"] == "communicated"
+        self.range_flow = ctl["flow_source"] == "range"
+        self.predict = ctl["predict"] == "constant_velocity"
+        agents = s.cfg["agents"]
+        self.kp = [a["gains"]["kp"] for a in agents]
+        self.kv = [a["gains"]["kv"] for a in agents]
+        self.ko = [a["gains"]["ko"] if ctl["barrier"] == "divergent_flow" else 0.0
+                   for a in agents]
+        self._schedules()
+
+    def _schedules(self) -> None:
+        B, N = self.B, self.N
+        self.held = {}
+        self.fates = {}
+        longest = 0
+        for cls in ("sense", "command", "peer"):
+            if cls == "peer" and not self.communicated:
+                continue
+            held = np.empty((B, N, self.T), dtype=np.int64)
+            fates = np.empty((B, N, self.M), dtype=np.int64)
+            for b, sc in enumerate(self.scenarios):
+                for i in range(N):
+                    rx = sc.receiver(cls, i)
+                    held[b, i], fates[b, i] = _held(rx.model, self.M, self.P, self.T)
+            self.held[cls], self.fates[cls] = held, fates
+            longest = max(longest, int(fates.max(initial=0)))
+        self.W = longest // self.P + 2  # ring size in messages
+
+    def run(self) -> tuple[list[dict[str, np.ndarray]], float]:
+        """Simulate every run; returns per-run arrays (t, p, v, u) and the wall time."""
+        B, N, T, P, dt, W = self.B, self.N, self.T, self.P, self.dt, self.W
+        start = time.perf_counter()
+        p = np.empty((B, N, 3))
+        v = np.empty((B, N, 3))
+        for b, sc in enumerate(self.scenarios):
+            p[b], v[b] = sc.initial_state()
+        u_applied = np.zeros((B, N, 3))
+        rec_p = np.empty((T, B, N, 3))
+        rec_v = np.empty((T, B, N, 3))
+        rec_u = np.empty((T, B, N, 3))
+        sensing = [sc.cfg["sensing"] for sc in self.scenarios]
+        noise_on = [sn["position_noise"] > 0 or sn["velocity_noise"] > 0 for sn in sensing]
+        rngs = [sc.noise_rng() for sc in self.scenarios]
+        sp = np.array([sn["position_noise"] for sn in sensing])[:, None, None]
+        sv = np.array([sn["velocity_noise"] for sn in sensing])[:, None, None]
+        ring_e = np.zeros((W, B, N, 3))
+        ring_nu = np.zeros((W, B, N, 3))
+        ring_u = np.zeros((W, B, N, 3))
+        cur_e = np.zeros((B, N, 3))
+        cur_nu = np.zeros((B, N, 3))
+        cur_seq = np.full((B, N), -1, dtype=np.int64)
+        cmd_seq = np.full((B, N), -1, dtype=np.int64)
+        peer_u = np.zeros((B, N, 3))
+        peer_seq = np.full((B, N), -1, dtype=np.int64)
+        prev_tick = np.full((B, N), -1, dtype=np.int64)
+        prev_d = np.zeros((B, N))
+        d_hat = np.zeros((B, N))
+        f = self.s.formation
+        bi = np.arange(B)
+        hs, hc = self.held["sense"], self.held["command"]
+        hp = self.held.get("peer")
+        parent = self.s.parent
+        for k in range(T):
+            if k % P == 0:
+                m = k // P
+                slot = m % W
+                e, nu = self._sense(p, v)
+                for b in range(B):
+                    if noise_on[b]:
+                        noise = rngs[b].standard_normal((2, N, 3))
+                        e[b] = e[b] + sp[b] * noise[0]
+                        nu[b] = nu[b] + sv[b] * noise[1]
+                ring_e[slot], ring_nu[slot] = e, nu
+                t = k * dt
+                for i in range(N):
+                    new = hs[:, i, k]
+                    changed = new > cur_seq[:, i]
+                    if changed.any():
+                        src = new[changed] % W
+                        cur_e[changed, i] = ring_e[src, bi[changed], i]
+                        cur_nu[changed, i] = ring_nu[src, bi[changed], i]
+                        cur_seq[changed, i] = new[changed]
+                    u = self._act(i, k, t, cur_e[:, i], cur_nu[:, i], cur_seq[:, i], hp,
+                                  ring_u, peer_u, peer_seq, prev_tick, prev_d, d_hat)
+                    ring_u[slot, :, i] = u
+            for i in range(N):
+                new = hc[:, i, k]
+                changed = new > cmd_seq[:, i]
+                if changed.any():
+                    u_applied[changed, i] = ring_u[new[changed] % W, bi[changed], i]
+                    cmd_seq[changed, i] = new[changed]
+            rec_p[k], rec_v[k], rec_u[k] = p, v, u_applied
+            if k + 1 < T:
+                p, v = dynamics.step(p, v, u_applied, dt)
+        wall = time.perf_counter() - start
+        t_axis = np.arange(T) * dt
+        out = [{"t": t_axis, "p": rec_p[:, b], "v": rec_v[:, b], "u": rec_u[:, b]}
+               for b in range(B)]
+        return out, wall
+
+    def _sense(self, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        parent = self.s.parent
+        e = p - p[:, parent]
+        nu = v - v[:, parent]
+        e[:, 0], nu[:, 0] = p[:, 0], v[:, 0]
+        return e, nu
+
+    def _act(self, i: int, k: int, t: float, e: np.ndarray, nu: np.ndarray, seq: np.ndarray,
+             hp, ring_u, peer_u, peer_seq, prev_tick, prev_d, d_hat) -> np.ndarray:
+        """Agent i's command in every run at control tick k (agents.agent.Agent._act)."""
+        f = self.s.formation
+        have = seq >= 0
+        if i == 0:
+            u = control.leader_input(e, nu, f.leader.position(t), f.leader.velocity(t),
+                                     f.leader.acceleration(t), self.kp[0], self.kv[0])
+        else:
+            if self.communicated:
+                new = hp[:, i, k]
+                changed = new > peer_seq[:, i]
+                if changed.any():
+                    src = new[changed] % self.W
+                    peer_u[changed, i] = ring_u[src, np.nonzero(changed)[0], self.s.parent[i]]
+                    peer_seq[changed, i] = new[changed]
+                u_nb = np.where((peer_seq[:, i] >= 0)[:, None], peer_u[:, i],
+                                f.desired_input(int(self.s.parent[i]), t))
+            else:
+                u_nb = f.desired_input(int(self.s.parent[i]), t)
+            if self.predict:
+                e = e + nu * ((k - seq * self.P) * self.dt)[:, None]
+            omega = f.omega[i] if f.rotating(i) else None
+            u = control.nominal(e, nu, f.edge(i, t), omega,
+                                None if omega is None else np.zeros(3), u_nb, self.kp[i],
+                                self.kv[i], self.eta)
+            safe_e = np.where(have[:, None], e, 1.0)  # rows without a measurement: unused
+            rel = control.relative_state(safe_e, nu, self.r)
+            if self.range_flow:
+                rel = control.RelativeState(rel.e, rel.nu, rel.g, rel.d,
+                                            self._range_rate(i, seq * self.P, rel.d, have,
+                                                             prev_tick, prev_d, d_hat))
+            if self.ko[i]:
+                u = u + control.barrier_term(rel, self.ko[i], self.d_floor)
+        u = np.where(have[:, None], u, 0.0)
+        return control.saturate(u, self.a_max)
+
+    def _range_rate(self, i, tick, d, have, prev_tick, prev_d, d_hat) -> np.ndarray:
+        """Agent._range_rate over runs: first measurement -> 0; a newer one updates the
+        low-pass of the finite difference; a repeated one leaves it."""
+        first = have & (prev_tick[:, i] < 0)
+        newer = have & (prev_tick[:, i] >= 0) & (tick > prev_tick[:, i])
+        rate = d_hat[:, i].copy()
+        if newer.any():
+            step = (tick[newer] - prev_tick[newer, i]) * self.dt
+            raw = (d[newer] - prev_d[newer, i]) / step
+            w = step / (self.ctl["flow_filter_tau"] + step)
+            d_hat[newer, i] = d_hat[newer, i] + w * (raw - d_hat[newer, i])
+            rate[newer] = d_hat[newer, i]
+        upd = first | newer
+        prev_tick[upd, i] = tick[upd]
+        prev_d[upd, i] = d[upd]
+        rate[first] = 0.0
+        return rate
+
+    def stats(self, b: int) -> dict:
+        """Link statistics of run b, as the in-process engine reports them."""
+        ctl_ticks = np.arange(0, self.T, self.P)
+        every = np.arange(self.T)
+        links: dict[str, dict] = {"command": {}, "sense": {}, "peer": {}}
+        for i in range(self.N):
+            ident = str(i + 1)
+            links["command"][ident] = _link_stats(self.held["command"][b, i],
+                                                  self.fates["command"][b, i], self.P, every,
+                                                  self.dt)
+            links["sense"][ident] = _link_stats(self.held["sense"][b, i],
+                                                self.fates["sense"][b, i], self.P, ctl_ticks,
+                                                self.dt)
+            if self.communicated and i > 0:
+                links["peer"][ident] = _link_stats(self.held["peer"][b, i],
+                                                   self.fates["peer"][b, i], self.P, ctl_ticks,
+                                                   self.dt)
+        return links
+
+
+def monitor_verdict(p: np.ndarray, t: np.ndarray, parent: np.ndarray, r: float) -> dict:
+    """SafetyMonitor's verdict over a whole trajectory at once (same alerts, same order)."""
+    n = p.shape[1]
+    d, _ = edge_gaps(p, p, parent, r)
+    iu, ju = np.triu_indices(n, 1)
+    dist = np.linalg.norm(p[:, iu] - p[:, ju], axis=-1)
+    alerts: list[tuple[int, int, Alert]] = []
+    for kind, inside, values, ids in (
+            ("edge", d <= 0, d, [[j + 2, int(parent[j + 1]) + 1] for j in range(n - 1)]),
+            ("pair", dist <= r, dist - r, [[int(a) + 1, int(b) + 1] for a, b in zip(iu, ju)])):
+        prev = np.vstack([np.zeros((1, inside.shape[1]), bool), inside[:-1]])
+        for tick, col in zip(*np.nonzero(inside & ~prev)):
+            alerts.append((int(tick), 0 if kind == "edge" else 1,
+                           Alert(kind, ids[col], float(t[tick]), int(tick),
+                                 float(values[tick, col]))))
+    alerts.sort(key=lambda x: (x[0], x[1]))
+    min_d = d.min(axis=0)
+    min_pair = float(dist.min())
+    return {"ticks_checked": int(len(t)), "collided": bool(np.any(min_d <= 0)),
+            "min_d": {str(j + 2): float(min_d[j]) for j in range(n - 1)},
+            "min_pair_distance": min_pair, "pair_below_r": bool(min_pair <= r),
+            "alerts": len(alerts), "first_alerts": [a.as_dict() for *_, a in alerts[:20]]}
+
+
+def run(cfgs: list[dict], outs: list[Path]) -> list[dict]:
+    """Run a batch and write every run's directory as `swarm up --engine inprocess` would."""
+    batch = Batch(cfgs)
+    arrays, wall = batch.run()
+    summaries = []
+    for b, (sc, arr, out) in enumerate(zip(batch.scenarios, arrays, outs)):
+        rec = Recorder(sc)
+        rec.t[:], rec.p[:], rec.v[:], rec.u[:] = arr["t"], arr["p"], arr["v"], arr["u"]
+        rec.seen[:] = True
+        extra = {"engine": "batch", "batch_size": batch.B, "wall_time": wall / batch.B,
+                 "ticks_per_second": sc.ticks * batch.B / wall if wall > 0 else None,
+                 "links": batch.stats(b),
+                 "monitor": monitor_verdict(arr["p"], arr["t"], sc.parent,
+                                            sc.cfg["controller"]["r"])}
+        summaries.append(rec.finish(out, extra))
+    return summaries
