@@ -314,6 +314,7 @@ def main() -> None:
         sys.exit(2)
     except (abort, KeyboardInterrupt):
         code = 130
+    if code == 130:  # typer turns Ctrl-C into Exit(130); say what happened
         typer.echo("error: interrupted", err=True)
     _exit_quietly(code if isinstance(code, int) else 0)
 

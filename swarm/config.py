@@ -384,7 +384,7 @@ def apply_overrides(doc: dict, overrides: list[str]) -> None:
     for item in overrides:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ConfigError("--set", f"expected dotted.key=value, got {item!r}")
+            raise ConfigError(f"--set {item}", "expected dotted.key=value")
         try:
             set_path(doc, key.strip(), parse_value(value.strip()))
         except ConfigError as exc:

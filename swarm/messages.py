@@ -16,12 +16,12 @@ import msgpack
 import numpy as np
 
 SCHEMA_VERSION = 1
-MAX_MESSAGE_BYTES = 1 << 20
+MAX_MESSAGE_BYTES = 8 << 20  # a report of a run of hundreds of agents fits
 #: Anything larger in magnitude than this in a state or command is treated as corrupt.
 ABSURD = 1e9
 #: Scalars (ticks, sequence numbers, times, phi) above this are corrupt too.
 ABSURD_SCALAR = 1e15
-MAX_TEXT = 1 << 16
+MAX_TEXT = 1 << 20  # characters in a text field (reports carry JSON statistics)
 
 
 class WireError(ValueError):

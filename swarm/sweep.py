@@ -146,7 +146,8 @@ def load(path: str | Path) -> Sweep:
         try:
             resolve(sweep, run)
         except ConfigError as exc:
-            raise ConfigError(exc.path, f"{exc} (in the sweep point "
+            detail = str(exc)[len(exc.path) + 2:] if exc.path else str(exc)
+            raise ConfigError(exc.path, f"{detail} (in the sweep point "
                                         f"{dict(run.point)}, seed {run.seed})") from None
     return sweep
 
@@ -154,7 +155,7 @@ def load(path: str | Path) -> Sweep:
 def _random_points(rand: Any, doc: dict) -> list[dict[str, Any]]:
     _expect(isinstance(rand, dict), "random", "expected a table")
     n = rand.get("samples")
-    _expect(isinstance(n, int) and n >= 1, "random.samples", f"expected an integer >= 1, "
+    _expect(isinstance(n, int) and not isinstance(n, bool) and n >= 1, "random.samples", f"expected an integer >= 1, "
                                                              f"got {n!r}")
     ranges = {k: v for k, v in rand.items() if k != "samples"}
     _expect(bool(ranges), "random", "expected at least one \"dotted.key\" = [low, high]")
@@ -222,6 +223,14 @@ def run_chunk(items: list[tuple[str, str]]) -> int:
     for out in outs:
         (out / "done").write_text("")
     return len(items)
+
+
+def _ignore_sigint() -> None:
+    """Pool workers leave Ctrl-C to the parent, which ends the pool (a worker interrupted
+    inside a queue lock can deadlock Pool.terminate())."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _work(item: tuple) -> int:
@@ -359,7 +368,7 @@ def execute(sweep: Sweep, out: Path, jobs: int | None = None, engine: str = "inp
             for item in items:
                 bar.advance(task, _work(item))
         else:
-            with ctx.Pool(min(jobs, len(items))) as pool:
+            with ctx.Pool(min(jobs, len(items)), initializer=_ignore_sigint) as pool:
                 for n in pool.imap_unordered(_work, items):
                     bar.advance(task, n)
     write_results(sweep, out)

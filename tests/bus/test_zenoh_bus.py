@@ -1,0 +1,251 @@
+"""ZenohBus against real Zenoh sessions on 127.0.0.1: a hub listening on a free port and a peer
+connecting to it, in this process; plus child interpreters for the exit-hang checks.
+
+Synchronization is always by events (a probe published until it is received, a liveliness
+token seen), never by sleeping: a subscription declared in one session reaches the other one
+asynchronously, and messages published before it arrives are not delivered."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+from typing import Callable, Iterator
+
+import pytest
+
+from swarm.bus.zenoh_bus import ZenohBus, ZenohInbox, free_port
+
+ROOT = Path(__file__).resolve().parents[2]
+WAIT = 20.0  # seconds: generous upper bound of any wait for an event
+
+
+@pytest.fixture
+def hub_port() -> int:
+    return free_port()
+
+
+@pytest.fixture
+def pair(hub_port: int) -> Iterator[tuple[ZenohBus, ZenohBus]]:
+    """(hub, peer): the hub listens on a free port, the peer connects to it."""
+    hub = ZenohBus(listen=[f"tcp/127.0.0.1:{hub_port}"])
+    try:
+        peer = ZenohBus(connect=[f"tcp/127.0.0.1:{hub_port}"])
+        try:
+            yield hub, peer
+        finally:
+            peer.close()
+    finally:
+        hub.close()
+
+
+def probe_until_received(put: Callable[[bytes], None], box: ZenohInbox, key: str,
+                         payload: bytes = b"probe") -> None:
+    """Publish ``payload`` until ``box`` receives it on ``key``: then the subscription is known
+    to the publisher's session and later messages of this publisher on this key arrive."""
+    deadline = time.monotonic() + WAIT
+    while time.monotonic() < deadline:
+        put(payload)
+        item = box.get(timeout=0.05)
+        while item is not None:
+            if item == (key, payload):
+                return
+            item = box.get_nowait()
+    raise AssertionError(f"probe on {key} never arrived")
+
+
+def get_skipping(box: ZenohInbox, skip: set[bytes]) -> tuple[str, bytes | str]:
+    """The next item that is not a leftover probe; fails after WAIT seconds."""
+    while True:
+        item = box.get(timeout=WAIT)
+        assert item is not None, "timed out waiting for a message"
+        if item[1] not in skip:
+            return item
+
+
+@pytest.mark.timeout(60)
+def test_thousand_messages_in_order_none_lost(pair: tuple[ZenohBus, ZenohBus]) -> None:
+    hub, peer = pair
+    key = "swarm/test/seq"
+    box = peer.inbox([key])
+    put = hub.publisher(key)
+    assert hub.publisher(key) is put  # declared once, reused
+    probe_until_received(put, box, key)
+    for i in range(1000):
+        put(i.to_bytes(4, "little") + b"x" * 196)
+    got = [get_skipping(box, {b"probe"}) for _ in range(1000)]
+    assert all(k == key for k, _ in got)
+    assert [int.from_bytes(p[:4], "little") for _, p in got] == list(range(1000))
+    assert box.get_nowait() is None
+
+
+@pytest.mark.timeout(60)
+def test_wildcard_matches_one_chunk_only(pair: tuple[ZenohBus, ZenohBus]) -> None:
+    hub, peer = pair
+    box = peer.inbox(["swarm/run/agent/*/cmd"])
+    everything = peer.inbox(["swarm/run/**"])  # proves the non-matching ones were delivered
+    probe_key = "swarm/run/agent/0/cmd"
+    probe = hub.publisher(probe_key)
+    probe_until_received(probe, box, probe_key)
+    probe_until_received(probe, everything, probe_key)
+    sent = ["swarm/run/agent/3/sense", "swarm/run/agent/3/cmd", "swarm/run/agent/3/cmd/x",
+            "swarm/run/agent/7/cmd", "swarm/run/world/cmd", "swarm/run/agent/12/cmd"]
+    for key in sent:
+        hub.publisher(key)(key.encode())
+    probe(b"end")
+    seen_all = []
+    while (item := get_skipping(everything, {b"probe"})) != (probe_key, b"end"):
+        seen_all.append(item[0])
+    assert seen_all == sent
+    seen = []
+    while (item := get_skipping(box, {b"probe"})) != (probe_key, b"end"):
+        seen.append(item)
+    assert seen == [(k, k.encode()) for k in
+                    ("swarm/run/agent/3/cmd", "swarm/run/agent/7/cmd", "swarm/run/agent/12/cmd")]
+
+
+@pytest.mark.timeout(60)
+def test_one_inbox_two_key_exprs(pair: tuple[ZenohBus, ZenohBus]) -> None:
+    hub, peer = pair
+    box = peer.inbox(["swarm/test/a", "swarm/test/b/*"])
+    put_a, put_b = hub.publisher("swarm/test/a"), hub.publisher("swarm/test/b/1")
+    probe_until_received(put_a, box, "swarm/test/a")
+    probe_until_received(put_b, box, "swarm/test/b/1")
+    for i in range(200):
+        (put_a if i % 2 == 0 else put_b)(str(i).encode())
+    got = [get_skipping(box, {b"probe"}) for _ in range(200)]
+    from_a = [int(p) for k, p in got if k == "swarm/test/a"]
+    from_b = [int(p) for k, p in got if k == "swarm/test/b/1"]
+    assert from_a == list(range(0, 200, 2))  # each subscription keeps its order
+    assert from_b == list(range(1, 200, 2))
+    assert box.get_nowait() is None
+
+
+@pytest.mark.timeout(60)
+def test_liveliness_put_and_delete_when_session_closes(hub_port: int) -> None:
+    hub = ZenohBus(listen=[f"tcp/127.0.0.1:{hub_port}"])
+    try:
+        early = ZenohBus(connect=[f"tcp/127.0.0.1:{hub_port}"])
+        early.token("swarm/test/alive/early")  # before the watch: must come from history
+        data = hub.inbox(["swarm/test/data"])
+        watch = hub.watch("swarm/test/alive/*", inbox=data)  # presence and data in one FIFO
+        assert watch is data
+        assert data.get(timeout=WAIT) == ("swarm/test/alive/early", "put")
+        late = ZenohBus(connect=[f"tcp/127.0.0.1:{hub_port}"])
+        late.token("swarm/test/alive/late")
+        late.token("swarm/test/other/late")  # does not match the watch
+        assert data.get(timeout=WAIT) == ("swarm/test/alive/late", "put")
+        late.close()
+        assert data.get(timeout=WAIT) == ("swarm/test/alive/late", "delete")
+        early.close()
+        assert data.get(timeout=WAIT) == ("swarm/test/alive/early", "delete")
+        assert data.get_nowait() is None
+    finally:
+        hub.close()
+
+
+@pytest.mark.timeout(60)
+def test_own_token_is_seen_by_own_watch(hub_port: int) -> None:
+    with ZenohBus(listen=[f"tcp/127.0.0.1:{hub_port}"]) as bus:
+        box = bus.watch("swarm/test/self/**")
+        bus.token("swarm/test/self/me")
+        assert box.get(timeout=WAIT) == ("swarm/test/self/me", "put")
+
+
+@pytest.mark.timeout(60)
+def test_get_timeout_returns_none(pair: tuple[ZenohBus, ZenohBus]) -> None:
+    hub, _ = pair
+    box = hub.inbox(["swarm/test/silence"])
+    assert box.get_nowait() is None
+    assert box.get(timeout=0) is None
+    t0 = time.monotonic()
+    assert box.get(timeout=0.2) is None
+    elapsed = time.monotonic() - t0
+    assert 0.15 <= elapsed < 5.0
+
+
+@pytest.mark.timeout(60)
+def test_close_is_idempotent_and_wakes_blocked_get(hub_port: int) -> None:
+    bus = ZenohBus(listen=[f"tcp/127.0.0.1:{hub_port}"], extra={"transport/link/tx/lease": 10000})
+    assert isinstance(bus.zid, str) and len(bus.zid) > 0
+    box = bus.inbox(["swarm/test/x"])
+    bus.watch("swarm/test/alive/*", inbox=box)
+    bus.token("swarm/test/alive/me")
+    bus.publisher("swarm/test/x")
+    assert box.get(timeout=WAIT) == ("swarm/test/alive/me", "put")
+    result: list[object] = []
+    waiter = threading.Thread(target=lambda: result.append(box.get()), daemon=True)
+    waiter.start()
+    bus.close()
+    waiter.join(timeout=WAIT)
+    assert not waiter.is_alive() and result == [None]
+    bus.close()  # second close: no error
+    with bus:
+        pass  # __exit__ closes again
+    assert box.get(timeout=1) is None and box.get_nowait() is None
+    with pytest.raises(RuntimeError):
+        bus.publisher("swarm/test/y")
+    with pytest.raises(RuntimeError):
+        bus.inbox(["swarm/test/y"])
+
+
+@pytest.mark.timeout(60)
+def test_watch_rejects_foreign_inbox(pair: tuple[ZenohBus, ZenohBus]) -> None:
+    from swarm.bus.memory import MemoryInbox
+
+    with pytest.raises(TypeError):
+        pair[0].watch("swarm/**", inbox=MemoryInbox())
+    with pytest.raises(TypeError):
+        pair[0].inbox("swarm/**")  # type: ignore[arg-type]
+
+
+CHILD = textwrap.dedent("""
+    import sys
+    from swarm.bus.zenoh_bus import ZenohBus
+    port, close = int(sys.argv[1]), sys.argv[2] == "close"
+    bus = ZenohBus(connect=[f"tcp/127.0.0.1:{port}"])
+    box = bus.inbox(["swarm/test/child/in", "swarm/test/child/other"])
+    bus.watch("swarm/test/**", inbox=box)
+    bus.token("swarm/test/child/alive")
+    reply = bus.publisher("swarm/test/child/out")
+    while True:
+        item = box.get(timeout=30)
+        if item is None:
+            sys.exit(3)
+        if item[0] == "swarm/test/child/in":
+            break
+    reply(b"bye")
+    if close:
+        bus.close()
+    # else: exit with the session and its subscribers still declared
+""")
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("how", ["close", "forget"])
+def test_child_process_exits_without_hanging(hub_port: int, how: str) -> None:
+    with ZenohBus(listen=[f"tcp/127.0.0.1:{hub_port}"]) as hub:
+        presence = hub.watch("swarm/test/child/alive")
+        replies = hub.inbox(["swarm/test/child/out"])
+        env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        child = subprocess.Popen([sys.executable, "-c", CHILD, str(hub_port), how],
+                                 cwd=ROOT, env=env)
+        try:
+            assert presence.get(timeout=WAIT) == ("swarm/test/child/alive", "put")
+            put = hub.publisher("swarm/test/child/in")
+            deadline = time.monotonic() + WAIT
+            while replies.get(timeout=0.05) is None:  # publish until the child answers
+                assert time.monotonic() < deadline, "child never answered"
+                put(b"go")
+            t0 = time.monotonic()
+            assert child.wait(timeout=15) == 0
+            assert time.monotonic() - t0 < 10
+            assert presence.get(timeout=WAIT) == ("swarm/test/child/alive", "delete")
+        finally:
+            if child.poll() is None:
+                child.kill()
+                child.wait()

@@ -1,0 +1,374 @@
+"""Every config mistake through the real CLI (`python -m swarm up ...` as a subprocess).
+
+A mistake must exit 2 with exactly one line on stderr, starting with "error:", naming the key
+path and what was expected, with no traceback, and before anything is started or written.
+A mistake in the file is prefixed with the file's path; a mistake in a --set override is not:
+a bad --set reads "error: --set <item>: ...", and a validation error on a key that --set wrote
+reads "error: <key>: ... (from --set <item>)".
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tomllib
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import pytest
+import tomli_w
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.toml"
+PAPER_TEXT = PAPER.read_text(encoding="utf-8")
+
+
+def paper() -> dict:
+    return tomllib.loads(PAPER_TEXT)
+
+
+def run_up(config: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "swarm", "up", str(config), "--engine", "inprocess",
+           "--out", str(out), "--no-plots", *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=120)
+
+
+def write_doc(tmp_path: Path, doc: dict, name: str = "bad.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(tomli_w.dumps(doc), encoding="utf-8")
+    return path
+
+
+def assert_config_error(proc: subprocess.CompletedProcess, out: Path, *fragments: str,
+                        start: str = "error:", end: str = "") -> str:
+    """The contract for a config mistake; returns the single error line."""
+    assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout, proc.stderr
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, proc.stderr
+    line = lines[0]
+    assert line.startswith("error:"), line
+    assert line.startswith(start), (start, line)
+    assert line.endswith(end), (end, line)
+    for fragment in fragments:
+        assert fragment in line, (fragment, line)
+    # Nothing was started or written.
+    assert not (out / "trajectory.npz").exists()
+    assert not (out / "config.toml").exists()
+    assert not (out / "summary.json").exists()
+    return line
+
+
+@dataclass
+class Want:
+    """What a config mistake's error line must be: its beginning, its end, and fragments."""
+
+    fragments: list[str]
+    start: str = "error:"
+    end: str = ""
+
+
+# ---- mistakes in the file ---------------------------------------------------------------------
+
+
+def _set(path: list[Any], value: Any) -> Callable[[dict], None]:
+    def edit(doc: dict) -> None:
+        node = doc
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = value
+
+    return edit
+
+
+def _delete(path: list[Any]) -> Callable[[dict], None]:
+    def edit(doc: dict) -> None:
+        node = doc
+        for key in path[:-1]:
+            node = node[key]
+        del node[path[-1]]
+
+    return edit
+
+
+def _circle_without_radius(doc: dict) -> None:
+    doc["leader"] = {"trajectory": "circle", "center": [0.0, 0.0, 0.0], "omega": 0.5}
+
+
+def _start_on_parent(doc: dict) -> None:
+    # agent 3 starts where agent 2 is: d_3(0) = 0 - r < 0
+    doc["agents"][2]["p0"] = list(doc["agents"][1]["p0"])
+
+
+def _start_just_inside(doc: dict) -> None:
+    # agent 2 starts 0.2 m from the leader with r = 0.3: d_2(0) = -0.1
+    doc["agents"][1]["p0"] = [-0.2, 0.0, 0.0]
+
+
+CONTROL_DT = ("expected a whole multiple of run.dt = 0.001 (at least run.dt, at most "
+              "run.duration)")
+
+# (id, edit, fragments the error line must contain: the key path and what was expected)
+FILE_CASES = [
+    ("unknown-top-level-key", _set(["colour"], "red"), ["colour", "unknown key", "known keys"]),
+    ("unknown-nested-key", _set(["controller", "barier"], "none"),
+     ["controller.barier", "unknown key", "barrier"]),
+    ("unknown-agent-key", _set(["agents", 1, "gainz"], {"kp": 1.0}),
+     ["agents[1].gainz", "unknown key"]),
+    ("wrong-type-dt", _set(["run", "dt"], "fast"), ["run.dt", "expected a number > 0", "'fast'"]),
+    ("wrong-type-vector", _set(["agents", 1, "p0"], [1.0, 2.0]),
+     ["agents[1].p0", "expected a list of 3 finite numbers"]),
+    ("missing-gains", _delete(["agents", 1, "gains"]), ["agents[1].gains", "missing"]),
+    ("missing-kp", _delete(["agents", 2, "gains", "kp"]), ["agents[2].gains.kp", "missing"]),
+    ("missing-run-dt", _delete(["run", "dt"]), ["run.dt", "missing"]),
+    ("missing-controller", _delete(["controller"]), ["controller", "missing"]),
+    ("r-zero", _set(["controller", "r"], 0.0), ["controller.r", "expected a number > 0"]),
+    ("r-negative", _set(["controller", "r"], -0.3), ["controller.r", "expected a number > 0",
+                                                      "-0.3"]),
+    ("dt-zero", _set(["run", "dt"], 0.0), ["run.dt", "expected a number > 0"]),
+    ("dt-negative", _set(["run", "dt"], -0.001), ["run.dt", "expected a number > 0"]),
+    ("c-equal-r", _set(["agents", 1, "edge", "c"], 0.3),
+     ["agents[1].edge.c", "expected a desired distance c > r"]),
+    ("c-below-r", _set(["agents", 3, "edge", "c"], 0.1),
+     ["agents[3].edge.c", "expected a desired distance c > r", "0.1"]),
+    ("start-on-parent", _start_on_parent,
+     ["agents[2].p0: agent 3 starts 0 m from its neighbour, agent 2: expected more than "
+      "r = 0.3 m (d_3(0) > 0)"]),
+    ("start-inside-r", _start_just_inside,
+     ["agents[1].p0: agent 2 starts 0.2 m from its neighbour, agent 1: expected more than "
+      "r = 0.3 m (d_2(0) > 0)"]),
+    ("parent-own-id", _set(["agents", 2, "parent"], 3),
+     ["agents[2].parent", "expected the id of an agent before this one", "got 3"]),
+    ("parent-later-id", _set(["agents", 1, "parent"], 4), ["agents[1].parent", "expected", "4"]),
+    ("parent-zero", _set(["agents", 1, "parent"], 0),
+     ["agents[1].parent", "expected the id of an agent before this one (1..1)", "got 0"]),
+    ("parent-negative", _set(["agents", 2, "parent"], -1),
+     ["agents[2].parent", "expected the id of an agent before this one (1..2)", "got -1"]),
+    ("leader-with-parent", _set(["agents", 0, "parent"], 1), ["agents[0].parent", "leader"]),
+    ("control-dt-not-multiple", _set(["run", "control_dt"], 0.0015),
+     ["run.control_dt", CONTROL_DT, "got 0.0015"]),
+    ("control-dt-below-dt", _set(["run", "control_dt"], 0.0005),
+     ["run.control_dt", CONTROL_DT, "got 0.0005"]),
+    ("control-dt-above-duration", _set(["run", "control_dt"], 100.0),
+     ["run.control_dt", CONTROL_DT, "got 100"]),
+    ("control-dt-ratio-overflow", _set(["run", "control_dt"], 1e308),  # control_dt / dt = inf
+     ["run.control_dt", CONTROL_DT, "got 1e+308"]),
+    ("dt-tiny", _set(["run", "dt"], 1e-12),
+     ["run.dt: expected a step giving at most 1e8 steps over run.duration = 20 s, got 1e-12"]),
+    ("huge-integer", _set(["run", "duration"], 10**400),  # too large for a float
+     ["run.duration: expected a number > 0, got a huge integer"]),
+    ("huge-integer-in-vector", _set(["agents", 1, "p0"], [10**400, 0, 0]),
+     ["agents[1].p0: expected a list of 3 finite numbers"]),
+    ("circle-without-radius", _circle_without_radius, ["leader.radius", "missing", "'circle'"]),
+    ("unknown-enum", _set(["controller", "barrier"], "magic"),
+     ["controller.barrier", "expected one of", "'divergent_flow'", "'none'", "'magic'"]),
+    ("unknown-enum-jitter", _set(["links", "sense", "jitter_dist"], "gauss"),
+     ["links.sense.jitter_dist", "expected one of"]),
+    ("dropout-one", _set(["links", "peer", "dropout"], 1.0),
+     ["links.peer.dropout", "expected a number >= 0 and < 1"]),
+    ("one-agent", lambda doc: doc.__setitem__("agents", doc["agents"][:1]),
+     ["agents", "expected at least 2 agents"]),
+]
+
+
+def syntax(item: str, *fragments: str) -> Want:
+    """A --set item that cannot be applied: named with --set, not with the file."""
+    return Want([*fragments], start=f"error: --set {item}: ")
+
+
+def blamed(item: str, path: str, *fragments: str) -> Want:
+    """A validation error on a key that --set wrote: the key, then the item; no file."""
+    return Want([*fragments], start=f"error: {path}: ", end=f" (from --set {item})")
+
+
+HUGE = "1" + "0" * 400
+DIGITS = "1" * 5000  # beyond Python's 4300-digit limit of int(str)
+NESTED = "[" * 5000  # beyond the recursion limit of tomllib
+
+# (id, --set items, what the error line must be)
+SET_CASES = [
+    ("no-equals", ["run.dt"],
+     Want(["expected dotted.key=value"], start="error: --set run.dt: ")),
+    ("empty-key", ["=0.1"], Want(["expected dotted.key=value"], start="error: --set =0.1: ")),
+    ("agent-index-out-of-range", ["agents[9].gains.kp=1.0"],
+     syntax("agents[9].gains.kp=1.0", "agents[9]: no such entry", "there are 4")),
+    ("bad-index", ["agents[x].gains.kp=1.0"],
+     syntax("agents[x].gains.kp=1.0", "agents[x].gains.kp: expected an index")),
+    ("superscript-index", ["agents[\u00b2].gains.kp=1.0"],  # '\u00b2'.isdigit() is True
+     syntax("agents[\u00b2].gains.kp=1.0", "expected an index like agents[1]")),
+    ("long-index", ["agents[1234567].p0=1"],
+     syntax("agents[1234567].p0=1", "expected an index like agents[1]")),
+    ("name-after-index", ["agents[1]gains.kp=1"],
+     syntax("agents[1]gains.kp=1", "expected a '.' or '[' after an index")),
+    ("empty-part", ["run..dt=0.002"], syntax("run..dt=0.002", "run..dt: expected a dotted key")),
+    ("trailing-dot", ["run.=1"], syntax("run.=1", "expected a dotted key")),
+    ("into-scalar", ["run.dt.x=1"], syntax("run.dt.x=1", "run.dt: expected a table")),
+    ("unknown-key", ["controller.barier=none"],
+     blamed("controller.barier=none", "controller.barier", "unknown key")),
+    ("unknown-top-level-key", ["colour=1"], blamed("colour=1", "colour", "unknown key")),
+    ("wrong-type", ["run.dt=fast"],
+     blamed("run.dt=fast", "run.dt", "expected a number > 0", "'fast'")),
+    ("bad-enum", ["controller.barrier=magic"],
+     blamed("controller.barrier=magic", "controller.barrier", "expected one of")),
+    ("control-dt", ["run.control_dt=0.0015"],
+     blamed("run.control_dt=0.0015", "run.control_dt", CONTROL_DT, "got 0.0015")),
+    ("control-dt-ratio-overflow", ["run.control_dt=1e308"],
+     blamed("run.control_dt=1e308", "run.control_dt", CONTROL_DT)),
+    ("dt-tiny", ["run.dt=1e-12"],
+     blamed("run.dt=1e-12", "run.dt", "expected a step giving at most 1e8 steps", "got 1e-12")),
+    ("parent-zero", ["agents[1].parent=0"],
+     blamed("agents[1].parent=0", "agents[1].parent",
+            "expected the id of an agent before this one", "got 0")),
+    ("table-missing-key", ["agents[1].gains={ kp = 1.0 }"],
+     blamed("agents[1].gains={ kp = 1.0 }", "agents[1].gains.kv", "missing")),
+    ("huge-integer", [f"run.duration={HUGE}"],
+     blamed(f"run.duration={HUGE}", "run.duration", "expected a number > 0, got a huge integer")),
+    # tomllib refuses the digits (ValueError): the value is then taken as a string
+    ("integer-over-4300-digits", [f"run.seed={DIGITS}"],
+     blamed(f"run.seed={DIGITS}", "run.seed", "expected an integer >= 0")),
+    # tomllib hits its recursion limit: the value is then taken as a string
+    ("deeply-nested-value", [f"agents[1].p0={NESTED}"],
+     blamed(f"agents[1].p0={NESTED}", "agents[1].p0", "expected a list of 3 finite numbers")),
+    # of several items, the one that wrote the bad key is named
+    ("second-item", ["run.duration=0.05", "run.dt=-1"],
+     blamed("run.dt=-1", "run.dt", "expected a number > 0")),
+]
+
+
+def _file_case(edit: Callable[[dict], None]) -> Callable[[Path], tuple[Path, list[str]]]:
+    def prepare(tmp: Path) -> tuple[Path, list[str]]:
+        doc = paper()
+        edit(doc)
+        return write_doc(tmp, doc), []
+
+    return prepare
+
+
+def _text_case(name: str, data: bytes) -> Callable[[Path], tuple[Path, list[str]]]:
+    def prepare(tmp: Path) -> tuple[Path, list[str]]:
+        path = tmp / name
+        path.write_bytes(data)
+        return path, []
+
+    return prepare
+
+
+def _set_case(*sets: str) -> Callable[[Path], tuple[Path, list[str]]]:
+    return lambda tmp: (PAPER, [a for s in sets for a in ("--set", s)])
+
+
+def _file_and_set_case(edit: Callable[[dict], None], *sets: str
+                       ) -> Callable[[Path], tuple[Path, list[str]]]:
+    def prepare(tmp: Path) -> tuple[Path, list[str]]:
+        path, _ = _file_case(edit)(tmp)
+        return path, [a for s in sets for a in ("--set", s)]
+
+    return prepare
+
+
+BROKEN_SYNTAX = PAPER_TEXT.replace("dt = 0.001", "dt = = 0.001").encode()
+LATIN1 = PAPER_TEXT.replace('name = "paper"', 'name = "caf\u00e9"').encode("latin-1")
+HUGE_INT_FILE = PAPER_TEXT.replace("seed = 1", "seed = " + DIGITS).encode()
+NESTED_FILE = PAPER_TEXT.replace("seed = 1", "seed = " + NESTED).encode()
+FILE_START = "error: {config}: "
+
+# id -> (prepare(tmp) -> (config path, extra args), what the error line must be;
+#        "{config}" stands for the config's path)
+CASES: dict[str, tuple[Callable[[Path], tuple[Path, list[str]]], Want]] = {
+    **{f"file-{name}": (_file_case(edit), Want(fragments, start=FILE_START))
+       for name, edit, fragments in FILE_CASES},
+    "toml-syntax-error": (_text_case("broken.toml", BROKEN_SYNTAX),
+                          Want(["not valid TOML", "line"], start=FILE_START)),
+    "missing-file": (lambda tmp: (tmp / "nope.toml", []), Want(["no such file"], FILE_START)),
+    "non-utf8-file": (_text_case("latin1.toml", LATIN1),
+                      Want(["expected a UTF-8 TOML file"], start=FILE_START)),
+    "directory-as-config": (lambda tmp: (tmp, []), Want(["cannot read"], start=FILE_START)),
+    # tomllib raises ValueError (int max str digits) and RecursionError on these
+    "integer-over-4300-digits-in-file": (_text_case("huge.toml", HUGE_INT_FILE),
+                                         Want(["not valid TOML"], start=FILE_START)),
+    "deeply-nested-value-in-file": (_text_case("nested.toml", NESTED_FILE),
+                                    Want(["not valid TOML"], start=FILE_START)),
+    # a mistake in the file is still the file's when --set wrote other keys
+    "file-mistake-with-unrelated-set": (
+        _file_and_set_case(_set(["controller", "r"], -0.3), "run.duration=0.05",
+                           "agents[1].gains.kp=3"),
+        Want(["controller.r: expected a number > 0, got -0.3"], start=FILE_START)),
+    # ... and a --set that writes the bad key takes the blame from the file
+    "set-over-file-mistake": (
+        _file_and_set_case(_set(["controller", "r"], -0.3), "controller.r=-0.5"),
+        blamed("controller.r=-0.5", "controller.r", "expected a number > 0, got -0.5")),
+    **{f"set-{name}": (_set_case(*sets), want) for name, sets, want in SET_CASES},
+}
+
+OK_RUNS = {
+    "ok-overrides": ["--set", "run.duration=0.05", "--set", "controller.barrier=none",
+                     "--set", "agents[1].p0=[-1.0, 0.2, 0.0]", "--set", "agents[3].gains.kp=20"],
+    "ok-plain": ["--set", "run.duration=0.05"],
+}
+
+
+@pytest.fixture(scope="module")
+def outcomes(tmp_path_factory) -> dict[str, tuple[subprocess.CompletedProcess, Path, Path]]:
+    """Every case run once, concurrently (each is an independent process in its own dir)."""
+    jobs = []
+    for name, (prepare, _) in CASES.items():
+        tmp = tmp_path_factory.mktemp(name)
+        config, extra = prepare(tmp)
+        jobs.append((name, config, tmp / "out", extra))
+    for name, extra in OK_RUNS.items():
+        tmp = tmp_path_factory.mktemp(name)
+        jobs.append((name, PAPER, tmp / "out", extra))
+    with ThreadPoolExecutor(max_workers=max(2, 2 * (os.cpu_count() or 1))) as pool:
+        procs = list(pool.map(lambda job: run_up(job[1], job[2], *job[3]), jobs))
+    return {name: (proc, config, out) for (name, config, out, _), proc in zip(jobs, procs)}
+
+
+def _check(outcomes, name: str, want: Want) -> None:
+    proc, config, out = outcomes[name]
+    fill = lambda text: text.replace("{config}", str(config))  # noqa: E731
+    line = assert_config_error(proc, out, *map(fill, want.fragments), start=fill(want.start),
+                               end=fill(want.end))
+    assert not out.exists()  # nothing started: not even the run directory was created
+    if not want.start.startswith(FILE_START):  # a --set mistake does not name the file
+        assert str(config) not in line and config.name not in line, line
+    if not want.end:  # only a key that --set wrote is blamed on --set
+        assert "(from --set" not in line, line
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_config_mistake(outcomes, name: str) -> None:
+    _check(outcomes, name, CASES[name][1])
+
+
+# ---- accepted overrides -----------------------------------------------------------------------
+
+
+def test_set_overrides_are_applied(outcomes) -> None:
+    proc, _, out = outcomes["ok-overrides"]
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert (out / "trajectory.npz").is_file()
+    resolved = tomllib.loads((out / "config.toml").read_text(encoding="utf-8"))
+    assert resolved["controller"]["barrier"] == "none"  # a bare word is taken as a string
+    assert resolved["agents"][1]["p0"] == [-1.0, 0.2, 0.0]
+    assert resolved["agents"][3]["gains"]["kp"] == 20.0
+    assert resolved["run"]["duration"] == 0.05
+    base = paper()  # the rest is the paper config, resolved
+    assert resolved["agents"][2]["p0"] == base["agents"][2]["p0"]
+    assert resolved["agents"][1]["gains"] == base["agents"][1]["gains"]
+    assert resolved["run"]["control_dt"] == base["run"]["dt"]
+
+
+def test_plain_short_run_writes_resolved_config(outcomes) -> None:
+    proc, _, out = outcomes["ok-plain"]
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "trajectory.npz").is_file()
+    resolved = tomllib.loads((out / "config.toml").read_text(encoding="utf-8"))
+    base = paper()
+    assert resolved["controller"]["barrier"] == base["controller"]["barrier"]
+    assert [a["p0"] for a in resolved["agents"]] == [a["p0"] for a in base["agents"]]
+    assert resolved["agents"][1]["parent"] == 1  # default: the agent before
+    assert resolved["agents"][0]["gains"] == {"kp": 4.0, "kv": 4.0, "ko": 0.0}

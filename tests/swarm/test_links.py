@@ -1,0 +1,417 @@
+"""swarm.links (the seeded link schedule and the receiver) and the memory bus key matching.
+
+Every random test uses a fixed seed, so the statistical bounds (5 sigma) cannot flake: a
+failure means the schedule's distribution is wrong, not bad luck."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarm.bus.memory import MemoryBus, MemoryNetwork, key_matches
+from swarm.links import LINK_CLASS_INDEX, LinkModel, Receiver, link_rng
+
+N = 20000
+DT = 0.001
+
+
+def params(**kw) -> dict:
+    p = {"latency": 0.0, "jitter": 0.0, "jitter_dist": "uniform", "dropout": 0.0}
+    p.update(kw)
+    return p
+
+
+def model(seed: int = 1, link: str = "sense", agent: int = 2, dt: float = DT, **kw) -> LinkModel:
+    return LinkModel(params(**kw), dt, link_rng(seed, link, agent))
+
+
+def fates(m: LinkModel, n: int = N) -> list[int | None]:
+    return [m.fate(s) for s in range(n)]
+
+
+def binomial_ok(k: int, n: int, p: float, sigmas: float = 5.0) -> bool:
+    return abs(k - n * p) <= sigmas * math.sqrt(n * p * (1 - p))
+
+
+# ---- LinkModel --------------------------------------------------------------------------------
+
+
+def test_perfect_link_delivers_everything_at_once() -> None:
+    rng = link_rng(3, "command", 1)
+    before = rng.bit_generator.state
+    m = LinkModel(params(), DT, rng)
+    assert m.perfect
+    assert fates(m, 5000) == [0] * 5000
+    assert m.lookahead() == 0
+    assert rng.bit_generator.state == before  # a perfect link draws nothing
+
+
+def test_zero_latency_with_jitter_is_not_perfect() -> None:
+    m = model(jitter=0.002)
+    assert not m.perfect
+    assert all(f is not None and 0 <= f <= 2 for f in fates(m, 2000))
+    assert {1, 2} <= set(fates(m, 2000))
+
+
+def test_same_seed_same_fates_in_any_query_order() -> None:
+    kw = dict(latency=0.002, jitter=0.004, dropout=0.3,
+              burst={"p_good_to_bad": 0.1, "p_bad_to_good": 0.3, "loss_good": 0.0,
+                     "loss_bad": 1.0})
+    forward = fates(model(seed=7, **kw), 3000)
+    m = model(seed=7, **kw)
+    backward = [m.fate(s) for s in reversed(range(3000))][::-1]
+    assert forward == backward
+    assert forward == fates(model(seed=7, **kw), 3000)
+    assert None in forward and len(set(forward)) > 3
+
+
+@pytest.mark.parametrize("other", [dict(seed=8), dict(link="command"), dict(link="peer"),
+                                   dict(agent=3), dict(agent=1)],
+                         ids=["seed", "command", "peer", "agent3", "agent1"])
+def test_streams_differ_per_seed_link_and_agent(other: dict) -> None:
+    kw = dict(jitter=0.01, dropout=0.5)
+    base = fates(model(**kw), 2000)
+    changed = fates(model(**{**dict(seed=1, link="sense", agent=2), **other}, **kw), 2000)
+    agree = sum(a == b for a, b in zip(base, changed))
+    # independent streams agree about as often as chance (drop/drop 1/4 + equal delays)
+    assert agree < 0.5 * len(base)
+    assert base != changed
+
+
+def test_link_rng_streams_are_distinct() -> None:
+    draws = {(seed, link, agent): tuple(link_rng(seed, link, agent).random(4))
+             for seed in (0, 1) for link in LINK_CLASS_INDEX for agent in (1, 2, 3)}
+    assert len(set(draws.values())) == len(draws)
+    assert tuple(link_rng(0, "sense", 1).random(4)) == draws[(0, "sense", 1)]
+
+
+@pytest.mark.parametrize("p", [0.01, 0.2, 0.5, 0.9])
+def test_dropout_rate(p: float) -> None:
+    f = fates(model(dropout=p))
+    dropped = sum(x is None for x in f)
+    assert binomial_ok(dropped, N, p), (dropped, N * p)
+    assert all(x == 0 for x in f if x is not None)  # no latency: delivered at once
+
+
+@pytest.mark.parametrize("lat, jit", [(0.003, 0.005), (0.0025, 0.0042), (0.0, 0.0105)])
+def test_latency_with_uniform_jitter(lat: float, jit: float) -> None:
+    m = model(latency=lat, jitter=jit)
+    d = np.array(fates(m), dtype=float)
+    lo, hi = math.ceil(lat / DT - 1e-9), math.ceil((lat + jit) / DT - 1e-9)
+    assert d.min() >= lo and d.max() <= hi
+    assert set(range(lo + 1, hi + 1)) <= set(d.astype(int))  # every value in between occurs
+    assert m.lookahead() == lo
+    # E[ceil(X)] for X ~ U(a, b): each k gets the length of (k - 1, k] inside [a, b]
+    a, b = lat / DT, (lat + jit) / DT
+    expected = sum(k * max(0.0, min(b, k) - max(a, k - 1)) for k in range(lo, hi + 1)) / (b - a)
+    assert abs(d.mean() - expected) <= 5 * d.std() / math.sqrt(N), (d.mean(), expected)
+
+
+@pytest.mark.parametrize("lat, mean", [(0.0, 0.003), (0.002, 0.0015), (0.004, 0.01)])
+def test_latency_with_exponential_jitter(lat: float, mean: float) -> None:
+    m = model(latency=lat, jitter=mean, jitter_dist="exponential")
+    d = np.array(fates(m), dtype=float)
+    base = round(lat / DT)
+    assert d.min() >= base and m.lookahead() == base
+    # ceil(J / dt) for J ~ Exp(mean) is geometric: E = 1 / (1 - exp(-dt / mean))
+    expected = base + 1.0 / (1.0 - math.exp(-DT / mean))
+    assert abs(d.mean() - expected) <= 5 * d.std() / math.sqrt(N), (d.mean(), expected)
+    # the tail: P(delay > base + k) = exp(-k dt / mean)
+    k = max(1, round(mean / DT))
+    tail = int(np.sum(d > base + k))
+    assert binomial_ok(tail, N, math.exp(-k * DT / mean)), tail
+    assert d.max() > base + 5 * mean / DT  # unbounded jitter: a long tail
+
+
+def _runs(lost: list[bool], value: bool) -> list[int]:
+    runs, n = [], 0
+    for x in lost:
+        if x == value:
+            n += 1
+        elif n:
+            runs.append(n)
+            n = 0
+    if n:
+        runs.append(n)
+    return runs
+
+
+def _markov_sigma(pi: float, lam: float, n: int) -> float:
+    """Standard deviation of the mean of a stationary two-state chain's indicator."""
+    return math.sqrt(pi * (1 - pi) * (1 + lam) / (1 - lam) / n)
+
+
+def test_gilbert_elliott_burst_loss() -> None:
+    p_gb, p_bg = 0.05, 0.25
+    m = model(burst={"p_good_to_bad": p_gb, "p_bad_to_good": p_bg, "loss_good": 0.0,
+                     "loss_bad": 1.0})
+    lost = [x is None for x in fates(m)]
+    pi_bad = p_gb / (p_gb + p_bg)
+    rate = sum(lost) / N
+    assert abs(rate - pi_bad) <= 5 * _markov_sigma(pi_bad, 1 - p_gb - p_bg, N), rate
+    loss_runs, good_runs = _runs(lost, True), _runs(lost, False)
+    # with loss_bad = 1 and loss_good = 0 a loss run is a stay in the bad state: geometric
+    mean_loss_run = float(np.mean(loss_runs))
+    sd = math.sqrt(1 - p_bg) / p_bg / math.sqrt(len(loss_runs))
+    assert abs(mean_loss_run - 1 / p_bg) <= 5 * sd, mean_loss_run
+    sd = math.sqrt(1 - p_gb) / p_gb / math.sqrt(len(good_runs))
+    assert abs(float(np.mean(good_runs)) - 1 / p_gb) <= 5 * sd
+    # bursty: independent losses at the same rate would give runs of 1 / (1 - rate) = 1.2
+    assert mean_loss_run > 2.5 / (1 - rate)
+
+
+def test_gilbert_elliott_with_losses_in_both_states() -> None:
+    p_gb, p_bg, l_good, l_bad = 0.02, 0.1, 0.05, 0.7
+    m = model(burst={"p_good_to_bad": p_gb, "p_bad_to_good": p_bg, "loss_good": l_good,
+                     "loss_bad": l_bad})
+    lost = [x is None for x in fates(m)]
+    pi_bad = p_gb / (p_gb + p_bg)
+    expected = pi_bad * l_bad + (1 - pi_bad) * l_good
+    rate = sum(lost) / N
+    # the state is hidden; bound by the state-mean variance plus the within-state coin flips
+    sigma = math.sqrt((l_bad - l_good) ** 2 * _markov_sigma(pi_bad, 1 - p_gb - p_bg, N) ** 2
+                      + expected * (1 - expected) / N)
+    assert abs(rate - expected) <= 5 * sigma, (rate, expected)
+
+
+def test_burst_and_dropout_combine() -> None:
+    d, p_gb, p_bg = 0.1, 0.05, 0.2
+    m = model(dropout=d, burst={"p_good_to_bad": p_gb, "p_bad_to_good": p_bg, "loss_good": 0.0,
+                                "loss_bad": 1.0})
+    rate = sum(x is None for x in fates(m)) / N
+    pi_bad = p_gb / (p_gb + p_bg)
+    expected = 1 - (1 - d) * (1 - pi_bad)
+    sigma = math.sqrt(_markov_sigma(pi_bad, 1 - p_gb - p_bg, N) ** 2 + d * (1 - d) / N)
+    assert abs(rate - expected) <= 5 * sigma, (rate, expected)
+
+
+def test_burst_that_never_ends_loses_everything_after_entering() -> None:
+    m = model(burst={"p_good_to_bad": 1.0, "p_bad_to_good": 1e-300, "loss_good": 0.0,
+                     "loss_bad": 1.0})
+    f = fates(m, 500)
+    assert f[0] == 0  # the chain starts good
+    assert all(x is None for x in f[1:])
+
+
+# ---- Receiver ---------------------------------------------------------------------------------
+
+
+def expected_held(oracle: LinkModel, period: int, j: int) -> int | None:
+    """The freshest seq sent by tick j whose scheduled delivery tick has come (None if none)."""
+    best = None
+    for seq in range(j // period + 1):
+        f = oracle.fate(seq)
+        if f is not None and seq * period + f <= j:
+            best = seq
+    return best
+
+
+def test_take_is_none_before_the_first_delivery() -> None:
+    rx = Receiver(model(latency=0.005), period=1)
+    for j in range(5):
+        rx.push(j, f"m{j}")
+        assert rx.waiting_for(j) is None
+        assert rx.take(j) is None
+    rx.push(5, "m5")
+    assert rx.take(5) == "m0"
+    assert rx.stats.ages == [5]
+
+
+def test_waiting_for_names_the_due_message_until_it_is_pushed() -> None:
+    rx = Receiver(model(latency=0.002), period=1)
+    assert rx.waiting_for(0) is None and rx.take(0) is None
+    assert rx.waiting_for(1) is None and rx.take(1) is None
+    assert rx.waiting_for(2) == 0
+    with pytest.raises(RuntimeError, match="0"):
+        rx.take(2)
+    rx.push(1, "m1")  # a later one arriving first does not satisfy the due one
+    assert rx.waiting_for(2) == 0
+    rx.push(0, "m0")
+    assert rx.waiting_for(2) is None
+    assert rx.take(2) == "m0"
+    assert rx.waiting_for(3) is None  # m1 is already here
+    assert rx.take(3) == "m1"
+    assert rx.waiting_for(4) == 2
+    rx.push(2, "m2")
+    assert rx.waiting_for(4) is None and rx.take(4) == "m2"
+
+
+def test_perfect_link_serves_each_message_at_its_own_tick() -> None:
+    rx = Receiver(model(), period=1)
+    for j in range(100):
+        assert rx.waiting_for(j) == j
+        rx.push(j, j)
+        assert rx.take(j) == j
+    assert rx.stats.ages == [0] * 100
+    assert (rx.stats.sent, rx.stats.dropped, rx.stats.delivered) == (100, 0, 100)
+
+
+def test_period_larger_than_one_tick() -> None:
+    rx = Receiver(model(latency=0.001), period=5)  # sends at 0, 5, 10, ...; 1 tick of latency
+    served = []
+    for j in range(23):
+        if j % 5 == 0:
+            rx.push(j // 5, j // 5)
+        served.append(rx.take(j))
+    assert served == [None] + [0] * 5 + [1] * 5 + [2] * 5 + [3] * 5 + [4] * 2
+    assert rx.stats.ages == [1, 2, 3, 4, 5] * 4 + [1, 2]
+    assert rx.stats.sent == 5 and rx.stats.delivered == 5
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("period", [1, 3])
+def test_receiver_holds_the_freshest_due_message(seed: int, period: int) -> None:
+    kw = dict(seed=seed, latency=0.002, jitter=0.008, dropout=0.3,
+              burst={"p_good_to_bad": 0.05, "p_bad_to_good": 0.3, "loss_good": 0.0,
+                     "loss_bad": 1.0})
+    rx, oracle = Receiver(model(**kw), period), model(**kw)
+    ticks = 3000
+    sent = list(range(ticks // period + 1))
+    random.Random(seed).shuffle(sent)  # the transport delivers in any order, all of it early
+    for seq in sent:
+        rx.push(seq, ("payload", seq))
+    dropped = {q for q in sent if oracle.fate(q) is None}
+    assert dropped
+    arrivals: dict[int, list[int]] = {}  # delivery tick -> seqs, from the oracle's schedule
+    for q in sent:
+        if oracle.fate(q) is not None:
+            arrivals.setdefault(q * period + oracle.fate(q), []).append(q)
+    want = None  # the freshest seq whose delivery tick has come
+    ages_seen = 0
+    for j in range(ticks):
+        if j in arrivals:
+            want = max(arrivals[j] + ([want] if want is not None else []))
+        assert rx.waiting_for(j) is None
+        got = rx.take(j)
+        if want is None:
+            assert got is None
+            continue
+        assert got == ("payload", want)  # never a dropped one, never an older one
+        assert want not in dropped
+        ages_seen += 1
+        assert rx.stats.ages[-1] == j - want * period
+    assert len(rx.stats.ages) == ages_seen
+    s = rx.stats
+    due = [q for q in range((ticks - 1) // period + 1)]
+    assert s.sent == len(due)
+    assert s.dropped == sum(oracle.fate(q) is None for q in due)
+    assert s.delivered == sum(oracle.fate(q) is not None and q * period + oracle.fate(q) < ticks
+                              for q in due)
+    assert s.sent >= s.dropped + s.delivered  # the rest are still in flight
+    summary = s.summary(DT)
+    assert summary["sent"] == s.sent and summary["dropped"] == s.dropped
+    assert 0 <= summary["age_s"]["p50"] <= summary["age_s"]["p99"] <= summary["age_s"]["max"]
+
+
+def test_late_older_message_is_ignored() -> None:
+    """seq s has a long delay and s + 1 a short one: s + 1 is held first, and s, arriving
+    (and falling due) later, never replaces it."""
+    kw = dict(seed=5, jitter=0.02)
+    oracle = model(**kw)
+    s = next(q for q in range(1000) if oracle.fate(q) > oracle.fate(q + 1) + 1)
+    due_s = s + oracle.fate(s)
+    rx = Receiver(model(**kw), period=1)
+    for q in range(due_s + 3):
+        if q != s:
+            rx.push(q, q)
+    for j in range(due_s + 3):
+        if j == due_s:
+            rx.push(s, s)  # arrives late, when it falls due
+        want = expected_held(oracle, 1, j)
+        assert rx.waiting_for(j) is None
+        got = rx.take(j)
+        assert got == want
+        assert j < s + 1 + oracle.fate(s + 1) or (got is not None and got > s)
+
+
+def test_all_dropped_link_never_holds_anything() -> None:
+    rx = Receiver(model(burst={"p_good_to_bad": 1.0, "p_bad_to_good": 1e-300, "loss_good": 1.0,
+                               "loss_bad": 1.0}), period=1)
+    for j in range(300):
+        rx.push(j, j)
+        assert rx.waiting_for(j) is None
+        assert rx.take(j) is None
+    assert rx.stats.sent == 300 and rx.stats.dropped == 300 and rx.stats.delivered == 0
+    assert rx.stats.ages == [] and "age_s" not in rx.stats.summary(DT)
+
+
+# ---- memory bus key matching ------------------------------------------------------------------
+
+MATCHES = [
+    ("swarm/r/agent/3/sense", "swarm/r/agent/3/sense", True),
+    ("swarm/r/agent/*/sense", "swarm/r/agent/3/sense", True),
+    ("swarm/r/agent/*/sense", "swarm/r/agent/3/4/sense", False),
+    ("swarm/r/agent/*/sense", "swarm/r/agent/sense", False),
+    ("swarm/r/agent/*", "swarm/r/agent", False),
+    ("swarm/*/agent/*/cmd", "swarm/x/agent/12/cmd", True),
+    ("swarm/*/agent/*/cmd", "swarm/x/agent/12/sense", False),
+    ("*", "swarm", True),
+    ("*", "swarm/r", False),
+    ("swarm/**", "swarm", True),
+    ("swarm/**", "swarm/r", True),
+    ("swarm/**", "swarm/r/agent/3/sense", True),
+    ("swarm/**", "swarmx/r", False),
+    ("swarm/**/sense", "swarm/sense", True),
+    ("swarm/**/sense", "swarm/r/agent/3/sense", True),
+    ("swarm/**/sense", "swarm/r/agent/3/sensex", False),
+    ("swarm/**/sense", "swarm/r/agent/3/sense/x", False),
+    ("**/sense", "sense", True),
+    ("**/sense", "a/b/sense", True),
+    ("**", "a/b/c", True),
+    ("swarm/**/agent/*/sense", "swarm/r/q/agent/2/sense", True),
+    ("swarm/**/agent/*/sense", "swarm/agent/2/sense", True),
+    ("swarm/**/agent/*/sense", "swarm/r/agent/sense", False),
+    ("a/**/**/b", "a/b", True),
+    ("a/**/**/b", "a/x/y/z/b", True),
+    ("swarm/r", "swarm/r/agent", False),
+    ("swarm/r/agent", "swarm/r", False),
+]
+
+
+@pytest.mark.parametrize("expr, key, want", MATCHES, ids=[f"{e} ~ {k}" for e, k, _ in MATCHES])
+def test_key_matches(expr: str, key: str, want: bool) -> None:
+    assert key_matches(expr, key) is want
+
+
+chunk = st.text(st.sampled_from("abc"), min_size=1, max_size=2)
+keys = st.lists(chunk, min_size=1, max_size=5).map("/".join)
+
+
+@settings(deadline=None, max_examples=200, database=None)
+@given(keys, st.data())
+def test_key_matches_wildcards_of_a_key(key: str, data) -> None:
+    parts = key.split("/")
+    assert key_matches(key, key) and key_matches("**", key)
+    # replacing any chunk by '*' still matches; any run of chunks by '**' too
+    i = data.draw(st.integers(0, len(parts) - 1))
+    assert key_matches("/".join(parts[:i] + ["*"] + parts[i + 1:]), key)
+    j = data.draw(st.integers(i, len(parts)))
+    assert key_matches("/".join(parts[:i] + ["**"] + parts[j:]), key)
+    # a '*' demands exactly one chunk
+    assert not key_matches("/".join(parts + ["*"]), key)
+    assert not key_matches(key + "/x", key)
+
+
+def test_memory_bus_routes_by_key_expression() -> None:
+    net = MemoryNetwork()
+    a, b = MemoryBus(net), MemoryBus(net)
+    sense = b.inbox(["swarm/r/agent/*/sense"])
+    every = b.inbox(["swarm/r/**"])
+    put3 = a.publisher("swarm/r/agent/3/sense")
+    put3(b"x")
+    a.publisher("swarm/r/world/frame")(b"f")
+    assert sense.get_nowait() == ("swarm/r/agent/3/sense", b"x") and sense.get_nowait() is None
+    assert [every.get_nowait(), every.get_nowait(), every.get_nowait()] == [
+        ("swarm/r/agent/3/sense", b"x"), ("swarm/r/world/frame", b"f"), None]
+    late = a.inbox(["swarm/*/agent/3/sense"])  # a new subscription is routed to at once
+    put3(b"y")
+    assert late.get_nowait() == ("swarm/r/agent/3/sense", b"y")
+    assert sense.get_nowait() == ("swarm/r/agent/3/sense", b"y")
+    b.close()
+    put3(b"z")
+    assert sense.get_nowait() is None and late.get_nowait() == ("swarm/r/agent/3/sense", b"z")

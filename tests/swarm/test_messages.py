@@ -1,0 +1,472 @@
+"""swarm.messages: every type round-trips bit for bit, and decode rejects everything else with
+a WireError of the right kind. Instances are built from each type's spec(), so the tests follow
+the field lists as they change."""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from swarm import messages
+from swarm.messages import (ABSURD, ABSURD_SCALAR, MAX_MESSAGE_BYTES, MAX_TEXT, SCHEMA_VERSION,
+                            TYPES, WireError, decode)
+
+SETTINGS = settings(deadline=None, max_examples=200, database=None,
+                    suppress_health_check=[HealthCheck.too_slow])
+KINDS = {"malformed", "unknown_version", "unexpected_type", "non_finite", "absurd", "oversized"}
+
+# Values whose float64 bits are easy to lose: subnormal, negative zero, 1/3, near the bound.
+AWKWARD = [1.0 / 3.0, -0.0, 5e-324, 2.2250738585072014e-308, -ABSURD, 0.1, 123456.789e-3,
+           np.nextafter(1.0, 2.0), 6.02214076e23 / 1e15]
+# The same for scalars (times, phi), whose bound is ABSURD_SCALAR.
+AWKWARD_SCALARS = [*AWKWARD, ABSURD_SCALAR, -ABSURD_SCALAR, float(np.nextafter(ABSURD_SCALAR, 0)),
+                   2.0**49 + 0.5, -(2.0**-1074), 2.0**-1022 - 2.0**-1074]
+
+
+def sample_values(cls: type, offset: int = 0) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, (name, kind) in enumerate(cls.spec()):
+        if kind is None:
+            n = 3 * (k + 1)
+            out[name] = np.array([AWKWARD[(i + k + offset) % len(AWKWARD)] for i in range(n)])
+        elif kind is int:
+            out[name] = 7 + k + offset
+        elif kind is float:
+            out[name] = 0.1 * (k + 1) + offset
+        elif kind is str:
+            out[name] = f"r\u00f4le-{k}-{offset}"
+        else:  # pragma: no cover - a new scalar kind in messages._KINDS
+            raise AssertionError(f"no sample for {kind}")
+    return out
+
+
+def sample(cls: type, offset: int = 0) -> messages.Message:
+    return cls(**sample_values(cls, offset))
+
+
+def body(msg: messages.Message) -> list:
+    return msgpack.unpackb(msg.to_msgpack(), raw=False)
+
+
+def pack(obj: Any) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def assert_same(a: messages.Message, b: messages.Message) -> None:
+    assert type(a) is type(b)
+    for name, kind in type(a).spec():
+        x, y = getattr(a, name), getattr(b, name)
+        if kind is None:
+            x, y = np.asarray(x, dtype=float).ravel(), np.asarray(y)
+            assert y.dtype == np.float64 and y.ndim == 1
+            assert x.tobytes() == y.tobytes(), name  # bit for bit, -0.0 and subnormals too
+        else:
+            assert type(y) is kind and x == y, name
+            if kind is float:
+                assert struct.pack("<d", x) == struct.pack("<d", y), name
+
+
+def reject(data: bytes, kind: str, expect: type | None = None) -> WireError:
+    with pytest.raises(WireError) as info:
+        decode(data, expect)
+    assert info.value.kind == kind, str(info.value)
+    assert str(info.value).startswith(kind + ": ")
+    return info.value
+
+
+def field_index(cls: type, wanted: Any) -> list[int]:
+    """Positions in the wire body (after version and tag) of fields of one kind."""
+    return [2 + k for k, (_, kind) in enumerate(cls.spec()) if kind is wanted]
+
+
+ALL = sorted(TYPES.items())
+IDS = [tag for tag, _ in ALL]
+WITH_VECTORS = [(t, c) for t, c in ALL if field_index(c, None)]
+WITH = {kind: [(t, c) for t, c in ALL if field_index(c, kind)] for kind in (int, float, str)}
+
+
+def test_types_are_registered_by_tag() -> None:
+    assert TYPES and all(cls.TAG == tag for tag, cls in TYPES.items())
+    assert len({cls.TAG for cls in TYPES.values()}) == len(TYPES)
+
+
+# ---- round trips ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("tag, cls", ALL, ids=IDS)
+def test_round_trip(tag: str, cls: type) -> None:
+    msg = sample(cls)
+    data = msg.to_msgpack()
+    assert isinstance(data, bytes) and len(data) <= MAX_MESSAGE_BYTES
+    wire = msgpack.unpackb(data, raw=False)
+    assert wire[:2] == [SCHEMA_VERSION, tag]
+    assert len(wire) == 2 + len(cls.spec())
+    assert_same(msg, decode(data))
+    assert_same(msg, decode(data, expect=cls))
+    # encoding is deterministic and a decoded message encodes to the same bytes
+    assert decode(data).to_msgpack() == data
+
+
+@pytest.mark.parametrize("tag, cls", WITH_VECTORS, ids=[t for t, _ in WITH_VECTORS])
+def test_vector_accepts_array_of_any_shape_and_ravels(tag: str, cls: type) -> None:
+    values = sample_values(cls)
+    name = next(n for n, k in cls.spec() if k is None)
+    values[name] = np.arange(6, dtype=float).reshape(2, 3) / 7.0
+    out = decode(cls(**values).to_msgpack())
+    assert getattr(out, name).tobytes() == (np.arange(6, dtype=float) / 7.0).tobytes()
+
+
+def _bits(low: int, high: int) -> st.SearchStrategy[float]:
+    """Floats from raw float64 bit patterns (every exponent and mantissa, both signs)."""
+    return st.integers(low, high).map(lambda b: struct.unpack("<d", struct.pack("<Q", b))[0])
+
+
+def within(bound: float, extremes: list[float]) -> st.SearchStrategy[float]:
+    """Every finite float64 with |x| <= bound: uniform values, raw bit patterns (subnormals,
+    -0.0, the last ulp below the bound) and the extremes."""
+    in_range = lambda x: math.isfinite(x) and abs(x) <= bound  # noqa: E731
+    return st.one_of(
+        st.floats(min_value=-bound, max_value=bound, allow_nan=False, allow_infinity=False),
+        st.one_of(_bits(0, 2**64 - 1), _bits(0, 2**52), _bits(2**63, 2**63 + 2**52)).filter(
+            in_range),
+        st.sampled_from([x for x in extremes if in_range(x)]),
+        st.sampled_from([bound, -bound, float(np.nextafter(bound, 0)), -0.0, 5e-324, -5e-324]),
+    )
+
+
+finite = within(ABSURD, AWKWARD)
+finite_scalar = within(ABSURD_SCALAR, AWKWARD_SCALARS)
+scalar_int = st.one_of(st.integers(-int(ABSURD_SCALAR), int(ABSURD_SCALAR)),
+                       st.sampled_from([0, -1, int(ABSURD_SCALAR), -int(ABSURD_SCALAR), 2**31,
+                                        2**32 + 1, 2**49 + 1]))
+
+
+@SETTINGS
+@given(st.sampled_from(WITH_VECTORS), st.data())
+def test_float64_bit_exact(item, data) -> None:
+    tag, cls = item
+    values = sample_values(cls)
+    for name, kind in cls.spec():
+        if kind is None:
+            values[name] = np.array(data.draw(st.lists(finite, max_size=12)), dtype=float)
+        elif kind is float:
+            values[name] = data.draw(finite_scalar)
+        elif kind is int:
+            values[name] = data.draw(scalar_int)
+        elif kind is str:
+            values[name] = data.draw(st.text(max_size=20))
+    msg = cls(**values)
+    assert_same(msg, decode(msg.to_msgpack(), expect=cls))
+
+
+@SETTINGS
+@given(st.sampled_from(WITH[str]), st.text(), st.text())
+def test_strings_round_trip(item, a: str, b: str) -> None:
+    tag, cls = item
+    values = sample_values(cls)
+    names = [n for n, k in cls.spec() if k is str]
+    values[names[0]] = a
+    values[names[-1]] = b
+    assert_same(cls(**values), decode(cls(**values).to_msgpack()))
+
+
+# ---- rejections -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("data", [b"", b"\xc1", b"\x93\x01", b"\xff" * 7, b"\xdd\xff\xff\xff\xff",
+                                  pack([1, "ctl", "a", "b"])[:-1],
+                                  pack([1, "ctl", "a", "b"]) + b"\x00"],
+                         ids=["empty", "reserved-byte", "truncated-array", "junk",
+                              "huge-array-header", "truncated-message", "trailing-byte"])
+def test_rejects_non_msgpack(data: bytes) -> None:
+    reject(data, "malformed")
+
+
+@pytest.mark.parametrize("obj", [{"v": 1}, 1, "ctl", None, [], [SCHEMA_VERSION], b"\x01\x02",
+                                 {1: 2}], ids=["map", "int", "str", "nil", "empty", "one",
+                                               "bin", "int-keyed-map"])
+def test_rejects_msgpack_that_is_not_a_message(obj: Any) -> None:
+    reject(pack(obj), "malformed")
+
+
+@pytest.mark.parametrize("tag, cls", ALL, ids=IDS)
+@pytest.mark.parametrize("version", [0, 2, SCHEMA_VERSION + 1, -1, "1", None, [1]])
+def test_rejects_unknown_schema_version(tag: str, cls: type, version: Any) -> None:
+    wire = body(sample(cls))
+    wire[0] = version
+    reject(pack(wire), "unknown_version")
+
+
+@pytest.mark.parametrize("tag, cls", ALL, ids=IDS)
+@pytest.mark.parametrize("version", [True, 1.0])
+def test_rejects_version_of_the_wrong_type(tag: str, cls: type, version: Any) -> None:
+    # True and 1.0 compare equal to 1: the version must be exactly the int 1
+    wire = body(sample(cls))
+    wire[0] = version
+    reject(pack(wire), "unknown_version")
+
+
+@pytest.mark.parametrize("tag", ["nope", "", "CTL", "sense ", 1, None, b"ctl", ["ctl"]])
+def test_rejects_unknown_tag(tag: Any) -> None:
+    wire = body(sample(messages.Control))
+    wire[1] = tag
+    reject(pack(wire), "unexpected_type")
+
+
+@pytest.mark.parametrize("tag, cls", ALL, ids=IDS)
+def test_expect_mismatch(tag: str, cls: type) -> None:
+    data = sample(cls).to_msgpack()
+    for other in TYPES.values():
+        if other is not cls:
+            reject(data, "unexpected_type", expect=other)
+
+
+@pytest.mark.parametrize("tag, cls", ALL, ids=IDS)
+def test_rejects_wrong_field_count(tag: str, cls: type) -> None:
+    wire = body(sample(cls))
+    reject(pack(wire[:-1]), "malformed")
+    reject(pack(wire + [wire[-1]]), "malformed")
+    reject(pack(wire[:2]), "malformed")
+    err = reject(pack(wire + [0]), "malformed")
+    assert tag in str(err)
+
+
+@pytest.mark.parametrize("tag, cls", WITH_VECTORS, ids=[t for t, _ in WITH_VECTORS])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_rejects_non_finite_vectors(tag: str, cls: type, bad: float) -> None:
+    for pos in field_index(cls, None):
+        for where in (0, -1):
+            wire = body(sample(cls))
+            wire[pos][where] = bad
+            err = reject(pack(wire), "non_finite")
+            assert cls.spec()[pos - 2][0] in str(err)  # names the field
+
+
+@pytest.mark.parametrize("tag, cls", WITH[float], ids=[t for t, _ in WITH[float]])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_rejects_non_finite_scalars(tag: str, cls: type, bad: float) -> None:
+    for pos in field_index(cls, float):
+        wire = body(sample(cls))
+        wire[pos] = bad
+        reject(pack(wire), "non_finite")
+
+
+@pytest.mark.parametrize("tag, cls", WITH_VECTORS, ids=[t for t, _ in WITH_VECTORS])
+def test_rejects_absurd_vectors(tag: str, cls: type) -> None:
+    for pos in field_index(cls, None):
+        for bad in (ABSURD * (1 + 1e-12), -2 * ABSURD, 1e300):
+            wire = body(sample(cls))
+            wire[pos][1] = bad
+            reject(pack(wire), "absurd")
+        wire = body(sample(cls))
+        wire[pos][1] = ABSURD  # the bound itself is accepted
+        wire[pos][2] = -ABSURD
+        decode(pack(wire))
+
+
+def test_rejects_oversized_payload() -> None:
+    reject(b"\x00" * (MAX_MESSAGE_BYTES + 1), "oversized")
+    big = messages.Control(what="x", info="y" * MAX_MESSAGE_BYTES)
+    reject(big.to_msgpack(), "oversized")
+
+
+def _command_of_size(size: int) -> messages.Command:
+    """A Command whose encoding is exactly ``size`` bytes. A str may not exceed MAX_TEXT
+    characters, so the bytes are floats in u (9 each, behind a 5-byte array32 header); the
+    widths of the three ints (1, 2, 3, 5 or 9 bytes) make up the remainder modulo 9."""
+    widths = (0, 200, 40_000, 2**31, 2**33)  # all well within ABSURD_SCALAR
+
+    def command(agent: int, seq: int, tick: int, n: int) -> messages.Command:
+        return messages.Command(agent=agent, seq=seq, tick=tick, t=0.5,
+                                u=np.full(n, 1.0 / 3.0), phi=-0.0)
+
+    for agent in widths:
+        for seq in widths:
+            for tick in widths:
+                empty = len(command(agent, seq, tick, 0).to_msgpack())  # u: a 1-byte header
+                n, rest = divmod(size - empty - 4, 9)
+                if rest == 0 and n > 0xFFFF:
+                    msg = command(agent, seq, tick, n)
+                    assert len(msg.to_msgpack()) == size
+                    return msg
+    raise AssertionError(f"no Command of {size} bytes")
+
+
+def test_accepts_payload_of_exactly_the_limit() -> None:
+    msg = _command_of_size(MAX_MESSAGE_BYTES)
+    data = msg.to_msgpack()
+    assert len(data) == MAX_MESSAGE_BYTES
+    assert_same(msg, decode(data))
+    bigger = _command_of_size(MAX_MESSAGE_BYTES + 1).to_msgpack()
+    assert len(bigger) == MAX_MESSAGE_BYTES + 1
+    reject(bigger, "oversized")
+
+
+@pytest.mark.parametrize("tag, cls", WITH[str], ids=[t for t, _ in WITH[str]])
+def test_rejects_oversized_text(tag: str, cls: type) -> None:
+    for pos in field_index(cls, str):
+        name = cls.spec()[pos - 2][0]
+        for ok in ("y" * MAX_TEXT, "\u00f4" * MAX_TEXT, "\U0001f600" * MAX_TEXT):  # characters
+            wire = body(sample(cls))
+            wire[pos] = ok
+            assert getattr(decode(pack(wire)), name) == ok
+        for bad in ("y" * (MAX_TEXT + 1), "\U0001f600" * (MAX_TEXT + 1), "y" * (4 * MAX_TEXT)):
+            wire = body(sample(cls))
+            wire[pos] = bad
+            data = pack(wire)
+            assert len(data) <= MAX_MESSAGE_BYTES  # the field is too long, not the payload
+            err = reject(data, "oversized")
+            assert f"{tag}.{name}" in str(err)
+
+
+@pytest.mark.parametrize("kind", [int, float], ids=["int", "float"])
+def test_rejects_absurd_scalars(kind: type) -> None:
+    """Ticks, sequence numbers, times and phi beyond ABSURD_SCALAR are corrupt."""
+    big = int(ABSURD_SCALAR)
+    bad_values = {int: [big + 1, -(big + 1), 2**53, 2**63 - 1, -(2**63), 2**64 - 1],
+                  float: [float(np.nextafter(ABSURD_SCALAR, math.inf)), -1e16, 1e300,
+                          -1.7976931348623157e308]}[kind]
+    ok_values = {int: [big, -big, big - 1], float: [ABSURD_SCALAR, -ABSURD_SCALAR,
+                                                    float(np.nextafter(ABSURD_SCALAR, 0))]}[kind]
+    assert WITH[kind], f"no message has a {kind.__name__} field"
+    for tag, cls in WITH[kind]:
+        for pos in field_index(cls, kind):
+            name = cls.spec()[pos - 2][0]
+            for bad in bad_values:
+                wire = body(sample(cls))
+                wire[pos] = bad
+                err = reject(pack(wire), "absurd")
+                assert f"{tag}.{name}" in str(err)
+            for ok in ok_values:  # the bound itself is accepted
+                wire = body(sample(cls))
+                wire[pos] = ok
+                value = getattr(decode(pack(wire)), name)
+                assert type(value) is kind and value == ok
+
+
+def test_an_absurd_int_in_a_float_field_is_absurd() -> None:
+    tag, cls = WITH[float][0]
+    pos = field_index(cls, float)[0]
+    wire = body(sample(cls))
+    wire[pos] = 2**64 - 1
+    reject(pack(wire), "absurd")
+
+
+def _wrong_scalars(kind: type) -> list[Any]:
+    return {int: [1.5, "1", True, None, [1], b"1"],
+            float: ["0.5", True, False, None, [0.5], b"x", {"a": 1}],
+            str: [1, 1.5, b"start", None, True, ["a"]]}[kind]
+
+
+@pytest.mark.parametrize("kind", [int, float, str], ids=["int", "float", "str"])
+def test_rejects_wrong_scalar_types(kind: type) -> None:
+    cases = WITH[kind]
+    assert cases, f"no message has a {kind.__name__} field"
+    for tag, cls in cases:
+        for pos in field_index(cls, kind):
+            for bad in _wrong_scalars(kind):
+                wire = body(sample(cls))
+                wire[pos] = bad
+                err = reject(pack(wire), "malformed")
+                assert f"{tag}.{cls.spec()[pos - 2][0]}" in str(err)
+
+
+def test_int_is_accepted_for_a_float_field() -> None:
+    tag, cls = WITH[float][0]
+    pos = field_index(cls, float)[0]
+    wire = body(sample(cls))
+    wire[pos] = 3
+    out = decode(pack(wire))
+    value = getattr(out, cls.spec()[pos - 2][0])
+    assert type(value) is float and value == 3.0
+
+
+@pytest.mark.parametrize("bad", [0.5, "abc", None, {"a": 1.0}, [[1.0, 2.0]], [1, 2.0], ["1.0"],
+                                 [[1.0], [2.0]], [1.0, [2.0]], [True]],
+                         ids=["scalar", "str", "nil", "map", "nested", "int-first", "str-item",
+                              "matrix", "ragged", "bool-item"])
+def test_rejects_vectors_that_are_not_lists_of_floats(bad: Any) -> None:
+    for tag, cls in WITH_VECTORS:
+        for pos in field_index(cls, None):
+            wire = body(sample(cls))
+            wire[pos] = bad
+            reject(pack(wire), "malformed")
+
+
+@pytest.mark.parametrize("bad", [[1.0, "2", True], [1.0, b"3"], [1.0, 2], [1.0, None],
+                                 [1.0, 2.0, 3.0, False], [0.5] * 40 + [7]],
+                         ids=["str-and-bool", "bin", "int", "nil", "bool-last", "int-last"])
+def test_rejects_vectors_with_a_later_non_float(bad: list) -> None:
+    # every element is checked, not only the first
+    for tag, cls in WITH_VECTORS:
+        for pos in field_index(cls, None):
+            wire = body(sample(cls))
+            wire[pos] = bad
+            reject(pack(wire), "malformed")
+
+
+def test_empty_vector_is_accepted() -> None:
+    tag, cls = WITH_VECTORS[0]
+    pos = field_index(cls, None)[0]
+    wire = body(sample(cls))
+    wire[pos] = []
+    assert getattr(decode(pack(wire)), cls.spec()[pos - 2][0]).size == 0
+
+
+# ---- fuzz -------------------------------------------------------------------------------------
+
+
+def _only_wire_errors(data: bytes) -> None:
+    try:
+        msg = decode(data)
+    except WireError as exc:
+        assert exc.kind in KINDS, exc.kind
+    else:
+        assert isinstance(msg, tuple(TYPES.values()))
+
+
+@settings(deadline=None, max_examples=300, database=None)
+@given(st.binary(max_size=200))
+def test_random_bytes_only_raise_wire_error(data: bytes) -> None:
+    _only_wire_errors(data)
+
+
+@SETTINGS
+@given(st.sampled_from(ALL), st.data())
+def test_mutated_messages_only_raise_wire_error(item, data) -> None:
+    """Flip, cut or extend a valid encoding: never anything but a WireError."""
+    tag, cls = item
+    raw = bytearray(sample(cls).to_msgpack())
+    for _ in range(data.draw(st.integers(1, 4))):
+        op = data.draw(st.sampled_from(["flip", "cut", "insert"]))
+        pos = data.draw(st.integers(0, max(0, len(raw) - 1)))
+        if op == "flip" and raw:
+            raw[pos] ^= data.draw(st.integers(1, 255))
+        elif op == "cut":
+            del raw[pos:pos + data.draw(st.integers(1, 8))]
+        else:
+            raw[pos:pos] = data.draw(st.binary(min_size=1, max_size=8))
+    _only_wire_errors(bytes(raw))
+
+
+msgpack_values = st.recursive(
+    st.one_of(st.none(), st.booleans(), st.integers(-(2**63), 2**64 - 1), st.floats(),
+              st.text(max_size=10), st.binary(max_size=10)),
+    lambda inner: st.one_of(st.lists(inner, max_size=5),
+                            st.dictionaries(st.text(max_size=5), inner, max_size=3)),
+    max_leaves=20,
+)
+
+
+@SETTINGS
+@given(st.sampled_from(ALL), st.lists(msgpack_values, max_size=8))
+def test_random_fields_only_raise_wire_error(item, fields: list) -> None:
+    tag, cls = item
+    _only_wire_errors(pack([SCHEMA_VERSION, tag, *fields]))
