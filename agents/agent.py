@@ -16,7 +16,7 @@ from agents import control
 from agents.cbf import SafetyFilter
 from swarm import keys
 from swarm.bus import Bus
-from swarm.messages import Command, Peer, Sense, WireError, receive
+from swarm.messages import Command, Peer, Sense, SenseAll, WireError, receive
 from swarm.scenario import Scenario
 
 
@@ -35,7 +35,9 @@ class Agent:
         self.kp = agent["gains"]["kp"]
         self.kv = agent["gains"]["kv"]
         self.ko = agent["gains"]["ko"] if ctl["barrier"] == "divergent_flow" else 0.0
-        self.cbf = (SafetyFilter(ctl["r"], ctl["a_max"], ctl["gamma"])
+        self.cbf = (SafetyFilter(ctl["r"], ctl["a_max"], ctl["gamma"],
+                                 ctl["a_max"] * (2.0 if ctl["cbf_braking"] == "reciprocal"
+                                                 else 1.0))
                     if ctl["barrier"] == "cbf_qp" and i > 0 else None)
         self.range_flow = ctl["flow_source"] == "range"
         self.flow_tau = ctl["flow_filter_tau"]
@@ -178,7 +180,7 @@ class AgentRole:
         self.s = scenario
         self.agent = Agent(scenario, i, realtime)
         a = self.agent
-        exprs = [keys.sense(run_id, a.id)]
+        exprs = [keys.sense(run_id)]
         self.peer_key = None
         if a.peer is not None:
             self.peer_key = keys.peer(run_id, a.parent + 1)
@@ -200,10 +202,10 @@ class AgentRole:
     def handle(self, key: str, payload: bytes) -> None:
         try:
             if key == self.sense_key:
-                msg = receive(payload, Sense)
-                if msg.agent != self.agent.id:
-                    raise WireError("wrong_sender", f"sense for agent {msg.agent} on {key}")
-                self.agent.push_sense(msg)
+                batch = receive(payload, SenseAll)
+                if len(batch.a) != 3 * self.s.n or len(batch.b) != 3 * self.s.n:
+                    raise WireError("malformed", f"senseall: expected {3 * self.s.n} values")
+                self.agent.push_sense(batch.row(self.agent.id))
             elif key == self.peer_key:
                 peer = receive(payload, Peer)
                 if peer.agent != self.agent.parent + 1:

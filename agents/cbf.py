@@ -15,7 +15,10 @@ Follower i filters its nominal input: minimize |u_i - u_nom|^2 subject to
 -dp^T u_i <= b - dp^T u_j and |u_i|_inf <= a_max, with j its neighbour and u_j the neighbour's
 input as the nominal law knows it (its actual input for `communicated`, u*_j for
 `distributed`). In the leader-follower chain the neighbour does not react to i, so i takes the
-whole constraint (share 1, not the reciprocal 1/2). The QP is solved by DAQP (dual active set;
+whole constraint (share 1, not the reciprocal 1/2). The barrier's braking budget is, as
+written, that of two robots braking (4 a_max under the root); ``controller.cbf_braking =
+"follower"`` uses the budget of the follower alone (2 a_max), which is what the chain gives it.
+The QP is solved by DAQP (dual active set;
 about 9 us per solve here, against 22 us for quadprog, see BASELINES.md and
 benchmarks/bench_control.py). When it is infeasible (|dp| <= Ds, or the box cannot satisfy the
 constraint) the filter falls back to the box vertex that pushes hardest away from the
@@ -34,33 +37,42 @@ _H = np.eye(3)
 _EXIT_OPTIMAL = (1, 2)  # DAQP: 1 optimal, 2 soft optimal
 
 
-def barrier(dp: np.ndarray, dv: np.ndarray, ds: float, a_max: float) -> float:
-    """h_ij, the braking-distance barrier; nan when |dp| <= Ds (already inside)."""
+def barrier(dp: np.ndarray, dv: np.ndarray, ds: float, a_max: float,
+            brake: float | None = None) -> float:
+    """h_ij, the braking-distance barrier; nan when |dp| <= Ds (already inside). ``brake`` is
+    the relative deceleration the pair can muster: 2 a_max when both robots brake (the
+    default, Wang et al.'s reciprocal case), a_max when only the follower does."""
     s = math.sqrt(float(dp @ dp))
     if s <= ds:
         return math.nan
-    return math.sqrt(4.0 * a_max * (s - ds)) + float(dp @ dv) / s
+    brake = 2.0 * a_max if brake is None else brake
+    return math.sqrt(2.0 * brake * (s - ds)) + float(dp @ dv) / s
 
 
-def constraint(dp: np.ndarray, dv: np.ndarray, ds: float, a_max: float, gamma: float
-               ) -> tuple[np.ndarray, float]:
-    """(a, b) of the constraint a^T du <= b with a = -dp (see the module docstring)."""
+def constraint(dp: np.ndarray, dv: np.ndarray, ds: float, a_max: float, gamma: float,
+               brake: float | None = None) -> tuple[np.ndarray, float]:
+    """(a, b) of the constraint a^T du <= b with a = -dp (see the module docstring; with
+    brake = 2 a_max it is exactly the formula there)."""
+    brake = 2.0 * a_max if brake is None else brake
     s2 = float(dp @ dp)
     s = math.sqrt(s2)
-    root = math.sqrt(4.0 * a_max * (s - ds))
+    root = math.sqrt(2.0 * brake * (s - ds))
     pv = float(dp @ dv)
     h = root + pv / s
-    b = gamma * h**3 * s - pv * pv / s2 + float(dv @ dv) + 2.0 * a_max * pv / root
+    b = gamma * h**3 * s - pv * pv / s2 + float(dv @ dv) + brake * pv / root
     return -dp, b
 
 
 @dataclass
 class SafetyFilter:
-    """The per-follower QP; ``infeasible`` counts fallbacks, ``solves`` QPs attempted."""
+    """The per-follower QP; ``solves`` counts QPs attempted, ``infeasible`` fallbacks, and
+    ``active`` the steps where the safety constraint binds (the nominal input violates it;
+    clipping to the box alone is not counted)."""
 
     ds: float
     a_max: float
     gamma: float
+    brake: float | None = None
     solves: int = 0
     infeasible: int = 0
     active: int = 0
@@ -71,7 +83,7 @@ class SafetyFilter:
         s = math.sqrt(float(dp @ dp))
         if s <= self.ds:
             return self._fallback(dp)
-        a, b = constraint(dp, dv, self.ds, self.a_max, self.gamma)
+        a, b = constraint(dp, dv, self.ds, self.a_max, self.gamma, self.brake)
         rhs = b + float(a @ u_neighbour)  # -dp.u_i <= b - dp.u_j
         if float(a @ u_nom) > rhs:
             self.active += 1  # the filter changes the nominal input

@@ -42,8 +42,11 @@ def group_key(cfg: dict) -> str | None:
         c["run"].pop(key, None)
     c.pop("links", None)
     c.pop("sensing", None)
-    for a in c["agents"]:
+    for k, a in enumerate(c["agents"]):
         a.pop("links", None)
+        a.pop("v0", None)
+        if k:  # followers' starts are per-run state; the leader's may anchor its reference
+            a.pop("p0", None)
     return json.dumps(c, sort_keys=True)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from datetime import datetime
 from enum import Enum
@@ -136,7 +137,10 @@ def _print_summary(directory: Path, s: dict) -> None:
         con.print(f"[red]no trajectory recorded[/red] -> {directory}")
         return
     verdict = "[red]COLLISION[/red]" if s["collided"] else "[green]no collision[/green]"
-    mins = ", ".join(f"d{k} {v:.3f}" for k, v in s["min_d"].items())
+    ordered = sorted(s["min_d"].items(), key=lambda kv: kv[1])
+    mins = ", ".join(f"d{k} {v:.3f}" for k, v in (ordered if len(ordered) <= 6 else ordered[:3]))
+    if len(ordered) > 6:
+        mins += f" (smallest 3 of {len(ordered)} edges)"
     con.print(f"{verdict}  min {mins}  | min pair distance {s['min_pair_distance']:.3f} m  "
               f"| final tracking error {s['final_tracking_error']:.2e} m  "
               f"| {s['ticks']} ticks at {s.get('ticks_per_second') or 0:.0f} ticks/s")
@@ -204,6 +208,40 @@ def report(out: Annotated[Path, typer.Argument(help="A sweep directory")]) -> No
         fail(str(exc))
 
 
+@app.command()
+def new(
+    agents: Annotated[int, typer.Option("--agents", help="Number of agents, the leader included")],
+    out: Annotated[Path, typer.Option("--out", help="The config file to write")],
+    shape: Annotated[str, typer.Option(help="line | v | grid | helix | sphere")] = "line",
+    topology: Annotated[str, typer.Option(help="chain (i follows i-1) | tree (i follows the "
+                                               "nearest agent before it)")] = "chain",
+    spacing: Annotated[float, typer.Option(help="Distance between neighbours [m]")] = 1.0,
+    r: Annotated[float, typer.Option(help="Safety distance [m]")] = 0.3,
+    scatter: Annotated[float, typer.Option(help="Start offsets, in spacings")] = 0.35,
+    seed: Annotated[int, typer.Option(help="Seed of the starts and of the run")] = 1,
+    duration: Annotated[float, typer.Option(help="run.duration [s]")] = 20.0,
+    force: Annotated[bool, typer.Option(help="Overwrite --out")] = False,
+) -> None:
+    """Write a valid config for a formation of N agents (try large swarms without writing N
+    tables by hand)."""
+    from swarm import new as new_mod
+
+    if out.exists() and not force:
+        fail(f"--out {out}: already exists (use --force to overwrite)")
+    try:
+        doc = new_mod.make(agents, shape, topology, spacing, r, scatter, seed, duration)
+        cfg = config_mod.validate(doc)
+    except (ValueError, ConfigError) as exc:
+        fail(str(exc))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    header = (f"# Written by: swarm new --agents {agents} --shape {shape} --topology {topology} "
+              f"--spacing {spacing:g} --r {r:g} --seed {seed}\n")
+    import tomli_w
+
+    out.write_text(header + tomli_w.dumps(doc))
+    typer.echo(f"{out}: {len(cfg['agents'])} agents, {shape}, {topology}")
+
+
 # ---- the processes of a run, also started by hand for runs across machines -------------------
 
 RunIdOpt = Annotated[str, typer.Option("--run-id", help="The run's id: every key lives under "
@@ -229,8 +267,16 @@ def _child(role: str, ident: int, supervised: bool, body) -> None:
     else:
         node_mod.raise_stop_on_signals()
     holder: list = []
-    code = node_mod.run_child(role, ident, lambda: body(holder),
-                              lambda: holder[0] if holder else None)
+    run = lambda: body(holder)  # noqa: E731
+    profile_dir = os.environ.get("SWARM_PROFILE")
+    if profile_dir:  # developers: SWARM_PROFILE=DIR writes DIR/<role>-<id>.prof per process
+        import cProfile
+
+        prof = cProfile.Profile()
+        run = lambda: prof.runcall(body, holder)  # noqa: E731
+    code = node_mod.run_child(role, ident, run, lambda: holder[0] if holder else None)
+    if profile_dir:
+        prof.dump_stats(str(Path(profile_dir) / f"{role}-{ident}.prof"))
     raise typer.Exit(code)
 
 

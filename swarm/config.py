@@ -225,6 +225,7 @@ SCHEMA = Table({
         "d_floor": (POSITIVE, 1e-6),
         "a_max": (POSITIVE, None),
         "gamma": (POSITIVE, 1.0),
+        "cbf_braking": (choice("reciprocal", "follower"), "reciprocal"),
         "flow_source": (choice("velocity", "range"), "velocity"),
         "flow_filter_tau": (NON_NEGATIVE, 0.02),
         "predict": (choice("none", "constant_velocity"), "none"),

@@ -7,9 +7,9 @@ def prefix(run_id: str) -> str:
     return f"swarm/{run_id}"
 
 
-def sense(run_id: str, agent_id: int | str) -> str:
-    """World -> agent: its measurement (Sense)."""
-    return f"swarm/{run_id}/agent/{agent_id}/sense"
+def sense(run_id: str) -> str:
+    """World -> every agent: the measurements of one control tick (SenseAll)."""
+    return f"swarm/{run_id}/world/sense"
 
 
 def cmd(run_id: str, agent_id: int | str) -> str:
@@ -23,7 +23,7 @@ def peer(run_id: str, agent_id: int | str) -> str:
 
 
 def frame(run_id: str) -> str:
-    """World -> monitor and recorder: ground truth of each tick (Frame)."""
+    """World -> monitor and recorder: ground truth of each tick (Frames)."""
     return f"swarm/{run_id}/world/frame"
 
 

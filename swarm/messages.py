@@ -66,18 +66,19 @@ class Message:
         values = {}
         for (name, kind), v in zip(spec, items):
             if kind is None:
-                try:
-                    arr = np.array(v, dtype=float)
-                except (TypeError, ValueError):
-                    raise WireError("malformed", f"{cls.TAG}.{name}: expected floats") from None
-                if (arr.ndim != 1 or not isinstance(v, list)
-                        or not all(type(x) is float for x in v)):
+                if not isinstance(v, list):
                     raise WireError("malformed", f"{cls.TAG}.{name}: expected a list of floats")
-                if not np.isfinite(arr).all():
-                    raise WireError("non_finite", f"{cls.TAG}.{name}")
-                if arr.size and np.abs(arr).max() > ABSURD:
-                    raise WireError("absurd", f"{cls.TAG}.{name}: |x| > {ABSURD:g}")
-                values[name] = arr
+                # Plain Python checks: on the 3 to 40 floats of our messages they cost a
+                # fraction of numpy's per-call overhead, and decoding is on the hot path.
+                for x in v:
+                    if type(x) is not float:
+                        raise WireError("malformed", f"{cls.TAG}.{name}: expected a list of "
+                                                     f"floats")
+                    if not -ABSURD <= x <= ABSURD:
+                        if x != x or x in (math.inf, -math.inf):
+                            raise WireError("non_finite", f"{cls.TAG}.{name}")
+                        raise WireError("absurd", f"{cls.TAG}.{name}: |x| > {ABSURD:g}")
+                values[name] = np.array(v, dtype=float)
             else:
                 if kind is float and type(v) is int:
                     v = float(v)
@@ -154,6 +155,58 @@ class Frame(Message):
 
 
 @dataclass(frozen=True)
+class SenseAll(Message):
+    """World -> every agent, one message per control tick: the measurements of all N agents
+    (a, b as in Sense, N*3 each, agent id order). One put instead of N on the world's critical
+    path; each agent takes its own row (``row``)."""
+
+    TAG: ClassVar[str] = "senseall"
+    VECTORS: ClassVar[tuple[str, ...]] = ("a", "b")
+    seq: int
+    tick: int
+    t: float
+    a: np.ndarray
+    b: np.ndarray
+
+    def row(self, agent_id: int) -> Sense:
+        i = 3 * (agent_id - 1)
+        return Sense(agent_id, self.seq, self.tick, self.t, self.a[i:i + 3], self.b[i:i + 3])
+
+
+@dataclass(frozen=True)
+class Frames(Message):
+    """World -> monitor and recorder: the frames of ticks tick .. tick + count - 1 in one
+    message (lockstep batches a few, realtime sends each tick at once): t (count,) and p, v, u
+    (count*N*3) as in Frame."""
+
+    TAG: ClassVar[str] = "frames"
+    VECTORS: ClassVar[tuple[str, ...]] = ("t", "p", "v", "u")
+    tick: int
+    count: int
+    t: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+
+    @classmethod
+    def join(cls, frames: list[Frame]) -> "Frames":
+        return cls(frames[0].tick, len(frames), np.array([f.t for f in frames]),
+                   np.concatenate([np.ravel(f.p) for f in frames]),
+                   np.concatenate([np.ravel(f.v) for f in frames]),
+                   np.concatenate([np.ravel(f.u) for f in frames]))
+
+    def split(self) -> list[Frame]:
+        """The frames again; raises WireError if the sizes do not add up."""
+        n3, rem = divmod(len(self.p), self.count) if self.count > 0 else (0, 1)
+        if rem or len(self.t) != self.count or len(self.v) != len(self.p) or \
+                len(self.u) != len(self.p) or n3 % 3:
+            raise WireError("malformed", "frames: sizes do not match count")
+        return [Frame(self.tick + j, float(self.t[j]), self.p[j * n3:(j + 1) * n3],
+                      self.v[j * n3:(j + 1) * n3], self.u[j * n3:(j + 1) * n3])
+                for j in range(self.count)]
+
+
+@dataclass(frozen=True)
 class Control(Message):
     """Supervisor or world -> everyone: lifecycle. ``what`` is 'start' or 'stop'; ``info`` a
     short reason or a JSON document."""
@@ -176,7 +229,7 @@ class Report(Message):
 
 
 TYPES: dict[str, type[Message]] = {
-    cls.TAG: cls for cls in (Sense, Command, Peer, Frame, Control, Report)
+    cls.TAG: cls for cls in (Sense, SenseAll, Command, Peer, Frame, Frames, Control, Report)
 }
 
 

@@ -95,7 +95,7 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
 
     from swarm import keys
     from swarm.bus.zenoh_bus import ZenohBus
-    from swarm.messages import WireError, decode
+    from swarm.messages import Frames, WireError, decode
     from swarm.node import POLL, Node, Stop
     from swarm.scenario import Scenario
 
@@ -112,13 +112,11 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
 
         def check(payload: bytes | str) -> None:
             try:
-                frame = decode(payload, Frame) if isinstance(payload, bytes) else None
+                frames = decode(payload, Frames).split() if isinstance(payload, bytes) else []
             except WireError as err:
                 node.wire_errors(err)
                 return
-            if frame is None:
-                return
-            for alert in mon.check(frame):
+            for alert in (a for frame in frames for a in mon.check(frame)):
                 pub_alert(json.dumps(alert.as_dict()).encode())
                 print(f"[monitor] ALERT t={alert.t:.3f} s {alert.kind} "
                       f"{alert.ids[0]}-{alert.ids[1]}: "

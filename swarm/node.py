@@ -51,6 +51,11 @@ def supervisor_pid() -> int | None:
     return int(text) if text.isdigit() else None
 
 
+_SUPERVISOR = supervisor_pid()
+_PARENT_CHECK_PERIOD = 0.1  # s between two getppid() calls on the hot path
+_parent_checked = [0.0]
+
+
 def die_with_parent() -> None:
     """Ask Linux to send SIGTERM to this process when its parent dies (PR_SET_PDEATHSIG), so
     that no child outlives a supervisor killed with SIGKILL; and exit now if the parent already
@@ -67,8 +72,13 @@ def die_with_parent() -> None:
 
 
 def parent_gone() -> bool:
-    parent = supervisor_pid()
-    return parent is not None and os.getppid() != parent
+    if _SUPERVISOR is None:
+        return False
+    now = time.monotonic()
+    if now - _parent_checked[0] < _PARENT_CHECK_PERIOD:
+        return False
+    _parent_checked[0] = now
+    return os.getppid() != _SUPERVISOR
 
 
 def raise_stop_on_signals() -> None:

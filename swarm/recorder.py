@@ -16,7 +16,7 @@ import msgpack
 import numpy as np
 
 from swarm import config as config_mod
-from swarm.messages import Frame, WireError, decode
+from swarm.messages import Frame, Frames, WireError, decode
 from swarm.metrics import edge_gaps, summarize
 from swarm.scenario import Scenario
 
@@ -47,7 +47,7 @@ class Recorder:
         self.seen[k] = True
         self.count += 1
         if self._journal is not None:
-            self._journal.write(frame.to_msgpack())
+            self._journal.write(Frames.join([frame]).to_msgpack())
             self._journal.flush()
 
     def close(self) -> None:
@@ -101,7 +101,8 @@ def read_journal(path: Path, scenario: Scenario) -> Recorder:
     unpacker.feed(path.read_bytes())
     for body in unpacker:
         try:
-            rec.add(decode(msgpack.packb(body), Frame))
+            for frame in decode(msgpack.packb(body), Frames).split():
+                rec.add(frame)
         except WireError:
             break
     return rec
@@ -133,13 +134,13 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
                     _, payload = item
                     if isinstance(payload, bytes):
                         try:
-                            frame = decode(payload, Frame)
+                            frames = decode(payload, Frames).split()
                         except WireError as err:
                             node.wire_errors(err)
                         else:
                             journal.write(payload)
-                            written += 1
-                            seen.add(frame.tick)
+                            written += len(frames)
+                            seen.update(f.tick for f in frames)
                     item = pending.pop(0) if pending else inbox.get_nowait()
                 journal.flush()
                 node.poll_control()

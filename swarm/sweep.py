@@ -368,7 +368,16 @@ def execute(sweep: Sweep, out: Path, jobs: int | None = None, engine: str = "inp
             for item in items:
                 bar.advance(task, _work(item))
         else:
-            with ctx.Pool(min(jobs, len(items)), initializer=_ignore_sigint) as pool:
+            import signal
+
+            # Workers inherit an ignored SIGINT from their first instruction on (an exec keeps
+            # SIG_IGN); the parent gets its handler back once they exist.
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                pool = ctx.Pool(min(jobs, len(items)), initializer=_ignore_sigint)
+            finally:
+                signal.signal(signal.SIGINT, previous)
+            with pool:
                 for n in pool.imap_unordered(_work, items):
                     bar.advance(task, n)
     write_results(sweep, out)

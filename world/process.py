@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from swarm import drive, keys
 from swarm.bus.zenoh_bus import ZenohBus
+from swarm.messages import Frames
 from swarm.node import Node
 from swarm.scenario import Scenario
 from world.world import WorldRole
@@ -22,16 +25,16 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         holder.append(node)
         role = WorldRole(scenario, bus, run_id, on_wire_error=node.wire_errors,
                          realtime=realtime)
-        publish = {keys.sense(run_id, i + 1): pub for i, pub in enumerate(role.pub_sense)}
-        publish[keys.frame(run_id)] = role.pub_frame
+        publish = {keys.sense(run_id): role.pub_sense, keys.frame(run_id): role.pub_frame}
+        batcher = FrameBatcher(bus.message_publisher(keys.frame(run_id)),
+                               1 if realtime else FRAMES_PER_MESSAGE, scenario.ticks)
+        role.on_frame = batcher.add
         expect = {keys.cmd(run_id, i + 1) for i in range(scenario.n)}
         drive.handle_items(role, node.wire(role.inbox, publish, expect, wire_timeout))
         stats: dict = {"mode": cfg["run"]["mode"]}
         if realtime:
             stats.update(_realtime(node, role, drive.RunClock(node.start_info["t0"])))
         else:
-            import time
-
             start = time.perf_counter()
             drive.lockstep(node, role, stall_timeout,
                            lambda: f"commands of agents {role.world.waiting_for(role.k)} "
@@ -44,6 +47,28 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         return stats
 
 
+#: Lockstep sends the monitor and recorder this many frames per message (or what 20 ms of wall
+#: time gathered): one put and one decode instead of 32 on a 2-core machine's busiest path.
+FRAMES_PER_MESSAGE = 32
+FRAME_FLUSH_S = 0.02
+
+
+class FrameBatcher:
+    def __init__(self, send, most: int, ticks: int):
+        self.send, self.most, self.last = send, most, ticks - 1
+        self.pending: list = []
+        self.since = 0.0
+
+    def add(self, frame) -> None:
+        if not self.pending:
+            self.since = time.monotonic()
+        self.pending.append(frame)
+        if (len(self.pending) >= self.most or frame.tick >= self.last
+                or time.monotonic() - self.since > FRAME_FLUSH_S):
+            self.send(Frames.join(self.pending))
+            self.pending = []
+
+
 def _realtime(node: Node, role: WorldRole, clock: drive.RunClock) -> dict:
     """Tick at t_k = k dt on the wall clock and never wait for commands."""
     s = role.s
@@ -54,8 +79,7 @@ def _realtime(node: Node, role: WorldRole, clock: drive.RunClock) -> dict:
         now = clock.now()
         lateness[k] = now - k * s.dt
         if k % s.period == 0:
-            for i, msg in enumerate(world.sense(k, sent=now)):
-                role.pub_sense[i](msg.to_msgpack())
+            role.send_sense(world.sense(k, sent=now))
         role.on_frame(world.step(k, now=clock.now()))
         role.k = k + 1
     wall = clock.now()

@@ -14,7 +14,7 @@ import numpy as np
 
 from swarm import keys
 from swarm.bus import Bus
-from swarm.messages import Command, Frame, Sense, WireError, decode
+from swarm.messages import Command, Frame, Frames, SenseAll, WireError, receive
 from swarm.scenario import Scenario
 from world import dynamics
 from world.sensing import Sensor
@@ -31,13 +31,13 @@ class World:
                              sensing["velocity_noise"], scenario.noise_rng())
         self.commands = [scenario.receiver("command", i) for i in range(scenario.n)]
 
-    def sense(self, k: int, sent: float | None = None) -> list[Sense]:
-        """The measurements sampled at tick k (a control tick), one per agent; ``sent`` is the
+    def sense(self, k: int, sent: float | None = None) -> SenseAll:
+        """The measurements of every agent sampled at tick k (a control tick); ``sent`` is the
         run time they leave at (default: the tick's sim time)."""
         seq = k // self.s.period
         t = k * self.s.dt if sent is None else sent
         e, nu = self.sensor.measure(self.p, self.v)
-        return [Sense(i + 1, seq, k, t, e[i], nu[i]) for i in range(self.s.n)]
+        return SenseAll(seq, k, t, e.ravel(), nu.ravel())
 
     def push_command(self, msg: Command) -> None:
         rx = self.commands[msg.agent - 1]
@@ -75,11 +75,13 @@ class WorldRole:
                  realtime: bool = False):
         self.s = scenario
         self.world = World(scenario, realtime)
-        self.pub_sense = [bus.publisher(keys.sense(run_id, i + 1)) for i in range(scenario.n)]
+        self.pub_sense = bus.publisher(keys.sense(run_id))
+        self.send_sense = bus.message_publisher(keys.sense(run_id))
         self.pub_frame = None
-        if on_frame is None:
-            pub_frame = self.pub_frame = bus.publisher(keys.frame(run_id))
-            on_frame = lambda f: pub_frame(f.to_msgpack())  # noqa: E731
+        if on_frame is None:  # publish every frame at once (world/process.py may batch them)
+            self.pub_frame = bus.publisher(keys.frame(run_id))
+            send_frames = bus.message_publisher(keys.frame(run_id))
+            on_frame = lambda f: send_frames(Frames.join([f]))  # noqa: E731
         self.on_frame = on_frame
         self.on_wire_error = on_wire_error
         self.inbox = bus.inbox([keys.cmd(run_id, "*")])
@@ -92,7 +94,7 @@ class WorldRole:
 
     def handle(self, key: str, payload: bytes) -> None:
         try:
-            msg = decode(payload, Command)
+            msg = receive(payload, Command)
             if not 1 <= msg.agent <= self.s.n or key.rsplit("/", 2)[-2] != str(msg.agent):
                 raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
         except WireError as err:
@@ -108,8 +110,7 @@ class WorldRole:
         while self.k < self.s.ticks:
             k = self.k
             if self._sensed < k and k % self.s.period == 0:
-                for i, msg in enumerate(self.world.sense(k)):
-                    self.pub_sense[i](msg.to_msgpack())
+                self.send_sense(self.world.sense(k))
                 self._sensed = k
                 moved = True
             if self.world.waiting_for(k):

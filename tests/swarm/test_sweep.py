@@ -549,8 +549,8 @@ def interrupt(tmp_path: Path, jobs: int, sig: int) -> tuple[Path, Path, int, str
     return sweep_file, out, proc.returncode, err, done_runs(out)
 
 
-@pytest.mark.parametrize("jobs, sig", [(1, signal.SIGINT), (1, signal.SIGTERM)],
-                         ids=["j1-INT", "j1-TERM"])
+@pytest.mark.parametrize("jobs, sig", [(1, signal.SIGINT), (2, signal.SIGINT),
+                                       (1, signal.SIGTERM)], ids=["j1-INT", "j2-INT", "j1-TERM"])
 def test_interrupted_sweep_resumes(tmp_path, jobs, sig):
     sweep_file, out, code, err, done = interrupt(tmp_path, jobs, sig)
     assert "Traceback" not in err, err
@@ -579,14 +579,10 @@ def proc_status(pid: int, field: str) -> str:
     raise KeyError(field)
 
 
-@pytest.mark.xfail(strict=True, reason="with --jobs >= 2 the spawn Pool's workers keep Python's "
-                   "default SIGINT handler, so Ctrl-C (sent to the whole process group) raises "
-                   "KeyboardInterrupt inside the workers: stderr gets 'Process SpawnPoolWorker-N:' "
-                   "tracebacks, and a worker killed while holding a pool queue lock can deadlock "
-                   "Pool.terminate() in the parent (seen: `swarm sweep --jobs 2` hung in "
-                   "_terminate_pool -> queue.put after SIGINT, about 1 in 20 tries). Fix: a Pool "
-                   "initializer that sets SIGINT to SIG_IGN (swarm/sweep.py execute())")
 def test_pool_workers_leave_ctrl_c_to_the_parent(tmp_path):
+    """With --jobs >= 2, Ctrl-C (sent to the whole process group) must be the parent's alone:
+    a worker that took the KeyboardInterrupt printed a traceback, and one killed while holding a
+    pool queue lock deadlocked Pool.terminate() (seen before the fix, about 1 in 20 tries)."""
     sweep_file = write(tmp_path, LONG)
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "swarm", "sweep", str(sweep_file), "--out",

@@ -1,0 +1,105 @@
+"""`swarm new`: write a valid config for a formation of N agents in a named shape.
+
+The desired formation is the shape's points q_1 = 0 (the leader) .. q_N, spaced ``spacing``
+apart. Topology ``chain``: agent i follows i-1 (the paper's); ``tree``: agent i follows the
+nearest agent before it (shorter edges, a directed spanning tree). Each follower's desired edge
+is e*_i = q_i - q_parent(i) = c_i g*_i. Starts are the desired points moved at random by up to
+``scatter`` x spacing (seeded), redrawn until every pair is more than r + margin apart, so that
+no d_i(0) <= 0 and no pair starts inside r.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+SHAPES = ("line", "v", "grid", "helix", "sphere")
+
+
+def shape_points(shape: str, n: int, spacing: float) -> np.ndarray:
+    """(n, 3) desired positions, the leader's first at the origin."""
+    i = np.arange(n, dtype=float)
+    if shape == "line":
+        return np.stack([-i * spacing, 0 * i, 0 * i], axis=1)
+    if shape == "v":
+        k = np.ceil(i / 2)
+        side = np.where(i % 2 == 1, 1.0, -1.0)
+        a = math.radians(35)
+        return np.stack([-k * spacing * math.cos(a), side * k * spacing * math.sin(a), 0 * i], 1)
+    if shape == "grid":
+        cols = math.ceil(math.sqrt(n))
+        row, col = np.divmod(np.arange(n), cols)
+        col = np.where(row % 2 == 1, cols - 1 - col, col)  # snake: neighbours stay adjacent
+        return np.stack([-row * spacing, col * spacing, 0 * i], axis=1)
+    if shape == "helix":
+        step = math.pi / 4
+        radius = spacing / (2 * math.sin(step / 2))
+        a = i * step
+        return np.stack([radius * (np.cos(a) - 1), radius * np.sin(a), -0.3 * spacing * i], 1)
+    if shape == "sphere":
+        radius = spacing * max(1.0, 1.1 * math.sqrt(n / (4 * math.pi)))
+        z = 1 - 2 * (i + 0.5) / n
+        phi = i * math.pi * (3 - math.sqrt(5))
+        pts = radius * np.stack([np.sqrt(1 - z * z) * np.cos(phi),
+                                 np.sqrt(1 - z * z) * np.sin(phi), z], 1)
+        return pts - pts[0]
+    raise ValueError(f"--shape {shape!r}: expected one of {', '.join(SHAPES)}")
+
+
+def parents(points: np.ndarray, topology: str) -> list[int]:
+    """0-based parent index of each agent (-1 for the leader)."""
+    if topology == "chain":
+        return [-1] + list(range(len(points) - 1))
+    out = [-1]
+    for k in range(1, len(points)):
+        dist = np.linalg.norm(points[:k] - points[k], axis=1)
+        out.append(int(np.argmin(dist)))
+    return out
+
+
+def make(n: int, shape: str, topology: str = "chain", spacing: float = 1.0, r: float = 0.3,
+         scatter: float = 0.35, seed: int = 1, duration: float = 20.0, dt: float = 0.001,
+         margin: float = 0.05) -> dict:
+    """A raw config document (validate it before use)."""
+    if n < 2:
+        raise ValueError(f"--agents {n}: expected at least 2 (a leader and a follower)")
+    if topology not in ("chain", "tree"):
+        raise ValueError(f"--topology {topology!r}: expected chain or tree")
+    if spacing <= r:
+        raise ValueError(f"--spacing {spacing:g}: expected more than r = {r:g}")
+    q = shape_points(shape, n, spacing)
+    par = parents(q, topology)
+    edges = [q[k] - q[par[k]] for k in range(1, n)]
+    short = min(float(np.linalg.norm(e)) for e in edges)
+    if short <= r:
+        raise ValueError(f"shape {shape!r} with {n} agents has an edge of {short:.3g} m <= "
+                         f"r = {r:g}: use a larger --spacing")
+    rng = np.random.default_rng(seed)
+    iu, ju = np.triu_indices(n, 1)
+    for _ in range(1000):
+        start = q + rng.uniform(-scatter, scatter, q.shape) * spacing
+        start[0] = q[0]
+        gaps = np.linalg.norm(start[iu] - start[ju], axis=1)
+        if gaps.min() > r + margin:
+            break
+    else:
+        raise ValueError("could not draw starts with every pair apart by more than r: "
+                         "lower --scatter")
+    agents: list[dict] = [{"p0": [0.0, 0.0, 0.0], "gains": {"kp": 4.0, "kv": 4.0}}]
+    for k in range(1, n):
+        e = edges[k - 1]
+        c = float(np.linalg.norm(e))
+        agent = {"p0": [round(float(x), 6) for x in start[k]],
+                 "edge": {"c": round(c, 9), "g": [float(x) for x in e / c]},
+                 "gains": {"kp": 10.0, "kv": 7.0, "ko": 7.0}}
+        if par[k] != k - 1:
+            agent["parent"] = par[k] + 1
+        agents.append(agent)
+    return {
+        "run": {"name": f"{shape}-{n}", "duration": duration, "dt": dt, "seed": seed,
+                "mode": "lockstep"},
+        "controller": {"nominal": "distributed", "barrier": "divergent_flow", "r": r},
+        "leader": {"trajectory": "static"},
+        "agents": agents,
+    }
