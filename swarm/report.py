@@ -150,7 +150,8 @@ def _min_d_against(out: Path, groups: dict, kx: str, facet: str | None) -> Path:
     ax.axhline(0.0, color="k", ls="-.", lw=1, label="d = 0 (collision)")
     ax.set_xlabel(kx)
     ax.set_ylabel("min over edges and time of d_i [m]")
-    ax.set_title(f"min d against {kx} (band: min to max over seeds and other keys)")
+    ax.set_title(f"min d against {kx}\n(band: min to max over seeds and the other swept keys)",
+                 fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     path = out / "min-d.png"
