@@ -116,7 +116,15 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
             except WireError as err:
                 node.wire_errors(err)
                 return
-            for alert in (a for frame in frames for a in mon.check(frame)):
+            alerts: list[Alert] = []
+            for frame in frames:
+                # The world sends every tick once, in order: anything else is not the world's.
+                if frame.tick != mon.ticks_checked or len(frame.p) != 3 * scenario.n:
+                    node.wire_errors(WireError("out_of_order", f"frame of tick {frame.tick}, "
+                                                               f"expected {mon.ticks_checked}"))
+                    continue
+                alerts.extend(mon.check(frame))
+            for alert in alerts:
                 pub_alert(json.dumps(alert.as_dict()).encode())
                 print(f"[monitor] ALERT t={alert.t:.3f} s {alert.kind} "
                       f"{alert.ids[0]}-{alert.ids[1]}: "
@@ -166,7 +174,8 @@ class LiveView:
         from rich.table import Table as RichTable
 
         mon = self.mon
-        t = RichTable(title=f"swarm monitor: tick {max(mon.last_tick, 0)} / {self.s.ticks - 1}")
+        t = RichTable(title=f"swarm monitor: tick {max(mon.last_tick, 0)} / {self.s.ticks - 1}",
+                      min_width=64)
         t.add_column("edge")
         t.add_column("d_i now [m]", justify="right")
         t.add_column("min d_i [m]", justify="right")

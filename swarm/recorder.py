@@ -119,7 +119,8 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
     from swarm.bus.zenoh_bus import ZenohBus
     from swarm.node import POLL, Node, Stop
 
-    ticks = Scenario.from_config(cfg).ticks
+    scenario = Scenario.from_config(cfg)
+    ticks, n = scenario.ticks, scenario.n
     written = 0
     with ZenohBus(listen=listen, connect=connect) as bus, open(out / JOURNAL, "ab") as journal:
         node = Node(bus, run_id, "recorder", 0, cfg)
@@ -138,9 +139,14 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
                         except WireError as err:
                             node.wire_errors(err)
                         else:
-                            journal.write(payload)
-                            written += len(frames)
-                            seen.update(f.tick for f in frames)
+                            if frames[0].tick != len(seen) or frames[0].p.size != 3 * n:
+                                # the world sends every tick once, in order, N agents wide
+                                node.wire_errors(WireError("out_of_order", f"frames from tick "
+                                                           f"{frames[0].tick}"))
+                            else:
+                                journal.write(payload)
+                                written += len(frames)
+                                seen.update(f.tick for f in frames)
                     item = pending.pop(0) if pending else inbox.get_nowait()
                 journal.flush()
                 node.poll_control()

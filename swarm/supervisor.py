@@ -170,7 +170,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 stats["startup_s"] = time.monotonic() - started
                 start = {"t0": time.time() + 0.2, "config_digest": config_digest(cfg)}
                 ctl(Control("start", json.dumps(start)).to_msgpack())
-                events("started", startup_s=round(stats["startup_s"], 4))
+                events("started", startup_s=round(stats["startup_s"], 4), run_id=run_id,
+                       hub=hub)
                 failed = _watch(children, reports, events, cfg["run"]["mode"])
                 if failed:
                     code = EXIT_FAILED

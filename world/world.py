@@ -66,6 +66,19 @@ class World:
         return {str(i + 1): rx.stats.summary(self.s.dt) for i, rx in enumerate(self.commands)}
 
 
+#: A message more than this many periods ahead of its receiver is refused: nothing legitimate
+#: runs that far ahead, and buffering it would let a flood of forged messages grow memory.
+WINDOW = 1000
+
+
+def check_window(seq: int, tick: int, period: int, now_tick: int) -> None:
+    """Raise WireError unless tick == seq * period and seq is not absurdly far ahead."""
+    if tick != seq * period or seq < 0:
+        raise WireError("malformed", f"seq {seq} does not match tick {tick}")
+    if seq > now_tick // period + WINDOW:
+        raise WireError("out_of_window", f"seq {seq} is more than {WINDOW} periods ahead")
+
+
 class WorldRole:
     """A World on a bus. ``on_frame`` receives each frame; by default frames are published."""
 
@@ -97,6 +110,7 @@ class WorldRole:
             msg = receive(payload, Command)
             if not 1 <= msg.agent <= self.s.n or key.rsplit("/", 2)[-2] != str(msg.agent):
                 raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
+            check_window(msg.seq, msg.tick, self.s.period, self.k)
         except WireError as err:
             if self.on_wire_error is None:
                 raise

@@ -1,0 +1,120 @@
+"""Scaling with the number of agents, run by hand (not in CI):
+
+    python benchmarks/bench_scale.py [--sizes 2 4 8 16 32 64] [--ticks 500] [--out benchmarks/results]
+
+For each N, in one run: the raw Zenoh fan-out ceiling with N repliers; `swarm up` lockstep on a
+`swarm new --shape grid` config with zero latency and with 2 ms of sense and command latency
+(two ticks of lookahead); realtime at 100 Hz (dt = 10 ms) with its late-tick fraction and
+lateness percentiles; start-up time to the first tick and RSS per process. Writes scale.json
+and scale.png (each measure against N) and prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import tomli_w  # noqa: E402
+
+from raw_fanout import measure  # noqa: E402
+from swarm import new  # noqa: E402
+
+
+def up(cfg_path: Path, out: Path, *sets: str) -> dict:
+    args = [sys.executable, "-m", "swarm", "up", str(cfg_path), "--out", str(out),
+            "--no-plots", "--no-live"]
+    for s in sets:
+        args += ["--set", s]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=1800)
+    if proc.returncode not in (0,):
+        raise RuntimeError(f"swarm up failed ({proc.returncode}): {proc.stderr[-600:]}")
+    return json.loads((out / "summary.json").read_text())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 8, 16, 32, 64])
+    ap.add_argument("--ticks", type=int, default=500, help="lockstep ticks per run")
+    ap.add_argument("--realtime-seconds", type=float, default=5.0)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in args.sizes:
+            cfg = Path(tmp) / f"grid-{n}.toml"
+            cfg.write_text(tomli_w.dumps(new.make(n, "grid", "chain", duration=1.0)))
+            dur = f"run.duration={(args.ticks - 1) * 0.001:g}"
+            raw = measure(n, args.ticks * 2, shared=True)
+            lock = up(cfg, Path(tmp) / f"l{n}", dur)
+            ahead = up(cfg, Path(tmp) / f"a{n}", dur, "links.sense.latency=0.002",
+                       "links.command.latency=0.002")
+            rt = up(cfg, Path(tmp) / f"r{n}", "run.mode=realtime", "run.dt=0.01",
+                    f"run.duration={args.realtime_seconds:g}")
+            agents = [v for k, v in lock["rss_mb"].items() if k.startswith("agent")]
+            row = {
+                "n": n, "raw_ticks_per_second": raw,
+                "lockstep_ticks_per_second": lock["ticks_per_second"],
+                "lockstep_2ms_ticks_per_second": ahead["ticks_per_second"],
+                "lockstep_checked": lock["monitor"]["ticks_checked"] == lock["ticks"],
+                "realtime_late_fraction": rt["late_ticks_fraction"],
+                "realtime_lateness_s": rt["lateness_s"],
+                "realtime_checked": rt["monitor"]["ticks_checked"] == rt["ticks"],
+                "startup_s": lock["startup_s"],
+                "rss_agent_mb_max": max(agents), "rss_mb": lock["rss_mb"],
+                "collided": lock["collided"], "monitor_collided": lock["monitor"]["collided"],
+            }
+            rows.append(row)
+            print(json.dumps({k: v for k, v in row.items() if k != "rss_mb"}), flush=True)
+    (args.out / "scale.json").write_text(json.dumps(rows, indent=2))
+    _plot(rows, args.out / "scale.png")
+    print("\n| N | raw fan-out | lockstep | ratio | lockstep, 2 ms latency | realtime 100 Hz late "
+          "| lateness p99 | start-up | agent RSS |\n|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['n']} | {r['raw_ticks_per_second']:.0f} | "
+              f"{r['lockstep_ticks_per_second']:.0f} | "
+              f"{r['lockstep_ticks_per_second'] / r['raw_ticks_per_second']:.0%} | "
+              f"{r['lockstep_2ms_ticks_per_second']:.0f} | {r['realtime_late_fraction']:.1%} | "
+              f"{r['realtime_lateness_s']['p99'] * 1e3:.1f} ms | {r['startup_s']:.1f} s | "
+              f"{r['rss_agent_mb_max']:.0f} MB |")
+
+
+def _plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [r["n"] for r in rows]
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    ax[0].loglog(n, [r["raw_ticks_per_second"] for r in rows], "o-", label="raw fan-out")
+    ax[0].loglog(n, [r["lockstep_ticks_per_second"] for r in rows], "o-", label="lockstep")
+    ax[0].loglog(n, [r["lockstep_2ms_ticks_per_second"] for r in rows], "o-",
+                 label="lockstep, 2 ms latency")
+    ax[0].set_title("ticks/s")
+    ax[0].legend(fontsize=8)
+    ax[1].semilogx(n, [100 * r["realtime_late_fraction"] for r in rows], "o-")
+    ax[1].axhline(1.0, color="k", ls="--", lw=1)
+    ax[1].set_title("realtime 100 Hz: % of late ticks")
+    ax[2].semilogx(n, [r["startup_s"] for r in rows], "o-", label="start-up [s]")
+    ax[2].semilogx(n, [r["rss_agent_mb_max"] / 10 for r in rows], "o-",
+                   label="agent RSS [10 MB]")
+    ax[2].legend(fontsize=8)
+    ax[2].set_title("start-up and memory")
+    for a in ax:
+        a.set_xlabel("agents N")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
