@@ -45,8 +45,12 @@ def main() -> None:
     ap.add_argument("--ticks", type=int, default=500, help="lockstep ticks per run")
     ap.add_argument("--realtime-seconds", type=float, default=5.0)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--replot", action="store_true", help="only redraw OUT/scale.png")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.replot:
+        _plot(json.loads((args.out / "scale.json").read_text()), args.out / "scale.png")
+        return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.sizes:
@@ -110,6 +114,9 @@ def _plot(rows: list[dict], path: Path) -> None:
     ax[2].legend(fontsize=8)
     ax[2].set_title("start-up and memory")
     for a in ax:
+        a.set_xscale("log", base=2)
+        a.set_xticks(n, [str(x) for x in n])
+        a.minorticks_off()
         a.set_xlabel("agents N")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

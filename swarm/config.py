@@ -216,6 +216,7 @@ SCHEMA = Table({
         "control_dt": (POSITIVE, None),
         "seed": (number(0, strict=False, integer=True), 0),
         "mode": (choice("lockstep", "realtime"), "lockstep"),
+        "on_agent_loss": (choice("abort", "hold", "zero"), "abort"),
     }), REQUIRED),
     "controller": (Table({
         "nominal": (choice("distributed", "communicated"), "distributed"),

@@ -24,6 +24,15 @@ def handle_items(role: Role, items: list) -> None:
     for key, payload in items:
         if isinstance(payload, bytes):
             role.handle(key, payload)
+        else:
+            presence(role, key, payload)
+
+
+def presence(role: Role, key: str, what: str) -> None:
+    """A liveliness event ('put' / 'delete' of a token) for roles that watch their peers."""
+    on = getattr(role, "presence", None)
+    if on is not None:
+        on(key, what)
 
 
 def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None) -> None:
@@ -37,6 +46,8 @@ def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None) 
             key, payload = item
             if isinstance(payload, bytes):
                 role.handle(key, payload)
+            else:
+                presence(role, key, payload)
             moved = True
             item = role.inbox.get_nowait()
         node.poll_control()
@@ -73,6 +84,8 @@ class RunClock:
                 key, payload = item
                 if isinstance(payload, bytes):
                     role.handle(key, payload)
+                else:
+                    presence(role, key, payload)
                 item = role.inbox.get_nowait()
             node.poll_control()
             if left <= 0 or (got and wake_on_message):

@@ -151,6 +151,14 @@ class Receiver:
         self._held_seq = -1
         self._held: Any = None
         self._buffer: dict[int, Any] = {}
+        self.lost = False  # the sender is gone: never wait, serve ``_lost_value``
+        self._lost_value: Any = None
+
+    def lose(self, replacement: Any = None) -> None:
+        """The sender died: from now on never wait for it, and serve ``replacement`` (None: keep
+        serving the last message held)."""
+        self.lost = True
+        self._lost_value = replacement if replacement is not None else self._held
 
     def push(self, seq: int, payload: Any) -> None:
         if seq > self._held_seq:
@@ -176,13 +184,21 @@ class Receiver:
                     still.append((tick, seq))
             self._scheduled = still
 
+    def has(self, seq: int) -> bool:
+        """Whether message ``seq`` has arrived (held, buffered, or superseded by a later one)."""
+        return self._held_seq >= seq or seq in self._buffer
+
     def waiting_for(self, j: int) -> int | None:
+        if self.lost:
+            return None
         self._advance(j)
         if self._due_seq > self._held_seq and self._due_seq not in self._buffer:
             return self._due_seq
         return None
 
     def take(self, j: int) -> Any:
+        if self.lost:
+            return self._lost_value
         if self.waiting_for(j) is not None:
             raise RuntimeError(f"message {self._due_seq} due at tick {j} has not arrived")
         if self._due_seq > self._held_seq:
@@ -198,6 +214,8 @@ class Receiver:
         """Realtime: hold the freshest message that has really arrived and whose emulated delay
         has elapsed by run time ``now`` [s], counted from the time it was sent (its ``t``).
         Dropped messages are discarded; statistics count real arrivals."""
+        if self.lost:
+            return self._lost_value
         dt = self.model.dt
         best = self._held_seq
         for seq, payload in self._buffer.items():

@@ -37,7 +37,11 @@ def config_digest(cfg: dict) -> str:
     return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()
 
 
-class ConfigMismatch(RuntimeError):
+class RunFailure(RuntimeError):
+    """An expected way for a run to fail (not a bug): reported in one line, no traceback."""
+
+
+class ConfigMismatch(RunFailure):
     """A process joined a run with a different config than the supervisor's."""
 
 
@@ -223,7 +227,7 @@ def run_child(role: str, ident: int, body: Callable[[], dict], node_getter: Call
     except Exception as exc:  # a child must report every failure, not die silently
         tb = traceback.format_exc()
         # A user's mistake or a lost peer gets one line; anything else is a bug: full traceback.
-        detail = "" if isinstance(exc, (ConfigMismatch, TimeoutError)) else "\n" + tb
+        detail = "" if isinstance(exc, (RunFailure, TimeoutError)) else "\n" + tb
         print(f"[{role} {ident}] failed: {type(exc).__name__}: {exc}{detail}", file=sys.stderr,
               flush=True)
         node = node_getter()

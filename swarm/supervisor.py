@@ -172,7 +172,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 ctl(Control("start", json.dumps(start)).to_msgpack())
                 events("started", startup_s=round(stats["startup_s"], 4), run_id=run_id,
                        hub=hub)
-                failed = _watch(children, reports, events, cfg["run"]["mode"])
+                failed = _watch(children, reports, events, cfg["run"]["mode"],
+                                cfg["run"]["on_agent_loss"])
                 if failed:
                     code = EXIT_FAILED
                 stats["rss_mb"] = {c.name: _rss_mb(c.pid) for c in children if c.pid}
@@ -190,7 +191,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 c.proc.kill()
                 c.proc.wait()
     try:
-        summary = _finish(scenario, out, journal, children, stats)
+        summary = _finish(scenario, out, journal, children, stats, events)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
@@ -215,9 +216,12 @@ def _drain(children: list[Child], reports: Any, events: Events, timeout: float) 
         if payload == "delete":  # a liveliness token vanished: alive/<role>/<id>
             parts = key.split("/")
             for c in children:
-                if (c.role, str(c.ident)) == (parts[-2], parts[-1]) and c.done is None:
+                # A local child's end is known from its exit code; presence matters for the
+                # ones started by hand elsewhere.
+                if (c.role, str(c.ident)) == (parts[-2], parts[-1]) and c.done is None \
+                        and c.proc is None:
                     c.lost = True
-                    events("lost", role=c.role, id=c.ident, pid=c.pid)
+                    events("lost", role=c.role, id=c.ident)
         elif isinstance(payload, bytes):
             try:
                 rep = decode(payload, Report)
@@ -275,13 +279,26 @@ def _describe(c: Child) -> str:
     return f"{c.name} (pid {c.pid}) exited with code {c.exited}"
 
 
-def _watch(children: list[Child], reports: Any, events: Events, mode: str) -> bool:
+def _watch(children: list[Child], reports: Any, events: Events, mode: str,
+           on_agent_loss: str = "abort") -> bool:
     """Until the world, monitor and recorder are done (and in lockstep every agent); True if
-    a child failed or died first."""
+    a child failed or died first. With run.on_agent_loss = hold or zero, a dead agent is
+    reported and the run goes on (the world applies the policy)."""
     needed = [c for c in children if c.role != "agent" or mode == "lockstep"]
+    tolerated: set[str] = set()
     while not all(c.done is not None for c in needed):
         _drain(children, reports, events, 0.05)
-        dead = _check_exits(children, events) + [c for c in children if c.error]
+        dead = [c for c in _check_exits(children, events) + [c for c in children if c.error]
+                if c.name not in tolerated]
+        for c in list(dead):
+            if c.role == "agent" and on_agent_loss != "abort" and not c.error:
+                tolerated.add(c.name)
+                dead.remove(c)
+                if c in needed:
+                    needed.remove(c)
+                print(f"warning: {_describe(c)}; the world applies run.on_agent_loss = "
+                      f"{on_agent_loss!r}", file=sys.stderr, flush=True)
+                events("policy", role=c.role, id=c.ident, on_agent_loss=on_agent_loss)
         if dead:
             print(f"error: {_describe(dead[0])}; ending the run", file=sys.stderr, flush=True)
             return True
@@ -314,7 +331,7 @@ def _stop(children: list[Child], ctl: Any, reports: Any, events: Events) -> None
 
 
 def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
-            stats: dict) -> dict:
+            stats: dict, events: Events) -> dict:
     rec = read_journal(journal, scenario) if journal.exists() else Recorder(scenario)
     reports = {c.name: c.done or {} for c in children}
     world = reports.get("world", {})
@@ -330,6 +347,10 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
                 if cls in c.done.get("links", {}):
                     links[cls][str(c.ident)] = c.done["links"][cls]
     stats["links"] = links
+    losses = world.get("agent_losses", [])
+    stats["agent_losses"] = {"count": len(losses), "events": losses}
+    for loss in losses:  # the world's record, in sim time (the supervisor's has wall time)
+        events("agent_lost", **{k: v for k, v in loss.items() if k != "event"})
     stats["controller"] = {str(c.ident): c.done["controller"] for c in children
                            if c.role == "agent" and c.done and c.done.get("controller")}
     if "monitor" in reports.get("monitor", {}):

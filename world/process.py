@@ -25,6 +25,7 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         holder.append(node)
         role = WorldRole(scenario, bus, run_id, on_wire_error=node.wire_errors,
                          realtime=realtime)
+        bus.watch(keys.alive(run_id, "agent", "*"), role.inbox)
         publish = {keys.sense(run_id): role.pub_sense, keys.frame(run_id): role.pub_frame}
         batcher = FrameBatcher(bus.message_publisher(keys.frame(run_id)),
                                1 if realtime else FRAMES_PER_MESSAGE, scenario.ticks)
@@ -42,6 +43,7 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
             wall = time.perf_counter() - start
             stats.update(wall_time=wall, ticks_per_second=scenario.ticks / wall)
         stats["links"] = {"command": role.world.link_stats()}
+        stats["agent_losses"] = role.losses
         stats["wire_errors"] = node.wire_errors.counts
         node.report("done", stats)
         return stats

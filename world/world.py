@@ -14,6 +14,7 @@ import numpy as np
 
 from swarm import keys
 from swarm.bus import Bus
+from swarm.node import RunFailure
 from swarm.messages import Command, Frame, Frames, SenseAll, WireError, receive
 from swarm.scenario import Scenario
 from world import dynamics
@@ -62,6 +63,24 @@ class World:
             self.p, self.v = dynamics.step(self.p, self.v, self.u, self.s.dt)
         return frame
 
+    def finished(self, agent_id: int) -> bool:
+        """Whether agent ``agent_id``'s command for the last control tick has arrived."""
+        last = (self.s.ticks - 1) // self.s.period
+        return self.commands[agent_id - 1].has(last)
+
+    def lose(self, agent_id: int, k: int, policy: str) -> dict:
+        """Agent ``agent_id`` is gone at tick k: apply ``policy`` ('hold' its last command or
+        'zero' acceleration) from now on, and never wait for it again."""
+        rx = self.commands[agent_id - 1]
+        zero = None
+        if policy == "zero":
+            zero = Command(agent_id, -1, -1, 0.0, np.zeros(3), 0.0)
+        rx.lose(zero)
+        if rx._lost_value is None:  # nothing ever arrived: hold means zero too
+            rx.lose(Command(agent_id, -1, -1, 0.0, np.zeros(3), 0.0))
+        return {"event": "agent_lost", "agent": agent_id, "tick": k, "t": k * self.s.dt,
+                "policy": policy}
+
     def link_stats(self) -> dict:
         return {str(i + 1): rx.stats.summary(self.s.dt) for i, rx in enumerate(self.commands)}
 
@@ -77,6 +96,10 @@ def check_window(seq: int, tick: int, period: int, now_tick: int) -> None:
         raise WireError("malformed", f"seq {seq} does not match tick {tick}")
     if seq > now_tick // period + WINDOW:
         raise WireError("out_of_window", f"seq {seq} is more than {WINDOW} periods ahead")
+
+
+class AgentLost(RunFailure):
+    """An agent died and the run's policy is to abort."""
 
 
 class WorldRole:
@@ -98,6 +121,8 @@ class WorldRole:
         self.on_frame = on_frame
         self.on_wire_error = on_wire_error
         self.inbox = bus.inbox([keys.cmd(run_id, "*")])
+        self.policy = scenario.cfg["run"]["on_agent_loss"]
+        self.losses: list[dict] = []
         self.k = 0
         self._sensed = -1
 
@@ -117,6 +142,21 @@ class WorldRole:
             self.on_wire_error(err)
             return
         self.world.push_command(msg)
+
+    def presence(self, key: str, what: str) -> None:
+        """An agent's liveliness token vanished (``alive/agent/<id>``): apply run.on_agent_loss."""
+        parts = key.split("/")
+        if what != "delete" or parts[-2] != "agent" or self.done:
+            return
+        agent_id = int(parts[-1])
+        if not 1 <= agent_id <= self.s.n or self.world.commands[agent_id - 1].lost:
+            return
+        if self.world.finished(agent_id):
+            return  # it sent its last command and left: that is the end of its run, not a loss
+        if self.policy == "abort":
+            raise AgentLost(f"agent {agent_id} is gone at tick {self.k} "
+                            f"(run.on_agent_loss = 'abort')")
+        self.losses.append(self.world.lose(agent_id, self.k, self.policy))
 
     def progress(self) -> bool:
         """Advance every tick the held commands allow; True if anything happened."""
