@@ -206,13 +206,14 @@ class AgentRole:
                 batch = receive(payload, SenseAll)
                 if len(batch.a) != 3 * self.s.n or len(batch.b) != 3 * self.s.n:
                     raise WireError("malformed", f"senseall: expected {3 * self.s.n} values")
-                check_window(batch.seq, batch.tick, self.s.period, self.k)
+                check_window(batch.seq, batch.tick, self.s.period, self.k,
+                             self.agent.realtime)
                 self.agent.push_sense(batch.row(self.agent.id))
             elif key == self.peer_key:
                 peer = receive(payload, Peer)
                 if peer.agent != self.agent.parent + 1:
                     raise WireError("wrong_sender", f"input of agent {peer.agent} on {key}")
-                check_window(peer.seq, peer.tick, self.s.period, self.k)
+                check_window(peer.seq, peer.tick, self.s.period, self.k, self.agent.realtime)
                 self.agent.push_peer(peer)
             else:
                 raise WireError("unexpected_key", key)

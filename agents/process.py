@@ -5,7 +5,7 @@ from __future__ import annotations
 from agents.agent import AgentRole
 from swarm import drive, keys
 from swarm.bus.zenoh_bus import ZenohBus
-from swarm.node import Node
+from swarm.node import Node, Stop
 from swarm.scenario import Scenario
 
 
@@ -29,7 +29,10 @@ def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list
         expect = {role.sense_key} | ({role.peer_key} if role.peer_key else set())
         drive.handle_items(role, node.wire(role.inbox, publish, expect, wire_timeout))
         if realtime:
-            _realtime(node, role, drive.RunClock(node.start_info["t0"]))
+            try:
+                _realtime(node, role, drive.RunClock(node.start_info["t0"]))
+            except Stop:
+                pass  # the normal end of a realtime agent: the world is done
         else:
             drive.lockstep(node, role, stall_timeout,
                            lambda: f"{a.waiting_for(role.k)} at tick {role.k}")
@@ -43,13 +46,12 @@ def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list
 
 def _realtime(node: Node, role: AgentRole, clock: drive.RunClock) -> None:
     """Answer each measurement as soon as it is usable (arrived and its emulated delay
-    elapsed), until the run's end."""
-    s = role.s
+    elapsed), until the stop message (the world may run late: an agent never leaves first)."""
     a = role.agent
-    end = (s.ticks - 1) * s.dt
-    while clock.now() <= end:
+    while True:
         due = a.sense.next_due()
-        target = min(due if due is not None else end, clock.now() + 0.05, end)
+        now = clock.now()
+        target = min(due if due is not None else now + 0.05, now + 0.05)
         clock.wait_until(node, role, target, wake_on_message=True)
         out = a.act_realtime(clock.now())
         if out is not None:

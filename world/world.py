@@ -90,9 +90,11 @@ class World:
 WINDOW = 1000
 
 
-def check_window(seq: int, tick: int, period: int, now_tick: int) -> None:
-    """Raise WireError unless tick == seq * period and seq is not absurdly far ahead."""
-    if tick != seq * period or seq < 0:
+def check_window(seq: int, tick: int, period: int, now_tick: int, realtime: bool = False
+                 ) -> None:
+    """Raise WireError unless seq is not absurdly far ahead and, in lockstep, tick == seq *
+    period (in realtime a command's tick is when it was computed, after its measurement's)."""
+    if seq < 0 or tick < 0 or (not realtime and tick != seq * period):
         raise WireError("malformed", f"seq {seq} does not match tick {tick}")
     if seq > now_tick // period + WINDOW:
         raise WireError("out_of_window", f"seq {seq} is more than {WINDOW} periods ahead")
@@ -135,7 +137,7 @@ class WorldRole:
             msg = receive(payload, Command)
             if not 1 <= msg.agent <= self.s.n or key.rsplit("/", 2)[-2] != str(msg.agent):
                 raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
-            check_window(msg.seq, msg.tick, self.s.period, self.k)
+            check_window(msg.seq, msg.tick, self.s.period, self.k, self.world.realtime)
         except WireError as err:
             if self.on_wire_error is None:
                 raise
