@@ -49,6 +49,7 @@ def _realtime(node: Node, role: AgentRole, clock: drive.RunClock) -> None:
     elapsed), until the stop message (the world may run late: an agent never leaves first)."""
     a = role.agent
     while True:
+        role.k = int(clock.now() / role.s.dt)  # the receive window's reference
         due = a.sense.next_due()
         now = clock.now()
         target = min(due if due is not None else now + 0.05, now + 0.05)

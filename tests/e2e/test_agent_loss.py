@@ -96,3 +96,6 @@ def test_realtime_hold(tmp_path: Path) -> None:
     assert s["agent_losses"]["count"] == 1
     assert s["agent_losses"]["events"][0]["agent"] == 3
     assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
+    # the survivors kept taking measurements for the whole 6 s (6000 control periods)
+    assert s["wire_errors"] == {}, s["wire_errors"]
+    assert s["links"]["sense"]["2"]["delivered"] > 3000, s["links"]["sense"]["2"]
