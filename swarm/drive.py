@@ -21,11 +21,26 @@ class Role(Protocol):
 
 
 def handle_items(role: Role, items: list) -> None:
-    for key, payload in items:
-        if isinstance(payload, bytes):
-            role.handle(key, payload)
-        else:
-            presence(role, key, payload)
+    for item in items:
+        dispatch(role, item)
+
+
+def dispatch(role: Role, item: tuple) -> None:
+    """One inbox item to the role: data to handle(), liveliness events to presence()."""
+    key, payload = item
+    if isinstance(payload, bytes):
+        role.handle(key, payload)
+    else:
+        presence(role, key, payload)
+
+
+def drain(role: Role, item: tuple | None) -> bool:
+    """Dispatch ``item`` and everything already waiting behind it; True if there was any."""
+    got = item is not None
+    while item is not None:
+        dispatch(role, item)
+        item = role.inbox.get_nowait()
+    return got
 
 
 def presence(role: Role, key: str, what: str) -> None:
@@ -42,14 +57,7 @@ def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None) 
     while not role.done:
         moved = role.progress()
         item = role.inbox.get_nowait() if moved else role.inbox.get(timeout=POLL)
-        while item is not None:
-            key, payload = item
-            if isinstance(payload, bytes):
-                role.handle(key, payload)
-            else:
-                presence(role, key, payload)
-            moved = True
-            item = role.inbox.get_nowait()
+        moved = drain(role, item) or moved
         node.poll_control()
         now = time.monotonic()
         if moved:
@@ -79,14 +87,7 @@ class RunClock:
             # When late, still take what has arrived: a late world must apply fresh commands.
             item = role.inbox.get(timeout=min(left, POLL)) if left > 0 else \
                 role.inbox.get_nowait()
-            got = item is not None
-            while item is not None:
-                key, payload = item
-                if isinstance(payload, bytes):
-                    role.handle(key, payload)
-                else:
-                    presence(role, key, payload)
-                item = role.inbox.get_nowait()
+            got = drain(role, item)
             node.poll_control()
             if left <= 0 or (got and wake_on_message):
                 break

@@ -14,16 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import read_events
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(180)
 
 
-def _events(out: Path) -> list[dict]:
-    path = out / "events.jsonl"
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+_events = read_events
 
 
 def _run_and_kill(out: Path, policy: str, mode: str, victim: int = 3) -> tuple[int, str]:

@@ -17,6 +17,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+from conftest import read_events
 
 from swarm.bus.zenoh_bus import ZenohBus
 from swarm.messages import Command, Frames, SenseAll
@@ -25,11 +26,7 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(240)
 
 
-def _events(out: Path) -> list[dict]:
-    path = out / "events.jsonl"
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+_events = read_events
 
 
 def _bad_messages(run_id: str) -> list[tuple[str, bytes, str]]:
