@@ -11,12 +11,12 @@ swarm plot "$R/paper" --overlay "$R/paper-nominal"
 cp "$R/paper/distances.png" docs/figures/paper-distances.png
 cp "$R/paper/trajectories.png" docs/figures/paper-trajectories.png
 cp "$R/paper/errors.png" docs/figures/paper-errors.png
-for s in paper-latency-dropout controllers monte-carlo; do
+for s in paper-latency-dropout controllers monte-carlo estimators; do
   swarm sweep "configs/sweeps/$s.toml" --out "$R/sweeps/$s"
 done
 cp "$R/sweeps/paper-latency-dropout/heatmap-min_d.png" docs/figures/paper-latency-dropout-min-d.png
 cp "$R/sweeps/controllers/heatmap-collided.png" docs/figures/controllers-collided.png
 cp "$R/sweeps/controllers/min-d.png" docs/figures/controllers-min-d.png
-for s in paper-latency-dropout controllers monte-carlo; do
+for s in paper-latency-dropout controllers monte-carlo estimators; do
   echo "== $s"; sed -n '/## Comparison/,/^$/p;/^| /p' "$R/sweeps/$s/report.md" | sort -u
 done
