@@ -100,7 +100,7 @@ class Agent:
     def act_realtime(self, now: float) -> tuple[Command, Peer | None] | None:
         """Realtime: the command for the freshest measurement usable at run time ``now`` [s],
         or None if it was already answered. Its seq is the measurement's."""
-        before = self.sense._held_seq
+        before = self.sense.held_seq
         meas = self.sense.take_arrived(now)
         if meas is None or meas.seq == before:
             return None

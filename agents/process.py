@@ -57,6 +57,6 @@ def _realtime(node: Node, role: AgentRole, clock: drive.RunClock) -> None:
         out = a.act_realtime(clock.now())
         if out is not None:
             cmd, peer = out
-            role.pub_cmd(cmd.to_msgpack())
-            if peer is not None and role.pub_peer is not None:
-                role.pub_peer(peer.to_msgpack())
+            role.send_cmd(cmd)
+            if peer is not None and role.send_peer is not None:
+                role.send_peer(peer)

@@ -184,6 +184,11 @@ class Receiver:
                     still.append((tick, seq))
             self._scheduled = still
 
+    @property
+    def held_seq(self) -> int:
+        """The seq of the message held now (-1 before the first)."""
+        return self._held_seq
+
     def has(self, seq: int) -> bool:
         """Whether message ``seq`` has arrived (held, buffered, or superseded by a later one)."""
         return self._held_seq >= seq or seq in self._buffer

@@ -1,16 +1,16 @@
 """Recording: frames into arrays, and the files every run leaves.
 
 A run directory holds ``config.toml`` (resolved), ``trajectory.npz``, ``summary.json`` and the
-figures. With a journal path, each frame is also appended to ``frames.msgpack`` as it arrives
-(one msgpack message per frame, flushed), so an interrupted run still leaves a readable
-trajectory up to its last tick: :func:`read_journal` turns it back into arrays.
+figures. The recorder process appends every Frames message to ``frames.msgpack`` as it arrives
+(flushed), so an interrupted run still leaves a readable trajectory up to its last tick:
+:func:`read_journal` turns it back into arrays.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -24,7 +24,9 @@ JOURNAL = "frames.msgpack"
 
 
 class Recorder:
-    def __init__(self, scenario: Scenario, journal: Path | None = None):
+    """Frames into (T, N, 3) arrays, in tick order (a repeated or out-of-range tick is ignored)."""
+
+    def __init__(self, scenario: Scenario):
         self.s = scenario
         t, n = scenario.ticks, scenario.n
         self.t = np.zeros(t)
@@ -33,7 +35,6 @@ class Recorder:
         self.u = np.zeros((t, n, 3))
         self.seen = np.zeros(t, dtype=bool)
         self.count = 0
-        self._journal: IO[bytes] | None = open(journal, "ab") if journal else None
 
     def add(self, frame: Frame) -> None:
         k = frame.tick
@@ -46,14 +47,6 @@ class Recorder:
         self.u[k] = np.reshape(frame.u, (n, 3))
         self.seen[k] = True
         self.count += 1
-        if self._journal is not None:
-            self._journal.write(Frames.join([frame]).to_msgpack())
-            self._journal.flush()
-
-    def close(self) -> None:
-        if self._journal is not None:
-            self._journal.close()
-            self._journal = None
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The recorded ticks (a prefix if the run was cut short), with derived d, phi, p*."""
@@ -67,7 +60,6 @@ class Recorder:
 
     def finish(self, out: Path, extra: dict[str, Any]) -> dict:
         """Write trajectory.npz and summary.json; returns the summary."""
-        self.close()
         arrays = self.arrays()
         np.savez_compressed(out / "trajectory.npz", **arrays)
         summary: dict[str, Any] = {"ticks": int(len(arrays["t"])),

@@ -72,12 +72,9 @@ class World:
         """Agent ``agent_id`` is gone at tick k: apply ``policy`` ('hold' its last command or
         'zero' acceleration) from now on, and never wait for it again."""
         rx = self.commands[agent_id - 1]
-        zero = None
-        if policy == "zero":
-            zero = Command(agent_id, -1, -1, 0.0, np.zeros(3), 0.0)
-        rx.lose(zero)
-        if rx._lost_value is None:  # nothing ever arrived: hold means zero too
-            rx.lose(Command(agent_id, -1, -1, 0.0, np.zeros(3), 0.0))
+        zero = Command(agent_id, -1, -1, 0.0, np.zeros(3), 0.0)
+        # hold: the last command held (zero if none ever arrived); zero: zero acceleration
+        rx.lose(zero if policy == "zero" or rx.held_seq < 0 else None)
         return {"event": "agent_lost", "agent": agent_id, "tick": k, "t": k * self.s.dt,
                 "policy": policy}
 
