@@ -58,7 +58,8 @@ class World:
             held = rx.take(k) if now is None else rx.take_arrived(now)
             if held is not None:
                 self.u[i] = held.u
-        frame = Frame(k, k * self.s.dt, self.p.copy(), self.v.copy(), self.u.copy())
+        # p and v are rebound (not written) by the step below; u is written in place next tick.
+        frame = Frame(k, k * self.s.dt, self.p, self.v, self.u.copy())
         if k + 1 < self.s.ticks:
             self.p, self.v = dynamics.step(self.p, self.v, self.u, self.s.dt)
         return frame
