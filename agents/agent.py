@@ -159,13 +159,16 @@ class Agent:
         u = control.nominal(e, nu, f.edge(self.i, t), self.omega,
                             None if self.omega is None else self.zero, u_nb,
                             self.kp, self.kv, self.eta)
-        rel = control.relative_state(e, nu, self.r)
         if self.range_flow:
+            rel = control.relative_state(e, nu, self.r)
             rel = control.RelativeState(rel.e, rel.nu, rel.g, rel.d,
                                         np.asarray(self._range_rate(meas.tick, float(rel.d))))
-        phi = float(control.divergent_flow(rel, self.d_floor))
+            phi = float(control.divergent_flow(rel, self.d_floor))
+            term = control.barrier_term(rel, self.ko, self.d_floor)
+        else:
+            term, phi = control.flow_barrier(e, nu, self.r, self.ko, self.d_floor)
         if self.ko:
-            u = u + control.barrier_term(rel, self.ko, self.d_floor)
+            u = u + term
         elif self.cbf is not None:
             u = self.cbf.filter(u, e, nu, u_nb)
         return u, phi

@@ -21,6 +21,7 @@ so one call can serve one agent or a batch of agents.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,7 +37,9 @@ D_FLOOR = 1e-6
 
 
 def _dot(a: Array, b: Array) -> Array:
-    return np.einsum("...k,...k->...", a, b)
+    # Summed left to right, as the scalar path of flow_barrier() does, so that both give the
+    # same bits (np.einsum sums in another order).
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def _norm(a: Array) -> Array:
@@ -103,6 +106,23 @@ def divergent_flow(rel: RelativeState, d_floor: float = D_FLOOR) -> Array:
 def barrier_term(rel: RelativeState, ko: Array, d_floor: float = D_FLOOR) -> Array:
     """The constructive barrier feedback -k_o g_i phi_i of eq. (3), (..., 3)."""
     return -np.asarray(ko)[..., None] * rel.g * divergent_flow(rel, d_floor)[..., None]
+
+
+def flow_barrier(e: Array, nu: Array, safety_distance: float, ko: float,
+                 d_floor: float = D_FLOOR) -> tuple[Array, float]:
+    """(-k_o g_i phi_i, phi_i) for one follower: relative_state, divergent_flow and
+    barrier_term in one pass over plain floats. The barrier is a dozen flops; numpy's per-call
+    overhead on 3-vectors would cost ten times the arithmetic. The operations are the same
+    IEEE operations in the same order as the vectorized functions, so the results are the same
+    bits (tests check it)."""
+    e0, e1, e2 = e.tolist() if isinstance(e, np.ndarray) else e
+    n0, n1, n2 = nu.tolist() if isinstance(nu, np.ndarray) else nu
+    dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    g0, g1, g2 = e0 / dist, e1 / dist, e2 / dist
+    d = dist - safety_distance
+    phi = (g0 * n0 + g1 * n1 + g2 * n2) / max(d, d_floor)
+    k = -ko
+    return np.array([k * g0 * phi, k * g1 * phi, k * g2 * phi]), phi
 
 
 def feedforward(omega: Array, omega_dot: Array, e: Array) -> Array:

@@ -55,6 +55,16 @@ def time_agent(barrier: str, meas: list[Sense]) -> float:
     return (time.perf_counter() - start) / len(meas)
 
 
+def time_flow_only(meas: list[Sense]) -> float:
+    """The divergent-flow barrier from a relative measurement: g, d, phi and -k_o g phi."""
+    from agents import control
+
+    start = time.perf_counter()
+    for m in meas:
+        control.flow_barrier(m.a, m.b, 0.3, 7.0, 1e-6)
+    return (time.perf_counter() - start) / len(meas)
+
+
 def time_qp_only(meas: list[Sense]) -> float:
     f = SafetyFilter(0.3, 20.0, 1.0)
     u_nom = np.array([-5.0, 0.0, 0.0])
@@ -71,22 +81,24 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
     meas = measurements(args.steps)
-    res: dict[str, list[float]] = {"none": [], "divergent_flow": [], "cbf_qp": [], "qp": []}
+    res: dict[str, list[float]] = {"none": [], "divergent_flow": [], "cbf_qp": [], "qp": [],
+                                   "flow": []}
     for _ in range(args.rounds):
         for name in ("none", "divergent_flow", "cbf_qp"):
             res[name].append(time_agent(name, meas))
         res["qp"].append(time_qp_only(meas))
+        res["flow"].append(time_flow_only(meas))
     med = {k: statistics.median(v) * 1e6 for k, v in res.items()}
     print("| per control step of one follower (median of rounds) | us |\n|---|---|")
     print(f"| nominal law only (barrier none) | {med['none']:.1f} |")
     print(f"| divergent flow (the paper) | {med['divergent_flow']:.1f} |")
     print(f"| CBF-QP (nominal + constraint + DAQP solve) | {med['cbf_qp']:.1f} |")
-    print(f"| the CBF-QP filter alone (constraint + solve) | {med['qp']:.1f} |")
-    flow = med["divergent_flow"] - med["none"]
-    qp = med["cbf_qp"] - med["none"]
-    print(f"| barrier part: divergent flow / CBF-QP | {flow:.1f} / {qp:.1f} |")
+    print(f"| the divergent-flow barrier alone (relative state, phi, -k_o g phi) | "
+          f"{med['flow']:.1f} |")
+    print(f"| the CBF-QP filter alone (constraint + DAQP solve) | {med['qp']:.1f} |")
     print(f"\nwhole step: CBF-QP costs {med['cbf_qp'] / med['divergent_flow']:.1f}x the divergent "
-          f"flow; the barrier part alone: {qp / max(flow, 1e-9):.1f}x")
+          f"flow; the barriers alone: {med['qp'] / med['flow']:.1f}x (the agent computes phi "
+          f"in every mode, for its report, so the step difference understates the flow's cost)")
 
 
 if __name__ == "__main__":
