@@ -188,11 +188,13 @@ def test_mutated_paper_only_raises_config_error(doc: dict) -> None:
 
 
 def test_mutations_reach_many_distinct_errors() -> None:
-    """The mutation strategy is not vacuous: it produces valid configs and many error paths."""
+    """The mutation strategy is not vacuous: it produces valid configs and many error paths.
+    About 3 % of mutations are harmless (seen with hypothesis 6.155 and 6.173, whose draws
+    differ): 600 examples make "none valid" a 1-in-1e7 event whatever the version draws."""
     seen: set[str] = set()
     valid = 0
 
-    @settings(deadline=None, max_examples=200, database=None, derandomize=True)
+    @settings(deadline=None, max_examples=600, database=None, derandomize=True)
     @given(mutated_paper())
     def collect(doc: dict) -> None:
         nonlocal valid
