@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import daqp
 import numpy as np
 
 _H = np.eye(3)
@@ -87,6 +86,8 @@ class SafetyFilter:
         rhs = b + float(a @ u_neighbour)  # -dp.u_i <= b - dp.u_j
         if float(a @ u_nom) > rhs:
             self.active += 1  # the filter changes the nominal input
+        import daqp  # here, not at import: only CBF-QP agents need the solver in memory
+
         bound = np.full(3, self.a_max)
         x, _, flag, _ = daqp.solve(_H, -u_nom, a.reshape(1, 3),
                                    np.concatenate([bound, [rhs]]),

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import sys
 from datetime import datetime
 from enum import Enum
@@ -254,36 +253,10 @@ SupervisedOpt = Annotated[bool, typer.Option("--supervised", hidden=True)]
 
 
 def _child(role: str, ident: int, supervised: bool, body) -> None:
-    """Run one role in this process: signals, parent death, error reporting, exit code."""
-    import signal
+    """Run one role in this process (see swarm.child.run_role) and exit with its code."""
+    from swarm.child import run_role
 
-    from swarm import node as node_mod
-
-    if supervised:
-        node_mod.die_with_parent()
-        # Ctrl-C reaches the whole process group; the supervisor coordinates the stop.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, _raise_stop)
-    else:
-        node_mod.raise_stop_on_signals()
-    holder: list = []
-    run = lambda: body(holder)  # noqa: E731
-    profile_dir = os.environ.get("SWARM_PROFILE")
-    if profile_dir:  # developers: SWARM_PROFILE=DIR writes DIR/<role>-<id>.prof per process
-        import cProfile
-
-        prof = cProfile.Profile()
-        run = lambda: prof.runcall(body, holder)  # noqa: E731
-    code = node_mod.run_child(role, ident, run, lambda: holder[0] if holder else None)
-    if profile_dir:
-        prof.dump_stats(str(Path(profile_dir) / f"{role}-{ident}.prof"))
-    raise typer.Exit(code)
-
-
-def _raise_stop(signum: int, _frame: object) -> None:
-    from swarm.node import Stop
-
-    raise Stop("SIGTERM")
+    raise typer.Exit(run_role(role, ident, supervised, body))
 
 
 def _endpoints(cfg: dict, listen: list[str], connect: list[str]) -> tuple[list[str], list[str]]:
@@ -298,9 +271,9 @@ def world_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt, set_:
     """Run the world process of a run (dynamics and sensing)."""
     cfg = load_config(config, set_)
     lis, con = _endpoints(cfg, listen, connect)
-    from world import process
+    from swarm.child import body_of
 
-    _child("world", 0, supervised, lambda h: process.main(cfg, run_id, lis, con, h))
+    _child("world", 0, supervised, body_of("world", cfg, run_id, lis, con))
 
 
 @app.command("agent")
@@ -313,9 +286,9 @@ def agent_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt,
     if not 1 <= id <= len(cfg["agents"]):
         fail(f"--id {id}: expected an agent id in 1..{len(cfg['agents'])}")
     lis, con = _endpoints(cfg, listen, connect)
-    from agents import process
+    from swarm.child import body_of
 
-    _child("agent", id, supervised, lambda h: process.main(cfg, id, run_id, lis, con, h))
+    _child("agent", id, supervised, body_of("agent", cfg, run_id, lis, con, ident=id))
 
 
 @app.command("monitor")
@@ -326,9 +299,9 @@ def monitor_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt, set
     """Run the monitor process: checks d_i > 0 and every pair on every tick, in real time."""
     cfg = load_config(config, set_)
     lis, con = _endpoints(cfg, listen, connect)
-    from swarm import monitor
+    from swarm.child import body_of
 
-    _child("monitor", 0, supervised, lambda h: monitor.main(cfg, run_id, lis, con, h, live))
+    _child("monitor", 0, supervised, body_of("monitor", cfg, run_id, lis, con, live=live))
 
 
 @app.command("recorder", hidden=True)
@@ -339,9 +312,9 @@ def recorder_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt,
     """Run the recorder process: journals every frame to OUT/frames.msgpack."""
     cfg = load_config(config, set_)
     lis, con = _endpoints(cfg, listen, connect)
-    from swarm import recorder
+    from swarm.child import body_of
 
-    _child("recorder", 0, supervised, lambda h: recorder.main(cfg, run_id, out, lis, con, h))
+    _child("recorder", 0, supervised, body_of("recorder", cfg, run_id, lis, con, out=out))
 
 
 def main() -> None:

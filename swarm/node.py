@@ -32,9 +32,12 @@ POLL = 0.05  # s: the longest a blocked process takes to notice a stop
 
 def config_digest(cfg: dict) -> str:
     """A short fingerprint of a resolved config: every process of a run must share it."""
-    import hashlib
+    import zlib
 
-    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()
+    # Detects an honest mistake (another file, other --set); not a security check, so a
+    # CRC does, without loading OpenSSL into every process for hashlib.
+    text = json.dumps(cfg, sort_keys=True).encode()
+    return f"{zlib.crc32(text):08x}{len(text):08x}"
 
 
 class RunFailure(RuntimeError):

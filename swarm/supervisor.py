@@ -92,7 +92,7 @@ def spawn(role: str, args: list[str]) -> subprocess.Popen:
     """A fresh interpreter (never a fork of this process, which holds a Zenoh session). It
     learns our pid so that it can tell, from its first instruction on, if we are gone."""
     env = dict(os.environ, PYTHONUNBUFFERED="1", SWARM_SUPERVISOR_PID=str(os.getpid()))
-    return subprocess.Popen([sys.executable, "-m", "swarm", role, *args], env=env,
+    return subprocess.Popen([sys.executable, "-m", "swarm.child", role, *args], env=env,
                             stdin=subprocess.DEVNULL)
 
 
@@ -153,7 +153,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
             ctl = bus.publisher(keys.control(run_id))
             roles = [("world", 0, [])]
             roles += [("agent", i + 1, ["--id", str(i + 1)]) for i in range(scenario.n)]
-            roles += [("monitor", 0, ["--live"] if live else ["--no-live"]),
+            roles += [("monitor", 0, ["--live"] if live else []),
                       ("recorder", 0, ["--out", str(out)])]
             try:
                 for role, ident, extra in roles:

@@ -1,0 +1,101 @@
+"""The entry of a process the supervisor spawns: ``python -m swarm.child ROLE CONFIG ...``.
+
+It is the same job as ``swarm world|agent|monitor|recorder`` (which people start by hand, see
+swarm/cli.py) without the CLI framework: a supervised child parses a handful of arguments the
+supervisor wrote itself, so it skips typer, click, rich and pydantic, which cost start-up time
+and memory in every one of the N + 3 processes of a run. The config is the supervisor's own
+resolved config.toml, validated again here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+from pathlib import Path
+from typing import Callable
+
+
+def run_role(role: str, ident: int, supervised: bool, body: Callable[[list], object]) -> int:
+    """Run one role in this process: signals, parent death, error reporting; the exit code."""
+    from swarm import node as node_mod
+
+    if supervised:
+        node_mod.die_with_parent()
+        # Ctrl-C reaches the whole process group; the supervisor coordinates the stop.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, _raise_stop)
+    else:
+        node_mod.raise_stop_on_signals()
+    holder: list = []
+    run = lambda: body(holder)  # noqa: E731
+    profile_dir = os.environ.get("SWARM_PROFILE")
+    if profile_dir:  # developers: SWARM_PROFILE=DIR writes DIR/<role>-<id>.prof per process
+        import cProfile
+
+        prof = cProfile.Profile()
+        run = lambda: prof.runcall(body, holder)  # noqa: E731
+    code = node_mod.run_child(role, ident, run, lambda: holder[0] if holder else None)
+    if profile_dir:
+        prof.dump_stats(str(Path(profile_dir) / f"{role}-{ident}.prof"))
+    return code
+
+
+def _raise_stop(signum: int, _frame: object) -> None:
+    from swarm.node import Stop
+
+    raise Stop("SIGTERM")
+
+
+def body_of(role: str, cfg: dict, run_id: str, listen: list[str], connect: list[str],
+            ident: int = 0, out: Path | None = None, live: bool = False
+            ) -> Callable[[list], object]:
+    """The main() of a role, bound to its arguments."""
+    if role == "world":
+        from world import process as world_process
+
+        return lambda h: world_process.main(cfg, run_id, listen, connect, h)
+    if role == "agent":
+        from agents import process as agent_process
+
+        return lambda h: agent_process.main(cfg, ident, run_id, listen, connect, h)
+    if role == "monitor":
+        from swarm import monitor
+
+        return lambda h: monitor.main(cfg, run_id, listen, connect, h, live)
+    if role == "recorder":
+        from swarm import recorder
+
+        assert out is not None
+        return lambda h: recorder.main(cfg, run_id, out, listen, connect, h)
+    raise ValueError(f"unknown role {role!r}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m swarm.child")
+    ap.add_argument("role", choices=["world", "agent", "monitor", "recorder"])
+    ap.add_argument("config", type=Path)
+    ap.add_argument("--run-id", required=True)
+    ap.add_argument("--connect", action="append", default=[])
+    ap.add_argument("--listen", action="append", default=[])
+    ap.add_argument("--id", type=int, default=0)
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--live", action="store_true")
+    ap.add_argument("--supervised", action="store_true")
+    args = ap.parse_args(argv)
+    from swarm import config
+
+    cfg = config.load(args.config)
+    listen = args.listen or cfg["transport"]["listen"] or ["tcp/127.0.0.1:0"]
+    connect = args.connect or cfg["transport"]["connect"]
+    body = body_of(args.role, cfg, args.run_id, listen, connect, args.id, args.out, args.live)
+    return run_role(args.role, args.id if args.role == "agent" else 0, args.supervised, body)
+
+
+if __name__ == "__main__":
+    if "--supervised" in sys.argv:
+        from swarm.node import die_with_parent
+
+        die_with_parent()
+    sys.exit(main())
