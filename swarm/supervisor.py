@@ -31,6 +31,7 @@ from swarm.scenario import Scenario
 GRACE = 3.0  # s a child has to exit after the stop message, then SIGTERM, then SIGKILL
 EXIT_FAILED = 4  # a child failed or died
 WIRE_TIMEOUT = 60.0
+LOST_GRACE = 2.0  # s a vanished hand-started process has to show its done report
 
 
 @dataclass
@@ -45,6 +46,7 @@ class Child:
     error: dict | None = None
     exited: int | None = None
     lost: bool = False  # its liveliness token vanished before it reported done
+    lost_at: float = 0.0
 
     @property
     def name(self) -> str:
@@ -86,6 +88,21 @@ def _rss_mb(pid: int) -> float | None:
     except OSError:
         return None
     return None
+
+
+def child_listen(hub: list[str], configured: list[str]) -> list[str]:
+    """Where spawned children listen: the config's transport.listen if set, else an ephemeral
+    port on the hub's own address, so that processes started by hand on other machines (which
+    reach the hub) can reach them too; loopback when the hub is on loopback."""
+    if configured:
+        return list(configured)
+    out = []
+    for ep in hub:
+        proto, _, rest = ep.partition("/")
+        host = rest.rsplit(":", 1)[0] if ":" in rest else rest
+        if proto in ("tcp", "udp", "tls", "quic") and host:
+            out.append(f"{proto}/{host}:0")
+    return out or ["tcp/127.0.0.1:0"]
 
 
 def spawn(role: str, args: list[str]) -> subprocess.Popen:
@@ -131,6 +148,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     common = [str(cfg_path), "--run-id", run_id, "--supervised"]
     for ep in links:
         common += ["--connect", ep]
+    for ep in child_listen(hub, cfg["transport"]["listen"]):
+        common += ["--listen", ep]
     started = time.monotonic()
     children: list[Child] = []
     interrupted: list[int] = []
@@ -219,9 +238,8 @@ def _drain(children: list[Child], reports: Any, events: Events, timeout: float) 
                 # A local child's end is known from its exit code; presence matters for the
                 # ones started by hand elsewhere.
                 if (c.role, str(c.ident)) == (parts[-2], parts[-1]) and c.done is None \
-                        and c.proc is None:
-                    c.lost = True
-                    events("lost", role=c.role, id=c.ident)
+                        and c.proc is None and not c.lost:
+                    c.lost, c.lost_at = True, time.monotonic()
         elif isinstance(payload, bytes):
             try:
                 rep = decode(payload, Report)
@@ -250,8 +268,13 @@ def _check_exits(children: list[Child], events: Events) -> list[Child]:
             events("exited", role=c.role, id=c.ident, pid=c.pid, code=c.exited)
             if c.exited != 0 or c.done is None:
                 dead.append(c)
-        elif c.proc is None and c.lost:
-            dead.append(c)
+        elif c.proc is None and c.lost and c.done is None and c.exited is None:
+            # Presence and reports travel apart: a process that reported done and left may be
+            # seen leaving first. Only a silence past the grace period is a loss.
+            if time.monotonic() - c.lost_at > LOST_GRACE:
+                c.exited = -1
+                events("lost", role=c.role, id=c.ident)
+                dead.append(c)
     return dead
 
 
@@ -273,7 +296,7 @@ def _describe(c: Child) -> str:
     if c.error:
         return f"{c.name} failed: {c.error.get('type')}: {c.error.get('message')}"
     if c.proc is None:
-        return f"{c.name} (started by hand) vanished"
+        return f"{c.name} (started by hand) vanished without reporting the end of its run"
     if c.exited is not None and c.exited < 0:
         return f"{c.name} (pid {c.pid}) was killed by {signal.Signals(-c.exited).name}"
     return f"{c.name} (pid {c.pid}) exited with code {c.exited}"
