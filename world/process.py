@@ -24,7 +24,7 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         node = Node(bus, run_id, "world", 0, cfg)
         holder.append(node)
         role = WorldRole(scenario, bus, run_id, on_wire_error=node.wire_errors,
-                         realtime=realtime)
+                         realtime=realtime, clock=time.monotonic)
         bus.watch(keys.alive(run_id, "agent", "*"), role.inbox)
         publish = {keys.sense(run_id): role.pub_sense, keys.frame(run_id): role.pub_frame}
         batcher = FrameBatcher(bus.message_publisher(keys.frame(run_id)),
@@ -78,6 +78,8 @@ def _realtime(node: Node, role: WorldRole, clock: drive.RunClock) -> dict:
     lateness = np.zeros(s.ticks)
     for k in range(s.ticks):
         clock.wait_until(node, role, k * s.dt)
+        if role.suspects:
+            role.check_suspects()
         now = clock.now()
         lateness[k] = now - k * s.dt
         if k % s.period == 0:

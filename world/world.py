@@ -98,6 +98,10 @@ def check_window(seq: int, tick: int, period: int, now_tick: int, realtime: bool
         raise WireError("out_of_window", f"seq {seq} is more than {WINDOW} periods ahead")
 
 
+#: Seconds a vanished agent has to show its last command before its loss is applied.
+LOSS_GRACE = 0.1
+
+
 class AgentLost(RunFailure):
     """An agent died and the run's policy is to abort."""
 
@@ -108,9 +112,13 @@ class WorldRole:
     def __init__(self, scenario: Scenario, bus: Bus, run_id: str,
                  on_frame: Callable[[Frame], None] | None = None,
                  on_wire_error: Callable[[WireError], None] | None = None,
-                 realtime: bool = False):
+                 realtime: bool = False, clock: Callable[[], float] | None = None):
         self.s = scenario
         self.world = World(scenario, realtime)
+        # Wall clock for the loss grace (None: apply a loss at once). Presence and data travel
+        # apart, so an agent that sent its last command and left can be seen leaving first.
+        self.clock = clock
+        self.suspects: dict[int, float] = {}
         self.pub_sense = bus.publisher(keys.sense(run_id))
         self.send_sense = bus.message_publisher(keys.sense(run_id))
         self.pub_frame = None
@@ -151,15 +159,25 @@ class WorldRole:
         agent_id = int(parts[-1])
         if not 1 <= agent_id <= self.s.n or self.world.commands[agent_id - 1].lost:
             return
-        if self.world.finished(agent_id):
-            return  # it sent its last command and left: that is the end of its run, not a loss
-        if self.policy == "abort":
-            raise AgentLost(f"agent {agent_id} is gone at tick {self.k} "
-                            f"(run.on_agent_loss = 'abort')")
-        self.losses.append(self.world.lose(agent_id, self.k, self.policy))
+        self.suspects[agent_id] = self.clock() if self.clock else -LOSS_GRACE
+        self.check_suspects()
+
+    def check_suspects(self) -> None:
+        """Apply run.on_agent_loss to agents gone for LOSS_GRACE without their last command."""
+        for agent_id, since in list(self.suspects.items()):
+            if self.world.finished(agent_id):
+                del self.suspects[agent_id]  # it sent its last command and left: not a loss
+            elif not self.clock or self.clock() - since >= LOSS_GRACE:
+                del self.suspects[agent_id]
+                if self.policy == "abort":
+                    raise AgentLost(f"agent {agent_id} is gone at tick {self.k} "
+                                    f"(run.on_agent_loss = 'abort')")
+                self.losses.append(self.world.lose(agent_id, self.k, self.policy))
 
     def progress(self) -> bool:
         """Advance every tick the held commands allow; True if anything happened."""
+        if self.suspects:
+            self.check_suspects()
         moved = False
         while self.k < self.s.ticks:
             k = self.k
