@@ -146,11 +146,9 @@ class Batch:
         prev_tick = np.full((B, N), -1, dtype=np.int64)
         prev_d = np.zeros((B, N))
         d_hat = np.zeros((B, N))
-        f = self.s.formation
         bi = np.arange(B)
         hs, hc = self.held["sense"], self.held["command"]
         hp = self.held.get("peer")
-        parent = self.s.parent
         for k in range(T):
             if k % P == 0:
                 m = k // P

@@ -191,7 +191,7 @@ class Node:
             item = data.get(timeout=PROBE_PERIOD / 2)
             while item is not None:
                 key, payload = item
-                if isinstance(payload, bytes) and _is_control(payload):
+                if isinstance(payload, bytes) and _is_probe(payload):
                     heard.add(key)
                 else:
                     early.append(item)
@@ -200,20 +200,17 @@ class Node:
                 raise Stop("the supervisor is gone")
             while (c := self.ctl.get_nowait()) is not None:
                 key, payload = c
-                if isinstance(payload, bytes) and _is_control(payload):
-                    msg = decode(payload, Control)
-                    if msg.what == "probe":
-                        heard.add(key)
-                        continue
+                if isinstance(payload, bytes) and _is_probe(payload):
+                    heard.add(key)
+                    continue
                 self._on_control(c)
                 if self.start_info:
                     return early
 
 
-def _is_control(payload: bytes) -> bool:
+def _is_probe(payload: bytes) -> bool:
     try:
-        decode(payload, Control)
-        return True
+        return decode(payload, Control).what == "probe"
     except WireError:
         return False
 

@@ -442,8 +442,8 @@ def test_supervisor_killed_during_startup_children_follow(tmp_path: Path) -> Non
     out = tmp_path / "supkill-early"
     proc = start_up(out, ["run.duration=60"], ["--no-plots", "--no-live"])
     try:
-        pids = wait_for(lambda: len(spawned(events(out))) == 7 and spawned(events(out)), 60,
-                        "7 'spawned' lines", step=0.005)
+        wait_for(lambda: len(spawned(events(out))) == 7 and spawned(events(out)), 60,
+                 "7 'spawned' lines", step=0.005)
         os.kill(proc.pid, signal.SIGKILL)  # before "started": the children are still booting
         proc.wait(timeout=10)
         assert not any(e["event"] == "started" for e in events(out))
