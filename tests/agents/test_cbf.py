@@ -210,8 +210,10 @@ def test_filter_matches_slsqp():
 
 
 @settings(max_examples=100, deadline=None, database=None)
-@given(UNIT, st.floats(0.0, 1.0), DS, VEL, A_MAX, GAMMA, SCALED3, SCALED1)
+@given(UNIT, st.floats(0.0, 0.999), DS, VEL, A_MAX, GAMMA, SCALED3, SCALED1)
 def test_fallback_inside_the_safety_distance(d, frac, ds, dv, a_max, gamma, un, uj):
+    # frac stops short of 1: direction(d) * ds can round to a norm one ulp above ds, which is
+    # outside; the boundary itself is the exact case below
     dp = direction(d) * ds * frac
     f = SafetyFilter(ds, a_max, gamma)
     u = f.filter(un * a_max, dp, dv, uj * a_max)
