@@ -74,7 +74,7 @@ def _link_stats(held: np.ndarray, fates: np.ndarray, period: int, takes: np.ndar
                    delivered=int(np.sum((f >= 0) & (sent_ticks + f <= last))))
     h = held[takes]
     have = h >= 0
-    st.ages = list((takes[have] - h[have] * period).tolist())
+    st.add_ages(takes[have] - h[have] * period)
     return st.summary(dt)
 
 

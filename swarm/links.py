@@ -118,16 +118,34 @@ class LinkModel:
 
 @dataclass
 class LinkStats:
+    """What a receiver saw. The ages of the held message (in ticks, one per take) are kept as a
+    histogram, so that a long run's statistics take constant memory."""
+
     sent: int = 0
     dropped: int = 0
     delivered: int = 0
-    ages: list[int] = field(default_factory=list)
+    age_counts: dict[int, int] = field(default_factory=dict)
+    last_age: int | None = None
+    n_ages: int = 0
+
+    def add_age(self, age: int) -> None:
+        self.age_counts[age] = self.age_counts.get(age, 0) + 1
+        self.last_age = age
+        self.n_ages += 1
+
+    def add_ages(self, ages: np.ndarray) -> None:
+        if len(ages):
+            for age, count in zip(*np.unique(ages, return_counts=True)):
+                self.age_counts[int(age)] = self.age_counts.get(int(age), 0) + int(count)
+            self.last_age = int(ages[-1])
+            self.n_ages += len(ages)
 
     def summary(self, dt: float) -> dict:
         out: dict[str, Any] = {"sent": self.sent, "dropped": self.dropped,
                                "delivered": self.delivered}
-        if self.ages:
-            a = np.asarray(self.ages, dtype=float) * dt
+        if self.age_counts:
+            values = np.fromiter(self.age_counts.keys(), dtype=float)
+            a = np.repeat(values, np.fromiter(self.age_counts.values(), dtype=np.int64)) * dt
             out["age_s"] = {f"p{q}": float(np.percentile(a, q)) for q in (50, 90, 99)}
             out["age_s"]["max"] = float(a.max())
         return out
@@ -212,7 +230,7 @@ class Receiver:
             for seq in [s for s in self._buffer if s <= self._held_seq]:
                 del self._buffer[seq]
         if self._held_seq >= 0:
-            self.stats.ages.append(j - self._held_seq * self.period)
+            self.stats.add_age(j - self._held_seq * self.period)
         return self._held
 
     def take_arrived(self, now: float) -> Any:
@@ -235,7 +253,7 @@ class Receiver:
             for seq in [s for s in self._buffer if s <= best]:
                 del self._buffer[seq]
         if self._held is not None:
-            self.stats.ages.append(int(round((now - self._held.t) / dt)))
+            self.stats.add_age(int(round((now - self._held.t) / dt)))
         return self._held
 
     def push_arrived(self, seq: int, payload: Any) -> None:

@@ -359,7 +359,7 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
     reports = {c.name: c.done or {} for c in children}
     world = reports.get("world", {})
     for key in ("wall_time", "ticks_per_second", "lateness_s", "late_ticks",
-                "late_ticks_fraction"):
+                "late_ticks_fraction", "lateness_by_tenth"):
         if key in world:
             stats[key] = world[key]
     links: dict[str, dict] = {"command": world.get("links", {}).get("command", {}),

@@ -75,7 +75,9 @@ def _realtime(node: Node, role: WorldRole, clock: drive.RunClock) -> dict:
     """Tick at t_k = k dt on the wall clock and never wait for commands."""
     s = role.s
     world = role.world
-    lateness = np.zeros(s.ticks)
+    # Filled now, not zeros: the pages are touched before the first tick, so that the
+    # process's memory does not grow with the run (a soak measures that).
+    lateness = np.full(s.ticks, np.nan)
     for k in range(s.ticks):
         clock.wait_until(node, role, k * s.dt)
         if role.suspects:
@@ -91,4 +93,19 @@ def _realtime(node: Node, role: WorldRole, clock: drive.RunClock) -> dict:
     q["max"] = float(lateness.max())
     return {"wall_time": wall, "ticks_per_second": s.ticks / wall if wall > 0 else None,
             "lateness_s": q, "late_ticks": int(np.sum(lateness > s.dt)),
-            "late_ticks_fraction": float(np.mean(lateness > s.dt))}
+            "late_ticks_fraction": float(np.mean(lateness > s.dt)),
+            "lateness_by_tenth": lateness_by_tenth(lateness, s.dt)}
+
+
+def lateness_by_tenth(lateness: np.ndarray, dt: float) -> list[dict]:
+    """Tick lateness in each tenth of the run (from_s: where it starts in run time), to see
+    whether it drifts over a long run."""
+    out = []
+    first = 0
+    for part in np.array_split(lateness, 10):
+        if len(part):
+            out.append({"from_s": round(first * dt, 6),
+                        **{f"p{q}": float(np.percentile(part, q)) for q in (50, 99)},
+                        "max": float(part.max()), "late_fraction": float(np.mean(part > dt))})
+        first += len(part)
+    return out

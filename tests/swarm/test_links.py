@@ -219,7 +219,7 @@ def test_take_is_none_before_the_first_delivery() -> None:
         assert rx.take(j) is None
     rx.push(5, "m5")
     assert rx.take(5) == "m0"
-    assert rx.stats.ages == [5]
+    assert rx.stats.age_counts == {5: 1}
 
 
 def test_waiting_for_names_the_due_message_until_it_is_pushed() -> None:
@@ -247,7 +247,7 @@ def test_perfect_link_serves_each_message_at_its_own_tick() -> None:
         assert rx.waiting_for(j) == j
         rx.push(j, j)
         assert rx.take(j) == j
-    assert rx.stats.ages == [0] * 100
+    assert rx.stats.age_counts == {0: 100}
     assert (rx.stats.sent, rx.stats.dropped, rx.stats.delivered) == (100, 0, 100)
 
 
@@ -259,7 +259,7 @@ def test_period_larger_than_one_tick() -> None:
             rx.push(j // 5, j // 5)
         served.append(rx.take(j))
     assert served == [None] + [0] * 5 + [1] * 5 + [2] * 5 + [3] * 5 + [4] * 2
-    assert rx.stats.ages == [1, 2, 3, 4, 5] * 4 + [1, 2]
+    assert rx.stats.age_counts == {1: 5, 2: 5, 3: 4, 4: 4, 5: 4}
     assert rx.stats.sent == 5 and rx.stats.delivered == 5
 
 
@@ -294,8 +294,8 @@ def test_receiver_holds_the_freshest_due_message(seed: int, period: int) -> None
         assert got == ("payload", want)  # never a dropped one, never an older one
         assert want not in dropped
         ages_seen += 1
-        assert rx.stats.ages[-1] == j - want * period
-    assert len(rx.stats.ages) == ages_seen
+        assert rx.stats.last_age == j - want * period
+    assert rx.stats.n_ages == ages_seen
     s = rx.stats
     due = [q for q in range((ticks - 1) // period + 1)]
     assert s.sent == len(due)
@@ -337,7 +337,7 @@ def test_all_dropped_link_never_holds_anything() -> None:
         assert rx.waiting_for(j) is None
         assert rx.take(j) is None
     assert rx.stats.sent == 300 and rx.stats.dropped == 300 and rx.stats.delivered == 0
-    assert rx.stats.ages == [] and "age_s" not in rx.stats.summary(DT)
+    assert rx.stats.age_counts == {} and "age_s" not in rx.stats.summary(DT)
 
 
 # ---- memory bus key matching ------------------------------------------------------------------
@@ -415,3 +415,18 @@ def test_memory_bus_routes_by_key_expression() -> None:
     b.close()
     put3(b"z")
     assert sense.get_nowait() is None and late.get_nowait() == ("swarm/r/agent/3/sense", b"z")
+
+
+def test_age_histogram_gives_the_percentiles_of_every_age() -> None:
+    from swarm.links import LinkStats
+
+    ages = np.random.default_rng(3).integers(0, 40, 5000)
+    one, many = LinkStats(), LinkStats()
+    for a in ages:
+        one.add_age(int(a))
+    many.add_ages(ages)
+    want = {f"p{q}": float(np.percentile(ages * DT, q)) for q in (50, 90, 99)}
+    want["max"] = float(ages.max() * DT)
+    assert one.summary(DT)["age_s"] == many.summary(DT)["age_s"]
+    assert one.summary(DT)["age_s"] == pytest.approx(want, rel=1e-12)
+    assert one.n_ages == many.n_ages == 5000 and one.last_age == many.last_age == ages[-1]
