@@ -16,7 +16,8 @@ from agents import control
 from agents.cbf import SafetyFilter
 from swarm import keys
 from swarm.bus import Bus
-from swarm.messages import Command, Peer, Sense, SenseAll, WireError, receive
+from swarm.messages import Command, Peer, Resume, Sense, SenseAll, WireError, receive
+from swarm.node import RunFailure
 from swarm.scenario import Scenario
 from world.world import check_window
 
@@ -197,11 +198,37 @@ class AgentRole:
         self.pub_peer = bus.publisher(keys.peer(run_id, a.id)) if talks else None
         self.send_peer = bus.message_publisher(keys.peer(run_id, a.id)) if talks else None
         self.on_wire_error = on_wire_error
+        self.parent_alive_key = (keys.alive(run_id, "agent", a.parent + 1)
+                                 if a.peer is not None else None)
         self.k = 0
 
     @property
     def done(self) -> bool:
         return self.k >= self.s.ticks
+
+    def presence(self, key: str, what: str) -> None:
+        """The parent's liveliness token vanished: its inputs in flight and those it sends
+        while down are gone, so from now on its input is used when it comes, never waited for
+        (the communicated law falls back on u*_{i-1} until the first one)."""
+        if key == self.parent_alive_key and what == "delete" and self.agent.peer is not None:
+            self.agent.peer.eager = True
+
+    def resume(self, msg: Resume) -> None:
+        """Rejoin a running swarm after a restart, from the world's answer."""
+        if msg.refused:
+            raise RunFailure(f"the world did not take agent {self.agent.id} back: "
+                             f"{msg.refused}")
+        a = self.agent
+        self.k = msg.tick  # realtime: where the run is now (the receive window's reference)
+        if not a.realtime:
+            self.k = msg.first * self.s.period
+            senses = msg.senses(self.s.period)
+            # what was sent before the oldest measurement the world still had is gone
+            a.sense.skip_before(senses[0].seq if senses else msg.first)
+            for sense in senses:
+                a.push_sense(sense)
+        if a.peer is not None:
+            a.peer.eager = True  # the parent's earlier inputs were sent before we were here
 
     def handle(self, key: str, payload: bytes) -> None:
         try:

@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
+import time
+
 from agents.agent import AgentRole
 from swarm import drive, keys
 from swarm.bus.zenoh_bus import ZenohBus
-from swarm.node import Node, Stop
+from swarm.messages import Control, Resume, WireError, decode
+from swarm.node import PROBE_PERIOD, Node, Stop
 from swarm.scenario import Scenario
 
 
 def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list[str],
-         holder: list, wire_timeout: float = 60.0, stall_timeout: float = 30.0) -> dict:
+         holder: list, wire_timeout: float = 60.0, stall_timeout: float = 30.0,
+         rejoin: dict | None = None) -> dict:
     """Run agent ``agent_id`` (1 = the leader) until the run's last control tick (lockstep) or
-    until stopped (realtime); returns its statistics."""
+    until stopped (realtime); returns its statistics. ``rejoin``: this is a restart of an
+    agent that died; the run's start information (the supervisor's start message)."""
     scenario = Scenario.from_config(cfg)
     if not 1 <= agent_id <= scenario.n:
         raise ValueError(f"--id {agent_id}: expected an agent id in 1..{scenario.n}")
@@ -27,7 +32,18 @@ def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list
         if role.pub_peer is not None:
             publish[keys.peer(run_id, a.id)] = role.pub_peer
         expect = {role.sense_key} | ({role.peer_key} if role.peer_key else set())
-        drive.handle_items(role, node.wire(role.inbox, publish, expect, wire_timeout))
+        if role.parent_alive_key:
+            bus.watch(role.parent_alive_key, role.inbox)
+        if rejoin is None:
+            drive.handle_items(role, node.wire(role.inbox, publish, expect, wire_timeout))
+        else:
+            node.accept_start(rejoin)
+            resume_inbox = bus.inbox([keys.resume(run_id, a.id)])
+            resume, early = _rejoin(node, role, resume_inbox, wire_timeout)
+            role.resume(resume)
+            drive.handle_items(role, early)
+            node.report("rejoined", {"first_seq": resume.first, "world_tick": resume.tick,
+                                     "measurements_resent": resume.count})
         if realtime:
             try:
                 _realtime(node, role, drive.RunClock(node.start_info["t0"]))
@@ -42,6 +58,53 @@ def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list
             stats["links"]["peer"] = a.peer.stats.summary(scenario.dt)
         node.report("done", stats)
         return stats
+
+
+def _rejoin(node: Node, role: AgentRole, resume_inbox, timeout: float
+            ) -> tuple[Resume, list]:
+    """Ask the world to take this restarted agent back: repeat a 'rejoin' request on the
+    command key (a retransmit timer, as in the wiring handshake) until the world's Resume has
+    arrived and something was heard on the measurement key (so both routes exist). Returns
+    the Resume and the data items that arrived meanwhile."""
+    request = Control("rejoin", f"agent/{role.agent.id}").to_msgpack()
+    resume: Resume | None = None
+    heard = False
+    early: list = []
+    deadline = time.monotonic() + timeout
+    next_request = 0.0
+    while resume is None or not heard:
+        now = time.monotonic()
+        if now > deadline:
+            missing = "no answer from the world" if resume is None else "no measurements"
+            raise TimeoutError(f"rejoin: {missing} after {timeout:g} s")
+        if now >= next_request:
+            role.pub_cmd(request)
+            next_request = now + PROBE_PERIOD
+        item = role.inbox.get(timeout=PROBE_PERIOD / 2)
+        while item is not None:
+            key, payload = item
+            if key == role.sense_key and isinstance(payload, bytes):
+                heard = True
+                if not _is_control(payload):
+                    early.append(item)
+            elif isinstance(payload, bytes) or key == role.parent_alive_key:
+                early.append(item)
+            item = role.inbox.get_nowait()
+        while (got := resume_inbox.get_nowait()) is not None:
+            try:
+                resume = decode(got[1], Resume)
+            except WireError as err:
+                node.wire_errors(err)
+        node.poll_control()
+    return resume, early
+
+
+def _is_control(payload: bytes) -> bool:
+    try:
+        decode(payload, Control)
+        return True
+    except WireError:
+        return False
 
 
 def _realtime(node: Node, role: AgentRole, clock: drive.RunClock) -> None:

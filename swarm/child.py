@@ -10,6 +10,7 @@ resolved config.toml, validated again here.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import sys
@@ -49,8 +50,8 @@ def _raise_stop(signum: int, _frame: object) -> None:
 
 
 def body_of(role: str, cfg: dict, run_id: str, listen: list[str], connect: list[str],
-            ident: int = 0, out: Path | None = None, live: bool = False
-            ) -> Callable[[list], object]:
+            ident: int = 0, out: Path | None = None, live: bool = False,
+            rejoin: dict | None = None) -> Callable[[list], object]:
     """The main() of a role, bound to its arguments."""
     if role == "world":
         from world import process as world_process
@@ -59,7 +60,8 @@ def body_of(role: str, cfg: dict, run_id: str, listen: list[str], connect: list[
     if role == "agent":
         from agents import process as agent_process
 
-        return lambda h: agent_process.main(cfg, ident, run_id, listen, connect, h)
+        return lambda h: agent_process.main(cfg, ident, run_id, listen, connect, h,
+                                            rejoin=rejoin)
     if role == "monitor":
         from swarm import monitor
 
@@ -83,13 +85,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path)
     ap.add_argument("--live", action="store_true")
     ap.add_argument("--supervised", action="store_true")
+    ap.add_argument("--rejoin", help="a restarted agent: the run's start information (JSON)")
     args = ap.parse_args(argv)
     from swarm import config
 
     cfg = config.load(args.config)
     listen = args.listen or cfg["transport"]["listen"] or ["tcp/127.0.0.1:0"]
     connect = args.connect or cfg["transport"]["connect"]
-    body = body_of(args.role, cfg, args.run_id, listen, connect, args.id, args.out, args.live)
+    rejoin = json.loads(args.rejoin) if args.rejoin else None
+    body = body_of(args.role, cfg, args.run_id, listen, connect, args.id, args.out, args.live,
+                   rejoin)
     return run_role(args.role, args.id if args.role == "agent" else 0, args.supervised, body)
 
 

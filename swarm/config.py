@@ -217,6 +217,10 @@ SCHEMA = Table({
         "seed": (number(0, strict=False, integer=True), 0),
         "mode": (choice("lockstep", "realtime"), "lockstep"),
         "on_agent_loss": (choice("abort", "hold", "zero"), "abort"),
+        "restart": (choice("never", "on-failure"), "never"),
+        "max_restarts": (number(0, strict=False, high=100, integer=True), 3),
+        "restart_backoff": (number(0.0, strict=False, high=60.0), 0.5),
+        "rejoin_timeout": (number(0.0, high=20.0), 10.0),
     }), REQUIRED),
     "controller": (Table({
         "nominal": (choice("distributed", "communicated"), "distributed"),

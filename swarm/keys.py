@@ -22,6 +22,12 @@ def peer(run_id: str, agent_id: int | str) -> str:
     return f"swarm/{run_id}/agent/{agent_id}/u"
 
 
+def resume(run_id: str, agent_id: int | str) -> str:
+    """World -> a restarted agent: where to resume (Resume), the answer to its rejoin request
+    (a Control 'rejoin' on its command key)."""
+    return f"swarm/{run_id}/agent/{agent_id}/resume"
+
+
 def frame(run_id: str) -> str:
     """World -> monitor and recorder: ground truth of each tick (Frames)."""
     return f"swarm/{run_id}/world/frame"

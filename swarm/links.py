@@ -171,6 +171,24 @@ class Receiver:
         self._buffer: dict[int, Any] = {}
         self.lost = False  # the sender is gone: never wait, serve ``_lost_value``
         self._lost_value: Any = None
+        # Best effort: never wait, hold the freshest message pushed (a link whose past
+        # messages are gone for good, e.g. after its sender or this receiver restarted).
+        self.eager = False
+        self._floor = 0  # messages below this seq are never waited for (they are gone)
+
+    def restore(self) -> None:
+        """The sender is back (after lose()): serve its messages again."""
+        self.lost = False
+        self._lost_value = None
+
+    def skip_before(self, seq: int) -> None:
+        """Never wait for messages below ``seq`` (a receiver that started late)."""
+        self._floor = seq
+
+    @property
+    def newest_seq(self) -> int:
+        """The highest seq that has arrived (held or buffered), -1 before the first."""
+        return max(self._held_seq, max(self._buffer, default=-1))
 
     def lose(self, replacement: Any = None) -> None:
         """The sender died: from now on never wait for it, and serve ``replacement`` (None: keep
@@ -212,19 +230,23 @@ class Receiver:
         return self._held_seq >= seq or seq in self._buffer
 
     def waiting_for(self, j: int) -> int | None:
-        if self.lost:
+        if self.lost or self.eager:
             return None
         self._advance(j)
-        if self._due_seq > self._held_seq and self._due_seq not in self._buffer:
+        if self._due_seq > self._held_seq and self._due_seq not in self._buffer \
+                and self._due_seq >= self._floor:
             return self._due_seq
         return None
 
     def take(self, j: int) -> Any:
         if self.lost:
             return self._lost_value
-        if self.waiting_for(j) is not None:
+        if self.eager:
+            if self._buffer:
+                self._due_seq = max(self._due_seq, max(self._buffer))
+        elif self.waiting_for(j) is not None:
             raise RuntimeError(f"message {self._due_seq} due at tick {j} has not arrived")
-        if self._due_seq > self._held_seq:
+        if self._due_seq > self._held_seq and self._due_seq in self._buffer:
             self._held_seq = self._due_seq
             self._held = self._buffer[self._due_seq]
             for seq in [s for s in self._buffer if s <= self._held_seq]:
@@ -263,6 +285,14 @@ class Receiver:
             self.stats.dropped += 1
         elif seq > self._held_seq:
             self._buffer[seq] = payload
+
+    def due_at(self, j: int) -> int:
+        """Lockstep: the seq of the freshest message delivered by tick j per the schedule (-1
+        if none), whether or not it has arrived; computed without changing this receiver."""
+        n = j // self.period + 1
+        fates = self.model.schedule(n)
+        ok = (fates >= 0) & (np.arange(n) * self.period + fates <= j)
+        return int(np.flatnonzero(ok)[-1]) if ok.any() else -1
 
     def next_due(self) -> float | None:
         """Realtime: the run time at which the earliest buffered message becomes usable."""

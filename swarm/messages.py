@@ -207,6 +207,37 @@ class Frames(Message):
 
 
 @dataclass(frozen=True)
+class Resume(Message):
+    """World -> a restarted agent: the answer to its rejoin request. In lockstep, ``first`` is
+    the first command seq the world still needs from it (the world is at ``tick``) and the
+    agent's measurements of seqs from_seq .. from_seq + count - 1 travel again (t (count,),
+    a and b (count*3) as in Sense), since they were sent while it was down. In realtime
+    ``first`` is -1 and count 0. ``refused`` is empty, or why the world will not take it back
+    (it was already declared lost)."""
+
+    TAG: ClassVar[str] = "resume"
+    VECTORS: ClassVar[tuple[str, ...]] = ("t", "a", "b")
+    agent: int
+    first: int
+    tick: int
+    from_seq: int
+    count: int
+    t: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    refused: str
+
+    def senses(self, period: int) -> list[Sense]:
+        """The measurements it carries; raises WireError if the sizes do not add up."""
+        if self.count < 0 or len(self.t) != self.count or len(self.a) != 3 * self.count \
+                or len(self.b) != 3 * self.count:
+            raise WireError("malformed", "resume: sizes do not match count")
+        return [Sense(self.agent, self.from_seq + j, (self.from_seq + j) * period,
+                      float(self.t[j]), self.a[3 * j:3 * j + 3], self.b[3 * j:3 * j + 3])
+                for j in range(self.count)]
+
+
+@dataclass(frozen=True)
 class Control(Message):
     """Supervisor or world -> everyone: lifecycle. ``what`` is 'start' or 'stop'; ``info`` a
     short reason or a JSON document."""
@@ -218,8 +249,9 @@ class Control(Message):
 
 @dataclass(frozen=True)
 class Report(Message):
-    """A process -> the supervisor: ``what`` is 'ready', 'done' (info: JSON statistics) or
-    'error' (info: role, exception and traceback)."""
+    """A process -> the supervisor: ``what`` is 'wired', 'done' (info: JSON statistics),
+    'error' (info: role, exception and traceback), 'rejoined' (a restarted agent is back) or
+    'event' (info: a JSON record for events.jsonl, e.g. the world's agent_down)."""
 
     TAG: ClassVar[str] = "report"
     role: str
@@ -229,7 +261,8 @@ class Report(Message):
 
 
 TYPES: dict[str, type[Message]] = {
-    cls.TAG: cls for cls in (Sense, SenseAll, Command, Peer, Frame, Frames, Control, Report)
+    cls.TAG: cls for cls in (Sense, SenseAll, Command, Peer, Frame, Frames, Resume, Control,
+                             Report)
 }
 
 

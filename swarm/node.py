@@ -148,14 +148,18 @@ class Node:
         if msg.what == "stop":
             raise Stop(msg.info or "stop")
         if msg.what == "start":
-            info = json.loads(msg.info) if msg.info else {}
-            theirs = info.get("config_digest")
-            if theirs and theirs != self.config_digest:
-                raise ConfigMismatch(
-                    f"this process's resolved config differs from the supervisor's (digest "
-                    f"{self.config_digest[:12]} vs {theirs[:12]}): start it with the same "
-                    f"config file and --set overrides")
-            self.start_info = info
+            self.accept_start(json.loads(msg.info) if msg.info else {})
+
+    def accept_start(self, info: dict) -> None:
+        """The run's start information (t0, the config digest), from the start message or,
+        for a restarted agent, from the supervisor's command line."""
+        theirs = info.get("config_digest")
+        if theirs and theirs != self.config_digest:
+            raise ConfigMismatch(
+                f"this process's resolved config differs from the supervisor's (digest "
+                f"{self.config_digest[:12]} vs {theirs[:12]}): start it with the same "
+                f"config file and --set overrides")
+        self.start_info = info
 
     def poll_control(self) -> None:
         """Raise Stop if a stop arrived or the supervisor vanished."""

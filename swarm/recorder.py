@@ -16,7 +16,7 @@ import msgpack
 import numpy as np
 
 from swarm import config as config_mod
-from swarm.messages import Frame, Frames, WireError, decode
+from swarm.messages import MAX_MESSAGE_BYTES, Frame, Frames, WireError, decode
 from swarm.metrics import edge_gaps, summarize
 from swarm.scenario import Scenario
 
@@ -85,18 +85,21 @@ def write_config(out: Path, cfg: dict) -> None:
     (out / "config.toml").write_text(config_mod.dumps(cfg))
 
 
-def read_journal(path: Path, scenario: Scenario) -> Recorder:
-    """Rebuild a Recorder from frames.msgpack; a torn last record (a crash mid-write) is
-    ignored."""
+def read_journal(path: Path, scenario: Scenario, buffer_bytes: int = 2 * MAX_MESSAGE_BYTES
+                 ) -> Recorder:
+    """Rebuild a Recorder from frames.msgpack, streamed (a long run's journal is hundreds of
+    MB; ``buffer_bytes`` bounds what is held at once, at least one record); a torn last record
+    (a crash mid-write) is ignored."""
     rec = Recorder(scenario)
-    unpacker = msgpack.Unpacker(raw=False)
-    unpacker.feed(path.read_bytes())
-    for body in unpacker:
-        try:
-            for frame in decode(msgpack.packb(body), Frames).split():
-                rec.add(frame)
-        except WireError:
-            break
+    with open(path, "rb") as f:
+        unpacker = msgpack.Unpacker(f, raw=False, max_buffer_size=buffer_bytes,
+                                    read_size=min(buffer_bytes, 1 << 20))
+        for body in unpacker:
+            try:
+                for frame in decode(msgpack.packb(body), Frames).split():
+                    rec.add(frame)
+            except WireError:
+                break
     return rec
 
 

@@ -47,6 +47,8 @@ class Child:
     exited: int | None = None
     lost: bool = False  # its liveliness token vanished before it reported done
     lost_at: float = 0.0
+    restarts: int = 0
+    rejoined: int = 0
 
     @property
     def name(self) -> str:
@@ -191,8 +193,13 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 ctl(Control("start", json.dumps(start)).to_msgpack())
                 events("started", startup_s=round(stats["startup_s"], 4), run_id=run_id,
                        hub=hub)
-                failed = _watch(children, reports, events, cfg["run"]["mode"],
-                                cfg["run"]["on_agent_loss"])
+
+                def respawn(c: Child) -> None:
+                    args = [*common, "--id", str(c.ident), "--rejoin", json.dumps(start)]
+                    c.proc = spawn("agent", args)
+                    events("spawned", role=c.role, id=c.ident, pid=c.pid, restart=c.restarts)
+
+                failed = _watch(children, reports, events, cfg["run"], respawn)
                 if failed:
                     code = EXIT_FAILED
                 stats["rss_mb"] = {c.name: _rss_mb(c.pid) for c in children if c.pid}
@@ -250,6 +257,13 @@ def _drain(children: list[Child], reports: Any, events: Events, timeout: float) 
                 if c.role == rep.role and c.ident == rep.ident:
                     if rep.what == "wired":
                         c.wired = True
+                    elif rep.what == "rejoined":
+                        c.rejoined += 1
+                        events("rejoined", role=c.role, id=c.ident, pid=c.pid,
+                               **json.loads(rep.info or "{}"))
+                    elif rep.what == "event":  # the world's record, live (sim time in it)
+                        info = json.loads(rep.info)
+                        events(info.pop("event"), source=c.name, **info)
                     elif rep.what == "done":
                         c.done = json.loads(rep.info) if rep.info else {}
                     elif rep.what == "error":
@@ -302,30 +316,75 @@ def _describe(c: Child) -> str:
     return f"{c.name} (pid {c.pid}) exited with code {c.exited}"
 
 
-def _watch(children: list[Child], reports: Any, events: Events, mode: str,
-           on_agent_loss: str = "abort") -> bool:
+def _watch(children: list[Child], reports: Any, events: Events, run: dict,
+           respawn: Any = None) -> bool:
     """Until the world, monitor and recorder are done (and in lockstep every agent); True if
-    a child failed or died first. With run.on_agent_loss = hold or zero, a dead agent is
-    reported and the run goes on (the world applies the policy)."""
+    a child failed or died first. A dead agent is restarted (run.restart = 'on-failure', at
+    most run.max_restarts times, after run.restart_backoff doubled at each restart); beyond
+    that, with run.on_agent_loss = hold or zero, it is reported and the run goes on (the
+    world applies the policy)."""
+    mode, on_agent_loss = run["mode"], run["on_agent_loss"]
+    restart = run["restart"] == "on-failure" and respawn is not None
     needed = [c for c in children if c.role != "agent" or mode == "lockstep"]
     tolerated: set[str] = set()
+    due: dict[str, float] = {}  # agents waiting for their restart -> when
     while not all(c.done is not None for c in needed):
         _drain(children, reports, events, 0.05)
-        dead = [c for c in _check_exits(children, events) + [c for c in children if c.error]
-                if c.name not in tolerated]
+        for c in children:
+            if c.name in due and time.monotonic() >= due[c.name]:
+                del due[c.name]
+                _reap(c, events)
+                c.exited = c.error = c.done = None
+                c.wired = False
+                respawn(c)
+        dead = []
+        for c in _check_exits(children, events) + [c for c in children if c.error]:
+            if c not in dead and c.name not in tolerated and c.name not in due:
+                dead.append(c)
         for c in list(dead):
-            if c.role == "agent" and on_agent_loss != "abort" and not c.error:
+            if c.role != "agent":
+                continue
+            if restart and c.proc is not None and c.restarts < run["max_restarts"]:
+                c.restarts += 1
+                delay = run["restart_backoff"] * 2 ** (c.restarts - 1)
+                due[c.name] = time.monotonic() + delay
+                dead.remove(c)
+                print(f"warning: {_describe(c)}; restarting it in {delay:g} s (restart "
+                      f"{c.restarts} of {run['max_restarts']})", file=sys.stderr, flush=True)
+                events("restarting", role=c.role, id=c.ident, attempt=c.restarts,
+                       backoff_s=delay, cause=_describe(c))
+                c.error = None
+            elif on_agent_loss != "abort" and (not c.error or restart):
                 tolerated.add(c.name)
                 dead.remove(c)
                 if c in needed:
                     needed.remove(c)
-                print(f"warning: {_describe(c)}; the world applies run.on_agent_loss = "
-                      f"{on_agent_loss!r}", file=sys.stderr, flush=True)
+                spent = (f" (run.max_restarts = {run['max_restarts']} restarts used)"
+                         if restart else "")
+                print(f"warning: {_describe(c)}{spent}; the world applies run.on_agent_loss "
+                      f"= {on_agent_loss!r}", file=sys.stderr, flush=True)
                 events("policy", role=c.role, id=c.ident, on_agent_loss=on_agent_loss)
+            elif restart:
+                print(f"error: {_describe(c)}, and its run.max_restarts = "
+                      f"{run['max_restarts']} restarts are used; ending the run",
+                      file=sys.stderr, flush=True)
+                return True
         if dead:
             print(f"error: {_describe(dead[0])}; ending the run", file=sys.stderr, flush=True)
             return True
     return False
+
+
+def _reap(c: Child, events: Events) -> None:
+    """Make sure a dead child's process is gone and its exit recorded (before a restart)."""
+    if c.proc is None:
+        return
+    if c.proc.poll() is None:
+        c.proc.kill()
+    c.proc.wait()
+    if c.exited is None:
+        c.exited = c.proc.returncode
+        events("exited", role=c.role, id=c.ident, pid=c.pid, code=c.exited)
 
 
 def _stop(children: list[Child], ctl: Any, reports: Any, events: Events) -> None:
@@ -372,8 +431,13 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
     stats["links"] = links
     losses = world.get("agent_losses", [])
     stats["agent_losses"] = {"count": len(losses), "events": losses}
-    for loss in losses:  # the world's record, in sim time (the supervisor's has wall time)
-        events("agent_lost", **{k: v for k, v in loss.items() if k != "event"})
+    happened = world.get("agent_events", [])  # also in events.jsonl, as they happened
+    stats["agent_events"] = {
+        "down": sum(e["event"] == "agent_down" for e in happened),
+        "rejoined": sum(e["event"] == "agent_rejoined" for e in happened),
+        "lost": len(losses),
+        "restarts": sum(c.restarts for c in children),
+        "events": happened}
     stats["controller"] = {str(c.ident): c.done["controller"] for c in children
                            if c.role == "agent" and c.done and c.done.get("controller")}
     if "monitor" in reports.get("monitor", {}):
@@ -381,6 +445,7 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
     stats["wire_errors"] = {name: r.get("wire_errors", {}) for name, r in reports.items()
                             if r.get("wire_errors")}
     stats["processes"] = {c.name: {"pid": c.pid, "exit_code": c.exited, "error": c.error,
-                                   "external": c.proc is None, "lost": c.lost}
+                                   "external": c.proc is None, "lost": c.lost,
+                                   "restarts": c.restarts}
                           for c in children}
     return rec.finish(out, stats)

@@ -8,6 +8,7 @@ consumes commands, advancing as far as the commands it holds allow (lockstep).
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Callable
 
 import numpy as np
@@ -15,7 +16,8 @@ import numpy as np
 from swarm import keys
 from swarm.bus import Bus
 from swarm.node import RunFailure
-from swarm.messages import Command, Frame, Frames, SenseAll, WireError, receive
+from swarm.messages import (Command, Control, Frame, Frames, Resume, SenseAll, WireError,
+                            decode, receive)
 from swarm.scenario import Scenario
 from world import dynamics
 from world.sensing import Sensor
@@ -100,6 +102,9 @@ def check_window(seq: int, tick: int, period: int, now_tick: int, realtime: bool
 
 #: Seconds a vanished agent has to show its last command before its loss is applied.
 LOSS_GRACE = 0.1
+#: Control periods of measurements the world keeps (with run.restart = 'on-failure', in
+#: lockstep) to send again to a restarted agent: those it missed while it was down.
+HISTORY = 2048
 
 
 class AgentLost(RunFailure):
@@ -129,8 +134,22 @@ class WorldRole:
         self.on_frame = on_frame
         self.on_wire_error = on_wire_error
         self.inbox = bus.inbox([keys.cmd(run_id, "*")])
-        self.policy = scenario.cfg["run"]["on_agent_loss"]
+        run = scenario.cfg["run"]
+        self.policy = run["on_agent_loss"]
         self.losses: list[dict] = []
+        # With run.restart = 'on-failure' a vanished agent is first 'down': the world waits
+        # for it (lockstep) or applies the policy for the time being (realtime) until it is
+        # back or run.rejoin_timeout has passed; only then is it lost.
+        self.restart = run["restart"] == "on-failure" and clock is not None
+        self.rejoin_timeout = run["rejoin_timeout"]
+        self.down: dict[int, float] = {}  # agent id -> wall time it went down
+        self.rejoining: dict[int, int] = {}  # agent id -> first seq of its new incarnation
+        self.events: list[dict] = []  # agent_down, agent_rejoined, agent_lost, as they happen
+        self.on_event: Callable[[dict], None] | None = None
+        self.history: deque[SenseAll] = deque(maxlen=HISTORY)
+        self._keep_history = self.restart and not realtime
+        self._bus, self._run_id = bus, run_id
+        self._resume_pubs: dict[int, Callable[[bytes], None]] = {}
         self.k = 0
         self._sensed = -1
 
@@ -145,11 +164,80 @@ class WorldRole:
                 raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
             check_window(msg.seq, msg.tick, self.s.period, self.k, self.world.realtime)
         except WireError as err:
+            if err.kind == "unexpected_type" and self._rejoin_request(key, payload):
+                return
             if self.on_wire_error is None:
                 raise
             self.on_wire_error(err)
             return
+        if self.rejoining and msg.agent in self.rejoining \
+                and msg.seq >= self.rejoining[msg.agent]:
+            del self.rejoining[msg.agent]
+            self._event("agent_rejoined", msg.agent, seq=msg.seq)
         self.world.push_command(msg)
+
+    def _event(self, kind: str, agent_id: int, **info) -> dict:
+        rec = {"event": kind, "agent": agent_id, "tick": self.k, "t": self.k * self.s.dt,
+               **info}
+        self.events.append(rec)
+        if self.on_event is not None:
+            self.on_event(rec)
+        return rec
+
+    def _rejoin_request(self, key: str, payload: bytes) -> bool:
+        """A restarted agent asks to rejoin (a Control 'rejoin' on its command key): answer
+        with a Resume on its resume key. True if the payload was such a request."""
+        try:
+            ctl = decode(payload, Control) if isinstance(payload, bytes) else payload
+        except WireError:
+            return False
+        if not isinstance(ctl, Control) or ctl.what != "rejoin":
+            return False
+        parts = key.split("/")
+        agent_id = int(parts[-2]) if parts[-2].isdigit() else 0
+        if not 1 <= agent_id <= self.s.n or ctl.info != f"agent/{agent_id}":
+            raise WireError("wrong_sender", f"rejoin request {ctl.info!r} on {key}")
+        rx = self.world.commands[agent_id - 1]
+        empty = np.zeros(0)
+        if not self.restart or (rx.lost and agent_id not in self.down):
+            why = ("run.restart is 'never'" if not self.restart else
+                   f"it was declared lost (run.rejoin_timeout = {self.rejoin_timeout:g} s)")
+            self._resume_pub(agent_id)(Resume(agent_id, -1, self.k, 0, 0, empty, empty, empty,
+                                              why).to_msgpack())
+            return True
+        if agent_id not in self.rejoining:
+            self.down.pop(agent_id, None)
+            self.suspects.pop(agent_id, None)
+            if self.world.realtime:
+                rx.restore()
+            first = -1 if self.world.realtime else rx.newest_seq + 1
+            self.rejoining[agent_id] = first
+        first = self.rejoining[agent_id]
+        rows = self._missed(agent_id, first)
+        t = np.array([m.t for m in rows])
+        a = np.concatenate([m.row(agent_id).a for m in rows]) if rows else empty
+        b = np.concatenate([m.row(agent_id).b for m in rows]) if rows else empty
+        self._resume_pub(agent_id)(Resume(agent_id, first, self.k,
+                                          rows[0].seq if rows else 0, len(rows), t, a, b,
+                                          "").to_msgpack())
+        # A probe on the measurement key: once the agent hears it, its route exists.
+        self.pub_sense(Control("probe", "world/0").to_msgpack())
+        return True
+
+    def _missed(self, agent_id: int, first: int) -> list[SenseAll]:
+        """Lockstep: the measurements a restarted agent needs again to compute the commands
+        from seq ``first`` on (the freshest one its sense link delivers by then, and later)."""
+        if first < 0 or not self.history:
+            return []
+        probe = self.s.receiver("sense", agent_id - 1)
+        lo = max(0, probe.due_at(first * self.s.period))
+        return [m for m in self.history if m.seq >= lo]
+
+    def _resume_pub(self, agent_id: int) -> Callable[[bytes], None]:
+        if agent_id not in self._resume_pubs:
+            self._resume_pubs[agent_id] = self._bus.publisher(keys.resume(self._run_id,
+                                                                          agent_id))
+        return self._resume_pubs[agent_id]
 
     def presence(self, key: str, what: str) -> None:
         """An agent's liveliness token vanished (``alive/agent/<id>``): apply run.on_agent_loss."""
@@ -157,32 +245,64 @@ class WorldRole:
         if what != "delete" or parts[-2] != "agent" or self.done:
             return
         agent_id = int(parts[-1])
-        if not 1 <= agent_id <= self.s.n or self.world.commands[agent_id - 1].lost:
+        if not 1 <= agent_id <= self.s.n or agent_id in self.down \
+                or self.world.commands[agent_id - 1].lost:
             return
         self.suspects[agent_id] = self.clock() if self.clock else -LOSS_GRACE
         self.check_suspects()
 
+    @property
+    def watching(self) -> bool:
+        """Whether some agent is suspected gone or down (check_suspects has work)."""
+        return bool(self.suspects or self.down)
+
     def check_suspects(self) -> None:
-        """Apply run.on_agent_loss to agents gone for LOSS_GRACE without their last command."""
+        """Apply run.on_agent_loss to agents gone for LOSS_GRACE without their last command
+        (with restarts: mark them down, and lose those down for run.rejoin_timeout)."""
         for agent_id, since in list(self.suspects.items()):
             if self.world.finished(agent_id):
                 del self.suspects[agent_id]  # it sent its last command and left: not a loss
             elif not self.clock or self.clock() - since >= LOSS_GRACE:
                 del self.suspects[agent_id]
-                if self.policy == "abort":
-                    raise AgentLost(f"agent {agent_id} is gone at tick {self.k} "
-                                    f"(run.on_agent_loss = 'abort')")
-                self.losses.append(self.world.lose(agent_id, self.k, self.policy))
+                if self.restart:
+                    self._go_down(agent_id)
+                else:
+                    self._lose(agent_id)
+        for agent_id, since in list(self.down.items()):
+            if self.clock() - since >= self.rejoin_timeout:
+                del self.down[agent_id]
+                self._lose(agent_id, f"not back within run.rejoin_timeout = "
+                                     f"{self.rejoin_timeout:g} s")
+
+    def _go_down(self, agent_id: int) -> None:
+        self.rejoining.pop(agent_id, None)
+        self.down[agent_id] = self.clock()
+        interim = "wait"
+        if self.world.realtime:  # the world cannot wait: hold or zero until it is back
+            interim = "zero" if self.policy == "zero" else "hold"
+            self.world.lose(agent_id, self.k, interim)
+        self._event("agent_down", agent_id, meanwhile=interim)
+
+    def _lose(self, agent_id: int, why: str = "") -> None:
+        if self.policy == "abort":
+            raise AgentLost(f"agent {agent_id} is gone at tick {self.k} "
+                            f"(run.on_agent_loss = 'abort'{'; ' + why if why else ''})")
+        loss = self.world.lose(agent_id, self.k, self.policy)
+        self.losses.append(loss)
+        self._event("agent_lost", agent_id, policy=self.policy, **({"why": why} if why else {}))
 
     def progress(self) -> bool:
         """Advance every tick the held commands allow; True if anything happened."""
-        if self.suspects:
+        if self.suspects or self.down:
             self.check_suspects()
         moved = False
         while self.k < self.s.ticks:
             k = self.k
             if self._sensed < k and k % self.s.period == 0:
-                self.send_sense(self.world.sense(k))
+                sense = self.world.sense(k)
+                if self._keep_history:
+                    self.history.append(sense)
+                self.send_sense(sense)
                 self._sensed = k
                 moved = True
             if self.world.waiting_for(k):

@@ -23,10 +23,13 @@ pytestmark = pytest.mark.timeout(180)
 _events = read_events
 
 
-def _run_and_kill(out: Path, policy: str, mode: str, victim: int = 3) -> tuple[int, str]:
+def _run_and_kill(out: Path, policy: str, mode: str, victim: int = 3, *sets: str
+                  ) -> tuple[int, str]:
     args = [sys.executable, "-m", "swarm", "up", str(ROOT / "configs" / "paper.toml"), "--out",
             str(out), "--no-plots", "--no-live", "--set", "run.duration=6",
             "--set", f"run.on_agent_loss={policy}", "--set", f"run.mode={mode}"]
+    for s in sets:
+        args += ["--set", s]
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
     try:
@@ -96,3 +99,93 @@ def test_realtime_hold(tmp_path: Path) -> None:
     # the survivors kept taking measurements for the whole 6 s (6000 control periods)
     assert s["wire_errors"] == {}, s["wire_errors"]
     assert s["links"]["sense"]["2"]["delivered"] > 3000, s["links"]["sense"]["2"]
+
+
+# ---- restarts (run.restart = 'on-failure') ------------------------------------------------------
+
+RESTART = ("run.restart=on-failure", "run.restart_backoff=0.2")
+
+
+def _kinds(out: Path, role: str = "agent", ident: int = 3) -> list[str]:
+    return [e["event"] for e in _events(out)
+            if e.get("id", e.get("agent")) == ident and e.get("role", role) == role]
+
+
+def test_lockstep_restart_rejoins_and_equals_in_process(tmp_path: Path) -> None:
+    """A killed agent is restarted and resumes from the world's state; in lockstep the world
+    waits for it, and since this controller keeps no state of its own between ticks (the
+    distributed law, velocity-based flow), the run equals the in-process one bit for bit."""
+    out = tmp_path / "restart"
+    code, err = _run_and_kill(out, "abort", "lockstep", 3, *RESTART)
+    assert code == 0, err
+    assert "restarting it in 0.2 s (restart 1 of 3)" in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
+    ev = s["agent_events"]
+    assert (ev["down"], ev["rejoined"], ev["lost"], ev["restarts"]) == (1, 1, 0, 1), ev
+    assert s["processes"]["agent 3"]["restarts"] == 1
+    kinds = _kinds(out)
+    rest = iter(kinds)  # in this order (other events in between)
+    assert all(k in rest for k in ["spawned", "exited", "restarting", "spawned", "rejoined"]
+               ), kinds
+    assert "agent_down" in kinds and "agent_rejoined" in kinds
+    for e in _events(out):
+        if e["event"] in ("agent_down", "agent_rejoined"):
+            assert e["wall_time"] > 0 and 0 <= e["t"] < 6 and e["tick"] >= 0  # wall and sim
+    twin = tmp_path / "inprocess"
+    done = subprocess.run([sys.executable, "-m", "swarm", "up",
+                           str(ROOT / "configs" / "paper.toml"), "--engine", "inprocess",
+                           "--out", str(twin), "--no-plots", "--set", "run.duration=6"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    a, b = np.load(out / "trajectory.npz"), np.load(twin / "trajectory.npz")
+    for name in ("p", "v", "u"):
+        np.testing.assert_array_equal(a[name], b[name])
+
+
+def test_realtime_restart_rejoins_and_commands_again(tmp_path: Path) -> None:
+    out = tmp_path / "rt"
+    code, err = _run_and_kill(out, "hold", "realtime", 3, *RESTART)
+    assert code == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
+    ev = s["agent_events"]
+    assert (ev["down"], ev["rejoined"], ev["lost"], ev["restarts"]) == (1, 1, 0, 1), ev
+    down = next(e for e in ev["events"] if e["event"] == "agent_down")
+    back = next(e for e in ev["events"] if e["event"] == "agent_rejoined")
+    assert down["meanwhile"] == "hold" and down["tick"] < back["tick"] < 6000
+    u3 = np.load(out / "trajectory.npz")["u"][:, 2]
+    held = u3[down["tick"] + 1:back["tick"] - 1]
+    assert np.all(held == held[0])  # its last command, held while it was down
+    after = u3[back["tick"] + 1:]
+    assert len(np.unique(after, axis=0)) > 10  # then its own commands again
+
+
+def test_restarts_used_up_then_the_policy(tmp_path: Path) -> None:
+    """max_restarts = 0: nothing restarts it; the world waits run.rejoin_timeout for it (in
+    lockstep), then applies run.on_agent_loss."""
+    out = tmp_path / "spent"
+    code, err = _run_and_kill(out, "zero", "lockstep", 3, *RESTART, "run.max_restarts=0",
+                              "run.rejoin_timeout=1.0")
+    assert code == 0, err
+    assert "restarts used" in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
+    ev = s["agent_events"]
+    assert (ev["down"], ev["rejoined"], ev["lost"], ev["restarts"]) == (1, 0, 1, 0), ev
+    lost = next(e for e in ev["events"] if e["event"] == "agent_lost")
+    assert "rejoin_timeout" in lost["why"] and lost["policy"] == "zero"
+    u3 = np.load(out / "trajectory.npz")["u"][lost["tick"] + 1:, 2]
+    assert np.all(u3 == 0.0)
+
+
+def test_communicated_law_survives_its_parent_restarting(tmp_path: Path) -> None:
+    """Agent 3 needs agent 2's input (communicated law): while agent 2 is down and after, it
+    does not wait for inputs that are gone; the run completes."""
+    out = tmp_path / "peer"
+    code, err = _run_and_kill(out, "abort", "lockstep", 2, *RESTART,
+                              "controller.nominal=communicated")
+    assert code == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
+    assert s["agent_events"]["rejoined"] == 1

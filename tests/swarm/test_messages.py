@@ -470,3 +470,17 @@ msgpack_values = st.recursive(
 def test_random_fields_only_raise_wire_error(item, fields: list) -> None:
     tag, cls = item
     _only_wire_errors(pack([SCHEMA_VERSION, tag, *fields]))
+
+
+def test_resume_carries_measurements_and_checks_their_sizes() -> None:
+    from swarm.messages import Resume
+
+    msg = Resume(3, 7, 9, 5, 2, np.array([0.005, 0.006]), np.arange(6.0), -np.arange(6.0), "")
+    back = decode(msg.to_msgpack(), Resume)
+    rows = back.senses(period=1)
+    assert [(r.agent, r.seq, r.tick, r.t) for r in rows] == [(3, 5, 5, 0.005), (3, 6, 6, 0.006)]
+    np.testing.assert_array_equal(rows[1].a, [3.0, 4.0, 5.0])
+    np.testing.assert_array_equal(rows[1].b, [-3.0, -4.0, -5.0])
+    bad = Resume(3, 7, 9, 5, 3, np.array([0.005, 0.006]), np.arange(6.0), -np.arange(6.0), "")
+    with pytest.raises(WireError, match="malformed"):
+        decode(bad.to_msgpack(), Resume).senses(period=1)
