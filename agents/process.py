@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from agents.agent import AgentRole
-from swarm import drive, keys
+from swarm import drive, keys, security
 from swarm.bus.zenoh_bus import ZenohBus
 from swarm.messages import Control, Resume, WireError, decode
 from swarm.node import PROBE_PERIOD, Node, Stop
@@ -22,7 +22,8 @@ def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list
     if not 1 <= agent_id <= scenario.n:
         raise ValueError(f"--id {agent_id}: expected an agent id in 1..{scenario.n}")
     realtime = cfg["run"]["mode"] == "realtime"
-    with ZenohBus(listen=listen, connect=connect) as bus:
+    with ZenohBus(listen=listen, connect=connect,
+                  extra=security.zenoh_settings(cfg, "agent", agent_id)) as bus:
         node = Node(bus, run_id, "agent", agent_id, cfg)
         holder.append(node)
         role = AgentRole(scenario, agent_id - 1, bus, run_id, on_wire_error=node.wire_errors,

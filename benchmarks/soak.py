@@ -94,16 +94,21 @@ def main() -> None:
 
 
 def analyse(summary: dict, samples: list[dict], duration: float) -> dict:
-    base = next((s for s in samples if s["t"] >= 60.0), samples[0] if samples else None)
-    last = samples[-1] if samples else None
     growth = {}
-    if base and last:
-        for name, first in base["rss_mb"].items():
-            end = last["rss_mb"].get(name)
-            if first and end:
-                growth[name] = {"at_s": round(base["t"], 1), "rss_mb": round(first, 1),
-                                "end_s": round(last["t"], 1), "end_rss_mb": round(end, 1),
-                                "growth_pct": round(100 * (end - first) / first, 2)}
+    names = sorted({n for s in samples for n in s["rss_mb"]})
+    for name in names:
+        # a minute in (start-up is over), and the last sample while the run was running (the
+        # supervisor's own end of run, turning the journal into arrays, is not growth)
+        have = [s for s in samples if s["rss_mb"].get(name)
+                and s["t"] <= duration + 1.0]
+        if not have:
+            continue
+        base = next((s for s in have if s["t"] >= 60.0), have[0])
+        last = have[-1]
+        first, end = base["rss_mb"][name], last["rss_mb"][name]
+        growth[name] = {"at_s": round(base["t"], 1), "rss_mb": round(first, 1),
+                        "end_s": round(last["t"], 1), "end_rss_mb": round(end, 1),
+                        "growth_pct": round(100 * (end - first) / first, 2)}
     ticks = summary["ticks"]
     sense = summary["links"]["sense"]
     sent = ticks  # the world samples every agent at every control tick (period 1 here)

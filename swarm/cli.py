@@ -103,6 +103,12 @@ def up(
     if engine is Engine.inprocess and cfg["run"]["mode"] == "realtime":
         fail("run.mode = 'realtime' needs --engine processes (the in-process engine is "
              "lockstep only)")
+    from swarm import security
+
+    problem = security.check_endpoints(cfg, [*listen, *connect, *cfg["transport"]["listen"],
+                                             *cfg["transport"]["connect"]])
+    if problem:
+        fail(problem)
     directory = prepare_out(out, cfg)
     from swarm.recorder import write_config
 
@@ -241,6 +247,27 @@ def new(
     typer.echo(f"{out}: {len(cfg['agents'])} agents, {shape}, {topology}")
 
 
+@app.command("users")
+def users_cmd(agents: Annotated[int, typer.Option("--agents", help="Agents in the run")],
+              out: Annotated[Path, typer.Option("--out", help="The users file to write")]
+              ) -> None:
+    """Write a users file (user:password, fresh random passwords) for [transport.auth]: one
+    line per process of a run of AGENTS agents. Copy the same file to every machine."""
+    if agents < 2:
+        fail(f"--agents {agents}: expected at least 2")
+    from swarm import security
+
+    if out.exists():
+        fail(f"--out {out}: it exists; remove it first (it may hold passwords in use)")
+    try:
+        out.touch(mode=0o600)
+        out.write_text(security.make_users(agents))
+    except OSError as exc:
+        fail(f"--out {out}: cannot write it ({exc.strerror})")
+    typer.echo(f"{out}: {agents + 4} users (supervisor, world, monitor, recorder, agent-1.."
+               f"agent-{agents}), readable by you only")
+
+
 # ---- the processes of a run, also started by hand for runs across machines -------------------
 
 RunIdOpt = Annotated[str, typer.Option("--run-id", help="The run's id: every key lives under "
@@ -260,8 +287,15 @@ def _child(role: str, ident: int, supervised: bool, body) -> None:
 
 
 def _endpoints(cfg: dict, listen: list[str], connect: list[str]) -> tuple[list[str], list[str]]:
-    return (listen or cfg["transport"]["listen"] or ["tcp/127.0.0.1:0"],
-            connect or cfg["transport"]["connect"])
+    from swarm import security
+
+    proto = "tls" if "tls" in cfg["transport"] else "tcp"
+    lis = listen or cfg["transport"]["listen"] or [f"{proto}/127.0.0.1:0"]
+    con = connect or cfg["transport"]["connect"]
+    problem = security.check_endpoints(cfg, [*lis, *con])
+    if problem:
+        fail(problem)
+    return lis, con
 
 
 @app.command("world")

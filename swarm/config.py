@@ -125,6 +125,12 @@ def strings(path: str, value: Any) -> list[str]:
     return list(value)
 
 
+def boolean(path: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(path, f"expected true or false, got {_show(value)}")
+    return value
+
+
 @dataclass(frozen=True)
 class Table:
     """A TOML table with known keys: name -> (checker or Table, default or REQUIRED or None).
@@ -255,6 +261,14 @@ SCHEMA = Table({
     "transport": (Table({
         "listen": (strings, []),
         "connect": (strings, []),
+        "access_control": (boolean, False),
+        "tls": (Table({
+            "ca": (text, REQUIRED),
+            "cert": (text, REQUIRED),
+            "key": (text, REQUIRED),
+            "mutual": (boolean, False),
+        }), None),
+        "auth": (Table({"users": (text, REQUIRED)}), None),
     }), {}),
     "agents": (lambda path, value: value, REQUIRED),
 })
@@ -322,6 +336,11 @@ def validate(raw: Any) -> dict:
     if cfg["controller"]["barrier"] == "cbf_qp" and "a_max" not in cfg["controller"]:
         raise ConfigError("controller.a_max", "missing (barrier 'cbf_qp' needs the actuator "
                                               "bound a_max of its braking-distance barrier)")
+    transport = cfg["transport"]
+    if transport["access_control"] and "auth" not in transport:
+        raise ConfigError("transport.access_control", "expected a [transport.auth] table too: "
+                                                      "access control tells processes apart "
+                                                      "by the user they sign in as")
     leader = cfg["leader"]
     for key in LEADER_NEEDS.get(leader["trajectory"], ()):
         if key not in leader:
@@ -424,7 +443,7 @@ def load(path: str | Path, overrides: list[str] | None = None) -> dict:
     overrides = overrides or []
     apply_overrides(doc, overrides)
     try:
-        return validate(doc)
+        return resolve_files(validate(doc), Path(path).parent)
     except ConfigError as exc:
         for item in overrides:
             key = item.partition("=")[0].strip()
@@ -433,6 +452,39 @@ def load(path: str | Path, overrides: list[str] | None = None) -> dict:
                 raise OverrideError(exc.path, f"{str(exc)[len(exc.path) + 2:]} (from --set "
                                               f"{item})") from None
         raise
+
+
+def resolve_files(cfg: dict, base: Path) -> dict:
+    """Make the transport's file paths absolute (relative ones are relative to the config
+    file's folder) and check that they can be read; the users file must have a line for
+    every process of the run."""
+    from swarm import security
+
+    t = cfg["transport"]
+    files = [("tls", k) for k in ("ca", "cert", "key") if "tls" in t] + \
+        ([("auth", "users")] if "auth" in t else [])
+    for table, key in files:
+        where = f"transport.{table}.{key}"
+        path = (base / t[table][key]).resolve()
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            why = exc.strerror if isinstance(exc, OSError) else "not a text file"
+            raise ConfigError(where, f"cannot read {str(path)!r} ({why})") from None
+        t[table][key] = str(path)
+        if key == "users":
+            try:
+                users = security.read_users(path)
+            except ValueError as exc:
+                raise ConfigError(where, f"{str(path)!r} {exc}") from None
+            missing = [u for u in security.process_names(len(cfg["agents"])) if u not in users]
+            if missing:
+                raise ConfigError(where, f"{str(path)!r} has no line for {', '.join(missing)}"
+                                         f" (expected user:password lines for every process;"
+                                         f" `swarm users --agents N` writes one)")
+        elif "BEGIN" not in text:
+            raise ConfigError(where, f"{str(path)!r}: expected a PEM file")
+    return cfg
 
 
 def dumps(cfg: dict) -> str:

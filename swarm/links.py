@@ -49,14 +49,29 @@ class LinkModel:
         self.rng = rng
         self.bad = False
         self._fates: list[int | None] = []
+        self._base = 0  # the seq of _fates[0]: older fates are forgotten (see fate())
         self._draws = np.empty((0, 4))
         self.perfect = (self.latency == 0 and self.jitter == 0 and self.dropout == 0
                         and self.burst is None)
 
+    #: fate() keeps at least this many fates below the newest one asked for; older ones are
+    #: forgotten, so that a long run's links take constant memory. Receivers ask in increasing
+    #: order (the newest messages), and a message that old is never waited for.
+    KEEP = 8192
+
     def fate(self, seq: int) -> int | None:
-        while len(self._fates) <= seq:
+        """Dropped (None) or the delay in ticks of message seq. A seq older than KEEP below
+        the newest asked for is forgotten: it counts as dropped."""
+        i = seq - self._base
+        if i < 0:
+            return None
+        while len(self._fates) <= i:
             self._fates.append(self._next())
-        return self._fates[seq]
+        if len(self._fates) > 2 * self.KEEP:
+            del self._fates[:self.KEEP]
+            self._base += self.KEEP
+            i -= self.KEEP
+        return self._fates[i]
 
     def _next(self) -> int | None:
         if self.perfect:
@@ -81,6 +96,8 @@ class LinkModel:
     def schedule(self, n: int) -> np.ndarray:
         """The fates of messages 0 .. n-1 at once, as fate() would give them one by one
         (the same random draws in the same order): delay in ticks, -1 for dropped."""
+        if self._base:
+            raise RuntimeError("schedule() after fate() forgot old fates: use a fresh model")
         done = len(self._fates)
         if n > done:
             if self.perfect:
@@ -281,9 +298,11 @@ class Receiver:
     def push_arrived(self, seq: int, payload: Any) -> None:
         """Realtime: a message has really arrived; emulated drops are decided here."""
         self.stats.sent += 1
+        if seq <= self._held_seq:
+            return  # superseded: a fresher message is held already
         if self.model.fate(seq) is None:
             self.stats.dropped += 1
-        elif seq > self._held_seq:
+        else:
             self._buffer[seq] = payload
 
     def due_at(self, j: int) -> int:

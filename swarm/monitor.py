@@ -93,7 +93,7 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
     import sys
     import time
 
-    from swarm import keys
+    from swarm import keys, security
     from swarm.bus.zenoh_bus import ZenohBus
     from swarm.messages import Frames, WireError, decode
     from swarm.node import POLL, Node, Stop
@@ -101,7 +101,8 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
 
     scenario = Scenario.from_config(cfg)
     mon = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
-    with ZenohBus(listen=listen, connect=connect) as bus:
+    with ZenohBus(listen=listen, connect=connect,
+                  extra=security.zenoh_settings(cfg, "monitor", 0)) as bus:
         node = Node(bus, run_id, "monitor", 0, cfg)
         holder.append(node)
         inbox = bus.inbox([keys.frame(run_id)])

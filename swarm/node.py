@@ -36,7 +36,10 @@ def config_digest(cfg: dict) -> str:
 
     # Detects an honest mistake (another file, other --set); not a security check, so a
     # CRC does, without loading OpenSSL into every process for hashlib.
-    text = json.dumps(cfg, sort_keys=True).encode()
+    # The transport table is left out: endpoints and certificate paths differ between the
+    # machines of one run.
+    text = json.dumps({k: v for k, v in cfg.items() if k != "transport"},
+                      sort_keys=True).encode()
     return f"{zlib.crc32(text):08x}{len(text):08x}"
 
 

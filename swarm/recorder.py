@@ -110,14 +110,16 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
          holder: list, wire_timeout: float = 60.0) -> dict:
     """Append every frame the world publishes to out/frames.msgpack as it arrives, out of the
     world's hot loop; the supervisor turns the journal into trajectory.npz at the end."""
-    from swarm import keys
+    from swarm import keys, security
     from swarm.bus.zenoh_bus import ZenohBus
     from swarm.node import POLL, Node, Stop
 
     scenario = Scenario.from_config(cfg)
     ticks, n = scenario.ticks, scenario.n
     written = 0
-    with ZenohBus(listen=listen, connect=connect) as bus, open(out / JOURNAL, "ab") as journal:
+    settings = security.zenoh_settings(cfg, "recorder", 0)
+    with ZenohBus(listen=listen, connect=connect, extra=settings) as bus, \
+            open(out / JOURNAL, "ab") as journal:
         node = Node(bus, run_id, "recorder", 0, cfg)
         holder.append(node)
         inbox = bus.inbox([keys.frame(run_id)])

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from swarm import keys
+from swarm import keys, security
 from swarm.bus.zenoh_bus import ZenohBus, free_port
 from swarm.messages import Control, Report, WireError, decode
 from swarm.node import PROBE_PERIOD, config_digest
@@ -140,7 +140,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     the same run id and connect to this supervisor's hub."""
     scenario = Scenario.from_config(cfg)
     run_id = run_id or f"{cfg['run']['name']}-{secrets.token_hex(4)}"
-    hub = (listen or [f"tcp/127.0.0.1:{free_port()}"])
+    proto = "tls" if "tls" in cfg["transport"] else "tcp"
+    hub = (listen or [f"{proto}/127.0.0.1:{free_port()}"])
     links = list(connect or cfg["transport"]["connect"]) or hub
     events = Events(out / "events.jsonl")
     journal = out / JOURNAL
@@ -166,8 +167,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     stats: dict[str, Any] = {"engine": "processes", "run_id": run_id, "mode": cfg["run"]["mode"],
                              "endpoints": {"hub": hub, "connect": links}}
     try:
-        with ZenohBus(listen=hub, connect=[ep for ep in (connect or []) if ep not in hub]
-                      ) as bus:
+        with ZenohBus(listen=hub, connect=[ep for ep in (connect or []) if ep not in hub],
+                      extra=security.zenoh_settings(cfg, "supervisor", 0)) as bus:
             bus.token(keys.alive(run_id, "supervisor", 0))
             reports = bus.inbox([keys.report(run_id, "*", "*")])
             bus.watch(keys.alive(run_id, "*", "*"), reports)

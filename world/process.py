@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from swarm import drive, keys
+from swarm import drive, keys, security
 from swarm.bus.zenoh_bus import ZenohBus
 from swarm.messages import Frames
 from swarm.node import Node
@@ -20,7 +20,8 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
     (so that a failure can still be reported)."""
     scenario = Scenario.from_config(cfg)
     realtime = cfg["run"]["mode"] == "realtime"
-    with ZenohBus(listen=listen, connect=connect) as bus:
+    with ZenohBus(listen=listen, connect=connect,
+                  extra=security.zenoh_settings(cfg, "world", 0)) as bus:
         node = Node(bus, run_id, "world", 0, cfg)
         holder.append(node)
         role = WorldRole(scenario, bus, run_id, on_wire_error=node.wire_errors,

@@ -430,3 +430,17 @@ def test_age_histogram_gives_the_percentiles_of_every_age() -> None:
     assert one.summary(DT)["age_s"] == many.summary(DT)["age_s"]
     assert one.summary(DT)["age_s"] == pytest.approx(want, rel=1e-12)
     assert one.n_ages == many.n_ages == 5000 and one.last_age == many.last_age == ages[-1]
+
+
+def test_fates_of_a_long_run_take_constant_memory() -> None:
+    """fate() forgets fates far below the newest one asked for (a 10-minute realtime run
+    grew by 8 bytes per message and link otherwise); what it returns is unchanged."""
+    params = {"latency": 0.002, "jitter": 0.003, "jitter_dist": "uniform", "dropout": 0.1}
+    one = LinkModel(params, DT, link_rng(1, "sense", 2))
+    ref = LinkModel(params, DT, link_rng(1, "sense", 2)).schedule(50_000)
+    got = np.array([-1 if f is None else f for f in (one.fate(s) for s in range(50_000))])
+    np.testing.assert_array_equal(got, ref)
+    assert len(one._fates) <= 2 * LinkModel.KEEP
+    assert one.fate(10) is None  # forgotten: counts as dropped
+    with pytest.raises(RuntimeError, match="fresh model"):
+        one.schedule(10)

@@ -1,0 +1,121 @@
+"""Security for runs across machines: TLS, user/password authentication, access control.
+
+All three are Zenoh's own (see ../shared/ZENOH-NOTES.md); this module turns the config's
+``[transport]`` table into the Zenoh settings of one process of a run.
+
+- ``[transport.tls]``: ``ca``, ``cert``, ``key``, ``mutual``. Endpoints ``tls/host:port`` use it;
+  every process listens and connects with the same certificate (one per machine is the usual
+  recipe), and with ``mutual = true`` every peer must present a certificate signed by ``ca``.
+- ``[transport.auth]``: ``users``, a file of ``user:password`` lines. Each process signs in as
+  its own name (:func:`username`: ``supervisor``, ``world``, ``monitor``, ``recorder``,
+  ``agent-<id>``) with the password of its line, and checks its peers against the whole file.
+  A session that cannot sign in never joins: nothing it sends arrives.
+- ``transport.access_control = true`` (needs ``auth``): each process may publish only on its
+  own keys. Every process enforces, on what it receives, a policy per user that denies puts,
+  deletes and liveliness tokens on every other process's keys (:func:`acl`), so a session
+  signed in as agent 2 cannot command agent 3 nor pose as the world.
+"""
+
+from __future__ import annotations
+
+import secrets
+from pathlib import Path
+from typing import Any
+
+ROLES = ("supervisor", "world", "monitor", "recorder")
+
+
+def username(role: str, ident: int) -> str:
+    return f"agent-{ident}" if role == "agent" else role
+
+
+def process_names(n: int) -> list[str]:
+    return [*ROLES, *(f"agent-{i}" for i in range(1, n + 1))]
+
+
+def read_users(path: str | Path) -> dict[str, str]:
+    """``user:password`` lines (blank lines and # comments skipped); raises ValueError naming
+    the line that is not one."""
+    users: dict[str, str] = {}
+    for no, line in enumerate(Path(path).read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        user, sep, password = line.partition(":")
+        if not sep or not user or not password:
+            raise ValueError(f"line {no}: expected user:password")
+        users[user] = password
+    return users
+
+
+def make_users(n: int) -> str:
+    """A users file for a run of n agents, with fresh random passwords."""
+    return "".join(f"{name}:{secrets.token_urlsafe(18)}\n" for name in process_names(n))
+
+
+def owned_keys(name: str, n: int) -> list[str]:
+    """The key expressions the process ``name`` publishes on (any run id)."""
+    if name == "supervisor":
+        return ["swarm/*/ctl", "swarm/*/alive/supervisor/**"]
+    if name == "world":
+        return ["swarm/*/world/**", "swarm/*/agent/*/resume", "swarm/*/report/world/**",
+                "swarm/*/alive/world/**"]
+    if name == "monitor":
+        return ["swarm/*/monitor/**", "swarm/*/report/monitor/**", "swarm/*/alive/monitor/**"]
+    if name == "recorder":
+        return ["swarm/*/report/recorder/**", "swarm/*/alive/recorder/**"]
+    i = int(name.split("-")[1])
+    return [f"swarm/*/agent/{i}/cmd", f"swarm/*/agent/{i}/u", f"swarm/*/report/agent/{i}",
+            f"swarm/*/alive/agent/{i}"]
+
+
+def acl(n: int) -> dict[str, Any]:
+    """Zenoh's access_control settings: each user may not publish on another's keys.
+
+    Deny rules over a default of allow (Zenoh's subjects are the *remote* side of a link, so a
+    policy applies to what that peer sends here; egress is left alone)."""
+    names = process_names(n)
+    rules, subjects, policies = [], [], []
+    for name in names:
+        others = [k for other in names if other != name for k in owned_keys(other, n)]
+        rules.append({"id": f"not-{name}", "permission": "deny", "flows": ["ingress"],
+                      "messages": ["put", "delete", "liveliness_token"], "key_exprs": others})
+        subjects.append({"id": name, "usernames": [name]})
+        policies.append({"rules": [f"not-{name}"], "subjects": [name]})
+    return {"enabled": True, "default_permission": "allow", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+def zenoh_settings(cfg: dict, role: str, ident: int) -> dict[str, Any]:
+    """The extra Zenoh config entries (key path -> value) of one process of the run."""
+    t = cfg.get("transport", {})
+    out: dict[str, Any] = {}
+    tls = t.get("tls")
+    if tls:
+        out["transport/link/tls/root_ca_certificate"] = tls["ca"]
+        out["transport/link/tls/listen_certificate"] = tls["cert"]
+        out["transport/link/tls/listen_private_key"] = tls["key"]
+        out["transport/link/tls/enable_mtls"] = tls["mutual"]
+        if tls["mutual"]:
+            out["transport/link/tls/connect_certificate"] = tls["cert"]
+            out["transport/link/tls/connect_private_key"] = tls["key"]
+    auth = t.get("auth")
+    if auth:
+        name = username(role, ident)
+        users = read_users(auth["users"])
+        out["transport/auth/usrpwd"] = {"user": name, "password": users[name],
+                                        "dictionary_file": auth["users"]}
+    if t.get("access_control"):
+        out["access_control"] = acl(len(cfg["agents"]))
+    return out
+
+
+def check_endpoints(cfg: dict, endpoints: list[str]) -> str | None:
+    """Why these endpoints cannot be used with this config (a tls/ endpoint without
+    [transport.tls]), or None."""
+    if not cfg.get("transport", {}).get("tls"):
+        for ep in endpoints:
+            if ep.startswith("tls/"):
+                return (f"endpoint {ep!r} is TLS: expected a [transport.tls] table (ca, cert, "
+                        f"key) in the config")
+    return None
