@@ -56,8 +56,14 @@ def main() -> None:
     ap.add_argument("--sample", type=float, default=5.0, help="seconds between RSS samples")
     ap.add_argument("--config", type=Path, default=ROOT / "configs" / "paper.toml")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--replot", action="store_true", help="only redraw OUT/soak.png")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.replot:
+        result = json.loads((args.out / "soak.json").read_text())
+        plot(result, args.out / "soak.png")
+        report(result)
+        return
     run = args.out / "soak-run"
     duration = args.minutes * 60
     cmd = [sys.executable, "-m", "swarm", "up", str(args.config), "--out", str(run),
@@ -89,7 +95,7 @@ def main() -> None:
     result = analyse(summary, samples, duration)
     result["command"] = " ".join(cmd[1:])
     (args.out / "soak.json").write_text(json.dumps(result, indent=1))
-    plot(samples, args.out / "soak.png")
+    plot(result, args.out / "soak.png")
     report(result)
 
 
@@ -139,22 +145,33 @@ def report(r: dict) -> None:
               f"{1e3 * w['max']:.1f} ms | {100 * w['late_fraction']:.2f} % |")
 
 
-def plot(samples: list[dict], path: Path) -> None:
+def plot(result: dict, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    samples = result["samples"]
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.6))
     names = sorted({n for s in samples for n in s["rss_mb"]})
     for name in names:
-        pts = [(s["t"] / 60, s["rss_mb"][name]) for s in samples if s["rss_mb"].get(name)]
+        pts = [(s["t"] / 60, s["rss_mb"][name]) for s in samples
+               if s["rss_mb"].get(name) and s["t"] <= result["duration_s"] + 1.0]
         if pts:
             ax.plot(*zip(*pts), label=name)
     ax.set_xlabel("run time [min]")
     ax.set_ylabel("RSS [MB]")
-    ax.set_title("soak: resident memory of each process")
-    ax.legend(fontsize=7, ncol=4)
+    ax.set_title("resident memory of each process")
+    ax.legend(fontsize=7, ncol=3)
+    tenths = result["lateness_by_tenth"] or []
+    x = [w["from_s"] / 60 for w in tenths]
+    for key, label in (("p50", "p50"), ("p99", "p99"), ("max", "max")):
+        bx.semilogy(x, [1e3 * w[key] for w in tenths], "o-", label=f"lateness {label}")
+    bx.semilogy(x, [100 * w["late_fraction"] for w in tenths], "s--", label="late ticks [%]")
+    bx.set_xlabel("run time at the start of each tenth [min]")
+    bx.set_ylabel("ms  (late ticks: %)")
+    bx.set_title("world tick lateness per tenth of the run")
+    bx.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 

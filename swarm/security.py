@@ -105,6 +105,11 @@ def zenoh_settings(cfg: dict, role: str, ident: int) -> dict[str, Any]:
         users = read_users(auth["users"])
         out["transport/auth/usrpwd"] = {"user": name, "password": users[name],
                                         "dictionary_file": auth["users"]}
+        # Two peers that find each other by gossip both dial by default; with usrpwd the
+        # duplicate link is refused (Close INVALID) and the pair can stay unconnected
+        # (eclipse-zenoh/zenoh#2577, seen here in 1 of 6 runs): let only the greater zid dial.
+        out["scouting/gossip/autoconnect_strategy"] = {
+            "peer": {"to_router": "always", "to_peer": "greater-zid"}}
     if t.get("access_control"):
         out["access_control"] = acl(len(cfg["agents"]))
     return out

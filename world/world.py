@@ -164,8 +164,12 @@ class WorldRole:
                 raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
             check_window(msg.seq, msg.tick, self.s.period, self.k, self.world.realtime)
         except WireError as err:
-            if err.kind == "unexpected_type" and self._rejoin_request(key, payload):
-                return
+            if err.kind == "unexpected_type":
+                try:
+                    if self._rejoin_request(key, payload):
+                        return
+                except WireError as bad:
+                    err = bad
             if self.on_wire_error is None:
                 raise
             self.on_wire_error(err)

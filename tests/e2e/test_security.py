@@ -206,3 +206,39 @@ def test_a_secured_run_equals_its_in_process_twin(tmp_path: Path, mutual: bool) 
     a, b = np.load(out / "trajectory.npz"), np.load(twin / "trajectory.npz")
     for name in ("p", "v", "u"):
         np.testing.assert_array_equal(a[name], b[name])
+
+
+def test_the_two_machine_recipe_on_two_loopback_addresses(tmp_path: Path) -> None:
+    """The README's recipe: machine A (127.0.0.1) runs the supervisor with agents 3 and 4
+    external; machine B (127.0.0.2, its own certificate from the same CA) starts them by
+    hand. Mutual TLS, authentication and access control on; the run equals in-process."""
+    cfg = _secured(tmp_path)
+    b = make_certs(tmp_path / "certs", "127.0.0.2")
+    hub = f"tls/127.0.0.1:{free_port()}"
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs = [subprocess.Popen([sys.executable, "-m", "swarm", "up", str(cfg), "--out", str(out),
+                               "--no-plots", "--no-live", "--listen", hub, "--run-id", "recipe",
+                               "--external", "agent:3", "--external", "agent:4"],
+                              cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)]
+    for i in (3, 4):
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "swarm", "agent", str(cfg), "--id", str(i), "--run-id",
+             "recipe", "--connect", hub, "--listen", "tls/127.0.0.2:0",
+             "--set", f"transport.tls.cert={b['cert']}", "--set", f"transport.tls.key={b['key']}"],
+            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    try:
+        outs = [p.communicate(timeout=150) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert [p.returncode for p in procs] == [0, 0, 0], [o[1][-800:] for o in outs]
+    twin = tmp_path / "twin"
+    done = _swarm("up", str(cfg), "--engine", "inprocess", "--out", str(twin), "--no-plots")
+    assert done.returncode == 0, done.stderr
+    a, b2 = np.load(out / "trajectory.npz"), np.load(twin / "trajectory.npz")
+    for name in ("p", "v", "u"):
+        np.testing.assert_array_equal(a[name], b2[name])

@@ -1,0 +1,140 @@
+"""The world's side of agent restarts (run.restart = 'on-failure'), driven by hand over an
+in-memory bus with a fake wall clock: down, rejoin request, Resume, rejoined, timeout, refusal."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm import config, keys
+from swarm.bus.memory import MemoryBus, MemoryNetwork
+from swarm.messages import Command, Control, Resume, WireError, decode
+from swarm.scenario import Scenario
+from world.world import LOSS_GRACE, AgentLost, WorldRole
+
+ROOT = Path(__file__).resolve().parents[2]
+RUN = "r"
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _world(*sets: str, realtime: bool = False):
+    cfg = config.load(ROOT / "configs" / "paper.toml",
+                      ["run.duration=0.05", "run.restart=on-failure", "run.rejoin_timeout=2.0",
+                       "links.sense.latency=0.002", *sets])
+    net = MemoryNetwork(objects=False)
+    bus, agent_bus = MemoryBus(net), MemoryBus(net)
+    clock = Clock()
+    errors: list[WireError] = []
+    role = WorldRole(Scenario.from_config(cfg), bus, RUN, on_wire_error=errors.append,
+                     realtime=realtime, clock=clock)
+    resume = agent_bus.inbox([keys.resume(RUN, 3)])
+    return role, clock, errors, resume
+
+
+def _feed(role: WorldRole, agent: int, seqs) -> None:
+    for seq in seqs:
+        role.handle(keys.cmd(RUN, agent), Command(agent, seq, seq, seq * 0.001, np.ones(3),
+                                                  0.0).to_msgpack())
+
+
+def _run_to(role: WorldRole, k: int) -> None:
+    """Every agent answers every tick up to k - 1, so the world reaches tick k."""
+    for agent in range(1, role.s.n + 1):
+        _feed(role, agent, range(k))
+    role.progress()
+    assert role.k == k
+
+
+def _rejoin(role: WorldRole, agent: int = 3, info: str | None = None) -> None:
+    role.handle(keys.cmd(RUN, agent),
+                Control("rejoin", info or f"agent/{agent}").to_msgpack())
+
+
+def _answers(inbox) -> list[Resume]:
+    out = []
+    while (item := inbox.get_nowait()) is not None:
+        out.append(decode(item[1], Resume))
+    return out
+
+
+def test_down_wait_rejoin_and_resume_from_the_first_missing_command() -> None:
+    role, clock, errors, resume = _world()
+    _run_to(role, 10)
+    _feed(role, 3, [10, 11])  # agent 3 was ahead by two commands when it died
+    role.presence(keys.alive(RUN, "agent", 3), "delete")
+    clock.now += LOSS_GRACE + 0.01
+    role.check_suspects()
+    assert 3 in role.down and role.events[-1]["event"] == "agent_down"
+    for agent in (1, 2, 4):
+        _feed(role, agent, range(10, 20))
+    role.progress()
+    assert role.k == 12  # it waits at the first tick whose command is missing
+    _rejoin(role)
+    (answer,) = _answers(resume)
+    assert (answer.first, answer.tick, answer.refused) == (12, 12, "")
+    senses = answer.senses(role.s.period)
+    # the measurement its 2 ms sense link delivers by tick 12 is the one of tick 10, and later
+    assert [m.seq for m in senses] == [10, 11, 12] and all(m.agent == 3 for m in senses)
+    _feed(role, 3, range(12, 20))
+    role.progress()
+    assert role.k == 20 and role.events[-1]["event"] == "agent_rejoined"
+    assert role.events[-1]["seq"] == 12 and not role.down and errors == []
+
+
+def test_not_back_in_time_is_lost_and_refused() -> None:
+    role, clock, errors, resume = _world("run.on_agent_loss=zero")
+    _run_to(role, 5)
+    role.presence(keys.alive(RUN, "agent", 3), "delete")
+    clock.now += LOSS_GRACE + 0.01
+    role.check_suspects()
+    clock.now += 2.01  # run.rejoin_timeout
+    role.check_suspects()
+    assert role.events[-1]["event"] == "agent_lost" and "rejoin_timeout" in role.events[-1]["why"]
+    _rejoin(role)
+    (answer,) = _answers(resume)
+    assert "declared lost" in answer.refused
+
+
+def test_abort_after_the_timeout() -> None:
+    role, clock, _, _ = _world("run.on_agent_loss=abort")
+    _run_to(role, 5)
+    role.presence(keys.alive(RUN, "agent", 3), "delete")
+    clock.now += LOSS_GRACE + 0.01
+    role.check_suspects()
+    clock.now += 2.01
+    with pytest.raises(AgentLost, match="rejoin_timeout"):
+        role.check_suspects()
+
+
+def test_realtime_holds_while_down_and_takes_it_back() -> None:
+    role, clock, errors, resume = _world("run.mode=realtime", realtime=True)
+    role.presence(keys.alive(RUN, "agent", 3), "delete")
+    clock.now += LOSS_GRACE + 0.01
+    role.check_suspects()
+    assert role.world.commands[2].lost and role.events[-1]["meanwhile"] == "hold"
+    _rejoin(role)
+    (answer,) = _answers(resume)
+    assert (answer.first, answer.count, answer.refused) == (-1, 0, "")
+    assert not role.world.commands[2].lost
+
+
+def test_a_rejoin_request_for_another_agent_is_a_wire_error() -> None:
+    role, _, errors, resume = _world()
+    _rejoin(role, 3, info="agent/2")
+    assert [e.kind for e in errors] == ["wrong_sender"] and _answers(resume) == []
+
+
+def test_without_restarts_a_rejoin_is_refused() -> None:
+    role, _, errors, resume = _world("run.restart=never")
+    _rejoin(role)
+    (answer,) = _answers(resume)
+    assert "never" in answer.refused
