@@ -200,7 +200,10 @@ def test_a_secured_run_equals_its_in_process_twin(tmp_path: Path, mutual: bool) 
     s = json.loads((out / "summary.json").read_text())
     assert all(ep.startswith("tls/") for ep in s["endpoints"]["hub"]), s["endpoints"]
     assert s["ticks"] == s["monitor"]["ticks_checked"] == 1001
-    twin = tmp_path / "twin"
+    _assert_equals_in_process(cfg, out, tmp_path / "twin")
+
+
+def _assert_equals_in_process(cfg: Path, out: Path, twin: Path) -> None:
     done = _swarm("up", str(cfg), "--engine", "inprocess", "--out", str(twin), "--no-plots")
     assert done.returncode == 0, done.stderr
     a, b = np.load(out / "trajectory.npz"), np.load(twin / "trajectory.npz")
@@ -236,9 +239,4 @@ def test_the_two_machine_recipe_on_two_loopback_addresses(tmp_path: Path) -> Non
                 p.kill()
                 p.wait()
     assert [p.returncode for p in procs] == [0, 0, 0], [o[1][-800:] for o in outs]
-    twin = tmp_path / "twin"
-    done = _swarm("up", str(cfg), "--engine", "inprocess", "--out", str(twin), "--no-plots")
-    assert done.returncode == 0, done.stderr
-    a, b2 = np.load(out / "trajectory.npz"), np.load(twin / "trajectory.npz")
-    for name in ("p", "v", "u"):
-        np.testing.assert_array_equal(a[name], b2[name])
+    _assert_equals_in_process(cfg, out, tmp_path / "twin")

@@ -90,14 +90,19 @@ def test_down_wait_rejoin_and_resume_from_the_first_missing_command() -> None:
     assert role.events[-1]["seq"] == 12 and not role.down and errors == []
 
 
-def test_not_back_in_time_is_lost_and_refused() -> None:
-    role, clock, errors, resume = _world("run.on_agent_loss=zero")
+def _timed_out(role: WorldRole, clock: Clock) -> None:
+    """Agent 3 vanishes at tick 5 and is not back within run.rejoin_timeout (2 s)."""
     _run_to(role, 5)
     role.presence(keys.alive(RUN, "agent", 3), "delete")
     clock.now += LOSS_GRACE + 0.01
     role.check_suspects()
-    clock.now += 2.01  # run.rejoin_timeout
+    clock.now += 2.01
     role.check_suspects()
+
+
+def test_not_back_in_time_is_lost_and_refused() -> None:
+    role, clock, errors, resume = _world("run.on_agent_loss=zero")
+    _timed_out(role, clock)
     assert role.events[-1]["event"] == "agent_lost" and "rejoin_timeout" in role.events[-1]["why"]
     _rejoin(role)
     (answer,) = _answers(resume)
@@ -106,13 +111,8 @@ def test_not_back_in_time_is_lost_and_refused() -> None:
 
 def test_abort_after_the_timeout() -> None:
     role, clock, _, _ = _world("run.on_agent_loss=abort")
-    _run_to(role, 5)
-    role.presence(keys.alive(RUN, "agent", 3), "delete")
-    clock.now += LOSS_GRACE + 0.01
-    role.check_suspects()
-    clock.now += 2.01
     with pytest.raises(AgentLost, match="rejoin_timeout"):
-        role.check_suspects()
+        _timed_out(role, clock)
 
 
 def test_realtime_holds_while_down_and_takes_it_back() -> None:
