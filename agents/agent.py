@@ -16,7 +16,8 @@ from agents import control
 from agents.cbf import SafetyFilter
 from swarm import keys
 from swarm.bus import Bus
-from swarm.messages import Command, Peer, Resume, Sense, SenseAll, WireError, receive
+from swarm.messages import (Command, CommandBatch, Peer, Resume, Sense, SenseAll, SenseBatch,
+                            WireError, receive)
 from swarm.node import RunFailure
 from swarm.scenario import Scenario
 from world.world import check_window
@@ -233,12 +234,14 @@ class AgentRole:
     def handle(self, key: str, payload: bytes) -> None:
         try:
             if key == self.sense_key:
-                batch = receive(payload, SenseAll)
-                if len(batch.a) != 3 * self.s.n or len(batch.b) != 3 * self.s.n:
-                    raise WireError("malformed", f"senseall: expected {3 * self.s.n} values")
-                check_window(batch.seq, batch.tick, self.s.period, self.k,
-                             self.agent.realtime)
-                self.agent.push_sense(batch.row(self.agent.id))
+                msg = receive(payload, (SenseAll, SenseBatch))
+                for batch in [msg] if type(msg) is SenseAll else msg.split(self.s.period):
+                    if len(batch.a) != 3 * self.s.n or len(batch.b) != 3 * self.s.n:
+                        raise WireError("malformed", f"senseall: expected {3 * self.s.n} "
+                                                     f"values")
+                    check_window(batch.seq, batch.tick, self.s.period, self.k,
+                                 self.agent.realtime)
+                    self.agent.push_sense(batch.row(self.agent.id))
             elif key == self.peer_key:
                 peer = receive(payload, Peer)
                 if peer.agent != self.agent.parent + 1:
@@ -255,11 +258,14 @@ class AgentRole:
     def progress(self) -> bool:
         """Act at every control tick whose inputs have arrived; True if anything happened."""
         moved = False
+        cmds: list[Command] = []  # sent together once nothing more can be computed
         while self.k < self.s.ticks and self.agent.waiting_for(self.k) is None:
             cmd, peer = self.agent.act(self.k)
-            self.send_cmd(cmd)
+            cmds.append(cmd)
             if peer is not None and self.send_peer is not None:
                 self.send_peer(peer)
             self.k += self.s.period
             moved = True
+        if cmds:
+            self.send_cmd(cmds[0] if len(cmds) == 1 else CommandBatch.join(cmds))
         return moved

@@ -174,6 +174,66 @@ class SenseAll(Message):
 
 
 @dataclass(frozen=True)
+class SenseBatch(Message):
+    """World -> every agent, lockstep: the SenseAll of control periods seq .. seq + count - 1
+    (t (count,), a and b (count*3N) as in SenseAll; tick = seq * period). The world sends one
+    when it has run several periods ahead before it must wait for commands (a link latency of
+    a tick or more lets it): one put and one decode instead of count."""
+
+    TAG: ClassVar[str] = "senses"
+    VECTORS: ClassVar[tuple[str, ...]] = ("t", "a", "b")
+    seq: int
+    count: int
+    t: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+
+    @classmethod
+    def join(cls, items: list[SenseAll]) -> "SenseBatch":
+        return cls(items[0].seq, len(items), np.array([m.t for m in items]),
+                   np.concatenate([m.a for m in items]), np.concatenate([m.b for m in items]))
+
+    def split(self, period: int) -> list[SenseAll]:
+        """The SenseAll messages again; raises WireError if the sizes do not add up."""
+        width, rem = divmod(len(self.a), self.count) if self.count > 0 else (0, 1)
+        if rem or len(self.t) != self.count or len(self.b) != len(self.a) or width % 3:
+            raise WireError("malformed", "senses: sizes do not match count")
+        return [SenseAll(self.seq + j, (self.seq + j) * period, float(self.t[j]),
+                         self.a[j * width:(j + 1) * width], self.b[j * width:(j + 1) * width])
+                for j in range(self.count)]
+
+
+@dataclass(frozen=True)
+class CommandBatch(Message):
+    """Agent -> world, lockstep: its commands of control periods seq .. seq + count - 1
+    (t and phi (count,), u (count*3); tick = seq * period), when it could act on several
+    periods at once (measurements that came in a SenseBatch, or together)."""
+
+    TAG: ClassVar[str] = "cmds"
+    VECTORS: ClassVar[tuple[str, ...]] = ("t", "u", "phi")
+    agent: int
+    seq: int
+    count: int
+    t: np.ndarray
+    u: np.ndarray
+    phi: np.ndarray
+
+    @classmethod
+    def join(cls, items: list[Command]) -> "CommandBatch":
+        return cls(items[0].agent, items[0].seq, len(items), np.array([c.t for c in items]),
+                   np.concatenate([c.u for c in items]), np.array([c.phi for c in items]))
+
+    def split(self, period: int) -> list[Command]:
+        """The Commands again; raises WireError if the sizes do not add up."""
+        if self.count <= 0 or len(self.t) != self.count or len(self.phi) != self.count \
+                or len(self.u) != 3 * self.count:
+            raise WireError("malformed", "cmds: sizes do not match count")
+        return [Command(self.agent, self.seq + j, (self.seq + j) * period, float(self.t[j]),
+                        self.u[3 * j:3 * j + 3], float(self.phi[j]))
+                for j in range(self.count)]
+
+
+@dataclass(frozen=True)
 class Frames(Message):
     """World -> monitor and recorder: the frames of ticks tick .. tick + count - 1 in one
     message (lockstep batches a few, realtime sends each tick at once): t (count,) and p, v, u
@@ -261,18 +321,24 @@ class Report(Message):
 
 
 TYPES: dict[str, type[Message]] = {
-    cls.TAG: cls for cls in (Sense, SenseAll, Command, Peer, Frame, Frames, Resume, Control,
-                             Report)
+    cls.TAG: cls for cls in (Sense, SenseAll, SenseBatch, Command, CommandBatch, Peer, Frame,
+                             Frames, Resume, Control, Report)
 }
 
 
-def receive(payload: Any, expect: type[Message]) -> Any:
-    """A received payload as a message of type ``expect``: bytes are decoded (and checked);
-    a Message handed over by an in-memory bus is only type-checked."""
+def receive(payload: Any, expect: type[Message] | tuple[type[Message], ...]) -> Any:
+    """A received payload as a message of type ``expect`` (or one of several): bytes are
+    decoded (and checked); a Message handed over by an in-memory bus is only type-checked."""
     if isinstance(payload, Message):
-        if type(payload) is not expect:
+        if type(payload) is not expect and not (isinstance(expect, tuple)
+                                                 and type(payload) in expect):
             raise WireError("unexpected_type", f"tag {payload.TAG!r}")
         return payload
+    if isinstance(expect, tuple):
+        msg = decode(payload)
+        if type(msg) not in expect:
+            raise WireError("unexpected_type", f"tag {msg.TAG!r}")
+        return msg
     return decode(payload, expect)
 
 

@@ -16,8 +16,8 @@ import numpy as np
 from swarm import keys
 from swarm.bus import Bus
 from swarm.node import RunFailure
-from swarm.messages import (Command, Control, Frame, Frames, Resume, SenseAll, WireError,
-                            decode, receive)
+from swarm.messages import (Command, CommandBatch, Control, Frame, Frames, Resume, SenseAll,
+                            SenseBatch, WireError, decode, receive)
 from swarm.scenario import Scenario
 from world import dynamics
 from world.sensing import Sensor
@@ -159,10 +159,12 @@ class WorldRole:
 
     def handle(self, key: str, payload: bytes) -> None:
         try:
-            msg = receive(payload, Command)
+            msg = receive(payload, (Command, CommandBatch))
             if not 1 <= msg.agent <= self.s.n or key.rsplit("/", 2)[-2] != str(msg.agent):
                 raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
-            check_window(msg.seq, msg.tick, self.s.period, self.k, self.world.realtime)
+            cmds = [msg] if type(msg) is Command else msg.split(self.s.period)
+            for cmd in cmds:
+                check_window(cmd.seq, cmd.tick, self.s.period, self.k, self.world.realtime)
         except WireError as err:
             if err.kind == "unexpected_type":
                 try:
@@ -178,7 +180,8 @@ class WorldRole:
                 and msg.seq >= self.rejoining[msg.agent]:
             del self.rejoining[msg.agent]
             self._event("agent_rejoined", msg.agent, seq=msg.seq)
-        self.world.push_command(msg)
+        for cmd in cmds:
+            self.world.push_command(cmd)
 
     def _event(self, kind: str, agent_id: int, **info) -> dict:
         rec = {"event": kind, "agent": agent_id, "tick": self.k, "t": self.k * self.s.dt,
@@ -300,18 +303,23 @@ class WorldRole:
         if self.suspects or self.down:
             self.check_suspects()
         moved = False
-        while self.k < self.s.ticks:
-            k = self.k
-            if self._sensed < k and k % self.s.period == 0:
-                sense = self.world.sense(k)
-                if self._keep_history:
-                    self.history.append(sense)
-                self.send_sense(sense)
-                self._sensed = k
+        senses: list[SenseAll] = []  # sent together when the world must wait (or is done)
+        try:
+            while self.k < self.s.ticks:
+                k = self.k
+                if self._sensed < k and k % self.s.period == 0:
+                    sense = self.world.sense(k)
+                    if self._keep_history:
+                        self.history.append(sense)
+                    senses.append(sense)
+                    self._sensed = k
+                    moved = True
+                if self.world.waiting_for(k):
+                    return moved
+                self.on_frame(self.world.step(k))
+                self.k += 1
                 moved = True
-            if self.world.waiting_for(k):
-                return moved
-            self.on_frame(self.world.step(k))
-            self.k += 1
-            moved = True
-        return moved
+            return moved
+        finally:
+            if senses:
+                self.send_sense(senses[0] if len(senses) == 1 else SenseBatch.join(senses))
