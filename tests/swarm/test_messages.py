@@ -484,3 +484,26 @@ def test_resume_carries_measurements_and_checks_their_sizes() -> None:
     bad = Resume(3, 7, 9, 5, 3, np.array([0.005, 0.006]), np.arange(6.0), -np.arange(6.0), "")
     with pytest.raises(WireError, match="malformed"):
         decode(bad.to_msgpack(), Resume).senses(period=1)
+
+
+def test_sense_and_command_batches_split_into_what_was_joined() -> None:
+    from swarm.messages import Command, CommandBatch, SenseAll, SenseBatch
+
+    senses = [SenseAll(5 + j, (5 + j) * 2, 0.01 * j, np.arange(6.0) + j, -np.arange(6.0) - j)
+              for j in range(3)]
+    back = decode(SenseBatch.join(senses).to_msgpack(), SenseBatch).split(period=2)
+    assert [(m.seq, m.tick, m.t) for m in back] == [(m.seq, m.tick, m.t) for m in senses]
+    for x, y in zip(back, senses):
+        np.testing.assert_array_equal(x.a, y.a)
+        np.testing.assert_array_equal(x.b, y.b)
+    cmds = [Command(3, 7 + j, (7 + j) * 2, 0.1 * j, np.array([j, 2.0 * j, 3.0]), 0.5 * j)
+            for j in range(4)]
+    got = decode(CommandBatch.join(cmds).to_msgpack(), CommandBatch).split(period=2)
+    assert [(c.agent, c.seq, c.tick, c.t, c.phi) for c in got] == \
+        [(c.agent, c.seq, c.tick, c.t, c.phi) for c in cmds]
+    for x, y in zip(got, cmds):
+        np.testing.assert_array_equal(x.u, y.u)
+    with pytest.raises(WireError, match="malformed"):
+        SenseBatch(5, 3, np.zeros(2), np.zeros(18), np.zeros(18)).split(1)
+    with pytest.raises(WireError, match="malformed"):
+        CommandBatch(3, 7, 0, np.zeros(0), np.zeros(0), np.zeros(0)).split(1)

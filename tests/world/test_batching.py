@@ -1,0 +1,57 @@
+"""Lockstep batching: with a link latency of a tick or more the world runs ahead, and what it
+computed before it must wait goes out in one message (SenseBatch); an agent's commands too."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from agents.agent import AgentRole
+from swarm import config, keys
+from swarm.bus.memory import MemoryBus, MemoryNetwork
+from swarm.messages import Command, CommandBatch, SenseAll, SenseBatch, decode
+from swarm.scenario import Scenario
+from world.world import WorldRole
+
+ROOT = Path(__file__).resolve().parents[2]
+RUN = "b"
+
+
+def _scenario(*sets: str) -> Scenario:
+    return Scenario.from_config(config.load(ROOT / "configs" / "paper.toml",
+                                            ["run.duration=0.05", *sets]))
+
+
+def test_the_world_sends_what_it_ran_ahead_in_one_message() -> None:
+    s = _scenario("links.command.latency=0.002")
+    net = MemoryNetwork(objects=False)
+    world = WorldRole(s, MemoryBus(net), RUN)
+    sense = MemoryBus(net).inbox([keys.sense(RUN)])
+    world.progress()
+    # no command is due before tick 2 (2 ms at dt = 1 ms): ticks 0 and 1 run, tick 2 waits
+    assert world.k == 2
+    (item,) = [sense.get_nowait()]
+    batch = decode(item[1])
+    assert type(batch) is SenseBatch and (batch.seq, batch.count) == (0, 3)
+    assert sense.get_nowait() is None
+    # without latency: one SenseAll per call, as before
+    s0 = _scenario()
+    world0 = WorldRole(s0, MemoryBus(net), "b0")
+    sense0 = MemoryBus(net).inbox([keys.sense("b0")])
+    world0.progress()
+    assert type(decode(sense0.get_nowait()[1])) is SenseAll and sense0.get_nowait() is None
+
+
+def test_an_agent_sends_the_commands_it_could_compute_together() -> None:
+    s = _scenario()
+    net = MemoryNetwork(objects=False)
+    agent = AgentRole(s, 1, MemoryBus(net), RUN)
+    cmds = MemoryBus(net).inbox([keys.cmd(RUN, 2)])
+    rows = [SenseAll(j, j, j * s.dt, np.ones(3 * s.n) * (j + 1), np.zeros(3 * s.n)) for j in range(4)]
+    agent.handle(keys.sense(RUN), SenseBatch.join(rows).to_msgpack())
+    agent.progress()
+    batch = decode(cmds.get_nowait()[1])
+    assert type(batch) is CommandBatch and (batch.agent, batch.seq, batch.count) == (2, 0, 4)
+    one = [c for c in batch.split(s.period)]
+    assert [c.seq for c in one] == [0, 1, 2, 3] and all(type(c) is Command for c in one)
