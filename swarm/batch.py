@@ -287,7 +287,8 @@ def monitor_verdict(p: np.ndarray, t: np.ndarray, parent: np.ndarray, r: float) 
     alerts.sort(key=lambda x: (x[0], x[1]))
     min_d = d.min(axis=0)
     min_pair = float(dist.min())
-    return {"ticks_checked": int(len(t)), "collided": bool(np.any(min_d <= 0)),
+    return {"agent_presence": [],  # no processes here: nobody leaves
+            "ticks_checked": int(len(t)), "collided": bool(np.any(min_d <= 0)),
             "min_d": {str(j + 2): float(min_d[j]) for j in range(n - 1)},
             "min_pair_distance": min_pair, "pair_below_r": bool(min_pair <= r),
             "alerts": len(alerts), "first_alerts": [a.as_dict() for *_, a in alerts[:20]]}

@@ -34,6 +34,9 @@ class SafetyMonitor:
     r: float
     ticks_checked: int = 0
     alerts: list[Alert] = field(default_factory=list)
+    #: agents seen leaving (their liveliness token vanished) or coming back, with the last
+    #: tick checked then: {"agent", "event": "gone" | "back", "after_tick"}
+    presence: list[dict] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         n = len(self.parent)
@@ -70,8 +73,23 @@ class SafetyMonitor:
         self.alerts.extend(new)
         return new
 
+    def agent_presence(self, agent_id: int, what: str) -> dict | None:
+        """An agent's token vanished ('delete') or came back ('put', after a 'delete')."""
+        gone = {p["agent"] for p in self.presence if p["event"] == "gone"} - \
+            {p["agent"] for p in self.presence if p["event"] == "back"}
+        if what == "delete" and agent_id not in gone:
+            event = "gone"
+        elif what == "put" and agent_id in gone:
+            event = "back"
+        else:
+            return None
+        rec = {"agent": agent_id, "event": event, "after_tick": self.last_tick}
+        self.presence.append(rec)
+        return rec
+
     def verdict(self) -> dict:
         return {
+            "agent_presence": self.presence,
             "ticks_checked": self.ticks_checked,
             "collided": bool(np.any(self.min_d <= 0)),
             "min_d": {str(j + 2): float(self.min_d[j]) for j in range(self.n - 1)},
@@ -95,9 +113,10 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
 
     from swarm import keys, security
     from swarm.bus.zenoh_bus import ZenohBus
-    from swarm.messages import Frames, WireError, decode
+    from swarm.messages import Frames, Report, WireError, decode
     from swarm.node import POLL, Node, Stop
     from swarm.scenario import Scenario
+    from world.world import LOSS_GRACE
 
     scenario = Scenario.from_config(cfg)
     mon = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
@@ -105,13 +124,44 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
                   extra=security.zenoh_settings(cfg, "monitor", 0)) as bus:
         node = Node(bus, run_id, "monitor", 0, cfg)
         holder.append(node)
-        inbox = bus.inbox([keys.frame(run_id)])
+        inbox = bus.inbox([keys.frame(run_id), keys.report(run_id, "agent", "*")])
         pub_alert = bus.publisher(keys.alerts(run_id))
         early = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
         view = LiveView(scenario, mon) if live and sys.stdout.isatty() else None
         stopped = None
 
-        def check(payload: bytes | str) -> None:
+        # An agent whose token vanishes is gone unless its 'done' report shows up within the
+        # grace period (presence and reports travel apart; in lockstep agents leave at the end).
+        suspects: dict[int, float] = {}
+        done_agents: set[int] = set()
+        report_prefix = keys.report(run_id, "agent", "")
+
+        def note(rec: dict | None) -> None:
+            if rec:
+                print(f"[monitor] agent {rec['agent']} is {rec['event']} (after tick "
+                      f"{rec['after_tick']})", file=sys.stderr, flush=True)
+
+        def check(item: tuple) -> None:
+            key, payload = item
+            if isinstance(payload, str):  # an agent's liveliness token (alive/agent/<id>)
+                ident = key.rsplit("/", 1)[-1]
+                if not ident.isdigit() or int(ident) in done_agents:
+                    return
+                if payload == "delete":
+                    suspects[int(ident)] = time.monotonic()
+                elif not suspects.pop(int(ident), None):
+                    note(mon.agent_presence(int(ident), payload))
+                return
+            if key.startswith(report_prefix):
+                try:
+                    rep = decode(payload, Report)
+                except WireError as err:
+                    node.wire_errors(err)
+                    return
+                if rep.what == "done":
+                    done_agents.add(rep.ident)
+                    suspects.pop(rep.ident, None)
+                return
             try:
                 frames = decode(payload, Frames).split() if isinstance(payload, bytes) else []
             except WireError as err:
@@ -135,14 +185,19 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         try:
             if view:
                 view.start()
-            for _, payload in early:
-                check(payload)
+            bus.watch(keys.alive(run_id, "agent", "*"), inbox)
+            for item in early:
+                check(item)
             last_draw = 0.0
             while mon.ticks_checked < scenario.ticks:
                 item = inbox.get(timeout=POLL)
                 while item is not None:
-                    check(item[1])
+                    check(item)
                     item = inbox.get_nowait()
+                for ident, since in list(suspects.items()):
+                    if time.monotonic() - since >= LOSS_GRACE:
+                        del suspects[ident]
+                        note(mon.agent_presence(ident, "delete"))
                 node.poll_control()
                 if view and time.monotonic() - last_draw > 0.25:
                     view.update()

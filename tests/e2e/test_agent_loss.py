@@ -64,6 +64,8 @@ def test_lockstep_policy_applied_and_recorded(tmp_path: Path, policy: str) -> No
     assert losses["count"] == 1, losses
     loss = losses["events"][0]
     assert (loss["agent"], loss["policy"]) == (3, policy)
+    seen = [(p["agent"], p["event"]) for p in s["monitor"]["agent_presence"]]
+    assert seen == [(3, "gone")], seen
     k = loss["tick"]
     assert 0 < k < 6000
     u3 = np.load(out / "trajectory.npz")["u"][k + 1:, 2]
@@ -124,6 +126,10 @@ def test_lockstep_restart_rejoins_and_equals_in_process(tmp_path: Path) -> None:
     ev = s["agent_events"]
     assert (ev["down"], ev["rejoined"], ev["lost"], ev["restarts"]) == (1, 1, 0, 1), ev
     assert s["processes"]["agent 3"]["restarts"] == 1
+    # the monitor saw it go and come back (and no one else leave: the others left at the end,
+    # after their done report)
+    seen = [(p["agent"], p["event"]) for p in s["monitor"]["agent_presence"]]
+    assert seen == [(3, "gone"), (3, "back")], seen
     kinds = _kinds(out)
     rest = iter(kinds)  # in this order (other events in between)
     assert all(k in rest for k in ["spawned", "exited", "restarting", "spawned", "rejoined"]

@@ -200,6 +200,7 @@ def test_a_secured_run_equals_its_in_process_twin(tmp_path: Path, mutual: bool) 
     s = json.loads((out / "summary.json").read_text())
     assert all(ep.startswith("tls/") for ep in s["endpoints"]["hub"]), s["endpoints"]
     assert s["ticks"] == s["monitor"]["ticks_checked"] == 1001
+    assert s["monitor"]["agent_presence"] == []  # agents leaving at the end are not "gone"
     _assert_equals_in_process(cfg, out, tmp_path / "twin")
 
 
