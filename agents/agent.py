@@ -220,8 +220,9 @@ class AgentRole:
             raise RunFailure(f"the world did not take agent {self.agent.id} back: "
                              f"{msg.refused}")
         a = self.agent
-        self.k = msg.tick  # realtime: where the run is now (the receive window's reference)
-        if not a.realtime:
+        if a.realtime:
+            self.k = msg.tick  # where the run is now: the receive window's reference
+        else:
             self.k = msg.first * self.s.period
             senses = msg.senses(self.s.period)
             # what was sent before the oldest measurement the world still had is gone

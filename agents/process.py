@@ -8,7 +8,7 @@ from agents.agent import AgentRole
 from swarm import drive, keys, security
 from swarm.bus.zenoh_bus import ZenohBus
 from swarm.messages import Control, Resume, WireError, decode
-from swarm.node import PROBE_PERIOD, Node, Stop
+from swarm.node import PROBE_PERIOD, Node, Stop, is_probe
 from swarm.scenario import Scenario
 
 
@@ -86,7 +86,7 @@ def _rejoin(node: Node, role: AgentRole, resume_inbox, timeout: float
             key, payload = item
             if key == role.sense_key and isinstance(payload, bytes):
                 heard = True
-                if not _is_control(payload):
+                if not is_probe(payload):  # the world probes this key when it answers
                     early.append(item)
             elif isinstance(payload, bytes) or key == role.parent_alive_key:
                 early.append(item)
@@ -98,14 +98,6 @@ def _rejoin(node: Node, role: AgentRole, resume_inbox, timeout: float
                 node.wire_errors(err)
         node.poll_control()
     return resume, early
-
-
-def _is_control(payload: bytes) -> bool:
-    try:
-        decode(payload, Control)
-        return True
-    except WireError:
-        return False
 
 
 def _realtime(node: Node, role: AgentRole, clock: drive.RunClock) -> None:

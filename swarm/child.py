@@ -87,10 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--supervised", action="store_true")
     ap.add_argument("--rejoin", help="a restarted agent: the run's start information (JSON)")
     args = ap.parse_args(argv)
-    from swarm import config
+    from swarm import config, security
 
     cfg = config.load(args.config)
-    listen = args.listen or cfg["transport"]["listen"] or ["tcp/127.0.0.1:0"]
+    listen = args.listen or cfg["transport"]["listen"] or [security.loopback(cfg)]
     connect = args.connect or cfg["transport"]["connect"]
     rejoin = json.loads(args.rejoin) if args.rejoin else None
     body = body_of(args.role, cfg, args.run_id, listen, connect, args.id, args.out, args.live,

@@ -272,8 +272,9 @@ def users_cmd(agents: Annotated[int, typer.Option("--agents", help="Agents in th
 
 RunIdOpt = Annotated[str, typer.Option("--run-id", help="The run's id: every key lives under "
                                                         "swarm/<run-id>/")]
-ListenOpt = Annotated[list[str], typer.Option("--listen", help="Zenoh endpoint to listen on "
-                                                               "(default tcp/127.0.0.1:0)")]
+ListenOpt = Annotated[list[str], typer.Option(
+    "--listen", help="Zenoh endpoint to listen on (default 127.0.0.1:0, tls/ if the config "
+                     "has [transport.tls], else tcp/)")]
 ConnectOpt = Annotated[list[str], typer.Option("--connect", help="Zenoh endpoint to connect to "
                                                                  "(the hub)")]
 SupervisedOpt = Annotated[bool, typer.Option("--supervised", hidden=True)]
@@ -289,8 +290,7 @@ def _child(role: str, ident: int, supervised: bool, body) -> None:
 def _endpoints(cfg: dict, listen: list[str], connect: list[str]) -> tuple[list[str], list[str]]:
     from swarm import security
 
-    proto = "tls" if "tls" in cfg["transport"] else "tcp"
-    lis = listen or cfg["transport"]["listen"] or [f"{proto}/127.0.0.1:0"]
+    lis = listen or cfg["transport"]["listen"] or [security.loopback(cfg)]
     con = connect or cfg["transport"]["connect"]
     problem = security.check_endpoints(cfg, [*lis, *con])
     if problem:

@@ -198,7 +198,7 @@ class Node:
             item = data.get(timeout=PROBE_PERIOD / 2)
             while item is not None:
                 key, payload = item
-                if isinstance(payload, bytes) and _is_probe(payload):
+                if isinstance(payload, bytes) and is_probe(payload):
                     heard.add(key)
                 else:
                     early.append(item)
@@ -207,7 +207,7 @@ class Node:
                 raise Stop("the supervisor is gone")
             while (c := self.ctl.get_nowait()) is not None:
                 key, payload = c
-                if isinstance(payload, bytes) and _is_probe(payload):
+                if isinstance(payload, bytes) and is_probe(payload):
                     heard.add(key)
                     continue
                 self._on_control(c)
@@ -215,7 +215,8 @@ class Node:
                     return early
 
 
-def _is_probe(payload: bytes) -> bool:
+def is_probe(payload: bytes) -> bool:
+    """Whether a payload is a wiring probe (a Control 'probe'), not data."""
     try:
         return decode(payload, Control).what == "probe"
     except WireError:

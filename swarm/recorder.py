@@ -116,7 +116,6 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
 
     scenario = Scenario.from_config(cfg)
     ticks, n = scenario.ticks, scenario.n
-    written = 0
     settings = security.zenoh_settings(cfg, "recorder", 0)
     with ZenohBus(listen=listen, connect=connect, extra=settings) as bus, \
             open(out / JOURNAL, "ab") as journal:
@@ -124,9 +123,9 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
         holder.append(node)
         inbox = bus.inbox([keys.frame(run_id)])
         pending = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
-        seen = 0  # ticks journaled; they come in order, so a count is the whole record
+        written = 0  # ticks journaled; they come in order, so a count is the whole record
         try:
-            while seen < ticks:
+            while written < ticks:
                 item = pending.pop(0) if pending else inbox.get(timeout=POLL)
                 while item is not None:
                     _, payload = item
@@ -136,14 +135,13 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
                         except WireError as err:
                             node.wire_errors(err)
                         else:
-                            if frames[0].tick != seen or frames[0].p.size != 3 * n:
+                            if frames[0].tick != written or frames[0].p.size != 3 * n:
                                 # the world sends every tick once, in order, N agents wide
                                 node.wire_errors(WireError("out_of_order", f"frames from tick "
                                                            f"{frames[0].tick}"))
                             else:
                                 journal.write(payload)
                                 written += len(frames)
-                                seen += len(frames)
                     item = pending.pop(0) if pending else inbox.get_nowait()
                 journal.flush()
                 node.poll_control()

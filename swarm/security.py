@@ -115,6 +115,12 @@ def zenoh_settings(cfg: dict, role: str, ident: int) -> dict[str, Any]:
     return out
 
 
+def loopback(cfg: dict, port: int = 0) -> str:
+    """The loopback endpoint for this config: tls/ when [transport.tls] is set, else tcp/."""
+    proto = "tls" if cfg.get("transport", {}).get("tls") else "tcp"
+    return f"{proto}/127.0.0.1:{port}"
+
+
 def check_endpoints(cfg: dict, endpoints: list[str]) -> str | None:
     """Why these endpoints cannot be used with this config (a tls/ endpoint without
     [transport.tls]), or None."""

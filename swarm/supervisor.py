@@ -48,7 +48,6 @@ class Child:
     lost: bool = False  # its liveliness token vanished before it reported done
     lost_at: float = 0.0
     restarts: int = 0
-    rejoined: int = 0
 
     @property
     def name(self) -> str:
@@ -82,7 +81,8 @@ class Interrupted(Exception):
         super().__init__(signal.Signals(signum).name)
 
 
-def _rss_mb(pid: int) -> float | None:
+def rss_mb(pid: int) -> float | None:
+    """The resident memory of process ``pid`` in MB (None if it is gone), from /proc."""
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
             if line.startswith("VmRSS:"):
@@ -140,8 +140,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     the same run id and connect to this supervisor's hub."""
     scenario = Scenario.from_config(cfg)
     run_id = run_id or f"{cfg['run']['name']}-{secrets.token_hex(4)}"
-    proto = "tls" if "tls" in cfg["transport"] else "tcp"
-    hub = (listen or [f"{proto}/127.0.0.1:{free_port()}"])
+    hub = (listen or [security.loopback(cfg, free_port())])
     links = list(connect or cfg["transport"]["connect"]) or hub
     events = Events(out / "events.jsonl")
     journal = out / JOURNAL
@@ -203,7 +202,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 failed = _watch(children, reports, events, cfg["run"], respawn)
                 if failed:
                     code = EXIT_FAILED
-                stats["rss_mb"] = {c.name: _rss_mb(c.pid) for c in children if c.pid}
+                stats["rss_mb"] = {c.name: rss_mb(c.pid) for c in children if c.pid}
             except Interrupted as why:
                 events("interrupted", signal=str(why))
                 code = 128 + why.signum
@@ -259,7 +258,6 @@ def _drain(children: list[Child], reports: Any, events: Events, timeout: float) 
                     if rep.what == "wired":
                         c.wired = True
                     elif rep.what == "rejoined":
-                        c.rejoined += 1
                         events("rejoined", role=c.role, id=c.ident, pid=c.pid,
                                **json.loads(rep.info or "{}"))
                     elif rep.what == "event":  # the world's record, live (sim time in it)
@@ -354,7 +352,6 @@ def _watch(children: list[Child], reports: Any, events: Events, run: dict,
                       f"{c.restarts} of {run['max_restarts']})", file=sys.stderr, flush=True)
                 events("restarting", role=c.role, id=c.ident, attempt=c.restarts,
                        backoff_s=delay, cause=_describe(c))
-                c.error = None
             elif on_agent_loss != "abort" and (not c.error or restart):
                 tolerated.add(c.name)
                 dead.remove(c)

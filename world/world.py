@@ -300,7 +300,7 @@ class WorldRole:
 
     def progress(self) -> bool:
         """Advance every tick the held commands allow; True if anything happened."""
-        if self.suspects or self.down:
+        if self.watching:
             self.check_suspects()
         moved = False
         senses: list[SenseAll] = []  # sent together when the world must wait (or is done)

@@ -48,7 +48,8 @@ def test_an_agent_sends_the_commands_it_could_compute_together() -> None:
     net = MemoryNetwork(objects=False)
     agent = AgentRole(s, 1, MemoryBus(net), RUN)
     cmds = MemoryBus(net).inbox([keys.cmd(RUN, 2)])
-    rows = [SenseAll(j, j, j * s.dt, np.ones(3 * s.n) * (j + 1), np.zeros(3 * s.n)) for j in range(4)]
+    rows = [SenseAll(j, j, j * s.dt, np.ones(3 * s.n) * (j + 1), np.zeros(3 * s.n))
+            for j in range(4)]
     agent.handle(keys.sense(RUN), SenseBatch.join(rows).to_msgpack())
     agent.progress()
     batch = decode(cmds.get_nowait()[1])
