@@ -62,6 +62,11 @@ class Agent:
         if not self.leader:
             f = scenario.formation
             self.omega = f.omega[i] if f.rotating(i) else None
+        # The paper's law on a static edge, with the barrier from the measured flow: computed
+        # on plain floats (control.nominal_static), the same bits as the vectorized functions.
+        self._floats = (not self.leader and self.omega is None and self.cbf is None
+                        and not self.range_flow and not self.predict)
+        self._e_star = (scenario.formation.edge(i, 0.0).tolist() if self._floats else None)
 
     def stats(self) -> dict:
         """Controller statistics for summary.json (the CBF-QP's solves and fallbacks)."""
@@ -124,9 +129,12 @@ class Agent:
             f = self.s.formation.leader
             u = control.leader_input(meas.a, meas.b, f.position(t), f.velocity(t),
                                      f.acceleration(t), self.kp, self.kv)
+        elif self._floats:
+            u, phi = self._follower_input_floats(meas, k, t)  # saturated already
         else:
             u, phi = self._follower_input(meas, k, t)
-        u = control.saturate(u, self.a_max)
+        if not (self._floats and meas is not None):
+            u = control.saturate(u, self.a_max)
         peer = Peer(self.id, seq, k, sent, u) if self.communicated and self.has_children else None
         return Command(self.id, seq, k, sent, u, float(phi)), peer
 
@@ -146,14 +154,29 @@ class Agent:
             self._range_prev = (tick, d)
         return self._d_dot_hat
 
-    def _follower_input(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
-        f = self.s.formation
+    def _neighbour_input(self, k: int, t: float) -> np.ndarray:
+        """u_{i-1}: the neighbour's input as it arrived (communicated), else (and before the
+        first one arrives) its desired input u*_{i-1}."""
         if self.peer is not None:
             held = self._held_peer(k, t)
-            # Before the neighbour's first input arrives, use its desired input u*_{i-1}.
-            u_nb = held.u if held is not None else f.desired_input(self.parent, t)
-        else:
-            u_nb = f.desired_input(self.parent, t)
+            if held is not None:
+                return held.u
+        return self.s.formation.desired_input(self.parent, t)
+
+    def _follower_input_floats(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
+        """_follower_input() and saturation, for a static edge without prediction, with the
+        measured flow and no QP."""
+        e, nu = meas.a.tolist(), meas.b.tolist()
+        u = control.nominal_static(e, nu, self._e_star, self._neighbour_input(k, t).tolist(),
+                                   self.kp, self.kv, self.eta)
+        t0, t1, t2, phi = control.flow_barrier_floats(e, nu, self.r, self.ko, self.d_floor)
+        if self.ko:
+            u = (u[0] + t0, u[1] + t1, u[2] + t2)
+        return control.saturate_floats(u, self.a_max), phi
+
+    def _follower_input(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
+        f = self.s.formation
+        u_nb = self._neighbour_input(k, t)
         e, nu = meas.a, meas.b
         if self.predict:
             # Latency-aware: carry the measurement forward by its age at constant velocity.

@@ -115,14 +115,23 @@ def flow_barrier(e: Array, nu: Array, safety_distance: float, ko: float,
     overhead on 3-vectors would cost ten times the arithmetic. The operations are the same
     IEEE operations in the same order as the vectorized functions, so the results are the same
     bits (tests check it)."""
-    e0, e1, e2 = e.tolist() if isinstance(e, np.ndarray) else e
-    n0, n1, n2 = nu.tolist() if isinstance(nu, np.ndarray) else nu
+    e = e.tolist() if isinstance(e, np.ndarray) else e
+    nu = nu.tolist() if isinstance(nu, np.ndarray) else nu
+    t0, t1, t2, phi = flow_barrier_floats(e, nu, safety_distance, ko, d_floor)
+    return np.array([t0, t1, t2]), phi
+
+
+def flow_barrier_floats(e, nu, safety_distance: float, ko: float, d_floor: float = D_FLOOR
+                        ) -> tuple[float, float, float, float]:
+    """flow_barrier() on sequences of three floats: the barrier's components and phi_i."""
+    e0, e1, e2 = e
+    n0, n1, n2 = nu
     dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
     g0, g1, g2 = e0 / dist, e1 / dist, e2 / dist
     d = dist - safety_distance
     phi = (g0 * n0 + g1 * n1 + g2 * n2) / max(d, d_floor)
     k = -ko
-    return np.array([k * g0 * phi, k * g1 * phi, k * g2 * phi]), phi
+    return k * g0 * phi, k * g1 * phi, k * g2 * phi, phi
 
 
 def feedforward(omega: Array, omega_dot: Array, e: Array) -> Array:
@@ -162,6 +171,24 @@ def nominal(
     )
 
 
+def nominal_static(e, nu, e_star, u_neighbour, kp: float, kv: float, eta: float
+                   ) -> tuple[float, float, float]:
+    """nominal() for one follower on a static edge (omega None), on sequences of three floats.
+
+    An agent runs this every tick, where numpy's per-call overhead on 3-vectors costs several
+    times the arithmetic. It does the same IEEE operations in the same order as nominal(), so
+    the results are the same bits (tests check it)."""
+    t0, t1, t2 = e[0] - e_star[0], e[1] - e_star[1], e[2] - e_star[2]
+    n0, n1, n2 = nu
+    hp = eta / math.sqrt(1.0 + (t0 * t0 + t1 * t1 + t2 * t2))
+    hv = eta / math.sqrt(1.0 + math.sqrt(n0 * n0 + n1 * n1 + n2 * n2))
+    a = -kp * hp
+    b = kv * hv
+    u0, u1, u2 = u_neighbour
+    return (a * t0 - b * n0 + 0.0 + u0, a * t1 - b * n1 + 0.0 + u1,
+            a * t2 - b * n2 + 0.0 + u2)
+
+
 def leader_input(
     p: Array, v: Array, p_ref: Array, v_ref: Array, a_ref: Array, kp: float, kv: float
 ) -> Array:
@@ -178,3 +205,12 @@ def saturate(u: Array, a_max: float | None) -> Array:
     if a_max is None:
         return u
     return np.clip(u, -a_max, a_max)
+
+
+def saturate_floats(u, a_max: float | None) -> np.ndarray:
+    """saturate() of three floats, as the array it would return (np.clip's min-max order)."""
+    if a_max is None:
+        return np.array(u)
+    lo = -a_max
+    return np.array([min(max(x, lo), a_max) for x in u])
+

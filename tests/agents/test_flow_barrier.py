@@ -1,5 +1,5 @@
-"""control.flow_barrier (the agents' scalar path) gives the same bits as the vectorized
-relative_state / divergent_flow / barrier_term that the batch engine uses."""
+"""The agents' scalar paths (control.flow_barrier, nominal_static, saturate_floats) give the
+same bits as the vectorized functions that the batch engine uses."""
 
 from __future__ import annotations
 
@@ -7,7 +7,15 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from pathlib import Path
+
 from agents import control
+from agents.agent import Agent
+from swarm import config
+from swarm.messages import Peer, Sense
+from swarm.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[2]
 
 coord = st.floats(-50, 50, allow_nan=False)
 vec = st.tuples(coord, coord, coord)
@@ -33,3 +41,47 @@ def test_values() -> None:
     term, phi = control.flow_barrier(np.array([1.0, 0, 0]), np.array([-0.5, 0, 0]), 0.3, 7.0)
     assert np.isclose(phi, -0.5 / 0.7)
     assert np.allclose(term, [7.0 * 0.5 / 0.7, 0, 0])  # pushes the follower away: brakes
+
+
+gain = st.floats(0.0, 30.0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(e=vec, nu=vec, e_star=vec, u_nb=vec, kp=gain, kv=gain, eta=st.floats(0.1, 10.0))
+def test_static_nominal_equals_vectorized(e, nu, e_star, u_nb, kp, kv, eta) -> None:
+    got = control.nominal_static(e, nu, e_star, u_nb, kp, kv, eta)
+    want = control.nominal(np.array(e), np.array(nu), np.array(e_star), None, None,
+                           np.array(u_nb), kp, kv, eta)
+    assert np.array_equal(np.array(got), want)
+    batch = control.nominal(np.stack([np.array(e)] * 2), np.stack([np.array(nu)] * 2),
+                            np.array(e_star), None, None, np.array(u_nb), kp, kv, eta)
+    assert np.array_equal(batch[1], want)
+
+
+@settings(max_examples=200, deadline=None)
+@given(u=st.tuples(*[st.floats(-1e3, 1e3)] * 3), a_max=st.one_of(st.none(),
+                                                                  st.floats(0.01, 100.0)))
+def test_float_saturation_equals_clip(u, a_max) -> None:
+    assert np.array_equal(control.saturate_floats(u, a_max),
+                          control.saturate(np.array(u), a_max))
+
+
+@settings(max_examples=150, deadline=None)
+@given(e=vec, nu=vec, u_nb=vec, a_max=st.sampled_from(["", "controller.a_max=3.0"]),
+       barrier=st.sampled_from(["divergent_flow", "none"]),
+       nominal=st.sampled_from(["distributed", "communicated"]))
+def test_an_agent_commands_the_same_bits_on_either_path(e, nu, u_nb, a_max, barrier, nominal
+                                                        ) -> None:
+    sets = [f"controller.barrier={barrier}", f"controller.nominal={nominal}"]
+    s = Scenario.from_config(config.load(ROOT / "configs" / "paper.toml",
+                                         sets + ([a_max] if a_max else [])))
+    if np.linalg.norm(e) < 1e-6:
+        return
+    fast, slow = Agent(s, 2), Agent(s, 2)
+    slow._floats = False
+    assert fast._floats
+    for agent in (fast, slow):
+        agent.push_sense(Sense(3, 0, 0, 0.0, np.array(e), np.array(nu)))
+        agent.push_peer(Peer(2, 0, 0, 0.0, np.array(u_nb)))  # used by the communicated law
+    (cf, _), (cs, _) = fast.act(0), slow.act(0)
+    assert np.array_equal(cf.u, cs.u) and cf.phi == cs.phi
