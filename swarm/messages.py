@@ -9,6 +9,7 @@ as lists of floats (msgpack doubles, so float64 values cross the wire bit for bi
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
@@ -33,6 +34,17 @@ class WireError(ValueError):
 
 
 _KINDS = {"int": int, "float": float, "str": str}
+_F8 = np.dtype(float)
+_local = threading.local()
+
+
+def _packer() -> msgpack.Packer:
+    """This thread's msgpack Packer: the same bytes as msgpack.packb, without building a
+    Packer per message (half of an encode's cost on the hot path)."""
+    packer = getattr(_local, "packer", None)
+    if packer is None:
+        packer = _local.packer = msgpack.Packer(use_bin_type=True)
+    return packer
 
 
 @dataclass(frozen=True)
@@ -54,11 +66,25 @@ class Message:
         body: list[Any] = [SCHEMA_VERSION, self.TAG]
         for name, kind in self.spec():
             v = getattr(self, name)
-            body.append(np.asarray(v, dtype=float).ravel().tolist() if kind is None else v)
-        return msgpack.packb(body, use_bin_type=True)
+            if kind is None:
+                v = (v.tolist() if type(v) is np.ndarray and v.ndim == 1 and v.dtype == _F8
+                     else np.asarray(v, dtype=float).ravel().tolist())
+            body.append(v)
+        return _packer().pack(body)
 
     @classmethod
     def from_fields(cls, items: list[Any]) -> "Message":
+        """The message from its decoded fields; raises WireError naming the first bad one."""
+        fast = cls.__dict__.get("_fast")
+        if fast is None:
+            fast = _compile_fast(cls)
+            setattr(cls, "_fast", fast)
+        return fast(items)
+
+    @classmethod
+    def _from_fields_checked(cls, items: list[Any]) -> "Message":
+        """from_fields() step by step: the path that names what is wrong (and the definition
+        of what is accepted; _compile_fast's code accepts a subset of it, the usual case)."""
         spec = cls.spec()
         if len(items) != len(spec):
             raise WireError("malformed", f"{cls.TAG}: expected {len(spec)} fields, "
@@ -92,6 +118,39 @@ class Message:
                     raise WireError("oversized", f"{cls.TAG}.{name}: {len(v)} characters")
                 values[name] = v
         return cls(**values)
+
+
+def _compile_fast(cls: type[Message]):
+    """A from_fields for ``cls`` with its checks written out per field, for the hot path (a
+    generic loop over the spec costs about 2 us per message in Python). It accepts exactly the
+    well-formed messages that need no conversion (an int where a float is expected, say) and
+    hands anything else to _from_fields_checked, which converts or raises the precise error."""
+    spec = cls.spec()
+    names = [f"f{j}" for j in range(len(spec))]
+    lines = [f"def fast(items):",
+             f"    if len(items) != {len(spec)}:",
+             f"        return checked(items)",
+             f"    {', '.join(names)}{',' if len(names) == 1 else ''} = items"]
+    for name, (_, kind) in zip(names, spec):
+        if kind is None:
+            lines += [f"    if type({name}) is not list:",
+                      f"        return checked(items)",
+                      f"    for x in {name}:",
+                      f"        if type(x) is not float or not -ABSURD <= x <= ABSURD:",
+                      f"            return checked(items)",
+                      f"    {name} = array({name}, dtype=float)"]
+        elif kind is str:
+            lines += [f"    if type({name}) is not str or len({name}) > MAX_TEXT:",
+                      f"        return checked(items)"]
+        else:
+            lines += [f"    if type({name}) is not {kind.__name__} "
+                      f"or not -ABSURD_SCALAR <= {name} <= ABSURD_SCALAR:",
+                      f"        return checked(items)"]
+    lines.append(f"    return cls({', '.join(names)})")
+    scope = {"checked": cls._from_fields_checked, "cls": cls, "array": np.array,
+             "ABSURD": ABSURD, "ABSURD_SCALAR": ABSURD_SCALAR, "MAX_TEXT": MAX_TEXT}
+    exec("\n".join(lines), scope)
+    return scope["fast"]
 
 
 @dataclass(frozen=True)

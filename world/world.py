@@ -49,6 +49,14 @@ class World:
         else:
             rx.push(msg.seq, msg)
 
+    def ready(self, k: int) -> bool:
+        """Whether every command due at tick k has arrived (lockstep): waiting_for(k) is empty,
+        found without building the list (this is asked after every command that arrives)."""
+        for rx in self.commands:
+            if rx.waiting_for(k) is not None:
+                return False
+        return True
+
     def waiting_for(self, k: int) -> list[int]:
         """Ids of the agents whose command due at tick k has not arrived (lockstep)."""
         return [i + 1 for i, rx in enumerate(self.commands) if rx.waiting_for(k) is not None]
@@ -314,7 +322,7 @@ class WorldRole:
                     senses.append(sense)
                     self._sensed = k
                     moved = True
-                if self.world.waiting_for(k):
+                if not self.world.ready(k):
                     return moved
                 self.on_frame(self.world.step(k))
                 self.k += 1
