@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -39,20 +39,33 @@ def link_rng(seed: int, link_class: str, agent_id: int) -> np.random.Generator:
 class LinkModel:
     """The seeded schedule of one link. ``fate(seq)`` is None (dropped) or the delay in ticks."""
 
-    def __init__(self, params: dict, dt: float, rng: np.random.Generator):
+    def __init__(self, params: dict, dt: float,
+                 rng: np.random.Generator | Callable[[], np.random.Generator]):
+        """``rng``: the link's random stream, or a function that makes it when the first draw
+        is needed (a link with neither jitter nor loss never draws: a process whose links are
+        all like that never imports numpy.random, which loads OpenSSL, 4 MB of RSS)."""
         self.latency = params["latency"]
         self.jitter = params["jitter"]
         self.exponential = params["jitter_dist"] == "exponential"
         self.dropout = params["dropout"]
         self.burst = params.get("burst")
         self.dt = dt
-        self.rng = rng
+        self._rng = rng
         self.bad = False
         self._fates: list[int | None] = []
         self._base = 0  # the seq of _fates[0]: older fates are forgotten (see fate())
         self._draws = np.empty((0, 4))
-        self.perfect = (self.latency == 0 and self.jitter == 0 and self.dropout == 0
-                        and self.burst is None)
+        # fixed: every message has the same delay, so no draw is needed (the draws of _next()
+        # would not change any fate); perfect: that delay is 0
+        self.fixed = self.jitter == 0 and self.dropout == 0 and self.burst is None
+        self.perfect = self.fixed and self.latency == 0
+        self._fixed_delay = max(0, math.ceil(self.latency / dt - 1e-9))
+
+    @property
+    def rng(self) -> np.random.Generator:
+        if callable(self._rng):  # (not isinstance: that would import numpy.random)
+            self._rng = self._rng()
+        return self._rng
 
     #: fate() keeps at least this many fates below the newest one asked for; older ones are
     #: forgotten, so that a long run's links take constant memory. Receivers ask in increasing
@@ -74,8 +87,8 @@ class LinkModel:
         return self._fates[i]
 
     def _next(self) -> int | None:
-        if self.perfect:
-            return 0
+        if self.fixed:
+            return self._fixed_delay
         if not len(self._draws):
             self._draws = self.rng.random((_BLOCK, 4))
         u_drop, u_loss, u_step, u_jitter = self._draws[0]
@@ -100,8 +113,8 @@ class LinkModel:
             raise RuntimeError("schedule() after fate() forgot old fates: use a fresh model")
         done = len(self._fates)
         if n > done:
-            if self.perfect:
-                self._fates.extend([0] * (n - done))
+            if self.fixed:
+                self._fates.extend([self._fixed_delay] * (n - done))
             elif self.burst is not None:
                 for seq in range(done, n):
                     self.fate(seq)

@@ -127,25 +127,25 @@ def _compile_fast(cls: type[Message]):
     hands anything else to _from_fields_checked, which converts or raises the precise error."""
     spec = cls.spec()
     names = [f"f{j}" for j in range(len(spec))]
-    lines = [f"def fast(items):",
+    lines = ["def fast(items):",
              f"    if len(items) != {len(spec)}:",
-             f"        return checked(items)",
+             "        return checked(items)",
              f"    {', '.join(names)}{',' if len(names) == 1 else ''} = items"]
     for name, (_, kind) in zip(names, spec):
         if kind is None:
             lines += [f"    if type({name}) is not list:",
-                      f"        return checked(items)",
+                      "        return checked(items)",
                       f"    for x in {name}:",
-                      f"        if type(x) is not float or not -ABSURD <= x <= ABSURD:",
-                      f"            return checked(items)",
+                      "        if type(x) is not float or not -ABSURD <= x <= ABSURD:",
+                      "            return checked(items)",
                       f"    {name} = array({name}, dtype=float)"]
         elif kind is str:
             lines += [f"    if type({name}) is not str or len({name}) > MAX_TEXT:",
-                      f"        return checked(items)"]
+                      "        return checked(items)"]
         else:
             lines += [f"    if type({name}) is not {kind.__name__} "
                       f"or not -ABSURD_SCALAR <= {name} <= ABSURD_SCALAR:",
-                      f"        return checked(items)"]
+                      "        return checked(items)"]
     lines.append(f"    return cls({', '.join(names)})")
     scope = {"checked": cls._from_fields_checked, "cls": cls, "array": np.array,
              "ABSURD": ABSURD, "ABSURD_SCALAR": ABSURD_SCALAR, "MAX_TEXT": MAX_TEXT}

@@ -50,8 +50,9 @@ class Scenario:
     def receiver(self, link_class: str, i: int) -> Receiver:
         """The receiving end of agent index i's link of a class (sense: world -> i; command:
         i -> world; peer: parent(i) -> i), with its own seeded schedule."""
+        seed = self.cfg["run"]["seed"]
         model = LinkModel(link_params(self.cfg, link_class, i), self.dt,
-                          link_rng(self.cfg["run"]["seed"], link_class, i + 1))
+                          lambda: link_rng(seed, link_class, i + 1))
         return Receiver(model, self.period)
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,6 @@ All three are Zenoh's own (see ../shared/ZENOH-NOTES.md); this module turns the 
 
 from __future__ import annotations
 
-import secrets
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +49,8 @@ def read_users(path: str | Path) -> dict[str, str]:
 
 def make_users(n: int) -> str:
     """A users file for a run of n agents, with fresh random passwords."""
+    import secrets  # here, not at the top: it loads OpenSSL (3 MB) into every process
+
     return "".join(f"{name}:{secrets.token_urlsafe(18)}\n" for name in process_names(n))
 
 

@@ -444,3 +444,33 @@ def test_fates_of_a_long_run_take_constant_memory() -> None:
     assert one.fate(10) is None  # forgotten: counts as dropped
     with pytest.raises(RuntimeError, match="fresh model"):
         one.schedule(10)
+
+
+def test_a_link_without_jitter_or_loss_never_makes_its_random_stream() -> None:
+    def no_stream():
+        raise AssertionError("a fixed link drew a random number")
+
+    for latency in (0.0, 0.0025):
+        m = LinkModel(params(latency=latency), DT, no_stream)
+        assert m.fixed and m.perfect == (latency == 0.0)
+        want = math.ceil(latency / DT - 1e-9)
+        assert fates(m, 3000) == [want] * 3000
+        assert list(LinkModel(params(latency=latency), DT, no_stream).schedule(3000)) \
+            == [want] * 3000
+    # the same fates as a model that draws its numbers (what every link did before)
+    drawn = model(latency=0.0025)
+    drawn.fixed = False
+    assert fates(drawn, 3000) == [3] * 3000
+
+
+def test_a_link_with_jitter_makes_its_stream_on_the_first_draw() -> None:
+    made = []
+
+    def stream():
+        made.append(1)
+        return link_rng(1, "sense", 2)
+
+    m = LinkModel(params(latency=0.002, jitter=0.001), DT, stream)
+    assert not made
+    assert fates(m, 10) == fates(model(latency=0.002, jitter=0.001), 10)
+    assert made == [1]
