@@ -133,12 +133,21 @@ def _compile_fast(cls: type[Message]):
              f"    {', '.join(names)}{',' if len(names) == 1 else ''} = items"]
     for name, (_, kind) in zip(names, spec):
         if kind is None:
+            # short lists: a Python loop; long ones: the element types in one C pass, then
+            # the range in numpy (NaN fails it too)
             lines += [f"    if type({name}) is not list:",
                       "        return checked(items)",
-                      f"    for x in {name}:",
-                      "        if type(x) is not float or not -ABSURD <= x <= ABSURD:",
+                      f"    if len({name}) > LONG:",
+                      f"        if set(map(type, {name})) != FLOAT:",
                       "            return checked(items)",
-                      f"    {name} = array({name}, dtype=float)"]
+                      f"        {name} = array({name}, dtype=float)",
+                      f"        if not (absolute({name}) <= ABSURD).all():",
+                      "            return checked(items)",
+                      "    else:",
+                      f"        for x in {name}:",
+                      "            if type(x) is not float or not -ABSURD <= x <= ABSURD:",
+                      "                return checked(items)",
+                      f"        {name} = array({name}, dtype=float)"]
         elif kind is str:
             lines += [f"    if type({name}) is not str or len({name}) > MAX_TEXT:",
                       "        return checked(items)"]
@@ -148,6 +157,7 @@ def _compile_fast(cls: type[Message]):
                       "        return checked(items)"]
     lines.append(f"    return cls({', '.join(names)})")
     scope = {"checked": cls._from_fields_checked, "cls": cls, "array": np.array,
+             "absolute": np.absolute, "FLOAT": {float}, "LONG": 16,
              "ABSURD": ABSURD, "ABSURD_SCALAR": ABSURD_SCALAR, "MAX_TEXT": MAX_TEXT}
     exec("\n".join(lines), scope)
     return scope["fast"]
