@@ -47,6 +47,14 @@ Choices, and the measurements behind them (2 cores, loopback, see benchmarks/raw
   lose a message), ``Priority.REAL_TIME`` (measured no slower: medians 11.4k vs 9.1k ticks/s
   at N=1, 2456 vs 2238 at N=4, 1210 vs 1176 at N=8).
 
+- Shared memory off (``transport/shared_memory/enabled: false``). Zenoh 1.x otherwise puts
+  every message over 3 KB (a batch of frames, a large swarm's batch of measurements) in a
+  16 MB pool in /dev/shm that the sender creates and every receiver maps, and RSS counts the
+  touched pool in each of them. Measured with 16 agents in lockstep, 2 ms link latency (two
+  runs each, alternating): agent RSS 71.9 / 71.3 MB with it, 51.6 / 51.4 MB without; world
+  83.8 / 84.5 MB against 57.4 / 56.0; 859 / 919 ticks/s against 947 / 1034. Our messages are
+  too small for the pool to pay, and runs across machines cannot use it at all.
+
 Ordering: items of one subscription reach the inbox in Zenoh's delivery order (so one
 publisher's messages on one key stay in order). Items of *different* subscriptions of one
 inbox (e.g. a data key and a liveliness watch) are moved by different pump threads and can
@@ -189,6 +197,9 @@ class ZenohBus(Bus):
                           json.dumps(list(listen) if listen else ["tcp/127.0.0.1:0"]))
         if connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        # Zenoh 1.x moves messages over 3 KB through a 16 MB shared-memory pool per sender,
+        # which every receiver maps: see "Shared memory" in the module docstring.
+        conf.insert_json5("transport/shared_memory/enabled", json.dumps(False))
         for key, value in (extra or {}).items():
             conf.insert_json5(key, json.dumps(value))
         self._lock = threading.Lock()
