@@ -50,16 +50,24 @@ def presence(role: Role, key: str, what: str) -> None:
         on(key, what)
 
 
+#: Seconds between two looks at the control inbox in the lockstep loop (a few microseconds
+#: each, on a loop that turns several times per tick).
+CONTROL_PERIOD = 0.005
+
+
 def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None) -> None:
     """Advance the role until done; raise TimeoutError if nothing moves for stall_timeout s
     (a lost process or message), naming what it waits for."""
     last = time.monotonic()
+    next_poll = last
     while not role.done:
         moved = role.progress()
         item = role.inbox.get_nowait() if moved else role.inbox.get(timeout=POLL)
         moved = drain(role, item) or moved
-        node.poll_control()
         now = time.monotonic()
+        if now >= next_poll:  # not on every message: a stop may wait CONTROL_PERIOD more
+            node.poll_control()
+            next_poll = now + CONTROL_PERIOD
         if moved:
             last = now
         elif now - last > stall_timeout:
