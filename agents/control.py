@@ -153,8 +153,8 @@ def nominal(
     """The PD-like nominal input u^n_i (eq. u_n / u_nd), (..., 3).
 
     omega, omega_dot: angular velocity of the desired edge, Omega*_i = skew(omega) [rad/s], and
-    its derivative [rad/s^2], or None for a static edge (Omega*_i = 0). u_neighbour: u_{i-1} (communicated) or u*_{i-1} (distributed)
-    [m/s^2]. kp, kv: gains, scalars or (...) arrays.
+    its derivative [rad/s^2], or None for a static edge (Omega*_i = 0). u_neighbour: u_{i-1}
+    (communicated) or u*_{i-1} (distributed) [m/s^2]. kp, kv: gains, scalars or (...) arrays.
     """
     e_tilde = e - e_star
     static = omega is None
@@ -213,4 +213,3 @@ def saturate_floats(u, a_max: float | None) -> np.ndarray:
         return np.array(u)
     lo = -a_max
     return np.array([min(max(x, lo), a_max) for x in u])
-
