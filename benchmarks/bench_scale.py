@@ -1,18 +1,22 @@
 """Scaling with the number of agents, run by hand (not in CI):
 
-    python benchmarks/bench_scale.py [--sizes 2 4 8 16 32 64] [--ticks 500] [--out benchmarks/results]
+    python benchmarks/bench_scale.py [--sizes 2 4 8 16 32 64] [--ticks 500] [--rounds 3]
+                                     [--out benchmarks/results]
 
 For each N, in one run: the raw Zenoh fan-out ceiling with N repliers; `swarm up` lockstep on a
 `swarm new --shape grid` config with zero latency and with 2 ms of sense and command latency
 (two ticks of lookahead); realtime at 100 Hz (dt = 10 ms) with its late-tick fraction and
-lateness percentiles; start-up time to the first tick and RSS per process. Writes scale.json
-and scale.png (each measure against N) and prints a Markdown table.
+lateness percentiles; start-up time to the first tick and RSS per process. The three ticks/s
+measures run ``--rounds`` times, alternating, and the table shows their medians (a single run
+of each on a shared 2-core machine moves by 15 % or more); realtime runs once. Writes
+scale.json and scale.png (each measure against N) and prints a Markdown table.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -43,6 +47,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 8, 16, 32, 64])
     ap.add_argument("--ticks", type=int, default=500, help="lockstep ticks per run")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="alternating rounds of the ticks/s measures (medians are shown)")
     ap.add_argument("--realtime-seconds", type=float, default=5.0)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--replot", action="store_true", help="only redraw OUT/scale.png")
@@ -57,18 +63,26 @@ def main() -> None:
             cfg = Path(tmp) / f"grid-{n}.toml"
             cfg.write_text(tomli_w.dumps(new.make(n, "grid", "chain", duration=1.0)))
             dur = f"run.duration={(args.ticks - 1) * 0.001:g}"
-            raw = measure(n, args.ticks * 2, shared=True)
-            lock = up(cfg, Path(tmp) / f"l{n}", dur)
-            ahead = up(cfg, Path(tmp) / f"a{n}", dur, "links.sense.latency=0.002",
-                       "links.command.latency=0.002")
+            raws, locks, aheads = [], [], []
+            for r in range(max(1, args.rounds)):
+                raws.append(measure(n, args.ticks * 2, shared=True))
+                locks.append(up(cfg, Path(tmp) / f"l{n}-{r}", dur))
+                aheads.append(up(cfg, Path(tmp) / f"a{n}-{r}", dur, "links.sense.latency=0.002",
+                                 "links.command.latency=0.002"))
+            raw = statistics.median(raws)
+            lock = _median_run(locks)
+            ahead = _median_run(aheads)
             rt = up(cfg, Path(tmp) / f"r{n}", "run.mode=realtime", "run.dt=0.01",
                     f"run.duration={args.realtime_seconds:g}")
             agents = [v for k, v in lock["rss_mb"].items() if k.startswith("agent")]
             row = {
-                "n": n, "raw_ticks_per_second": raw,
+                "n": n, "raw_ticks_per_second": raw, "rounds": len(raws),
+                "raw_runs": raws, "lockstep_runs": [x["ticks_per_second"] for x in locks],
+                "lockstep_2ms_runs": [x["ticks_per_second"] for x in aheads],
                 "lockstep_ticks_per_second": lock["ticks_per_second"],
                 "lockstep_2ms_ticks_per_second": ahead["ticks_per_second"],
-                "lockstep_checked": lock["monitor"]["ticks_checked"] == lock["ticks"],
+                "lockstep_checked": all(x["monitor"]["ticks_checked"] == x["ticks"]
+                                        for x in locks + aheads),
                 "realtime_late_fraction": rt["late_ticks_fraction"],
                 "realtime_lateness_s": rt["lateness_s"],
                 "realtime_checked": rt["monitor"]["ticks_checked"] == rt["ticks"],
@@ -80,15 +94,24 @@ def main() -> None:
             print(json.dumps({k: v for k, v in row.items() if k != "rss_mb"}), flush=True)
     (args.out / "scale.json").write_text(json.dumps(rows, indent=2))
     _plot(rows, args.out / "scale.png")
-    print("\n| N | raw fan-out | lockstep | ratio | lockstep, 2 ms latency | realtime 100 Hz late "
-          "| lateness p99 | start-up | agent RSS |\n|---|---|---|---|---|---|---|---|---|")
+    print("\n| N | raw fan-out | lockstep | ratio | lockstep, 2 ms latency | vs raw "
+          "| realtime 100 Hz late | lateness p99 | start-up | agent RSS |"
+          "\n|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['n']} | {r['raw_ticks_per_second']:.0f} | "
               f"{r['lockstep_ticks_per_second']:.0f} | "
               f"{r['lockstep_ticks_per_second'] / r['raw_ticks_per_second']:.0%} | "
-              f"{r['lockstep_2ms_ticks_per_second']:.0f} | {r['realtime_late_fraction']:.1%} | "
+              f"{r['lockstep_2ms_ticks_per_second']:.0f} | "
+              f"{r['lockstep_2ms_ticks_per_second'] / r['raw_ticks_per_second']:.0%} | "
+              f"{r['realtime_late_fraction']:.1%} | "
               f"{r['realtime_lateness_s']['p99'] * 1e3:.1f} ms | {r['startup_s']:.1f} s | "
               f"{r['rss_agent_mb_max']:.0f} MB |")
+
+
+def _median_run(summaries: list[dict]) -> dict:
+    """The summary whose ticks/s is the median (the lower middle one for an even count)."""
+    ranked = sorted(summaries, key=lambda x: x["ticks_per_second"])
+    return ranked[(len(ranked) - 1) // 2]
 
 
 def _plot(rows: list[dict], path: Path) -> None:
