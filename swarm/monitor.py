@@ -75,11 +75,12 @@ class SafetyMonitor:
 
     def agent_presence(self, agent_id: int, what: str) -> dict | None:
         """An agent's token vanished ('delete') or came back ('put', after a 'delete')."""
-        gone = {p["agent"] for p in self.presence if p["event"] == "gone"} - \
-            {p["agent"] for p in self.presence if p["event"] == "back"}
-        if what == "delete" and agent_id not in gone:
+        last = next((p["event"] for p in reversed(self.presence) if p["agent"] == agent_id),
+                    "back")
+        gone = last == "gone"
+        if what == "delete" and not gone:
             event = "gone"
-        elif what == "put" and agent_id in gone:
+        elif what == "put" and gone:
             event = "back"
         else:
             return None
