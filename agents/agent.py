@@ -120,20 +120,20 @@ class Agent:
 
     def _act(self, meas: Sense | None, k: int, seq: int, t: float, sent: float
              ) -> tuple[Command, Peer | None]:
-        phi = 0.0
+        phi = 0.0  # every branch leaves u saturated
         if meas is None:
-            u = self.zero  # nothing measured yet: no thrust rather than a guess
+            u = control.saturate(self.zero, self.a_max)  # nothing measured yet: no thrust
             if self.peer is not None:
                 self._held_peer(k, t)  # keep the peer link's bookkeeping in step
         elif self.leader:
             f = self.s.formation.leader
             u = control.leader_input(meas.a, meas.b, f.position(t), f.velocity(t),
                                      f.acceleration(t), self.kp, self.kv)
+            u = control.saturate(u, self.a_max)
         elif self._floats:
-            u, phi = self._follower_input_floats(meas, k, t)  # saturated already
+            u, phi = self._follower_input_floats(meas, k, t)  # saturated on floats
         else:
             u, phi = self._follower_input(meas, k, t)
-        if not (self._floats and meas is not None):
             u = control.saturate(u, self.a_max)
         peer = Peer(self.id, seq, k, sent, u) if self.communicated and self.has_children else None
         return Command(self.id, seq, k, sent, u, float(phi)), peer

@@ -229,9 +229,10 @@ class WorldRole:
             self.rejoining[agent_id] = first
         first = self.rejoining[agent_id]
         rows = self._missed(agent_id, first)
+        mine = [m.row(agent_id) for m in rows]
         t = np.array([m.t for m in rows])
-        a = np.concatenate([m.row(agent_id).a for m in rows]) if rows else empty
-        b = np.concatenate([m.row(agent_id).b for m in rows]) if rows else empty
+        a = np.concatenate([m.a for m in mine]) if rows else empty
+        b = np.concatenate([m.b for m in mine]) if rows else empty
         self._resume_pub(agent_id)(Resume(agent_id, first, self.k,
                                           rows[0].seq if rows else 0, len(rows), t, a, b,
                                           "").to_msgpack())
