@@ -8,9 +8,10 @@ both drive this same class.
 
 from __future__ import annotations
 
-import numpy as np
-
+import time
 from typing import Callable
+
+import numpy as np
 
 from agents import control
 from agents.cbf import SafetyFilter
@@ -20,7 +21,7 @@ from swarm.messages import (Command, CommandBatch, Peer, Resume, Sense, SenseAll
                             WireError, receive)
 from swarm.node import RunFailure
 from swarm.scenario import Scenario
-from world.world import check_window
+from world.world import LOSS_GRACE, check_window
 
 
 class Agent:
@@ -205,9 +206,11 @@ class AgentRole:
 
     def __init__(self, scenario: Scenario, i: int, bus: Bus, run_id: str,
                  on_wire_error: Callable[[WireError], None] | None = None,
-                 realtime: bool = False):
+                 realtime: bool = False, clock: Callable[[], float] = time.monotonic):
         self.s = scenario
         self.agent = Agent(scenario, i, realtime)
+        self.clock = clock  # wall clock for the parent's grace (see presence())
+        self._parent_gone_at: float | None = None
         a = self.agent
         exprs = [keys.sense(run_id)]
         self.peer_key = None
@@ -231,11 +234,23 @@ class AgentRole:
         return self.k >= self.s.ticks
 
     def presence(self, key: str, what: str) -> None:
-        """The parent's liveliness token vanished: its inputs in flight and those it sends
-        while down are gone, so from now on its input is used when it comes, never waited for
-        (the communicated law falls back on u*_{i-1} until the first one)."""
+        """The parent's liveliness token vanished. If it died, its inputs in flight and those
+        it sends while down are gone, so from now on its input is used when it comes, never
+        waited for (the communicated law falls back on u*_{i-1} until the first one). A parent
+        that sent its last input and left is not dead: presence and data travel apart, so it
+        has LOSS_GRACE seconds for that input to show, as an agent has with the world."""
         if key == self.parent_alive_key and what == "delete" and self.agent.peer is not None:
-            self.agent.peer.eager = True
+            self._parent_gone_at = self.clock()
+            self._check_parent()
+
+    def _check_parent(self) -> None:
+        peer = self.agent.peer
+        assert peer is not None and self._parent_gone_at is not None
+        if peer.has((self.s.ticks - 1) // self.s.period):
+            self._parent_gone_at = None  # its last input is here: it finished
+        elif self.clock() - self._parent_gone_at >= LOSS_GRACE:
+            self._parent_gone_at = None
+            peer.eager = True
 
     def resume(self, msg: Resume) -> None:
         """Rejoin a running swarm after a restart, from the world's answer."""
@@ -281,6 +296,8 @@ class AgentRole:
 
     def progress(self) -> bool:
         """Act at every control tick whose inputs have arrived; True if anything happened."""
+        if self._parent_gone_at is not None:
+            self._check_parent()
         moved = False
         cmds: list[Command] = []  # sent together once nothing more can be computed
         while self.k < self.s.ticks and self.agent.waiting_for(self.k) is None:
