@@ -86,10 +86,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--live", action="store_true")
     ap.add_argument("--supervised", action="store_true")
     ap.add_argument("--rejoin", help="a restarted agent: the run's start information (JSON)")
+    ap.add_argument("--topology", choices=["mesh", "sparse"], default="mesh",
+                    help="the topology swarm up resolved (transport.topology may say 'auto')")
     args = ap.parse_args(argv)
     from swarm import config, security
 
     cfg = config.load(args.config)
+    cfg["transport"]["topology"] = args.topology
     listen = args.listen or cfg["transport"]["listen"] or [security.loopback(cfg)]
     connect = args.connect or cfg["transport"]["connect"]
     rejoin = json.loads(args.rejoin) if args.rejoin else None

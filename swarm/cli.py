@@ -98,6 +98,10 @@ def up(
 
     try:
         external_roles = parse_external(external, len(cfg["agents"]))
+        if engine is not Engine.inprocess:
+            from swarm import topology
+
+            topology.resolve(cfg, external_roles)
     except ValueError as exc:
         fail(str(exc))
     if engine is Engine.inprocess and cfg["run"]["mode"] == "realtime":
@@ -290,6 +294,10 @@ def _child(role: str, ident: int, supervised: bool, body) -> None:
 def _endpoints(cfg: dict, listen: list[str], connect: list[str]) -> tuple[list[str], list[str]]:
     from swarm import security
 
+    if cfg["transport"]["topology"] == "sparse":
+        fail("transport.topology = 'sparse' is for processes that swarm up spawns (it gives "
+             "each the endpoints to dial); a process started by hand finds the others by "
+             "gossip: expected 'auto' or 'mesh'")
     lis = listen or cfg["transport"]["listen"] or [security.loopback(cfg)]
     con = connect or cfg["transport"]["connect"]
     problem = security.check_endpoints(cfg, [*lis, *con])

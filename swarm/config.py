@@ -261,6 +261,7 @@ SCHEMA = Table({
     "transport": (Table({
         "listen": (strings, []),
         "connect": (strings, []),
+        "topology": (choice("auto", "mesh", "sparse"), "auto"),
         "access_control": (boolean, False),
         "tls": (Table({
             "ca": (text, REQUIRED),

@@ -113,6 +113,10 @@ def zenoh_settings(cfg: dict, role: str, ident: int) -> dict[str, Any]:
             "peer": {"to_router": "always", "to_peer": "greater-zid"}}
     if t.get("access_control"):
         out["access_control"] = acl(len(cfg["agents"]))
+    if t.get("topology") == "sparse":
+        # swarm up gave this process every endpoint it must dial (swarm/topology.py): peers
+        # it would learn of by gossip are processes it has nothing to exchange with.
+        out["scouting/gossip/enabled"] = False
     return out
 
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from swarm import keys, security
+from swarm import keys, security, topology
 from swarm.bus.zenoh_bus import ZenohBus, free_port
 from swarm.messages import Control, Report, WireError, decode
 from swarm.node import PROBE_PERIOD, config_digest
@@ -148,10 +148,16 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
         journal.unlink()
     cfg_path = out / "config.toml"
     common = [str(cfg_path), "--run-id", run_id, "--supervised"]
-    for ep in links:
-        common += ["--connect", ep]
-    for ep in child_listen(hub, cfg["transport"]["listen"]):
-        common += ["--listen", ep]
+    roles = [("world", 0, [])]
+    roles += [("agent", i + 1, ["--id", str(i + 1)]) for i in range(scenario.n)]
+    roles += [("monitor", 0, ["--live"] if live else []), ("recorder", 0, ["--out", str(out)])]
+    shape = topology.resolve(cfg, external)
+    if shape == "sparse":
+        common += ["--topology", "sparse"]
+    endpoints = topology.plan(shape, [(role, ident) for role, ident, _ in roles], links,
+                              child_listen(hub, cfg["transport"]["listen"]),
+                              [int(p) for p in scenario.parent],
+                              cfg["controller"]["nominal"] == "communicated")
     started = time.monotonic()
     children: list[Child] = []
     interrupted: list[int] = []
@@ -164,25 +170,23 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
     stats: dict[str, Any] = {"engine": "processes", "run_id": run_id, "mode": cfg["run"]["mode"],
-                             "endpoints": {"hub": hub, "connect": links}}
+                             "endpoints": {"hub": hub, "connect": links}, "topology": shape}
+    hub_cfg = {**cfg, "transport": {**cfg["transport"], "topology": shape}}
     try:
         with ZenohBus(listen=hub, connect=[ep for ep in (connect or []) if ep not in hub],
-                      extra=security.zenoh_settings(cfg, "supervisor", 0)) as bus:
+                      extra=security.zenoh_settings(hub_cfg, "supervisor", 0)) as bus:
             bus.token(keys.alive(run_id, "supervisor", 0))
             reports = bus.inbox([keys.report(run_id, "*", "*")])
             bus.watch(keys.alive(run_id, "*", "*"), reports)
             ctl = bus.publisher(keys.control(run_id))
-            roles = [("world", 0, [])]
-            roles += [("agent", i + 1, ["--id", str(i + 1)]) for i in range(scenario.n)]
-            roles += [("monitor", 0, ["--live"] if live else []),
-                      ("recorder", 0, ["--out", str(out)])]
             try:
                 for role, ident, extra in roles:
                     if (role, ident) in external:
                         children.append(Child(role, ident, None))
                         events("external", role=role, id=ident)
                     else:
-                        children.append(Child(role, ident, spawn(role, [*common, *extra])))
+                        args = [*common, *endpoints.args((role, ident)), *extra]
+                        children.append(Child(role, ident, spawn(role, args)))
                         events("spawned", role=role, id=ident, pid=children[-1].pid)
                 if external:
                     print(f"waiting for processes started by hand: run id {run_id}, hub "
@@ -195,7 +199,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                        hub=hub)
 
                 def respawn(c: Child) -> None:
-                    args = [*common, "--id", str(c.ident), "--rejoin", json.dumps(start)]
+                    args = [*common, *endpoints.args(("agent", c.ident)), "--id",
+                            str(c.ident), "--rejoin", json.dumps(start)]
                     c.proc = spawn("agent", args)
                     events("spawned", role=c.role, id=c.ident, pid=c.pid, restart=c.restarts)
 

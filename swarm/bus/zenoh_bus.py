@@ -85,7 +85,8 @@ def free_port(host: str = "127.0.0.1") -> int:
     The socket is closed before returning, so another process could in principle take the port
     before the hub binds it; on a quiet loopback this does not happen in practice, and the hub's
     ``zenoh.open`` fails loudly if it does."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])
 

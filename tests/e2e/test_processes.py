@@ -231,6 +231,7 @@ def test_lockstep_processes_equal_inprocess_with_impaired_links(tmp_path: Path) 
     s = summary(out)
     n = ticks_for(duration)
     assert s["engine"] == "processes"
+    assert s["topology"] == "sparse"  # transport.topology = 'auto', every process spawned
     assert s["ticks"] == n == s["ticks_expected"]
     assert s["monitor"]["ticks_checked"] == n
     assert s["collided"] is False and s["monitor"]["collided"] is False

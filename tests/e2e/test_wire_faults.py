@@ -1,7 +1,10 @@
 """Bad input on the wire: a foreign Zenoh session joins a running swarm (through the hub the
 run's events.jsonl names) and publishes every kind of bad message on the run's keys. Each must
 be dropped and counted per kind; no process may crash or stall; and since nothing bad is ever
-applied, the lockstep run must still equal its in-process twin bit for bit."""
+applied, the lockstep run must still equal its in-process twin bit for bit.
+
+The run is a mesh (transport.topology = 'mesh'), where a session that dials the hub is linked
+by gossip to every process. In the sparse topology it would reach the supervisor only."""
 
 from __future__ import annotations
 
@@ -56,7 +59,8 @@ def _bad_messages(run_id: str) -> list[tuple[str, bytes, str]]:
 
 def test_foreign_session_garbage_is_dropped_counted_and_harmless(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    sets = ["run.duration=10.0", "links.sense.latency=0.002", "links.sense.dropout=0.1"]
+    sets = ["run.duration=10.0", "links.sense.latency=0.002", "links.sense.dropout=0.1",
+            "transport.topology=mesh"]
     args = [sys.executable, "-m", "swarm", "up", str(ROOT / "configs" / "paper.toml"), "--out",
             str(out), "--no-plots", "--no-live"]
     for s in sets:

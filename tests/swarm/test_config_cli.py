@@ -167,6 +167,8 @@ FILE_CASES = [
      ["controller.barrier", "expected one of", "'divergent_flow'", "'none'", "'magic'"]),
     ("unknown-enum-jitter", _set(["links", "sense", "jitter_dist"], "gauss"),
      ["links.sense.jitter_dist", "expected one of"]),
+    ("unknown-topology", lambda doc: doc.__setitem__("transport", {"topology": "star"}),
+     ["transport.topology", "expected one of", "'mesh'", "'sparse'", "'star'"]),
     ("dropout-one", _set(["links", "peer", "dropout"], 1.0),
      ["links.peer.dropout", "expected a number >= 0 and < 1"]),
     ("one-agent", lambda doc: doc.__setitem__("agents", doc["agents"][:1]),

@@ -1,0 +1,93 @@
+"""Who dials whom among the processes of a run: the ``mesh`` or the ``sparse`` topology.
+
+``transport.topology`` in the config:
+
+- ``mesh``: every process dials the hub (the supervisor) and Zenoh's gossip links every peer
+  to every other one, N + 4 processes in all: about (N + 4)^2 / 2 links. It is what processes
+  started by hand, on this machine or others, need: they find the others by gossip.
+- ``sparse``: gossip is off and each process dials exactly the processes it exchanges messages
+  with (:func:`dials`): the world, its parent under the communicated law, and for the monitor
+  every agent (it watches their presence and reports). Each spawned child listens on a port
+  that the supervisor picked. About 3N links. Every process still dials the hub.
+- ``auto`` (the default): ``sparse`` when swarm up spawns every process, ``mesh`` when some
+  are started by hand (``--external``).
+
+Measured with 64 agents in lockstep (500 ticks, one run each, benchmarks/bench_scale.py has
+the table): agent RSS 68.4 MB in the mesh and 48.1 MB sparse, 20.9 s and 7.7 s to the first
+tick, 34 and 54 ticks/s. Zenoh keeps memory per link, and a mesh gives every process N + 3.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from swarm.bus.zenoh_bus import free_port
+
+Name = tuple[str, int]  # (role, id): ("world", 0), ("agent", 3), ...
+
+#: Dial again after 20 ms, then back off to 200 ms: a process may dial a peer that is still
+#: starting (Zenoh's default is 1 s, which would add a second to the start-up).
+RETRY = "#retry_period_init_ms=20;retry_period_max_ms=200"
+
+
+def resolve(cfg: dict, external: set[Name] | frozenset = frozenset()) -> str:
+    """The topology a run uses ('mesh' or 'sparse'); ValueError if the config asks for
+    'sparse' with processes started by hand."""
+    asked = cfg["transport"]["topology"]
+    if asked == "sparse" and external:
+        raise ValueError("transport.topology = 'sparse' needs every process spawned by swarm "
+                         "up (processes started by hand find the others by gossip): expected "
+                         "'auto' or 'mesh' with --external")
+    if asked == "auto":
+        return "mesh" if external else "sparse"
+    return asked
+
+
+def dials(parents: list[int], communicated: bool) -> dict[Name, list[Name]]:
+    """Whom each process dials in the sparse topology, besides the hub. ``parents``: each
+    agent's parent index (-1 for the leader), as in Scenario.parent."""
+    world: Name = ("world", 0)
+    agents: list[Name] = [("agent", i + 1) for i in range(len(parents))]
+    out: dict[Name, list[Name]] = {world: []}
+    for i, parent in enumerate(parents):
+        # The communicated law: agent i hears its parent's inputs and watches its presence.
+        out[agents[i]] = [world] + ([("agent", parent + 1)] if communicated and parent >= 0
+                                    else [])
+    out[("monitor", 0)] = [world, *agents]  # frames; every agent's presence and reports
+    out[("recorder", 0)] = [world]
+    return out
+
+
+@dataclass
+class Plan:
+    """Endpoints of every spawned process: where it listens and whom it dials."""
+
+    listen: dict[Name, list[str]]
+    connect: dict[Name, list[str]]
+
+    def args(self, name: Name) -> list[str]:
+        """The --listen / --connect arguments of process ``name``."""
+        out: list[str] = []
+        for ep in self.listen[name]:
+            out += ["--listen", ep]
+        for ep in self.connect[name]:
+            out += ["--connect", ep]
+        return out
+
+
+def plan(topology: str, names: list[Name], hub_links: list[str], child_listen: list[str],
+         parents: list[int], communicated: bool) -> Plan:
+    """Endpoints for the processes ``names``. Everyone dials ``hub_links``. In the mesh each
+    listens on ``child_listen`` (ephemeral ports); sparse, each listens on a port picked now
+    on the address of ``child_listen[0]`` and dials what :func:`dials` says."""
+    if topology == "mesh":
+        return Plan({n: list(child_listen) for n in names},
+                    {n: list(hub_links) for n in names})
+    proto, _, rest = child_listen[0].partition("/")
+    host = rest.rsplit(":", 1)[0]
+    ports = {n: free_port(host.strip("[]")) for n in names}
+    mine = {n: f"{proto}/{host}:{ports[n]}" for n in names}
+    graph = dials(parents, communicated)
+    return Plan({n: [mine[n]] for n in names},
+                {n: [*hub_links, *(mine[m] + RETRY for m in graph.get(n, []) if m in mine)]
+                 for n in names})

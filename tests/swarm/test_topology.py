@@ -1,0 +1,132 @@
+"""Who dials whom (swarm/topology.py): the choice of topology, the sparse graph, the
+endpoints each spawned process gets, and the two mistakes the CLI refuses."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from swarm import config, security, topology
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.toml"
+
+
+def _cfg(**transport) -> dict:
+    cfg = config.load(PAPER)
+    cfg["transport"].update(transport)
+    return cfg
+
+
+@pytest.mark.parametrize("asked, external, want", [
+    ("auto", set(), "sparse"),
+    ("auto", {("agent", 3)}, "mesh"),
+    ("mesh", set(), "mesh"),
+    ("mesh", {("world", 0)}, "mesh"),
+    ("sparse", set(), "sparse"),
+])
+def test_resolve(asked: str, external: set, want: str) -> None:
+    assert topology.resolve(_cfg(topology=asked), external) == want
+
+
+def test_sparse_with_processes_started_by_hand_is_refused() -> None:
+    with pytest.raises(ValueError, match="'sparse' needs every process spawned by swarm up"):
+        topology.resolve(_cfg(topology="sparse"), {("agent", 2)})
+
+
+def test_default_is_auto() -> None:
+    assert config.load(PAPER)["transport"]["topology"] == "auto"
+
+
+def test_dials_distributed_law_chain() -> None:
+    got = topology.dials([-1, 0, 1, 2], communicated=False)
+    world = ("world", 0)
+    assert got[world] == []
+    assert all(got[("agent", i)] == [world] for i in range(1, 5))
+    assert got[("monitor", 0)] == [world, *(("agent", i) for i in range(1, 5))]
+    assert got[("recorder", 0)] == [world]
+
+
+def test_dials_communicated_law_tree() -> None:
+    # 1 leads 2 and 3; 4 follows 2: each follower dials its parent, the leader no one else
+    got = topology.dials([-1, 0, 0, 1], communicated=True)
+    world = ("world", 0)
+    assert got[("agent", 1)] == [world]
+    assert got[("agent", 2)] == [world, ("agent", 1)]
+    assert got[("agent", 3)] == [world, ("agent", 1)]
+    assert got[("agent", 4)] == [world, ("agent", 2)]
+
+
+NAMES = [("world", 0), ("agent", 1), ("agent", 2), ("agent", 3), ("monitor", 0),
+         ("recorder", 0)]
+
+
+def test_mesh_plan_is_the_hub_and_ephemeral_ports() -> None:
+    plan = topology.plan("mesh", NAMES, ["tcp/127.0.0.1:7447"], ["tcp/127.0.0.1:0"],
+                         [-1, 0, 1], communicated=True)
+    for name in NAMES:
+        assert plan.args(name) == ["--listen", "tcp/127.0.0.1:0",
+                                   "--connect", "tcp/127.0.0.1:7447"]
+
+
+@pytest.mark.parametrize("proto", ["tcp", "tls"])
+def test_sparse_plan_gives_each_process_its_port_and_whom_to_dial(proto: str) -> None:
+    hub = [f"{proto}/127.0.0.1:7447"]
+    plan = topology.plan("sparse", NAMES, hub, [f"{proto}/127.0.0.1:0"], [-1, 0, 1],
+                         communicated=True)
+    listen = {name: plan.listen[name] for name in NAMES}
+    ports = [int(eps[0].rsplit(":", 1)[1]) for eps in listen.values()]
+    assert len(set(ports)) == len(NAMES) and 0 not in ports  # one fixed port each
+    assert all(eps[0].startswith(f"{proto}/127.0.0.1:") for eps in listen.values())
+    at = {name: eps[0] + topology.RETRY for name, eps in listen.items()}
+    assert plan.connect[("world", 0)] == hub
+    assert plan.connect[("agent", 1)] == [*hub, at[("world", 0)]]
+    assert plan.connect[("agent", 3)] == [*hub, at[("world", 0)], at[("agent", 2)]]
+    assert plan.connect[("monitor", 0)] == [*hub, at[("world", 0)],
+                                            *(at[("agent", i)] for i in (1, 2, 3))]
+    assert plan.connect[("recorder", 0)] == [*hub, at[("world", 0)]]
+
+
+def test_sparse_plan_on_ipv6_loopback() -> None:
+    plan = topology.plan("sparse", NAMES[:2], ["tcp/[::1]:7447"], ["tcp/[::1]:0"], [-1],
+                         communicated=False)
+    assert plan.listen[("agent", 1)][0].startswith("tcp/[::1]:")
+
+
+def test_sparse_processes_turn_gossip_off() -> None:
+    assert security.zenoh_settings(_cfg(topology="sparse"), "agent", 2)[
+        "scouting/gossip/enabled"] is False
+    for asked in ("auto", "mesh"):
+        assert "scouting/gossip/enabled" not in security.zenoh_settings(
+            _cfg(topology=asked), "agent", 2)
+
+
+def _swarm(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "swarm", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=120)
+
+
+def _one_line_error(proc: subprocess.CompletedProcess, *fragments: str) -> None:
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), proc.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+
+
+def test_cli_refuses_sparse_with_external(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = _swarm("up", str(PAPER), "--out", str(out), "--no-live", "--external", "agent:2",
+                  "--set", "transport.topology=sparse", cwd=ROOT)
+    _one_line_error(proc, "transport.topology = 'sparse'", "expected 'auto' or 'mesh'")
+    assert not out.exists()  # refused before anything was started or written
+
+
+def test_cli_refuses_sparse_for_a_process_started_by_hand(tmp_path: Path) -> None:
+    proc = _swarm("agent", str(PAPER), "--id", "2", "--run-id", "x", "--set",
+                  "transport.topology=sparse", cwd=ROOT)
+    _one_line_error(proc, "transport.topology = 'sparse'", "expected 'auto' or 'mesh'")
