@@ -6,9 +6,11 @@
 For each N, in one run: the raw Zenoh fan-out ceiling with N repliers; `swarm up` lockstep on a
 `swarm new --shape grid` config with zero latency and with 2 ms of sense and command latency
 (two ticks of lookahead); realtime at 100 Hz (dt = 10 ms) with its late-tick fraction and
-lateness percentiles; start-up time to the first tick and RSS per process. The three ticks/s
-measures run ``--rounds`` times, alternating, and the table shows their medians (a single run
-of each on a shared 2-core machine moves by 15 % or more); realtime runs once. Writes
+lateness percentiles; start-up time to the first tick and RSS per process. All of these use
+the default topology (sparse, see swarm/topology.py); the zero-latency lockstep run is repeated
+in the gossip mesh (``transport.topology = 'mesh'``) for its ticks/s, start-up and RSS. The
+ticks/s measures run ``--rounds`` times, alternating, and the table shows their medians (a
+single run of each on a shared 2-core machine moves by 15 % or more); realtime runs once. Writes
 scale.json and scale.png (each measure against N) and prints a Markdown table.
 """
 
@@ -63,15 +65,17 @@ def main() -> None:
             cfg = Path(tmp) / f"grid-{n}.toml"
             cfg.write_text(tomli_w.dumps(new.make(n, "grid", "chain", duration=1.0)))
             dur = f"run.duration={(args.ticks - 1) * 0.001:g}"
-            raws, locks, aheads = [], [], []
+            raws, locks, aheads, meshes = [], [], [], []
             for r in range(max(1, args.rounds)):
                 raws.append(measure(n, args.ticks * 2, shared=True))
                 locks.append(up(cfg, Path(tmp) / f"l{n}-{r}", dur))
                 aheads.append(up(cfg, Path(tmp) / f"a{n}-{r}", dur, "links.sense.latency=0.002",
                                  "links.command.latency=0.002"))
+                meshes.append(up(cfg, Path(tmp) / f"m{n}-{r}", dur, "transport.topology=mesh"))
             raw = statistics.median(raws)
             lock = _median_run(locks)
             ahead = _median_run(aheads)
+            mesh = _median_run(meshes)
             rt = up(cfg, Path(tmp) / f"r{n}", "run.mode=realtime", "run.dt=0.01",
                     f"run.duration={args.realtime_seconds:g}")
             agents = [v for k, v in lock["rss_mb"].items() if k.startswith("agent")]
@@ -89,14 +93,22 @@ def main() -> None:
                 "startup_s": lock["startup_s"],
                 "rss_agent_mb_max": max(agents), "rss_mb": lock["rss_mb"],
                 "collided": lock["collided"], "monitor_collided": lock["monitor"]["collided"],
+                "topology": lock["topology"],
+                "mesh_runs": [x["ticks_per_second"] for x in meshes],
+                "mesh_ticks_per_second": mesh["ticks_per_second"],
+                "mesh_startup_s": mesh["startup_s"],
+                "mesh_rss_agent_mb_max": max(v for k, v in mesh["rss_mb"].items()
+                                             if k.startswith("agent")),
+                "mesh_checked": all(x["monitor"]["ticks_checked"] == x["ticks"] for x in meshes),
             }
             rows.append(row)
             print(json.dumps({k: v for k, v in row.items() if k != "rss_mb"}), flush=True)
     (args.out / "scale.json").write_text(json.dumps(rows, indent=2))
     _plot(rows, args.out / "scale.png")
     print("\n| N | raw fan-out | lockstep | ratio | lockstep, 2 ms latency | vs raw "
-          "| realtime 100 Hz late | lateness p99 | start-up | agent RSS |"
-          "\n|---|---|---|---|---|---|---|---|---|---|")
+          "| realtime 100 Hz late | lateness p99 | start-up | agent RSS "
+          "| mesh: lockstep | start-up | agent RSS |"
+          "\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['n']} | {r['raw_ticks_per_second']:.0f} | "
               f"{r['lockstep_ticks_per_second']:.0f} | "
@@ -105,7 +117,8 @@ def main() -> None:
               f"{r['lockstep_2ms_ticks_per_second'] / r['raw_ticks_per_second']:.0%} | "
               f"{r['realtime_late_fraction']:.1%} | "
               f"{r['realtime_lateness_s']['p99'] * 1e3:.1f} ms | {r['startup_s']:.1f} s | "
-              f"{r['rss_agent_mb_max']:.0f} MB |")
+              f"{r['rss_agent_mb_max']:.1f} MB | {r['mesh_ticks_per_second']:.0f} | "
+              f"{r['mesh_startup_s']:.1f} s | {r['mesh_rss_agent_mb_max']:.1f} MB |")
 
 
 def _median_run(summaries: list[dict]) -> dict:
@@ -134,6 +147,11 @@ def _plot(rows: list[dict], path: Path) -> None:
     ax[2].semilogx(n, [r["startup_s"] for r in rows], "o-", label="start-up [s]")
     ax[2].semilogx(n, [r["rss_agent_mb_max"] / 10 for r in rows], "o-",
                    label="agent RSS [10 MB]")
+    if all("mesh_startup_s" in r for r in rows):
+        ax[2].semilogx(n, [r["mesh_startup_s"] for r in rows], "o--", label="start-up, mesh")
+        ax[2].semilogx(n, [r["mesh_rss_agent_mb_max"] / 10 for r in rows], "o--",
+                       label="agent RSS, mesh")
+    ax[2].axhline(5.0, color="k", ls=":", lw=1)  # 50 MB
     ax[2].legend(fontsize=8)
     ax[2].set_title("start-up and memory")
     for a in ax:

@@ -117,6 +117,9 @@ def zenoh_settings(cfg: dict, role: str, ident: int) -> dict[str, Any]:
         # swarm up gave this process every endpoint it must dial (swarm/topology.py): peers
         # it would learn of by gossip are processes it has nothing to exchange with.
         out["scouting/gossip/enabled"] = False
+        # zenoh.open() otherwise waits 0.5 s for a peer it dials that is not listening yet
+        # (one spawned after it); the wiring handshake is what waits for the routes.
+        out["scouting/delay"] = 0
     return out
 
 

@@ -97,11 +97,11 @@ def test_sparse_plan_on_ipv6_loopback() -> None:
 
 
 def test_sparse_processes_turn_gossip_off() -> None:
-    assert security.zenoh_settings(_cfg(topology="sparse"), "agent", 2)[
-        "scouting/gossip/enabled"] is False
+    sparse = security.zenoh_settings(_cfg(topology="sparse"), "agent", 2)
+    assert sparse["scouting/gossip/enabled"] is False and sparse["scouting/delay"] == 0
     for asked in ("auto", "mesh"):
-        assert "scouting/gossip/enabled" not in security.zenoh_settings(
-            _cfg(topology=asked), "agent", 2)
+        settings = security.zenoh_settings(_cfg(topology=asked), "agent", 2)
+        assert "scouting/gossip/enabled" not in settings and "scouting/delay" not in settings
 
 
 def _swarm(*args: str, cwd: Path) -> subprocess.CompletedProcess:
