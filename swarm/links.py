@@ -227,6 +227,9 @@ class Receiver:
         self._lost_value = replacement if replacement is not None else self._held
 
     def push(self, seq: int, payload: Any) -> None:
+        if self.eager:  # no schedule to count from: what arrives was sent, and is delivered
+            self.stats.sent += 1
+            self.stats.delivered += 1
         if seq > self._held_seq:
             self._buffer[seq] = payload
 

@@ -329,6 +329,23 @@ def test_late_older_message_is_ignored() -> None:
         assert j < s + 1 + oracle.fate(s + 1) or (got is not None and got > s)
 
 
+def test_best_effort_link_holds_the_freshest_and_counts_what_arrives() -> None:
+    """After its sender restarted, a link is best effort (eager): never waited for, the
+    freshest message pushed is held, and its statistics go on counting the arrivals."""
+    rx = Receiver(model(jitter=0.01, dropout=0.3), period=1)
+    for q in range(5):
+        rx.push(q, q)
+        rx.take(q)
+    before = (rx.stats.sent, rx.stats.delivered)
+    rx.eager = True
+    assert rx.waiting_for(100) is None
+    for q in (40, 42, 41):  # out of order, some missing: nothing is waited for
+        rx.push(q, q)
+    assert rx.take(43) == 42
+    assert rx.take(44) == 42  # held
+    assert (rx.stats.sent, rx.stats.delivered) == (before[0] + 3, before[1] + 3)
+
+
 def test_all_dropped_link_never_holds_anything() -> None:
     rx = Receiver(model(burst={"p_good_to_bad": 1.0, "p_bad_to_good": 1e-300, "loss_good": 1.0,
                                "loss_bad": 1.0}), period=1)
