@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from swarm.bus.zenoh_bus import free_port
+from swarm.bus.zenoh_bus import free_ports
 
 Name = tuple[str, int]  # (role, id): ("world", 0), ("agent", 3), ...
 
@@ -85,7 +85,9 @@ def plan(topology: str, names: list[Name], hub_links: list[str], child_listen: l
                     {n: list(hub_links) for n in names})
     proto, _, rest = child_listen[0].partition("/")
     host = rest.rsplit(":", 1)[0]
-    ports = {n: free_port(host.strip("[]")) for n in names}
+    taken = {int(ep.split("#")[0].rsplit(":", 1)[1]) for ep in hub_links
+             if ep.split("#")[0].rsplit(":", 1)[1].isdigit()}
+    ports = dict(zip(names, free_ports(host.strip("[]"), len(names), taken)))
     mine = {n: f"{proto}/{host}:{ports[n]}" for n in names}
     graph = dials(parents, communicated)
     return Plan({n: [mine[n]] for n in names},

@@ -40,11 +40,11 @@ Choices, and the measurements behind them (2 cores, loopback, see benchmarks/raw
 
   (N=1 runs are bimodal, 3.5k-15k ticks/s whatever the strategy; N=4 and N=8 are stable to
   about 10 %.) The single blocking ``recv()`` cannot merge several subscriptions nor time out
-  (there is no ``recv(timeout)``); the pump costs about 5 % against it. ``indirect=False`` callbacks run on
-  Zenoh's network thread and fight the main thread for the GIL (30 % slower at N=4).
-  ``indirect=True`` callbacks are as fast as the pump but a process that exits with one still
-  declared hangs forever (reproduced here); a process that exits with a pump still running
-  exits at once, so forgetting close() cannot hang the interpreter.
+  (there is no ``recv(timeout)``); the pump costs about 5 % against it. ``indirect=False``
+  callbacks run on Zenoh's network thread and fight the main thread for the GIL (30 % slower
+  at N=4). ``indirect=True`` callbacks are as fast as the pump but a process that exits with
+  one still declared hangs forever (reproduced here); a process that exits with a pump still
+  running exits at once, so forgetting close() cannot hang the interpreter.
 - Publishers: ``express=True`` (no batching), ``CongestionControl.BLOCK`` (lockstep must not
   lose a message), ``Priority.REAL_TIME`` (measured no slower: medians 11.4k vs 9.1k ticks/s
   at N=1, 2456 vs 2238 at N=4, 1210 vs 1176 at N=8).
@@ -78,7 +78,7 @@ import zenoh
 
 from swarm.bus import Bus, Inbox
 
-__all__ = ["ZenohBus", "ZenohInbox", "free_port"]
+__all__ = ["ZenohBus", "ZenohInbox", "free_port", "free_ports"]
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -87,10 +87,28 @@ def free_port(host: str = "127.0.0.1") -> int:
     The socket is closed before returning, so another process could in principle take the port
     before the hub binds it; on a quiet loopback this does not happen in practice, and the hub's
     ``zenoh.open`` fails loudly if it does."""
+    return free_ports(host, 1)[0]
+
+
+def free_ports(host: str, count: int, avoid: set[int] = frozenset()) -> list[int]:
+    """``count`` distinct TCP ports free a moment ago on ``host``, none of them in ``avoid``
+    (ports picked earlier, e.g. the hub's). All are held bound until the last one is found, so
+    that the OS cannot hand out one port twice (it may, to binds that follow a close)."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    with socket.socket(family, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
+    held: list[socket.socket] = []
+    ports: list[int] = []
+    try:
+        while len(ports) < count:
+            s = socket.socket(family, socket.SOCK_STREAM)
+            held.append(s)
+            s.bind((host, 0))
+            port = int(s.getsockname()[1])
+            if port not in avoid:
+                ports.append(port)
+        return ports
+    finally:
+        for s in held:
+            s.close()
 
 
 class _Closed:

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from swarm import config, security, topology
+from swarm.bus.zenoh_bus import free_port, free_ports
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
@@ -88,6 +89,21 @@ def test_sparse_plan_gives_each_process_its_port_and_whom_to_dial(proto: str) ->
     assert plan.connect[("monitor", 0)] == [*hub, at[("world", 0)],
                                             *(at[("agent", i)] for i in (1, 2, 3))]
     assert plan.connect[("recorder", 0)] == [*hub, at[("world", 0)]]
+
+
+def test_sparse_ports_are_distinct_and_not_the_hubs() -> None:
+    names = [("agent", i) for i in range(1, 201)]
+    hub = free_port()
+    plan = topology.plan("sparse", names, [f"tcp/127.0.0.1:{hub}"], ["tcp/127.0.0.1:0"],
+                         [-1] + [0] * 199, communicated=False)
+    ports = [int(plan.listen[n][0].rsplit(":", 1)[1]) for n in names]
+    assert len(set(ports)) == len(ports) and hub not in ports
+
+
+def test_free_ports_skips_what_it_must_avoid() -> None:
+    first = free_ports("127.0.0.1", 5)
+    again = free_ports("127.0.0.1", 5, avoid=set(first))
+    assert len(set(first)) == 5 and not set(first) & set(again)
 
 
 def test_sparse_plan_on_ipv6_loopback() -> None:
