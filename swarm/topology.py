@@ -12,9 +12,10 @@
 - ``auto`` (the default): ``sparse`` when swarm up spawns every process, ``mesh`` when some
   are started by hand (``--external``).
 
-Measured with 64 agents in lockstep (500 ticks, one run each, benchmarks/bench_scale.py has
-the table): agent RSS 68.4 MB in the mesh and 48.1 MB sparse, 20.9 s and 7.7 s to the first
-tick, 34 and 54 ticks/s. Zenoh keeps memory per link, and a mesh gives every process N + 3.
+Measured with 64 agents in lockstep (benchmarks/bench_scale.py, medians of 3 rounds; the
+README's Scale table has every size): agent RSS 71.2 MB in the mesh and 47.6 MB sparse, 18.6 s
+and 7.0 s to the first tick, 46 and 52 ticks/s. Zenoh keeps memory per link, and a mesh gives
+every process N + 3 of them.
 """
 
 from __future__ import annotations
