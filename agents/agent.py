@@ -17,8 +17,8 @@ from agents import control
 from agents.cbf import SafetyFilter
 from swarm import keys
 from swarm.bus import Bus
-from swarm.messages import (Command, CommandBatch, Peer, Resume, Sense, SenseAll, SenseBatch,
-                            WireError, receive)
+from swarm.messages import (Command, CommandBatch, Peer, Resume, Sense, WireError, receive,
+                            sense_rows)
 from swarm.node import RunFailure
 from swarm.scenario import Scenario
 from world.world import LOSS_GRACE, check_window
@@ -273,14 +273,9 @@ class AgentRole:
     def handle(self, key: str, payload: bytes) -> None:
         try:
             if key == self.sense_key:
-                msg = receive(payload, (SenseAll, SenseBatch))
-                for batch in [msg] if type(msg) is SenseAll else msg.split(self.s.period):
-                    if len(batch.a) != 3 * self.s.n or len(batch.b) != 3 * self.s.n:
-                        raise WireError("malformed", f"senseall: expected {3 * self.s.n} "
-                                                     f"values")
-                    check_window(batch.seq, batch.tick, self.s.period, self.k,
-                                 self.agent.realtime)
-                    self.agent.push_sense(batch.row(self.agent.id))
+                for row in sense_rows(payload, self.agent.id, self.s.n, self.s.period):
+                    check_window(row.seq, row.tick, self.s.period, self.k, self.agent.realtime)
+                    self.agent.push_sense(row)
             elif key == self.peer_key:
                 peer = receive(payload, Peer)
                 if peer.agent != self.agent.parent + 1:

@@ -429,3 +429,77 @@ def decode(data: bytes, expect: type[Message] | None = None) -> Message:
     if cls is None or (expect is not None and cls is not expect):
         raise WireError("unexpected_type", f"tag {tag!r}")
     return cls.from_fields(body[2:])
+
+
+def sense_rows(payload: Any, agent_id: int, n: int, period: int) -> list[Sense]:
+    """Agent ``agent_id``'s own measurements in a SenseAll or SenseBatch of ``n`` agents, as
+    Sense messages. Raises WireError as decode() would, with one difference: of the 6n values
+    per period only this agent's 6 are checked, since it uses nothing else (a corrupt row of
+    another agent is that agent's to refuse). Decoding and checking all 6n values in every
+    agent made the measurements cost O(N^2) a tick over the swarm: at N = 64, 28 us per agent
+    and message against 3.3 us for a one-agent Sense. Anything irregular goes through
+    receive(), which names what is wrong."""
+    if type(payload) is bytes and len(payload) <= MAX_MESSAGE_BYTES:
+        try:
+            body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        except Exception:  # garbage: receive() says what kind
+            body = None
+        if type(body) is list and len(body) == 7 and body[0] == SCHEMA_VERSION \
+                and type(body[0]) is int:
+            rows = _own_rows(body, agent_id, n, period)
+            if rows is not None:
+                return rows
+    return sense_rows_checked(payload, agent_id, n, period)
+
+
+def sense_rows_checked(payload: Any, agent_id: int, n: int, period: int) -> list[Sense]:
+    """sense_rows() by the definition: decode and check the whole message, then take the
+    agent's rows (what agents did before sense_rows; the reference its tests compare with)."""
+    msg = receive(payload, (SenseAll, SenseBatch))
+    rows = []
+    for batch in [msg] if type(msg) is SenseAll else msg.split(period):
+        if len(batch.a) != 3 * n or len(batch.b) != 3 * n:
+            raise WireError("malformed", f"senseall: expected {3 * n} values")
+        rows.append(batch.row(agent_id))
+    return rows
+
+
+def _floats_ok(values: list) -> bool:
+    for x in values:
+        if type(x) is not float or not -ABSURD <= x <= ABSURD:
+            return False
+    return True
+
+
+def _scalar_ok(x: Any, kind: type) -> bool:
+    return type(x) is kind and -ABSURD_SCALAR <= x <= ABSURD_SCALAR
+
+
+def _own_rows(body: list, agent_id: int, n: int, period: int) -> list[Sense] | None:
+    """sense_rows() for a well-formed message, or None (then the checked path decides)."""
+    _, tag, seq, mid, t, a, b = body
+    width = 3 * n
+    i = 3 * (agent_id - 1)
+    if not (_scalar_ok(seq, int) and type(a) is list and type(b) is list and 0 <= i < width):
+        return None
+    if tag == "senseall":
+        if not (_scalar_ok(mid, int) and _scalar_ok(t, float) and len(a) == width == len(b)):
+            return None
+        ra, rb = a[i:i + 3], b[i:i + 3]
+        if not (_floats_ok(ra) and _floats_ok(rb)):
+            return None
+        return [Sense(agent_id, seq, mid, t, np.array(ra), np.array(rb))]
+    if tag == "senses":
+        count = mid
+        if not (_scalar_ok(count, int) and count > 0 and type(t) is list and len(t) == count
+                and len(a) == count * width == len(b) and _floats_ok(t)):
+            return None
+        rows = []
+        for j in range(count):
+            ra, rb = a[j * width + i:j * width + i + 3], b[j * width + i:j * width + i + 3]
+            if not (_floats_ok(ra) and _floats_ok(rb)):
+                return None
+            rows.append(Sense(agent_id, seq + j, (seq + j) * period, t[j], np.array(ra),
+                              np.array(rb)))
+        return rows
+    return None

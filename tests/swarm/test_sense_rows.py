@@ -1,0 +1,123 @@
+"""messages.sense_rows: an agent's own rows of the world's SenseAll / SenseBatch. On every
+well-formed message it gives what decoding the whole message and taking the row gives, bit for
+bit; on a bad one it raises the same WireError kind; it checks only the values of the rows it
+returns (another agent's corrupt row is that agent's to refuse)."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from swarm.messages import (ABSURD, SCHEMA_VERSION, Sense, SenseAll, SenseBatch, WireError,
+                            sense_rows, sense_rows_checked)
+
+SETTINGS = settings(deadline=None, max_examples=150, database=None,
+                    suppress_health_check=[HealthCheck.too_slow])
+FLOATS = st.floats(-ABSURD, ABSURD, allow_nan=False)
+
+
+# The definition: decode and check the whole message, then take the agent's row.
+whole_then_row = sense_rows_checked
+
+
+def same(got: list[Sense], want: list[Sense]) -> None:
+    assert len(got) == len(want)
+    for g, w in zip(got, want):
+        assert (g.agent, g.seq, g.tick) == (w.agent, w.seq, w.tick)
+        assert type(g.t) is float and g.t.hex() == w.t.hex()
+        for x, y in ((g.a, w.a), (g.b, w.b)):
+            assert x.dtype == y.dtype == np.float64 and x.shape == y.shape == (3,)
+            assert x.tobytes() == y.tobytes()  # bits: -0.0, subnormals
+
+
+@st.composite
+def messages(draw):
+    n = draw(st.integers(2, 40))
+    period = draw(st.integers(1, 3))
+    count = draw(st.integers(1, 4))
+    seq = draw(st.integers(0, 10**6))
+    vec = st.lists(FLOATS, min_size=3 * n * count, max_size=3 * n * count)
+    a, b = np.array(draw(vec)), np.array(draw(vec))
+    t = np.array(draw(st.lists(st.floats(0, 1e6), min_size=count, max_size=count)))
+    if count == 1 and draw(st.booleans()):
+        msg = SenseAll(seq, seq * period, float(t[0]), a, b)
+    else:
+        msg = SenseBatch(seq, count, t, a, b)
+    return msg, n, period, draw(st.integers(1, n))
+
+
+@SETTINGS
+@given(messages())
+def test_equals_decoding_the_whole_message(case) -> None:
+    msg, n, period, agent_id = case
+    payload = msg.to_msgpack()
+    same(sense_rows(payload, agent_id, n, period), whole_then_row(payload, agent_id, n, period))
+    same(sense_rows(msg, agent_id, n, period), whole_then_row(msg, agent_id, n, period))
+
+
+def _body(n: int = 4, **change) -> list:
+    a = [0.5] * (3 * n)
+    body = [SCHEMA_VERSION, "senseall", 7, 7, 0.007, a, list(a)]
+    for index, value in change.items():
+        body[int(index[1:])] = value
+    return body
+
+
+def _kind(payload, agent_id: int = 2, n: int = 4) -> str | None:
+    try:
+        whole_then_row(payload, agent_id, n, 1)
+    except WireError as err:
+        return err.kind
+    return None
+
+
+BAD = {
+    "not msgpack": b"\x00\xffnot msgpack",
+    "truncated": msgpack.packb(_body())[:-5],
+    "wrong version": msgpack.packb(_body(f0=2)),
+    "bool version": msgpack.packb(_body(f0=True)),
+    "other tag": msgpack.packb(_body(f1="sense")),
+    "unknown tag": msgpack.packb(_body(f1="nope")),
+    "too few values": msgpack.packb(_body(f5=[0.5] * 9)),
+    "b shorter than a": msgpack.packb(_body(f6=[0.5] * 9)),
+    "vector not a list": msgpack.packb(_body(f5="abc")),
+    "seq a float": msgpack.packb(_body(f2=7.0)),
+    "tick absurd": msgpack.packb(_body(f3=10**18)),
+    "t infinite": msgpack.packb(_body(f4=math.inf)),
+    "nan in my row": msgpack.packb(_body(f5=[0.5] * 3 + [math.nan] + [0.5] * 8)),
+    "absurd in my row": msgpack.packb(_body(f6=[0.5] * 5 + [1e300] + [0.5] * 6)),
+    "int in my row": msgpack.packb(_body(f5=[0.5] * 4 + [1] + [0.5] * 7)),
+    "batch count mismatch": SenseBatch(3, 2, np.zeros(2), np.zeros(12), np.zeros(12))
+    .to_msgpack(),
+    "batch t short": msgpack.packb([SCHEMA_VERSION, "senses", 3, 2, [0.0], [0.5] * 24,
+                                    [0.5] * 24]),
+    "batch nan in my row": msgpack.packb([SCHEMA_VERSION, "senses", 3, 2, [0.0, 0.001],
+                                          [0.5] * 15 + [math.nan] + [0.5] * 8, [0.5] * 24]),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD))
+def test_a_bad_message_raises_what_decoding_it_raises(name: str) -> None:
+    payload = BAD[name]
+    want = _kind(payload)
+    assert want is not None, "the case must be bad for the definition too"
+    with pytest.raises(WireError) as err:
+        sense_rows(payload, 2, 4, 1)
+    assert err.value.kind == want
+
+
+def test_another_agents_corrupt_row_is_theirs_to_refuse() -> None:
+    a = [0.5] * 12
+    a[9] = math.nan  # agent 4's row
+    payload = msgpack.packb(_body(f5=a))
+    assert _kind(payload) == "non_finite"  # decoding the whole message refused it
+    rows = sense_rows(payload, 2, 4, 1)  # agent 2 uses its own row
+    assert rows[0].a.tolist() == [0.5] * 3
+    with pytest.raises(WireError) as err:
+        sense_rows(payload, 4, 4, 1)
+    assert err.value.kind == "non_finite"
