@@ -78,7 +78,7 @@ def main() -> None:
             mesh = _median_run(meshes)
             rt = up(cfg, Path(tmp) / f"r{n}", "run.mode=realtime", "run.dt=0.01",
                     f"run.duration={args.realtime_seconds:g}")
-            agents = [v for k, v in lock["rss_mb"].items() if k.startswith("agent")]
+            agents = [v for k, v in lock["rss_mb"].items() if k.startswith("agent") and v]
             row = {
                 "n": n, "raw_ticks_per_second": raw, "rounds": len(raws),
                 "raw_runs": raws, "lockstep_runs": [x["ticks_per_second"] for x in locks],
@@ -98,7 +98,7 @@ def main() -> None:
                 "mesh_ticks_per_second": mesh["ticks_per_second"],
                 "mesh_startup_s": mesh["startup_s"],
                 "mesh_rss_agent_mb_max": max(v for k, v in mesh["rss_mb"].items()
-                                             if k.startswith("agent")),
+                                             if k.startswith("agent") and v),
                 "mesh_checked": all(x["monitor"]["ticks_checked"] == x["ticks"] for x in meshes),
             }
             rows.append(row)

@@ -43,6 +43,20 @@ def config_digest(cfg: dict) -> str:
     return f"{zlib.crc32(text):08x}{len(text):08x}"
 
 
+def memory_mb() -> dict[str, float]:
+    """This process's resident memory now (``rss_mb``) and at its peak (``peak_rss_mb``), in
+    MB, from /proc/self/status; empty where there is no /proc."""
+    out: dict[str, float] = {}
+    try:
+        for line in open("/proc/self/status").read().splitlines():
+            if line.startswith(("VmRSS:", "VmHWM:")):
+                name = "rss_mb" if line.startswith("VmRSS:") else "peak_rss_mb"
+                out[name] = int(line.split()[1]) / 1024
+    except (OSError, ValueError, IndexError):
+        return {}
+    return out
+
+
 class RunFailure(RuntimeError):
     """An expected way for a run to fail (not a bug): reported in one line, no traceback."""
 
@@ -134,6 +148,11 @@ class Node:
         self.wire_errors = WireErrors(f"{role} {ident}" if role == "agent" else role)
 
     def report(self, what: str, info: dict | str = "") -> None:
+        """Report to the supervisor; a 'done' report carries this process's memory too (a
+        process may be gone by the time the supervisor could read it from /proc, and may run
+        on another machine)."""
+        if what == "done" and isinstance(info, dict):
+            info = {**info, **memory_mb()}
         text = info if isinstance(info, str) else json.dumps(info)
         self.report_pub(Report(self.role, self.ident, what, text).to_msgpack())
 
@@ -223,8 +242,8 @@ def is_probe(payload: bytes) -> bool:
         return False
 
 
-def run_child(role: str, ident: int, body: Callable[[], dict], node_getter: Callable[[], Node | None]
-              ) -> int:
+def run_child(role: str, ident: int, body: Callable[[], dict],
+              node_getter: Callable[[], Node | None]) -> int:
     """Run a child's body (which reports 'done' itself, while its session is open); report
     'error' with the traceback if it raises. Returns the process exit code."""
     try:

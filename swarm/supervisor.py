@@ -207,7 +207,11 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 failed = _watch(children, reports, events, cfg["run"], respawn)
                 if failed:
                     code = EXIT_FAILED
-                stats["rss_mb"] = {c.name: rss_mb(c.pid) for c in children if c.pid}
+                # what each child measured of itself at its end, else /proc now
+                stats["rss_mb"] = {c.name: (c.done or {}).get("rss_mb") or rss_mb(c.pid)
+                                   for c in children if c.pid or c.done}
+                stats["peak_rss_mb"] = {c.name: c.done["peak_rss_mb"] for c in children
+                                        if c.done and "peak_rss_mb" in c.done}
             except Interrupted as why:
                 events("interrupted", signal=str(why))
                 code = 128 + why.signum

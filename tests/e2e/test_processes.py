@@ -232,6 +232,9 @@ def test_lockstep_processes_equal_inprocess_with_impaired_links(tmp_path: Path) 
     n = ticks_for(duration)
     assert s["engine"] == "processes"
     assert s["topology"] == "sparse"  # transport.topology = 'auto', every process spawned
+    # every process's memory, as it measured itself at its end (it may be gone since)
+    assert set(s["rss_mb"]) == set(s["peak_rss_mb"]) == set(s["processes"])
+    assert all(10 < s["rss_mb"][p] <= s["peak_rss_mb"][p] < 1000 for p in s["processes"])
     assert s["ticks"] == n == s["ticks_expected"]
     assert s["monitor"]["ticks_checked"] == n
     assert s["collided"] is False and s["monitor"]["collided"] is False
