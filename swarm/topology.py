@@ -13,8 +13,8 @@
   are started by hand (``--external``).
 
 Measured with 64 agents in lockstep (benchmarks/bench_scale.py, medians of 3 rounds; the
-README's Scale table has every size): agent RSS 71.2 MB in the mesh and 47.6 MB sparse, 18.6 s
-and 7.0 s to the first tick, 46 and 52 ticks/s. Zenoh keeps memory per link, and a mesh gives
+README's Scale table has every size): agent RSS 67.1 MB in the mesh and 47.3 MB sparse, 16.4 s
+and 7.0 s to the first tick, 52 and 67 ticks/s. Zenoh keeps memory per link, and a mesh gives
 every process N + 3 of them.
 """
 
