@@ -127,6 +127,8 @@ def up(
 
         summary, code = supervisor.run(cfg, directory, run_id=run_id, listen=listen,
                                        connect=connect, live=live, external=external_roles)
+        if code > 128:  # ended by a signal: what is left is reporting, which Ctrl-C must not cut
+            _ignore_ctrl_c()
     if plots and summary.get("ticks", 0) > 1:
         from swarm.plot import plot_run
 
@@ -374,18 +376,24 @@ def main() -> None:
         typer.echo(f"error: {exc.format_message()} (see '{where} --help')", err=True)
         sys.exit(2)
     except (abort, KeyboardInterrupt):
+        _ignore_ctrl_c()
         code = 130
     if code == 130:  # typer turns Ctrl-C into Exit(130); say what happened
+        _ignore_ctrl_c()  # before printing: a Ctrl-C inside the print would escape main
         typer.echo("error: interrupted", err=True)
     _exit_quietly(code if isinstance(code, int) else 0)
+
+
+def _ignore_ctrl_c() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _exit_quietly(code: int) -> None:
     """Exit with ``code`` even if Ctrl-C keeps coming while the interpreter shuts down (it
     restores the default SIGINT action then, which would turn the exit code into -2)."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _ignore_ctrl_c()
     sys.stdout.flush()
     sys.stderr.flush()
     sys.exit(code)
