@@ -31,7 +31,8 @@ from swarm.scenario import Scenario
 GRACE = 3.0  # s a child has to exit after the stop message, then SIGTERM, then SIGKILL
 EXIT_FAILED = 4  # a child failed or died
 WIRE_TIMEOUT = 60.0
-LOST_GRACE = 2.0  # s a vanished hand-started process has to show its done report
+LOST_GRACE = 2.0  # s a vanished hand-started process (or one that exited) has to show its
+# done report
 
 
 @dataclass
@@ -47,6 +48,7 @@ class Child:
     exited: int | None = None
     lost: bool = False  # its liveliness token vanished before it reported done
     lost_at: float = 0.0
+    silent_since: float | None = None  # exited with code 0 and no done report yet (when)
     restarts: int = 0
 
     @property
@@ -284,11 +286,23 @@ def _drain(children: list[Child], reports: Any, events: Events, timeout: float) 
 def _check_exits(children: list[Child], events: Events) -> list[Child]:
     """Children that died or vanished before reporting done (exit codes are recorded)."""
     dead = []
+    now = time.monotonic()
     for c in children:
         if c.proc is not None and c.exited is None and c.proc.poll() is not None:
             c.exited = c.proc.returncode
             events("exited", role=c.role, id=c.ident, pid=c.pid, code=c.exited)
-            if c.exited != 0 or c.done is None:
+            if c.exited != 0:
+                dead.append(c)
+            elif c.done is None:
+                c.silent_since = now  # its done report may still be on its way
+        elif c.proc is not None and c.silent_since is not None:
+            # A child's report and its exit travel apart (the report through Zenoh, the exit
+            # through waitpid): a clean exit whose report does not follow within the grace
+            # period is a child that ended without reporting.
+            if c.done is not None:
+                c.silent_since = None
+            elif now - c.silent_since > LOST_GRACE:
+                c.silent_since = None
                 dead.append(c)
         elif c.proc is None and c.lost and c.done is None and c.exited is None:
             # Presence and reports travel apart: a process that reported done and left may be
@@ -321,6 +335,9 @@ def _describe(c: Child) -> str:
         return f"{c.name} (started by hand) vanished without reporting the end of its run"
     if c.exited is not None and c.exited < 0:
         return f"{c.name} (pid {c.pid}) was killed by {signal.Signals(-c.exited).name}"
+    if c.exited == 0 and c.done is None:
+        return (f"{c.name} (pid {c.pid}) exited with code 0 without reporting the end of its "
+                f"run within {LOST_GRACE:g} s")
     return f"{c.name} (pid {c.pid}) exited with code {c.exited}"
 
 
@@ -342,7 +359,7 @@ def _watch(children: list[Child], reports: Any, events: Events, run: dict,
             if c.name in due and time.monotonic() >= due[c.name]:
                 del due[c.name]
                 _reap(c, events)
-                c.exited = c.error = c.done = None
+                c.exited = c.error = c.done = c.silent_since = None
                 c.wired = False
                 respawn(c)
         dead = []
