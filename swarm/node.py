@@ -48,7 +48,9 @@ def memory_mb() -> dict[str, float]:
     MB, from /proc/self/status; empty where there is no /proc."""
     out: dict[str, float] = {}
     try:
-        for line in open("/proc/self/status").read().splitlines():
+        with open("/proc/self/status") as f:
+            lines = f.read().splitlines()
+        for line in lines:
             if line.startswith(("VmRSS:", "VmHWM:")):
                 name = "rss_mb" if line.startswith("VmRSS:") else "peak_rss_mb"
                 out[name] = int(line.split()[1]) / 1024
