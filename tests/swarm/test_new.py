@@ -1,0 +1,97 @@
+"""`swarm new`: every shape and topology gives a valid config whose starts already satisfy
+what the issue asks (spacings above r, no d_i(0) <= 0, no pair inside r), the same one for a
+seed; mistakes are one clear line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm import config, new
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("n", [2, 7, 64])
+@pytest.mark.parametrize("topology", ["chain", "tree"])
+@pytest.mark.parametrize("shape", new.SHAPES)
+def test_every_shape_gives_a_valid_safe_start(shape: str, topology: str, n: int) -> None:
+    doc = new.make(n, shape, topology)
+    cfg = config.validate(doc)
+    agents = cfg["agents"]
+    assert len(agents) == n
+    r = cfg["controller"]["r"]
+    p0 = np.array([a["p0"] for a in agents])
+    gaps = [np.linalg.norm(p0[i] - p0[j]) for i in range(n) for j in range(i + 1, n)]
+    assert min(gaps) > r  # no pair starts inside r (make() keeps a margin above it)
+    q = new.shape_points(shape, n, 1.0)
+    for i in range(1, n):
+        parent = agents[i]["parent"] - 1
+        assert 0 <= parent < i  # a directed spanning tree rooted at the leader
+        if topology == "chain":
+            assert parent == i - 1
+        edge = agents[i]["edge"]
+        assert edge["c"] > r  # desired spacing above r
+        g = np.array(edge["g"])
+        assert abs(np.linalg.norm(g) - 1.0) < 1e-12
+        assert np.allclose(edge["c"] * g, q[i] - q[parent], atol=1e-8)  # e*_i = c_i g*_i
+        assert np.linalg.norm(p0[i] - p0[parent]) - r > 0  # d_i(0) > 0
+
+
+def test_tree_follows_the_nearest_earlier_agent() -> None:
+    q = new.shape_points("sphere", 20, 1.0)
+    par = new.parents(q, "tree")
+    for k in range(1, 20):
+        dist = np.linalg.norm(q[:k] - q[k], axis=1)
+        assert dist[par[k]] == dist.min()
+
+
+def test_same_seed_same_config_other_seed_other_starts() -> None:
+    assert new.make(16, "grid", seed=3) == new.make(16, "grid", seed=3)
+    a, b = new.make(16, "grid", seed=3), new.make(16, "grid", seed=4)
+    assert [x["p0"] for x in a["agents"][1:]] != [x["p0"] for x in b["agents"][1:]]
+    assert [x["edge"] for x in a["agents"][1:]] == [x["edge"] for x in b["agents"][1:]]
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(n=1, shape="line"), "expected at least 2"),
+    (dict(n=4, shape="star"), "expected one of line, v, grid, helix, sphere"),
+    (dict(n=4, shape="line", topology="ring"), "expected chain or tree"),
+    (dict(n=4, shape="line", spacing=0.3), "expected more than r = 0.3"),
+])
+def test_mistakes_are_named(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        new.make(**kwargs)
+
+
+def _swarm(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "swarm", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=120)
+
+
+def test_cli_writes_a_config_that_runs(tmp_path: Path) -> None:
+    path = tmp_path / "v9.toml"
+    done = _swarm("new", "--agents", "9", "--shape", "v", "--topology", "tree", "--out",
+                  str(path))
+    assert done.returncode == 0, done.stderr
+    doc = tomllib.loads(path.read_text())
+    assert len(doc["agents"]) == 9
+    run = _swarm("up", str(path), "--engine", "inprocess", "--out", str(tmp_path / "run"),
+                 "--no-plots", "--set", "run.duration=0.2")
+    assert run.returncode == 0, run.stderr
+    again = _swarm("new", "--agents", "9", "--out", str(path))  # exists, no --force
+    assert again.returncode == 2 and "already exists" in again.stderr
+    assert "Traceback" not in again.stderr and len(again.stderr.strip().splitlines()) == 1
+
+
+def test_cli_mistake_is_one_line(tmp_path: Path) -> None:
+    done = _swarm("new", "--agents", "4", "--shape", "star", "--out", str(tmp_path / "x.toml"))
+    assert done.returncode == 2
+    assert done.stderr.startswith("error: --shape 'star'"), done.stderr
+    assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x.toml").exists()
