@@ -1,0 +1,88 @@
+"""The monitor's vectorized checks against a plain loop over every edge and every pair, and its
+live view at N = 64 (a summary, not 63 rows)."""
+
+from __future__ import annotations
+
+import io
+import math
+import types
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarm.messages import Frame
+from swarm.monitor import LiveView, SafetyMonitor
+
+R = 0.3
+
+
+def brute_force(parent: list[int], frames: list[np.ndarray]) -> tuple[list, float, list]:
+    """Alerts (kind, ids, tick) on entering d_i <= 0 or dist <= r, the smallest pair distance,
+    and each edge's smallest d_i, by loops."""
+    n = len(parent)
+    alerts, edge_in, pair_in = [], {}, {}
+    min_pair, min_d = math.inf, [math.inf] * (n - 1)
+    for tick, p in enumerate(frames):
+        for i in range(1, n):
+            d = math.dist(p[i], p[parent[i]]) - R
+            min_d[i - 1] = min(min_d[i - 1], d)
+            if d <= 0 and not edge_in.get(i):
+                alerts.append(("edge", [i + 1, parent[i] + 1], tick))
+            edge_in[i] = d <= 0
+        for i in range(n):
+            for j in range(i + 1, n):
+                dist = math.dist(p[i], p[j])
+                min_pair = min(min_pair, dist)
+                if dist <= R and not pair_in.get((i, j)):
+                    alerts.append(("pair", [i + 1, j + 1], tick))
+                pair_in[(i, j)] = dist <= R
+    return alerts, min_pair, min_d
+
+
+@settings(deadline=None, max_examples=60, database=None)
+@given(st.integers(2, 12), st.integers(0, 2**32 - 1))
+def test_checks_equal_a_loop_over_every_edge_and_pair(n: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    parent = [-1] + [int(rng.integers(0, i)) for i in range(1, n)]
+    # a small box, so that edges and pairs cross r and come back out now and then
+    frames = [rng.uniform(-0.6, 0.6, (n, 3)) for _ in range(8)]
+    mon = SafetyMonitor(np.array(parent), R)
+    got = []
+    for tick, p in enumerate(frames):
+        got += [(a.kind, a.ids, a.tick) for a in mon.check(
+            Frame(tick, tick * 0.001, p.ravel(), np.zeros(3 * n), np.zeros(3 * n)))]
+    alerts, min_pair, min_d = brute_force(parent, frames)
+    assert sorted(got) == sorted(alerts)
+    assert mon.ticks_checked == len(frames)
+    assert mon.min_pair == pytest.approx(min_pair, abs=1e-12)
+    assert mon.min_d == pytest.approx(min_d, abs=1e-12)
+
+
+def _render(n: int) -> str:
+    from rich.console import Console
+
+    parent = np.array([-1] + list(range(n - 1)))
+    mon = SafetyMonitor(parent, R)
+    p = np.stack([-np.arange(n) * 1.0, np.zeros(n), np.zeros(n)], 1)
+    p[5] += [0.5, 0.0, 0.0]  # edge 6->5 is the closest
+    mon.check(Frame(0, 0.0, p.ravel(), np.zeros(3 * n), np.zeros(3 * n)))
+    view = LiveView(types.SimpleNamespace(ticks=100, parent=parent), mon)
+    out = io.StringIO()
+    Console(file=out, width=100, color_system=None).print(view._table())
+    return out.getvalue()
+
+
+def test_live_view_summarizes_a_large_swarm() -> None:
+    text = _render(64)
+    rows = [line for line in text.splitlines() if "->" in line]
+    assert len(rows) == 8  # the closest edges only
+    assert "6->5" in rows[0]  # closest first
+    assert "... 55 more" in text and "median" in text
+
+
+def test_live_view_lists_every_edge_of_a_small_swarm() -> None:
+    text = _render(8)
+    assert len([line for line in text.splitlines() if "->" in line]) == 7
+    assert "more" not in text
