@@ -8,7 +8,8 @@
 - ``sparse``: gossip is off and each process dials exactly the processes it exchanges messages
   with (:func:`dials`): the world, its parent under the communicated law, and for the monitor
   every agent (it watches their presence and reports). Each spawned child listens on a port
-  that the supervisor picked. About 3N links. Every process still dials the hub.
+  that the supervisor picked and reserved from the other runs starting on this machine
+  (:func:`reserve_ports`). About 3N links. Every process still dials the hub.
 - ``auto`` (the default): ``sparse`` when swarm up spawns every process, ``mesh`` when some
   are started by hand (``--external``).
 
@@ -20,7 +21,9 @@ every process N + 3 of them.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 from swarm.bus.zenoh_bus import free_ports
 
@@ -29,6 +32,44 @@ Name = tuple[str, int]  # (role, id): ("world", 0), ("agent", 3), ...
 #: Dial again after 20 ms, then back off to 200 ms: a process may dial a peer that is still
 #: starting (Zenoh's default is 1 s, which would add a second to the start-up).
 RETRY = "#retry_period_init_ms=20;retry_period_max_ms=200"
+
+
+#: Ports picked by a supervisor are kept from every other supervisor on this machine for this
+#: long: its children bind them within their start-up.
+RESERVE_S = 300.0
+
+
+def reserve_ports(host: str, count: int, avoid: set[int] = frozenset(),
+                  registry: Path | None = None) -> list[int]:
+    """free_ports(), and kept from the other runs starting on this machine: a port picked and
+    released here is free again for the OS until our child binds it, so two supervisors
+    starting at once could pick the same one (measured: 8 of 2000 pairs of 7-port picks
+    overlapped). The picks of the last RESERVE_S seconds are written to ``registry`` (a JSON
+    file of this user's in the temp folder), read and written under an exclusive lock."""
+    import fcntl
+    import json
+    import tempfile
+    import time
+
+    path = registry or Path(tempfile.gettempdir()) / f"swarm-ports-{os.getuid()}.json"
+    try:
+        lock = open(path.with_suffix(".lock"), "a")
+    except OSError:  # no writable temp folder: pick without the registry
+        return free_ports(host, count, avoid)
+    with lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        try:
+            held = {int(p): t for p, t in json.loads(path.read_text()).items()}
+        except (OSError, ValueError, AttributeError):
+            held = {}  # no registry yet, or a damaged one: start afresh
+        now = time.time()
+        held = {p: t for p, t in held.items() if 0 <= now - t < RESERVE_S}
+        ports = free_ports(host, count, set(avoid) | set(held))
+        held.update((p, now) for p in ports)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({str(p): t for p, t in held.items()}))
+        tmp.replace(path)
+    return ports
 
 
 def resolve(cfg: dict, external: set[Name] | frozenset = frozenset()) -> str:
@@ -88,7 +129,7 @@ def plan(topology: str, names: list[Name], hub_links: list[str], child_listen: l
     host = rest.rsplit(":", 1)[0]
     taken = {int(ep.split("#")[0].rsplit(":", 1)[1]) for ep in hub_links
              if ep.split("#")[0].rsplit(":", 1)[1].isdigit()}
-    ports = dict(zip(names, free_ports(host.strip("[]"), len(names), taken)))
+    ports = dict(zip(names, reserve_ports(host.strip("[]"), len(names), taken)))
     mine = {n: f"{proto}/{host}:{ports[n]}" for n in names}
     graph = dials(parents, communicated)
     return Plan({n: [mine[n]] for n in names},

@@ -3,6 +3,7 @@ endpoints each spawned process gets, and the two mistakes the CLI refuses."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -104,6 +105,43 @@ def test_free_ports_skips_what_it_must_avoid() -> None:
     first = free_ports("127.0.0.1", 5)
     again = free_ports("127.0.0.1", 5, avoid=set(first))
     assert len(set(first)) == 5 and not set(first) & set(again)
+
+
+def test_reserved_ports_are_kept_from_the_next_run(tmp_path, monkeypatch) -> None:
+    registry = tmp_path / "ports.json"
+    first = topology.reserve_ports("127.0.0.1", 50, registry=registry)
+    asked: list[set] = []
+
+    def fake_free_ports(host: str, count: int, avoid: set = frozenset()) -> list[int]:
+        asked.append(set(avoid))
+        return free_ports(host, count, avoid)
+
+    monkeypatch.setattr(topology, "free_ports", fake_free_ports)
+    second = topology.reserve_ports("127.0.0.1", 50, {7447}, registry=registry)
+    assert asked == [set(first) | {7447}]  # the first run's ports are not the OS's to give
+    assert not set(first) & set(second)
+    assert set(json.loads(registry.read_text())) == {str(p) for p in first + second}
+
+
+def test_old_and_damaged_reservations_are_dropped(tmp_path) -> None:
+    registry = tmp_path / "ports.json"
+    registry.write_text("not json")
+    topology.reserve_ports("127.0.0.1", 3, registry=registry)  # a damaged file: start afresh
+    registry.write_text(json.dumps({"40000": 0.0}))  # picked long ago
+    topology.reserve_ports("127.0.0.1", 3, registry=registry)
+    assert "40000" not in json.loads(registry.read_text())
+
+
+def test_concurrent_supervisors_never_share_a_port(tmp_path) -> None:
+    """Many processes reserving at once, as parallel runs of a sweep start."""
+    code = ("import sys, json; from pathlib import Path; from swarm import topology; "
+            "print(json.dumps(topology.reserve_ports('127.0.0.1', 20, "
+            "registry=Path(sys.argv[1]))))")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "ports.json")],
+                              stdout=subprocess.PIPE, text=True, cwd=ROOT) for _ in range(6)]
+    picks = [json.loads(p.communicate(timeout=60)[0]) for p in procs]
+    every = [port for pick in picks for port in pick]
+    assert len(every) == 120 and len(set(every)) == 120
 
 
 def test_sparse_plan_on_ipv6_loopback() -> None:
