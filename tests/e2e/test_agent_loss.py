@@ -98,9 +98,13 @@ def test_realtime_hold(tmp_path: Path) -> None:
     assert s["agent_losses"]["count"] == 1
     assert s["agent_losses"]["events"][0]["agent"] == 3
     assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
-    # the survivors kept taking measurements for the whole 6 s (6000 control periods)
+    # the survivors kept taking measurements and commanding for the whole 6 s: agent 2's
+    # input changes through the last second. (How many of the 6001 measurements an agent
+    # takes depends on how loaded the machine is: it takes the freshest one when it wakes.)
     assert s["wire_errors"] == {}, s["wire_errors"]
-    assert s["links"]["sense"]["2"]["delivered"] > 3000, s["links"]["sense"]["2"]
+    assert s["links"]["sense"]["2"]["delivered"] > 1000, s["links"]["sense"]["2"]
+    u2 = np.load(out / "trajectory.npz")["u"][-1000:, 1]
+    assert len(np.unique(u2, axis=0)) > 100
 
 
 # ---- restarts (run.restart = 'on-failure') ------------------------------------------------------
