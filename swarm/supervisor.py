@@ -102,8 +102,7 @@ def child_listen(hub: list[str], configured: list[str]) -> list[str]:
         return list(configured)
     out = []
     for ep in hub:
-        proto, _, rest = ep.partition("/")
-        host = rest.rsplit(":", 1)[0] if ":" in rest else rest
+        proto, host, _ = topology.split_endpoint(ep)
         if proto in ("tcp", "udp", "tls", "quic") and host:
             out.append(f"{proto}/{host}:0")
     return out or ["tcp/127.0.0.1:0"]

@@ -21,7 +21,11 @@ every process N + 3 of them.
 
 from __future__ import annotations
 
+import fcntl
+import json
 import os
+import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +36,14 @@ Name = tuple[str, int]  # (role, id): ("world", 0), ("agent", 3), ...
 #: Dial again after 20 ms, then back off to 200 ms: a process may dial a peer that is still
 #: starting (Zenoh's default is 1 s, which would add a second to the start-up).
 RETRY = "#retry_period_init_ms=20;retry_period_max_ms=200"
+
+
+def split_endpoint(endpoint: str) -> tuple[str, str, str]:
+    """``"tcp/127.0.0.1:7447#options"`` -> ``("tcp", "127.0.0.1", "7447")``; the port is ""
+    when the endpoint has none."""
+    proto, _, rest = endpoint.split("#")[0].partition("/")
+    host, sep, port = rest.rpartition(":")
+    return (proto, host, port) if sep else (proto, rest, "")
 
 
 #: Ports picked by a supervisor are kept from every other supervisor on this machine for this
@@ -46,11 +58,6 @@ def reserve_ports(host: str, count: int, avoid: set[int] = frozenset(),
     starting at once could pick the same one (measured: 8 of 2000 pairs of 7-port picks
     overlapped). The picks of the last RESERVE_S seconds are written to ``registry`` (a JSON
     file of this user's in the temp folder), read and written under an exclusive lock."""
-    import fcntl
-    import json
-    import tempfile
-    import time
-
     path = registry or Path(tempfile.gettempdir()) / f"swarm-ports-{os.getuid()}.json"
     try:
         lock = open(path.with_suffix(".lock"), "a")
@@ -125,10 +132,8 @@ def plan(topology: str, names: list[Name], hub_links: list[str], child_listen: l
     if topology == "mesh":
         return Plan({n: list(child_listen) for n in names},
                     {n: list(hub_links) for n in names})
-    proto, _, rest = child_listen[0].partition("/")
-    host = rest.rsplit(":", 1)[0]
-    taken = {int(ep.split("#")[0].rsplit(":", 1)[1]) for ep in hub_links
-             if ep.split("#")[0].rsplit(":", 1)[1].isdigit()}
+    proto, host, _ = split_endpoint(child_listen[0])
+    taken = {int(port) for _, _, port in map(split_endpoint, hub_links) if port.isdigit()}
     ports = dict(zip(names, reserve_ports(host.strip("[]"), len(names), taken)))
     mine = {n: f"{proto}/{host}:{ports[n]}" for n in names}
     graph = dials(parents, communicated)

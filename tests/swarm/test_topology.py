@@ -144,6 +144,15 @@ def test_concurrent_supervisors_never_share_a_port(tmp_path) -> None:
     assert len(every) == 120 and len(set(every)) == 120
 
 
+@pytest.mark.parametrize("endpoint, want", [
+    ("tcp/127.0.0.1:7447", ("tcp", "127.0.0.1", "7447")),
+    ("tls/[::1]:0#retry_period_init_ms=20", ("tls", "[::1]", "0")),
+    ("tcp/host-a", ("tcp", "host-a", "")),
+])
+def test_split_endpoint(endpoint: str, want: tuple) -> None:
+    assert topology.split_endpoint(endpoint) == want
+
+
 def test_sparse_plan_on_ipv6_loopback() -> None:
     plan = topology.plan("sparse", NAMES[:2], ["tcp/[::1]:7447"], ["tcp/[::1]:0"], [-1],
                          communicated=False)
