@@ -193,6 +193,9 @@ class Receiver:
         self.model = model
         self.period = period
         self.stats = LinkStats()
+        # A perfect link (no latency, jitter or loss) delivers message seq at tick seq *
+        # period: _advance() counts that without drawing fates or scheduling.
+        self._perfect = model.perfect
         self._scheduled: list[tuple[int, int]] = []  # (deliver tick, seq), not yet due
         self._next_seq = 0  # the first seq not yet scheduled
         self._due_seq = -1  # the freshest seq whose delivery tick has come
@@ -234,6 +237,16 @@ class Receiver:
             self._buffer[seq] = payload
 
     def _advance(self, j: int) -> None:
+        if self._perfect:  # every message is delivered in the tick it is sent
+            last = j // self.period
+            if last >= self._next_seq:
+                count = last - self._next_seq + 1
+                self.stats.sent += count
+                self.stats.delivered += count
+                self._next_seq = last + 1
+                if last > self._due_seq:
+                    self._due_seq = last
+            return
         while self._next_seq * self.period <= j:
             seq = self._next_seq
             self._next_seq += 1

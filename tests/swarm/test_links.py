@@ -491,3 +491,30 @@ def test_a_link_with_jitter_makes_its_stream_on_the_first_draw() -> None:
     assert not made
     assert fates(m, 10) == fates(model(latency=0.002, jitter=0.001), 10)
     assert made == [1]
+
+
+@pytest.mark.parametrize("period", [1, 3])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_perfect_fast_path_equals_the_general_schedule(seed: int, period: int) -> None:
+    """A perfect link's receiver skips fates and the schedule; it must serve, wait and count
+    exactly as the general path does, whatever order messages arrive in and however often
+    it is asked."""
+    fast, general = Receiver(model(seed=seed), period), Receiver(model(seed=seed), period)
+    assert fast._perfect
+    general._perfect = False
+    rnd = random.Random(seed)
+    pending = list(range(600 // period + 1))
+    rnd.shuffle(pending)
+    for j in range(600):
+        for _ in range(rnd.randrange(3)):  # a few arrivals, in any order
+            if pending:
+                seq = pending.pop()
+                fast.push(seq, ("payload", seq))
+                general.push(seq, ("payload", seq))
+        for _ in range(rnd.randrange(1, 3)):
+            assert fast.waiting_for(j) == general.waiting_for(j)
+        if fast.waiting_for(j) is None:
+            assert fast.take(j) == general.take(j)
+            assert fast.held_seq == general.held_seq
+        assert fast.stats == general.stats
+    assert fast.stats.sent == general.stats.sent == 599 // period + 1
