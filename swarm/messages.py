@@ -63,12 +63,20 @@ class Message:
         return cached
 
     def to_msgpack(self) -> bytes:
+        encode = type(self).__dict__.get("_encode")
+        if encode is None:
+            encode = _compile_encode(type(self))
+            setattr(type(self), "_encode", encode)
+        return encode(self)
+
+    def _to_msgpack_generic(self) -> bytes:
+        """to_msgpack() by the definition: a loop over the spec (the generated encoder's
+        reference in the tests)."""
         body: list[Any] = [SCHEMA_VERSION, self.TAG]
         for name, kind in self.spec():
             v = getattr(self, name)
             if kind is None:
-                v = (v.tolist() if type(v) is np.ndarray and v.ndim == 1 and v.dtype == _F8
-                     else np.asarray(v, dtype=float).ravel().tolist())
+                v = _vector(v)
             body.append(v)
         return _packer().pack(body)
 
@@ -118,6 +126,31 @@ class Message:
                     raise WireError("oversized", f"{cls.TAG}.{name}: {len(v)} characters")
                 values[name] = v
         return cls(**values)
+
+
+def _vector(v: Any) -> list[float]:
+    """A vector field as the list of floats it travels as."""
+    if type(v) is np.ndarray and v.ndim == 1 and v.dtype == _F8:
+        return v.tolist()
+    return np.asarray(v, dtype=float).ravel().tolist()
+
+
+def _compile_encode(cls: type[Message]):
+    """to_msgpack() for ``cls`` with its fields written out (the same bytes as the loop over
+    the spec in _to_msgpack_generic, without its per-field Python overhead on the hot path)."""
+    items = [str(SCHEMA_VERSION), "TAG"]
+    for name, kind in cls.spec():
+        if kind is None:  # an array of float64, or a list of floats kept as it is
+            items.append(f"(v.tolist() if type(v := self.{name}) is ndarray and v.ndim == 1 "
+                         f"and v.dtype == F8 else v if type(v) is list and "
+                         f"FLOAT.issuperset(map(type, v)) else vector(v))")
+        else:
+            items.append(f"self.{name}")
+    source = f"def encode(self):\n    return packer().pack([{', '.join(items)}])"
+    scope = {"packer": _packer, "TAG": cls.TAG, "ndarray": np.ndarray, "F8": _F8,
+             "vector": _vector, "FLOAT": {float}}
+    exec(source, scope)
+    return scope["encode"]
 
 
 def _compile_fast(cls: type[Message]):
@@ -431,14 +464,20 @@ def decode(data: bytes, expect: type[Message] | None = None) -> Message:
     return cls.from_fields(body[2:])
 
 
-def sense_rows(payload: Any, agent_id: int, n: int, period: int) -> list[Sense]:
+def sense_rows(payload: Any, agent_id: int, n: int, period: int, as_lists: bool = False
+               ) -> list[Sense]:
     """Agent ``agent_id``'s own measurements in a SenseAll or SenseBatch of ``n`` agents, as
     Sense messages. Raises WireError as decode() would, with one difference: of the 6n values
     per period only this agent's 6 are checked, since it uses nothing else (a corrupt row of
     another agent is that agent's to refuse). Decoding and checking all 6n values in every
     agent made the measurements cost O(N^2) a tick over the swarm: at N = 64, 28 us per agent
     and message against 3.3 us for a one-agent Sense. Anything irregular goes through
-    receive(), which names what is wrong."""
+    receive(), which names what is wrong.
+
+    ``as_lists``: the rows of a well-formed message may carry a and b as lists of 3 floats
+    (the same values) instead of arrays, for the agents' float path (numpy's per-call cost on
+    3-vectors is most of an agent's tick); rows from anywhere else are arrays, so a caller
+    accepts both."""
     if type(payload) is bytes and len(payload) <= MAX_MESSAGE_BYTES:
         try:
             body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
@@ -446,7 +485,7 @@ def sense_rows(payload: Any, agent_id: int, n: int, period: int) -> list[Sense]:
             body = None
         if type(body) is list and len(body) == 7 and body[0] == SCHEMA_VERSION \
                 and type(body[0]) is int:
-            rows = _own_rows(body, agent_id, n, period)
+            rows = _own_rows(body, agent_id, n, period, list if as_lists else np.array)
             if rows is not None:
                 return rows
     return sense_rows_checked(payload, agent_id, n, period)
@@ -475,8 +514,10 @@ def _scalar_ok(x: Any, kind: type) -> bool:
     return type(x) is kind and -ABSURD_SCALAR <= x <= ABSURD_SCALAR
 
 
-def _own_rows(body: list, agent_id: int, n: int, period: int) -> list[Sense] | None:
-    """sense_rows() for a well-formed message, or None (then the checked path decides)."""
+def _own_rows(body: list, agent_id: int, n: int, period: int, vector: Any
+               ) -> list[Sense] | None:
+    """sense_rows() for a well-formed message, or None (then the checked path decides);
+    ``vector`` makes a and b of a row from their slices (np.array, or list)."""
     _, tag, seq, mid, t, a, b = body
     width = 3 * n
     i = 3 * (agent_id - 1)
@@ -488,7 +529,7 @@ def _own_rows(body: list, agent_id: int, n: int, period: int) -> list[Sense] | N
         ra, rb = a[i:i + 3], b[i:i + 3]
         if not (_floats_ok(ra) and _floats_ok(rb)):
             return None
-        return [Sense(agent_id, seq, mid, t, np.array(ra), np.array(rb))]
+        return [Sense(agent_id, seq, mid, t, vector(ra), vector(rb))]
     if tag == "senses":
         count = mid
         if not (_scalar_ok(count, int) and count > 0 and type(t) is list and len(t) == count
@@ -499,7 +540,7 @@ def _own_rows(body: list, agent_id: int, n: int, period: int) -> list[Sense] | N
             ra, rb = a[j * width + i:j * width + i + 3], b[j * width + i:j * width + i + 3]
             if not (_floats_ok(ra) and _floats_ok(rb)):
                 return None
-            rows.append(Sense(agent_id, seq + j, (seq + j) * period, t[j], np.array(ra),
-                              np.array(rb)))
+            rows.append(Sense(agent_id, seq + j, (seq + j) * period, t[j], vector(ra),
+                              vector(rb)))
         return rows
     return None

@@ -507,3 +507,53 @@ def test_sense_and_command_batches_split_into_what_was_joined() -> None:
         SenseBatch(5, 3, np.zeros(2), np.zeros(18), np.zeros(18)).split(1)
     with pytest.raises(WireError, match="malformed"):
         CommandBatch(3, 7, 0, np.zeros(0), np.zeros(0), np.zeros(0)).split(1)
+
+
+# ---- the generated encoder --------------------------------------------------------------------
+
+vector_forms = st.sampled_from(["array", "list", "ints", "2d", "float32", "tuple"])
+
+
+def as_form(values: list[float], form: str) -> Any:
+    """One vector in the forms a caller may hand a message (all must encode alike)."""
+    if form == "array":
+        return np.array(values, dtype=float)
+    if form == "list":
+        return [float(x) for x in values]
+    if form == "ints":  # a list of ints travels as floats, as an array of them would
+        return [int(x) for x in values]
+    if form == "2d":
+        return np.array(values, dtype=float).reshape(-1, 3) if len(values) % 3 == 0 else \
+            np.array(values, dtype=float)
+    if form == "float32":
+        return np.array(values, dtype=np.float32)
+    return tuple(values)
+
+
+@SETTINGS
+@given(st.sampled_from(ALL), st.data())
+def test_generated_encoder_gives_the_bytes_of_the_loop_over_the_spec(item, data) -> None:
+    tag, cls = item
+    values = sample_values(cls)
+    for name, kind in cls.spec():
+        if kind is None:
+            form = data.draw(vector_forms)
+            raw = data.draw(st.lists(finite if form != "ints" else
+                                     st.integers(-1000, 1000).map(float), max_size=12))
+            values[name] = as_form(raw, form)
+        elif kind is float:
+            values[name] = data.draw(finite_scalar)
+        elif kind is int:
+            values[name] = data.draw(scalar_int)
+    msg = cls(**values)
+    assert msg.to_msgpack() == msg._to_msgpack_generic()
+    assert_same(msg, decode(msg.to_msgpack(), expect=cls))
+
+
+def test_a_list_of_floats_is_packed_as_it_is_and_anything_else_converted() -> None:
+    cmd = messages.Command(2, 0, 0, 0.0, [1.5, -0.0, 3.0], 0.0)
+    assert body(cmd)[6] == [1.5, -0.0, 3.0]
+    mixed = messages.Command(2, 0, 0, 0.0, [1, 2.5, 3], 0.0)  # ints: converted, never sent
+    assert [type(x) for x in body(mixed)[6]] == [float, float, float]
+    nested = messages.Command(2, 0, 0, 0.0, [[1.0, 2.0, 3.0]], 0.0)
+    assert body(nested)[6] == [1.0, 2.0, 3.0]
