@@ -142,6 +142,7 @@ class WorldRole:
         self.on_frame = on_frame
         self.on_wire_error = on_wire_error
         self.inbox = bus.inbox([keys.cmd(run_id, "*")])
+        self._cmd_keys = {keys.cmd(run_id, i): i for i in range(1, scenario.n + 1)}
         run = scenario.cfg["run"]
         self.policy = run["on_agent_loss"]
         self.losses: list[dict] = []
@@ -168,7 +169,7 @@ class WorldRole:
     def handle(self, key: str, payload: bytes) -> None:
         try:
             msg = receive(payload, (Command, CommandBatch))
-            if not 1 <= msg.agent <= self.s.n or key.rsplit("/", 2)[-2] != str(msg.agent):
+            if self._cmd_keys.get(key) != msg.agent:  # agent i commands on its own key only
                 raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
             cmds = [msg] if type(msg) is Command else msg.split(self.s.period)
             for cmd in cmds:

@@ -56,3 +56,24 @@ def test_an_agent_sends_the_commands_it_could_compute_together() -> None:
     assert type(batch) is CommandBatch and (batch.agent, batch.seq, batch.count) == (2, 0, 4)
     one = [c for c in batch.split(s.period)]
     assert [c.seq for c in one] == [0, 1, 2, 3] and all(type(c) is Command for c in one)
+
+
+def test_a_command_on_another_agents_key_is_refused_as_wrong_sender() -> None:
+    s = _scenario()
+    net = MemoryNetwork(objects=False)
+    errors: list = []
+    world = WorldRole(s, MemoryBus(net), RUN, on_wire_error=errors.append)
+    ok = Command(2, 0, 0, 0.0, np.zeros(3), 0.0).to_msgpack()
+    cases = [
+        (keys.cmd(RUN, 3), ok),                       # agent 2's command on agent 3's key
+        (keys.cmd(RUN, "02"), ok),                    # not the key agent 2 publishes on
+        (keys.cmd("other", 2), ok),                   # another run's key
+        (keys.cmd(RUN, 0), Command(0, 0, 0, 0.0, np.zeros(3), 0.0).to_msgpack()),
+        (keys.cmd(RUN, s.n + 1), Command(s.n + 1, 0, 0, 0.0, np.zeros(3), 0.0).to_msgpack()),
+    ]
+    for key, payload in cases:
+        world.handle(key, payload)
+    assert [e.kind for e in errors] == ["wrong_sender"] * len(cases)
+    assert world.world.commands[1].newest_seq == -1  # nothing was taken
+    world.handle(keys.cmd(RUN, 2), ok)
+    assert len(errors) == len(cases) and world.world.commands[1].newest_seq == 0
