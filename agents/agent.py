@@ -65,9 +65,14 @@ class Agent:
             self.omega = f.omega[i] if f.rotating(i) else None
         # The paper's law on a static edge, with the barrier from the measured flow: computed
         # on plain floats (control.nominal_static), the same bits as the vectorized functions.
-        self._floats = (not self.leader and self.omega is None and self.cbf is None
-                        and not self.range_flow and not self.predict)
-        self._e_star = (scenario.formation.edge(i, 0.0).tolist() if self._floats else None)
+        self.floats = (not self.leader and self.omega is None and self.cbf is None
+                       and not self.range_flow and not self.predict)
+        self._e_star = (scenario.formation.edge(i, 0.0).tolist() if self.floats else None)
+        # u*_{i-1} as floats when it never changes and no input is communicated (the usual
+        # static formation): evaluated once instead of on every tick.
+        self._u_star_parent = (scenario.formation.desired_input(self.parent, 0.0).tolist()
+                               if self.floats and self.peer is None
+                               and scenario.formation.constant_input(self.parent) else None)
 
     def stats(self) -> dict:
         """Controller statistics for summary.json (the CBF-QP's solves and fallbacks)."""
@@ -131,12 +136,13 @@ class Agent:
             u = control.leader_input(meas.a, meas.b, f.position(t), f.velocity(t),
                                      f.acceleration(t), self.kp, self.kv)
             u = control.saturate(u, self.a_max)
-        elif self._floats:
+        elif self.floats:
             u, phi = self._follower_input_floats(meas, k, t)  # saturated on floats
         else:
             u, phi = self._follower_input(meas, k, t)
             u = control.saturate(u, self.a_max)
-        peer = Peer(self.id, seq, k, sent, u) if self.communicated and self.has_children else None
+        peer = (Peer(self.id, seq, k, sent, np.asarray(u, dtype=float))
+                if self.communicated and self.has_children else None)
         return Command(self.id, seq, k, sent, u, float(phi)), peer
 
     def _range_rate(self, tick: int, d: float) -> float:
@@ -164,12 +170,16 @@ class Agent:
                 return held.u
         return self.s.formation.desired_input(self.parent, t)
 
-    def _follower_input_floats(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
+    def _follower_input_floats(self, meas: Sense, k: int, t: float) -> tuple[list[float], float]:
         """_follower_input() and saturation, for a static edge without prediction, with the
         measured flow and no QP."""
-        e, nu = meas.a.tolist(), meas.b.tolist()
-        u = control.nominal_static(e, nu, self._e_star, self._neighbour_input(k, t).tolist(),
-                                   self.kp, self.kv, self.eta)
+        e, nu = meas.a, meas.b  # lists from sense_rows(as_lists=True); arrays otherwise
+        if type(e) is not list:
+            e, nu = e.tolist(), nu.tolist()
+        u_nb = self._u_star_parent
+        if u_nb is None:
+            u_nb = self._neighbour_input(k, t).tolist()
+        u = control.nominal_static(e, nu, self._e_star, u_nb, self.kp, self.kv, self.eta)
         t0, t1, t2, phi = control.flow_barrier_floats(e, nu, self.r, self.ko, self.d_floor)
         if self.ko:
             u = (u[0] + t0, u[1] + t1, u[2] + t2)
@@ -273,7 +283,8 @@ class AgentRole:
     def handle(self, key: str, payload: bytes) -> None:
         try:
             if key == self.sense_key:
-                for row in sense_rows(payload, self.agent.id, self.s.n, self.s.period):
+                for row in sense_rows(payload, self.agent.id, self.s.n, self.s.period,
+                                      self.agent.floats):
                     check_window(row.seq, row.tick, self.s.period, self.k, self.agent.realtime)
                     self.agent.push_sense(row)
             elif key == self.peer_key:

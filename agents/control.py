@@ -207,9 +207,11 @@ def saturate(u: Array, a_max: float | None) -> Array:
     return np.clip(u, -a_max, a_max)
 
 
-def saturate_floats(u, a_max: float | None) -> np.ndarray:
-    """saturate() of three floats, as the array it would return (np.clip's min-max order)."""
+def saturate_floats(u, a_max: float | None) -> list[float]:
+    """saturate() of three floats, as the list of floats of the array it would return
+    (np.clip's min-max order); the agents' hot path keeps it a list, as it travels."""
     if a_max is None:
-        return np.array(u)
-    lo = -a_max
-    return np.array([min(max(x, lo), a_max) for x in u])
+        return [float(x) for x in u]
+    hi = float(a_max)
+    lo = -hi
+    return [min(max(x, lo), hi) for x in u]

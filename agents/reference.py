@@ -42,6 +42,9 @@ class Trajectory:
     position: Callable[[Array], Array]
     velocity: Callable[[Array], Array]
     acceleration: Callable[[Array], Array]
+    #: The acceleration is the same at every t (a static point, a line): callers may evaluate
+    #: it once.
+    constant_acceleration: bool = False
 
 
 def _t(t: Array) -> Array:
@@ -56,7 +59,8 @@ def static(point: Array) -> Trajectory:
         # A scalar t (the agents' hot path) gets the constant itself; arrays broadcast.
         return lambda t: value if np.ndim(t) == 0 else value + 0.0 * _t(t)
 
-    return Trajectory(position=const(point), velocity=const(zero), acceleration=const(zero))
+    return Trajectory(position=const(point), velocity=const(zero), acceleration=const(zero),
+                      constant_acceleration=True)
 
 
 def line(start: Array, velocity: Array) -> Trajectory:
@@ -66,6 +70,7 @@ def line(start: Array, velocity: Array) -> Trajectory:
         position=lambda t: start + vel * _t(t),
         velocity=lambda t: vel + 0.0 * _t(t),
         acceleration=lambda t: 0.0 * vel + 0.0 * _t(t),
+        constant_acceleration=True,
     )
 
 
@@ -153,6 +158,12 @@ class Formation:
     def edge_acceleration(self, i: int, t: Array) -> Array:
         """u*_{e_i}(e*_i) = Omega*_i^2 e*_i(t) [m/s^2]."""
         return cross(self.omega[i], self.edge_velocity(i, t))
+
+    def constant_input(self, i: int) -> bool:
+        """Whether u*_i is the same at every t: a leader of constant acceleration and no
+        rotating edge from it down to i."""
+        return self.leader.constant_acceleration and not any(self.rotating(j)
+                                                             for j in self.path(i))
 
     def desired_input(self, i: int, t: Array) -> Array:
         """u*_i = u*_{parent} + u*_{e_i}(e*_i), u*_1 = p*_1'' (the recursion below eq. u_nd)."""

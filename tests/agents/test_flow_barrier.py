@@ -62,8 +62,15 @@ def test_static_nominal_equals_vectorized(e, nu, e_star, u_nb, kp, kv, eta) -> N
 @given(u=st.tuples(*[st.floats(-1e3, 1e3)] * 3), a_max=st.one_of(st.none(),
                                                                   st.floats(0.01, 100.0)))
 def test_float_saturation_equals_clip(u, a_max) -> None:
-    assert np.array_equal(control.saturate_floats(u, a_max),
-                          control.saturate(np.array(u), a_max))
+    got = control.saturate_floats(u, a_max)
+    assert type(got) is list and all(type(x) is float for x in got)
+    assert np.array(got).tobytes() == control.saturate(np.array(u), a_max).tobytes()
+
+
+def test_float_saturation_of_an_integer_bound_gives_floats() -> None:
+    # a_max = 3 in a config is an int: a saturated component must still travel as a float
+    assert control.saturate_floats((5.0, -7.0, 1.0), 3) == [3.0, -3.0, 1.0]
+    assert all(type(x) is float for x in control.saturate_floats((5.0, -7.0, 1.0), 3))
 
 
 @settings(max_examples=150, deadline=None)
@@ -77,11 +84,16 @@ def test_an_agent_commands_the_same_bits_on_either_path(e, nu, u_nb, a_max, barr
                                          sets + ([a_max] if a_max else [])))
     if np.linalg.norm(e) < 1e-6:
         return
-    fast, slow = Agent(s, 2), Agent(s, 2)
-    slow._floats = False
-    assert fast._floats
-    for agent in (fast, slow):
-        agent.push_sense(Sense(3, 0, 0, 0.0, np.array(e), np.array(nu)))
+    fast, listed, slow = Agent(s, 2), Agent(s, 2), Agent(s, 2)
+    slow.floats = False
+    assert fast.floats and listed.floats
+    for agent in (fast, listed, slow):
+        # sense_rows(as_lists=True) hands the float path lists, anything else arrays
+        a, b = (list(map(float, e)), list(map(float, nu))) if agent is listed else \
+            (np.array(e), np.array(nu))
+        agent.push_sense(Sense(3, 0, 0, 0.0, a, b))
         agent.push_peer(Peer(2, 0, 0, 0.0, np.array(u_nb)))  # used by the communicated law
-    (cf, _), (cs, _) = fast.act(0), slow.act(0)
-    assert np.array_equal(cf.u, cs.u) and cf.phi == cs.phi
+    (cf, _), (cl, _), (cs, _) = fast.act(0), listed.act(0), slow.act(0)
+    for c in (cf, cl):
+        assert type(c.u) is list and all(type(x) is float for x in c.u)
+        assert np.asarray(c.u).tobytes() == cs.u.tobytes() and c.phi == cs.phi  # bits

@@ -83,3 +83,27 @@ def test_formation_positions_follow_the_tree_and_rotate() -> None:
     v = f.desired_velocities(t)
     v_fd = (f.desired_positions(t + H) - f.desired_positions(t - H)) / (2 * H)
     assert np.allclose(v, v_fd, atol=1e-6)
+
+
+@pytest.mark.parametrize("leader, constant", [
+    (static([1.0, 2.0, 3.0]), True),
+    (line([0.0, 0.0, 0.0], [0.5, -1.0, 0.0]), True),
+    (helix([0.0, 0.0, 0.0], 1.0, 0.5, 0.1, 0.0), False),
+])
+def test_constant_input_is_the_same_bits_at_every_time(leader, constant) -> None:
+    """Agents evaluate u*_{i-1} once when constant_input says it never changes: it must then
+    be the same bits at every t (and a rotating edge on the path makes it change)."""
+    parent = (-1, 0, 1, 2)
+    c = np.array([0.0, 1.0, 1.0, 1.0])
+    g0 = np.array([[0, 0, 0], [1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0]])
+    omega = np.array([[0, 0, 0], [0, 0, 0], [0, 0, 0.5], [0, 0, 0]])  # agent 3's edge rotates
+    f = Formation(parent, c, g0, omega, leader)
+    assert leader.constant_acceleration == constant
+    assert [f.constant_input(i) for i in range(4)] == [constant, constant, False, False]
+    for i in range(4):
+        if f.constant_input(i):
+            once = f.desired_input(i, 0.0).tobytes()
+            assert all(f.desired_input(i, t).tobytes() == once
+                       for t in (0.001, 0.5, 1.7, 20.0, 1234.5))
+        else:
+            assert len({f.desired_input(i, t).tobytes() for t in (0.1, 0.5, 1.7)}) > 1

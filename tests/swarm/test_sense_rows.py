@@ -101,13 +101,14 @@ BAD = {
 }
 
 
+@pytest.mark.parametrize("as_lists", [False, True])
 @pytest.mark.parametrize("name", list(BAD))
-def test_a_bad_message_raises_what_decoding_it_raises(name: str) -> None:
+def test_a_bad_message_raises_what_decoding_it_raises(name: str, as_lists: bool) -> None:
     payload = BAD[name]
     want = _kind(payload)
     assert want is not None, "the case must be bad for the definition too"
     with pytest.raises(WireError) as err:
-        sense_rows(payload, 2, 4, 1)
+        sense_rows(payload, 2, 4, 1, as_lists=as_lists)
     assert err.value.kind == want
 
 
@@ -121,3 +122,18 @@ def test_another_agents_corrupt_row_is_theirs_to_refuse() -> None:
     with pytest.raises(WireError) as err:
         sense_rows(payload, 4, 4, 1)
     assert err.value.kind == "non_finite"
+
+
+@SETTINGS
+@given(messages())
+def test_rows_as_lists_carry_the_same_floats(case) -> None:
+    msg, n, period, agent_id = case
+    payload = msg.to_msgpack()
+    listed = sense_rows(payload, agent_id, n, period, as_lists=True)
+    want = whole_then_row(payload, agent_id, n, period)
+    assert len(listed) == len(want)
+    for g, w in zip(listed, want):
+        assert (g.agent, g.seq, g.tick, g.t.hex()) == (w.agent, w.seq, w.tick, w.t.hex())
+        for x, y in ((g.a, w.a), (g.b, w.b)):
+            assert type(x) is list and len(x) == 3 and all(type(v) is float for v in x)
+            assert np.array(x).tobytes() == y.tobytes()
