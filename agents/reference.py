@@ -42,8 +42,8 @@ class Trajectory:
     position: Callable[[Array], Array]
     velocity: Callable[[Array], Array]
     acceleration: Callable[[Array], Array]
-    #: The acceleration is the same at every t (a static point, a line): callers may evaluate
-    #: it once.
+    #: The acceleration is the same bits at every run time t >= 0 (a static point, a line):
+    #: callers may evaluate it once.
     constant_acceleration: bool = False
 
 
@@ -160,8 +160,8 @@ class Formation:
         return cross(self.omega[i], self.edge_velocity(i, t))
 
     def constant_input(self, i: int) -> bool:
-        """Whether u*_i is the same at every t: a leader of constant acceleration and no
-        rotating edge from it down to i."""
+        """Whether u*_i is the same at every run time t >= 0: a leader of constant
+        acceleration and no rotating edge from it down to i."""
         return self.leader.constant_acceleration and not any(self.rotating(j)
                                                              for j in self.path(i))
 
