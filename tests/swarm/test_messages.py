@@ -148,21 +148,27 @@ scalar_int = st.one_of(st.integers(-int(ABSURD_SCALAR), int(ABSURD_SCALAR)),
                                         2**32 + 1, 2**49 + 1]))
 
 
-@SETTINGS
-@given(st.sampled_from(WITH_VECTORS), st.data())
-def test_float64_bit_exact(item, data) -> None:
-    tag, cls = item
+def drawn_values(cls: type, data: Any, vector: Any) -> dict[str, Any]:
+    """Field values of ``cls`` drawn from ``data``; ``vector()`` draws each vector field."""
     values = sample_values(cls)
     for name, kind in cls.spec():
         if kind is None:
-            values[name] = np.array(data.draw(st.lists(finite, max_size=12)), dtype=float)
+            values[name] = vector()
         elif kind is float:
             values[name] = data.draw(finite_scalar)
         elif kind is int:
             values[name] = data.draw(scalar_int)
         elif kind is str:
             values[name] = data.draw(st.text(max_size=20))
-    msg = cls(**values)
+    return values
+
+
+@SETTINGS
+@given(st.sampled_from(WITH_VECTORS), st.data())
+def test_float64_bit_exact(item, data) -> None:
+    tag, cls = item
+    msg = cls(**drawn_values(
+        cls, data, lambda: np.array(data.draw(st.lists(finite, max_size=12)), dtype=float)))
     assert_same(msg, decode(msg.to_msgpack(), expect=cls))
 
 
@@ -534,18 +540,14 @@ def as_form(values: list[float], form: str) -> Any:
 @given(st.sampled_from(ALL), st.data())
 def test_generated_encoder_gives_the_bytes_of_the_loop_over_the_spec(item, data) -> None:
     tag, cls = item
-    values = sample_values(cls)
-    for name, kind in cls.spec():
-        if kind is None:
-            form = data.draw(vector_forms)
-            raw = data.draw(st.lists(finite if form != "ints" else
-                                     st.integers(-1000, 1000).map(float), max_size=12))
-            values[name] = as_form(raw, form)
-        elif kind is float:
-            values[name] = data.draw(finite_scalar)
-        elif kind is int:
-            values[name] = data.draw(scalar_int)
-    msg = cls(**values)
+
+    def vector() -> Any:
+        form = data.draw(vector_forms)
+        raw = data.draw(st.lists(finite if form != "ints" else
+                                 st.integers(-1000, 1000).map(float), max_size=12))
+        return as_form(raw, form)
+
+    msg = cls(**drawn_values(cls, data, vector))
     assert msg.to_msgpack() == msg._to_msgpack_generic()
     assert_same(msg, decode(msg.to_msgpack(), expect=cls))
 
