@@ -43,12 +43,13 @@ def config_digest(cfg: dict) -> str:
     return f"{zlib.crc32(text):08x}{len(text):08x}"
 
 
-def memory_mb() -> dict[str, float]:
-    """This process's resident memory now (``rss_mb``) and at its peak (``peak_rss_mb``), in
-    MB, from /proc/self/status; empty where there is no /proc."""
+def memory_mb(pid: int | str = "self") -> dict[str, float]:
+    """The resident memory of process ``pid`` (default: this one) now (``rss_mb``) and at its
+    peak (``peak_rss_mb``), in MB, from /proc; empty where there is no /proc or no such
+    process."""
     out: dict[str, float] = {}
     try:
-        with open("/proc/self/status") as f:
+        with open(f"/proc/{pid}/status") as f:
             lines = f.read().splitlines()
         for line in lines:
             if line.startswith(("VmRSS:", "VmHWM:")):

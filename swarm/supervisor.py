@@ -24,15 +24,16 @@ from typing import Any
 from swarm import keys, security, topology
 from swarm.bus.zenoh_bus import ZenohBus, free_port
 from swarm.messages import Control, Report, WireError, decode
-from swarm.node import PROBE_PERIOD, config_digest
+from swarm.node import PROBE_PERIOD, config_digest, memory_mb
 from swarm.recorder import JOURNAL, Recorder, read_journal
 from swarm.scenario import Scenario
 
 GRACE = 3.0  # s a child has to exit after the stop message, then SIGTERM, then SIGKILL
 EXIT_FAILED = 4  # a child failed or died
 WIRE_TIMEOUT = 60.0
-LOST_GRACE = 2.0  # s a vanished hand-started process (or one that exited) has to show its
-# done report
+#: s a vanished hand-started process, or a child that exited with code 0, has to show its
+#: done report
+LOST_GRACE = 2.0
 
 
 @dataclass
@@ -85,13 +86,7 @@ class Interrupted(Exception):
 
 def rss_mb(pid: int) -> float | None:
     """The resident memory of process ``pid`` in MB (None if it is gone), from /proc."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        return None
-    return None
+    return memory_mb(pid).get("rss_mb")
 
 
 def child_listen(hub: list[str], configured: list[str]) -> list[str]:
