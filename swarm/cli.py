@@ -376,7 +376,6 @@ def main() -> None:
         typer.echo(f"error: {exc.format_message()} (see '{where} --help')", err=True)
         sys.exit(2)
     except (abort, KeyboardInterrupt):
-        _ignore_ctrl_c()
         code = 130
     if code == 130:  # typer turns Ctrl-C into Exit(130); say what happened
         _ignore_ctrl_c()  # before printing: a Ctrl-C inside the print would escape main
