@@ -181,6 +181,9 @@ class LinkStats:
         return out
 
 
+_MISSING = object()
+
+
 class Receiver:
     """The receiving end of one link: it buffers what arrives and holds the freshest message.
 
@@ -285,6 +288,8 @@ class Receiver:
         return None
 
     def take(self, j: int) -> Any:
+        if self._perfect and not (self.lost or self.eager):
+            return self._take_perfect(j)
         if self.lost:
             return self._lost_value
         if self.eager:
@@ -297,6 +302,25 @@ class Receiver:
             self._held = self._buffer[self._due_seq]
             for seq in [s for s in self._buffer if s <= self._held_seq]:
                 del self._buffer[seq]
+        if self._held_seq >= 0:
+            self.stats.add_age(j - self._held_seq * self.period)
+        return self._held
+
+    def _take_perfect(self, j: int) -> Any:
+        """take() on a perfect link: what the general path does, in fewer steps (it is on every
+        agent's and the world's tick)."""
+        self._advance(j)
+        due = self._due_seq
+        if due > self._held_seq:
+            buffer = self._buffer
+            held = buffer.pop(due, _MISSING)
+            if held is not _MISSING:
+                self._held_seq, self._held = due, held
+                if buffer:
+                    for seq in [s for s in buffer if s < due]:
+                        del buffer[seq]
+            elif due >= self._floor:
+                raise RuntimeError(f"message {due} due at tick {j} has not arrived")
         if self._held_seq >= 0:
             self.stats.add_age(j - self._held_seq * self.period)
         return self._held

@@ -352,6 +352,10 @@ class Frames(Message):
 
     @classmethod
     def join(cls, frames: list[Frame]) -> "Frames":
+        if type(frames[0].p) is list:  # a world on floats: flat lists travel as they are
+            return cls(frames[0].tick, len(frames), [f.t for f in frames],
+                       [x for f in frames for x in f.p], [x for f in frames for x in f.v],
+                       [x for f in frames for x in f.u])
         return cls(frames[0].tick, len(frames), np.array([f.t for f in frames]),
                    np.concatenate([np.ravel(f.p) for f in frames]),
                    np.concatenate([np.ravel(f.v) for f in frames]),
@@ -488,18 +492,25 @@ def sense_rows(payload: Any, agent_id: int, n: int, period: int, as_lists: bool 
             rows = _own_rows(body, agent_id, n, period, list if as_lists else np.array)
             if rows is not None:
                 return rows
-    return sense_rows_checked(payload, agent_id, n, period)
+    return sense_rows_checked(payload, agent_id, n, period, as_lists)
 
 
-def sense_rows_checked(payload: Any, agent_id: int, n: int, period: int) -> list[Sense]:
+def sense_rows_checked(payload: Any, agent_id: int, n: int, period: int,
+                       as_lists: bool = False) -> list[Sense]:
     """sense_rows() by the definition: decode and check the whole message, then take the
-    agent's rows (what agents did before sense_rows; the reference its tests compare with)."""
+    agent's rows (what agents did before sense_rows; the reference its tests compare with).
+    A message handed over in memory may carry lists (a world on floats): rows are arrays
+    unless ``as_lists``."""
     msg = receive(payload, (SenseAll, SenseBatch))
     rows = []
     for batch in [msg] if type(msg) is SenseAll else msg.split(period):
         if len(batch.a) != 3 * n or len(batch.b) != 3 * n:
             raise WireError("malformed", f"senseall: expected {3 * n} values")
-        rows.append(batch.row(agent_id))
+        row = batch.row(agent_id)
+        if not as_lists and type(row.a) is list:
+            row = Sense(row.agent, row.seq, row.tick, row.t, np.array(row.a, dtype=float),
+                        np.array(row.b, dtype=float))
+        rows.append(row)
     return rows
 
 

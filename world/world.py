@@ -33,12 +33,29 @@ class World:
         self.sensor = Sensor(scenario.parent, sensing["position_noise"],
                              sensing["velocity_noise"], scenario.noise_rng())
         self.commands = [scenario.receiver("command", i) for i in range(scenario.n)]
+        # A small swarm with noise-free sensing keeps its state as flat lists of floats (agent
+        # id order, x y z each): numpy's per-call cost is most of a tick on (N, 3) arrays of a
+        # few agents. The same IEEE operations in the same order: the same bits (tested).
+        self.floats = (scenario.n <= FLOAT_AGENTS and not sensing["position_noise"]
+                       and not sensing["velocity_noise"])
+        if self.floats:
+            self.p, self.v = self.p.ravel().tolist(), self.v.ravel().tolist()
+            self.u = [0.0] * (3 * scenario.n)
+            # (i, parent) offsets into the flat state, followers only
+            self._edges = [(3 * i, 3 * int(scenario.parent[i])) for i in range(1, scenario.n)]
 
     def sense(self, k: int, sent: float | None = None) -> SenseAll:
         """The measurements of every agent sampled at tick k (a control tick); ``sent`` is the
         run time they leave at (default: the tick's sim time)."""
         seq = k // self.s.period
         t = k * self.s.dt if sent is None else sent
+        if self.floats:
+            p, v = self.p, self.v
+            e, nu = p[:3], v[:3]  # the leader measures its own state
+            for i, j in self._edges:
+                e += (p[i] - p[j], p[i + 1] - p[j + 1], p[i + 2] - p[j + 2])
+                nu += (v[i] - v[j], v[i + 1] - v[j + 1], v[i + 2] - v[j + 2])
+            return SenseAll(seq, k, t, e, nu)
         e, nu = self.sensor.measure(self.p, self.v)
         return SenseAll(seq, k, t, e.ravel(), nu.ravel())
 
@@ -64,14 +81,20 @@ class World:
     def step(self, k: int, now: float | None = None) -> Frame:
         """Apply the commands held at tick k, return the frame of tick k, integrate to k + 1.
         In realtime, ``now`` [s] is the run time: the commands are those arrived by then."""
+        u = self.u
         for i, rx in enumerate(self.commands):
             held = rx.take(k) if now is None else rx.take_arrived(now)
             if held is not None:
-                self.u[i] = held.u
+                if self.floats:
+                    hu = held.u
+                    u[3 * i:3 * i + 3] = hu if type(hu) is list else hu.tolist()
+                else:
+                    u[i] = held.u
         # p and v are rebound (not written) by the step below; u is written in place next tick.
-        frame = Frame(k, k * self.s.dt, self.p, self.v, self.u.copy())
+        frame = Frame(k, k * self.s.dt, self.p, self.v, u[:] if self.floats else u.copy())
         if k + 1 < self.s.ticks:
-            self.p, self.v = dynamics.step(self.p, self.v, self.u, self.s.dt)
+            step = dynamics.step_floats if self.floats else dynamics.step
+            self.p, self.v = step(self.p, self.v, u, self.s.dt)
         return frame
 
     def finished(self, agent_id: int) -> bool:
@@ -92,6 +115,9 @@ class World:
     def link_stats(self) -> dict:
         return {str(i + 1): rx.stats.summary(self.s.dt) for i, rx in enumerate(self.commands)}
 
+
+#: Up to this many agents (and without sensing noise) the world computes on plain floats.
+FLOAT_AGENTS = 16
 
 #: A message more than this many periods ahead of its receiver is refused: nothing legitimate
 #: runs that far ahead, and buffering it would let a flood of forged messages grow memory.

@@ -518,3 +518,39 @@ def test_perfect_fast_path_equals_the_general_schedule(seed: int, period: int) -
             assert fast.held_seq == general.held_seq
         assert fast.stats == general.stats
     assert fast.stats.sent == general.stats.sent == 599 // period + 1
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_perfect_take_equals_the_general_take_with_gaps_floors_and_early_takes(seed: int
+                                                                               ) -> None:
+    """take() on a perfect link has its own path: with messages that never come, a floor
+    below which nothing is waited for, and takes while a message is still due, it must hold,
+    raise and count as the general path does."""
+    fast, general = Receiver(model(seed=seed), 1), Receiver(model(seed=seed), 1)
+    general._perfect = False
+    rnd = random.Random(seed)
+    gone = set(rnd.sample(range(300), 40))  # never pushed
+    pending = [s for s in range(300) if s not in gone]
+    rnd.shuffle(pending)
+    raised = 0
+    for j in range(300):
+        if rnd.random() < 0.05:
+            floor = j + rnd.randrange(3)
+            fast.skip_before(floor)
+            general.skip_before(floor)
+        for _ in range(rnd.randrange(3)):
+            if pending:
+                seq = pending.pop()
+                fast.push(seq, ("payload", seq))
+                general.push(seq, ("payload", seq))
+        outcome = []
+        for rx in (fast, general):
+            try:
+                outcome.append(("held", rx.take(j)))
+            except RuntimeError as err:
+                outcome.append(("raised", str(err)))
+        assert outcome[0] == outcome[1], j
+        raised += outcome[0][0] == "raised"
+        assert fast.held_seq == general.held_seq and fast.stats == general.stats
+        assert fast.newest_seq == general.newest_seq
+    assert 0 < raised < 300  # both outcomes were exercised
