@@ -291,6 +291,8 @@ class AgentRole:
                 peer = receive(payload, Peer)
                 if peer.agent != self.agent.parent + 1:
                     raise WireError("wrong_sender", f"input of agent {peer.agent} on {key}")
+                if len(peer.u) != 3:
+                    raise WireError("malformed", f"peer.u: expected 3 values, got {len(peer.u)}")
                 check_window(peer.seq, peer.tick, self.s.period, self.k, self.agent.realtime)
                 self.agent.push_peer(peer)
             else:

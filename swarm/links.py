@@ -281,10 +281,11 @@ class Receiver:
     def waiting_for(self, j: int) -> int | None:
         if self.lost or self.eager:
             return None
-        self._advance(j)
-        if self._due_seq > self._held_seq and self._due_seq not in self._buffer \
-                and self._due_seq >= self._floor:
-            return self._due_seq
+        if not self._perfect or j // self.period >= self._next_seq:  # else: nothing to count
+            self._advance(j)
+        due = self._due_seq
+        if due > self._held_seq and due not in self._buffer and due >= self._floor:
+            return due
         return None
 
     def take(self, j: int) -> Any:

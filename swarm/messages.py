@@ -468,6 +468,27 @@ def decode(data: bytes, expect: type[Message] | None = None) -> Message:
     return cls.from_fields(body[2:])
 
 
+def decode_command(data: Any) -> Command | None:
+    """decode(data, Command) for the usual well-formed command (u three floats, which it keeps
+    as a list); None for anything else, which decode() then accepts or names. The world's
+    hot path: one call instead of decode's chain, on every command."""
+    if type(data) is not bytes or len(data) > 256:  # a command is about 60 bytes
+        return None
+    try:
+        body = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception:
+        return None
+    if type(body) is not list or len(body) != 8:
+        return None
+    version, tag, agent, seq, tick, t, u, phi = body
+    if (type(version) is int and version == SCHEMA_VERSION and tag == "cmd"
+            and _scalar_ok(agent, int) and _scalar_ok(seq, int) and _scalar_ok(tick, int)
+            and _scalar_ok(t, float) and _scalar_ok(phi, float) and type(u) is list
+            and len(u) == 3 and _floats_ok(u)):
+        return Command(agent, seq, tick, t, u, phi)
+    return None
+
+
 def sense_rows(payload: Any, agent_id: int, n: int, period: int, as_lists: bool = False
                ) -> list[Sense]:
     """Agent ``agent_id``'s own measurements in a SenseAll or SenseBatch of ``n`` agents, as

@@ -17,7 +17,7 @@ from swarm import keys
 from swarm.bus import Bus
 from swarm.node import RunFailure
 from swarm.messages import (Command, CommandBatch, Control, Frame, Frames, Resume, SenseAll,
-                            SenseBatch, WireError, decode, receive)
+                            SenseBatch, WireError, decode, decode_command, receive)
 from swarm.scenario import Scenario
 from world import dynamics
 from world.sensing import Sensor
@@ -193,10 +193,19 @@ class WorldRole:
         return self.k >= self.s.ticks
 
     def handle(self, key: str, payload: bytes) -> None:
+        if not self.rejoining:  # the usual command, checked as below in fewer steps
+            cmd = decode_command(payload)
+            if cmd is not None and self._cmd_keys.get(key) == cmd.agent and cmd.tick >= 0 \
+                    and 0 <= cmd.seq <= self.k // self.s.period + WINDOW \
+                    and (self.world.realtime or cmd.tick == cmd.seq * self.s.period):
+                self.world.push_command(cmd)
+                return
         try:
             msg = receive(payload, (Command, CommandBatch))
             if self._cmd_keys.get(key) != msg.agent:  # agent i commands on its own key only
                 raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
+            if type(msg) is Command and len(msg.u) != 3:
+                raise WireError("malformed", f"cmd.u: expected 3 values, got {len(msg.u)}")
             cmds = [msg] if type(msg) is Command else msg.split(self.s.period)
             for cmd in cmds:
                 check_window(cmd.seq, cmd.tick, self.s.period, self.k, self.world.realtime)
@@ -340,6 +349,9 @@ class WorldRole:
             self.check_suspects()
         moved = False
         senses: list[SenseAll] = []  # sent together when the world must wait (or is done)
+        # The newest frame goes out after the measurements: the agents, whom the next tick
+        # waits for, get theirs first, and the frame's bookkeeping overlaps their work.
+        frame = None
         try:
             while self.k < self.s.ticks:
                 k = self.k
@@ -352,10 +364,14 @@ class WorldRole:
                     moved = True
                 if not self.world.ready(k):
                     return moved
-                self.on_frame(self.world.step(k))
+                if frame is not None:
+                    self.on_frame(frame)
+                frame = self.world.step(k)
                 self.k += 1
                 moved = True
             return moved
         finally:
             if senses:
                 self.send_sense(senses[0] if len(senses) == 1 else SenseBatch.join(senses))
+            if frame is not None:
+                self.on_frame(frame)

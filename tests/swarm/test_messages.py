@@ -559,3 +559,61 @@ def test_a_list_of_floats_is_packed_as_it_is_and_anything_else_converted() -> No
     assert [type(x) for x in body(mixed)[6]] == [float, float, float]
     nested = messages.Command(2, 0, 0, 0.0, [[1.0, 2.0, 3.0]], 0.0)
     assert body(nested)[6] == [1.0, 2.0, 3.0]
+
+
+def _decoded_or_error(data: bytes) -> Any:
+    try:
+        return decode(data, messages.Command)
+    except WireError as err:
+        return err
+
+
+def _same_command(fast: Any, full: Any) -> None:
+    assert isinstance(full, messages.Command), full
+    assert type(fast.u) is list and len(fast.u) == 3
+    for name, kind in messages.Command.spec():
+        a, b = getattr(fast, name), getattr(full, name)
+        if kind is None:
+            assert np.asarray(a, dtype=float).tobytes() == b.tobytes(), name
+        else:
+            assert type(a) is type(b) and (a == b or a != a and b != b), name
+
+
+@SETTINGS
+@given(st.data())
+def test_decode_command_is_decode_for_what_it_accepts(data) -> None:
+    """The world's fast command decoder accepts a subset of what decode() accepts (commands
+    whose u is three floats) and gives the same values; anything else it leaves to decode."""
+    values = drawn_values(messages.Command, data,
+                          lambda: data.draw(st.lists(finite, min_size=3, max_size=3)))
+    raw = pack([SCHEMA_VERSION, "cmd", *values.values()])
+    _same_command(messages.decode_command(raw), _decoded_or_error(raw))
+    # and a mutated field: either both take it alike, or the fast one leaves it to decode
+    fields = list(values.values())
+    j = data.draw(st.integers(0, len(fields) - 1))
+    fields[j] = data.draw(msgpack_values)
+    raw = pack([data.draw(st.sampled_from([SCHEMA_VERSION, 2, "1"])),
+                data.draw(st.sampled_from(["cmd", "cmds", "peer"])), *fields])
+    fast, full = messages.decode_command(raw), _decoded_or_error(raw)
+    if fast is not None:
+        _same_command(fast, full)
+
+
+@SETTINGS
+@given(st.binary(max_size=120))
+def test_decode_command_takes_no_garbage(data: bytes) -> None:
+    fast = messages.decode_command(data)
+    if fast is not None:
+        _same_command(fast, _decoded_or_error(data))
+
+
+def test_decode_command_leaves_the_unusual_to_decode() -> None:
+    ok = [SCHEMA_VERSION, "cmd", 2, 5, 5, 0.005, [1.0, 2.0, 3.0], 0.5]
+    assert messages.decode_command(pack(ok)) is not None
+    for j, bad in [(5, 5), (7, 0), (6, [1.0, 2.0]), (6, [1.0, 2.0, 3.0, 4.0]), (6, [1, 2.0, 3.0]),
+                   (5, math.nan), (6, [math.inf, 0.0, 0.0]), (2, True), (3, 2**60)]:
+        body = list(ok)
+        body[j] = bad
+        assert messages.decode_command(pack(body)) is None, (j, bad)
+    assert messages.decode_command(messages.Command(2, 5, 5, 0.0, [0.0] * 3, 0.0)) is None
+    assert messages.decode_command(pack(ok) + b"\x00" * 300) is None

@@ -77,3 +77,40 @@ def test_a_command_on_another_agents_key_is_refused_as_wrong_sender() -> None:
     assert world.world.commands[1].newest_seq == -1  # nothing was taken
     world.handle(keys.cmd(RUN, 2), ok)
     assert len(errors) == len(cases) and world.world.commands[1].newest_seq == 0
+
+
+def test_a_command_whose_input_is_not_three_values_is_refused_and_the_world_goes_on() -> None:
+    """A command with u of 2 or 4 values decodes (vectors have no fixed length on the wire)
+    but must not reach the state: it is a wire error, and the world waits for a good one."""
+    s = _scenario()
+    net = MemoryNetwork(objects=False)
+    errors: list = []
+    world = WorldRole(s, MemoryBus(net), RUN, on_wire_error=errors.append)
+    world.progress()
+    for i in range(1, s.n + 1):
+        if i != 3:
+            world.handle(keys.cmd(RUN, i), Command(i, 0, 0, 0.0, np.zeros(3), 0.0).to_msgpack())
+    for bad in (np.zeros(2), np.zeros(4), np.zeros(0)):
+        world.handle(keys.cmd(RUN, 3), Command(3, 0, 0, 0.0, bad, 0.0).to_msgpack())
+    assert [e.kind for e in errors] == ["malformed"] * 3 and "cmd.u" in str(errors[0])
+    assert not world.progress() and world.k == 0  # still waiting for agent 3
+    world.handle(keys.cmd(RUN, 3), Command(3, 0, 0, 0.0, np.ones(3), 0.0).to_msgpack())
+    assert world.progress() and world.k == 1
+
+
+def test_a_neighbour_input_that_is_not_three_values_is_refused() -> None:
+    """The communicated law's u_{i-1} feeds the control law: a Peer of the wrong length is a
+    wire error, and the agent waits for a good one."""
+    from swarm.messages import Peer
+    s = _scenario("controller.nominal=communicated")
+    net = MemoryNetwork(objects=False)
+    errors: list = []
+    agent = AgentRole(s, 1, MemoryBus(net), RUN, on_wire_error=errors.append)
+    agent.handle(keys.sense(RUN), SenseAll(0, 0, 0.0, np.ones(3 * s.n), np.zeros(3 * s.n))
+                 .to_msgpack())
+    for bad in (np.zeros(2), np.zeros(6)):
+        agent.handle(keys.peer(RUN, 1), Peer(1, 0, 0, 0.0, bad).to_msgpack())
+    assert [e.kind for e in errors] == ["malformed"] * 2 and "peer.u" in str(errors[0])
+    assert not agent.progress() and agent.k == 0  # still waiting for its neighbour's input
+    agent.handle(keys.peer(RUN, 1), Peer(1, 0, 0, 0.0, np.ones(3)).to_msgpack())
+    assert agent.progress() and agent.k == 1
