@@ -73,6 +73,13 @@ class Agent:
         self._u_star_parent = (scenario.formation.desired_input(self.parent, 0.0).tolist()
                                if self.floats and self.peer is None
                                and scenario.formation.constant_input(self.parent) else None)
+        if self.leader:  # its law is on floats (control.leader_input_floats) whatever it tracks
+            f = scenario.formation.leader
+            self.floats = True
+            self._leader_trajectory = (f.position, f.velocity, f.acceleration)
+            # p*_1, v*_1, a*_1 as floats, once, when they never change (a static leader)
+            self._leader_ref = ([x(0.0).tolist() for x in self._leader_trajectory]
+                                if f.constant else None)
 
     def stats(self) -> dict:
         """Controller statistics for summary.json (the CBF-QP's solves and fallbacks)."""
@@ -132,10 +139,12 @@ class Agent:
             if self.peer is not None:
                 self._held_peer(k, t)  # keep the peer link's bookkeeping in step
         elif self.leader:
-            f = self.s.formation.leader
-            u = control.leader_input(meas.a, meas.b, f.position(t), f.velocity(t),
-                                     f.acceleration(t), self.kp, self.kv)
-            u = control.saturate(u, self.a_max)
+            ref = self._leader_ref or [x(t).tolist() for x in self._leader_trajectory]
+            a, b = meas.a, meas.b  # lists from sense_rows(as_lists=True); arrays otherwise
+            if type(a) is not list:
+                a, b = a.tolist(), b.tolist()
+            u = control.saturate_floats(control.leader_input_floats(a, b, *ref, self.kp,
+                                                                    self.kv), self.a_max)
         elif self.floats:
             u, phi = self._follower_input_floats(meas, k, t)  # saturated on floats
         else:

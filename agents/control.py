@@ -200,6 +200,13 @@ def leader_input(
     return a_ref - kp * (p - p_ref) - kv * (v - v_ref)
 
 
+def leader_input_floats(p, v, p_ref, v_ref, a_ref, kp: float, kv: float) -> list[float]:
+    """leader_input() on sequences of three floats, in the same IEEE operations and order
+    (the same bits; tested), for the leader's tick."""
+    return [a - kp * (x - xr) - kv * (w - wr)
+            for x, w, xr, wr, a in zip(p, v, p_ref, v_ref, a_ref)]
+
+
 def saturate(u: Array, a_max: float | None) -> Array:
     """Clip each component to [-a_max, a_max] (a box, as real actuators and the CBF-QP use)."""
     if a_max is None:

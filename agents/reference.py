@@ -45,6 +45,8 @@ class Trajectory:
     #: The acceleration is the same bits at every run time t >= 0 (a static point, a line):
     #: callers may evaluate it once.
     constant_acceleration: bool = False
+    #: Position, velocity and acceleration are the same bits at every t >= 0 (a static point).
+    constant: bool = False
 
 
 def _t(t: Array) -> Array:
@@ -60,7 +62,7 @@ def static(point: Array) -> Trajectory:
         return lambda t: value if np.ndim(t) == 0 else value + 0.0 * _t(t)
 
     return Trajectory(position=const(point), velocity=const(zero), acceleration=const(zero),
-                      constant_acceleration=True)
+                      constant_acceleration=True, constant=True)
 
 
 def line(start: Array, velocity: Array) -> Trajectory:

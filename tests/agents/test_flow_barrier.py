@@ -97,3 +97,40 @@ def test_an_agent_commands_the_same_bits_on_either_path(e, nu, u_nb, a_max, barr
     for c in (cf, cl):
         assert type(c.u) is list and all(type(x) is float for x in c.u)
         assert np.asarray(c.u).tobytes() == cs.u.tobytes() and c.phi == cs.phi  # bits
+
+
+@settings(max_examples=300, deadline=None)
+@given(p=vec, v=vec, pr=vec, vr=vec, ar=vec, kp=gain, kv=gain)
+def test_leader_law_on_floats_equals_vectorized(p, v, pr, vr, ar, kp, kv) -> None:
+    got = control.leader_input_floats(p, v, pr, vr, ar, kp, kv)
+    want = control.leader_input(*map(np.array, (p, v, pr, vr, ar)), kp, kv)
+    assert type(got) is list and np.array(got).tobytes() == want.tobytes()
+
+
+LEADERS = {
+    "static": [],
+    "line": ["leader.trajectory=line", "leader.velocity=[0.3,-0.1,0.05]"],
+    "helix": ["leader.trajectory=helix", "leader.center=[0.0,1.0,0.0]", "leader.radius=1.0",
+              "leader.omega=0.4", "leader.phase=0.2", "leader.climb=0.1"],
+}
+
+
+@settings(max_examples=60, deadline=None)
+@given(p=vec, v=vec, t=st.sampled_from([0.0, 0.001, 0.7, 13.25]),
+       kind=st.sampled_from(sorted(LEADERS)), a_max=st.sampled_from(["", "controller.a_max=2.0"]))
+def test_the_leader_commands_the_bits_of_the_vectorized_law(p, v, t, kind, a_max) -> None:
+    """The leader's tick runs on floats, with p*_1, v*_1, a*_1 evaluated once when they are
+    constant: its command has the bits of saturate(leader_input(...)) on arrays at every t."""
+    s = Scenario.from_config(config.load(ROOT / "configs" / "paper.toml",
+                                         LEADERS[kind] + ([a_max] if a_max else [])))
+    f = s.formation.leader
+    assert f.constant == (kind == "static")
+    want = control.saturate(control.leader_input(np.array(p), np.array(v), f.position(t),
+                                                 f.velocity(t), f.acceleration(t), 4.0, 4.0),
+                            s.cfg["controller"].get("a_max"))
+    k = int(round(t / s.dt))
+    for rows in ((list(map(float, p)), list(map(float, v))), (np.array(p), np.array(v))):
+        leader = Agent(s, 0)
+        leader.push_sense(Sense(1, k, k, t, *rows))
+        cmd, _ = leader._act(leader.sense.take(k), k, k, t, t)
+        assert type(cmd.u) is list and np.array(cmd.u).tobytes() == want.tobytes()
