@@ -361,12 +361,17 @@ class Frames(Message):
                    np.concatenate([np.ravel(f.v) for f in frames]),
                    np.concatenate([np.ravel(f.u) for f in frames]))
 
-    def split(self) -> list[Frame]:
-        """The frames again; raises WireError if the sizes do not add up."""
+    def check(self) -> int:
+        """Raise WireError unless the sizes add up to ``count`` frames; returns 3N."""
         n3, rem = divmod(len(self.p), self.count) if self.count > 0 else (0, 1)
         if rem or len(self.t) != self.count or len(self.v) != len(self.p) or \
                 len(self.u) != len(self.p) or n3 % 3:
             raise WireError("malformed", "frames: sizes do not match count")
+        return n3
+
+    def split(self) -> list[Frame]:
+        """The frames again; raises WireError if the sizes do not add up."""
+        n3 = self.check()
         return [Frame(self.tick + j, float(self.t[j]), self.p[j * n3:(j + 1) * n3],
                       self.v[j * n3:(j + 1) * n3], self.u[j * n3:(j + 1) * n3])
                 for j in range(self.count)]

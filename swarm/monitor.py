@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.messages import Frame
+from swarm.messages import Frame, Frames
 
 
 @dataclass
@@ -70,6 +70,39 @@ class SafetyMonitor:
             new.append(Alert("pair", [int(self.iu[q]) + 1, int(self.ju[q]) + 1], frame.t,
                              frame.tick, float(dist[q] - self.r)))
         self._pair_in = pair_inside
+        self.alerts.extend(new)
+        return new
+
+    def check_frames(self, frames: Frames) -> list[Alert]:
+        """check() of every frame of a batch (ticks in order, each N agents wide), in one set
+        of array operations instead of one per frame: the same alerts in the same order, and
+        the same minima, bit for bit (tests compare it with the loop)."""
+        count, n = frames.count, self.n
+        p = np.reshape(frames.p, (count, n, 3))
+        d = np.linalg.norm(p[:, 1:] - p[:, self.parent[1:]], axis=2) - self.r
+        dist = np.linalg.norm(p[:, self.iu] - p[:, self.ju], axis=2)
+        self.ticks_checked += count
+        self.last_tick = max(self.last_tick, frames.tick + count - 1)
+        self.last_d = d[-1]
+        np.minimum(self.min_d, d.min(axis=0), out=self.min_d)
+        self.min_pair = min(self.min_pair, float(dist.min()))
+        inside, pair_inside = d <= 0, dist <= self.r
+        # a crossing: inside now, not inside at the frame before (the last batch's for the first)
+        edge_new = inside & ~np.vstack([self._edge_in[None], inside[:-1]])
+        pair_new = pair_inside & ~np.vstack([self._pair_in[None], pair_inside[:-1]])
+        self._edge_in, self._pair_in = inside[-1], pair_inside[-1]
+        found = []  # (frame, 0 edge / 1 pair, index): the order check() raises them in
+        found += [(int(f), 0, int(j)) for f, j in zip(*np.nonzero(edge_new))]
+        found += [(int(f), 1, int(q)) for f, q in zip(*np.nonzero(pair_new))]
+        new: list[Alert] = []
+        for f, kind, j in sorted(found):
+            t, tick = float(frames.t[f]), frames.tick + f
+            if kind == 0:
+                new.append(Alert("edge", [j + 2, int(self.parent[j + 1]) + 1], t, tick,
+                                 float(d[f, j])))
+            else:
+                new.append(Alert("pair", [int(self.iu[j]) + 1, int(self.ju[j]) + 1], t, tick,
+                                 float(dist[f, j] - self.r)))
         self.alerts.extend(new)
         return new
 
@@ -163,19 +196,27 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
                     done_agents.add(rep.ident)
                     suspects.pop(rep.ident, None)
                 return
+            if not isinstance(payload, bytes):
+                return
             try:
-                frames = decode(payload, Frames).split() if isinstance(payload, bytes) else []
+                batch = decode(payload, Frames)
+                batch.check()
             except WireError as err:
                 node.wire_errors(err)
                 return
-            alerts: list[Alert] = []
-            for frame in frames:
-                # The world sends every tick once, in order: anything else is not the world's.
-                if frame.tick != mon.ticks_checked or len(frame.p) != 3 * scenario.n:
-                    node.wire_errors(WireError("out_of_order", f"frame of tick {frame.tick}, "
-                                                               f"expected {mon.ticks_checked}"))
-                    continue
-                alerts.extend(mon.check(frame))
+            # The world sends every tick once, in order, N agents wide: the usual batch is
+            # checked at once, anything else frame by frame (what is not the world's is an
+            # error).
+            if batch.tick == mon.ticks_checked and len(batch.p) == batch.count * 3 * scenario.n:
+                alerts = mon.check_frames(batch)
+            else:
+                alerts = []
+                for frame in batch.split():
+                    if frame.tick != mon.ticks_checked or len(frame.p) != 3 * scenario.n:
+                        node.wire_errors(WireError("out_of_order", f"frame of tick "
+                                                   f"{frame.tick}, expected {mon.ticks_checked}"))
+                        continue
+                    alerts.extend(mon.check(frame))
             for alert in alerts:
                 pub_alert(json.dumps(alert.as_dict()).encode())
                 print(f"[monitor] ALERT t={alert.t:.3f} s {alert.kind} "

@@ -131,17 +131,18 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
                     _, payload = item
                     if isinstance(payload, bytes):
                         try:
-                            frames = decode(payload, Frames).split()
+                            frames = decode(payload, Frames)
+                            width = frames.check()  # sizes only: journaled as they came
                         except WireError as err:
                             node.wire_errors(err)
                         else:
-                            if frames[0].tick != written or frames[0].p.size != 3 * n:
+                            if frames.tick != written or width != 3 * n:
                                 # the world sends every tick once, in order, N agents wide
                                 node.wire_errors(WireError("out_of_order", f"frames from tick "
-                                                           f"{frames[0].tick}"))
+                                                           f"{frames.tick}"))
                             else:
                                 journal.write(payload)
-                                written += len(frames)
+                                written += frames.count
                     item = pending.pop(0) if pending else inbox.get_nowait()
                 journal.flush()
                 node.poll_control()

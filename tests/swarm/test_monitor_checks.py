@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm.messages import Frame
+from swarm.messages import Frame, Frames
 from swarm.monitor import LiveView, SafetyMonitor
 
 R = 0.3
@@ -58,6 +58,32 @@ def test_checks_equal_a_loop_over_every_edge_and_pair(n: int, seed: int) -> None
     assert mon.ticks_checked == len(frames)
     assert mon.min_pair == pytest.approx(min_pair, abs=1e-12)
     assert mon.min_d == pytest.approx(min_d, abs=1e-12)
+
+
+
+@settings(deadline=None, max_examples=80, database=None)
+@given(st.integers(2, 12), st.integers(0, 2**32 - 1), st.lists(st.integers(1, 9), min_size=1,
+                                                             max_size=5))
+def test_a_batch_is_checked_as_its_frames_one_by_one(n: int, seed: int, sizes: list[int]
+                                                     ) -> None:
+    """check_frames() on batches of frames (as the world sends them) against check() on each
+    frame: the same alerts in the same order, the same minima and last gaps, bit for bit."""
+    rng = np.random.default_rng(seed)
+    parent = np.array([-1] + [int(rng.integers(0, i)) for i in range(1, n)])
+    one, batched = SafetyMonitor(parent, R), SafetyMonitor(parent, R)
+    tick = 0
+    for size in sizes:
+        frames = [Frame(tick + j, (tick + j) * 0.001, rng.uniform(-0.6, 0.6, 3 * n),
+                        np.zeros(3 * n), np.zeros(3 * n)) for j in range(size)]
+        want = [a for f in frames for a in one.check(f)]
+        got = batched.check_frames(Frames.join(frames))
+        assert [a.as_dict() for a in got] == [a.as_dict() for a in want]
+        tick += size
+    assert [a.as_dict() for a in batched.alerts] == [a.as_dict() for a in one.alerts]
+    for name in ("ticks_checked", "last_tick", "min_pair"):
+        assert getattr(batched, name) == getattr(one, name), name
+    for name in ("min_d", "last_d", "_edge_in", "_pair_in"):
+        assert getattr(batched, name).tobytes() == getattr(one, name).tobytes(), name
 
 
 def _render(n: int) -> str:
