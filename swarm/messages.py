@@ -437,6 +437,23 @@ TYPES: dict[str, type[Message]] = {
 }
 
 
+def _fast_init(cls: type[Message]):
+    """An __init__ for a frozen message class that stores its fields straight into the
+    instance dict: a third of the cost of the one dataclass writes (one object.__setattr__
+    per field), on the several messages every tick builds. The instance is as frozen."""
+    names = [f.name for f in fields(cls)]
+    source = (f"def __init__(self, {', '.join(names)}):\n    d = self.__dict__\n"
+              + "".join(f"    d[{name!r}] = {name}\n" for name in names))
+    scope: dict[str, Any] = {}
+    exec(source, scope)
+    return scope["__init__"]
+
+
+for _cls in TYPES.values():
+    _cls._dataclass_init = _cls.__init__  # the reference the tests compare with
+    _cls.__init__ = _fast_init(_cls)
+
+
 def receive(payload: Any, expect: type[Message] | tuple[type[Message], ...]) -> Any:
     """A received payload as a message of type ``expect`` (or one of several): bytes are
     decoded (and checked); a Message handed over by an in-memory bus is only type-checked."""

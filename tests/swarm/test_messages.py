@@ -617,3 +617,20 @@ def test_decode_command_leaves_the_unusual_to_decode() -> None:
         assert messages.decode_command(pack(body)) is None, (j, bad)
     assert messages.decode_command(messages.Command(2, 5, 5, 0.0, [0.0] * 3, 0.0)) is None
     assert messages.decode_command(pack(ok) + b"\x00" * 300) is None
+
+
+@pytest.mark.parametrize("tag, cls", ALL)
+def test_the_fast_constructor_builds_what_the_dataclass_one_does(tag: str, cls: type) -> None:
+    """Messages are built by a generated __init__ (fields straight into the instance dict):
+    the same instance as the dataclass's own __init__, by position or keyword, and frozen."""
+    import dataclasses
+    values = sample_values(cls)
+    ref = cls.__new__(cls)
+    cls._dataclass_init(ref, **values)
+    for msg in (cls(**values), cls(*values.values())):
+        assert msg == ref and vars(msg) == vars(ref)
+        assert msg.to_msgpack() == ref.to_msgpack()
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(msg, next(iter(values)), None)
+    with pytest.raises(TypeError):
+        cls(*list(values.values())[:-1])  # a field missing is still an error
