@@ -575,13 +575,16 @@ def _own_rows(body: list, agent_id: int, n: int, period: int, vector: Any
     _, tag, seq, mid, t, a, b = body
     width = 3 * n
     i = 3 * (agent_id - 1)
-    if not (_scalar_ok(seq, int) and type(a) is list and type(b) is list and 0 <= i < width):
+    if not (type(seq) is int and -ABSURD_SCALAR <= seq <= ABSURD_SCALAR and type(a) is list
+            and type(b) is list and 0 <= i < width):
         return None
-    if tag == "senseall":
-        if not (_scalar_ok(mid, int) and _scalar_ok(t, float) and len(a) == width == len(b)):
+    if tag == "senseall":  # every tick's message: its checks written out
+        if not (type(mid) is int and -ABSURD_SCALAR <= mid <= ABSURD_SCALAR
+                and type(t) is float and -ABSURD_SCALAR <= t <= ABSURD_SCALAR
+                and len(a) == width == len(b)):
             return None
         ra, rb = a[i:i + 3], b[i:i + 3]
-        if not (_floats_ok(ra) and _floats_ok(rb)):
+        if not _floats_ok(ra + rb):
             return None
         return [Sense(agent_id, seq, mid, t, vector(ra), vector(rb))]
     if tag == "senses":
