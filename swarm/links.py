@@ -281,16 +281,13 @@ class Receiver:
     def waiting_for(self, j: int) -> int | None:
         if self.lost or self.eager:
             return None
-        if not self._perfect or j // self.period >= self._next_seq:  # else: nothing to count
-            self._advance(j)
+        self._advance(j)
         due = self._due_seq
         if due > self._held_seq and due not in self._buffer and due >= self._floor:
             return due
         return None
 
     def take(self, j: int) -> Any:
-        if self._perfect and not (self.lost or self.eager):
-            return self._take_perfect(j)
         if self.lost:
             return self._lost_value
         if self.eager:
@@ -298,30 +295,15 @@ class Receiver:
                 self._due_seq = max(self._due_seq, max(self._buffer))
         elif self.waiting_for(j) is not None:
             raise RuntimeError(f"message {self._due_seq} due at tick {j} has not arrived")
-        if self._due_seq > self._held_seq and self._due_seq in self._buffer:
-            self._held_seq = self._due_seq
-            self._held = self._buffer[self._due_seq]
-            for seq in [s for s in self._buffer if s <= self._held_seq]:
-                del self._buffer[seq]
-        if self._held_seq >= 0:
-            self.stats.add_age(j - self._held_seq * self.period)
-        return self._held
-
-    def _take_perfect(self, j: int) -> Any:
-        """take() on a perfect link: what the general path does, in fewer steps (it is on every
-        agent's and the world's tick)."""
-        self._advance(j)
         due = self._due_seq
         if due > self._held_seq:
             buffer = self._buffer
             held = buffer.pop(due, _MISSING)
             if held is not _MISSING:
                 self._held_seq, self._held = due, held
-                if buffer:
+                if buffer:  # what was superseded while it waited
                     for seq in [s for s in buffer if s < due]:
                         del buffer[seq]
-            elif due >= self._floor:
-                raise RuntimeError(f"message {due} due at tick {j} has not arrived")
         if self._held_seq >= 0:
             self.stats.add_age(j - self._held_seq * self.period)
         return self._held

@@ -17,6 +17,17 @@ def relative_measurements(p: np.ndarray, v: np.ndarray, parent: np.ndarray
     return e, nu
 
 
+def relative_measurements_floats(p: list[float], v: list[float], edges: list[tuple[int, int]]
+                                 ) -> tuple[list[float], list[float]]:
+    """relative_measurements() on flat lists of floats (agent id order, x y z each), the same
+    subtractions so the same bits; ``edges``: (3 i, 3 parent(i)) for every follower i."""
+    e, nu = p[:3], v[:3]  # the leader measures its own state
+    for i, j in edges:
+        e += (p[i] - p[j], p[i + 1] - p[j + 1], p[i + 2] - p[j + 2])
+        nu += (v[i] - v[j], v[i + 1] - v[j + 1], v[i + 2] - v[j + 2])
+    return e, nu
+
+
 class Sensor:
     """Noisy measurements: additive Gaussian noise with standard deviations position_noise [m]
     and velocity_noise [m/s] on every component, drawn from the run's seeded stream."""

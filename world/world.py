@@ -20,7 +20,7 @@ from swarm.messages import (Command, CommandBatch, Control, Frame, Frames, Resum
                             SenseBatch, WireError, decode, decode_command, receive)
 from swarm.scenario import Scenario
 from world import dynamics
-from world.sensing import Sensor
+from world.sensing import Sensor, relative_measurements_floats
 
 
 class World:
@@ -50,11 +50,7 @@ class World:
         seq = k // self.s.period
         t = k * self.s.dt if sent is None else sent
         if self.floats:
-            p, v = self.p, self.v
-            e, nu = p[:3], v[:3]  # the leader measures its own state
-            for i, j in self._edges:
-                e += (p[i] - p[j], p[i + 1] - p[j + 1], p[i + 2] - p[j + 2])
-                nu += (v[i] - v[j], v[i + 1] - v[j + 1], v[i + 2] - v[j + 2])
+            e, nu = relative_measurements_floats(self.p, self.v, self._edges)
             return SenseAll(seq, k, t, e, nu)
         e, nu = self.sensor.measure(self.p, self.v)
         return SenseAll(seq, k, t, e.ravel(), nu.ravel())
@@ -193,15 +189,9 @@ class WorldRole:
         return self.k >= self.s.ticks
 
     def handle(self, key: str, payload: bytes) -> None:
-        if not self.rejoining:  # the usual command, checked as below in fewer steps
-            cmd = decode_command(payload)
-            if cmd is not None and self._cmd_keys.get(key) == cmd.agent and cmd.tick >= 0 \
-                    and 0 <= cmd.seq <= self.k // self.s.period + WINDOW \
-                    and (self.world.realtime or cmd.tick == cmd.seq * self.s.period):
-                self.world.push_command(cmd)
-                return
         try:
-            msg = receive(payload, (Command, CommandBatch))
+            # the usual command in one call; anything else through receive(), which names it
+            msg = decode_command(payload) or receive(payload, (Command, CommandBatch))
             if self._cmd_keys.get(key) != msg.agent:  # agent i commands on its own key only
                 raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
             if type(msg) is Command and len(msg.u) != 3:

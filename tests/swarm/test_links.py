@@ -523,9 +523,9 @@ def test_perfect_fast_path_equals_the_general_schedule(seed: int, period: int) -
 @pytest.mark.parametrize("seed", [3, 4, 5])
 def test_perfect_take_equals_the_general_take_with_gaps_floors_and_early_takes(seed: int
                                                                                ) -> None:
-    """take() on a perfect link has its own path: with messages that never come, a floor
-    below which nothing is waited for, and takes while a message is still due, it must hold,
-    raise and count as the general path does."""
+    """take() on a perfect link (whose schedule is counted, not drawn): with messages that
+    never come, a floor below which nothing is waited for, and takes while a message is still
+    due, it must hold, raise and count as on the general schedule."""
     fast, general = Receiver(model(seed=seed), 1), Receiver(model(seed=seed), 1)
     general._perfect = False
     rnd = random.Random(seed)
