@@ -57,13 +57,18 @@ CONTROL_PERIOD = 0.005
 
 def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None) -> None:
     """Advance the role until done; raise TimeoutError if nothing moves for stall_timeout s
-    (a lost process or message), naming what it waits for."""
+    (a lost process or message), naming what it waits for.
+
+    progress() advances as far as the messages allow, so after it only a new message can move
+    the role: the loop then blocks for one (get() returns at once if one is waiting), and
+    progress() runs once per batch of messages."""
     last = time.monotonic()
     next_poll = last
-    while not role.done:
+    while True:
         moved = role.progress()
-        item = role.inbox.get_nowait() if moved else role.inbox.get(timeout=POLL)
-        moved = drain(role, item) or moved
+        if role.done:
+            return
+        moved = drain(role, role.inbox.get(timeout=POLL)) or moved
         now = time.monotonic()
         if now >= next_poll:  # not on every message: a stop may wait CONTROL_PERIOD more
             node.poll_control()

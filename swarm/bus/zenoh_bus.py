@@ -145,6 +145,8 @@ class ZenohInbox(Inbox):
 
     def get_nowait(self) -> tuple[str, bytes | str] | None:
         """The next item if one is already there, else None."""
+        if self._q.empty():  # not raising Empty: the usual case, once per batch of messages
+            return None
         try:
             item = self._q.get_nowait()
         except queue.Empty:
