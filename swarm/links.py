@@ -211,11 +211,16 @@ class Receiver:
         # messages are gone for good, e.g. after its sender or this receiver restarted).
         self.eager = False
         self._floor = 0  # messages below this seq are never waited for (they are gone)
+        # The tick of the last waiting_for() call if it found nothing missing, else -1: only
+        # arrivals can happen between it and take() (in lockstep, right after it), and they
+        # cannot change that, so take() of that tick need not look again.
+        self._complete_at = -1
 
     def restore(self) -> None:
         """The sender is back (after lose()): serve its messages again."""
         self.lost = False
         self._lost_value = None
+        self._complete_at = -1  # it may be waited for again
 
     def skip_before(self, seq: int) -> None:
         """Never wait for messages below ``seq`` (a receiver that started late)."""
@@ -284,7 +289,9 @@ class Receiver:
         self._advance(j)
         due = self._due_seq
         if due > self._held_seq and due not in self._buffer and due >= self._floor:
+            self._complete_at = -1
             return due
+        self._complete_at = j
         return None
 
     def take(self, j: int) -> Any:
@@ -293,7 +300,7 @@ class Receiver:
         if self.eager:
             if self._buffer:
                 self._due_seq = max(self._due_seq, max(self._buffer))
-        elif self.waiting_for(j) is not None:
+        elif j != self._complete_at and self.waiting_for(j) is not None:
             raise RuntimeError(f"message {self._due_seq} due at tick {j} has not arrived")
         due = self._due_seq
         if due > self._held_seq:

@@ -353,9 +353,14 @@ class Frames(Message):
     @classmethod
     def join(cls, frames: list[Frame]) -> "Frames":
         if type(frames[0].p) is list:  # a world on floats: flat lists travel as they are
-            return cls(frames[0].tick, len(frames), [f.t for f in frames],
-                       [x for f in frames for x in f.p], [x for f in frames for x in f.v],
-                       [x for f in frames for x in f.u])
+            p: list[float] = []
+            v: list[float] = []
+            u: list[float] = []
+            for f in frames:  # += of lists: a third of a comprehension's time
+                p += f.p
+                v += f.v
+                u += f.u
+            return cls(frames[0].tick, len(frames), [f.t for f in frames], p, v, u)
         return cls(frames[0].tick, len(frames), np.array([f.t for f in frames]),
                    np.concatenate([np.ravel(f.p) for f in frames]),
                    np.concatenate([np.ravel(f.v) for f in frames]),

@@ -554,3 +554,54 @@ def test_perfect_take_equals_the_general_take_with_gaps_floors_and_early_takes(s
         assert fast.held_seq == general.held_seq and fast.stats == general.stats
         assert fast.newest_seq == general.newest_seq
     assert 0 < raised < 300  # both outcomes were exercised
+
+
+class _LooksEveryTime(Receiver):
+    """A Receiver whose take() always checks what is missing (no memo of the last look)."""
+
+    def take(self, j: int):
+        self._complete_at = -1
+        return super().take(j)
+
+
+@pytest.mark.parametrize("kw", [{}, {"latency": 0.002, "dropout": 0.2},
+                                {"latency": 0.001, "jitter": 0.003}])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_take_after_a_complete_look_equals_a_take_that_looks_again(kw: dict, seed: int
+                                                                    ) -> None:
+    """take(j) right after waiting_for(j) found nothing missing skips the second look; in any
+    order of looks at this or later ticks, arrivals and takes (also of an older tick after a
+    look ahead, and while a message is due) it holds, raises and counts as a take that looks."""
+    memo, looks = Receiver(model(seed=seed, **kw), 1), _LooksEveryTime(model(seed=seed, **kw), 1)
+    rnd = random.Random(seed)
+    pending = list(range(200))
+    raised = skipped = 0
+    for k in range(200):
+        ops = [("push", k)] * rnd.choice([0, 1, 1, 2])  # arrivals keep up, with gaps
+        for _ in range(rnd.randrange(4)):
+            j = k + rnd.choice([-1, 0, 0, 1, 2])
+            op = rnd.choice(["push", "look", "take", "look and take"])
+            ops += [("look", j), ("take", j)] if op == "look and take" else [(op, j)]
+        for op, j in ops:
+            if j < 0:
+                continue
+            if op == "push":
+                if pending:
+                    seq = pending.pop(rnd.randrange(min(3, len(pending))))
+                    memo.push(seq, seq)
+                    looks.push(seq, seq)
+                continue
+            outcome = []
+            for rx in (memo, looks):
+                if op == "look":
+                    outcome.append(rx.waiting_for(j))
+                    continue
+                skipped += rx is memo and rx._complete_at == j
+                try:
+                    outcome.append(("held", rx.take(j)))
+                except RuntimeError as err:
+                    outcome.append(("raised", str(err)))
+            assert outcome[0] == outcome[1], (k, op, j)
+            raised += op == "take" and outcome[0][0] == "raised"
+            assert memo.held_seq == looks.held_seq and memo.stats == looks.stats
+    assert raised > 0 and skipped > 0  # both the memo and the refusals were exercised
