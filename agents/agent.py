@@ -9,7 +9,7 @@ both drive this same class.
 from __future__ import annotations
 
 import time
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -17,8 +17,8 @@ from agents import control
 from agents.cbf import SafetyFilter
 from swarm import keys
 from swarm.bus import Bus
-from swarm.messages import (Command, CommandBatch, Peer, Resume, Sense, WireError, receive,
-                            sense_rows)
+from swarm.messages import (Command, CommandBatch, Peer, Resume, Sense, WireError, own_senseall,
+                            receive, sense_rows)
 from swarm.node import RunFailure
 from swarm.scenario import Scenario
 from world.world import LOSS_GRACE, check_window
@@ -138,15 +138,11 @@ class Agent:
             u = control.saturate(self.zero, self.a_max)  # nothing measured yet: no thrust
             if self.peer is not None:
                 self._held_peer(k, t)  # keep the peer link's bookkeeping in step
-        elif self.leader:
-            ref = self._leader_ref or [x(t).tolist() for x in self._leader_trajectory]
+        elif self.floats:
             a, b = meas.a, meas.b  # lists from sense_rows(as_lists=True); arrays otherwise
             if type(a) is not list:
                 a, b = a.tolist(), b.tolist()
-            u = control.saturate_floats(control.leader_input_floats(a, b, *ref, self.kp,
-                                                                    self.kv), self.a_max)
-        elif self.floats:
-            u, phi = self._follower_input_floats(meas, k, t)  # saturated on floats
+            u, phi = self.law_floats(a, b, k, t)
         else:
             u, phi = self._follower_input(meas, k, t)
             u = control.saturate(u, self.a_max)
@@ -179,12 +175,21 @@ class Agent:
                 return held.u
         return self.s.formation.desired_input(self.parent, t)
 
-    def _follower_input_floats(self, meas: Sense, k: int, t: float) -> tuple[list[float], float]:
+    def law_floats(self, a: list[float], b: list[float], k: int, t: float
+                   ) -> tuple[list[float], float]:
+        """The saturated input and phi_i on floats (an agent with ``floats``) from its
+        measurement (a, b: lists of 3 floats) at tick k, run time t."""
+        if self.leader:
+            ref = self._leader_ref or [x(t).tolist() for x in self._leader_trajectory]
+            return control.saturate_floats(control.leader_input_floats(a, b, *ref, self.kp,
+                                                                       self.kv),
+                                           self.a_max), 0.0
+        return self._follower_input_floats(a, b, k, t)
+
+    def _follower_input_floats(self, e: list[float], nu: list[float], k: int, t: float
+                               ) -> tuple[list[float], float]:
         """_follower_input() and saturation, for a static edge without prediction, with the
         measured flow and no QP."""
-        e, nu = meas.a, meas.b  # lists from sense_rows(as_lists=True); arrays otherwise
-        if type(e) is not list:
-            e, nu = e.tolist(), nu.tolist()
         u_nb = self._u_star_parent
         if u_nb is None:
             u_nb = self._neighbour_input(k, t).tolist()
@@ -247,10 +252,48 @@ class AgentRole:
         self.parent_alive_key = (keys.alive(run_id, "agent", a.parent + 1)
                                  if a.peer is not None else None)
         self.k = 0
+        self._lane = self._make_lane()
+        # Whether progress() may have something to do: False only right after the lane acted
+        # (only the general path, presence and resume can complete a tick's inputs otherwise).
+        self._stale = True
 
     @property
     def done(self) -> bool:
         return self.k >= self.s.ticks
+
+    def _make_lane(self) -> Callable[[Any], bool] | None:
+        """The fast lane of a lockstep tick in the usual case (the paper's): an agent on floats
+        (see Agent.floats) with a perfect sense link, no communicated input, and a measurement
+        that is exactly the one due at its tick. lane(payload) then does, in a handful of
+        calls, what handle() and progress() would do with it (the same checks, receiver
+        bookkeeping, law and command bytes; tested equal) and returns True; for anything else
+        it changes nothing and returns False, and the general path decides. None if this
+        agent never takes the lane. In the processes the general path's Python costs about
+        three times what it does in one hot loop, on every tick of every agent."""
+        a = self.agent
+        if a.realtime or not a.floats or not a.sense.model.perfect or a.peer is not None \
+                or self.send_peer is not None:
+            return None
+        n, period, dt, ticks, ident = self.s.n, self.s.period, self.s.dt, self.s.ticks, a.id
+        law = a.law_floats if a.leader else a._follower_input_floats
+        receiver, pack, put = a.sense, Command.packer(), self.pub_cmd
+
+        def lane(payload: Any) -> bool:
+            row = own_senseall(payload, ident, n)
+            if row is None:
+                return False
+            seq, tick, t, e, nu = row
+            k = self.k
+            if tick != k or k >= ticks \
+                    or not receiver.serve_perfect(seq, Sense(ident, seq, tick, t, e, nu), k):
+                return False
+            u, phi = law(e, nu, k, k * dt)
+            put(pack(ident, seq, k, k * dt, u, float(phi)))
+            self.k = k + period
+            self._stale = False
+            return True
+
+        return lane
 
     def presence(self, key: str, what: str) -> None:
         """The parent's liveliness token vanished. If it died, its inputs in flight and those
@@ -258,6 +301,7 @@ class AgentRole:
         waited for (the communicated law falls back on u*_{i-1} until the first one). A parent
         that sent its last input and left is not dead: presence and data travel apart, so it
         has LOSS_GRACE seconds for that input to show, as an agent has with the world."""
+        self._stale = True
         if key == self.parent_alive_key and what == "delete" and self.agent.peer is not None:
             self._parent_gone_at = self.clock()
             self._check_parent()
@@ -273,6 +317,7 @@ class AgentRole:
 
     def resume(self, msg: Resume) -> None:
         """Rejoin a running swarm after a restart, from the world's answer."""
+        self._stale = True
         if msg.refused:
             raise RunFailure(f"the world did not take agent {self.agent.id} back: "
                              f"{msg.refused}")
@@ -290,6 +335,9 @@ class AgentRole:
             a.peer.eager = True  # the parent's earlier inputs were sent before we were here
 
     def handle(self, key: str, payload: bytes) -> None:
+        if key == self.sense_key and self._lane is not None and self._lane(payload):
+            return
+        self._stale = True
         try:
             if key == self.sense_key:
                 for row in sense_rows(payload, self.agent.id, self.s.n, self.s.period,
@@ -313,6 +361,8 @@ class AgentRole:
 
     def progress(self) -> bool:
         """Act at every control tick whose inputs have arrived; True if anything happened."""
+        if not self._stale and self._parent_gone_at is None:
+            return False  # the lane acted on the last message, and nothing came since
         if self._parent_gone_at is not None:
             self._check_parent()
         moved = False

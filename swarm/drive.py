@@ -62,14 +62,24 @@ def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None) 
     progress() advances as far as the messages allow, so after it only a new message can move
     the role: the loop then blocks for one (get() returns at once if one is waiting), and
     progress() runs once per batch of messages."""
-    last = time.monotonic()
+    get, get_nowait, handle = role.inbox.get, role.inbox.get_nowait, role.handle
+    monotonic = time.monotonic
+    last = monotonic()
     next_poll = last
     while True:
         moved = role.progress()
         if role.done:
             return
-        moved = drain(role, role.inbox.get(timeout=POLL)) or moved
-        now = time.monotonic()
+        item = get(timeout=POLL)
+        while item is not None:  # drain() written out: this runs for every message
+            moved = True
+            key, payload = item
+            if isinstance(payload, bytes):
+                handle(key, payload)
+            else:
+                presence(role, key, payload)
+            item = get_nowait()
+        now = monotonic()
         if now >= next_poll:  # not on every message: a stop may wait CONTROL_PERIOD more
             node.poll_control()
             next_poll = now + CONTROL_PERIOD

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar
 
 import msgpack
 import numpy as np
@@ -68,6 +68,16 @@ class Message:
             encode = _compile_encode(type(self))
             setattr(type(self), "_encode", encode)
         return encode(self)
+
+    @classmethod
+    def packer(cls) -> Callable[..., bytes]:
+        """A function of the field values (in field order) that returns the bytes to_msgpack()
+        gives for the message they make, without making it (a hot path's encoder)."""
+        pack = cls.__dict__.get("_pack")
+        if pack is None:
+            pack = _compile_pack(cls)
+            setattr(cls, "_pack", pack)
+        return pack
 
     def _to_msgpack_generic(self) -> bytes:
         """to_msgpack() by the definition: a loop over the spec (the generated encoder's
@@ -138,19 +148,32 @@ def _vector(v: Any) -> list[float]:
 def _compile_encode(cls: type[Message]):
     """to_msgpack() for ``cls`` with its fields written out (the same bytes as the loop over
     the spec in _to_msgpack_generic, without its per-field Python overhead on the hot path)."""
+    return _compile_packing(cls, lambda name: f"self.{name}", "encode(self)")
+
+
+def _compile_pack(cls: type[Message]):
+    """pack(*field values) for ``cls``: to_msgpack() of the message those values would make,
+    without making it (the same code as _compile_encode's, on arguments)."""
+    names = [name for name, _ in cls.spec()]
+    return _compile_packing(cls, lambda name: name, f"pack({', '.join(names)})")
+
+
+def _compile_packing(cls: type[Message], ref: Callable[[str], str], signature: str):
     items = [str(SCHEMA_VERSION), "TAG"]
     for name, kind in cls.spec():
+        v = ref(name)
         if kind is None:  # an array of float64, or a list of floats kept as it is
-            items.append(f"(v.tolist() if type(v := self.{name}) is ndarray and v.ndim == 1 "
-                         f"and v.dtype == F8 else v if type(v) is list and "
-                         f"FLOAT.issuperset(map(type, v)) else vector(v))")
+            # (_x, not a field's name: pack() has the fields as its arguments)
+            items.append(f"(_x.tolist() if type(_x := {v}) is ndarray and _x.ndim == 1 "
+                         f"and _x.dtype == F8 else _x if type(_x) is list and "
+                         f"FLOAT.issuperset(map(type, _x)) else vector(_x))")
         else:
-            items.append(f"self.{name}")
-    source = f"def encode(self):\n    return packer().pack([{', '.join(items)}])"
+            items.append(v)
+    source = f"def {signature}:\n    return packer().pack([{', '.join(items)}])"
     scope = {"packer": _packer, "TAG": cls.TAG, "ndarray": np.ndarray, "F8": _F8,
              "vector": _vector, "FLOAT": {float}}
     exec(source, scope)
-    return scope["encode"]
+    return scope[signature.split("(")[0]]
 
 
 def _compile_fast(cls: type[Message]):
@@ -509,12 +532,19 @@ def decode_command(data: Any) -> Command | None:
     if type(body) is not list or len(body) != 8:
         return None
     version, tag, agent, seq, tick, t, u, phi = body
-    if (type(version) is int and version == SCHEMA_VERSION and tag == "cmd"
-            and _scalar_ok(agent, int) and _scalar_ok(seq, int) and _scalar_ok(tick, int)
-            and _scalar_ok(t, float) and _scalar_ok(phi, float) and type(u) is list
-            and len(u) == 3 and _floats_ok(u)):
-        return Command(agent, seq, tick, t, u, phi)
-    return None
+    # _scalar_ok() and _floats_ok() written out: this runs on every command
+    if not (type(version) is int and version == SCHEMA_VERSION and tag == "cmd"
+            and type(agent) is int and -ABSURD_SCALAR <= agent <= ABSURD_SCALAR
+            and type(seq) is int and -ABSURD_SCALAR <= seq <= ABSURD_SCALAR
+            and type(tick) is int and -ABSURD_SCALAR <= tick <= ABSURD_SCALAR
+            and type(t) is float and -ABSURD_SCALAR <= t <= ABSURD_SCALAR
+            and type(phi) is float and -ABSURD_SCALAR <= phi <= ABSURD_SCALAR
+            and type(u) is list and len(u) == 3):
+        return None
+    for x in u:
+        if type(x) is not float or not -ABSURD <= x <= ABSURD:
+            return None
+    return Command(agent, seq, tick, t, u, phi)
 
 
 def sense_rows(payload: Any, agent_id: int, n: int, period: int, as_lists: bool = False
@@ -574,25 +604,63 @@ def _scalar_ok(x: Any, kind: type) -> bool:
     return type(x) is kind and -ABSURD_SCALAR <= x <= ABSURD_SCALAR
 
 
+def own_senseall(payload: Any, agent_id: int, n: int
+                 ) -> tuple[int, int, float, list[float], list[float]] | None:
+    """(seq, tick, t, a, b) of agent ``agent_id``'s row of a well-formed SenseAll of ``n``
+    agents, a and b as lists of 3 floats; None for anything else (a SenseBatch, a probe,
+    anything irregular), about which sense_rows() decides. What it returns is what
+    sense_rows(..., as_lists=True) returns as its one row (tested): the agents' fast lane."""
+    if type(payload) is not bytes or len(payload) > MAX_MESSAGE_BYTES:
+        return None
+    try:
+        body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception:
+        return None
+    if type(body) is list and len(body) == 7 and type(body[0]) is int \
+            and body[0] == SCHEMA_VERSION and body[1] == "senseall":
+        return _senseall_row(body, agent_id, n)
+    return None
+
+
+def _senseall_row(body: list, agent_id: int, n: int
+                  ) -> tuple[int, int, float, list[float], list[float]] | None:
+    """The checks of a decoded SenseAll ``body`` ([version, "senseall", seq, tick, t, a, b])
+    that sense_rows() makes on the usual message, and agent ``agent_id``'s row if they pass."""
+    _, _, seq, tick, t, a, b = body
+    width = 3 * n
+    i = 3 * (agent_id - 1)
+    # _scalar_ok() and _floats_ok() written out: this runs on every tick of every agent
+    if not (type(seq) is int and -ABSURD_SCALAR <= seq <= ABSURD_SCALAR
+            and type(tick) is int and -ABSURD_SCALAR <= tick <= ABSURD_SCALAR
+            and type(t) is float and -ABSURD_SCALAR <= t <= ABSURD_SCALAR
+            and type(a) is list and type(b) is list and len(a) == width == len(b)
+            and 0 <= i < width):
+        return None
+    ra, rb = a[i:i + 3], b[i:i + 3]
+    for x in ra + rb:
+        if type(x) is not float or not -ABSURD <= x <= ABSURD:
+            return None
+    return seq, tick, t, ra, rb
+
+
 def _own_rows(body: list, agent_id: int, n: int, period: int, vector: Any
                ) -> list[Sense] | None:
     """sense_rows() for a well-formed message, or None (then the checked path decides);
     ``vector`` makes a and b of a row from their slices (np.array, or list)."""
-    _, tag, seq, mid, t, a, b = body
+    tag = body[1]
+    if tag == "senseall":
+        row = _senseall_row(body, agent_id, n)
+        if row is None:
+            return None
+        seq, tick, t, ra, rb = row
+        return [Sense(agent_id, seq, tick, t, vector(ra), vector(rb))]
+    _, _, seq, count, t, a, b = body
     width = 3 * n
     i = 3 * (agent_id - 1)
-    if not (_scalar_ok(seq, int) and type(a) is list and type(b) is list and 0 <= i < width):
-        return None
-    if tag == "senseall":
-        if not (_scalar_ok(mid, int) and _scalar_ok(t, float) and len(a) == width == len(b)):
-            return None
-        ra, rb = a[i:i + 3], b[i:i + 3]
-        if not (_floats_ok(ra) and _floats_ok(rb)):
-            return None
-        return [Sense(agent_id, seq, mid, t, vector(ra), vector(rb))]
     if tag == "senses":
-        count = mid
-        if not (_scalar_ok(count, int) and count > 0 and type(t) is list and len(t) == count
+        if not (_scalar_ok(seq, int) and type(a) is list and type(b) is list
+                and 0 <= i < width and _scalar_ok(count, int) and count > 0
+                and type(t) is list and len(t) == count
                 and len(a) == count * width == len(b) and _floats_ok(t)):
             return None
         rows = []

@@ -183,15 +183,25 @@ class WorldRole:
         self._resume_pubs: dict[int, Callable[[bytes], None]] = {}
         self.k = 0
         self._sensed = -1
+        # the usual command's few lines in handle() (lockstep); off: the general path only
+        self._fast_commands = not realtime
 
     @property
     def done(self) -> bool:
         return self.k >= self.s.ticks
 
     def handle(self, key: str, payload: bytes) -> None:
+        msg = decode_command(payload)  # the usual command in one call, or None
+        # The usual case in lockstep, in a few lines: a command on its agent's key, due now or
+        # later within the window (what the checks below accept of it), no rejoin under way.
+        if msg is not None and self._cmd_keys.get(key) == msg.agent and self._fast_commands \
+                and msg.tick == msg.seq * self.s.period \
+                and 0 <= msg.seq <= self.k // self.s.period + WINDOW and not self.rejoining:
+            self.world.commands[msg.agent - 1].push(msg.seq, msg)
+            return
         try:
-            # the usual command in one call; anything else through receive(), which names it
-            msg = decode_command(payload) or receive(payload, (Command, CommandBatch))
+            # anything else through receive(), which names what is wrong
+            msg = msg or receive(payload, (Command, CommandBatch))
             if self._cmd_keys.get(key) != msg.agent:  # agent i commands on its own key only
                 raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
             if type(msg) is Command and len(msg.u) != 3:

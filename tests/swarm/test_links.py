@@ -605,3 +605,70 @@ def test_take_after_a_complete_look_equals_a_take_that_looks_again(kw: dict, see
             raised += op == "take" and outcome[0][0] == "raised"
             assert memo.held_seq == looks.held_seq and memo.stats == looks.stats
     assert raised > 0 and skipped > 0  # both the memo and the refusals were exercised
+
+
+def _state(rx: Receiver) -> tuple:
+    return (rx.held_seq, rx._held, dict(rx._buffer), rx._next_seq, rx._due_seq,
+            rx._complete_at, rx.stats)
+
+
+@pytest.mark.parametrize("period", [1, 2])
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_serve_perfect_is_push_look_and_take(seed: int, period: int) -> None:
+    """serve_perfect(seq, payload, j) leaves a receiver as push(), waiting_for(j) and take(j)
+    do when it serves, and changes nothing when it refuses: with arrivals early, late,
+    repeated or missing, looks ahead, floors, and an eager or lost link."""
+    lane, calls = Receiver(model(seed=seed), period), Receiver(model(seed=seed), period)
+    rnd = random.Random(seed)
+    served = refused = 0
+    for k in range(0, 400, period):
+        seq = k // period
+        ops = [("serve", seq)] * rnd.choice([1, 1, 1, 0])
+        for _ in range(rnd.randrange(3)):
+            ops.append(rnd.choice([("push", seq + rnd.choice([-1, 0, 1, 2])), ("look", k),
+                                   ("look", k + period), ("serve", seq + rnd.choice([-1, 1])),
+                                   ("floor", seq + rnd.choice([0, 1]))]))
+        if k >= 300 and rnd.random() < 0.05:  # late: an eager link never serves again
+            ops.append(rnd.choice([("eager", 0), ("lose", 0), ("restore", 0)]))
+        rnd.shuffle(ops)
+        for op, x in ops:
+            if op == "serve":
+                before = _state(lane)
+                if lane.serve_perfect(x, ("payload", x), x * period):
+                    served += 1
+                    calls.push(x, ("payload", x))
+                    assert calls.waiting_for(x * period) is None
+                    calls.take(x * period)
+                else:
+                    refused += 1
+                    assert _state(lane) == before
+            elif op == "push":
+                lane.push(x, ("payload", x))
+                calls.push(x, ("payload", x))
+            elif op == "look":
+                assert lane.waiting_for(x) == calls.waiting_for(x)
+            elif op == "floor":
+                lane.skip_before(x)
+                calls.skip_before(x)
+            elif op == "eager":
+                lane.eager = calls.eager = True
+            elif op == "lose":
+                lane.lose()
+                calls.lose()
+            else:
+                lane.restore()
+                calls.restore()
+            assert _state(lane) == _state(calls), (k, op, x)
+        if lane.held_seq < seq:  # not served: the general path looks, and takes if it may
+            missing = calls.waiting_for(k)
+            assert lane.waiting_for(k) == missing
+            if missing is None:
+                assert lane.take(k) == calls.take(k)
+            assert _state(lane) == _state(calls), k
+    assert served > 50 and refused > 10  # both were exercised
+
+
+def test_serve_perfect_refuses_a_link_that_is_not_perfect() -> None:
+    rx = Receiver(model(latency=0.001), 1)
+    assert not rx.serve_perfect(0, "m", 0)
+    assert rx.stats.sent == 0 and rx.held_seq == -1

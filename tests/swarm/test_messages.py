@@ -547,8 +547,10 @@ def test_generated_encoder_gives_the_bytes_of_the_loop_over_the_spec(item, data)
                                  st.integers(-1000, 1000).map(float), max_size=12))
         return as_form(raw, form)
 
-    msg = cls(**drawn_values(cls, data, vector))
+    values = drawn_values(cls, data, vector)
+    msg = cls(**values)
     assert msg.to_msgpack() == msg._to_msgpack_generic()
+    assert cls.packer()(*[values[name] for name, _ in cls.spec()]) == msg.to_msgpack()
     assert_same(msg, decode(msg.to_msgpack(), expect=cls))
 
 

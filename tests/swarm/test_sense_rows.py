@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from swarm.messages import (ABSURD, SCHEMA_VERSION, Sense, SenseAll, SenseBatch, WireError,
-                            sense_rows, sense_rows_checked)
+                            own_senseall, sense_rows, sense_rows_checked)
 
 SETTINGS = settings(deadline=None, max_examples=150, database=None,
                     suppress_health_check=[HealthCheck.too_slow])
@@ -137,3 +137,65 @@ def test_rows_as_lists_carry_the_same_floats(case) -> None:
         for x, y in ((g.a, w.a), (g.b, w.b)):
             assert type(x) is list and len(x) == 3 and all(type(v) is float for v in x)
             assert np.array(x).tobytes() == y.tobytes()
+
+
+# ---- own_senseall: the agents' fast lane reads its row with it ---------------------------------
+
+
+def _lane_equals_rows(payload, agent_id: int, n: int, period: int) -> bool:
+    """own_senseall() gives what sense_rows(as_lists=True) gives as its one row, or None;
+    True if it gave a row."""
+    got = own_senseall(payload, agent_id, n)
+    if got is None:
+        return False
+    rows = sense_rows(payload, agent_id, n, period, as_lists=True)
+    assert len(rows) == 1
+    row = rows[0]
+    seq, tick, t, a, b = got
+    assert (seq, tick, t.hex()) == (row.seq, row.tick, row.t.hex())
+    assert type(a) is list and type(b) is list
+    assert np.array(a).tobytes() == np.array(row.a).tobytes()
+    assert np.array(b).tobytes() == np.array(row.b).tobytes()
+    return True
+
+
+@SETTINGS
+@given(messages())
+def test_own_senseall_reads_every_well_formed_senseall_and_nothing_else(case) -> None:
+    msg, n, period, agent_id = case
+    payload = msg.to_msgpack()
+    assert _lane_equals_rows(payload, agent_id, n, period) == (type(msg) is SenseAll)
+    assert own_senseall(msg, agent_id, n) is None  # a message handed over in memory
+
+
+@SETTINGS
+@given(st.integers(0, 6), st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**63 - 1),
+                                    st.floats(), st.text(max_size=3),
+                                    st.lists(st.floats(), max_size=14)))
+def test_own_senseall_takes_a_mutated_field_only_as_sense_rows_does(j: int, value) -> None:
+    """One field changed to anything: own_senseall() either leaves the message to
+    sense_rows() or reads what sense_rows() reads; it never raises."""
+    body = _body()
+    body[j] = value
+    payload = msgpack.packb(body)
+    try:
+        sense_rows(payload, 2, 4, 1, as_lists=True)
+    except WireError:
+        assert own_senseall(payload, 2, 4) is None
+        return
+    _lane_equals_rows(payload, 2, 4, 1)
+
+
+@pytest.mark.parametrize("name", list(BAD))
+def test_own_senseall_leaves_every_bad_message_to_sense_rows(name: str) -> None:
+    assert own_senseall(BAD[name], 2, 4) is None
+
+
+def test_own_senseall_reads_only_its_own_row() -> None:
+    a = [0.5] * 12
+    a[9] = math.nan  # agent 4's row: agent 2 still reads its own, agent 4 leaves it
+    payload = msgpack.packb(_body(f5=a))
+    assert own_senseall(payload, 2, 4)[3] == [0.5] * 3
+    assert own_senseall(payload, 4, 4) is None
+    assert own_senseall(payload, 5, 4) is None  # no such agent
+    assert own_senseall(msgpack.packb(_body()), 2, 5) is None  # not 5 agents wide
