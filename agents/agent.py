@@ -64,7 +64,8 @@ class Agent:
             f = scenario.formation
             self.omega = f.omega[i] if f.rotating(i) else None
         # The paper's law on a static edge, with the barrier from the measured flow: computed
-        # on plain floats (control.nominal_static), the same bits as the vectorized functions.
+        # on plain floats (control.follower_static_floats), the same bits as the vectorized
+        # functions.
         self.floats = (not self.leader and self.omega is None and self.cbf is None
                        and not self.range_flow and not self.predict)
         self._e_star = (scenario.formation.edge(i, 0.0).tolist() if self.floats else None)
@@ -193,11 +194,9 @@ class Agent:
         u_nb = self._u_star_parent
         if u_nb is None:
             u_nb = self._neighbour_input(k, t).tolist()
-        u = control.nominal_static(e, nu, self._e_star, u_nb, self.kp, self.kv, self.eta)
-        t0, t1, t2, phi = control.flow_barrier_floats(e, nu, self.r, self.ko, self.d_floor)
-        if self.ko:
-            u = (u[0] + t0, u[1] + t1, u[2] + t2)
-        return control.saturate_floats(u, self.a_max), phi
+        return control.follower_static_floats(e, nu, self._e_star, u_nb, self.kp, self.kv,
+                                              self.eta, self.r, self.ko, self.d_floor,
+                                              self.a_max)
 
     def _follower_input(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
         f = self.s.formation
@@ -276,7 +275,8 @@ class AgentRole:
             return None
         n, period, dt, ticks, ident = self.s.n, self.s.period, self.s.dt, self.s.ticks, a.id
         law = a.law_floats if a.leader else a._follower_input_floats
-        receiver, pack, put = a.sense, Command.packer(), self.pub_cmd
+        # a Packer of the lane's own: it runs on the thread that drives this role only
+        receiver, pack, put = a.sense, Command.packer(own=True), self.pub_cmd
 
         def lane(payload: Any) -> bool:
             row = own_senseall(payload, ident, n)

@@ -171,22 +171,40 @@ def nominal(
     )
 
 
-def nominal_static(e, nu, e_star, u_neighbour, kp: float, kv: float, eta: float
-                   ) -> tuple[float, float, float]:
-    """nominal() for one follower on a static edge (omega None), on sequences of three floats.
+def follower_static_floats(e, nu, e_star, u_neighbour, kp: float, kv: float, eta: float,
+                           safety_distance: float, ko: float, d_floor: float,
+                           a_max: float | None) -> tuple[list[float], float]:
+    """One follower's whole law on a static edge (omega None) with the measured flow, on
+    sequences of three floats: saturate(nominal() + (barrier if ko)), and phi_i.
 
     An agent runs this every tick, where numpy's per-call overhead on 3-vectors costs several
-    times the arithmetic. It does the same IEEE operations in the same order as nominal(), so
+    times the arithmetic, and in the processes every function call costs several times more
+    than in a hot loop (each wake finds the caches cold): so nominal(), flow_barrier_floats()
+    and saturate_floats() are written out here, the same IEEE operations in the same order, so
     the results are the same bits (tests check it)."""
-    t0, t1, t2 = e[0] - e_star[0], e[1] - e_star[1], e[2] - e_star[2]
+    e0, e1, e2 = e
     n0, n1, n2 = nu
+    t0, t1, t2 = e0 - e_star[0], e1 - e_star[1], e2 - e_star[2]
     hp = eta / math.sqrt(1.0 + (t0 * t0 + t1 * t1 + t2 * t2))
     hv = eta / math.sqrt(1.0 + math.sqrt(n0 * n0 + n1 * n1 + n2 * n2))
     a = -kp * hp
     b = kv * hv
     u0, u1, u2 = u_neighbour
-    return (a * t0 - b * n0 + 0.0 + u0, a * t1 - b * n1 + 0.0 + u1,
-            a * t2 - b * n2 + 0.0 + u2)
+    u0, u1, u2 = a * t0 - b * n0 + 0.0 + u0, a * t1 - b * n1 + 0.0 + u1, a * t2 - b * n2 + 0.0 + u2
+    # flow_barrier_floats()
+    dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    g0, g1, g2 = e0 / dist, e1 / dist, e2 / dist
+    d = dist - safety_distance
+    phi = (g0 * n0 + g1 * n1 + g2 * n2) / max(d, d_floor)
+    if ko:
+        k = -ko
+        u0, u1, u2 = u0 + k * g0 * phi, u1 + k * g1 * phi, u2 + k * g2 * phi
+    # saturate_floats()
+    if a_max is None:
+        return [float(u0), float(u1), float(u2)], phi
+    hi = float(a_max)
+    lo = -hi
+    return [min(max(u0, lo), hi), min(max(u1, lo), hi), min(max(u2, lo), hi)], phi
 
 
 def leader_input(

@@ -70,9 +70,13 @@ class Message:
         return encode(self)
 
     @classmethod
-    def packer(cls) -> Callable[..., bytes]:
+    def packer(cls, own: bool = False) -> Callable[..., bytes]:
         """A function of the field values (in field order) that returns the bytes to_msgpack()
-        gives for the message they make, without making it (a hot path's encoder)."""
+        gives for the message they make, without making it (a hot path's encoder). ``own``:
+        one with a msgpack Packer of its own, for one thread only (it skips finding the
+        thread's Packer on every call)."""
+        if own:
+            return _compile_pack(cls, msgpack.Packer(use_bin_type=True))
         pack = cls.__dict__.get("_pack")
         if pack is None:
             pack = _compile_pack(cls)
@@ -151,14 +155,16 @@ def _compile_encode(cls: type[Message]):
     return _compile_packing(cls, lambda name: f"self.{name}", "encode(self)")
 
 
-def _compile_pack(cls: type[Message]):
+def _compile_pack(cls: type[Message], packer: msgpack.Packer | None = None):
     """pack(*field values) for ``cls``: to_msgpack() of the message those values would make,
-    without making it (the same code as _compile_encode's, on arguments)."""
+    without making it (the same code as _compile_encode's, on arguments); with ``packer``,
+    packed by that one instead of the calling thread's."""
     names = [name for name, _ in cls.spec()]
-    return _compile_packing(cls, lambda name: name, f"pack({', '.join(names)})")
+    return _compile_packing(cls, lambda name: name, f"pack({', '.join(names)})", packer)
 
 
-def _compile_packing(cls: type[Message], ref: Callable[[str], str], signature: str):
+def _compile_packing(cls: type[Message], ref: Callable[[str], str], signature: str,
+                     packer: msgpack.Packer | None = None):
     items = [str(SCHEMA_VERSION), "TAG"]
     for name, kind in cls.spec():
         v = ref(name)
@@ -169,9 +175,11 @@ def _compile_packing(cls: type[Message], ref: Callable[[str], str], signature: s
                          f"FLOAT.issuperset(map(type, _x)) else vector(_x))")
         else:
             items.append(v)
-    source = f"def {signature}:\n    return packer().pack([{', '.join(items)}])"
-    scope = {"packer": _packer, "TAG": cls.TAG, "ndarray": np.ndarray, "F8": _F8,
-             "vector": _vector, "FLOAT": {float}}
+    call = "packer().pack" if packer is None else "bound"
+    source = f"def {signature}:\n    return {call}([{', '.join(items)}])"
+    scope = {"packer": _packer, "bound": packer.pack if packer is not None else None,
+             "TAG": cls.TAG, "ndarray": np.ndarray, "F8": _F8, "vector": _vector,
+             "FLOAT": {float}}
     exec(source, scope)
     return scope[signature.split("(")[0]]
 

@@ -1,5 +1,5 @@
-"""The agents' scalar paths (control.flow_barrier, nominal_static, saturate_floats) give the
-same bits as the vectorized functions that the batch engine uses."""
+"""The agents' scalar paths (control.flow_barrier, follower_static_floats, saturate_floats) give
+the same bits as the vectorized functions that the batch engine uses."""
 
 from __future__ import annotations
 
@@ -47,15 +47,31 @@ gain = st.floats(0.0, 30.0)
 
 
 @settings(max_examples=300, deadline=None)
-@given(e=vec, nu=vec, e_star=vec, u_nb=vec, kp=gain, kv=gain, eta=st.floats(0.1, 10.0))
-def test_static_nominal_equals_vectorized(e, nu, e_star, u_nb, kp, kv, eta) -> None:
-    got = control.nominal_static(e, nu, e_star, u_nb, kp, kv, eta)
+@given(e=vec, nu=vec, e_star=vec, u_nb=vec, kp=gain, kv=gain, eta=st.floats(0.1, 10.0),
+       r=st.floats(0.01, 2.0), ko=st.sampled_from([0.0, 0, 7.0]) | st.floats(0.0, 20.0),
+       floor=st.sampled_from([1e-6, 1e-3, 0.1]),
+       a_max=st.one_of(st.none(), st.floats(0.01, 100.0), st.integers(1, 50)))
+def test_static_follower_law_equals_vectorized(e, nu, e_star, u_nb, kp, kv, eta, r, ko, floor,
+                                               a_max) -> None:
+    """saturate(nominal + barrier), phi: the float form against the vectorized functions."""
+    if np.linalg.norm(np.array(e)) < 1e-6:
+        return  # g is undefined at e = 0 in both forms
+    got, phi = control.follower_static_floats(e, nu, e_star, u_nb, kp, kv, eta, r, ko, floor,
+                                              a_max)
     want = control.nominal(np.array(e), np.array(nu), np.array(e_star), None, None,
                            np.array(u_nb), kp, kv, eta)
-    assert np.array_equal(np.array(got), want)
+    rel = control.relative_state(np.array(e), np.array(nu), r)
+    if ko:
+        want = want + control.barrier_term(rel, ko, floor)
+    want = control.saturate(want, a_max)
+    assert type(got) is list and all(type(x) is float for x in got)
+    assert np.array(got).tobytes() == want.tobytes()
+    assert type(phi) is float and phi == float(control.divergent_flow(rel, floor))
     batch = control.nominal(np.stack([np.array(e)] * 2), np.stack([np.array(nu)] * 2),
                             np.array(e_star), None, None, np.array(u_nb), kp, kv, eta)
-    assert np.array_equal(batch[1], want)
+    assert np.array_equal(batch[1], control.nominal(np.array(e), np.array(nu),
+                                                    np.array(e_star), None, None,
+                                                    np.array(u_nb), kp, kv, eta))
 
 
 @settings(max_examples=200, deadline=None)

@@ -550,7 +550,9 @@ def test_generated_encoder_gives_the_bytes_of_the_loop_over_the_spec(item, data)
     values = drawn_values(cls, data, vector)
     msg = cls(**values)
     assert msg.to_msgpack() == msg._to_msgpack_generic()
-    assert cls.packer()(*[values[name] for name, _ in cls.spec()]) == msg.to_msgpack()
+    fields = [values[name] for name, _ in cls.spec()]
+    assert cls.packer()(*fields) == msg.to_msgpack()  # without making the message
+    assert cls.packer(own=True)(*fields) == msg.to_msgpack()
     assert_same(msg, decode(msg.to_msgpack(), expect=cls))
 
 
