@@ -62,11 +62,15 @@ class Message:
             setattr(cls, "_spec", cached)
         return cached
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.to_msgpack = Message.to_msgpack  # its own encoder, not a parent's compiled one
+
     def to_msgpack(self) -> bytes:
-        encode = type(self).__dict__.get("_encode")
-        if encode is None:
-            encode = _compile_encode(type(self))
-            setattr(type(self), "_encode", encode)
+        """The message's bytes on the wire. The first call compiles the class's encoder and
+        puts it in the class's place of this method, so later calls are that one call."""
+        encode = _compile_encode(type(self))
+        setattr(type(self), "to_msgpack", encode)
         return encode(self)
 
     @classmethod
@@ -175,9 +179,11 @@ def _compile_packing(cls: type[Message], ref: Callable[[str], str], signature: s
                          f"FLOAT.issuperset(map(type, _x)) else vector(_x))")
         else:
             items.append(v)
-    call = "packer().pack" if packer is None else "bound"
+    # the thread's Packer without a call to _packer() once it exists
+    call = '(getattr(local, "packer", None) or packer()).pack' if packer is None else "bound"
     source = f"def {signature}:\n    return {call}([{', '.join(items)}])"
-    scope = {"packer": _packer, "bound": packer.pack if packer is not None else None,
+    scope = {"packer": _packer, "local": _local,
+             "bound": packer.pack if packer is not None else None,
              "TAG": cls.TAG, "ndarray": np.ndarray, "F8": _F8, "vector": _vector,
              "FLOAT": {float}}
     exec(source, scope)

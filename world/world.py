@@ -33,6 +33,7 @@ class World:
         self.sensor = Sensor(scenario.parent, sensing["position_noise"],
                              sensing["velocity_noise"], scenario.noise_rng())
         self.commands = [scenario.receiver("command", i) for i in range(scenario.n)]
+        self._ready_k, self._ready_from = -1, 0  # see ready()
         # A small swarm with noise-free sensing keeps its state as flat lists of floats (agent
         # id order, x y z each): numpy's per-call cost is most of a tick on (N, 3) arrays of a
         # few agents. The same IEEE operations in the same order: the same bits (tested).
@@ -64,10 +65,16 @@ class World:
 
     def ready(self, k: int) -> bool:
         """Whether every command due at tick k has arrived (lockstep): waiting_for(k) is empty,
-        found without building the list (this is asked after every command that arrives)."""
-        for rx in self.commands:
-            if rx.waiting_for(k) is not None:
+        found without building the list (this is asked after every command that arrives).
+        The links before the first one found missing at k are not asked again at k: arrivals
+        cannot make them miss anything (only restore() could, and it is realtime's)."""
+        commands = self.commands
+        i = self._ready_from if self._ready_k == k else 0
+        while i < len(commands):
+            if commands[i].waiting_for(k) is not None:
+                self._ready_k, self._ready_from = k, i
                 return False
+            i += 1
         return True
 
     def waiting_for(self, k: int) -> list[int]:

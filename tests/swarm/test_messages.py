@@ -638,3 +638,23 @@ def test_the_fast_constructor_builds_what_the_dataclass_one_does(tag: str, cls: 
             setattr(msg, next(iter(values)), None)
     with pytest.raises(TypeError):
         cls(*list(values.values())[:-1])  # a field missing is still an error
+
+
+def test_the_compiled_encoder_is_each_class_its_own() -> None:
+    """to_msgpack() puts the class's compiled encoder in its own place on the first call; a
+    class derived from one that did must still encode its own tag."""
+    from dataclasses import dataclass
+
+    cmd = messages.Command(1, 2, 3, 0.5, [1.0, 2.0, 3.0], 0.1)
+    first = cmd.to_msgpack()
+    assert messages.Command.__dict__["to_msgpack"] is not messages.Message.to_msgpack
+    assert cmd.to_msgpack() == first == cmd._to_msgpack_generic()
+
+    @dataclass(frozen=True)
+    class Derived(messages.Command):
+        TAG = "derived"  # (not annotated: a class attribute, not a field)
+
+    derived = Derived(1, 2, 3, 0.5, [1.0, 2.0, 3.0], 0.1)
+    assert msgpack.unpackb(derived.to_msgpack())[1] == "derived"
+    assert derived.to_msgpack() == derived._to_msgpack_generic()
+    assert msgpack.unpackb(cmd.to_msgpack())[1] == "cmd"

@@ -112,3 +112,58 @@ def test_rows_of_a_float_world_are_arrays_unless_lists_are_asked_for(agent_id: i
     assert _bits(row.a) == _bits(lrow.a) and _bits(row.b) == _bits(lrow.b)
     (wire,) = sense_rows(msg.to_msgpack(), agent_id, s.n, s.period)
     assert _bits(wire.a) == _bits(row.a)
+
+
+class _AsksEveryLink(World):
+    """ready() that asks every link every time (no memo of the links found complete)."""
+
+    def ready(self, k: int) -> bool:
+        self._ready_k = -1
+        return super().ready(k)
+
+
+@pytest.mark.parametrize("sets", [[], ["links.command.latency=0.002"],
+                                  ["links.command.dropout=0.3", "links.command.jitter=0.003"],
+                                  ["run.control_dt=0.002"]], ids=lambda c: ",".join(c) or "paper")
+@pytest.mark.parametrize("seed", [1, 2])
+def test_ready_skips_links_found_complete_and_still_answers_as_asking_all(sets, seed) -> None:
+    """The world asks ready(k) after every command that arrives; the links before the first
+    one found missing are not asked again at k. In any arrival order (early, late, some never)
+    it must answer, and the world step, as asking every link each time."""
+    import random
+
+    s = _scenario(f"run.seed={seed}", "run.duration=0.2", *sets)
+    memo, every = World(s), _AsksEveryLink(s)
+    rnd = random.Random(seed)
+    pending = [(agent, seq) for seq in range(s.ticks // s.period + 2)
+               for agent in range(1, s.n + 1)]
+    answers = skipped = 0
+    for k in range(s.ticks):
+        arrivals = pending[:rnd.randrange(s.n + 3)]  # about a tick's worth, in any order
+        del pending[:len(arrivals)]
+        rnd.shuffle(arrivals)
+        while True:
+            for agent, seq in arrivals[:1]:
+                cmd = Command(agent, seq, seq * s.period, 0.0, [rnd.uniform(-1, 1)] * 3, 0.0)
+                memo.push_command(cmd)
+                every.push_command(cmd)
+            arrivals = arrivals[1:]
+            skipped += memo._ready_k == k and memo._ready_from > 0
+            got = memo.ready(k)
+            assert got == every.ready(k), k
+            answers += 1
+            if got or not arrivals:
+                break
+        if not got:  # what is missing comes now, as the lockstep world would wait for it
+            for i, rx in enumerate(every.commands):
+                while rx.waiting_for(k) is not None:
+                    seq = rx.waiting_for(k)
+                    cmd = Command(i + 1, seq, seq * s.period, 0.0, [0.5] * 3, 0.0)
+                    memo.push_command(cmd)
+                    every.push_command(cmd)
+            assert memo.ready(k) and every.ready(k)
+        assert _bits(memo.step(k).u) == _bits(every.step(k).u)
+        assert _bits(memo.p) == _bits(every.p)
+    assert answers > s.ticks
+    # (with 2 ticks of latency what is due has long arrived: nothing to skip)
+    assert skipped > 0 or "links.command.latency=0.002" in sets
