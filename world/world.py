@@ -192,6 +192,9 @@ class WorldRole:
         self._sensed = -1
         # the usual command's few lines in handle() (lockstep); off: the general path only
         self._fast_commands = not realtime
+        # Whether progress() may have something to do: False after it ran, until a command for
+        # the link ready() found missing arrives, or anything else happens (see handle())
+        self._stale = True
 
     @property
     def done(self) -> bool:
@@ -204,8 +207,14 @@ class WorldRole:
         if msg is not None and self._cmd_keys.get(key) == msg.agent and self._fast_commands \
                 and msg.tick == msg.seq * self.s.period \
                 and 0 <= msg.seq <= self.k // self.s.period + WINDOW and not self.rejoining:
-            self.world.commands[msg.agent - 1].push(msg.seq, msg)
+            w = self.world
+            w.commands[msg.agent - 1].push(msg.seq, msg)
+            # Only a command on the first link ready() found missing at this tick can make it
+            # ready (the links before it are complete); commands on others leave it waiting.
+            if w._ready_k != self.k or msg.agent - 1 == w._ready_from:
+                self._stale = True
             return
+        self._stale = True
         try:
             # anything else through receive(), which names what is wrong
             msg = msg or receive(payload, (Command, CommandBatch))
@@ -300,6 +309,7 @@ class WorldRole:
 
     def presence(self, key: str, what: str) -> None:
         """An agent's liveliness token vanished (``alive/agent/<id>``): apply run.on_agent_loss."""
+        self._stale = True
         parts = key.split("/")
         if what != "delete" or parts[-2] != "agent" or self.done:
             return
@@ -352,6 +362,9 @@ class WorldRole:
 
     def progress(self) -> bool:
         """Advance every tick the held commands allow; True if anything happened."""
+        if not self._stale and not self.watching:
+            return False  # nothing arrived that could complete this tick (see handle())
+        self._stale = False
         if self.watching:
             self.check_suspects()
         moved = False
