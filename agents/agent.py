@@ -274,7 +274,10 @@ class AgentRole:
                 or self.send_peer is not None:
             return None
         n, period, dt, ticks, ident = self.s.n, self.s.period, self.s.dt, self.s.ticks, a.id
-        law = a.law_floats if a.leader else a._follower_input_floats
+        # a follower's law with its constants bound (u*_{i-1} constant), else the agent's
+        static = None if a.leader or a._u_star_parent is None else (
+            a._e_star, a._u_star_parent, a.kp, a.kv, a.eta, a.r, a.ko, a.d_floor, a.a_max)
+        law, follower = a.law_floats, control.follower_static_floats
         # a Packer of the lane's own: it runs on the thread that drives this role only
         receiver, pack, put = a.sense, Command.packer(own=True), self.pub_cmd
 
@@ -287,7 +290,7 @@ class AgentRole:
             if tick != k or k >= ticks \
                     or not receiver.serve_perfect(seq, Sense(ident, seq, tick, t, e, nu), k):
                 return False
-            u, phi = law(e, nu, k, k * dt)
+            u, phi = follower(e, nu, *static) if static else law(e, nu, k, k * dt)
             put(pack(ident, seq, k, k * dt, u, float(phi)))
             self.k = k + period
             self._stale = False
