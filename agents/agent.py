@@ -267,8 +267,8 @@ class AgentRole:
         calls, what handle() and progress() would do with it (the same checks, receiver
         bookkeeping, law and command bytes; tested equal) and returns True; for anything else
         it changes nothing and returns False, and the general path decides. None if this
-        agent never takes the lane. In the processes the general path's Python costs about
-        three times what it does in one hot loop, on every tick of every agent."""
+        agent never takes the lane. In the processes every call costs several times what it
+        does in one hot loop (each wake finds the caches cold), on every tick of every agent."""
         a = self.agent
         if a.realtime or not a.floats or not a.sense.model.perfect or a.peer is not None \
                 or self.send_peer is not None:

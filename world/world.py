@@ -362,7 +362,7 @@ class WorldRole:
 
     def progress(self) -> bool:
         """Advance every tick the held commands allow; True if anything happened."""
-        if not self._stale and not self.watching:
+        if not (self._stale or self.suspects or self.down):  # (watching, without a call)
             return False  # nothing arrived that could complete this tick (see handle())
         self._stale = False
         if self.watching:

@@ -219,15 +219,21 @@ def assert_same_trajectory(a: Path, b: Path) -> None:
 # ---- 1. processes == inprocess, bit for bit, over impaired links ---------------------------
 
 
-def test_lockstep_processes_equal_inprocess_with_impaired_links(tmp_path: Path) -> None:
-    duration = 0.5
-    sets = [f"run.duration={duration}", "run.mode=lockstep", *IMPAIRED]
-    code, so, se, ref = run_up(tmp_path / "inprocess", sets, engine="inprocess")
+def both_engines(tmp_path: Path, sets: list[str]) -> tuple[Path, Path]:
+    """The same config run in process and as processes, both successfully, with the same
+    trajectory bit for bit; returns their run directories (in-process first)."""
+    code, _, se, ref = run_up(tmp_path / "inprocess", sets, engine="inprocess")
     assert code == 0, se
     code, so, se, out = run_up(tmp_path / "processes", sets)
     assert code == 0, f"stdout:\n{so}\nstderr:\n{se}"
-
     assert_same_trajectory(ref, out)
+    return ref, out
+
+
+def test_lockstep_processes_equal_inprocess_with_impaired_links(tmp_path: Path) -> None:
+    duration = 0.5
+    ref, out = both_engines(tmp_path, [f"run.duration={duration}", "run.mode=lockstep",
+                                       *IMPAIRED])
     s = summary(out)
     n = ticks_for(duration)
     assert s["engine"] == "processes"
@@ -246,6 +252,19 @@ def test_lockstep_processes_equal_inprocess_with_impaired_links(tmp_path: Path) 
     assert s["config"]["links"]["peer"]["burst"]["p_good_to_bad"] == 0.05
     # and the link statistics agree with the reference engine's
     assert s["links"] == summary(ref)["links"]
+    assert_no_leftovers(out, [s["run_id"], str(out)])
+
+
+def test_lockstep_processes_equal_inprocess_on_perfect_links(tmp_path: Path) -> None:
+    """The paper's own links (no latency, no loss): every agent answers on its lane
+    (AgentRole._lane) and the world takes the usual command's few lines; still bit for bit
+    the in-process engine's run, with the same link statistics."""
+    ref, out = both_engines(tmp_path, ["run.duration=0.5", "controller.a_max=2.0"])
+    s = summary(out)
+    assert s["ticks"] == s["monitor"]["ticks_checked"] == ticks_for(0.5)
+    assert s["links"] == summary(ref)["links"]
+    assert all(st["dropped"] == 0 and st["delivered"] == ticks_for(0.5)
+               for st in s["links"]["sense"].values())
     assert_no_leftovers(out, [s["run_id"], str(out)])
 
 
