@@ -62,7 +62,7 @@ def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None) 
     progress() advances as far as the messages allow, so after it only a new message can move
     the role: the loop then blocks for one (get() returns at once if one is waiting), and
     progress() runs once per batch of messages."""
-    get, get_nowait, handle = role.inbox.get, role.inbox.get_nowait, role.handle
+    get = role.inbox.get
     monotonic = time.monotonic
     last = monotonic()
     next_poll = last
@@ -70,15 +70,7 @@ def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None) 
         moved = role.progress()
         if role.done:
             return
-        item = get(timeout=POLL)
-        while item is not None:  # drain() written out: this runs for every message
-            moved = True
-            key, payload = item
-            if isinstance(payload, bytes):
-                handle(key, payload)
-            else:
-                presence(role, key, payload)
-            item = get_nowait()
+        moved = drain(role, get(timeout=POLL)) or moved
         now = monotonic()
         if now >= next_poll:  # not on every message: a stop may wait CONTROL_PERIOD more
             node.poll_control()

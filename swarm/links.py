@@ -325,21 +325,10 @@ class Receiver:
                 and seq >= self._due_seq and not self._buffer and not self.lost
                 and not self.eager):
             return False
-        # _advance(j) of a perfect link and stats.add_age(0), written out: the agents' lane
-        # runs this on every tick
-        stats = self.stats
-        if seq >= self._next_seq:
-            count = seq - self._next_seq + 1
-            stats.sent += count
-            stats.delivered += count
-            self._next_seq = seq + 1
-        self._due_seq = seq
+        self._advance(j)  # counts message seq sent and delivered, and makes it the due one
         self._held_seq, self._held = seq, payload
         self._complete_at = j
-        ages = stats.age_counts
-        ages[0] = ages.get(0, 0) + 1
-        stats.last_age = 0
-        stats.n_ages += 1
+        self.stats.add_age(0)
         return True
 
     def take_arrived(self, now: float) -> Any:

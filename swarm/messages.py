@@ -546,19 +546,12 @@ def decode_command(data: Any) -> Command | None:
     if type(body) is not list or len(body) != 8:
         return None
     version, tag, agent, seq, tick, t, u, phi = body
-    # _scalar_ok() and _floats_ok() written out: this runs on every command
-    if not (type(version) is int and version == SCHEMA_VERSION and tag == "cmd"
-            and type(agent) is int and -ABSURD_SCALAR <= agent <= ABSURD_SCALAR
-            and type(seq) is int and -ABSURD_SCALAR <= seq <= ABSURD_SCALAR
-            and type(tick) is int and -ABSURD_SCALAR <= tick <= ABSURD_SCALAR
-            and type(t) is float and -ABSURD_SCALAR <= t <= ABSURD_SCALAR
-            and type(phi) is float and -ABSURD_SCALAR <= phi <= ABSURD_SCALAR
-            and type(u) is list and len(u) == 3):
-        return None
-    for x in u:
-        if type(x) is not float or not -ABSURD <= x <= ABSURD:
-            return None
-    return Command(agent, seq, tick, t, u, phi)
+    if (type(version) is int and version == SCHEMA_VERSION and tag == "cmd"
+            and _scalar_ok(agent, int) and _scalar_ok(seq, int) and _scalar_ok(tick, int)
+            and _scalar_ok(t, float) and _scalar_ok(phi, float) and type(u) is list
+            and len(u) == 3 and _floats_ok(u)):
+        return Command(agent, seq, tick, t, u, phi)
+    return None
 
 
 def sense_rows(payload: Any, agent_id: int, n: int, period: int, as_lists: bool = False
@@ -643,18 +636,12 @@ def _senseall_row(body: list, agent_id: int, n: int
     _, _, seq, tick, t, a, b = body
     width = 3 * n
     i = 3 * (agent_id - 1)
-    # _scalar_ok() and _floats_ok() written out: this runs on every tick of every agent
-    if not (type(seq) is int and -ABSURD_SCALAR <= seq <= ABSURD_SCALAR
-            and type(tick) is int and -ABSURD_SCALAR <= tick <= ABSURD_SCALAR
-            and type(t) is float and -ABSURD_SCALAR <= t <= ABSURD_SCALAR
+    if not (_scalar_ok(seq, int) and _scalar_ok(tick, int) and _scalar_ok(t, float)
             and type(a) is list and type(b) is list and len(a) == width == len(b)
             and 0 <= i < width):
         return None
     ra, rb = a[i:i + 3], b[i:i + 3]
-    for x in ra + rb:
-        if type(x) is not float or not -ABSURD <= x <= ABSURD:
-            return None
-    return seq, tick, t, ra, rb
+    return (seq, tick, t, ra, rb) if _floats_ok(ra + rb) else None
 
 
 def _own_rows(body: list, agent_id: int, n: int, period: int, vector: Any

@@ -77,6 +77,11 @@ class World:
             i += 1
         return True
 
+    def may_complete(self, k: int, i: int) -> bool:
+        """Whether a command arriving on link i can make tick k ready: not if ready(k) found
+        another link missing (the links before that one are complete; it still misses)."""
+        return self._ready_k != k or i == self._ready_from
+
     def waiting_for(self, k: int) -> list[int]:
         """Ids of the agents whose command due at tick k has not arrived (lockstep)."""
         return [i + 1 for i, rx in enumerate(self.commands) if rx.waiting_for(k) is not None]
@@ -190,8 +195,8 @@ class WorldRole:
         self._resume_pubs: dict[int, Callable[[bytes], None]] = {}
         self.k = 0
         self._sensed = -1
-        # the usual command's few lines in handle() (lockstep); off: the general path only
-        self._fast_commands = not realtime
+        # the usual command's few lines in handle(); off (tests): the general path only
+        self._fast_commands = True
         # Whether progress() may have something to do: False after it ran, until a command for
         # the link ready() found missing arrives, or anything else happens (see handle())
         self._stale = True
@@ -202,16 +207,14 @@ class WorldRole:
 
     def handle(self, key: str, payload: bytes) -> None:
         msg = decode_command(payload)  # the usual command in one call, or None
-        # The usual case in lockstep, in a few lines: a command on its agent's key, due now or
-        # later within the window (what the checks below accept of it), no rejoin under way.
+        # The usual case, in a few lines: a command on its agent's key, due now or later
+        # within the window (what the checks below accept of it), no rejoin under way.
         if msg is not None and self._cmd_keys.get(key) == msg.agent and self._fast_commands \
-                and msg.tick == msg.seq * self.s.period \
-                and 0 <= msg.seq <= self.k // self.s.period + WINDOW and not self.rejoining:
-            w = self.world
-            w.commands[msg.agent - 1].push(msg.seq, msg)
-            # Only a command on the first link ready() found missing at this tick can make it
-            # ready (the links before it are complete); commands on others leave it waiting.
-            if w._ready_k != self.k or msg.agent - 1 == w._ready_from:
+                and msg.tick >= 0 and 0 <= msg.seq <= self.k // self.s.period + WINDOW \
+                and (self.world.realtime or msg.tick == msg.seq * self.s.period) \
+                and not self.rejoining:
+            self.world.push_command(msg)
+            if self.world.may_complete(self.k, msg.agent - 1):
                 self._stale = True
             return
         self._stale = True
