@@ -227,6 +227,7 @@ SCHEMA = Table({
         "max_restarts": (number(0, strict=False, high=100, integer=True), 3),
         "restart_backoff": (number(0.0, strict=False, high=60.0), 0.5),
         "rejoin_timeout": (number(0.0, high=20.0), 10.0),
+        "end_timeout": (POSITIVE, 30.0),
     }), REQUIRED),
     "controller": (Table({
         "nominal": (choice("distributed", "communicated"), "distributed"),

@@ -347,8 +347,18 @@ def _watch(children: list[Child], reports: Any, events: Events, run: dict,
     needed = [c for c in children if c.role != "agent" or mode == "lockstep"]
     tolerated: set[str] = set()
     due: dict[str, float] = {}  # agents waiting for their restart -> when
+    world = next(c for c in children if c.role == "world")
+    world_done_at: float | None = None
     while not all(c.done is not None for c in needed):
         _drain(children, reports, events, 0.05)
+        now = time.monotonic()
+        if world.done is not None and world_done_at is None:
+            world_done_at = now
+        late = _late(needed, world_done_at, now, run["end_timeout"])
+        if late:
+            print(f"error: {late}; ending the run", file=sys.stderr, flush=True)
+            events("timeout", message=late)
+            return True
         for c in children:
             if c.name in due and time.monotonic() >= due[c.name]:
                 del due[c.name]
@@ -391,6 +401,19 @@ def _watch(children: list[Child], reports: Any, events: Events, run: dict,
             print(f"error: {_describe(dead[0])}; ending the run", file=sys.stderr, flush=True)
             return True
     return False
+
+
+def _late(needed: list[Child], world_done_at: float | None, now: float,
+          end_timeout: float) -> str:
+    """Why the run can no longer end by itself ('' while it still can): the world is done but
+    a process the run needs has not reported its end within run.end_timeout s. A process
+    that is still running but will never finish (a lost frame, a hang) then ends the run with
+    an error naming it, instead of holding the supervisor forever."""
+    if world_done_at is None or now - world_done_at <= end_timeout:
+        return ""
+    late = [c.name for c in needed if c.done is None]
+    return (f"no end-of-run report from {', '.join(late)} within run.end_timeout = "
+            f"{end_timeout:g} s of the world's" if late else "")
 
 
 def _reap(c: Child, events: Events) -> None:

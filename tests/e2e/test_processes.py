@@ -412,6 +412,31 @@ def test_agent_killed_mid_run_fails_the_run(tmp_path: Path) -> None:
         reap_leftovers(out)
 
 
+def test_a_process_that_never_finishes_ends_the_run_after_end_timeout(tmp_path: Path) -> None:
+    """A needed process that is still there but will never report its end (the monitor,
+    stopped with SIGSTOP once the run started) does not hold the run forever: run.end_timeout
+    s after the world's end the run ends with an error naming it, keeps what was recorded, and
+    leaves no process behind."""
+    out = tmp_path / "frozen"
+    proc = start_up(out, ["run.duration=5", "run.end_timeout=2"], ["--no-plots", "--no-live"])
+    try:
+        monitor = spawned(wait_started(out, proc))[("monitor", 0)]
+        os.kill(monitor, signal.SIGSTOP)
+        proc.wait(timeout=120)
+        so, se = outputs(out)
+        assert proc.returncode == EXIT_FAILED, f"stdout:\n{so}\nstderr:\n{se}"
+        assert "no end-of-run report from monitor within run.end_timeout = 2 s" in se, se
+        assert "Traceback" not in se
+        s = summary(out)
+        assert s["ticks"] == ticks_for(5.0)  # the recorder has every tick
+        assert [e for e in events(out) if e["event"] == "timeout"]
+        assert_no_leftovers(out, [s["run_id"], str(out)])
+    finally:
+        if proc.poll() is None:
+            _kill_group(proc)
+        reap_leftovers(out)
+
+
 def test_supervisor_killed_mid_run_children_follow(tmp_path: Path) -> None:
     out = tmp_path / "supkill"
     proc = start_up(out, ["run.duration=60"], ["--no-plots", "--no-live"])
