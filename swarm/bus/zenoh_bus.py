@@ -25,8 +25,9 @@ Choices, and the measurements behind them (2 cores, loopback, see benchmarks/raw
 -------------------------------------------------------------------------------------------
 - Inboxes: every subscription gets Zenoh's default FIFO channel and one daemon *pump* thread
   that blocks in ``handler.recv()`` (GIL released while waiting) and moves each sample into the
-  inbox's ``queue.SimpleQueue``. ``get(timeout)`` is then a plain ``SimpleQueue.get``. Measured
-  in the lockstep fan-out loop (median of 5 runs, ticks/s, N repliers):
+  inbox's ``queue.SimpleQueue``. ``get(timeout)`` is then a ``SimpleQueue.get`` (after a
+  get_nowait() that works around a CPython 3.11 bug, see ZenohInbox.get). Measured in the
+  lockstep fan-out loop (median of 5 runs, ticks/s, N repliers):
 
   ==========================================  ======  ======  ======
   strategy                                      N=1     N=4     N=8
@@ -130,12 +131,28 @@ class ZenohInbox(Inbox):
 
     def get(self, timeout: float | None = None) -> tuple[str, bytes | str] | None:
         """The next item, waiting up to ``timeout`` seconds (None: forever); None on timeout,
-        and None at once after the bus that made this inbox was closed and it ran dry."""
+        and None at once after the bus that made this inbox was closed and it ran dry.
+
+        A timed wait starts with a get_nowait() when the queue looks empty. CPython 3.11's
+        ``SimpleQueue.get(timeout=t)`` (before its 3.13 rewrite) can otherwise wait until the
+        next put instead of t: when it finds its lock free (an item was put while no one
+        waited, and taken without waiting) it takes the lock, recomputes what is left of t,
+        and if that is already below -1 us (a tiny t, or the thread preempted in between)
+        it waits with a negative timeout, which means forever. A realtime world waiting out
+        the last microseconds of a tick hung there for good (reproduced, see
+        tests/bus/test_inbox_timeout.py). A get_nowait() that finds the queue empty leaves
+        the lock taken, so the timed get that follows waits on it for at most t."""
+        q = self._q
         try:
             if timeout is None:
-                item = self._q.get()
+                item = q.get()
+            elif q.empty():
+                try:
+                    item = q.get_nowait()
+                except queue.Empty:
+                    item = q.get(timeout=max(0.0, timeout))
             else:
-                item = self._q.get(timeout=max(0.0, timeout))
+                item = q.get_nowait()
         except queue.Empty:
             return None
         if item is _CLOSED:
