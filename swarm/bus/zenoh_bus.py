@@ -134,8 +134,8 @@ class ZenohInbox(Inbox):
         and None at once after the bus that made this inbox was closed and it ran dry.
 
         A timed wait starts with a get_nowait() when the queue looks empty. CPython 3.11's
-        ``SimpleQueue.get(timeout=t)`` (before its 3.13 rewrite) can otherwise wait until the
-        next put instead of t: when it finds its lock free (an item was put while no one
+        ``SimpleQueue.get(timeout=t)`` (seen with 3.11.7; CPython's main branch has rewritten
+        it since) can otherwise wait until the next put instead of t: when it finds its lock free (an item was put while no one
         waited, and taken without waiting) it takes the lock, recomputes what is left of t,
         and if that is already below -1 us (a tiny t, or the thread preempted in between)
         it waits with a negative timeout, which means forever. A realtime world waiting out
