@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from datetime import datetime
 from enum import Enum
@@ -391,10 +392,20 @@ def _ignore_ctrl_c() -> None:
 
 def _exit_quietly(code: int) -> None:
     """Exit with ``code`` even if Ctrl-C keeps coming while the interpreter shuts down (it
-    restores the default SIGINT action then, which would turn the exit code into -2)."""
+    restores the default SIGINT action then, which would turn the exit code into -2).
+
+    After an interrupt (130) the process leaves with os._exit, past the interpreter's own
+    exit: a KeyboardInterrupt that passed through an ``exec()`` of source text on its way to
+    main() (dataclasses, namedtuples and our generated codecs make functions that way) can
+    mark it "unhandled" in CPython, and ``python -m`` then ends the process by SIGINT (-2)
+    although main() caught it (seen with strace: SIG_DFL, then kill(self, SIGINT), in 1 of about 6
+    interrupted sweeps). Everything a command writes is closed by then (with blocks), and
+    its child processes are reaped."""
     _ignore_ctrl_c()
     sys.stdout.flush()
     sys.stderr.flush()
+    if code == 130:
+        os._exit(code)
     sys.exit(code)
 
 
