@@ -12,8 +12,9 @@ import time
 
 from swarm.bus.zenoh_bus import ZenohInbox
 
-#: A get that takes this long waited for the rescuer's put, not for its own timeout.
-STUCK = 0.2
+#: A get that takes this long waited for the rescuer's put, not for its own timeout (a 1 s
+#: pause of the test process itself would be needed to count a working get).
+STUCK = 1.0
 
 
 def _stuck_gets(get_item, put, take_nowait, seconds: float, timeout: float) -> list[float]:
