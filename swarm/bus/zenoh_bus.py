@@ -135,13 +135,14 @@ class ZenohInbox(Inbox):
 
         A timed wait starts with a get_nowait() when the queue looks empty. CPython 3.11's
         ``SimpleQueue.get(timeout=t)`` (seen with 3.11.7; CPython's main branch has rewritten
-        it since) can otherwise wait until the next put instead of t: when it finds its lock free (an item was put while no one
-        waited, and taken without waiting) it takes the lock, recomputes what is left of t,
-        and if that is already below -1 us (a tiny t, or the thread preempted in between)
-        it waits with a negative timeout, which means forever. A realtime world waiting out
-        the last microseconds of a tick hung there for good (reproduced, see
-        tests/bus/test_inbox_timeout.py). A get_nowait() that finds the queue empty leaves
-        the lock taken, so the timed get that follows waits on it for at most t."""
+        it since) can otherwise wait until the next put instead of t: when it finds its lock
+        free (an item was put while no one waited, and taken without waiting) it takes the
+        lock, recomputes what is left of t, and if that is already below -1 us (a tiny t, or
+        the thread preempted in between) it waits with a negative timeout, which means
+        forever. A realtime world waiting out the last microseconds of a tick hung there for
+        good (reproduced, see tests/bus/test_inbox_timeout.py). A get_nowait() that finds the
+        queue empty leaves the lock taken, so the timed get that follows waits on it for at
+        most t."""
         q = self._q
         try:
             if timeout is None:
