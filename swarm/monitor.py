@@ -160,7 +160,13 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         holder.append(node)
         inbox = bus.inbox([keys.frame(run_id), keys.report(run_id, "agent", "*")])
         pub_alert = bus.publisher(keys.alerts(run_id))
-        early = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
+        # The agents' presence is watched from before the start, and the monitor is wired only
+        # once it has seen every agent's token: a peer learns of the tokens of the peers it is
+        # linked to, so an agent that died before its link to the monitor was up, in the run's
+        # first moments, would otherwise never be seen going.
+        bus.watch(keys.alive(run_id, "agent", "*"), inbox)
+        agents = {keys.alive(run_id, "agent", i) for i in range(1, scenario.n + 1)}
+        early = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout, alive=agents)
         view = LiveView(scenario, mon) if live and sys.stdout.isatty() else None
         stopped = None
 
@@ -227,7 +233,6 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         try:
             if view:
                 view.start()
-            bus.watch(keys.alive(run_id, "agent", "*"), inbox)
             for item in early:
                 check(item)
             last_draw = 0.0

@@ -194,14 +194,18 @@ class Node:
             raise Stop("the supervisor is gone")
 
     def wire(self, data: Inbox, publish: dict[str, Callable[[bytes], None]],
-             expect: set[str], timeout: float) -> list[tuple[str, bytes | str]]:
+             expect: set[str], timeout: float, alive: set[str] = frozenset()
+             ) -> list[tuple[str, bytes | str]]:
         """Run the wiring handshake until ``start``; returns data items that arrived meanwhile
-        (none in practice, kept rather than lost). ``publish``: key -> put function of this
-        process's data keys; ``expect``: the concrete keys it must hear a probe on. The control
-        key counts too: the coordinator probes it."""
+        (presence events, and data in the rare case; kept rather than lost). ``publish``: key
+        -> put function of this process's data keys; ``expect``: the concrete keys it must
+        hear a probe on. The control key counts too: the coordinator probes it. ``alive``:
+        liveliness tokens it must have seen (watched into ``data``) before it reports wired,
+        for a process that must see those processes go, however soon after the start."""
         probe = Control("probe", f"{self.role}/{self.ident}").to_msgpack()
         expect = set(expect) | {keys.control(self.run_id)}
         heard: set[str] = set()
+        seen: set[str] = set()
         early: list[tuple[str, bytes | str]] = []
         deadline = time.monotonic() + timeout
         next_probe = 0.0
@@ -209,12 +213,15 @@ class Node:
             now = time.monotonic()
             if now > deadline:
                 missing = sorted(expect - heard)
-                raise TimeoutError(f"not wired after {timeout:g} s; never heard a probe on "
-                                   f"{missing or 'every key, but no start came'}")
+                unseen = sorted(alive - seen)
+                raise TimeoutError(
+                    f"not wired after {timeout:g} s; never heard a probe on {missing}" if missing
+                    else f"not wired after {timeout:g} s; never saw {unseen}" if unseen
+                    else f"not wired after {timeout:g} s; heard every key, but no start came")
             if now >= next_probe:
                 for put in publish.values():
                     put(probe)
-                if heard >= expect:
+                if heard >= expect and seen >= alive:
                     self.report("wired")
                 next_probe = now + PROBE_PERIOD
             item = data.get(timeout=PROBE_PERIOD / 2)
@@ -223,6 +230,8 @@ class Node:
                 if isinstance(payload, bytes) and is_probe(payload):
                     heard.add(key)
                 else:
+                    if payload == "put":
+                        seen.add(key)
                     early.append(item)
                 item = data.get_nowait()
             if parent_gone():

@@ -23,8 +23,10 @@ pytestmark = pytest.mark.timeout(180)
 _events = read_events
 
 
-def _run_and_kill(out: Path, policy: str, mode: str, victim: int = 3, *sets: str
-                  ) -> tuple[int, str]:
+def _run_and_kill(out: Path, policy: str, mode: str, victim: int = 3, *sets: str,
+                  at_start: bool = False) -> tuple[int, str]:
+    """Run paper.toml for 6 s and SIGKILL agent ``victim`` mid-run (once frames are being
+    recorded), or with ``at_start`` as soon as the supervisor has announced the start."""
     args = [sys.executable, "-m", "swarm", "up", str(ROOT / "configs" / "paper.toml"), "--out",
             str(out), "--no-plots", "--no-live", "--set", "run.duration=6",
             "--set", f"run.on_agent_loss={policy}", "--set", f"run.mode={mode}"]
@@ -37,7 +39,7 @@ def _run_and_kill(out: Path, policy: str, mode: str, victim: int = 3, *sets: str
         journal = out / "frames.msgpack"
         # mid-run: the run has started and frames are being recorded
         while not (any(e["event"] == "started" for e in _events(out))
-                   and journal.exists() and journal.stat().st_size > 20000):
+                   and (at_start or journal.exists() and journal.stat().st_size > 20000)):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the run never got going"
             time.sleep(0.02)  # polling files for progress, not a synchronization by delay
@@ -78,6 +80,20 @@ def test_lockstep_policy_applied_and_recorded(tmp_path: Path, policy: str) -> No
     exited = [e for e in _events(out) if e["event"] == "exited" and e.get("id") == 3
               and e["role"] == "agent"]
     assert exited and exited[0]["code"] == -signal.SIGKILL
+
+
+def test_an_agent_killed_at_the_start_is_seen_going_by_the_monitor(tmp_path: Path) -> None:
+    """The monitor watches the agents' presence from before the start and is wired only once
+    it has seen every agent's token: an agent killed right after the start (before the
+    monitor's link to it was up, it used to be, in about one run of ten) is still reported
+    gone, with every tick checked."""
+    out = tmp_path / "early"
+    code, err = _run_and_kill(out, "hold", "lockstep", at_start=True)
+    assert code == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
+    seen = [(p["agent"], p["event"]) for p in s["monitor"]["agent_presence"]]
+    assert seen == [(3, "gone")], seen
 
 
 def test_abort_policy_ends_the_run_non_zero(tmp_path: Path) -> None:
