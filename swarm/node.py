@@ -212,12 +212,13 @@ class Node:
         while True:
             now = time.monotonic()
             if now > deadline:
-                missing = sorted(expect - heard)
-                unseen = sorted(alive - seen)
-                raise TimeoutError(
-                    f"not wired after {timeout:g} s; never heard a probe on {missing}" if missing
-                    else f"not wired after {timeout:g} s; never saw {unseen}" if unseen
-                    else f"not wired after {timeout:g} s; heard every key, but no start came")
+                if expect - heard:
+                    why = f"never heard a probe on {sorted(expect - heard)}"
+                elif alive - seen:
+                    why = f"never saw {sorted(alive - seen)}"
+                else:
+                    why = "heard every key, but no start came"
+                raise TimeoutError(f"not wired after {timeout:g} s; {why}")
             if now >= next_probe:
                 for put in publish.values():
                     put(probe)
