@@ -8,6 +8,7 @@ both drive this same class.
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any, Callable
 
@@ -22,6 +23,22 @@ from swarm.messages import (Command, CommandBatch, Peer, Resume, Sense, WireErro
 from swarm.node import RunFailure
 from swarm.scenario import Scenario
 from world.world import LOSS_GRACE, check_window
+
+try:  # the lane's reading, law and packing in C (agents/_lane.c), where pip could build it
+    from agents import _lane as _c_lane
+except ImportError:  # no C compiler at install time: the same lane in Python
+    _c_lane = None
+
+
+def c_lane() -> Any:
+    """The C parts of the agents' lane (``agents._lane``), or None: not built, or switched off
+    with SWARM_PURE_PYTHON=1 in the environment (to compare, or to rule it out)."""
+    return None if os.environ.get("SWARM_PURE_PYTHON") == "1" else _c_lane
+
+
+def _not_c(*args: Any) -> None:
+    """What a C part answers when it leaves the case to Python (and all it answers without C)."""
+    return None
 
 
 class Agent:
@@ -251,6 +268,7 @@ class AgentRole:
         self.parent_alive_key = (keys.alive(run_id, "agent", a.parent + 1)
                                  if a.peer is not None else None)
         self.k = 0
+        self.lane_in_c = False  # whether the lane reads, computes and packs in C (set below)
         self._lane = self._make_lane()
         # Whether progress() may have something to do: False only right after the lane acted
         # (only the general path, presence and resume can complete a tick's inputs otherwise).
@@ -268,7 +286,9 @@ class AgentRole:
         bookkeeping, law and command bytes; tested equal) and returns True; for anything else
         it changes nothing and returns False, and the general path decides. None if this
         agent never takes the lane. In the processes every call costs several times what it
-        does in one hot loop (each wake finds the caches cold), on every tick of every agent."""
+        does in one hot loop (each wake finds the caches cold), on every tick of every agent:
+        so where agents/_lane.c was built, the row, the follower's law and the command's bytes
+        come from C (the same values and bytes; tested), and the rest stays here."""
         a = self.agent
         if a.realtime or not a.floats or not a.sense.model.perfect or a.peer is not None \
                 or self.send_peer is not None:
@@ -280,9 +300,18 @@ class AgentRole:
         law, follower = a.law_floats, control.follower_static_floats
         # a Packer of the lane's own: it runs on the thread that drives this role only
         receiver, pack, put = a.sense, Command.packer(own=True), self.pub_cmd
+        # The C parts (agents/_lane.c) give the same rows and bytes, or None where they leave
+        # the case to the Python beside them (anything unusual; a zero division in the law).
+        c = c_lane()
+        self.lane_in_c = c is not None
+        row_c, cmd_c, pack_c = (c.senseall_row, c.follower_command, c.pack_command) if c \
+            else (_not_c, _not_c, _not_c)
+        # the law's scalars as floats for C (float() of a config int is the same arithmetic)
+        static_c = static and (*static[:2], *map(float, static[2:8]),
+                               None if static[8] is None else float(static[8]))
 
         def lane(payload: Any) -> bool:
-            row = own_senseall(payload, ident, n)
+            row = row_c(payload, ident, n) or own_senseall(payload, ident, n)
             if row is None:
                 return False
             seq, tick, t, e, nu = row
@@ -290,8 +319,17 @@ class AgentRole:
             if tick != k or k >= ticks \
                     or not receiver.serve_perfect(seq, Sense(ident, seq, tick, t, e, nu), k):
                 return False
-            u, phi = follower(e, nu, *static) if static else law(e, nu, k, k * dt)
-            put(pack(ident, seq, k, k * dt, u, float(phi)))
+            t = k * dt
+            if static:
+                data = cmd_c(e, nu, *static_c, ident, seq, k, t)
+                if data is None:
+                    u, phi = follower(e, nu, *static)
+                    data = pack(ident, seq, k, t, u, float(phi))
+            else:
+                u, phi = law(e, nu, k, t)
+                data = pack_c(ident, seq, k, t, u, float(phi)) or \
+                    pack(ident, seq, k, t, u, float(phi))
+            put(data)
             self.k = k + period
             self._stale = False
             return True

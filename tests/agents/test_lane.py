@@ -84,12 +84,15 @@ def _stream(s: Scenario, seed: int) -> list[bytes]:
     return out
 
 
-def _run_agent(s: Scenario, i: int, stream: list[bytes], lane: bool) -> dict:
+def _run_agent(s: Scenario, i: int, stream: list[bytes], lane: bool, in_c: bool = False
+               ) -> dict:
     net = MemoryNetwork(objects=False)
     sent = MemoryBus(net).inbox([keys.cmd(RUN, "*")])
     errors: list[str] = []
     role = AgentRole(s, i, MemoryBus(net), RUN, on_wire_error=lambda e: errors.append(e.kind))
-    if not lane:
+    if lane:
+        assert role.lane_in_c == in_c
+    else:
         role._lane = None
     published = []
     for payload in stream:
@@ -105,13 +108,21 @@ CASES = [[], ["controller.barrier=none"], ["controller.a_max=3.0"], ["run.contro
          ["leader.trajectory=line", "leader.velocity=[0.1, 0.0, 0.0]"]]
 
 
+@pytest.mark.parametrize("in_c", [True, False], ids=["C", "python"])
 @pytest.mark.parametrize("sets", CASES, ids=lambda c: ",".join(c) or "paper")
 @pytest.mark.parametrize("i", [0, 1, 3])
 @pytest.mark.parametrize("seed", [1, 2])
-def test_the_lane_does_what_the_general_path_does(sets: list[str], i: int, seed: int) -> None:
+def test_the_lane_does_what_the_general_path_does(sets: list[str], i: int, seed: int,
+                                                  in_c: bool,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the lane's C parts (agents/_lane.c, which pip builds on this kind of machine)
+    and without them (SWARM_PURE_PYTHON=1): the general path's bytes either way."""
+    if not in_c:
+        monkeypatch.setenv("SWARM_PURE_PYTHON", "1")
     s = _scenario(sets)
     stream = _stream(s, seed)
-    fast, general = _run_agent(s, i, stream, True), _run_agent(s, i, stream, False)
+    fast = _run_agent(s, i, stream, True, in_c)
+    general = _run_agent(s, i, stream, False)
     assert fast["published"] == general["published"]
     assert fast["errors"] == general["errors"]
     assert fast["stats"] == general["stats"] and fast["held"] == general["held"]
