@@ -8,7 +8,6 @@ both drive this same class.
 
 from __future__ import annotations
 
-import os
 import time
 from typing import Any, Callable
 
@@ -20,25 +19,10 @@ from swarm import keys
 from swarm.bus import Bus
 from swarm.messages import (Command, CommandBatch, Peer, Resume, Sense, WireError, own_senseall,
                             receive, sense_rows)
+from swarm.native import declined, native
 from swarm.node import RunFailure
 from swarm.scenario import Scenario
 from world.world import LOSS_GRACE, check_window
-
-try:  # the lane's reading, law and packing in C (agents/_lane.c), where pip could build it
-    from agents import _lane as _c_lane
-except ImportError:  # no C compiler at install time: the same lane in Python
-    _c_lane = None
-
-
-def c_lane() -> Any:
-    """The C parts of the agents' lane (``agents._lane``), or None: not built, or switched off
-    with SWARM_PURE_PYTHON=1 in the environment (to compare, or to rule it out)."""
-    return None if os.environ.get("SWARM_PURE_PYTHON") == "1" else _c_lane
-
-
-def _not_c(*args: Any) -> None:
-    """What a C part answers when it leaves the case to Python (and all it answers without C)."""
-    return None
 
 
 class Agent:
@@ -287,8 +271,8 @@ class AgentRole:
         it changes nothing and returns False, and the general path decides. None if this
         agent never takes the lane. In the processes every call costs several times what it
         does in one hot loop (each wake finds the caches cold), on every tick of every agent:
-        so where agents/_lane.c was built, the row, the follower's law and the command's bytes
-        come from C (the same values and bytes; tested), and the rest stays here."""
+        so where swarm/_fast.c was built (swarm.native), the row, the follower's law and the
+        command's bytes come from C (the same values and bytes; tested); the rest stays here."""
         a = self.agent
         if a.realtime or not a.floats or not a.sense.model.perfect or a.peer is not None \
                 or self.send_peer is not None:
@@ -300,12 +284,12 @@ class AgentRole:
         law, follower = a.law_floats, control.follower_static_floats
         # a Packer of the lane's own: it runs on the thread that drives this role only
         receiver, pack, put = a.sense, Command.packer(own=True), self.pub_cmd
-        # The C parts (agents/_lane.c) give the same rows and bytes, or None where they leave
+        # The C parts (swarm/_fast.c) give the same rows and bytes, or None where they leave
         # the case to the Python beside them (anything unusual; a zero division in the law).
-        c = c_lane()
+        c = native()
         self.lane_in_c = c is not None
         row_c, cmd_c, pack_c = (c.senseall_row, c.follower_command, c.pack_command) if c \
-            else (_not_c, _not_c, _not_c)
+            else (declined, declined, declined)
         # the law's scalars as floats for C (float() of a config int is the same arithmetic)
         static_c = static and (*static[:2], *map(float, static[2:8]),
                                None if static[8] is None else float(static[8]))

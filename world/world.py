@@ -18,6 +18,7 @@ from swarm.bus import Bus
 from swarm.node import RunFailure
 from swarm.messages import (Command, CommandBatch, Control, Frame, Frames, Resume, SenseAll,
                             SenseBatch, WireError, decode, decode_command, receive)
+from swarm.native import declined, native
 from swarm.scenario import Scenario
 from world import dynamics
 from world.sensing import Sensor, relative_measurements_floats
@@ -44,6 +45,9 @@ class World:
             self.u = [0.0] * (3 * scenario.n)
             # (i, parent) offsets into the flat state, followers only
             self._edges = [(3 * i, 3 * int(scenario.parent[i])) for i in range(1, scenario.n)]
+        # the step and the measurements on floats in C where built (the same bits; else None)
+        c = native()
+        self._step_c, self._measure_c = (c.step, c.measure) if c else (declined, declined)
 
     def sense(self, k: int, sent: float | None = None) -> SenseAll:
         """The measurements of every agent sampled at tick k (a control tick); ``sent`` is the
@@ -51,7 +55,8 @@ class World:
         seq = k // self.s.period
         t = k * self.s.dt if sent is None else sent
         if self.floats:
-            e, nu = relative_measurements_floats(self.p, self.v, self._edges)
+            e, nu = self._measure_c(self.p, self.v, self._edges) or \
+                relative_measurements_floats(self.p, self.v, self._edges)
             return SenseAll(seq, k, t, e, nu)
         e, nu = self.sensor.measure(self.p, self.v)
         return SenseAll(seq, k, t, e.ravel(), nu.ravel())
@@ -101,8 +106,11 @@ class World:
         # p and v are rebound (not written) by the step below; u is written in place next tick.
         frame = Frame(k, k * self.s.dt, self.p, self.v, u[:] if self.floats else u.copy())
         if k + 1 < self.s.ticks:
-            step = dynamics.step_floats if self.floats else dynamics.step
-            self.p, self.v = step(self.p, self.v, u, self.s.dt)
+            if self.floats:
+                self.p, self.v = self._step_c(self.p, self.v, u, self.s.dt) or \
+                    dynamics.step_floats(self.p, self.v, u, self.s.dt)
+            else:
+                self.p, self.v = dynamics.step(self.p, self.v, u, self.s.dt)
         return frame
 
     def finished(self, agent_id: int) -> bool:
@@ -177,6 +185,8 @@ class WorldRole:
         self.on_wire_error = on_wire_error
         self.inbox = bus.inbox([keys.cmd(run_id, "*")])
         self._cmd_keys = {keys.cmd(run_id, i): i for i in range(1, scenario.n + 1)}
+        c = native()  # the usual command read in C where built (see swarm.native)
+        self._command_c = c.command_fields if c else declined
         run = scenario.cfg["run"]
         self.policy = run["on_agent_loss"]
         self.losses: list[dict] = []
@@ -206,7 +216,9 @@ class WorldRole:
         return self.k >= self.s.ticks
 
     def handle(self, key: str, payload: bytes) -> None:
-        msg = decode_command(payload)  # the usual command in one call, or None
+        fields = self._command_c(payload)  # the usual command's fields from C, or None
+        # the usual command in one call, or None
+        msg = Command(*fields) if fields is not None else decode_command(payload)
         # The usual case, in a few lines: a command on its agent's key, due now or later
         # within the window (what the checks below accept of it), no rejoin under way.
         if msg is not None and self._cmd_keys.get(key) == msg.agent and self._fast_commands \

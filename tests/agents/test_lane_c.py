@@ -1,4 +1,4 @@
-"""The agents' lane in C (agents/_lane.c) against the Python it stands in for.
+"""The agents' lane in C (swarm/_fast.c) against the Python it stands in for.
 
 Each C function either gives exactly what its Python gives (the same values, types and bits;
 the same bytes) or None, which hands the case back to Python: so wherever C answers it must
@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import random
-import struct
 
 import msgpack
 import pytest
@@ -18,33 +17,8 @@ from hypothesis import strategies as st
 from agents import control
 from swarm.messages import SCHEMA_VERSION, Command, SenseAll, own_senseall
 
-try:
-    from agents import _lane
-except ImportError:
-    _lane = None
-
-
-@pytest.fixture(autouse=True)
-def _built() -> None:
-    """`pip install -e .` compiles agents/_lane.c where a C compiler is (every machine of this
-    project's kind has one, so here its absence is a failure); without it the agents run the
-    same lane in Python, slower, not wrong."""
-    if _lane is None:
-        pytest.fail("agents._lane is not built: pip install -e . compiles agents/_lane.c "
-                    "and needs a C compiler (gcc) and the Python headers")
-
-
-def test_the_lane_is_built() -> None:
-    assert callable(_lane.senseall_row) and callable(_lane.follower_command)
-
-
-def bits(x):
-    """x with every float replaced by its 8 bytes (so that -0.0 != 0.0 and types count)."""
-    if type(x) is float:
-        return ("f", struct.pack("<d", x))
-    if type(x) in (list, tuple):
-        return (type(x).__name__, [bits(y) for y in x])
-    return (type(x).__name__, x)
+def test_the_lane_is_built(fast) -> None:
+    assert callable(fast.senseall_row) and callable(fast.follower_command)
 
 
 # ---- senseall_row == own_senseall ----
@@ -92,15 +66,15 @@ def sense_payloads(draw):
 
 @settings(max_examples=3000, deadline=None)
 @given(sense_payloads())
-def test_senseall_row_is_own_senseall_or_none(case) -> None:
+def test_senseall_row_is_own_senseall_or_none(fast, bits, case) -> None:
     payload, agent_id, n = case
-    got = _lane.senseall_row(payload, agent_id, n)
+    got = fast.senseall_row(payload, agent_id, n)
     if got is not None:
         assert bits(got) == bits(own_senseall(payload, agent_id, n))
 
 
 @pytest.mark.parametrize("n", [1, 4, 6, 16])
-def test_senseall_row_reads_what_the_world_sends(n: int) -> None:
+def test_senseall_row_reads_what_the_world_sends(fast, bits, n: int) -> None:
     rnd = random.Random(n)
     for _ in range(200):
         a = [rnd.uniform(-5, 5) for _ in range(3 * n)]
@@ -108,20 +82,39 @@ def test_senseall_row_reads_what_the_world_sends(n: int) -> None:
         seq = rnd.choice([0, 5, 127, 128, 255, 256, 65535, 65536, 2**32, 10**15 // 2])
         payload = SenseAll(seq, seq * 2, seq * 0.001, a, b).to_msgpack()
         for agent_id in range(1, n + 1):
-            got = _lane.senseall_row(payload, agent_id, n)
+            got = fast.senseall_row(payload, agent_id, n)
             assert got is not None
             assert bits(got) == bits(own_senseall(payload, agent_id, n))
 
 
-def test_senseall_row_leaves_other_objects_to_python() -> None:
+def test_senseall_row_leaves_other_objects_to_python(fast) -> None:
     ok = SenseAll(1, 1, 0.001, [0.0] * 12, [0.0] * 12).to_msgpack()
-    assert _lane.senseall_row(ok, 2, 4) is not None
-    assert _lane.senseall_row(bytearray(ok), 2, 4) is None
-    assert _lane.senseall_row(ok.decode("latin-1"), 2, 4) is None
-    assert _lane.senseall_row(ok, 5, 4) is None and _lane.senseall_row(ok, 0, 4) is None
-    assert _lane.senseall_row(ok, 1, 3) is None  # rows of 12 values are not those of 3 agents
+    assert fast.senseall_row(ok, 2, 4) is not None
+    assert fast.senseall_row(bytearray(ok), 2, 4) is None
+    assert fast.senseall_row(ok.decode("latin-1"), 2, 4) is None
+    assert fast.senseall_row(ok, 5, 4) is None and fast.senseall_row(ok, 0, 4) is None
+    assert fast.senseall_row(ok, 1, 3) is None  # rows of 12 values are not those of 3 agents
     with pytest.raises(TypeError):
-        _lane.senseall_row(ok, 1)
+        fast.senseall_row(ok, 1)
+
+
+def _senseall(**change) -> bytes:
+    body = {"version": SCHEMA_VERSION, "tag": "senseall", "seq": 7, "tick": 7, "t": 0.007,
+            "a": [0.5] * 12, "b": [-0.5] * 12}
+    body.update(change)
+    return msgpack.packb(list(body.values()))
+
+
+@pytest.mark.parametrize("payload", [
+    _senseall() + b"\xc0", _senseall(t=1.5e15), _senseall(seq=-10**15 - 1), _senseall(tick=True),
+    _senseall(a=[0.5] * 3 + [2e9] + [0.5] * 8), _senseall(b=[0.5] * 4 + [float("nan")] + [0.5] * 7),
+    _senseall(a=[0.5] * 11), _senseall(tag="senses"), _senseall(version=0), _senseall(t=7),
+], ids=["trailing", "t", "seq", "bool", "a-range", "b-nan", "a-short", "tag", "version", "t-int"])
+def test_senseall_row_refuses_each_defect_own_senseall_refuses(fast, payload) -> None:
+    """Agent 2's row (values 3..5) of a SenseAll of 4 agents, with one thing wrong."""
+    assert own_senseall(payload, 2, 4) is None
+    assert fast.senseall_row(payload, 2, 4) is None
+    assert fast.senseall_row(_senseall(), 2, 4) is not None
 
 
 # ---- follower_command == pack(follower_static_floats) ----
@@ -142,10 +135,10 @@ positive = st.one_of(st.floats(1e-6, 50.0), st.sampled_from([1.0, 0.5, 2.0]))
        r=st.floats(0.0, 5.0), ko=st.one_of(st.just(0.0), positive),
        d_floor=st.one_of(positive, st.just(0.0)),
        a_max=st.one_of(st.none(), positive), seq=st.integers(0, 10**6))
-def test_follower_command_is_the_python_law_packed(e, nu, e_star, u_nb, kp, kv, eta, r, ko,
-                                                   d_floor, a_max, seq) -> None:
+def test_follower_command_is_the_python_law_packed(fast, e, nu, e_star, u_nb, kp, kv, eta, r,
+                                                   ko, d_floor, a_max, seq) -> None:
     gains = (kp, kv, eta, r, ko, d_floor)
-    got = _lane.follower_command(e, nu, e_star, u_nb, *gains, a_max, 3, seq, 2 * seq, seq * 1e-3)
+    got = fast.follower_command(e, nu, e_star, u_nb, *gains, a_max, 3, seq, 2 * seq, seq * 1e-3)
     try:
         want = _python_command(e, nu, e_star, u_nb, gains, a_max, 3, seq, 2 * seq, seq * 1e-3)
     except ZeroDivisionError:
@@ -154,24 +147,24 @@ def test_follower_command_is_the_python_law_packed(e, nu, e_star, u_nb, kp, kv, 
     assert got == want
 
 
-def test_follower_command_keeps_the_sign_of_zero() -> None:
+def test_follower_command_keeps_the_sign_of_zero(fast) -> None:
     """u = a t - b nu + 0.0 + u_nb: with all of it -0.0 the + 0.0 makes +0.0 (a compiler that
     dropped it would give -0.0)."""
     e = [1.0, 2.0, 2.0]
     args = (e, [0.0, 0.0, 0.0], e, [-0.0, -0.0, -0.0], 2.0, 3.0, 1.0, 0.5, 0.0, 0.1, None,
             2, 7, 14, 0.014)
-    got = _lane.follower_command(*args)
+    got = fast.follower_command(*args)
     assert got == _python_command(*args[:4], args[4:10], None, *args[11:])
     assert msgpack.unpackb(got)[6] == [0.0, 0.0, 0.0]
     assert all(math.copysign(1.0, x) == 1.0 for x in msgpack.unpackb(got)[6])
 
 
-def test_follower_command_leaves_a_zero_division_to_python() -> None:
+def test_follower_command_leaves_a_zero_division_to_python(fast) -> None:
     zero = [0.0, 0.0, 0.0]
-    assert _lane.follower_command(zero, [1.0, 0.0, 0.0], zero, zero, 1.0, 1.0, 1.0, 0.5, 1.0,
+    assert fast.follower_command(zero, [1.0, 0.0, 0.0], zero, zero, 1.0, 1.0, 1.0, 0.5, 1.0,
                                   0.1, None, 2, 1, 1, 0.001) is None
     # the gap at the floor, and the floor at zero: max(d, d_floor) = 0
-    assert _lane.follower_command([0.5, 0.0, 0.0], zero, zero, zero, 1.0, 1.0, 1.0, 0.5, 1.0,
+    assert fast.follower_command([0.5, 0.0, 0.0], zero, zero, zero, 1.0, 1.0, 1.0, 0.5, 1.0,
                                   0.0, None, 2, 1, 1, 0.001) is None
     with pytest.raises(ZeroDivisionError):
         control.follower_static_floats([0.5, 0.0, 0.0], zero, zero, zero, 1.0, 1.0, 1.0, 0.5,
@@ -182,13 +175,13 @@ def test_follower_command_leaves_a_zero_division_to_python() -> None:
     {"e": (1.0, 2.0)}, {"e": [1, 2.0, 3.0]}, {"kp": 1}, {"a_max": 3}, {"ident": 2.0},
     {"seq": 2**64}, {"t": 1},
 ])
-def test_follower_command_leaves_other_types_to_python(bad: dict) -> None:
+def test_follower_command_leaves_other_types_to_python(fast, bad: dict) -> None:
     args = {"e": [1.0, 2.0, 3.0], "nu": [0.1, 0.0, 0.0], "e_star": [1.0, 0.0, 0.0],
             "u_nb": [0.0, 0.0, 0.0], "kp": 1.0, "kv": 1.0, "eta": 1.0, "r": 0.5, "ko": 1.0,
             "d_floor": 0.1, "a_max": None, "ident": 2, "seq": 1, "tick": 1, "t": 0.001}
-    assert _lane.follower_command(*args.values()) is not None
+    assert fast.follower_command(*args.values()) is not None
     args.update(bad)
-    assert _lane.follower_command(*args.values()) is None
+    assert fast.follower_command(*args.values()) is None
 
 
 # ---- pack_command == Command.packer() ----
@@ -202,8 +195,8 @@ BOUNDS = [0, 1, 31, 32, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**6
        seq=st.sampled_from(BOUNDS), tick=st.integers(-2**63, 2**63 - 1),
        t=st.floats(allow_nan=False), u=st.lists(st.floats(), min_size=3, max_size=3),
        phi=st.floats())
-def test_pack_command_is_the_packer(agent, seq, tick, t, u, phi) -> None:
-    got = _lane.pack_command(agent, seq, tick, t, u, phi)
+def test_pack_command_is_the_packer(fast, bits, agent, seq, tick, t, u, phi) -> None:
+    got = fast.pack_command(agent, seq, tick, t, u, phi)
     assert bits(got) == bits(Command.packer()(agent, seq, tick, t, u, phi))
 
 
@@ -212,5 +205,5 @@ def test_pack_command_is_the_packer(agent, seq, tick, t, u, phi) -> None:
     (2, 1, 1, 0.001, [0, 0.0, 0.0], 0.0), (2, 1, 1, 1, [0.0, 0.0, 0.0], 0.0),
     (2, 2**64, 1, 0.001, [0.0, 0.0, 0.0], 0.0), (True, 1, 1, 0.001, [0.0, 0.0, 0.0], 0.0),
 ])
-def test_pack_command_leaves_other_types_to_python(args) -> None:
-    assert _lane.pack_command(*args) is None
+def test_pack_command_leaves_other_types_to_python(fast, args) -> None:
+    assert fast.pack_command(*args) is None

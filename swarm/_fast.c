@@ -1,26 +1,26 @@
-/* agents._lane: the agents' fast lane in C (optional; agents/agent.py falls back to Python).
+/* swarm._fast: the hot paths of the agents and the world in C (optional; see swarm/native.py).
  *
- * An agent's lockstep tick on the paper's links reads its row of the world's SenseAll, runs
- * the follower's law on three floats and packs its Command. In Python that costs an agent
- * about 30 us of CPU a tick in the processes (each wake finds the caches cold; see
- * docs/performance-history.md), on every tick of every agent. These three functions do the
- * same work with the same results, and hand everything unusual back to Python:
+ * A lockstep tick on the paper's links costs each agent and the world a few microseconds of
+ * Python in one hot loop, and three to four times that in the processes (each wake finds the
+ * caches cold; see docs/performance-history.md), on every tick. These functions do that work
+ * with the same results, and hand everything unusual back to the Python beside them (they
+ * return None, and that Python decides, names the error or raises):
  *
- *   senseall_row(payload, agent_id, n)  what messages.own_senseall() returns, or None when
- *       the payload is not the plain layout the world sends (then Python decides);
+ * the agents' lane (agents/agent.py, AgentRole._make_lane)
+ *   senseall_row(payload, agent_id, n)     messages.own_senseall()
  *   follower_command(e, nu, e_star, u_nb, kp, kv, eta, r, ko, d_floor, a_max,
- *                    agent, seq, tick, t)
- *       the bytes of Command(agent, seq, tick, t, u, phi) for (u, phi) =
- *       control.follower_static_floats(e, nu, e_star, u_nb, kp, kv, eta, r, ko, d_floor,
- *       a_max), or None where Python would raise (a zero division) or an argument is not
- *       what the lane passes (then Python computes it, and raises its own error);
- *   pack_command(agent, seq, tick, t, u, phi)
- *       Command.packer()(agent, seq, tick, t, u, phi) for Python ints, floats and u a list of
- *       3 floats, else None.
+ *                    agent, seq, tick, t)  the bytes of the Command of
+ *                                          control.follower_static_floats()'s (u, phi)
+ *   pack_command(agent, seq, tick, t, u, phi)  Command.packer()'s bytes
+ * the world's tick (world/world.py)
+ *   command_fields(data)                   messages.decode_command()'s fields
+ *   step(p, v, u, dt)                      dynamics.step_floats()
+ *   measure(p, v, edges)                   sensing.relative_measurements_floats()
  *
- * Same bits: the law is the same IEEE double operations in the same order as the Python
- * function (built with -ffp-contract=off, so that no multiply-add is fused), and the bytes
- * are what msgpack-python's Packer gives (tests/agents/test_lane_c.py checks all three). */
+ * Same bits: the arithmetic is the same IEEE double operations in the same order as the
+ * Python (built with -ffp-contract=off, so that no multiply-add is fused), and the bytes are
+ * what msgpack-python's Packer gives. tests/agents/test_lane_c.py and
+ * tests/world/test_fast_c.py hold each function to its Python. */
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -152,6 +152,26 @@ static int read_floats(cursor *c, Py_ssize_t width, Py_ssize_t i, double row[3])
     return 1;
 }
 
+/* Start reading `data`, bytes of at most `max`: [SCHEMA_VERSION, tag, ...] of `fields`
+ * elements in all (tag a fixstr); leaves the cursor after the tag. 0: not that. */
+static int read_head(cursor *c, PyObject *data, Py_ssize_t max, Py_ssize_t fields,
+                     const char *tag)
+{
+    if (!PyBytes_CheckExact(data) || PyBytes_GET_SIZE(data) > max)
+        return 0;
+    c->p = (const unsigned char *)PyBytes_AS_STRING(data);
+    c->end = c->p + PyBytes_GET_SIZE(data);
+    Py_ssize_t len, n = (Py_ssize_t)strlen(tag);
+    int64_t version;
+    if (!read_array(c, &len) || len != fields || !read_int(c, &version)
+            || version != SCHEMA_VERSION)
+        return 0;
+    if (c->end - c->p < 1 + n || c->p[0] != (0xa0 | n) || memcmp(c->p + 1, tag, n) != 0)
+        return 0;
+    c->p += 1 + n;
+    return 1;
+}
+
 static PyObject *list3(const double v[3])
 {
     return Py_BuildValue("[ddd]", v[0], v[1], v[2]);
@@ -163,21 +183,14 @@ static PyObject *senseall_row(PyObject *self, PyObject *args)
     Py_ssize_t agent_id, n;
     if (!PyArg_ParseTuple(args, "Onn", &payload, &agent_id, &n))
         return NULL;
-    if (!PyBytes_CheckExact(payload) || PyBytes_GET_SIZE(payload) > MAX_MESSAGE_BYTES
-            || n < 1 || n > PY_SSIZE_T_MAX / 27)
+    if (n < 1 || n > PY_SSIZE_T_MAX / 27)
         Py_RETURN_NONE;
-    cursor c = {(const unsigned char *)PyBytes_AS_STRING(payload), NULL};
-    c.end = c.p + PyBytes_GET_SIZE(payload);
-    Py_ssize_t len, width = 3 * n, i = 3 * (agent_id - 1);
-    int64_t version, seq, tick;
+    cursor c;
+    Py_ssize_t width = 3 * n, i = 3 * (agent_id - 1);
+    int64_t seq, tick;
     double t, e[3], nu[3];
-    if (!(0 <= i && i < width))
+    if (!(0 <= i && i < width) || !read_head(&c, payload, MAX_MESSAGE_BYTES, 7, "senseall"))
         Py_RETURN_NONE;
-    if (!read_array(&c, &len) || len != 7 || !read_int(&c, &version) || version != SCHEMA_VERSION)
-        Py_RETURN_NONE;
-    if (c.end - c.p < 9 || memcmp(c.p, "\xa8" "senseall", 9) != 0)
-        Py_RETURN_NONE;
-    c.p += 9;
     if (!read_int(&c, &seq) || !read_int(&c, &tick) || !read_double(&c, &t)
             || !scalar_ok(seq) || !scalar_ok(tick) || !in_range(t, 1e15)
             || !read_floats(&c, width, i, e) || !read_floats(&c, width, i, nu) || c.p != c.end)
@@ -355,6 +368,159 @@ static PyObject *follower_command(PyObject *self, PyObject *args)
     return command_bytes(agent, seq, tick, t, u, phi);
 }
 
+/* ---- the world's tick ---- */
+
+/* messages.decode_command()'s fields (agent, seq, tick, t, u, phi) of the usual command, or
+ * None when it is not the plain layout the agents send (then Python decides). */
+static PyObject *command_fields(PyObject *self, PyObject *data)
+{
+    cursor c;
+    Py_ssize_t ulen;
+    int64_t agent, seq, tick;
+    double t, u[3], phi;
+    if (!read_head(&c, data, 256, 8, "cmd"))
+        Py_RETURN_NONE;
+    if (!read_int(&c, &agent) || !read_int(&c, &seq) || !read_int(&c, &tick)
+            || !read_double(&c, &t) || !read_array(&c, &ulen) || ulen != 3
+            || !read_double(&c, &u[0]) || !read_double(&c, &u[1]) || !read_double(&c, &u[2])
+            || !read_double(&c, &phi) || c.p != c.end)
+        Py_RETURN_NONE;
+    if (!scalar_ok(agent) || !scalar_ok(seq) || !scalar_ok(tick) || !in_range(t, 1e15)
+            || !in_range(phi, 1e15) || !in_range(u[0], ABSURD) || !in_range(u[1], ABSURD)
+            || !in_range(u[2], ABSURD))
+        Py_RETURN_NONE;
+    PyObject *ul = list3(u);
+    if (!ul)
+        return NULL;
+    return Py_BuildValue("(LLLdNd)", (long long)agent, (long long)seq, (long long)tick, t, ul,
+                         phi);
+}
+
+/* A list of exact floats into a fresh C array (0: not one, or not `len` long). */
+static double *float_list(PyObject *o, Py_ssize_t len)
+{
+    if (!PyList_CheckExact(o) || PyList_GET_SIZE(o) != len)
+        return NULL;
+    double *out = PyMem_Malloc((len ? len : 1) * sizeof(double));
+    if (!out)
+        return NULL;
+    for (Py_ssize_t j = 0; j < len; j++) {
+        PyObject *x = PyList_GET_ITEM(o, j);
+        if (!PyFloat_CheckExact(x)) {
+            PyMem_Free(out);
+            return NULL;
+        }
+        out[j] = PyFloat_AS_DOUBLE(x);
+    }
+    return out;
+}
+
+static PyObject *new_float_list(const double *x, Py_ssize_t len)
+{
+    PyObject *out = PyList_New(len);
+    if (!out)
+        return NULL;
+    for (Py_ssize_t j = 0; j < len; j++) {
+        PyObject *f = PyFloat_FromDouble(x[j]);
+        if (!f) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        PyList_SET_ITEM(out, j, f);
+    }
+    return out;
+}
+
+/* (list of a, list of b), both of len floats; NULL with the error set. */
+static PyObject *two_lists(const double *a, const double *b, Py_ssize_t len)
+{
+    PyObject *al = new_float_list(a, len), *bl = al ? new_float_list(b, len) : NULL;
+    if (!bl) {
+        Py_XDECREF(al);
+        return NULL;
+    }
+    return Py_BuildValue("(NN)", al, bl);
+}
+
+/* Free the arrays a C function worked in, and give its result: None (hand the case back to
+ * Python) where it made none without an error. */
+static PyObject *done(PyObject *result, double *a, double *b, double *c, double *d)
+{
+    PyMem_Free(a);
+    PyMem_Free(b);
+    PyMem_Free(c);
+    PyMem_Free(d);
+    if (!result && !PyErr_Occurred())
+        Py_RETURN_NONE;
+    return result;
+}
+
+/* dynamics.step_floats(p, v, u, dt) for lists of exact floats of one length, else None. */
+static PyObject *step(PyObject *self, PyObject *args)
+{
+    PyObject *p_o, *v_o, *u_o, *dt_o;
+    if (!PyArg_ParseTuple(args, "OOOO", &p_o, &v_o, &u_o, &dt_o))
+        return NULL;
+    if (!PyList_CheckExact(p_o) || !PyFloat_CheckExact(dt_o))
+        Py_RETURN_NONE;
+    Py_ssize_t len = PyList_GET_SIZE(p_o);
+    double dt = PyFloat_AS_DOUBLE(dt_o);
+    double *p = float_list(p_o, len), *v = p ? float_list(v_o, len) : NULL;
+    double *u = v ? float_list(u_o, len) : NULL;
+    PyObject *result = NULL;
+    if (u) {
+        double c = 0.5 * dt * dt;
+        for (Py_ssize_t j = 0; j < len; j++) {
+            double pj = p[j] + v[j] * dt + u[j] * c;
+            v[j] = v[j] + u[j] * dt;
+            p[j] = pj;
+        }
+        result = two_lists(p, v, len);
+    }
+    return done(result, p, v, u, NULL);
+}
+
+/* sensing.relative_measurements_floats(p, v, edges): the leader's own p[:3], v[:3], then for
+ * each (i, j) of edges p[i:i+3] - p[j:j+3] and the same of v; None unless p and v are lists
+ * of exact floats of one length and every edge is a pair of ints inside them. */
+static PyObject *measure(PyObject *self, PyObject *args)
+{
+    PyObject *p_o, *v_o, *edges_o;
+    if (!PyArg_ParseTuple(args, "OOO", &p_o, &v_o, &edges_o))
+        return NULL;
+    if (!PyList_CheckExact(p_o) || !PyList_CheckExact(edges_o))
+        Py_RETURN_NONE;
+    Py_ssize_t len = PyList_GET_SIZE(p_o), m = PyList_GET_SIZE(edges_o);
+    if (len < 3)
+        Py_RETURN_NONE;
+    double *p = float_list(p_o, len), *v = p ? float_list(v_o, len) : NULL;
+    double *e = v ? PyMem_Malloc(3 * (m + 1) * sizeof(double)) : NULL;
+    double *nu = e ? PyMem_Malloc(3 * (m + 1) * sizeof(double)) : NULL;
+    PyObject *result = NULL;
+    int ok = nu != NULL;
+    if (ok) {
+        for (int x = 0; x < 3; x++) {
+            e[x] = p[x];
+            nu[x] = v[x];
+        }
+        for (Py_ssize_t k = 0; k < m && ok; k++) {
+            PyObject *edge = PyList_GET_ITEM(edges_o, k);
+            int64_t i, j;
+            ok = PyTuple_CheckExact(edge) && PyTuple_GET_SIZE(edge) == 2
+                && exact_int(PyTuple_GET_ITEM(edge, 0), &i)
+                && exact_int(PyTuple_GET_ITEM(edge, 1), &j)
+                && 0 <= i && i + 3 <= len && 0 <= j && j + 3 <= len;
+            for (int x = 0; x < 3 && ok; x++) {
+                e[3 * (k + 1) + x] = p[i + x] - p[j + x];
+                nu[3 * (k + 1) + x] = v[i + x] - v[j + x];
+            }
+        }
+        if (ok)
+            result = two_lists(e, nu, 3 * (m + 1));
+    }
+    return done(result, p, v, e, nu);
+}
+
 static PyMethodDef methods[] = {
     {"senseall_row", senseall_row, METH_VARARGS,
      "senseall_row(payload, agent_id, n): own_senseall()'s row, or None (ask Python)."},
@@ -362,13 +528,18 @@ static PyMethodDef methods[] = {
      "The Command bytes of follower_static_floats()'s (u, phi), or None (ask Python)."},
     {"pack_command", pack_command, METH_VARARGS,
      "Command.packer()'s bytes for plain ints, floats and u a list of 3 floats, or None."},
+    {"command_fields", command_fields, METH_O,
+     "decode_command()'s fields (agent, seq, tick, t, u, phi), or None (ask Python)."},
+    {"step", step, METH_VARARGS, "dynamics.step_floats(p, v, u, dt), or None (ask Python)."},
+    {"measure", measure, METH_VARARGS,
+     "sensing.relative_measurements_floats(p, v, edges), or None (ask Python)."},
     {NULL, NULL, 0, NULL}};
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "agents._lane",
-                                    "The agents' fast lane in C (see agents/_lane.c).", -1,
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "swarm._fast",
+                                    "The hot paths in C (see swarm/_fast.c and swarm/native.py).", -1,
                                     methods};
 
-PyMODINIT_FUNC PyInit__lane(void)
+PyMODINIT_FUNC PyInit__fast(void)
 {
     return PyModule_Create(&module);
 }
