@@ -172,6 +172,21 @@ static int read_head(cursor *c, PyObject *data, Py_ssize_t max, Py_ssize_t field
     return 1;
 }
 
+/* A Python int within int64 (0: not one; the caller hands the case back to Python). */
+static int exact_int(PyObject *o, int64_t *v)
+{
+    if (!PyLong_CheckExact(o))
+        return 0;
+    int overflow;
+    long long x = PyLong_AsLongLongAndOverflow(o, &overflow);
+    if (overflow || (x == -1 && PyErr_Occurred())) {
+        PyErr_Clear();
+        return 0;
+    }
+    *v = x;
+    return 1;
+}
+
 static PyObject *list3(const double v[3])
 {
     return Py_BuildValue("[ddd]", v[0], v[1], v[2]);
@@ -179,17 +194,20 @@ static PyObject *list3(const double v[3])
 
 static PyObject *senseall_row(PyObject *self, PyObject *args)
 {
-    PyObject *payload;
-    Py_ssize_t agent_id, n;
-    if (!PyArg_ParseTuple(args, "Onn", &payload, &agent_id, &n))
+    PyObject *payload, *agent_o;
+    Py_ssize_t n;
+    int64_t agent_id;
+    if (!PyArg_ParseTuple(args, "OOn", &payload, &agent_o, &n))
         return NULL;
-    if (n < 1 || n > PY_SSIZE_T_MAX / 27)
+    /* an id outside 1..n has no row (Python: 0 <= 3 (id - 1) < 3 n fails) */
+    if (n < 1 || n > PY_SSIZE_T_MAX / 27 || !exact_int(agent_o, &agent_id) || agent_id < 1
+            || agent_id > n)
         Py_RETURN_NONE;
     cursor c;
-    Py_ssize_t width = 3 * n, i = 3 * (agent_id - 1);
+    Py_ssize_t width = 3 * n, i = 3 * (Py_ssize_t)(agent_id - 1);
     int64_t seq, tick;
     double t, e[3], nu[3];
-    if (!(0 <= i && i < width) || !read_head(&c, payload, MAX_MESSAGE_BYTES, 7, "senseall"))
+    if (!read_head(&c, payload, MAX_MESSAGE_BYTES, 7, "senseall"))
         Py_RETURN_NONE;
     if (!read_int(&c, &seq) || !read_int(&c, &tick) || !read_double(&c, &t)
             || !scalar_ok(seq) || !scalar_ok(tick) || !in_range(t, 1e15)
@@ -261,21 +279,6 @@ static PyObject *command_bytes(int64_t agent, int64_t seq, int64_t tick, double 
         put_double(&b, u[j]);
     put_double(&b, phi);
     return PyBytes_FromStringAndSize((const char *)b.data, b.len);
-}
-
-/* A Python int within int64 (0: not one; the caller hands the case back to Python). */
-static int exact_int(PyObject *o, int64_t *v)
-{
-    if (!PyLong_CheckExact(o))
-        return 0;
-    int overflow;
-    long long x = PyLong_AsLongLongAndOverflow(o, &overflow);
-    if (overflow || (x == -1 && PyErr_Occurred())) {
-        PyErr_Clear();
-        return 0;
-    }
-    *v = x;
-    return 1;
 }
 
 /* Three Python floats from a list or tuple of exactly 3 (0: anything else). */
@@ -365,6 +368,10 @@ static PyObject *follower_command(PyObject *self, PyObject *args)
             u[j] = hi < m ? hi : m;            /* min(m, hi) */
         }
     }
+    /* A NaN's sign and payload depend on which operand of a commutative + or * the compiler
+     * put first, which need not be CPython's choice: such a result is Python's to compute. */
+    if (isnan(u[0]) || isnan(u[1]) || isnan(u[2]) || isnan(phi))
+        Py_RETURN_NONE;
     return command_bytes(agent, seq, tick, t, u, phi);
 }
 
@@ -455,7 +462,8 @@ static PyObject *done(PyObject *result, double *a, double *b, double *c, double 
     return result;
 }
 
-/* dynamics.step_floats(p, v, u, dt) for lists of exact floats of one length, else None. */
+/* dynamics.step_floats(p, v, u, dt) for lists of exact floats of one length and no NaN in
+ * the result, else None. */
 static PyObject *step(PyObject *self, PyObject *args)
 {
     PyObject *p_o, *v_o, *u_o, *dt_o;
@@ -470,19 +478,23 @@ static PyObject *step(PyObject *self, PyObject *args)
     PyObject *result = NULL;
     if (u) {
         double c = 0.5 * dt * dt;
+        int nan = 0;
         for (Py_ssize_t j = 0; j < len; j++) {
             double pj = p[j] + v[j] * dt + u[j] * c;
             v[j] = v[j] + u[j] * dt;
             p[j] = pj;
+            nan |= isnan(pj) || isnan(v[j]);
         }
-        result = two_lists(p, v, len);
+        if (!nan)  /* a NaN is Python's to compute (see follower_command) */
+            result = two_lists(p, v, len);
     }
     return done(result, p, v, u, NULL);
 }
 
 /* sensing.relative_measurements_floats(p, v, edges): the leader's own p[:3], v[:3], then for
  * each (i, j) of edges p[i:i+3] - p[j:j+3] and the same of v; None unless p and v are lists
- * of exact floats of one length and every edge is a pair of ints inside them. */
+ * of exact floats of one length, every edge is a pair of ints inside them and no difference
+ * is NaN. */
 static PyObject *measure(PyObject *self, PyObject *args)
 {
     PyObject *p_o, *v_o, *edges_o;
@@ -509,10 +521,11 @@ static PyObject *measure(PyObject *self, PyObject *args)
             ok = PyTuple_CheckExact(edge) && PyTuple_GET_SIZE(edge) == 2
                 && exact_int(PyTuple_GET_ITEM(edge, 0), &i)
                 && exact_int(PyTuple_GET_ITEM(edge, 1), &j)
-                && 0 <= i && i + 3 <= len && 0 <= j && j + 3 <= len;
+                && 0 <= i && i <= len - 3 && 0 <= j && j <= len - 3;  /* len >= 3 */
             for (int x = 0; x < 3 && ok; x++) {
                 e[3 * (k + 1) + x] = p[i + x] - p[j + x];
                 nu[3 * (k + 1) + x] = v[i + x] - v[j + x];
+                ok = !isnan(e[3 * (k + 1) + x]) && !isnan(nu[3 * (k + 1) + x]);
             }
         }
         if (ok)

@@ -93,6 +93,10 @@ def test_senseall_row_leaves_other_objects_to_python(fast) -> None:
     assert fast.senseall_row(bytearray(ok), 2, 4) is None
     assert fast.senseall_row(ok.decode("latin-1"), 2, 4) is None
     assert fast.senseall_row(ok, 5, 4) is None and fast.senseall_row(ok, 0, 4) is None
+    # ids whose 3 (id - 1) would wrap around in 64 bits, or that are not even in 64 bits
+    for huge in (6148914691236517207, 2**62, 2**63 - 1, 2**64, -2**63, 2.0, True):
+        assert fast.senseall_row(ok, huge, 4) is None
+        assert fast.senseall_row(ok, huge, 1) is None
     assert fast.senseall_row(ok, 1, 3) is None  # rows of 12 values are not those of 3 agents
     with pytest.raises(TypeError):
         fast.senseall_row(ok, 1)
@@ -157,6 +161,21 @@ def test_follower_command_keeps_the_sign_of_zero(fast) -> None:
     assert got == _python_command(*args[:4], args[4:10], None, *args[11:])
     assert msgpack.unpackb(got)[6] == [0.0, 0.0, 0.0]
     assert all(math.copysign(1.0, x) == 1.0 for x in msgpack.unpackb(got)[6])
+
+
+@pytest.mark.parametrize("bad", [{"e": [float("inf"), 0.0, 0.0]}, {"nu": [0.0, float("nan"), 0.0]},
+                                 {"kp": float("nan")}, {"e_star": [float("inf"), 0.0, 0.0]},
+                                 {"kv": float("inf")}])
+def test_follower_command_leaves_a_nan_result_to_python(fast, bad: dict) -> None:
+    """Which NaN a commutative + or * keeps depends on the compiler's operand order: C leaves
+    any NaN result to Python (the lane never passes such inputs: they are checked finite)."""
+    args = {"e": [1.0, 2.0, 3.0], "nu": [0.1, 0.0, 0.0], "e_star": [1.0, 0.0, 0.0],
+            "u_nb": [0.0, 0.0, 0.0], "kp": 1.0, "kv": 1.0, "eta": 1.0, "r": 0.5, "ko": 1.0,
+            "d_floor": 0.1, "a_max": None, "ident": 2, "seq": 1, "tick": 1, "t": 0.001}
+    args.update(bad)
+    u, phi = control.follower_static_floats(*list(args.values())[:11])
+    assert any(x != x for x in [*u, phi])
+    assert fast.follower_command(*args.values()) is None
 
 
 def test_follower_command_leaves_a_zero_division_to_python(fast) -> None:

@@ -134,3 +134,30 @@ def test_command_fields_refuse_each_defect_decode_command_refuses(fast, payload)
     assert decode_command(payload) is None
     assert fast.command_fields(payload) is None
     assert fast.command_fields(_command()) is not None
+
+
+NAN, INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize("args", [
+    ([NAN], [1.5], [0.0], -NAN), ([1.0], [INF], [-INF], 0.001), ([NAN, 0.0], [0.0, -NAN],
+                                                               [0.0, 0.0], 0.001),
+])
+def test_a_nan_step_is_left_to_python(fast, args) -> None:
+    """Which NaN a commutative + or * keeps depends on the compiler's operand order: C leaves
+    any NaN result to Python."""
+    assert fast.step(*args) is None
+    assert any(x != x for x in sum(dynamics.step_floats(*args), []))
+
+
+def test_a_nan_measurement_is_left_to_python(fast) -> None:
+    p = [0.0, 0.0, 0.0, INF, 0.0, 0.0]
+    assert fast.measure(p, [0.0] * 6, [(3, 0)]) is not None  # inf - 0 is inf, not NaN
+    p[0] = INF
+    assert fast.measure(p, [0.0] * 6, [(3, 0)]) is None  # inf - inf is NaN
+
+
+@pytest.mark.parametrize("edge", [(2**63 - 1, 0), (0, 2**63 - 1), (2**63 - 3, 0), (-2**63, 0)])
+def test_measure_refuses_edges_beyond_the_state_however_large(fast, edge) -> None:
+    """An index near the int64 limit must not wrap around into a read outside the lists."""
+    assert fast.measure([1.0, 2.0, 3.0], [1.0, 2.0, 3.0], [edge]) is None
