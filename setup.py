@@ -1,8 +1,8 @@
 """The one compiled part: the hot paths of the agents and the world in C (swarm/_fast.c).
 
 Everything else about the package is in pyproject.toml. The extension is optional: where it
-cannot be built (no C compiler), pip still installs swarm, and the agents run the same lane
-in Python (slower; see the README's Performance section)."""
+cannot be built (no C compiler), pip still installs swarm, and the agents and the world run
+the same paths in Python (slower; see the README's Performance section)."""
 
 from setuptools import Extension, setup
 

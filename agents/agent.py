@@ -304,15 +304,11 @@ class AgentRole:
                     or not receiver.serve_perfect(seq, Sense(ident, seq, tick, t, e, nu), k):
                 return False
             t = k * dt
-            if static:
-                data = cmd_c(e, nu, *static_c, ident, seq, k, t)
-                if data is None:
-                    u, phi = follower(e, nu, *static)
-                    data = pack(ident, seq, k, t, u, float(phi))
-            else:
-                u, phi = law(e, nu, k, t)
-                data = pack_c(ident, seq, k, t, u, float(phi)) or \
-                    pack(ident, seq, k, t, u, float(phi))
+            data = cmd_c(e, nu, *static_c, ident, seq, k, t) if static else None
+            if data is None:  # the leader, or a follower's case C left to Python
+                u, phi = follower(e, nu, *static) if static else law(e, nu, k, t)
+                phi = float(phi)
+                data = pack_c(ident, seq, k, t, u, phi) or pack(ident, seq, k, t, u, phi)
             put(data)
             self.k = k + period
             self._stale = False

@@ -163,15 +163,19 @@ def test_follower_command_keeps_the_sign_of_zero(fast) -> None:
     assert all(math.copysign(1.0, x) == 1.0 for x in msgpack.unpackb(got)[6])
 
 
+#: follower_command()'s arguments for an ordinary tick (the lane's order)
+FOLLOWER_ARGS = {"e": [1.0, 2.0, 3.0], "nu": [0.1, 0.0, 0.0], "e_star": [1.0, 0.0, 0.0],
+                 "u_nb": [0.0, 0.0, 0.0], "kp": 1.0, "kv": 1.0, "eta": 1.0, "r": 0.5, "ko": 1.0,
+                 "d_floor": 0.1, "a_max": None, "ident": 2, "seq": 1, "tick": 1, "t": 0.001}
+
+
 @pytest.mark.parametrize("bad", [{"e": [float("inf"), 0.0, 0.0]}, {"nu": [0.0, float("nan"), 0.0]},
                                  {"kp": float("nan")}, {"e_star": [float("inf"), 0.0, 0.0]},
                                  {"kv": float("inf")}])
 def test_follower_command_leaves_a_nan_result_to_python(fast, bad: dict) -> None:
     """Which NaN a commutative + or * keeps depends on the compiler's operand order: C leaves
     any NaN result to Python (the lane never passes such inputs: they are checked finite)."""
-    args = {"e": [1.0, 2.0, 3.0], "nu": [0.1, 0.0, 0.0], "e_star": [1.0, 0.0, 0.0],
-            "u_nb": [0.0, 0.0, 0.0], "kp": 1.0, "kv": 1.0, "eta": 1.0, "r": 0.5, "ko": 1.0,
-            "d_floor": 0.1, "a_max": None, "ident": 2, "seq": 1, "tick": 1, "t": 0.001}
+    args = dict(FOLLOWER_ARGS)
     args.update(bad)
     u, phi = control.follower_static_floats(*list(args.values())[:11])
     assert any(x != x for x in [*u, phi])
@@ -195,9 +199,7 @@ def test_follower_command_leaves_a_zero_division_to_python(fast) -> None:
     {"seq": 2**64}, {"t": 1},
 ])
 def test_follower_command_leaves_other_types_to_python(fast, bad: dict) -> None:
-    args = {"e": [1.0, 2.0, 3.0], "nu": [0.1, 0.0, 0.0], "e_star": [1.0, 0.0, 0.0],
-            "u_nb": [0.0, 0.0, 0.0], "kp": 1.0, "kv": 1.0, "eta": 1.0, "r": 0.5, "ko": 1.0,
-            "d_floor": 0.1, "a_max": None, "ident": 2, "seq": 1, "tick": 1, "t": 0.001}
+    args = dict(FOLLOWER_ARGS)
     assert fast.follower_command(*args.values()) is not None
     args.update(bad)
     assert fast.follower_command(*args.values()) is None
