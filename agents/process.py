@@ -5,10 +5,13 @@ from __future__ import annotations
 import time
 
 from agents.agent import AgentRole
-from swarm import drive, keys, security
+from swarm.runtime import drive
+from swarm.wire import keys
+from swarm.bus import security
 from swarm.bus.zenoh_bus import ZenohBus
-from swarm.messages import Control, Resume, WireError, decode
-from swarm.node import PROBE_PERIOD, Node, Stop, is_probe
+from swarm.wire.codec import decode, encode
+from swarm.wire.messages import Control, Resume, WireError
+from swarm.runtime.node import PROBE_PERIOD, Node, Stop, is_probe
 from swarm.scenario import Scenario
 
 
@@ -67,7 +70,7 @@ def _rejoin(node: Node, role: AgentRole, resume_inbox, timeout: float
     command key (a retransmit timer, as in the wiring handshake) until the world's Resume has
     arrived and something was heard on the measurement key (so both routes exist). Returns
     the Resume and the data items that arrived meanwhile."""
-    request = Control("rejoin", f"agent/{role.agent.id}").to_msgpack()
+    request = encode(Control("rejoin", f"agent/{role.agent.id}"))
     resume: Resume | None = None
     heard = False
     early: list = []

@@ -1,26 +1,25 @@
-/* swarm._fast: the hot paths of the agents and the world in C (optional; see swarm/native.py).
+/* swarm._fast: the C backend of the hot path's computations (optional; see swarm/native.py).
  *
- * A lockstep tick on the paper's links costs each agent and the world a few microseconds of
- * Python in one hot loop, and three to four times that in the processes (each wake finds the
- * caches cold; see docs/performance-history.md), on every tick. These functions do that work
- * with the same results, and hand everything unusual back to the Python beside them (they
- * return None, and that Python decides, names the error or raises):
+ * Each function here has the name and the signature of a reference in Python, and computes
+ * the usual case of a lockstep tick with the same results: the same values, the same float
+ * bits (the same IEEE double operations in the same order, built with -ffp-contract=off so
+ * that no multiply-add is fused) and the same bytes (what msgpack-python's Packer gives). For
+ * anything else it calls that reference with the same arguments, so a caller never knows
+ * which ran. swarm.native registers the references (fallback()) and the message classes
+ * (bind()).
  *
- * the agents' lane (agents/agent.py, AgentRole._make_lane)
- *   senseall_row(payload, agent_id, n)     messages.own_senseall()
- *   follower_command(e, nu, e_star, u_nb, kp, kv, eta, r, ko, d_floor, a_max,
- *                    agent, seq, tick, t)  the bytes of the Command of
- *                                          control.follower_static_floats()'s (u, phi)
- *   pack_command(agent, seq, tick, t, u, phi)  Command.packer()'s bytes
- * the world's tick (world/world.py)
- *   command_fields(data)                   messages.decode_command()'s fields
- *   step(p, v, u, dt)                      dynamics.step_floats()
- *   measure(p, v, edges)                   sensing.relative_measurements_floats()
+ *   follower_input  agents.control.follower_input: a static edge, the measured flow
+ *   leader_input    agents.control.leader_input: 3-vectors
+ *   saturate        agents.control.saturate: a 3-vector
+ *   step            world.dynamics.step: float64 arrays of one shape
+ *   relative_measurements  world.sensing.relative_measurements: (N, 3) states
+ *   encode          swarm.wire.codec.encode: a message of ints, floats and vectors
+ *   decode          swarm.wire.codec.decode: the plain layout of a Command
+ *   sense_rows      swarm.wire.codec.sense_rows: an agent's row of a plain SenseAll
  *
- * Same bits: the arithmetic is the same IEEE double operations in the same order as the
- * Python (built with -ffp-contract=off, so that no multiply-add is fused), and the bytes are
- * what msgpack-python's Packer gives. tests/agents/test_lane_c.py and
- * tests/world/test_fast_c.py hold each function to its Python. */
+ * A 3-vector is a list or tuple of 3 floats, or a 1-D float64 buffer (a numpy array) of 3.
+ * Results are lists of floats (the reference gives numpy arrays of the same values). The
+ * tests (tests/test_native.py) hold every function to its reference. */
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -192,36 +191,379 @@ static PyObject *list3(const double v[3])
     return Py_BuildValue("[ddd]", v[0], v[1], v[2]);
 }
 
-static PyObject *senseall_row(PyObject *self, PyObject *args)
+/* ---- the registry: references to fall back on, classes to build ---- */
+
+enum { FOLLOWER_INPUT, LEADER_INPUT, SATURATE, STEP, RELATIVE_MEASUREMENTS, ENCODE, DECODE,
+       SENSE_ROWS, N_FALLBACKS };
+static const char *fallback_names[N_FALLBACKS] = {
+    "follower_input", "leader_input", "saturate", "step", "relative_measurements", "encode",
+    "decode", "sense_rows"};
+static PyObject *fallbacks[N_FALLBACKS];
+static PyObject *command_type, *sense_type;
+/* class -> (tag bytes, ((field name, kind 'i' | 'f' | 'v'), ...)): what encode() writes */
+static PyObject *layouts;
+
+/* The reference's answer for these arguments (the case is not the usual one). */
+static PyObject *decline(int which, PyObject *args, PyObject *kw)
 {
-    PyObject *payload, *agent_o;
-    Py_ssize_t n;
-    int64_t agent_id;
-    if (!PyArg_ParseTuple(args, "OOn", &payload, &agent_o, &n))
-        return NULL;
-    /* an id outside 1..n has no row (Python: 0 <= 3 (id - 1) < 3 n fails) */
-    if (n < 1 || n > PY_SSIZE_T_MAX / 27 || !exact_int(agent_o, &agent_id) || agent_id < 1
-            || agent_id > n)
-        Py_RETURN_NONE;
-    cursor c;
-    Py_ssize_t width = 3 * n, i = 3 * (Py_ssize_t)(agent_id - 1);
-    int64_t seq, tick;
-    double t, e[3], nu[3];
-    if (!read_head(&c, payload, MAX_MESSAGE_BYTES, 7, "senseall"))
-        Py_RETURN_NONE;
-    if (!read_int(&c, &seq) || !read_int(&c, &tick) || !read_double(&c, &t)
-            || !scalar_ok(seq) || !scalar_ok(tick) || !in_range(t, 1e15)
-            || !read_floats(&c, width, i, e) || !read_floats(&c, width, i, nu) || c.p != c.end)
-        Py_RETURN_NONE;
-    for (int j = 0; j < 3; j++)
-        if (!in_range(e[j], ABSURD) || !in_range(nu[j], ABSURD))
-            Py_RETURN_NONE;
-    PyObject *a = list3(e), *b = a ? list3(nu) : NULL;
-    if (!b) {
-        Py_XDECREF(a);
+    if (!fallbacks[which]) {
+        PyErr_Format(PyExc_RuntimeError, "swarm._fast.%s: no reference registered",
+                     fallback_names[which]);
         return NULL;
     }
-    return Py_BuildValue("(LLdNN)", (long long)seq, (long long)tick, t, a, b);
+    return PyObject_Call(fallbacks[which], args, kw);
+}
+
+static PyObject *fallback(PyObject *self, PyObject *args)
+{
+    const char *name;
+    PyObject *func;
+    if (!PyArg_ParseTuple(args, "sO", &name, &func))
+        return NULL;
+    for (int i = 0; i < N_FALLBACKS; i++) {
+        if (strcmp(name, fallback_names[i]) == 0) {
+            Py_INCREF(func);
+            Py_XSETREF(fallbacks[i], func);
+            Py_RETURN_NONE;
+        }
+    }
+    PyErr_Format(PyExc_KeyError, "swarm._fast has no function %s", name);
+    return NULL;
+}
+
+static PyObject *bind(PyObject *self, PyObject *args, PyObject *kw)
+{
+    static char *names[] = {"Command", "Sense", "layouts", NULL};
+    PyObject *cmd, *sense, *lay;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "$OOO!", names, &cmd, &sense, &PyDict_Type, &lay))
+        return NULL;
+    Py_INCREF(lay);
+    Py_XSETREF(layouts, lay);
+    Py_INCREF(cmd);
+    Py_XSETREF(command_type, cmd);
+    Py_INCREF(sense);
+    Py_XSETREF(sense_type, sense);
+    Py_RETURN_NONE;
+}
+
+/* Positional arguments only, `lo` to `hi` of them (anything else goes to the reference). */
+static int plain_args(PyObject *args, PyObject *kw, Py_ssize_t lo, Py_ssize_t hi)
+{
+    Py_ssize_t n = PyTuple_GET_SIZE(args);
+    return (!kw || PyDict_GET_SIZE(kw) == 0) && lo <= n && n <= hi;
+}
+
+/* ---- reading Python values ---- */
+
+/* A 3-vector: a list or tuple of 3 floats, or a 1-D float64 buffer of 3 (0: not one). */
+static int vec3(PyObject *o, double v[3])
+{
+    if (PyList_CheckExact(o) || PyTuple_CheckExact(o)) {
+        if (PySequence_Fast_GET_SIZE(o) != 3)
+            return 0;
+        PyObject **items = PySequence_Fast_ITEMS(o);
+        for (int j = 0; j < 3; j++) {
+            if (!PyFloat_Check(items[j]))
+                return 0;
+            v[j] = PyFloat_AS_DOUBLE(items[j]);
+        }
+        return 1;
+    }
+    if (!PyObject_CheckBuffer(o))
+        return 0;
+    Py_buffer view;
+    if (PyObject_GetBuffer(o, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        PyErr_Clear();
+        return 0;
+    }
+    int ok = view.ndim == 1 && view.shape[0] == 3 && view.itemsize == 8 && view.format
+             && strcmp(view.format, "d") == 0;
+    if (ok)
+        memcpy(v, view.buf, 3 * sizeof(double));
+    PyBuffer_Release(&view);
+    return ok;
+}
+
+/* A float, or an int that converts exactly as numpy converts it (0: anything else). */
+static int number(PyObject *o, double *v)
+{
+    if (PyFloat_Check(o)) {
+        *v = PyFloat_AS_DOUBLE(o);
+        return 1;
+    }
+    if (!PyLong_CheckExact(o))
+        return 0;
+    int overflow;
+    long long x = PyLong_AsLongLongAndOverflow(o, &overflow);
+    if (overflow || (x == -1 && PyErr_Occurred()) || x > (1LL << 53) || x < -(1LL << 53)) {
+        PyErr_Clear();
+        return 0;
+    }
+    *v = (double)x;
+    return 1;
+}
+
+/* ---- the law (agents/control.py) ---- */
+
+/* np.maximum and np.minimum of two numbers that are not NaN: of two equal ones (0.0 and -0.0),
+ * the second */
+static double max_of(double a, double b) { return a > b ? a : b; }
+static double min_of(double a, double b) { return a < b ? a : b; }
+
+/* Whether any of n numbers is NaN (such inputs are the reference's: NaN propagates through
+ * numpy's maximum and minimum, not through these). */
+static int nan_in(const double *x, int n)
+{
+    for (int i = 0; i < n; i++)
+        if (isnan(x[i]))
+            return 1;
+    return 0;
+}
+
+static PyObject *result_u(const double u[3])
+{
+    /* A NaN's sign and payload depend on which operand of a commutative + or * the compiler
+     * put first, which need not be numpy's choice: such a result is the reference's. */
+    if (isnan(u[0]) || isnan(u[1]) || isnan(u[2]))
+        return NULL;
+    return list3(u);
+}
+
+static PyObject *follower_input(PyObject *self, PyObject *args, PyObject *kw)
+{
+    double e[3], nu[3], es[3], un[3], kp, kv, ko, eta, r, d_floor, a_max = 0.0;
+    if (!plain_args(args, kw, 13, 14))
+        return decline(FOLLOWER_INPUT, args, kw);
+    PyObject **a = &PyTuple_GET_ITEM(args, 0);
+    PyObject *amax_o = a[12];
+    if (a[3] != Py_None || (PyTuple_GET_SIZE(args) == 14 && a[13] != Py_None)
+            || !vec3(a[0], e) || !vec3(a[1], nu) || !vec3(a[2], es) || !vec3(a[5], un)
+            || !number(a[6], &kp) || !number(a[7], &kv) || !number(a[8], &ko)
+            || !number(a[9], &eta) || !number(a[10], &r) || !number(a[11], &d_floor)
+            || !(amax_o == Py_None || number(amax_o, &a_max)))
+        return decline(FOLLOWER_INPUT, args, kw);
+    double scalars[7] = {kp, kv, ko, eta, r, d_floor, a_max};
+    if (nan_in(e, 3) || nan_in(nu, 3) || nan_in(es, 3) || nan_in(un, 3) || nan_in(scalars, 7))
+        return decline(FOLLOWER_INPUT, args, kw);
+
+    /* nominal(): -kp h(|e~|^2) e~ - kv h(|nu|) nu + 0.0 + u_neighbour */
+    double t0 = e[0] - es[0], t1 = e[1] - es[1], t2 = e[2] - es[2];
+    double hp = eta / sqrt(1.0 + (t0 * t0 + t1 * t1 + t2 * t2));
+    double hv = eta / sqrt(1.0 + sqrt(nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2]));
+    double ka = -kp * hp, kb = kv * hv, u[3];
+    u[0] = ka * t0 - kb * nu[0] + 0.0 + un[0];
+    u[1] = ka * t1 - kb * nu[1] + 0.0 + un[1];
+    u[2] = ka * t2 - kb * nu[2] + 0.0 + un[2];
+    /* relative_state() and divergent_flow() */
+    double dist = sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
+    if (dist == 0.0)
+        return decline(FOLLOWER_INPUT, args, kw);
+    double g0 = e[0] / dist, g1 = e[1] / dist, g2 = e[2] / dist;
+    double den = max_of(dist - r, d_floor);
+    if (den == 0.0)
+        return decline(FOLLOWER_INPUT, args, kw);
+    double phi = (g0 * nu[0] + g1 * nu[1] + g2 * nu[2]) / den;
+    if (ko != 0.0) {  /* barrier_term(): -ko g phi, as (-ko g) phi */
+        double k = -ko;
+        u[0] = u[0] + k * g0 * phi;
+        u[1] = u[1] + k * g1 * phi;
+        u[2] = u[2] + k * g2 * phi;
+    }
+    if (nan_in(u, 3) || isnan(phi))  /* (clipping would hide a NaN that numpy propagates) */
+        return decline(FOLLOWER_INPUT, args, kw);
+    if (amax_o != Py_None)
+        for (int j = 0; j < 3; j++)
+            u[j] = min_of(max_of(u[j], -a_max), a_max);
+    PyObject *ul = result_u(u);
+    if (!ul)
+        return PyErr_Occurred() ? NULL : decline(FOLLOWER_INPUT, args, kw);
+    return Py_BuildValue("(Nd)", ul, phi);
+}
+
+static PyObject *leader_input(PyObject *self, PyObject *args, PyObject *kw)
+{
+    double p[3], v[3], pr[3], vr[3], ar[3], kp, kv, u[3];
+    if (!plain_args(args, kw, 7, 7))
+        return decline(LEADER_INPUT, args, kw);
+    PyObject **a = &PyTuple_GET_ITEM(args, 0);
+    if (!vec3(a[0], p) || !vec3(a[1], v) || !vec3(a[2], pr) || !vec3(a[3], vr)
+            || !vec3(a[4], ar) || !number(a[5], &kp) || !number(a[6], &kv))
+        return decline(LEADER_INPUT, args, kw);
+    double gains[2] = {kp, kv};
+    if (nan_in(p, 3) || nan_in(v, 3) || nan_in(pr, 3) || nan_in(vr, 3) || nan_in(ar, 3)
+            || nan_in(gains, 2))
+        return decline(LEADER_INPUT, args, kw);
+    for (int j = 0; j < 3; j++)
+        u[j] = ar[j] - kp * (p[j] - pr[j]) - kv * (v[j] - vr[j]);
+    PyObject *ul = result_u(u);
+    return ul || PyErr_Occurred() ? ul : decline(LEADER_INPUT, args, kw);
+}
+
+static PyObject *saturate(PyObject *self, PyObject *args, PyObject *kw)
+{
+    double u[3], a_max = 0.0;
+    if (!plain_args(args, kw, 2, 2))
+        return decline(SATURATE, args, kw);
+    PyObject *amax_o = PyTuple_GET_ITEM(args, 1);
+    if (!vec3(PyTuple_GET_ITEM(args, 0), u) || !(amax_o == Py_None || number(amax_o, &a_max))
+            || nan_in(u, 3) || isnan(a_max))
+        return decline(SATURATE, args, kw);
+    if (amax_o != Py_None)
+        for (int j = 0; j < 3; j++)
+            u[j] = min_of(max_of(u[j], -a_max), a_max);
+    PyObject *ul = result_u(u);
+    return ul || PyErr_Occurred() ? ul : decline(SATURATE, args, kw);
+}
+
+/* ---- the world (world/dynamics.py, world/sensing.py) ---- */
+
+/* A C-contiguous float64 buffer (0: not one; no error set). */
+static int doubles(PyObject *o, Py_buffer *view, int writable)
+{
+    if (!PyObject_CheckBuffer(o))
+        return 0;
+    if (PyObject_GetBuffer(o, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT
+                           | (writable ? PyBUF_WRITABLE : 0)) < 0) {
+        PyErr_Clear();
+        return 0;
+    }
+    if (view->itemsize != 8 || !view->format || strcmp(view->format, "d") != 0) {
+        PyBuffer_Release(view);
+        return 0;
+    }
+    return 1;
+}
+
+static int same_shape(Py_buffer *a, Py_buffer *b)
+{
+    if (a->ndim != b->ndim)
+        return 0;
+    for (int i = 0; i < a->ndim; i++)
+        if (a->shape[i] != b->shape[i])
+            return 0;
+    return 1;
+}
+
+/* A new array like `like` (its copy), and its writable buffer; NULL on failure. */
+static PyObject *new_like(PyObject *like, Py_buffer *view)
+{
+    PyObject *out = PyObject_CallMethod(like, "copy", NULL);
+    if (!out)
+        return NULL;
+    if (!doubles(out, view, 1)) {
+        Py_DECREF(out);
+        return NULL;
+    }
+    return out;
+}
+
+static int any_nan(const double *x, Py_ssize_t n)
+{
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (isnan(x[i]))
+            return 1;
+    return 0;
+}
+
+/* step(p, v, u, dt): (p + v dt + u (0.5 dt dt), v + u dt), element by element. */
+static PyObject *step(PyObject *self, PyObject *args, PyObject *kw)
+{
+    Py_buffer p, v, u, po, vo;
+    double dt;
+    if (!plain_args(args, kw, 4, 4) || !number(PyTuple_GET_ITEM(args, 3), &dt))
+        return decline(STEP, args, kw);
+    if (!doubles(PyTuple_GET_ITEM(args, 0), &p, 0))
+        return decline(STEP, args, kw);
+    if (!doubles(PyTuple_GET_ITEM(args, 1), &v, 0)) {
+        PyBuffer_Release(&p);
+        return decline(STEP, args, kw);
+    }
+    if (!doubles(PyTuple_GET_ITEM(args, 2), &u, 0)) {
+        PyBuffer_Release(&p);
+        PyBuffer_Release(&v);
+        return decline(STEP, args, kw);
+    }
+    PyObject *pn = NULL, *vn = NULL, *result = NULL;
+    /* a 0-d array: the reference gives numpy scalars, not arrays */
+    int declined = p.ndim == 0 || !same_shape(&p, &v) || !same_shape(&p, &u) || isnan(dt);
+    if (!declined && (pn = new_like(PyTuple_GET_ITEM(args, 0), &po)) != NULL) {
+        if ((vn = new_like(PyTuple_GET_ITEM(args, 1), &vo)) != NULL) {
+            const double *pp = p.buf, *vv = v.buf, *uu = u.buf;
+            double *pw = po.buf, *vw = vo.buf, c = 0.5 * dt * dt;
+            Py_ssize_t n = p.len / 8;
+            for (Py_ssize_t i = 0; i < n; i++) {
+                pw[i] = pp[i] + vv[i] * dt + uu[i] * c;
+                vw[i] = vv[i] + uu[i] * dt;
+            }
+            declined = any_nan(pw, n) || any_nan(vw, n);
+            PyBuffer_Release(&vo);
+        }
+        PyBuffer_Release(&po);
+    }
+    PyBuffer_Release(&p);
+    PyBuffer_Release(&v);
+    PyBuffer_Release(&u);
+    if (!declined && pn && vn)
+        result = PyTuple_Pack(2, pn, vn);
+    Py_XDECREF(pn);
+    Py_XDECREF(vn);
+    if (result || PyErr_Occurred())
+        return result;
+    return decline(STEP, args, kw);
+}
+
+/* relative_measurements(p, v, parent) for (N, 3) states: e_i = p_i - p_parent(i) and
+ * nu_i = v_i - v_parent(i) for i >= 1, the leader's own p_1, v_1 in row 0. */
+static PyObject *relative_measurements(PyObject *self, PyObject *args, PyObject *kw)
+{
+    Py_buffer p, v, parent, eo, no;
+    if (!plain_args(args, kw, 3, 3) || !doubles(PyTuple_GET_ITEM(args, 0), &p, 0))
+        return decline(RELATIVE_MEASUREMENTS, args, kw);
+    if (!doubles(PyTuple_GET_ITEM(args, 1), &v, 0)) {
+        PyBuffer_Release(&p);
+        return decline(RELATIVE_MEASUREMENTS, args, kw);
+    }
+    PyObject *parent_o = PyTuple_GET_ITEM(args, 2), *e = NULL, *nu = NULL, *result = NULL;
+    int declined = 1;
+    if (PyObject_CheckBuffer(parent_o)
+            && PyObject_GetBuffer(parent_o, &parent, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
+        Py_ssize_t n = p.ndim == 2 ? p.shape[0] : 0;
+        declined = !(p.ndim == 2 && p.shape[1] == 3 && same_shape(&p, &v) && n >= 1
+                     && parent.ndim == 1 && parent.shape[0] == n && parent.itemsize == 8
+                     && parent.format && (strcmp(parent.format, "l") == 0
+                                          || strcmp(parent.format, "q") == 0));
+        const int64_t *par = parent.buf;
+        /* the leader's row is overwritten, but the reference indexes with it: in -n..n-1 */
+        declined = declined || par[0] < -n || par[0] >= n;
+        for (Py_ssize_t i = 1; !declined && i < n; i++)
+            declined = par[i] < 0 || par[i] >= n;
+        if (!declined && (e = new_like(PyTuple_GET_ITEM(args, 0), &eo)) != NULL) {
+            if ((nu = new_like(PyTuple_GET_ITEM(args, 1), &no)) != NULL) {
+                const double *pp = p.buf, *vv = v.buf;
+                double *ew = eo.buf, *nw = no.buf;
+                for (Py_ssize_t i = 1; i < n; i++)
+                    for (int j = 0; j < 3; j++) {
+                        ew[3 * i + j] = pp[3 * i + j] - pp[3 * par[i] + j];
+                        nw[3 * i + j] = vv[3 * i + j] - vv[3 * par[i] + j];
+                    }
+                declined = any_nan(ew, 3 * n) || any_nan(nw, 3 * n);
+                PyBuffer_Release(&no);
+            }
+            PyBuffer_Release(&eo);
+        }
+        PyBuffer_Release(&parent);
+    } else {
+        PyErr_Clear();
+    }
+    PyBuffer_Release(&p);
+    PyBuffer_Release(&v);
+    if (!declined && e && nu)
+        result = PyTuple_Pack(2, e, nu);
+    Py_XDECREF(e);
+    Py_XDECREF(nu);
+    if (result || PyErr_Occurred())
+        return result;
+    return decline(RELATIVE_MEASUREMENTS, args, kw);
 }
 
 /* ---- writing msgpack, as msgpack-python's Packer does ---- */
@@ -261,296 +603,247 @@ static void put_double(buffer *b, double x)
     put_be(b, 0xcb, u, 8);
 }
 
-/* [1, "cmd", agent, seq, tick, t, [u0, u1, u2], phi] */
-static PyObject *command_bytes(int64_t agent, int64_t seq, int64_t tick, double t,
-                               const double u[3], double phi)
-{
-    buffer b = {{0}, 0};
-    b.data[b.len++] = 0x98;
-    put_int(&b, SCHEMA_VERSION);
-    memcpy(b.data + b.len, "\xa3" "cmd", 4);
-    b.len += 4;
-    put_int(&b, agent);
-    put_int(&b, seq);
-    put_int(&b, tick);
-    put_double(&b, t);
-    b.data[b.len++] = 0x93;
-    for (int j = 0; j < 3; j++)
-        put_double(&b, u[j]);
-    put_double(&b, phi);
-    return PyBytes_FromStringAndSize((const char *)b.data, b.len);
-}
-
-/* Three Python floats from a list or tuple of exactly 3 (0: anything else). */
-static int floats3(PyObject *o, double v[3])
-{
-    if (!(PyList_CheckExact(o) || PyTuple_CheckExact(o)) || PySequence_Fast_GET_SIZE(o) != 3)
-        return 0;
-    PyObject **items = PySequence_Fast_ITEMS(o);
-    for (int j = 0; j < 3; j++) {
-        if (!PyFloat_CheckExact(items[j]))
-            return 0;
-        v[j] = PyFloat_AS_DOUBLE(items[j]);
-    }
-    return 1;
-}
+/* ---- the codec (swarm/wire/codec.py) ---- */
 
 static int exact_float(PyObject *o, double *v)
 {
-    if (!PyFloat_CheckExact(o))
+    if (!PyFloat_Check(o))
         return 0;
     *v = PyFloat_AS_DOUBLE(o);
     return 1;
 }
 
-static PyObject *pack_command(PyObject *self, PyObject *args)
+/* A growing output of msgpack bytes. */
+typedef struct {
+    unsigned char *data;
+    Py_ssize_t len, cap;
+} out_buf;
+
+static int reserve(out_buf *o, Py_ssize_t more)
 {
-    PyObject *agent_o, *seq_o, *tick_o, *t_o, *u_o, *phi_o;
-    int64_t agent, seq, tick;
-    double t, u[3], phi;
-    if (!PyArg_ParseTuple(args, "OOOOOO", &agent_o, &seq_o, &tick_o, &t_o, &u_o, &phi_o))
-        return NULL;
-    if (!exact_int(agent_o, &agent) || !exact_int(seq_o, &seq) || !exact_int(tick_o, &tick)
-            || !exact_float(t_o, &t) || !PyList_CheckExact(u_o) || !floats3(u_o, u)
-            || !exact_float(phi_o, &phi))
-        Py_RETURN_NONE;
-    return command_bytes(agent, seq, tick, t, u, phi);
+    if (o->len + more <= o->cap)
+        return 1;
+    Py_ssize_t cap = 2 * (o->len + more);
+    unsigned char *data = PyMem_Realloc(o->data, cap);
+    if (!data)
+        return 0;
+    o->data = data;
+    o->cap = cap;
+    return 1;
 }
 
-/* control.follower_static_floats(), operation for operation (see its Python). */
-static PyObject *follower_command(PyObject *self, PyObject *args)
+static void out_scalar(out_buf *o, void (*put)(buffer *, int64_t), int64_t x)
 {
-    PyObject *e_o, *nu_o, *es_o, *un_o, *kp_o, *kv_o, *eta_o, *r_o, *ko_o, *floor_o, *amax_o;
-    PyObject *agent_o, *seq_o, *tick_o, *t_o;
-    double e[3], nu[3], es[3], un[3], kp, kv, eta, r, ko, d_floor, a_max = 0.0, t;
-    int64_t agent, seq, tick;
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOOO", &e_o, &nu_o, &es_o, &un_o, &kp_o, &kv_o,
-                          &eta_o, &r_o, &ko_o, &floor_o, &amax_o, &agent_o, &seq_o, &tick_o,
-                          &t_o))
-        return NULL;
-    if (!floats3(e_o, e) || !floats3(nu_o, nu) || !floats3(es_o, es) || !floats3(un_o, un)
-            || !exact_float(kp_o, &kp) || !exact_float(kv_o, &kv) || !exact_float(eta_o, &eta)
-            || !exact_float(r_o, &r) || !exact_float(ko_o, &ko)
-            || !exact_float(floor_o, &d_floor)
-            || !(amax_o == Py_None || exact_float(amax_o, &a_max))
-            || !exact_int(agent_o, &agent) || !exact_int(seq_o, &seq)
-            || !exact_int(tick_o, &tick) || !exact_float(t_o, &t))
-        Py_RETURN_NONE;
+    buffer b = {{0}, 0};
+    put(&b, x);
+    memcpy(o->data + o->len, b.data, b.len);
+    o->len += b.len;
+}
 
-    double t0 = e[0] - es[0], t1 = e[1] - es[1], t2 = e[2] - es[2];
-    double hp = eta / sqrt(1.0 + (t0 * t0 + t1 * t1 + t2 * t2));
-    double hv = eta / sqrt(1.0 + sqrt(nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2]));
-    double a = -kp * hp;
-    double b = kv * hv;
-    double u[3];
-    u[0] = a * t0 - b * nu[0] + 0.0 + un[0];
-    u[1] = a * t1 - b * nu[1] + 0.0 + un[1];
-    u[2] = a * t2 - b * nu[2] + 0.0 + un[2];
-    double dist = sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
-    if (dist == 0.0)
-        Py_RETURN_NONE;  /* Python raises ZeroDivisionError: let it */
-    double g0 = e[0] / dist, g1 = e[1] / dist, g2 = e[2] / dist;
-    double d = dist - r;
-    double den = d_floor > d ? d_floor : d;  /* max(d, d_floor): d unless d_floor > d */
-    if (den == 0.0)
-        Py_RETURN_NONE;
-    double phi = (g0 * nu[0] + g1 * nu[1] + g2 * nu[2]) / den;
-    if (ko != 0.0) {  /* `if ko:` (NaN is true in both) */
-        double k = -ko;
-        u[0] = u[0] + k * g0 * phi;
-        u[1] = u[1] + k * g1 * phi;
-        u[2] = u[2] + k * g2 * phi;
+static void out_double(out_buf *o, double x)
+{
+    buffer b = {{0}, 0};
+    put_double(&b, x);
+    memcpy(o->data + o->len, b.data, b.len);
+    o->len += b.len;
+}
+
+static void out_array_head(out_buf *o, Py_ssize_t n)
+{
+    if (n < 16) {
+        o->data[o->len++] = (unsigned char)(0x90 | n);
+    } else {
+        buffer b = {{0}, 0};
+        put_be(&b, n < 65536 ? 0xdc : 0xdd, (uint64_t)n, n < 65536 ? 2 : 4);
+        memcpy(o->data + o->len, b.data, b.len);
+        o->len += b.len;
     }
-    if (amax_o != Py_None) {
-        double hi = a_max, lo = -hi;
-        for (int j = 0; j < 3; j++) {
-            double m = lo > u[j] ? lo : u[j];  /* max(u, lo) */
-            u[j] = hi < m ? hi : m;            /* min(m, hi) */
+}
+
+/* A vector field: a list of floats, or a C-contiguous float64 buffer (0: anything else). */
+static int out_vector(out_buf *o, PyObject *v)
+{
+    if (PyList_CheckExact(v)) {
+        Py_ssize_t n = PyList_GET_SIZE(v);
+        if (n > UINT32_MAX || !reserve(o, 5 + 9 * n))
+            return 0;
+        out_array_head(o, n);
+        for (Py_ssize_t i = 0; i < n; i++) {
+            PyObject *x = PyList_GET_ITEM(v, i);
+            if (!PyFloat_Check(x))
+                return 0;
+            out_double(o, PyFloat_AS_DOUBLE(x));
         }
+        return 1;
     }
-    /* A NaN's sign and payload depend on which operand of a commutative + or * the compiler
-     * put first, which need not be CPython's choice: such a result is Python's to compute. */
-    if (isnan(u[0]) || isnan(u[1]) || isnan(u[2]) || isnan(phi))
-        Py_RETURN_NONE;
-    return command_bytes(agent, seq, tick, t, u, phi);
+    Py_buffer view;
+    if (!doubles(v, &view, 0))
+        return 0;
+    Py_ssize_t n = view.len / 8;
+    int ok = n <= UINT32_MAX && reserve(o, 5 + 9 * n);
+    if (ok) {
+        out_array_head(o, n);
+        const double *x = view.buf;
+        for (Py_ssize_t i = 0; i < n; i++)
+            out_double(o, x[i]);
+    }
+    PyBuffer_Release(&view);
+    return ok;
 }
 
-/* ---- the world's tick ---- */
+/* [SCHEMA_VERSION, tag, field, ...] of a message whose class has a layout (bind()). */
+static PyObject *encode(PyObject *self, PyObject *args, PyObject *kw)
+{
+    if (!plain_args(args, kw, 1, 1) || !layouts)
+        return decline(ENCODE, args, kw);
+    PyObject *msg = PyTuple_GET_ITEM(args, 0);
+    PyObject *layout = PyDict_GetItem(layouts, (PyObject *)Py_TYPE(msg));
+    if (!layout)
+        return decline(ENCODE, args, kw);
+    PyObject *tag = PyTuple_GET_ITEM(layout, 0), *fields = PyTuple_GET_ITEM(layout, 1);
+    PyObject *dict = PyObject_GenericGetDict(msg, NULL);
+    if (!dict)
+        return NULL;
+    Py_ssize_t nf = PyTuple_GET_SIZE(fields), tlen = PyBytes_GET_SIZE(tag);
+    out_buf o = {NULL, 0, 0};
+    int ok = tlen < 32 && reserve(&o, 64 + 9 * nf);
+    if (ok) {
+        out_array_head(&o, nf + 2);
+        out_scalar(&o, put_int, SCHEMA_VERSION);
+        o.data[o.len++] = (unsigned char)(0xa0 | tlen);
+        memcpy(o.data + o.len, PyBytes_AS_STRING(tag), tlen);
+        o.len += tlen;
+    }
+    for (Py_ssize_t i = 0; ok && i < nf; i++) {
+        PyObject *spec = PyTuple_GET_ITEM(fields, i);
+        PyObject *value = PyDict_GetItem(dict, PyTuple_GET_ITEM(spec, 0));
+        char kind = PyBytes_AS_STRING(PyTuple_GET_ITEM(spec, 1))[0];
+        int64_t n;
+        double x;
+        if (!value || !reserve(&o, 9))
+            ok = 0;
+        else if (kind == 'i')
+            ok = exact_int(value, &n) && (out_scalar(&o, put_int, n), 1);
+        else if (kind == 'f')
+            ok = exact_float(value, &x) && (out_double(&o, x), 1);
+        else
+            ok = out_vector(&o, value);
+    }
+    Py_DECREF(dict);
+    PyObject *result = ok ? PyBytes_FromStringAndSize((const char *)o.data, o.len) : NULL;
+    PyMem_Free(o.data);
+    if (result || PyErr_Occurred())
+        return result;
+    return decline(ENCODE, args, kw);
+}
 
-/* messages.decode_command()'s fields (agent, seq, tick, t, u, phi) of the usual command, or
- * None when it is not the plain layout the agents send (then Python decides). */
-static PyObject *command_fields(PyObject *self, PyObject *data)
+/* cls(*items), taking the references of `n` new items (NULL if one failed to be made). */
+static PyObject *build(PyObject *cls, PyObject **items, Py_ssize_t n)
+{
+    PyObject *result = NULL;
+    Py_ssize_t i;
+    for (i = 0; i < n && items[i]; i++)
+        ;
+    if (i == n)
+        result = PyObject_Vectorcall(cls, items, n, NULL);
+    for (i = 0; i < n; i++)
+        Py_XDECREF(items[i]);
+    return result;
+}
+
+/* Whether `expect` admits a Command: None, the class, or a tuple holding it. */
+static int admits_command(PyObject *expect)
+{
+    if (expect == Py_None || expect == command_type)
+        return 1;
+    if (!PyTuple_CheckExact(expect))
+        return 0;
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(expect); i++)
+        if (PyTuple_GET_ITEM(expect, i) == command_type)
+            return 1;
+    return 0;
+}
+
+static PyObject *decode(PyObject *self, PyObject *args, PyObject *kw)
 {
     cursor c;
     Py_ssize_t ulen;
     int64_t agent, seq, tick;
     double t, u[3], phi;
-    if (!read_head(&c, data, 256, 8, "cmd"))
-        Py_RETURN_NONE;
+    if (!plain_args(args, kw, 1, 2) || !command_type
+            || !admits_command(PyTuple_GET_SIZE(args) == 2 ? PyTuple_GET_ITEM(args, 1)
+                                                          : Py_None)
+            || !read_head(&c, PyTuple_GET_ITEM(args, 0), 256, 8, "cmd"))
+        return decline(DECODE, args, kw);
     if (!read_int(&c, &agent) || !read_int(&c, &seq) || !read_int(&c, &tick)
             || !read_double(&c, &t) || !read_array(&c, &ulen) || ulen != 3
             || !read_double(&c, &u[0]) || !read_double(&c, &u[1]) || !read_double(&c, &u[2])
-            || !read_double(&c, &phi) || c.p != c.end)
-        Py_RETURN_NONE;
-    if (!scalar_ok(agent) || !scalar_ok(seq) || !scalar_ok(tick) || !in_range(t, 1e15)
+            || !read_double(&c, &phi) || c.p != c.end
+            || !scalar_ok(agent) || !scalar_ok(seq) || !scalar_ok(tick) || !in_range(t, 1e15)
             || !in_range(phi, 1e15) || !in_range(u[0], ABSURD) || !in_range(u[1], ABSURD)
             || !in_range(u[2], ABSURD))
-        Py_RETURN_NONE;
-    PyObject *ul = list3(u);
-    if (!ul)
-        return NULL;
-    return Py_BuildValue("(LLLdNd)", (long long)agent, (long long)seq, (long long)tick, t, ul,
-                         phi);
+        return decline(DECODE, args, kw);
+    PyObject *items[6] = {PyLong_FromLongLong(agent), PyLong_FromLongLong(seq),
+                          PyLong_FromLongLong(tick), PyFloat_FromDouble(t), list3(u),
+                          PyFloat_FromDouble(phi)};
+    return build(command_type, items, 6);
 }
 
-/* A list of exact floats into a fresh C array (0: not one, or not `len` long). */
-static double *float_list(PyObject *o, Py_ssize_t len)
+static PyObject *sense_rows(PyObject *self, PyObject *args, PyObject *kw)
 {
-    if (!PyList_CheckExact(o) || PyList_GET_SIZE(o) != len)
+    int64_t agent_id, n;
+    if (!plain_args(args, kw, 4, 4) || !sense_type
+            || !exact_int(PyTuple_GET_ITEM(args, 1), &agent_id)
+            || !exact_int(PyTuple_GET_ITEM(args, 2), &n)
+            /* an id outside 1..n has no row */
+            || n < 1 || n > PY_SSIZE_T_MAX / 27 || agent_id < 1 || agent_id > n)
+        return decline(SENSE_ROWS, args, kw);
+    cursor c;
+    Py_ssize_t width = 3 * (Py_ssize_t)n, i = 3 * (Py_ssize_t)(agent_id - 1);
+    int64_t seq, tick;
+    double t, e[3], nu[3];
+    if (!read_head(&c, PyTuple_GET_ITEM(args, 0), MAX_MESSAGE_BYTES, 7, "senseall")
+            || !read_int(&c, &seq) || !read_int(&c, &tick) || !read_double(&c, &t)
+            || !scalar_ok(seq) || !scalar_ok(tick) || !in_range(t, 1e15)
+            || !read_floats(&c, width, i, e) || !read_floats(&c, width, i, nu) || c.p != c.end)
+        return decline(SENSE_ROWS, args, kw);
+    for (int j = 0; j < 3; j++)
+        if (!in_range(e[j], ABSURD) || !in_range(nu[j], ABSURD))
+            return decline(SENSE_ROWS, args, kw);
+    PyObject *items[6] = {PyLong_FromLongLong(agent_id), PyLong_FromLongLong(seq),
+                          PyLong_FromLongLong(tick), PyFloat_FromDouble(t), list3(e), list3(nu)};
+    PyObject *row = build(sense_type, items, 6);
+    if (!row)
         return NULL;
-    double *out = PyMem_Malloc((len ? len : 1) * sizeof(double));
-    if (!out)
-        return NULL;
-    for (Py_ssize_t j = 0; j < len; j++) {
-        PyObject *x = PyList_GET_ITEM(o, j);
-        if (!PyFloat_CheckExact(x)) {
-            PyMem_Free(out);
-            return NULL;
-        }
-        out[j] = PyFloat_AS_DOUBLE(x);
-    }
-    return out;
-}
-
-static PyObject *new_float_list(const double *x, Py_ssize_t len)
-{
-    PyObject *out = PyList_New(len);
-    if (!out)
-        return NULL;
-    for (Py_ssize_t j = 0; j < len; j++) {
-        PyObject *f = PyFloat_FromDouble(x[j]);
-        if (!f) {
-            Py_DECREF(out);
-            return NULL;
-        }
-        PyList_SET_ITEM(out, j, f);
-    }
-    return out;
-}
-
-/* (list of a, list of b), both of len floats; NULL with the error set. */
-static PyObject *two_lists(const double *a, const double *b, Py_ssize_t len)
-{
-    PyObject *al = new_float_list(a, len), *bl = al ? new_float_list(b, len) : NULL;
-    if (!bl) {
-        Py_XDECREF(al);
+    PyObject *rows = PyList_New(1);
+    if (!rows) {
+        Py_DECREF(row);
         return NULL;
     }
-    return Py_BuildValue("(NN)", al, bl);
+    PyList_SET_ITEM(rows, 0, row);
+    return rows;
 }
 
-/* Free the arrays a C function worked in, and give its result: None (hand the case back to
- * Python) where it made none without an error. */
-static PyObject *done(PyObject *result, double *a, double *b, double *c, double *d)
-{
-    PyMem_Free(a);
-    PyMem_Free(b);
-    PyMem_Free(c);
-    PyMem_Free(d);
-    if (!result && !PyErr_Occurred())
-        Py_RETURN_NONE;
-    return result;
-}
-
-/* dynamics.step_floats(p, v, u, dt) for lists of exact floats of one length and no NaN in
- * the result, else None. */
-static PyObject *step(PyObject *self, PyObject *args)
-{
-    PyObject *p_o, *v_o, *u_o, *dt_o;
-    if (!PyArg_ParseTuple(args, "OOOO", &p_o, &v_o, &u_o, &dt_o))
-        return NULL;
-    if (!PyList_CheckExact(p_o) || !PyFloat_CheckExact(dt_o))
-        Py_RETURN_NONE;
-    Py_ssize_t len = PyList_GET_SIZE(p_o);
-    double dt = PyFloat_AS_DOUBLE(dt_o);
-    double *p = float_list(p_o, len), *v = p ? float_list(v_o, len) : NULL;
-    double *u = v ? float_list(u_o, len) : NULL;
-    PyObject *result = NULL;
-    if (u) {
-        double c = 0.5 * dt * dt;
-        int nan = 0;
-        for (Py_ssize_t j = 0; j < len; j++) {
-            double pj = p[j] + v[j] * dt + u[j] * c;
-            v[j] = v[j] + u[j] * dt;
-            p[j] = pj;
-            nan |= isnan(pj) || isnan(v[j]);
-        }
-        if (!nan)  /* a NaN is Python's to compute (see follower_command) */
-            result = two_lists(p, v, len);
-    }
-    return done(result, p, v, u, NULL);
-}
-
-/* sensing.relative_measurements_floats(p, v, edges): the leader's own p[:3], v[:3], then for
- * each (i, j) of edges p[i:i+3] - p[j:j+3] and the same of v; None unless p and v are lists
- * of exact floats of one length, every edge is a pair of ints inside them and no difference
- * is NaN. */
-static PyObject *measure(PyObject *self, PyObject *args)
-{
-    PyObject *p_o, *v_o, *edges_o;
-    if (!PyArg_ParseTuple(args, "OOO", &p_o, &v_o, &edges_o))
-        return NULL;
-    if (!PyList_CheckExact(p_o) || !PyList_CheckExact(edges_o))
-        Py_RETURN_NONE;
-    Py_ssize_t len = PyList_GET_SIZE(p_o), m = PyList_GET_SIZE(edges_o);
-    if (len < 3)
-        Py_RETURN_NONE;
-    double *p = float_list(p_o, len), *v = p ? float_list(v_o, len) : NULL;
-    double *e = v ? PyMem_Malloc(3 * (m + 1) * sizeof(double)) : NULL;
-    double *nu = e ? PyMem_Malloc(3 * (m + 1) * sizeof(double)) : NULL;
-    PyObject *result = NULL;
-    int ok = nu != NULL;
-    if (ok) {
-        for (int x = 0; x < 3; x++) {
-            e[x] = p[x];
-            nu[x] = v[x];
-        }
-        for (Py_ssize_t k = 0; k < m && ok; k++) {
-            PyObject *edge = PyList_GET_ITEM(edges_o, k);
-            int64_t i, j;
-            ok = PyTuple_CheckExact(edge) && PyTuple_GET_SIZE(edge) == 2
-                && exact_int(PyTuple_GET_ITEM(edge, 0), &i)
-                && exact_int(PyTuple_GET_ITEM(edge, 1), &j)
-                && 0 <= i && i <= len - 3 && 0 <= j && j <= len - 3;  /* len >= 3 */
-            for (int x = 0; x < 3 && ok; x++) {
-                e[3 * (k + 1) + x] = p[i + x] - p[j + x];
-                nu[3 * (k + 1) + x] = v[i + x] - v[j + x];
-                ok = !isnan(e[3 * (k + 1) + x]) && !isnan(nu[3 * (k + 1) + x]);
-            }
-        }
-        if (ok)
-            result = two_lists(e, nu, 3 * (m + 1));
-    }
-    return done(result, p, v, e, nu);
-}
-
+#define KW (PyCFunction)(void (*)(void))
 static PyMethodDef methods[] = {
-    {"senseall_row", senseall_row, METH_VARARGS,
-     "senseall_row(payload, agent_id, n): own_senseall()'s row, or None (ask Python)."},
-    {"follower_command", follower_command, METH_VARARGS,
-     "The Command bytes of follower_static_floats()'s (u, phi), or None (ask Python)."},
-    {"pack_command", pack_command, METH_VARARGS,
-     "Command.packer()'s bytes for plain ints, floats and u a list of 3 floats, or None."},
-    {"command_fields", command_fields, METH_O,
-     "decode_command()'s fields (agent, seq, tick, t, u, phi), or None (ask Python)."},
-    {"step", step, METH_VARARGS, "dynamics.step_floats(p, v, u, dt), or None (ask Python)."},
-    {"measure", measure, METH_VARARGS,
-     "sensing.relative_measurements_floats(p, v, edges), or None (ask Python)."},
+    {"fallback", fallback, METH_VARARGS, "fallback(name, reference): what name falls back on."},
+    {"bind", KW bind, METH_VARARGS | METH_KEYWORDS, "bind(*, Command, Sense): the classes."},
+    {"follower_input", KW follower_input, METH_VARARGS | METH_KEYWORDS,
+     "agents.control.follower_input"},
+    {"leader_input", KW leader_input, METH_VARARGS | METH_KEYWORDS,
+     "agents.control.leader_input"},
+    {"saturate", KW saturate, METH_VARARGS | METH_KEYWORDS, "agents.control.saturate"},
+    {"step", KW step, METH_VARARGS | METH_KEYWORDS, "world.dynamics.step"},
+    {"relative_measurements", KW relative_measurements, METH_VARARGS | METH_KEYWORDS,
+     "world.sensing.relative_measurements"},
+    {"encode", KW encode, METH_VARARGS | METH_KEYWORDS, "swarm.wire.codec.encode"},
+    {"decode", KW decode, METH_VARARGS | METH_KEYWORDS, "swarm.wire.codec.decode"},
+    {"sense_rows", KW sense_rows, METH_VARARGS | METH_KEYWORDS, "swarm.wire.codec.sense_rows"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "swarm._fast",
-                                    "The hot paths in C (see swarm/_fast.c and swarm/native.py).", -1,
-                                    methods};
+                                    "The C backend of swarm's hot path (see swarm/native.py).",
+                                    -1, methods};
 
 PyMODINIT_FUNC PyInit__fast(void)
 {

@@ -460,7 +460,7 @@ def resolve_files(cfg: dict, base: Path) -> dict:
     """Make the transport's file paths absolute (relative ones are relative to the config
     file's folder) and check that they can be read; the users file must have a line for
     every process of the run."""
-    from swarm import security
+    from swarm.bus import security
 
     t = cfg["transport"]
     files = [("tls", k) for k in ("ca", "cert", "key") if "tls" in t] + \

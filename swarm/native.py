@@ -1,31 +1,55 @@
-"""The hot paths in C: ``swarm._fast``, compiled from swarm/_fast.c by ``pip install`` where a C
-compiler is (setup.py; the extension is optional).
+"""The one switch between the reference computations and their C backend.
 
-It holds the agents' lane (a SenseAll row read, the follower's law, a Command packed) and the
-world's tick (a Command read, the dynamics stepped, the measurements taken). Each function
-gives exactly what the Python it stands in for gives (tests/agents/test_lane_c.py,
-tests/world/test_fast_c.py), or None, which hands the case back to that Python. Without the
-extension, or with SWARM_PURE_PYTHON=1 in the environment, everything runs in Python: the same
-results, slower (the README's Performance section has both)."""
+Every computation on the hot path (the follower's and the leader's law, saturation, a
+Command's encoding and decoding, an agent's row of a SenseAll) has one reference definition in
+Python, where it belongs (``agents.control``, ``swarm.wire.codec``). ``swarm._fast``, compiled
+from swarm/_fast.c by ``pip install`` where a C compiler is, may hold a function of the same
+name and signature. :func:`accelerated` is applied to each reference where it is defined: it
+returns the C function, which computes the usual case and calls the reference for anything it
+does not cover (so callers never know which ran), or the reference itself when the backend is
+not built or is switched off. The choice is made once, at import, here.
+
+``SWARM_PURE_PYTHON=1`` in the environment switches the backend off (to compare, or to rule it
+out). Results are the same bits either way (tests/test_native.py holds every C function to its
+reference); only the speed differs.
+"""
 
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, Callable, TypeVar
 
 try:
     from swarm import _fast
 except ImportError:  # no C compiler at install time
     _fast = None
 
+F = TypeVar("F", bound=Callable[..., Any])
 
-def native() -> Any:
-    """The C module, or None: not built, or switched off with SWARM_PURE_PYTHON=1 (to compare
-    with, or to rule it out). Asked when a role is built, not on every tick."""
-    return None if os.environ.get("SWARM_PURE_PYTHON") == "1" else _fast
+#: Whether the C backend runs (built, and not switched off).
+ENABLED = _fast is not None and os.environ.get("SWARM_PURE_PYTHON") != "1"
+
+#: Every reference that has a backend, by name: what tests compare the backend with.
+REFERENCES: dict[str, Callable[..., Any]] = {}
 
 
-def declined(*args: Any) -> None:
-    """What a C function answers when it leaves the case to Python; stands in for the C
-    functions where there is no C module, so that a hot path is written once."""
-    return None
+def accelerated(reference: F) -> F:
+    """The backend's function named like ``reference``, which falls back to ``reference``, or
+    ``reference`` itself if the backend is off."""
+    name = reference.__name__
+    REFERENCES[name] = reference
+    if not ENABLED:
+        return reference
+    _fast.fallback(name, reference)
+    return getattr(_fast, name)
+
+
+def bind(**objects: Any) -> None:
+    """Hand the backend Python objects it builds or recognises (the message classes)."""
+    if ENABLED:
+        _fast.bind(**objects)
+
+
+def name() -> str:
+    """'c' or 'python': which backend runs."""
+    return "c" if ENABLED else "python"

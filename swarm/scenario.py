@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.reference import Formation, leader_trajectory
+from swarm.reference import Formation, leader_trajectory
 from swarm.config import link_params
-from swarm.links import LinkModel, Receiver, link_rng
+from swarm.wire.links import LinkModel, Receiver, link_rng
 
 
 @dataclass(frozen=True)

@@ -6,10 +6,13 @@ import time
 
 import numpy as np
 
-from swarm import drive, keys, security
+from swarm.runtime import drive
+from swarm.wire import keys
+from swarm.bus import security
 from swarm.bus.zenoh_bus import ZenohBus
-from swarm.messages import Frames
-from swarm.node import Node
+from swarm.wire.codec import encode
+from swarm.wire.messages import Frames
+from swarm.runtime.node import Node
 from swarm.scenario import Scenario
 from world.world import WorldRole
 
@@ -28,7 +31,7 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
                          realtime=realtime, clock=time.monotonic)
         bus.watch(keys.alive(run_id, "agent", "*"), role.inbox)
         publish = {keys.sense(run_id): role.pub_sense, keys.frame(run_id): role.pub_frame}
-        batcher = FrameBatcher(bus.message_publisher(keys.frame(run_id)),
+        batcher = FrameBatcher(bus.message_publisher(keys.frame(run_id), encode),
                                1 if realtime else FRAMES_PER_MESSAGE, scenario.ticks)
         role.on_frame = batcher.add
         role.on_event = lambda rec: node.report("event", rec)

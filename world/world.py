@@ -13,15 +13,20 @@ from typing import Callable
 
 import numpy as np
 
-from swarm import keys
 from swarm.bus import Bus
-from swarm.node import RunFailure
-from swarm.messages import (Command, CommandBatch, Control, Frame, Frames, Resume, SenseAll,
-                            SenseBatch, WireError, decode, decode_command, receive)
-from swarm.native import declined, native
+from swarm.errors import RunFailure
 from swarm.scenario import Scenario
+from swarm.wire import keys
+from swarm.wire.codec import decode, encode, receive
+from swarm.wire.messages import (Command, CommandBatch, Control, Frame, Frames, Resume, SenseAll,
+                                 SenseBatch, WireError)
+from swarm.wire.protocol import HISTORY, LOSS_GRACE, check_window
 from world import dynamics
-from world.sensing import Sensor, relative_measurements_floats
+from world.sensing import Sensor
+
+
+#: What an agent's command key carries (besides a restarted agent's rejoin request).
+COMMANDS = (Command, CommandBatch)
 
 
 class World:
@@ -35,29 +40,12 @@ class World:
                              sensing["velocity_noise"], scenario.noise_rng())
         self.commands = [scenario.receiver("command", i) for i in range(scenario.n)]
         self._ready_k, self._ready_from = -1, 0  # see ready()
-        # A small swarm with noise-free sensing keeps its state as flat lists of floats (agent
-        # id order, x y z each): numpy's per-call cost is most of a tick on (N, 3) arrays of a
-        # few agents. The same IEEE operations in the same order: the same bits (tested).
-        self.floats = (scenario.n <= FLOAT_AGENTS and not sensing["position_noise"]
-                       and not sensing["velocity_noise"])
-        if self.floats:
-            self.p, self.v = self.p.ravel().tolist(), self.v.ravel().tolist()
-            self.u = [0.0] * (3 * scenario.n)
-            # (i, parent) offsets into the flat state, followers only
-            self._edges = [(3 * i, 3 * int(scenario.parent[i])) for i in range(1, scenario.n)]
-        # the step and the measurements on floats in C where built (the same bits; else None)
-        c = native()
-        self._step_c, self._measure_c = (c.step, c.measure) if c else (declined, declined)
 
     def sense(self, k: int, sent: float | None = None) -> SenseAll:
         """The measurements of every agent sampled at tick k (a control tick); ``sent`` is the
         run time they leave at (default: the tick's sim time)."""
         seq = k // self.s.period
         t = k * self.s.dt if sent is None else sent
-        if self.floats:
-            e, nu = self._measure_c(self.p, self.v, self._edges) or \
-                relative_measurements_floats(self.p, self.v, self._edges)
-            return SenseAll(seq, k, t, e, nu)
         e, nu = self.sensor.measure(self.p, self.v)
         return SenseAll(seq, k, t, e.ravel(), nu.ravel())
 
@@ -98,19 +86,11 @@ class World:
         for i, rx in enumerate(self.commands):
             held = rx.take(k) if now is None else rx.take_arrived(now)
             if held is not None:
-                if self.floats:
-                    hu = held.u
-                    u[3 * i:3 * i + 3] = hu if type(hu) is list else hu.tolist()
-                else:
-                    u[i] = held.u
+                u[i] = held.u
         # p and v are rebound (not written) by the step below; u is written in place next tick.
-        frame = Frame(k, k * self.s.dt, self.p, self.v, u[:] if self.floats else u.copy())
+        frame = Frame(k, k * self.s.dt, self.p, self.v, u.copy())
         if k + 1 < self.s.ticks:
-            if self.floats:
-                self.p, self.v = self._step_c(self.p, self.v, u, self.s.dt) or \
-                    dynamics.step_floats(self.p, self.v, u, self.s.dt)
-            else:
-                self.p, self.v = dynamics.step(self.p, self.v, u, self.s.dt)
+            self.p, self.v = dynamics.step(self.p, self.v, u, self.s.dt)
         return frame
 
     def finished(self, agent_id: int) -> bool:
@@ -132,31 +112,6 @@ class World:
         return {str(i + 1): rx.stats.summary(self.s.dt) for i, rx in enumerate(self.commands)}
 
 
-#: Up to this many agents (and without sensing noise) the world computes on plain floats.
-FLOAT_AGENTS = 16
-
-#: A message more than this many periods ahead of its receiver is refused: nothing legitimate
-#: runs that far ahead, and buffering it would let a flood of forged messages grow memory.
-WINDOW = 1000
-
-
-def check_window(seq: int, tick: int, period: int, now_tick: int, realtime: bool = False
-                 ) -> None:
-    """Raise WireError unless seq is not absurdly far ahead and, in lockstep, tick == seq *
-    period (in realtime a command's tick is when it was computed, after its measurement's)."""
-    if seq < 0 or tick < 0 or (not realtime and tick != seq * period):
-        raise WireError("malformed", f"seq {seq} does not match tick {tick}")
-    if seq > now_tick // period + WINDOW:
-        raise WireError("out_of_window", f"seq {seq} is more than {WINDOW} periods ahead")
-
-
-#: Seconds a vanished agent has to show its last command before its loss is applied.
-LOSS_GRACE = 0.1
-#: Control periods of measurements the world keeps (with run.restart = 'on-failure', in
-#: lockstep) to send again to a restarted agent: those it missed while it was down.
-HISTORY = 2048
-
-
 class AgentLost(RunFailure):
     """An agent died and the run's policy is to abort."""
 
@@ -175,18 +130,16 @@ class WorldRole:
         self.clock = clock
         self.suspects: dict[int, float] = {}
         self.pub_sense = bus.publisher(keys.sense(run_id))
-        self.send_sense = bus.message_publisher(keys.sense(run_id))
+        self.send_sense = bus.message_publisher(keys.sense(run_id), encode)
         self.pub_frame = None
         if on_frame is None:  # publish every frame at once (world/process.py may batch them)
             self.pub_frame = bus.publisher(keys.frame(run_id))
-            send_frames = bus.message_publisher(keys.frame(run_id))
+            send_frames = bus.message_publisher(keys.frame(run_id), encode)
             on_frame = lambda f: send_frames(Frames.join([f]))  # noqa: E731
         self.on_frame = on_frame
         self.on_wire_error = on_wire_error
         self.inbox = bus.inbox([keys.cmd(run_id, "*")])
         self._cmd_keys = {keys.cmd(run_id, i): i for i in range(1, scenario.n + 1)}
-        c = native()  # the usual command read in C where built (see swarm.native)
-        self._command_c = c.command_fields if c else declined
         run = scenario.cfg["run"]
         self.policy = run["on_agent_loss"]
         self.losses: list[dict] = []
@@ -205,8 +158,6 @@ class WorldRole:
         self._resume_pubs: dict[int, Callable[[bytes], None]] = {}
         self.k = 0
         self._sensed = -1
-        # the usual command's few lines in handle(); off (tests): the general path only
-        self._fast_commands = True
         # Whether progress() may have something to do: False after it ran, until a command for
         # the link ready() found missing arrives, or anything else happens (see handle())
         self._stale = True
@@ -216,34 +167,23 @@ class WorldRole:
         return self.k >= self.s.ticks
 
     def handle(self, key: str, payload: bytes) -> None:
-        fields = self._command_c(payload)  # the usual command's fields from C, or None
-        # the usual command in one call, or None
-        msg = Command(*fields) if fields is not None else decode_command(payload)
-        # The usual case, in a few lines: a command on its agent's key, due now or later
-        # within the window (what the checks below accept of it), no rejoin under way.
-        if msg is not None and self._cmd_keys.get(key) == msg.agent and self._fast_commands \
-                and msg.tick >= 0 and 0 <= msg.seq <= self.k // self.s.period + WINDOW \
-                and (self.world.realtime or msg.tick == msg.seq * self.s.period) \
-                and not self.rejoining:
-            self.world.push_command(msg)
-            if self.world.may_complete(self.k, msg.agent - 1):
-                self._stale = True
-            return
-        self._stale = True
         try:
-            # anything else through receive(), which names what is wrong
-            msg = msg or receive(payload, (Command, CommandBatch))
+            msg = receive(payload, COMMANDS)
             if self._cmd_keys.get(key) != msg.agent:  # agent i commands on its own key only
                 raise WireError("wrong_sender", f"command for agent {msg.agent} on {key}")
-            if type(msg) is Command and len(msg.u) != 3:
-                raise WireError("malformed", f"cmd.u: expected 3 values, got {len(msg.u)}")
-            cmds = [msg] if type(msg) is Command else msg.split(self.s.period)
+            if type(msg) is Command:
+                if len(msg.u) != 3:
+                    raise WireError("malformed", f"cmd.u: expected 3 values, got {len(msg.u)}")
+                cmds = [msg]
+            else:
+                cmds = msg.split(self.s.period)
             for cmd in cmds:
                 check_window(cmd.seq, cmd.tick, self.s.period, self.k, self.world.realtime)
         except WireError as err:
             if err.kind == "unexpected_type":
                 try:
                     if self._rejoin_request(key, payload):
+                        self._stale = True
                         return
                 except WireError as bad:
                     err = bad
@@ -255,8 +195,12 @@ class WorldRole:
                 and msg.seq >= self.rejoining[msg.agent]:
             del self.rejoining[msg.agent]
             self._event("agent_rejoined", msg.agent, seq=msg.seq)
+            self._stale = True
         for cmd in cmds:
             self.world.push_command(cmd)
+            # Only a command on the link ready() found missing at this tick can complete it.
+            if self.world.may_complete(self.k, cmd.agent - 1):
+                self._stale = True
 
     def _event(self, kind: str, agent_id: int, **info) -> dict:
         rec = {"event": kind, "agent": agent_id, "tick": self.k, "t": self.k * self.s.dt,
@@ -284,8 +228,8 @@ class WorldRole:
         if not self.restart or (rx.lost and agent_id not in self.down):
             why = ("run.restart is 'never'" if not self.restart else
                    f"it was declared lost (run.rejoin_timeout = {self.rejoin_timeout:g} s)")
-            self._resume_pub(agent_id)(Resume(agent_id, -1, self.k, 0, 0, empty, empty, empty,
-                                              why).to_msgpack())
+            self._resume_pub(agent_id)(encode(Resume(agent_id, -1, self.k, 0, 0, empty, empty,
+                                                     empty, why)))
             return True
         if agent_id not in self.rejoining:
             self.down.pop(agent_id, None)
@@ -300,11 +244,11 @@ class WorldRole:
         t = np.array([m.t for m in rows])
         a = np.concatenate([m.a for m in mine]) if rows else empty
         b = np.concatenate([m.b for m in mine]) if rows else empty
-        self._resume_pub(agent_id)(Resume(agent_id, first, self.k,
-                                          rows[0].seq if rows else 0, len(rows), t, a, b,
-                                          "").to_msgpack())
+        self._resume_pub(agent_id)(encode(Resume(agent_id, first, self.k,
+                                                 rows[0].seq if rows else 0, len(rows), t, a,
+                                                 b, "")))
         # A probe on the measurement key: once the agent hears it, its route exists.
-        self.pub_sense(Control("probe", "world/0").to_msgpack())
+        self.pub_sense(encode(Control("probe", "world/0")))
         return True
 
     def _missed(self, agent_id: int, first: int) -> list[SenseAll]:

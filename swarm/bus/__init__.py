@@ -6,7 +6,7 @@
   endpoints); one per process of ``swarm up``.
 
 Everything above this seam (roles, control law, links, monitor checks) sees only bytes on
-keys. Keys read like paths: ``swarm/<run-id>/agent/<id>/sense`` (see docs/architecture.md).
+keys. Keys read like paths: ``swarm/<run-id>/agent/<id>/cmd`` (see docs/architecture.md).
 """
 
 from __future__ import annotations
@@ -37,11 +37,12 @@ class Bus(ABC):
     def publisher(self, key: str) -> Callable[[bytes], None]:
         """Declare a publisher on ``key`` once; the returned function puts one payload."""
 
-    def message_publisher(self, key: str) -> Callable[[Any], None]:
-        """Like publisher(), for Message values: they are encoded with to_msgpack() unless the
-        bus can carry them as they are (MemoryBus, which skips the wire format)."""
+    def message_publisher(self, key: str, encode: Callable[[Any], bytes]
+                          ) -> Callable[[Any], None]:
+        """Like publisher(), for message values: they are put as ``encode(msg)`` unless the bus
+        can carry them as they are (MemoryBus, which skips the wire format)."""
         put = self.publisher(key)
-        return lambda msg: put(msg.to_msgpack())
+        return lambda msg: put(encode(msg))
 
     @abstractmethod
     def inbox(self, key_exprs: list[str]) -> Inbox:

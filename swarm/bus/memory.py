@@ -75,9 +75,10 @@ class MemoryBus(Bus):
 
         return put
 
-    def message_publisher(self, key: str) -> Callable[[Any], None]:
+    def message_publisher(self, key: str, encode: Callable[[Any], bytes]
+                          ) -> Callable[[Any], None]:
         if not self.net.objects:
-            return super().message_publisher(key)
+            return super().message_publisher(key, encode)
         return self.publisher(key)  # the Message itself is the payload
 
     def inbox(self, key_exprs: list[str]) -> MemoryInbox:

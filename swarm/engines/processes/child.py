@@ -1,8 +1,8 @@
-"""The entry of a process the supervisor spawns: ``python -m swarm.child ROLE CONFIG ...``.
+"""The entry of a process the supervisor spawns: ``python -m swarm.engines.processes.child ROLE CONFIG ...``.
 
 It is the same job as ``swarm world|agent|monitor|recorder`` (which people start by hand, see
 swarm/cli.py) without the CLI framework: a supervised child parses a handful of arguments the
-supervisor wrote itself, so it skips typer, click, rich and pydantic, which cost start-up time
+supervisor wrote itself, so it skips typer, click and rich, which cost start-up time
 and memory in every one of the N + 3 processes of a run. The config is the supervisor's own
 resolved config.toml, validated again here.
 """
@@ -20,7 +20,7 @@ from typing import Callable
 
 def run_role(role: str, ident: int, supervised: bool, body: Callable[[list], object]) -> int:
     """Run one role in this process: signals, parent death, error reporting; the exit code."""
-    from swarm import node as node_mod
+    from swarm.runtime import node as node_mod
 
     if supervised:
         node_mod.die_with_parent()
@@ -44,7 +44,7 @@ def run_role(role: str, ident: int, supervised: bool, body: Callable[[list], obj
 
 
 def _raise_stop(signum: int, _frame: object) -> None:
-    from swarm.node import Stop
+    from swarm.runtime.node import Stop
 
     raise Stop("SIGTERM")
 
@@ -63,19 +63,19 @@ def body_of(role: str, cfg: dict, run_id: str, listen: list[str], connect: list[
         return lambda h: agent_process.main(cfg, ident, run_id, listen, connect, h,
                                             rejoin=rejoin)
     if role == "monitor":
-        from swarm import monitor
+        from swarm.roles.monitor import process as monitor_process
 
-        return lambda h: monitor.main(cfg, run_id, listen, connect, h, live)
+        return lambda h: monitor_process.main(cfg, run_id, listen, connect, h, live)
     if role == "recorder":
-        from swarm import recorder
+        from swarm.roles.recorder import process as recorder_process
 
         assert out is not None
-        return lambda h: recorder.main(cfg, run_id, out, listen, connect, h)
+        return lambda h: recorder_process.main(cfg, run_id, out, listen, connect, h)
     raise ValueError(f"unknown role {role!r}")
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m swarm.child")
+    ap = argparse.ArgumentParser(prog="python -m swarm.engines.processes.child")
     ap.add_argument("role", choices=["world", "agent", "monitor", "recorder"])
     ap.add_argument("config", type=Path)
     ap.add_argument("--run-id", required=True)
@@ -89,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--topology", choices=["mesh", "sparse"], default="mesh",
                     help="the topology swarm up resolved (transport.topology may say 'auto')")
     args = ap.parse_args(argv)
-    from swarm import config, security
+    from swarm import config
+    from swarm.bus import security
 
     cfg = config.load(args.config)
     cfg["transport"]["topology"] = args.topology
@@ -103,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     if "--supervised" in sys.argv:
-        from swarm.node import die_with_parent
+        from swarm.runtime.node import die_with_parent
 
         die_with_parent()
     sys.exit(main())

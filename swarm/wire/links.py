@@ -286,7 +286,8 @@ class Receiver:
     def waiting_for(self, j: int) -> int | None:
         if self.lost or self.eager:
             return None
-        self._advance(j)
+        if not (self._perfect and j // self.period < self._next_seq):  # else nothing is new
+            self._advance(j)
         due = self._due_seq
         if due > self._held_seq and due not in self._buffer and due >= self._floor:
             self._complete_at = -1

@@ -26,11 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from agents import control
-from swarm.metrics import edge_gaps
-from swarm.monitor import Alert
-from swarm.recorder import Recorder
+from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.roles.recorder.recorder import Recorder
 from swarm.scenario import Scenario
+from swarm.wire.links import LinkStats
 from world import dynamics
+from world.sensing import Sensor, relative_measurements
 
 
 def group_key(cfg: dict) -> str | None:
@@ -64,8 +65,6 @@ def _held(model, n_msgs: int, period: int, ticks: int) -> tuple[np.ndarray, np.n
 def _link_stats(held: np.ndarray, fates: np.ndarray, period: int, takes: np.ndarray,
                 dt: float) -> dict:
     """What Receiver.stats.summary() says after take() at each tick in ``takes``."""
-    from swarm.links import LinkStats
-
     last = int(takes[-1])
     n = last // period + 1
     f = fates[:n]
@@ -90,7 +89,8 @@ class Batch:
         self.r, self.eta, self.d_floor = ctl["r"], ctl["eta"], ctl["d_floor"]
         self.a_max = ctl.get("a_max")
         self.communicated = ctl["nominal"] == "communicated"
-        self.range_flow = ctl["flow_source"] == "range"
+        self.range_rate = ([control.RangeRate((self.B,), ctl["flow_filter_tau"], self.dt)
+                            for _ in range(self.N)] if ctl["flow_source"] == "range" else None)
         self.predict = ctl["predict"] == "constant_velocity"
         agents = s.cfg["agents"]
         self.kp = [a["gains"]["kp"] for a in agents]
@@ -129,11 +129,9 @@ class Batch:
         rec_p = np.empty((T, B, N, 3))
         rec_v = np.empty((T, B, N, 3))
         rec_u = np.empty((T, B, N, 3))
-        sensing = [sc.cfg["sensing"] for sc in self.scenarios]
-        noise_on = [sn["position_noise"] > 0 or sn["velocity_noise"] > 0 for sn in sensing]
-        rngs = [sc.noise_rng() for sc in self.scenarios]
-        sp = np.array([sn["position_noise"] for sn in sensing])[:, None, None]
-        sv = np.array([sn["velocity_noise"] for sn in sensing])[:, None, None]
+        sensors = [Sensor(sc.parent, sc.cfg["sensing"]["position_noise"],
+                          sc.cfg["sensing"]["velocity_noise"], sc.noise_rng())
+                   for sc in self.scenarios]
         ring_e = np.zeros((W, B, N, 3))
         ring_nu = np.zeros((W, B, N, 3))
         ring_u = np.zeros((W, B, N, 3))
@@ -143,9 +141,6 @@ class Batch:
         cmd_seq = np.full((B, N), -1, dtype=np.int64)
         peer_u = np.zeros((B, N, 3))
         peer_seq = np.full((B, N), -1, dtype=np.int64)
-        prev_tick = np.full((B, N), -1, dtype=np.int64)
-        prev_d = np.zeros((B, N))
-        d_hat = np.zeros((B, N))
         bi = np.arange(B)
         hs, hc = self.held["sense"], self.held["command"]
         hp = self.held.get("peer")
@@ -153,12 +148,9 @@ class Batch:
             if k % P == 0:
                 m = k // P
                 slot = m % W
-                e, nu = self._sense(p, v)
+                e, nu = relative_measurements(p, v, self.s.parent)
                 for b in range(B):
-                    if noise_on[b]:
-                        noise = rngs[b].standard_normal((2, N, 3))
-                        e[b] = e[b] + sp[b] * noise[0]
-                        nu[b] = nu[b] + sv[b] * noise[1]
+                    e[b], nu[b] = sensors[b].add_noise(e[b], nu[b])
                 ring_e[slot], ring_nu[slot] = e, nu
                 t = k * dt
                 for i in range(N):
@@ -170,7 +162,7 @@ class Batch:
                         cur_nu[changed, i] = ring_nu[src, bi[changed], i]
                         cur_seq[changed, i] = new[changed]
                     u = self._act(i, k, t, cur_e[:, i], cur_nu[:, i], cur_seq[:, i], hp,
-                                  ring_u, peer_u, peer_seq, prev_tick, prev_d, d_hat)
+                                  ring_u, peer_u, peer_seq)
                     ring_u[slot, :, i] = u
             for i in range(N):
                 new = hc[:, i, k]
@@ -187,15 +179,8 @@ class Batch:
                for b in range(B)]
         return out, wall
 
-    def _sense(self, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        parent = self.s.parent
-        e = p - p[:, parent]
-        nu = v - v[:, parent]
-        e[:, 0], nu[:, 0] = p[:, 0], v[:, 0]
-        return e, nu
-
     def _act(self, i: int, k: int, t: float, e: np.ndarray, nu: np.ndarray, seq: np.ndarray,
-             hp, ring_u, peer_u, peer_seq, prev_tick, prev_d, d_hat) -> np.ndarray:
+             hp, ring_u, peer_u, peer_seq) -> np.ndarray:
         """Agent i's command in every run at control tick k (agents.agent.Agent._act)."""
         f = self.s.formation
         have = seq >= 0
@@ -215,39 +200,19 @@ class Batch:
             else:
                 u_nb = f.desired_input(int(self.s.parent[i]), t)
             if self.predict:
-                e = e + nu * ((k - seq * self.P) * self.dt)[:, None]
+                e = control.predict_constant_velocity(e, nu, (k - seq * self.P) * self.dt)
+            e = np.where(have[:, None], e, 1.0)  # rows without a measurement: unused
+            d_dot = None
+            if self.range_rate is not None:
+                d = control.relative_state(e, nu, self.r).d
+                d_dot = self.range_rate[i].update(seq * self.P, d, have)
             omega = f.omega[i] if f.rotating(i) else None
-            u = control.nominal(e, nu, f.edge(i, t), omega,
-                                None if omega is None else np.zeros(3), u_nb, self.kp[i],
-                                self.kv[i], self.eta)
-            safe_e = np.where(have[:, None], e, 1.0)  # rows without a measurement: unused
-            rel = control.relative_state(safe_e, nu, self.r)
-            if self.range_flow:
-                rel = control.RelativeState(rel.e, rel.nu, rel.g, rel.d,
-                                            self._range_rate(i, seq * self.P, rel.d, have,
-                                                             prev_tick, prev_d, d_hat))
-            if self.ko[i]:
-                u = u + control.barrier_term(rel, self.ko[i], self.d_floor)
+            u, _ = control.follower_input(e, nu, f.edge(i, t), omega,
+                                          None if omega is None else np.zeros(3), u_nb,
+                                          self.kp[i], self.kv[i], self.ko[i], self.eta, self.r,
+                                          self.d_floor, None, d_dot)
         u = np.where(have[:, None], u, 0.0)
         return control.saturate(u, self.a_max)
-
-    def _range_rate(self, i, tick, d, have, prev_tick, prev_d, d_hat) -> np.ndarray:
-        """Agent._range_rate over runs: first measurement -> 0; a newer one updates the
-        low-pass of the finite difference; a repeated one leaves it."""
-        first = have & (prev_tick[:, i] < 0)
-        newer = have & (prev_tick[:, i] >= 0) & (tick > prev_tick[:, i])
-        rate = d_hat[:, i].copy()
-        if newer.any():
-            step = (tick[newer] - prev_tick[newer, i]) * self.dt
-            raw = (d[newer] - prev_d[newer, i]) / step
-            w = step / (self.ctl["flow_filter_tau"] + step)
-            d_hat[newer, i] = d_hat[newer, i] + w * (raw - d_hat[newer, i])
-            rate[newer] = d_hat[newer, i]
-        upd = first | newer
-        prev_tick[upd, i] = tick[upd]
-        prev_d[upd, i] = d[upd]
-        rate[first] = 0.0
-        return rate
 
     def stats(self, b: int) -> dict:
         """Link statistics of run b, as the in-process engine reports them."""
@@ -269,29 +234,17 @@ class Batch:
         return links
 
 
+#: Ticks the monitor checks at once when it judges a whole trajectory (bounds the memory of
+#: its (ticks, pairs) arrays).
+VERDICT_CHUNK = 1000
+
+
 def monitor_verdict(p: np.ndarray, t: np.ndarray, parent: np.ndarray, r: float) -> dict:
-    """SafetyMonitor's verdict over a whole trajectory at once (same alerts, same order)."""
-    n = p.shape[1]
-    d, _ = edge_gaps(p, p, parent, r)
-    iu, ju = np.triu_indices(n, 1)
-    dist = np.linalg.norm(p[:, iu] - p[:, ju], axis=-1)
-    alerts: list[tuple[int, int, Alert]] = []
-    for kind, inside, values, ids in (
-            ("edge", d <= 0, d, [[j + 2, int(parent[j + 1]) + 1] for j in range(n - 1)]),
-            ("pair", dist <= r, dist - r, [[int(a) + 1, int(b) + 1] for a, b in zip(iu, ju)])):
-        prev = np.vstack([np.zeros((1, inside.shape[1]), bool), inside[:-1]])
-        for tick, col in zip(*np.nonzero(inside & ~prev)):
-            alerts.append((int(tick), 0 if kind == "edge" else 1,
-                           Alert(kind, ids[col], float(t[tick]), int(tick),
-                                 float(values[tick, col]))))
-    alerts.sort(key=lambda x: (x[0], x[1]))
-    min_d = d.min(axis=0)
-    min_pair = float(dist.min())
-    return {"agent_presence": [],  # no processes here: nobody leaves
-            "ticks_checked": int(len(t)), "collided": bool(np.any(min_d <= 0)),
-            "min_d": {str(j + 2): float(min_d[j]) for j in range(n - 1)},
-            "min_pair_distance": min_pair, "pair_below_r": bool(min_pair <= r),
-            "alerts": len(alerts), "first_alerts": [a.as_dict() for *_, a in alerts[:20]]}
+    """SafetyMonitor's verdict over a whole trajectory (T, N, 3), checked in chunks of ticks."""
+    mon = SafetyMonitor(parent, r)
+    for k in range(0, len(t), VERDICT_CHUNK):
+        mon.check_positions(k, t[k:k + VERDICT_CHUNK], p[k:k + VERDICT_CHUNK])
+    return mon.verdict()  # no processes here: nobody leaves
 
 
 def run(cfgs: list[dict], outs: list[Path]) -> list[dict]:

@@ -1,7 +1,7 @@
 """The supervisor of ``swarm up --engine processes``: it does no physics and no control.
 
 It opens the hub session, starts one fresh interpreter per role (world, every agent, monitor,
-recorder), runs the wiring handshake (see swarm.node), announces the start, watches the children
+recorder), runs the wiring handshake (see swarm.runtime.node), announces the start, watches the children
 and their reports, and ends the run however it ends: the world's last tick, Ctrl-C, SIGTERM, or
 a child that fails or dies. Ending is: stop message, grace period, SIGTERM, SIGKILL, and every
 child reaped. Children also die with it if it is killed (PR_SET_PDEATHSIG and its liveliness
@@ -19,13 +19,16 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
-from swarm import keys, security, topology
+from swarm.wire import keys
+from swarm.bus import security
+from swarm.engines.processes import topology
 from swarm.bus.zenoh_bus import ZenohBus, free_port
-from swarm.messages import Control, Report, WireError, decode
-from swarm.node import PROBE_PERIOD, config_digest, memory_mb
-from swarm.recorder import JOURNAL, Recorder, read_journal
+from swarm.wire.codec import decode, encode
+from swarm.wire.messages import Control, Report, WireError
+from swarm.runtime.node import PROBE_PERIOD, config_digest, memory_mb
+from swarm.roles.recorder.recorder import JOURNAL, Recorder, read_journal
 from swarm.scenario import Scenario
 
 GRACE = 3.0  # s a child has to exit after the stop message, then SIGTERM, then SIGKILL
@@ -107,7 +110,7 @@ def spawn(role: str, args: list[str]) -> subprocess.Popen:
     """A fresh interpreter (never a fork of this process, which holds a Zenoh session). It
     learns our pid so that it can tell, from its first instruction on, if we are gone."""
     env = dict(os.environ, PYTHONUNBUFFERED="1", SWARM_SUPERVISOR_PID=str(os.getpid()))
-    return subprocess.Popen([sys.executable, "-m", "swarm.child", role, *args], env=env,
+    return subprocess.Popen([sys.executable, "-m", "swarm.engines.processes.child", role, *args], env=env,
                             stdin=subprocess.DEVNULL)
 
 
@@ -190,7 +193,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 _wire(children, reports, ctl, events)
                 stats["startup_s"] = time.monotonic() - started
                 start = {"t0": time.time() + 0.2, "config_digest": config_digest(cfg)}
-                ctl(Control("start", json.dumps(start)).to_msgpack())
+                ctl(encode(Control("start", json.dumps(start))))
                 events("started", startup_s=round(stats["startup_s"], 4), run_id=run_id,
                        hub=hub)
 
@@ -309,7 +312,7 @@ def _check_exits(children: list[Child], events: Events) -> list[Child]:
 
 
 def _wire(children: list[Child], reports: Any, ctl: Any, events: Events) -> None:
-    probe = Control("probe", "supervisor/0").to_msgpack()
+    probe = encode(Control("probe", "supervisor/0"))
     deadline = time.monotonic() + WIRE_TIMEOUT
     while not all(c.wired for c in children):
         ctl(probe)
@@ -336,9 +339,10 @@ def _describe(c: Child) -> str:
 
 
 def _watch(children: list[Child], reports: Any, events: Events, run: dict,
-           respawn: Any = None) -> bool:
-    """Until the world, monitor and recorder are done (and in lockstep every agent); True if
-    a child failed or died first. A dead agent is restarted (run.restart = 'on-failure', at
+           respawn: Callable[[Child], None] | None = None) -> bool:
+    """Until the world, monitor and recorder are done (and in lockstep every agent). Returns
+    whether the run failed: True if a child failed or died first (the reason is printed), so
+    that the caller still collects what the children measured before it stops them. A dead agent is restarted (run.restart = 'on-failure', at
     most run.max_restarts times, after run.restart_backoff doubled at each restart); beyond
     that, with run.on_agent_loss = hold or zero, it is reported and the run goes on (the
     world applies the policy)."""
@@ -431,7 +435,7 @@ def _reap(c: Child, events: Events) -> None:
 def _stop(children: list[Child], ctl: Any, reports: Any, events: Events) -> None:
     """Stop message, grace period, SIGTERM, SIGKILL; returns when every child is reaped."""
     try:
-        ctl(Control("stop", "end of run").to_msgpack())
+        ctl(encode(Control("stop", "end of run")))
     except Exception:
         pass
     deadline = time.monotonic() + GRACE

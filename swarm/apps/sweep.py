@@ -211,8 +211,8 @@ def run_chunk(items: list[tuple[str, str]]) -> int:
     """Worker: run configs of one batch group together with the batch engine."""
     import tomllib
 
-    from swarm import batch
-    from swarm.recorder import write_config
+    from swarm.engines import batch
+    from swarm.roles.recorder.recorder import write_config
 
     cfgs = [config_mod.validate(tomllib.loads(text)) for text, _ in items]
     outs = [Path(d) for _, d in items]
@@ -247,7 +247,7 @@ def plan(todo: list[tuple[str, str, str]], engine: str, jobs: int) -> list[tuple
         return [("one", t) for t in todo]
     import tomllib
 
-    from swarm.batch import group_key
+    from swarm.engines.batch import group_key
 
     groups: dict[str, list[tuple[str, str]]] = {}
     items: list[tuple] = []
@@ -271,8 +271,8 @@ def run_one(args: tuple[str, str, str]) -> dict:
     cfg_text, out_dir, engine = args
     import tomllib
 
-    from swarm import inprocess
-    from swarm.recorder import write_config
+    from swarm.engines import inprocess
+    from swarm.roles.recorder.recorder import write_config
 
     cfg = config_mod.validate(tomllib.loads(cfg_text))
     out = Path(out_dir)

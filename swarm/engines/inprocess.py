@@ -12,8 +12,8 @@ from pathlib import Path
 
 from agents.agent import AgentRole
 from swarm.bus.memory import MemoryBus, MemoryNetwork
-from swarm.monitor import SafetyMonitor
-from swarm.recorder import Recorder
+from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.roles.recorder.recorder import Recorder
 from swarm.scenario import Scenario
 from world.world import WorldRole
 

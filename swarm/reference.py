@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from agents.control import cross
+from swarm.vectors import cross
 
 Array = np.ndarray
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 from typing import Any, Protocol
 
-from swarm.node import POLL, Node
+from swarm.runtime.node import POLL, Node
 
 
 class Role(Protocol):

@@ -22,9 +22,10 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Callable
 
-from swarm import keys
+from swarm.wire import keys
 from swarm.bus import Bus, Inbox
-from swarm.messages import Control, Report, WireError, decode
+from swarm.wire.codec import decode, encode
+from swarm.wire.messages import Control, Report, WireError
 
 PROBE_PERIOD = 0.02  # s between two probes while wiring
 POLL = 0.05  # s: the longest a blocked process takes to notice a stop
@@ -157,7 +158,7 @@ class Node:
         if what == "done" and isinstance(info, dict):
             info = {**info, **memory_mb()}
         text = info if isinstance(info, str) else json.dumps(info)
-        self.report_pub(Report(self.role, self.ident, what, text).to_msgpack())
+        self.report_pub(encode(Report(self.role, self.ident, what, text)))
 
     def _on_control(self, item: tuple[str, bytes | str]) -> None:
         key, payload = item
@@ -202,7 +203,7 @@ class Node:
         hear a probe on. The control key counts too: the coordinator probes it. ``alive``:
         liveliness tokens it must have seen (watched into ``data``) before it reports wired,
         for a process that must see those processes go, however soon after the start."""
-        probe = Control("probe", f"{self.role}/{self.ident}").to_msgpack()
+        probe = encode(Control("probe", f"{self.role}/{self.ident}"))
         expect = set(expect) | {keys.control(self.run_id)}
         heard: set[str] = set()
         seen: set[str] = set()

@@ -95,12 +95,12 @@ def up(
     cfg = load_config(config, set_, mode)
     if external and engine is Engine.inprocess:
         fail("--external needs --engine processes")
-    from swarm.supervisor import parse_external
+    from swarm.engines.processes.supervisor import parse_external
 
     try:
         external_roles = parse_external(external, len(cfg["agents"]))
         if engine is not Engine.inprocess:
-            from swarm import topology
+            from swarm.engines.processes import topology
 
             topology.resolve(cfg, external_roles)
     except ValueError as exc:
@@ -108,30 +108,30 @@ def up(
     if engine is Engine.inprocess and cfg["run"]["mode"] == "realtime":
         fail("run.mode = 'realtime' needs --engine processes (the in-process engine is "
              "lockstep only)")
-    from swarm import security
+    from swarm.bus import security
 
     problem = security.check_endpoints(cfg, [*listen, *connect, *cfg["transport"]["listen"],
                                              *cfg["transport"]["connect"]])
     if problem:
         fail(problem)
     directory = prepare_out(out, cfg)
-    from swarm.recorder import write_config
+    from swarm.roles.recorder.recorder import write_config
 
     write_config(directory, cfg)
     if engine is Engine.inprocess:
-        from swarm import inprocess
+        from swarm.engines import inprocess
 
         summary = inprocess.run(cfg, directory)
         code = 0
     else:
-        from swarm import supervisor
+        from swarm.engines.processes import supervisor
 
         summary, code = supervisor.run(cfg, directory, run_id=run_id, listen=listen,
                                        connect=connect, live=live, external=external_roles)
         if code > 128:  # ended by a signal: what is left is reporting, which Ctrl-C must not cut
             _ignore_ctrl_c()
     if plots and summary.get("ticks", 0) > 1:
-        from swarm.plot import plot_run
+        from swarm.apps.plot import plot_run
 
         plot_run(directory)
     _print_summary(directory, summary)
@@ -166,7 +166,7 @@ def plot(
                                                          "barrier off)")] = None,
 ) -> None:
     """Redraw a run's figures, optionally over a second run the way the paper's Fig. 5-6 do."""
-    from swarm.plot import plot_run
+    from swarm.apps.plot import plot_run
 
     for d in [run_dir] + ([overlay] if overlay else []):
         if not (d / "trajectory.npz").is_file():
@@ -190,7 +190,7 @@ def sweep(
                                                                        "the end")] = True,
 ) -> None:
     """Run a base config over a grid, a list or random samples of dotted keys, with seeds."""
-    from swarm import sweep as sweep_mod
+    from swarm.apps import sweep as sweep_mod
 
     try:
         sw = sweep_mod.load(sweep_file)
@@ -202,7 +202,7 @@ def sweep(
     ran, skipped = sweep_mod.execute(sw, out, jobs, engine.value)
     typer.echo(f"{ran} runs done now, {skipped} already done; results: {out / 'results.csv'}")
     if report_:
-        from swarm.report import report as write_report
+        from swarm.apps.report import report as write_report
 
         typer.echo(f"report: {write_report(out)}")
 
@@ -212,7 +212,7 @@ def report(out: Annotated[Path, typer.Argument(help="A sweep directory")]) -> No
     """Draw a sweep's figures and write its report.md."""
     if not (out / "results.csv").is_file():
         fail(f"{out}: expected a sweep directory with results.csv")
-    from swarm.report import report as write_report
+    from swarm.apps.report import report as write_report
 
     try:
         typer.echo(write_report(out))
@@ -236,7 +236,7 @@ def new(
 ) -> None:
     """Write a valid config for a formation of N agents (try large swarms without writing N
     tables by hand)."""
-    from swarm import new as new_mod
+    from swarm.apps import new as new_mod
 
     if out.exists() and not force:
         fail(f"--out {out}: already exists (use --force to overwrite)")
@@ -262,7 +262,7 @@ def users_cmd(agents: Annotated[int, typer.Option("--agents", help="Agents in th
     line per process of a run of AGENTS agents. Copy the same file to every machine."""
     if agents < 2:
         fail(f"--agents {agents}: expected at least 2")
-    from swarm import security
+    from swarm.bus import security
 
     if out.exists():
         fail(f"--out {out}: it exists; remove it first (it may hold passwords in use)")
@@ -288,14 +288,14 @@ SupervisedOpt = Annotated[bool, typer.Option("--supervised", hidden=True)]
 
 
 def _child(role: str, ident: int, supervised: bool, body) -> None:
-    """Run one role in this process (see swarm.child.run_role) and exit with its code."""
-    from swarm.child import run_role
+    """Run one role in this process (see swarm.engines.processes.child.run_role) and exit with its code."""
+    from swarm.engines.processes.child import run_role
 
     raise typer.Exit(run_role(role, ident, supervised, body))
 
 
 def _endpoints(cfg: dict, listen: list[str], connect: list[str]) -> tuple[list[str], list[str]]:
-    from swarm import security
+    from swarm.bus import security
 
     if cfg["transport"]["topology"] == "sparse":
         fail("transport.topology = 'sparse' is for processes that swarm up spawns (it gives "
@@ -316,7 +316,7 @@ def world_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt, set_:
     """Run the world process of a run (dynamics and sensing)."""
     cfg = load_config(config, set_)
     lis, con = _endpoints(cfg, listen, connect)
-    from swarm.child import body_of
+    from swarm.engines.processes.child import body_of
 
     _child("world", 0, supervised, body_of("world", cfg, run_id, lis, con))
 
@@ -331,7 +331,7 @@ def agent_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt,
     if not 1 <= id <= len(cfg["agents"]):
         fail(f"--id {id}: expected an agent id in 1..{len(cfg['agents'])}")
     lis, con = _endpoints(cfg, listen, connect)
-    from swarm.child import body_of
+    from swarm.engines.processes.child import body_of
 
     _child("agent", id, supervised, body_of("agent", cfg, run_id, lis, con, ident=id))
 
@@ -344,7 +344,7 @@ def monitor_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt, set
     """Run the monitor process: checks d_i > 0 and every pair on every tick, in real time."""
     cfg = load_config(config, set_)
     lis, con = _endpoints(cfg, listen, connect)
-    from swarm.child import body_of
+    from swarm.engines.processes.child import body_of
 
     _child("monitor", 0, supervised, body_of("monitor", cfg, run_id, lis, con, live=live))
 
@@ -357,7 +357,7 @@ def recorder_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt,
     """Run the recorder process: journals every frame to OUT/frames.msgpack."""
     cfg = load_config(config, set_)
     lis, con = _endpoints(cfg, listen, connect)
-    from swarm.child import body_of
+    from swarm.engines.processes.child import body_of
 
     _child("recorder", 0, supervised, body_of("recorder", cfg, run_id, lis, con, out=out))
 

@@ -1,9 +1,9 @@
 """Recording: frames into arrays, and the files every run leaves.
 
 A run directory holds ``config.toml`` (resolved), ``trajectory.npz``, ``summary.json`` and the
-figures. The recorder process appends every Frames message to ``frames.msgpack`` as it arrives
-(flushed), so an interrupted run still leaves a readable trajectory up to its last tick:
-:func:`read_journal` turns it back into arrays.
+figures. The recorder process (swarm/roles/recorder/process.py) appends every Frames message to
+``frames.msgpack`` as it arrives (flushed), so an interrupted run still leaves a readable
+trajectory up to its last tick: :func:`read_journal` turns it back into arrays.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ import msgpack
 import numpy as np
 
 from swarm import config as config_mod
-from swarm.messages import MAX_MESSAGE_BYTES, Frame, Frames, WireError, decode
+from swarm.wire.codec import decode
+from swarm.wire.messages import MAX_MESSAGE_BYTES, Frame, Frames, WireError
 from swarm.metrics import edge_gaps, summarize
 from swarm.scenario import Scenario
 
@@ -101,53 +102,3 @@ def read_journal(path: Path, scenario: Scenario, buffer_bytes: int = 2 * MAX_MES
             except WireError:
                 break
     return rec
-
-
-# ---- the recorder process ---------------------------------------------------------------------
-
-
-def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str],
-         holder: list, wire_timeout: float = 60.0) -> dict:
-    """Append every frame the world publishes to out/frames.msgpack as it arrives, out of the
-    world's hot loop; the supervisor turns the journal into trajectory.npz at the end."""
-    from swarm import keys, security
-    from swarm.bus.zenoh_bus import ZenohBus
-    from swarm.node import POLL, Node, Stop
-
-    scenario = Scenario.from_config(cfg)
-    ticks, n = scenario.ticks, scenario.n
-    settings = security.zenoh_settings(cfg, "recorder", 0)
-    with ZenohBus(listen=listen, connect=connect, extra=settings) as bus, \
-            open(out / JOURNAL, "ab") as journal:
-        node = Node(bus, run_id, "recorder", 0, cfg)
-        holder.append(node)
-        inbox = bus.inbox([keys.frame(run_id)])
-        pending = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
-        written = 0  # ticks journaled; they come in order, so a count is the whole record
-        try:
-            while written < ticks:
-                item = pending.pop(0) if pending else inbox.get(timeout=POLL)
-                while item is not None:
-                    _, payload = item
-                    if isinstance(payload, bytes):
-                        try:
-                            frames = decode(payload, Frames)
-                            width = frames.check()  # sizes only: journaled as they came
-                        except WireError as err:
-                            node.wire_errors(err)
-                        else:
-                            if frames.tick != written or width != 3 * n:
-                                # the world sends every tick once, in order, N agents wide
-                                node.wire_errors(WireError("out_of_order", f"frames from tick "
-                                                           f"{frames.tick}"))
-                            else:
-                                journal.write(payload)
-                                written += frames.count
-                    item = pending.pop(0) if pending else inbox.get_nowait()
-                journal.flush()
-                node.poll_control()
-        except Stop:
-            pass
-        stats = {"frames_written": written, "wire_errors": node.wire_errors.counts}
-        node.report("done", stats)
-        return stats

@@ -1,0 +1,42 @@
+"""3-vector arithmetic over numpy arrays ``(..., 3)`` [world frame], shared by the law and the
+desired trajectories. Sums run left to right (x, then y, then z), so that a backend computing
+on plain floats in that order gives the same bits."""
+
+from __future__ import annotations
+
+import numpy as np
+
+Array = np.ndarray
+
+
+def dot(a: Array, b: Array) -> Array:
+    """a . b over (..., 3), summed left to right (np.einsum sums in another order)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def norm(a: Array) -> Array:
+    """|a| over (..., 3), as sqrt(dot(a, a))."""
+    return np.sqrt(dot(a, a))
+
+
+def cross(a: Array, b: Array) -> Array:
+    """a x b over (..., 3); numpy's np.cross costs ~50 us per call on 3-vectors, this ~5 us."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
+def skew(w: Array) -> Array:
+    """w_x, the skew-symmetric matrix with w_x y = w cross y; w is (..., 3), result (..., 3, 3)."""
+    w = np.asarray(w, dtype=float)
+    out = np.zeros(w.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -w[..., 1], w[..., 0]
+    return out
