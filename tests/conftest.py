@@ -2,22 +2,28 @@
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import struct
 from typing import Any, Callable
 
+import numpy as np
 import pytest
 
 
 @pytest.fixture(scope="session")
 def fast() -> Any:
-    """The C module (swarm._fast). `pip install -e .` compiles swarm/_fast.c where a C compiler
-    is, and every machine of this project's kind has one: so here its absence is a failure
-    (without it swarm runs the same paths in Python, slower, not wrong)."""
+    """The C backend (swarm._fast), which `pip install -e .` compiles where a C compiler is.
+    Where it is not built, the tests that need it skip, saying why; with SWARM_REQUIRE_C=1 (as
+    .ci/run sets: every machine of this project's kind has gcc) its absence fails them."""
     try:
         from swarm import _fast
     except ImportError:
-        pytest.fail("swarm._fast is not built: pip install -e . compiles swarm/_fast.c and "
-                    "needs a C compiler (gcc) and the Python headers")
+        why = ("swarm._fast is not built: pip install -e . compiles swarm/_fast.c and needs a "
+               "C compiler (gcc) and the Python headers")
+        if os.environ.get("SWARM_REQUIRE_C") == "1":
+            pytest.fail(why)
+        pytest.skip(why)
     return _fast
 
 
@@ -34,3 +40,41 @@ def bits() -> Callable[[Any], Any]:
     """bits(x): x with every float replaced by its 8 bytes and every value tagged with its type,
     so that comparing two results compares bits (-0.0 is not 0.0) and types (1 is not 1.0)."""
     return _bits
+
+
+@pytest.fixture(scope="session")
+def c_backend(fast: Any) -> Any:
+    """The C module, bound in place of the references (swarm.native.ENABLED): a test that
+    compares the bound functions with their references, or counts what C hands back, needs the
+    C functions to be the ones bound. SWARM_PURE_PYTHON=1 switches them off on purpose."""
+    from swarm import native
+
+    if not native.ENABLED:
+        pytest.skip("SWARM_PURE_PYTHON=1: the C backend is switched off")
+    return fast
+
+
+def _values(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return ("floats" if x.dtype == np.float64 else x.dtype.str, x.shape, x.tobytes())
+    if type(x) is list and all(type(y) is float for y in x):
+        # what the C backend returns where its reference returns a float64 vector
+        return ("floats", (len(x),), struct.pack(f"<{len(x)}d", *x))
+    if isinstance(x, float):  # float and numpy's float64
+        return ("float", struct.pack("<d", x))
+    if type(x) in (list, tuple):
+        return (type(x).__name__, [_values(y) for y in x])
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return (type(x).__name__, [(f.name, _values(getattr(x, f.name)))
+                                   for f in dataclasses.fields(x)])
+    return (type(x).__name__, x)
+
+
+@pytest.fixture(scope="session")
+def values() -> Callable[[Any], Any]:
+    """values(x): what the backend contract holds equal, comparable with ==: every float as its
+    8 bytes (-0.0 is not 0.0, a NaN is its bits), a float64 array and a list of floats of the
+    same values alike (the C results are lists where the references give arrays), any other
+    array by dtype, shape and bytes, ints as ints (1 is not 1.0), tuples, lists and messages
+    (dataclasses) field by field."""
+    return _values

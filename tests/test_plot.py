@@ -1,4 +1,4 @@
-"""Tests for swarm.plot on synthetic run directories (no simulation needed)."""
+"""Tests for swarm.apps.plot on synthetic run directories (no simulation needed)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from swarm import plot
+from swarm.apps import plot
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 NAMES = ["trajectories.png", "distances.png", "errors.png"]

@@ -293,7 +293,8 @@ def test_counters_over_a_sequence():
 
 
 def test_paper_with_cbf_qp_in_process(tmp_path):
-    from swarm import config, inprocess
+    from swarm import config
+    from swarm.engines import inprocess
 
     cfg = config.load(ROOT / "configs" / "paper.toml",
                       ["controller.barrier=cbf_qp", "controller.a_max=20", "run.duration=6"])

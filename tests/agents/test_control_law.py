@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from agents import control
+from swarm.vectors import cross, skew
 
 FINITE = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False)
 VEC = arrays(np.float64, (3,), elements=FINITE)
@@ -27,7 +28,7 @@ def nonzero(v: np.ndarray, at_least: float = 1e-3) -> bool:
 
 
 def skew_by_hand(w: np.ndarray) -> np.ndarray:
-    """[w]_x written out element by element, independent of control.skew."""
+    """[w]_x written out element by element, independent of swarm.vectors.skew."""
     return np.array([[0.0, -w[2], w[1]],
                      [w[2], 0.0, -w[0]],
                      [-w[1], w[0], 0.0]])
@@ -55,21 +56,21 @@ def nominal_by_hand(e, nu, e_star, omega, omega_dot, u_nb, kp, kv, eta):
 @SETTINGS
 @given(VEC, VEC)
 def test_cross_equals_numpy_cross(a, b):
-    np.testing.assert_allclose(control.cross(a, b), np.cross(a, b), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(cross(a, b), np.cross(a, b), rtol=1e-12, atol=1e-12)
 
 
 def test_cross_broadcasts_like_numpy():
     rng = np.random.default_rng(0)
     a = rng.normal(size=(5, 4, 3))
     b = rng.normal(size=(4, 3))
-    np.testing.assert_allclose(control.cross(a, b), np.cross(a, b), rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(control.cross(a[0, 0], b), np.cross(a[0, 0], b), atol=1e-12)
+    np.testing.assert_allclose(cross(a, b), np.cross(a, b), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(cross(a[0, 0], b), np.cross(a[0, 0], b), atol=1e-12)
 
 
 @SETTINGS
 @given(VEC, VEC)
 def test_skew_is_the_cross_product_matrix(w, y):
-    S = control.skew(w)
+    S = skew(w)
     np.testing.assert_allclose(S, skew_by_hand(w), atol=0)
     np.testing.assert_allclose(S @ y, np.cross(w, y), rtol=1e-12, atol=1e-10)
     np.testing.assert_allclose(S.T, -S, atol=0)  # so(3)
@@ -310,7 +311,8 @@ def test_leader_input_converges_on_a_double_integrator():
         pr = np.array([np.cos(t), np.sin(t), 0.0])
         vr = np.array([-np.sin(t), np.cos(t), 0.0])
         ar = -pr
-        u = control.leader_input(p, v, pr, vr, ar, kp, kv)
+        # (the C backend returns a list of the same floats)
+        u = np.asarray(control.leader_input(p, v, pr, vr, ar, kp, kv))
         p, v = p + v * dt + 0.5 * u * dt * dt, v + u * dt
     t = 10000 * dt
     assert np.linalg.norm(p - [np.cos(t), np.sin(t), 0.0]) < 1e-2

@@ -14,7 +14,9 @@ import sys
 from pathlib import Path
 from agents import process
 from agents.agent import AgentRole
-from swarm import child, config, security
+from swarm import config
+from swarm.engines.processes import child
+from swarm.bus import security
 from swarm.bus.memory import MemoryBus, MemoryNetwork
 from swarm.scenario import Scenario
 cfg = config.load(Path("configs/paper.toml"), sys.argv[1:])

@@ -24,10 +24,13 @@ from hypothesis import HealthCheck, Phase, assume, given, settings, target
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from swarm import config, inprocess
-from swarm.monitor import SafetyMonitor
-from swarm.recorder import Recorder
+from swarm import config
+from swarm.engines import inprocess
+from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.roles.recorder.recorder import Recorder
 from swarm.scenario import Scenario
+
+pytestmark = pytest.mark.slow  # whole closed-loop runs of the paper's scenarios: not the fast tier
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
@@ -400,7 +403,7 @@ def test_rotating_formation_converges_without_collision(rotating_run):
 
 def test_rotating_formation_edges_match_a_hand_computed_rotation(rotating_run):
     """e*_i(t) = c_i exp(t Omega*) g*_i(0): with omega = w z this is a rotation about z by w t,
-    computed here without agents.reference. The formation really turns (by w T rad), and the
+    computed here without swarm.reference. The formation really turns (by w T rad), and the
     followers' relative positions follow it; the leader is on its circle."""
     summary, a = rotating_run
     cfg = summary["config"]

@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 
 from agents.agent import AgentRole
-from swarm import config, keys
+from swarm import config
+from swarm.wire import keys
 from swarm.bus.memory import MemoryBus, MemoryNetwork
-from swarm.messages import Peer
+from swarm.wire.codec import encode
+from swarm.wire.messages import Peer
 from swarm.scenario import Scenario
-from world.world import LOSS_GRACE
+from swarm.wire.protocol import LOSS_GRACE
 
 ROOT = Path(__file__).resolve().parents[2]
 RUN = "p"
@@ -35,8 +37,8 @@ def _role(clock: Clock) -> tuple[AgentRole, Scenario]:
 
 def _send_inputs(role: AgentRole, s: Scenario, seqs: range) -> None:
     for seq in seqs:
-        role.handle(keys.peer(RUN, 2), Peer(2, seq, seq * s.period, seq * s.dt,
-                                            np.zeros(3)).to_msgpack())
+        role.handle(keys.peer(RUN, 2), encode(Peer(2, seq, seq * s.period, seq * s.dt,
+                                                   np.zeros(3))))
 
 
 def test_a_parent_that_sent_its_last_input_and_left_finished() -> None:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.reference import Formation, helix, leader_trajectory, line, rotate, static
+from swarm.reference import Formation, helix, leader_trajectory, line, rotate, static
 
 H = 1e-5
 

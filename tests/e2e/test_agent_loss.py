@@ -17,7 +17,7 @@ import pytest
 from conftest import read_events
 
 ROOT = Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]  # real processes: not the fast tier
 
 
 _events = read_events

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]  # real processes: not the fast tier
 
 
 def _sh(*args: str, check: bool = True) -> subprocess.CompletedProcess:

@@ -25,6 +25,9 @@ import psutil
 import pytest
 
 pytestmark = pytest.mark.timeout(240)
+# The fast tier keeps one whole run under the processes engine (every role's process, the
+# supervisor, Zenoh): test_lockstep_processes_equal_inprocess_on_perfect_links; the rest of
+# this file is marked slow.
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
@@ -230,6 +233,7 @@ def both_engines(tmp_path: Path, sets: list[str]) -> tuple[Path, Path]:
     return ref, out
 
 
+@pytest.mark.slow
 def test_lockstep_processes_equal_inprocess_with_impaired_links(tmp_path: Path) -> None:
     duration = 0.5
     ref, out = both_engines(tmp_path, [f"run.duration={duration}", "run.mode=lockstep",
@@ -274,6 +278,7 @@ def test_lockstep_processes_equal_inprocess_on_perfect_links(tmp_path: Path) -> 
 COLLIDE = ["run.duration=0.7", "controller.barrier=none"]  # edge 2-1 crosses d=0 at t=0.553 s
 
 
+@pytest.mark.slow
 def test_collision_detected_and_fail_on_collision_exit_code(tmp_path: Path) -> None:
     code, _, se, ref = run_up(tmp_path / "inprocess", COLLIDE, engine="inprocess")
     assert code == 0, se
@@ -304,6 +309,7 @@ def test_collision_detected_and_fail_on_collision_exit_code(tmp_path: Path) -> N
 # ---- 3. realtime -----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_realtime_completes_with_timing_stats_and_figures(tmp_path: Path) -> None:
     code, so, se, out = run_up(tmp_path / "rt", ["run.duration=1.0"],
                                ["--mode", "realtime", "--plots"])
@@ -330,6 +336,7 @@ def test_realtime_completes_with_timing_stats_and_figures(tmp_path: Path) -> Non
 
 
 
+@pytest.mark.slow
 def test_realtime_late_world_still_applies_commands(tmp_path: Path) -> None:
     """run.dt = 0.1 ms: no Python world keeps 10 kHz, so it is late on every tick. It must
     still take the commands that have arrived (realtime never waits for them, but must not
@@ -347,6 +354,7 @@ def test_realtime_late_world_still_applies_commands(tmp_path: Path) -> None:
 # ---- 4. no process is left behind ------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_no_leftovers_after_normal_end(tmp_path: Path) -> None:
     code, so, se, out = run_up(tmp_path / "normal", ["run.duration=0.3"])
     assert code == 0, f"stdout:\n{so}\nstderr:\n{se}"
@@ -356,6 +364,7 @@ def test_no_leftovers_after_normal_end(tmp_path: Path) -> None:
     assert_no_leftovers(out, [s["run_id"], str(out)])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("how", ["sigint_group", "sigterm_supervisor"])
 def test_interrupt_mid_run_leaves_trajectory_and_no_process(tmp_path: Path, how: str) -> None:
     out = tmp_path / how
@@ -388,6 +397,7 @@ def test_interrupt_mid_run_leaves_trajectory_and_no_process(tmp_path: Path, how:
         reap_leftovers(out)
 
 
+@pytest.mark.slow
 def test_agent_killed_mid_run_fails_the_run(tmp_path: Path) -> None:
     out = tmp_path / "agentkill"
     proc = start_up(out, ["run.duration=60"], ["--no-plots", "--no-live"])
@@ -412,6 +422,7 @@ def test_agent_killed_mid_run_fails_the_run(tmp_path: Path) -> None:
         reap_leftovers(out)
 
 
+@pytest.mark.slow
 def test_a_process_that_never_finishes_ends_the_run_after_end_timeout(tmp_path: Path) -> None:
     """A needed process that is still there but will never report its end (the monitor,
     stopped with SIGSTOP once the run started) does not hold the run forever: run.end_timeout
@@ -437,6 +448,7 @@ def test_a_process_that_never_finishes_ends_the_run_after_end_timeout(tmp_path: 
         reap_leftovers(out)
 
 
+@pytest.mark.slow
 def test_supervisor_killed_mid_run_children_follow(tmp_path: Path) -> None:
     out = tmp_path / "supkill"
     proc = start_up(out, ["run.duration=60"], ["--no-plots", "--no-live"])
@@ -456,6 +468,7 @@ def test_supervisor_killed_mid_run_children_follow(tmp_path: Path) -> None:
 
 
 
+@pytest.mark.slow
 def test_repeated_ctrl_c_during_stop(tmp_path: Path, request: pytest.FixtureRequest) -> None:
     """A user hammering Ctrl-C: SIGINT to the group every 20 ms from mid-run until the end.
     No process may be left (this holds); the run must still end as an interrupted run: exit
@@ -486,6 +499,7 @@ def test_repeated_ctrl_c_during_stop(tmp_path: Path, request: pytest.FixtureRequ
         reap_leftovers(out)
 
 
+@pytest.mark.slow
 def test_supervisor_killed_during_startup_children_follow(tmp_path: Path) -> None:
     out = tmp_path / "supkill-early"
     proc = start_up(out, ["run.duration=60"], ["--no-plots", "--no-live"])
@@ -504,6 +518,7 @@ def test_supervisor_killed_during_startup_children_follow(tmp_path: Path) -> Non
 # ---- 5. two runs at once do not interfere ---------------------------------------------------
 
 
+@pytest.mark.slow
 def test_two_concurrent_runs_do_not_interfere(tmp_path: Path) -> None:
     runs = {
         "a": ["run.duration=0.5", "run.seed=7", "links.sense.latency=0.002",

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from test_processes import assert_no_leftovers, assert_same_trajectory, run_up, summary
 
-pytestmark = pytest.mark.timeout(400)
+pytestmark = [pytest.mark.timeout(400), pytest.mark.slow]  # real processes: not the fast tier
 
 ROOT = Path(__file__).resolve().parents[2]
 N = 64

@@ -1,5 +1,5 @@
 """Runs across machines, secured: TLS and mutual TLS, user/password authentication, and access
-control under which a process may publish only on its own keys (swarm/security.py)."""
+control under which a process may publish only on its own keys (swarm/bus/security.py)."""
 
 from __future__ import annotations
 
@@ -15,13 +15,16 @@ import numpy as np
 import pytest
 from conftest import make_certs
 
-from swarm import config, keys, security
+from swarm import config
+from swarm.wire import keys
+from swarm.bus import security
 from swarm.bus.zenoh_bus import ZenohBus, free_port
-from swarm.messages import Command, decode
+from swarm.wire.codec import decode, encode
+from swarm.wire.messages import Command
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]  # real processes: not the fast tier
 
 
 def _swarm(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -115,7 +118,7 @@ def _bus(cfg: dict, role: str, ident: int, listen: list[str] | None = None,
 
 
 def _command(agent: int, seq: int) -> bytes:
-    return Command(agent, seq, seq, 0.0, np.full(3, 7.0), 0.0).to_msgpack()
+    return encode(Command(agent, seq, seq, 0.0, np.full(3, 7.0), 0.0))
 
 
 def _collect(inbox, until, deadline_s: float = 20.0) -> list[tuple[str, int]]:

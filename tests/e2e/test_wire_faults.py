@@ -23,10 +23,11 @@ import pytest
 from conftest import read_events
 
 from swarm.bus.zenoh_bus import ZenohBus
-from swarm.messages import Command, Frames, SenseAll
+from swarm.wire.codec import encode
+from swarm.wire.messages import Command, Frames, SenseAll
 
 ROOT = Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]  # real processes: not the fast tier
 
 
 _events = read_events
@@ -37,7 +38,7 @@ def _bad_messages(run_id: str) -> list[tuple[str, bytes, str]]:
     cmd2 = f"swarm/{run_id}/agent/2/cmd"
     sense = f"swarm/{run_id}/world/sense"
     frame = f"swarm/{run_id}/world/frame"
-    good_cmd = Command(2, 0, 0, 0.0, np.zeros(3), 0.0).to_msgpack()
+    good_cmd = encode(Command(2, 0, 0, 0.0, np.zeros(3), 0.0))
     body = msgpack.unpackb(good_cmd)
     out = [
         (cmd2, b"\x00\xffnot msgpack at all", "malformed"),
@@ -45,13 +46,13 @@ def _bad_messages(run_id: str) -> list[tuple[str, bytes, str]]:
         (cmd2, msgpack.packb(body[:2] + body[2:6] + [[math.nan, 0.0, 0.0], 0.0]), "non_finite"),
         (cmd2, msgpack.packb(body[:2] + body[2:6] + [[math.inf, 0.0, 0.0], 0.0]), "non_finite"),
         (cmd2, msgpack.packb(body[:2] + body[2:6] + [[1e300, 0.0, 0.0], 0.0]), "absurd"),
-        (cmd2, Command(3, 0, 0, 0.0, np.zeros(3), 0.0).to_msgpack(), "wrong_sender"),
-        (cmd2, Command(2, 10**7, 10**7, 0.0, np.zeros(3), 0.0).to_msgpack(), "out_of_window"),
-        (cmd2, SenseAll(0, 0, 0.0, np.zeros(12), np.zeros(12)).to_msgpack(), "unexpected_type"),
+        (cmd2, encode(Command(3, 0, 0, 0.0, np.zeros(3), 0.0)), "wrong_sender"),
+        (cmd2, encode(Command(2, 10**7, 10**7, 0.0, np.zeros(3), 0.0)), "out_of_window"),
+        (cmd2, encode(SenseAll(0, 0, 0.0, np.zeros(12), np.zeros(12))), "unexpected_type"),
         (sense, b"garbage", "malformed"),
-        (sense, SenseAll(0, 0, 0.0, np.zeros(6), np.zeros(6)).to_msgpack(), "malformed"),
-        (frame, Frames(10**6, 1, np.zeros(1), np.zeros(12), np.zeros(12),
-                       np.zeros(12)).to_msgpack(), "out_of_order"),
+        (sense, encode(SenseAll(0, 0, 0.0, np.zeros(6), np.zeros(6))), "malformed"),
+        (frame, encode(Frames(10**6, 1, np.zeros(1), np.zeros(12), np.zeros(12),
+                              np.zeros(12))), "out_of_order"),
         (frame, b"\x93\x01", "malformed"),
     ]
     return out

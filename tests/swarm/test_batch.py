@@ -8,8 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm import batch, config, inprocess
-from swarm import sweep as sweep_mod
+from swarm import config
+from swarm.engines import batch
+from swarm.engines import inprocess
+from swarm.apps import sweep as sweep_mod
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"

@@ -1,4 +1,4 @@
-"""The lockstep loop of a process (swarm.drive.lockstep) on a scripted role and inbox."""
+"""The lockstep loop of a process (swarm.runtime.drive.lockstep) on a scripted role and inbox."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from collections import deque
 
 import pytest
 
-from swarm import drive
+from swarm.runtime import drive
 
 
 class ScriptedInbox:

@@ -1,4 +1,4 @@
-"""swarm.links (the seeded link schedule and the receiver) and the memory bus key matching.
+"""swarm.wire.links (the seeded link schedule and the receiver) and the memory bus key matching.
 
 Every random test uses a fixed seed, so the statistical bounds (5 sigma) cannot flake: a
 failure means the schedule's distribution is wrong, not bad luck."""
@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarm.bus.memory import MemoryBus, MemoryNetwork, key_matches
-from swarm.links import LINK_CLASS_INDEX, LinkModel, Receiver, link_rng
+from swarm.wire.links import LINK_CLASS_INDEX, LinkModel, Receiver, link_rng
 
 N = 20000
 DT = 0.001
@@ -435,7 +435,7 @@ def test_memory_bus_routes_by_key_expression() -> None:
 
 
 def test_age_histogram_gives_the_percentiles_of_every_age() -> None:
-    from swarm.links import LinkStats
+    from swarm.wire.links import LinkStats
 
     ages = np.random.default_rng(3).integers(0, 40, 5000)
     one, many = LinkStats(), LinkStats()

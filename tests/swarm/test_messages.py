@@ -1,12 +1,14 @@
-"""swarm.messages: every type round-trips bit for bit, and decode rejects everything else with
-a WireError of the right kind. Instances are built from each type's spec(), so the tests follow
-the field lists as they change."""
+"""swarm.wire.messages and swarm.wire.codec: every type round-trips bit for bit, and decode
+rejects everything else with a WireError of the right kind; encode and decode (C where
+swarm._fast has them, see swarm.native) give what their Python references give. Instances are
+built from each type's spec(), so the tests follow the field lists as they change."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import struct
-from typing import Any
+from typing import Any, Iterator
 
 import msgpack
 import numpy as np
@@ -14,9 +16,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from swarm import messages
-from swarm.messages import (ABSURD, ABSURD_SCALAR, MAX_MESSAGE_BYTES, MAX_TEXT, SCHEMA_VERSION,
-                            TYPES, WireError, decode)
+from swarm import native
+from swarm.wire import messages
+from swarm.wire.codec import decode, encode
+from swarm.wire.messages import (ABSURD, ABSURD_SCALAR, MAX_MESSAGE_BYTES, MAX_TEXT,
+                                 SCHEMA_VERSION, TYPES, WireError)
+
+#: The Python definitions that encode() and decode() stand for (the same functions when the C
+#: backend is off).
+encode_reference = native.REFERENCES["encode"]
+decode_reference = native.REFERENCES["decode"]
 
 SETTINGS = settings(deadline=None, max_examples=200, database=None,
                     suppress_health_check=[HealthCheck.too_slow])
@@ -52,11 +61,21 @@ def sample(cls: type, offset: int = 0) -> messages.Message:
 
 
 def body(msg: messages.Message) -> list:
-    return msgpack.unpackb(msg.to_msgpack(), raw=False)
+    return msgpack.unpackb(encode(msg), raw=False)
 
 
 def pack(obj: Any) -> bytes:
     return msgpack.packb(obj, use_bin_type=True)
+
+
+def vector_bytes(v: Any) -> bytes:
+    """The float64 bits of a decoded vector field, which must be a list of floats or a 1-D
+    float64 array."""
+    if type(v) is list:
+        assert all(type(x) is float for x in v)
+        return np.array(v, dtype=float).tobytes()
+    assert type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1
+    return v.tobytes()
 
 
 def assert_same(a: messages.Message, b: messages.Message) -> None:
@@ -64,9 +83,8 @@ def assert_same(a: messages.Message, b: messages.Message) -> None:
     for name, kind in type(a).spec():
         x, y = getattr(a, name), getattr(b, name)
         if kind is None:
-            x, y = np.asarray(x, dtype=float).ravel(), np.asarray(y)
-            assert y.dtype == np.float64 and y.ndim == 1
-            assert x.tobytes() == y.tobytes(), name  # bit for bit, -0.0 and subnormals too
+            x = np.asarray(x, dtype=float).ravel()
+            assert x.tobytes() == vector_bytes(y), name  # bit for bit, -0.0 and subnormals too
         else:
             assert type(y) is kind and x == y, name
             if kind is float:
@@ -103,7 +121,7 @@ def test_types_are_registered_by_tag() -> None:
 @pytest.mark.parametrize("tag, cls", ALL, ids=IDS)
 def test_round_trip(tag: str, cls: type) -> None:
     msg = sample(cls)
-    data = msg.to_msgpack()
+    data = encode(msg)
     assert isinstance(data, bytes) and len(data) <= MAX_MESSAGE_BYTES
     wire = msgpack.unpackb(data, raw=False)
     assert wire[:2] == [SCHEMA_VERSION, tag]
@@ -111,7 +129,8 @@ def test_round_trip(tag: str, cls: type) -> None:
     assert_same(msg, decode(data))
     assert_same(msg, decode(data, expect=cls))
     # encoding is deterministic and a decoded message encodes to the same bytes
-    assert decode(data).to_msgpack() == data
+    assert encode(decode(data)) == data
+    assert encode_reference(decode(data)) == data
 
 
 @pytest.mark.parametrize("tag, cls", WITH_VECTORS, ids=[t for t, _ in WITH_VECTORS])
@@ -119,8 +138,8 @@ def test_vector_accepts_array_of_any_shape_and_ravels(tag: str, cls: type) -> No
     values = sample_values(cls)
     name = next(n for n, k in cls.spec() if k is None)
     values[name] = np.arange(6, dtype=float).reshape(2, 3) / 7.0
-    out = decode(cls(**values).to_msgpack())
-    assert getattr(out, name).tobytes() == (np.arange(6, dtype=float) / 7.0).tobytes()
+    out = decode(encode(cls(**values)))
+    assert vector_bytes(getattr(out, name)) == (np.arange(6, dtype=float) / 7.0).tobytes()
 
 
 def _bits(low: int, high: int) -> st.SearchStrategy[float]:
@@ -169,7 +188,7 @@ def test_float64_bit_exact(item, data) -> None:
     tag, cls = item
     msg = cls(**drawn_values(
         cls, data, lambda: np.array(data.draw(st.lists(finite, max_size=12)), dtype=float)))
-    assert_same(msg, decode(msg.to_msgpack(), expect=cls))
+    assert_same(msg, decode(encode(msg), expect=cls))
 
 
 @SETTINGS
@@ -180,7 +199,7 @@ def test_strings_round_trip(item, a: str, b: str) -> None:
     names = [n for n, k in cls.spec() if k is str]
     values[names[0]] = a
     values[names[-1]] = b
-    assert_same(cls(**values), decode(cls(**values).to_msgpack()))
+    assert_same(cls(**values), decode(encode(cls(**values))))
 
 
 # ---- rejections -------------------------------------------------------------------------------
@@ -228,7 +247,7 @@ def test_rejects_unknown_tag(tag: Any) -> None:
 
 @pytest.mark.parametrize("tag, cls", ALL, ids=IDS)
 def test_expect_mismatch(tag: str, cls: type) -> None:
-    data = sample(cls).to_msgpack()
+    data = encode(sample(cls))
     for other in TYPES.values():
         if other is not cls:
             reject(data, "unexpected_type", expect=other)
@@ -280,7 +299,7 @@ def test_rejects_absurd_vectors(tag: str, cls: type) -> None:
 def test_rejects_oversized_payload() -> None:
     reject(b"\x00" * (MAX_MESSAGE_BYTES + 1), "oversized")
     big = messages.Control(what="x", info="y" * MAX_MESSAGE_BYTES)
-    reject(big.to_msgpack(), "oversized")
+    reject(encode(big), "oversized")
 
 
 def _command_of_size(size: int) -> messages.Command:
@@ -296,21 +315,21 @@ def _command_of_size(size: int) -> messages.Command:
     for agent in widths:
         for seq in widths:
             for tick in widths:
-                empty = len(command(agent, seq, tick, 0).to_msgpack())  # u: a 1-byte header
+                empty = len(encode(command(agent, seq, tick, 0)))  # u: a 1-byte header
                 n, rest = divmod(size - empty - 4, 9)
                 if rest == 0 and n > 0xFFFF:
                     msg = command(agent, seq, tick, n)
-                    assert len(msg.to_msgpack()) == size
+                    assert len(encode(msg)) == size
                     return msg
     raise AssertionError(f"no Command of {size} bytes")
 
 
 def test_accepts_payload_of_exactly_the_limit() -> None:
     msg = _command_of_size(MAX_MESSAGE_BYTES)
-    data = msg.to_msgpack()
+    data = encode(msg)
     assert len(data) == MAX_MESSAGE_BYTES
     assert_same(msg, decode(data))
-    bigger = _command_of_size(MAX_MESSAGE_BYTES + 1).to_msgpack()
+    bigger = encode(_command_of_size(MAX_MESSAGE_BYTES + 1))
     assert len(bigger) == MAX_MESSAGE_BYTES + 1
     reject(bigger, "oversized")
 
@@ -423,7 +442,7 @@ def test_empty_vector_is_accepted() -> None:
     pos = field_index(cls, None)[0]
     wire = body(sample(cls))
     wire[pos] = []
-    assert getattr(decode(pack(wire)), cls.spec()[pos - 2][0]).size == 0
+    assert vector_bytes(getattr(decode(pack(wire)), cls.spec()[pos - 2][0])) == b""
 
 
 # ---- fuzz -------------------------------------------------------------------------------------
@@ -449,7 +468,7 @@ def test_random_bytes_only_raise_wire_error(data: bytes) -> None:
 def test_mutated_messages_only_raise_wire_error(item, data) -> None:
     """Flip, cut or extend a valid encoding: never anything but a WireError."""
     tag, cls = item
-    raw = bytearray(sample(cls).to_msgpack())
+    raw = bytearray(encode(sample(cls)))
     for _ in range(data.draw(st.integers(1, 4))):
         op = data.draw(st.sampled_from(["flip", "cut", "insert"]))
         pos = data.draw(st.integers(0, max(0, len(raw) - 1)))
@@ -479,32 +498,32 @@ def test_random_fields_only_raise_wire_error(item, fields: list) -> None:
 
 
 def test_resume_carries_measurements_and_checks_their_sizes() -> None:
-    from swarm.messages import Resume
+    from swarm.wire.messages import Resume
 
     msg = Resume(3, 7, 9, 5, 2, np.array([0.005, 0.006]), np.arange(6.0), -np.arange(6.0), "")
-    back = decode(msg.to_msgpack(), Resume)
+    back = decode(encode(msg), Resume)
     rows = back.senses(period=1)
     assert [(r.agent, r.seq, r.tick, r.t) for r in rows] == [(3, 5, 5, 0.005), (3, 6, 6, 0.006)]
     np.testing.assert_array_equal(rows[1].a, [3.0, 4.0, 5.0])
     np.testing.assert_array_equal(rows[1].b, [-3.0, -4.0, -5.0])
     bad = Resume(3, 7, 9, 5, 3, np.array([0.005, 0.006]), np.arange(6.0), -np.arange(6.0), "")
     with pytest.raises(WireError, match="malformed"):
-        decode(bad.to_msgpack(), Resume).senses(period=1)
+        decode(encode(bad), Resume).senses(period=1)
 
 
 def test_sense_and_command_batches_split_into_what_was_joined() -> None:
-    from swarm.messages import Command, CommandBatch, SenseAll, SenseBatch
+    from swarm.wire.messages import Command, CommandBatch, SenseAll, SenseBatch
 
     senses = [SenseAll(5 + j, (5 + j) * 2, 0.01 * j, np.arange(6.0) + j, -np.arange(6.0) - j)
               for j in range(3)]
-    back = decode(SenseBatch.join(senses).to_msgpack(), SenseBatch).split(period=2)
+    back = decode(encode(SenseBatch.join(senses)), SenseBatch).split(period=2)
     assert [(m.seq, m.tick, m.t) for m in back] == [(m.seq, m.tick, m.t) for m in senses]
     for x, y in zip(back, senses):
         np.testing.assert_array_equal(x.a, y.a)
         np.testing.assert_array_equal(x.b, y.b)
     cmds = [Command(3, 7 + j, (7 + j) * 2, 0.1 * j, np.array([j, 2.0 * j, 3.0]), 0.5 * j)
             for j in range(4)]
-    got = decode(CommandBatch.join(cmds).to_msgpack(), CommandBatch).split(period=2)
+    got = decode(encode(CommandBatch.join(cmds)), CommandBatch).split(period=2)
     assert [(c.agent, c.seq, c.tick, c.t, c.phi) for c in got] == \
         [(c.agent, c.seq, c.tick, c.t, c.phi) for c in cmds]
     for x, y in zip(got, cmds):
@@ -515,9 +534,31 @@ def test_sense_and_command_batches_split_into_what_was_joined() -> None:
         CommandBatch(3, 7, 0, np.zeros(0), np.zeros(0), np.zeros(0)).split(1)
 
 
-# ---- the generated encoder --------------------------------------------------------------------
+# ---- encode and decode against their references ----------------------------------------------
 
-vector_forms = st.sampled_from(["array", "list", "ints", "2d", "float32", "tuple"])
+
+@contextlib.contextmanager
+def falling_back(fast: Any, name: str) -> Iterator[list]:
+    """The calls the C function ``name`` hands to its Python reference while the block runs (the
+    reference still answers them)."""
+    if not native.ENABLED:
+        pytest.skip("the C backend is switched off (SWARM_PURE_PYTHON=1)")
+    reference = native.REFERENCES[name]
+    calls: list = []
+
+    def spy(*args: Any, **kw: Any) -> Any:
+        calls.append(args)
+        return reference(*args, **kw)
+
+    fast.fallback(name, spy)
+    try:
+        yield calls
+    finally:
+        fast.fallback(name, reference)
+
+
+vector_forms = st.sampled_from(["array", "list", "ints", "2d", "float32", "tuple", "strided",
+                                "numpy-floats"])
 
 
 def as_form(values: list[float], form: str) -> Any:
@@ -533,12 +574,18 @@ def as_form(values: list[float], form: str) -> Any:
             np.array(values, dtype=float)
     if form == "float32":
         return np.array(values, dtype=np.float32)
+    if form == "strided":  # not contiguous
+        return np.repeat(np.array(values, dtype=float), 2)[::2]
+    if form == "numpy-floats":  # a list of np.float64 (a float subclass)
+        return list(np.array(values, dtype=float))
     return tuple(values)
 
 
 @SETTINGS
 @given(st.sampled_from(ALL), st.data())
-def test_generated_encoder_gives_the_bytes_of_the_loop_over_the_spec(item, data) -> None:
+def test_encode_gives_the_bytes_of_the_loop_over_the_spec(item, data) -> None:
+    """encode() (C's where it covers the message) gives the bytes of its reference, a loop over
+    the spec, and of the message's body packed by hand, whatever form the vectors come in."""
     tag, cls = item
 
     def vector() -> Any:
@@ -549,112 +596,163 @@ def test_generated_encoder_gives_the_bytes_of_the_loop_over_the_spec(item, data)
 
     values = drawn_values(cls, data, vector)
     msg = cls(**values)
-    assert msg.to_msgpack() == msg._to_msgpack_generic()
-    fields = [values[name] for name, _ in cls.spec()]
-    assert cls.packer()(*fields) == msg.to_msgpack()  # without making the message
-    assert cls.packer(own=True)(*fields) == msg.to_msgpack()
-    assert_same(msg, decode(msg.to_msgpack(), expect=cls))
+    by_hand = pack([SCHEMA_VERSION, tag, *[
+        np.asarray(values[name], dtype=float).ravel().tolist() if kind is None else values[name]
+        for name, kind in cls.spec()]])
+    assert encode(msg) == encode_reference(msg) == by_hand
+    assert_same(msg, decode(encode(msg), expect=cls))
+
+
+def test_encode_answers_in_c_for_the_messages_of_a_tick(fast) -> None:
+    """What the world and the agents send every tick (ints, floats, float64 arrays and lists of
+    floats) C encodes itself; anything else (text, an int where a float is expected, other
+    vector forms) it hands to the reference. The same bytes either way."""
+    u = [0.1, -0.2, 0.3]
+    ours = [messages.Command(2, 5, 5, 0.005, u, 0.5),
+            messages.Command(2, 2**40, 2**40, 1e9, np.array(u), -0.0),
+            messages.Peer(1, 0, 0, 0.0, np.zeros(3)),
+            messages.Sense(3, 7, 7, 0.007, np.ones(3), [0.5, 0.25, -0.0]),
+            messages.SenseAll(7, 7, 0.007, np.arange(12.0), -np.arange(12.0)),
+            messages.SenseBatch(7, 2, [0.007, 0.008], np.arange(24.0), np.zeros(24)),
+            messages.Frame(9, 0.009, np.ones((4, 3)), np.zeros((4, 3)), np.arange(12.0)),
+            messages.Frames(9, 1, np.array([0.009]), np.ones(12), np.zeros(12), np.ones(12)),
+            messages.CommandBatch(2, 5, 2, [0.005, 0.006], np.zeros(6), [0.0, 1.0])]
+    others = [messages.Control("start", "{}"), messages.Report("world", 0, "done", "{}"),
+              messages.Resume(3, 1, 2, 0, 0, [], [], [], ""),
+              messages.Command(2, 5, 5, 0, u, 0.5),  # t an int
+              messages.Command(True, 5, 5, 0.005, u, 0.5),  # a bool is not an int
+              messages.Command(2, 2**63, 5, 0.005, u, 0.5),  # beyond int64
+              messages.Command(2, 5, 5, 0.005, tuple(u), 0.5),
+              messages.Command(2, 5, 5, 0.005, [1, 2.5, 3], 0.5),
+              messages.Command(2, 5, 5, 0.005, np.array(u, dtype=np.float32), 0.5),
+              messages.Command(2, 5, 5, 0.005, np.repeat(u, 2)[::2], 0.5)]
+    for batch, declined in ((ours, 0), (others, len(others))):
+        with falling_back(fast, "encode") as calls:
+            got = [encode(m) for m in batch]
+        assert len(calls) == declined
+        assert got == [encode_reference(m) for m in batch]
 
 
 def test_a_list_of_floats_is_packed_as_it_is_and_anything_else_converted() -> None:
     cmd = messages.Command(2, 0, 0, 0.0, [1.5, -0.0, 3.0], 0.0)
     assert body(cmd)[6] == [1.5, -0.0, 3.0]
+    assert struct.pack("<d", body(cmd)[6][1]) == struct.pack("<d", -0.0)
     mixed = messages.Command(2, 0, 0, 0.0, [1, 2.5, 3], 0.0)  # ints: converted, never sent
     assert [type(x) for x in body(mixed)[6]] == [float, float, float]
     nested = messages.Command(2, 0, 0, 0.0, [[1.0, 2.0, 3.0]], 0.0)
     assert body(nested)[6] == [1.0, 2.0, 3.0]
 
 
-def _decoded_or_error(data: bytes) -> Any:
+def _decoded_or_error(decoder: Any, data: Any, expect: Any = messages.Command) -> Any:
     try:
-        return decode(data, messages.Command)
+        return decoder(data, expect)
     except WireError as err:
         return err
 
 
-def _same_command(fast: Any, full: Any) -> None:
-    assert isinstance(full, messages.Command), full
-    assert type(fast.u) is list and len(fast.u) == 3
-    for name, kind in messages.Command.spec():
-        a, b = getattr(fast, name), getattr(full, name)
-        if kind is None:
-            assert np.asarray(a, dtype=float).tobytes() == b.tobytes(), name
-        else:
-            assert type(a) is type(b) and (a == b or a != a and b != b), name
+def _same_outcome(got: Any, want: Any) -> None:
+    """decode() took a payload as its reference did: the same message, bit for bit (vectors as
+    lists of floats or float64 arrays), or a WireError of the same kind and text."""
+    if isinstance(want, WireError):
+        assert isinstance(got, WireError), got
+        assert (got.kind, str(got)) == (want.kind, str(want))
+    else:
+        assert not isinstance(got, WireError), got
+        assert_same(want, got)
+
+
+def _decode_like_the_reference(fast: Any, data: Any, expect: Any = messages.Command) -> bool:
+    """decode(data, expect) gives what the reference gives; True if C answered it itself, and
+    then (a Command) with u a list of 3 floats."""
+    with falling_back(fast, "decode") as calls:
+        got = _decoded_or_error(decode, data, expect)
+    _same_outcome(got, _decoded_or_error(decode_reference, data, expect))
+    if calls:
+        return False
+    assert type(got) is messages.Command
+    assert type(got.u) is list and len(got.u) == 3 and all(type(x) is float for x in got.u)
+    return True
 
 
 @SETTINGS
 @given(st.data())
-def test_decode_command_is_decode_for_what_it_accepts(data) -> None:
-    """The world's fast command decoder accepts a subset of what decode() accepts (commands
-    whose u is three floats) and gives the same values; anything else it leaves to decode."""
+def test_decode_of_a_command_is_the_references(fast, data) -> None:
+    """C decodes the usual well-formed command (u three floats, which it keeps as a list) to the
+    reference's values; a mutated one either alike or it leaves it to the reference."""
     values = drawn_values(messages.Command, data,
                           lambda: data.draw(st.lists(finite, min_size=3, max_size=3)))
     raw = pack([SCHEMA_VERSION, "cmd", *values.values()])
-    _same_command(messages.decode_command(raw), _decoded_or_error(raw))
-    # and a mutated field: either both take it alike, or the fast one leaves it to decode
+    assert _decode_like_the_reference(fast, raw)
+    assert _decode_like_the_reference(fast, raw, None)
+    assert _decode_like_the_reference(fast, raw, (messages.Peer, messages.Command))
+    # and a mutated field: either both take it alike, or C leaves it to the reference
     fields = list(values.values())
     j = data.draw(st.integers(0, len(fields) - 1))
     fields[j] = data.draw(msgpack_values)
     raw = pack([data.draw(st.sampled_from([SCHEMA_VERSION, 2, "1"])),
                 data.draw(st.sampled_from(["cmd", "cmds", "peer"])), *fields])
-    fast, full = messages.decode_command(raw), _decoded_or_error(raw)
-    if fast is not None:
-        _same_command(fast, full)
+    for expect in (messages.Command, None, messages.Peer):
+        _decode_like_the_reference(fast, raw, expect)
 
 
 @SETTINGS
 @given(st.binary(max_size=120))
-def test_decode_command_takes_no_garbage(data: bytes) -> None:
-    fast = messages.decode_command(data)
-    if fast is not None:
-        _same_command(fast, _decoded_or_error(data))
+def test_decode_takes_garbage_as_the_reference_does(fast, data: bytes) -> None:
+    _decode_like_the_reference(fast, data)
+    _decode_like_the_reference(fast, data, None)
 
 
-def test_decode_command_leaves_the_unusual_to_decode() -> None:
+def test_decode_leaves_the_unusual_to_the_reference(fast) -> None:
     ok = [SCHEMA_VERSION, "cmd", 2, 5, 5, 0.005, [1.0, 2.0, 3.0], 0.5]
-    assert messages.decode_command(pack(ok)) is not None
+    assert _decode_like_the_reference(fast, pack(ok))
     for j, bad in [(5, 5), (7, 0), (6, [1.0, 2.0]), (6, [1.0, 2.0, 3.0, 4.0]), (6, [1, 2.0, 3.0]),
                    (5, math.nan), (6, [math.inf, 0.0, 0.0]), (2, True), (3, 2**60)]:
         body = list(ok)
         body[j] = bad
-        assert messages.decode_command(pack(body)) is None, (j, bad)
-    assert messages.decode_command(messages.Command(2, 5, 5, 0.0, [0.0] * 3, 0.0)) is None
-    assert messages.decode_command(pack(ok) + b"\x00" * 300) is None
+        assert not _decode_like_the_reference(fast, pack(body)), (j, bad)
+    in_memory = messages.Command(2, 5, 5, 0.0, [0.0] * 3, 0.0)
+    assert not _decode_like_the_reference(fast, in_memory)
+    assert _decoded_or_error(decode, in_memory).kind == "malformed"  # bytes only
+    assert not _decode_like_the_reference(fast, pack(ok) + b"\x00" * 300)
+    assert not _decode_like_the_reference(fast, bytearray(pack(ok)))
+    assert not _decode_like_the_reference(fast, pack(ok), messages.Peer)
 
 
 @pytest.mark.parametrize("tag, cls", ALL)
 def test_the_fast_constructor_builds_what_the_dataclass_one_does(tag: str, cls: type) -> None:
     """Messages are built by a generated __init__ (fields straight into the instance dict):
-    the same instance as the dataclass's own __init__, by position or keyword, and frozen."""
+    the same instance as a frozen dataclass's own __init__ builds (one object.__setattr__ per
+    field), by position or keyword, and frozen."""
     import dataclasses
     values = sample_values(cls)
     ref = cls.__new__(cls)
-    cls._dataclass_init(ref, **values)
+    for name, value in values.items():
+        object.__setattr__(ref, name, value)
+    assert list(values) == [f.name for f in dataclasses.fields(cls)]
     for msg in (cls(**values), cls(*values.values())):
         assert msg == ref and vars(msg) == vars(ref)
-        assert msg.to_msgpack() == ref.to_msgpack()
+        assert encode(msg) == encode(ref)
         with pytest.raises(dataclasses.FrozenInstanceError):
             setattr(msg, next(iter(values)), None)
     with pytest.raises(TypeError):
         cls(*list(values.values())[:-1])  # a field missing is still an error
 
 
-def test_the_compiled_encoder_is_each_class_its_own() -> None:
-    """to_msgpack() puts the class's compiled encoder in its own place on the first call; a
-    class derived from one that did must still encode its own tag."""
+def test_encode_writes_each_class_its_own_tag() -> None:
+    """C encodes the message classes it was given (swarm.native.bind) by their own layouts; a
+    class derived from one of them must still encode its own tag."""
     from dataclasses import dataclass
 
     cmd = messages.Command(1, 2, 3, 0.5, [1.0, 2.0, 3.0], 0.1)
-    first = cmd.to_msgpack()
-    assert messages.Command.__dict__["to_msgpack"] is not messages.Message.to_msgpack
-    assert cmd.to_msgpack() == first == cmd._to_msgpack_generic()
+    first = encode(cmd)
+    assert encode(cmd) == first == encode_reference(cmd)
 
     @dataclass(frozen=True)
     class Derived(messages.Command):
         TAG = "derived"  # (not annotated: a class attribute, not a field)
 
     derived = Derived(1, 2, 3, 0.5, [1.0, 2.0, 3.0], 0.1)
-    assert msgpack.unpackb(derived.to_msgpack())[1] == "derived"
-    assert derived.to_msgpack() == derived._to_msgpack_generic()
-    assert msgpack.unpackb(cmd.to_msgpack())[1] == "cmd"
+    assert msgpack.unpackb(encode(derived))[1] == "derived"
+    assert encode(derived) == encode_reference(derived)
+    assert msgpack.unpackb(encode(derived))[2:] == msgpack.unpackb(first)[2:]
+    assert msgpack.unpackb(encode(cmd))[1] == "cmd"

@@ -12,8 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm.messages import Frame, Frames
-from swarm.monitor import LiveView, SafetyMonitor
+from swarm.wire.messages import Frame, Frames
+from swarm.roles.monitor.live import LiveView
+from swarm.roles.monitor.monitor import SafetyMonitor
 
 R = 0.3
 

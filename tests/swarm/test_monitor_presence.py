@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.monitor import SafetyMonitor
+from swarm.roles.monitor.monitor import SafetyMonitor
 
 
 def test_an_agent_that_leaves_and_comes_back_twice_is_recorded_each_time() -> None:

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm import config, new
+from swarm import config
+from swarm.apps import new
 
 ROOT = Path(__file__).resolve().parents[2]
 

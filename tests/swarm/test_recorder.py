@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 
 from swarm import config
-from swarm.messages import Frame, Frames
-from swarm.recorder import read_journal
+from swarm.wire.codec import encode
+from swarm.wire.messages import Frame, Frames
+from swarm.roles.recorder.recorder import read_journal
 from swarm.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -31,7 +32,7 @@ def test_a_journal_larger_than_the_read_buffer_is_read_whole(tmp_path: Path) -> 
     s = _scenario(0.5)
     frames = _frames(s)
     path = tmp_path / "frames.msgpack"
-    records = [Frames.join(frames[i:i + 32]).to_msgpack() for i in range(0, len(frames), 32)]
+    records = [encode(Frames.join(frames[i:i + 32])) for i in range(0, len(frames), 32)]
     path.write_bytes(b"".join(records))
     biggest = max(len(r) for r in records)
     assert path.stat().st_size > 10 * biggest
@@ -45,8 +46,8 @@ def test_a_journal_larger_than_the_read_buffer_is_read_whole(tmp_path: Path) -> 
 def test_a_torn_last_record_is_ignored(tmp_path: Path) -> None:
     s = _scenario(0.1)
     frames = _frames(s)
-    whole = Frames.join(frames[:50]).to_msgpack()
-    torn = Frames.join(frames[50:]).to_msgpack()
+    whole = encode(Frames.join(frames[:50]))
+    torn = encode(Frames.join(frames[50:]))
     path = tmp_path / "frames.msgpack"
     path.write_bytes(whole + torn[: len(torn) // 2])
     rec = read_journal(path, s)

@@ -1,11 +1,15 @@
-"""messages.sense_rows: an agent's own rows of the world's SenseAll / SenseBatch. On every
-well-formed message it gives what decoding the whole message and taking the row gives, bit for
-bit; on a bad one it raises the same WireError kind; it checks only the values of the rows it
-returns (another agent's corrupt row is that agent's to refuse)."""
+"""swarm.wire.codec.sense_rows: an agent's own rows of the world's SenseAll / SenseBatch. On
+every well-formed message it gives what decoding the whole message and taking the row gives, bit
+for bit; on a bad one it raises the same WireError kind; it checks only the values of the rows it
+returns (another agent's corrupt row is that agent's to refuse). Its C version (swarm._fast, the
+agents' usual tick) gives what its Python reference gives, and answers a well-formed SenseAll
+itself."""
 
 from __future__ import annotations
 
+import contextlib
 import math
+from typing import Any, Iterator
 
 import msgpack
 import numpy as np
@@ -13,26 +17,97 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from swarm.messages import (ABSURD, SCHEMA_VERSION, Sense, SenseAll, SenseBatch, WireError,
-                            own_senseall, sense_rows, sense_rows_checked)
+from swarm import native
+from swarm.wire.codec import encode, receive, sense_rows
+from swarm.wire.messages import ABSURD, SCHEMA_VERSION, Sense, SenseAll, SenseBatch, WireError
 
 SETTINGS = settings(deadline=None, max_examples=150, database=None,
                     suppress_health_check=[HealthCheck.too_slow])
 FLOATS = st.floats(-ABSURD, ABSURD, allow_nan=False)
 
 
-# The definition: decode and check the whole message, then take the agent's row.
-whole_then_row = sense_rows_checked
+#: sense_rows' Python definition (the same function when the C backend is off).
+reference = native.REFERENCES["sense_rows"]
+
+
+def whole_then_row(payload: Any, agent_id: int, n: int, period: int) -> list[Sense]:
+    """The definition: decode and check the whole message, then take the agent's rows."""
+    msg = receive(payload, (SenseAll, SenseBatch))
+    rows = []
+    for batch in [msg] if type(msg) is SenseAll else msg.split(period):
+        if len(batch.a) != 3 * n or len(batch.b) != 3 * n:
+            raise WireError("malformed", f"senseall: expected {3 * n} values")
+        rows.append(batch.row(agent_id))
+    return rows
+
+
+def row_bytes(v: Any) -> bytes:
+    """The bits of a row's a or b: a list of 3 floats or a float64 array of 3."""
+    if type(v) is list:
+        assert len(v) == 3 and all(type(x) is float for x in v)
+        return np.array(v, dtype=float).tobytes()
+    assert type(v) is np.ndarray and v.dtype == np.float64 and v.shape == (3,)
+    return v.tobytes()
 
 
 def same(got: list[Sense], want: list[Sense]) -> None:
     assert len(got) == len(want)
     for g, w in zip(got, want):
+        assert type(g) is Sense
         assert (g.agent, g.seq, g.tick) == (w.agent, w.seq, w.tick)
+        assert all(type(x) is int for x in (g.agent, g.seq, g.tick))
         assert type(g.t) is float and g.t.hex() == w.t.hex()
         for x, y in ((g.a, w.a), (g.b, w.b)):
-            assert x.dtype == y.dtype == np.float64 and x.shape == y.shape == (3,)
-            assert x.tobytes() == y.tobytes()  # bits: -0.0, subnormals
+            assert row_bytes(x) == row_bytes(y)  # bits: -0.0, subnormals
+
+
+def rows_or_error(f: Any, payload: Any, agent_id: int, n: int, period: int) -> Any:
+    try:
+        return f(payload, agent_id, n, period)
+    except WireError as err:
+        return err
+
+
+def same_outcome(got: Any, want: Any) -> None:
+    """The same rows, bit for bit, or a WireError of the same kind and text."""
+    if isinstance(want, WireError):
+        assert isinstance(got, WireError), got
+        assert (got.kind, str(got)) == (want.kind, str(want))
+    else:
+        assert not isinstance(got, WireError), got
+        same(got, want)
+
+
+@contextlib.contextmanager
+def falling_back(fast: Any) -> Iterator[list]:
+    """The calls C's sense_rows hands to its Python reference while the block runs (the
+    reference still answers them)."""
+    if not native.ENABLED:
+        pytest.skip("the C backend is switched off (SWARM_PURE_PYTHON=1)")
+    calls: list = []
+
+    def spy(*args: Any, **kw: Any) -> Any:
+        calls.append(args)
+        return reference(*args, **kw)
+
+    fast.fallback("sense_rows", spy)
+    try:
+        yield calls
+    finally:
+        fast.fallback("sense_rows", reference)
+
+
+def c_answers(fast: Any, payload: Any, agent_id: int, n: int, period: int = 1) -> bool:
+    """sense_rows() gives what its reference gives; True if C answered it itself, and then with
+    one row whose a and b are lists of 3 floats."""
+    with falling_back(fast) as calls:
+        got = rows_or_error(sense_rows, payload, agent_id, n, period)
+    same_outcome(got, rows_or_error(reference, payload, agent_id, n, period))
+    if calls:
+        return False
+    assert type(got) is list and len(got) == 1
+    assert type(got[0].a) is list and type(got[0].b) is list
+    return True
 
 
 @st.composite
@@ -55,9 +130,11 @@ def messages(draw):
 @given(messages())
 def test_equals_decoding_the_whole_message(case) -> None:
     msg, n, period, agent_id = case
-    payload = msg.to_msgpack()
+    payload = encode(msg)
     same(sense_rows(payload, agent_id, n, period), whole_then_row(payload, agent_id, n, period))
     same(sense_rows(msg, agent_id, n, period), whole_then_row(msg, agent_id, n, period))
+    same(reference(payload, agent_id, n, period), whole_then_row(payload, agent_id, n, period))
+    same(reference(msg, agent_id, n, period), whole_then_row(msg, agent_id, n, period))
 
 
 def _body(n: int = 4, **change) -> list:
@@ -92,8 +169,7 @@ BAD = {
     "nan in my row": msgpack.packb(_body(f5=[0.5] * 3 + [math.nan] + [0.5] * 8)),
     "absurd in my row": msgpack.packb(_body(f6=[0.5] * 5 + [1e300] + [0.5] * 6)),
     "int in my row": msgpack.packb(_body(f5=[0.5] * 4 + [1] + [0.5] * 7)),
-    "batch count mismatch": SenseBatch(3, 2, np.zeros(2), np.zeros(12), np.zeros(12))
-    .to_msgpack(),
+    "batch count mismatch": encode(SenseBatch(3, 2, np.zeros(2), np.zeros(12), np.zeros(12))),
     "batch t short": msgpack.packb([SCHEMA_VERSION, "senses", 3, 2, [0.0], [0.5] * 24,
                                     [0.5] * 24]),
     "batch nan in my row": msgpack.packb([SCHEMA_VERSION, "senses", 3, 2, [0.0, 0.001],
@@ -101,101 +177,73 @@ BAD = {
 }
 
 
-@pytest.mark.parametrize("as_lists", [False, True])
 @pytest.mark.parametrize("name", list(BAD))
-def test_a_bad_message_raises_what_decoding_it_raises(name: str, as_lists: bool) -> None:
+def test_a_bad_message_raises_what_decoding_it_raises(name: str) -> None:
     payload = BAD[name]
     want = _kind(payload)
     assert want is not None, "the case must be bad for the definition too"
-    with pytest.raises(WireError) as err:
-        sense_rows(payload, 2, 4, 1, as_lists=as_lists)
-    assert err.value.kind == want
+    for f in (sense_rows, reference):
+        with pytest.raises(WireError) as err:
+            f(payload, 2, 4, 1)
+        assert err.value.kind == want
 
 
-def test_another_agents_corrupt_row_is_theirs_to_refuse() -> None:
+@pytest.mark.parametrize("bad", [math.nan, 1e300, 1, "x", None])
+def test_another_agents_corrupt_row_is_theirs_to_refuse(bad: Any) -> None:
     a = [0.5] * 12
-    a[9] = math.nan  # agent 4's row
+    a[9] = bad  # agent 4's row
     payload = msgpack.packb(_body(f5=a))
-    assert _kind(payload) == "non_finite"  # decoding the whole message refused it
-    rows = sense_rows(payload, 2, 4, 1)  # agent 2 uses its own row
-    assert rows[0].a.tolist() == [0.5] * 3
-    with pytest.raises(WireError) as err:
-        sense_rows(payload, 4, 4, 1)
-    assert err.value.kind == "non_finite"
+    assert _kind(payload) in ("non_finite", "absurd", "malformed")  # the whole message: refused
+    for f in (sense_rows, reference):
+        rows = f(payload, 2, 4, 1)  # agent 2 uses its own row
+        assert np.asarray(rows[0].a).tolist() == [0.5] * 3
+        with pytest.raises(WireError) as err:
+            f(payload, 4, 4, 1)
+        assert err.value.kind == _kind(payload)
+
+
+# ---- the C sense_rows: the agents' usual tick reads its row with it ---------------------------
 
 
 @SETTINGS
 @given(messages())
-def test_rows_as_lists_carry_the_same_floats(case) -> None:
+def test_c_answers_every_well_formed_senseall_and_leaves_the_rest(fast, case) -> None:
+    """C reads an agent's row of a well-formed SenseAll itself (as lists of 3 floats), the
+    reference's rows bit for bit; a SenseBatch and a message handed over in memory it leaves to
+    the reference."""
     msg, n, period, agent_id = case
-    payload = msg.to_msgpack()
-    listed = sense_rows(payload, agent_id, n, period, as_lists=True)
-    want = whole_then_row(payload, agent_id, n, period)
-    assert len(listed) == len(want)
-    for g, w in zip(listed, want):
-        assert (g.agent, g.seq, g.tick, g.t.hex()) == (w.agent, w.seq, w.tick, w.t.hex())
-        for x, y in ((g.a, w.a), (g.b, w.b)):
-            assert type(x) is list and len(x) == 3 and all(type(v) is float for v in x)
-            assert np.array(x).tobytes() == y.tobytes()
-
-
-# ---- own_senseall: the agents' fast lane reads its row with it ---------------------------------
-
-
-def _lane_equals_rows(payload, agent_id: int, n: int, period: int) -> bool:
-    """own_senseall() gives what sense_rows(as_lists=True) gives as its one row, or None;
-    True if it gave a row."""
-    got = own_senseall(payload, agent_id, n)
-    if got is None:
-        return False
-    rows = sense_rows(payload, agent_id, n, period, as_lists=True)
-    assert len(rows) == 1
-    row = rows[0]
-    seq, tick, t, a, b = got
-    assert (seq, tick, t.hex()) == (row.seq, row.tick, row.t.hex())
-    assert type(a) is list and type(b) is list
-    assert np.array(a).tobytes() == np.array(row.a).tobytes()
-    assert np.array(b).tobytes() == np.array(row.b).tobytes()
-    return True
-
-
-@SETTINGS
-@given(messages())
-def test_own_senseall_reads_every_well_formed_senseall_and_nothing_else(case) -> None:
-    msg, n, period, agent_id = case
-    payload = msg.to_msgpack()
-    assert _lane_equals_rows(payload, agent_id, n, period) == (type(msg) is SenseAll)
-    assert own_senseall(msg, agent_id, n) is None  # a message handed over in memory
+    payload = encode(msg)
+    assert c_answers(fast, payload, agent_id, n, period) == (type(msg) is SenseAll)
+    assert not c_answers(fast, msg, agent_id, n, period)  # a message handed over in memory
 
 
 @SETTINGS
 @given(st.integers(0, 6), st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**63 - 1),
                                     st.floats(), st.text(max_size=3),
                                     st.lists(st.floats(), max_size=14)))
-def test_own_senseall_takes_a_mutated_field_only_as_sense_rows_does(j: int, value) -> None:
-    """One field changed to anything: own_senseall() either leaves the message to
-    sense_rows() or reads what sense_rows() reads; it never raises."""
+def test_c_takes_a_mutated_field_as_the_reference_does(fast, j: int, value) -> None:
+    """One field changed to anything: C either leaves the message to the reference or reads
+    what the reference reads; whatever the reference raises, sense_rows raises."""
     body = _body()
     body[j] = value
     payload = msgpack.packb(body)
-    try:
-        sense_rows(payload, 2, 4, 1, as_lists=True)
-    except WireError:
-        assert own_senseall(payload, 2, 4) is None
-        return
-    _lane_equals_rows(payload, 2, 4, 1)
+    for agent_id in (1, 2, 4):
+        c_answers(fast, payload, agent_id, 4)
 
 
 @pytest.mark.parametrize("name", list(BAD))
-def test_own_senseall_leaves_every_bad_message_to_sense_rows(name: str) -> None:
-    assert own_senseall(BAD[name], 2, 4) is None
+def test_c_leaves_every_bad_message_to_the_reference(fast, name: str) -> None:
+    assert not c_answers(fast, BAD[name], 2, 4)
 
 
-def test_own_senseall_reads_only_its_own_row() -> None:
+def test_c_reads_only_its_own_row(fast) -> None:
     a = [0.5] * 12
     a[9] = math.nan  # agent 4's row: agent 2 still reads its own, agent 4 leaves it
     payload = msgpack.packb(_body(f5=a))
-    assert own_senseall(payload, 2, 4)[3] == [0.5] * 3
-    assert own_senseall(payload, 4, 4) is None
-    assert own_senseall(payload, 5, 4) is None  # no such agent
-    assert own_senseall(msgpack.packb(_body()), 2, 5) is None  # not 5 agents wide
+    assert c_answers(fast, payload, 2, 4)
+    assert sense_rows(payload, 2, 4, 1)[0].a == [0.5] * 3
+    assert not c_answers(fast, payload, 4, 4)
+    assert not c_answers(fast, payload, 5, 4)  # no such agent
+    assert not c_answers(fast, payload, 0, 4)
+    assert not c_answers(fast, msgpack.packb(_body()), 2, 5)  # not 5 agents wide
+    assert c_answers(fast, msgpack.packb(_body()), 2, 4)

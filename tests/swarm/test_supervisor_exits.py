@@ -7,8 +7,8 @@ import types
 
 import pytest
 
-from swarm import supervisor
-from swarm.supervisor import Child
+from swarm.engines.processes import supervisor
+from swarm.engines.processes.supervisor import Child
 
 
 class _Proc:

@@ -25,8 +25,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm import sweep as sweep_mod
+from swarm.apps import sweep as sweep_mod
 from swarm.config import ConfigError
+
+pytestmark = pytest.mark.slow  # whole sweeps, some in subprocesses: not the fast tier
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"

@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from swarm import config, security, topology
+from swarm import config
+from swarm.bus import security
+from swarm.engines.processes import topology
 from swarm.bus.zenoh_bus import free_port, free_ports
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -134,7 +136,7 @@ def test_old_and_damaged_reservations_are_dropped(tmp_path) -> None:
 
 def test_concurrent_supervisors_never_share_a_port(tmp_path) -> None:
     """Many processes reserving at once, as parallel runs of a sweep start."""
-    code = ("import sys, json; from pathlib import Path; from swarm import topology; "
+    code = ("import sys, json; from pathlib import Path; from swarm.engines.processes import topology; "
             "print(json.dumps(topology.reserve_ports('127.0.0.1', 20, "
             "registry=Path(sys.argv[1]))))")
     procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "ports.json")],

@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 
 from agents.agent import AgentRole
-from swarm import config, keys
+from swarm import config
+from swarm.wire import keys
 from swarm.bus.memory import MemoryBus, MemoryNetwork
-from swarm.messages import Command, CommandBatch, SenseAll, SenseBatch, decode
+from swarm.wire.codec import decode, encode
+from swarm.wire.messages import Command, CommandBatch, SenseAll, SenseBatch
 from swarm.scenario import Scenario
 from world.world import WorldRole
 
@@ -50,7 +52,7 @@ def test_an_agent_sends_the_commands_it_could_compute_together() -> None:
     cmds = MemoryBus(net).inbox([keys.cmd(RUN, 2)])
     rows = [SenseAll(j, j, j * s.dt, np.ones(3 * s.n) * (j + 1), np.zeros(3 * s.n))
             for j in range(4)]
-    agent.handle(keys.sense(RUN), SenseBatch.join(rows).to_msgpack())
+    agent.handle(keys.sense(RUN), encode(SenseBatch.join(rows)))
     agent.progress()
     batch = decode(cmds.get_nowait()[1])
     assert type(batch) is CommandBatch and (batch.agent, batch.seq, batch.count) == (2, 0, 4)
@@ -63,13 +65,13 @@ def test_a_command_on_another_agents_key_is_refused_as_wrong_sender() -> None:
     net = MemoryNetwork(objects=False)
     errors: list = []
     world = WorldRole(s, MemoryBus(net), RUN, on_wire_error=errors.append)
-    ok = Command(2, 0, 0, 0.0, np.zeros(3), 0.0).to_msgpack()
+    ok = encode(Command(2, 0, 0, 0.0, np.zeros(3), 0.0))
     cases = [
         (keys.cmd(RUN, 3), ok),                       # agent 2's command on agent 3's key
         (keys.cmd(RUN, "02"), ok),                    # not the key agent 2 publishes on
         (keys.cmd("other", 2), ok),                   # another run's key
-        (keys.cmd(RUN, 0), Command(0, 0, 0, 0.0, np.zeros(3), 0.0).to_msgpack()),
-        (keys.cmd(RUN, s.n + 1), Command(s.n + 1, 0, 0, 0.0, np.zeros(3), 0.0).to_msgpack()),
+        (keys.cmd(RUN, 0), encode(Command(0, 0, 0, 0.0, np.zeros(3), 0.0))),
+        (keys.cmd(RUN, s.n + 1), encode(Command(s.n + 1, 0, 0, 0.0, np.zeros(3), 0.0))),
     ]
     for key, payload in cases:
         world.handle(key, payload)
@@ -89,28 +91,28 @@ def test_a_command_whose_input_is_not_three_values_is_refused_and_the_world_goes
     world.progress()
     for i in range(1, s.n + 1):
         if i != 3:
-            world.handle(keys.cmd(RUN, i), Command(i, 0, 0, 0.0, np.zeros(3), 0.0).to_msgpack())
+            world.handle(keys.cmd(RUN, i), encode(Command(i, 0, 0, 0.0, np.zeros(3), 0.0)))
     for bad in (np.zeros(2), np.zeros(4), np.zeros(0)):
-        world.handle(keys.cmd(RUN, 3), Command(3, 0, 0, 0.0, bad, 0.0).to_msgpack())
+        world.handle(keys.cmd(RUN, 3), encode(Command(3, 0, 0, 0.0, bad, 0.0)))
     assert [e.kind for e in errors] == ["malformed"] * 3 and "cmd.u" in str(errors[0])
     assert not world.progress() and world.k == 0  # still waiting for agent 3
-    world.handle(keys.cmd(RUN, 3), Command(3, 0, 0, 0.0, np.ones(3), 0.0).to_msgpack())
+    world.handle(keys.cmd(RUN, 3), encode(Command(3, 0, 0, 0.0, np.ones(3), 0.0)))
     assert world.progress() and world.k == 1
 
 
 def test_a_neighbour_input_that_is_not_three_values_is_refused() -> None:
     """The communicated law's u_{i-1} feeds the control law: a Peer of the wrong length is a
     wire error, and the agent waits for a good one."""
-    from swarm.messages import Peer
+    from swarm.wire.messages import Peer
     s = _scenario("controller.nominal=communicated")
     net = MemoryNetwork(objects=False)
     errors: list = []
     agent = AgentRole(s, 1, MemoryBus(net), RUN, on_wire_error=errors.append)
-    agent.handle(keys.sense(RUN), SenseAll(0, 0, 0.0, np.ones(3 * s.n), np.zeros(3 * s.n))
-                 .to_msgpack())
+    agent.handle(keys.sense(RUN), encode(SenseAll(0, 0, 0.0, np.ones(3 * s.n),
+                                                  np.zeros(3 * s.n))))
     for bad in (np.zeros(2), np.zeros(6)):
-        agent.handle(keys.peer(RUN, 1), Peer(1, 0, 0, 0.0, bad).to_msgpack())
+        agent.handle(keys.peer(RUN, 1), encode(Peer(1, 0, 0, 0.0, bad)))
     assert [e.kind for e in errors] == ["malformed"] * 2 and "peer.u" in str(errors[0])
     assert not agent.progress() and agent.k == 0  # still waiting for its neighbour's input
-    agent.handle(keys.peer(RUN, 1), Peer(1, 0, 0, 0.0, np.ones(3)).to_msgpack())
+    agent.handle(keys.peer(RUN, 1), encode(Peer(1, 0, 0, 0.0, np.ones(3))))
     assert agent.progress() and agent.k == 1

@@ -8,11 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm import config, keys
+from swarm import config
+from swarm.wire import keys
 from swarm.bus.memory import MemoryBus, MemoryNetwork
-from swarm.messages import Command, Control, Resume, WireError, decode
+from swarm.wire.codec import decode, encode
+from swarm.wire.messages import Command, Control, Resume, WireError
 from swarm.scenario import Scenario
-from world.world import LOSS_GRACE, AgentLost, WorldRole
+from swarm.wire.protocol import LOSS_GRACE
+from world.world import AgentLost, WorldRole
 
 ROOT = Path(__file__).resolve().parents[2]
 RUN = "r"
@@ -42,8 +45,8 @@ def _world(*sets: str, realtime: bool = False):
 
 def _feed(role: WorldRole, agent: int, seqs) -> None:
     for seq in seqs:
-        role.handle(keys.cmd(RUN, agent), Command(agent, seq, seq, seq * 0.001, np.ones(3),
-                                                  0.0).to_msgpack())
+        role.handle(keys.cmd(RUN, agent), encode(Command(agent, seq, seq, seq * 0.001,
+                                                          np.ones(3), 0.0)))
 
 
 def _run_to(role: WorldRole, k: int) -> None:
@@ -56,7 +59,7 @@ def _run_to(role: WorldRole, k: int) -> None:
 
 def _rejoin(role: WorldRole, agent: int = 3, info: str | None = None) -> None:
     role.handle(keys.cmd(RUN, agent),
-                Control("rejoin", info or f"agent/{agent}").to_msgpack())
+                encode(Control("rejoin", info or f"agent/{agent}")))
 
 
 def _answers(inbox) -> list[Resume]:
