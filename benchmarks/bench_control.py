@@ -26,8 +26,9 @@ sys.path.insert(0, str(ROOT))
 
 from agents.agent import Agent  # noqa: E402
 from agents.cbf import SafetyFilter  # noqa: E402
-from swarm import config, inprocess  # noqa: E402
-from swarm.messages import Sense  # noqa: E402
+from swarm import config  # noqa: E402
+from swarm.engines import inprocess  # noqa: E402
+from swarm.wire.messages import Sense  # noqa: E402
 from swarm.scenario import Scenario  # noqa: E402
 
 
@@ -55,13 +56,14 @@ def time_agent(barrier: str, meas: list[Sense]) -> float:
     return (time.perf_counter() - start) / len(meas)
 
 
-def time_flow_only(meas: list[Sense]) -> float:
-    """The divergent-flow barrier from a relative measurement: g, d, phi and -k_o g phi."""
-    from agents import control
-
+def time_law(meas: list[Sense], law) -> float:
+    """One follower's whole law (nominal, divergent flow, box) from a relative measurement:
+    ``law`` is control.follower_input (the C backend where built) or its numpy reference."""
+    e_star, zero = np.array([-1.0, 0.0, 0.0]), np.zeros(3)
+    rows = [(m.a.tolist(), m.b.tolist()) for m in meas]  # as an agent gets them off the wire
     start = time.perf_counter()
-    for m in meas:
-        control.flow_barrier(m.a, m.b, 0.3, 7.0, 1e-6)
+    for e, nu in rows:
+        law(e, nu, e_star, None, None, zero, 1.0, 2.0, 7.0, 1.0, 0.3, 1e-6, 20.0)
     return (time.perf_counter() - start) / len(meas)
 
 
@@ -81,24 +83,27 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
     meas = measurements(args.steps)
+    from agents import control
+    from swarm import native
+
     res: dict[str, list[float]] = {"none": [], "divergent_flow": [], "cbf_qp": [], "qp": [],
-                                   "flow": []}
+                                   "law": [], "law_reference": []}
     for _ in range(args.rounds):
         for name in ("none", "divergent_flow", "cbf_qp"):
             res[name].append(time_agent(name, meas))
         res["qp"].append(time_qp_only(meas))
-        res["flow"].append(time_flow_only(meas))
+        res["law"].append(time_law(meas, control.follower_input))
+        res["law_reference"].append(time_law(meas, native.REFERENCES["follower_input"]))
     med = {k: statistics.median(v) * 1e6 for k, v in res.items()}
     print("| per control step of one follower (median of rounds) | us |\n|---|---|")
     print(f"| nominal law only (barrier none) | {med['none']:.1f} |")
     print(f"| divergent flow (the paper) | {med['divergent_flow']:.1f} |")
     print(f"| CBF-QP (nominal + constraint + DAQP solve) | {med['cbf_qp']:.1f} |")
-    print(f"| the divergent-flow barrier alone (relative state, phi, -k_o g phi) | "
-          f"{med['flow']:.1f} |")
+    print(f"| control.follower_input alone, backend {native.name()} | {med['law']:.1f} |")
+    print(f"| its numpy reference | {med['law_reference']:.1f} |")
     print(f"| the CBF-QP filter alone (constraint + DAQP solve) | {med['qp']:.1f} |")
     print(f"\nwhole step: CBF-QP costs {med['cbf_qp'] / med['divergent_flow']:.1f}x the divergent "
-          f"flow; the barriers alone: {med['qp'] / med['flow']:.1f}x (the agent computes phi "
-          f"in every mode, for its report, so the step difference understates the flow's cost)")
+          f"flow; the QP filter alone costs {med['qp'] / med['law']:.1f}x the whole follower law")
 
 
 if __name__ == "__main__":

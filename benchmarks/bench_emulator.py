@@ -5,7 +5,7 @@
 In one run, alternating so that machine noise hits both alike:
 1. lockstep: configs/paper.toml under `swarm up` (processes, lockstep) against the raw Zenoh
    fan-out/fan-in loop with the same number of repliers (4 agents: 4 repliers), as ticks/s and
-   their ratio (goal: >= 70 %); with the C hot paths (swarm/_fast.c, if built) and, in the
+   their ratio (goal: >= 70 %); with the C backend (swarm/_fast.c, if built) and, in the
    same rounds, without them (SWARM_PURE_PYTHON=1);
 2. realtime at dt = 1 ms: tick lateness and command-age percentiles, late-tick fraction;
 3. start-up: time from `swarm up` to the first tick (the supervisor's `startup_s`), and the RSS
@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from raw_fanout import measure  # noqa: E402
-from swarm.native import native  # noqa: E402
+from swarm import native  # noqa: E402
 
 
 def swarm_up(config: Path, out: Path, *sets: str, pure: bool = False) -> dict:
@@ -55,9 +55,9 @@ def main() -> None:
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     ticks = int(args.duration / 0.001)
-    built = native() is not None
+    built = native._fast is not None
     if not built:
-        print("the C hot paths (swarm._fast) are not built: both swarm arms run pure Python",
+        print("the C backend (swarm._fast) is not built: both swarm arms run pure Python",
               flush=True)
     raw, ours, pure, startup, rss = [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:

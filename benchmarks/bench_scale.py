@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import tomli_w  # noqa: E402
 
 from raw_fanout import measure  # noqa: E402
-from swarm import new  # noqa: E402
+from swarm.apps import new  # noqa: E402
 
 
 def up(cfg_path: Path, out: Path, *sets: str) -> dict:

@@ -25,7 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from swarm.supervisor import rss_mb  # noqa: E402
+from swarm.engines.processes.supervisor import rss_mb  # noqa: E402
 
 
 def spawned(out: Path) -> dict[str, int]:
