@@ -251,7 +251,8 @@ class AgentRole:
         try:
             if key == self.sense_key:
                 for row in sense_rows(payload, self.agent.id, self.s.n, self.s.period):
-                    check_window(row.seq, row.tick, self.s.period, self.k, self.agent.realtime)
+                    check_window(row.seq, row.tick, self.s.period, self.k, self.s.horizon,
+                                 self.s.last_seq, self.agent.realtime)
                     self.agent.push_sense(row)
             elif key == self.peer_key:
                 peer = receive(payload, Peer)
@@ -259,7 +260,8 @@ class AgentRole:
                     raise WireError("wrong_sender", f"input of agent {peer.agent} on {key}")
                 if len(peer.u) != 3:
                     raise WireError("malformed", f"peer.u: expected 3 values, got {len(peer.u)}")
-                check_window(peer.seq, peer.tick, self.s.period, self.k, self.agent.realtime)
+                check_window(peer.seq, peer.tick, self.s.period, self.k, self.s.horizon,
+                             self.s.last_seq, self.agent.realtime)
                 self.agent.push_peer(peer)
             else:
                 raise WireError("unexpected_key", key)

@@ -28,7 +28,6 @@
 #include <string.h>
 
 #define SCHEMA_VERSION 1
-#define ABSURD 1e9                      /* messages.ABSURD: a state value's magnitude */
 #define ABSURD_SCALAR 1000000000000000LL /* messages.ABSURD_SCALAR (1e15) for ints */
 #define MAX_MESSAGE_BYTES (8 << 20)     /* messages.MAX_MESSAGE_BYTES */
 
@@ -123,11 +122,6 @@ static int read_double(cursor *c, double *v)
     *v = as_double(c->p + 1);
     c->p += 9;
     return 1;
-}
-
-static int in_range(double x, double limit)
-{
-    return -limit <= x && x <= limit;  /* NaN fails, as in Python */
 }
 
 static int scalar_ok(int64_t x)
@@ -779,9 +773,8 @@ static PyObject *decode(PyObject *self, PyObject *args, PyObject *kw)
             || !read_double(&c, &t) || !read_array(&c, &ulen) || ulen != 3
             || !read_double(&c, &u[0]) || !read_double(&c, &u[1]) || !read_double(&c, &u[2])
             || !read_double(&c, &phi) || c.p != c.end
-            || !scalar_ok(agent) || !scalar_ok(seq) || !scalar_ok(tick) || !in_range(t, 1e15)
-            || !in_range(phi, 1e15) || !in_range(u[0], ABSURD) || !in_range(u[1], ABSURD)
-            || !in_range(u[2], ABSURD))
+            || !scalar_ok(agent) || !scalar_ok(seq) || !scalar_ok(tick) || !isfinite(t)
+            || !isfinite(phi) || !isfinite(u[0]) || !isfinite(u[1]) || !isfinite(u[2]))
         return decline(DECODE, args, kw);
     PyObject *items[6] = {PyLong_FromLongLong(agent), PyLong_FromLongLong(seq),
                           PyLong_FromLongLong(tick), PyFloat_FromDouble(t), list3(u),
@@ -804,11 +797,11 @@ static PyObject *sense_rows(PyObject *self, PyObject *args, PyObject *kw)
     double t, e[3], nu[3];
     if (!read_head(&c, PyTuple_GET_ITEM(args, 0), MAX_MESSAGE_BYTES, 7, "senseall")
             || !read_int(&c, &seq) || !read_int(&c, &tick) || !read_double(&c, &t)
-            || !scalar_ok(seq) || !scalar_ok(tick) || !in_range(t, 1e15)
+            || !scalar_ok(seq) || !scalar_ok(tick) || !isfinite(t)
             || !read_floats(&c, width, i, e) || !read_floats(&c, width, i, nu) || c.p != c.end)
         return decline(SENSE_ROWS, args, kw);
     for (int j = 0; j < 3; j++)
-        if (!in_range(e[j], ABSURD) || !in_range(nu[j], ABSURD))
+        if (!isfinite(e[j]) || !isfinite(nu[j]))
             return decline(SENSE_ROWS, args, kw);
     PyObject *items[6] = {PyLong_FromLongLong(agent_id), PyLong_FromLongLong(seq),
                           PyLong_FromLongLong(tick), PyFloat_FromDouble(t), list3(e), list3(nu)};

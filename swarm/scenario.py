@@ -9,6 +9,7 @@ import numpy as np
 from swarm.reference import Formation, leader_trajectory
 from swarm.config import link_params
 from swarm.wire.links import LinkModel, Receiver, link_rng
+from swarm.wire.protocol import horizon, longest_delay
 
 
 @dataclass(frozen=True)
@@ -20,6 +21,7 @@ class Scenario:
     ticks: int  # number of ticks, t_k = k dt for k = 0 .. ticks - 1
     parent: np.ndarray  # (N,) index of each agent's neighbour, -1 for the leader
     formation: Formation
+    horizon: int  # periods a message may run ahead of its receiver (swarm.wire.protocol)
 
     @classmethod
     def from_config(cls, cfg: dict) -> "Scenario":
@@ -37,12 +39,21 @@ class Scenario:
             omega[i] = a["edge"].get("omega", default_omega)
         formation = Formation(tuple(int(x) for x in parent), c, g0, omega,
                               leader_trajectory(cfg["leader"], agents[0]["p0"]))
+        delays = [max(longest_delay(lp["latency"], lp["jitter"], lp["jitter_dist"])
+                      for lp in (link_params(cfg, cls_, i) for i in range(n)))
+                  for cls_ in ("sense", "command", "peer")]
         return cls(
             cfg=cfg, n=n, dt=dt,
             period=int(round(cfg["run"]["control_dt"] / dt)),
             ticks=int(round(cfg["run"]["duration"] / dt)) + 1,
             parent=parent, formation=formation,
+            horizon=horizon(delays, cfg["run"]["control_dt"]),
         )
+
+    @property
+    def last_seq(self) -> int:
+        """The seq of a link's last message (the one of the run's last control tick)."""
+        return (self.ticks - 1) // self.period
 
     def children(self, i: int) -> list[int]:
         return [j for j in range(self.n) if self.parent[j] == i]

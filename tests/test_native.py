@@ -28,7 +28,7 @@ from hypothesis.extra.numpy import arrays
 from agents import control
 from swarm import native
 from swarm.wire import codec
-from swarm.wire.messages import (ABSURD, ABSURD_SCALAR, TYPES, Command, CommandBatch, Control,
+from swarm.wire.messages import (ABSURD_SCALAR, TYPES, Command, CommandBatch, Control,
                                  Frame, Frames, Peer, Report, Resume, Sense, SenseAll,
                                  SenseBatch, WireError)
 from world import dynamics, sensing
@@ -572,7 +572,7 @@ def test_encode_is_msgpack_of_the_layout() -> None:
 
 cmd_int = st.integers(-int(ABSURD_SCALAR), int(ABSURD_SCALAR)) | any_int
 cmd_float = st.floats(-1e15, 1e15) | any_float
-cmd_u = (st.lists(st.floats(-ABSURD, ABSURD), min_size=3, max_size=3)
+cmd_u = (st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=3, max_size=3)
          | st.lists(any_float, min_size=3, max_size=3) | st.lists(any_float, max_size=5))
 COMMANDS = st.builds(Command, cmd_int, cmd_int, cmd_int, cmd_float, cmd_u, cmd_float)
 EXPECT = st.sampled_from([None, Command, (Command, Peer), (Peer, Command), (Command,), Peer,
@@ -580,10 +580,10 @@ EXPECT = st.sampled_from([None, Command, (Command, Peer), (Peer, Command), (Comm
 
 
 def _usual(cmd: Command) -> bool:
-    """What C decodes itself: ints and floats within the schema's limits, 3 finite u."""
+    """What C decodes itself: ints within the schema's limit, finite floats, 3 finite u."""
     return (all(abs(x) <= ABSURD_SCALAR for x in (cmd.agent, cmd.seq, cmd.tick))
-            and all(abs(x) <= 1e15 for x in (cmd.t, cmd.phi))
-            and len(cmd.u) == 3 and all(abs(x) <= ABSURD for x in cmd.u))
+            and all(math.isfinite(x) for x in (cmd.t, cmd.phi))
+            and len(cmd.u) == 3 and all(math.isfinite(x) for x in cmd.u))
 
 
 def _admits_command(expect: Any) -> bool:
@@ -715,9 +715,9 @@ DECODE_DECLINES = {
     "a map": (msgpack.packb({"cmd": 1}),),
     "NaN phi": (encode_ref(_cmd(phi=NAN)),),
     "inf t": (encode_ref(_cmd(t=-INF)),),
-    "absurd u": (encode_ref(_cmd(u=[0.5, -1.0, 1e10])),),
+    "infinite u": (encode_ref(_cmd(u=[0.5, -1.0, math.inf])),),
     "absurd tick": (encode_ref(_cmd(tick=10 ** 15 + 1)),),
-    "absurd phi": (encode_ref(_cmd(phi=-1.5e15)),),
+    "NaN phi": (encode_ref(_cmd(phi=math.nan)),),
     "an uint64 agent": (encode_ref(_cmd(agent=2 ** 64 - 1)),),
     "oversized": (VALID_CMD + b"\x00" * 300,),
 }
@@ -735,15 +735,15 @@ def test_decode_declines_keywords(check) -> None:
 
 def test_decode_computes_the_limits(check) -> None:
     at = 10 ** 15
-    for cmd in (_cmd(agent=at, seq=-at, tick=0), _cmd(t=1e15, phi=-1e15),
-                _cmd(u=[ABSURD, -ABSURD, -0.0])):
+    for cmd in (_cmd(agent=at, seq=-at, tick=0), _cmd(t=1e300, phi=-sys.float_info.max),
+                _cmd(u=[sys.float_info.max, -1e300, -0.0])):
         (got, _), _ = check("decode", encode_ref(cmd), Command, declines=False)
         assert got == "ok"
 
 
 # ---- the codec: sense_rows ---------------------------------------------------------------------
 
-row_value = st.floats(-ABSURD, ABSURD) | st.sampled_from([0.0, -0.0])
+row_value = st.floats(allow_nan=False, allow_infinity=False) | st.sampled_from([0.0, -0.0])
 
 
 @st.composite
@@ -758,8 +758,8 @@ def _row_usual(msg: SenseAll, agent_id: int, n: int) -> bool:
     i = 3 * (agent_id - 1)
     return (1 <= agent_id <= n and len(msg.a) == 3 * n
             and all(abs(x) <= ABSURD_SCALAR for x in (msg.seq, msg.tick))
-            and abs(msg.t) <= 1e15
-            and all(abs(x) <= ABSURD for x in [*msg.a[i:i + 3], *msg.b[i:i + 3]]))
+            and math.isfinite(msg.t)
+            and all(math.isfinite(x) for x in [*msg.a[i:i + 3], *msg.b[i:i + 3]]))
 
 
 @SETTINGS
@@ -817,7 +817,7 @@ SENSE_DECLINES = {
     "its own int": (msgpack.packb([1, "senseall", 4, 8, 0.5, [1, *S3.a[1:]], S3.b]), 1, 3, 1),
     "its own NaN": (encode_ref(SenseAll(4, 8, 0.5, S3.a, [*S3.b[:4], NAN, *S3.b[5:]])),
                     2, 3, 1),
-    "its own absurd value": (encode_ref(SenseAll(4, 8, 0.5, [*S3.a[:6], -2e9, *S3.a[7:]],
+    "its own infinite value": (encode_ref(SenseAll(4, 8, 0.5, [*S3.a[:6], -math.inf, *S3.a[7:]],
                                                  S3.b)), 3, 3, 1),
     "absurd seq": (encode_ref(SenseAll(10 ** 16, 8, 0.5, S3.a, S3.b)), 1, 3, 1),
     "a Command": (VALID_CMD, 1, 3, 1),

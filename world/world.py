@@ -178,7 +178,8 @@ class WorldRole:
             else:
                 cmds = msg.split(self.s.period)
             for cmd in cmds:
-                check_window(cmd.seq, cmd.tick, self.s.period, self.k, self.world.realtime)
+                check_window(cmd.seq, cmd.tick, self.s.period, self.k, self.s.horizon,
+                             self.s.last_seq, self.world.realtime)
         except WireError as err:
             if err.kind == "unexpected_type":
                 try:

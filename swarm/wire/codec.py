@@ -19,7 +19,7 @@ import msgpack
 import numpy as np
 
 from swarm import native
-from swarm.wire.messages import (ABSURD, ABSURD_SCALAR, MAX_MESSAGE_BYTES, MAX_TEXT,
+from swarm.wire.messages import (ABSURD_SCALAR, MAX_MESSAGE_BYTES, MAX_TEXT,
                                  SCHEMA_VERSION, TYPES, Command, Message, Sense, SenseAll,
                                  SenseBatch, WireError)
 
@@ -61,16 +61,14 @@ def _unpack(data: Any) -> list:
 
 
 def _floats(tag: str, name: str, v: Any) -> list[float]:
-    """A vector field's value checked: a list of finite floats within ABSURD."""
+    """A vector field's value checked: a list of finite floats."""
     if type(v) is not list:
         raise WireError("malformed", f"{tag}.{name}: expected a list of floats")
     for x in v:
         if type(x) is not float:
             raise WireError("malformed", f"{tag}.{name}: expected a list of floats")
-        if not -ABSURD <= x <= ABSURD:
-            if x != x or x in (math.inf, -math.inf):
-                raise WireError("non_finite", f"{tag}.{name}")
-            raise WireError("absurd", f"{tag}.{name}: |x| > {ABSURD:g}")
+        if not -math.inf < x < math.inf:  # (NaN fails it too)
+            raise WireError("non_finite", f"{tag}.{name}")
     return v
 
 
@@ -82,7 +80,7 @@ def _scalar(tag: str, name: str, kind: type, v: Any) -> Any:
         raise WireError("malformed", f"{tag}.{name}: expected {kind.__name__}")
     if kind is float and not math.isfinite(v):
         raise WireError("non_finite", f"{tag}.{name}")
-    if kind is not str and abs(v) > ABSURD_SCALAR:
+    if kind is int and abs(v) > ABSURD_SCALAR:
         raise WireError("absurd", f"{tag}.{name}: |x| > {ABSURD_SCALAR:g}")
     if kind is str and len(v) > MAX_TEXT:
         raise WireError("oversized", f"{tag}.{name}: {len(v)} characters")

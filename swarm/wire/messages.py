@@ -14,9 +14,10 @@ import numpy as np
 
 SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 8 << 20  # a report of a run of hundreds of agents fits
-#: Anything larger in magnitude than this in a state or command is treated as corrupt.
-ABSURD = 1e9
-#: Scalars (ticks, sequence numbers, times, phi) above this are corrupt too.
+#: An integer field (a tick, a sequence number, an agent id) larger in magnitude than this is
+#: corrupt: no run has that many ticks. Float fields (states, inputs, times, phi) have no such
+#: bound, only finiteness: a delayed or saturated law legitimately produces huge inputs, and the
+#: wire refuses garbage, not physics.
 ABSURD_SCALAR = 1e15
 MAX_TEXT = 1 << 20  # characters in a text field (reports carry JSON statistics)
 

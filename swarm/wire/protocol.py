@@ -3,11 +3,16 @@ how long presence may run ahead of data, how much history the world keeps for a 
 
 from __future__ import annotations
 
+import math
+
 from swarm.wire.messages import WireError
 
-#: A message more than this many periods ahead of its receiver is refused: nothing legitimate
-#: runs that far ahead, and buffering it would let a flood of forged messages grow memory.
+#: Periods of slack, beyond what the links' delays allow, that a message may run ahead of its
+#: receiver (see horizon()).
 WINDOW = 1000
+
+#: Means of an exponential jitter counted as its bound: the chance of a longer one is e^-50.
+EXPONENTIAL_TAIL = 50.0
 
 #: Seconds a vanished process has to show its last message before its loss is applied:
 #: presence (liveliness) and data travel apart, so a process that sent its last message and
@@ -19,11 +24,29 @@ LOSS_GRACE = 0.1
 HISTORY = 2048
 
 
-def check_window(seq: int, tick: int, period: int, now_tick: int, realtime: bool = False
-                 ) -> None:
-    """Raise WireError unless seq is not absurdly far ahead and, in lockstep, tick == seq *
-    period (in realtime a command's tick is when it was computed, after its measurement's)."""
+def horizon(delays: list[float], control_dt: float) -> int:
+    """How many control periods a legitimate message may run ahead of its receiver: in lockstep
+    a process runs ahead of another by at most the delays of the links between them, so the sum
+    of the longest delay [s] of each link class, in periods, plus WINDOW of slack. Anything
+    further ahead is refused: buffering it would let a flood of forged messages grow memory."""
+    return WINDOW + math.ceil(sum(delays) / control_dt)
+
+
+def longest_delay(latency: float, jitter: float, jitter_dist: str) -> float:
+    """The longest delay [s] a link's schedule can give a message (an exponential jitter's
+    tail cut at EXPONENTIAL_TAIL means)."""
+    return latency + jitter * (EXPONENTIAL_TAIL if jitter_dist == "exponential" else 1.0)
+
+
+def check_window(seq: int, tick: int, period: int, now_tick: int, horizon: int,
+                 last_seq: int, realtime: bool = False) -> None:
+    """Raise WireError unless message seq lies within the run (0 .. last_seq), is at most
+    ``horizon`` periods ahead of the receiver's tick ``now_tick``, and, in lockstep, has tick ==
+    seq * period (in realtime a command's tick is when it was computed, after its
+    measurement's)."""
     if seq < 0 or tick < 0 or (not realtime and tick != seq * period):
         raise WireError("malformed", f"seq {seq} does not match tick {tick}")
-    if seq > now_tick // period + WINDOW:
-        raise WireError("out_of_window", f"seq {seq} is more than {WINDOW} periods ahead")
+    if seq > last_seq:
+        raise WireError("out_of_window", f"seq {seq} is past the run's last, {last_seq}")
+    if seq > now_tick // period + horizon:
+        raise WireError("out_of_window", f"seq {seq} is more than {horizon} periods ahead")

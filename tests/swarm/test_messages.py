@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import sys
 import struct
 from typing import Any, Iterator
 
@@ -19,7 +20,7 @@ from hypothesis import strategies as st
 from swarm import native
 from swarm.wire import messages
 from swarm.wire.codec import decode, encode
-from swarm.wire.messages import (ABSURD, ABSURD_SCALAR, MAX_MESSAGE_BYTES, MAX_TEXT,
+from swarm.wire.messages import (ABSURD_SCALAR, MAX_MESSAGE_BYTES, MAX_TEXT,
                                  SCHEMA_VERSION, TYPES, WireError)
 
 #: The Python definitions that encode() and decode() stand for (the same functions when the C
@@ -31,10 +32,12 @@ SETTINGS = settings(deadline=None, max_examples=200, database=None,
                     suppress_health_check=[HealthCheck.too_slow])
 KINDS = {"malformed", "unknown_version", "unexpected_type", "non_finite", "absurd", "oversized"}
 
-# Values whose float64 bits are easy to lose: subnormal, negative zero, 1/3, near the bound.
-AWKWARD = [1.0 / 3.0, -0.0, 5e-324, 2.2250738585072014e-308, -ABSURD, 0.1, 123456.789e-3,
+#: The largest finite float: floats on the wire have no bound but finiteness.
+LARGEST = sys.float_info.max
+# Values whose float64 bits are easy to lose: subnormal, negative zero, 1/3, the largest.
+AWKWARD = [1.0 / 3.0, -0.0, 5e-324, 2.2250738585072014e-308, -LARGEST, 1e300, 0.1, 123456.789e-3,
            np.nextafter(1.0, 2.0), 6.02214076e23 / 1e15]
-# The same for scalars (times, phi), whose bound is ABSURD_SCALAR.
+# The same for scalars (times, phi).
 AWKWARD_SCALARS = [*AWKWARD, ABSURD_SCALAR, -ABSURD_SCALAR, float(np.nextafter(ABSURD_SCALAR, 0)),
                    2.0**49 + 0.5, -(2.0**-1074), 2.0**-1022 - 2.0**-1074]
 
@@ -160,8 +163,8 @@ def within(bound: float, extremes: list[float]) -> st.SearchStrategy[float]:
     )
 
 
-finite = within(ABSURD, AWKWARD)
-finite_scalar = within(ABSURD_SCALAR, AWKWARD_SCALARS)
+finite = within(LARGEST, AWKWARD)
+finite_scalar = within(LARGEST, AWKWARD_SCALARS)
 scalar_int = st.one_of(st.integers(-int(ABSURD_SCALAR), int(ABSURD_SCALAR)),
                        st.sampled_from([0, -1, int(ABSURD_SCALAR), -int(ABSURD_SCALAR), 2**31,
                                         2**32 + 1, 2**49 + 1]))
@@ -284,16 +287,14 @@ def test_rejects_non_finite_scalars(tag: str, cls: type, bad: float) -> None:
 
 
 @pytest.mark.parametrize("tag, cls", WITH_VECTORS, ids=[t for t, _ in WITH_VECTORS])
-def test_rejects_absurd_vectors(tag: str, cls: type) -> None:
+def test_huge_finite_vectors_are_accepted(tag: str, cls: type) -> None:
+    """A delayed or unsaturated law produces huge inputs, and states follow: only finiteness is
+    checked (refusing them stalled runs that the in-process engine completes)."""
     for pos in field_index(cls, None):
-        for bad in (ABSURD * (1 + 1e-12), -2 * ABSURD, 1e300):
-            wire = body(sample(cls))
-            wire[pos][1] = bad
-            reject(pack(wire), "absurd")
         wire = body(sample(cls))
-        wire[pos][1] = ABSURD  # the bound itself is accepted
-        wire[pos][2] = -ABSURD
-        decode(pack(wire))
+        wire[pos][1], wire[pos][2] = LARGEST, -1e300
+        got = getattr(decode(pack(wire)), cls.spec()[pos - 2][0])
+        assert got[1] == LARGEST and got[2] == -1e300
 
 
 def test_rejects_oversized_payload() -> None:
@@ -351,15 +352,13 @@ def test_rejects_oversized_text(tag: str, cls: type) -> None:
             assert f"{tag}.{name}" in str(err)
 
 
-@pytest.mark.parametrize("kind", [int, float], ids=["int", "float"])
+@pytest.mark.parametrize("kind", [int], ids=["int"])
 def test_rejects_absurd_scalars(kind: type) -> None:
-    """Ticks, sequence numbers, times and phi beyond ABSURD_SCALAR are corrupt."""
+    """Ticks, sequence numbers and agent ids beyond ABSURD_SCALAR are corrupt (floats have no
+    bound but finiteness: test_huge_finite_scalars_are_accepted)."""
     big = int(ABSURD_SCALAR)
-    bad_values = {int: [big + 1, -(big + 1), 2**53, 2**63 - 1, -(2**63), 2**64 - 1],
-                  float: [float(np.nextafter(ABSURD_SCALAR, math.inf)), -1e16, 1e300,
-                          -1.7976931348623157e308]}[kind]
-    ok_values = {int: [big, -big, big - 1], float: [ABSURD_SCALAR, -ABSURD_SCALAR,
-                                                    float(np.nextafter(ABSURD_SCALAR, 0))]}[kind]
+    bad_values = [big + 1, -(big + 1), 2**53, 2**63 - 1, -(2**63), 2**64 - 1]
+    ok_values = [big, -big, big - 1]
     assert WITH[kind], f"no message has a {kind.__name__} field"
     for tag, cls in WITH[kind]:
         for pos in field_index(cls, kind):
@@ -376,12 +375,16 @@ def test_rejects_absurd_scalars(kind: type) -> None:
                 assert type(value) is kind and value == ok
 
 
-def test_an_absurd_int_in_a_float_field_is_absurd() -> None:
-    tag, cls = WITH[float][0]
-    pos = field_index(cls, float)[0]
-    wire = body(sample(cls))
-    wire[pos] = 2**64 - 1
-    reject(pack(wire), "absurd")
+def test_huge_finite_scalars_are_accepted() -> None:
+    """Times and phi: finite is all a float field must be (an int there becomes a float)."""
+    for tag, cls in WITH[float]:
+        for pos in field_index(cls, float):
+            name = cls.spec()[pos - 2][0]
+            for ok in (1e300, -LARGEST, 2**64 - 1):
+                wire = body(sample(cls))
+                wire[pos] = ok
+                value = getattr(decode(pack(wire)), name)
+                assert type(value) is float and value == float(ok)
 
 
 def _wrong_scalars(kind: type) -> list[Any]:
@@ -573,7 +576,7 @@ def as_form(values: list[float], form: str) -> Any:
         return np.array(values, dtype=float).reshape(-1, 3) if len(values) % 3 == 0 else \
             np.array(values, dtype=float)
     if form == "float32":
-        return np.array(values, dtype=np.float32)
+        return np.array(np.clip(values, -1e38, 1e38), dtype=np.float32)  # within float32
     if form == "strided":  # not contiguous
         return np.repeat(np.array(values, dtype=float), 2)[::2]
     if form == "numpy-floats":  # a list of np.float64 (a float subclass)

@@ -19,11 +19,11 @@ from hypothesis import strategies as st
 
 from swarm import native
 from swarm.wire.codec import encode, receive, sense_rows
-from swarm.wire.messages import ABSURD, SCHEMA_VERSION, Sense, SenseAll, SenseBatch, WireError
+from swarm.wire.messages import SCHEMA_VERSION, Sense, SenseAll, SenseBatch, WireError
 
 SETTINGS = settings(deadline=None, max_examples=150, database=None,
                     suppress_health_check=[HealthCheck.too_slow])
-FLOATS = st.floats(-ABSURD, ABSURD, allow_nan=False)
+FLOATS = st.floats(allow_nan=False, allow_infinity=False)
 
 
 #: sense_rows' Python definition (the same function when the C backend is off).
@@ -167,7 +167,7 @@ BAD = {
     "tick absurd": msgpack.packb(_body(f3=10**18)),
     "t infinite": msgpack.packb(_body(f4=math.inf)),
     "nan in my row": msgpack.packb(_body(f5=[0.5] * 3 + [math.nan] + [0.5] * 8)),
-    "absurd in my row": msgpack.packb(_body(f6=[0.5] * 5 + [1e300] + [0.5] * 6)),
+    "infinite in my row": msgpack.packb(_body(f6=[0.5] * 5 + [math.inf] + [0.5] * 6)),
     "int in my row": msgpack.packb(_body(f5=[0.5] * 4 + [1] + [0.5] * 7)),
     "batch count mismatch": encode(SenseBatch(3, 2, np.zeros(2), np.zeros(12), np.zeros(12))),
     "batch t short": msgpack.packb([SCHEMA_VERSION, "senses", 3, 2, [0.0], [0.5] * 24,
@@ -188,12 +188,12 @@ def test_a_bad_message_raises_what_decoding_it_raises(name: str) -> None:
         assert err.value.kind == want
 
 
-@pytest.mark.parametrize("bad", [math.nan, 1e300, 1, "x", None])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, 1, "x", None])
 def test_another_agents_corrupt_row_is_theirs_to_refuse(bad: Any) -> None:
     a = [0.5] * 12
     a[9] = bad  # agent 4's row
     payload = msgpack.packb(_body(f5=a))
-    assert _kind(payload) in ("non_finite", "absurd", "malformed")  # the whole message: refused
+    assert _kind(payload) in ("non_finite", "malformed")  # the whole message: refused
     for f in (sense_rows, reference):
         rows = f(payload, 2, 4, 1)  # agent 2 uses its own row
         assert np.asarray(rows[0].a).tolist() == [0.5] * 3
