@@ -78,3 +78,23 @@ def values() -> Callable[[Any], Any]:
     array by dtype, shape and bytes, ints as ints (1 is not 1.0), tuples, lists and messages
     (dataclasses) field by field."""
     return _values
+
+
+#: Examples per property-based test in the fast tier (`python -m pytest -m "not slow"`); the
+#: whole suite runs each with the number its test asks for.
+FAST_EXAMPLES = 25
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """In the fast tier, run every property-based test with at most FAST_EXAMPLES examples."""
+    if (config.option.markexpr or "").strip() != "not slow":
+        return
+    from hypothesis import settings
+
+    for item in items:
+        test = getattr(item, "obj", None)
+        current = getattr(test, "_hypothesis_internal_use_settings", None)
+        if current is not None and current.max_examples > FAST_EXAMPLES:
+            # (hypothesis refuses a second @settings; the attribute is where it keeps them)
+            test._hypothesis_internal_use_settings = settings(current,
+                                                              max_examples=FAST_EXAMPLES)

@@ -166,6 +166,7 @@ def test_small_n_legend_names_agents(pair: tuple[Path, Path], figures: dict[str,
         "agent 1 (leader)", "agent 2", "agent 3", "agent 4"]
 
 
+@pytest.mark.slow
 def test_long_series_are_downsampled(tmp_path: Path, figures: dict[str, Any]) -> None:
     run = make_run(tmp_path / "long", 4, steps=20001, duration=20.0)
     plot.plot_run(run)
@@ -175,6 +176,7 @@ def test_long_series_are_downsampled(tmp_path: Path, figures: dict[str, Any]) ->
                 assert len(line.get_xdata()) <= plot.MAX_POINTS + 10, name
 
 
+@pytest.mark.slow
 def test_diverged_overlay_with_nan_and_inf_still_plots(tmp_path: Path) -> None:
     run = make_run(tmp_path / "df", 4)
     overlay = make_run(tmp_path / "none", 4, barrier="none", collide=True)

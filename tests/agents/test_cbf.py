@@ -292,6 +292,7 @@ def test_counters_over_a_sequence():
 # ---- end to end ------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_paper_with_cbf_qp_in_process(tmp_path):
     from swarm import config
     from swarm.engines import inprocess

@@ -10,6 +10,8 @@ import queue
 import threading
 import time
 
+import pytest
+
 from swarm.bus.zenoh_bus import ZenohInbox
 
 #: A get that takes this long waited for the rescuer's put, not for its own timeout (a 1 s
@@ -51,6 +53,7 @@ def _stuck_gets(get_item, put, take_nowait, seconds: float, timeout: float) -> l
     return stuck
 
 
+@pytest.mark.slow
 def test_timed_get_returns_within_its_timeout_from_a_free_lock_and_an_empty_queue() -> None:
     box = ZenohInbox()
     stuck = _stuck_gets(box.get, box._put, box.get_nowait, seconds=3.0, timeout=2e-6)

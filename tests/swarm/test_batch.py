@@ -54,7 +54,12 @@ def _compare(cfgs: list[dict], tmp: Path) -> None:
             assert got[i][key] == ref[key], (i, key)
 
 
-@pytest.mark.parametrize("case", list(CASES))
+#: The longer cases: the whole suite's, not the fast tier's.
+SLOW_CASES = {"rotating-tree", "range-flow", "communicated-burst", "noise"}
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES
+                                  else c for c in CASES])
 def test_batch_equals_inprocess(case: str, tmp_path: Path) -> None:
     path = ROOT / "configs" / "rotating.toml" if CASES[case] is None else PAPER
     sets = CASES[case] or []

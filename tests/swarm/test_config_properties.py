@@ -187,6 +187,7 @@ def test_mutated_paper_only_raises_config_error(doc: dict) -> None:
         assert len(cfg["agents"]) >= 2 and cfg["run"]["control_dt"] >= cfg["run"]["dt"]
 
 
+@pytest.mark.slow
 def test_mutations_reach_many_distinct_errors() -> None:
     """The mutation strategy is not vacuous: it produces valid configs and many error paths.
     About 3 % of mutations are harmless (seen with hypothesis 6.155 and 6.173, whose draws
