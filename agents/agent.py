@@ -59,6 +59,8 @@ class Agent:
                      if self.communicated and not self.leader else None)
         self.zero = np.zeros(3)
         f = scenario.formation
+        # the law of this agent's role, one call per tick
+        self._law = self._leader_input if self.leader else self._follower_input
         if self.leader:
             self._leader_trajectory = (f.leader.position, f.leader.velocity,
                                        f.leader.acceleration)
@@ -129,15 +131,16 @@ class Agent:
             u, phi = control.saturate(self.zero, self.a_max), 0.0  # nothing measured: no thrust
             if self.peer is not None:
                 self._held_peer(k, t)  # keep the peer link's bookkeeping in step
-        elif self.leader:
-            ref = self._leader_ref or [x(t) for x in self._leader_trajectory]
-            u, phi = control.saturate(control.leader_input(meas.a, meas.b, *ref, self.kp,
-                                                           self.kv), self.a_max), 0.0
         else:
-            u, phi = self._follower_input(meas, k, t)
+            u, phi = self._law(meas, k, t)
         peer = (Peer(self.id, seq, k, sent, u)
                 if self.communicated and self.has_children else None)
         return Command(self.id, seq, k, sent, u, float(phi)), peer
+
+    def _leader_input(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
+        ref = self._leader_ref or [x(t) for x in self._leader_trajectory]
+        return control.saturate(control.leader_input(meas.a, meas.b, *ref, self.kp, self.kv),
+                                self.a_max), 0.0
 
     def _neighbour_input(self, k: int, t: float) -> np.ndarray:
         """u_{i-1}: the neighbour's input as it arrived (communicated), else (and before the
@@ -205,6 +208,8 @@ class AgentRole:
         self.parent_alive_key = (keys.alive(run_id, "agent", a.parent + 1)
                                  if a.peer is not None else None)
         self.k = 0
+        rx = self.agent.sense  # what push_sense() calls, bound once
+        self._push_sense = rx.push_arrived if realtime else rx.push
 
     @property
     def done(self) -> bool:
@@ -253,7 +258,7 @@ class AgentRole:
                 for row in sense_rows(payload, self.agent.id, self.s.n, self.s.period):
                     check_window(row.seq, row.tick, self.s.period, self.k, self.s.horizon,
                                  self.s.last_seq, self.agent.realtime)
-                    self.agent.push_sense(row)
+                    self._push_sense(row.seq, row)
             elif key == self.peer_key:
                 peer = receive(payload, Peer)
                 if peer.agent != self.agent.parent + 1:

@@ -731,15 +731,33 @@ static PyObject *encode(PyObject *self, PyObject *args, PyObject *kw)
     return decline(ENCODE, args, kw);
 }
 
-/* cls(*items), taking the references of `n` new items (NULL if one failed to be made). */
+/* An instance of message class `cls` with fields items[0..n-1] (in its layout's order, bind()),
+ * taking the references of the n new items (NULL if one failed to be made). It fills the
+ * instance dict as the class's generated __init__ does (swarm/wire/messages.py), without the
+ * Python call. */
 static PyObject *build(PyObject *cls, PyObject **items, Py_ssize_t n)
 {
-    PyObject *result = NULL;
+    PyObject *result = NULL, *layout = layouts ? PyDict_GetItem(layouts, cls) : NULL;
     Py_ssize_t i;
     for (i = 0; i < n && items[i]; i++)
         ;
-    if (i == n)
-        result = PyObject_Vectorcall(cls, items, n, NULL);
+    if (i == n && layout && PyTuple_GET_SIZE(PyTuple_GET_ITEM(layout, 1)) == n) {
+        PyObject *fields = PyTuple_GET_ITEM(layout, 1);
+        PyTypeObject *type = (PyTypeObject *)cls;
+        PyObject *obj = type->tp_alloc(type, 0);
+        PyObject *dict = obj ? PyObject_GenericGetDict(obj, NULL) : NULL;
+        int ok = dict != NULL;
+        for (i = 0; ok && i < n; i++)
+            ok = PyDict_SetItem(dict, PyTuple_GET_ITEM(PyTuple_GET_ITEM(fields, i), 0),
+                                items[i]) == 0;
+        Py_XDECREF(dict);
+        if (ok)
+            result = obj;
+        else
+            Py_XDECREF(obj);
+    } else if (i == n) {
+        PyErr_SetString(PyExc_RuntimeError, "swarm._fast: no layout bound for a class");
+    }
     for (i = 0; i < n; i++)
         Py_XDECREF(items[i]);
     return result;
