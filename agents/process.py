@@ -11,6 +11,7 @@ from swarm.bus import security
 from swarm.bus.zenoh_bus import ZenohBus
 from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Control, Resume, WireError
+from swarm.wire.protocol import HISTORY
 from swarm.runtime.node import PROBE_PERIOD, Node, Stop, is_probe
 from swarm.scenario import Scenario
 
@@ -41,7 +42,7 @@ def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list
         if rejoin is None:
             drive.handle_items(role, node.wire(role.inbox, publish, expect, wire_timeout))
         else:
-            node.accept_start(rejoin)
+            node.accept_start(rejoin)  # checked like a start message
             resume_inbox = bus.inbox([keys.resume(run_id, a.id)])
             resume, early = _rejoin(node, role, resume_inbox, wire_timeout)
             role.resume(resume)
@@ -96,11 +97,42 @@ def _rejoin(node: Node, role: AgentRole, resume_inbox, timeout: float
             item = role.inbox.get_nowait()
         while (got := resume_inbox.get_nowait()) is not None:
             try:
-                resume = decode(got[1], Resume)
+                resume = checked_resume(got[1], role.agent.id, role.s.ticks, role.s.period,
+                                        role.agent.realtime)
             except WireError as err:
                 node.wire_errors(err)
         node.poll_control()
     return resume, early
+
+
+def checked_resume(payload: bytes, agent_id: int, ticks: int, period: int, realtime: bool
+                   ) -> Resume:
+    """The world's answer to agent ``agent_id``'s rejoin request, checked against what the
+    world can say (world.world.WorldRole._rejoin_request): for this agent, at a tick of the
+    run, and unless it is a refusal, the first command seq the world needs (-1 in realtime)
+    and at most HISTORY measurements it had sent by then, whose sizes add up. Raises
+    WireError."""
+    msg = decode(payload, Resume)
+    if msg.agent != agent_id:
+        raise WireError("wrong_sender", f"resume for agent {msg.agent} on agent {agent_id}'s "
+                                        f"key")
+    if not 0 <= msg.tick <= ticks:
+        raise WireError("malformed", f"resume: tick {msg.tick} outside the run")
+    if msg.refused:
+        return msg  # the world will not take it back: the agent ends with its reason
+    last = (ticks - 1) // period
+    if realtime:
+        if msg.first != -1 or msg.count:
+            raise WireError("malformed", "resume: realtime resumes from the present")
+        return msg
+    if not 0 <= msg.first <= last + 1:
+        raise WireError("malformed", f"resume: first command seq {msg.first} outside the run")
+    if not 0 <= msg.count <= HISTORY or msg.from_seq < 0 or \
+            msg.from_seq + msg.count - 1 > msg.tick // period:
+        raise WireError("malformed", f"resume: measurements {msg.from_seq} .. "
+                                     f"{msg.from_seq + msg.count - 1} do not fit")
+    msg.senses(period)  # raises WireError unless the sizes add up
+    return msg
 
 
 def _realtime(node: Node, role: AgentRole, clock: drive.RunClock) -> None:

@@ -24,6 +24,7 @@ from typing import Callable
 
 from swarm.wire import keys
 from swarm.bus import Bus, Inbox
+from swarm.wire.bodies import check_start, start_body
 from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Control, Report, WireError
 
@@ -119,13 +120,17 @@ def raise_stop_on_signals() -> None:
 
 @dataclass
 class WireErrors:
-    """Messages dropped for being malformed, counted per kind and logged once per kind."""
+    """Messages dropped for being malformed, counted per kind and logged once per kind.
+    ``late_probes``: a Control where data was expected is not counted (a probe that arrived
+    after the start, harmless), for the readers of data keys; the supervisor, which hears no
+    probes, counts it."""
 
     role: str
     counts: dict[str, int] = field(default_factory=dict)
+    late_probes: bool = True
 
     def __call__(self, err: WireError) -> None:
-        if err.kind == "unexpected_type" and "'ctl'" in str(err):
+        if self.late_probes and err.kind == "unexpected_type" and "'ctl'" in str(err):
             return  # a late probe, harmless
         n = self.counts.get(err.kind, 0)
         self.counts[err.kind] = n + 1
@@ -168,19 +173,28 @@ class Node:
             return
         try:
             msg = decode(payload, Control)
+            if msg.what == "stop":  # whatever its reason says: no check can tell a forgery
+                raise Stop(msg.info or "stop")
+            if msg.what == "probe":
+                return
+            if msg.what != "start":
+                raise WireError("malformed", f"ctl: unknown control {msg.what[:40]!r}")
+            info = start_body(msg)
+            if self.start_info:
+                raise WireError("out_of_order", "ctl: a start after the start")
         except WireError as err:
             self.wire_errors(err)
             return
-        if msg.what == "stop":
-            raise Stop(msg.info or "stop")
-        if msg.what == "start":
-            self.accept_start(json.loads(msg.info) if msg.info else {})
+        self.accept_start(info)
 
     def accept_start(self, info: dict) -> None:
         """The run's start information (t0, the config digest), from the start message or,
-        for a restarted agent, from the supervisor's command line."""
-        theirs = info.get("config_digest")
-        if theirs and theirs != self.config_digest:
+        for a restarted agent, from the supervisor's command line; raises WireError if it
+        does not follow the schema (swarm.wire.bodies), ConfigMismatch if the digest is not
+        this process's."""
+        info = check_start(info)
+        theirs = info["config_digest"]
+        if theirs != self.config_digest:
             raise ConfigMismatch(
                 f"this process's resolved config differs from the supervisor's (digest "
                 f"{self.config_digest[:12]} vs {theirs[:12]}): start it with the same "

@@ -56,3 +56,18 @@ def test_a_failed_exit_is_a_failure_at_once(clock) -> None:
     c = Child("agent", 3, _Proc(1))
     assert supervisor._check_exits([c], _events) == [c]
     assert "exited with code 1" in supervisor._describe(c)
+
+
+def test_a_signal_is_only_noted_and_acted_on_where_the_supervisor_checks() -> None:
+    """The handler never raises (an exception from it could land in a write of summary.json);
+    the run's loops call check(), which raises Interrupted with the first signal's number."""
+    import signal
+
+    signals = supervisor.Signals()
+    signals.check()  # nothing came: nothing happens
+    signals(signal.SIGINT, None)
+    signals(signal.SIGTERM, None)
+    assert signals.got == [signal.SIGINT, signal.SIGTERM]
+    with pytest.raises(supervisor.Interrupted) as got:
+        signals.check()
+    assert got.value.signum == signal.SIGINT and str(got.value) == "SIGINT"

@@ -25,9 +25,10 @@ from swarm.wire import keys
 from swarm.bus import security
 from swarm.engines.processes import topology
 from swarm.bus.zenoh_bus import ZenohBus, free_port
+from swarm.wire.bodies import report_body
 from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Control, Report, WireError
-from swarm.runtime.node import PROBE_PERIOD, config_digest, memory_mb
+from swarm.runtime.node import PROBE_PERIOD, WireErrors, config_digest, memory_mb
 from swarm.roles.recorder.recorder import JOURNAL, Recorder, read_journal
 from swarm.scenario import Scenario
 
@@ -85,6 +86,26 @@ class Interrupted(Exception):
     def __init__(self, signum: int):
         self.signum = signum
         super().__init__(signal.Signals(signum).name)
+
+
+class Signals:
+    """The handler of SIGINT and SIGTERM during a run: it only notes them. The loops of the
+    run (spawning, wiring, watching) end it at their next turn (``check``, at most 50 ms
+    later); once the run ends (the stop, the reaping, the journal turned into arrays) signals
+    are only noted, so that whenever one comes the run directory is written in full, and the
+    first one gives the exit code (128 + its number). Nothing is raised from the handler,
+    which could land anywhere (in a write of summary.json, in a cleanup)."""
+
+    def __init__(self) -> None:
+        self.got: list[int] = []
+
+    def __call__(self, signum: int, _frame: object) -> None:
+        self.got.append(signum)
+
+    def check(self) -> None:
+        """Raise Interrupted if a signal came."""
+        if self.got:
+            raise Interrupted(self.got[0])
 
 
 def rss_mb(pid: int) -> float | None:
@@ -159,14 +180,11 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                               cfg["controller"]["nominal"] == "communicated")
     started = time.monotonic()
     children: list[Child] = []
-    interrupted: list[int] = []
-
-    def on_signal(signum: int, _frame: object) -> None:
-        interrupted.append(signum)
-        if len(interrupted) == 1:  # the first one starts the stop; later ones are only noted
-            raise Interrupted(signum)
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    signals = Signals()
+    old = {s: signal.signal(s, signals) for s in (signal.SIGINT, signal.SIGTERM)}
+    # what the supervisor drops of its reports and presence items
+    errors = WireErrors("supervisor", late_probes=False)
+    announced = False  # the interrupt is in events.jsonl
     code = 0
     stats: dict[str, Any] = {"engine": "processes", "run_id": run_id, "mode": cfg["run"]["mode"],
                              "endpoints": {"hub": hub, "connect": links}, "topology": shape}
@@ -180,6 +198,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
             ctl = bus.publisher(keys.control(run_id))
             try:
                 for role, ident, extra in roles:
+                    signals.check()
                     if (role, ident) in external:
                         children.append(Child(role, ident, None))
                         events("external", role=role, id=ident)
@@ -190,7 +209,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 if external:
                     print(f"waiting for processes started by hand: run id {run_id}, hub "
                           f"{', '.join(hub)}", file=sys.stderr, flush=True)
-                _wire(children, reports, ctl, events)
+                _wire(children, reports, ctl, events, errors, signals.check)
                 stats["startup_s"] = time.monotonic() - started
                 start = {"t0": time.time() + 0.2, "config_digest": config_digest(cfg)}
                 ctl(encode(Control("start", json.dumps(start))))
@@ -203,7 +222,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                     c.proc = spawn("agent", args)
                     events("spawned", role=c.role, id=c.ident, pid=c.pid, restart=c.restarts)
 
-                failed = _watch(children, reports, events, cfg["run"], respawn)
+                failed = _watch(children, reports, events, cfg["run"], errors, respawn,
+                                signals.check)
                 if failed:
                     code = EXIT_FAILED
                 # what each child measured of itself at its end, else /proc now
@@ -213,28 +233,35 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                                         if c.done and "peak_rss_mb" in c.done}
             except Interrupted as why:
                 events("interrupted", signal=str(why))
-                code = 128 + why.signum
+                announced = True
             except _Failure as why:
                 code = EXIT_FAILED
                 print(f"error: {why}", file=sys.stderr, flush=True)
             finally:
-                _stop(children, ctl, reports, events)
+                noted = len(signals.got)
+                # a signal during the stop's grace period hurries it (SIGTERM at once)
+                _stop(children, ctl, reports, events, errors, lambda: len(signals.got) > noted)
     finally:
         for c in children:  # belt and braces: nothing outlives the run
             if c.running():
                 c.proc.kill()
                 c.proc.wait()
     try:
-        summary = _finish(scenario, out, journal, children, stats, events)
+        summary = _finish(scenario, out, journal, children, stats, errors)
+        if signals.got:  # however late it came, the run was interrupted
+            if not announced:
+                events("interrupted", signal=signal.Signals(signals.got[0]).name)
+            code = 128 + signals.got[0]
+        elif code == 0:
+            checked = summary.get("monitor", {}).get("ticks_checked")
+            if summary["ticks"] < scenario.ticks or checked != scenario.ticks:
+                print(f"error: the run is incomplete: {summary['ticks']} of {scenario.ticks} "
+                      f"ticks recorded, {checked} checked by the monitor", file=sys.stderr,
+                      flush=True)
+                code = EXIT_FAILED
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-    if code == 0:
-        checked = summary.get("monitor", {}).get("ticks_checked")
-        if summary["ticks"] < scenario.ticks or checked != scenario.ticks:
-            print(f"error: the run is incomplete: {summary['ticks']} of {scenario.ticks} ticks "
-                  f"recorded, {checked} checked by the monitor", file=sys.stderr, flush=True)
-            code = EXIT_FAILED
     return summary, code
 
 
@@ -242,42 +269,58 @@ class _Failure(Exception):
     pass
 
 
-def _drain(children: list[Child], reports: Any, events: Events, timeout: float) -> None:
-    """Take report and presence items for up to ``timeout`` s (returns at the first one)."""
+def _drain(children: list[Child], reports: Any, events: Events, timeout: float,
+           errors: Callable[[WireError], None]) -> None:
+    """Take report and presence items for up to ``timeout`` s (returns at the first one). A
+    report that is not a Report, comes from no process of the run or on another's key, or
+    whose body does not follow its schema (swarm.wire.bodies), and a liveliness token of no
+    process of the run, are dropped and counted in ``errors``."""
     item = reports.get(timeout=timeout)
     while item is not None:
-        key, payload = item
-        if payload == "delete":  # a liveliness token vanished: alive/<role>/<id>
-            parts = key.split("/")
-            for c in children:
-                # A local child's end is known from its exit code; presence matters for the
-                # ones started by hand elsewhere.
-                if (c.role, str(c.ident)) == (parts[-2], parts[-1]) and c.done is None \
-                        and c.proc is None and not c.lost:
-                    c.lost, c.lost_at = True, time.monotonic()
-        elif isinstance(payload, bytes):
-            try:
-                rep = decode(payload, Report)
-            except WireError:
-                item = reports.get_nowait()
-                continue
-            for c in children:
-                if c.role == rep.role and c.ident == rep.ident:
-                    if rep.what == "wired":
-                        c.wired = True
-                    elif rep.what == "rejoined":
-                        events("rejoined", role=c.role, id=c.ident, pid=c.pid,
-                               **json.loads(rep.info or "{}"))
-                    elif rep.what == "event":  # the world's record, live (sim time in it)
-                        info = json.loads(rep.info)
-                        events(info.pop("event"), source=c.name, **info)
-                    elif rep.what == "done":
-                        c.done = json.loads(rep.info) if rep.info else {}
-                    elif rep.what == "error":
-                        c.error = json.loads(rep.info)
-                        events("error", role=c.role, id=c.ident, type=c.error.get("type"),
-                               message=c.error.get("message"))
+        try:
+            _take(children, events, item[0], item[1])
+        except WireError as err:
+            errors(err)
         item = reports.get_nowait()
+
+
+def _child(children: list[Child], role: str, ident: str) -> Child | None:
+    return next((c for c in children if c.role == role and str(c.ident) == ident), None)
+
+
+def _take(children: list[Child], events: Events, key: str, payload: bytes | str) -> None:
+    """One item of the supervisor's inbox: a report on report/<role>/<id> or a liveliness
+    event on alive/<role>/<id>; raises WireError if it must be dropped."""
+    role, _, ident = key.rpartition("/")
+    role = role.rpartition("/")[2]
+    if isinstance(payload, str):  # a token appeared ('put') or vanished ('delete')
+        c = _child(children, role, ident)
+        if c is None:
+            if (role, ident) != ("supervisor", "0"):  # our own token is seen too
+                raise WireError("wrong_sender", f"a liveliness token {role[:40]}/"
+                                                f"{ident[:40]}: no process of this run")
+        elif payload == "delete" and c.done is None and c.proc is None and not c.lost:
+            # A local child's end is known from its exit code; presence matters for the ones
+            # started by hand elsewhere.
+            c.lost, c.lost_at = True, time.monotonic()
+        return
+    rep = decode(payload, Report)
+    c = _child(children, rep.role, str(rep.ident))
+    if c is None or (rep.role, str(rep.ident)) != (role, ident):
+        raise WireError("wrong_sender", f"a report of {rep.role[:40]} {rep.ident} on "
+                                        f"report/{role[:40]}/{ident[:40]}")
+    body = report_body(rep)
+    if rep.what == "wired":
+        c.wired = True
+    elif rep.what == "rejoined":
+        events("rejoined", role=c.role, id=c.ident, pid=c.pid, **body)
+    elif rep.what == "event":  # the world's record, live (sim time in it)
+        events(body.pop("event"), source=c.name, **body)
+    elif rep.what == "done":
+        c.done = body
+    elif rep.what == "error":
+        c.error = body
+        events("error", role=c.role, id=c.ident, type=body["type"], message=body["message"])
 
 
 def _check_exits(children: list[Child], events: Events) -> list[Child]:
@@ -311,12 +354,17 @@ def _check_exits(children: list[Child], events: Events) -> list[Child]:
     return dead
 
 
-def _wire(children: list[Child], reports: Any, ctl: Any, events: Events) -> None:
+def _wire(children: list[Child], reports: Any, ctl: Any, events: Events,
+          errors: Callable[[WireError], None], check: Callable[[], None] = lambda: None
+          ) -> None:
+    """Probe the control key until every child reported wired; ``check`` raises to end it
+    (an interrupt)."""
     probe = encode(Control("probe", "supervisor/0"))
     deadline = time.monotonic() + WIRE_TIMEOUT
     while not all(c.wired for c in children):
+        check()
         ctl(probe)
-        _drain(children, reports, events, PROBE_PERIOD)
+        _drain(children, reports, events, PROBE_PERIOD, errors)
         dead = _check_exits(children, events)
         if dead:
             raise _Failure(_describe(dead[0]) + " before the run started")
@@ -339,13 +387,15 @@ def _describe(c: Child) -> str:
 
 
 def _watch(children: list[Child], reports: Any, events: Events, run: dict,
-           respawn: Callable[[Child], None] | None = None) -> bool:
+           errors: Callable[[WireError], None], respawn: Callable[[Child], None] | None = None,
+           check: Callable[[], None] = lambda: None) -> bool:
     """Until the world, monitor and recorder are done (and in lockstep every agent). Returns
     whether the run failed: True if a child failed or died first (the reason is printed), so
-    that the caller still collects what the children measured before it stops them. A dead agent is restarted (run.restart = 'on-failure', at
-    most run.max_restarts times, after run.restart_backoff doubled at each restart); beyond
-    that, with run.on_agent_loss = hold or zero, it is reported and the run goes on (the
-    world applies the policy)."""
+    that the caller still collects what the children measured before it stops them. A dead
+    agent is restarted (run.restart = 'on-failure', at most run.max_restarts times, after
+    run.restart_backoff doubled at each restart); beyond that, with run.on_agent_loss = hold
+    or zero, it is reported and the run goes on (the world applies the policy). ``check``
+    raises to end it (an interrupt)."""
     mode, on_agent_loss = run["mode"], run["on_agent_loss"]
     restart = run["restart"] == "on-failure" and respawn is not None
     needed = [c for c in children if c.role != "agent" or mode == "lockstep"]
@@ -354,7 +404,8 @@ def _watch(children: list[Child], reports: Any, events: Events, run: dict,
     world = next(c for c in children if c.role == "world")
     world_done_at: float | None = None
     while not all(c.done is not None for c in needed):
-        _drain(children, reports, events, 0.05)
+        check()
+        _drain(children, reports, events, 0.05, errors)
         now = time.monotonic()
         if world.done is not None and world_done_at is None:
             world_done_at = now
@@ -432,18 +483,18 @@ def _reap(c: Child, events: Events) -> None:
         events("exited", role=c.role, id=c.ident, pid=c.pid, code=c.exited)
 
 
-def _stop(children: list[Child], ctl: Any, reports: Any, events: Events) -> None:
-    """Stop message, grace period, SIGTERM, SIGKILL; returns when every child is reaped."""
+def _stop(children: list[Child], ctl: Any, reports: Any, events: Events,
+          errors: Callable[[WireError], None], hurry: Callable[[], bool] = lambda: False
+          ) -> None:
+    """Stop message, grace period (cut short once ``hurry()``), SIGTERM, SIGKILL; returns
+    when every child is reaped."""
     try:
         ctl(encode(Control("stop", "end of run")))
     except Exception:
         pass
     deadline = time.monotonic() + GRACE
-    while any(c.running() for c in children) and time.monotonic() < deadline:
-        try:
-            _drain(children, reports, events, 0.05)
-        except Interrupted:
-            break
+    while any(c.running() for c in children) and time.monotonic() < deadline and not hurry():
+        _drain(children, reports, events, 0.05, errors)
     for sig in (signal.SIGTERM, signal.SIGKILL):
         alive = [c for c in children if c.running()]
         for c in alive:
@@ -458,7 +509,7 @@ def _stop(children: list[Child], ctl: Any, reports: Any, events: Events) -> None
 
 
 def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
-            stats: dict, events: Events) -> dict:
+            stats: dict, errors: WireErrors) -> dict:
     rec = read_journal(journal, scenario) if journal.exists() else Recorder(scenario)
     reports = {c.name: c.done or {} for c in children}
     world = reports.get("world", {})
@@ -489,6 +540,8 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
         stats["monitor"] = reports["monitor"]["monitor"]
     stats["wire_errors"] = {name: r.get("wire_errors", {}) for name, r in reports.items()
                             if r.get("wire_errors")}
+    if errors.counts:  # what the supervisor itself dropped
+        stats["wire_errors"]["supervisor"] = dict(errors.counts)
     stats["processes"] = {c.name: {"pid": c.pid, "exit_code": c.exited, "error": c.error,
                                    "external": c.proc is None, "lost": c.lost,
                                    "restarts": c.restarts}

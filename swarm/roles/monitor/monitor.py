@@ -16,6 +16,7 @@ import numpy as np
 
 from swarm.scenario import Scenario
 from swarm.wire import keys
+from swarm.wire.bodies import report_body
 from swarm.wire.codec import decode
 from swarm.wire.messages import Frame, Frames, Report, WireError
 from swarm.wire.protocol import LOSS_GRACE
@@ -178,12 +179,19 @@ class MonitorRole:
             self._note(self.mon.agent_presence(agent_id, what))
 
     def _report(self, payload: bytes) -> None:
+        """An agent's report: a 'done' means its token may vanish (it finished). A report
+        that is not an agent's of this run, or whose body does not follow its schema
+        (swarm.wire.bodies), is dropped and counted."""
         try:
             rep = decode(payload, Report)
+            if rep.role != "agent" or not 1 <= rep.ident <= self.s.n:
+                raise WireError("wrong_sender", f"a report of {rep.role[:40]} {rep.ident} on "
+                                                f"an agent's report key")
+            report_body(rep)
         except WireError as err:
             self.on_wire_error(err)
             return
-        if rep.what == "done" and rep.role == "agent" and 1 <= rep.ident <= self.s.n:
+        if rep.what == "done":
             self.done_agents.add(rep.ident)
             self.suspects.pop(rep.ident, None)
 
