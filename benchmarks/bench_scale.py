@@ -7,7 +7,7 @@ For each N, in one run: the raw Zenoh fan-out ceiling with N repliers; `swarm up
 `swarm new --shape grid` config with zero latency and with 2 ms of sense and command latency
 (two ticks of lookahead); realtime at 100 Hz (dt = 10 ms) with its late-tick fraction and
 lateness percentiles; start-up time to the first tick and RSS per process. All of these use
-the default topology (sparse, see swarm/topology.py); the zero-latency lockstep run is repeated
+the default topology (sparse, see swarm/engines/processes/topology.py); the zero-latency lockstep run is repeated
 in the gossip mesh (``transport.topology = 'mesh'``) for its ticks/s, start-up and RSS. The
 ticks/s measures run ``--rounds`` times, alternating, and the table shows their medians (a
 single run of each on a shared 2-core machine moves by 15 % or more); realtime runs once. Writes

@@ -271,8 +271,9 @@ class WorldRole:
         """An agent's liveliness token vanished (``alive/agent/<id>``): apply run.on_agent_loss."""
         self._stale = True
         parts = key.split("/")
-        if what != "delete" or parts[-2] != "agent" or self.done:
-            return
+        if what != "delete" or len(parts) < 2 or parts[-2] != "agent" or self.done \
+                or not parts[-1].isdigit():
+            return  # not an agent's token (a foreign one is ignored, as one out of 1..N)
         agent_id = int(parts[-1])
         if not 1 <= agent_id <= self.s.n or agent_id in self.down \
                 or self.world.commands[agent_id - 1].lost:

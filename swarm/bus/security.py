@@ -114,7 +114,7 @@ def zenoh_settings(cfg: dict, role: str, ident: int) -> dict[str, Any]:
     if t.get("access_control"):
         out["access_control"] = acl(len(cfg["agents"]))
     if t.get("topology") == "sparse":
-        # swarm up gave this process every endpoint it must dial (swarm/topology.py): peers
+        # swarm up gave this process every endpoint it must dial (swarm/engines/processes/topology.py): peers
         # it would learn of by gossip are processes it has nothing to exchange with.
         out["scouting/gossip/enabled"] = False
         # zenoh.open() otherwise waits 0.5 s for a peer it dials that is not listening yet

@@ -16,7 +16,7 @@ Multicast discovery is switched off, so processes find each other through one *h
   Zenoh's gossip (on by default for peers) then tells the peers about each other and they
   open direct links, so data does not have to go through the hub. (That is the ``mesh``
   topology; ``swarm up`` by default gives each process the endpoints it must dial and turns
-  gossip off instead: see swarm/topology.py.)
+  gossip off instead: see swarm/engines/processes/topology.py.)
 
 A listener on ``tcp/127.0.0.1:0`` cannot be a hub because zenoh-python has no call that
 returns the port the OS chose; hence :func:`free_port`.

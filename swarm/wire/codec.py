@@ -41,6 +41,12 @@ def encode(msg: Message) -> bytes:
     return _packer.pack(body)
 
 
+def _short(value: Any, most: int = 40) -> str:
+    """A value from the wire as an error message may quote it: its repr, cut to ``most``."""
+    text = repr(value)
+    return text if len(text) <= most else text[:most] + "..."
+
+
 def _unpack(data: Any) -> list:
     """The envelope [version, tag, ...] of a payload; raises WireError if it is not one."""
     if type(data) is not bytes:
@@ -55,7 +61,7 @@ def _unpack(data: Any) -> list:
         raise WireError("malformed", "expected [version, tag, ...]")
     version = body[0]
     if type(version) is not int or version != SCHEMA_VERSION:
-        raise WireError("unknown_version", f"schema version {version!r}, expected "
+        raise WireError("unknown_version", f"schema version {_short(version)}, expected "
                                            f"{SCHEMA_VERSION}")
     return body
 
@@ -106,7 +112,7 @@ def decode(data: bytes, expect: type[Message] | tuple[type[Message], ...] | None
     cls = TYPES.get(tag) if isinstance(tag, str) else None
     if cls is None or not (expect is None or cls is expect
                            or (isinstance(expect, tuple) and cls in expect)):
-        raise WireError("unexpected_type", f"tag {tag!r}")
+        raise WireError("unexpected_type", f"tag {_short(tag)}")
     return _fields(cls, body[2:])
 
 
@@ -138,7 +144,7 @@ def sense_rows(payload: Any, agent_id: int, n: int, period: int) -> list[Sense]:
     body = _unpack(payload)
     tag = body[1]
     if tag not in ("senseall", "senses"):
-        raise WireError("unexpected_type", f"tag {tag!r}")
+        raise WireError("unexpected_type", f"tag {_short(tag)}")
     if len(body) != 7:
         raise WireError("malformed", f"{tag}: expected 5 fields, got {len(body) - 2}")
     _, _, seq, second, t, a, b = body

@@ -350,3 +350,32 @@ def test_a_realtime_resume_with_a_past_to_replay_is_malformed() -> None:
     with pytest.raises(WireError, match="realtime"):
         checked_resume(_resume(), 3, TICKS, PERIOD, True)
     assert decode(_resume(), Resume).count == 3
+
+
+def test_the_world_ignores_foreign_agent_tokens() -> None:
+    """A token under alive/agent/ that is no agent id of the run (a foreign process's) going
+    away is no loss, and crashes nothing."""
+    from swarm.scenario import Scenario
+    from world.world import WorldRole
+
+    s = Scenario.from_config(config.load(ROOT / "configs" / "paper.toml"))
+    role = WorldRole(s, MemoryBus(MemoryNetwork()), "r", on_frame=lambda f: None,
+                     clock=lambda: 0.0)
+    for ident in ("x", "", "99", "0", "-1", "2/extra"):
+        role.presence(f"swarm/r/alive/agent/{ident}", "delete")
+    assert not role.suspects and not role.losses
+
+
+def test_the_monitor_refuses_a_report_on_another_agents_key() -> None:
+    from swarm.roles.monitor.monitor import MonitorRole
+    from swarm.scenario import Scenario
+    from swarm.wire.codec import encode
+    from swarm.wire.messages import Report
+
+    s = Scenario.from_config(config.load(ROOT / "configs" / "paper.toml"))
+    errors: list = []
+    role = MonitorRole(s, "r", lambda a: None, lambda p: None, errors.append)
+    role.handle("swarm/r/report/agent/3", encode(Report("agent", 2, "done", "{}")))
+    assert [e.kind for e in errors] == ["wrong_sender"] and not role.done_agents
+    role.handle("swarm/r/report/agent/2", encode(Report("agent", 2, "done", "{}")))
+    assert role.done_agents == {2}

@@ -1,4 +1,4 @@
-"""Tests of swarm/sweep.py, swarm/report.py and the `swarm sweep` / `swarm report` commands.
+"""Tests of swarm/apps/sweep.py, swarm/apps/report.py and the `swarm sweep` / `swarm report` commands.
 
 * Parsing (in process, through sweep.load): the grid product, [[points]], [random], seeds,
   repeats, duration and [set], and [initial] random starts.

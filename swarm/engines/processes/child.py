@@ -1,7 +1,7 @@
 """The entry of a process the supervisor spawns: ``python -m swarm.engines.processes.child ROLE CONFIG ...``.
 
 It is the same job as ``swarm world|agent|monitor|recorder`` (which people start by hand, see
-swarm/cli.py) without the CLI framework: a supervised child parses a handful of arguments the
+swarm/apps/cli.py) without the CLI framework: a supervised child parses a handful of arguments the
 supervisor wrote itself, so it skips typer, click and rich, which cost start-up time
 and memory in every one of the N + 3 processes of a run. The config is the supervisor's own
 resolved config.toml, validated again here.

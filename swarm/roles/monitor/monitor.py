@@ -160,7 +160,7 @@ class MonitorRole:
         if isinstance(payload, str):
             self._presence(key, payload)
         elif key.startswith(self.report_prefix):
-            self._report(payload)
+            self._report(key, payload)
         elif key == self.frame_key:
             self._frames(payload)
         else:
@@ -178,15 +178,16 @@ class MonitorRole:
         elif not self.suspects.pop(agent_id, None):
             self._note(self.mon.agent_presence(agent_id, what))
 
-    def _report(self, payload: bytes) -> None:
+    def _report(self, key: str, payload: bytes) -> None:
         """An agent's report: a 'done' means its token may vanish (it finished). A report
-        that is not an agent's of this run, or whose body does not follow its schema
-        (swarm.wire.bodies), is dropped and counted."""
+        that is not an agent's of this run, comes on another agent's key, or whose body does
+        not follow its schema (swarm.wire.bodies), is dropped and counted."""
         try:
             rep = decode(payload, Report)
-            if rep.role != "agent" or not 1 <= rep.ident <= self.s.n:
+            if rep.role != "agent" or not 1 <= rep.ident <= self.s.n \
+                    or key != self.report_prefix + str(rep.ident):
                 raise WireError("wrong_sender", f"a report of {rep.role[:40]} {rep.ident} on "
-                                                f"an agent's report key")
+                                                f"{key[:80]}")
             report_body(rep)
         except WireError as err:
             self.on_wire_error(err)
