@@ -4,6 +4,8 @@ endpoints each spawned process gets, and the two mistakes the CLI refuses."""
 from __future__ import annotations
 
 import json
+import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -195,3 +197,139 @@ def test_cli_refuses_sparse_for_a_process_started_by_hand(tmp_path: Path) -> Non
     proc = _swarm("agent", str(PAPER), "--id", "2", "--run-id", "x", "--set",
                   "transport.topology=sparse", cwd=ROOT)
     _one_line_error(proc, "transport.topology = 'sparse'", "expected 'auto' or 'mesh'")
+
+
+# ---- the port registry: damaged or foreign files, a private folder ------------------------------
+
+DAMAGED = {
+    "not-json": b"not json",
+    "a-list": b"[40000, 40001]",
+    "a-number": b"7",
+    "text-times": json.dumps({"40000": "yesterday"}).encode(),
+    "null-times": json.dumps({"40000": None}).encode(),
+    "bool-times": json.dumps({"40000": True}).encode(),
+    "infinite-times": b'{"40000": Infinity}',
+    "port-not-a-number": json.dumps({"http": 1.0}).encode(),
+    "port-out-of-range": json.dumps({"70000": 1.0}).encode(),
+    "port-huge": json.dumps({"9" * 5000: 1.0}).encode(),
+    "not-utf8": b"\xff\xfe{",
+    "deep": b"[" * 100_000,
+}
+
+
+@pytest.mark.parametrize("content", list(DAMAGED.values()), ids=list(DAMAGED))
+def test_a_damaged_registry_is_moved_aside_and_started_afresh(tmp_path, content) -> None:
+    registry = tmp_path / "ports.json"
+    registry.write_bytes(content)
+    ports = topology.reserve_ports("127.0.0.1", 3, registry=registry)
+    assert len(set(ports)) == 3
+    assert set(json.loads(registry.read_text())) == {str(p) for p in ports}
+    aside = [p for p in tmp_path.iterdir() if p.name.startswith("ports.json.damaged-")]
+    assert len(aside) == 1 and aside[0].read_bytes() == content  # kept for a look
+
+
+def test_a_directory_in_place_of_the_registry_or_its_lock(tmp_path) -> None:
+    registry = tmp_path / "ports.json"
+    registry.mkdir()
+    (registry / "x").write_text("")
+    registry.with_suffix(".lock").mkdir()
+    ports = topology.reserve_ports("127.0.0.1", 2, registry=registry)
+    assert registry.is_file() and set(json.loads(registry.read_text())) == {str(p) for p in ports}
+    assert registry.with_suffix(".lock").is_file()
+
+
+def test_a_link_in_place_of_the_registry_is_not_followed(tmp_path) -> None:
+    target = tmp_path / "elsewhere.json"
+    target.write_text(json.dumps({"40000": 1.0}))
+    registry = tmp_path / "ports.json"
+    registry.symlink_to(target)
+    ports = topology.reserve_ports("127.0.0.1", 2, registry=registry)
+    assert target.read_text() == json.dumps({"40000": 1.0})  # untouched
+    assert not registry.is_symlink()
+    assert set(json.loads(registry.read_text())) == {str(p) for p in ports}
+
+
+def test_an_unwritable_registry_still_gives_ports(tmp_path, monkeypatch) -> None:
+    registry = tmp_path / "ports.json"
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(topology, "_write_registry", lambda path, held: None)
+    assert len(topology.reserve_ports("127.0.0.1", 2, registry=registry)) == 2
+    monkeypatch.setattr(topology.os, "open", refuse)  # not even the lock file
+    assert len(topology.reserve_ports("127.0.0.1", 2, registry=registry)) == 2
+
+
+def test_the_registry_lives_in_a_private_folder(tmp_path, monkeypatch) -> None:
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    monkeypatch.setattr(topology.tempfile, "gettempdir", lambda: str(tmp_path))
+    folder = topology.registry_dir()
+    assert folder == tmp_path / f"swarm-{os.getuid()}"
+    st = folder.lstat()
+    assert st.st_uid == os.getuid() and stat.S_IMODE(st.st_mode) == 0o700
+    topology.reserve_ports("127.0.0.1", 2)
+    assert (folder / "ports.json").is_file()
+    assert stat.S_IMODE((folder / "ports.json").stat().st_mode) == 0o600
+    folder.chmod(0o777)  # loosened: tightened again
+    assert topology.registry_dir() == folder and stat.S_IMODE(folder.stat().st_mode) == 0o700
+
+
+def test_xdg_runtime_dir_is_preferred_when_it_is_ours(tmp_path, monkeypatch) -> None:
+    runtime = tmp_path / "runtime"
+    runtime.mkdir(mode=0o700)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(runtime))
+    monkeypatch.setattr(topology.tempfile, "gettempdir", lambda: str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    assert topology.registry_dir() == runtime / "swarm"
+    monkeypatch.setenv("XDG_RUNTIME_DIR", "relative/path")  # not a usable one: the temp folder
+    assert topology.registry_dir() == tmp_path / "tmp" / f"swarm-{os.getuid()}"
+
+
+def test_a_link_or_a_file_in_place_of_the_folder_is_not_used(tmp_path, monkeypatch) -> None:
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    monkeypatch.setattr(topology.tempfile, "gettempdir", lambda: str(tmp_path))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir(mode=0o700)
+    (tmp_path / f"swarm-{os.getuid()}").symlink_to(elsewhere)
+    assert topology.registry_dir() is None
+    assert len(topology.reserve_ports("127.0.0.1", 2)) == 2  # picked without the registry
+    assert list(elsewhere.iterdir()) == []
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to give a folder to another user")
+def test_a_folder_of_another_user_is_not_used(tmp_path, monkeypatch, capsys) -> None:
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    monkeypatch.setattr(topology.tempfile, "gettempdir", lambda: str(tmp_path))
+    foreign = tmp_path / f"swarm-{os.getuid()}"
+    foreign.mkdir(mode=0o700)
+    os.chown(foreign, 65534, 65534)  # made by someone else before us
+    assert topology.registry_dir() is None
+    assert len(topology.reserve_ports("127.0.0.1", 2)) == 2
+    assert list(foreign.iterdir()) == []
+    assert "no private folder for the port registry" in capsys.readouterr().err
+    runtime = tmp_path / "runtime"  # nor an XDG_RUNTIME_DIR that is not ours
+    runtime.mkdir(mode=0o700)
+    os.chown(runtime, 65534, 65534)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(runtime))
+    assert topology.registry_dir() is None and not (runtime / "swarm").exists()
+
+
+@pytest.mark.slow
+def test_swarm_up_runs_with_a_damaged_registry(tmp_path: Path) -> None:
+    """A damaged registry made every swarm up fail with a traceback; now the run goes on."""
+    temp = tmp_path / "tmp"
+    folder = temp / f"swarm-{os.getuid()}"
+    folder.mkdir(parents=True, mode=0o700)
+    (folder / "ports.json").write_text(json.dumps({"40000": "not a time"}))
+    (folder / "ports.lock").mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "XDG_RUNTIME_DIR"} | {"TMPDIR": str(temp)}
+    proc = subprocess.run([sys.executable, "-m", "swarm", "up", str(PAPER), "--out",
+                           str(tmp_path / "run"), "--no-live", "--no-plots", "--set",
+                           "run.duration=0.05"], capture_output=True, text=True, cwd=ROOT,
+                          env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert (tmp_path / "run" / "trajectory.npz").is_file()
+    held = json.loads((folder / "ports.json").read_text())
+    assert len(held) == 7 and "40000" not in held  # world, 4 agents, monitor, recorder

@@ -21,9 +21,13 @@ every process N + 3 of them.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
+import math
 import os
+import stat
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -49,6 +53,117 @@ def split_endpoint(endpoint: str) -> tuple[str, str, str]:
 #: Ports picked by a supervisor are kept from every other supervisor on this machine for this
 #: long: its children bind them within their start-up.
 RESERVE_S = 300.0
+REGISTRY = "ports.json"
+
+
+def _private(folder: Path) -> bool:
+    """Whether ``folder`` is a real folder (not a link) of this user's that no one else can
+    write in; a folder of ours with a looser mode is tightened to 0700."""
+    try:
+        st = os.lstat(folder)
+        if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid():
+            return False
+        if st.st_mode & 0o022:
+            os.chmod(folder, 0o700)
+        return True
+    except OSError:
+        return False
+
+
+def registry_dir() -> Path | None:
+    """Where this user's port registry lives: ``$XDG_RUNTIME_DIR/swarm`` (a folder of the
+    user's own, by the XDG specification), else ``swarm-<uid>`` in the temp folder, created
+    with mode 0700. None when neither is a private folder of this user's (another user made
+    ``/tmp/swarm-<uid>``, say): then ports are picked without the registry."""
+    uid = os.getuid()
+    candidates = []
+    xdg = os.environ.get("XDG_RUNTIME_DIR")
+    if xdg and os.path.isabs(xdg):
+        candidates.append((Path(xdg), Path(xdg) / "swarm"))
+    tmp = Path(tempfile.gettempdir())
+    candidates.append((tmp, tmp / f"swarm-{uid}"))
+    for parent, folder in candidates:
+        if parent != tmp and not _private(parent):
+            continue  # an XDG_RUNTIME_DIR that is not this user's own: not trusted
+        try:
+            folder.mkdir(mode=0o700)
+        except FileExistsError:
+            pass
+        except OSError:
+            continue
+        if _private(folder):
+            return folder
+    return None
+
+
+def _aside(path: Path) -> bool:
+    """Move a damaged file (or a directory in its place) out of the way, kept for a look;
+    whether the name is free now."""
+    try:
+        os.replace(path, path.with_name(f"{path.name}.damaged-{int(time.time())}-"
+                                        f"{os.getpid()}"))
+    except FileNotFoundError:
+        pass
+    except OSError:
+        return False
+    return True
+
+
+def _open_lock(path: Path) -> int | None:
+    """The lock file's descriptor (created 0600, never through a symbolic link); a directory
+    or a link in its place is moved aside first. None if it cannot be had."""
+    flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC
+    for attempt in range(2):
+        try:
+            return os.open(path, flags, 0o600)
+        except OSError as exc:
+            if attempt or exc.errno not in (errno.EISDIR, errno.ELOOP) or not _aside(path):
+                return None
+    return None
+
+
+def _read_registry(path: Path) -> dict[int, float]:
+    """The reservations in ``path``: {port: time picked}. A missing file is an empty
+    registry; anything but a JSON object of port numbers to times (not JSON, another shape,
+    a directory, a link) is damaged: it is moved aside and the registry starts afresh."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except FileNotFoundError:
+        return {}
+    except OSError:
+        _aside(path)
+        return {}
+    try:
+        with os.fdopen(fd, "rb") as f:
+            data = json.loads(f.read(1 << 20).decode("utf-8"))
+        held = {}
+        for port, picked in data.items():
+            if not (isinstance(port, str) and port.isascii() and port.isdigit()
+                    and 0 < int(port) < 65536) or isinstance(picked, bool) \
+                    or not isinstance(picked, (int, float)) or not math.isfinite(picked):
+                raise ValueError(f"not a reservation: {port!r}")
+            held[int(port)] = float(picked)
+        return held
+    except (OSError, ValueError, AttributeError, RecursionError):
+        _aside(path)
+        return {}
+
+
+def _write_registry(path: Path, held: dict[int, float]) -> None:
+    """Replace the registry by ``held`` (a write that fails leaves the ports picked, only not
+    kept from other runs)."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW | os.O_CLOEXEC,
+                     0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(json.dumps({str(p): t for p, t in held.items()}))
+        os.replace(tmp, path)
+    except OSError:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
 
 
 def reserve_ports(host: str, count: int, avoid: set[int] = frozenset(),
@@ -56,26 +171,29 @@ def reserve_ports(host: str, count: int, avoid: set[int] = frozenset(),
     """free_ports(), and kept from the other runs starting on this machine: a port picked and
     released here is free again for the OS until our child binds it, so two supervisors
     starting at once could pick the same one (measured: 8 of 2000 pairs of 7-port picks
-    overlapped). The picks of the last RESERVE_S seconds are written to ``registry`` (a JSON
-    file of this user's in the temp folder), read and written under an exclusive lock."""
-    path = registry or Path(tempfile.gettempdir()) / f"swarm-ports-{os.getuid()}.json"
-    try:
-        lock = open(path.with_suffix(".lock"), "a")
-    except OSError:  # no writable temp folder: pick without the registry
+    overlapped). The picks of the last RESERVE_S seconds are written to ``registry`` (default:
+    ports.json in :func:`registry_dir`, a folder only this user can write), read and written
+    under an exclusive lock on a lock file beside it. A damaged registry is moved aside and
+    started afresh; without a usable folder ports are picked without it."""
+    if registry is None:
+        folder = registry_dir()
+        if folder is None:
+            print(f"warning: no private folder for the port registry ($XDG_RUNTIME_DIR/swarm "
+                  f"or {Path(tempfile.gettempdir()) / f'swarm-{os.getuid()}'} is not this "
+                  f"user's alone): ports are picked without it", file=sys.stderr, flush=True)
+            return free_ports(host, count, avoid)
+        registry = folder / REGISTRY
+    fd = _open_lock(registry.with_suffix(".lock"))
+    if fd is None:  # no usable lock file: pick without the registry
         return free_ports(host, count, avoid)
-    with lock:
+    with os.fdopen(fd, "r+b") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
-        try:
-            held = {int(p): t for p, t in json.loads(path.read_text()).items()}
-        except (OSError, ValueError, AttributeError):
-            held = {}  # no registry yet, or a damaged one: start afresh
+        held = _read_registry(registry)
         now = time.time()
         held = {p: t for p, t in held.items() if 0 <= now - t < RESERVE_S}
         ports = free_ports(host, count, set(avoid) | set(held))
         held.update((p, now) for p in ports)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({str(p): t for p, t in held.items()}))
-        tmp.replace(path)
+        _write_registry(registry, held)
     return ports
 
 
