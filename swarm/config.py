@@ -8,7 +8,9 @@ table counted from 0, so agents[0] is agent 1 (the leader).
 
 from __future__ import annotations
 
+import ipaddress
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,9 +38,25 @@ def _finite(x: Any) -> bool:
         return False
 
 
+#: What an error message echoes of a value, at most (longer values are cut, with "...").
+ECHO_MAX = 80
+
+
+def clip(text: str, limit: int = ECHO_MAX) -> str:
+    """``text`` cut to ``limit`` characters with an ellipsis: every value an error echoes goes
+    through it, so that a 100 KB --set value is not printed back whole."""
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def clip_path(path: Any, limit: int = 2 * ECHO_MAX) -> str:
+    """A path as an error echoes it: its end (the file's name) kept if it is too long."""
+    text = str(path)
+    return text if len(text) <= limit else "..." + text[-(limit - 3):]
+
+
 def _show(value: Any) -> str:
     if isinstance(value, str):
-        return repr(value)
+        return clip(repr(value))
     if isinstance(value, dict):
         return "a table"
     if isinstance(value, list):
@@ -47,6 +65,99 @@ def _show(value: Any) -> str:
         return str(value).lower()
     text = str(value) if not isinstance(value, int) or abs(value) < 10**30 else "a huge integer"
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+# ---- names and endpoints: what becomes part of a Zenoh key, a path or a socket address --------
+
+#: A run's name: part of its Zenoh keys (swarm/<name>-<hex>/...) and of its default folder
+#: (runs/<name>-<time>), so neither a key wildcard (* $ ? #), nor a path separator, nor a
+#: leading '.' ('..', hidden folders).
+NAME_MAX = 64
+#: A run id (--run-id): the name and 9 characters more (swarm up's default, <name>-<8 hex>).
+RUN_ID_MAX = 80
+_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
+
+
+def name_problem(value: Any, limit: int = NAME_MAX) -> str | None:
+    """What is wrong with a run name or run id (None if nothing): 'expected ..., got ...'."""
+    if isinstance(value, str) and len(value) <= limit and _NAME.fullmatch(value):
+        return None
+    return (f"expected a name of letters, digits, '.', '_' or '-', not starting with '.', "
+            f"at most {limit} characters, got {_show(value)}")
+
+
+def run_name(path: str, value: Any) -> str:
+    problem = name_problem(value)
+    if problem:
+        raise ConfigError(path, problem)
+    return value
+
+
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "unixsock-stream")
+_LABEL = re.compile(r"[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
+
+
+def _host_ok(host: str) -> bool:
+    """An IP literal (IPv6 in brackets) or a host name (RFC 1123 labels)."""
+    if host.startswith("[") and host.endswith("]"):
+        try:
+            ipaddress.IPv6Address(host[1:-1])
+            return True
+        except ValueError:
+            return False
+    labels = host.split(".")
+    if labels[-1].isascii() and labels[-1].isdigit():  # numeric: it must be an IPv4 address
+        try:
+            ipaddress.IPv4Address(host)
+            return True
+        except ValueError:
+            return False
+    return len(host) <= 253 and all(_LABEL.fullmatch(label) for label in labels)
+
+
+def endpoint_problem(value: Any, dial: bool = False) -> str | None:
+    """What is wrong with a Zenoh endpoint (None if nothing), as 'expected ..., got ...':
+    ``<protocol>/<host>:<port>`` (protocol tcp, udp, tls or quic; the host an IP address,
+    IPv6 in brackets, or a name; the port 0-65535, 1-65535 to dial) or
+    ``unixsock-stream/<path>``, each optionally followed by ``?metadata`` and ``#config``."""
+    got = f", got {_show(value)}"
+    if not isinstance(value, str):
+        return "expected an endpoint string such as tcp/127.0.0.1:7447" + got
+    address = value.split("#", 1)[0].split("?", 1)[0]
+    proto, sep, rest = address.partition("/")
+    if not sep or proto not in ENDPOINT_PROTOCOLS:
+        return (f"expected an endpoint <protocol>/<host>:<port> such as tcp/127.0.0.1:7447, "
+                f"the protocol one of {', '.join(ENDPOINT_PROTOCOLS)}" + got)
+    if proto == "unixsock-stream":
+        return None if rest and "\0" not in rest else (
+            "expected unixsock-stream/<path of the socket>" + got)
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host:
+        return f"expected an endpoint {proto}/<host>:<port> (a port is needed)" + got
+    if not _host_ok(host):
+        return (f"expected a host that is an IP address (IPv6 in brackets, [::1]) or a host "
+                f"name in the endpoint" + got)
+    low = 1 if dial else 0
+    if not (port.isascii() and port.isdigit() and len(port) <= 5 and
+            low <= int(port) <= 65535):
+        return (f"expected a port {low}-65535 in the endpoint"
+                + (" (0 picks a free port when listening, it cannot be dialled)" if dial
+                   else "") + got)
+    return None
+
+
+def _endpoints(dial: bool) -> Checker:
+    def check(path: str, value: Any) -> list[str]:
+        if not isinstance(value, list):
+            raise ConfigError(path, f"expected a list of endpoint strings such as "
+                                    f"[\"tcp/127.0.0.1:7447\"], got {_show(value)}")
+        for k, ep in enumerate(value):
+            problem = endpoint_problem(ep, dial)
+            if problem:
+                raise ConfigError(f"{path}[{k}]", problem)
+        return list(value)
+
+    return check
 
 
 # ---- leaf checkers: (path, value) -> normalized value ----------------------------------------
@@ -147,7 +258,8 @@ class Table:
         unknown = sorted(set(value) - set(self.fields))
         if unknown:
             known = ", ".join(self.fields)
-            raise ConfigError(_join(path, unknown[0]), f"unknown key (known keys here: {known})")
+            raise ConfigError(_join(path, clip(unknown[0])),
+                              f"unknown key (known keys here: {known})")
         out: dict[str, Any] = {}
         for key, (check, default) in self.fields.items():
             sub = _join(path, key)
@@ -216,7 +328,7 @@ AGENT = Table({
 
 SCHEMA = Table({
     "run": (Table({
-        "name": (text, "run"),
+        "name": (run_name, "run"),
         "duration": (POSITIVE, REQUIRED),
         "dt": (POSITIVE, REQUIRED),
         "control_dt": (POSITIVE, None),
@@ -260,8 +372,8 @@ SCHEMA = Table({
     "links": (LINKS, {}),
     "metrics": (Table({"settle_tol": (POSITIVE, 0.05)}), {}),
     "transport": (Table({
-        "listen": (strings, []),
-        "connect": (strings, []),
+        "listen": (_endpoints(dial=False), []),
+        "connect": (_endpoints(dial=True), []),
         "topology": (choice("auto", "mesh", "sparse"), "auto"),
         "access_control": (boolean, False),
         "tls": (Table({
@@ -324,13 +436,16 @@ def validate(raw: Any) -> dict:
                                                  f"more than r = {r:g} m (d_{k + 1}(0) > 0)")
     cfg["agents"] = agents
     run = cfg["run"]
+    if run["dt"] > run["duration"]:  # one step would already run past the duration
+        raise ConfigError("run.dt", f"expected a step of at most run.duration = "
+                                    f"{run['duration']:g} s, got {run['dt']:g}")
     steps = run["duration"] / run["dt"]
     if not steps <= 1e8:
         raise ConfigError("run.dt", f"expected a step giving at most 1e8 steps over "
                                     f"run.duration = {run['duration']:g} s, got {run['dt']:g}")
     control_dt = run.get("control_dt", run["dt"])
     ratio = control_dt / run["dt"]
-    if not (1 - 1e-9 <= ratio <= steps + 1) or abs(ratio - round(ratio)) > 1e-9 * ratio:
+    if not (1 - 1e-9 <= ratio <= steps * (1 + 1e-9)) or abs(ratio - round(ratio)) > 1e-9 * ratio:
         raise ConfigError("run.control_dt", f"expected a whole multiple of run.dt = "
                                             f"{run['dt']:g} (at least run.dt, at most "
                                             f"run.duration), got {control_dt:g}")
@@ -357,22 +472,23 @@ def validate(raw: Any) -> dict:
 def parse_path(dotted: str) -> list[str | int]:
     """'agents[2].gains.kp' -> ['agents', 2, 'gains', 'kp']."""
     out: list[str | int] = []
+    shown = clip(dotted)
     for part in dotted.split("."):
         name, _, rest = part.partition("[")
         if not name and not out or not part:
-            raise ConfigError(dotted, "expected a dotted key such as run.dt or agents[1].gains.kp")
+            raise ConfigError(shown, "expected a dotted key such as run.dt or agents[1].gains.kp")
         if name:
             out.append(name)
         while rest:
             idx, sep, rest = rest.partition("]")
             if not sep or not (idx.isascii() and idx.isdigit()) or len(idx) > 6:
-                raise ConfigError(dotted, "expected an index like agents[1]")
+                raise ConfigError(shown, "expected an index like agents[1]")
             out.append(int(idx))
             if rest and not rest.startswith("["):
-                raise ConfigError(dotted, "expected a '.' or '[' after an index")
+                raise ConfigError(shown, "expected a '.' or '[' after an index")
             rest = rest[1:]
     if not out or any(p == "" for p in out):
-        raise ConfigError(dotted, "expected a dotted key such as run.dt or agents[1].gains.kp")
+        raise ConfigError(shown, "expected a dotted key such as run.dt or agents[1].gains.kp")
     return out
 
 
@@ -393,11 +509,11 @@ def set_path(doc: dict, dotted: str, value: Any) -> None:
         if isinstance(key, int):
             if not isinstance(node, list) or key >= len(node):
                 size = len(node) if isinstance(node, list) else 0
-                raise ConfigError(f"{where}[{key}]", f"no such entry (there are {size})")
+                raise ConfigError(clip(f"{where}[{key}]"), f"no such entry (there are {size})")
             where = f"{where}[{key}]"
         else:
             if not isinstance(node, dict):
-                raise ConfigError(where, f"expected a table to hold {key!r}")
+                raise ConfigError(clip(where), f"expected a table to hold {clip(repr(key))}")
             where = _join(where, key)
         if nxt is None:
             node[key] = value
@@ -411,11 +527,11 @@ def apply_overrides(doc: dict, overrides: list[str]) -> None:
     for item in overrides:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ConfigError(f"--set {item}", "expected dotted.key=value")
+            raise ConfigError(f"--set {clip(item)}", "expected dotted.key=value")
         try:
             set_path(doc, key.strip(), parse_value(value.strip()))
         except ConfigError as exc:
-            raise ConfigError(f"--set {item}", str(exc)) from None
+            raise ConfigError(f"--set {clip(item)}", str(exc)) from None
 
 
 class OverrideError(ConfigError):
@@ -426,17 +542,18 @@ def read_toml(path: Path) -> dict:
     try:
         data = path.read_bytes()
     except FileNotFoundError:
-        raise ConfigError("", f"{path}: no such file") from None
+        raise ConfigError("", f"{clip_path(path)}: no such file") from None
     except OSError as exc:
-        raise ConfigError("", f"{path}: cannot read ({exc.strerror})") from None
+        raise ConfigError("", f"{clip_path(path)}: cannot read ({exc.strerror})") from None
     try:
         return tomllib.loads(data.decode("utf-8"))
     except UnicodeDecodeError:
-        raise ConfigError("", f"{path}: expected a UTF-8 TOML file") from None
+        raise ConfigError("", f"{clip_path(path)}: expected a UTF-8 TOML file") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("", f"{path}: not valid TOML: {exc}") from None
+        raise ConfigError("", f"{clip_path(path)}: not valid TOML: {exc}") from None
     except (ValueError, RecursionError) as exc:  # tomllib's limits (huge ints, deep nesting)
-        raise ConfigError("", f"{path}: not valid TOML: {type(exc).__name__}") from None
+        raise ConfigError("", f"{clip_path(path)}: not valid TOML: "
+                              f"{type(exc).__name__}") from None
 
 
 def load(path: str | Path, overrides: list[str] | None = None) -> dict:
@@ -449,10 +566,11 @@ def load(path: str | Path, overrides: list[str] | None = None) -> dict:
     except ConfigError as exc:
         for item in overrides:
             key = item.partition("=")[0].strip()
-            if exc.path == key or exc.path.startswith(key + ".") or key.startswith(exc.path +
-                                                                                    "."):
+            cut = exc.path.endswith("...") and key.startswith(exc.path[:-3])  # a long key
+            if cut or exc.path == key or exc.path.startswith((key + ".", key + "[")) \
+                    or key.startswith((exc.path + ".", exc.path + "[")):
                 raise OverrideError(exc.path, f"{str(exc)[len(exc.path) + 2:]} (from --set "
-                                              f"{item})") from None
+                                              f"{clip(item)})") from None
         raise
 
 

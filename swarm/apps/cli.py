@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import os
+import signal
+import socket
 import sys
 from datetime import datetime
 from enum import Enum
@@ -12,7 +16,7 @@ from typing import Annotated, Optional
 import typer
 
 from swarm import config as config_mod
-from swarm.config import ConfigError
+from swarm.config import ConfigError, clip, clip_path
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Emulate leader-follower formations with constructive barrier feedback.")
@@ -34,9 +38,41 @@ class Mode(str, Enum):
     realtime = "realtime"
 
 
+#: The most agents the processes engine is tested with (tests/e2e/test_scale.py runs 64). 128
+#: did not wire within the supervisor's 60 s on the 2-core machine of the tests (2026-12).
+PROCESSES_MAX_AGENTS = 64
+#: At most this many runs of a sweep in parallel (each is a process, or N + 4 of them).
+MAX_JOBS = 256
+#: An error line longer than this (a value no check clipped) loses its middle.
+LINE_MAX = 1000
+#: What a run writes in its directory: a folder holding one of these holds a run.
+RUN_FILES = ("config.toml", "summary.json", "trajectory.npz", "frames.msgpack", "events.jsonl",
+             "trajectories.png", "distances.png", "errors.png")
+#: The lock file a swarm up (or sweep) holds in its directory for its whole run.
+LOCK_FILE = ".swarm.lock"
+_locks: list = []  # the open lock files: held until this process exits
+
+
 def fail(message: str, code: int = 2) -> None:
+    """One line on stderr, ``error: message``, and exit ``code`` (2: a mistake, before
+    anything starts; 4: a run that cannot finish)."""
+    message = " ".join(str(message).split("\n"))
+    if len(message) > LINE_MAX:
+        message = message[:600] + " ... " + message[-(LINE_MAX - 605):]
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
+
+
+def _cannot_finish(directory: Path, exc: OSError, what: str = "the run") -> str:
+    """The one line of ``what`` failing as it writes ``directory`` (or with another OSError)."""
+    why = exc.strerror or type(exc).__name__
+    where = clip_path(directory)
+    if exc.filename:
+        return f"cannot write {clip_path(exc.filename)} ({why}); {what} in {where} is incomplete"
+    if exc.errno in (errno.EFBIG, errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM,
+                     errno.EROFS, errno.EIO):
+        return f"cannot write in {where} ({why}); {what} there is incomplete"
+    return f"{what} in {where} failed: {why}"
 
 
 def load_config(path: Path, overrides: list[str], mode: Optional[Mode] = None) -> dict:
@@ -51,17 +87,146 @@ def load_config(path: Path, overrides: list[str], mode: Optional[Mode] = None) -
         raise  # unreachable: fail() exits
 
 
-def prepare_out(out: Optional[Path], cfg: dict) -> Path:
-    if out is None:
-        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-        out = Path("runs") / f"{cfg['run']['name']}-{stamp}"
-    if out.exists() and not out.is_dir():
-        fail(f"--out {out}: expected a directory, found a file")
+def _fresh_default(name: str) -> Path:
+    """runs/<name>-<time>, made now; -2, -3, ... appended if that folder exists (two runs of
+    one name started in the same second never share a folder)."""
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path("runs") / f"{name}-{stamp}"
+    for k in range(1, 1000):
+        out = base if k == 1 else base.with_name(f"{base.name}-{k}")
+        try:
+            out.mkdir(parents=True)
+            return out
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            fail(f"cannot create the run directory {clip_path(out)} ({exc.strerror}); "
+                 f"choose one with --out")
+    fail(f"cannot find a free run directory name {clip_path(base)}-<k>; choose one with --out")
+    raise AssertionError  # unreachable: fail() exits
+
+
+def lock_folder(out: Path, what: str = "--out") -> None:
+    """Take the folder for this process's whole life: an exclusive lock (flock) on
+    ``out/.swarm.lock``, which holds the owner's pid. Exit 2 if the folder cannot be written
+    or another swarm process holds it (two runs started at once with one --out)."""
+    shown = clip_path(out)
+    path = out / LOCK_FILE
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
     except OSError as exc:
-        fail(f"--out {out}: cannot create it ({exc.strerror})")
+        fail(f"{what} {shown}: cannot write in it ({exc.strerror})")
+    lock = os.fdopen(fd, "r+")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
+            fail(f"{what} {shown}: cannot lock {LOCK_FILE} in it ({exc.strerror})")
+        owner = lock.read(32).strip()
+        lock.close()
+        who = f" (pid {owner})" if owner.isdigit() else ""
+        fail(f"{what} {shown}: another swarm process{who} is using this folder; wait for it to "
+             f"end or choose another {what}")
+    if not os.access(out, os.W_OK | os.X_OK):  # the lock file may be older than a chmod
+        lock.close()
+        fail(f"{what} {shown}: cannot write in it (Permission denied)")
+    try:
+        lock.truncate(0)
+        lock.write(f"{os.getpid()}\n")
+        lock.flush()
+    except OSError as exc:
+        lock.close()
+        fail(f"{what} {shown}: cannot write in it ({exc.strerror})")
+    _locks.append(lock)
+
+
+def run_files(out: Path) -> list[str]:
+    """The files of a run that ``out`` holds (see RUN_FILES)."""
+    return [name for name in RUN_FILES if os.path.lexists(out / name)]
+
+
+def prepare_out(out: Optional[Path], cfg: Optional[dict], force: bool = False,
+                config: Optional[Path] = None, runs: bool = True) -> Path:
+    """The run directory, made, locked for this process and checked writable (exit 2 if not).
+    With ``runs``: a folder that holds a run already is refused unless ``force``, which
+    removes that run's files first; an empty folder, or one holding other files only, is
+    fine. A folder whose only run file is ``config`` itself (a run directory prepared and
+    never run, as a sweep's processes engine makes) is fine too."""
+    if out is None:
+        out = _fresh_default(cfg["run"]["name"] if cfg else "run")
+    else:
+        shown = clip_path(out)
+        if out.exists() and not out.is_dir():
+            fail(f"--out {shown}: expected a directory, found a file")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            fail(f"--out {shown}: cannot create it ({exc.strerror})")
+    lock_folder(out)
+    found = run_files(out) if runs else []
+    if found == ["config.toml"] and config is not None:
+        try:
+            if (out / "config.toml").samefile(config):
+                found = []
+        except OSError:
+            pass
+    if found and not force:
+        fail(f"--out {clip_path(out)}: holds a run already ({', '.join(found)}); use --force "
+             f"to replace it, or choose another --out")
+    for name in found:
+        try:
+            (out / name).unlink()
+        except OSError as exc:
+            fail(f"--out {clip_path(out)}: cannot remove {name} of the run there "
+                 f"({exc.strerror})")
     return out
+
+
+def check_endpoints(option: str, endpoints: list[str], dial: bool) -> None:
+    """Exit 2 on an endpoint that is not one (see config.endpoint_problem)."""
+    for ep in endpoints:
+        problem = config_mod.endpoint_problem(ep, dial)
+        if problem:
+            fail(f"{option}: {problem}")
+
+
+def check_listen(option: str, endpoints: list[str]) -> None:
+    """Exit 2 unless every tcp/udp/tls/quic endpoint to listen on can be bound now: its host
+    resolves to an address of this machine and its port is free (a probe, closed at once)."""
+    for ep in endpoints:
+        from swarm.engines.processes.topology import split_endpoint
+
+        proto, host, port = split_endpoint(ep)
+        if proto not in ("tcp", "udp", "tls", "quic"):
+            continue
+        kind = socket.SOCK_DGRAM if proto in ("udp", "quic") else socket.SOCK_STREAM
+        try:
+            family, kind, _, _, address = socket.getaddrinfo(host.strip("[]"), int(port),
+                                                             type=kind)[0]
+        except (socket.gaierror, UnicodeError) as exc:
+            fail(f"{option}: cannot resolve the host of {clip(repr(ep))} "
+                 f"({getattr(exc, 'strerror', None) or exc})")
+        try:
+            with socket.socket(family, kind) as probe:
+                probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                probe.bind(address)
+        except OSError as exc:
+            fail(f"{option}: cannot listen on {clip(repr(ep))} ({exc.strerror})")
+
+
+def check_run_id(run_id: Optional[str]) -> None:
+    """A run id becomes part of every key (swarm/<run-id>/...): the run name's rule."""
+    if run_id is not None:
+        problem = config_mod.name_problem(run_id, config_mod.RUN_ID_MAX)
+        if problem:
+            fail(f"--run-id: {problem}")
+
+
+def check_processes_scale(n: int) -> None:
+    if n > PROCESSES_MAX_AGENTS:
+        fail(f"agents: {n} agents is more than the processes engine is tested with (at most "
+             f"{PROCESSES_MAX_AGENTS}); the in-process engine runs it: --engine inprocess "
+             f"(lockstep only)")
 
 
 SetOpt = Annotated[list[str], typer.Option("--set", help="Override a key: dotted.key=value "
@@ -90,9 +255,14 @@ def up(
     external: Annotated[list[str], typer.Option(help="A role started by hand, elsewhere: "
                                                      "world, monitor, recorder or agent:<id> "
                                                      "(repeatable)")] = [],
+    force: Annotated[bool, typer.Option(help="Replace a run already in --out (its files are "
+                                             "removed first)")] = False,
 ) -> None:
     """Run a config: the world, every agent and the monitor, and leave a run directory."""
     cfg = load_config(config, set_, mode)
+    check_endpoints("--listen", listen, dial=False)
+    check_endpoints("--connect", connect, dial=True)
+    check_run_id(run_id)
     if external and engine is Engine.inprocess:
         fail("--external needs --engine processes")
     from swarm.engines.processes.supervisor import parse_external
@@ -108,32 +278,49 @@ def up(
     if engine is Engine.inprocess and cfg["run"]["mode"] == "realtime":
         fail("run.mode = 'realtime' needs --engine processes (the in-process engine is "
              "lockstep only)")
+    if engine is Engine.processes:
+        check_processes_scale(len(cfg["agents"]))
     from swarm.bus import security
 
     problem = security.check_endpoints(cfg, [*listen, *connect, *cfg["transport"]["listen"],
                                              *cfg["transport"]["connect"]])
     if problem:
         fail(problem)
-    directory = prepare_out(out, cfg)
+    if engine is Engine.processes:
+        check_listen("--listen", listen)
+        check_listen("transport.listen", cfg["transport"]["listen"])
+    directory = prepare_out(out, cfg, force, config)
     from swarm.roles.recorder.recorder import write_config
 
-    write_config(directory, cfg)
-    if engine is Engine.inprocess:
-        from swarm.engines import inprocess
+    try:
+        write_config(directory, cfg)
+    except OSError as exc:
+        fail(f"--out {clip_path(directory)}: cannot write in it ({exc.strerror})")
+    try:
+        if engine is Engine.inprocess:
+            from swarm.engines import inprocess
 
-        summary = inprocess.run(cfg, directory)
-        code = 0
-    else:
-        from swarm.engines.processes import supervisor
+            summary = inprocess.run(cfg, directory)
+            code = 0
+        else:
+            import zenoh
 
-        summary, code = supervisor.run(cfg, directory, run_id=run_id, listen=listen,
-                                       connect=connect, live=live, external=external_roles)
-        if code > 128:  # ended by a signal: what is left is reporting, which Ctrl-C must not cut
-            _ignore_ctrl_c()
-    if plots and summary.get("ticks", 0) > 1:
-        from swarm.apps.plot import plot_run
+            from swarm.engines.processes import supervisor
 
-        plot_run(directory)
+            try:
+                summary, code = supervisor.run(cfg, directory, run_id=run_id, listen=listen,
+                                               connect=connect, live=live,
+                                               external=external_roles)
+            except zenoh.ZError as exc:  # e.g. an endpoint taken since it was checked
+                fail(f"the transport failed: {clip(str(exc).split(' at /')[0], 300)}", 4)
+            if code > 128:  # ended by a signal: what is left is reporting, which a signal
+                _ignore_interrupts()  # must not cut
+        if plots and summary.get("ticks", 0) > 1:
+            from swarm.apps.plot import plot_run
+
+            plot_run(directory)
+    except OSError as exc:  # the folder made unwritable, the disk full: what is written stays
+        fail(_cannot_finish(directory, exc), 4)
     _print_summary(directory, summary)
     if code:
         raise typer.Exit(code)
@@ -170,8 +357,12 @@ def plot(
 
     for d in [run_dir] + ([overlay] if overlay else []):
         if not (d / "trajectory.npz").is_file():
-            fail(f"{d}: expected a run directory with trajectory.npz")
-    for path in plot_run(run_dir, overlay):
+            fail(f"{clip_path(d)}: expected a run directory with trajectory.npz")
+    try:
+        paths = plot_run(run_dir, overlay)
+    except OSError as exc:
+        fail(_cannot_finish(run_dir, exc, "the figures"), 4)
+    for path in paths:
         typer.echo(path)
 
 
@@ -192,32 +383,70 @@ def sweep(
     """Run a base config over a grid, a list or random samples of dotted keys, with seeds."""
     from swarm.apps import sweep as sweep_mod
 
+    if jobs is not None and not 1 <= jobs <= MAX_JOBS:
+        fail(f"--jobs {clip(str(jobs))}: expected an integer from 1 to {MAX_JOBS}")
     try:
         sw = sweep_mod.load(sweep_file)
     except ConfigError as exc:
-        fail(f"{sweep_file}: {exc}" if exc.path else str(exc))
-    if jobs is not None and jobs < 1:
-        fail(f"--jobs {jobs}: expected an integer >= 1")
-    prepare_out(out, {"run": {"name": sw.name}})
-    ran, skipped = sweep_mod.execute(sw, out, jobs, engine.value)
-    typer.echo(f"{ran} runs done now, {skipped} already done; results: {out / 'results.csv'}")
-    if report_:
-        from swarm.apps.report import report as write_report
+        hint = _run_config_hint(sweep_file)
+        if hint:
+            fail(hint)
+        fail(f"{clip_path(sweep_file)}: {exc}" if exc.path else str(exc))
+    # A sweep's name (default: its file's name) is printed through rich, where '[/]' in a
+    # name given in the file was a MarkupError traceback: it follows the run name's rule.
+    if config_mod.name_problem(sw.name) and "name" in config_mod.read_toml(sweep_file):
+        fail(f"{clip_path(sweep_file)}: name: {config_mod.name_problem(sw.name)}")
+    if engine is SweepEngine.processes:
+        for run in sw.runs:
+            check_processes_scale(len(sweep_mod.resolve(sw, run)["agents"]))
+    # A sweep resumes into its --out on purpose: no refusal of what is there, but one sweep
+    # at a time (the lock is held until the sweep ends).
+    prepare_out(out, None, runs=False)
+    try:
+        ran, skipped = sweep_mod.execute(sw, out, jobs, engine.value)
+        typer.echo(f"{ran} runs done now, {skipped} already done; results: "
+                   f"{out / 'results.csv'}")
+        if report_:
+            from swarm.apps.report import report as write_report
 
-        typer.echo(f"report: {write_report(out)}")
+            typer.echo(f"report: {write_report(out)}")
+    except OSError as exc:
+        fail(_cannot_finish(out, exc, "the sweep"), 4)
+
+
+#: Top-level keys of a run config that a sweep file never has.
+RUN_KEYS = ("run", "controller", "agents", "leader", "formation", "links", "sensing",
+            "metrics", "transport")
+
+
+def _run_config_hint(path: Path) -> Optional[str]:
+    """If ``path`` is a run config given to swarm sweep, say so and what a sweep file holds."""
+    try:
+        doc = config_mod.read_toml(path)
+    except ConfigError:
+        return None
+    keys = [k for k in RUN_KEYS if k in doc]
+    if "base" in doc or not keys:
+        return None
+    return (f"{clip_path(path)}: this looks like a run config (it has "
+            f"{', '.join(keys[:3])}), not a sweep file: a sweep file names its run config in "
+            f"base = \"...\" and what to vary in [grid], [[points]] or [random] (README, "
+            f"Sweeps); to run this config once: swarm up {clip_path(path)}")
 
 
 @app.command()
 def report(out: Annotated[Path, typer.Argument(help="A sweep directory")]) -> None:
     """Draw a sweep's figures and write its report.md."""
     if not (out / "results.csv").is_file():
-        fail(f"{out}: expected a sweep directory with results.csv")
+        fail(f"{clip_path(out)}: expected a sweep directory with results.csv")
     from swarm.apps.report import report as write_report
 
     try:
         typer.echo(write_report(out))
     except ValueError as exc:
         fail(str(exc))
+    except OSError as exc:
+        fail(_cannot_finish(out, exc, "the report"), 4)
 
 
 @app.command()
@@ -238,19 +467,30 @@ def new(
     tables by hand)."""
     from swarm.apps import new as new_mod
 
+    try:
+        new_mod.check_args(agents, shape, topology, spacing, r, scatter, seed, duration)
+    except ValueError as exc:
+        fail(str(exc))
+    if out.is_dir():
+        fail(f"--out {clip_path(out)}: is a folder; expected the name of the config file to "
+             f"write, such as grid-16.toml")
     if out.exists() and not force:
-        fail(f"--out {out}: already exists (use --force to overwrite)")
+        fail(f"--out {clip_path(out)}: already exists (use --force to overwrite)")
     try:
         doc = new_mod.make(agents, shape, topology, spacing, r, scatter, seed, duration)
         cfg = config_mod.validate(doc)
     except (ValueError, ConfigError) as exc:
         fail(str(exc))
-    out.parent.mkdir(parents=True, exist_ok=True)
     header = (f"# Written by: swarm new --agents {agents} --shape {shape} --topology {topology} "
-              f"--spacing {spacing:g} --r {r:g} --seed {seed}\n")
+              f"--spacing {spacing:g} --r {r:g} --scatter {scatter:g} --seed {seed} "
+              f"--duration {duration:g}\n")
     import tomli_w
 
-    out.write_text(header + tomli_w.dumps(doc))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(header + tomli_w.dumps(doc))
+    except OSError as exc:
+        fail(f"--out {clip_path(out)}: cannot write it ({exc.strerror})")
     typer.echo(f"{out}: {len(cfg['agents'])} agents, {shape}, {topology}")
 
 
@@ -260,17 +500,21 @@ def users_cmd(agents: Annotated[int, typer.Option("--agents", help="Agents in th
               ) -> None:
     """Write a users file (user:password, fresh random passwords) for [transport.auth]: one
     line per process of a run of AGENTS agents. Copy the same file to every machine."""
-    if agents < 2:
-        fail(f"--agents {agents}: expected at least 2")
+    from swarm.apps.new import MAX_AGENTS
+
+    if not 2 <= agents <= MAX_AGENTS:
+        fail(f"--agents {clip(str(agents))}: expected an integer from 2 to {MAX_AGENTS}")
     from swarm.bus import security
 
-    if out.exists():
-        fail(f"--out {out}: it exists; remove it first (it may hold passwords in use)")
+    if os.path.lexists(out):
+        fail(f"--out {clip_path(out)}: it exists; remove it first (it may hold passwords in "
+             f"use)")
     try:
-        out.touch(mode=0o600)
-        out.write_text(security.make_users(agents))
+        fd = os.open(out, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(security.make_users(agents))
     except OSError as exc:
-        fail(f"--out {out}: cannot write it ({exc.strerror})")
+        fail(f"--out {clip_path(out)}: cannot write it ({exc.strerror})")
     typer.echo(f"{out}: {agents + 4} users (supervisor, world, monitor, recorder, agent-1.."
                f"agent-{agents}), readable by you only")
 
@@ -294,9 +538,13 @@ def _child(role: str, ident: int, supervised: bool, body) -> None:
     raise typer.Exit(run_role(role, ident, supervised, body))
 
 
-def _endpoints(cfg: dict, listen: list[str], connect: list[str]) -> tuple[list[str], list[str]]:
+def _endpoints(cfg: dict, listen: list[str], connect: list[str], run_id: str
+               ) -> tuple[list[str], list[str]]:
     from swarm.bus import security
 
+    check_run_id(run_id)
+    check_endpoints("--listen", listen, dial=False)
+    check_endpoints("--connect", connect, dial=True)
     if cfg["transport"]["topology"] == "sparse":
         fail("transport.topology = 'sparse' is for processes that swarm up spawns (it gives "
              "each the endpoints to dial); a process started by hand finds the others by "
@@ -306,6 +554,7 @@ def _endpoints(cfg: dict, listen: list[str], connect: list[str]) -> tuple[list[s
     problem = security.check_endpoints(cfg, [*lis, *con])
     if problem:
         fail(problem)
+    check_listen("--listen" if listen else "transport.listen", lis)
     return lis, con
 
 
@@ -315,7 +564,7 @@ def world_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt, set_:
               supervised: SupervisedOpt = False) -> None:
     """Run the world process of a run (dynamics and sensing)."""
     cfg = load_config(config, set_)
-    lis, con = _endpoints(cfg, listen, connect)
+    lis, con = _endpoints(cfg, listen, connect, run_id)
     from swarm.engines.processes.child import body_of
 
     _child("world", 0, supervised, body_of("world", cfg, run_id, lis, con))
@@ -329,8 +578,8 @@ def agent_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt,
     """Run one agent's process (its controller)."""
     cfg = load_config(config, set_)
     if not 1 <= id <= len(cfg["agents"]):
-        fail(f"--id {id}: expected an agent id in 1..{len(cfg['agents'])}")
-    lis, con = _endpoints(cfg, listen, connect)
+        fail(f"--id {clip(str(id))}: expected an agent id in 1..{len(cfg['agents'])}")
+    lis, con = _endpoints(cfg, listen, connect, run_id)
     from swarm.engines.processes.child import body_of
 
     _child("agent", id, supervised, body_of("agent", cfg, run_id, lis, con, ident=id))
@@ -343,7 +592,7 @@ def monitor_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt, set
                 supervised: SupervisedOpt = False) -> None:
     """Run the monitor process: checks d_i > 0 and every pair on every tick, in real time."""
     cfg = load_config(config, set_)
-    lis, con = _endpoints(cfg, listen, connect)
+    lis, con = _endpoints(cfg, listen, connect, run_id)
     from swarm.engines.processes.child import body_of
 
     _child("monitor", 0, supervised, body_of("monitor", cfg, run_id, lis, con, live=live))
@@ -356,10 +605,22 @@ def recorder_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt,
                  supervised: SupervisedOpt = False) -> None:
     """Run the recorder process: journals every frame to OUT/frames.msgpack."""
     cfg = load_config(config, set_)
-    lis, con = _endpoints(cfg, listen, connect)
+    lis, con = _endpoints(cfg, listen, connect, run_id)
+    if not out.is_dir() or not os.access(out, os.W_OK | os.X_OK):
+        fail(f"--out {clip_path(out)}: expected a folder this process can write in (the "
+             f"supervisor's run directory)")
     from swarm.engines.processes.child import body_of
 
     _child("recorder", 0, supervised, body_of("recorder", cfg, run_id, lis, con, out=out))
+
+
+_terminated: list[int] = []
+
+
+def _on_sigterm(signum: int, _frame: object) -> None:
+    """SIGTERM ends a command as Ctrl-C does (the same cleanup, the same line), with 143."""
+    _terminated.append(signum)
+    raise KeyboardInterrupt
 
 
 def main() -> None:
@@ -370,41 +631,45 @@ def main() -> None:
         import click  # type: ignore[no-redef]
 
     abort = getattr(click.exceptions, "Abort", KeyboardInterrupt)
+    signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         code = app(standalone_mode=False)
     except click.exceptions.UsageError as exc:
         where = exc.ctx.command_path if exc.ctx else "swarm"
-        typer.echo(f"error: {exc.format_message()} (see '{where} --help')", err=True)
+        message = " ".join(exc.format_message().split())
+        typer.echo(f"error: {clip(message, 2 * config_mod.ECHO_MAX)} (see '{where} --help')",
+                   err=True)
         sys.exit(2)
     except (abort, KeyboardInterrupt):
         code = 130
-    if code == 130:  # typer turns Ctrl-C into Exit(130); say what happened
-        _ignore_ctrl_c()  # before printing: a Ctrl-C inside the print would escape main
+    if code == 130 and _terminated:  # typer turns the KeyboardInterrupt into Exit(130)
+        code = 128 + signal.SIGTERM
+    if code in (130, 128 + signal.SIGTERM):  # Ctrl-C or SIGTERM: say what happened
+        _ignore_interrupts()  # before printing: a signal inside the print would escape main
         typer.echo("error: interrupted", err=True)
     _exit_quietly(code if isinstance(code, int) else 0)
 
 
-def _ignore_ctrl_c() -> None:
-    import signal
-
+def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def _exit_quietly(code: int) -> None:
     """Exit with ``code`` even if Ctrl-C keeps coming while the interpreter shuts down (it
     restores the default SIGINT action then, which would turn the exit code into -2).
 
-    After an interrupt (130) the process leaves with os._exit, past the interpreter's own
-    exit: a KeyboardInterrupt that passed through an ``exec()`` of source text on its way to
-    main() (dataclasses, namedtuples and our generated codecs make functions that way) can
-    mark it "unhandled" in CPython, and ``python -m`` then ends the process by SIGINT (-2)
-    although main() caught it (seen with strace: SIG_DFL, then kill(self, SIGINT), in 1 of about 6
-    interrupted sweeps). Everything a command writes is closed by then (with blocks), and
-    its child processes are reaped."""
-    _ignore_ctrl_c()
+    After an interrupt (130, or 143 for SIGTERM) the process leaves with os._exit, past the
+    interpreter's own exit: a KeyboardInterrupt that passed through an ``exec()`` of source
+    text on its way to main() (dataclasses, namedtuples and our generated codecs make functions
+    that way) can mark it "unhandled" in CPython, and ``python -m`` then ends the process by
+    SIGINT (-2) although main() caught it (seen with strace: SIG_DFL, then kill(self, SIGINT),
+    in 1 of about 6 interrupted sweeps). Everything a command writes is closed by then (with
+    blocks), and its child processes are reaped."""
+    _ignore_interrupts()
     sys.stdout.flush()
     sys.stderr.flush()
-    if code == 130:
+    if code in (130, 128 + signal.SIGTERM):
         os._exit(code)
     sys.exit(code)
 

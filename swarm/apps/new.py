@@ -14,7 +14,49 @@ import math
 
 import numpy as np
 
+from swarm.config import clip
+
 SHAPES = ("line", "v", "grid", "helix", "sphere")
+TOPOLOGIES = ("chain", "tree")
+
+#: The bounds of swarm new's arguments: a config it writes is one the engines can hold (the
+#: in-process engine runs 1000 agents; the processes engine is tested up to 64, see cli.py).
+MAX_AGENTS = 1000
+MAX_SPACING = 1e4  # m
+MAX_R = 1e3  # m
+MAX_SCATTER = 10.0  # spacings
+MAX_SEED = 2**63 - 1  # run.seed's bound
+MAX_DURATION = 1e5  # s: 1e8 steps of the 1 ms step, run.dt's bound
+DT = 0.001
+
+
+def _number(option: str, value: float, low: float, high: float, low_open: bool = True) -> None:
+    ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+    if not ok:
+        raise ValueError(f"{option} {value:g}: expected a number {'>' if low_open else '>='} "
+                         f"{low:g} and <= {high:g}")
+
+
+def check_args(n: int, shape: str, topology: str = "chain", spacing: float = 1.0,
+               r: float = 0.3, scatter: float = 0.35, seed: int = 1,
+               duration: float = 20.0) -> None:
+    """ValueError naming the argument and its bound, for any argument out of its range."""
+    if not 2 <= n <= MAX_AGENTS:
+        raise ValueError(f"--agents {n if abs(n) < 10**30 else 'a huge integer'}: expected "
+                         f"an integer from 2 (a leader and a follower) to {MAX_AGENTS}")
+    if shape not in SHAPES:
+        raise ValueError(f"--shape {clip(repr(shape))}: expected one of {', '.join(SHAPES)}")
+    if topology not in TOPOLOGIES:
+        raise ValueError(f"--topology {clip(repr(topology))}: expected chain or tree")
+    _number("--r", r, 0.0, MAX_R)
+    _number("--spacing", spacing, 0.0, MAX_SPACING)
+    if spacing <= r:
+        raise ValueError(f"--spacing {spacing:g}: expected more than r = {r:g}")
+    _number("--scatter", scatter, 0.0, MAX_SCATTER, low_open=False)
+    if not 0 <= seed <= MAX_SEED:
+        raise ValueError(f"--seed {seed if abs(seed) < 10**30 else 'a huge integer'}: "
+                         f"expected an integer from 0 to 2**63 - 1")
+    _number("--duration", duration, DT, MAX_DURATION, low_open=False)
 
 
 def shape_points(shape: str, n: int, spacing: float) -> np.ndarray:
@@ -44,7 +86,7 @@ def shape_points(shape: str, n: int, spacing: float) -> np.ndarray:
         pts = radius * np.stack([np.sqrt(1 - z * z) * np.cos(phi),
                                  np.sqrt(1 - z * z) * np.sin(phi), z], 1)
         return pts - pts[0]
-    raise ValueError(f"--shape {shape!r}: expected one of {', '.join(SHAPES)}")
+    raise ValueError(f"--shape {clip(repr(shape))}: expected one of {', '.join(SHAPES)}")
 
 
 def parents(points: np.ndarray, topology: str) -> list[int]:
@@ -59,15 +101,11 @@ def parents(points: np.ndarray, topology: str) -> list[int]:
 
 
 def make(n: int, shape: str, topology: str = "chain", spacing: float = 1.0, r: float = 0.3,
-         scatter: float = 0.35, seed: int = 1, duration: float = 20.0, dt: float = 0.001,
+         scatter: float = 0.35, seed: int = 1, duration: float = 20.0, dt: float = DT,
          margin: float = 0.05) -> dict:
-    """A raw config document (validate it before use)."""
-    if n < 2:
-        raise ValueError(f"--agents {n}: expected at least 2 (a leader and a follower)")
-    if topology not in ("chain", "tree"):
-        raise ValueError(f"--topology {topology!r}: expected chain or tree")
-    if spacing <= r:
-        raise ValueError(f"--spacing {spacing:g}: expected more than r = {r:g}")
+    """A raw config document (validate it before use); ValueError for an argument out of its
+    bounds (:func:`check_args`)."""
+    check_args(n, shape, topology, spacing, r, scatter, seed, duration)
     q = shape_points(shape, n, spacing)
     par = parents(q, topology)
     edges = [q[k] - q[par[k]] for k in range(1, n)]

@@ -21,6 +21,8 @@ from typing import Any, Callable
 import pytest
 import tomli_w
 
+from swarm.config import ECHO_MAX, clip
+
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
 PAPER_TEXT = PAPER.read_text(encoding="utf-8")
@@ -108,6 +110,8 @@ def _start_just_inside(doc: dict) -> None:
     doc["agents"][1]["p0"] = [-0.2, 0.0, 0.0]
 
 
+NAME_RULE = ("expected a name of letters, digits, '.', '_' or '-', not starting with '.', at "
+             "most 64 characters")
 CONTROL_DT = ("expected a whole multiple of run.dt = 0.001 (at least run.dt, at most "
               "run.duration)")
 
@@ -154,6 +158,8 @@ FILE_CASES = [
      ["run.control_dt", CONTROL_DT, "got 0.0005"]),
     ("control-dt-above-duration", _set(["run", "control_dt"], 100.0),
      ["run.control_dt", CONTROL_DT, "got 100"]),
+    ("control-dt-a-step-above-duration", _set(["run", "control_dt"], 20.001),  # was let by
+     ["run.control_dt", CONTROL_DT, "got 20.001"]),
     ("control-dt-ratio-overflow", _set(["run", "control_dt"], 1e308),  # control_dt / dt = inf
      ["run.control_dt", CONTROL_DT, "got 1e+308"]),
     ("dt-tiny", _set(["run", "dt"], 1e-12),
@@ -173,22 +179,50 @@ FILE_CASES = [
      ["links.peer.dropout", "expected a number >= 0 and < 1"]),
     ("one-agent", lambda doc: doc.__setitem__("agents", doc["agents"][:1]),
      ["agents", "expected at least 2 agents"]),
+    # run.name becomes part of Zenoh keys and of the default folder's name
+    ("name-wildcard", _set(["run", "name"], "a*b"), ["run.name: " + NAME_RULE + ", got 'a*b'"]),
+    ("name-escapes-runs", _set(["run", "name"], "../../escaped"),
+     ["run.name: " + NAME_RULE + ", got '../../escaped'"]),
+    ("name-absolute", _set(["run", "name"], "/tmp/abs"), ["run.name", "got '/tmp/abs'"]),
+    ("name-dot", _set(["run", "name"], ".."), ["run.name", "not starting with '.'", "got '..'"]),
+    ("name-hidden", _set(["run", "name"], ".paper"), ["run.name", "got '.paper'"]),
+    ("name-space", _set(["run", "name"], "my run"), ["run.name", "got 'my run'"]),
+    ("name-key-chars", _set(["run", "name"], "a$b?c#d"), ["run.name", "got 'a$b?c#d'"]),
+    ("name-non-ascii", _set(["run", "name"], "caf\u00e9"), ["run.name", "got 'caf\u00e9'"]),
+    ("name-too-long", _set(["run", "name"], "x" * 65), ["run.name", "at most 64 characters"]),
+    ("name-empty", _set(["run", "name"], ""), ["run.name", "got ''"]),
+    ("name-not-text", _set(["run", "name"], 7), ["run.name", "got 7"]),
+    # one step longer than the run would run past its end
+    ("dt-above-duration", _set(["run", "dt"], 30.0),
+     ["run.dt: expected a step of at most run.duration = 20 s, got 30"]),
+    ("listen-not-an-endpoint", lambda doc: doc.__setitem__("transport", {"listen": ["foo"]}),
+     ["transport.listen[0]: expected an endpoint <protocol>/<host>:<port>", "got 'foo'"]),
+    ("connect-bad-ip", lambda doc: doc.__setitem__("transport",
+                                                   {"connect": ["tcp/999.1.1.1:1"]}),
+     ["transport.connect[0]: expected a host that is an IP address", "got 'tcp/999.1.1.1:1'"]),
+    ("connect-port-zero", lambda doc: doc.__setitem__("transport",
+                                                      {"connect": ["tcp/127.0.0.1:0"]}),
+     ["transport.connect[0]: expected a port 1-65535"]),
+    ("listen-not-a-list", lambda doc: doc.__setitem__("transport", {"listen": "tcp/a:1"}),
+     ["transport.listen: expected a list of endpoint strings"]),
 ]
 
 
 def syntax(item: str, *fragments: str) -> Want:
-    """A --set item that cannot be applied: named with --set, not with the file."""
-    return Want([*fragments], start=f"error: --set {item}: ")
+    """A --set item that cannot be applied: named with --set, not with the file (an item
+    longer than ECHO_MAX is echoed cut, with '...')."""
+    return Want([*fragments], start=f"error: --set {clip(item)}: ")
 
 
 def blamed(item: str, path: str, *fragments: str) -> Want:
     """A validation error on a key that --set wrote: the key, then the item; no file."""
-    return Want([*fragments], start=f"error: {path}: ", end=f" (from --set {item})")
+    return Want([*fragments], start=f"error: {path}: ", end=f" (from --set {clip(item)})")
 
 
 HUGE = "1" + "0" * 400
 DIGITS = "1" * 5000  # beyond Python's 4300-digit limit of int(str)
 NESTED = "[" * 5000  # beyond the recursion limit of tomllib
+LONG = "x" * 100_000  # a 100 KB value
 
 # (id, --set items, what the error line must be)
 SET_CASES = [
@@ -237,6 +271,22 @@ SET_CASES = [
     # of several items, the one that wrote the bad key is named
     ("second-item", ["run.duration=0.05", "run.dt=-1"],
      blamed("run.dt=-1", "run.dt", "expected a number > 0")),
+    ("name-wildcard", ["run.name=a*b"], blamed("run.name=a*b", "run.name", NAME_RULE)),
+    ("name-escapes-runs", ["run.name=../../escaped"],
+     blamed("run.name=../../escaped", "run.name", "got '../../escaped'")),
+    ("dt-above-duration", ["run.dt=30"],
+     blamed("run.dt=30", "run.dt", "expected a step of at most run.duration = 20 s, got 30")),
+    # an error inside a list that --set wrote is the item's, not the file's
+    ("listen-item", ['transport.listen=["tcp/999.1.1.1:1"]'],
+     blamed('transport.listen=["tcp/999.1.1.1:1"]', "transport.listen[0]",
+            "expected a host that is an IP address")),
+    ("agents-item", ["agents=[{p0 = [0, 0, 0]}, {p0 = [1, 0, 0]}]"],
+     blamed("agents=[{p0 = [0, 0, 0]}, {p0 = [1, 0, 0]}]", "agents[1].edge", "missing")),
+    # a 100 KB value is echoed once and cut, in the value and in the item
+    ("huge-string", [f"run.name={LONG}"], blamed(f"run.name={LONG}", "run.name", NAME_RULE)),
+    ("huge-key", [f"{LONG}=1"], blamed(f"{LONG}=1", clip(LONG), "unknown key")),
+    ("huge-index-key", [f"agents[1].{LONG}.kp=1"],
+     blamed(f"agents[1].{LONG}.kp=1", "agents[1]." + clip(LONG), "unknown key")),
 ]
 
 
@@ -306,6 +356,7 @@ CASES: dict[str, tuple[Callable[[Path], tuple[Path, list[str]]], Want]] = {
 }
 
 OK_RUNS = {
+    "ok-name": ["--set", "run.duration=0.05", "--set", "run.name=Paper_2.v-1"],
     "ok-overrides": ["--set", "run.duration=0.05", "--set", "controller.barrier=none",
                      "--set", "agents[1].p0=[-1.0, 0.2, 0.0]", "--set", "agents[3].gains.kp=20"],
     "ok-plain": ["--set", "run.duration=0.05"],
@@ -343,6 +394,23 @@ def _check(outcomes, name: str, want: Want) -> None:
 @pytest.mark.parametrize("name", list(CASES))
 def test_config_mistake(outcomes, name: str) -> None:
     _check(outcomes, name, CASES[name][1])
+
+
+def test_long_values_are_echoed_once_and_cut(outcomes) -> None:
+    """A 100 KB value or key: one short line, the value cut at ECHO_MAX with '...'."""
+    for name in ("set-huge-string", "set-huge-key", "set-huge-index-key", "set-huge-integer",
+                 "set-integer-over-4300-digits", "set-deeply-nested-value"):
+        proc, _, _ = outcomes[name]
+        line = proc.stderr.strip()
+        assert len(line) < 6 * ECHO_MAX, (name, len(line))
+        assert "x" * ECHO_MAX not in line and "1" * ECHO_MAX not in line, name
+        assert "..." in line, (name, line)
+
+
+def test_a_good_name_names_the_run(outcomes) -> None:
+    proc, _, out = outcomes["ok-name"]
+    assert proc.returncode == 0, proc.stderr
+    assert tomllib.loads((out / "config.toml").read_text())["run"]["name"] == "Paper_2.v-1"
 
 
 # ---- accepted overrides -----------------------------------------------------------------------

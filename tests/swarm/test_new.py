@@ -7,6 +7,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import tomllib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -60,7 +61,7 @@ def test_same_seed_same_config_other_seed_other_starts() -> None:
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(n=1, shape="line"), "expected at least 2"),
+    (dict(n=1, shape="line"), "expected an integer from 2"),
     (dict(n=4, shape="star"), "expected one of line, v, grid, helix, sphere"),
     (dict(n=4, shape="line", topology="ring"), "expected chain or tree"),
     (dict(n=4, shape="line", spacing=0.3), "expected more than r = 0.3"),
@@ -96,3 +97,88 @@ def test_cli_mistake_is_one_line(tmp_path: Path) -> None:
     assert done.stderr.startswith("error: --shape 'star'"), done.stderr
     assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x.toml").exists()
+
+
+# ---- bounds: every argument, named with its bound ----------------------------------------------
+
+INF, NAN = float("inf"), float("nan")
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(n=100_000), "--agents 100000: expected an integer from 2 (a leader and a follower) "
+                      f"to {new.MAX_AGENTS}"),
+    (dict(n=-5), "--agents -5: expected an integer from 2"),
+    (dict(n=10**400), "--agents a huge integer: expected an integer from 2"),
+    (dict(scatter=1e308), "--scatter 1e+308: expected a number >= 0 and <= 10"),
+    (dict(scatter=-0.1), "--scatter -0.1: expected a number >= 0"),
+    (dict(scatter=NAN), "--scatter nan: expected a number >= 0 and <= 10"),
+    (dict(spacing=1e308), "--spacing 1e+308: expected a number > 0 and <= 10000"),
+    (dict(spacing=INF), "--spacing inf: expected"),
+    (dict(spacing=NAN), "--spacing nan: expected"),
+    (dict(r=INF, spacing=2.0), "--r inf: expected a number > 0 and <= 1000"),
+    (dict(r=-1.0), "--r -1: expected a number > 0"),
+    (dict(r=0.0), "--r 0: expected a number > 0"),
+    (dict(seed=-1), "--seed -1: expected an integer from 0 to 2**63 - 1"),
+    (dict(seed=2**64), "--seed 18446744073709551616: expected an integer from 0"),
+    (dict(duration=1e308), "--duration 1e+308: expected a number >= 0.001 and <= 100000"),
+    (dict(duration=0.0), "--duration 0: expected a number >= 0.001"),
+    (dict(duration=NAN), "--duration nan: expected"),
+    (dict(shape="x" * 100_000), "--shape 'xxxx"),
+])
+def test_every_argument_is_bounded(kwargs: dict, message: str) -> None:
+    args = dict(n=4, shape="line") | kwargs
+    with pytest.raises(ValueError) as exc:
+        new.make(**args)
+    assert str(exc.value).startswith(message), str(exc.value)
+    assert len(str(exc.value)) < 200  # a long value is echoed cut
+
+
+def test_the_bounds_themselves_are_accepted() -> None:
+    config.validate(new.make(new.MAX_AGENTS, "sphere", "tree"))
+    config.validate(new.make(3, "line", scatter=0.0, seed=new.MAX_SEED, duration=0.001))
+    config.validate(new.make(3, "line", spacing=new.MAX_SPACING, r=new.MAX_R, scatter=0.0))
+    config.validate(new.make(3, "line", spacing=1e3, scatter=new.MAX_SCATTER))
+
+
+def _one_line(proc: subprocess.CompletedProcess, *fragments: str) -> str:
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+def test_cli_extreme_arguments_are_one_line(tmp_path: Path) -> None:
+    """--scatter 1e308 ended in OverflowError, --agents 100000 in MemoryError: now exit 2 with
+    the bound; nothing is written."""
+    out = tmp_path / "x.toml"
+    cases = [(["--agents", "4", "--scatter", "1e308"], "--scatter 1e+308: expected a number"),
+             (["--agents", "100000"], f"to {new.MAX_AGENTS}"),
+             (["--agents", "1" + "0" * 5000], "Invalid value for '--agents'")]
+    with ThreadPoolExecutor(max_workers=len(cases)) as pool:
+        procs = list(pool.map(lambda c: _swarm("new", *c[0], "--out", str(out)), cases))
+    for (_, fragment), proc in zip(cases, procs):
+        line = _one_line(proc, fragment)
+        assert len(line) < 300, line  # click's message is cut too
+    assert not out.exists()
+
+
+def test_cli_out_that_is_a_folder_or_cannot_be_written(tmp_path: Path) -> None:
+    folder = tmp_path / "configs"
+    folder.mkdir()
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    cases = [[str(folder), "--force"], [str(blocker / "x.toml")]]
+    with ThreadPoolExecutor(max_workers=len(cases)) as pool:
+        procs = list(pool.map(lambda c: _swarm("new", "--agents", "3", "--out", *c), cases))
+    _one_line(procs[0], "is a folder; expected the name of the config file")
+    _one_line(procs[1], "cannot write it")
+    assert list(folder.iterdir()) == []
+
+
+def test_cli_users_is_bounded(tmp_path: Path) -> None:
+    proc = _swarm("users", "--agents", "100000000", "--out", str(tmp_path / "u.txt"))
+    _one_line(proc, f"--agents 100000000: expected an integer from 2 to {new.MAX_AGENTS}")
+    assert not (tmp_path / "u.txt").exists()

@@ -1,0 +1,164 @@
+"""The command line's limits and its last words: the processes engine's tested size, a step
+longer than the run, SIGTERM said like Ctrl-C, and error lines that echo values cut."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+import tomli_w
+import typer
+
+from swarm import config
+from swarm.apps import cli, new
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.toml"
+
+
+def swarm(*args, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "swarm", *map(str, args)], capture_output=True,
+                          text=True, cwd=ROOT, timeout=120, **kwargs)
+
+
+def one_line(proc: subprocess.CompletedProcess, code: int, *fragments: str) -> str:
+    assert proc.returncode == code, (proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+# ---- the processes engine's size ----------------------------------------------------------------
+
+
+def test_more_agents_than_the_processes_engine_is_tested_with(tmp_path: Path) -> None:
+    """200 agents timed out wiring after 60 s: beyond the tested size the processes engine
+    is refused at once, naming the limit and the in-process engine, which runs it."""
+    n = cli.PROCESSES_MAX_AGENTS + 1
+    big = tmp_path / "big.toml"
+    big.write_text(tomli_w.dumps(new.make(n, "grid", duration=0.002)))
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(f'base = "{big}"\n[grid]\n"run.seed" = [1]\n')
+    calls = [
+        ("up", big, "--out", tmp_path / "a", "--no-live"),
+        ("sweep", sweep_file, "--out", tmp_path / "s", "--engine", "processes", "--no-report"),
+        ("up", big, "--out", tmp_path / "b", "--engine", "inprocess", "--no-plots"),
+    ]
+    with ThreadPoolExecutor(max_workers=len(calls)) as pool:
+        refused, refused_sweep, ran = pool.map(lambda c: swarm(*c), calls)
+    want = (f"error: agents: {n} agents is more than the processes engine is tested with (at "
+            f"most {cli.PROCESSES_MAX_AGENTS}); the in-process engine runs it: --engine "
+            f"inprocess (lockstep only)")
+    assert one_line(refused, 2) == want
+    assert one_line(refused_sweep, 2) == want
+    assert not (tmp_path / "a").exists() and not (tmp_path / "s").exists()
+    assert ran.returncode == 0, ran.stderr
+    assert (tmp_path / "b" / "trajectory.npz").is_file()
+
+
+# ---- a step longer than the run -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dt, duration", [(2.0, 1.0), (0.5, 0.499)])
+def test_a_step_longer_than_the_run_is_refused(dt: float, duration: float) -> None:
+    doc = new.make(3, "line")
+    doc["run"].update(dt=dt, duration=duration)
+    with pytest.raises(config.ConfigError, match=f"^run.dt: expected a step of at most "
+                                                 f"run.duration = {duration:g} s, got {dt:g}$"):
+        config.validate(doc)
+
+
+def test_a_step_equal_to_the_run_is_one_step() -> None:
+    doc = new.make(3, "line")
+    doc["run"].update(dt=0.5, duration=0.5)
+    assert config.validate(doc)["run"]["dt"] == 0.5
+
+
+# ---- SIGTERM is said like Ctrl-C ----------------------------------------------------------------
+
+
+def _start(out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "swarm", "up", str(PAPER), "--out", str(out),
+                             "--no-plots", "--set", "run.duration=60", *extra], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def _interrupt(proc: subprocess.Popen, ready, sig: int) -> tuple[int, str]:
+    try:
+        deadline = time.monotonic() + 60
+        while not ready():
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the run did not start within 60 s"
+            time.sleep(0.01)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return proc.returncode, err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["TERM", "INT"])
+def test_sigterm_and_ctrl_c_say_the_same_line(tmp_path: Path, sig: int) -> None:
+    out = tmp_path / "run"
+    proc = _start(out, "--engine", "inprocess")
+    code, err = _interrupt(proc, (out / "config.toml").exists, sig)
+    assert code == 128 + sig, err
+    assert [line for line in err.splitlines() if line.strip()] == ["error: interrupted"]
+
+
+@pytest.mark.slow
+def test_sigterm_to_a_processes_run_says_interrupted(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = _start(out, "--no-live")
+    journal = out / "frames.msgpack"
+    code, err = _interrupt(proc, lambda: journal.exists() and journal.stat().st_size > 0,
+                           signal.SIGTERM)
+    assert code == 143, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == "error: interrupted", err
+    assert (out / "trajectory.npz").is_file()  # what was recorded is kept
+
+
+# ---- what an error line echoes ------------------------------------------------------------------
+
+
+def test_clip() -> None:
+    assert config.clip("x" * 80) == "x" * 80
+    assert config.clip("x" * 81) == "x" * 77 + "..."
+    assert len(config.clip("x" * 100_000)) == config.ECHO_MAX
+    assert config.clip_path("/a/" + "b" * 300 + "/paper.toml").endswith("b/paper.toml")
+    assert len(config.clip_path("/" + "b" * 300)) == 2 * config.ECHO_MAX
+
+
+def test_a_long_line_loses_its_middle(capsys) -> None:
+    """The last resort for a value that no check cut (a sweep file's, say)."""
+    with pytest.raises(typer.Exit) as exc:
+        cli.fail("head " + "v" * 100_000 + " tail (from --set x)")
+    line = capsys.readouterr().err
+    assert exc.value.exit_code == 2 and line.count("\n") == 1
+    assert line.startswith("error: head vvv") and line.endswith(" tail (from --set x)\n")
+    assert len(line) <= cli.LINE_MAX + len("error: \n")
+
+
+def test_a_message_with_newlines_stays_one_line(capsys) -> None:
+    with pytest.raises(typer.Exit):
+        cli.fail("first\nsecond", 4)
+    assert capsys.readouterr().err == "error: first second\n"
+
+
+def test_usage_errors_echo_cut(tmp_path: Path) -> None:
+    proc = swarm("up", PAPER, "--engine", "x" * 100_000)
+    line = one_line(proc, 2, "Invalid value for '--engine'")
+    assert len(line) < 300

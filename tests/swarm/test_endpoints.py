@@ -1,0 +1,132 @@
+"""Zenoh endpoints from the command line (--listen, --connect) and the config
+(transport.listen, transport.connect): checked before anything starts, exit 2 and one line.
+`--listen tcp/999.1.1.1:1` and `--listen foo` ended in tracebacks (socket.gaierror,
+zenoh.ZError). Only 127.0.0.1 is contacted here: the bind probes never send anything."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from swarm import config
+from swarm.apps import cli
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.toml"
+
+GOOD = ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:0", "udp/127.0.0.1:7447", "tls/host-a:7447",
+        "quic/[::1]:7447", "tcp/[::1]:0", "tcp/[fe80::1%eth0]:7447", "tcp/localhost:1",
+        "tcp/a.b-c.example:65535", "tcp/127.0.0.1:7447#retry_period_init_ms=20",
+        "tcp/127.0.0.1:7447?prio=1-7#x=1", "unixsock-stream//tmp/swarm.sock"]
+BAD = {
+    "foo": "expected an endpoint <protocol>/<host>:<port>",
+    "http/127.0.0.1:80": "the protocol one of tcp, udp, tls, quic, unixsock-stream",
+    "tcp/999.1.1.1:1": "expected a host that is an IP address",
+    "tcp/1.2.3:1": "expected a host that is an IP address",
+    "tcp/::1:7447": "expected a host that is an IP address (IPv6 in brackets, [::1])",
+    "tcp/[::g]:7447": "expected a host",
+    "tcp/a_b:1": "expected a host",
+    "tcp/-a:1": "expected a host",
+    "tcp/" + "a" * 64 + ":1": "expected a host",
+    "tcp/host": "(a port is needed)",
+    "tcp/:7447": "(a port is needed)",
+    "tcp/127.0.0.1:65536": "expected a port 0-65535",
+    "tcp/127.0.0.1:-1": "expected a port 0-65535",
+    "tcp/127.0.0.1:http": "expected a port 0-65535",
+    "tcp/127.0.0.1:\u0661": "expected a port 0-65535",  # an Arabic-Indic digit
+    "unixsock-stream/": "expected unixsock-stream/<path of the socket>",
+}
+
+
+@pytest.mark.parametrize("endpoint", GOOD)
+def test_endpoints_that_are_accepted(endpoint: str) -> None:
+    assert config.endpoint_problem(endpoint) is None
+
+
+@pytest.mark.parametrize("endpoint", list(BAD))
+def test_endpoints_that_are_refused(endpoint: str) -> None:
+    problem = config.endpoint_problem(endpoint)
+    assert problem and BAD[endpoint] in problem, problem
+    assert problem.endswith(f", got {config.clip(repr(endpoint))}")
+
+
+def test_port_zero_cannot_be_dialled() -> None:
+    assert config.endpoint_problem("tcp/127.0.0.1:0", dial=False) is None
+    assert "expected a port 1-65535" in config.endpoint_problem("tcp/127.0.0.1:0", dial=True)
+
+
+def test_not_a_string() -> None:
+    assert "expected an endpoint string" in config.endpoint_problem(7)
+
+
+def _swarm(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "swarm", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=120)
+
+
+def _one_line(proc: subprocess.CompletedProcess, *fragments: str) -> None:
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+
+
+def _check_cases(tmp_path: Path, cases: list[tuple[list[str], str]]) -> None:
+    """Run ``swarm <command> PAPER <args>`` for each case at once: each must fail with one
+    line holding its fragment, and leave no run directory."""
+    def run(k: int) -> subprocess.CompletedProcess:
+        command, *args = cases[k][0]
+        out = ["--out", str(tmp_path / f"out{k}")] if command == "up" else []
+        return _swarm(command, str(PAPER), *args, *out)
+
+    with ThreadPoolExecutor(max_workers=len(cases)) as pool:
+        procs = list(pool.map(run, range(len(cases))))
+    for (_, fragment), proc in zip(cases, procs):
+        _one_line(proc, fragment)
+    assert list(tmp_path.iterdir()) == []  # nothing started, no run directory
+
+
+def test_cli_endpoints_are_checked_before_the_start(tmp_path: Path) -> None:
+    with socket.socket() as taken:  # a port in use on loopback
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        _check_cases(tmp_path, [
+            (["up", "--listen", "tcp/999.1.1.1:1"], "--listen: expected a host"),
+            (["up", "--listen", "foo"], "--listen: expected an endpoint"),
+            (["up", "--listen", f"tcp/127.0.0.1:{port}"],
+             f"--listen: cannot listen on 'tcp/127.0.0.1:{port}' (Address already in use)"),
+        ])
+
+
+@pytest.mark.slow
+def test_cli_endpoints_more_cases(tmp_path: Path) -> None:
+    _check_cases(tmp_path, [
+        (["up", "--connect", "foo"], "--connect: expected an endpoint"),
+        (["up", "--connect", "tcp/127.0.0.1:0"], "--connect: expected a port 1-65535"),
+        (["up", "--listen", "tcp/192.0.2.1:7447"],  # TEST-NET-1: no address of ours
+         "--listen: cannot listen on 'tcp/192.0.2.1:7447'"),
+        (["up", "--set", 'transport.listen=["tcp/192.0.2.1:0"]'],
+         "transport.listen: cannot listen on 'tcp/192.0.2.1:0'"),
+        (["agent", "--id", "2", "--run-id", "x", "--connect", "tcp/127.0.0.1:99999"],
+         "--connect: expected a port 1-65535"),
+        (["world", "--run-id", "x", "--listen", "udp/300.0.0.1:1"], "--listen: expected a host"),
+    ])
+
+
+def test_a_long_endpoint_is_echoed_cut() -> None:
+    proc = _swarm("up", str(PAPER), "--listen", "tcp/" + "9" * 100_000 + ":1")
+    _one_line(proc, "--listen: expected a host")
+    assert len(proc.stderr) < 300
+
+
+def test_check_listen_accepts_what_can_be_bound() -> None:
+    cli.check_listen("--listen", ["tcp/127.0.0.1:0", "udp/127.0.0.1:0", "tls/localhost:0",
+                                  "unixsock-stream//tmp/x.sock"])
