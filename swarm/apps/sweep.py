@@ -284,8 +284,9 @@ def run_one(args: tuple[str, str, str]) -> dict:
         import subprocess
         import sys
 
+        # --force: a run interrupted mid-way left its partial files; it runs again from the start
         proc = subprocess.run([sys.executable, "-m", "swarm", "up", str(out / "config.toml"),
-                               "--out", str(out), "--no-plots", "--no-live"],
+                               "--out", str(out), "--no-plots", "--no-live", "--force"],
                               capture_output=True, text=True)
         if not (out / "summary.json").exists():
             raise RuntimeError(f"swarm up failed for {out}: {proc.stderr.strip()[-500:]}")

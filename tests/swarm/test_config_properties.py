@@ -299,7 +299,9 @@ def test_load_blames_the_override_that_wrote_the_bad_key(items: list[str]) -> No
         message = str(exc)
         assert exc.path and message.startswith(exc.path + ": "), message
         if exc.path.startswith("--set"):
-            assert exc.path == "--set" or exc.path[len("--set "):] in items, message
+            # the item as an error echoes it: cut at config.ECHO_MAX characters
+            assert exc.path == "--set" or exc.path[len("--set "):] in map(config.clip, items), \
+                message
         else:  # the file's key: not one that an item wrote
             assert "(from --set" not in message, message
 
@@ -365,7 +367,7 @@ def valid_configs(draw) -> dict:
     if draw(st.booleans()):  # at least run.dt, at most run.duration
         run["control_dt"] = dt * draw(st.integers(1, max(1, min(10, int(run["duration"] / dt)))))
     if draw(st.booleans()):
-        run["name"] = draw(st.text(min_size=1, max_size=12))
+        run["name"] = draw(st.from_regex(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,11}", fullmatch=True))
     if draw(st.booleans()):
         run["seed"] = draw(st.integers(0, 2**63 - 1))
     if draw(st.booleans()):
@@ -407,8 +409,9 @@ def valid_configs(draw) -> dict:
     if draw(st.booleans()):
         doc["sensing"] = {"position_noise": draw(st.floats(0, 1))}
     if draw(st.booleans()):
-        doc["transport"] = {"listen": draw(st.lists(st.text(min_size=1, max_size=10),
-                                                    max_size=2))}
+        doc["transport"] = {"listen": draw(st.lists(st.sampled_from(
+            ["tcp/127.0.0.1:0", "tcp/[::1]:7447", "udp/localhost:9000", "tls/127.0.0.1:7448",
+             "unixsock-stream/swarm.sock"]), max_size=2))}
     return doc
 
 
