@@ -155,7 +155,9 @@ class Agent:
 
     def _follower_input(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
         """The follower's saturated input and phi_i from its measurement at tick k."""
-        u_nb = self._neighbour_input(k, t)
+        u_nb = self._u_star_parent if self.peer is None else None  # (constant: no call)
+        if u_nb is None:
+            u_nb = self._neighbour_input(k, t)
         e, nu = meas.a, meas.b
         if self.predict:  # latency-aware: carry the measurement forward by its age
             e = control.predict_constant_velocity(np.asarray(e, dtype=float), nu,

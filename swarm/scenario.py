@@ -22,6 +22,7 @@ class Scenario:
     parent: np.ndarray  # (N,) index of each agent's neighbour, -1 for the leader
     formation: Formation
     horizon: int  # periods a message may run ahead of its receiver (swarm.wire.protocol)
+    last_seq: int  # the seq of a link's last message (the one of the run's last control tick)
 
     @classmethod
     def from_config(cls, cfg: dict) -> "Scenario":
@@ -42,18 +43,11 @@ class Scenario:
         delays = [max(longest_delay(lp["latency"], lp["jitter"], lp["jitter_dist"])
                       for lp in (link_params(cfg, cls_, i) for i in range(n)))
                   for cls_ in ("sense", "command", "peer")]
-        return cls(
-            cfg=cfg, n=n, dt=dt,
-            period=int(round(cfg["run"]["control_dt"] / dt)),
-            ticks=int(round(cfg["run"]["duration"] / dt)) + 1,
-            parent=parent, formation=formation,
-            horizon=horizon(delays, cfg["run"]["control_dt"]),
-        )
-
-    @property
-    def last_seq(self) -> int:
-        """The seq of a link's last message (the one of the run's last control tick)."""
-        return (self.ticks - 1) // self.period
+        period = int(round(cfg["run"]["control_dt"] / dt))
+        ticks = int(round(cfg["run"]["duration"] / dt)) + 1
+        return cls(cfg=cfg, n=n, dt=dt, period=period, ticks=ticks, parent=parent,
+                   formation=formation, horizon=horizon(delays, cfg["run"]["control_dt"]),
+                   last_seq=(ticks - 1) // period)
 
     def children(self, i: int) -> list[int]:
         return [j for j in range(self.n) if self.parent[j] == i]
