@@ -206,9 +206,9 @@ class Frames(Message):
     @classmethod
     def join(cls, frames: list[Frame]) -> "Frames":
         return cls(frames[0].tick, len(frames), np.array([f.t for f in frames]),
-                   np.concatenate([np.ravel(f.p) for f in frames]),
-                   np.concatenate([np.ravel(f.v) for f in frames]),
-                   np.concatenate([np.ravel(f.u) for f in frames]))
+                   np.concatenate([f.p for f in frames], axis=None),
+                   np.concatenate([f.v for f in frames], axis=None),
+                   np.concatenate([f.u for f in frames], axis=None))
 
     def check(self) -> int:
         """Raise WireError unless the sizes add up to ``count`` frames; returns 3N."""
