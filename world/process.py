@@ -11,7 +11,7 @@ from swarm.wire import keys
 from swarm.bus import security
 from swarm.bus.zenoh_bus import ZenohBus
 from swarm.wire.codec import encode
-from swarm.wire.messages import Frames, WireError
+from swarm.wire.messages import Frames
 from swarm.runtime.node import Node
 from swarm.scenario import Scenario
 from world.world import WorldRole
@@ -27,8 +27,8 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
                   extra=security.zenoh_settings(cfg, "world", 0)) as bus:
         node = Node(bus, run_id, "world", 0, cfg)
         holder.append(node)
-        role = CheckedWorldRole(scenario, bus, run_id, on_wire_error=node.wire_errors,
-                                realtime=realtime, clock=time.monotonic)
+        role = WorldRole(scenario, bus, run_id, on_wire_error=node.wire_errors,
+                         realtime=realtime, clock=time.monotonic)
         bus.watch(keys.alive(run_id, "agent", "*"), role.inbox)
         publish = {keys.sense(run_id): role.pub_sense, keys.frame(run_id): role.pub_frame}
         batcher = FrameBatcher(bus.message_publisher(keys.frame(run_id), encode),
@@ -53,26 +53,6 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         stats["wire_errors"] = node.wire_errors.counts
         node.report("done", stats)
         return stats
-
-
-class CheckedWorldRole(WorldRole):
-    """The WorldRole of the world process, which watches ``alive/agent/*``: the liveliness
-    tokens of the run's agents reach presence(), any other (a foreign session's
-    ``alive/agent/99`` or ``alive/agent/x``, which the wildcard matches too) is dropped and
-    counted as 'wrong_sender'."""
-
-    def __init__(self, scenario: Scenario, bus, run_id: str, **kw) -> None:
-        super().__init__(scenario, bus, run_id, **kw)
-        self._agent_tokens = {keys.alive(run_id, "agent", i) for i in range(1, scenario.n + 1)}
-
-    def presence(self, key: str, what: str) -> None:
-        if key not in self._agent_tokens:
-            if self.on_wire_error is not None:
-                name = "/".join(key.split("/")[-2:])[:80]
-                self.on_wire_error(WireError("wrong_sender", f"a liveliness token {name}: no "
-                                                             f"agent of this run"))
-            return
-        super().presence(key, what)
 
 
 #: Lockstep sends the monitor and recorder this many frames per message (or what 20 ms of wall

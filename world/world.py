@@ -140,6 +140,7 @@ class WorldRole:
         self.on_wire_error = on_wire_error
         self.inbox = bus.inbox([keys.cmd(run_id, "*")])
         self._cmd_keys = {keys.cmd(run_id, i): i for i in range(1, scenario.n + 1)}
+        self._agent_tokens = {keys.alive(run_id, "agent", i): i for i in range(1, scenario.n + 1)}
         run = scenario.cfg["run"]
         self.policy = run["on_agent_loss"]
         self.losses: list[dict] = []
@@ -270,12 +271,14 @@ class WorldRole:
     def presence(self, key: str, what: str) -> None:
         """An agent's liveliness token vanished (``alive/agent/<id>``): apply run.on_agent_loss."""
         self._stale = True
-        parts = key.split("/")
-        if what != "delete" or len(parts) < 2 or parts[-2] != "agent" or self.done \
-                or not parts[-1].isdigit():
-            return  # not an agent's token (a foreign one is ignored, as one out of 1..N)
-        agent_id = int(parts[-1])
-        if not 1 <= agent_id <= self.s.n or agent_id in self.down \
+        agent_id = self._agent_tokens.get(key)
+        if agent_id is None:  # a token under alive/agent/ of no agent of this run
+            if self.on_wire_error is not None:
+                name = "/".join(key.split("/")[-2:])[:80]
+                self.on_wire_error(WireError("wrong_sender", f"a liveliness token {name}: no "
+                                                             f"agent of this run"))
+            return
+        if what != "delete" or self.done or agent_id in self.down \
                 or self.world.commands[agent_id - 1].lost:
             return
         self.suspects[agent_id] = self.clock() if self.clock else -LOSS_GRACE

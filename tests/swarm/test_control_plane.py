@@ -23,7 +23,7 @@ from swarm.scenario import Scenario
 from swarm.wire import keys
 from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Command, Control, Report, Resume, WireError
-from world.process import CheckedWorldRole
+from world.world import WorldRole
 
 ROOT = Path(__file__).resolve().parents[2]
 RUN = "r"
@@ -281,8 +281,8 @@ def test_the_monitor_takes_an_agent_s_done() -> None:
 def test_the_world_drops_tokens_of_agents_that_do_not_exist() -> None:
     errors: list[WireError] = []
     bus = MemoryBus(MemoryNetwork(objects=False))
-    role = CheckedWorldRole(Scenario.from_config(_cfg()), bus, RUN, on_wire_error=errors.append,
-                            clock=lambda: 0.0)
+    role = WorldRole(Scenario.from_config(_cfg()), bus, RUN, on_wire_error=errors.append,
+                     clock=lambda: 0.0)
     for ident in ("x", "99", "0", "-1", "1.5", ""):
         for what in ("put", "delete"):
             role.presence(keys.alive(RUN, "agent", ident), what)
