@@ -40,7 +40,7 @@ def test_latencies_of_a_thousand_periods_and_more_run_to_the_end(tmp_path: Path,
 def test_huge_inputs_of_a_stale_law_cross_the_wire(tmp_path: Path) -> None:
     """60 ms of sense latency without an actuator limit: the stale braking drives |u| past
     1e9 m/s^2, a value the law really produces, which the wire carries like any other."""
-    sets = ["run.duration=10", "links.sense.latency=0.06"]
+    sets = ["run.duration=3", "links.sense.latency=0.06"]
     code, _, err, ref = run_up(tmp_path / "inprocess", sets, engine="inprocess")
     assert code == 0, err
     assert np.abs(trajectory(ref)["u"]).max() > 1e9  # the regime this test is about
