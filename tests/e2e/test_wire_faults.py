@@ -176,6 +176,25 @@ def _flood(proc: subprocess.Popen, out: Path, run_id: str, hub: str,
     return sent
 
 
+def _flooded_run(out: Path, sets: list[str], run_id: str, hub: str,
+                 data: list[tuple[str, bytes, str]]) -> tuple[list[str], int, dict, str]:
+    """`swarm up` flooded with ``data`` and the bad control messages until it ends; it must
+    end with exit 0 and no traceback. Returns its arguments, the messages sent, its summary
+    and its stderr."""
+    args, proc = _up(out, sets, run_id, hub)
+    try:
+        sent = _flood(proc, out, run_id, hub, data, _bad_control(run_id),
+                      time.monotonic() + 150)
+        _, se = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, se
+    assert "Traceback" not in se
+    return args, sent, json.loads((out / "summary.json").read_text()), se
+
+
 def _twin_equal(args: list[str], sets: list[str], out: Path, twin: Path) -> None:
     rc = subprocess.run(args[:5] + ["--engine", "inprocess", "--out", str(twin), "--no-plots"]
                         + [x for s in sets for x in ("--set", s)], cwd=ROOT,
@@ -192,19 +211,8 @@ def test_foreign_session_garbage_is_dropped_counted_and_harmless(tmp_path: Path)
     sets = ["run.duration=4.0", "links.sense.latency=0.002", "links.sense.dropout=0.1",
             "controller.nominal=communicated", "transport.topology=mesh"]
     run_id, hub = f"faults-{os.getpid()}", f"tcp/127.0.0.1:{free_port()}"
-    args, proc = _up(out, sets, run_id, hub)
-    try:
-        sent = _flood(proc, out, run_id, hub, _bad_messages(run_id), _bad_control(run_id),
-                      time.monotonic() + 150)
-        so, se = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 0, se
-    assert "Traceback" not in se
+    args, sent, summary, se = _flooded_run(out, sets, run_id, hub, _bad_messages(run_id))
     assert sent > 1000, sent  # the injection really ran during the run
-    summary = json.loads((out / "summary.json").read_text())
     errors = summary["wire_errors"]
     world = errors.get("world", {})
     for kind in ("malformed", "unknown_version", "non_finite", "absurd", "wrong_sender",
@@ -240,17 +248,7 @@ def test_the_supervisor_survives_a_flood_of_its_hub_in_the_sparse_topology(tmp_p
     out = tmp_path / "run"
     sets = ["run.duration=2.0"]
     run_id, hub = f"sparse-{os.getpid()}", f"tcp/127.0.0.1:{free_port()}"
-    args, proc = _up(out, sets, run_id, hub)
-    try:
-        sent = _flood(proc, out, run_id, hub, [], _bad_control(run_id), time.monotonic() + 150)
-        so, se = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 0, se
-    assert "Traceback" not in se
-    summary = json.loads((out / "summary.json").read_text())
+    _, sent, summary, _ = _flooded_run(out, sets, run_id, hub, [])
     assert summary["topology"] == "sparse"
     sup = summary["wire_errors"].get("supervisor", {})
     assert sup.get("malformed", 0) > 0 and sup.get("wrong_sender", 0) > 0, (sent, summary)
