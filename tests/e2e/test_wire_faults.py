@@ -248,7 +248,7 @@ def test_the_supervisor_survives_a_flood_of_its_hub_in_the_sparse_topology(tmp_p
     out = tmp_path / "run"
     sets = ["run.duration=2.0"]
     run_id, hub = f"sparse-{os.getpid()}", f"tcp/127.0.0.1:{free_port()}"
-    _, sent, summary, _ = _flooded_run(out, sets, run_id, hub, [])
+    args, sent, summary, _ = _flooded_run(out, sets, run_id, hub, [])
     assert summary["topology"] == "sparse"
     sup = summary["wire_errors"].get("supervisor", {})
     assert sup.get("malformed", 0) > 0 and sup.get("wrong_sender", 0) > 0, (sent, summary)
