@@ -55,7 +55,8 @@ def _compare(cfgs: list[dict], tmp: Path) -> None:
 
 
 #: The longer cases: the whole suite's, not the fast tier's.
-SLOW_CASES = {"rotating-tree", "range-flow", "communicated-burst", "noise"}
+SLOW_CASES = {"rotating-tree", "range-flow", "communicated-burst", "noise", "predict",
+              "saturated", "no-barrier", "control-period"}
 
 
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES

@@ -23,6 +23,8 @@ import tomli_w
 
 from swarm.config import ECHO_MAX, clip
 
+pytestmark = pytest.mark.slow  # every case a `swarm up` subprocess: not the fast tier
+
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
 PAPER_TEXT = PAPER.read_text(encoding="utf-8")

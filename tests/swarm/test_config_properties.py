@@ -501,6 +501,7 @@ def test_datetime_values_are_rejected_cleanly() -> None:
 
 @settings(deadline=None, max_examples=5, database=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@pytest.mark.slow
 @given(mutated_paper())
 def test_cli_reports_the_same_message_as_validate(tmp_path_factory, doc: dict) -> None:
     tmp = tmp_path_factory.mktemp("cli")

@@ -81,7 +81,8 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("sets", CASES.values(), ids=CASES.keys())
+@pytest.mark.parametrize("sets", [s if name == "paper" else pytest.param(s, marks=pytest.mark.slow)
+                                  for name, s in CASES.items()], ids=CASES.keys())
 def test_c_and_python_give_the_same_run(tmp_path: Path, sets: list[str], c_backend) -> None:
     sets = ["run.duration=1.0", "run.seed=5", *sets]
     scope: dict[str, Any] = {}

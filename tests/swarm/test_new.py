@@ -76,6 +76,7 @@ def _swarm(*args: str) -> subprocess.CompletedProcess:
                           text=True, cwd=ROOT, timeout=120)
 
 
+@pytest.mark.slow
 def test_cli_writes_a_config_that_runs(tmp_path: Path) -> None:
     path = tmp_path / "v9.toml"
     done = _swarm("new", "--agents", "9", "--shape", "v", "--topology", "tree", "--out",
