@@ -55,6 +55,8 @@ class Agent:
         self.parent = int(scenario.parent[i])
         self.has_children = bool(scenario.children(i))
         self.sense = scenario.receiver("sense", i)
+        #: push_sense() as (seq, msg): a measurement has arrived (by time mode, chosen once)
+        self.push_sense_seq = self.sense.push_arrived if realtime else self.sense.push
         self.peer = (scenario.receiver("peer", i)
                      if self.communicated and not self.leader else None)
         self.zero = np.zeros(3)
@@ -83,10 +85,7 @@ class Agent:
                 "qp_active": self.cbf.active}
 
     def push_sense(self, msg: Sense) -> None:
-        if self.realtime:
-            self.sense.push_arrived(msg.seq, msg)
-        else:
-            self.sense.push(msg.seq, msg)
+        self.push_sense_seq(msg.seq, msg)
 
     def push_peer(self, msg: Peer) -> None:
         if self.peer is None:
@@ -210,8 +209,6 @@ class AgentRole:
         self.parent_alive_key = (keys.alive(run_id, "agent", a.parent + 1)
                                  if a.peer is not None else None)
         self.k = 0
-        rx = self.agent.sense  # what push_sense() calls, bound once
-        self._push_sense = rx.push_arrived if realtime else rx.push
 
     @property
     def done(self) -> bool:
@@ -260,7 +257,7 @@ class AgentRole:
                 for row in sense_rows(payload, self.agent.id, self.s.n, self.s.period):
                     check_window(row.seq, row.tick, self.s.period, self.k, self.s.horizon,
                                  self.s.last_seq, self.agent.realtime)
-                    self._push_sense(row.seq, row)
+                    self.agent.push_sense_seq(row.seq, row)
             elif key == self.peer_key:
                 peer = receive(payload, Peer)
                 if peer.agent != self.agent.parent + 1:
