@@ -108,7 +108,7 @@ def _rejoin(node: Node, role: AgentRole, resume_inbox, timeout: float
 def checked_resume(payload: bytes, agent_id: int, ticks: int, period: int, realtime: bool
                    ) -> Resume:
     """The world's answer to agent ``agent_id``'s rejoin request, checked against what the
-    world can say (world.world.WorldRole._rejoin_request): for this agent, at a tick of the
+    world can say (world.membership.Membership.rejoin_request): for this agent, at a tick of the
     run, and unless it is a refusal, the first command seq the world needs (-1 in realtime)
     and at most HISTORY measurements it had sent by then, whose sizes add up. Raises
     WireError."""

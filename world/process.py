@@ -34,7 +34,7 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         batcher = FrameBatcher(bus.message_publisher(keys.frame(run_id), encode),
                                1 if realtime else FRAMES_PER_MESSAGE, scenario.ticks)
         role.on_frame = batcher.add
-        role.on_event = lambda rec: node.report("event", rec)
+        role.members.on_event = lambda rec: node.report("event", rec)
         expect = {keys.cmd(run_id, i + 1) for i in range(scenario.n)}
         drive.handle_items(role, node.wire(role.inbox, publish, expect, wire_timeout))
         stats: dict = {"mode": cfg["run"]["mode"]}
@@ -48,8 +48,8 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
             wall = time.perf_counter() - start
             stats.update(wall_time=wall, ticks_per_second=scenario.ticks / wall)
         stats["links"] = {"command": role.world.link_stats()}
-        stats["agent_losses"] = role.losses
-        stats["agent_events"] = role.events
+        stats["agent_losses"] = role.members.losses
+        stats["agent_events"] = role.members.events
         stats["wire_errors"] = node.wire_errors.counts
         node.report("done", stats)
         return stats
@@ -86,7 +86,7 @@ def _realtime(node: Node, role: WorldRole, clock: drive.RunClock) -> dict:
     lateness = np.full(s.ticks, np.nan)
     for k in range(s.ticks):
         clock.wait_until(node, role, k * s.dt)
-        if role.watching:
+        if role.members.watching:
             role.check_suspects()
         now = clock.now()
         lateness[k] = now - k * s.dt

@@ -8,20 +8,19 @@ consumes commands, advancing as far as the commands it holds allow (lockstep).
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Callable
 
 import numpy as np
 
 from swarm.bus import Bus
-from swarm.errors import RunFailure
 from swarm.scenario import Scenario
 from swarm.wire import keys
-from swarm.wire.codec import decode, encode, receive
-from swarm.wire.messages import (Command, CommandBatch, Control, Frame, Frames, Resume, SenseAll,
-                                 SenseBatch, WireError)
-from swarm.wire.protocol import HISTORY, LOSS_GRACE, check_window
+from swarm.wire.codec import encode, receive
+from swarm.wire.messages import (Command, CommandBatch, Frame, Frames, SenseAll, SenseBatch,
+                                 WireError)
+from swarm.wire.protocol import check_window
 from world import dynamics
+from world.membership import Membership
 from world.sensing import Sensor
 
 
@@ -112,12 +111,9 @@ class World:
         return {str(i + 1): rx.stats.summary(self.s.dt) for i, rx in enumerate(self.commands)}
 
 
-class AgentLost(RunFailure):
-    """An agent died and the run's policy is to abort."""
-
-
 class WorldRole:
-    """A World on a bus. ``on_frame`` receives each frame; by default frames are published."""
+    """A World on a bus. ``on_frame`` receives each frame; by default frames are published.
+    Who of the agents is still here (loss, restarts, rejoins) is kept by ``members``."""
 
     def __init__(self, scenario: Scenario, bus: Bus, run_id: str,
                  on_frame: Callable[[Frame], None] | None = None,
@@ -125,10 +121,6 @@ class WorldRole:
                  realtime: bool = False, clock: Callable[[], float] | None = None):
         self.s = scenario
         self.world = World(scenario, realtime)
-        # Wall clock for the loss grace (None: apply a loss at once). Presence and data travel
-        # apart, so an agent that sent its last command and left can be seen leaving first.
-        self.clock = clock
-        self.suspects: dict[int, float] = {}
         self.pub_sense = bus.publisher(keys.sense(run_id))
         self.send_sense = bus.message_publisher(keys.sense(run_id), encode)
         self.pub_frame = None
@@ -140,23 +132,10 @@ class WorldRole:
         self.on_wire_error = on_wire_error
         self.inbox = bus.inbox([keys.cmd(run_id, "*")])
         self._cmd_keys = {keys.cmd(run_id, i): i for i in range(1, scenario.n + 1)}
-        self._agent_tokens = {keys.alive(run_id, "agent", i): i for i in range(1, scenario.n + 1)}
-        run = scenario.cfg["run"]
-        self.policy = run["on_agent_loss"]
-        self.losses: list[dict] = []
-        # With run.restart = 'on-failure' a vanished agent is first 'down': the world waits
-        # for it (lockstep) or applies the policy for the time being (realtime) until it is
-        # back or run.rejoin_timeout has passed; only then is it lost.
-        self.restart = run["restart"] == "on-failure" and clock is not None
-        self.rejoin_timeout = run["rejoin_timeout"]
-        self.down: dict[int, float] = {}  # agent id -> wall time it went down
-        self.rejoining: dict[int, int] = {}  # agent id -> first seq of its new incarnation
-        self.events: list[dict] = []  # agent_down, agent_rejoined, agent_lost, as they happen
-        self.on_event: Callable[[dict], None] | None = None
-        self.history: deque[SenseAll] = deque(maxlen=HISTORY)
-        self._keep_history = self.restart and not realtime
-        self._bus, self._run_id = bus, run_id
-        self._resume_pubs: dict[int, Callable[[bytes], None]] = {}
+        # Wall clock for the loss grace (None: apply a loss at once). Presence and data travel
+        # apart, so an agent that sent its last command and left can be seen leaving first.
+        self.members = Membership(scenario, self.world, bus, run_id, clock, self.pub_sense,
+                                  on_wire_error)
         self.k = 0
         self._sensed = -1
         # Whether progress() may have something to do: False after it ran, until a command for
@@ -184,7 +163,7 @@ class WorldRole:
         except WireError as err:
             if err.kind == "unexpected_type":
                 try:
-                    if self._rejoin_request(key, payload):
+                    if self.members.rejoin_request(key, payload, self.k):
                         self._stale = True
                         return
                 except WireError as bad:
@@ -193,10 +172,7 @@ class WorldRole:
                 raise
             self.on_wire_error(err)
             return
-        if self.rejoining and msg.agent in self.rejoining \
-                and msg.seq >= self.rejoining[msg.agent]:
-            del self.rejoining[msg.agent]
-            self._event("agent_rejoined", msg.agent, seq=msg.seq)
+        if self.members.rejoining and self.members.commanded(msg.agent, msg.seq, self.k):
             self._stale = True
         for cmd in cmds:
             self.world.push_command(cmd)
@@ -204,133 +180,22 @@ class WorldRole:
             if self.world.may_complete(self.k, cmd.agent - 1):
                 self._stale = True
 
-    def _event(self, kind: str, agent_id: int, **info) -> dict:
-        rec = {"event": kind, "agent": agent_id, "tick": self.k, "t": self.k * self.s.dt,
-               **info}
-        self.events.append(rec)
-        if self.on_event is not None:
-            self.on_event(rec)
-        return rec
-
-    def _rejoin_request(self, key: str, payload: bytes) -> bool:
-        """A restarted agent asks to rejoin (a Control 'rejoin' on its command key): answer
-        with a Resume on its resume key. True if the payload was such a request."""
-        try:
-            ctl = decode(payload, Control) if isinstance(payload, bytes) else payload
-        except WireError:
-            return False
-        if not isinstance(ctl, Control) or ctl.what != "rejoin":
-            return False
-        parts = key.split("/")
-        agent_id = int(parts[-2]) if parts[-2].isdigit() else 0
-        if not 1 <= agent_id <= self.s.n or ctl.info != f"agent/{agent_id}":
-            raise WireError("wrong_sender", f"rejoin request {ctl.info!r} on {key}")
-        rx = self.world.commands[agent_id - 1]
-        empty = np.zeros(0)
-        if not self.restart or (rx.lost and agent_id not in self.down):
-            why = ("run.restart is 'never'" if not self.restart else
-                   f"it was declared lost (run.rejoin_timeout = {self.rejoin_timeout:g} s)")
-            self._resume_pub(agent_id)(encode(Resume(agent_id, -1, self.k, 0, 0, empty, empty,
-                                                     empty, why)))
-            return True
-        if agent_id not in self.rejoining:
-            self.down.pop(agent_id, None)
-            self.suspects.pop(agent_id, None)
-            if self.world.realtime:
-                rx.restore()
-            first = -1 if self.world.realtime else rx.newest_seq + 1
-            self.rejoining[agent_id] = first
-        first = self.rejoining[agent_id]
-        rows = self._missed(agent_id, first)
-        mine = [m.row(agent_id) for m in rows]
-        t = np.array([m.t for m in rows])
-        a = np.concatenate([m.a for m in mine]) if rows else empty
-        b = np.concatenate([m.b for m in mine]) if rows else empty
-        self._resume_pub(agent_id)(encode(Resume(agent_id, first, self.k,
-                                                 rows[0].seq if rows else 0, len(rows), t, a,
-                                                 b, "")))
-        # A probe on the measurement key: once the agent hears it, its route exists.
-        self.pub_sense(encode(Control("probe", "world/0")))
-        return True
-
-    def _missed(self, agent_id: int, first: int) -> list[SenseAll]:
-        """Lockstep: the measurements a restarted agent needs again to compute the commands
-        from seq ``first`` on (the freshest one its sense link delivers by then, and later)."""
-        if first < 0 or not self.history:
-            return []
-        probe = self.s.receiver("sense", agent_id - 1)
-        lo = max(0, probe.due_at(first * self.s.period))
-        return [m for m in self.history if m.seq >= lo]
-
-    def _resume_pub(self, agent_id: int) -> Callable[[bytes], None]:
-        if agent_id not in self._resume_pubs:
-            self._resume_pubs[agent_id] = self._bus.publisher(keys.resume(self._run_id,
-                                                                          agent_id))
-        return self._resume_pubs[agent_id]
-
     def presence(self, key: str, what: str) -> None:
-        """An agent's liveliness token vanished (``alive/agent/<id>``): apply run.on_agent_loss."""
+        """An agent's liveliness token came or went: see world.membership."""
         self._stale = True
-        agent_id = self._agent_tokens.get(key)
-        if agent_id is None:  # a token under alive/agent/ of no agent of this run
-            if self.on_wire_error is not None:
-                name = "/".join(key.split("/")[-2:])[:80]
-                self.on_wire_error(WireError("wrong_sender", f"a liveliness token {name}: no "
-                                                             f"agent of this run"))
-            return
-        if what != "delete" or self.done or agent_id in self.down \
-                or self.world.commands[agent_id - 1].lost:
-            return
-        self.suspects[agent_id] = self.clock() if self.clock else -LOSS_GRACE
-        self.check_suspects()
-
-    @property
-    def watching(self) -> bool:
-        """Whether some agent is suspected gone or down (check_suspects has work)."""
-        return bool(self.suspects or self.down)
+        self.members.presence(key, what, self.k)
 
     def check_suspects(self) -> None:
-        """Apply run.on_agent_loss to agents gone for LOSS_GRACE without their last command
-        (with restarts: mark them down, and lose those down for run.rejoin_timeout)."""
-        for agent_id, since in list(self.suspects.items()):
-            if self.world.finished(agent_id):
-                del self.suspects[agent_id]  # it sent its last command and left: not a loss
-            elif not self.clock or self.clock() - since >= LOSS_GRACE:
-                del self.suspects[agent_id]
-                if self.restart:
-                    self._go_down(agent_id)
-                else:
-                    self._lose(agent_id)
-        for agent_id, since in list(self.down.items()):
-            if self.clock() - since >= self.rejoin_timeout:
-                del self.down[agent_id]
-                self._lose(agent_id, f"not back within run.rejoin_timeout = "
-                                     f"{self.rejoin_timeout:g} s")
-
-    def _go_down(self, agent_id: int) -> None:
-        self.rejoining.pop(agent_id, None)
-        self.down[agent_id] = self.clock()
-        interim = "wait"
-        if self.world.realtime:  # the world cannot wait: hold or zero until it is back
-            interim = "zero" if self.policy == "zero" else "hold"
-            self.world.lose(agent_id, self.k, interim)
-        self._event("agent_down", agent_id, meanwhile=interim)
-
-    def _lose(self, agent_id: int, why: str = "") -> None:
-        if self.policy == "abort":
-            raise AgentLost(f"agent {agent_id} is gone at tick {self.k} "
-                            f"(run.on_agent_loss = 'abort'{'; ' + why if why else ''})")
-        loss = self.world.lose(agent_id, self.k, self.policy)
-        self.losses.append(loss)
-        self._event("agent_lost", agent_id, policy=self.policy, **({"why": why} if why else {}))
+        self.members.check(self.k)
 
     def progress(self) -> bool:
         """Advance every tick the held commands allow; True if anything happened."""
-        if not (self._stale or self.suspects or self.down):  # (watching, without a call)
+        members = self.members
+        if not (self._stale or members.suspects or members.down):  # (watching, no call)
             return False  # nothing arrived that could complete this tick (see handle())
         self._stale = False
-        if self.watching:
-            self.check_suspects()
+        if members.suspects or members.down:
+            members.check(self.k)
         moved = False
         senses: list[SenseAll] = []  # sent together when the world must wait (or is done)
         # The newest frame goes out after the measurements: the agents, whom the next tick
@@ -341,8 +206,7 @@ class WorldRole:
                 k = self.k
                 if self._sensed < k and k % self.s.period == 0:
                     sense = self.world.sense(k)
-                    if self._keep_history:
-                        self.history.append(sense)
+                    members.remember(sense)
                     senses.append(sense)
                     self._sensed = k
                     moved = True

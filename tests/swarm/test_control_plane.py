@@ -287,9 +287,9 @@ def test_the_world_drops_tokens_of_agents_that_do_not_exist() -> None:
         for what in ("put", "delete"):
             role.presence(keys.alive(RUN, "agent", ident), what)
     assert {e.kind for e in errors} == {"wrong_sender"} and len(errors) == 12
-    assert role.suspects == {} and role.losses == []
+    assert role.members.suspects == {} and role.members.losses == []
     role.presence(keys.alive(RUN, "agent", 3), "delete")  # a real agent's is still heard
-    assert 3 in role.suspects
+    assert 3 in role.members.suspects
 
 
 # ---- a restarted agent: the world's Resume ---------------------------------------------------
@@ -363,7 +363,7 @@ def test_the_world_ignores_foreign_agent_tokens() -> None:
                      clock=lambda: 0.0)
     for ident in ("x", "", "99", "0", "-1", "2/extra"):
         role.presence(f"swarm/r/alive/agent/{ident}", "delete")
-    assert not role.suspects and not role.losses
+    assert not role.members.suspects and not role.members.losses
 
 
 def test_the_monitor_refuses_a_report_on_another_agents_key() -> None:

@@ -15,7 +15,8 @@ from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Command, Control, Resume, WireError
 from swarm.scenario import Scenario
 from swarm.wire.protocol import LOSS_GRACE
-from world.world import AgentLost, WorldRole
+from world.membership import AgentLost
+from world.world import WorldRole
 
 ROOT = Path(__file__).resolve().parents[2]
 RUN = "r"
@@ -76,7 +77,7 @@ def test_down_wait_rejoin_and_resume_from_the_first_missing_command() -> None:
     role.presence(keys.alive(RUN, "agent", 3), "delete")
     clock.now += LOSS_GRACE + 0.01
     role.check_suspects()
-    assert 3 in role.down and role.events[-1]["event"] == "agent_down"
+    assert 3 in role.members.down and role.members.events[-1]["event"] == "agent_down"
     for agent in (1, 2, 4):
         _feed(role, agent, range(10, 20))
     role.progress()
@@ -89,8 +90,8 @@ def test_down_wait_rejoin_and_resume_from_the_first_missing_command() -> None:
     assert [m.seq for m in senses] == [10, 11, 12] and all(m.agent == 3 for m in senses)
     _feed(role, 3, range(12, 20))
     role.progress()
-    assert role.k == 20 and role.events[-1]["event"] == "agent_rejoined"
-    assert role.events[-1]["seq"] == 12 and not role.down and errors == []
+    assert role.k == 20 and role.members.events[-1]["event"] == "agent_rejoined"
+    assert role.members.events[-1]["seq"] == 12 and not role.members.down and errors == []
 
 
 def _timed_out(role: WorldRole, clock: Clock) -> None:
@@ -106,7 +107,7 @@ def _timed_out(role: WorldRole, clock: Clock) -> None:
 def test_not_back_in_time_is_lost_and_refused() -> None:
     role, clock, errors, resume = _world("run.on_agent_loss=zero")
     _timed_out(role, clock)
-    assert role.events[-1]["event"] == "agent_lost" and "rejoin_timeout" in role.events[-1]["why"]
+    assert role.members.events[-1]["event"] == "agent_lost" and "rejoin_timeout" in role.members.events[-1]["why"]
     _rejoin(role)
     (answer,) = _answers(resume)
     assert "declared lost" in answer.refused
@@ -123,7 +124,7 @@ def test_realtime_holds_while_down_and_takes_it_back() -> None:
     role.presence(keys.alive(RUN, "agent", 3), "delete")
     clock.now += LOSS_GRACE + 0.01
     role.check_suspects()
-    assert role.world.commands[2].lost and role.events[-1]["meanwhile"] == "hold"
+    assert role.world.commands[2].lost and role.members.events[-1]["meanwhile"] == "hold"
     _rejoin(role)
     (answer,) = _answers(resume)
     assert (answer.first, answer.count, answer.refused) == (-1, 0, "")
