@@ -316,22 +316,6 @@ class Receiver:
             self.stats.add_age(j - self._held_seq * self.period)
         return self._held
 
-    def serve_perfect(self, seq: int, payload: Any, j: int) -> bool:
-        """push(seq, payload), waiting_for(j) and take(j) in one call, for the usual lockstep
-        case it alone accepts: a perfect link, message ``seq`` the one due at tick j (j =
-        seq * period) and no later one due yet, nothing buffered, not lost nor eager. True if
-        it served; False, having changed nothing, otherwise (then the three calls decide).
-        Tested equal to them."""
-        if not (self._perfect and j == seq * self.period and seq > self._held_seq
-                and seq >= self._due_seq and not self._buffer and not self.lost
-                and not self.eager):
-            return False
-        self._advance(j)  # counts message seq sent and delivered, and makes it the due one
-        self._held_seq, self._held = seq, payload
-        self._complete_at = j
-        self.stats.add_age(0)
-        return True
-
     def take_arrived(self, now: float) -> Any:
         """Realtime: hold the freshest message that has really arrived and whose emulated delay
         has elapsed by run time ``now`` [s], counted from the time it was sent (its ``t``).
