@@ -16,7 +16,7 @@ def read_events(out: Path) -> list[dict]:
 
 def make_certs(folder: Path, host: str = "127.0.0.1") -> dict[str, Path]:
     """A throwaway CA and one certificate it signed for ``host``, 127.0.0.1 and localhost
-    (RSA 2048, PEM; what the README's openssl recipe makes for each machine). Call again with
+    (RSA 2048, PEM; what the openssl recipe of docs/security.md makes for each machine). Call again with
     the same folder and another host for a second machine's certificate from the same CA."""
     import datetime
 

@@ -216,7 +216,7 @@ def _assert_equals_in_process(cfg: Path, out: Path, twin: Path) -> None:
 
 
 def test_the_two_machine_recipe_on_two_loopback_addresses(tmp_path: Path) -> None:
-    """The README's recipe: machine A (127.0.0.1) runs the supervisor with agents 3 and 4
+    """The recipe of docs/security.md: machine A (127.0.0.1) runs the supervisor with agents 3 and 4
     external; machine B (127.0.0.2, its own certificate from the same CA) starts them by
     hand. Mutual TLS, authentication and access control on; the run equals in-process."""
     cfg = _secured(tmp_path)
