@@ -21,15 +21,22 @@ def edge_gaps(p: np.ndarray, v: np.ndarray, parent: np.ndarray, r: float
     return d, phi
 
 
-def min_pair_distance(p: np.ndarray, chunk: int = 4096) -> tuple[float, int, int, int]:
+def min_pair_distance(p: np.ndarray, chunk: int = 4096, per_pair: np.ndarray | None = None
+                      ) -> tuple[float, int, int, int]:
     """The smallest distance between any two agents over a trajectory p (T, N, 3), with its
-    tick and the pair of ids. Vectorized in chunks of ticks to bound memory at large N."""
+    tick and the pair of ids. Vectorized in chunks of ticks to bound memory at large N.
+    ``per_pair`` (N (N - 1) / 2,), if given, receives each pair's smallest distance, pairs in
+    np.triu_indices(N, 1) order."""
     n = p.shape[1]
     iu, ju = np.triu_indices(n, 1)
     best = (np.inf, -1, 0, 0)
+    if per_pair is not None:
+        per_pair.fill(np.inf)
     for start in range(0, p.shape[0], chunk):
         block = p[start:start + chunk]
         dist = np.linalg.norm(block[:, iu] - block[:, ju], axis=-1)
+        if per_pair is not None and len(dist):
+            np.minimum(per_pair, dist.min(axis=0), out=per_pair)
         flat = int(np.argmin(dist))
         tick, pair = divmod(flat, dist.shape[1])
         if dist[tick, pair] < best[0]:
@@ -74,7 +81,13 @@ def summarize(scenario: Scenario, t: np.ndarray, p: np.ndarray, v: np.ndarray, u
     r = scenario.cfg["controller"]["r"]
     err = np.linalg.norm(p - p_star, axis=-1)  # (T, N)
     worst = err[:, 1:].max(axis=1)
-    dmin, tick, a, b = min_pair_distance(p)
+    n = p.shape[1]
+    per_pair = np.empty(n * (n - 1) // 2)
+    dmin, tick, a, b = min_pair_distance(p, per_pair=per_pair)
+    iu, ju = np.triu_indices(n, 1)
+    parent = scenario.parent
+    inside = (per_pair <= r) & (parent[ju] != iu) & (parent[iu] != ju)
+    close = [[int(iu[q]) + 1, int(ju[q]) + 1] for q in np.nonzero(inside)[0]]
     collided_edges = [ids[j] for j in range(d.shape[1]) if np.any(d[:, j] <= 0)]
     first = {}
     for j in range(d.shape[1]):
@@ -89,6 +102,11 @@ def summarize(scenario: Scenario, t: np.ndarray, p: np.ndarray, v: np.ndarray, u
         "min_pair_distance": dmin,
         "min_pair": {"ids": [a, b], "t": float(t[tick]) if tick >= 0 else None,
                      "below_r": bool(dmin < r)},
+        # two agents that are no edge of the graph but came within r: the paper's guarantee
+        # covers neighbours only (an edge inside r is a collision, collided_edges)
+        "non_neighbour_pairs_inside_r": {
+            "count": len(close), "pairs": close[:20],
+            "min_distance": float(per_pair[inside].min()) if close else None},
         "final_tracking_error": float(worst[-1]),
         "final_tracking_error_per_agent": {ids[j]: float(err[-1, j + 1])
                                            for j in range(len(ids))},

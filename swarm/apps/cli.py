@@ -18,7 +18,10 @@ import typer
 from swarm import config as config_mod
 from swarm.config import ConfigError, clip, clip_path
 
+# Plain help (no rich markup, which ate bracketed text such as [transport.auth]): click's
+# layout, readable at 80 columns, with the value names of command() below.
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  rich_markup_mode=None,
                   help="Emulate leader-follower formations with constructive barrier feedback.")
 
 
@@ -328,22 +331,76 @@ def up(
         raise typer.Exit(3)
 
 
-def _print_summary(directory: Path, s: dict) -> None:
-    from rich.console import Console
+#: A realtime run whose late ticks pass this fraction gets a warning at its end.
+LATE_WARN = 0.01
 
-    con = Console(stderr=False)
-    if "min_d" not in s:
-        con.print(f"[red]no trajectory recorded[/red] -> {directory}")
-        return
-    verdict = "[red]COLLISION[/red]" if s["collided"] else "[green]no collision[/green]"
+
+def lay_out(fields: list[str], width: int, sep: str = "  |  ") -> list[str]:
+    """Fields joined by ``sep`` into lines of at most ``width`` characters, a field never cut
+    (one longer than the width has a line of its own)."""
+    lines: list[str] = []
+    for f in fields:
+        if lines and len(lines[-1]) + len(sep) + len(f) <= width:
+            lines[-1] += sep + f
+        else:
+            lines.append(f)
+    return lines
+
+
+def summary_lines(s: dict, width: int) -> list[str]:
+    """The final lines of a run, laid out for a terminal ``width`` wide: the verdict on the
+    edges (a collision is some d_i <= 0) and, apart, the pairs of agents that are not
+    neighbours and came within r (the paper does not cover them); tracking; the run's speed,
+    how far an interrupted run got; a realtime run's timing."""
     ordered = sorted(s["min_d"].items(), key=lambda kv: kv[1])
     mins = ", ".join(f"d{k} {v:.3f}" for k, v in (ordered if len(ordered) <= 6 else ordered[:3]))
     if len(ordered) > 6:
-        mins += f" (smallest 3 of {len(ordered)} edges)"
-    con.print(f"{verdict}  min {mins}  | min pair distance {s['min_pair_distance']:.3f} m  "
-              f"| final tracking error {s['final_tracking_error']:.2e} m  "
-              f"| {s['ticks']} ticks at {s.get('ticks_per_second') or 0:.0f} ticks/s")
-    con.print(f"run directory: {directory}")
+        mins += f" (smallest 3 of {len(ordered)})"
+    hit = s.get("collided_edges", [])
+    if s["collided"]:
+        verdict = f"COLLISION: {len(hit)} of {len(ordered)} edges reached d_i <= 0"
+    else:
+        verdict = f"no collision: every edge kept d_i > 0"
+    fields = [verdict, f"min {mins}"]
+    pairs = s.get("non_neighbour_pairs_inside_r")
+    if pairs and pairs["count"]:
+        shown = ", ".join(f"{a}-{b}" for a, b in pairs["pairs"][:3])
+        more = ", ..." if pairs["count"] > 3 else ""
+        fields.append(f"{pairs['count']} non-neighbour pair{'s' * (pairs['count'] > 1)} "
+                      f"inside r ({shown}{more}; closest {pairs['min_distance']:.3f} m)")
+    else:
+        fields.append(f"min pair distance {s['min_pair_distance']:.3f} m")
+    fields.append(f"final tracking error {s['final_tracking_error']:.2e} m")
+    speed = s.get("ticks_per_second")
+    speed = f"{speed:.0f} ticks/s" if speed else "speed unknown"
+    if s.get("interrupted"):
+        fields.append(f"interrupted at tick {s['ticks']} of {s['ticks_expected']}, {speed}")
+    else:
+        fields.append(f"{s['ticks']} ticks at {speed}")
+    if "late_ticks_fraction" in s:
+        fields.append(f"realtime: {100 * s['late_ticks_fraction']:.1f} % of ticks late, "
+                      f"lateness p99 {1e3 * s['lateness_s']['p99']:.3g} ms")
+    return lay_out(fields, width)
+
+
+def _print_summary(directory: Path, s: dict) -> None:
+    from rich.console import Console
+
+    con = Console(stderr=False, highlight=False)
+    if "min_d" not in s:
+        con.print(f"[red]no trajectory recorded[/red] -> {directory}")
+        return
+    for line in summary_lines(s, con.width):
+        style = "red" if line.startswith("COLLISION") else "green" if \
+            line.startswith("no collision") else None
+        con.print(line, style=style, markup=False, soft_wrap=True)
+    con.print(f"run directory: {directory}", markup=False, soft_wrap=True)
+    late = s.get("late_ticks_fraction")
+    if late is not None and late > LATE_WARN:
+        typer.echo(f"warning: {100 * late:.1f} % of ticks were late (more than "
+                   f"{100 * LATE_WARN:g} %): this machine did not keep the realtime clock, so "
+                   f"real delays added to the emulated links' (summary.json: lateness_s)",
+                   err=True)
 
 
 @app.command()
@@ -623,6 +680,34 @@ def _on_sigterm(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
 
+#: The value names --help shows for options whose type does not say it.
+METAVARS = {"set_": "KEY=VALUE", "listen": "ENDPOINT", "connect": "ENDPOINT", "external": "ROLE",
+            "run_id": "ID"}
+TYPE_NAMES = {"str": "TEXT", "int": "INTEGER", "float": "FLOAT", "Path": "PATH"}
+
+
+def command():
+    """The click command of ``app`` with a value name for every option and argument that takes
+    a value (typer's own are type names in angle brackets, such as <list[str]>, and <bool>
+    for flags): KEY=VALUE for --set, [a|b] for choices, the type's name (PATH, INTEGER, ...)
+    otherwise, the argument's name for arguments."""
+    cmd = typer.main.get_command(app)
+    for sub in getattr(cmd, "commands", {}).values():
+        for param in sub.params:
+            if param.metavar is not None or getattr(param, "is_flag", False):
+                continue
+            desc = param.type_descriptor
+            if param.param_type_name == "argument":
+                param.metavar = param.name.upper()
+            elif desc.is_choice and desc.choices:
+                param.metavar = "[" + "|".join(str(getattr(c, "value", c))
+                                               for c in desc.choices) + "]"
+            else:
+                bare = param.bare_type().removeprefix("list[").removesuffix("]")
+                param.metavar = METAVARS.get(param.name, TYPE_NAMES.get(bare, bare.upper()))
+    return cmd
+
+
 def main() -> None:
     """The console entry: usage mistakes get one line on stderr and exit 2, like config ones."""
     try:
@@ -633,7 +718,10 @@ def main() -> None:
     abort = getattr(click.exceptions, "Abort", KeyboardInterrupt)
     signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        code = app(standalone_mode=False)
+        code = command()(standalone_mode=False)
+    except getattr(click.exceptions, "NoArgsIsHelpError", ()) as exc:  # bare `swarm`: usage
+        typer.echo(exc.ctx.get_help(), err=True)
+        sys.exit(2)
     except click.exceptions.UsageError as exc:
         where = exc.ctx.command_path if exc.ctx else "swarm"
         message = " ".join(exc.format_message().split())

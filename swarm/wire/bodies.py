@@ -127,6 +127,8 @@ MONITOR_FIELDS: dict[str, Callable[[Any], bool]] = {
     "min_pair_distance": _is_number,
     "pair_below_r": _CHECKS["bool"],
     "alerts": _is_int,
+    "edge_alerts": _is_int,
+    "pair_alerts": _is_int,
     "first_alerts": _list_of(_CHECKS["dict"]),
     "stopped": _CHECKS["str"],
 }

@@ -20,8 +20,9 @@ R = 0.3
 
 
 def brute_force(parent: list[int], frames: list[np.ndarray]) -> tuple[list, float, list]:
-    """Alerts (kind, ids, tick) on entering d_i <= 0 or dist <= r, the smallest pair distance,
-    and each edge's smallest d_i, by loops."""
+    """Alerts (kind, ids, tick) on an edge entering d_i <= 0 or two agents that are not
+    neighbours entering dist <= r, the smallest pair distance (over every pair), and each
+    edge's smallest d_i, by loops."""
     n = len(parent)
     alerts, edge_in, pair_in = [], {}, {}
     min_pair, min_d = math.inf, [math.inf] * (n - 1)
@@ -36,6 +37,8 @@ def brute_force(parent: list[int], frames: list[np.ndarray]) -> tuple[list, floa
             for j in range(i + 1, n):
                 dist = math.dist(p[i], p[j])
                 min_pair = min(min_pair, dist)
+                if parent[j] == i or parent[i] == j:
+                    continue  # a neighbour: its edge alert says it
                 if dist <= R and not pair_in.get((i, j)):
                     alerts.append(("pair", [i + 1, j + 1], tick))
                 pair_in[(i, j)] = dist <= R
@@ -56,6 +59,9 @@ def test_checks_equal_a_loop_over_every_edge_and_pair(n: int, seed: int) -> None
             Frame(tick, tick * 0.001, p.ravel(), np.zeros(3 * n), np.zeros(3 * n)))]
     alerts, min_pair, min_d = brute_force(parent, frames)
     assert sorted(got) == sorted(alerts)
+    verdict = mon.verdict()  # counted apart: collisions of edges, non-neighbours inside r
+    assert verdict["edge_alerts"] == sum(a[0] == "edge" for a in alerts)
+    assert verdict["pair_alerts"] == sum(a[0] == "pair" for a in alerts)
     assert mon.ticks_checked == len(frames)
     assert mon.min_pair == pytest.approx(min_pair, abs=1e-12)
     assert mon.min_d == pytest.approx(min_d, abs=1e-12)
@@ -87,26 +93,43 @@ def test_a_batch_is_checked_as_its_frames_one_by_one(n: int, seed: int, sizes: l
         assert getattr(batched, name).tobytes() == getattr(one, name).tobytes(), name
 
 
-def _render(n: int) -> str:
+def _render(n: int, closest: tuple[int, ...] = (5,), ticks: int = 1) -> str:
+    """The live table after ``ticks`` ticks with the agents of ``closest`` moved toward their
+    neighbours, each tick nearer (their edges the closest)."""
     from rich.console import Console
 
     parent = np.array([-1] + list(range(n - 1)))
     mon = SafetyMonitor(parent, R)
-    p = np.stack([-np.arange(n) * 1.0, np.zeros(n), np.zeros(n)], 1)
-    p[5] += [0.5, 0.0, 0.0]  # edge 6->5 is the closest
-    mon.check(Frame(0, 0.0, p.ravel(), np.zeros(3 * n), np.zeros(3 * n)))
+    for tick in range(ticks):
+        p = np.stack([-np.arange(n) * 1.0, np.zeros(n), np.zeros(n)], 1)
+        for k, i in enumerate(closest):
+            p[i] += [0.5 + 0.1 * k * (ticks - tick) / ticks, 0.0, 0.0]
+        mon.check(Frame(tick, tick * 0.001, p.ravel(), np.zeros(3 * n), np.zeros(3 * n)))
     view = LiveView(types.SimpleNamespace(ticks=100, parent=parent), mon)
     out = io.StringIO()
     Console(file=out, width=100, color_system=None).print(view._table())
     return out.getvalue()
 
 
+def _rows(text: str) -> list[str]:
+    return [line.split()[1] for line in text.splitlines() if "->" in line]
+
+
 def test_live_view_summarizes_a_large_swarm() -> None:
     text = _render(64)
-    rows = [line for line in text.splitlines() if "->" in line]
+    rows = _rows(text)
     assert len(rows) == 8  # the closest edges only
-    assert "6->5" in rows[0]  # closest first
+    assert "6->5" in rows  # the closest is shown
+    assert rows == sorted(rows, key=lambda e: int(e.split("->")[0]))  # in edge order
     assert "... 55 more" in text and "median" in text
+
+
+def test_live_view_rows_keep_their_order_and_count_ticks() -> None:
+    """Rows stay in edge order whichever edge is nearest now; the title counts the ticks
+    checked against the run's (a run of 100 ticks, ticks 0..99, ends at '100 of 100')."""
+    first, later = _render(8, closest=(5, 2), ticks=1), _render(8, closest=(2, 5), ticks=3)
+    assert _rows(first) == _rows(later) == [f"{i}->{i - 1}" for i in range(2, 9)]
+    assert "1 of 100 ticks" in first and "3 of 100 ticks" in later
 
 
 def test_live_view_lists_every_edge_of_a_small_swarm() -> None:

@@ -48,7 +48,7 @@ def one_line(proc: subprocess.CompletedProcess, code: int, *fragments: str,
     assert proc.returncode == code, (proc.returncode, proc.stderr)
     assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip()
-             and not (alerts and line.startswith("[monitor] ALERT"))]
+             and not (alerts and line.startswith(("[monitor] ALERT", "[monitor] tick")))]
     assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
     for fragment in fragments:
         assert fragment in lines[0], (fragment, lines[0])

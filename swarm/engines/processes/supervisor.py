@@ -185,6 +185,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     # what the supervisor drops of its reports and presence items
     errors = WireErrors("supervisor", late_probes=False)
     announced = False  # the interrupt is in events.jsonl
+    clock: dict[str, float] = {}  # the run's wall-clock start (t0) and where an interrupt cut it
     code = 0
     stats: dict[str, Any] = {"engine": "processes", "run_id": run_id, "mode": cfg["run"]["mode"],
                              "endpoints": {"hub": hub, "connect": links}, "topology": shape}
@@ -213,6 +214,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 stats["startup_s"] = time.monotonic() - started
                 start = {"t0": time.time() + 0.2, "config_digest": config_digest(cfg)}
                 ctl(encode(Control("start", json.dumps(start))))
+                clock["t0"] = start["t0"]
                 events("started", startup_s=round(stats["startup_s"], 4), run_id=run_id,
                        hub=hub)
 
@@ -232,6 +234,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 stats["peak_rss_mb"] = {c.name: c.done["peak_rss_mb"] for c in children
                                         if c.done and "peak_rss_mb" in c.done}
             except Interrupted as why:
+                clock["end"] = time.time()
                 events("interrupted", signal=str(why))
                 announced = True
             except _Failure as why:
@@ -240,14 +243,17 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
             finally:
                 noted = len(signals.got)
                 # a signal during the stop's grace period hurries it (SIGTERM at once)
-                _stop(children, ctl, reports, events, errors, lambda: len(signals.got) > noted)
+                _stop(children, ctl, reports, events, errors, lambda: len(signals.got) > noted,
+                      "interrupted" if signals.got else "end of run")
     finally:
         for c in children:  # belt and braces: nothing outlives the run
             if c.running():
                 c.proc.kill()
                 c.proc.wait()
     try:
-        summary = _finish(scenario, out, journal, children, stats, errors)
+        if signals.got:
+            clock.setdefault("end", time.time())
+        summary = _finish(scenario, out, journal, children, stats, errors, clock)
         if signals.got:  # however late it came, the run was interrupted
             if not announced:
                 events("interrupted", signal=signal.Signals(signals.got[0]).name)
@@ -484,12 +490,12 @@ def _reap(c: Child, events: Events) -> None:
 
 
 def _stop(children: list[Child], ctl: Any, reports: Any, events: Events,
-          errors: Callable[[WireError], None], hurry: Callable[[], bool] = lambda: False
-          ) -> None:
-    """Stop message, grace period (cut short once ``hurry()``), SIGTERM, SIGKILL; returns
-    when every child is reaped."""
+          errors: Callable[[WireError], None], hurry: Callable[[], bool] = lambda: False,
+          why: str = "end of run") -> None:
+    """Stop message (saying ``why``), grace period (cut short once ``hurry()``), SIGTERM,
+    SIGKILL; returns when every child is reaped."""
     try:
-        ctl(encode(Control("stop", "end of run")))
+        ctl(encode(Control("stop", why)))
     except Exception:
         pass
     deadline = time.monotonic() + GRACE
@@ -509,7 +515,10 @@ def _stop(children: list[Child], ctl: Any, reports: Any, events: Events,
 
 
 def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
-            stats: dict, errors: WireErrors) -> dict:
+            stats: dict, errors: WireErrors, clock: dict[str, float] | None = None) -> dict:
+    """The run's summary.json, written from the journal and the children's reports. With
+    ``clock["end"]`` (an interrupt) it says ``interrupted`` and, if the world could not report
+    its speed, the speed of the ticks recorded from ``clock["t0"]`` to the interrupt."""
     rec = read_journal(journal, scenario) if journal.exists() else Recorder(scenario)
     reports = {c.name: c.done or {} for c in children}
     world = reports.get("world", {})
@@ -525,6 +534,12 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
                 if cls in c.done.get("links", {}):
                     links[cls][str(c.ident)] = c.done["links"][cls]
     stats["links"] = links
+    clock = clock or {}
+    stats["interrupted"] = "end" in clock
+    if "end" in clock:
+        wall = clock["end"] - clock.get("t0", clock["end"])
+        if stats.get("ticks_per_second") is None and wall > 0:
+            stats.update(wall_time=wall, ticks_per_second=rec.recorded / wall)
     losses = world.get("agent_losses", [])
     stats["agent_losses"] = {"count": len(losses), "events": losses}
     happened = world.get("agent_events", [])  # also in events.jsonl, as they happened

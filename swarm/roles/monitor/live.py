@@ -1,4 +1,5 @@
-"""The monitor's live view on a terminal: a rich table of each edge's d_i."""
+"""The monitor's live view on a terminal (a rich table of each edge's d_i) and, where its
+output is not a terminal, a progress line."""
 
 from __future__ import annotations
 
@@ -8,9 +9,27 @@ from swarm.roles.monitor.monitor import SafetyMonitor
 from swarm.scenario import Scenario
 
 
+def progress_line(scenario: Scenario, mon: SafetyMonitor) -> str:
+    """One line of how far the run is: ticks checked of the run's, the smallest d_i so far,
+    the alerts of each kind."""
+    done, total = mon.ticks_checked, scenario.ticks
+    low = f", min d_i {mon.min_d.min():.3f} m" if done and len(mon.min_d) else ""
+    return f"[monitor] tick {done} of {total} ({100 * done / total:.0f} %){low}, {alerts(mon)}"
+
+
+def alerts(mon: SafetyMonitor) -> str:
+    """The alerts so far, of each kind: 'alerts: 0 edge collisions, 1 non-neighbour pair
+    inside r'."""
+    edges = sum(a.kind == "edge" for a in mon.alerts)
+    pairs = len(mon.alerts) - edges
+    return (f"alerts: {edges} edge collision{'s' * (edges != 1)}, {pairs} non-neighbour "
+            f"pair{'s' * (pairs != 1)} inside r")
+
+
 class LiveView:
-    """A rich table of each edge's d_i, refreshed a few times a second; above 16 edges it
-    summarizes (closest edges, min/median) instead of listing them all."""
+    """A rich table of each edge's d_i, refreshed a few times a second, in edge order; above
+    16 edges it shows the 8 of smallest min d_i (in edge order) and a summary (min/median)
+    instead of listing them all."""
 
     def __init__(self, scenario: Scenario, mon: SafetyMonitor):
         from rich.live import Live
@@ -23,13 +42,14 @@ class LiveView:
         from rich.table import Table as RichTable
 
         mon = self.mon
-        t = RichTable(title=f"swarm monitor: tick {max(mon.last_tick, 0)} / {self.s.ticks - 1}",
+        t = RichTable(title=f"swarm monitor: {mon.ticks_checked} of {self.s.ticks} ticks",
                       min_width=64)
         t.add_column("edge")
         t.add_column("d_i now [m]", justify="right")
         t.add_column("min d_i [m]", justify="right")
-        order = np.argsort(mon.last_d)
-        shown = order if len(order) <= 16 else order[:8]
+        order = np.arange(len(mon.min_d))
+        # rows in edge order; of a large swarm the closest edges so far, which change rarely
+        shown = order if len(order) <= 16 else np.sort(np.argsort(mon.min_d, kind="stable")[:8])
         for j in shown:
             now, low = mon.last_d[j], mon.min_d[j]
             style = "red" if low <= 0 else ("yellow" if low < 0.05 else "green")
@@ -38,8 +58,7 @@ class LiveView:
         if len(order) > 16:
             t.add_row(f"... {len(order) - 8} more", f"median {np.median(mon.last_d):.3f}",
                       f"min {mon.min_d.min():.3f}")
-        t.caption = (f"min pair distance {mon.min_pair:.3f} m (r = {mon.r:g}) | "
-                     f"alerts {len(mon.alerts)}")
+        t.caption = f"min pair distance {mon.min_pair:.3f} m (r = {mon.r:g}) | {alerts(mon)}"
         return t
 
     def start(self) -> None:

@@ -24,7 +24,9 @@ from swarm.wire.protocol import LOSS_GRACE
 
 @dataclass
 class Alert:
-    """An edge (``kind`` 'edge', ``ids`` [i, parent]) or a pair ('pair') that crossed r."""
+    """An edge (``kind`` 'edge', ``ids`` [i, parent]) that reached d_i <= 0 (a collision, what
+    the paper guarantees against), or two agents that are not neighbours ('pair', ``ids`` [i, j])
+    that came within r of each other (which the paper does not cover)."""
 
     kind: str
     ids: list[int]
@@ -51,6 +53,9 @@ class SafetyMonitor:
         n = len(self.parent)
         self.n = n
         self.iu, self.ju = np.triu_indices(n, 1)
+        # the pairs that are no edge of the graph: a neighbour inside r is an edge alert
+        parent = np.asarray(self.parent)
+        self._non_neighbour = (parent[self.ju] != self.iu) & (parent[self.iu] != self.ju)
         self.min_d = np.full(n - 1, np.inf)
         self.last_d = np.full(n - 1, np.inf)
         self.min_pair = np.inf
@@ -80,7 +85,7 @@ class SafetyMonitor:
         np.minimum(self.min_d, d.min(axis=0), out=self.min_d)
         if dist.size:
             self.min_pair = min(self.min_pair, float(dist.min()))
-        inside, pair_inside = d <= 0, dist <= self.r
+        inside, pair_inside = d <= 0, (dist <= self.r) & self._non_neighbour
         # a crossing: inside now, not inside at the tick before (the last call's for the first)
         edge_new = inside & ~np.vstack([self._edge_in[None], inside[:-1]])
         pair_new = pair_inside & ~np.vstack([self._pair_in[None], pair_inside[:-1]])
@@ -124,6 +129,8 @@ class SafetyMonitor:
             "min_pair_distance": float(self.min_pair),
             "pair_below_r": bool(self.min_pair <= self.r),
             "alerts": len(self.alerts),
+            "edge_alerts": sum(a.kind == "edge" for a in self.alerts),
+            "pair_alerts": sum(a.kind == "pair" for a in self.alerts),
             "first_alerts": [a.as_dict() for a in self.alerts[:20]],
         }
 

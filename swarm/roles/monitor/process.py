@@ -16,13 +16,20 @@ from swarm.wire import keys
 
 #: Seconds between two redraws of the live view.
 REDRAW_PERIOD = 0.25
+#: Seconds between two progress lines on stderr, where stdout is not a terminal.
+PROGRESS_PERIOD = 5.0
 
 
 def describe(alert: Alert) -> str:
-    """One line for an alert, as the monitor prints it."""
-    what = "d" if alert.kind == "edge" else "dist - r"
-    return (f"[monitor] ALERT t={alert.t:.3f} s {alert.kind} {alert.ids[0]}-{alert.ids[1]}: "
-            f"{what} = {alert.value:.4f} m")
+    """One line for an alert, as the monitor prints it: an edge's collision (d_i <= 0, what
+    the paper guarantees against) and two agents that are not neighbours inside r (which it
+    does not cover) are named apart."""
+    a, b = alert.ids
+    if alert.kind == "edge":
+        return (f"[monitor] ALERT t={alert.t:.3f} s edge {a}-{b} collision: "
+                f"d = {alert.value:.4f} m")
+    return (f"[monitor] ALERT t={alert.t:.3f} s pair {a}-{b} (not neighbours) inside r: "
+            f"dist - r = {alert.value:.4f} m")
 
 
 def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: list,
@@ -54,17 +61,18 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         agents = {keys.alive(run_id, "agent", i) for i in range(1, scenario.n + 1)}
         early = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout, alive=agents)
         view = None
-        if live and sys.stdout.isatty():
-            from swarm.roles.monitor.live import LiveView
+        from swarm.roles.monitor.live import LiveView, progress_line
 
+        if live and sys.stdout.isatty():
             view = LiveView(scenario, role.mon)
+        progress = live and view is None  # no terminal: a line every PROGRESS_PERIOD s
         stopped = None
         try:
             if view:
                 view.start()
             for item in early:
                 role.handle(*item)
-            last_draw = 0.0
+            last_draw = last_line = time.monotonic()
             while not role.done:
                 item = inbox.get(timeout=POLL)
                 while item is not None:
@@ -75,6 +83,9 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
                 if view and time.monotonic() - last_draw > REDRAW_PERIOD:
                     view.update()
                     last_draw = time.monotonic()
+                if progress and time.monotonic() - last_line > PROGRESS_PERIOD:
+                    print(progress_line(scenario, role.mon), file=sys.stderr, flush=True)
+                    last_line = time.monotonic()
         except Stop as why:
             stopped = str(why)
         finally:

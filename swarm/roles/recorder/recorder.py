@@ -49,9 +49,15 @@ class Recorder:
         self.seen[k] = True
         self.count += 1
 
+    @property
+    def recorded(self) -> int:
+        """How many ticks from the first are recorded without a gap (all, or the prefix that a
+        run cut short left)."""
+        return int(np.argmin(self.seen)) if not self.seen.all() else self.s.ticks
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The recorded ticks (a prefix if the run was cut short), with derived d, phi, p*."""
-        upto = int(np.argmin(self.seen)) if not self.seen.all() else self.s.ticks
+        upto = self.recorded
         t, p, v, u = self.t[:upto], self.p[:upto], self.v[:upto], self.u[:upto]
         r = self.s.cfg["controller"]["r"]
         d, phi = edge_gaps(p, v, self.s.parent, r)

@@ -1,0 +1,111 @@
+"""What a user reads on the console: the final lines of a run, laid out for the terminal's
+width, with edge collisions and non-neighbour pairs inside r apart; a realtime run's timing
+and its warning; the monitor's alert and progress lines; --help at 80 columns."""
+
+from __future__ import annotations
+
+import re
+import types
+
+import numpy as np
+import pytest
+
+from swarm.apps import cli
+from swarm.roles.monitor.live import progress_line
+from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.roles.monitor.process import describe
+from swarm.wire.messages import Frame
+
+SUMMARY = {
+    "ticks": 20001, "ticks_expected": 20001, "collided": False, "collided_edges": [],
+    "min_d": {"2": 0.081, "3": 0.126, "4": 0.104}, "min_pair_distance": 0.047,
+    "non_neighbour_pairs_inside_r": {"count": 1, "pairs": [[1, 3]], "min_distance": 0.047},
+    "final_tracking_error": 2.79e-4, "ticks_per_second": 1164.2,
+}
+
+
+@pytest.mark.parametrize("width", [40, 80, 120, 250])
+def test_final_lines_fit_the_terminal_and_never_cut_a_field(width: int) -> None:
+    lines = cli.summary_lines(SUMMARY, width)
+    fields = [f for line in lines for f in line.split("  |  ")]
+    assert all(len(line) <= width for line in lines if "  |  " in line), lines
+    assert not any(line.endswith("|") or line.startswith("|") for line in lines)
+    assert fields[0] == "no collision: every edge kept d_i > 0"
+    assert "1 non-neighbour pair inside r (1-3; closest 0.047 m)" in fields
+    assert "20001 ticks at 1164 ticks/s" in fields
+    if width >= 250:
+        assert len(lines) == 1
+    if width == 80:
+        assert len(lines) == 3
+
+
+def test_final_lines_count_edge_collisions_apart_from_pairs() -> None:
+    s = {**SUMMARY, "collided": True, "collided_edges": ["2", "4"],
+         "min_d": {"2": -0.2, "3": 0.1, "4": -0.01},
+         "non_neighbour_pairs_inside_r": {"count": 0, "pairs": [], "min_distance": None}}
+    text = "\n".join(cli.summary_lines(s, 80))
+    assert text.startswith("COLLISION: 2 of 3 edges reached d_i <= 0")
+    assert "non-neighbour" not in text and "min pair distance 0.047 m" in text
+
+
+def test_an_interrupted_run_says_where_and_how_fast() -> None:
+    s = {**SUMMARY, "ticks": 8852, "interrupted": True, "ticks_per_second": 1023.0}
+    assert "interrupted at tick 8852 of 20001, 1023 ticks/s" in cli.summary_lines(s, 80)[-1]
+
+
+def test_a_realtime_run_prints_its_timing_and_warns_past_one_percent(capsys) -> None:
+    late = {**SUMMARY, "late_ticks_fraction": 0.13, "lateness_s": {"p99": 0.257}}
+    cli._print_summary("runs/x", late)
+    out, err = capsys.readouterr()
+    assert "realtime: 13.0 % of ticks late, lateness p99 257 ms" in out
+    assert err.startswith("warning: 13.0 % of ticks were late (more than 1 %)")
+    cli._print_summary("runs/x", {**late, "late_ticks_fraction": 0.006})
+    out, err = capsys.readouterr()
+    assert "realtime: 0.6 % of ticks late" in out and err == ""
+
+
+def _monitor_with_alerts() -> SafetyMonitor:
+    """Agents 1 <- 2 <- 3 on a line: agent 3 folds back past agent 2 onto the leader (a pair
+    that is no edge inside r), then agent 2 onto the leader (an edge collision)."""
+    mon = SafetyMonitor(np.array([-1, 0, 1]), 0.3)
+    for tick, p in enumerate([[[0, 0, 0], [-1, 0, 0], [-2, 0, 0]],
+                              [[0, 0, 0], [-1, 0, 0], [-0.1, 0.0, 0]],
+                              [[0, 0, 0], [-0.2, 0, 0], [-0.1, 0.5, 0]]]):
+        mon.check(Frame(tick, tick * 0.001, np.ravel(p).astype(float), np.zeros(9),
+                        np.zeros(9)))
+    return mon
+
+
+def test_alert_lines_name_the_kind() -> None:
+    mon = _monitor_with_alerts()
+    lines = [describe(a) for a in mon.alerts]
+    assert lines == ["[monitor] ALERT t=0.001 s pair 1-3 (not neighbours) inside r: "
+                     "dist - r = -0.2000 m",
+                     "[monitor] ALERT t=0.002 s edge 2-1 collision: d = -0.1000 m"]
+    verdict = mon.verdict()
+    assert (verdict["edge_alerts"], verdict["pair_alerts"]) == (1, 1)
+
+
+def test_the_progress_line_counts_ticks_and_alerts() -> None:
+    line = progress_line(types.SimpleNamespace(ticks=12), _monitor_with_alerts())
+    assert line == ("[monitor] tick 3 of 12 (25 %), min d_i -0.100 m, alerts: 1 edge "
+                    "collision, 1 non-neighbour pair inside r")
+
+
+@pytest.mark.parametrize("name", [name for name, c in cli.command().commands.items()
+                                  if not c.hidden])
+def test_help_reads_well_at_80_columns(name: str, monkeypatch, capsys) -> None:
+    monkeypatch.setenv("COLUMNS", "80")
+    with pytest.raises(SystemExit) as done:
+        cli.command().main([name, "--help"], prog_name="swarm")
+    assert done.value.code == 0
+    text = capsys.readouterr().out
+    assert all(len(line) <= 80 for line in text.splitlines()), text
+    assert not re.search(r"<(bool|list\[|str>|int>|float>)", text), text
+    assert "╭" not in text  # click's plain layout, not rich's narrow panels
+    if name == "users":
+        assert "for\n  [transport.auth]" in text or "for [transport.auth]" in text
+    if name in ("world", "agent", "monitor"):
+        assert "tls/ if the config has [transport.tls], else tcp/" in " ".join(text.split())
+    if name == "up":
+        assert "--set KEY=VALUE" in text and "--plots / --no-plots" in text
