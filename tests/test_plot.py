@@ -93,7 +93,7 @@ def test_plot_run_writes_three_pngs_n4(pair: tuple[Path, Path], tmp_path: Path,
     run, overlay = pair
     out = tmp_path / "figs" / ("overlay" if with_overlay else "single")
     paths = plot.plot_run(run, overlay=overlay if with_overlay else None, out_dir=out)
-    assert [p.name for p in paths] == NAMES
+    assert [p.name for p in paths] == plot.figure_names(overlay if with_overlay else None)
     assert all(p.parent == out for p in paths)
     for p in paths:
         check_png(p)
@@ -104,7 +104,8 @@ def test_plot_run_n20_defaults_to_run_dir(tmp_path: Path) -> None:
     run = make_run(tmp_path / "df20", 20)
     overlay = make_run(tmp_path / "none20", 20, barrier="none", collide=True)
     paths = plot.plot_run(run, overlay=overlay)
-    assert paths == [run / name for name in NAMES]
+    assert paths == [run / name for name in plot.figure_names(overlay)]
+    assert [p.name for p in paths] == [n.replace(".png", "-vs-none20.png") for n in NAMES]
     for p in paths:
         check_png(p)
 
@@ -125,10 +126,10 @@ def test_distance_range_shows_overlay_crossing(pair: tuple[Path, Path],
     d_overlay = np.load(overlay / "trajectory.npz")["d"]
     assert d_overlay.min() < -0.1  # the fixture really collides
     plot.plot_run(run, overlay=overlay)
-    ax = figures["distances.png"].axes[0]
+    ax = figures["distances-vs-none.png"].axes[0]
     low, high = ax.get_ylim()
     assert low < d_overlay.min() and high > 0
-    texts = legend_texts(figures["distances.png"])
+    texts = legend_texts(figures["distances-vs-none.png"])
     assert any(t.startswith("divergent_flow") for t in texts)
     assert any(t.startswith("none") and "collided" in t for t in texts)
     # Each edge's legend entry carries both minima, the overlay's one being negative.
@@ -149,19 +150,20 @@ def test_titles_and_labels_from_summary_or_dir_name(tmp_path: Path,
 
 def test_large_n_has_no_per_agent_legend(tmp_path: Path, figures: dict[str, Any]) -> None:
     run = make_run(tmp_path / "df20", 20)
-    plot.plot_run(run, overlay=make_run(tmp_path / "none20", 20, barrier="none", collide=True))
-    for name in NAMES:
+    overlay = make_run(tmp_path / "none20", 20, barrier="none", collide=True)
+    plot.plot_run(run, overlay=overlay)
+    for name in plot.figure_names(overlay):
         texts = legend_texts(figures[name])
         assert not any(t.startswith("agent ") for t in texts), name
         assert len(texts) <= 12, (name, texts)
-    ax = figures["distances.png"].axes[0]
+    ax = figures["distances-vs-none20.png"].axes[0]
     # Band mode: a min line per run (plus median lines and markers), not one line per edge.
     assert len(ax.get_lines()) < 19
 
 
 def test_small_n_legend_names_agents(pair: tuple[Path, Path], figures: dict[str, Any]) -> None:
     plot.plot_run(*pair)
-    texts = legend_texts(figures["trajectories.png"])
+    texts = legend_texts(figures["trajectories-vs-none.png"])
     assert [t for t in texts if t.startswith("agent ")] == [
         "agent 1 (leader)", "agent 2", "agent 3", "agent 4"]
 
@@ -224,3 +226,96 @@ def test_relative_state_errors_vanish_on_the_desired_formation(tmp_path: Path) -
     np.testing.assert_allclose(e_err[0], [np.hypot(2.0, 0.1), 0.1, 0.1])
     assert e_err[-1].max() < 1e-6 and nu_err[-1].max() < 1e-6
     np.testing.assert_allclose(plot.tracking_error(run)[:, 0], 0.0)  # leader on p*_1
+
+
+def test_an_overlay_never_replaces_the_runs_own_figures(pair: tuple[Path, Path],
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    def save(fig: Any, path: Path, tight: bool = False) -> Path:  # a file per figure, quickly
+        Path(path).write_text(fig.axes[0].get_title() or fig.texts[0].get_text())
+        plot.plt.close(fig)
+        return path
+
+    monkeypatch.setattr(plot, "_save", save)
+    run, overlay = pair
+    own = {p.name: p.read_bytes() for p in plot.plot_run(run)}
+    drawn = plot.plot_run(run, overlay=overlay)
+    assert {p.name for p in drawn}.isdisjoint(own)
+    assert {name: (run / name).read_bytes() for name in own} == own
+
+
+def test_a_run_without_ticks_is_one_clear_error(tmp_path: Path) -> None:
+    run = make_run(tmp_path / "df", 4)
+    arrays = dict(np.load(run / "trajectory.npz"))
+    for key in ("t", "p", "v", "u", "d", "phi", "p_star"):
+        arrays[key] = arrays[key][:0]
+    np.savez(run / "trajectory.npz", **arrays)
+    with pytest.raises(ValueError, match="recorded no tick; there is nothing to draw"):
+        plot.plot_run(run)
+
+
+def test_trajectory_legend_and_drawing_order(pair: tuple[Path, Path],
+                                             figures: dict[str, Any]) -> None:
+    """Without an overlay the legend says 'final position'; with one, dashed lines come after
+    (over) the solid ones, which are drawn lighter; the start rings come after the end disks,
+    so a static leader shows both."""
+    run, overlay = pair
+    plot.plot_run(run)
+    texts = legend_texts(figures["trajectories.png"])
+    assert "final position" in texts and not any("solid run" in t for t in texts)
+    plot.plot_run(run, overlay=overlay)
+    fig = figures["trajectories-vs-none.png"]
+    assert "final position, solid run" in legend_texts(fig)
+    lines = fig.axes[0].get_lines()
+    styles = [line.get_linestyle() for line in lines]
+    assert styles == ["-"] * 4 + ["--"] * 4
+    assert all(line.get_alpha() < 1 for line in lines[:4])
+    disks_then_rings = [len(c.get_facecolors()) > 0 for c in fig.axes[0].collections]
+    assert disks_then_rings[-3:-1] == [True, False]  # end disks, start rings, then p* crosses
+
+
+def test_error_axes_hold_every_curve_of_an_overlay(pair: tuple[Path, Path],
+                                                   figures: dict[str, Any]) -> None:
+    run, overlay = pair
+    plot.plot_run(run, overlay=overlay)
+    for ax in figures["errors-vs-none.png"].axes:
+        low = ax.get_ylim()[0]
+        for line in ax.get_lines():
+            y = np.asarray(line.get_ydata(), dtype=float)
+            y = y[np.isfinite(y) & (y > 0)]
+            assert not len(y) or y.min() >= low, (ax.get_title(loc="left"), y.min(), low)
+
+
+def test_band_legends_take_the_bands_colour(tmp_path: Path, figures: dict[str, Any]) -> None:
+    from matplotlib.colors import to_rgb
+
+    plot.plot_run(make_run(tmp_path / "df16", 16))
+    for name in ("distances.png", "errors.png"):
+        fig = figures[name]
+        legend = next(ax.get_legend() for ax in fig.axes if ax.get_legend())
+        swatch = next(h for h in legend.legend_handles if "min-max" in h.get_label())
+        band = next(c for ax in fig.axes for c in ax.collections
+                    if len(c.get_facecolors()) and c.get_facecolors()[0][3] < 0.5)
+        assert to_rgb(swatch.get_facecolor()) == pytest.approx(to_rgb(band.get_facecolors()[0]))
+
+
+def test_animate_writes_a_gif(tmp_path: Path) -> None:
+    from PIL import Image
+
+    run = make_run(tmp_path / "df", 4, steps=101)
+    path = plot.animate_run(run, tmp_path / "a.gif", frames=4, dpi=30)
+    with Image.open(path) as gif:
+        assert gif.format == "GIF" and gif.n_frames >= 3
+    assert plot.plt.get_fignums() == []
+
+
+def test_plot_command_errors_are_one_line(pair: tuple[Path, Path], tmp_path: Path,
+                                          capsys) -> None:
+    from swarm.apps import cli
+
+    run, _ = pair
+    other = make_run(tmp_path / "five", 5)
+    assert cli.command().main(["plot", str(run), "--overlay", str(other)],
+                              standalone_mode=False) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --overlay") and "has 5 agents" in err
+    assert len(err.strip().splitlines()) == 1

@@ -406,19 +406,31 @@ def _print_summary(directory: Path, s: dict) -> None:
 @app.command()
 def plot(
     run_dir: Annotated[Path, typer.Argument(help="A run directory")],
-    overlay: Annotated[Optional[Path], typer.Option(help="A second run drawn dashed (e.g. "
-                                                         "barrier off)")] = None,
+    overlay: Annotated[Optional[Path], typer.Option(
+        help="A second run of the same formation drawn dashed (e.g. barrier off); its figures "
+             "are named <figure>-vs-<OVERLAY's folder>.png")] = None,
+    to: Annotated[Optional[Path], typer.Option(
+        "--to", metavar="DIR", help="Write the figures in DIR (default: RUN_DIR)")] = None,
+    animate: Annotated[bool, typer.Option(
+        help="Also write animation.gif: the agents moving, d_i traced beside them")] = False,
 ) -> None:
     """Redraw a run's figures, optionally over a second run the way the paper's Fig. 5-6 do."""
-    from swarm.apps.plot import plot_run
+    from swarm.apps.plot import ANIMATION_FILE, animate_run, plot_run
 
     for d in [run_dir] + ([overlay] if overlay else []):
         if not (d / "trajectory.npz").is_file():
             fail(f"{clip_path(d)}: expected a run directory with trajectory.npz")
+    if to is not None and to.exists() and not to.is_dir():
+        fail(f"--to {clip_path(to)}: expected a directory, found a file")
+    target = to if to is not None else run_dir
     try:
-        paths = plot_run(run_dir, overlay)
+        paths = plot_run(run_dir, overlay, target)
+        if animate:
+            paths.append(animate_run(run_dir, target / ANIMATION_FILE))
+    except ValueError as exc:  # a run that cannot be drawn, an overlay of another formation
+        fail(clip(str(exc), 2 * config_mod.ECHO_MAX))
     except OSError as exc:
-        fail(_cannot_finish(run_dir, exc, "the figures"), 4)
+        fail(_cannot_finish(target, exc, "the figures"), 4)
     for path in paths:
         typer.echo(path)
 

@@ -13,6 +13,7 @@ j = parent(i); d_i = |e_i| - r (the safety distance r); e*_i = p*_i - p*_j and n
 from __future__ import annotations
 
 import json
+import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -90,6 +91,8 @@ def load_run(run_dir: Path) -> Run:
             raise ValueError(f"{path}: missing arrays {', '.join(missing)}")
         arrays = {k: np.asarray(npz[k]) for k in REQUIRED_ARRAYS}
     t, p = arrays["t"].astype(float), arrays["p"]
+    if t.ndim == 1 and t.size == 0:
+        raise ValueError(f"{run_dir}: the run recorded no tick; there is nothing to draw")
     if t.ndim != 1 or t.size < 1:
         raise ValueError(f"{path}: t: expected shape (T,) with T >= 1, got {t.shape}")
     n_steps = t.size
@@ -253,6 +256,21 @@ def _style_handles(labels: tuple[str, str], overlay: Run | None) -> list[Line2D]
     return handles
 
 
+def _band_handles(runs: list[tuple[Run, str, Any]], labels: tuple[str, str], top: str | None,
+                  middle: str, spread: str) -> list[Any]:
+    """Legend entries of banded figures (above MAX_LEGEND_AGENTS), each in the colour its
+    band is drawn in: each run's line style and colour, then what the thick line (``top``),
+    the thin line and the band mean, in the first run's colour."""
+    handles: list[Any] = [Line2D([], [], color=color, ls=style, lw=1.5, label=label)
+                          for (_, style, color), label in zip(runs, labels)]
+    color = runs[0][2]
+    if top:
+        handles.append(Line2D([], [], color=color, lw=1.3, label=top))
+    handles += [Line2D([], [], color=color, lw=0.8, alpha=0.7, label=middle),
+                plt.Rectangle((0, 0), 1, 1, color=color, alpha=0.18, lw=0, label=spread)]
+    return handles
+
+
 def _save(fig: Any, path: Path, tight: bool = False) -> Path:
     try:
         # A 3D box's tick labels can fall outside the figure; a tight bbox keeps them in.
@@ -275,9 +293,11 @@ def _last_finite(p: np.ndarray) -> np.ndarray:
 
 # ---- Fig. 5: trajectories --------------------------------------------------------------------
 
-def _set_equal_3d(ax: Any, points: np.ndarray) -> None:
-    """Same scale on x, y, z; a flat axis still gets a fifth of the largest span so that a
-    planar formation does not collapse into a line."""
+def _set_box_3d(ax: Any, points: np.ndarray) -> None:
+    """Each axis spans its points (a flat one at least a twentieth of the longest span); the
+    box's sides follow the spans but none is shorter than half the longest, so that paths
+    along one axis still show their sideways motion (the scales then differ: read the
+    ticks), and the box fills the figure instead of lying in it as a thin bar."""
     ok = np.isfinite(points).all(axis=1)
     if ok.any():
         lo, hi = points[ok].min(axis=0), points[ok].max(axis=0)
@@ -285,21 +305,22 @@ def _set_equal_3d(ax: Any, points: np.ndarray) -> None:
         lo, hi = np.zeros(3), np.ones(3)
     span = hi - lo
     big = max(float(span.max()), 1e-6)
-    span = np.maximum(span, 0.2 * big) * 1.08
+    span = np.maximum(span, 0.05 * big) * 1.08
     mid = (lo + hi) / 2
     ax.set_xlim(mid[0] - span[0] / 2, mid[0] + span[0] / 2)
     ax.set_ylim(mid[1] - span[1] / 2, mid[1] + span[1] / 2)
     ax.set_zlim(mid[2] - span[2] / 2, mid[2] + span[2] / 2)
-    ax.set_box_aspect(tuple(span))
+    ax.set_box_aspect(tuple(np.maximum(span, 0.5 * span.max())), zoom=1.1)
 
 
 def plot_trajectories(run: Run, overlay: Run | None, path: Path) -> Path:
-    """3D paths, hollow disks at p(0), filled at p(T), crosses at p*(T) (paper Fig. 5)."""
+    """3D paths, rings at p(0), filled disks at p(T), crosses at p*(T) (paper Fig. 5); an
+    overlay dashed, on top of this run's lines (drawn lighter then)."""
     n = run.n
     colors = _agent_colors(n)
     few = n <= MAX_LEGEND_AGENTS
     marker_size = 40 if few else 14
-    fig = plt.figure(figsize=(10.5, 7.5))
+    fig = plt.figure(figsize=(10.5, 6.5))
     # The legend (and colour bar) get their own cell: inside or beside a 3D box they land on
     # its panes or its axis labels.
     grid = fig.add_gridspec(1, 2, width_ratios=(4.0, 1.3), wspace=0.3)
@@ -310,26 +331,30 @@ def plot_trajectories(run: Run, overlay: Run | None, path: Path) -> Path:
     # the desired-position cross stays visible over the final-position disks.
     ax.computed_zorder = False
     clouds = []
-    for r, style in ((overlay, OVERLAY_STYLE), (run, RUN_STYLE)):
+    for r, style in ((run, RUN_STYLE), (overlay, OVERLAY_STYLE)):
         if r is None:
             continue
         idx = _sample_index(r.t.size)
+        lighter = r is run and overlay is not None  # the dashed run stays visible on it
         for i in range(n):
             xyz = r.p[idx, i]
             ax.plot(xyz[:, 0], xyz[:, 1], xyz[:, 2], ls=style, color=colors[i],
-                    lw=1.4 if few else 0.7)
+                    lw=(1.4 if few else 0.7) * (1.0 if r is run else 1.2),
+                    alpha=0.45 if lighter else 1.0)
         clouds.append(r.p[idx].reshape(-1, 3))
-    ax.scatter(*run.p[0].T, marker="o", s=marker_size, facecolors="none", edgecolors=colors,
-               linewidths=1.2, depthshade=False)
     if overlay is not None:
         ax.scatter(*_last_finite(overlay.p).T, marker="D", s=marker_size * 1.2, c=colors,
                    edgecolors="k", linewidths=0.5, depthshade=False)
     ax.scatter(*_last_finite(run.p).T, marker="o", s=marker_size, c=colors, edgecolors="k",
                linewidths=0.5, depthshade=False)
+    # The start rings after the end disks and wider: an agent that ends where it started (a
+    # static leader) shows both.
+    ax.scatter(*run.p[0].T, marker="o", s=marker_size * 2.2, facecolors="none",
+               edgecolors=colors, linewidths=1.3, depthshade=False)
     ax.scatter(*run.p_star[-1].T, marker="+", s=marker_size * 6, c=colors,
                linewidths=1.5 if few else 1.0, depthshade=False)
     clouds.append(run.p_star[-1])
-    _set_equal_3d(ax, np.concatenate(clouds))
+    _set_box_3d(ax, np.concatenate(clouds))
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
         axis.set_major_locator(MaxNLocator(4))
     # Extra label padding: on a foreshortened 3D axis the label otherwise sits on a tick label.
@@ -340,8 +365,9 @@ def plot_trajectories(run: Run, overlay: Run | None, path: Path) -> Path:
     labels = _labels(run, overlay)
     handles = _style_handles(labels, overlay)
     handles += [
-        Line2D([], [], ls="", marker="o", mfc="none", mec="k", label="initial position"),
-        Line2D([], [], ls="", marker="o", mfc="0.5", mec="k", label="final position, solid run"),
+        Line2D([], [], ls="", marker="o", ms=9, mfc="none", mec="k", label="initial position"),
+        Line2D([], [], ls="", marker="o", mfc="0.5", mec="k",
+               label="final position" + (", solid run" if overlay is not None else "")),
     ]
     if overlay is not None:
         handles.append(Line2D([], [], ls="", marker="D", mfc="0.5", mec="k",
@@ -422,10 +448,9 @@ def plot_distances(run: Run, overlay: Run | None, path: Path) -> Path:
         if overlay is not None:
             _edge_band(ax, overlay, OVERLAY_STYLE, "C1", labels[1])
         handles, _ = ax.get_legend_handles_labels()
-        handles += [Line2D([], [], color="0.3", lw=0.8, alpha=0.7, label="median over edges"),
-                    plt.Rectangle((0, 0), 1, 1, color="0.3", alpha=0.18,
-                                  label="min-max over edges"),
-                    Line2D([], [], ls="", marker="v", color="k", label="lowest point")]
+        handles += _band_handles([(run, RUN_STYLE, "C0")], labels, None, "median over edges",
+                                 "min-max over edges")[1:]
+        handles.append(Line2D([], [], ls="", marker="v", color="C0", label="lowest point"))
 
     # The y range always holds 0 and every minimum, so a crossing in either run is visible.
     low, high = _finite_range(*(r.d for r in runs))
@@ -469,9 +494,10 @@ def plot_errors(run: Run, overlay: Run | None, path: Path) -> Path:
         series = [(r, style, color, sig[j]) for (r, style, color), sig in zip(runs, signals)]
         peak = max(_finite_range(*(s for *_, s in series), default=(1.0, 1.0))[1], 1e-12)
         smallest = _finite_range(*(s[s > 0] for *_, s in series), default=(peak, peak))[0]
-        # Log scale shows convergence over decades, but at most 8 of them: below the floor a
-        # curve just leaves the axes (clipping it there would draw a fake steady-state error).
-        floor = max(peak * 1e-8, smallest / 2)
+        # Log scale shows convergence over decades, down to the smallest error of either run
+        # (a run without the barrier converges to rounding), so no curve leaves the axes;
+        # only below 1e-16 of the peak, rounding's own noise, is left out.
+        floor = max(peak * 1e-16, smallest / 2)
         ax.set_yscale("log", nonpositive="mask")
         for r, style, color, s in series:
             if few:
@@ -488,44 +514,145 @@ def plot_errors(run: Run, overlay: Run | None, path: Path) -> Path:
         ax.yaxis.set_minor_locator(NullLocator())
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-        ax.text(0.99, 0.95, what, transform=ax.transAxes, ha="right", va="top", fontsize=9)
-    handles = _style_handles(labels, overlay)
+        ax.set_title(what, loc="left", fontsize=9)  # above the axes: never on a curve
     if few:
+        handles = _style_handles(labels, overlay)
         handles += [Line2D([], [], color=colors[i], label=f"agent {i + 1}")
                     for i in range(1, run.n)]
-        axes[0].legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    else:
-        handles += [Line2D([], [], color="0.3", lw=1.3, label="max over followers"),
-                    Line2D([], [], color="0.3", lw=0.8, alpha=0.7, label="median"),
-                    plt.Rectangle((0, 0), 1, 1, color="0.3", alpha=0.18, label="min-max")]
-        axes[0].legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    else:  # the legend in the colours of the bands
+        handles = _band_handles(runs, labels, "max over followers", "median over followers",
+                                "min-max over followers")
+    axes[0].legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     axes[-1].set_xlim(min(r.t[0] for r, *_ in runs), max(r.t[-1] for r, *_ in runs))
     axes[-1].set_xlabel("t [s]")
-    axes[0].set_title(_title("State errors", run, overlay), fontsize=10)
+    fig.suptitle(_title("State errors", run, overlay), fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
 
+FIGURES = ("trajectories", "distances", "errors")
+
+
+def figure_names(overlay: Path | None) -> list[str]:
+    """The file names of a run's figures: trajectories.png, ...; drawn over an ``overlay``,
+    trajectories-vs-<overlay's folder name>.png, ..., so that they never replace the run's
+    own."""
+    if overlay is None:
+        return [f"{name}.png" for name in FIGURES]
+    tag = re.sub(r"[^A-Za-z0-9._-]+", "_", Path(overlay).resolve().name)[:60] or "overlay"
+    return [f"{name}-vs-{tag}.png" for name in FIGURES]
+
+
 def plot_run(run_dir: Path, overlay: Path | None = None, out_dir: Path | None = None
              ) -> list[Path]:
-    """Write trajectories.png, distances.png and errors.png for ``run_dir`` (with ``overlay``
-    drawn dashed) into ``out_dir`` (default ``run_dir``); returns the written paths."""
+    """Write the three figures of ``run_dir`` (with ``overlay`` drawn dashed, under the names
+    of figure_names) into ``out_dir`` (default ``run_dir``); returns the written paths.
+    Raises ValueError (one line) for a run that cannot be drawn or an overlay of another
+    formation."""
     run = load_run(Path(run_dir))
     other = load_run(Path(overlay)) if overlay is not None else None
     if other is not None and (other.n != run.n or not np.array_equal(other.parent, run.parent)):
         # Colours and edge labels are per agent id, so they must mean the same agents.
-        raise ValueError(f"overlay {overlay} ({other.n} agents, parent {other.parent.tolist()}) "
-                         f"does not match run {run_dir} ({run.n} agents, parent "
-                         f"{run.parent.tolist()}); an overlay must be the same formation")
+        if other.n != run.n:
+            what = f"has {other.n} agents, the run {run_dir} has {run.n}"
+        else:
+            k = int(np.nonzero(other.parent != run.parent)[0][0])
+            what = (f"agent {k + 1} follows agent {other.parent[k] + 1} there, agent "
+                    f"{run.parent[k] + 1} in the run {run_dir}")
+        raise ValueError(f"--overlay {overlay}: {what}; an overlay must be a run of the same "
+                         f"formation (the same agents and neighbours)")
     out = Path(out_dir) if out_dir is not None else Path(run_dir)
     if out.name == TRAJECTORY_FILE:
         out = out.parent
     out.mkdir(parents=True, exist_ok=True)
+    names = figure_names(overlay)
     with warnings.catch_warnings():
         # A diverged stretch (NaN in every column) is expected in a barrier-off run.
         warnings.filterwarnings("ignore", message="All-NaN slice", category=RuntimeWarning)
         return [
-            plot_trajectories(run, other, out / "trajectories.png"),
-            plot_distances(run, other, out / "distances.png"),
-            plot_errors(run, other, out / "errors.png"),
+            plot_trajectories(run, other, out / names[0]),
+            plot_distances(run, other, out / names[1]),
+            plot_errors(run, other, out / names[2]),
         ]
+
+
+# ---- animation -------------------------------------------------------------------------------
+
+ANIMATION_FILE = "animation.gif"
+
+
+def animate_run(run_dir: Path, path: Path, frames: int = 90, fps: int = 10, dpi: int = 80
+                ) -> Path:
+    """A GIF of the run (matplotlib's PillowWriter): the agents moving in 3D with short
+    trails and their edges drawn, beside d_i(t) traced up to the frame's time with the safety
+    line d = 0. ``frames`` frames evenly over the run, played at ``fps``."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    run = load_run(Path(run_dir))
+    if run.t.size < 2:
+        raise ValueError(f"{run_dir}: the run recorded {run.t.size} tick; an animation needs "
+                         f"at least 2")
+    n = run.n
+    colors = _agent_colors(n)
+    # Frames evenly over the agents' motion rather than over time (half of each): where the
+    # swarm moves fast there are more of them, and the title says the time.
+    speed = np.nan_to_num(np.linalg.norm(np.diff(run.p, axis=0), axis=-1).sum(axis=1))
+    travel = np.concatenate([[0.0], np.cumsum(speed)])
+    travel = travel / max(travel[-1], 1e-12) + np.linspace(0.0, 1.0, run.t.size)
+    ticks = np.unique(np.searchsorted(travel, np.linspace(0.0, 2.0, frames)).clip(
+        0, run.t.size - 1))
+    trail = max(1, run.t.size // 12)  # the last twelfth of the run behind each agent
+    fig = plt.figure(figsize=(9.6, 4.2))
+    grid = fig.add_gridspec(1, 2, width_ratios=(1.5, 1.0))
+    ax = fig.add_subplot(grid[0], projection="3d")
+    ax_d = fig.add_subplot(grid[1])
+    ax.computed_zorder = False
+    _set_box_3d(ax, np.concatenate([run.p[ticks].reshape(-1, 3), run.p_star[-1]]))
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(3))
+        axis.set_tick_params(labelsize=7)
+    ax.scatter(*run.p_star[-1].T, marker="+", s=60, c=colors, depthshade=False)
+    trails = [ax.plot([], [], [], color=colors[i], lw=1.0, alpha=0.6)[0] for i in range(n)]
+    edges = [ax.plot([], [], [], color="0.4", lw=0.6)[0] for _ in range(n - 1)]
+    dots = ax.scatter(*run.p[0].T, s=30 if n <= MAX_LEGEND_AGENTS else 10, c=colors,
+                      edgecolors="k", linewidths=0.4, depthshade=False)
+    low, high = _finite_range(run.d)
+    low = min(low, 0.0)
+    pad = 0.06 * max(high - low, 1e-6)
+    ax_d.set_xlim(run.t[0], run.t[-1])
+    ax_d.set_ylim(low - pad, high + pad)
+    ax_d.axhspan(low - pad, 0.0, color="red", alpha=0.07, lw=0)
+    ax_d.axhline(0.0, color="k", ls="-.", lw=1.0)
+    ax_d.set_xlabel("t [s]")
+    ax_d.set_ylabel("$d_i$ [m]")
+    ax_d.grid(alpha=0.3)
+    curves = ([ax_d.plot([], [], color=colors[k + 1], lw=1.2)[0] for k in range(n - 1)]
+              if n <= MAX_LEGEND_AGENTS else [ax_d.plot([], [], color="C0", lw=1.2)[0]])
+    title = fig.suptitle("", fontsize=10)
+    fig.subplots_adjust(left=0.0, right=0.98, bottom=0.13, top=0.9, wspace=0.12)
+    kids, parents = np.arange(1, n), run.parent[1:]
+
+    def draw(k: int) -> list:
+        p = run.p[k]
+        for i in range(n):
+            seg = run.p[max(0, k - trail):k + 1:max(1, trail // 40), i]
+            trails[i].set_data_3d(seg[:, 0], seg[:, 1], seg[:, 2])
+        for line, a, b in zip(edges, kids, parents):
+            line.set_data_3d(*(np.stack([p[a], p[b]]).T))
+        dots._offsets3d = tuple(p.T)
+        upto = slice(0, k + 1, max(1, k // 400 + 1))
+        if len(curves) == n - 1:
+            for j, line in enumerate(curves):
+                line.set_data(run.t[upto], run.d[upto, j])
+        else:  # a large swarm: the smallest d_i at each time
+            curves[0].set_data(run.t[upto], np.nanmin(run.d[upto], axis=1))
+        title.set_text(f"{run.name}, barrier = {run.barrier or 'unknown'}: t = {run.t[k]:.2f} s,"
+                       f" min d_i so far {np.nanmin(run.d[:k + 1]):.3f} m")
+        return [*trails, *edges, dots, *curves, title]
+
+    anim = FuncAnimation(fig, draw, frames=ticks, blit=False)
+    try:
+        anim.save(path, writer=PillowWriter(fps=fps), dpi=dpi)
+    finally:
+        plt.close(fig)
+    return Path(path)
