@@ -478,7 +478,7 @@ def sweep(
         if report_:
             from swarm.apps.report import report as write_report
 
-            typer.echo(f"report: {write_report(out)}")
+            typer.echo(f"report: {write_report(out, say=typer.echo)}")
     except OSError as exc:
         fail(_cannot_finish(out, exc, "the sweep"), 4)
 
@@ -511,7 +511,7 @@ def report(out: Annotated[Path, typer.Argument(help="A sweep directory")]) -> No
     from swarm.apps.report import report as write_report
 
     try:
-        typer.echo(write_report(out))
+        typer.echo(write_report(out, say=typer.echo))
     except ValueError as exc:
         fail(str(exc))
     except OSError as exc:

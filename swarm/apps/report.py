@@ -1,10 +1,14 @@
 """`swarm report DIR`: the figures and the Markdown report of a sweep's results.csv.
 
 It picks the axes from the swept keys: numeric keys are axes (a key naming latency first, then
-one naming dropout), a key with text values (e.g. controller.barrier) splits the figures into
-one panel per value. It draws heatmaps of collision rate and of the mean of min d over the two
-axes, min d against the first axis with its spread over seeds, and writes a comparison table
-and ``report.md`` embedding them.
+one naming dropout); the keys with text values (e.g. controller.barrier) together name the
+variant a run belongs to, and the figures get one panel or one line per variant. Where two
+numeric keys vary together over a grid it draws heatmaps of collision rate and of the mean of
+min d over them; min d against the first numeric key with its spread over seeds; and where no
+heatmap fits, min d of every point with its spread over seeds (or says why it draws none). A
+key that a point does not set (a sweep of [grid] and [[points]] together) is blank in
+results.csv; such a run is left out of the figures over that key, and its variant's name
+leaves that key out.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ import csv
 import math
 from collections import defaultdict
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import matplotlib
 
@@ -23,12 +27,20 @@ import numpy as np  # noqa: E402
 
 from swarm import config as config_mod  # noqa: E402
 
+#: Above this many points, the figure of min d per point would be unreadable.
+MAX_POINT_ROWS = 40
+
 
 def _num(x: str) -> float | None:
     try:
         return float(x)
     except (TypeError, ValueError):
         return None
+
+
+def _set(x: Any) -> bool:
+    """A swept key's cell holds a value (not blank: the point does not set that key)."""
+    return x is not None and str(x).strip() != ""
 
 
 def read_results(path: Path) -> list[dict[str, Any]]:
@@ -44,45 +56,105 @@ def _swept(out: Path, rows: list[dict]) -> list[str]:
     return sorted(k for k in keys if rows and k in rows[0])
 
 
-def _axes(keys: list[str], rows: list[dict]) -> tuple[list[str], str | None]:
-    numeric = [k for k in keys if all(_num(r[k]) is not None for r in rows)]
+def _axes(keys: list[str], rows: list[dict]) -> tuple[list[str], list[str]]:
+    """The numeric keys (every value set is a number), latency first, then dropout; and the
+    text keys."""
+    numeric = [k for k in keys if any(_set(r[k]) for r in rows)
+               and all(_num(r[k]) is not None for r in rows if _set(r[k]))]
     text = [k for k in keys if k not in numeric]
     numeric.sort(key=lambda k: (0 if "latency" in k else 1 if "dropout" in k else 2, k))
-    return numeric, (text[0] if text else None)
+    return numeric, text
+
+
+def _namer(keys: list[str]) -> Callable[[dict], str]:
+    """A row's name over ``keys``: its value alone for one key; 'key=value, ...' (the last
+    part of each dotted key, the whole key where two share it) over several, keys the row
+    does not set left out; 'all' for none."""
+    last = [k.rsplit(".", 1)[-1] for k in keys]
+    short = [s if last.count(s) == 1 else k for k, s in zip(keys, last)]
+
+    def name(r: dict) -> str:
+        if len(keys) == 1 and _set(r[keys[0]]):
+            return str(r[keys[0]])
+        parts = [f"{s}={r[k]}" for k, s in zip(keys, short) if _set(r[k])]
+        return ", ".join(parts) or "all"
+    return name
 
 
 def _truth(x: str) -> bool:
     return str(x).lower() == "true"
 
 
-def report(out: Path) -> Path:
-    """Write the figures and report.md into OUT; returns the report's path."""
+def _heatmap_axes(numeric: list[str], rows: list[dict]) -> tuple[str, str] | None:
+    """The first two numeric keys that vary together: at least 2 x 2 values over the runs
+    that set both."""
+    for a in range(len(numeric)):
+        for b in range(a + 1, len(numeric)):
+            both = [r for r in rows if _set(r[numeric[a]]) and _set(r[numeric[b]])]
+            if min(len({r[numeric[a]] for r in both}), len({r[numeric[b]] for r in both})) >= 2:
+                return numeric[a], numeric[b]
+    return None
+
+
+def report(out: Path, say: Callable[[str], Any] | None = None) -> Path:
+    """Write the figures and report.md into OUT; returns the report's path. ``say`` gets a
+    line for every figure that could not be drawn, and why."""
     rows = read_results(out / "results.csv")
     if not rows:
         raise ValueError(f"{out / 'results.csv'}: no results yet")
     keys = _swept(out, rows)
-    numeric, facet = _axes(keys, rows)
+    numeric, text = _axes(keys, rows)
+    variant = _namer(text)
+    facet = (text[0] if len(text) == 1 else "variant") if text else None
     groups: dict[str, list[dict]] = defaultdict(list)
     for r in rows:
-        groups[r[facet] if facet else "all"].append(r)
+        groups[variant(r)].append(r)
     figures: list[Path] = []
-    if len(numeric) >= 2:
-        figures.append(_heatmaps(out, groups, numeric[0], numeric[1], "collided",
-                                 "collision rate", facet))
-        figures.append(_heatmaps(out, groups, numeric[0], numeric[1], "min_d",
-                                 "mean of min d [m]", facet))
+    notes: list[str] = []
+    pair = _heatmap_axes(numeric, rows)
+    if pair:
+        kx, ky = pair
+        sub = {name: [r for r in g if _set(r[kx]) and _set(r[ky])] for name, g in groups.items()}
+        sub = {name: g for name, g in sub.items() if g}
+        figures.append(_heatmaps(out, sub, kx, ky, "collided", "collision rate", facet))
+        figures.append(_heatmaps(out, sub, kx, ky, "min_d", "mean of min d [m]", facet))
+    else:
+        notes.append("no heatmap: " + (
+            f"{' and '.join(numeric)} never vary together over a grid (no 2 x 2 values set in "
+            f"the same runs)" if len(numeric) >= 2 else
+            f"it needs two numeric swept keys, and the sweep has "
+            f"{f'one ({numeric[0]})' if numeric else 'none'}"))
     if numeric:
-        figures.append(_min_d_against(out, groups, numeric[0], facet))
+        kx = numeric[0]
+        sub = {name: [r for r in g if _set(r[kx])] for name, g in groups.items()}
+        figures.append(_min_d_against(out, {n: g for n, g in sub.items() if g}, kx, facet))
+    point = _namer(keys)
+    points: dict[str, list[dict]] = defaultdict(list)
+    for r in rows:
+        points[point(r)].append(r)
+    if not pair:
+        if len(points) <= MAX_POINT_ROWS:
+            figures.append(_min_d_per_point(out, points))
+        else:
+            notes.append(f"no figure of min d per point: {len(points)} points, more than "
+                         f"{MAX_POINT_ROWS} rows")
     table = _table(groups, facet)
     sweep_text = (out / "sweep.toml").read_text() if (out / "sweep.toml").exists() else ""
     lines = [f"# Sweep report: {out.name}", "",
              f"{len(rows)} runs; swept: {', '.join(keys) or '(initial conditions only)'}.", "",
              "## Settings", "", "```toml", sweep_text.strip(), "```", "",
              "## Comparison", "", *table, ""]
+    if not pair and 1 < len(points) <= MAX_POINT_ROWS and len(points) != len(groups):
+        lines += ["## Every point", "", *_table(points, "point"), ""]
+    lines += [f"{note[0].upper()}{note[1:]}." for note in notes]
+    lines += [""] if notes else []
     for fig in figures:
         lines += [f"![{fig.stem}]({fig.name})", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
+    for note in notes:
+        if say:
+            say(f"report: {note}")
     return path
 
 
@@ -155,6 +227,35 @@ def _min_d_against(out: Path, groups: dict, kx: str, facet: str | None) -> Path:
     ax.legend(fontsize=8)
     fig.tight_layout()
     path = out / "min-d.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _min_d_per_point(out: Path, points: dict[str, list[dict]]) -> Path:
+    """Min d of every point of the sweep, in the sweep's order: the mean over its seeds, the
+    bar from the lowest to the highest; red where a run of it collided."""
+    names = list(points)
+    fig, ax = plt.subplots(figsize=(8.5, 1.2 + 0.34 * len(names)))
+    for y, name in enumerate(names):
+        vals = [v for r in points[name] if (v := _num(r["min_d"])) is not None
+                and not math.isnan(v)]
+        if not vals:
+            continue
+        hit = any(_truth(r["collided"]) for r in points[name])
+        color = "tab:red" if hit else "tab:green"
+        ax.plot([min(vals), max(vals)], [y, y], color=color, lw=5, alpha=0.35,
+                solid_capstyle="butt")
+        ax.plot(np.mean(vals), y, "o", color=color)
+    ax.axvline(0.0, color="k", ls="-.", lw=1)
+    ax.set_yticks(range(len(names)), names, fontsize=8)
+    ax.set_ylim(len(names) - 0.5, -0.5)
+    ax.set_xlabel("min over edges and time of d_i [m]")
+    ax.grid(axis="x", alpha=0.3)
+    ax.set_title("min d of each point: mean over seeds (dot), lowest to highest (bar); red: "
+                 "a run collided", fontsize=9)
+    fig.tight_layout()
+    path = out / "min-d-points.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -1,0 +1,91 @@
+"""swarm report on results.csv files written here: a sweep of [grid] and [[points]] together
+(keys blank where a point does not set them) names every group and draws what fits; a full
+grid gets its heatmaps."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+from swarm.apps.report import report
+
+FIELDS = ["run", "seed", "collided", "min_d", "converged", "settling_time", "qp_infeasible"]
+
+
+def _sweep(out: Path, toml: str, points: list[dict], seeds: int = 2) -> Path:
+    out.mkdir(parents=True)
+    (out / "sweep.toml").write_text(toml)
+    keys = sorted({k for p in points for k in p})
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, FIELDS + keys)
+        w.writeheader()
+        for j, p in enumerate(points):
+            for seed in range(seeds):
+                d = 0.1 - 0.05 * j + 0.01 * seed
+                w.writerow({"run": f"r{j}-{seed}", "seed": seed, "collided": d <= 0,
+                            "min_d": d, "converged": True, "settling_time": 3.0,
+                            "qp_infeasible": 0, **{k: p.get(k, "") for k in keys}})
+    return out
+
+
+MIXED = """base = "../paper.toml"
+[grid]
+"controller.flow_source" = ["velocity", "range"]
+"sensing.position_noise" = [0.0, 0.01]
+[[points]]
+"controller.predict" = "none"
+"links.sense.latency" = 0.033
+[[points]]
+"controller.predict" = "constant_velocity"
+"links.sense.latency" = 0.033
+"""
+
+
+def test_grid_and_points_together_name_every_group_and_draw_what_fits(tmp_path: Path) -> None:
+    points = [{"controller.flow_source": f, "sensing.position_noise": n}
+              for f in ("velocity", "range") for n in (0.0, 0.01)]
+    points += [{"controller.predict": p, "links.sense.latency": 0.033}
+               for p in ("none", "constant_velocity")]
+    out = _sweep(tmp_path / "mixed", MIXED, points)
+    said: list[str] = []
+    text = report(out, say=said.append).read_text()
+    assert said and said[0].startswith("report: no heatmap: links.sense.latency and "
+                                       "sensing.position_noise never vary together")
+    rows = [line for line in text.splitlines() if line.startswith("| ")]
+    assert not any(line.startswith("|  |") for line in rows), text  # no blank label
+    for name in ("flow_source=range", "flow_source=velocity", "predict=none",
+                 "predict=constant_velocity", "flow_source=range, position_noise=0.01",
+                 "predict=none, latency=0.033"):
+        assert f"| {name} | 2 |" in text or f"| {name} | 4 |" in text, name
+    assert "(min-d-points.png)" in text and (out / "min-d-points.png").stat().st_size > 5000
+    assert "(min-d.png)" in text and not (out / "heatmap-min_d.png").exists()
+    assert "No heatmap:" in text
+
+
+def test_a_full_grid_gets_heatmaps_and_one_text_key_keeps_its_name(tmp_path: Path) -> None:
+    toml = """base = "../paper.toml"
+[grid]
+"links.sense.latency" = [0.0, 0.05]
+"links.sense.dropout" = [0.0, 0.3]
+"controller.barrier" = ["divergent_flow", "none"]
+"""
+    points = [{"links.sense.latency": lat, "links.sense.dropout": dr, "controller.barrier": b}
+              for lat in (0.0, 0.05) for dr in (0.0, 0.3) for b in ("divergent_flow", "none")]
+    out = _sweep(tmp_path / "grid", toml, points, seeds=1)
+    said: list[str] = []
+    text = report(out, say=said.append).read_text()
+    assert said == []
+    assert "| controller.barrier | runs |" in text and "| none | 4 |" in text
+    for png in ("heatmap-collided.png", "heatmap-min_d.png", "min-d.png"):
+        assert f"({png})" in text and (out / png).exists()
+    assert "min-d-points.png" not in text
+
+
+def test_initial_conditions_only_draw_the_spread_of_min_d(tmp_path: Path) -> None:
+    out = _sweep(tmp_path / "mc", 'base = "../paper.toml"\nrepeats = 5\n[initial]\n'
+                 'position_spread = 1.0\n', [{}], seeds=5)
+    said: list[str] = []
+    text = report(out, say=said.append).read_text()
+    assert "| all | 5 |" in text and "(min-d-points.png)" in text
+    assert said == ["report: no heatmap: it needs two numeric swept keys, and the sweep has "
+                    "none"]
