@@ -7,16 +7,18 @@ R=runs/readme
 mkdir -p "$R" docs/figures
 swarm up configs/paper.toml --out "$R/paper" --no-live
 swarm up configs/paper.toml --out "$R/paper-nominal" --no-live --set controller.barrier=none
-swarm plot "$R/paper" --overlay "$R/paper-nominal"
-cp "$R/paper/distances.png" docs/figures/paper-distances.png
-cp "$R/paper/trajectories.png" docs/figures/paper-trajectories.png
-cp "$R/paper/errors.png" docs/figures/paper-errors.png
+swarm plot "$R/paper" --overlay "$R/paper-nominal" --animate
+for f in distances trajectories errors; do
+  cp "$R/paper/$f-vs-paper-nominal.png" "docs/figures/paper-$f.png"
+done
+cp "$R/paper/animation.gif" docs/figures/paper-animation.gif
 for s in paper-latency-dropout controllers monte-carlo estimators; do
   swarm sweep "configs/sweeps/$s.toml" --out "$R/sweeps/$s"
 done
 cp "$R/sweeps/paper-latency-dropout/heatmap-min_d.png" docs/figures/paper-latency-dropout-min-d.png
 cp "$R/sweeps/controllers/heatmap-collided.png" docs/figures/controllers-collided.png
 cp "$R/sweeps/controllers/min-d.png" docs/figures/controllers-min-d.png
+cp "$R/sweeps/estimators/min-d-points.png" docs/figures/estimators-min-d-points.png
 for s in paper-latency-dropout controllers monte-carlo estimators; do
   echo "== $s"; sed -n '/## Comparison/,/^$/p;/^| /p' "$R/sweeps/$s/report.md" | sort -u
 done
