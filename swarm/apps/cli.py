@@ -388,7 +388,7 @@ def _print_summary(directory: Path, s: dict) -> None:
 
     con = Console(stderr=False, highlight=False)
     if "min_d" not in s:
-        con.print(f"[red]no trajectory recorded[/red] -> {directory}")
+        con.print(f"no trajectory recorded -> {directory}", style="red", markup=False)
         return
     for line in summary_lines(s, con.width):
         style = "red" if line.startswith("COLLISION") else "green" if \

@@ -130,6 +130,7 @@ def test_live_view_rows_keep_their_order_and_count_ticks() -> None:
     first, later = _render(8, closest=(5, 2), ticks=1), _render(8, closest=(2, 5), ticks=3)
     assert _rows(first) == _rows(later) == [f"{i}->{i - 1}" for i in range(2, 9)]
     assert "1 of 100 ticks" in first and "3 of 100 ticks" in later
+    assert "d_i now [m]" in first and "min d_i [m]" in first  # not eaten as markup
 
 
 def test_live_view_lists_every_edge_of_a_small_swarm() -> None:

@@ -40,13 +40,15 @@ class LiveView:
 
     def _table(self):
         from rich.table import Table as RichTable
+        from rich.text import Text
 
         mon = self.mon
         t = RichTable(title=f"swarm monitor: {mon.ticks_checked} of {self.s.ticks} ticks",
                       min_width=64)
+        # Text, not markup: as markup "[m]" would be read as a style tag and vanish.
         t.add_column("edge")
-        t.add_column("d_i now [m]", justify="right")
-        t.add_column("min d_i [m]", justify="right")
+        t.add_column(Text("d_i now [m]"), justify="right")
+        t.add_column(Text("min d_i [m]"), justify="right")
         order = np.arange(len(mon.min_d))
         # rows in edge order; of a large swarm the closest edges so far, which change rarely
         shown = order if len(order) <= 16 else np.sort(np.argsort(mon.min_d, kind="stable")[:8])
