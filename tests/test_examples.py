@@ -32,6 +32,7 @@ def test_every_example_is_tested_and_pointed_to() -> None:
         assert f"examples/{script}" in readme, f"the README does not point to {script}"
 
 
+@pytest.mark.slow
 def test_plot_edge_on_a_given_run(tmp_path: Path) -> None:
     run = tmp_path / "run"
     subprocess.run([sys.executable, "-m", "swarm", "up", str(ROOT / "configs/paper.toml"),
