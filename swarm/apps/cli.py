@@ -397,10 +397,10 @@ def _print_summary(directory: Path, s: dict) -> None:
     con.print(f"run directory: {directory}", markup=False, soft_wrap=True)
     late = s.get("late_ticks_fraction")
     if late is not None and late > LATE_WARN:
-        typer.echo(f"warning: {100 * late:.1f} % of ticks were late (more than "
-                   f"{100 * LATE_WARN:g} %): this machine did not keep the realtime clock, so "
-                   f"real delays added to the emulated links' (summary.json: lateness_s)",
-                   err=True)
+        # within 80 columns: the machine did not keep the clock, so the run's delays were not
+        # the emulated links' alone
+        typer.echo(f"warning: {100 * late:.1f} % of ticks late (over {100 * LATE_WARN:g} %): "
+                   f"real delays added to the emulated ones", err=True)
 
 
 @app.command()

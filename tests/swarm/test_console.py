@@ -58,7 +58,9 @@ def test_a_realtime_run_prints_its_timing_and_warns_past_one_percent(capsys) -> 
     cli._print_summary("runs/x", late)
     out, err = capsys.readouterr()
     assert "realtime: 13.0 % of ticks late, lateness p99 257 ms" in out
-    assert err.startswith("warning: 13.0 % of ticks were late (more than 1 %)")
+    assert err.strip() == ("warning: 13.0 % of ticks late (over 1 %): real delays added to the "
+                           "emulated ones")
+    assert len(err.strip()) <= 80
     cli._print_summary("runs/x", {**late, "late_ticks_fraction": 0.006})
     out, err = capsys.readouterr()
     assert "realtime: 0.6 % of ticks late" in out and err == ""
