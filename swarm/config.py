@@ -371,6 +371,10 @@ SCHEMA = Table({
     }), {}),
     "links": (LINKS, {}),
     "metrics": (Table({"settle_tol": (POSITIVE, 0.05)}), {}),
+    # the 3-D view (swarm up --view, swarm view): samples per second of sim time, seconds of
+    # trail behind each agent
+    "view": (Table({"rate": (number(0.0, high=120.0), 30.0),
+                    "trail": (number(0.0, strict=False, high=60.0), 2.0)}), {}),
     "transport": (Table({
         "listen": (_endpoints(dial=False), []),
         "connect": (_endpoints(dial=True), []),

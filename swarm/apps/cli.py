@@ -260,9 +260,15 @@ def up(
                                                      "(repeatable)")] = [],
     force: Annotated[bool, typer.Option(help="Replace a run already in --out (its files are "
                                              "removed first)")] = False,
+    view: Annotated[Optional[str], typer.Option(
+        "--view", help="Watch the run in 3-D in Rerun: --view (a native window), --view web "
+                       "(the web viewer on 127.0.0.1) or --view rerun+http://127.0.0.1:PORT/"
+                       "proxy (a viewer already open); needs the view extra")] = None,
 ) -> None:
     """Run a config: the world, every agent and the monitor, and leave a run directory."""
     cfg = load_config(config, set_, mode)
+    if view is not None:
+        check_view(view, cfg, engine is Engine.processes)
     check_endpoints("--listen", listen, dial=False)
     check_endpoints("--connect", connect, dial=True)
     check_run_id(run_id)
@@ -299,11 +305,31 @@ def up(
         write_config(directory, cfg)
     except OSError as exc:
         fail(f"--out {clip_path(directory)}: cannot write in it ({exc.strerror})")
+    sink = start_view(view) if view is not None else None
+    try:
+        summary, code = _run(engine, cfg, directory, run_id, listen, connect, live, plots,
+                             external_roles, sink.url if sink else None)
+        if sink is not None and code == 0:
+            sink.hold()
+    finally:
+        if sink is not None:
+            sink.stop()
+    _print_summary(directory, summary)
+    if code:
+        raise typer.Exit(code)
+    if fail_on_collision and summary.get("monitor", summary).get("collided"):
+        raise typer.Exit(3)
+
+
+def _run(engine: Engine, cfg: dict, directory: Path, run_id: Optional[str], listen: list[str],
+         connect: list[str], live: bool, plots: bool, external_roles: set,
+         view_url: Optional[str]) -> tuple[dict, int]:
+    """swarm up's run in its engine, and its figures: (summary, exit code)."""
     try:
         if engine is Engine.inprocess:
             from swarm.engines import inprocess
 
-            summary = inprocess.run(cfg, directory)
+            summary = inprocess.run(cfg, directory, view_url=view_url)
             code = 0
         else:
             import zenoh
@@ -313,7 +339,7 @@ def up(
             try:
                 summary, code = supervisor.run(cfg, directory, run_id=run_id, listen=listen,
                                                connect=connect, live=live,
-                                               external=external_roles)
+                                               external=external_roles, view_url=view_url)
             except zenoh.ZError as exc:  # e.g. an endpoint taken since it was checked
                 fail(f"the transport failed: {clip(str(exc).split(' at /')[0], 300)}", 4)
             if code > 128:  # ended by a signal: what is left is reporting, which a signal
@@ -324,11 +350,46 @@ def up(
             plot_run(directory)
     except OSError as exc:  # the folder made unwritable, the disk full: what is written stays
         fail(_cannot_finish(directory, exc), 4)
-    _print_summary(directory, summary)
-    if code:
-        raise typer.Exit(code)
-    if fail_on_collision and summary.get("monitor", summary).get("collided"):
-        raise typer.Exit(3)
+    return summary, code
+
+
+VIEW_KINDS = ("native", "web")
+
+
+def check_view(kind: str, cfg: Optional[dict], processes: bool = False) -> None:
+    """Exit 2 unless a 3-D view of ``kind`` can be had: rerun-sdk installed, ``kind`` one of
+    native, web or a loopback Rerun URL, a display for native, no [transport.auth] for the
+    viewer process (the users file has no viewer user)."""
+    from swarm.roles.viewer.viewer import missing
+
+    problem = missing()
+    if problem:
+        fail(problem)
+    if kind not in VIEW_KINDS:
+        from swarm.apps.view import url_problem
+
+        problem = url_problem(kind)
+        if problem:
+            fail(f"--view: {problem}")
+    if kind == "native" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        fail("--view: the native viewer needs a display (DISPLAY is not set): use --view web "
+             "and open its page in a browser")
+    if processes and cfg is not None and cfg["transport"].get("auth"):
+        fail("--view with [transport.auth]: the viewer process has no user in the users "
+             "file; use --engine inprocess, or run without --view and replay with swarm view")
+
+
+def start_view(kind: str):
+    """Start the Rerun viewer or server for ``kind`` (exit 4 if it cannot start)."""
+    from swarm.apps.view import start
+
+    try:
+        sink = start(kind)
+    except RuntimeError as exc:
+        fail(str(exc), 4)
+    if sink.page:
+        typer.echo(f"web viewer: {sink.page}", err=True)
+    return sink
 
 
 #: A realtime run whose late ticks pass this fraction gets a warning at its end.
@@ -433,6 +494,93 @@ def plot(
         fail(_cannot_finish(target, exc, "the figures"), 4)
     for path in paths:
         typer.echo(path)
+
+
+def _run_dir(d: Path) -> None:
+    """Exit 2 unless ``d`` is a run directory: config.toml and a trajectory (trajectory.npz,
+    or the journal of a run cut short)."""
+    if not (d / "config.toml").is_file() or not ((d / "trajectory.npz").is_file()
+                                                 or (d / "frames.msgpack").is_file()):
+        fail(f"{clip_path(d)}: expected a run directory with config.toml and trajectory.npz")
+
+
+@app.command()
+def view(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory, finished or interrupted")],
+    save: Annotated[Optional[Path], typer.Option(help="Write the recording to this .rrd file "
+                                                      "instead of opening a viewer")] = None,
+    overlay: Annotated[Optional[Path], typer.Option(help="A second run shown beside it (e.g. "
+                                                         "barrier off)")] = None,
+    viewer: Annotated[str, typer.Option(help="native (a window), web (the web viewer on "
+                                             "127.0.0.1) or rerun+http://127.0.0.1:PORT/proxy "
+                                             "(a viewer already open)")] = "native",
+    rate: Annotated[Optional[float], typer.Option(help="Samples per second of sim time "
+                                                       "(default: the run's view.rate)")] = None,
+) -> None:
+    """Replay a run in Rerun's 3-D viewer, or save it as an .rrd recording."""
+    for d in [run_dir] + ([overlay] if overlay else []):
+        _run_dir(d)
+    if rate is not None:
+        try:
+            config_mod.SCHEMA.fields["view"][0]("view", {"rate": rate})
+        except ConfigError as exc:
+            fail(f"--rate: {str(exc).partition(': ')[2]}")
+    if save is not None:
+        from swarm.roles.viewer.viewer import missing
+
+        if missing():
+            fail(missing())
+        if save.suffix != ".rrd":
+            fail(f"--save {clip_path(save)}: expected a file name ending in .rrd")
+        if not save.parent.is_dir():
+            fail(f"--save {clip_path(save)}: its folder does not exist")
+    else:
+        check_view(viewer, None)
+    from swarm.apps.view import replay
+
+    sink = start_view(viewer) if save is None else None
+    try:
+        done = replay(run_dir, overlay, save, sink.url if sink else None, rate)
+        for name, what in done.items():
+            typer.echo(f"{name}: {what['samples']} samples of {what['ticks']} ticks, "
+                       f"{what['alerts']} alerts")
+        if save is not None:
+            typer.echo(f"recording: {save}")
+        else:
+            sink.hold()
+    except (OSError, ValueError, ConfigError) as exc:
+        fail(f"{clip_path(run_dir)}: cannot replay it ({clip(str(exc), 300)})", 4)
+    finally:
+        if sink is not None:
+            sink.stop()
+
+
+@app.command()
+def export(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory (also a sweep's "
+                                                 "SWEEP_DIR/runs/...)")],
+    mcap: Annotated[Path, typer.Option("--mcap", help="The .mcap file to write")],
+    force: Annotated[bool, typer.Option(help="Overwrite --mcap")] = False,
+) -> None:
+    """Write a run as MCAP (Foxglove, Lichtblick, PlotJuggler and Rerun open it)."""
+    _run_dir(run_dir)
+    try:
+        import mcap as _mcap  # noqa: F401
+    except ImportError:
+        fail("swarm export needs mcap, which is not installed: pip install -e '.[view]'")
+    if mcap.suffix != ".mcap":
+        fail(f"--mcap {clip_path(mcap)}: expected a file name ending in .mcap")
+    if mcap.exists() and not force:
+        fail(f"--mcap {clip_path(mcap)}: already exists (use --force to overwrite)")
+    if not mcap.parent.is_dir():
+        fail(f"--mcap {clip_path(mcap)}: its folder does not exist")
+    from swarm.apps.export import export_mcap
+
+    try:
+        counts = export_mcap(run_dir, mcap)
+    except (OSError, ValueError, ConfigError) as exc:
+        fail(f"{clip_path(run_dir)}: cannot export it ({clip(str(exc), 300)})", 4)
+    typer.echo(f"{mcap}: {sum(counts.values())} messages on {len(counts)} channels")
 
 
 @app.command()
@@ -667,6 +815,28 @@ def monitor_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt, set
     _child("monitor", 0, supervised, body_of("monitor", cfg, run_id, lis, con, live=live))
 
 
+@app.command("viewer")
+def viewer_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt, set_: SetOpt = [],
+               listen: ListenOpt = [], connect: ConnectOpt = [],
+               view: Annotated[str, typer.Option(
+                   "--view", help="native, web or rerun+http://127.0.0.1:PORT/proxy")
+               ] = "native",
+               supervised: SupervisedOpt = False) -> None:
+    """Run the viewer process: the run in 3-D in Rerun (swarm up ... --external viewer)."""
+    cfg = load_config(config, set_)
+    check_view(view, cfg, processes=True)
+    lis, con = _endpoints(cfg, listen, connect, run_id)
+    from swarm.engines.processes.child import body_of
+
+    sink = start_view(view)
+    try:
+        _child("viewer", 0, supervised, body_of("viewer", cfg, run_id, lis, con,
+                                                 view_url=sink.url))
+    finally:
+        sink.hold()
+        sink.stop()
+
+
 @app.command("recorder", hidden=True)
 def recorder_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt,
                  out: Annotated[Path, typer.Option("--out")], set_: SetOpt = [],
@@ -730,7 +900,7 @@ def main() -> None:
     abort = getattr(click.exceptions, "Abort", KeyboardInterrupt)
     signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        code = command()(standalone_mode=False)
+        code = command()(args=bare_view(sys.argv[1:]), standalone_mode=False)
     except getattr(click.exceptions, "NoArgsIsHelpError", ()) as exc:  # bare `swarm`: usage
         typer.echo(exc.ctx.get_help(), err=True)
         sys.exit(2)
@@ -748,6 +918,18 @@ def main() -> None:
         _ignore_interrupts()  # before printing: a signal inside the print would escape main
         typer.echo("error: interrupted", err=True)
     _exit_quietly(code if isinstance(code, int) else 0)
+
+
+def bare_view(args: list[str]) -> list[str]:
+    """``swarm up ... --view`` with no value means ``--view native``: a bare --view (last,
+    or followed by an option or by the config) gets its value here, before parsing."""
+    out = []
+    for k, arg in enumerate(args):
+        nxt = args[k + 1] if k + 1 < len(args) else None
+        if arg == "--view" and (nxt is None or not (nxt in VIEW_KINDS or "://" in nxt)):
+            arg = "--view=native"
+        out.append(arg)
+    return out
 
 
 def _ignore_interrupts() -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 from agents.agent import AgentRole
 from swarm.bus.memory import MemoryBus, MemoryNetwork
@@ -23,16 +24,20 @@ class Deadlock(RuntimeError):
 
 
 def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | None = None,
-             run_id: str = "inprocess", serialize: bool = False) -> dict:
-    """Run every tick; frames go to the recorder (and monitor). Returns run statistics.
-    With ``serialize``, every message crosses the in-memory bus as msgpack bytes, as over
-    Zenoh (slower, same result)."""
+             run_id: str = "inprocess", serialize: bool = False, viewer: Any = None) -> dict:
+    """Run every tick; frames go to the recorder (and monitor, and a ViewerRole's ``frame``,
+    with the monitor's alerts). Returns run statistics. With ``serialize``, every message
+    crosses the in-memory bus as msgpack bytes, as over Zenoh (slower, same result)."""
     net = MemoryNetwork(objects=not serialize)
 
     def on_frame(frame):
         recorder.add(frame)
-        if monitor is not None:
-            monitor.check(frame)
+        alerts = monitor.check(frame) if monitor is not None else []
+        if viewer is not None:
+            viewer.frame(frame)
+            for alert in alerts:
+                viewer.scene.alert(alert.as_dict())
+                viewer.alerts += 1
 
     world = WorldRole(scenario, MemoryBus(net), run_id, on_frame=on_frame)
     agents = [AgentRole(scenario, i, MemoryBus(net), run_id) for i in range(scenario.n)]
@@ -63,11 +68,28 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
     }
 
 
-def run(cfg: dict, out: Path) -> dict:
-    """Run a validated config in process, write the run directory, return the summary."""
+def run(cfg: dict, out: Path, view_url: str | None = None) -> dict:
+    """Run a validated config in process, write the run directory, return the summary. With
+    ``view_url``, the run is logged as it goes to the Rerun gRPC proxy there."""
     scenario = Scenario.from_config(cfg)
     recorder = Recorder(scenario)
     monitor = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
-    stats = simulate(scenario, recorder, monitor)
+    viewer = None
+    if view_url is not None:
+        from swarm import config as config_mod
+        from swarm.roles.viewer.viewer import Scene, ViewerRole, open_stream
+
+        rec = open_stream(f"{cfg['run']['name']}-inprocess", url=view_url)
+        scene = Scene(scenario, rec)
+        scene.setup(config_mod.dumps(cfg))
+        viewer = ViewerRole(scenario, "inprocess", scene, lambda err: None)
+    try:
+        stats = simulate(scenario, recorder, monitor, viewer=viewer)
+    finally:
+        if viewer is not None:
+            viewer.scene.rec.flush(timeout_sec=5.0)
+            viewer.scene.rec.disconnect()
+    if viewer is not None:
+        stats["view"] = viewer.stats()
     stats["monitor"] = monitor.verdict()
     return recorder.finish(out, stats)

@@ -39,8 +39,8 @@ def config_digest(cfg: dict) -> str:
     # Detects an honest mistake (another file, other --set); not a security check, so a
     # CRC does, without loading OpenSSL into every process for hashlib.
     # The transport table is left out: endpoints and certificate paths differ between the
-    # machines of one run.
-    text = json.dumps({k: v for k, v in cfg.items() if k != "transport"},
+    # machines of one run; so is the view table (a viewer's own rate and trail).
+    text = json.dumps({k: v for k, v in cfg.items() if k not in ("transport", "view")},
                       sort_keys=True).encode()
     return f"{zlib.crc32(text):08x}{len(text):08x}"
 

@@ -20,8 +20,8 @@ import numpy as np
 
 from swarm import native
 from swarm.wire.messages import (ABSURD_SCALAR, MAX_MESSAGE_BYTES, MAX_TEXT,
-                                 SCHEMA_VERSION, TYPES, Command, Message, Sense, SenseAll,
-                                 SenseBatch, WireError)
+                                 SCHEMA_VERSION, TYPES, Command, Frames, Message, Sense,
+                                 SenseAll, SenseBatch, WireError)
 
 _packer = msgpack.Packer(use_bin_type=True)
 
@@ -185,3 +185,15 @@ _LAYOUTS = {cls: (cls.TAG.encode(), tuple((name, b"v" if kind is None else
                                           for name, kind in cls.spec()))
             for cls in TYPES.values() if all(kind is not str for _, kind in cls.spec())}
 native.bind(Command=Command, Sense=Sense, layouts=_LAYOUTS)
+
+
+def next_frames(payload: bytes, tick: int, n: int) -> Frames:
+    """A Frames message decoded and checked as the world sends it: every tick once, in order,
+    N agents wide. ``tick`` is the next one the receiver expects; raises WireError
+    (``out_of_order`` for a batch that does not follow)."""
+    batch = decode(payload, Frames)
+    width = batch.check()
+    if batch.tick != tick or width != 3 * n:
+        raise WireError("out_of_order", f"frames of tick {batch.tick} ({width // 3} agents), "
+                                        f"expected tick {tick}")
+    return batch

@@ -51,7 +51,8 @@ def _raise_stop(signum: int, _frame: object) -> None:
 
 def body_of(role: str, cfg: dict, run_id: str, listen: list[str], connect: list[str],
             ident: int = 0, out: Path | None = None, live: bool = False,
-            rejoin: dict | None = None) -> Callable[[list], object]:
+            rejoin: dict | None = None, view_url: str | None = None
+            ) -> Callable[[list], object]:
     """The main() of a role, bound to its arguments."""
     if role == "world":
         from world import process as world_process
@@ -71,12 +72,17 @@ def body_of(role: str, cfg: dict, run_id: str, listen: list[str], connect: list[
 
         assert out is not None
         return lambda h: recorder_process.main(cfg, run_id, out, listen, connect, h)
+    if role == "viewer":
+        from swarm.roles.viewer import process as viewer_process
+
+        assert view_url is not None
+        return lambda h: viewer_process.main(cfg, run_id, listen, connect, h, view_url)
     raise ValueError(f"unknown role {role!r}")
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m swarm.engines.processes.child")
-    ap.add_argument("role", choices=["world", "agent", "monitor", "recorder"])
+    ap.add_argument("role", choices=["world", "agent", "monitor", "recorder", "viewer"])
     ap.add_argument("config", type=Path)
     ap.add_argument("--run-id", required=True)
     ap.add_argument("--connect", action="append", default=[])
@@ -84,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--id", type=int, default=0)
     ap.add_argument("--out", type=Path)
     ap.add_argument("--live", action="store_true")
+    ap.add_argument("--view-url", help="the viewer: the Rerun gRPC proxy it streams to")
     ap.add_argument("--supervised", action="store_true")
     ap.add_argument("--rejoin", help="a restarted agent: the run's start information (JSON)")
     ap.add_argument("--topology", choices=["mesh", "sparse"], default="mesh",
@@ -98,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     connect = args.connect or cfg["transport"]["connect"]
     rejoin = json.loads(args.rejoin) if args.rejoin else None
     body = body_of(args.role, cfg, args.run_id, listen, connect, args.id, args.out, args.live,
-                   rejoin)
+                   rejoin, args.view_url)
     return run_role(args.role, args.id if args.role == "agent" else 0, args.supervised, body)
 
 

@@ -144,20 +144,23 @@ def parse_external(items: list[str], n: int) -> set[tuple[str, int]]:
             if not ident.isdigit() or not 1 <= int(ident) <= n:
                 raise ValueError(f"--external {item!r}: expected agent:<id> with id in 1..{n}")
             out.add(("agent", int(ident)))
-        elif role in ("world", "monitor", "recorder") and not ident:
+        elif role in ("world", "monitor", "recorder", "viewer") and not ident:
             out.add((role, 0))
         else:
-            raise ValueError(f"--external {item!r}: expected world, monitor, recorder or "
-                             f"agent:<id>")
+            raise ValueError(f"--external {item!r}: expected world, monitor, recorder, "
+                             f"viewer or agent:<id>")
     return out
 
 
 def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | None = None,
         connect: list[str] | None = None, live: bool = True,
-        external: set[tuple[str, int]] = frozenset()) -> tuple[dict, int]:
+        external: set[tuple[str, int]] = frozenset(), view_url: str | None = None
+        ) -> tuple[dict, int]:
     """Run a validated config as processes; returns (summary, exit code). Roles in
     ``external`` are not spawned: they are started by hand (possibly on other machines) with
-    the same run id and connect to this supervisor's hub."""
+    the same run id and connect to this supervisor's hub. With ``view_url`` a viewer process
+    streams the run to the Rerun gRPC proxy there (a viewer started by hand is
+    ``external``)."""
     scenario = Scenario.from_config(cfg)
     run_id = run_id or f"{cfg['run']['name']}-{secrets.token_hex(4)}"
     hub = (listen or [security.loopback(cfg, free_port())])
@@ -171,6 +174,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     roles = [("world", 0, [])]
     roles += [("agent", i + 1, ["--id", str(i + 1)]) for i in range(scenario.n)]
     roles += [("monitor", 0, ["--live"] if live else []), ("recorder", 0, ["--out", str(out)])]
+    if view_url or ("viewer", 0) in external:
+        roles.append(("viewer", 0, ["--view-url", view_url] if view_url else []))
     shape = topology.resolve(cfg, external)
     if shape == "sparse":
         common += ["--topology", "sparse"]
@@ -553,6 +558,8 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
                            if c.role == "agent" and c.done and c.done.get("controller")}
     if "monitor" in reports.get("monitor", {}):
         stats["monitor"] = reports["monitor"]["monitor"]
+    if "view" in reports.get("viewer", {}):
+        stats["view"] = reports["viewer"]["view"]
     stats["wire_errors"] = {name: r.get("wire_errors", {}) for name, r in reports.items()
                             if r.get("wire_errors")}
     if errors.counts:  # what the supervisor itself dropped

@@ -222,6 +222,7 @@ def dials(parents: list[int], communicated: bool) -> dict[Name, list[Name]]:
                                     else [])
     out[("monitor", 0)] = [world, *agents]  # frames; every agent's presence and reports
     out[("recorder", 0)] = [world]
+    out[("viewer", 0)] = [world, ("monitor", 0)]  # frames; alerts
     return out
 
 

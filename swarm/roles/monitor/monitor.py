@@ -17,7 +17,7 @@ import numpy as np
 from swarm.scenario import Scenario
 from swarm.wire import keys
 from swarm.wire.bodies import report_body
-from swarm.wire.codec import decode
+from swarm.wire.codec import decode, next_frames
 from swarm.wire.messages import Frame, Frames, Report, WireError
 from swarm.wire.protocol import LOSS_GRACE
 
@@ -205,16 +205,9 @@ class MonitorRole:
 
     def _frames(self, payload: bytes) -> None:
         try:
-            batch = decode(payload, Frames)
-            width = batch.check()
+            batch = next_frames(payload, self.mon.ticks_checked, self.s.n)
         except WireError as err:
             self.on_wire_error(err)
-            return
-        # The world sends every tick once, in order, N agents wide.
-        if batch.tick != self.mon.ticks_checked or width != 3 * self.s.n:
-            self.on_wire_error(WireError("out_of_order", f"frames of tick {batch.tick} "
-                                         f"({width // 3} agents), expected tick "
-                                         f"{self.mon.ticks_checked}"))
             return
         for alert in self.mon.check_frames(batch):
             self.on_alert(alert)

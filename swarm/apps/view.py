@@ -1,0 +1,202 @@
+"""Seeing a run in Rerun: the viewer or server a command starts (a native window, or the web
+viewer served on 127.0.0.1), and the replay of a run directory (``swarm view``).
+
+The Rerun processes started here are children of the command: :class:`Sink` stops them
+(SIGTERM, then SIGKILL) when the command ends, however it ends.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from urllib.parse import quote, urlsplit
+
+import numpy as np
+
+from swarm import config as config_mod
+from swarm.bus.zenoh_bus import free_port
+from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.roles.recorder.recorder import JOURNAL, read_journal
+from swarm.roles.viewer.viewer import Scene, open_stream, sampled, stride
+from swarm.scenario import Scenario
+
+#: Seconds a Rerun viewer or server has to listen on its port once started.
+START_TIMEOUT = 30.0
+LOOPBACK = ("127.0.0.1", "::1", "localhost")
+
+
+def url_problem(url: str) -> str | None:
+    """Why ``url`` is not the gRPC proxy of a Rerun viewer or server on this machine
+    (rerun+http://127.0.0.1:PORT/proxy), or None."""
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme != "rerun+http" or parts.hostname not in LOOPBACK or not port \
+            or parts.path != "/proxy":
+        return (f"expected native, web, or the URL of a Rerun viewer on this machine, "
+                f"rerun+http://127.0.0.1:PORT/proxy, got {config_mod.clip(repr(url))}")
+    return None
+
+
+def _listening(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+@dataclass
+class Sink:
+    """Where a recording streams to: ``url``, a Rerun gRPC proxy; ``proc``, the Rerun process
+    started for it (None for one the user runs); ``page``, the web viewer's address."""
+
+    url: str
+    proc: subprocess.Popen | None = None
+    page: str | None = None
+
+    def wait_listening(self, port: int) -> None:
+        """Return once the started process listens on ``port``; RuntimeError if it exits or
+        does not within START_TIMEOUT."""
+        deadline = time.monotonic() + START_TIMEOUT
+        while not _listening(port):
+            if self.proc is not None and self.proc.poll() is not None:
+                raise RuntimeError(f"the Rerun viewer exited with code {self.proc.returncode} "
+                                   f"before it listened on 127.0.0.1:{port}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the Rerun viewer did not listen on 127.0.0.1:{port} "
+                                   f"within {START_TIMEOUT:g} s")
+            if self.proc is not None:
+                try:
+                    self.proc.wait(timeout=0.05)  # wakes at once if it exits
+                except subprocess.TimeoutExpired:
+                    pass
+
+    def hold(self) -> None:
+        """On a terminal, keep the viewer open until its window is closed or Ctrl-C; the
+        caller's stop() ends it either way."""
+        if self.proc is None or not sys.stdin.isatty():
+            return
+        where = f" at {self.page}" if self.page else ""
+        print(f"the viewer stays open{where}: close it or press Ctrl-C to end",
+              file=sys.stderr, flush=True)
+        try:
+            self.proc.wait()
+        except KeyboardInterrupt:
+            pass
+
+    def stop(self) -> None:
+        """End the Rerun process started for this sink (SIGTERM, then SIGKILL) and reap it."""
+        if self.proc is None:
+            return
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            if self.proc.poll() is not None:
+                break
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=3.0)
+            except subprocess.TimeoutExpired:
+                pass
+        self.proc.wait()
+
+
+def rerun_command(*args: str) -> list[str]:
+    """The Rerun command line (its binary ships in rerun-sdk), listening on loopback only."""
+    return [sys.executable, "-m", "rerun_cli", "--bind", "127.0.0.1", *args]
+
+
+def start(kind: str) -> Sink:
+    """A sink for ``kind``: 'native' (a Rerun window), 'web' (the web viewer, served on
+    127.0.0.1) or the URL of a Rerun viewer already running. RuntimeError if it cannot
+    start."""
+    if kind not in ("native", "web"):
+        return Sink(kind)
+    if kind == "native" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise RuntimeError("the native viewer needs a display (DISPLAY is not set): use "
+                           "--view web and open its page in a browser")
+    port = free_port()
+    if kind == "native":
+        cmd = rerun_command("--port", str(port), "--expect-data-soon")
+        page = None
+    else:
+        web = free_port()
+        while web == port:
+            web = free_port()
+        cmd = rerun_command("--serve-web", "--port", str(port), "--web-viewer-port", str(web))
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    if kind == "web":
+        page = f"http://127.0.0.1:{web}/?url={quote(url, safe='')}"
+    # its own process group: Ctrl-C in the terminal reaches the command, which stops it
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    sink = Sink(url, proc, page)
+    try:
+        sink.wait_listening(port)
+    except BaseException:
+        sink.stop()
+        raise
+    return sink
+
+
+# ---- replays -----------------------------------------------------------------------------------
+
+def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray], dict]:
+    """A run directory's resolved config, trajectory arrays (from trajectory.npz, or from
+    the journal of a run cut short before it was written) and summary ({} if none)."""
+    cfg = config_mod.load(run_dir / "config.toml")
+    if (run_dir / "trajectory.npz").is_file():
+        with np.load(run_dir / "trajectory.npz") as z:
+            arrays = {k: z[k] for k in z.files}
+    else:
+        arrays = read_journal(run_dir / JOURNAL, Scenario.from_config(cfg)).arrays()
+    summary = {}
+    if (run_dir / "summary.json").is_file():
+        try:
+            summary = json.loads((run_dir / "summary.json").read_text())
+        except ValueError:
+            summary = {}
+    return cfg, arrays, summary
+
+
+def log_run(rec: object, run_dir: Path, prefix: str = "", rate: float | None = None) -> dict:
+    """Log a finished or interrupted run into ``rec`` under ``prefix``: its ticks sampled at
+    view.rate (or ``rate``), the monitor's alerts (SafetyMonitor over the whole trajectory,
+    the check the monitor ran live), the config and the summary. Returns what was logged."""
+    cfg, arrays, summary = load_run(run_dir)
+    if rate is not None:
+        cfg["view"]["rate"] = rate
+    scenario = Scenario.from_config(cfg)
+    scene = Scene(scenario, rec, prefix)
+    extra = {"summary": json.dumps({k: v for k, v in summary.items() if k != "config"},
+                                   indent=1)} if summary else {}
+    scene.setup(config_mod.dumps(cfg), extra)
+    t, p, v, u = arrays["t"], arrays["p"], arrays["v"], arrays["u"]
+    for k in sampled(0, len(t), stride(scenario), scenario.ticks):
+        scene.sample(k, float(t[k]), p[k], v[k], u[k])
+    monitor = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
+    alerts = monitor.check_positions(0, t, p) if len(t) else []
+    for alert in alerts:
+        scene.alert(alert.as_dict())
+    return {"ticks": int(len(t)), "samples": scene.logged, "alerts": len(alerts)}
+
+
+def replay(run_dir: Path, overlay: Path | None, save: Path | None, url: str | None,
+           rate: float | None = None) -> dict:
+    """Log ``run_dir`` (and ``overlay`` under overlay/) to the file ``save`` or the viewer
+    at ``url``; returns what was logged per run."""
+    rec = open_stream(f"view-{run_dir.name}", url=url, save=str(save) if save else None)
+    try:
+        done = {"run": log_run(rec, run_dir, "", rate)}
+        if overlay is not None:
+            done["overlay"] = log_run(rec, overlay, "overlay/", rate)
+    finally:
+        rec.flush(timeout_sec=30.0)
+        rec.disconnect()
+    return done

@@ -1,0 +1,51 @@
+"""The viewer process of ``swarm up --view``: a ViewerRole on a Zenoh session, logging the
+world's frames and the monitor's alerts to a Rerun viewer or server at a bounded rate."""
+
+from __future__ import annotations
+
+from swarm import config as config_mod
+from swarm.bus.security import zenoh_settings
+from swarm.bus.zenoh_bus import ZenohBus
+from swarm.roles.viewer.viewer import Scene, ViewerRole, open_stream
+from swarm.runtime.node import POLL, Node, Stop
+from swarm.scenario import Scenario
+from swarm.wire import keys
+
+
+def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: list,
+         url: str, wire_timeout: float = 60.0) -> dict:
+    """Stream the run to the Rerun gRPC proxy at ``url`` until its last tick or a stop;
+    returns what was logged and dropped."""
+    scenario = Scenario.from_config(cfg)
+    rec = open_stream(run_id, url=url)
+    stopped = None
+    with ZenohBus(listen=listen, connect=connect,
+                  extra=zenoh_settings(cfg, "viewer", 0)) as bus:
+        node = Node(bus, run_id, "viewer", 0, cfg)
+        holder.append(node)
+        inbox = bus.inbox([keys.frame(run_id), keys.alerts(run_id)])
+        scene = Scene(scenario, rec)
+        scene.setup(config_mod.dumps(cfg))
+        role = ViewerRole(scenario, run_id, scene, node.wire_errors)
+        early = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
+        try:
+            for item in early:
+                role.handle(*item)
+            while not role.done:
+                # block only when nothing is left to log: frames first, then one sample
+                item = inbox.get_nowait() if role.pending else inbox.get(timeout=POLL)
+                while item is not None:
+                    role.handle(*item)
+                    item = inbox.get_nowait()
+                role.pump()
+                node.poll_control()
+        except Stop as why:
+            stopped = str(why)
+        rec.flush(timeout_sec=5.0)
+        rec.disconnect()
+        stats = role.stats()
+        if stopped:
+            stats["stopped"] = stopped
+        report = {"view": stats, "wire_errors": node.wire_errors.counts}
+        node.report("done", report)
+        return report
