@@ -516,20 +516,23 @@ def view(
                                              "(a viewer already open)")] = "native",
     rate: Annotated[Optional[float], typer.Option(help="Samples per second of sim time "
                                                        "(default: the run's view.rate)")] = None,
+    trail: Annotated[Optional[float], typer.Option(help="Seconds of path behind each agent "
+                                                        "(default: the run's view.trail)")
+                     ] = None,
 ) -> None:
     """Replay a run in Rerun's 3-D viewer, or save it as an .rrd recording."""
+    from swarm.roles.viewer.viewer import missing
+
+    if missing():
+        fail(missing())
+    given = {k: v for k, v in (("rate", rate), ("trail", trail)) if v is not None}
+    try:
+        config_mod.SCHEMA.fields["view"][0]("view", given)
+    except ConfigError as exc:
+        fail(f"--{exc.path.rpartition('.')[2]}: {str(exc).partition(': ')[2]}")
     for d in [run_dir] + ([overlay] if overlay else []):
         _run_dir(d)
-    if rate is not None:
-        try:
-            config_mod.SCHEMA.fields["view"][0]("view", {"rate": rate})
-        except ConfigError as exc:
-            fail(f"--rate: {str(exc).partition(': ')[2]}")
     if save is not None:
-        from swarm.roles.viewer.viewer import missing
-
-        if missing():
-            fail(missing())
         if save.suffix != ".rrd":
             fail(f"--save {clip_path(save)}: expected a file name ending in .rrd")
         if not save.parent.is_dir():
@@ -540,7 +543,7 @@ def view(
 
     sink = start_view(viewer) if save is None else None
     try:
-        done = replay(run_dir, overlay, save, sink.url if sink else None, rate)
+        done = replay(run_dir, overlay, save, sink.url if sink else None, given)
         for name, what in done.items():
             typer.echo(f"{name}: {what['samples']} samples of {what['ticks']} ticks, "
                        f"{what['alerts']} alerts")
@@ -563,11 +566,11 @@ def export(
     force: Annotated[bool, typer.Option(help="Overwrite --mcap")] = False,
 ) -> None:
     """Write a run as MCAP (Foxglove, Lichtblick, PlotJuggler and Rerun open it)."""
-    _run_dir(run_dir)
     try:
         import mcap as _mcap  # noqa: F401
     except ImportError:
         fail("swarm export needs mcap, which is not installed: pip install -e '.[view]'")
+    _run_dir(run_dir)
     if mcap.suffix != ".mcap":
         fail(f"--mcap {clip_path(mcap)}: expected a file name ending in .mcap")
     if mcap.exists() and not force:

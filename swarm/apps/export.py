@@ -6,11 +6,13 @@ publish time, in ns):
 
 | topic | schema | one message per | fields |
 |---|---|---|---|
-| ``/agents/<id>`` | ``swarm.AgentState`` | tick | t, tick, p, v, u (3-vectors), p_star, u_norm, tracking_error |
+| ``/agents/<id>`` | ``swarm.AgentState`` | tick | t, tick, p, v, u, p_star (3-vectors),
+  u_norm, tracking_error |
 | ``/edges/<id>`` | ``swarm.Edge`` | tick | t, tick, agent, parent, d, phi (null where not finite) |
 | ``/alerts`` | ``swarm.Alert`` | alert | the monitor's {kind, ids, t, tick, value} |
 | ``/config`` | ``swarm.Config`` | run (at t = 0) | toml: the resolved config |
-| ``/scene`` | ``foxglove.SceneUpdate`` | view.rate sample | spheres at the agents, lines along the edges (Foxglove's 3D panel) |
+| ``/scene`` | ``foxglove.SceneUpdate`` | view.rate sample | spheres at the agents, lines
+  along the edges (Foxglove's 3D panel) |
 """
 
 from __future__ import annotations

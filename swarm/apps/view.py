@@ -93,23 +93,51 @@ class Sink:
             pass
 
     def stop(self) -> None:
-        """End the Rerun process started for this sink (SIGTERM, then SIGKILL) and reap it."""
+        """End the Rerun process started for this sink and whatever it started (its own
+        session: SIGTERM to the group, then SIGKILL) and reap it."""
         if self.proc is None:
             return
         for sig in (signal.SIGTERM, signal.SIGKILL):
-            if self.proc.poll() is not None:
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
                 break
-            self.proc.send_signal(sig)
             try:
                 self.proc.wait(timeout=3.0)
+                break
             except subprocess.TimeoutExpired:
                 pass
         self.proc.wait()
 
 
 def rerun_command(*args: str) -> list[str]:
-    """The Rerun command line (its binary ships in rerun-sdk), listening on loopback only."""
-    return [sys.executable, "-m", "rerun_cli", "--bind", "127.0.0.1", *args]
+    """The Rerun command line (its binary ships in rerun-sdk, in the rerun_cli package),
+    listening on loopback only."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    binary = Path(spec.origin).parent / "rerun" if spec and spec.origin else None
+    cmd = [str(binary)] if binary and binary.is_file() else [sys.executable, "-m", "rerun_cli"]
+    return [*cmd, "--bind", "127.0.0.1", *args]
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the command that started it dies, even by
+    SIGKILL (PR_SET_PDEATHSIG)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+        except OSError:
+            pass
+
+
+def spawn(cmd: list[str], **kwargs) -> subprocess.Popen:
+    """A Rerun process in a session of its own (Ctrl-C in the terminal reaches the command,
+    which stops it; Sink.stop ends the whole session), that dies with the command."""
+    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, start_new_session=True,
+                            preexec_fn=_die_with_parent, **kwargs)
 
 
 def start(kind: str) -> Sink:
@@ -133,9 +161,7 @@ def start(kind: str) -> Sink:
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     if kind == "web":
         page = f"http://127.0.0.1:{web}/?url={quote(url, safe='')}"
-    # its own process group: Ctrl-C in the terminal reaches the command, which stops it
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = spawn(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     sink = Sink(url, proc, page)
     try:
         sink.wait_listening(port)
@@ -165,13 +191,13 @@ def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray], dict]:
     return cfg, arrays, summary
 
 
-def log_run(rec: object, run_dir: Path, prefix: str = "", rate: float | None = None) -> dict:
+def log_run(rec: object, run_dir: Path, prefix: str = "", view: dict | None = None) -> dict:
     """Log a finished or interrupted run into ``rec`` under ``prefix``: its ticks sampled at
-    view.rate (or ``rate``), the monitor's alerts (SafetyMonitor over the whole trajectory,
-    the check the monitor ran live), the config and the summary. Returns what was logged."""
+    view.rate, the monitor's alerts (SafetyMonitor over the whole trajectory, the check the
+    monitor ran live), the config and the summary; ``view`` overrides keys of the run's view
+    table (rate, trail; checked by the caller). Returns what was logged."""
     cfg, arrays, summary = load_run(run_dir)
-    if rate is not None:
-        cfg["view"]["rate"] = rate
+    cfg["view"].update(view or {})
     scenario = Scenario.from_config(cfg)
     scene = Scene(scenario, rec, prefix)
     extra = {"summary": json.dumps({k: v for k, v in summary.items() if k != "config"},
@@ -188,14 +214,15 @@ def log_run(rec: object, run_dir: Path, prefix: str = "", rate: float | None = N
 
 
 def replay(run_dir: Path, overlay: Path | None, save: Path | None, url: str | None,
-           rate: float | None = None) -> dict:
+           view: dict | None = None) -> dict:
     """Log ``run_dir`` (and ``overlay`` under overlay/) to the file ``save`` or the viewer
     at ``url``; returns what was logged per run."""
-    rec = open_stream(f"view-{run_dir.name}", url=url, save=str(save) if save else None)
+    rec = open_stream(f"view-{run_dir.name}", url=url, save=str(save) if save else None,
+                      prefixes=("", "overlay/") if overlay is not None else ("",))
     try:
-        done = {"run": log_run(rec, run_dir, "", rate)}
+        done = {"run": log_run(rec, run_dir, "", view)}
         if overlay is not None:
-            done["overlay"] = log_run(rec, overlay, "overlay/", rate)
+            done["overlay"] = log_run(rec, overlay, "overlay/", view)
     finally:
         rec.flush(timeout_sec=30.0)
         rec.disconnect()

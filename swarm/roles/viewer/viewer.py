@@ -70,16 +70,42 @@ def sampled(tick: int, count: int, every: int, ticks: int) -> list[int]:
     return out
 
 
-def open_stream(recording_id: str, url: str | None = None, save: str | None = None) -> Any:
+def layout(prefixes: tuple[str, ...] = ("",)) -> Any:
+    """The viewer's layout: per run (entity root ``prefix``), the 3-D view above the alerts,
+    beside the four time series; the config and summary in tabs."""
+    import rerun.blueprint as rrb
+
+    columns = []
+    for prefix in prefixes:
+        name = prefix.strip("/") or "run"
+        series = [rrb.TimeSeriesView(origin=f"{prefix}series/{q}", name=f"{title} ({name})")
+                  for q, title in (("d", "d_i [m]"), ("phi", "phi_i [1/s]"),
+                                   ("u", "|u_i| [m/s^2]"), ("error", "tracking error [m]"))]
+        docs = rrb.Tabs(*(rrb.TextDocumentView(origin=f"{prefix}run/{doc}",
+                                               name=f"{doc} ({name})")
+                          for doc in ("config", "summary")))
+        columns.append(rrb.Vertical(rrb.Spatial3DView(origin=f"{prefix}world", name=name),
+                                    rrb.Horizontal(rrb.TextLogView(origin=f"{prefix}events",
+                                                                   name=f"alerts ({name})"),
+                                                   docs),
+                                    row_shares=[3, 1]))
+        columns.append(rrb.Vertical(*series))
+    return rrb.Blueprint(rrb.Horizontal(*columns), rrb.TimePanel(timeline="sim_time", state="collapsed"),
+                         collapse_panels=True)
+
+
+def open_stream(recording_id: str, url: str | None = None, save: str | None = None,
+                prefixes: tuple[str, ...] = ("",)) -> Any:
     """A Rerun recording stream that streams to ``url`` (a gRPC proxy: a viewer or a server,
-    rerun+http://127.0.0.1:PORT/proxy) or writes the file ``save``."""
+    rerun+http://127.0.0.1:PORT/proxy) or writes the file ``save``, with the layout of the
+    runs rooted at ``prefixes``."""
     import rerun as rr
 
     rec = rr.RecordingStream(APPLICATION, recording_id=recording_id)
     if save is not None:
-        rec.save(save)
+        rec.save(save, default_blueprint=layout(prefixes))
     elif url is not None:
-        rec.connect_grpc(url)
+        rec.connect_grpc(url, default_blueprint=layout(prefixes))
     return rec
 
 
@@ -87,8 +113,8 @@ def gap_colour(d: np.ndarray, gap: np.ndarray) -> np.ndarray:
     """(M, 4) uint8 colours of edges with gaps d and desired gaps ``gap`` = c_i - r: green at
     the desired gap or wider, yellow at half of it, red at 0, purple once collided."""
     x = np.clip(np.where(gap > 0, d / np.where(gap > 0, gap, 1.0), 1.0), 0.0, 1.0)
-    red = np.where(x < 0.5, 255, np.round(255 * 2 * (1 - x)))
-    green = np.where(x < 0.5, np.round(255 * 2 * x), 200)
+    red = np.round(255 * np.minimum(1.0, 2 * (1 - x)))
+    green = np.round(200 * np.minimum(1.0, 2 * x))
     out = np.stack([red, green, np.full_like(x, 40), np.full_like(x, 255)], axis=-1)
     out[d <= 0] = (160, 0, 200, 255)
     return out.astype(np.uint8)

@@ -1,0 +1,125 @@
+"""The live view end to end: ``swarm up --view URL`` against a real, headless Rerun server on
+loopback (``rerun --serve-grpc --save FILE``), under both engines. The recording the server
+saved is read back with Rerun's own reader, the viewer's counts are in summary.json, the run
+equals its twin without --view bit for bit, and no process is left behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+
+pytest.importorskip("rerun")
+
+from swarm.apps.view import Sink, rerun_command, spawn  # noqa: E402
+from swarm.bus.zenoh_bus import free_port  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.toml"
+SETS = ["--set", "run.duration=2.5"]  # 2501 ticks, 77 samples at 30 Hz, the pair alert
+
+
+def quiet_env(tmp_path: Path) -> dict:
+    """The environment of a Rerun process a test starts: its analytics off (a config of its
+    own, so that it reaches nothing beyond loopback whatever this machine's setting)."""
+    conf = tmp_path / "xdg"
+    (conf / "rerun").mkdir(parents=True, exist_ok=True)
+    (conf / "rerun" / "analytics.json").write_text(json.dumps({"analytics_enabled": False}))
+    return {**os.environ, "XDG_CONFIG_HOME": str(conf)}
+
+
+def entity_ticks(path: Path) -> dict[str, list[int]]:
+    """Per entity of a recording the server is still writing, the ticks of its rows."""
+    import warnings
+
+    import rerun as rr
+
+    out: dict[str, list[int]] = {}
+    with warnings.catch_warnings():  # a file being written has no footer yet: it says so
+        warnings.simplefilter("ignore")
+        reader = rr.chunk.RrdReader(path)
+    for chunk in reader.stream():
+        batch = chunk.to_record_batch()
+        if "tick" in batch.schema.names:
+            out.setdefault(chunk.entity_path, []).extend(batch.column("tick").to_pylist())
+    return out
+
+
+@pytest.fixture
+def rerun_server(tmp_path: Path):
+    """A headless Rerun gRPC server on 127.0.0.1 saving what it receives; yields (url,
+    file); stopped (its whole session) at the end."""
+    rrd = tmp_path / "server.rrd"
+    port = free_port()
+    proc = spawn(rerun_command("--serve-grpc", "--port", str(port), "--save", str(rrd)),
+                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=quiet_env(tmp_path))
+    sink = Sink(f"rerun+http://127.0.0.1:{port}/proxy", proc)
+    try:
+        sink.wait_listening(port)
+        yield sink.url, rrd
+    finally:
+        sink.stop()
+    assert not psutil.pid_exists(proc.pid) or \
+        psutil.Process(proc.pid).status() == psutil.STATUS_ZOMBIE
+
+
+def swarm_up(out: Path, engine: str, extra: list[str]) -> dict:
+    done = subprocess.run([sys.executable, "-m", "swarm", "up", str(PAPER), *SETS, "--engine",
+                           engine, "--out", str(out), "--no-plots", "--no-live", *extra],
+                          capture_output=True, text=True, timeout=240,
+                          env={**os.environ, "COLUMNS": "80"})
+    assert done.returncode == 0, done.stderr
+    return json.loads((out / "summary.json").read_text())
+
+
+def wait_for_samples(rrd: Path, samples: int, timeout: float = 30.0) -> dict[str, list[int]]:
+    """The server's recording once it holds every sample of /world/agents (it writes what
+    it receives as it comes)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        ticks = entity_ticks(rrd) if rrd.exists() else {}
+        if len(ticks.get("/world/agents", [])) >= samples or time.monotonic() > deadline:
+            return ticks
+        time.sleep(0.2)  # the poll period of the condition above
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("engine", ["inprocess", "processes"])
+def test_live_view_streams_to_a_rerun_server_and_changes_nothing(
+        tmp_path: Path, rerun_server, engine: str) -> None:
+    url, rrd = rerun_server
+    viewed = swarm_up(tmp_path / "viewed", engine, ["--view", url])
+    twin = swarm_up(tmp_path / "twin", engine, [])
+    view = viewed["view"]
+    assert view["ticks_seen"] == 2501 and view["stride_ticks"] == 33
+    assert view["samples_logged"] + view["samples_dropped"] == 77  # 0, 33, ..., 2475, 2500
+    assert view["samples_logged"] > 0
+    assert "view" not in twin
+    # the run is the same bits with and without the view
+    with np.load(tmp_path / "viewed" / "trajectory.npz") as a, \
+            np.load(tmp_path / "twin" / "trajectory.npz") as b:
+        assert a.files == b.files
+        for k in a.files:
+            assert np.array_equal(a[k], b[k]), k
+    assert viewed["monitor"]["alerts"] == twin["monitor"]["alerts"]
+    ticks = wait_for_samples(rrd, view["samples_logged"])
+    for entity in ("/world/agents", "/world/edges", "/series/d", "/series/phi", "/series/u",
+                   "/series/error"):
+        assert len(ticks[entity]) == view["samples_logged"], entity
+        assert ticks[entity] == sorted(ticks[entity])
+    if view["samples_dropped"] == 0:
+        assert ticks["/world/agents"] == [*range(0, 2501, 33), 2500]
+    if engine == "processes":
+        assert viewed["processes"]["viewer"]["exit_code"] == 0
+        assert viewed["rss_mb"]["viewer"] > 0
+    # every alert the monitor raised is in the recording, at its tick
+    assert viewed["monitor"]["alerts"] == 1  # pair 1-3 at t = 2.257 s
+    assert ticks.get("/events/alerts") == [viewed["monitor"]["first_alerts"][0]["tick"]]
