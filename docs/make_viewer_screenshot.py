@@ -1,5 +1,7 @@
 """The README's picture of the viewer: Rerun's web viewer, served on 127.0.0.1, in headless
-Chromium (software rendering, SwiftShader), on a replay of a run directory.
+Chromium (software rendering, SwiftShader), on a replay of a run directory (saved as an .rrd
+first, which the viewer loads at once; streamed sample by sample, the software-rendered
+viewer takes minutes to take a 20 s run in).
 
     python docs/make_viewer_screenshot.py runs/paper docs/figures/viewer.png [--overlay DIR]
 
@@ -21,8 +23,10 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from urllib.parse import quote
 
-from swarm.apps.view import replay, start
+from swarm.apps.view import Sink, replay, rerun_command, spawn
+from swarm.bus.zenoh_bus import free_port
 
 #: Seconds the viewer has to draw the recording (it loads its wasm, then the data).
 DRAW_TIMEOUT = 400.0
@@ -89,15 +93,22 @@ def main() -> int:
     ap.add_argument("png", type=Path)
     ap.add_argument("--overlay", type=Path)
     ap.add_argument("--trail", type=float, default=20.0, help="s of path behind each agent")
-    ap.add_argument("--rate", type=float, default=10.0, help="samples per s of sim time (the "
-                    "software-rendered viewer takes minutes to take in 30 a second)")
+    ap.add_argument("--rate", type=float, default=30.0, help="samples per s of sim time")
     ap.add_argument("--width", type=int, default=1600)
     ap.add_argument("--height", type=int, default=900)
     args = ap.parse_args()
-    sink = start("web")
+    work = tempfile.TemporaryDirectory()
+    rrd = Path(work.name) / "run.rrd"
+    replay(args.run_dir, args.overlay, rrd, None, {"trail": args.trail, "rate": args.rate})
+    port, web = free_port(), free_port()
+    sink = Sink(f"rerun+http://127.0.0.1:{port}/proxy",
+                spawn(rerun_command("--serve-web", "--port", str(port), "--web-viewer-port",
+                                    str(web), str(rrd)),
+                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     proc = None
     try:
-        replay(args.run_dir, args.overlay, None, sink.url, {"trail": args.trail, "rate": args.rate})
+        sink.wait_listening(web)
+        sink.page = f"http://127.0.0.1:{web}/?url={quote(sink.url, safe='')}"
         with tempfile.TemporaryDirectory() as profile:
             proc, pipe = chromium(args.width, args.height, profile)
             try:
@@ -131,6 +142,7 @@ def main() -> int:
                     proc.wait()
     finally:
         sink.stop()
+        work.cleanup()
     print(args.png)
     return 0
 

@@ -261,9 +261,8 @@ def up(
     force: Annotated[bool, typer.Option(help="Replace a run already in --out (its files are "
                                              "removed first)")] = False,
     view: Annotated[Optional[str], typer.Option(
-        "--view", help="Watch the run in 3-D in Rerun: --view (a native window), --view web "
-                       "(the web viewer on 127.0.0.1) or --view rerun+http://127.0.0.1:PORT/"
-                       "proxy (a viewer already open); needs the view extra")] = None,
+        "--view", help="Watch it in Rerun (view extra): bare, a window; web, on "
+                       "127.0.0.1; or a viewer's URL")] = None,
 ) -> None:
     """Run a config: the world, every agent and the monitor, and leave a run directory."""
     cfg = load_config(config, set_, mode)
@@ -309,12 +308,12 @@ def up(
     try:
         summary, code = _run(engine, cfg, directory, run_id, listen, connect, live, plots,
                              external_roles, sink.url if sink else None)
+        _print_summary(directory, summary)
         if sink is not None and code == 0:
             sink.hold()
     finally:
         if sink is not None:
             sink.stop()
-    _print_summary(directory, summary)
     if code:
         raise typer.Exit(code)
     if fail_on_collision and summary.get("monitor", summary).get("collided"):

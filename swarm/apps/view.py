@@ -84,9 +84,9 @@ class Sink:
         caller's stop() ends it either way."""
         if self.proc is None or not sys.stdin.isatty():
             return
-        where = f" at {self.page}" if self.page else ""
-        print(f"the viewer stays open{where}: close it or press Ctrl-C to end",
-              file=sys.stderr, flush=True)
+        how = (f"the web viewer stays at {self.page}: press Ctrl-C to end it" if self.page
+               else "the viewer stays open: close its window or press Ctrl-C to end it")
+        print(how, file=sys.stderr, flush=True)
         try:
             self.proc.wait()
         except KeyboardInterrupt:

@@ -352,3 +352,10 @@ def test_the_mcap_export_reads_back_with_mcap(short_run: Path, tmp_path: Path) -
     assert seen["/agents/3"][k]["u"] == traj["u"][k, 2].tolist()
     assert seen["/edges/2"][k]["d"] == float(traj["d"][k, 0])
     assert seen["/alerts"] == [a.as_dict() for a in alerts]
+    # Rerun opens it too: every topic, every message (as raw JSON)
+    rr = pytest.importorskip("rerun")
+    rows: dict[str, int] = {}
+    for chunk in rr.chunk.McapReader(path).stream():
+        if not chunk.is_static:
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert {t: rows.get(t) for t in topics} == {t: c for t, (_, _, _, c) in topics.items()}

@@ -3,6 +3,8 @@ world's frames and the monitor's alerts to a Rerun viewer or server at a bounded
 
 from __future__ import annotations
 
+import os
+
 from swarm import config as config_mod
 from swarm.bus.security import zenoh_settings
 from swarm.bus.zenoh_bus import ZenohBus
@@ -28,6 +30,7 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         scene.setup(config_mod.dumps(cfg))
         role = ViewerRole(scenario, run_id, scene, node.wire_errors)
         early = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
+        started = os.times()
         try:
             for item in early:
                 role.handle(*item)
@@ -44,6 +47,10 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         rec.flush(timeout_sec=5.0)
         rec.disconnect()
         stats = role.stats()
+        times = os.times()
+        # this process's CPU time in all, and from the start of the run on
+        stats["cpu_s"] = round(times.user + times.system, 3)
+        stats["cpu_run_s"] = round(times.user + times.system - started.user - started.system, 3)
         if stopped:
             stats["stopped"] = stopped
         report = {"view": stats, "wire_errors": node.wire_errors.counts}
