@@ -90,7 +90,8 @@ def layout(prefixes: tuple[str, ...] = ("",)) -> Any:
                                                    docs),
                                     row_shares=[3, 1]))
         columns.append(rrb.Vertical(*series))
-    return rrb.Blueprint(rrb.Horizontal(*columns), rrb.TimePanel(timeline="sim_time", state="collapsed"),
+    return rrb.Blueprint(rrb.Horizontal(*columns),
+                         rrb.TimePanel(timeline="sim_time", state="collapsed"),
                          collapse_panels=True)
 
 
