@@ -289,7 +289,7 @@ def test_an_oserror_while_writing_is_caught_by_the_cli(tmp_path, monkeypatch, ca
     """The in-process engine's end of run, made to fail as an unwritable folder does."""
     from swarm.engines import inprocess
 
-    def denied(cfg, directory):
+    def denied(cfg, directory, **_):
         raise PermissionError(13, "Permission denied", str(directory / "trajectory.npz"))
 
     monkeypatch.setattr(inprocess, "run", denied)
