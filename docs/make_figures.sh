@@ -12,6 +12,9 @@ for f in distances trajectories errors; do
   cp "$R/paper/$f-vs-paper-nominal.png" "docs/figures/paper-$f.png"
 done
 cp "$R/paper/animation.gif" docs/figures/paper-animation.gif
+if command -v chromium >/dev/null && python -c "import rerun" 2>/dev/null; then
+  python docs/make_viewer_screenshot.py "$R/paper" docs/figures/viewer.png  # ~5 min more
+fi
 for s in paper-latency-dropout controllers monte-carlo estimators; do
   swarm sweep "configs/sweeps/$s.toml" --out "$R/sweeps/$s"
 done
