@@ -36,8 +36,7 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
         if viewer is not None:
             viewer.frame(frame)
             for alert in alerts:
-                viewer.scene.alert(alert.as_dict())
-                viewer.alerts += 1
+                viewer.alert(alert.as_dict())
 
     world = WorldRole(scenario, MemoryBus(net), run_id, on_frame=on_frame)
     agents = [AgentRole(scenario, i, MemoryBus(net), run_id) for i in range(scenario.n)]

@@ -123,3 +123,25 @@ def test_live_view_streams_to_a_rerun_server_and_changes_nothing(
     # every alert the monitor raised is in the recording, at its tick
     assert viewed["monitor"]["alerts"] == 1  # pair 1-3 at t = 2.257 s
     assert ticks.get("/events/alerts") == [viewed["monitor"]["first_alerts"][0]["tick"]]
+
+
+@pytest.mark.slow
+def test_view_web_serves_on_loopback_and_stops_with_the_run(tmp_path: Path) -> None:
+    """swarm up --view web starts Rerun's web viewer on 127.0.0.1, says where, and stops it
+    (its whole session) when the run ends."""
+    done = subprocess.run([sys.executable, "-m", "swarm", "up", str(PAPER), "--set",
+                           "run.duration=0.5", "--engine", "inprocess", "--view", "web",
+                           "--out", str(tmp_path / "run"), "--no-plots"],
+                          capture_output=True, text=True, timeout=240,
+                          env={**quiet_env(tmp_path), "COLUMNS": "80"})
+    assert done.returncode == 0, done.stderr
+    pages = [line for line in done.stderr.splitlines() if line.startswith("web viewer: ")]
+    assert len(pages) == 1 and pages[0].startswith("web viewer: http://127.0.0.1:")
+    port = pages[0].split("%3A")[-1].split("%2F")[0]  # the gRPC port, in the page's url=
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["view"]["samples_logged"] == 17  # ticks 0, 33, ..., 495, 500
+    left = [p.info["pid"] for p in psutil.process_iter(["pid", "cmdline"])
+            if "--serve-web" in (p.info["cmdline"] or []) and port in (p.info["cmdline"] or [])]
+    assert left == []
+    with socket.socket() as s:
+        assert s.connect_ex(("127.0.0.1", int(port))) != 0  # nobody listens there any more

@@ -5,6 +5,7 @@ two run whole short runs: slow)."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -217,8 +218,8 @@ def test_without_rerun_view_says_how_to_install_it_and_starts_nothing(
 ])
 def test_view_mistakes_get_one_line_and_exit_2(tmp_path: Path, capsys, monkeypatch, args,
                                                expected) -> None:
-    pytest.importorskip("rerun")
-    pytest.importorskip("mcap")
+    if importlib.util.find_spec("rerun") is None or importlib.util.find_spec("mcap") is None:
+        pytest.skip("the view extra is not installed")
     monkeypatch.chdir(tmp_path)
     code, lines = _main(args + (["--out", str(tmp_path / "r")] if args[0] == "up" else []),
                         capsys, monkeypatch)
@@ -228,7 +229,8 @@ def test_view_mistakes_get_one_line_and_exit_2(tmp_path: Path, capsys, monkeypat
 
 
 def test_native_view_without_a_display_says_so(tmp_path: Path, capsys, monkeypatch) -> None:
-    pytest.importorskip("rerun")
+    if importlib.util.find_spec("rerun") is None:
+        pytest.skip("the view extra is not installed")
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     code, lines = _main(["up", str(PAPER), "--view", "--out", str(tmp_path / "r")], capsys,

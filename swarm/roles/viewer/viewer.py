@@ -45,10 +45,11 @@ SAFETY = (255, 90, 90, 90)
 
 
 def missing() -> str | None:
-    """None if rerun-sdk can be imported, else the one line that says how to install it."""
-    try:
-        import rerun  # noqa: F401
-    except ImportError:
+    """None if rerun-sdk is installed, else the one line that says how to install it (found,
+    not imported: importing it takes seconds)."""
+    import importlib.util
+
+    if importlib.util.find_spec("rerun") is None:
         return f"the 3-D view needs rerun-sdk, which is not installed: {INSTALL}"
     return None
 
@@ -266,8 +267,7 @@ class ViewerRole:
             except WireError as err:
                 self.on_wire_error(err)
                 return
-            self.scene.alert(body)
-            self.alerts += 1
+            self.alert(body)
         else:
             self.on_wire_error(WireError("unexpected_key", key[:80]))
 
@@ -304,6 +304,11 @@ class ViewerRole:
                      np.reshape(frame.v, (n, 3)), np.reshape(frame.u, (n, 3)))
             self.pump()
         self.ticks_seen = max(self.ticks_seen, frame.tick + 1)
+
+    def alert(self, body: dict) -> None:
+        """A monitor alert ({kind, ids, t, tick, value}), logged at once (they are rare)."""
+        self.scene.alert(body)
+        self.alerts += 1
 
     def pump(self) -> bool:
         """Log the oldest queued sample; False if there was none."""
