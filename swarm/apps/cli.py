@@ -550,7 +550,7 @@ def view(
             typer.echo(f"recording: {save}")
         else:
             sink.hold()
-    except (OSError, ValueError, ConfigError) as exc:
+    except (OSError, ValueError, RuntimeError) as exc:  # ConfigError is a ValueError
         fail(f"{clip_path(run_dir)}: cannot replay it ({clip(str(exc), 300)})", 4)
     finally:
         if sink is not None:

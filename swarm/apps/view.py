@@ -24,7 +24,7 @@ from swarm import config as config_mod
 from swarm.bus.zenoh_bus import free_port
 from swarm.roles.monitor.monitor import SafetyMonitor
 from swarm.roles.recorder.recorder import JOURNAL, read_journal
-from swarm.roles.viewer.viewer import Scene, open_stream, sampled, stride
+from swarm.roles.viewer.viewer import Scene, close_stream, open_stream, sampled, stride
 from swarm.scenario import Scenario
 
 #: Seconds a Rerun viewer or server has to listen on its port once started.
@@ -224,6 +224,7 @@ def replay(run_dir: Path, overlay: Path | None, save: Path | None, url: str | No
         if overlay is not None:
             done["overlay"] = log_run(rec, overlay, "overlay/", view)
     finally:
-        rec.flush(timeout_sec=30.0)
-        rec.disconnect()
+        lost = close_stream(rec, timeout=30.0)
+    if lost:
+        raise RuntimeError(f"the recording could not be written: {lost}")
     return done

@@ -7,6 +7,7 @@ emulator must equal, and the fast path for tests and sweeps.
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -15,6 +16,7 @@ from agents.agent import AgentRole
 from swarm.bus.memory import MemoryBus, MemoryNetwork
 from swarm.roles.monitor.monitor import SafetyMonitor
 from swarm.roles.recorder.recorder import Recorder
+from swarm.roles.viewer.viewer import close_stream
 from swarm.scenario import Scenario
 from world.world import WorldRole
 
@@ -85,10 +87,11 @@ def run(cfg: dict, out: Path, view_url: str | None = None) -> dict:
     try:
         stats = simulate(scenario, recorder, monitor, viewer=viewer)
     finally:
-        if viewer is not None:
-            viewer.scene.rec.flush(timeout_sec=5.0)
-            viewer.scene.rec.disconnect()
+        lost = close_stream(viewer.scene.rec) if viewer is not None else None
     if viewer is not None:
         stats["view"] = viewer.stats()
+        if lost:
+            print(f"warning: the Rerun viewer went away: {lost}", file=sys.stderr, flush=True)
+            stats["view"]["sink_error"] = lost
     stats["monitor"] = monitor.verdict()
     return recorder.finish(out, stats)

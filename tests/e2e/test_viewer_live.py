@@ -145,3 +145,41 @@ def test_view_web_serves_on_loopback_and_stops_with_the_run(tmp_path: Path) -> N
     assert left == []
     with socket.socket() as s:
         assert s.connect_ex(("127.0.0.1", int(port))) != 0  # nobody listens there any more
+
+
+@pytest.mark.slow
+def test_a_viewer_that_goes_away_mid_run_costs_the_run_nothing(tmp_path: Path) -> None:
+    """The Rerun server killed while the run goes on: the viewer process says so once, counts
+    it (view.sink_error) and reports its end; the run ends with exit 0, complete."""
+    port = free_port()
+    server = Sink(f"rerun+http://127.0.0.1:{port}/proxy",
+                  spawn(rerun_command("--serve-grpc", "--port", str(port)),
+                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                        env=quiet_env(tmp_path)))
+    out = tmp_path / "run"
+    up = None
+    try:
+        server.wait_listening(port)
+        up = subprocess.Popen([sys.executable, "-m", "swarm", "up", str(PAPER), "--set",
+                               "run.duration=6.0", "--out", str(out), "--no-plots", "--no-live",
+                               "--view", server.url], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 120
+            while not (out / "events.jsonl").exists() or \
+                    '"started"' not in (out / "events.jsonl").read_text():
+                assert up.poll() is None and time.monotonic() < deadline
+                time.sleep(0.05)  # the poll period of the condition above
+        finally:
+            server.stop()  # mid-run (or at once, if the start failed)
+        _, err = up.communicate(timeout=240)
+    finally:
+        if up is not None and up.poll() is None:
+            up.kill()
+            up.wait()
+        server.stop()
+    assert up.returncode == 0, err
+    assert "[viewer] the Rerun viewer went away" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ticks"] == 6001 and summary["view"]["ticks_seen"] == 6001
+    assert "sink_error" in summary["view"]

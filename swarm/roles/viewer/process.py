@@ -4,11 +4,12 @@ world's frames and the monitor's alerts to a Rerun viewer or server at a bounded
 from __future__ import annotations
 
 import os
+import sys
 
 from swarm import config as config_mod
 from swarm.bus.security import zenoh_settings
 from swarm.bus.zenoh_bus import ZenohBus
-from swarm.roles.viewer.viewer import Scene, ViewerRole, open_stream
+from swarm.roles.viewer.viewer import Scene, ViewerRole, close_stream, open_stream
 from swarm.runtime.node import POLL, Node, Stop
 from swarm.scenario import Scenario
 from swarm.wire import keys
@@ -44,9 +45,12 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
                 node.poll_control()
         except Stop as why:
             stopped = str(why)
-        rec.flush(timeout_sec=5.0)
-        rec.disconnect()
+        lost = close_stream(rec)
+        if lost:
+            print(f"[viewer] the Rerun viewer went away: {lost}", file=sys.stderr, flush=True)
         stats = role.stats()
+        if lost:
+            stats["sink_error"] = lost
         times = os.times()
         # this process's CPU time in all, and from the start of the run on
         stats["cpu_s"] = round(times.user + times.system, 3)

@@ -111,6 +111,18 @@ def open_stream(recording_id: str, url: str | None = None, save: str | None = No
     return rec
 
 
+def close_stream(rec: Any, timeout: float = 5.0) -> str | None:
+    """Flush and close a recording stream; None, or why its sink failed (a viewer closed
+    while the run went on, a server gone): logging never raises, a flush does."""
+    try:
+        rec.flush(timeout_sec=timeout)
+    except RuntimeError as exc:
+        return " ".join(str(exc).split())[:300]
+    finally:
+        rec.disconnect()
+    return None
+
+
 def gap_colour(d: np.ndarray, gap: np.ndarray) -> np.ndarray:
     """(M, 4) uint8 colours of edges with gaps d and desired gaps ``gap`` = c_i - r: green at
     the desired gap or wider, yellow at half of it, red at 0, purple once collided."""
