@@ -183,3 +183,35 @@ def test_a_viewer_that_goes_away_mid_run_costs_the_run_nothing(tmp_path: Path) -
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ticks"] == 6001 and summary["view"]["ticks_seen"] == 6001
     assert "sink_error" in summary["view"]
+
+
+@pytest.mark.slow
+def test_a_viewer_started_by_hand_joins_the_run(tmp_path: Path, rerun_server) -> None:
+    """swarm up --external viewer waits for a viewer started by hand (swarm viewer), which
+    finds the run over Zenoh (mesh) and streams it like a spawned one."""
+    url, rrd = rerun_server
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    sets = ["--set", "run.duration=1.0"]
+    out = tmp_path / "run"
+    env = {**os.environ, "COLUMNS": "80"}
+    up = subprocess.Popen([sys.executable, "-m", "swarm", "up", str(PAPER), *sets, "--run-id",
+                           "byhand", "--external", "viewer", "--listen", hub, "--out", str(out),
+                           "--no-plots", "--no-live"], stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        viewer = subprocess.run([sys.executable, "-m", "swarm", "viewer", str(PAPER), *sets,
+                                 "--run-id", "byhand", "--connect", hub, "--view", url],
+                                capture_output=True, text=True, timeout=240, env=env)
+        _, err = up.communicate(timeout=240)
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+    assert viewer.returncode == 0, viewer.stderr
+    assert up.returncode == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["processes"]["viewer"]["external"] is True
+    assert summary["view"]["ticks_seen"] == 1001
+    logged = summary["view"]["samples_logged"]
+    assert logged + summary["view"]["samples_dropped"] == 32
+    assert len(wait_for_samples(rrd, logged)["/world/agents"]) == logged
