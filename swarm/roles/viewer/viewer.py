@@ -157,6 +157,8 @@ class Scene:
         self.labels = [f"{i + 1}" + (" (leader)" if i == 0 else "") for i in range(n)]
         self.colours = np.array([LEADER] + [FOLLOWER] * (n - 1), dtype=np.uint8)
         self.radii = np.array([0.06] + [0.045] * (n - 1))
+        self.desired_labels = [f"p*_{i + 1}" for i in range(n)]
+        self.neighbours = np.unique(self.parent[1:])  # agents some follower follows
 
     def path(self, *parts: object) -> str:
         return self.prefix + "/".join(str(p) for p in parts)
@@ -195,15 +197,15 @@ class Scene:
             rec.log(self.path("world", "trails"),
                     rr.LineStrips3D(list(trails), colors=self.colours, radii=0.008))
         rec.log(self.path("world", "desired"),
-                rr.Points3D(p_star, radii=0.03, colors=DESIRED,
-                            labels=[f"p*_{i + 1}" for i in range(n)]))
+                rr.Points3D(p_star, radii=0.03, colors=DESIRED, labels=self.desired_labels))
         heads, tails = p[1:], p[self.parent[1:]]
         rec.log(self.path("world", "edges"),
                 rr.LineStrips3D(np.stack([heads, tails], axis=1),
                                 colors=gap_colour(d, self.gap), radii=0.012,
                                 labels=[f"d_{j + 2} = {d[j]:.3f}" for j in range(n - 1)]))
-        rec.log(self.path("world", "safety"),
-                rr.Ellipsoids3D(centers=tails, half_sizes=np.full((n - 1, 3), self.r),
+        rec.log(self.path("world", "safety"),  # around each agent some follower follows
+                rr.Ellipsoids3D(centers=p[self.neighbours],
+                                half_sizes=np.full((len(self.neighbours), 3), self.r),
                                 colors=SAFETY, fill_mode=rr.components.FillMode.MajorWireframe))
         # one entity per quantity, one series per edge or agent in it (a call each: a log
         # call costs about as much whatever its size)
