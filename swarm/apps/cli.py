@@ -277,6 +277,8 @@ def up(
 
     try:
         external_roles = parse_external(external, len(cfg["agents"]))
+        if ("viewer", 0) in external_roles:
+            check_viewer_auth(cfg, "--external viewer")
         if engine is not Engine.inprocess:
             from swarm.engines.processes import topology
 
@@ -373,9 +375,15 @@ def check_view(kind: str, cfg: Optional[dict], processes: bool = False) -> None:
     if kind == "native" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         fail("--view: the native viewer needs a display (DISPLAY is not set): use --view web "
              "and open its page in a browser")
-    if processes and cfg is not None and cfg["transport"].get("auth"):
-        fail("--view with [transport.auth]: the viewer process has no user in the users "
-             "file; use --engine inprocess, or run without --view and replay with swarm view")
+    if processes and cfg is not None:
+        check_viewer_auth(cfg, "--view")
+
+
+def check_viewer_auth(cfg: dict, what: str) -> None:
+    """Exit 2 if a viewer process would have to sign in: the users file has no viewer."""
+    if cfg["transport"].get("auth"):
+        fail(f"{what} with [transport.auth]: the viewer process has no user in the users "
+             f"file; use --engine inprocess, or run without it and replay with swarm view")
 
 
 def start_view(kind: str):

@@ -44,13 +44,18 @@ def url_problem(url: str) -> str | None:
             or parts.path != "/proxy":
         return (f"expected native, web, or the URL of a Rerun viewer on this machine, "
                 f"rerun+http://127.0.0.1:PORT/proxy, got {config_mod.clip(repr(url))}")
+    if not _listening(port, parts.hostname):
+        return (f"nothing listens on {config_mod.clip(repr(url))}: start the viewer first "
+                f"(rerun --port {port}), or use --view alone")
     return None
 
 
-def _listening(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def _listening(port: int, host: str = "127.0.0.1") -> bool:
+    """Whether something accepts TCP connections on ``host`` (loopback) ``port`` now."""
+    family = socket.AF_INET6 if host == "::1" else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
         s.settimeout(0.2)
-        return s.connect_ex(("127.0.0.1", port)) == 0
+        return s.connect_ex(("127.0.0.1" if host == "localhost" else host, port)) == 0
 
 
 @dataclass

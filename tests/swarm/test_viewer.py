@@ -212,6 +212,7 @@ def test_without_rerun_view_says_how_to_install_it_and_starts_nothing(
 @pytest.mark.parametrize("args, expected", [
     (["up", str(PAPER), "--view", "http://example.com:1/proxy"], "--view: expected native, web"),
     (["up", str(PAPER), "--view", "rerun+http://10.0.0.1:9876/proxy"], "on this machine"),
+    (["up", str(PAPER), "--view", "rerun+http://127.0.0.1:1/proxy"], "nothing listens on"),
     (["view", "nowhere"], "expected a run directory"),
     (["view", "nowhere", "--rate", "0"], "--rate: expected a number > 0"),
     (["export", "nowhere", "--mcap", "x.mcap"], "expected a run directory"),
@@ -361,3 +362,19 @@ def test_the_mcap_export_reads_back_with_mcap(short_run: Path, tmp_path: Path) -
         if not chunk.is_static:
             rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     assert {t: rows.get(t) for t in topics} == {t: c for t, (_, _, _, c) in topics.items()}
+
+
+def test_a_viewer_process_under_authentication_is_refused(tmp_path: Path, capsys,
+                                                          monkeypatch) -> None:
+    if importlib.util.find_spec("rerun") is None:
+        pytest.skip("the view extra is not installed")
+    from swarm.bus.security import make_users
+
+    (tmp_path / "users.txt").write_text(make_users(4))
+    config = tmp_path / "secured.toml"
+    config.write_text(PAPER.read_text() + '\n[transport]\nauth = { users = "users.txt" }\n')
+    for extra in (["--view", "web"], ["--external", "viewer"]):
+        code, lines = _main(["up", str(config), *extra, "--out", str(tmp_path / "r")], capsys,
+                            monkeypatch)
+        assert code == 2 and len(lines) == 1 and "[transport.auth]" in lines[0], lines
+        assert not (tmp_path / "r").exists()
