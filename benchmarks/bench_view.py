@@ -25,7 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from swarm.apps.view import Sink, rerun_command, spawn  # noqa: E402
+from swarm.apps.view import Sink, analytics_off, rerun_command, spawn  # noqa: E402
 from swarm.bus.zenoh_bus import free_port  # noqa: E402
 
 
@@ -56,10 +56,12 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args()
     port = free_port()
+    work = tempfile.TemporaryDirectory()
     sink = Sink(f"rerun+http://127.0.0.1:{port}/proxy",
                 spawn(rerun_command("--serve-grpc", "--port", str(port),
                                     "--server-memory-limit", "256MiB"),
-                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                      env=analytics_off(Path(work.name) / "xdg")))
     rows: list[dict] = []
     try:
         sink.wait_listening(port)
@@ -82,6 +84,7 @@ def main() -> int:
                     print(json.dumps(row), flush=True)
     finally:
         sink.stop()
+        work.cleanup()
     off = [r["ticks_per_second"] for r in rows if not r["view"]]
     on = [r for r in rows if r["view"]]
     med = statistics.median

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from urllib.parse import quote
 
-from swarm.apps.view import Sink, replay, rerun_command, spawn
+from swarm.apps.view import Sink, analytics_off, replay, rerun_command, spawn
 from swarm.bus.zenoh_bus import free_port
 
 #: Seconds the viewer has to draw the recording (it loads its wasm, then the data).
@@ -104,7 +104,8 @@ def main() -> int:
     sink = Sink(f"rerun+http://127.0.0.1:{port}/proxy",
                 spawn(rerun_command("--serve-web", "--port", str(port), "--web-viewer-port",
                                     str(web), str(rrd)),
-                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                      env=analytics_off(Path(work.name) / "xdg")))
     proc = None
     try:
         sink.wait_listening(web)

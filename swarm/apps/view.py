@@ -115,15 +115,31 @@ class Sink:
         self.proc.wait()
 
 
-def rerun_command(*args: str) -> list[str]:
-    """The Rerun command line (its binary ships in rerun-sdk, in the rerun_cli package),
-    listening on loopback only."""
+def rerun_binary() -> list[str]:
+    """The Rerun command (its binary ships in rerun-sdk, in the rerun_cli package)."""
     import importlib.util
 
     spec = importlib.util.find_spec("rerun_cli")
     binary = Path(spec.origin).parent / "rerun" if spec and spec.origin else None
-    cmd = [str(binary)] if binary and binary.is_file() else [sys.executable, "-m", "rerun_cli"]
-    return [*cmd, "--bind", "127.0.0.1", *args]
+    return [str(binary)] if binary and binary.is_file() else [sys.executable, "-m", "rerun_cli"]
+
+
+def rerun_command(*args: str) -> list[str]:
+    """A Rerun command line that listens on loopback only."""
+    return [*rerun_binary(), "--bind", "127.0.0.1", *args]
+
+
+def analytics_off(folder: Path) -> dict[str, str]:
+    """An environment in which the Rerun processes started with it keep their anonymous usage
+    reports off: a Rerun config folder of their own (XDG_CONFIG_HOME=folder) where
+    ``rerun analytics disable`` was run. For tests and the scripts in docs/ and benchmarks/;
+    the viewers swarm starts for a user follow the user's own setting."""
+    env = {**os.environ, "XDG_CONFIG_HOME": str(folder)}
+    folder.mkdir(parents=True, exist_ok=True)
+    subprocess.run([*rerun_binary(), "analytics", "disable"], env=env, check=True,
+                   stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL, timeout=60)
+    return env
 
 
 def _die_with_parent() -> None:

@@ -19,7 +19,7 @@ import pytest
 
 pytest.importorskip("rerun")
 
-from swarm.apps.view import Sink, rerun_command, spawn  # noqa: E402
+from swarm.apps.view import Sink, analytics_off, rerun_command, spawn  # noqa: E402
 from swarm.bus.zenoh_bus import free_port  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -30,10 +30,7 @@ SETS = ["--set", "run.duration=2.5"]  # 2501 ticks, 77 samples at 30 Hz, the pai
 def quiet_env(tmp_path: Path) -> dict:
     """The environment of a Rerun process a test starts: its analytics off (a config of its
     own, so that it reaches nothing beyond loopback whatever this machine's setting)."""
-    conf = tmp_path / "xdg"
-    (conf / "rerun").mkdir(parents=True, exist_ok=True)
-    (conf / "rerun" / "analytics.json").write_text(json.dumps({"analytics_enabled": False}))
-    return {**os.environ, "XDG_CONFIG_HOME": str(conf)}
+    return analytics_off(tmp_path / "xdg")
 
 
 def entity_ticks(path: Path) -> dict[str, list[int]]:
