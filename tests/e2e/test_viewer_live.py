@@ -212,3 +212,48 @@ def test_a_viewer_started_by_hand_joins_the_run(tmp_path: Path, rerun_server) ->
     logged = summary["view"]["samples_logged"]
     assert logged + summary["view"]["samples_dropped"] == 32
     assert len(wait_for_samples(rrd, logged)["/world/agents"]) == logged
+
+
+@pytest.fixture
+def x_display():
+    """A virtual X display (Xvfb, software rendering) for the native viewer; skipped where
+    Xvfb is not installed (Debian: apt-get install xvfb). Stopped at the end."""
+    import shutil
+
+    if shutil.which("Xvfb") is None:
+        pytest.skip("no Xvfb on this machine (apt-get install xvfb)")
+    r, w = os.pipe()
+    xvfb = subprocess.Popen(["Xvfb", "-displayfd", str(w), "-screen", "0", "1280x800x24",
+                             "-nolisten", "tcp"], pass_fds=(w,), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    os.close(w)
+    try:
+        with os.fdopen(r) as f:
+            number = f.readline().strip()  # Xvfb writes it once it is ready
+        assert number.isdigit(), "Xvfb did not start"
+        yield f":{number}"
+    finally:
+        xvfb.terminate()
+        try:
+            xvfb.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            xvfb.kill()
+            xvfb.wait()
+
+
+@pytest.mark.slow
+def test_the_native_viewer_opens_and_closes_with_the_run(tmp_path: Path, x_display) -> None:
+    """swarm up --view: Rerun's native window (under Xvfb here) gets the run and is stopped
+    with it when no terminal holds it open."""
+    done = subprocess.run([sys.executable, "-m", "swarm", "up", str(PAPER), "--set",
+                           "run.duration=0.5", "--engine", "inprocess", "--view", "--out",
+                           str(tmp_path / "run"), "--no-plots"], capture_output=True,
+                          text=True, timeout=240, stdin=subprocess.DEVNULL,
+                          env={**quiet_env(tmp_path), "COLUMNS": "80", "DISPLAY": x_display})
+    assert done.returncode == 0, done.stderr
+    view = json.loads((tmp_path / "run" / "summary.json").read_text())["view"]
+    assert view["samples_logged"] == 17 and "sink_error" not in view
+    left = [p.info["pid"] for p in psutil.process_iter(["pid", "environ", "cmdline"])
+            if (p.info["cmdline"] or [""])[0].endswith("rerun")
+            and (p.info["environ"] or {}).get("DISPLAY") == x_display]
+    assert left == []
