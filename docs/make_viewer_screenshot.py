@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from urllib.parse import quote
 
-from swarm.apps.view import Sink, analytics_off, replay, rerun_command, spawn
+from swarm.apps.view import Sink, analytics_off, end, replay, rerun_command, spawn
 from swarm.bus.zenoh_bus import free_port
 
 #: Seconds the viewer has to draw the recording (it loads its wasm, then the data).
@@ -135,12 +135,7 @@ def main() -> int:
                     time.sleep(1.0)  # the poll period of the condition above
                 args.png.write_bytes(shot)
             finally:
-                proc.terminate()
-                try:
-                    proc.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+                end(proc, grace=5.0)
     finally:
         sink.stop()
         work.cleanup()

@@ -99,20 +99,28 @@ class Sink:
 
     def stop(self) -> None:
         """End the Rerun process started for this sink and whatever it started (its own
-        session: SIGTERM to the group, then SIGKILL) and reap it."""
-        if self.proc is None:
-            return
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            try:
-                os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                self.proc.wait(timeout=3.0)
-                break
-            except subprocess.TimeoutExpired:
-                pass
-        self.proc.wait()
+        session) and reap it."""
+        if self.proc is not None:
+            end(self.proc, group=True)
+
+
+def end(proc: subprocess.Popen, group: bool = False, grace: float = 3.0) -> None:
+    """SIGTERM, ``grace`` seconds, SIGKILL; returns once ``proc`` is reaped. ``group``: to
+    its whole process group (a process started in a session of its own, and its children)."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            if group:
+                os.killpg(proc.pid, sig)
+            else:
+                proc.send_signal(sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(timeout=grace)
+            break
+        except subprocess.TimeoutExpired:
+            pass
+    proc.wait()
 
 
 def rerun_binary() -> list[str]:

@@ -19,7 +19,7 @@ import pytest
 
 pytest.importorskip("rerun")
 
-from swarm.apps.view import Sink, analytics_off, rerun_command, spawn  # noqa: E402
+from swarm.apps.view import Sink, analytics_off, end, rerun_command, spawn  # noqa: E402
 from swarm.bus.zenoh_bus import free_port  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -233,12 +233,7 @@ def x_display():
         assert number.isdigit(), "Xvfb did not start"
         yield f":{number}"
     finally:
-        xvfb.terminate()
-        try:
-            xvfb.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            xvfb.kill()
-            xvfb.wait()
+        end(xvfb, grace=10.0)
 
 
 @pytest.mark.slow
