@@ -84,6 +84,26 @@ def values() -> Callable[[Any], Any]:
 #: whole suite runs each with the number its test asks for.
 FAST_EXAMPLES = 25
 
+def pytest_configure(config: pytest.Config) -> None:
+    """Rerun's viewer sends anonymous usage reports unless told not to; every Rerun process the
+    suite starts (directly or through swarm) reads its setting from XDG_CONFIG_HOME, so the
+    session gets a config folder of its own with them off (nothing leaves loopback)."""
+    import importlib.util
+    import shutil
+    import tempfile
+
+    if importlib.util.find_spec("rerun_cli") is None or "XDG_CONFIG_HOME_SWARM_TESTS" in os.environ:
+        return
+    from pathlib import Path
+
+    from swarm.apps.view import analytics_off
+
+    folder = Path(tempfile.mkdtemp(prefix="swarm-tests-xdg-"))
+    env = analytics_off(folder)
+    os.environ["XDG_CONFIG_HOME"] = env["XDG_CONFIG_HOME"]
+    os.environ["XDG_CONFIG_HOME_SWARM_TESTS"] = str(folder)  # one folder for the whole session
+    config.add_cleanup(lambda: shutil.rmtree(folder, ignore_errors=True))
+
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """In the fast tier, run every property-based test with at most FAST_EXAMPLES examples."""
