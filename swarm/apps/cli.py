@@ -36,6 +36,11 @@ class SweepEngine(str, Enum):
     processes = "processes"
 
 
+class KeepRuns(str, Enum):
+    all = "all"
+    summary = "summary"
+
+
 class Mode(str, Enum):
     lockstep = "lockstep"
     realtime = "realtime"
@@ -606,12 +611,26 @@ def sweep(
     ] = SweepEngine.batch,
     report_: Annotated[bool, typer.Option("--report/--no-report", help="Write the report at "
                                                                        "the end")] = True,
+    cluster: Annotated[Optional[str], typer.Option(
+        help="Run on a Dask cluster: its scheduler's address, tcp://HOST:8786 or tls://...; "
+             "needs the cluster extra")] = None,
+    keep_runs: Annotated[KeepRuns, typer.Option(
+        help="all: every run's files; summary: only config.toml and summary.json")
+    ] = KeepRuns.all,
 ) -> None:
     """Run a base config over a grid, a list or random samples of dotted keys, with seeds."""
     from swarm.apps import sweep as sweep_mod
 
     if jobs is not None and not 1 <= jobs <= MAX_JOBS:
         fail(f"--jobs {clip(str(jobs))}: expected an integer from 1 to {MAX_JOBS}")
+    if cluster is not None:
+        from swarm.apps import cluster as cluster_mod
+
+        if jobs is not None:
+            fail("--jobs and --cluster: pick one (on a cluster the workers' threads run the "
+                 "runs in parallel)")
+        if cluster_mod.address_problem(cluster):
+            fail(f"--cluster {clip(cluster)}: {cluster_mod.address_problem(cluster)}")
     try:
         sw = sweep_mod.load(sweep_file)
     except ConfigError as exc:
@@ -628,17 +647,33 @@ def sweep(
             check_processes_scale(len(sweep_mod.resolve(sw, run)["agents"]))
     # A sweep resumes into its --out on purpose: no refusal of what is there, but one sweep
     # at a time (the lock is held until the sweep ends).
+    client, failed, cluster_errors = None, 0, ()
+    if cluster is not None:
+        cluster_errors = (cluster_mod.ClusterError,)
+        try:
+            client = cluster_mod.connect(cluster)
+        except cluster_mod.ClusterError as exc:
+            fail(str(exc))
     prepare_out(out, None, runs=False)
     try:
-        ran, skipped = sweep_mod.execute(sw, out, jobs, engine.value)
-        typer.echo(f"{ran} runs done now, {skipped} already done; results: "
-                   f"{out / 'results.csv'}")
-        if report_:
+        if client is None:
+            ran, skipped = sweep_mod.execute(sw, out, jobs, engine.value, keep=keep_runs.value)
+        else:
+            ran, skipped, failed = cluster_mod.execute(sw, out, client, engine.value,
+                                                       keep_runs.value)
+        typer.echo(f"{ran} runs done now, {skipped} already done"
+                   f"{f', {failed} failed' if failed else ''}; results: {out / 'results.csv'}")
+        if report_ and ran + skipped:
             from swarm.apps.report import report as write_report
 
             typer.echo(f"report: {write_report(out, say=typer.echo)}")
     except OSError as exc:
         fail(_cannot_finish(out, exc, "the sweep"), 4)
+    except cluster_errors as exc:
+        fail(str(exc), 4)
+    if failed:
+        fail(f"{failed} of {len(sw.runs)} runs failed (each named above with its point and "
+             f"seed); results.csv has the others", 4)
 
 
 #: Top-level keys of a run config that a sweep file never has.

@@ -207,7 +207,19 @@ def _random_start(doc: dict, spec: dict, seed: int) -> None:
 # ---- running ---------------------------------------------------------------------------------
 
 
-def run_chunk(items: list[tuple[str, str]]) -> int:
+#: What ``--keep-runs summary`` keeps of a run directory (with its ``done`` marker).
+SUMMARY_FILES = ("config.toml", "summary.json")
+
+
+def prune(out: Path, keep: str) -> None:
+    """With ``keep == "summary"``, remove every file of a run directory but SUMMARY_FILES."""
+    if keep == "summary":
+        for f in out.iterdir():
+            if f.name not in SUMMARY_FILES and f.is_file():
+                f.unlink()
+
+
+def run_chunk(items: list[tuple[str, str]], keep: str = "all") -> int:
     """Worker: run configs of one batch group together with the batch engine."""
     import tomllib
 
@@ -221,6 +233,7 @@ def run_chunk(items: list[tuple[str, str]]) -> int:
         write_config(out, cfg)
     batch.run(cfgs, outs)
     for out in outs:
+        prune(out, keep)
         (out / "done").write_text("")
     return len(items)
 
@@ -233,10 +246,10 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _work(item: tuple) -> int:
+def _work(item: tuple, keep: str = "all") -> int:
     if item[0] == "chunk":
-        return run_chunk(item[1])
-    run_one(item[1])
+        return run_chunk(item[1], keep)
+    run_one(item[1], keep)
     return 1
 
 
@@ -266,7 +279,7 @@ def plan(todo: list[tuple[str, str, str]], engine: str, jobs: int) -> list[tuple
 MAX_BATCH = 50
 
 
-def run_one(args: tuple[str, str, str]) -> dict:
+def run_one(args: tuple[str, str, str], keep: str = "all") -> dict:
     """Worker: run one config in process and return its results row (fresh interpreter)."""
     cfg_text, out_dir, engine = args
     import tomllib
@@ -291,6 +304,7 @@ def run_one(args: tuple[str, str, str]) -> dict:
         if not (out / "summary.json").exists():
             raise RuntimeError(f"swarm up failed for {out}: {proc.stderr.strip()[-500:]}")
         summary = json.loads((out / "summary.json").read_text())
+    prune(out, keep)
     (out / "done").write_text("")
     return summary
 
@@ -338,11 +352,9 @@ def write_results(sweep: Sweep, out: Path) -> Path:
     return path
 
 
-def execute(sweep: Sweep, out: Path, jobs: int | None = None, engine: str = "inprocess",
-            progress: bool = True) -> tuple[int, int]:
-    """Run every run not already done; returns (ran now, skipped as done)."""
-    import multiprocessing as mp
-
+def pending(sweep: Sweep, out: Path, engine: str) -> list[tuple[str, str, str]]:
+    """(config text, run directory, engine) of every run not done yet in ``out``, which gets
+    the sweep file's copy."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep.toml").write_text(sweep.path.read_text())
     todo = []
@@ -351,23 +363,40 @@ def execute(sweep: Sweep, out: Path, jobs: int | None = None, engine: str = "inp
         if (d / "done").exists() and (d / "summary.json").exists():
             continue
         todo.append((config_mod.dumps(resolve(sweep, run)), str(d), engine))
+    return todo
+
+
+def progress_columns(name: str, *extra: Any) -> list:
+    """The sweep's progress bar: its name, the bar, runs done of all, ``extra``, times."""
+    from rich.progress import (BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)
+
+    return [TextColumn(f"sweep {name}"), BarColumn(), MofNCompleteColumn(), *extra,
+            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+
+
+def execute(sweep: Sweep, out: Path, jobs: int | None = None, engine: str = "inprocess",
+            progress: bool = True, keep: str = "all") -> tuple[int, int]:
+    """Run every run not already done; returns (ran now, skipped as done)."""
+    import functools
+    import multiprocessing as mp
+
+    todo = pending(sweep, out, engine)
     skipped = len(sweep.runs) - len(todo)
     jobs = jobs or os.cpu_count() or 1
     if not todo:
         write_results(sweep, out)
         return 0, skipped
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
+    from rich.progress import Progress
 
-    columns = [TextColumn(f"sweep {sweep.name}"), BarColumn(), MofNCompleteColumn(),
-               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    columns = progress_columns(sweep.name)
     ctx = mp.get_context("spawn")  # never fork: children may open Zenoh sessions
     items = plan(todo, engine, jobs)
     with Progress(*columns, disable=not progress) as bar:
         task = bar.add_task("runs", total=len(todo))
         if jobs == 1 or len(items) == 1:
             for item in items:
-                bar.advance(task, _work(item))
+                bar.advance(task, _work(item, keep))
         else:
             import signal
 
@@ -379,7 +408,7 @@ def execute(sweep: Sweep, out: Path, jobs: int | None = None, engine: str = "inp
             finally:
                 signal.signal(signal.SIGINT, previous)
             with pool:
-                for n in pool.imap_unordered(_work, items):
+                for n in pool.imap_unordered(functools.partial(_work, keep=keep), items):
                     bar.advance(task, n)
     write_results(sweep, out)
     return len(todo), skipped
