@@ -38,6 +38,10 @@ INSTALL = "pip install 'swarm[cluster]' (in a clone: pip install -e '.[cluster]'
 CONNECT_TIMEOUT = 10.0
 #: Seconds between two refreshes of the in-flight and worker counts of the progress bar.
 REFRESH = 1.0
+#: Seconds to wait for a result that died with its worker to be computed again (the
+#: scheduler notices a worker that vanished without closing its connections within
+#: distributed.scheduler.worker-ttl, 5 minutes by default).
+LOST_RESULT_WAIT = 600.0
 #: An error text from a worker longer than this is cut.
 ERROR_MAX = 300
 
@@ -189,6 +193,41 @@ def _refresh(client: Any, counts: _Counts, runs_of: dict[str, int]) -> None:
     counts.in_flight = sum(runs_of.get(str(k), 0) for keys in held.values() for k in keys)
 
 
+def _killed_text(exc: Any) -> str:
+    """What Dask's KilledWorker means, in one line."""
+    tries = getattr(exc, "allowed_failures", None)
+    last = getattr(getattr(exc, "last_worker", None), "address", None)
+    return (f"every worker that ran its task died while running it"
+            f"{f' ({tries + 1} workers' if isinstance(tries, int) else ' ('}"
+            f"{f', the last {last}' if last else ''}; distributed.scheduler.allowed-failures): "
+            f"see the workers' logs")
+
+
+def _fetch(fut: Any, names: list[str], address: str, stop: threading.Event) -> list:
+    """A finished task's result, or an error for each of its runs if the task itself failed
+    (its worker died too often: KilledWorker). A worker that died after the task finished
+    takes the result with it: the scheduler runs the task again once it notices, and the
+    client waits for that result (a retry with backoff while the scheduler has not noticed)."""
+    import distributed
+
+    delay, waited = 0.1, 0.0
+    while True:
+        try:
+            return fut.result()
+        except Exception as exc:
+            if fut.status == "error":
+                text = _killed_text(exc) if isinstance(exc, distributed.KilledWorker) \
+                    else _error_text(exc)
+                return [(name, None, text) for name in names]
+            if fut.status == "cancelled" or waited > LOST_RESULT_WAIT:
+                raise ClusterError(f"the Dask scheduler at {address} lost the sweep's work "
+                                   f"({_error_text(exc)}): run the same command again to do "
+                                   f"what is missing") from None
+        stop.wait(delay)
+        waited += delay
+        delay = min(2 * delay, 5.0)
+
+
 def _wait_for_a_worker(client: Any, address: str, counts: _Counts) -> None:
     _refresh(client, counts, {})
     if counts.threads == 0:
@@ -242,19 +281,9 @@ def execute(sweep: sweep_mod.Sweep, out: Path, client: Any, engine: str = "batch
 
             ticker = threading.Thread(target=tick, name="swarm-cluster-progress", daemon=True)
             ticker.start()
-            for fut, result in distributed.as_completed(list(futures.values()),
-                                                        with_results=True, raise_errors=False,
-                                                        loop=client.loop):
+            for fut in distributed.as_completed(list(futures.values()), loop=client.loop):
                 futures.pop(fut.key, None)
-                if fut.status == "cancelled" or isinstance(result, BaseException):
-                    raise ClusterError(f"the Dask scheduler at {address} cancelled the sweep's "
-                                       f"work ({result!s:.200}): run the same command again to "
-                                       f"do what is missing")
-                if fut.status == "error":
-                    exc = result[1]
-                    text = _error_text(exc) if not isinstance(
-                        exc, distributed.KilledWorker) else " ".join(str(exc).split())[:ERROR_MAX]
-                    result = [(name, None, text) for name in names_of[fut.key]]
+                result = _fetch(fut, names_of[fut.key], address, stop)
                 fut.release()
                 counts.in_flight = max(0, counts.in_flight - len(names_of[fut.key])) \
                     if futures else 0

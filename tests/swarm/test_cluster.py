@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -31,11 +32,11 @@ from swarm.apps import sweep as sweep_mod
 
 distributed = pytest.importorskip("distributed")
 
+from dask_loopback import ENV, DaskCluster, alive  # noqa: E402  (tests/dask_loopback.py)
+
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
 LAT, DROP = "links.sense.latency", "links.sense.dropout"
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(
-    [str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
 
 #: Batch runs (one group) and CBF-QP runs (one by one): both kinds of work unit.
 MIXED = f"""base = "{PAPER.as_posix()}"
@@ -168,77 +169,6 @@ def test_a_failing_run_in_a_chunk_is_named_alone(tmp_path, monkeypatch):
 # ---- slow: a scheduler and two workers on 127.0.0.1 ------------------------------------------
 
 
-class DaskCluster:
-    """`dask scheduler` and `dask worker` processes on 127.0.0.1 (dashboards too)."""
-
-    def __init__(self, tmp: Path):
-        self.tmp = tmp
-        tmp.mkdir(parents=True, exist_ok=True)
-        self.procs: list[subprocess.Popen] = []
-        self.logs: list = []
-        self.client = None
-
-    def start(self, workers: int = 2) -> None:
-        tmp = self.tmp
-        sched_file = tmp / "scheduler.json"
-        self._start("scheduler", "scheduler", "--host", "127.0.0.1", "--port", "0",
-                    "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
-                    "--scheduler-file", sched_file)
-        deadline = time.monotonic() + 60
-        while not sched_file.is_file() or not sched_file.read_text().strip():
-            assert self.procs[0].poll() is None, self.log("scheduler")
-            assert time.monotonic() < deadline, "the scheduler did not start within 60 s"
-            time.sleep(0.05)
-        self.address = json.loads(sched_file.read_text())["address"]
-        assert self.address.startswith("tcp://127.0.0.1:"), self.address
-        for k in range(workers):
-            self._start(f"worker{k}", "worker", self.address, "--host", "127.0.0.1",
-                        "--no-dashboard", "--dashboard-address", "127.0.0.1:0", "--nthreads",
-                        "1", "--no-nanny", "--local-directory", tmp / f"worker{k}",
-                        "--name", f"w{k}")
-        self.client = distributed.Client(self.address, timeout=30, set_as_default=False)
-        self.client.wait_for_workers(workers, timeout=60)
-
-    def _start(self, name: str, *args) -> None:
-        log = open(self.tmp / f"{name}.log", "w")
-        self.logs.append(log)
-        self.procs.append(subprocess.Popen([sys.executable, "-m", "dask", *map(str, args)],
-                                           stdout=log, stderr=subprocess.STDOUT, cwd=self.tmp,
-                                           env=ENV, start_new_session=True))
-
-    def log(self, name: str) -> str:
-        return (self.tmp / f"{name}.log").read_text()[-3000:]
-
-    def worker_pids(self) -> dict[str, int]:
-        """Worker address -> pid."""
-        return self.client.run(os.getpid)
-
-    def stop(self) -> None:
-        if self.client is not None:
-            self.client.close()
-        for p in reversed(self.procs):  # workers first, then the scheduler
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        for log in self.logs:
-            log.close()
-        left = [p.pid for p in self.procs if _alive(p.pid)]
-        assert not left, f"processes left: {left}"
-
-
-def _alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat[stat.rindex(")") + 2] != "Z"
-
-
 @pytest.fixture
 def dask_cluster(tmp_path):
     c = DaskCluster(tmp_path / "cluster")
@@ -299,32 +229,48 @@ repeats = 2
 """
 
 
-@pytest.mark.slow
-def test_a_worker_killed_mid_task_costs_no_row(dask_cluster, tmp_path):
-    sweep_file = write(tmp_path, KILL)
-    out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "swarm", "sweep", str(sweep_file), "--out",
-                             str(out), "--cluster", dask_cluster.address, "--no-report"],
-                            cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+@contextlib.contextmanager
+def sweep_process(*args: str):
+    """`swarm sweep ARGS` in its own session; killed with its group if still running at the
+    end of the block."""
+    proc = subprocess.Popen([sys.executable, "-m", "swarm", "sweep", *map(str, args)], cwd=ROOT,
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     try:
-        pids = dask_cluster.worker_pids()
-        deadline = time.monotonic() + 60
-        while True:  # both workers hold a chunk: kill one in the middle of it
-            held = dask_cluster.client.processing()
-            if sum(1 for keys in held.values() if keys) == 2:
-                break
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the workers got no task within 60 s"
-            time.sleep(0.05)
-        victim = sorted(held)[0]
-        assert not done_runs(out), "a chunk finished before the kill"
-        os.kill(pids[victim], signal.SIGKILL)
-        stdout, stderr = proc.communicate(timeout=120)
+        yield proc
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def wait_for(condition, proc: subprocess.Popen, what: str, seconds: float = 60) -> None:
+    """Poll ``condition`` until it holds, while the sweep ``proc`` runs."""
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, f"{what} within {seconds:g} s"
+        time.sleep(0.02)
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_task_costs_no_row(dask_cluster, tmp_path):
+    sweep_file = write(tmp_path, KILL)
+    out = tmp_path / "out"
+    pids = dask_cluster.worker_pids()
+    held: dict = {}
+
+    def both_hold_a_chunk() -> bool:
+        held.update(dask_cluster.client.processing())
+        return sum(1 for keys in held.values() if keys) == 2
+
+    with sweep_process(sweep_file, "--out", out, "--cluster", dask_cluster.address,
+                       "--no-report") as proc:
+        wait_for(both_hold_a_chunk, proc, "the workers got no task")
+        victim = sorted(held)[0]  # killed in the middle of its chunk
+        assert not done_runs(out), "a chunk finished before the kill"
+        os.kill(pids[victim], signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 0, stderr
     assert "Traceback" not in stderr, stderr
     assert "8 runs done now, 0 already done" in stdout
@@ -353,31 +299,20 @@ repeats = 2
 def test_an_interrupted_client_resumes(dask_cluster, tmp_path):
     sweep_file = write(tmp_path, INTERRUPT)
     out = tmp_path / "out"
-    args = ["sweep", str(sweep_file), "--out", str(out), "--cluster", dask_cluster.address,
-            "--engine", "inprocess", "--no-report"]
-    proc = subprocess.Popen([sys.executable, "-m", "swarm", *args], cwd=ROOT, env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        deadline = time.monotonic() + 60
-        while not done_runs(out):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "no run finished within 60 s"
-            time.sleep(0.02)
+    args = [sweep_file, "--out", out, "--cluster", dask_cluster.address, "--engine",
+            "inprocess", "--no-report"]
+    with sweep_process(*args) as proc:
+        wait_for(lambda: done_runs(out), proc, "no run finished")
         os.killpg(proc.pid, signal.SIGINT)
         _, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     assert proc.returncode == 130, stderr
     assert "Traceback" not in stderr, stderr
     assert stderr.strip().splitlines()[-1] == "error: interrupted", stderr
-    assert not _alive(proc.pid)
+    assert not alive(proc.pid)
     done = done_runs(out)
     assert 1 <= len(done) < 8, "the interrupt came after the sweep had finished"
     assert len(rows(out)) == len(done)  # results.csv has what was done
-    p = swarm(*args)
+    p = swarm("sweep", *args)
     assert p.returncode == 0, p.stderr
     assert f"{8 - len(done)} runs done now, {len(done)} already done" in p.stdout
     after = done_runs(out)
@@ -429,3 +364,55 @@ def test_a_failing_run_is_reported_once_and_the_sweep_goes_on(tmp_path, monkeypa
     table = rows(tmp_path / "out")
     assert len(table) == 7 and bad.dirname not in {r["run"] for r in table}
     assert not (tmp_path / "out" / "runs" / bad.dirname / "done").exists()
+
+
+class FakeFuture:
+    """What _fetch sees of a Dask future: each result() call takes the next outcome."""
+
+    def __init__(self, *outcomes):
+        self.outcomes = list(outcomes)
+        self.status = "finished"
+        self.calls = 0
+
+    def result(self):
+        self.calls += 1
+        status, value = self.outcomes.pop(0)
+        self.status = status
+        if isinstance(value, BaseException):
+            raise value
+        return value
+
+
+def test_a_result_lost_with_its_worker_is_fetched_again():
+    """A worker that dies after its task finished takes the result along: the fetch fails
+    until the scheduler has the task run again; the client then gets the new result."""
+    import threading
+
+    ok = [("00000-abc", {"summary.json": b"{}"}, None)]
+    fut = FakeFuture(("finished", OSError("Stream is closed")),
+                     ("finished", distributed.comm.CommClosedError("in <TCP (closed)>")),
+                     ("finished", ok))
+    assert cluster_mod._fetch(fut, ["00000-abc"], "tcp://127.0.0.1:1", threading.Event()) == ok
+    assert fut.calls == 3
+
+
+def test_a_task_that_killed_its_workers_fails_its_runs():
+    import threading
+
+    from types import SimpleNamespace
+
+    exc = distributed.KilledWorker("swarm-sweep-x", SimpleNamespace(address="tcp://127.0.0.1:2"),
+                                   3)
+    fut = FakeFuture(("error", exc))
+    got = cluster_mod._fetch(fut, ["a", "b"], "tcp://127.0.0.1:1", threading.Event())
+    assert got == [(n, None, "every worker that ran its task died while running it (4 workers, "
+                             "the last tcp://127.0.0.1:2; distributed.scheduler.allowed-failures):"
+                             " see the workers' logs") for n in ("a", "b")]
+
+
+def test_a_cancelled_sweep_is_one_error():
+    import threading
+
+    fut = FakeFuture(("cancelled", distributed.client.FutureCancelledError("k", "lost", None)))
+    with pytest.raises(cluster_mod.ClusterError, match="run the same command again"):
+        cluster_mod._fetch(fut, ["a"], "tcp://127.0.0.1:1", threading.Event())

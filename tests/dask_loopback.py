@@ -1,0 +1,93 @@
+"""A Dask scheduler and workers as real processes on 127.0.0.1, for the cluster tests and
+benchmarks (tests/swarm/test_cluster.py, benchmarks/bench_cluster.py). Every process it starts,
+it stops by pid."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import distributed
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The environment of every process started here: this tree's swarm first.
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(
+    [str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
+
+
+class DaskCluster:
+    """`dask scheduler` and `dask worker` processes on 127.0.0.1 (dashboards too)."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = tmp
+        tmp.mkdir(parents=True, exist_ok=True)
+        self.procs: list[subprocess.Popen] = []
+        self.logs: list = []
+        self.client = None
+
+    def start(self, workers: int = 2) -> None:
+        tmp = self.tmp
+        sched_file = tmp / "scheduler.json"
+        self._start("scheduler", "scheduler", "--host", "127.0.0.1", "--port", "0",
+                    "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
+                    "--scheduler-file", sched_file)
+        deadline = time.monotonic() + 60
+        while not sched_file.is_file() or not sched_file.read_text().strip():
+            assert self.procs[0].poll() is None, self.log("scheduler")
+            assert time.monotonic() < deadline, "the scheduler did not start within 60 s"
+            time.sleep(0.05)
+        self.address = json.loads(sched_file.read_text())["address"]
+        assert self.address.startswith("tcp://127.0.0.1:"), self.address
+        for k in range(workers):
+            self._start(f"worker{k}", "worker", self.address, "--host", "127.0.0.1",
+                        "--no-dashboard", "--dashboard-address", "127.0.0.1:0", "--nthreads",
+                        "1", "--no-nanny", "--local-directory", tmp / f"worker{k}",
+                        "--name", f"w{k}")
+        self.client = distributed.Client(self.address, timeout=30, set_as_default=False)
+        self.client.wait_for_workers(workers, timeout=60)
+
+    def _start(self, name: str, *args) -> None:
+        log = open(self.tmp / f"{name}.log", "w")
+        self.logs.append(log)
+        self.procs.append(subprocess.Popen([sys.executable, "-m", "dask", *map(str, args)],
+                                           stdout=log, stderr=subprocess.STDOUT, cwd=self.tmp,
+                                           env=ENV, start_new_session=True))
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text()[-3000:]
+
+    def worker_pids(self) -> dict[str, int]:
+        """Worker address -> pid."""
+        return self.client.run(os.getpid)
+
+    def stop(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        for p in reversed(self.procs):  # workers first, then the scheduler
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for log in self.logs:
+            log.close()
+        left = [p.pid for p in self.procs if alive(p.pid)]
+        assert not left, f"processes left: {left}"
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2] != "Z"
+
+
