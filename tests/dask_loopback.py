@@ -23,8 +23,10 @@ ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(
 class DaskCluster:
     """`dask scheduler` and `dask worker` processes on 127.0.0.1 (dashboards too)."""
 
-    def __init__(self, tmp: Path):
+    def __init__(self, tmp: Path, tls: dict[str, Path] | None = None):
+        """``tls``: {"ca", "cert", "key"} PEM files: every process speaks tls:// with them."""
         self.tmp = tmp
+        self.tls = tls
         tmp.mkdir(parents=True, exist_ok=True)
         self.procs: list[subprocess.Popen] = []
         self.logs: list = []
@@ -33,22 +35,31 @@ class DaskCluster:
     def start(self, workers: int = 2) -> None:
         tmp = self.tmp
         sched_file = tmp / "scheduler.json"
+        tls = [] if self.tls is None else [
+            "--tls-ca-file", self.tls["ca"], "--tls-cert", self.tls["cert"], "--tls-key",
+            self.tls["key"]]
         self._start("scheduler", "scheduler", "--host", "127.0.0.1", "--port", "0",
                     "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
-                    "--scheduler-file", sched_file)
+                    "--scheduler-file", sched_file,
+                    *([] if self.tls is None else ["--protocol", "tls"]), *tls)
         deadline = time.monotonic() + 60
         while not sched_file.is_file() or not sched_file.read_text().strip():
             assert self.procs[0].poll() is None, self.log("scheduler")
             assert time.monotonic() < deadline, "the scheduler did not start within 60 s"
             time.sleep(0.05)
         self.address = json.loads(sched_file.read_text())["address"]
-        assert self.address.startswith("tcp://127.0.0.1:"), self.address
+        scheme = "tcp" if self.tls is None else "tls"
+        assert self.address.startswith(f"{scheme}://127.0.0.1:"), self.address
         for k in range(workers):
             self._start(f"worker{k}", "worker", self.address, "--host", "127.0.0.1",
                         "--no-dashboard", "--dashboard-address", "127.0.0.1:0", "--nthreads",
                         "1", "--no-nanny", "--local-directory", tmp / f"worker{k}",
-                        "--name", f"w{k}")
-        self.client = distributed.Client(self.address, timeout=30, set_as_default=False)
+                        "--name", f"w{k}", *tls)
+        security = None if self.tls is None else distributed.security.Security(
+            tls_ca_file=str(self.tls["ca"]), tls_client_cert=str(self.tls["cert"]),
+            tls_client_key=str(self.tls["key"]), require_encryption=True)
+        self.client = distributed.Client(self.address, timeout=30, set_as_default=False,
+                                         security=security)
         self.client.wait_for_workers(workers, timeout=60)
 
     def _start(self, name: str, *args) -> None:

@@ -76,14 +76,32 @@ def _distributed() -> Any:
 def connect(address: str) -> Any:
     """A Dask client of the scheduler at ``address``; ClusterError if it cannot be reached.
     A tls:// address takes its certificates from Dask's configuration (distributed.comm.tls)."""
+    import asyncio
+
     distributed = _distributed()
+    from distributed.comm import connect as comm_connect
+
+    security = distributed.security.Security()  # from Dask's configuration
+
+    async def probe() -> None:
+        comm = await comm_connect(address, timeout=CONNECT_TIMEOUT,
+                                  **security.get_connection_args("client"))
+        await comm.close()
+
+    # A Client that fails to start lingers and, collected at exit, prints a traceback while it
+    # times out closing: a bare connection (with Dask's handshake) first says what is wrong.
     try:
-        return distributed.Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
+        asyncio.run(probe())
+        return distributed.Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False,
+                                  security=security)
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
         reason = " ".join(str(exc).split()) or type(exc).__name__
+        hint = ("; tls:// takes its certificates from Dask's configuration: "
+                "distributed.comm.tls.ca-file, .client.cert, .client.key (docs/cluster.md)"
+                if address.startswith("tls://") and not security.tls_ca_file else
+                "; start one with 'dask scheduler' (README, Sweeps on a cluster)")
         raise ClusterError(f"--cluster {address}: cannot reach a Dask scheduler there "
-                           f"({reason[:ERROR_MAX]}); start one with 'dask scheduler' (README, "
-                           f"Sweeps on a cluster)") from None
+                           f"({reason[:ERROR_MAX]}){hint}") from None
 
 
 # ---- the worker's side -----------------------------------------------------------------------
