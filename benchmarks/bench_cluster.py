@@ -9,6 +9,7 @@ Every Dask process is started here on 127.0.0.1 (tests/dask_loopback.py: `dask s
 * local-vs-cluster: configs/sweeps/paper-latency-dropout.toml (100 runs of 20 s), wall time of
   `swarm sweep --jobs 2` against `swarm sweep --cluster` with 2 workers, and their results.csv
   compared (every column but wall_time); the bytes a run sends back (all files, or summary).
+  cluster-vs-local: the same, the cluster first.
 * scaling: the same grid with 10 seeds (1,000 runs), 1 worker against 2 workers, the ratio;
   ``--scaling-duration`` shortens each run (the issue's figure is 20 s).
 * overhead: Dask's own cost per task on this machine: 2,000 no-op tasks through the scheduler
@@ -69,20 +70,29 @@ def run_bytes(out: Path) -> dict:
             sum(summary) / len(summary)}
 
 
-def local_vs_cluster(tmp: Path) -> dict:
-    local = sweep(PAPER_GRID, "--out", tmp / "local", "--jobs", "2")
-    c = DaskCluster(tmp / "dask")
-    try:
-        c.start(workers=2)
-        on_cluster = sweep(PAPER_GRID, "--out", tmp / "cluster", "--cluster", c.address)
-    finally:
-        c.stop()
-    runs = len(table(tmp / "local"))
+def local_vs_cluster(tmp: Path, cluster_first: bool = False) -> dict:
+    """One round of each, local first (or the cluster first: the machine is shared, and which
+    runs first meets other load)."""
+    walls = {}
+
+    def local() -> None:
+        walls["local_jobs2_s"] = sweep(PAPER_GRID, "--out", tmp / "local", "--jobs", "2")
+
+    def on_cluster() -> None:
+        c = DaskCluster(tmp / "dask")
+        try:
+            c.start(workers=2)
+            walls["cluster_2workers_s"] = sweep(PAPER_GRID, "--out", tmp / "cluster",
+                                                "--cluster", c.address)
+        finally:
+            c.stop()
+
+    for part in ((on_cluster, local) if cluster_first else (local, on_cluster)):
+        part()
     # plan() with 2 worker threads: the batch group in 2 chunks of 50, one per worker
-    tasks = 2
-    return {"runs": runs, "local_jobs2_s": local, "cluster_2workers_s": on_cluster,
+    return {"runs": len(table(tmp / "local")), "order": "cluster first" if cluster_first
+            else "local first", **walls, "tasks": 2,
             "same_results": table(tmp / "local") == table(tmp / "cluster"),
-            "difference_per_task_s": (on_cluster - local) / tasks, "tasks": tasks,
             **run_bytes(tmp / "cluster")}
 
 
@@ -173,6 +183,8 @@ def main() -> None:
             (tmp / part).mkdir()
             if part == "local-vs-cluster":
                 results[part] = local_vs_cluster(tmp / part)
+            elif part == "cluster-vs-local":
+                results[part] = local_vs_cluster(tmp / part, cluster_first=True)
             elif part == "scaling":
                 results[part] = scaling(tmp / part, args.scaling_duration)
             elif part == "overhead":

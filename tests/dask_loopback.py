@@ -35,13 +35,10 @@ class DaskCluster:
     def start(self, workers: int = 2) -> None:
         tmp = self.tmp
         sched_file = tmp / "scheduler.json"
-        tls = [] if self.tls is None else [
-            "--tls-ca-file", self.tls["ca"], "--tls-cert", self.tls["cert"], "--tls-key",
-            self.tls["key"]]
         self._start("scheduler", "scheduler", "--host", "127.0.0.1", "--port", "0",
                     "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
                     "--scheduler-file", sched_file,
-                    *([] if self.tls is None else ["--protocol", "tls"]), *tls)
+                    *([] if self.tls is None else ["--protocol", "tls"]), *self._tls_args())
         deadline = time.monotonic() + 60
         while not sched_file.is_file() or not sched_file.read_text().strip():
             assert self.procs[0].poll() is None, self.log("scheduler")
@@ -50,17 +47,30 @@ class DaskCluster:
         self.address = json.loads(sched_file.read_text())["address"]
         scheme = "tcp" if self.tls is None else "tls"
         assert self.address.startswith(f"{scheme}://127.0.0.1:"), self.address
-        for k in range(workers):
-            self._start(f"worker{k}", "worker", self.address, "--host", "127.0.0.1",
-                        "--no-dashboard", "--dashboard-address", "127.0.0.1:0", "--nthreads",
-                        "1", "--no-nanny", "--local-directory", tmp / f"worker{k}",
-                        "--name", f"w{k}", *tls)
+        self.workers = 0
+        for _ in range(workers):
+            self.add_worker()
         security = None if self.tls is None else distributed.security.Security(
             tls_ca_file=str(self.tls["ca"]), tls_client_cert=str(self.tls["cert"]),
             tls_client_key=str(self.tls["key"]), require_encryption=True)
         self.client = distributed.Client(self.address, timeout=30, set_as_default=False,
                                          security=security)
-        self.client.wait_for_workers(workers, timeout=60)
+        if workers:
+            self.client.wait_for_workers(workers, timeout=60)
+
+    def add_worker(self) -> None:
+        """One more `dask worker --nthreads 1 --no-nanny` (its registration is not waited for)."""
+        k = self.workers
+        self.workers += 1
+        self._start(f"worker{k}", "worker", self.address, "--host", "127.0.0.1",
+                    "--no-dashboard", "--dashboard-address", "127.0.0.1:0", "--nthreads",
+                    "1", "--no-nanny", "--local-directory", self.tmp / f"worker{k}",
+                    "--name", f"w{k}", *self._tls_args())
+
+    def _tls_args(self) -> list:
+        return [] if self.tls is None else [
+            "--tls-ca-file", self.tls["ca"], "--tls-cert", self.tls["cert"], "--tls-key",
+            self.tls["key"]]
 
     def _start(self, name: str, *args) -> None:
         log = open(self.tmp / f"{name}.log", "w")

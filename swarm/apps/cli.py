@@ -645,8 +645,6 @@ def sweep(
     if engine is SweepEngine.processes:
         for run in sw.runs:
             check_processes_scale(len(sweep_mod.resolve(sw, run)["agents"]))
-    # A sweep resumes into its --out on purpose: no refusal of what is there, but one sweep
-    # at a time (the lock is held until the sweep ends).
     client, failed, cluster_errors = None, 0, ()
     if cluster is not None:
         cluster_errors = (cluster_mod.ClusterError,)
@@ -654,6 +652,8 @@ def sweep(
             client = cluster_mod.connect(cluster)
         except cluster_mod.ClusterError as exc:
             fail(str(exc))
+    # A sweep resumes into its --out on purpose: no refusal of what is there, but one sweep
+    # at a time (the lock is held until the sweep ends).
     prepare_out(out, None, runs=False)
     try:
         if client is None:

@@ -203,6 +203,20 @@ class _Counts:
                 f"worker{'s' if self.workers != 1 else ''}")
 
 
+def _progress(name: str, counts: _Counts, disable: bool) -> Any:
+    """The local sweep's progress bar with a second line: failed, in flight, workers (one line
+    of 80 columns holds the bar or the counts, not both)."""
+    from rich.progress import Progress
+    from rich.text import Text
+
+    class ClusterProgress(Progress):
+        def get_renderables(self):
+            yield self.make_tasks_table(self.tasks)
+            yield Text(f"  on the cluster: {counts.text()}")
+
+    return ClusterProgress(*sweep_mod.progress_columns(name), disable=disable)
+
+
 def _refresh(client: Any, counts: _Counts, runs_of: dict[str, int]) -> None:
     """Ask the scheduler how many workers it has and which of our tasks they hold."""
     threads = client.nthreads()
@@ -280,12 +294,9 @@ def execute(sweep: sweep_mod.Sweep, out: Path, client: Any, engine: str = "batch
             key = f"swarm-sweep-{names[0]}-{uuid.uuid4().hex[:8]}"
             futures[key] = client.submit(task, _portable(item), keep, key=key, pure=False)
             names_of[key] = names
-        from rich.progress import Progress, TextColumn
-
-        columns = sweep_mod.progress_columns(sweep.name, TextColumn("{task.fields[counts]}"))
         written: set[str] = set()
-        with Progress(*columns, disable=not progress) as bar:
-            bar_task = bar.add_task("runs", total=len(todo), counts=counts.text())
+        with _progress(sweep.name, counts, not progress) as bar:
+            bar_task = bar.add_task("runs", total=len(todo))
 
             runs_of = {k: len(names) for k, names in names_of.items()}
 
@@ -295,7 +306,7 @@ def execute(sweep: sweep_mod.Sweep, out: Path, client: Any, engine: str = "batch
                         _refresh(client, counts, runs_of)
                     except Exception:  # the client is closing: the sweep says why
                         return
-                    bar.update(bar_task, counts=counts.text())
+                    bar.refresh()
 
             ticker = threading.Thread(target=tick, name="swarm-cluster-progress", daemon=True)
             ticker.start()
@@ -318,7 +329,7 @@ def execute(sweep: sweep_mod.Sweep, out: Path, client: Any, engine: str = "batch
                         write_run(out / "runs" / name, files)
                         ran += 1
                         bar.advance(bar_task, 1)
-                bar.update(bar_task, counts=counts.text())
+                bar.refresh()
         return ran, skipped, counts.failed
     finally:
         stop.set()

@@ -323,6 +323,25 @@ def test_an_interrupted_client_resumes(dask_cluster, tmp_path):
 
 
 @pytest.mark.slow
+def test_a_sweep_waits_for_its_first_worker(tmp_path):
+    c = DaskCluster(tmp_path / "cluster")
+    try:
+        c.start(workers=0)
+        sweep_file = write(tmp_path, MIXED.replace("duration = 0.3", "duration = 0.05"))
+        with sweep_process(sweep_file, "--out", tmp_path / "out", "--cluster", c.address,
+                           "--no-report") as proc:
+            line = proc.stderr.readline()  # said before it waits
+            assert line == f"waiting for a Dask worker to join {c.address} (Ctrl-C to stop)\n"
+            assert proc.poll() is None
+            c.add_worker()
+            stdout, stderr = proc.communicate(timeout=120)
+        assert proc.returncode == 0, stderr
+        assert "8 runs done now, 0 already done" in stdout
+    finally:
+        c.stop()
+
+
+@pytest.mark.slow
 def test_unreachable_scheduler_is_one_line(tmp_path):
     sweep_file = write(tmp_path, MIXED)
     p = swarm("sweep", sweep_file, "--out", tmp_path / "o", "--cluster", "tcp://127.0.0.1:9")
