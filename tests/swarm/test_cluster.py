@@ -342,6 +342,17 @@ def test_a_sweep_waits_for_its_first_worker(tmp_path):
 
 
 @pytest.mark.slow
+def test_keep_runs_summary_locally(tmp_path):
+    sweep_file = write(tmp_path, MIXED.replace("duration = 0.3", "duration = 0.05"))
+    p = swarm("sweep", sweep_file, "--out", tmp_path / "out", "--jobs", "2", "--keep-runs",
+              "summary", "--no-report")
+    assert p.returncode == 0, p.stderr
+    assert len(rows(tmp_path / "out")) == 8
+    for d in (tmp_path / "out" / "runs").iterdir():
+        assert sorted(f.name for f in d.iterdir()) == ["config.toml", "done", "summary.json"]
+
+
+@pytest.mark.slow
 def test_unreachable_scheduler_is_one_line(tmp_path):
     sweep_file = write(tmp_path, MIXED)
     p = swarm("sweep", sweep_file, "--out", tmp_path / "o", "--cluster", "tcp://127.0.0.1:9")
