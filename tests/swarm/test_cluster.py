@@ -104,6 +104,7 @@ def test_bad_addresses(address):
     assert "tcp://HOST:PORT" in cluster_mod.address_problem(address)
 
 
+@pytest.mark.slow  # two CLI processes: the checks themselves are the fast tests above
 def test_cli_bad_address_and_jobs(tmp_path):
     sweep_file = write(tmp_path, MIXED)
     one_error_line(swarm("sweep", sweep_file, "--out", tmp_path / "o", "--cluster",
