@@ -15,6 +15,7 @@ import numpy as np
 
 from agents import control
 from agents.cbf import SafetyFilter
+from swarm import law as user_law
 from swarm.bus import Bus
 from swarm.errors import RunFailure
 from swarm.scenario import Scenario
@@ -47,6 +48,10 @@ class Agent:
                            if ctl["flow_source"] == "range" else None)
         self.predict = ctl["predict"] == "constant_velocity"
         self.barrier = ctl["barrier"]
+        #: controller.law: a user's law (swarm.law) in place of the built-in one, or None
+        self.user_law = (user_law.load(ctl["law"])
+                         if ctl["law"] != user_law.BUILTIN and not self.leader else None)
+        self.ko_gain = agent["gains"]["ko"]
         self.communicated = ctl["nominal"] == "communicated"
         self.r = ctl["r"]
         self.eta = ctl["eta"]
@@ -167,6 +172,8 @@ class Agent:
         if self.range_rate is not None:
             d = control.relative_state(e, nu, self.r).d
             d_dot = self.range_rate.update(meas.tick, d)
+        if self.user_law is not None:
+            return self._user_input(meas, k, t, e, nu, e_star, u_nb, d_dot)
         if self.cbf is None:
             return control.follower_input(e, nu, e_star, self.omega, omega_dot, u_nb, self.kp,
                                           self.kv, self.ko, self.eta, self.r, self.d_floor,
@@ -178,6 +185,28 @@ class Agent:
         return control.saturate(self.cbf.filter(u, np.asarray(e, dtype=float),
                                                 np.asarray(nu, dtype=float), u_nb),
                                 self.a_max), phi
+
+    def _user_input(self, meas: Sense, k: int, t: float, e, nu, e_star, u_nb, d_dot
+                    ) -> tuple[np.ndarray, float]:
+        """controller.law: the user's function computes u_i (swarm.law); phi_i is computed
+        as for every law, for the record. A raise or a bad return ends the run (RunFailure)."""
+        e = np.asarray(e, dtype=float)
+        nu = np.asarray(nu, dtype=float)
+        age = (t - meas.t) if self.realtime else (k - meas.tick) * self.s.dt
+        x = user_law.LawInput(
+            agent=self.id, tick=k, t=t, e=e, nu=nu, age=age, e_star=np.asarray(e_star),
+            omega=self.omega, u_neighbour=np.asarray(u_nb, dtype=float), kp=self.kp,
+            kv=self.kv, ko=self.ko_gain, eta=self.eta, r=self.r, d_floor=self.d_floor,
+            a_max=self.a_max, dt=self.s.dt * self.s.period,
+            d_dot=None if d_dot is None else float(d_dot))
+        try:
+            u = user_law.call(self.user_law, x)
+        except ValueError as exc:
+            raise RunFailure(f"agent {self.id}, tick {k}: controller.law "
+                             f"{self.s.cfg['controller']['law']} {exc}") from None
+        phi = control.divergent_flow(control.relative_state(e, nu, self.r, d_dot),
+                                     self.d_floor)
+        return control.saturate(u, self.a_max), phi
 
 
 class AgentRole:

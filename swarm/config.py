@@ -242,6 +242,24 @@ def boolean(path: str, value: Any) -> bool:
     return value
 
 
+def law_spec(path: str, value: Any) -> str:
+    """controller.law: "builtin" or a user's law, loaded here (so that a bad one is a config
+    error before the start), its file path made absolute (see swarm.law)."""
+    from swarm import law
+
+    if value == law.BUILTIN:
+        return value
+    if not isinstance(value, str) or not value:
+        raise ConfigError(path, f"expected \"builtin\", \"path/to/file.py:function\" or "
+                                f"\"package.module:function\", got {_show(value)}")
+    spec = law.resolve(value)
+    try:
+        law.load(spec)
+    except ValueError as exc:
+        raise ConfigError(path, f"{clip(str(exc), 200)} (got {_show(value)})") from None
+    return spec
+
+
 @dataclass(frozen=True)
 class Table:
     """A TOML table with known keys: name -> (checker or Table, default or REQUIRED or None).
@@ -353,6 +371,7 @@ SCHEMA = Table({
         "flow_source": (choice("velocity", "range"), "velocity"),
         "flow_filter_tau": (NON_NEGATIVE, 0.02),
         "predict": (choice("none", "constant_velocity"), "none"),
+        "law": (law_spec, "builtin"),
     }), REQUIRED),
     "leader": (Table({
         "trajectory": (choice("static", "line", "circle", "helix"), "static"),
@@ -454,6 +473,10 @@ def validate(raw: Any) -> dict:
                                             f"{run['dt']:g} (at least run.dt, at most "
                                             f"run.duration), got {control_dt:g}")
     run["control_dt"] = control_dt
+    if cfg["controller"]["law"] != "builtin" and cfg["controller"]["barrier"] == "cbf_qp":
+        raise ConfigError("controller.law", "a custom law replaces the follower's whole law: "
+                                            "expected controller.barrier 'divergent_flow' or "
+                                            "'none' with it, got 'cbf_qp'")
     if cfg["controller"]["barrier"] == "cbf_qp" and "a_max" not in cfg["controller"]:
         raise ConfigError("controller.a_max", "missing (barrier 'cbf_qp' needs the actuator "
                                               "bound a_max of its braking-distance barrier)")

@@ -77,3 +77,10 @@ def test_small_sweep_reads_its_results(tmp_path: Path) -> None:
     assert len(rows) == 8
     line = next(line for line in out.splitlines() if line.startswith("none "))
     assert line.split()[2:4] == ["2", "2"]  # the nominal law alone: every run collides
+
+
+@pytest.mark.slow
+def test_custom_law_equals_the_builtin_one(tmp_path: Path) -> None:
+    out = _run("custom_law.py", tmp_path)
+    gap = float(out.split("=")[-1].split()[0])
+    assert "over 3001 ticks" in out and gap <= 1e-12, out

@@ -334,8 +334,12 @@ def _run(engine: Engine, cfg: dict, directory: Path, run_id: Optional[str], list
     try:
         if engine is Engine.inprocess:
             from swarm.engines import inprocess
+            from swarm.errors import RunFailure
 
-            summary = inprocess.run(cfg, directory, view_url=view_url)
+            try:
+                summary = inprocess.run(cfg, directory, view_url=view_url)
+            except RunFailure as exc:  # what was recorded is written; the run failed
+                fail(f"{exc} (recorded up to there in {clip_path(directory)})", 4)
             code = 0
         else:
             import zenoh

@@ -13,7 +13,8 @@ of the schedule, computed once per link before the loop; the loop then only copi
 into the held state when its receiver's held seq changes. Messages wait in ring buffers as long
 as the longest delay of the group.
 
-The CBF-QP (a QP per agent and tick) is not batched: sweeps run those points in process.
+The CBF-QP (a QP per agent and tick) and a user's law (controller.law, a Python call per agent
+and tick) are not batched: group_key() says so, and sweeps run those points in process.
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ from world.sensing import Sensor, relative_measurements
 
 def group_key(cfg: dict) -> str | None:
     """Configs with the same key can share a batch; None if the config cannot be batched."""
-    if cfg["controller"]["barrier"] == "cbf_qp" or cfg["run"]["mode"] != "lockstep":
-        return None
+    ctl = cfg["controller"]
+    if ctl["barrier"] == "cbf_qp" or ctl["law"] != "builtin" or cfg["run"]["mode"] != "lockstep":
+        return None  # the CBF-QP and a user's law (a call per agent and tick) run in process
     c = copy.deepcopy(cfg)
     for key in ("seed", "name"):
         c["run"].pop(key, None)

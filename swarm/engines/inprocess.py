@@ -14,6 +14,7 @@ from typing import Any
 
 from agents.agent import AgentRole
 from swarm.bus.memory import MemoryBus, MemoryNetwork
+from swarm.errors import RunFailure
 from swarm.roles.monitor.monitor import SafetyMonitor
 from swarm.roles.recorder.recorder import Recorder
 from swarm.roles.viewer.viewer import close_stream
@@ -86,6 +87,10 @@ def run(cfg: dict, out: Path, view_url: str | None = None) -> dict:
         viewer = ViewerRole(scenario, "inprocess", scene, lambda err: None)
     try:
         stats = simulate(scenario, recorder, monitor, viewer=viewer)
+    except RunFailure as exc:  # e.g. a user's law raised: keep what was recorded, then say so
+        recorder.finish(out, {"engine": "inprocess", "failure": str(exc),
+                              "monitor": monitor.verdict()})
+        raise
     finally:
         lost = close_stream(viewer.scene.rec) if viewer is not None else None
     if viewer is not None:

@@ -24,6 +24,7 @@ from typing import Callable
 
 from swarm.wire import keys
 from swarm.bus import Bus, Inbox
+from swarm.errors import RunFailure
 from swarm.wire.bodies import check_start, start_body
 from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Control, Report, WireError
@@ -60,10 +61,6 @@ def memory_mb(pid: int | str = "self") -> dict[str, float]:
     except (OSError, ValueError, IndexError):
         return {}
     return out
-
-
-class RunFailure(RuntimeError):
-    """An expected way for a run to fail (not a bug): reported in one line, no traceback."""
 
 
 class ConfigMismatch(RunFailure):

@@ -1,0 +1,189 @@
+"""controller.law: a user's control law through swarm.law's interface.
+
+* examples/custom_law.py (the paper's divergent flow written as a user's law) gives the
+  built-in law's trajectory to 1e-12 m: in process here, and through `swarm up` in both the
+  processes and the in-process engine (slow).
+* A bad path, a missing function, a module that fails to import: a ConfigError naming
+  controller.law, before anything runs (through the CLI: exit 2, one line).
+* A law that raises or returns a non-finite value ends the run naming the agent and the tick,
+  with what was recorded up to there written (through the CLI: exit 4, one line).
+* A sweep varies it like any key; the batch engine runs those points in process.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm import config
+from swarm.config import ConfigError
+from swarm.engines import inprocess
+from swarm.errors import RunFailure
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.toml"
+EXAMPLE = "examples/custom_law.py:law"
+
+
+def run(tmp_path: Path, name: str, *overrides: str) -> np.lib.npyio.NpzFile:
+    cfg = config.load(PAPER, ["run.duration=2.0", *overrides])
+    out = tmp_path / name
+    out.mkdir()
+    inprocess.run(cfg, out)
+    return np.load(out / "trajectory.npz")
+
+
+def test_example_equals_the_builtin_law(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    ref = run(tmp_path, "ref")
+    mine = run(tmp_path, "mine", f"controller.law={EXAMPLE}")
+    assert len(mine["p"]) == len(ref["p"])
+    assert np.max(np.abs(mine["p"] - ref["p"])) <= 1e-12
+    assert np.any(ref["d"] < 0.5)  # the barrier was at work, not idle
+
+
+def test_example_with_latency_and_a_box(tmp_path, monkeypatch):
+    """The law sees the measurement's age and the box is applied after it, as for the
+    built-in law (sense latency, dropout, a_max)."""
+    monkeypatch.chdir(ROOT)
+    extra = ["links.sense.latency=0.01", "links.sense.dropout=0.2", "controller.a_max=20"]
+    ref = run(tmp_path, "ref", *extra)
+    mine = run(tmp_path, "mine", *extra, f"controller.law={EXAMPLE}")
+    assert np.max(np.abs(mine["p"] - ref["p"])) <= 1e-12
+
+
+def test_relative_path_is_made_absolute(monkeypatch):
+    monkeypatch.chdir(ROOT)
+    cfg = config.load(PAPER, [f"controller.law={EXAMPLE}"])
+    assert cfg["controller"]["law"] == f"{ROOT / 'examples' / 'custom_law.py'}:law"
+    assert config.load(PAPER)["controller"]["law"] == "builtin"
+
+
+def test_module_form(tmp_path, monkeypatch):
+    (tmp_path / "my_barrier.py").write_text("def law(x):\n    return [0.0, 0.0, 0.0]\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    cfg = config.load(PAPER, ["controller.law=my_barrier:law"])
+    assert cfg["controller"]["law"] == "my_barrier:law"
+
+
+@pytest.mark.parametrize("spec, fragment", [
+    ("nowhere/missing.py:law", "no such file"),
+    ("examples/custom_law.py:nolaw", "has no function 'nolaw'"),
+    ("examples/custom_law.py", "expected 'path/to/file.py:function'"),
+    ("no_such_module_xyz:law", "cannot import no_such_module_xyz"),
+    ("broken.py:law", "importing"),
+])
+def test_bad_law_is_a_config_error(tmp_path, monkeypatch, spec, fragment):
+    monkeypatch.chdir(ROOT)
+    if spec.startswith("broken"):
+        monkeypatch.chdir(tmp_path)
+        (tmp_path / "broken.py").write_text("raise RuntimeError('at import')\n")
+    with pytest.raises(ConfigError) as err:
+        config.load(PAPER, [f"controller.law={spec}"])
+    assert str(err.value).startswith("controller.law:"), str(err.value)
+    assert fragment in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_custom_law_with_cbf_qp_is_a_config_error(monkeypatch):
+    monkeypatch.chdir(ROOT)
+    with pytest.raises(ConfigError, match="controller.law: .*'cbf_qp'"):
+        config.load(PAPER, [f"controller.law={EXAMPLE}", "controller.barrier=cbf_qp",
+                            "controller.a_max=20"])
+
+
+FAILING = """
+import math
+def law(x):
+    if x.tick >= 300:
+        {what}
+    return [0.0, 0.0, 0.0]
+"""
+
+
+@pytest.mark.parametrize("what, fragment", [
+    ("raise ZeroDivisionError('my bad')", "raised ZeroDivisionError: my bad"),
+    ("return [math.nan, 0.0, 0.0]", "expected 3 finite numbers"),
+    ("return [1.0, 2.0]", "expected 3 finite numbers"),
+])
+def test_failing_law_ends_the_run_keeping_the_record(tmp_path, what, fragment):
+    law = tmp_path / "failing.py"
+    law.write_text(FAILING.format(what=what))
+    cfg = config.load(PAPER, ["run.duration=2.0", f"controller.law={law}:law"])
+    out = tmp_path / "run"
+    out.mkdir()
+    with pytest.raises(RunFailure) as err:
+        inprocess.run(cfg, out)
+    message = str(err.value)
+    assert message.startswith("agent 2, tick 300: controller.law"), message
+    assert fragment in message
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failure"] == message
+    assert 250 < summary["ticks"] < 2001  # what ran before it is kept
+    assert len(np.load(out / "trajectory.npz")["t"]) == summary["ticks"]
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "swarm", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=300)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("engine", ["processes", "inprocess"])
+def test_swarm_up_with_the_example_law(tmp_path, engine):
+    """The issue's command: the custom law's run equals the built-in law's to 1e-12 m."""
+    ref = cli("up", str(PAPER), "--engine", "inprocess", "--out", str(tmp_path / "ref"),
+              "--no-plots", "--no-live")
+    assert ref.returncode == 0, ref.stderr
+    mine = cli("up", str(PAPER), "--set", f"controller.law={EXAMPLE}", "--engine", engine,
+               "--out", str(tmp_path / "mine"), "--no-plots", "--no-live")
+    assert mine.returncode == 0, mine.stderr
+    p_ref = np.load(tmp_path / "ref" / "trajectory.npz")["p"]
+    p = np.load(tmp_path / "mine" / "trajectory.npz")["p"]
+    assert p.shape == p_ref.shape == (20001, 4, 3)
+    assert np.max(np.abs(p - p_ref)) <= 1e-12
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("engine", ["processes", "inprocess"])
+def test_swarm_up_failing_law_exits_4(tmp_path, engine):
+    law = tmp_path / "failing.py"
+    law.write_text(FAILING.format(what="raise ZeroDivisionError('my bad')"))
+    out = tmp_path / "run"
+    proc = cli("up", str(PAPER), "--set", f"controller.law={law}:law", "--set",
+               "run.duration=1.0", "--engine", engine, "--out", str(out), "--no-plots",
+               "--no-live")
+    assert proc.returncode == 4, (proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    assert "agent 2, tick 300: controller.law" in proc.stderr
+    assert "raised ZeroDivisionError: my bad" in proc.stderr
+    assert (out / "trajectory.npz").exists()
+
+
+@pytest.mark.slow
+def test_swarm_up_missing_function_exits_2(tmp_path):
+    proc = cli("up", str(PAPER), "--set", "controller.law=examples/custom_law.py:nolaw",
+               "--out", str(tmp_path / "run"), "--no-plots", "--no-live")
+    assert proc.returncode == 2, proc.stderr
+    lines = [x for x in proc.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: controller.law:"), proc.stderr
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.slow
+def test_sweep_varies_the_law(tmp_path):
+    sweep = tmp_path / "law.toml"
+    sweep.write_text(f'base = "{PAPER.as_posix()}"\nrepeats = 1\nduration = 1.0\n'
+                     f'[grid]\n"controller.law" = ["builtin", "{EXAMPLE}"]\n')
+    proc = cli("sweep", str(sweep), "--out", str(tmp_path / "out"), "--engine", "batch")
+    assert proc.returncode == 0, proc.stderr
+    runs = sorted((tmp_path / "out" / "runs").iterdir())
+    engines = sorted(json.loads((r / "summary.json").read_text())["engine"] for r in runs)
+    assert engines == ["batch", "inprocess"]  # the custom law falls back to in process
+    p = [np.load(r / "trajectory.npz")["p"] for r in runs]
+    assert np.max(np.abs(p[0] - p[1])) <= 1e-12
