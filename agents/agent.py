@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from agents import control
+from agents import control, predict
 from agents.cbf import SafetyFilter
 from swarm import law as user_law
 from swarm.bus import Bus
@@ -47,6 +47,9 @@ class Agent:
         self.range_rate = (control.RangeRate((), ctl["flow_filter_tau"], scenario.dt)
                            if ctl["flow_source"] == "range" else None)
         self.predict = ctl["predict"] == "constant_velocity"
+        #: controller.predict = "model": the commands this agent sent (agents.predict)
+        self.history = (predict.history(cfg, i, realtime=realtime)
+                        if ctl["predict"] == "model" else None)
         self.barrier = ctl["barrier"]
         #: controller.law: a user's law (swarm.law) in place of the built-in one, or None
         self.user_law = (user_law.load(ctl["law"])
@@ -137,14 +140,29 @@ class Agent:
                 self._held_peer(k, t)  # keep the peer link's bookkeeping in step
         else:
             u, phi = self._law(meas, k, t)
+        if self.history is not None:
+            self.history.record(t, u)
         peer = (Peer(self.id, seq, k, sent, u)
                 if self.communicated and self.has_children else None)
         return Command(self.id, seq, k, sent, u, float(phi)), peer
 
     def _leader_input(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
         ref = self._leader_ref or [x(t) for x in self._leader_trajectory]
-        return control.saturate(control.leader_input(meas.a, meas.b, *ref, self.kp, self.kv),
+        p, v = meas.a, meas.b
+        if self.history is not None:
+            p, v = self._predicted(meas, k, t, self.zero)
+        return control.saturate(control.leader_input(p, v, *ref, self.kp, self.kv),
                                 self.a_max), 0.0
+
+    def _predicted(self, meas: Sense, k: int, t: float, u_nb: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """controller.predict = "model": the measurement carried to when this command acts
+        (agents.predict), from its time stamp in realtime, its tick in lockstep."""
+        assert self.history is not None
+        if self.realtime:
+            return self.history.predict(meas.a, meas.b, meas.t, t, u_nb)
+        dt = self.s.dt
+        return self.history.predict(meas.a, meas.b, meas.tick * dt, k * dt, u_nb)
 
     def _neighbour_input(self, k: int, t: float) -> np.ndarray:
         """u_{i-1}: the neighbour's input as it arrived (communicated), else (and before the
@@ -166,6 +184,8 @@ class Agent:
         if self.predict:  # latency-aware: carry the measurement forward by its age
             e = control.predict_constant_velocity(np.asarray(e, dtype=float), nu,
                                                   (k - meas.tick) * self.s.dt)
+        elif self.history is not None:
+            e, nu = self._predicted(meas, k, t, np.asarray(u_nb, dtype=float))
         e_star = self._e_star if self._e_star is not None else self.s.formation.edge(self.i, t)
         omega_dot = None if self.omega is None else self.zero
         d_dot = None

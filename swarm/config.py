@@ -370,7 +370,7 @@ SCHEMA = Table({
         "cbf_braking": (choice("reciprocal", "follower"), "reciprocal"),
         "flow_source": (choice("velocity", "range"), "velocity"),
         "flow_filter_tau": (NON_NEGATIVE, 0.02),
-        "predict": (choice("none", "constant_velocity"), "none"),
+        "predict": (choice("none", "constant_velocity", "model"), "none"),
         "law": (law_spec, "builtin"),
     }), REQUIRED),
     "leader": (Table({

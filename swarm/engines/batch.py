@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents import control
+from agents import control, predict
 from swarm.roles.monitor.monitor import SafetyMonitor
 from swarm.roles.recorder.recorder import Recorder
 from swarm.scenario import Scenario
@@ -41,6 +41,8 @@ def group_key(cfg: dict) -> str | None:
     if ctl["barrier"] == "cbf_qp" or ctl["law"] != "builtin" or cfg["run"]["mode"] != "lockstep":
         return None  # the CBF-QP and a user's law (a call per agent and tick) run in process
     c = copy.deepcopy(cfg)
+    if ctl["predict"] == "model":  # the runs' command histories must keep the same times
+        c["predict_delays"] = [predict.parameters(cfg, i)[0] for i in range(len(cfg["agents"]))]
     for key in ("seed", "name"):
         c["run"].pop(key, None)
     c.pop("links", None)
@@ -94,6 +96,8 @@ class Batch:
         self.range_rate = ([control.RangeRate((self.B,), ctl["flow_filter_tau"], self.dt)
                             for _ in range(self.N)] if ctl["flow_source"] == "range" else None)
         self.predict = ctl["predict"] == "constant_velocity"
+        self.histories = ([predict.batch_history(cfgs, i) for i in range(self.N)]
+                          if ctl["predict"] == "model" else None)
         agents = s.cfg["agents"]
         self.kp = [a["gains"]["kp"] for a in agents]
         self.kv = [a["gains"]["kv"] for a in agents]
@@ -186,7 +190,10 @@ class Batch:
         """Agent i's command in every run at control tick k (agents.agent.Agent._act)."""
         f = self.s.formation
         have = seq >= 0
+        hist = None if self.histories is None else self.histories[i]
         if i == 0:
+            if hist is not None:
+                e, nu = hist.predict(e, nu, seq * self.P * self.dt, k * self.dt, np.zeros(3))
             u = control.leader_input(e, nu, f.leader.position(t), f.leader.velocity(t),
                                      f.leader.acceleration(t), self.kp[0], self.kv[0])
         else:
@@ -203,6 +210,8 @@ class Batch:
                 u_nb = f.desired_input(int(self.s.parent[i]), t)
             if self.predict:
                 e = control.predict_constant_velocity(e, nu, (k - seq * self.P) * self.dt)
+            elif hist is not None:
+                e, nu = hist.predict(e, nu, seq * self.P * self.dt, k * self.dt, u_nb)
             e = np.where(have[:, None], e, 1.0)  # rows without a measurement: unused
             d_dot = None
             if self.range_rate is not None:
@@ -213,8 +222,10 @@ class Batch:
                                           None if omega is None else np.zeros(3), u_nb,
                                           self.kp[i], self.kv[i], self.ko[i], self.eta, self.r,
                                           self.d_floor, None, d_dot)
-        u = np.where(have[:, None], u, 0.0)
-        return control.saturate(u, self.a_max)
+        u = control.saturate(np.where(have[:, None], u, 0.0), self.a_max)
+        if hist is not None:
+            hist.record(k * self.dt, u)
+        return u
 
     def stats(self, b: int) -> dict:
         """Link statistics of run b, as the in-process engine reports them."""

@@ -259,6 +259,16 @@ def test_lockstep_processes_equal_inprocess_with_impaired_links(tmp_path: Path) 
     assert_no_leftovers(out, [s["run_id"], str(out)])
 
 
+@pytest.mark.slow
+def test_lockstep_processes_equal_inprocess_with_model_prediction(tmp_path: Path) -> None:
+    """controller.predict = "model" over impaired links: each agent process's command history
+    and predictions are the in-process engine's, bit for bit."""
+    ref, out = both_engines(tmp_path, ["run.duration=0.5", "controller.predict=model",
+                                       "controller.a_max=20", *IMPAIRED])
+    assert summary(out)["ticks"] == ticks_for(0.5)
+    assert summary(out)["links"] == summary(ref)["links"]
+
+
 def test_lockstep_processes_equal_inprocess_on_perfect_links(tmp_path: Path) -> None:
     """The paper's own links (no latency, no loss): every agent answers on its lane
     (AgentRole._lane) and the world takes the usual command's few lines; still bit for bit

@@ -29,6 +29,12 @@ CASES = {
     "control-period": ["run.control_dt=0.002", "links.sense.latency=0.005"],
     "range-flow": ["controller.flow_source=range", "sensing.position_noise=0.002"],
     "predict": ["controller.predict=constant_velocity", "links.sense.latency=0.02"],
+    "model": ["controller.predict=model", "links.sense.latency=0.02", "links.sense.dropout=0.3",
+              "links.sense.jitter=0.003", "links.command.latency=0.01", "controller.a_max=20"],
+    "model-communicated": ["controller.predict=model", "controller.nominal=communicated",
+                           "links.peer.latency=0.005", "links.command.latency=0.003",
+                           "links.command.jitter=0.002", "links.command.dropout=0.2",
+                           "controller.barrier=none"],
     "saturated": ["controller.a_max=5"],
     "no-barrier": ["controller.barrier=none"],
     "rotating-tree": None,  # configs/rotating.toml
@@ -56,6 +62,7 @@ def _compare(cfgs: list[dict], tmp: Path) -> None:
 
 #: The longer cases: the whole suite's, not the fast tier's.
 SLOW_CASES = {"rotating-tree", "range-flow", "communicated-burst", "noise", "predict",
+              "model-communicated",
               "saturated", "no-barrier", "control-period"}
 
 
@@ -82,3 +89,19 @@ def test_what_cannot_be_batched() -> None:
     a = config.load(PAPER, [])
     b = config.load(PAPER, ["agents[1].gains.kp=11.0"])
     assert batch.group_key(a) != batch.group_key(b)  # different controllers, different batches
+    # model prediction: runs batch over sense links, not over command delays (shared times)
+    m = ["controller.predict=model"]
+    assert batch.group_key(config.load(PAPER, m + ["links.sense.latency=0.1"])) == \
+        batch.group_key(config.load(PAPER, m + ["links.sense.latency=0.02"]))
+    assert batch.group_key(config.load(PAPER, m + ["links.command.latency=0.1"])) != \
+        batch.group_key(config.load(PAPER, m))
+
+
+def test_model_prediction_batches_over_sense_latency(tmp_path: Path) -> None:
+    """Runs of different sense latencies (so different memory bounds) in one batch, each
+    equal to its in-process run: a run's answers do not depend on its batch mates."""
+    sets = ["run.duration=0.6", "controller.predict=model", "links.sense.dropout=0.3",
+            "controller.a_max=20", "links.command.latency=0.004"]
+    cfgs = [config.load(PAPER, [*sets, f"links.sense.latency={lat}", "run.seed=2"])
+            for lat in (0.0, 0.03, 0.12)]
+    _compare(cfgs, tmp_path)
