@@ -6,7 +6,8 @@ in one run (run by hand, not in CI):
 Both go through the same Agent.act() an agent process calls every control period, on the same
 stream of measurements (a recorded run of configs/paper.toml), so the difference is the barrier:
 phi_i = g^T nu / d and one vector term, against building the braking-distance constraint and
-solving the QP with DAQP. Also times the QP solve alone, and the nominal law alone. Rounds
+solving the QP with DAQP. Also times the QP solve alone, the nominal law alone, and the
+model-based prediction stage (controller.predict = "model") alone. Rounds
 alternate the controllers so that machine noise hits both alike; the table shows medians.
 """
 
@@ -77,6 +78,24 @@ def time_qp_only(meas: list[Sense]) -> float:
     return (time.perf_counter() - start) / len(meas)
 
 
+def time_prediction(meas: list[Sense], latency: float = 0.1) -> float:
+    """controller.predict = "model" alone, per control step: record the command just sent and
+    carry a measurement ``latency`` [s] old to when the next command acts (10 ms later),
+    as an agent does (agents.predict.InputHistory)."""
+    from agents.predict import InputHistory, capacity
+
+    dt = 0.001
+    lag = int(round(latency / dt))
+    hist = InputHistory((), 0.01, capacity(latency + 0.01, dt))
+    zero = np.zeros(3)
+    u = np.array([1.0, -2.0, 0.5])
+    start = time.perf_counter()
+    for k, m in enumerate(meas):
+        hist.record(k * dt, u)
+        hist.predict(m.a, m.b, (k - lag) * dt, k * dt, zero)
+    return (time.perf_counter() - start) / len(meas)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=20000)
@@ -87,13 +106,14 @@ def main() -> None:
     from swarm import native
 
     res: dict[str, list[float]] = {"none": [], "divergent_flow": [], "cbf_qp": [], "qp": [],
-                                   "law": [], "law_reference": []}
+                                   "law": [], "law_reference": [], "predict": []}
     for _ in range(args.rounds):
         for name in ("none", "divergent_flow", "cbf_qp"):
             res[name].append(time_agent(name, meas))
         res["qp"].append(time_qp_only(meas))
         res["law"].append(time_law(meas, control.follower_input))
         res["law_reference"].append(time_law(meas, native.REFERENCES["follower_input"]))
+        res["predict"].append(time_prediction(meas))
     med = {k: statistics.median(v) * 1e6 for k, v in res.items()}
     print("| per control step of one follower (median of rounds) | us |\n|---|---|")
     print(f"| nominal law only (barrier none) | {med['none']:.1f} |")
@@ -102,6 +122,8 @@ def main() -> None:
     print(f"| control.follower_input alone, backend {native.name()} | {med['law']:.1f} |")
     print(f"| its numpy reference | {med['law_reference']:.1f} |")
     print(f"| the CBF-QP filter alone (constraint + DAQP solve) | {med['qp']:.1f} |")
+    print(f"| predict = model alone (record + predict, 100 ms window; numpy) | "
+          f"{med['predict']:.1f} |")
     print(f"\nwhole step: CBF-QP costs {med['cbf_qp'] / med['divergent_flow']:.1f}x the divergent "
           f"flow; the QP filter alone costs {med['qp'] / med['law']:.1f}x the whole follower law")
 

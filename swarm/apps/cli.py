@@ -680,6 +680,34 @@ def sweep(
              f"seed); results.csv has the others", 4)
 
 
+@app.command()
+def margin(
+    margin_file: Annotated[Path, typer.Argument(help="The margin file (e.g. "
+                                                     "configs/sweeps/latency-margin.toml)")],
+    out: Annotated[Path, typer.Option("--out", help="Its directory (reuse it to resume)")],
+    jobs: Annotated[Optional[int], typer.Option(help="Runs in parallel (default: the number "
+                                                     "of cores)")] = None,
+    only: Annotated[Optional[list[str]], typer.Option(
+        "--only", help="Search only this controller of the file (repeatable)")] = None,
+) -> None:
+    """Find each controller's latency margin by bisection: table and figure."""
+    from swarm.apps import margin as margin_mod
+
+    if jobs is not None and not 1 <= jobs <= MAX_JOBS:
+        fail(f"--jobs {clip(str(jobs))}: expected an integer from 1 to {MAX_JOBS}")
+    try:
+        m = margin_mod.load(margin_file, only)
+    except ConfigError as exc:
+        fail(f"{clip_path(margin_file)}: {exc}" if exc.path else str(exc))
+    prepare_out(out, None, runs=False)
+    try:
+        margin_mod.execute(m, out, jobs, say=lambda line: typer.echo(line, err=True))
+    except OSError as exc:
+        fail(_cannot_finish(out, exc, "the margin search"), 4)
+    typer.echo((out / "margin.md").read_text().rstrip())
+    typer.echo(f"table: {out / 'margin.md'}  figure: {out / 'margin.png'}")
+
+
 #: Top-level keys of a run config that a sweep file never has.
 RUN_KEYS = ("run", "controller", "agents", "leader", "formation", "links", "sensing",
             "metrics", "transport")

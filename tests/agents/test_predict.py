@@ -142,3 +142,32 @@ def test_prediction_helps_at_100ms(tmp_path):
             "run.duration=2.5", "controller.a_max=20", "links.sense.latency=0.1",
             f"controller.predict={predict}"]), out)
     assert got["none"]["collided"] and not got["model"]["collided"]
+
+
+def test_realtime_uses_the_time_stamps():
+    """In realtime the window runs from the measurement's time stamp to the run time now (plus
+    the command delay), not from ticks; the command sent then counts from when it acts."""
+    from agents import control
+    from agents.agent import Agent
+    from swarm.scenario import Scenario
+    from swarm.wire.messages import Sense
+
+    cfg = config.load(PAPER, ["run.mode=realtime", "controller.predict=model",
+                              "links.sense.latency=0.05", "controller.a_max=20"])
+    agent = Agent(Scenario.from_config(cfg), 1, realtime=True)
+    e, nu = np.array([-1.0, 0.05, 0.0]), np.array([0.2, 0.0, 0.0])
+    agent.push_sense(Sense(2, 0, 0, 0.0, e, nu))
+    cmd, _ = agent.act_realtime(0.0801)
+
+    def law(e_hat, nu_hat):
+        return control.follower_input(e_hat, nu_hat, np.array([1.0, 0.0, 0.0]), None, None,
+                                      np.zeros(3), 10.0, 7.0, 7.0, 1.0, 0.3, 1e-6, 20.0)[0]
+
+    assert np.array_equal(cmd.u, law(e + nu * 0.0801, nu))  # nothing sent before: u = 0
+    u1 = np.asarray(cmd.u)
+    e2, nu2 = np.array([-0.99, 0.05, 0.0]), np.array([0.25, 0.0, 0.0])
+    agent.push_sense(Sense(2, 61, 61, 0.0613, e2, nu2))  # stamped 61.3 ms (jitter)
+    cmd2, _ = agent.act_realtime(0.1132)
+    tau, after = 0.1132 - 0.0613, 0.1132 - 0.0801  # u1 acts over the last `after` seconds
+    e_hat = e2 + nu2 * tau + u1 * after ** 2 / 2
+    assert np.allclose(cmd2.u, law(e_hat, nu2 + u1 * after), rtol=0, atol=1e-9)
