@@ -689,6 +689,9 @@ def margin(
                                                      "of cores)")] = None,
     only: Annotated[Optional[list[str]], typer.Option(
         "--only", help="Search only this controller of the file (repeatable)")] = None,
+    axis: Annotated[Optional[list[str]], typer.Option(
+        "--axis", help="Search only this axis of the file: sense, command or both "
+                       "(repeatable)")] = None,
 ) -> None:
     """Find each controller's latency margin by bisection: table and figure."""
     from swarm.apps import margin as margin_mod
@@ -696,7 +699,7 @@ def margin(
     if jobs is not None and not 1 <= jobs <= MAX_JOBS:
         fail(f"--jobs {clip(str(jobs))}: expected an integer from 1 to {MAX_JOBS}")
     try:
-        m = margin_mod.load(margin_file, only)
+        m = margin_mod.load(margin_file, only, axis)
     except ConfigError as exc:
         fail(f"{clip_path(margin_file)}: {exc}" if exc.path else str(exc))
     prepare_out(out, None, runs=False)

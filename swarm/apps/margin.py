@@ -107,6 +107,7 @@ class Margin:
     fixed: dict[str, Any]
     controllers: dict[str, dict[str, Any]]
     order: list[str] = field(default_factory=list)  # every controller of the file
+    all_axes: list[str] = field(default_factory=list)  # every axis of the file
 
 
 def _number(doc: dict, key: str, default: float, low: float = 0.0) -> float:
@@ -117,9 +118,10 @@ def _number(doc: dict, key: str, default: float, low: float = 0.0) -> float:
     return float(value)
 
 
-def load(path: str | Path, only: list[str] | None = None) -> Margin:
-    """Read and check a margin file; every controller's config is validated here. ``only``:
-    keep these controllers of the file."""
+def load(path: str | Path, only: list[str] | None = None,
+         axes_only: list[str] | None = None) -> Margin:
+    """Read and check a margin file; every controller's config is validated here. ``only``,
+    ``axes_only``: keep these controllers, these axes of the file."""
     path = Path(path)
     doc = config_mod.read_toml(path)
     unknown = sorted(set(doc) - MARGIN_KEYS)
@@ -134,6 +136,13 @@ def load(path: str | Path, only: list[str] | None = None) -> Margin:
     axes = doc.get("axes", list(AXES))
     if not isinstance(axes, list) or not axes or any(a not in AXES for a in axes):
         raise ConfigError("axes", f"expected a list of {', '.join(AXES)}, got {axes!r}")
+    for a in axes_only or []:
+        if a not in axes:
+            raise ConfigError("--axis", f"expected an axis of the file ({', '.join(axes)}), "
+                                        f"got {a!r}")
+    all_axes = list(axes)
+    if axes_only:
+        axes = [a for a in axes if a in axes_only]
     dropout = doc.get("dropout", [0.0])
     if not isinstance(dropout, list) or not dropout or any(
             isinstance(x, bool) or not isinstance(x, (int, float)) or not 0 <= x < 1
@@ -157,7 +166,7 @@ def load(path: str | Path, only: list[str] | None = None) -> Margin:
                duration=_number(doc, "duration", 5.0), tolerance=_number(doc, "tolerance", 0.005),
                max_latency=_number(doc, "max_latency", 0.4), axes=axes,
                dropout=[float(x) for x in dropout], fixed=fixed, controllers=controllers,
-               order=order)
+               order=order, all_axes=all_axes)
     for name in controllers:
         try:
             resolve(m, name, m.dropout[-1], m.axes[-1], m.max_latency, 0)
@@ -285,7 +294,8 @@ def _earlier(m: Margin, out: Path) -> list[dict[str, Any]]:
 
     with open(path, newline="") as f:
         return [typed(r) for r in csv.DictReader(f)
-                if r["controller"] in m.order and r["controller"] not in m.controllers]
+                if r["controller"] in m.order and r["axis"] in m.all_axes
+                and not (r["controller"] in m.controllers and r["axis"] in m.axes)]
 
 
 def write(m: Margin, out: Path, rows: list[dict[str, Any]]) -> None:
@@ -299,21 +309,24 @@ def write(m: Margin, out: Path, rows: list[dict[str, Any]]) -> None:
         w.writeheader()
         w.writerows(rows)
     by = {(r["controller"], r["dropout"], r["axis"]): r for r in rows}
-    head = [f"{a} d={d:g}" for a in m.axes for d in m.dropout]
+    axes = [a for a in m.all_axes if any(r["axis"] == a for r in rows)]
+    head = [f"{a} d={d:g}" for a in axes for d in m.dropout]
     lines = [f"Latency margin [ms] of {m.base.get('run', {}).get('name', 'the base config')}"
              f" ({m.seeds} seeds, {m.duration:g} s, tolerance {_ms(m.tolerance)} ms, "
              f"searched up to {_ms(m.max_latency)} ms; d = sense dropout; both = half on "
-             f"each link, total shown; 0* = collides at zero latency)", "",
+             f"each link, total shown; 0* = collides at zero latency; - = not searched)", "",
              "| controller | " + " | ".join(head) + " |",
              "|---|" + "---:|" * len(head)]
     for c in names:
-        cells = [cell(by[(c, d, a)], m.max_latency) for a in m.axes for d in m.dropout]
+        cells = [cell(by[(c, d, a)], m.max_latency) if (c, d, a) in by else "-"
+                 for a in axes for d in m.dropout]
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
     (out / "margin.md").write_text("\n".join(lines) + "\n")
-    figure(m, names, rows, out / "margin.png")
+    figure(m, names, axes, rows, out / "margin.png")
 
 
-def figure(m: Margin, names: list[str], rows: list[dict[str, Any]], path: Path) -> None:
+def figure(m: Margin, names: list[str], axes: list[str], rows: list[dict[str, Any]],
+           path: Path) -> None:
     """Horizontal bars per controller (one per axis), a panel per dropout rate; the whiskers
     span the bracket (lo, hi) the search ended with."""
     import matplotlib
@@ -326,13 +339,15 @@ def figure(m: Margin, names: list[str], rows: list[dict[str, Any]], path: Path) 
                                                          0.6 * len(names) + 1.8),
                             sharey=True, squeeze=False)
     colors = {"sense": "#1f77b4", "command": "#ff7f0e", "both": "#2ca02c"}
-    height = 0.8 / len(m.axes)
+    height = 0.8 / len(axes)
     top = m.max_latency * 1000
     for ax, d in zip(axs[0], m.dropout):
-        for j, a in enumerate(m.axes):
-            ys = [i + (j - (len(m.axes) - 1) / 2) * height for i in range(len(names))]
-            vals, err = [], [[], []]
-            for c in names:
+        for j, a in enumerate(axes):
+            ys, vals, err = [], [], [[], []]
+            for i, c in enumerate(names):
+                if (c, d, a) not in by:
+                    continue  # not searched
+                ys.append(i + (j - (len(axes) - 1) / 2) * height)
                 r = by[(c, d, a)]
                 v = r["margin_s"] * 1000
                 hi = top if r["hi_s"] is None else r["hi_s"] * 1000

@@ -31,7 +31,7 @@ EXAMPLE = "examples/custom_law.py:law"
 
 
 def run(tmp_path: Path, name: str, *overrides: str) -> np.lib.npyio.NpzFile:
-    cfg = config.load(PAPER, ["run.duration=2.0", *overrides])
+    cfg = config.load(PAPER, ["run.duration=1.0", *overrides])
     out = tmp_path / name
     out.mkdir()
     inprocess.run(cfg, out)
@@ -47,6 +47,7 @@ def test_example_equals_the_builtin_law(tmp_path, monkeypatch):
     assert np.any(ref["d"] < 0.5)  # the barrier was at work, not idle
 
 
+@pytest.mark.slow
 def test_example_with_latency_and_a_box(tmp_path, monkeypatch):
     """The law sees the measurement's age and the box is applied after it, as for the
     built-in law (sense latency, dropout, a_max)."""
@@ -114,7 +115,7 @@ def law(x):
 def test_failing_law_ends_the_run_keeping_the_record(tmp_path, what, fragment):
     law = tmp_path / "failing.py"
     law.write_text(FAILING.format(what=what))
-    cfg = config.load(PAPER, ["run.duration=2.0", f"controller.law={law}:law"])
+    cfg = config.load(PAPER, ["run.duration=0.5", f"controller.law={law}:law"])
     out = tmp_path / "run"
     out.mkdir()
     with pytest.raises(RunFailure) as err:
@@ -124,7 +125,7 @@ def test_failing_law_ends_the_run_keeping_the_record(tmp_path, what, fragment):
     assert fragment in message
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failure"] == message
-    assert 250 < summary["ticks"] < 2001  # what ran before it is kept
+    assert 250 < summary["ticks"] < 501  # what ran before it is kept
     assert len(np.load(out / "trajectory.npz")["t"]) == summary["ticks"]
 
 

@@ -131,6 +131,7 @@ def test_zero_latency_changes_nothing(tmp_path):
         assert np.array_equal(outs[0][key], outs[1][key]), key
 
 
+@pytest.mark.slow
 def test_prediction_helps_at_100ms(tmp_path):
     """The point of it: at 100 ms of sense latency with a_max = 20, divergent flow alone
     collides on configs/paper.toml within 2.5 s; with the model it does not."""

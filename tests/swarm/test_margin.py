@@ -106,12 +106,14 @@ def test_searches_of_some_controllers_merge_into_one_table(tmp_path):
         return [margin.Search(c, d, a, False, {0.0: False, 0.1: True}).row(m.max_latency)
                 for c in m.controllers for d in m.dropout for a in m.axes]
 
-    later = margin.load(path, ["cbf_qp"])
+    later = margin.load(path, ["cbf_qp"], ["sense"])
     margin.write(later, out, rows(later))
     first = margin.load(path, ["none", "divergent_flow"])
     margin.write(first, out, rows(first))
     table = (out / "margin.md").read_text()
     assert table.index("| none |") < table.index("| divergent_flow |") < table.index("| cbf_qp |")
-    assert "| cbf_qp | 0 | 0 |" in table
+    assert "| cbf_qp | 0 | 0 | - | - | - | - |" in table  # only its sense axis searched
     with pytest.raises(ConfigError, match="--only"):
         margin.load(path, ["nope"])
+    with pytest.raises(ConfigError, match="--axis"):
+        margin.load(path, None, ["up"])
