@@ -118,6 +118,15 @@ def _number(doc: dict, key: str, default: float, low: float = 0.0) -> float:
     return float(value)
 
 
+def _chosen(option: str, what: str, names: list[str], chosen: list[str] | None) -> list[str]:
+    """``names`` restricted to ``chosen`` (None: all), in the file's order."""
+    for name in chosen or []:
+        if name not in names:
+            raise ConfigError(option, f"expected {what} of the file ({', '.join(names)}), "
+                                      f"got {name!r}")
+    return [n for n in names if not chosen or n in chosen]
+
+
 def load(path: str | Path, only: list[str] | None = None,
          axes_only: list[str] | None = None) -> Margin:
     """Read and check a margin file; every controller's config is validated here. ``only``,
@@ -136,13 +145,8 @@ def load(path: str | Path, only: list[str] | None = None,
     axes = doc.get("axes", list(AXES))
     if not isinstance(axes, list) or not axes or any(a not in AXES for a in axes):
         raise ConfigError("axes", f"expected a list of {', '.join(AXES)}, got {axes!r}")
-    for a in axes_only or []:
-        if a not in axes:
-            raise ConfigError("--axis", f"expected an axis of the file ({', '.join(axes)}), "
-                                        f"got {a!r}")
     all_axes = list(axes)
-    if axes_only:
-        axes = [a for a in axes if a in axes_only]
+    axes = _chosen("--axis", "an axis", axes, axes_only)
     dropout = doc.get("dropout", [0.0])
     if not isinstance(dropout, list) or not dropout or any(
             isinstance(x, bool) or not isinstance(x, (int, float)) or not 0 <= x < 1
@@ -152,13 +156,8 @@ def load(path: str | Path, only: list[str] | None = None,
     if not isinstance(controllers, dict) or not controllers or not all(
             isinstance(v, dict) for v in controllers.values()):
         raise ConfigError("controllers", "expected a table of name = { dotted key = value }")
-    for name in only or []:
-        if name not in controllers:
-            raise ConfigError("--only", f"expected a controller of the file "
-                                        f"({', '.join(controllers)}), got {name!r}")
     order = list(controllers)
-    if only:
-        controllers = {k: v for k, v in controllers.items() if k in only}
+    controllers = {k: controllers[k] for k in _chosen("--only", "a controller", order, only)}
     fixed = doc.get("set", {})
     if not isinstance(fixed, dict):
         raise ConfigError("set", "expected a table of dotted key = value")
