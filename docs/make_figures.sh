@@ -25,3 +25,11 @@ cp "$R/sweeps/estimators/min-d-points.png" docs/figures/estimators-min-d-points.
 for s in paper-latency-dropout controllers monte-carlo estimators; do
   echo "== $s"; sed -n '/## Comparison/,/^$/p;/^| /p' "$R/sweeps/$s/report.md" | sort -u
 done
+# The latency margin (docs/prediction.md; 44 + 22 min on a loaded 2-core machine) and why the
+# model-based prediction stops helping
+swarm margin configs/sweeps/latency-margin.toml --out "$R/margin" --only none --only divergent_flow \
+  --only "divergent_flow + constant_velocity" --only "divergent_flow + model"
+swarm margin configs/sweeps/latency-margin.toml --out "$R/margin" --only cbf_qp \
+  --only "cbf_qp + model" --axis sense
+cp "$R/margin/margin.png" docs/figures/latency-margin.png
+python benchmarks/prediction_error.py --latency 0.1 0.2 --out docs/figures/prediction-error.png
