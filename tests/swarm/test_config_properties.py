@@ -289,7 +289,7 @@ def test_load_blames_the_override_that_wrote_the_bad_key(items: list[str]) -> No
     try:
         config.load(PAPER, items)
     except config.OverrideError as exc:
-        blamed = [i for i in items if str(exc).endswith(f" (from --set {i})")]
+        blamed = [i for i in items if str(exc).endswith(f" (from --set {config.clip(i)})")]
         assert blamed, str(exc)
         key = blamed[0].partition("=")[0].strip()
         assert str(exc).startswith(exc.path + ": ")

@@ -271,6 +271,12 @@ def test_validation_error(tmp_path, name):
 @pytest.mark.parametrize("path", sorted((ROOT / "configs" / "sweeps").glob("*.toml")),
                          ids=lambda p: p.stem)
 def test_shipped_sweeps_load(path):
+    """Every file in configs/sweeps/ loads: a sweep, or a latency-margin search (swarm margin)."""
+    if "controllers" in tomllib.loads(path.read_text()):
+        from swarm.apps import margin
+
+        assert margin.load(path).controllers
+        return
     sw = sweep_mod.load(path)
     assert sw.runs
     assert len({r.dirname for r in sw.runs}) == len(sw.runs)
