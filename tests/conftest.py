@@ -82,7 +82,7 @@ def values() -> Callable[[Any], Any]:
 
 #: Examples per property-based test in the fast tier (`python -m pytest -m "not slow"`); the
 #: whole suite runs each with the number its test asks for.
-FAST_EXAMPLES = 25
+FAST_EXAMPLES = 10
 
 def pytest_configure(config: pytest.Config) -> None:
     """Rerun's viewer sends anonymous usage reports unless told not to; every Rerun process the

@@ -92,9 +92,9 @@ class DaskCluster:
         for p in reversed(self.procs):  # workers first, then the scheduler
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
-        for p in self.procs:
+        for p in self.procs:  # (a worker whose scheduler went first may hang on: then SIGKILL)
             try:
-                p.wait(timeout=30)
+                p.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()

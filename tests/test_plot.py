@@ -87,7 +87,7 @@ def legend_texts(fig: Any) -> list[str]:
     return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().texts]
 
 
-@pytest.mark.parametrize("with_overlay", [False, True])
+@pytest.mark.parametrize("with_overlay", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_plot_run_writes_three_pngs_n4(pair: tuple[Path, Path], tmp_path: Path,
                                        with_overlay: bool) -> None:
     run, overlay = pair
@@ -100,6 +100,7 @@ def test_plot_run_writes_three_pngs_n4(pair: tuple[Path, Path], tmp_path: Path,
     assert plot.plt.get_fignums() == [], "plot_run left figures open"
 
 
+@pytest.mark.slow
 def test_plot_run_n20_defaults_to_run_dir(tmp_path: Path) -> None:
     run = make_run(tmp_path / "df20", 20)
     overlay = make_run(tmp_path / "none20", 20, barrier="none", collide=True)
@@ -120,6 +121,7 @@ def test_missing_trajectory_raises(tmp_path: Path) -> None:
         plot.plot_run(run, overlay=empty)
 
 
+@pytest.mark.slow
 def test_distance_range_shows_overlay_crossing(pair: tuple[Path, Path],
                                                figures: dict[str, Any]) -> None:
     run, overlay = pair
@@ -136,6 +138,7 @@ def test_distance_range_shows_overlay_crossing(pair: tuple[Path, Path],
     assert any(f"{d_overlay[:, 0].min():.3g}" in t for t in texts)
 
 
+@pytest.mark.slow
 def test_titles_and_labels_from_summary_or_dir_name(tmp_path: Path,
                                                     figures: dict[str, Any]) -> None:
     run = make_run(tmp_path / "bare_run", 4, summary=False)
@@ -161,6 +164,7 @@ def test_large_n_has_no_per_agent_legend(tmp_path: Path, figures: dict[str, Any]
     assert len(ax.get_lines()) < 19
 
 
+@pytest.mark.slow
 def test_small_n_legend_names_agents(pair: tuple[Path, Path], figures: dict[str, Any]) -> None:
     plot.plot_run(*pair)
     texts = legend_texts(figures["trajectories-vs-none.png"])
@@ -253,6 +257,7 @@ def test_a_run_without_ticks_is_one_clear_error(tmp_path: Path) -> None:
         plot.plot_run(run)
 
 
+@pytest.mark.slow
 def test_trajectory_legend_and_drawing_order(pair: tuple[Path, Path],
                                              figures: dict[str, Any]) -> None:
     """Without an overlay the legend says 'final position'; with one, dashed lines come after
@@ -273,6 +278,7 @@ def test_trajectory_legend_and_drawing_order(pair: tuple[Path, Path],
     assert disks_then_rings[-3:-1] == [True, False]  # end disks, start rings, then p* crosses
 
 
+@pytest.mark.slow
 def test_error_axes_hold_every_curve_of_an_overlay(pair: tuple[Path, Path],
                                                    figures: dict[str, Any]) -> None:
     run, overlay = pair
@@ -298,6 +304,7 @@ def test_band_legends_take_the_bands_colour(tmp_path: Path, figures: dict[str, A
         assert to_rgb(swatch.get_facecolor()) == pytest.approx(to_rgb(band.get_facecolors()[0]))
 
 
+@pytest.mark.slow
 def test_animate_writes_a_gif(tmp_path: Path) -> None:
     from PIL import Image
 

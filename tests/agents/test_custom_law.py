@@ -38,6 +38,7 @@ def run(tmp_path: Path, name: str, *overrides: str) -> np.lib.npyio.NpzFile:
     return np.load(out / "trajectory.npz")
 
 
+@pytest.mark.slow
 def test_example_equals_the_builtin_law(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
     ref = run(tmp_path, "ref")
@@ -137,16 +138,18 @@ def cli(*args: str) -> subprocess.CompletedProcess:
 @pytest.mark.slow
 @pytest.mark.parametrize("engine", ["processes", "inprocess"])
 def test_swarm_up_with_the_example_law(tmp_path, engine):
-    """The issue's command: the custom law's run equals the built-in law's to 1e-12 m."""
+    """The README's command: the custom law's run equals the built-in law's to 1e-12 m (5 s of
+    the paper's run: the followers' closing and passing, where the barrier acts, is over by 3 s)."""
+    short = ("--set", "run.duration=5")
     ref = cli("up", str(PAPER), "--engine", "inprocess", "--out", str(tmp_path / "ref"),
-              "--no-plots", "--no-live")
+              "--no-plots", "--no-live", *short)
     assert ref.returncode == 0, ref.stderr
     mine = cli("up", str(PAPER), "--set", f"controller.law={EXAMPLE}", "--engine", engine,
-               "--out", str(tmp_path / "mine"), "--no-plots", "--no-live")
+               "--out", str(tmp_path / "mine"), "--no-plots", "--no-live", *short)
     assert mine.returncode == 0, mine.stderr
     p_ref = np.load(tmp_path / "ref" / "trajectory.npz")["p"]
     p = np.load(tmp_path / "mine" / "trajectory.npz")["p"]
-    assert p.shape == p_ref.shape == (20001, 4, 3)
+    assert p.shape == p_ref.shape == (5001, 4, 3)
     assert np.max(np.abs(p - p_ref)) <= 1e-12
 
 

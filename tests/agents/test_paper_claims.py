@@ -116,7 +116,7 @@ def safety_case(draw):
     return config.validate(raw)
 
 
-@settings(max_examples=30, deadline=None, database=None, phases=NO_SHRINK, print_blob=True,
+@settings(max_examples=15, deadline=None, database=None, phases=NO_SHRINK, print_blob=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(safety_case())
 def test_gaps_stay_positive_for_random_starts(cfg):

@@ -61,7 +61,7 @@ def _compare(cfgs: list[dict], tmp: Path) -> None:
 
 
 #: The longer cases: the whole suite's, not the fast tier's.
-SLOW_CASES = {"rotating-tree", "range-flow", "communicated-burst", "noise", "predict",
+SLOW_CASES = {"rotating-tree", "model", "range-flow", "communicated-burst", "noise", "predict",
               "model-communicated",
               "saturated", "no-barrier", "control-period"}
 
@@ -97,6 +97,7 @@ def test_what_cannot_be_batched() -> None:
         batch.group_key(config.load(PAPER, m))
 
 
+@pytest.mark.slow
 def test_model_prediction_batches_over_sense_latency(tmp_path: Path) -> None:
     """Runs of different sense latencies (so different memory bounds) in one batch, each
     equal to its in-process run: a run's answers do not depend on its batch mates."""
