@@ -15,6 +15,7 @@ import pytest
 import tomli_w
 import typer
 
+from cli_checks import one_line, swarm
 from swarm import config
 from swarm.apps import cli, new
 
@@ -22,19 +23,10 @@ ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
 
 
-def swarm(*args, **kwargs) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "swarm", *map(str, args)], capture_output=True,
-                          text=True, cwd=ROOT, timeout=120, **kwargs)
 
 
-def one_line(proc: subprocess.CompletedProcess, code: int, *fragments: str) -> str:
-    assert proc.returncode == code, (proc.returncode, proc.stderr)
-    assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout, proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
-    return lines[0]
+
+
 
 
 # ---- the processes engine's size ----------------------------------------------------------------

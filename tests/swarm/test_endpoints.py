@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import socket
 import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
+from cli_checks import one_line, swarm
 from swarm import config
 from swarm.apps import cli
 
@@ -64,18 +64,10 @@ def test_not_a_string() -> None:
     assert "expected an endpoint string" in config.endpoint_problem(7)
 
 
-def _swarm(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "swarm", *args], capture_output=True,
-                          text=True, cwd=ROOT, timeout=120)
 
 
-def _one_line(proc: subprocess.CompletedProcess, *fragments: str) -> None:
-    assert proc.returncode == 2, (proc.returncode, proc.stderr)
-    assert "Traceback" not in proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
+
+
 
 
 def _check_cases(tmp_path: Path, cases: list[tuple[list[str], str]]) -> None:
@@ -84,12 +76,12 @@ def _check_cases(tmp_path: Path, cases: list[tuple[list[str], str]]) -> None:
     def run(k: int) -> subprocess.CompletedProcess:
         command, *args = cases[k][0]
         out = ["--out", str(tmp_path / f"out{k}")] if command == "up" else []
-        return _swarm(command, str(PAPER), *args, *out)
+        return swarm(command, str(PAPER), *args, *out)
 
     with ThreadPoolExecutor(max_workers=len(cases)) as pool:
         procs = list(pool.map(run, range(len(cases))))
     for (_, fragment), proc in zip(cases, procs):
-        _one_line(proc, fragment)
+        one_line(proc, 2, fragment)
     assert list(tmp_path.iterdir()) == []  # nothing started, no run directory
 
 
@@ -122,8 +114,8 @@ def test_cli_endpoints_more_cases(tmp_path: Path) -> None:
 
 
 def test_a_long_endpoint_is_echoed_cut() -> None:
-    proc = _swarm("up", str(PAPER), "--listen", "tcp/" + "9" * 100_000 + ":1")
-    _one_line(proc, "--listen: expected a host")
+    proc = swarm("up", str(PAPER), "--listen", "tcp/" + "9" * 100_000 + ":1")
+    one_line(proc, 2, "--listen: expected a host")
     assert len(proc.stderr) < 300
 
 

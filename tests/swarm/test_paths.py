@@ -23,6 +23,7 @@ from typing import Iterator
 import pytest
 import typer
 
+from cli_checks import one_line, swarm
 from swarm import config
 from swarm.apps import cli
 
@@ -31,28 +32,12 @@ PAPER = ROOT / "configs" / "paper.toml"
 SHORT = ["--set", "run.duration=0.05"]
 
 
-def swarm(*args: str, cwd: Path = ROOT, **kwargs) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "swarm", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd, timeout=120, **kwargs)
+
 
 
 def up(out: Path, *extra: str, **kwargs) -> subprocess.CompletedProcess:
     return swarm("up", PAPER, "--engine", "inprocess", "--no-plots", "--out", out, *SHORT,
                  *extra, **kwargs)
-
-
-def one_line(proc: subprocess.CompletedProcess, code: int, *fragments: str,
-             alerts: bool = False) -> str:
-    """The contract of a failure: exit ``code``, one line on stderr, no traceback (with
-    ``alerts``, besides the monitor's alert lines of a run that went on for a while)."""
-    assert proc.returncode == code, (proc.returncode, proc.stderr)
-    assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout, proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if line.strip()
-             and not (alerts and line.startswith(("[monitor] ALERT", "[monitor] tick")))]
-    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
-    return lines[0]
 
 
 @pytest.fixture(autouse=True)

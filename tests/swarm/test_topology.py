@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from cli_checks import one_line, swarm
 from swarm import config
 from swarm.bus import security
 from swarm.engines.processes import topology
@@ -171,32 +172,24 @@ def test_sparse_processes_turn_gossip_off() -> None:
         assert "scouting/gossip/enabled" not in settings and "scouting/delay" not in settings
 
 
-def _swarm(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "swarm", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=120)
 
 
-def _one_line_error(proc: subprocess.CompletedProcess, *fragments: str) -> None:
-    assert proc.returncode == 2, (proc.returncode, proc.stderr)
-    assert "Traceback" not in proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), proc.stderr
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
+
+
 
 
 def test_cli_refuses_sparse_with_external(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = _swarm("up", str(PAPER), "--out", str(out), "--no-live", "--external", "agent:2",
+    proc = swarm("up", str(PAPER), "--out", str(out), "--no-live", "--external", "agent:2",
                   "--set", "transport.topology=sparse", cwd=ROOT)
-    _one_line_error(proc, "transport.topology = 'sparse'", "expected 'auto' or 'mesh'")
+    one_line(proc, 2, "transport.topology = 'sparse'", "expected 'auto' or 'mesh'")
     assert not out.exists()  # refused before anything was started or written
 
 
 def test_cli_refuses_sparse_for_a_process_started_by_hand(tmp_path: Path) -> None:
-    proc = _swarm("agent", str(PAPER), "--id", "2", "--run-id", "x", "--set",
+    proc = swarm("agent", str(PAPER), "--id", "2", "--run-id", "x", "--set",
                   "transport.topology=sparse", cwd=ROOT)
-    _one_line_error(proc, "transport.topology = 'sparse'", "expected 'auto' or 'mesh'")
+    one_line(proc, 2, "transport.topology = 'sparse'", "expected 'auto' or 'mesh'")
 
 
 # ---- the port registry: damaged or foreign files, a private folder ------------------------------
