@@ -418,9 +418,13 @@ def validate(raw: Any) -> dict:
     """Check a parsed TOML document and return the resolved config (defaults filled in)."""
     cfg = SCHEMA("", raw)
     agents_raw = cfg["agents"]
-    if not isinstance(agents_raw, list) or not all(isinstance(a, dict) for a in agents_raw):
+    if not isinstance(agents_raw, list):
         raise ConfigError("agents", f"expected an array of tables [[agents]], got "
                                     f"{_show(agents_raw)}")
+    for k, a in enumerate(agents_raw):
+        if not isinstance(a, dict):
+            raise ConfigError(f"agents[{k}]", f"expected a table (one [[agents]] entry), got "
+                                              f"{_show(a)}")
     if len(agents_raw) < 2:
         raise ConfigError("agents", f"expected at least 2 agents (a leader and a follower), "
                                     f"got {len(agents_raw)}")

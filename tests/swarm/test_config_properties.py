@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 import tomli_w
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from swarm import config
@@ -283,6 +283,7 @@ def test_random_overrides_only_raise_config_error(items: list[str]) -> None:
 
 @FAST
 @given(overrides)
+@example(["agents[0]="])  # an array element that is not a table: blamed on agents[0]
 def test_load_blames_the_override_that_wrote_the_bad_key(items: list[str]) -> None:
     """Through load(): a bad item is named "--set <item>: ..."; a validation error on a key an
     item wrote ends with "(from --set <item>)"; any other error is the file's (a key path)."""
