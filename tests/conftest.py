@@ -85,6 +85,23 @@ def values() -> Callable[[Any], Any]:
 FAST_EXAMPLES = 10
 
 def pytest_configure(config: pytest.Config) -> None:
+    _sigint_reaches_children()
+    _rerun_analytics_off(config)
+
+
+def _sigint_reaches_children() -> None:
+    """Tests interrupt the processes they start with SIGINT, as Ctrl-C would. A shell starts a
+    background job (``python -m pytest &``, a CI runner's) with SIGINT ignored, and an ignored
+    signal stays ignored across exec, so every child would ignore it too. The suite's own
+    process takes SIGINT back (Python's usual handler); its children then start with the
+    default, which exec leaves to the child."""
+    import signal
+
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def _rerun_analytics_off(config: pytest.Config) -> None:
     """Rerun's viewer sends anonymous usage reports unless told not to; every Rerun process the
     suite starts (directly or through swarm) reads its setting from XDG_CONFIG_HOME, so the
     session gets a config folder of its own with them off (nothing leaves loopback)."""
