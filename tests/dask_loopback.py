@@ -89,15 +89,19 @@ class DaskCluster:
     def stop(self) -> None:
         if self.client is not None:
             self.client.close()
-        for p in reversed(self.procs):  # workers first, then the scheduler
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs:  # (a worker whose scheduler went first may hang on: then SIGKILL)
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        # The workers first, each ended before the scheduler is: a worker whose scheduler
+        # went first hangs on trying to reach it (then, after 5 s, SIGKILL).
+        workers, scheduler = self.procs[1:], self.procs[:1]
+        for group in (workers, scheduler):
+            for p in group:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+            for p in group:
+                try:
+                    p.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
         for log in self.logs:
             log.close()
         left = [p.pid for p in self.procs if alive(p.pid)]

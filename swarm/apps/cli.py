@@ -621,6 +621,9 @@ def sweep(
     keep_runs: Annotated[KeepRuns, typer.Option(
         help="all: every run's files; summary: only config.toml and summary.json")
     ] = KeepRuns.all,
+    connect_timeout: Annotated[float, typer.Option(
+        help="With --cluster: seconds to reach the scheduler before giving up")
+    ] = 10.0,
 ) -> None:
     """Run a base config over a grid, a list or random samples of dotted keys, with seeds."""
     from swarm.apps import sweep as sweep_mod
@@ -635,6 +638,9 @@ def sweep(
                  "runs in parallel)")
         if cluster_mod.address_problem(cluster):
             fail(f"--cluster {clip(cluster)}: {cluster_mod.address_problem(cluster)}")
+        if not 0 < connect_timeout <= cluster_mod.MAX_CONNECT_TIMEOUT:
+            fail(f"--connect-timeout {clip(str(connect_timeout))}: expected seconds above 0 "
+                 f"and at most {cluster_mod.MAX_CONNECT_TIMEOUT:g}")
     try:
         sw = sweep_mod.load(sweep_file)
     except ConfigError as exc:
@@ -653,7 +659,7 @@ def sweep(
     if cluster is not None:
         cluster_errors = (cluster_mod.ClusterError,)
         try:
-            client = cluster_mod.connect(cluster)
+            client = cluster_mod.connect(cluster, connect_timeout)
         except cluster_mod.ClusterError as exc:
             fail(str(exc))
     # A sweep resumes into its --out on purpose: no refusal of what is there, but one sweep

@@ -34,8 +34,11 @@ from urllib.parse import urlsplit
 from swarm.apps import sweep as sweep_mod
 
 INSTALL = "pip install 'swarm[cluster]' (in a clone: pip install -e '.[cluster]')"
-#: Seconds to reach the scheduler before giving up.
+#: Seconds to reach the scheduler before giving up (swarm sweep --connect-timeout), and to
+#: close the client at the end.
 CONNECT_TIMEOUT = 10.0
+#: The longest --connect-timeout taken [s].
+MAX_CONNECT_TIMEOUT = 3600.0
 #: Seconds between two refreshes of the in-flight and worker counts of the progress bar.
 REFRESH = 1.0
 #: Seconds to wait for a result that died with its worker to be computed again (the
@@ -73,8 +76,9 @@ def _distributed() -> Any:
     return distributed
 
 
-def connect(address: str) -> Any:
-    """A Dask client of the scheduler at ``address``; ClusterError if it cannot be reached.
+def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
+    """A Dask client of the scheduler at ``address``; ClusterError if it cannot be reached
+    within ``timeout`` seconds.
     A tls:// address takes its certificates from Dask's configuration (distributed.comm.tls)."""
     import asyncio
 
@@ -84,7 +88,7 @@ def connect(address: str) -> Any:
     security = distributed.security.Security()  # from Dask's configuration
 
     async def probe() -> None:
-        comm = await comm_connect(address, timeout=CONNECT_TIMEOUT,
+        comm = await comm_connect(address, timeout=timeout,
                                   **security.get_connection_args("client"))
         await comm.close()
 
@@ -92,7 +96,7 @@ def connect(address: str) -> Any:
     # times out closing: a bare connection (with Dask's handshake) first says what is wrong.
     try:
         asyncio.run(probe())
-        return distributed.Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False,
+        return distributed.Client(address, timeout=timeout, set_as_default=False,
                                   security=security)
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
         reason = " ".join(str(exc).split()) or type(exc).__name__

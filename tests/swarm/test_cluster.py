@@ -356,9 +356,19 @@ def test_keep_runs_summary_locally(tmp_path):
 @pytest.mark.slow
 def test_unreachable_scheduler_is_one_line(tmp_path):
     sweep_file = write(tmp_path, MIXED)
-    p = swarm("sweep", sweep_file, "--out", tmp_path / "o", "--cluster", "tcp://127.0.0.1:9")
+    p = swarm("sweep", sweep_file, "--out", tmp_path / "o", "--cluster", "tcp://127.0.0.1:9",
+              "--connect-timeout", "1")
     one_error_line(p, 2, "--cluster tcp://127.0.0.1:9: cannot reach a Dask scheduler",
                    "dask scheduler")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "3601", "soon"])
+def test_a_bad_connect_timeout_is_one_line(tmp_path, value):
+    sweep_file = write(tmp_path, MIXED)
+    p = swarm("sweep", sweep_file, "--out", tmp_path / "o", "--cluster", "tcp://127.0.0.1:9",
+              "--connect-timeout", value)
+    one_error_line(p, 2, "--connect-timeout")
     assert not (tmp_path / "o").exists()
 
 

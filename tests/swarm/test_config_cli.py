@@ -1,4 +1,6 @@
-"""Every config mistake through the real CLI (`python -m swarm up ...` as a subprocess).
+"""Every config mistake through the CLI's console entry (``swarm.apps.cli.main``, the function
+the ``swarm`` command runs), each case in this process, and the accepted runs and a few mistakes
+as `python -m swarm up ...` subprocesses, the whole way a user's shell goes.
 
 A mistake must exit 2 with exactly one line on stderr, starting with "error:", naming the key
 path and what was expected, with no traceback, and before anything is started or written.
@@ -9,7 +11,10 @@ reads "error: <key>: ... (from --set <item>)".
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
+import signal
 import subprocess
 import sys
 import tomllib
@@ -23,7 +28,11 @@ import tomli_w
 
 from swarm.config import ECHO_MAX, clip
 
-pytestmark = pytest.mark.slow  # every case a `swarm up` subprocess: not the fast tier
+pytestmark = pytest.mark.slow  # the module's fixture runs every case: not the fast tier
+
+#: The mistakes that also go through a subprocess (a file's, an override's, the file system's).
+BY_SUBPROCESS = ("file-unknown-top-level-key", "set-unknown-top-level-key", "missing-file",
+                 "deeply-nested-value-in-file", "set-deeply-nested-value")
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
@@ -34,10 +43,38 @@ def paper() -> dict:
     return tomllib.loads(PAPER_TEXT)
 
 
+def up_args(config: Path, out: Path, *extra: str) -> list[str]:
+    return ["up", str(config), "--engine", "inprocess", "--out", str(out), "--no-plots", *extra]
+
+
 def run_up(config: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "swarm", "up", str(config), "--engine", "inprocess",
-           "--out", str(out), "--no-plots", *extra]
+    cmd = [sys.executable, "-m", "swarm", *up_args(config, out, *extra)]
     return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=120)
+
+
+def run_main(args: list[str]) -> subprocess.CompletedProcess:
+    """``swarm ARGS`` through the console entry in this process: its exit code and what it
+    wrote. main() sets signal handlers (and ignores interrupts on its way out): they are put
+    back after it."""
+    from swarm.apps import cli
+
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    stdout, stderr = io.StringIO(), io.StringIO()
+    argv = sys.argv
+    sys.argv = ["swarm", *args]
+    try:
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            try:
+                cli.main()
+                code = 0
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        sys.argv = argv
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    return subprocess.CompletedProcess(["swarm", *args], code, stdout.getvalue(),
+                                       stderr.getvalue())
 
 
 def write_doc(tmp_path: Path, doc: dict, name: str = "bad.toml") -> Path:
@@ -367,18 +404,32 @@ OK_RUNS = {
 
 @pytest.fixture(scope="module")
 def outcomes(tmp_path_factory) -> dict[str, tuple[subprocess.CompletedProcess, Path, Path]]:
-    """Every case run once, concurrently (each is an independent process in its own dir)."""
+    """Every case run once: the mistakes through main() in this process, the accepted runs and
+    BY_SUBPROCESS as subprocesses, concurrently (each in its own dir); a mistake run both ways
+    must give the same exit code and output both ways."""
+    results = {}
     jobs = []
     for name, (prepare, _) in CASES.items():
         tmp = tmp_path_factory.mktemp(name)
         config, extra = prepare(tmp)
-        jobs.append((name, config, tmp / "out", extra))
+        results[name] = (run_main(up_args(config, tmp / "out", *extra)), config, tmp / "out")
+        if name in BY_SUBPROCESS:
+            jobs.append((f"{name}/subprocess", config, tmp / "out", extra))
     for name, extra in OK_RUNS.items():
         tmp = tmp_path_factory.mktemp(name)
         jobs.append((name, PAPER, tmp / "out", extra))
     with ThreadPoolExecutor(max_workers=max(2, 2 * (os.cpu_count() or 1))) as pool:
         procs = list(pool.map(lambda job: run_up(job[1], job[2], *job[3]), jobs))
-    return {name: (proc, config, out) for (name, config, out, _), proc in zip(jobs, procs)}
+    results.update({name: (proc, config, out)
+                    for (name, config, out, _), proc in zip(jobs, procs)})
+    return results
+
+
+@pytest.mark.parametrize("name", BY_SUBPROCESS)
+def test_a_subprocess_says_what_the_entry_says(outcomes, name: str) -> None:
+    inside, outside = outcomes[name][0], outcomes[f"{name}/subprocess"][0]
+    assert (outside.returncode, outside.stdout, outside.stderr) == \
+        (inside.returncode, inside.stdout, inside.stderr)
 
 
 def _check(outcomes, name: str, want: Want) -> None:
