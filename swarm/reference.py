@@ -31,7 +31,8 @@ def rotate(axis_angle: Array, x: Array) -> Array:
     k = w / safe
     kx = cross(k, x)
     kdotx = np.einsum("...k,...k->...", k, x)[..., None]
-    rotated = x * np.cos(theta) + kx * np.sin(theta) + k * kdotx * (1 - np.cos(theta))
+    cos = np.cos(theta)
+    rotated = x * cos + kx * np.sin(theta) + k * kdotx * (1 - cos)
     return np.where(theta > 0, rotated, x)
 
 

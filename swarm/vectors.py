@@ -23,10 +23,11 @@ def cross(a: Array, b: Array) -> Array:
     """a x b over (..., 3); numpy's np.cross costs ~50 us per call on 3-vectors, this ~5 us."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out[..., 0] = a1 * b2 - a2 * b1
+    x = a1 * b2 - a2 * b1  # its shape is the broadcast one (np.broadcast_shapes costs ~6 us)
+    out = np.empty(x.shape + (3,))
+    out[..., 0] = x
     out[..., 1] = a2 * b0 - a0 * b2
     out[..., 2] = a0 * b1 - a1 * b0
     return out
