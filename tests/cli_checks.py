@@ -1,9 +1,12 @@
 """The CLI as a user meets it, for the tests: ``swarm(...)`` runs ``python -m swarm`` in a fresh
-interpreter, ``one_line(...)`` checks the contract of a failure (its exit code, one ``error:``
-line on stderr, no traceback)."""
+interpreter, ``run_main(...)`` the console entry in the test's process, ``one_line(...)`` checks
+the contract of a failure (its exit code, one ``error:`` line on stderr, no traceback)."""
 
 from __future__ import annotations
 
+import contextlib
+import io
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +17,32 @@ ROOT = Path(__file__).resolve().parents[1]
 def swarm(*args, cwd: Path = ROOT, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "swarm", *map(str, args)], capture_output=True,
                           text=True, cwd=cwd, timeout=120, **kwargs)
+
+
+def run_main(args: list[str]) -> subprocess.CompletedProcess:
+    """``swarm ARGS`` through the console entry (``swarm.apps.cli.main``) in this process: its
+    exit code and what it wrote. main() sets signal handlers and ignores interrupts on its way
+    out; they are put back after it (a test process left ignoring SIGINT passes that on to
+    every process it starts later)."""
+    from swarm.apps import cli
+
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    stdout, stderr = io.StringIO(), io.StringIO()
+    argv = sys.argv
+    sys.argv = ["swarm", *map(str, args)]
+    try:
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            try:
+                cli.main()
+                code = 0
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        sys.argv = argv
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    return subprocess.CompletedProcess(["swarm", *args], code, stdout.getvalue(),
+                                       stderr.getvalue())
 
 
 def one_line(proc: subprocess.CompletedProcess, code: int, *fragments: str,

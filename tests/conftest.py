@@ -27,6 +27,22 @@ def fast() -> Any:
     return _fast
 
 
+@pytest.fixture(autouse=True)
+def _signal_handlers_kept() -> Any:
+    """A test leaves SIGINT and SIGTERM as it found them: a process that ignores SIGINT passes
+    that on to every process it starts later, so a later test's Ctrl-C would reach nothing
+    (with two xdist workers, any test may come later). A test that changed them fails, and
+    they are put back."""
+    import signal
+
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    changed = [sig.name for sig, handler in before.items() if signal.getsignal(sig) != handler]
+    for sig, handler in before.items():
+        signal.signal(sig, handler)
+    assert not changed, f"the test left its own handler for {', '.join(changed)}"
+
+
 def _bits(x: Any) -> Any:
     if type(x) is float:
         return ("f", struct.pack("<d", x))

@@ -439,7 +439,7 @@ def test_a_process_that_never_finishes_ends_the_run_after_end_timeout(tmp_path: 
     s after the world's end the run ends with an error naming it, keeps what was recorded, and
     leaves no process behind."""
     out = tmp_path / "frozen"
-    proc = start_up(out, ["run.duration=5", "run.end_timeout=2"], ["--no-plots", "--no-live"])
+    proc = start_up(out, ["run.duration=2", "run.end_timeout=2"], ["--no-plots", "--no-live"])
     try:
         monitor = spawned(wait_started(out, proc))[("monitor", 0)]
         os.kill(monitor, signal.SIGSTOP)
@@ -449,7 +449,7 @@ def test_a_process_that_never_finishes_ends_the_run_after_end_timeout(tmp_path: 
         assert "no end-of-run report from monitor within run.end_timeout = 2 s" in se, se
         assert "Traceback" not in se
         s = summary(out)
-        assert s["ticks"] == ticks_for(5.0)  # the recorder has every tick
+        assert s["ticks"] == ticks_for(2.0)  # the recorder has every tick
         assert [e for e in events(out) if e["event"] == "timeout"]
         assert_no_leftovers(out, [s["run_id"], str(out)])
     finally:

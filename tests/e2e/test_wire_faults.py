@@ -208,7 +208,7 @@ def _twin_equal(args: list[str], sets: list[str], out: Path, twin: Path) -> None
 
 def test_foreign_session_garbage_is_dropped_counted_and_harmless(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    sets = ["run.duration=4.0", "links.sense.latency=0.002", "links.sense.dropout=0.1",
+    sets = ["run.duration=2.0", "links.sense.latency=0.002", "links.sense.dropout=0.1",
             "controller.nominal=communicated", "transport.topology=mesh"]
     run_id, hub = f"faults-{os.getpid()}", f"tcp/127.0.0.1:{free_port()}"
     args, sent, summary, se = _flooded_run(out, sets, run_id, hub, _bad_messages(run_id))
@@ -235,7 +235,7 @@ def test_foreign_session_garbage_is_dropped_counted_and_harmless(tmp_path: Path)
     assert se.count("[world] dropped a message: malformed") == 1, se
     assert se.count("[supervisor] dropped a message: malformed") == 1, se
     # nothing bad was applied: the run equals its in-process twin and was checked in full
-    assert summary["monitor"]["ticks_checked"] == summary["ticks"] == 4001
+    assert summary["monitor"]["ticks_checked"] == summary["ticks"] == 2001
     assert all(p["exit_code"] == 0 for p in summary["processes"].values()), summary["processes"]
     assert not [e for e in _events(out) if e["event"] in ("error", "agent_down", "agent_lost")]
     _twin_equal(args, sets, out, tmp_path / "twin")

@@ -11,10 +11,7 @@ reads "error: <key>: ... (from --set <item>)".
 
 from __future__ import annotations
 
-import contextlib
-import io
 import os
-import signal
 import subprocess
 import sys
 import tomllib
@@ -26,6 +23,7 @@ from typing import Any, Callable
 import pytest
 import tomli_w
 
+from cli_checks import run_main
 from swarm.config import ECHO_MAX, clip
 
 pytestmark = pytest.mark.slow  # the module's fixture runs every case: not the fast tier
@@ -50,31 +48,6 @@ def up_args(config: Path, out: Path, *extra: str) -> list[str]:
 def run_up(config: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "swarm", *up_args(config, out, *extra)]
     return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=120)
-
-
-def run_main(args: list[str]) -> subprocess.CompletedProcess:
-    """``swarm ARGS`` through the console entry in this process: its exit code and what it
-    wrote. main() sets signal handlers (and ignores interrupts on its way out): they are put
-    back after it."""
-    from swarm.apps import cli
-
-    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    stdout, stderr = io.StringIO(), io.StringIO()
-    argv = sys.argv
-    sys.argv = ["swarm", *args]
-    try:
-        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
-            try:
-                cli.main()
-                code = 0
-            except SystemExit as exc:
-                code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        sys.argv = argv
-        for sig, handler in handlers.items():
-            signal.signal(sig, handler)
-    return subprocess.CompletedProcess(["swarm", *args], code, stdout.getvalue(),
-                                       stderr.getvalue())
 
 
 def write_doc(tmp_path: Path, doc: dict, name: str = "bad.toml") -> Path:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cli_checks import run_main
 from swarm import config as config_mod
 from swarm.apps.cli import bare_view
 from swarm.config import ConfigError
@@ -186,12 +187,8 @@ def _swarm(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
 
 def _main(args: list[str], capsys, monkeypatch) -> tuple[int, list[str]]:
     """The CLI's main() in this process: (exit code, lines on stderr)."""
-    from swarm.apps.cli import main
-
-    monkeypatch.setattr(sys, "argv", ["swarm", *args])
-    with pytest.raises(SystemExit) as exit_:
-        main()
-    return exit_.value.code, capsys.readouterr().err.strip().splitlines()
+    done = run_main(args)
+    return done.returncode, done.stderr.strip().splitlines()
 
 
 def test_without_rerun_view_says_how_to_install_it_and_starts_nothing(
