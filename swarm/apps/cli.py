@@ -304,6 +304,8 @@ def up(
     if engine is Engine.processes:
         check_listen("--listen", listen)
         check_listen("transport.listen", cfg["transport"]["listen"])
+    if engine is Engine.inprocess:  # loaded before the run directory is: an interrupt from
+        from swarm.engines import inprocess  # noqa: F401  then on finds the run's writer ready
     directory = prepare_out(out, cfg, force, config)
     from swarm.roles.recorder.recorder import write_config
 
@@ -334,13 +336,17 @@ def _run(engine: Engine, cfg: dict, directory: Path, run_id: Optional[str], list
     try:
         if engine is Engine.inprocess:
             from swarm.engines import inprocess
-            from swarm.errors import RunFailure
+            from swarm.errors import RunFailure, RunInterrupted
 
+            code = 0
             try:
-                summary = inprocess.run(cfg, directory, view_url=view_url)
+                summary = inprocess.run(cfg, directory, view_url=view_url,
+                                        on_interrupt=_ignore_interrupts)
             except RunFailure as exc:  # what was recorded is written; the run failed
                 fail(f"{exc} (recorded up to there in {clip_path(directory)})", 4)
-            code = 0
+            except RunInterrupted as stop:  # what was recorded is written: say where it got
+                summary = stop.summary
+                code = 128 + signal.SIGTERM if _terminated else 130
         else:
             import zenoh
 

@@ -10,11 +10,11 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from agents.agent import AgentRole
 from swarm.bus.memory import MemoryBus, MemoryNetwork
-from swarm.errors import RunFailure
+from swarm.errors import RunFailure, RunInterrupted
 from swarm.roles.monitor.monitor import SafetyMonitor
 from swarm.roles.recorder.recorder import Recorder
 from swarm.roles.viewer.viewer import close_stream
@@ -70,27 +70,41 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
     }
 
 
-def run(cfg: dict, out: Path, view_url: str | None = None) -> dict:
+def run(cfg: dict, out: Path, view_url: str | None = None,
+        on_interrupt: Callable[[], None] | None = None) -> dict:
     """Run a validated config in process, write the run directory, return the summary. With
-    ``view_url``, the run is logged as it goes to the Rerun gRPC proxy there."""
-    scenario = Scenario.from_config(cfg)
-    recorder = Recorder(scenario)
-    monitor = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
-    viewer = None
-    if view_url is not None:
-        from swarm import config as config_mod
-        from swarm.roles.viewer.viewer import Scene, ViewerRole, open_stream
+    ``view_url``, the run is logged as it goes to the Rerun gRPC proxy there.
 
-        rec = open_stream(f"{cfg['run']['name']}-inprocess", url=view_url)
-        scene = Scene(scenario, rec)
-        scene.setup(config_mod.dumps(cfg))
-        viewer = ViewerRole(scenario, "inprocess", scene, lambda err: None)
+    An interrupt (KeyboardInterrupt) mid-run writes the ticks recorded so far, marked
+    ``"interrupted": true``, and raises RunInterrupted with that summary; ``on_interrupt`` is
+    called first (the CLI ignores further signals there, so that they cannot cut the writing)."""
+    start = time.perf_counter()
+    recorder: Recorder | None = None
+    monitor: SafetyMonitor | None = None
+    viewer = None
     try:
+        scenario = Scenario.from_config(cfg)
+        recorder = Recorder(scenario)
+        monitor = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
+        if view_url is not None:
+            viewer = _viewer(cfg, scenario, view_url)
         stats = simulate(scenario, recorder, monitor, viewer=viewer)
     except RunFailure as exc:  # e.g. a user's law raised: keep what was recorded, then say so
-        recorder.finish(out, {"engine": "inprocess", "failure": str(exc),
-                              "monitor": monitor.verdict()})
+        if recorder is not None and monitor is not None:
+            recorder.finish(out, {"engine": "inprocess", "failure": str(exc),
+                                  "monitor": monitor.verdict()})
         raise
+    except KeyboardInterrupt:  # a tick cut short is not recorded (Recorder.add marks it last)
+        if on_interrupt is not None:
+            on_interrupt()
+        wall = time.perf_counter() - start
+        if recorder is None:  # interrupted before the first tick
+            recorder = Recorder(Scenario.from_config(cfg))
+        summary = recorder.finish(out, {
+            "engine": "inprocess", "interrupted": True, "wall_time": wall,
+            "ticks_per_second": recorder.recorded / wall if wall > 0 else None,
+            **({"monitor": monitor.verdict()} if monitor is not None else {})})
+        raise RunInterrupted(summary) from None
     finally:
         lost = close_stream(viewer.scene.rec) if viewer is not None else None
     if viewer is not None:
@@ -100,3 +114,14 @@ def run(cfg: dict, out: Path, view_url: str | None = None) -> dict:
             stats["view"]["sink_error"] = lost
     stats["monitor"] = monitor.verdict()
     return recorder.finish(out, stats)
+
+
+def _viewer(cfg: dict, scenario: Scenario, view_url: str) -> Any:
+    """A ViewerRole logging the run to the Rerun gRPC proxy at ``view_url``."""
+    from swarm import config as config_mod
+    from swarm.roles.viewer.viewer import Scene, ViewerRole, open_stream
+
+    rec = open_stream(f"{cfg['run']['name']}-inprocess", url=view_url)
+    scene = Scene(scenario, rec)
+    scene.setup(config_mod.dumps(cfg))
+    return ViewerRole(scenario, "inprocess", scene, lambda err: None)

@@ -3,6 +3,7 @@ longer than the run, SIGTERM said like Ctrl-C, and error lines that echo values 
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -11,6 +12,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import pytest
 import tomli_w
 import typer
@@ -85,7 +87,8 @@ def _start(out: Path, *extra: str) -> subprocess.Popen:
                             start_new_session=True)
 
 
-def _interrupt(proc: subprocess.Popen, ready, sig: int) -> tuple[int, str]:
+def _interrupt(proc: subprocess.Popen, ready, sig: int) -> tuple[int, str, str]:
+    """Send ``sig`` once ``ready()``; (exit code, stderr, stdout)."""
     try:
         deadline = time.monotonic() + 60
         while not ready():
@@ -93,21 +96,32 @@ def _interrupt(proc: subprocess.Popen, ready, sig: int) -> tuple[int, str]:
             assert time.monotonic() < deadline, "the run did not start within 60 s"
             time.sleep(0.01)
         proc.send_signal(sig)
-        _, err = proc.communicate(timeout=60)
+        so, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    return proc.returncode, err
+    return proc.returncode, err, so
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["TERM", "INT"])
 def test_sigterm_and_ctrl_c_say_the_same_line(tmp_path: Path, sig: int) -> None:
+    """... and the in-process engine writes what it recorded, marked interrupted, and says
+    where it stopped, as the processes engine does."""
     out = tmp_path / "run"
     proc = _start(out, "--engine", "inprocess")
-    code, err = _interrupt(proc, (out / "config.toml").exists, sig)
+    code, err, so = _interrupt(proc, (out / "config.toml").exists, sig)
     assert code == 128 + sig, err
     assert [line for line in err.splitlines() if line.strip()] == ["error: interrupted"]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] is True and s["engine"] == "inprocess"
+    assert 0 <= s["ticks"] < s["ticks_expected"] == 60001
+    assert s["monitor"]["ticks_checked"] >= s["ticks"]
+    with np.load(out / "trajectory.npz") as z:
+        assert z["p"].shape == (s["ticks"], 4, 3) and np.isfinite(z["p"]).all()
+    said = (f"interrupted at tick {s['ticks']} of 60001" if s["ticks"] else
+            "no trajectory recorded")
+    assert said in so, so
 
 
 @pytest.mark.slow
@@ -115,7 +129,7 @@ def test_sigterm_to_a_processes_run_says_interrupted(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = _start(out, "--no-live")
     journal = out / "frames.msgpack"
-    code, err = _interrupt(proc, lambda: journal.exists() and journal.stat().st_size > 0,
+    code, err, _ = _interrupt(proc, lambda: journal.exists() and journal.stat().st_size > 0,
                            signal.SIGTERM)
     assert code == 143, err
     assert "Traceback" not in err
