@@ -54,8 +54,8 @@ MAX_JOBS = 256
 #: An error line longer than this (a value no check clipped) loses its middle.
 LINE_MAX = 1000
 #: What a run writes in its directory: a folder holding one of these holds a run.
-RUN_FILES = ("config.toml", "summary.json", "trajectory.npz", "frames.msgpack", "events.jsonl",
-             "trajectories.png", "distances.png", "errors.png")
+RUN_FILES = ("config.toml", "config.toml.part", "summary.json", "trajectory.npz", "frames.msgpack",
+             "events.jsonl", "trajectories.png", "distances.png", "errors.png")
 #: The lock file a swarm up (or sweep) holds in its directory for its whole run.
 LOCK_FILE = ".swarm.lock"
 _locks: list = []  # the open lock files: held until this process exits

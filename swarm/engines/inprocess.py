@@ -12,6 +12,10 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+# Loaded with the engine, not at the first random draw of a run: an interrupt that lands inside
+# the import of numpy.random's compiled modules is lost (the run went on and exited 0).
+import numpy.random  # noqa: F401
+
 from agents.agent import AgentRole
 from swarm.bus.memory import MemoryBus, MemoryNetwork
 from swarm.errors import RunFailure, RunInterrupted
@@ -100,10 +104,12 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
         wall = time.perf_counter() - start
         if recorder is None:  # interrupted before the first tick
             recorder = Recorder(Scenario.from_config(cfg))
+        if monitor is None:
+            monitor = SafetyMonitor(recorder.s.parent, cfg["controller"]["r"])
         summary = recorder.finish(out, {
             "engine": "inprocess", "interrupted": True, "wall_time": wall,
             "ticks_per_second": recorder.recorded / wall if wall > 0 else None,
-            **({"monitor": monitor.verdict()} if monitor is not None else {})})
+            "monitor": monitor.verdict()})
         raise RunInterrupted(summary) from None
     finally:
         lost = close_stream(viewer.scene.rec) if viewer is not None else None

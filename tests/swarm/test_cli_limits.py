@@ -116,7 +116,8 @@ def test_sigterm_and_ctrl_c_say_the_same_line(tmp_path: Path, sig: int) -> None:
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] is True and s["engine"] == "inprocess"
     assert 0 <= s["ticks"] < s["ticks_expected"] == 60001
-    assert s["monitor"]["ticks_checked"] >= s["ticks"]
+    # each frame is checked right after it is recorded: the interrupt may fall in between
+    assert s["ticks"] - 1 <= s["monitor"]["ticks_checked"] <= s["ticks"]
     with np.load(out / "trajectory.npz") as z:
         assert z["p"].shape == (s["ticks"], 4, 3) and np.isfinite(z["p"]).all()
     said = (f"interrupted at tick {s['ticks']} of 60001" if s["ticks"] else

@@ -89,7 +89,11 @@ def _json(x: Any) -> Any:
 
 
 def write_config(out: Path, cfg: dict) -> None:
-    (out / "config.toml").write_text(config_mod.dumps(cfg))
+    """``out/config.toml``, whole or not at all: written aside, then renamed into place (a run
+    directory's config.toml is the sign that a run started there, to its user and the tests)."""
+    part = out / "config.toml.part"
+    part.write_text(config_mod.dumps(cfg))
+    part.replace(out / "config.toml")
 
 
 def read_journal(path: Path, scenario: Scenario, buffer_bytes: int = 2 * MAX_MESSAGE_BYTES
