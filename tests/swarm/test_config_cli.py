@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -23,7 +22,7 @@ from typing import Any, Callable
 import pytest
 import tomli_w
 
-from cli_checks import run_main
+from cli_checks import run_main, swarm
 from swarm.config import ECHO_MAX, clip
 
 pytestmark = pytest.mark.slow  # the module's fixture runs every case: not the fast tier
@@ -46,8 +45,7 @@ def up_args(config: Path, out: Path, *extra: str) -> list[str]:
 
 
 def run_up(config: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "swarm", *up_args(config, out, *extra)]
-    return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=120)
+    return swarm(*up_args(config, out, *extra))
 
 
 def write_doc(tmp_path: Path, doc: dict, name: str = "bad.toml") -> Path:
