@@ -15,13 +15,14 @@ import numpy as np
 
 from agents import control, predict
 from agents.cbf import SafetyFilter
-from swarm import law as user_law
+from swarm import law as user_law, strict_json
 from swarm.bus import Bus
-from swarm.errors import RunFailure
+from swarm.errors import Diverged, RunFailure
+from swarm.vectors import all_finite
 from swarm.scenario import Scenario
 from swarm.wire import keys
-from swarm.wire.codec import encode, receive, sense_rows
-from swarm.wire.messages import Command, CommandBatch, Peer, Resume, Sense, WireError
+from swarm.wire.codec import encode, end_tick, receive, sense_rows
+from swarm.wire.messages import Command, CommandBatch, Control, Peer, Resume, Sense, WireError
 from swarm.wire.protocol import LOSS_GRACE, check_window
 
 
@@ -140,6 +141,8 @@ class Agent:
                 self._held_peer(k, t)  # keep the peer link's bookkeeping in step
         else:
             u, phi = self._law(meas, k, t)
+            if not all_finite(u):  # never sent: the world would refuse it (and should)
+                raise Diverged(self.id, k, k * self.s.dt, "command")
         if self.history is not None:
             self.history.record(t, u)
         peer = (Peer(self.id, seq, k, sent, u)
@@ -258,10 +261,20 @@ class AgentRole:
         self.parent_alive_key = (keys.alive(run_id, "agent", a.parent + 1)
                                  if a.peer is not None else None)
         self.k = 0
+        #: where this agent's law gave a command that is not finite ({agent, tick, t,
+        #: quantity}): it acts no more, and its Control 'diverged' ends the run at the world
+        self.diverged: dict | None = None
+        #: the tick the world ended the run at before its last (its Control 'end')
+        self.ended_at: int | None = None
 
     @property
     def done(self) -> bool:
-        return self.k >= self.s.ticks
+        return self.k >= self.s.ticks or self.diverged is not None or self.ended_at is not None
+
+    def diverge(self, exc: Diverged) -> None:
+        """Stop acting and tell the world, on the command key, after the commands sent."""
+        self.diverged = exc.record
+        self.send_cmd(Control("diverged", strict_json.dumps(exc.record)))
 
     def presence(self, key: str, what: str) -> None:
         """The parent's liveliness token vanished. If it died, its inputs in flight and those
@@ -319,22 +332,40 @@ class AgentRole:
             else:
                 raise WireError("unexpected_key", key)
         except WireError as err:
+            if key == self.sense_key and err.kind == "unexpected_type":
+                try:
+                    if self._end(payload):
+                        return
+                except WireError as bad:
+                    err = bad
             if self.on_wire_error is None:
                 raise
             self.on_wire_error(err)
+
+    def _end(self, payload: bytes | Control) -> bool:
+        """The world's Control 'end' on the measurement key: no measurement from its tick on
+        (the run diverged). True if the payload was one."""
+        self.ended_at = end_tick(payload)
+        return self.ended_at is not None
 
     def progress(self) -> bool:
         """Act at every control tick whose inputs have arrived; True if anything happened."""
         if self._parent_gone_at is not None:
             self._check_parent()
-        a, ticks, period = self.agent, self.s.ticks, self.s.period
+        a, period = self.agent, self.s.period
         cmds: list[Command] = []  # sent together once nothing more can be computed
-        while self.k < ticks and a.waiting_for(self.k) is None:
-            cmd, peer = a.act(self.k)
-            cmds.append(cmd)
-            if peer is not None and self.send_peer is not None:
-                self.send_peer(peer)
-            self.k += period
+        diverged = None
+        try:
+            while not self.done and a.waiting_for(self.k) is None:
+                cmd, peer = a.act(self.k)
+                cmds.append(cmd)
+                if peer is not None and self.send_peer is not None:
+                    self.send_peer(peer)
+                self.k += period
+        except Diverged as exc:
+            diverged = exc
         if cmds:
             self.send_cmd(cmds[0] if len(cmds) == 1 else CommandBatch.join(cmds))
-        return bool(cmds)
+        if diverged is not None:
+            self.diverge(diverged)
+        return bool(cmds) or diverged is not None

@@ -13,6 +13,7 @@ from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Control, Resume, WireError
 from swarm.wire.protocol import HISTORY
 from swarm.runtime.node import PROBE_PERIOD, Node, Stop, is_probe
+from swarm.errors import Diverged
 from swarm.scenario import Scenario
 
 
@@ -59,6 +60,10 @@ def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list
                            lambda: f"{a.waiting_for(role.k)} at tick {role.k}")
         stats = {"links": {"sense": a.sense.stats.summary(scenario.dt)},
                  "controller": a.stats(), "wire_errors": node.wire_errors.counts}
+        if role.diverged is not None:
+            stats["diverged"] = role.diverged
+        if role.ended_at is not None:
+            stats["ended_at"] = role.ended_at
         if a.peer is not None:
             stats["links"]["peer"] = a.peer.stats.summary(scenario.dt)
         node.report("done", stats)
@@ -145,7 +150,13 @@ def _realtime(node: Node, role: AgentRole, clock: drive.RunClock) -> None:
         now = clock.now()
         target = min(due if due is not None else now + 0.05, now + 0.05)
         clock.wait_until(node, role, target, wake_on_message=True)
-        out = a.act_realtime(clock.now())
+        if role.diverged is not None:
+            continue  # it acts no more; it stays until the stop, as every realtime agent
+        try:
+            out = a.act_realtime(clock.now())
+        except Diverged as exc:
+            role.diverge(exc)
+            continue
         if out is not None:
             cmd, peer = out
             role.send_cmd(cmd)

@@ -14,3 +14,27 @@ class RunInterrupted(KeyboardInterrupt):
     def __init__(self, summary: dict):
         super().__init__("interrupted")
         self.summary = summary
+
+
+#: What stopped being finite, in the order a tick meets them (ties between records of one tick
+#: are broken in this order, then by agent id).
+QUANTITIES = ("measurement", "command", "position", "velocity")
+
+
+class Diverged(Exception):
+    """A state, measurement or command stopped being finite: the run's verdict 'diverged'
+    (swarm.safety), not a failure. ``record``: {agent, tick, t, quantity}; the ticks from
+    ``tick`` on are not recorded."""
+
+    def __init__(self, agent: int, tick: int, t: float, quantity: str):
+        super().__init__(f"{quantity} of agent {agent} not finite at tick {tick}")
+        self.record = {"agent": int(agent), "tick": int(tick), "t": float(t),
+                       "quantity": quantity}
+
+
+def first_divergence(records: list[dict]) -> dict | None:
+    """The earliest of several divergence records (tick, then QUANTITIES' order, then agent):
+    every engine names the same one whatever order its processes found them in."""
+    if not records:
+        return None
+    return min(records, key=lambda r: (r["tick"], QUANTITIES.index(r["quantity"]), r["agent"]))

@@ -115,7 +115,7 @@ def load(spec: str) -> Law:
 
 def call(law: Law, x: LawInput) -> np.ndarray:
     """u_i from the user's law; ValueError with one line if it raised or did not return 3
-    finite numbers."""
+    numbers (3 that are not all finite are the run's divergence: agents.agent)."""
     try:
         out = law(x)
     except Exception as exc:
@@ -125,7 +125,7 @@ def call(law: Law, x: LawInput) -> np.ndarray:
         u = np.array(out, dtype=float).reshape(-1)
     except (TypeError, ValueError):
         raise ValueError(f"returned {type(out).__name__}: expected 3 finite numbers") from None
-    if u.shape != (3,) or not np.all(np.isfinite(u)):
+    if u.shape != (3,):
         shown = np.array2string(u, precision=4, threshold=6)
-        raise ValueError(f"returned {shown}: expected 3 finite numbers")
+        raise ValueError(f"returned {shown}: expected 3 numbers")
     return u

@@ -41,3 +41,14 @@ def skew(w: Array) -> Array:
     out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
     out[..., 2, 0], out[..., 2, 1] = -w[..., 1], w[..., 0]
     return out
+
+
+def all_finite(*arrays: Array) -> bool:
+    """Whether every value of every array is finite (neither NaN nor infinite)."""
+    return all(bool(np.isfinite(a).all()) for a in arrays)
+
+
+def first_not_finite(x: Array) -> int:
+    """The first row of x (N, 3) holding a value that is not finite, or -1."""
+    bad = np.nonzero(~np.isfinite(np.reshape(x, (-1, 3))).all(axis=1))[0]
+    return int(bad[0]) if len(bad) else -1

@@ -24,7 +24,7 @@ from swarm.bus import Bus
 from swarm.errors import RunFailure
 from swarm.scenario import Scenario
 from swarm.wire import keys
-from swarm.wire.codec import decode, encode
+from swarm.wire.codec import control_of, encode
 from swarm.wire.messages import Control, Resume, SenseAll, WireError
 from swarm.wire.protocol import HISTORY, LOSS_GRACE
 
@@ -122,11 +122,8 @@ class Membership:
     def rejoin_request(self, key: str, payload: bytes, k: int) -> bool:
         """A restarted agent asks to rejoin (a Control 'rejoin' on its command key): answer
         with a Resume on its resume key. True if the payload was such a request."""
-        try:
-            ctl = decode(payload, Control) if isinstance(payload, bytes) else payload
-        except WireError:
-            return False
-        if not isinstance(ctl, Control) or ctl.what != "rejoin":
+        ctl = control_of(payload, "rejoin")
+        if ctl is None:
             return False
         parts = key.split("/")
         agent_id = int(parts[-2]) if parts[-2].isdigit() else 0

@@ -11,14 +11,18 @@ from swarm.wire import keys
 from swarm.bus import security
 from swarm.bus.zenoh_bus import ZenohBus
 from swarm.wire.codec import encode
-from swarm.wire.messages import Frames
-from swarm.runtime.node import Node
+from swarm import strict_json
+from swarm.errors import Diverged, first_divergence
+from swarm.wire.messages import Control, Frames
+from swarm.runtime.node import POLL, Node, Stop
+from swarm.wire.protocol import FRAME_CONSUMERS
 from swarm.scenario import Scenario
 from world.world import WorldRole
 
 
 def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: list,
-         wire_timeout: float = 60.0, stall_timeout: float = 30.0) -> dict:
+         wire_timeout: float = 60.0, stall_timeout: float = 30.0,
+         frame_consumers: tuple[str, ...] = FRAME_CONSUMERS) -> dict:
     """Run the world until its last tick; returns its statistics. ``holder`` receives the Node
     (so that a failure can still be reported)."""
     scenario = Scenario.from_config(cfg)
@@ -28,30 +32,56 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         node = Node(bus, run_id, "world", 0, cfg)
         holder.append(node)
         role = WorldRole(scenario, bus, run_id, on_wire_error=node.wire_errors,
-                         realtime=realtime, clock=time.monotonic)
+                         realtime=realtime, clock=time.monotonic,
+                         frame_consumers=frame_consumers)
         bus.watch(keys.alive(run_id, "agent", "*"), role.inbox)
         publish = {keys.sense(run_id): role.pub_sense, keys.frame(run_id): role.pub_frame}
-        batcher = FrameBatcher(bus.message_publisher(keys.frame(run_id), encode),
+        # Realtime never waits: a frame a consumer cannot take is dropped (and counted by it)
+        # rather than holding the world's clock back.
+        frames_pub = bus.publisher(keys.frame(run_id), drop=realtime)
+        batcher = FrameBatcher(lambda msg: frames_pub(encode(msg)),
                                1 if realtime else FRAMES_PER_MESSAGE, scenario.ticks)
         role.on_frame = batcher.add
         role.members.on_event = lambda rec: node.report("event", rec)
         expect = {keys.cmd(run_id, i + 1) for i in range(scenario.n)}
         drive.handle_items(role, node.wire(role.inbox, publish, expect, wire_timeout))
         stats: dict = {"mode": cfg["run"]["mode"]}
-        if realtime:
-            stats.update(_realtime(node, role, drive.RunClock(node.start_info["t0"])))
-        else:
-            start = time.perf_counter()
-            drive.lockstep(node, role, stall_timeout,
-                           lambda: f"commands of agents {role.world.waiting_for(role.k)} "
-                                   f"at tick {role.k}")
+        start = time.perf_counter()
+        try:
+            if realtime:
+                stats.update(_realtime(node, role, drive.RunClock(node.start_info["t0"])))
+                # the frames' end, never dropped: a consumer whose last frames were dropped
+                # knows the run is over
+                batcher.flush()
+                role.pub_frame(encode(Control("end", strict_json.dumps({"tick": role.k}))))
+            else:
+                drive.lockstep(node, role, stall_timeout,
+                               lambda: role.behind() or f"commands of agents "
+                                       f"{role.world.waiting_for(role.k)} at tick {role.k}")
+                wall = time.perf_counter() - start
+                stats.update(wall_time=wall, ticks_per_second=scenario.ticks / wall)
+        except Diverged as exc:
+            # The run ends here: the frames so far, then the end, in order on each key.
+            batcher.flush()
+            end = encode(Control("end", strict_json.dumps({"tick": role.k})))
+            role.pub_sense(end)
+            role.pub_frame(end)  # (blocking: the end is never dropped)
             wall = time.perf_counter() - start
-            stats.update(wall_time=wall, ticks_per_second=scenario.ticks / wall)
+            stats.update(diverged=exc.record, ended_at=role.k, wall_time=wall,
+                         ticks_per_second=role.k / wall if wall > 0 else None)
         stats["links"] = {"command": role.world.link_stats()}
         stats["agent_losses"] = role.members.losses
         stats["agent_events"] = role.members.events
         stats["wire_errors"] = node.wire_errors.counts
         node.report("done", stats)
+        # Stay until the stop: closing the session now would drop what Zenoh still queues
+        # for a consumer that is behind (its acks are still taken meanwhile).
+        try:
+            while True:
+                drive.drain(role, role.inbox.get(timeout=POLL))
+                node.poll_control()
+        except Stop:
+            pass
         return stats
 
 
@@ -73,6 +103,10 @@ class FrameBatcher:
         self.pending.append(frame)
         if (len(self.pending) >= self.most or frame.tick >= self.last
                 or time.monotonic() - self.since > FRAME_FLUSH_S):
+            self.flush()
+
+    def flush(self) -> None:
+        if self.pending:
             self.send(Frames.join(self.pending))
             self.pending = []
 
@@ -88,12 +122,16 @@ def _realtime(node: Node, role: WorldRole, clock: drive.RunClock) -> dict:
         clock.wait_until(node, role, k * s.dt)
         if role.members.watching:
             role.check_suspects()
+        if role.diverged_agents:
+            raise Diverged(**first_divergence(role.diverged_agents))
         now = clock.now()
         lateness[k] = now - k * s.dt
         if k % s.period == 0:
             role.send_sense(world.sense(k, sent=now))
         role.on_frame(world.step(k, now=clock.now()))
         role.k = k + 1
+        if world.diverged is not None:
+            raise world.diverged
     wall = clock.now()
     q = {f"p{p}": float(np.percentile(lateness, p)) for p in (50, 90, 99)}
     q["max"] = float(lateness.max())

@@ -13,12 +13,15 @@ from typing import Callable
 import numpy as np
 
 from swarm.bus import Bus
+from swarm.errors import Diverged, first_divergence
+from swarm.vectors import all_finite, first_not_finite
+from swarm.wire.bodies import check_diverged, parse
 from swarm.scenario import Scenario
 from swarm.wire import keys
-from swarm.wire.codec import encode, receive
+from swarm.wire.codec import ack_tick, control_of, encode, receive
 from swarm.wire.messages import (Command, CommandBatch, Frame, Frames, SenseAll, SenseBatch,
                                  WireError)
-from swarm.wire.protocol import check_window
+from swarm.wire.protocol import check_window, frame_window
 from world import dynamics
 from world.membership import Membership
 from world.sensing import Sensor
@@ -39,6 +42,8 @@ class World:
                              sensing["velocity_noise"], scenario.noise_rng())
         self.commands = [scenario.receiver("command", i) for i in range(scenario.n)]
         self._ready_k, self._ready_from = -1, 0  # see ready()
+        #: set by step() when the state it integrated is not finite (raised by the role)
+        self.diverged: Diverged | None = None
 
     def sense(self, k: int, sent: float | None = None) -> SenseAll:
         """The measurements of every agent sampled at tick k (a control tick); ``sent`` is the
@@ -46,6 +51,9 @@ class World:
         seq = k // self.s.period
         t = k * self.s.dt if sent is None else sent
         e, nu = self.sensor.measure(self.p, self.v)
+        if not all_finite(e, nu):  # (the state is: step() checked it)
+            rows = [i for i in (first_not_finite(e), first_not_finite(nu)) if i >= 0]
+            raise Diverged(min(rows) + 1, k, k * self.s.dt, "measurement")
         return SenseAll(seq, k, t, e.ravel(), nu.ravel())
 
     def push_command(self, msg: Command) -> None:
@@ -90,7 +98,16 @@ class World:
         frame = Frame(k, k * self.s.dt, self.p, self.v, u.copy())
         if k + 1 < self.s.ticks:
             self.p, self.v = dynamics.step(self.p, self.v, u, self.s.dt)
+            if not all_finite(self.p, self.v):
+                self.diverged = self._state_diverged(k + 1)
         return frame
+
+    def _state_diverged(self, k: int) -> Diverged:
+        """The state at tick k is not finite: which agent's, and position or velocity."""
+        i, j = first_not_finite(self.p), first_not_finite(self.v)
+        if i >= 0 and (j < 0 or i <= j):
+            return Diverged(i + 1, k, k * self.s.dt, "position")
+        return Diverged(j + 1, k, k * self.s.dt, "velocity")
 
     def finished(self, agent_id: int) -> bool:
         """Whether agent ``agent_id``'s command for the last control tick has arrived."""
@@ -118,7 +135,8 @@ class WorldRole:
     def __init__(self, scenario: Scenario, bus: Bus, run_id: str,
                  on_frame: Callable[[Frame], None] | None = None,
                  on_wire_error: Callable[[WireError], None] | None = None,
-                 realtime: bool = False, clock: Callable[[], float] | None = None):
+                 realtime: bool = False, clock: Callable[[], float] | None = None,
+                 frame_consumers: tuple[str, ...] = ()):
         self.s = scenario
         self.world = World(scenario, realtime)
         self.pub_sense = bus.publisher(keys.sense(run_id))
@@ -130,13 +148,22 @@ class WorldRole:
             on_frame = lambda f: send_frames(Frames.join([f]))  # noqa: E731
         self.on_frame = on_frame
         self.on_wire_error = on_wire_error
-        self.inbox = bus.inbox([keys.cmd(run_id, "*")])
+        # Lockstep over a network: the world runs at most `window` ticks ahead of the frames
+        # each consumer has taken (swarm.wire.protocol.FRAME_WINDOW_BYTES: so a consumer that
+        # falls behind holds the run back, and no frame is ever lost).
+        self._ack_keys = {} if realtime else {keys.ack(run_id, r): r for r in frame_consumers}
+        self.acked = {r: 0 for r in self._ack_keys.values()}
+        self.window = frame_window(scenario.n)
+        self._frame_limit = self.window if self.acked else scenario.ticks  # first tick held
+        self.inbox = bus.inbox([keys.cmd(run_id, "*"), *self._ack_keys])
         self._cmd_keys = {keys.cmd(run_id, i): i for i in range(1, scenario.n + 1)}
         # Wall clock for the loss grace (None: apply a loss at once). Presence and data travel
         # apart, so an agent that sent its last command and left can be seen leaving first.
         self.members = Membership(scenario, self.world, bus, run_id, clock, self.pub_sense,
                                   on_wire_error)
         self.k = 0
+        #: agents whose law gave a command that is not finite (their Control 'diverged')
+        self.diverged_agents: list[dict] = []
         self._sensed = -1
         # Whether progress() may have something to do: False after it ran, until a command for
         # the link ready() found missing arrives, or anything else happens (see handle())
@@ -147,6 +174,8 @@ class WorldRole:
         return self.k >= self.s.ticks
 
     def handle(self, key: str, payload: bytes) -> None:
+        if key in self._ack_keys:
+            return self._ack(key, payload)
         try:
             msg = receive(payload, COMMANDS)
             if self._cmd_keys.get(key) != msg.agent:  # agent i commands on its own key only
@@ -163,7 +192,8 @@ class WorldRole:
         except WireError as err:
             if err.kind == "unexpected_type":
                 try:
-                    if self.members.rejoin_request(key, payload, self.k):
+                    if self.members.rejoin_request(key, payload, self.k) \
+                            or self._agent_diverged(key, payload):
                         self._stale = True
                         return
                 except WireError as bad:
@@ -179,6 +209,42 @@ class WorldRole:
             # Only a command on the link ready() found missing at this tick can complete it.
             if self.world.may_complete(self.k, cmd.agent - 1):
                 self._stale = True
+
+    def _agent_diverged(self, key: str, payload: bytes) -> bool:
+        """An agent's law gave a command that is not finite: its Control 'diverged' on its
+        command key, in order after its last command. True if the payload was one."""
+        ctl = control_of(payload, "diverged")
+        if ctl is None:
+            return False
+        rec = check_diverged(parse(ctl.info, "diverged"))
+        if self._cmd_keys.get(key) != rec["agent"]:
+            raise WireError("wrong_sender", f"divergence of agent {rec['agent']} on {key}")
+        self.diverged_agents.append(rec)
+        return True
+
+    def _ack(self, key: str, payload: bytes) -> None:
+        try:
+            tick = ack_tick(payload, self.s.ticks)
+        except WireError as err:
+            if self.on_wire_error is None:
+                raise
+            self.on_wire_error(err)
+            return
+        role = self._ack_keys[key]
+        if tick > self.acked[role]:
+            self.acked[role] = tick
+            self._frame_limit = min(self.acked.values()) + self.window
+            self._stale = True
+
+    def behind(self) -> str:
+        """The frame consumers the world waits for, if any: 'recorder (taken to tick 384)'."""
+        if not self.acked:
+            return ""
+        slow = min(self.acked.values())
+        if self.k < self._frame_limit:
+            return ""
+        return ", ".join(f"{r} (frames taken to tick {t})" for r, t in self.acked.items()
+                         if t == slow)
 
     def presence(self, key: str, what: str) -> None:
         """An agent's liveliness token came or went: see world.membership."""
@@ -202,8 +268,12 @@ class WorldRole:
         # waits for, get theirs first, and the frame's bookkeeping overlaps their work.
         frame = None
         try:
+            if self.diverged_agents:  # the run ends here: nothing waits for that command
+                raise Diverged(**first_divergence(self.diverged_agents))
             while self.k < self.s.ticks:
                 k = self.k
+                if k >= self._frame_limit:
+                    return moved  # a consumer is behind: its ack moves the run on
                 if self._sensed < k and k % self.s.period == 0:
                     sense = self.world.sense(k)
                     members.remember(sense)
@@ -217,6 +287,8 @@ class WorldRole:
                 frame = self.world.step(k)
                 self.k += 1
                 moved = True
+                if self.world.diverged is not None:
+                    raise self.world.diverged  # (frame k is finite: it goes out below)
             return moved
         finally:
             if senses:

@@ -325,8 +325,8 @@ def up(
             sink.stop()
     if code:
         raise typer.Exit(code)
-    if fail_on_collision and summary.get("monitor", summary).get("collided"):
-        raise typer.Exit(3)
+    if fail_on_collision and summary.get("verdict") != "safe":
+        raise typer.Exit(3)  # collided, diverged, or no verdict (swarm.safety.verdict)
 
 
 def _run(engine: Engine, cfg: dict, directory: Path, run_id: Optional[str], listen: list[str],
@@ -440,22 +440,36 @@ def summary_lines(s: dict, width: int) -> list[str]:
     if len(ordered) > 6:
         mins += f" (smallest 3 of {len(ordered)})"
     hit = s.get("collided_edges", [])
-    if s["collided"]:
-        verdict = f"COLLISION: {len(hit)} of {len(ordered)} edges reached d_i <= 0"
+    verdict = s.get("verdict")
+    if verdict == "collided":
+        head = f"COLLISION: {len(hit)} of {len(ordered)} edges reached d_i <= 0"
+    elif verdict == "safe":
+        head = "no collision: every edge kept d_i > 0"
+    elif verdict == "diverged":
+        head = f"DIVERGED: judged up to tick {s['diverged']['tick']} only, no collision there"
     else:
-        verdict = f"no collision: every edge kept d_i > 0"
-    fields = [verdict, f"min {mins}"]
+        head = (f"NO VERDICT: {s['ticks']} of {s['ticks_expected']} ticks recorded, "
+                f"none collided")
+    fields = [head]
+    div = s.get("diverged")
+    if div:
+        fields.append(f"{div['quantity']} of agent {div['agent']} not finite at tick "
+                      f"{div['tick']} (t = {div['t']:.3f} s): the run ended there")
+    partial = "" if s.get("complete", True) else f" (of {s['ticks']} ticks)"
+    if ordered:
+        fields.append(f"min {mins}{partial}")
     pairs = s.get("non_neighbour_pairs_inside_r")
     if pairs and pairs["count"]:
         shown = ", ".join(f"{a}-{b}" for a, b in pairs["pairs"][:3])
         more = ", ..." if pairs["count"] > 3 else ""
         fields.append(f"{pairs['count']} non-neighbour pair{'s' * (pairs['count'] > 1)} "
                       f"inside r ({shown}{more}; closest {pairs['min_distance']:.3f} m)")
-    else:
+    elif s.get("min_pair_distance") is not None:
         fields.append(f"min pair distance {s['min_pair_distance']:.3f} m")
-    fields.append(f"final tracking error {s['final_tracking_error']:.2e} m")
+    if "final_tracking_error" in s:
+        fields.append(f"final tracking error {s['final_tracking_error']:.2e} m")
     speed = s.get("ticks_per_second")
-    speed = f"{speed:.0f} ticks/s" if speed else "speed unknown"
+    speed = f"{speed:.0f} ticks/s" if speed and s["ticks"] else "speed unknown"
     if s.get("interrupted"):
         fields.append(f"interrupted at tick {s['ticks']} of {s['ticks_expected']}, {speed}")
     else:
@@ -470,12 +484,12 @@ def _print_summary(directory: Path, s: dict) -> None:
     from rich.console import Console
 
     con = Console(stderr=False, highlight=False)
-    if "min_d" not in s:
+    if not s.get("ticks") and not s.get("diverged"):
         con.print(f"no trajectory recorded -> {directory}", style="red", markup=False)
         return
     for line in summary_lines(s, con.width):
-        style = "red" if line.startswith("COLLISION") else "green" if \
-            line.startswith("no collision") else None
+        style = "red" if line.startswith(("COLLISION", "DIVERGED", "NO VERDICT")) else \
+            "green" if line.startswith("no collision") else None
         con.print(line, style=style, markup=False, soft_wrap=True)
     con.print(f"run directory: {directory}", markup=False, soft_wrap=True)
     late = s.get("late_ticks_fraction")

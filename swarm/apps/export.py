@@ -26,7 +26,7 @@ import numpy as np
 from swarm import config as config_mod
 from swarm.apps.view import load_run
 from swarm.metrics import edge_gaps
-from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.safety import SafetyMonitor
 from swarm.roles.viewer.viewer import gap_colour, sampled, stride
 from swarm.scenario import Scenario
 

@@ -262,7 +262,8 @@ def _run_all(sweep_mod, todo: list[tuple[str, str, str]], jobs: int) -> None:
 
 
 def _collided(d: Path) -> bool:
-    return bool(json.loads((d / "summary.json").read_text()).get("collided"))
+    """Whether the run is not shown safe: it collided, diverged or has no verdict."""
+    return json.loads((d / "summary.json").read_text()).get("verdict") != "safe"
 
 
 def _ms(x: float | None) -> str:

@@ -25,6 +25,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from swarm import safety  # noqa: E402
 from matplotlib.colors import Normalize, to_rgba  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import MaxNLocator, NullLocator  # noqa: E402
@@ -35,6 +37,9 @@ REQUIRED_ARRAYS = ("t", "p", "v", "d", "p_star", "parent", "r")
 MAX_POINTS = 2000  # per plotted series; more is invisible at dpi 120 and slow to render
 MAX_LEGEND_AGENTS = 12  # beyond this, per-agent legends and per-edge lines become unreadable
 DPI = 120
+#: Metres (and m/s) beyond which a value is not drawn (a run that ran away; its summary says).
+DRAWABLE = 1e12
+
 RUN_STYLE = "-"
 OVERLAY_STYLE = "--"
 
@@ -45,7 +50,7 @@ class Run:
 
     name: str
     barrier: str | None
-    collided: bool
+    collided: bool | None  # summary.json's: None when unknown (diverged, incomplete)
     t: np.ndarray  # (T,) [s]
     p: np.ndarray  # (T, N, 3) position [m, world frame]
     v: np.ndarray  # (T, N, 3) velocity [m/s, world frame]
@@ -110,19 +115,20 @@ def load_run(run_dir: Path) -> Run:
                          f"index for every follower, got {parent.tolist()}")
 
     for key in ("p", "v", "d", "p_star"):
-        # A diverged run may hold inf; as NaN it is simply not drawn and nan-aware reductions
-        # skip it, instead of axis limits failing on inf.
+        # A run whose numbers grew past any physical scale (a law's 1e308) is not drawn there:
+        # as NaN it is skipped by nan-aware reductions, instead of axis limits and 3-D
+        # projections failing on inf or on a 1e300 m box.
         x = arrays[key].astype(float)
-        arrays[key] = np.where(np.isfinite(x), x, np.nan)
+        arrays[key] = np.where(np.abs(x) < DRAWABLE, x, np.nan)
     summary = _read_summary(run_dir)
     config = summary.get("config") if isinstance(summary.get("config"), dict) else {}
     name = (config.get("run") or {}).get("name") or run_dir.name
     barrier = (config.get("controller") or {}).get("barrier")
     d = arrays["d"]
     collided = summary.get("collided")
-    if not isinstance(collided, bool):
-        # Without a summary, a gap at or below zero anywhere on the record is a collision.
-        collided = bool(np.any(d <= 0))
+    if "verdict" not in summary:
+        # Without a summary, the rule (swarm.safety) over the gaps on the record.
+        collided = bool(np.any(safety.inside(d)))
     return Run(name=str(name), barrier=None if barrier is None else str(barrier),
                collided=collided, t=t, p=arrays["p"], v=arrays["v"], d=d,
                p_star=arrays["p_star"], parent=parent, r=float(arrays["r"]))

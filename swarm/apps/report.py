@@ -85,6 +85,20 @@ def _truth(x: str) -> bool:
     return str(x).lower() == "true"
 
 
+def _collided(x: str) -> float:
+    """results.csv's collided as a number: 1, 0, or NaN where it is unknown (a run that
+    diverged or whose record is incomplete: swarm.safety.verdict)."""
+    text = str(x).lower()
+    return 1.0 if text == "true" else 0.0 if text == "false" else math.nan
+
+
+def _rate(values: list[float]) -> str:
+    known = [v for v in values if not math.isnan(v)]
+    unknown = len(values) - len(known)
+    rate = f"{np.mean(known):.2f}" if known else "-"
+    return rate + (f" ({unknown} unknown)" if unknown else "")
+
+
 def _heatmap_axes(numeric: list[str], rows: list[dict]) -> tuple[str, str] | None:
     """The first two numeric keys that vary together: at least 2 x 2 values over the runs
     that set both."""
@@ -163,7 +177,7 @@ def _grid(rows: list[dict], kx: str, ky: str, metric: str) -> tuple[list, list, 
     ys = sorted({float(r[ky]) for r in rows})
     acc: dict[tuple[float, float], list[float]] = defaultdict(list)
     for r in rows:
-        v = float(_truth(r[metric])) if metric == "collided" else _num(r[metric])
+        v = _collided(r[metric]) if metric == "collided" else _num(r[metric])
         if v is not None and not math.isnan(v):
             acc[(float(r[kx]), float(r[ky]))].append(v)
     z = np.full((len(ys), len(xs)), np.nan)
@@ -272,7 +286,7 @@ def _table(groups: dict, facet: str | None) -> list[str]:
         inf = sum(int(float(r.get("qp_infeasible") or 0)) for r in g)
         lines.append("| " + " | ".join([
             name, str(len(g)),
-            f"{np.mean([_truth(r['collided']) for r in g]):.2f}",
+            _rate([_collided(r["collided"]) for r in g]),
             f"{np.mean(md):.3f}" if md else "-", f"{np.min(md):.3f}" if md else "-",
             f"{sum(_truth(r['converged']) for r in g)}/{len(g)}",
             f"{np.median(st):.2f}" if st else "-", str(inf)]) + " |")

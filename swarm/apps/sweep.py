@@ -231,7 +231,11 @@ def run_chunk(items: list[tuple[str, str]], keep: str = "all") -> int:
     for cfg, out in zip(cfgs, outs):
         out.mkdir(parents=True, exist_ok=True)
         write_config(out, cfg)
-    batch.run(cfgs, outs)
+    for cfg, out, summary in zip(cfgs, outs, batch.run(cfgs, outs)):
+        if summary is None:  # it diverged: the in-process engine says where
+            from swarm.engines import inprocess
+
+            inprocess.run(cfg, out)
     for out in outs:
         prune(out, keep)
         (out / "done").write_text("")
@@ -315,7 +319,8 @@ def row(sweep: Sweep, run: Run, summary: dict) -> dict[str, Any]:
     out: dict[str, Any] = {k: point.get(k, "") for k in sweep.swept}
     out["seed"] = run.seed
     out["run"] = run.dirname
-    out["collided"] = summary.get("collided")
+    out["verdict"] = summary.get("verdict")
+    out["collided"] = summary.get("collided")  # True, False or empty: unknown (swarm.safety)
     min_d = summary.get("min_d", {})
     out["min_d"] = min(min_d.values()) if min_d else math.nan
     for k, v in min_d.items():

@@ -22,7 +22,7 @@ import numpy as np
 
 from swarm import config as config_mod
 from swarm.bus.zenoh_bus import free_port
-from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.safety import SafetyMonitor
 from swarm.roles.recorder.recorder import JOURNAL, read_journal
 from swarm.roles.viewer.viewer import Scene, close_stream, open_stream, sampled, stride
 from swarm.scenario import Scenario

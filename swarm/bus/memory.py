@@ -66,8 +66,8 @@ class MemoryBus(Bus):
         self._boxes: list[MemoryInbox] = []
         self.closed = False
 
-    def publisher(self, key: str) -> Callable[[bytes], None]:
-        net = self.net
+    def publisher(self, key: str, drop: bool = False) -> Callable[[bytes], None]:
+        net = self.net  # (nothing is ever dropped in memory)
 
         def put(payload: bytes) -> None:
             for box in net.route(key):

@@ -81,6 +81,11 @@ from swarm.bus import Bus, Inbox
 
 __all__ = ["ZenohBus", "ZenohInbox", "free_port", "free_ports"]
 
+#: Zenoh's link lease [ms] (its default is 10 s): a process stopped longer than the lease
+#: (SIGSTOP, a debugger, a machine that stalls) has its links closed by its peers and loses
+#: what they had queued for it. A process that dies closes its sockets and is seen at once.
+LEASE_MS = 60_000
+
 
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port that was free a moment ago on ``host``, for the hub's listen endpoint.
@@ -241,11 +246,14 @@ class ZenohBus(Bus):
         # Zenoh 1.x moves messages over 3 KB through a 16 MB shared-memory pool per sender,
         # which every receiver maps: see "Shared memory" in the module docstring.
         conf.insert_json5("transport/shared_memory/enabled", json.dumps(False))
+        # A peer silent for the lease is dropped with everything queued for it: long enough
+        # that a process (or a laptop) stalled for seconds loses nothing (LEASE_MS).
+        conf.insert_json5("transport/link/tx/lease", json.dumps(LEASE_MS))
         for key, value in (extra or {}).items():
             conf.insert_json5(key, json.dumps(value))
         self._lock = threading.Lock()
-        self._publishers: dict[str, Any] = {}
-        self._puts: dict[str, Callable[[bytes], None]] = {}
+        self._publishers: dict[tuple[str, bool], Any] = {}
+        self._puts: dict[tuple[str, bool], Callable[[bytes], None]] = {}
         self._subscribers: list[Any] = []
         self._pumps: list[threading.Thread] = []
         self._tokens: list[Any] = []
@@ -258,21 +266,23 @@ class ZenohBus(Bus):
 
     # -- publishing ---------------------------------------------------------------------------
 
-    def publisher(self, key: str) -> Callable[[bytes], None]:
-        """Declare (once per key) an express, blocking, real-time-priority publisher on ``key``
-        and return its ``put``; calling it after close() raises."""
+    def publisher(self, key: str, drop: bool = False) -> Callable[[bytes], None]:
+        """Declare (once per key and kind) an express, real-time-priority publisher on ``key``,
+        blocking (``CongestionControl.BLOCK``) or with ``drop`` dropping, and return its
+        ``put``; calling it after close() raises."""
         with self._lock:
             self._check_open()
-            put = self._puts.get(key)
+            put = self._puts.get((key, drop))
             if put is None:
                 pub = self.session.declare_publisher(
                     key,
                     express=True,
-                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    congestion_control=(zenoh.CongestionControl.DROP if drop
+                                        else zenoh.CongestionControl.BLOCK),
                     priority=zenoh.Priority.REAL_TIME,
                 )
-                self._publishers[key] = pub
-                put = self._puts[key] = pub.put  # the bound method: no extra Python frame
+                self._publishers[(key, drop)] = pub
+                put = self._puts[key, drop] = pub.put  # the bound method: no extra frame
             return put
 
     # -- receiving ----------------------------------------------------------------------------

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import control, predict
-from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm import safety
 from swarm.roles.recorder.recorder import Recorder
 from swarm.scenario import Scenario
 from swarm.wire.links import LinkStats
@@ -148,6 +148,8 @@ class Batch:
         peer_u = np.zeros((B, N, 3))
         peer_seq = np.full((B, N), -1, dtype=np.int64)
         bi = np.arange(B)
+        # runs where a measurement or a command stopped being finite (the state: below)
+        unfinite = np.zeros(B, dtype=bool)
         hs, hc = self.held["sense"], self.held["command"]
         hp = self.held.get("peer")
         for k in range(T):
@@ -157,6 +159,7 @@ class Batch:
                 e, nu = relative_measurements(p, v, self.s.parent)
                 for b in range(B):
                     e[b], nu[b] = sensors[b].add_noise(e[b], nu[b])
+                unfinite |= ~(np.isfinite(e).all(axis=(1, 2)) & np.isfinite(nu).all(axis=(1, 2)))
                 ring_e[slot], ring_nu[slot] = e, nu
                 t = k * dt
                 for i in range(N):
@@ -169,6 +172,7 @@ class Batch:
                         cur_seq[changed, i] = new[changed]
                     u = self._act(i, k, t, cur_e[:, i], cur_nu[:, i], cur_seq[:, i], hp,
                                   ring_u, peer_u, peer_seq)
+                    unfinite |= ~np.isfinite(u).all(axis=-1)
                     ring_u[slot, :, i] = u
             for i in range(N):
                 new = hc[:, i, k]
@@ -181,8 +185,10 @@ class Batch:
                 p, v = dynamics.step(p, v, u_applied, dt)
         wall = time.perf_counter() - start
         t_axis = np.arange(T) * dt
-        out = [{"t": t_axis, "p": rec_p[:, b], "v": rec_v[:, b], "u": rec_u[:, b]}
-               for b in range(B)]
+        state = (0, 2, 3)  # (T, B, N, 3): per run
+        unfinite |= ~(np.isfinite(rec_p).all(axis=state) & np.isfinite(rec_v).all(axis=state))
+        out = [{"t": t_axis, "p": rec_p[:, b], "v": rec_v[:, b], "u": rec_u[:, b],
+                "finite": not unfinite[b]} for b in range(B)]
         return out, wall
 
     def _act(self, i: int, k: int, t: float, e: np.ndarray, nu: np.ndarray, seq: np.ndarray,
@@ -247,32 +253,27 @@ class Batch:
         return links
 
 
-#: Ticks the monitor checks at once when it judges a whole trajectory (bounds the memory of
-#: its (ticks, pairs) arrays).
-VERDICT_CHUNK = 1000
+def run(cfgs: list[dict], outs: list[Path]) -> list[dict | None]:
+    """Run a batch and write every run's directory as `swarm up --engine inprocess` would.
 
-
-def monitor_verdict(p: np.ndarray, t: np.ndarray, parent: np.ndarray, r: float) -> dict:
-    """SafetyMonitor's verdict over a whole trajectory (T, N, 3), checked in chunks of ticks."""
-    mon = SafetyMonitor(parent, r)
-    for k in range(0, len(t), VERDICT_CHUNK):
-        mon.check_positions(k, t[k:k + VERDICT_CHUNK], p[k:k + VERDICT_CHUNK])
-    return mon.verdict()  # no processes here: nobody leaves
-
-
-def run(cfgs: list[dict], outs: list[Path]) -> list[dict]:
-    """Run a batch and write every run's directory as `swarm up --engine inprocess` would."""
+    A run in which a measurement, a command or the state stopped being finite is not written
+    and its summary is None: the caller runs it in process, where the roles find where it
+    diverged (the verdict 'diverged' has one definition, the roles', not a batched copy)."""
     batch = Batch(cfgs)
-    arrays, wall = batch.run()
-    summaries = []
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # see inprocess.run
+        arrays, wall = batch.run()
+    summaries: list[dict | None] = []
     for b, (sc, arr, out) in enumerate(zip(batch.scenarios, arrays, outs)):
+        if not arr["finite"]:
+            summaries.append(None)
+            continue
         rec = Recorder(sc)
         rec.t[:], rec.p[:], rec.v[:], rec.u[:] = arr["t"], arr["p"], arr["v"], arr["u"]
         rec.seen[:] = True
         extra = {"engine": "batch", "batch_size": batch.B, "wall_time": wall / batch.B,
                  "ticks_per_second": sc.ticks * batch.B / wall if wall > 0 else None,
                  "links": batch.stats(b),
-                 "monitor": monitor_verdict(arr["p"], arr["t"], sc.parent,
-                                            sc.cfg["controller"]["r"])}
+                 "monitor": safety.check_trajectory(sc.parent, sc.cfg["controller"]["r"],
+                                                    arr["t"], arr["p"]).live()}
         summaries.append(rec.finish(out, extra))
     return summaries

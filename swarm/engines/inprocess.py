@@ -14,14 +14,15 @@ from typing import Any, Callable
 
 # Loaded with the engine, not at the first random draw of a run: an interrupt that lands inside
 # the import of numpy.random's compiled modules is lost (the run went on and exited 0).
+import numpy as np
 import numpy.random  # noqa: F401
 
 from agents.agent import AgentRole
 from swarm.bus.memory import MemoryBus, MemoryNetwork
-from swarm.errors import RunFailure, RunInterrupted
-from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.errors import Diverged, RunFailure, RunInterrupted, first_divergence
 from swarm.roles.recorder.recorder import Recorder
 from swarm.roles.viewer.viewer import close_stream
+from swarm.safety import SafetyMonitor
 from swarm.scenario import Scenario
 from world.world import WorldRole
 
@@ -47,7 +48,8 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
 
     world = WorldRole(scenario, MemoryBus(net), run_id, on_frame=on_frame)
     agents = [AgentRole(scenario, i, MemoryBus(net), run_id) for i in range(scenario.n)]
-    roles = [world, *agents]
+    roles: list[Any] = [world, *agents]
+    found: list[dict] = []  # divergences: the world's, then the agents' (first_divergence)
     start = time.perf_counter()
     while not world.done:
         moved = False
@@ -55,12 +57,22 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
             while (item := role.inbox.get_nowait()) is not None:
                 role.handle(*item)
                 moved = True
-            moved = role.progress() or moved
+            try:
+                moved = role.progress() or moved
+            except Diverged as exc:  # the world's: it ends there, as in its own process
+                found.append(exc.record)
+                roles.remove(world)
+                moved = True
+                break
         if not moved:
+            if found or any(a.diverged for a in agents):
+                break  # every agent has acted on every measurement sent before the end
             raise Deadlock(f"no role can advance at tick {world.k}: world waits for "
                            f"{world.world.waiting_for(world.k)}")
     wall = time.perf_counter() - start
+    diverged = first_divergence(found + [a.diverged for a in agents if a.diverged])
     return {
+        "diverged": diverged,
         "engine": "inprocess",
         "wall_time": wall,
         "ticks_per_second": scenario.ticks / wall if wall > 0 else None,
@@ -92,11 +104,14 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
         monitor = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
         if view_url is not None:
             viewer = _viewer(cfg, scenario, view_url)
-        stats = simulate(scenario, recorder, monitor, viewer=viewer)
+        # a law or a state past float64's range overflows: that is the verdict 'diverged'
+        # (or, finite, the run's numbers), not a warning per operation
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            stats = simulate(scenario, recorder, monitor, viewer=viewer)
     except RunFailure as exc:  # e.g. a user's law raised: keep what was recorded, then say so
         if recorder is not None and monitor is not None:
             recorder.finish(out, {"engine": "inprocess", "failure": str(exc),
-                                  "monitor": monitor.verdict()})
+                                  "monitor": monitor.live()})
         raise
     except KeyboardInterrupt:  # a tick cut short is not recorded (Recorder.add marks it last)
         if on_interrupt is not None:
@@ -109,7 +124,7 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
         summary = recorder.finish(out, {
             "engine": "inprocess", "interrupted": True, "wall_time": wall,
             "ticks_per_second": recorder.recorded / wall if wall > 0 else None,
-            "monitor": monitor.verdict()})
+            "monitor": monitor.live()})
         raise RunInterrupted(summary) from None
     finally:
         lost = close_stream(viewer.scene.rec) if viewer is not None else None
@@ -118,8 +133,8 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
         if lost:
             print(f"warning: the Rerun viewer went away: {lost}", file=sys.stderr, flush=True)
             stats["view"]["sink_error"] = lost
-    stats["monitor"] = monitor.verdict()
-    return recorder.finish(out, stats)
+    stats["monitor"] = monitor.live()
+    return recorder.finish(out, stats, stats.pop("diverged"))
 
 
 def _viewer(cfg: dict, scenario: Scenario, view_url: str) -> Any:

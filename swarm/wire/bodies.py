@@ -31,6 +31,7 @@ import json
 import math
 from typing import Any, Callable
 
+from swarm.errors import QUANTITIES
 from swarm.wire.messages import MAX_TEXT, Control, Report, WireError
 
 #: Characters a body may have (a done report of a run of hundreds of agents fits).
@@ -113,6 +114,9 @@ DONE_FIELDS: dict[str, Callable[[Any], bool]] = {
     "controller": _dict_of(_is_number),
     "monitor": _CHECKS["dict"],  # and its fields, MONITOR_FIELDS
     "frames_written": _is_int,
+    "frames_missing": _is_int,
+    "diverged": lambda v: v is None or (isinstance(v, dict) and bool(check_diverged(v))),
+    "ended_at": _is_int,
     "wire_errors": _dict_of(_is_int),
     "rss_mb": _is_number,
     "peak_rss_mb": _is_number,
@@ -122,14 +126,13 @@ DONE_FIELDS: dict[str, Callable[[Any], bool]] = {
 MONITOR_FIELDS: dict[str, Callable[[Any], bool]] = {
     "agent_presence": _list_of(_CHECKS["dict"]),
     "ticks_checked": _is_int,
-    "collided": _CHECKS["bool"],
-    "min_d": _dict_of(_is_number),
-    "min_pair_distance": _is_number,
-    "pair_below_r": _CHECKS["bool"],
+    "frames_missing": _is_int,
+    "ended_at": _is_int,
     "alerts": _is_int,
     "edge_alerts": _is_int,
     "pair_alerts": _is_int,
     "first_alerts": _list_of(_CHECKS["dict"]),
+    "first_edge_alert": lambda v: v is None or isinstance(v, dict),
     "stopped": _CHECKS["str"],
 }
 
@@ -200,6 +203,22 @@ def check_start(info: Any) -> dict:
 def start_body(ctl: Control) -> dict:
     """The body of a Control 'start' (parsed and checked); raises WireError."""
     return check_start(parse(ctl.info, "start"))
+
+
+def check_diverged(info: Any) -> dict:
+    """A divergence record {agent, tick, t, quantity} (swarm.errors.Diverged); raises
+    WireError."""
+    body = _exactly(info, "diverged", {"agent": "int", "tick": "int", "t": "finite",
+                                       "quantity": "str"})
+    if body["quantity"] not in QUANTITIES:
+        raise WireError("malformed", f"diverged.quantity: unknown {_clip(body['quantity'])}")
+    return body
+
+
+def check_end(info: Any) -> dict:
+    """The world's end of a run before its last tick: {tick} (no frame, no measurement from
+    that tick on); raises WireError."""
+    return _exactly(info, "end", {"tick": "int"})
 
 
 def check_event(info: Any) -> dict:

@@ -19,8 +19,9 @@ import msgpack
 import numpy as np
 
 from swarm import native
+from swarm.wire.bodies import check_end, parse
 from swarm.wire.messages import (ABSURD_SCALAR, MAX_MESSAGE_BYTES, MAX_TEXT,
-                                 SCHEMA_VERSION, TYPES, Command, Frames, Message, Sense,
+                                 SCHEMA_VERSION, TYPES, Command, Control, Frames, Message, Sense,
                                  SenseAll, SenseBatch, WireError)
 
 _packer = msgpack.Packer(use_bin_type=True)
@@ -187,13 +188,47 @@ _LAYOUTS = {cls: (cls.TAG.encode(), tuple((name, b"v" if kind is None else
 native.bind(Command=Command, Sense=Sense, layouts=_LAYOUTS)
 
 
-def next_frames(payload: bytes, tick: int, n: int) -> Frames:
+def next_frames(payload: bytes, tick: int, n: int, gaps: bool = False) -> Frames:
     """A Frames message decoded and checked as the world sends it: every tick once, in order,
     N agents wide. ``tick`` is the next one the receiver expects; raises WireError
-    (``out_of_order`` for a batch that does not follow)."""
+    (``out_of_order`` for a batch that does not follow). With ``gaps`` (realtime, where the
+    world drops the frames a receiver cannot take) a batch may start past ``tick``: the
+    receiver counts the ticks it missed."""
     batch = decode(payload, Frames)
     width = batch.check()
-    if batch.tick != tick or width != 3 * n:
+    if not (batch.tick == tick or (gaps and batch.tick > tick)) or width != 3 * n:
         raise WireError("out_of_order", f"frames of tick {batch.tick} ({width // 3} agents), "
                                         f"expected tick {tick}")
     return batch
+
+
+def control_of(payload: Any, what: str) -> Control | None:
+    """``payload`` as a Control of kind ``what`` (a key's other kind of message: a rejoin or a
+    divergence on a command key, an end on the measurement or frame key), else None."""
+    try:
+        ctl = receive(payload, Control)
+    except WireError:
+        return None
+    return ctl if ctl.what == what else None
+
+
+def end_tick(payload: Any) -> int | None:
+    """The tick of the world's Control 'end' (the run ended there, before its last tick: no
+    frame and no measurement from that tick on), if ``payload`` is one, else None; raises
+    WireError for an 'end' whose body is not {tick}."""
+    ctl = control_of(payload, "end")
+    return None if ctl is None else check_end(parse(ctl.info, "end"))["tick"]
+
+
+def ack(tick: int) -> Control:
+    """A frame consumer's acknowledgement: it has taken the frames of ticks 0 .. tick - 1."""
+    return Control("ack", str(int(tick)))
+
+
+def ack_tick(payload: Any, ticks: int) -> int:
+    """The tick of a Control 'ack' (swarm.wire.keys.ack) of a run of ``ticks`` ticks; raises
+    WireError for anything else."""
+    ctl = receive(payload, Control)
+    if ctl.what != "ack" or not ctl.info.isdigit() or int(ctl.info) > ticks:
+        raise WireError("malformed", f"ack: expected a tick in 0..{ticks}")
+    return int(ctl.info)

@@ -33,6 +33,12 @@ def frame(run_id: str) -> str:
     return f"swarm/{run_id}/world/frame"
 
 
+def ack(run_id: str, role: str) -> str:
+    """A frame consumer (monitor, recorder, viewer) -> world, in lockstep: how many ticks of
+    frames it has taken (a Control 'ack'); the world runs at most FRAME_WINDOW ticks ahead."""
+    return f"swarm/{run_id}/ack/{role}"
+
+
 def alerts(run_id: str) -> str:
     """Monitor -> anyone: an edge or a pair crossed the safety distance (JSON)."""
     return f"swarm/{run_id}/monitor/alerts"

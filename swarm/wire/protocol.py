@@ -24,6 +24,22 @@ LOSS_GRACE = 0.1
 HISTORY = 2048
 
 
+#: Bytes of frames the lockstep world may have sent that a frame consumer has not taken: kept
+#: well inside what the kernel's socket buffers and Zenoh's queues hold, so that the world's
+#: blocking put never waits (a put blocked for 5 s makes Zenoh close the link and lose what
+#: it held), and a consumer that stalls, however long, only holds the run back.
+FRAME_WINDOW_BYTES = 1 << 20
+
+#: Who takes the world's frames and so paces a lockstep run (a viewer, when there is one, too).
+FRAME_CONSUMERS = ("monitor", "recorder")
+
+
+def frame_window(n: int) -> int:
+    """Ticks of frames of n agents in FRAME_WINDOW_BYTES (a frame is 1 + 9 n float64 of about
+    9 bytes each on the wire), at least 128 (four batches of 32)."""
+    return max(128, FRAME_WINDOW_BYTES // (9 * (1 + 9 * n)))
+
+
 def horizon(delays: list[float], control_dt: float) -> int:
     """How many control periods a legitimate message may run ahead of its receiver: in lockstep
     a process runs ahead of another by at most the delays of the links between them, so the sum

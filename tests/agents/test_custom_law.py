@@ -110,8 +110,7 @@ def law(x):
 
 @pytest.mark.parametrize("what, fragment", [
     ("raise ZeroDivisionError('my bad')", "raised ZeroDivisionError: my bad"),
-    ("return [math.nan, 0.0, 0.0]", "expected 3 finite numbers"),
-    ("return [1.0, 2.0]", "expected 3 finite numbers"),
+    ("return [1.0, 2.0]", "expected 3 numbers"),
 ])
 def test_failing_law_ends_the_run_keeping_the_record(tmp_path, what, fragment):
     law = tmp_path / "failing.py"

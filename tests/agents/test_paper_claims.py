@@ -26,7 +26,8 @@ from scipy.integrate import solve_ivp
 
 from swarm import config
 from swarm.engines import inprocess
-from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm import safety
+from swarm.safety import SafetyMonitor
 from swarm.roles.recorder.recorder import Recorder
 from swarm.scenario import Scenario
 
@@ -49,7 +50,7 @@ def simulate(cfg: dict) -> tuple[Scenario, dict, dict]:
     recorder = Recorder(scenario)
     monitor = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
     inprocess.simulate(scenario, recorder, monitor)
-    return scenario, recorder.arrays(), monitor.verdict()
+    return scenario, recorder.arrays(), safety.verdict(monitor, complete=True)
 
 
 def unit(x) -> list[float]:
@@ -205,7 +206,7 @@ def test_paper_nominal_law_alone_collides(paper_runs):
     assert summary["collided"] is True
     assert any(v < 0 for v in summary["min_d"].values())
     assert a["d"].min() < 0  # the trajectory itself, not only the summary
-    assert summary["monitor"]["collided"] is True
+    assert summary["verdict"] == "collided" and summary["monitor"]["edge_alerts"] > 0
 
 
 def test_paper_barrier_prevents_collision_and_converges(paper_runs):

@@ -247,7 +247,8 @@ def test_lockstep_processes_equal_inprocess_with_impaired_links(tmp_path: Path) 
     assert all(10 < s["rss_mb"][p] <= s["peak_rss_mb"][p] < 1000 for p in s["processes"])
     assert s["ticks"] == n == s["ticks_expected"]
     assert s["monitor"]["ticks_checked"] == n
-    assert s["collided"] is False and s["monitor"]["collided"] is False
+    assert s["collided"] is False and s["verdict"] == "safe"
+    assert s["monitor"]["edge_alerts"] == 0
     # the impairments really were in force: every class dropped something
     links = s["links"]
     assert links["command"] and all(st["dropped"] > 0 for st in links["command"].values())
@@ -293,13 +294,13 @@ def test_collision_detected_and_fail_on_collision_exit_code(tmp_path: Path) -> N
     code, _, se, ref = run_up(tmp_path / "inprocess", COLLIDE, engine="inprocess")
     assert code == 0, se
     ref_mon = summary(ref)["monitor"]
-    assert ref_mon["collided"], "the in-process reference no longer collides within 0.7 s"
+    assert ref_mon["edge_alerts"], "the in-process reference no longer collides within 0.7 s"
 
     code, so, se, out = run_up(tmp_path / "fail", COLLIDE, ["--fail-on-collision"])
     assert code == EXIT_COLLISION, f"stdout:\n{so}\nstderr:\n{se}"
     s = summary(out)
     mon = s["monitor"]
-    assert s["collided"] and mon["collided"]
+    assert s["collided"] and s["verdict"] == "collided" and mon["edge_alerts"]
     assert mon["alerts"] > 0
     edges = [a for a in mon["first_alerts"] if a["kind"] == "edge"]
     assert edges, mon["first_alerts"]
@@ -312,7 +313,7 @@ def test_collision_detected_and_fail_on_collision_exit_code(tmp_path: Path) -> N
 
     code, so, se, out2 = run_up(tmp_path / "nofail", COLLIDE)
     assert code == 0, f"stdout:\n{so}\nstderr:\n{se}"
-    assert summary(out2)["monitor"]["collided"]
+    assert summary(out2)["collided"]
     assert "[monitor] ALERT" in se
 
 

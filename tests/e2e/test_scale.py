@@ -37,7 +37,7 @@ def test_64_agents_lockstep_equal_inprocess(grid: Path, tmp_path: Path) -> None:
     s, r = summary(out), summary(ref)
     assert len(s["processes"]) == N + 3 and s["topology"] == "sparse"
     assert s["ticks"] == s["monitor"]["ticks_checked"] == 51
-    assert s["monitor"]["collided"] is r["collided"] is False
+    assert s["collided"] is r["collided"] is False and s["monitor"]["edge_alerts"] == 0
     assert s["links"]["command"] == r["links"]["command"]
     assert_no_leftovers(out, [s["run_id"], str(out)])
 
@@ -49,6 +49,6 @@ def test_64_agents_realtime_completes_and_is_checked(grid: Path, tmp_path: Path)
     s = summary(out)
     assert s["mode"] == "realtime" and len(s["processes"]) == N + 3
     assert s["ticks"] == s["monitor"]["ticks_checked"] == 51
-    assert s["monitor"]["collided"] is s["collided"] is False
+    assert s["collided"] is False and s["monitor"]["edge_alerts"] == 0
     assert set(s["links"]["sense"]) == {str(i) for i in range(1, N + 1)}
     assert_no_leftovers(out, [s["run_id"], str(out)])

@@ -40,10 +40,8 @@ AGENT_DONE = {"links": {"sense": {"sent": 5, "dropped": 1, "delivered": 4},
               "controller": {"qp_solves": 3, "qp_infeasible": 0, "qp_active": 1},
               "wire_errors": {}}
 MONITOR_DONE = {"monitor": {"agent_presence": [{"agent": 2, "event": "gone", "after_tick": 3}],
-                            "ticks_checked": 1001, "collided": False,
-                            "min_d": {"2": 0.5, "3": float("inf")},
-                            "min_pair_distance": float("inf"), "pair_below_r": False,
-                            "alerts": 0, "first_alerts": [], "stopped": "end of run"},
+                            "ticks_checked": 1001, "frames_missing": 0, "edge_alerts": 0,
+                            "alerts": 0, "first_edge_alert": None, "first_alerts": [], "stopped": "end of run"},
                 "wire_errors": {"out_of_order": 1}}
 RECORDER_DONE = {"frames_written": 1001, "wire_errors": {}}
 ERROR = {"role": "agent", "id": 3, "type": "ValueError", "message": "boom",
@@ -126,7 +124,7 @@ def test_a_bad_start_is_malformed(info: str) -> None:
     ("done", "{not json"), ("done", ""), ("done", "[1]"), ("done", "3"), ("done", "null"),
     ("done", {"wire_errors": [1]}), ("done", {"wire_errors": {"x": "1"}}),
     ("done", {"wire_errors": {"x": 1.5}}), ("done", {"monitor": []}),
-    ("done", {"monitor": {"ticks_checked": "1001"}}), ("done", {"monitor": {"collided": 0}}),
+    ("done", {"monitor": {"ticks_checked": "1001"}}), ("done", {"monitor": {"edge_alerts": "0"}}),
     ("done", {"agent_events": [{"tick": 1}]}), ("done", {"agent_events": [3]}),
     ("done", {"agent_losses": {"event": "agent_lost"}}), ("done", {"links": {"command": 3}}),
     ("done", {"links": []}), ("done", {"controller": {"qp_solves": "many"}}),

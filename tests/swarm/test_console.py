@@ -12,12 +12,13 @@ import pytest
 
 from swarm.apps import cli
 from swarm.roles.monitor.live import progress_line
-from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.safety import SafetyMonitor
 from swarm.roles.monitor.process import describe
 from swarm.wire.messages import Frame
 
 SUMMARY = {
-    "ticks": 20001, "ticks_expected": 20001, "collided": False, "collided_edges": [],
+    "ticks": 20001, "ticks_expected": 20001, "verdict": "safe", "collided": False,
+    "complete": True, "diverged": None, "collided_edges": [],
     "min_d": {"2": 0.081, "3": 0.126, "4": 0.104}, "min_pair_distance": 0.047,
     "non_neighbour_pairs_inside_r": {"count": 1, "pairs": [[1, 3]], "min_distance": 0.047},
     "final_tracking_error": 2.79e-4, "ticks_per_second": 1164.2,
@@ -40,7 +41,7 @@ def test_final_lines_fit_the_terminal_and_never_cut_a_field(width: int) -> None:
 
 
 def test_final_lines_count_edge_collisions_apart_from_pairs() -> None:
-    s = {**SUMMARY, "collided": True, "collided_edges": ["2", "4"],
+    s = {**SUMMARY, "verdict": "collided", "collided": True, "collided_edges": ["2", "4"],
          "min_d": {"2": -0.2, "3": 0.1, "4": -0.01},
          "non_neighbour_pairs_inside_r": {"count": 0, "pairs": [], "min_distance": None}}
     text = "\n".join(cli.summary_lines(s, 80))
@@ -84,7 +85,7 @@ def test_alert_lines_name_the_kind() -> None:
     assert lines == ["[monitor] ALERT t=0.001 s pair 1-3 (not neighbours) inside r: "
                      "dist - r = -0.2000 m",
                      "[monitor] ALERT t=0.002 s edge 2-1 collision: d = -0.1000 m"]
-    verdict = mon.verdict()
+    verdict = mon.live()
     assert (verdict["edge_alerts"], verdict["pair_alerts"]) == (1, 1)
 
 

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from swarm.wire.messages import Frame, Frames
 from swarm.roles.monitor.live import LiveView
-from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.safety import SafetyMonitor
 
 R = 0.3
 
@@ -59,7 +59,7 @@ def test_checks_equal_a_loop_over_every_edge_and_pair(n: int, seed: int) -> None
             Frame(tick, tick * 0.001, p.ravel(), np.zeros(3 * n), np.zeros(3 * n)))]
     alerts, min_pair, min_d = brute_force(parent, frames)
     assert sorted(got) == sorted(alerts)
-    verdict = mon.verdict()  # counted apart: collisions of edges, non-neighbours inside r
+    verdict = mon.live()  # counted apart: collisions of edges, non-neighbours inside r
     assert verdict["edge_alerts"] == sum(a[0] == "edge" for a in alerts)
     assert verdict["pair_alerts"] == sum(a[0] == "pair" for a in alerts)
     assert mon.ticks_checked == len(frames)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.safety import SafetyMonitor
 
 
 def test_an_agent_that_leaves_and_comes_back_twice_is_recorded_each_time() -> None:
@@ -14,5 +14,5 @@ def test_an_agent_that_leaves_and_comes_back_twice_is_recorded_each_time() -> No
     assert [g and g["event"] for g in got] == [None, "gone", None, "back", None, "gone",
                                                "back"]
     assert mon.agent_presence(2, "put") is None  # never gone: not "back"
-    assert [(p["agent"], p["event"]) for p in mon.verdict()["agent_presence"]] == \
+    assert [(p["agent"], p["event"]) for p in mon.live()["agent_presence"]] == \
         [(3, "gone"), (3, "back"), (3, "gone"), (3, "back")]

@@ -318,7 +318,7 @@ def test_the_mcap_export_reads_back_with_mcap(short_run: Path, tmp_path: Path) -
     s = scenario("run.duration=1.0")
     with np.load(short_run / "nominal" / "trajectory.npz") as z:
         traj = {k: z[k] for k in z.files}
-    from swarm.roles.monitor.monitor import SafetyMonitor
+    from swarm.safety import SafetyMonitor
 
     alerts = SafetyMonitor(s.parent, 0.3).check_positions(0, traj["t"], traj["p"])
     with open(path, "rb") as f:

@@ -29,6 +29,11 @@ def run_role(role: str, ident: int, supervised: bool, body: Callable[[list], obj
         signal.signal(signal.SIGTERM, _raise_stop)
     else:
         node_mod.raise_stop_on_signals()
+    import numpy as np
+
+    # a law or a state past float64's range overflows: that is the verdict 'diverged' (or,
+    # finite, the run's numbers), not a warning per operation
+    np.seterr(over="ignore", invalid="ignore", divide="ignore")
     holder: list = []
     run = lambda: body(holder)  # noqa: E731
     profile_dir = os.environ.get("SWARM_PROFILE")
@@ -51,13 +56,16 @@ def _raise_stop(signum: int, _frame: object) -> None:
 
 def body_of(role: str, cfg: dict, run_id: str, listen: list[str], connect: list[str],
             ident: int = 0, out: Path | None = None, live: bool = False,
-            rejoin: dict | None = None, view_url: str | None = None
-            ) -> Callable[[list], object]:
+            rejoin: dict | None = None, view_url: str | None = None,
+            frame_consumers: tuple[str, ...] | None = None) -> Callable[[list], object]:
     """The main() of a role, bound to its arguments."""
     if role == "world":
         from world import process as world_process
 
-        return lambda h: world_process.main(cfg, run_id, listen, connect, h)
+        consumers = world_process.FRAME_CONSUMERS if frame_consumers is None else \
+            frame_consumers
+        return lambda h: world_process.main(cfg, run_id, listen, connect, h,
+                                            frame_consumers=consumers)
     if role == "agent":
         from agents import process as agent_process
 
@@ -92,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--live", action="store_true")
     ap.add_argument("--view-url", help="the viewer: the Rerun gRPC proxy it streams to")
     ap.add_argument("--supervised", action="store_true")
+    ap.add_argument("--frame-consumers",
+                    help="the world: who takes its frames, comma-separated (lockstep waits "
+                         "for them; default monitor,recorder)")
     ap.add_argument("--rejoin", help="a restarted agent: the run's start information (JSON)")
     ap.add_argument("--topology", choices=["mesh", "sparse"], default="mesh",
                     help="the topology swarm up resolved (transport.topology may say 'auto')")
@@ -104,8 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     listen = args.listen or cfg["transport"]["listen"] or [security.loopback(cfg)]
     connect = args.connect or cfg["transport"]["connect"]
     rejoin = json.loads(args.rejoin) if args.rejoin else None
+    consumers = (tuple(c for c in args.frame_consumers.split(",") if c)
+                 if args.frame_consumers is not None else None)
     body = body_of(args.role, cfg, args.run_id, listen, connect, args.id, args.out, args.live,
-                   rejoin, args.view_url)
+                   rejoin, args.view_url, consumers)
     return run_role(args.role, args.id if args.role == "agent" else 0, args.supervised, body)
 
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from swarm.errors import first_divergence
 from swarm.wire import keys
 from swarm.bus import security
 from swarm.engines.processes import topology
@@ -178,10 +179,12 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
         journal.unlink()
     cfg_path = out / "config.toml"
     common = [str(cfg_path), "--run-id", run_id, "--supervised"]
-    roles = [("world", 0, [])]
+    viewer = bool(view_url) or ("viewer", 0) in external
+    consumers = ",".join(["monitor", "recorder"] + ["viewer"] * viewer)
+    roles = [("world", 0, ["--frame-consumers", consumers])]
     roles += [("agent", i + 1, ["--id", str(i + 1)]) for i in range(scenario.n)]
     roles += [("monitor", 0, ["--live"] if live else []), ("recorder", 0, ["--out", str(out)])]
-    if view_url or ("viewer", 0) in external:
+    if viewer:
         roles.append(("viewer", 0, ["--view-url", view_url] if view_url else []))
     shape = topology.resolve(cfg, external)
     if shape == "sparse":
@@ -271,11 +274,9 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 events("interrupted", signal=signal.Signals(signals.got[0]).name)
             code = 128 + signals.got[0]
         elif code == 0:
-            checked = summary.get("monitor", {}).get("ticks_checked")
-            if summary["ticks"] < scenario.ticks or checked != scenario.ticks:
-                print(f"error: the run is incomplete: {summary['ticks']} of {scenario.ticks} "
-                      f"ticks recorded, {checked} checked by the monitor", file=sys.stderr,
-                      flush=True)
+            why = incomplete(summary, scenario.ticks)
+            if why:
+                print(f"error: the run is incomplete: {why}", file=sys.stderr, flush=True)
                 code = EXIT_FAILED
     finally:
         for s, h in old.items():
@@ -285,6 +286,20 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
 
 class _Failure(Exception):
     pass
+
+
+def incomplete(summary: dict, ticks: int) -> str:
+    """Why a run's record is not whole ('' if it is): ticks the recorder or the monitor did
+    not get, up to the run's end (its last tick, or where it diverged)."""
+    end = summary["diverged"]["tick"] if summary.get("diverged") else ticks
+    checked = summary.get("monitor", {}).get("ticks_checked")
+    missing = summary.get("frames_missing", {})
+    if summary["ticks"] >= end and checked is not None and checked >= end and not missing:
+        return ""
+    lost = "".join(f", {n} frames dropped for the {who} (it fell behind)"
+                   for who, n in missing.items())
+    return (f"{summary['ticks']} of {end} ticks recorded, {checked} checked by the "
+            f"monitor{lost}")
 
 
 def _drain(children: list[Child], reports: Any, events: Events, timeout: float,
@@ -565,6 +580,13 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
                            if c.role == "agent" and c.done and c.done.get("controller")}
     if "monitor" in reports.get("monitor", {}):
         stats["monitor"] = reports["monitor"]["monitor"]
+    # frames a consumer missed: realtime drops what a consumer cannot take (lockstep waits)
+    missing = {"recorder": reports.get("recorder", {}).get("frames_missing", 0),
+               "monitor": stats.get("monitor", {}).get("frames_missing", 0),
+               "viewer": reports.get("viewer", {}).get("view", {}).get("frames_missing", 0)}
+    stats["frames_missing"] = {k: v for k, v in missing.items() if v}
+    diverged = first_divergence([r["diverged"] for r in reports.values()
+                                 if r.get("diverged")])
     if "view" in reports.get("viewer", {}):
         stats["view"] = reports["viewer"]["view"]
     stats["wire_errors"] = {name: r.get("wire_errors", {}) for name, r in reports.items()
@@ -575,4 +597,4 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
                                    "external": c.proc is None, "lost": c.lost,
                                    "restarts": c.restarts}
                           for c in children}
-    return rec.finish(out, stats)
+    return rec.finish(out, stats, diverged)

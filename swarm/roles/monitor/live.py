@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.roles.monitor.monitor import SafetyMonitor
+from swarm.safety import SafetyMonitor
 from swarm.scenario import Scenario
 
 

@@ -9,10 +9,12 @@ import time
 
 from swarm.bus.security import zenoh_settings
 from swarm.bus.zenoh_bus import ZenohBus
-from swarm.roles.monitor.monitor import Alert, MonitorRole
+from swarm.roles.monitor.monitor import MonitorRole
+from swarm.safety import Alert
 from swarm.runtime.node import POLL, Node, Stop
 from swarm.scenario import Scenario
-from swarm.wire import keys
+from swarm.wire import codec, keys
+from swarm.wire.codec import encode
 
 #: Seconds between two redraws of the live view.
 REDRAW_PERIOD = 0.25
@@ -73,11 +75,15 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
             for item in early:
                 role.handle(*item)
             last_draw = last_line = time.monotonic()
+            ack = None if role.realtime else bus.publisher(keys.ack(run_id, "monitor"))
             while not role.done:
                 item = inbox.get(timeout=POLL)
+                took = role.next_tick
                 while item is not None:
                     role.handle(*item)
                     item = inbox.get_nowait()
+                if ack is not None and role.next_tick > took:
+                    ack(encode(codec.ack(role.next_tick)))
                 role.check_suspects()
                 node.poll_control()
                 if view and time.monotonic() - last_draw > REDRAW_PERIOD:
@@ -91,7 +97,7 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         finally:
             if view:
                 view.stop()
-        verdict = role.mon.verdict()
+        verdict = role.live()
         if stopped:
             verdict["stopped"] = stopped
         stats = {"monitor": verdict, "wire_errors": node.wire_errors.counts}

@@ -11,8 +11,9 @@ from swarm.roles.recorder.recorder import JOURNAL
 from swarm.runtime.node import POLL, Node, Stop
 from swarm.scenario import Scenario
 from swarm.wire import keys
-from swarm.wire.codec import decode
-from swarm.wire.messages import Frames, WireError
+from swarm.wire import codec
+from swarm.wire.codec import encode, end_tick, next_frames
+from swarm.wire.messages import WireError
 
 
 def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str],
@@ -28,31 +29,37 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
         holder.append(node)
         inbox = bus.inbox([keys.frame(run_id)])
         pending = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
-        written = 0  # ticks journaled; they come in order, so a count is the whole record
+        realtime = cfg["run"]["mode"] == "realtime"
+        ack = None if realtime else bus.publisher(keys.ack(run_id, "recorder"))
+        written = 0  # ticks journaled, or skipped (realtime drops them: counted in missing)
+        missing = 0
+        ended = ticks  # the world's 'end', where it ended the run before its last tick
         try:
-            while written < ticks:
+            while written < ended:
                 item = pending.pop(0) if pending else inbox.get(timeout=POLL)
-                while item is not None:
+                took = written
+                while item is not None and written < ended:
                     _, payload = item
                     if isinstance(payload, bytes):
                         try:
-                            frames = decode(payload, Frames)
-                            width = frames.check()  # sizes only: journaled as they came
+                            end = end_tick(payload)
+                            if end is not None:
+                                ended = end
+                            else:
+                                frames = next_frames(payload, written, n, gaps=realtime)
+                                missing += frames.tick - written
+                                journal.write(payload)  # as it came: it was checked
+                                written = frames.tick + frames.count
                         except WireError as err:
                             node.wire_errors(err)
-                        else:
-                            if frames.tick != written or width != 3 * n:
-                                # the world sends every tick once, in order, N agents wide
-                                node.wire_errors(WireError("out_of_order", f"frames from tick "
-                                                           f"{frames.tick}"))
-                            else:
-                                journal.write(payload)
-                                written += frames.count
                     item = pending.pop(0) if pending else inbox.get_nowait()
                 journal.flush()
+                if ack is not None and written > took:
+                    ack(encode(codec.ack(written)))
                 node.poll_control()
         except Stop:
             pass
-        stats = {"frames_written": written, "wire_errors": node.wire_errors.counts}
+        stats = {"frames_written": written - missing, "frames_missing": missing,
+                 "wire_errors": node.wire_errors.counts}
         node.report("done", stats)
         return stats

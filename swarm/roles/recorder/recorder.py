@@ -8,7 +8,6 @@ trajectory up to its last tick: :func:`read_journal` turns it back into arrays.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,7 @@ import numpy as np
 from swarm import config as config_mod
 from swarm.wire.codec import decode
 from swarm.wire.messages import MAX_MESSAGE_BYTES, Frame, Frames, WireError
+from swarm import safety, strict_json
 from swarm.metrics import edge_gaps, summarize
 from swarm.scenario import Scenario
 
@@ -55,9 +55,10 @@ class Recorder:
         run cut short left)."""
         return int(np.argmin(self.seen)) if not self.seen.all() else self.s.ticks
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The recorded ticks (a prefix if the run was cut short), with derived d, phi, p*."""
-        upto = self.recorded
+    def arrays(self, upto: int | None = None) -> dict[str, np.ndarray]:
+        """The recorded ticks (a prefix if the run was cut short, at most ``upto``), with
+        derived d, phi, p*."""
+        upto = self.recorded if upto is None else min(upto, self.recorded)
         t, p, v, u = self.t[:upto], self.p[:upto], self.v[:upto], self.u[:upto]
         r = self.s.cfg["controller"]["r"]
         d, phi = edge_gaps(p, v, self.s.parent, r)
@@ -65,27 +66,33 @@ class Recorder:
                 "p_star": self.s.formation.desired_positions(t),
                 "parent": self.s.parent, "r": np.array(r)}
 
-    def finish(self, out: Path, extra: dict[str, Any]) -> dict:
-        """Write trajectory.npz and summary.json; returns the summary."""
-        arrays = self.arrays()
+    def finish(self, out: Path, extra: dict[str, Any], diverged: dict | None = None) -> dict:
+        """Write trajectory.npz and summary.json; returns the summary. ``diverged``: where the
+        run stopped being finite ({agent, tick, t, quantity}): the ticks from there on are not
+        recorded. The verdict (swarm.safety) is the monitor's rule over the recorded ticks,
+        ``complete`` when they are every tick of the run (up to the divergence)."""
+        limit = self.s.ticks if diverged is None else int(diverged["tick"])
+        with np.errstate(over="ignore", invalid="ignore"):  # finite but huge: inf figures
+            arrays = self.arrays(limit)
+            t, p = arrays["t"], arrays["p"]
+            mon = safety.check_trajectory(self.s.parent, self.s.cfg["controller"]["r"], t, p)
         np.savez_compressed(out / "trajectory.npz", **arrays)
-        summary: dict[str, Any] = {"ticks": int(len(arrays["t"])),
-                                   "ticks_expected": self.s.ticks}
-        if len(arrays["t"]):
-            summary.update(summarize(self.s, arrays["t"], arrays["p"], arrays["v"],
-                                     arrays["u"], arrays["d"], arrays["p_star"]))
+        seen = (extra.get("monitor") or {}).get("first_edge_alert")
+        live = bool(seen) and 0 <= seen.get("tick", -1) < limit
+        summary: dict[str, Any] = {"ticks": int(len(t)), "ticks_expected": self.s.ticks}
+        summary.update(safety.verdict(mon, len(t) == limit, diverged, live))
+        if len(t):
+            with np.errstate(over="ignore", invalid="ignore"):
+                summary.update(summarize(self.s, t, p, arrays["u"], arrays["p_star"]))
         summary.update(extra)
         summary["config"] = self.s.cfg
-        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json))
+        write_summary(out, summary)
         return summary
 
 
-def _json(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(type(x).__name__)
+def write_summary(out: Path, summary: dict) -> None:
+    """``out/summary.json`` in strict JSON (swarm.strict_json: a non-finite float is null)."""
+    (out / "summary.json").write_text(strict_json.dumps(summary, indent=2))
 
 
 def write_config(out: Path, cfg: dict) -> None:

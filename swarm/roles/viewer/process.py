@@ -12,7 +12,8 @@ from swarm.bus.zenoh_bus import ZenohBus
 from swarm.roles.viewer.viewer import Scene, ViewerRole, close_stream, open_stream
 from swarm.runtime.node import POLL, Node, Stop
 from swarm.scenario import Scenario
-from swarm.wire import keys
+from swarm.wire import codec, keys
+from swarm.wire.codec import encode
 
 
 def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: list,
@@ -35,12 +36,16 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         try:
             for item in early:
                 role.handle(*item)
+            ack = None if role.realtime else bus.publisher(keys.ack(run_id, "viewer"))
             while not role.done:
                 # block only when nothing is left to log: frames first, then one sample
                 item = inbox.get_nowait() if role.pending else inbox.get(timeout=POLL)
+                took = role.ticks_seen
                 while item is not None:
                     role.handle(*item)
                     item = inbox.get_nowait()
+                if ack is not None and role.ticks_seen > took:
+                    ack(encode(codec.ack(role.ticks_seen)))
                 role.pump()
                 node.poll_control()
         except Stop as why:

@@ -28,7 +28,7 @@ import numpy as np
 from swarm.metrics import edge_gaps
 from swarm.scenario import Scenario
 from swarm.wire import keys
-from swarm.wire.codec import next_frames
+from swarm.wire.codec import end_tick, next_frames
 from swarm.wire.messages import WireError
 
 #: Samples waiting to be logged, at most; past it the oldest is dropped (and counted).
@@ -261,6 +261,8 @@ class ViewerRole:
         self.pending: deque = deque()
         self.queue = queue
         self.ticks_seen = 0
+        self.ended_at: int | None = None  # the world's 'end' before the run's last tick
+        self.realtime = scenario.cfg["run"]["mode"] == "realtime"
         self.dropped = 0
         self.alerts = 0
         self.frame_key = keys.frame(run_id)
@@ -268,7 +270,8 @@ class ViewerRole:
 
     @property
     def done(self) -> bool:
-        return self.ticks_seen >= self.s.ticks and not self.pending
+        end = self.s.ticks if self.ended_at is None else self.ended_at
+        return self.ticks_seen >= end and not self.pending
 
     def handle(self, key: str, payload: bytes | str) -> None:
         if not isinstance(payload, bytes):
@@ -287,12 +290,16 @@ class ViewerRole:
 
     def _frames(self, payload: bytes) -> None:
         try:
-            batch = next_frames(payload, self.ticks_seen, self.s.n)
+            end = end_tick(payload)
+            if end is not None:
+                self.ended_at = end
+                return
+            batch = next_frames(payload, self.ticks_seen, self.s.n, gaps=self.realtime)
         except WireError as err:
             self.on_wire_error(err)
             return
         n = self.s.n
-        self.ticks_seen += batch.count
+        self.ticks_seen = batch.tick + batch.count
         offsets = sampled(batch.tick, batch.count, self.every, self.s.ticks)
         if not offsets:
             return

@@ -1,0 +1,113 @@
+"""Nothing lost when a process falls behind, and one verdict in every engine.
+
+Lockstep: a recorder or a monitor stopped (SIGSTOP) for seconds holds the run back, and every
+frame still reaches it: the run equals the in-process one bit for bit. Realtime: the world never
+waits; frames a stalled consumer cannot take are dropped, counted by that consumer, and the run
+says so (exit 4, no verdict from the incomplete record). A run whose numbers stop being finite
+ends with the same 'diverged' verdict in the processes engine as in process."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.e2e.test_processes import (EXIT_FAILED, _kill_group, assert_no_leftovers,
+                                      assert_same_trajectory, outputs, reap_leftovers,
+                                      run_up, spawned, start_up, summary, ticks_for,
+                                      wait_for, wait_started)
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+
+#: Long enough that the world must wait for the consumer: paper.toml's 4 agents fit
+#: frame_window(4) = 3148 ticks of frames in flight.
+LONG = ["run.duration=8"]
+
+
+def _frames_written(out: Path) -> int:
+    journal = out / "frames.msgpack"
+    return journal.stat().st_size if journal.exists() else 0
+
+
+def _stop_for(out: Path, proc, role: str, seconds: float) -> None:
+    """SIGSTOP ``role`` once frames flow, SIGCONT it ``seconds`` later (wall clock: the
+    stall itself is what is tested)."""
+    pid = spawned(wait_started(out, proc))[(role, 0)]
+    wait_for(lambda: _frames_written(out) > 0, 60, "the first frames")
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(seconds)  # the stall under test, not synchronization
+    finally:
+        os.kill(pid, signal.SIGCONT)
+
+
+@pytest.mark.parametrize("role", ["recorder", "monitor"])
+def test_a_stalled_consumer_holds_lockstep_back_and_loses_nothing(tmp_path: Path,
+                                                                  role: str) -> None:
+    code, _, se, ref = run_up(tmp_path / "inprocess", LONG, engine="inprocess")
+    assert code == 0, se
+    out = tmp_path / "processes"
+    proc = start_up(out, LONG, ["--no-plots", "--no-live"])
+    try:
+        _stop_for(out, proc, role, 10.0)
+        proc.wait(timeout=300)
+        so, se = outputs(out)
+        assert proc.returncode == 0, f"stdout:\n{so}\nstderr:\n{se}"
+        s = summary(out)
+        assert s["ticks"] == s["monitor"]["ticks_checked"] == ticks_for(8.0)
+        assert s["complete"] and s["verdict"] == "safe" and not s["frames_missing"]
+        assert_same_trajectory(ref, out)
+        assert_no_leftovers(out, [s["run_id"], str(out)])
+    finally:
+        if proc.poll() is None:
+            _kill_group(proc)
+        reap_leftovers(out)
+
+
+def test_a_stalled_recorder_in_realtime_is_reported_not_judged(tmp_path: Path) -> None:
+    out = tmp_path / "realtime"
+    proc = start_up(out, ["run.mode=realtime", "run.duration=6"], ["--no-plots", "--no-live"])
+    try:
+        _stop_for(out, proc, "recorder", 2.0)
+        proc.wait(timeout=300)
+        so, se = outputs(out)
+        assert proc.returncode == EXIT_FAILED, f"stdout:\n{so}\nstderr:\n{se}"
+        assert "Traceback" not in se
+        s = summary(out)
+        missing = s["frames_missing"]["recorder"]
+        assert missing > 0 and s["complete"] is False
+        assert s["verdict"] == "unknown" and s["collided"] is None
+        assert f"{missing} frames dropped for the recorder" in se
+        assert "NO VERDICT" in so and "no collision:" not in so
+        assert_no_leftovers(out, [s["run_id"], str(out)])
+    finally:
+        if proc.poll() is None:
+            _kill_group(proc)
+        reap_leftovers(out)
+
+
+LAWS = '''
+def infinite(x):
+    return [float("inf"), 0.0, 0.0] if x.tick >= 50 else [0.0, 0.0, 0.0]
+'''
+
+
+@pytest.mark.parametrize("case", ["noise", "law"])
+def test_divergence_is_the_same_verdict_in_both_engines(tmp_path: Path, case: str) -> None:
+    law = tmp_path / "laws.py"
+    law.write_text(LAWS)
+    sets = ["run.duration=1", "sensing.position_noise=1e308" if case == "noise"
+            else f"controller.law={law}:infinite"]
+    code, _, se, ref = run_up(tmp_path / "inprocess", sets, engine="inprocess")
+    assert code == 0, se
+    code, so, se, out = run_up(tmp_path / "processes", sets)
+    assert code == 0, f"stdout:\n{so}\nstderr:\n{se}"
+    s, r = summary(out), summary(ref)
+    assert s["diverged"] == r["diverged"] and s["verdict"] == r["verdict"] == "diverged"
+    assert s["ticks"] == r["ticks"] == r["diverged"]["tick"]
+    assert_same_trajectory(ref, out)
+    assert "DIVERGED" in so
+    assert_no_leftovers(out, [s["run_id"], str(out)])

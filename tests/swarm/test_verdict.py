@@ -1,0 +1,164 @@
+"""One verdict: the inclusive rule, one ``collided`` in summary.json, strict JSON, and a run
+whose numbers stop being finite ending with the verdict 'diverged' in every engine."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm import config, safety, strict_json
+from swarm.apps import plot, sweep
+from swarm.engines import inprocess
+from tests.cli_checks import run_main
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.toml"
+
+LAWS = '''
+def huge(x):
+    return [1.7e308, 0.0, 0.0]
+
+def infinite(x):
+    return [float("inf"), 0.0, 0.0] if x.tick >= 50 else [0.0, 0.0, 0.0]
+'''
+
+
+def strict(path: Path) -> dict:
+    """summary.json parsed as RFC 8259 JSON: NaN, Infinity and -Infinity are refused."""
+    def refuse(word: str) -> None:
+        raise AssertionError(f"{path} holds {word}: not JSON")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def run(tmp_path: Path, sets: list[str], name: str = "run") -> dict:
+    cfg = config.load(PAPER, sets)
+    out = tmp_path / name
+    out.mkdir()
+    inprocess.run(cfg, out)
+    return strict(out / "summary.json")
+
+
+# ---- the rule --------------------------------------------------------------------------------
+
+
+def test_the_rule_is_inclusive_for_edges_and_pairs() -> None:
+    """d_i = 0 exactly is a collision; two non-neighbours exactly r apart are inside r."""
+    r = 0.5
+    parent = np.array([-1, 0, 0])  # 2 and 3 follow 1: the pair 2-3 is no edge
+    p = np.array([[[0.0, 0, 0], [1.0, 0, 0], [-1.0, 0, 0]],     # all apart
+                  [[0.0, 0, 0], [0.5, 0, 0], [-1.0, 0, 0]],     # edge 2-1: d = 0 exactly
+                  [[0.0, 0, 0], [2.0, 0, 0], [2.0, 0.5, 0]]])   # pair 2-3: distance = r
+    mon = safety.check_trajectory(parent, r, np.arange(3) * 0.1, p)
+    assert [(a.kind, a.ids, a.tick) for a in mon.alerts] == [("edge", [2, 1], 1),
+                                                             ("pair", [2, 3], 2)]
+    v = safety.verdict(mon, complete=True)
+    assert v["verdict"] == "collided" and v["collided"] is True
+    assert v["collided_edges"] == ["2"] and v["first_collision_time"] == {"2": 0.1}
+    assert v["non_neighbour_pairs_inside_r"]["count"] == 1
+    assert v["min_pair"]["inside_r"] is True
+
+
+def test_incomplete_data_gives_no_verdict_unless_it_collided() -> None:
+    parent = np.array([-1, 0])
+    apart = np.array([[[0.0, 0, 0], [1.0, 0, 0]]])
+    mon = safety.check_trajectory(parent, 0.3, np.zeros(1), apart)
+    assert safety.verdict(mon, complete=False)["verdict"] == "unknown"
+    assert safety.verdict(mon, complete=False)["collided"] is None
+    assert safety.verdict(mon, complete=False, live_collision=True)["collided"] is True
+    assert safety.verdict(mon, complete=True)["verdict"] == "safe"
+
+
+def test_plots_read_the_summary_and_else_the_same_rule(tmp_path: Path) -> None:
+    """A run directory without summary.json: the figures' "(collided)" comes from the rule, so
+    a gap of exactly 0 counts."""
+    d = np.array([[0.5], [0.0], [0.5]])
+    t = np.arange(3) * 0.1
+    p = np.zeros((3, 2, 3))
+    np.savez(tmp_path / "trajectory.npz", t=t, p=p, v=p, u=p, d=d, phi=d, p_star=p,
+             parent=np.array([-1, 0]), r=np.array(0.3))
+    assert plot.load_run(tmp_path).collided is True
+
+
+# ---- one collided, strict JSON ----------------------------------------------------------------
+
+
+def test_summary_has_one_collided_and_is_strict_json(tmp_path: Path) -> None:
+    s = run(tmp_path, ["run.duration=0.3"])
+    assert s["verdict"] == "safe" and s["collided"] is False and s["complete"] is True
+    assert "collided" not in s["monitor"] and "min_d" not in s["monitor"]
+
+
+def test_strict_json_turns_non_finite_numbers_into_null() -> None:
+    text = strict_json.dumps({"a": float("inf"), "b": [np.float64("nan"), 1.0],
+                              "c": np.array([-np.inf, 2.0])})
+    assert json.loads(text) == {"a": None, "b": [None, 1.0], "c": [None, 2.0]}
+
+
+# ---- diverged ------------------------------------------------------------------------------
+
+
+def test_noise_past_float_range_diverges_and_never_reads_safe(tmp_path: Path) -> None:
+    s = run(tmp_path, ["run.duration=0.5", "sensing.position_noise=1e308"])
+    assert s["verdict"] == "diverged" and s["collided"] is None
+    assert s["diverged"] == {"agent": 1, "tick": 0, "t": 0.0, "quantity": "command"}
+    assert s["ticks"] == 0
+
+
+def test_a_law_past_float_range_diverges_where_the_state_does(tmp_path: Path) -> None:
+    """u = 1.7e308 is finite; the velocity it builds is not after 1058 ticks. What came before
+    is recorded and judged (the agents' positions lose their offsets to rounding: a real
+    collision of the float64 state), and nothing after."""
+    law = tmp_path / "laws.py"
+    law.write_text(LAWS)
+    s = run(tmp_path, ["run.duration=2", f"controller.law={law}:huge"])
+    assert s["diverged"] == {"agent": 2, "tick": 1058, "t": 1.058, "quantity": "velocity"}
+    assert s["ticks"] == 1058 and s["complete"] is True
+    assert s["verdict"] == "collided"
+    traj = np.load(tmp_path / "run" / "trajectory.npz")
+    assert len(traj["t"]) == 1058 and np.isfinite(traj["v"]).all()
+
+
+def test_a_law_returning_inf_diverges_at_its_tick(tmp_path: Path) -> None:
+    law = tmp_path / "laws.py"
+    law.write_text(LAWS)
+    s = run(tmp_path, ["run.duration=0.5", f"controller.law={law}:infinite"])
+    assert s["diverged"] == {"agent": 2, "tick": 50, "t": 0.05, "quantity": "command"}
+    assert s["verdict"] == "diverged" and s["ticks"] == 50
+
+
+def test_fail_on_collision_refuses_a_diverged_run(tmp_path: Path) -> None:
+    got = run_main(["up", PAPER, "--engine", "inprocess", "--out", tmp_path / "run",
+                    "--no-plots", "--set", "run.duration=0.2", "--set",
+                    "sensing.position_noise=1e308", "--fail-on-collision"])
+    assert got.returncode == 3, got.stderr
+    assert "DIVERGED" in got.stdout and "not finite at tick 0" in got.stdout
+    assert "no collision:" not in got.stdout
+
+
+SWEEP = """
+base = "{base}"
+duration = 0.2
+[grid]
+"sensing.position_noise" = [0.0, 1e308]
+"""
+
+
+def test_the_batch_engine_gives_the_in_process_verdict(tmp_path: Path) -> None:
+    """A batch with a diverging run: that run is the in-process engine's, verdict included, and
+    results.csv says diverged, collided unknown."""
+    spec = tmp_path / "sweep.toml"
+    spec.write_text(SWEEP.format(base=PAPER))
+    out = tmp_path / "sweep"
+    sweep.execute(sweep.load(spec), out, jobs=1, engine="batch")
+    with open(out / "results.csv") as f:
+        rows = {float(r["sensing.position_noise"]): r for r in csv.DictReader(f)}
+    assert rows[0.0]["verdict"] == "safe" and rows[0.0]["collided"] == "False"
+    assert rows[1e308]["verdict"] == "diverged" and rows[1e308]["collided"] == ""
+    ref = run(tmp_path, ["run.duration=0.2", "sensing.position_noise=1e308"], "ref")
+    got = strict(out / "runs" / rows[1e308]["run"] / "summary.json")
+    assert got["diverged"] == ref["diverged"] and got["ticks"] == ref["ticks"]
