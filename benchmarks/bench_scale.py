@@ -92,7 +92,7 @@ def main() -> None:
                 "realtime_checked": rt["monitor"]["ticks_checked"] == rt["ticks"],
                 "startup_s": lock["startup_s"],
                 "rss_agent_mb_max": max(agents), "rss_mb": lock["rss_mb"],
-                "collided": lock["collided"], "monitor_collided": lock["monitor"]["collided"],
+                "collided": lock["collided"], "verdict": lock["verdict"],
                 "topology": lock["topology"],
                 "mesh_runs": [x["ticks_per_second"] for x in meshes],
                 "mesh_ticks_per_second": mesh["ticks_per_second"],

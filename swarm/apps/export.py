@@ -26,7 +26,7 @@ import numpy as np
 from swarm import config as config_mod
 from swarm.apps.view import load_run
 from swarm.metrics import edge_gaps
-from swarm.safety import SafetyMonitor
+from swarm.safety import check_trajectory
 from swarm.roles.viewer.viewer import gap_colour, sampled, stride
 from swarm.scenario import Scenario
 
@@ -127,7 +127,7 @@ def export_mcap(run_dir: Path, path: Path) -> dict[str, int]:
     p_star = scenario.formation.desired_positions(t)
     speed = np.linalg.norm(u, axis=2)
     error = np.linalg.norm(p - p_star, axis=2)
-    alerts = SafetyMonitor(parent, r).check_positions(0, t, p) if len(t) else []
+    alerts = check_trajectory(parent, r, t, p).alerts
     gap = np.array([a["edge"]["c"] for a in cfg["agents"][1:]]) - r
     counts: dict[str, int] = {}
     tmp = path.with_name(path.name + ".part")

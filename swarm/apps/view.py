@@ -22,7 +22,7 @@ import numpy as np
 
 from swarm import config as config_mod
 from swarm.bus.zenoh_bus import free_port
-from swarm.safety import SafetyMonitor
+from swarm.safety import check_trajectory
 from swarm.roles.recorder.recorder import JOURNAL, read_journal
 from swarm.roles.viewer.viewer import Scene, close_stream, open_stream, sampled, stride
 from swarm.scenario import Scenario
@@ -235,8 +235,7 @@ def log_run(rec: object, run_dir: Path, prefix: str = "", view: dict | None = No
     t, p, v, u = arrays["t"], arrays["p"], arrays["v"], arrays["u"]
     for k in sampled(0, len(t), stride(scenario), scenario.ticks):
         scene.sample(k, float(t[k]), p[k], v[k], u[k])
-    monitor = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
-    alerts = monitor.check_positions(0, t, p) if len(t) else []
+    alerts = check_trajectory(scenario.parent, cfg["controller"]["r"], t, p).alerts
     for alert in alerts:
         scene.alert(alert.as_dict())
     return {"ticks": int(len(t)), "samples": scene.logged, "alerts": len(alerts)}

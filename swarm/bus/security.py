@@ -62,9 +62,11 @@ def owned_keys(name: str, n: int) -> list[str]:
         return ["swarm/*/world/**", "swarm/*/agent/*/resume", "swarm/*/report/world/**",
                 "swarm/*/alive/world/**"]
     if name == "monitor":
-        return ["swarm/*/monitor/**", "swarm/*/report/monitor/**", "swarm/*/alive/monitor/**"]
+        return ["swarm/*/monitor/**", "swarm/*/ack/monitor", "swarm/*/report/monitor/**",
+                "swarm/*/alive/monitor/**"]
     if name == "recorder":
-        return ["swarm/*/report/recorder/**", "swarm/*/alive/recorder/**"]
+        return ["swarm/*/ack/recorder", "swarm/*/report/recorder/**",
+                "swarm/*/alive/recorder/**"]
     i = int(name.split("-")[1])
     return [f"swarm/*/agent/{i}/cmd", f"swarm/*/agent/{i}/u", f"swarm/*/report/agent/{i}",
             f"swarm/*/alive/agent/{i}"]

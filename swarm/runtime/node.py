@@ -24,6 +24,7 @@ from typing import Callable
 
 from swarm.wire import keys
 from swarm.bus import Bus, Inbox
+from swarm import strict_json
 from swarm.errors import RunFailure
 from swarm.wire.bodies import check_start, start_body
 from swarm.wire.codec import decode, encode
@@ -159,7 +160,7 @@ class Node:
         on another machine)."""
         if what == "done" and isinstance(info, dict):
             info = {**info, **memory_mb()}
-        text = info if isinstance(info, str) else json.dumps(info)
+        text = info if isinstance(info, str) else strict_json.dumps(info)
         self.report_pub(encode(Report(self.role, self.ident, what, text)))
 
     def _on_control(self, item: tuple[str, bytes | str]) -> None:

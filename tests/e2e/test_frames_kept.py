@@ -3,7 +3,7 @@
 Lockstep: a recorder or a monitor stopped (SIGSTOP) for seconds holds the run back, and every
 frame still reaches it: the run equals the in-process one bit for bit. Realtime: the world never
 waits; frames a stalled consumer cannot take are dropped, counted by that consumer, and the run
-says so (exit 4, no verdict from the incomplete record). A run whose numbers stop being finite
+says so (a warning, no verdict from the incomplete record but a collision). A run whose numbers stop being finite
 ends with the same 'diverged' verdict in the processes engine as in process."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.e2e.test_processes import (EXIT_FAILED, _kill_group, assert_no_leftovers,
+from tests.e2e.test_processes import (_kill_group, assert_no_leftovers,
                                       assert_same_trajectory, outputs, reap_leftovers,
                                       run_up, spawned, start_up, summary, ticks_for,
                                       wait_for, wait_started)
@@ -74,12 +74,14 @@ def test_a_stalled_recorder_in_realtime_is_reported_not_judged(tmp_path: Path) -
         _stop_for(out, proc, "recorder", 2.0)
         proc.wait(timeout=300)
         so, se = outputs(out)
-        assert proc.returncode == EXIT_FAILED, f"stdout:\n{so}\nstderr:\n{se}"
+        assert proc.returncode == 0, f"stdout:\n{so}\nstderr:\n{se}"
         assert "Traceback" not in se
         s = summary(out)
         missing = s["frames_missing"]["recorder"]
         assert missing > 0 and s["complete"] is False
+        assert s["ticks"] + missing == ticks_for(6.0)  # every other frame is kept
         assert s["verdict"] == "unknown" and s["collided"] is None
+        assert "warning: the record is incomplete" in se
         assert f"{missing} frames dropped for the recorder" in se
         assert "NO VERDICT" in so and "no collision:" not in so
         assert_no_leftovers(out, [s["run_id"], str(out)])

@@ -67,6 +67,17 @@ def _bad_messages(run_id: str) -> list[tuple[str, bytes, str]]:
         (frame, encode(Frames(10**6, 1, np.zeros(1), np.zeros(12), np.zeros(12),
                               np.zeros(12))), "out_of_order"),
         (frame, b"\x93\x01", "malformed"),
+        # a divergence that is not its sender's, or whose body is not a record; an end
+        # whose body is not {tick}: dropped and counted, the run goes on
+        (cmd2, encode(Control("diverged", json.dumps(
+            {"agent": 3, "tick": 5, "t": 0.005, "quantity": "command"}))), "wrong_sender"),
+        (cmd2, encode(Control("diverged", '{"agent": 2}')), "malformed"),
+        (cmd2, encode(Control("diverged", "not json")), "malformed"),
+        (sense, encode(Control("end", '{"tick": "soon"}')), "malformed"),
+        (frame, encode(Control("end", "[1]")), "malformed"),
+        (f"swarm/{run_id}/ack/recorder", b"\xc1", "malformed"),
+        (f"swarm/{run_id}/ack/monitor", encode(Control("ack", "-1")), "malformed"),
+        (f"swarm/{run_id}/ack/monitor", encode(Control("ack", "99999999")), "malformed"),
     ]
     for i in range(1, N + 1):
         cmd, peer = f"swarm/{run_id}/agent/{i}/cmd", f"swarm/{run_id}/agent/{i}/u"

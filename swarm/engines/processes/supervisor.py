@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from swarm import strict_json
 from swarm.errors import first_divergence
 from swarm.wire import keys
 from swarm.bus import security
@@ -80,7 +81,7 @@ class Events:
         rec = {"event": event, "wall_time": time.time(),
                "since_start_s": round(time.monotonic() - self.t0, 4), **info}
         with open(self.path, "a") as f:
-            f.write(json.dumps(rec) + "\n")
+            f.write(strict_json.dumps(rec) + "\n")
 
 
 class Interrupted(Exception):
@@ -278,6 +279,10 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
             if why:
                 print(f"error: the run is incomplete: {why}", file=sys.stderr, flush=True)
                 code = EXIT_FAILED
+            elif summary["frames_missing"]:  # realtime: the world does not wait, it drops
+                print(f"warning: the record is incomplete, no verdict from it but a "
+                      f"collision: {dropped(summary['frames_missing'])}", file=sys.stderr,
+                      flush=True)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
@@ -289,17 +294,26 @@ class _Failure(Exception):
 
 
 def incomplete(summary: dict, ticks: int) -> str:
-    """Why a run's record is not whole ('' if it is): ticks the recorder or the monitor did
-    not get, up to the run's end (its last tick, or where it diverged)."""
+    """Why a run could not finish its record ('' if it did): ticks the recorder or the
+    monitor never got, up to the run's end (its last tick, or where it diverged), besides the
+    frames the world dropped for them in realtime (counted: dropped())."""
     end = summary["diverged"]["tick"] if summary.get("diverged") else ticks
     checked = summary.get("monitor", {}).get("ticks_checked")
     missing = summary.get("frames_missing", {})
-    if summary["ticks"] >= end and checked is not None and checked >= end and not missing:
+    if (summary["ticks"] + missing.get("recorder", 0) >= end and checked is not None
+            and checked + missing.get("monitor", 0) >= end):
         return ""
-    lost = "".join(f", {n} frames dropped for the {who} (it fell behind)"
-                   for who, n in missing.items())
+    lost = f", {dropped(missing)}" if missing else ""
     return (f"{summary['ticks']} of {end} ticks recorded, {checked} checked by the "
             f"monitor{lost}")
+
+
+def dropped(missing: dict[str, int]) -> str:
+    """'12 frames dropped for the recorder, 3 for the monitor (they fell behind)'."""
+    parts = [f"{n} frames dropped for the {who}" if i == 0 else f"{n} for the {who}"
+             for i, (who, n) in enumerate(missing.items())]
+    return ", ".join(parts) + (" (it fell behind)" if len(parts) == 1 else
+                               " (they fell behind)")
 
 
 def _drain(children: list[Child], reports: Any, events: Events, timeout: float,

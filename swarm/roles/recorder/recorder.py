@@ -56,10 +56,15 @@ class Recorder:
         return int(np.argmin(self.seen)) if not self.seen.all() else self.s.ticks
 
     def arrays(self, upto: int | None = None) -> dict[str, np.ndarray]:
-        """The recorded ticks (a prefix if the run was cut short, at most ``upto``), with
-        derived d, phi, p*."""
-        upto = self.recorded if upto is None else min(upto, self.recorded)
-        t, p, v, u = self.t[:upto], self.p[:upto], self.v[:upto], self.u[:upto]
+        """The recorded ticks before ``upto`` (all of them, a prefix if the run was cut short,
+        or, in realtime, the ticks a consumer did not miss), with derived d, phi, p*."""
+        if upto is None:
+            upto = self.recorded
+        if self.seen[:upto].all():
+            t, p, v, u = self.t[:upto], self.p[:upto], self.v[:upto], self.u[:upto]
+        else:  # realtime: frames the world dropped for the recorder leave gaps
+            kept = np.nonzero(self.seen[:upto])[0]
+            t, p, v, u = self.t[kept], self.p[kept], self.v[kept], self.u[kept]
         r = self.s.cfg["controller"]["r"]
         d, phi = edge_gaps(p, v, self.s.parent, r)
         return {"t": t, "p": p, "v": v, "u": u, "d": d, "phi": phi,
