@@ -32,6 +32,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from swarm.apps import sweep as sweep_mod
+from swarm.files import MANIFEST, claim, clear
 
 INSTALL = "pip install 'swarm[cluster]' (in a clone: pip install -e '.[cluster]')"
 #: Seconds to reach the scheduler before giving up (swarm sweep --connect-timeout), and to
@@ -171,7 +172,7 @@ def task(item: tuple, keep: str) -> list[tuple[str, dict[str, bytes] | None, str
                 out.append((name, None, errors[name]))
                 continue
             files = {f.name: f.read_bytes() for f in sorted((root / name).iterdir())
-                     if f.is_file() and f.name != "done"}
+                     if f.is_file() and f.name not in ("done", MANIFEST)}
             out.append((name, files, None))
         return out
 
@@ -183,14 +184,12 @@ def write_run(d: Path, files: dict[str, bytes]) -> None:
     """Write a run directory from a task's files, its ``done`` marker last (an interrupted
     write leaves a run that the next sweep runs again)."""
     d.mkdir(parents=True, exist_ok=True)
-    for old in d.iterdir():  # what an earlier, unfinished attempt left
-        if old.is_file():
-            old.unlink()
+    clear(d)  # what an earlier, unfinished attempt left
     for name, data in files.items():
-        part = d / f".{name}.part"
+        part = claim(d / f".{name}.part")
         part.write_bytes(data)
-        os.replace(part, d / name)
-    (d / "done").write_text("")
+        os.replace(part, claim(d / name))
+    claim(d / "done").write_text("")
 
 
 class _Counts:

@@ -43,10 +43,13 @@ from typing import Any, Callable
 
 from swarm import config as config_mod
 from swarm.config import ConfigError
+from swarm.files import claim, copy_in
 
 MARGIN_KEYS = {"base", "name", "seeds", "duration", "tolerance", "max_latency", "axes",
                "dropout", "set", "controllers"}
 AXES = ("sense", "command", "both")
+#: What a margin search writes in its folder (besides runs/).
+FILES = ("margin.toml", "margin.csv", "margin.md", "margin.png")
 #: Points tried per round inside a bracket, by where the runs go.
 POINTS_BATCHED, POINTS_IN_PROCESS = 3, 1
 
@@ -206,7 +209,7 @@ def execute(m: Margin, out: Path, jobs: int | None = None,
     from swarm.engines.batch import group_key
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / "margin.toml").write_text(m.path.read_text())
+    copy_in(m.path, out / "margin.toml")
     searches = [Search(c, d, a, group_key(resolve(m, c, d, a, 0.0, 0)) is not None)
                 for c in m.controllers for d in m.dropout for a in m.axes]
     jobs = jobs or os.cpu_count() or 1
@@ -303,7 +306,7 @@ def write(m: Margin, out: Path, rows: list[dict[str, Any]]) -> None:
     rows = _earlier(m, out) + rows
     names = [c for c in m.order if any(r["controller"] == c for r in rows)]
     rows.sort(key=lambda r: names.index(r["controller"]))
-    with open(out / "margin.csv", "w", newline="") as f:
+    with open(claim(out / "margin.csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
@@ -320,8 +323,8 @@ def write(m: Margin, out: Path, rows: list[dict[str, Any]]) -> None:
         cells = [cell(by[(c, d, a)], m.max_latency) if (c, d, a) in by else "-"
                  for a in axes for d in m.dropout]
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
-    (out / "margin.md").write_text("\n".join(lines) + "\n")
-    figure(m, names, axes, rows, out / "margin.png")
+    claim(out / "margin.md").write_text("\n".join(lines) + "\n")
+    figure(m, names, axes, rows, claim(out / "margin.png"))
 
 
 def figure(m: Margin, names: list[str], axes: list[str], rows: list[dict[str, Any]],

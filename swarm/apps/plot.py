@@ -29,6 +29,8 @@ from matplotlib.colors import Normalize, to_rgba  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import MaxNLocator, NullLocator  # noqa: E402
 
+from swarm.files import claim  # noqa: E402
+
 TRAJECTORY_FILE = "trajectory.npz"
 SUMMARY_FILE = "summary.json"
 REQUIRED_ARRAYS = ("t", "p", "v", "d", "p_star", "parent", "r")
@@ -273,6 +275,7 @@ def _band_handles(runs: list[tuple[Run, str, Any]], labels: tuple[str, str], top
 
 def _save(fig: Any, path: Path, tight: bool = False) -> Path:
     try:
+        claim(path)
         # A 3D box's tick labels can fall outside the figure; a tight bbox keeps them in.
         fig.savefig(path, dpi=DPI, **({"bbox_inches": "tight", "pad_inches": 0.15} if tight
                                       else {}))
@@ -652,6 +655,7 @@ def animate_run(run_dir: Path, path: Path, frames: int = 90, fps: int = 10, dpi:
 
     anim = FuncAnimation(fig, draw, frames=ticks, blit=False)
     try:
+        claim(path)
         anim.save(path, writer=PillowWriter(fps=fps), dpi=dpi)
     finally:
         plt.close(fig)

@@ -26,9 +26,29 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from swarm import config as config_mod  # noqa: E402
+from swarm.files import claim, discard  # noqa: E402
 
 #: Above this many points, the figure of min d per point would be unreadable.
 MAX_POINT_ROWS = 40
+REPORT_FILE = "report.md"
+MIN_D_FILE = "min-d.png"
+POINTS_FILE = "min-d-points.png"
+
+
+def heatmap_file(metric: str) -> str:
+    return f"heatmap-{metric}.png"
+
+
+#: Every file a report may write in its folder: report.md and its figures.
+FILES = (REPORT_FILE, heatmap_file("collided"), heatmap_file("min_d"), MIN_D_FILE, POINTS_FILE)
+
+
+def _save(fig: Any, path: Path) -> Path:
+    try:
+        fig.savefig(claim(path), dpi=110)
+    finally:
+        plt.close(fig)
+    return path
 
 
 def _num(x: str) -> float | None:
@@ -98,7 +118,8 @@ def _heatmap_axes(numeric: list[str], rows: list[dict]) -> tuple[str, str] | Non
 
 def report(out: Path, say: Callable[[str], Any] | None = None) -> Path:
     """Write the figures and report.md into OUT; returns the report's path. ``say`` gets a
-    line for every figure that could not be drawn, and why."""
+    line for every figure that could not be drawn, and why. A figure of an earlier report
+    that this one does not draw is removed (swarm.files: if swarm wrote it)."""
     rows = read_results(out / "results.csv")
     if not rows:
         raise ValueError(f"{out / 'results.csv'}: no results yet")
@@ -150,8 +171,11 @@ def report(out: Path, say: Callable[[str], Any] | None = None) -> Path:
     lines += [""] if notes else []
     for fig in figures:
         lines += [f"![{fig.stem}]({fig.name})", ""]
-    path = out / "report.md"
+    path = claim(out / REPORT_FILE)
     path.write_text("\n".join(lines))
+    for name in FILES[1:]:  # an earlier report's figure that this one does not draw
+        if name not in {fig.name for fig in figures}:
+            discard(out / name)
     for note in notes:
         if say:
             say(f"report: {note}")
@@ -199,10 +223,7 @@ def _heatmaps(out: Path, groups: dict, kx: str, ky: str, metric: str, label: str
         fig.colorbar(im, ax=ax, label=label)
     fig.suptitle(f"{label} over {kx} x {ky}", fontsize=10)
     fig.tight_layout()
-    path = out / f"heatmap-{metric}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / heatmap_file(metric))
 
 
 def _min_d_against(out: Path, groups: dict, kx: str, facet: str | None) -> Path:
@@ -226,10 +247,7 @@ def _min_d_against(out: Path, groups: dict, kx: str, facet: str | None) -> Path:
                  fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path = out / "min-d.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / MIN_D_FILE)
 
 
 def _min_d_per_point(out: Path, points: dict[str, list[dict]]) -> Path:
@@ -255,10 +273,7 @@ def _min_d_per_point(out: Path, points: dict[str, list[dict]]) -> Path:
     ax.set_title("min d of each point: mean over seeds (dot), lowest to highest (bar); red: "
                  "a run collided", fontsize=9)
     fig.tight_layout()
-    path = out / "min-d-points.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / POINTS_FILE)
 
 
 def _table(groups: dict, facet: str | None) -> list[str]:

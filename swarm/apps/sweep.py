@@ -42,6 +42,7 @@ import numpy as np
 
 from swarm import config as config_mod
 from swarm.config import ConfigError
+from swarm import files
 
 SWEEP_KEYS = {"base", "name", "repeats", "seeds", "grid", "points", "random", "initial",
               "duration", "set", "sample_seed"}
@@ -209,14 +210,14 @@ def _random_start(doc: dict, spec: dict, seed: int) -> None:
 
 #: What ``--keep-runs summary`` keeps of a run directory (with its ``done`` marker).
 SUMMARY_FILES = ("config.toml", "summary.json")
+#: What a sweep writes in its folder (besides runs/ and the report's files).
+FILES = ("sweep.toml", "results.csv")
 
 
 def prune(out: Path, keep: str) -> None:
-    """With ``keep == "summary"``, remove every file of a run directory but SUMMARY_FILES."""
+    """With ``keep == "summary"``, remove every file the run wrote but SUMMARY_FILES."""
     if keep == "summary":
-        for f in out.iterdir():
-            if f.name not in SUMMARY_FILES and f.is_file():
-                f.unlink()
+        files.clear(out, keep=SUMMARY_FILES)
 
 
 def run_chunk(items: list[tuple[str, str]], keep: str = "all") -> int:
@@ -234,7 +235,7 @@ def run_chunk(items: list[tuple[str, str]], keep: str = "all") -> int:
     batch.run(cfgs, outs)
     for out in outs:
         prune(out, keep)
-        (out / "done").write_text("")
+        files.claim(out / "done").write_text("")
     return len(items)
 
 
@@ -305,7 +306,7 @@ def run_one(args: tuple[str, str, str], keep: str = "all") -> dict:
             raise RuntimeError(f"swarm up failed for {out}: {proc.stderr.strip()[-500:]}")
         summary = json.loads((out / "summary.json").read_text())
     prune(out, keep)
-    (out / "done").write_text("")
+    files.claim(out / "done").write_text("")
     return summary
 
 
@@ -344,7 +345,7 @@ def write_results(sweep: Sweep, out: Path) -> Path:
     fields: list[str] = []
     for r in rows:
         fields += [k for k in r if k not in fields]
-    path = out / "results.csv"
+    path = files.claim(out / "results.csv")
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields)
         w.writeheader()
@@ -356,7 +357,7 @@ def pending(sweep: Sweep, out: Path, engine: str) -> list[tuple[str, str, str]]:
     """(config text, run directory, engine) of every run not done yet in ``out``, which gets
     the sweep file's copy."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "sweep.toml").write_text(sweep.path.read_text())
+    files.copy_in(sweep.path, out / "sweep.toml")
     todo = []
     for run in sweep.runs:
         d = out / "runs" / run.dirname

@@ -20,7 +20,7 @@ from agents.agent import AgentRole
 from swarm.bus.memory import MemoryBus, MemoryNetwork
 from swarm.errors import RunFailure, RunInterrupted
 from swarm.roles.monitor.monitor import SafetyMonitor
-from swarm.roles.recorder.recorder import Recorder
+from swarm.roles.recorder.recorder import Recorder, reserve
 from swarm.roles.viewer.viewer import close_stream
 from swarm.scenario import Scenario
 from world.world import WorldRole
@@ -83,6 +83,7 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
     ``"interrupted": true``, and raises RunInterrupted with that summary; ``on_interrupt`` is
     called first (the CLI ignores further signals there, so that they cannot cut the writing)."""
     start = time.perf_counter()
+    reserve(out)
     recorder: Recorder | None = None
     monitor: SafetyMonitor | None = None
     viewer = None

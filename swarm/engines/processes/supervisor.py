@@ -25,11 +25,12 @@ from swarm.wire import keys
 from swarm.bus import security
 from swarm.engines.processes import topology
 from swarm.bus.zenoh_bus import ZenohBus, free_port
+from swarm.files import claim
 from swarm.wire.bodies import report_body
 from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Control, Report, WireError
 from swarm.runtime.node import PROBE_PERIOD, WireErrors, config_digest, memory_mb
-from swarm.roles.recorder.recorder import JOURNAL, Recorder, read_journal
+from swarm.roles.recorder.recorder import JOURNAL, Recorder, read_journal, reserve
 from swarm.scenario import Scenario
 
 GRACE = 3.0  # s a child has to exit after the stop message, then SIGTERM, then SIGKILL
@@ -74,6 +75,9 @@ class Events:
 
     path: Path
     t0: float = field(default_factory=time.monotonic)
+
+    def __post_init__(self) -> None:
+        claim(self.path)
 
     def __call__(self, event: str, **info: Any) -> None:
         rec = {"event": event, "wall_time": time.time(),
@@ -173,9 +177,10 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     hub = (listen or [security.loopback(cfg, free_port())])
     links = list(connect or cfg["transport"]["connect"]) or hub
     events = Events(out / "events.jsonl")
-    journal = out / JOURNAL
+    journal = claim(out / JOURNAL)
     if journal.exists():
         journal.unlink()
+    reserve(out)
     cfg_path = out / "config.toml"
     common = [str(cfg_path), "--run-id", run_id, "--supervised"]
     roles = [("world", 0, [])]

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from swarm.bus.security import zenoh_settings
 from swarm.bus.zenoh_bus import ZenohBus
+from swarm.files import claim
 from swarm.roles.recorder.recorder import JOURNAL
 from swarm.runtime.node import POLL, Node, Stop
 from swarm.scenario import Scenario
@@ -23,7 +24,7 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
     ticks, n = scenario.ticks, scenario.n
     settings = zenoh_settings(cfg, "recorder", 0)
     with ZenohBus(listen=listen, connect=connect, extra=settings) as bus, \
-            open(out / JOURNAL, "ab") as journal:
+            open(claim(out / JOURNAL), "ab") as journal:
         node = Node(bus, run_id, "recorder", 0, cfg)
         holder.append(node)
         inbox = bus.inbox([keys.frame(run_id)])

@@ -1,7 +1,7 @@
 """Recording: frames into arrays, and the files every run leaves.
 
 A run directory holds ``config.toml`` (resolved), ``trajectory.npz``, ``summary.json`` and the
-figures. The recorder process (swarm/roles/recorder/process.py) appends every Frames message to
+figures, each named in its manifest (swarm.files) before it is written. The recorder process (swarm/roles/recorder/process.py) appends every Frames message to
 ``frames.msgpack`` as it arrives (flushed), so an interrupted run still leaves a readable
 trajectory up to its last tick: :func:`read_journal` turns it back into arrays.
 """
@@ -16,12 +16,15 @@ import msgpack
 import numpy as np
 
 from swarm import config as config_mod
+from swarm.files import claim
 from swarm.wire.codec import decode
 from swarm.wire.messages import MAX_MESSAGE_BYTES, Frame, Frames, WireError
 from swarm.metrics import edge_gaps, summarize
 from swarm.scenario import Scenario
 
 JOURNAL = "frames.msgpack"
+TRAJECTORY = "trajectory.npz"
+SUMMARY = "summary.json"
 
 
 class Recorder:
@@ -68,7 +71,7 @@ class Recorder:
     def finish(self, out: Path, extra: dict[str, Any]) -> dict:
         """Write trajectory.npz and summary.json; returns the summary."""
         arrays = self.arrays()
-        np.savez_compressed(out / "trajectory.npz", **arrays)
+        np.savez_compressed(claim(out / TRAJECTORY), **arrays)
         summary: dict[str, Any] = {"ticks": int(len(arrays["t"])),
                                    "ticks_expected": self.s.ticks}
         if len(arrays["t"]):
@@ -76,8 +79,16 @@ class Recorder:
                                      arrays["u"], arrays["d"], arrays["p_star"]))
         summary.update(extra)
         summary["config"] = self.s.cfg
-        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json))
+        claim(out / SUMMARY).write_text(json.dumps(summary, indent=2, default=_json))
         return summary
+
+
+def reserve(out: Path) -> None:
+    """Name the files that Recorder.finish writes in ``out``'s manifest now, as the run starts
+    (the folder is the run's: a file that appears under one of those names meanwhile is
+    replaced at the end)."""
+    for name in (TRAJECTORY, SUMMARY):
+        claim(out / name)
 
 
 def _json(x: Any) -> Any:
@@ -91,9 +102,9 @@ def _json(x: Any) -> Any:
 def write_config(out: Path, cfg: dict) -> None:
     """``out/config.toml``, whole or not at all: written aside, then renamed into place (a run
     directory's config.toml is the sign that a run started there, to its user and the tests)."""
-    part = out / "config.toml.part"
+    part = claim(out / "config.toml.part")
     part.write_text(config_mod.dumps(cfg))
-    part.replace(out / "config.toml")
+    part.replace(claim(out / "config.toml"))
 
 
 def read_journal(path: Path, scenario: Scenario, buffer_bytes: int = 2 * MAX_MESSAGE_BYTES
