@@ -58,7 +58,7 @@ RUN_FILES = ("config.toml", "config.toml.part", "summary.json", "trajectory.npz"
              "events.jsonl", "trajectories.png", "distances.png", "errors.png")
 #: The lock file a swarm up (or sweep) holds in its directory for its whole run.
 LOCK_FILE = ".swarm.lock"
-_locks: list = []  # the open lock files: held until this process exits
+_locks: list = []  # (path, open file, pid) of the locks held until this process ends
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -116,25 +116,31 @@ def _fresh_default(name: str) -> Path:
 
 def lock_folder(out: Path, what: str = "--out") -> None:
     """Take the folder for this process's whole life: an exclusive lock (flock) on
-    ``out/.swarm.lock``, which holds the owner's pid. Exit 2 if the folder cannot be written
-    or another swarm process holds it (two runs started at once with one --out)."""
+    ``out/.swarm.lock``, which holds the owner's pid, removed by release_locks() as the
+    process ends (a lock left by a process killed outright is stale: not held, it is taken
+    again). Exit 2 if the folder cannot be written or another swarm process holds it (two
+    runs started at once with one --out)."""
     shown = clip_path(out)
     path = out / LOCK_FILE
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
-    except OSError as exc:
-        fail(f"{what} {shown}: cannot write in it ({exc.strerror})")
-    lock = os.fdopen(fd, "r+")
-    try:
-        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError as exc:
-        if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
-            fail(f"{what} {shown}: cannot lock {LOCK_FILE} in it ({exc.strerror})")
-        owner = lock.read(32).strip()
-        lock.close()
-        who = f" (pid {owner})" if owner.isdigit() else ""
-        fail(f"{what} {shown}: another swarm process{who} is using this folder; wait for it to "
-             f"end or choose another {what}")
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            fail(f"{what} {shown}: cannot write in it ({exc.strerror})")
+        lock = os.fdopen(fd, "r+")
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
+                fail(f"{what} {shown}: cannot lock {LOCK_FILE} in it ({exc.strerror})")
+            owner = lock.read(32).strip()
+            lock.close()
+            who = f" (pid {owner})" if owner.isdigit() else ""
+            fail(f"{what} {shown}: another swarm process{who} is using this folder; wait for "
+                 f"it to end or choose another {what}")
+        if _same_file(path, lock):
+            break
+        lock.close()  # its owner removed it as it ended, between our open and our lock: anew
     if not os.access(out, os.W_OK | os.X_OK):  # the lock file may be older than a chmod
         lock.close()
         fail(f"{what} {shown}: cannot write in it (Permission denied)")
@@ -145,7 +151,29 @@ def lock_folder(out: Path, what: str = "--out") -> None:
     except OSError as exc:
         lock.close()
         fail(f"{what} {shown}: cannot write in it ({exc.strerror})")
-    _locks.append(lock)
+    _locks.append((path, lock, os.getpid()))
+
+
+def _same_file(path: Path, f) -> bool:
+    """``path`` is (still) the file open as ``f``."""
+    try:
+        there, mine = os.stat(path, follow_symlinks=False), os.fstat(f.fileno())
+    except OSError:
+        return False
+    return (there.st_dev, there.st_ino) == (mine.st_dev, mine.st_ino)
+
+
+def release_locks() -> None:
+    """Remove the lock files this process holds (removed while held, then let go: a process
+    that opened one meanwhile finds it gone once it has the lock, and takes a new one)."""
+    while _locks:
+        path, lock, pid = _locks.pop()
+        if pid == os.getpid() and _same_file(path, lock):
+            try:
+                path.unlink()
+            except OSError:
+                pass
+        lock.close()
 
 
 def run_files(out: Path) -> list[str]:
@@ -1004,6 +1032,9 @@ def main() -> None:
         sys.exit(2)
     except (abort, KeyboardInterrupt):
         code = 130
+    finally:  # however the command ended (an exit code, an interrupt, a bug): its folder is free
+        _ignore_interrupts()
+        release_locks()
     if code == 130 and _terminated:  # typer turns the KeyboardInterrupt into Exit(130)
         code = 128 + signal.SIGTERM
     if code in (130, 128 + signal.SIGTERM):  # Ctrl-C or SIGTERM: say what happened

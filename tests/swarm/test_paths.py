@@ -23,7 +23,7 @@ from typing import Iterator
 import pytest
 import typer
 
-from cli_checks import one_line, swarm
+from cli_checks import one_line, run_main, swarm
 from swarm import config
 from swarm.apps import cli
 
@@ -44,8 +44,7 @@ def up(out: Path, *extra: str, **kwargs) -> subprocess.CompletedProcess:
 def release_locks() -> Iterator[None]:
     """prepare_out() called here holds its folder's lock for the process: let go after."""
     yield
-    while cli._locks:
-        cli._locks.pop().close()
+    cli.release_locks()
 
 
 def in_process_fails(call, capsys) -> tuple[int, str]:
@@ -135,8 +134,7 @@ def test_a_prepared_folder_holding_only_the_config_being_run_is_fine(tmp_path, c
     """What swarm sweep's processes engine does: write DIR/config.toml, swarm up it into DIR."""
     (tmp_path / "config.toml").write_text(PAPER.read_text())
     assert cli.prepare_out(tmp_path, None, config=tmp_path / "config.toml") == tmp_path
-    while cli._locks:
-        cli._locks.pop().close()
+    cli.release_locks()
     code, _ = in_process_fails(lambda: cli.prepare_out(tmp_path, None, config=PAPER), capsys)
     assert code == 2  # another config into a folder holding one: refused
     (tmp_path / "summary.json").write_text("{}")  # and once it holds results, refused too
@@ -218,6 +216,119 @@ def test_two_runs_started_at_once_never_share_a_folder(tmp_path: Path) -> None:
         first.send_signal(signal.SIGINT)
         _, err = first.communicate(timeout=60)
     assert first.returncode == 130, err
+    assert not (out / cli.LOCK_FILE).exists()  # Ctrl-C: the folder is free, and looks it
+
+
+def _ends_by(proc: subprocess.Popen, ready, signum: int) -> int:
+    """Wait (polling a file) until ``ready()``, then send ``signum`` to the command's process
+    group (Ctrl-C in a terminal reaches the whole group); its exit code."""
+    try:
+        deadline = time.monotonic() + 120
+        while not ready():
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "never got going"
+            time.sleep(0.02)
+        os.killpg(proc.pid, signum)
+        proc.communicate(timeout=120)
+        return proc.returncode
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+@pytest.mark.slow
+def test_the_lock_goes_after_ctrl_c_of_a_processes_run_and_sigterm_of_a_sweep(tmp_path
+                                                                              ) -> None:
+    out = tmp_path / "run"
+    run = subprocess.Popen([sys.executable, "-m", "swarm", "up", str(PAPER), "--out", str(out),
+                            "--no-live", "--no-plots", "--set", "run.duration=60"], cwd=ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)
+    started = lambda: (out / "events.jsonl").exists() and (  # noqa: E731
+        '"started"' in (out / "events.jsonl").read_text())
+    assert _ends_by(run, started, signal.SIGINT) == 130
+    assert (out / "summary.json").is_file() and not (out / cli.LOCK_FILE).exists()
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(f'base = "{PAPER}"\nduration = 60\n[grid]\n"run.seed" = [1, 2]\n')
+    folder = tmp_path / "sweep"
+    sweep = subprocess.Popen([sys.executable, "-m", "swarm", "sweep", str(sweep_file), "--out",
+                              str(folder), "--jobs", "1", "--engine", "inprocess"], cwd=ROOT,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             start_new_session=True)
+    assert _ends_by(sweep, lambda: (folder / "runs").is_dir() and any(
+        (d / "config.toml").exists() for d in (folder / "runs").iterdir()), signal.SIGTERM) == 143
+    assert (folder / "sweep.toml").is_file() and not (folder / cli.LOCK_FILE).exists()
+
+
+def test_the_lock_is_removed_however_the_command_ends(tmp_path, monkeypatch) -> None:
+    """.swarm.lock stayed in the folder after the run: it goes as the command ends, with 0,
+    2 (a mistake found once the folder is locked), 4 (the run cannot finish), 130 (Ctrl-C)
+    and 143 (SIGTERM, which ends a command as Ctrl-C does)."""
+    from swarm.engines import inprocess
+
+    real = inprocess.run
+    ends = {0: real, 4: PermissionError(13, "Permission denied"), 130: KeyboardInterrupt(),
+            143: KeyboardInterrupt()}
+
+    def run(cfg, directory, **kwargs):
+        end = ends[code]
+        if code == 143:
+            cli._terminated.append(signal.SIGTERM)
+        if isinstance(end, BaseException):
+            raise end
+        return end(cfg, directory, **kwargs)
+
+    monkeypatch.setattr(inprocess, "run", run)
+    monkeypatch.setattr(cli, "_exit_quietly", sys.exit)  # not os._exit: this is the test's
+    for code in ends:
+        out = tmp_path / str(code)
+        done = run_main(["up", PAPER, "--engine", "inprocess", "--no-plots", "--out", out,
+                         *SHORT])
+        cli._terminated.clear()
+        assert done.returncode == code, done.stderr
+        assert (out / "config.toml").is_file() and not (out / cli.LOCK_FILE).exists(), code
+
+
+def test_a_stale_lock_is_taken_and_then_removed(tmp_path: Path) -> None:
+    """A lock left by a process killed outright (SIGKILL) is held by none: it is taken."""
+    (tmp_path / cli.LOCK_FILE).write_text("4242\n")
+    cli.lock_folder(tmp_path)
+    assert (tmp_path / cli.LOCK_FILE).read_text() == f"{os.getpid()}\n"
+    cli.release_locks()
+    assert not (tmp_path / cli.LOCK_FILE).exists()
+
+
+def test_a_lock_removed_as_it_is_taken_is_taken_anew(tmp_path, monkeypatch) -> None:
+    """The owner removes its lock file as it ends: a process that opened that file just
+    before holds a lock on a file no longer there; it takes a new one instead, or two
+    processes would each hold a lock of one folder."""
+    path = tmp_path / cli.LOCK_FILE
+    real = fcntl.flock
+    calls = []
+
+    def flock(f, op):
+        if not calls:  # the owner, ending between our open and our flock
+            path.unlink()
+            path.write_text("")
+        calls.append(os.fstat(f.fileno()).st_ino)
+        return real(f, op)
+
+    monkeypatch.setattr(cli.fcntl, "flock", flock)
+    cli.lock_folder(tmp_path)
+    assert len(calls) == 2 and calls[1] == path.stat().st_ino != calls[0]
+    monkeypatch.setattr(cli.fcntl, "flock", real)
+    with pytest.raises(typer.Exit):  # the lock held is the one there
+        cli.lock_folder(tmp_path)
+
+
+def test_a_lock_file_replaced_meanwhile_is_not_removed(tmp_path: Path) -> None:
+    """release_locks removes the lock file it holds, not one another process made since."""
+    cli.lock_folder(tmp_path)
+    (tmp_path / cli.LOCK_FILE).unlink()
+    (tmp_path / cli.LOCK_FILE).write_text("4343\n")
+    cli.release_locks()
+    assert (tmp_path / cli.LOCK_FILE).read_text() == "4343\n"
 
 
 # ---- folders that cannot be written ------------------------------------------------------------
