@@ -177,17 +177,60 @@ def release_locks() -> None:
 
 
 def run_files(out: Path) -> list[str]:
-    """The files of a run that ``out`` holds (see RUN_FILES)."""
-    return [name for name in RUN_FILES if os.path.lexists(out / name)]
+    """The files of a run that ``out`` holds: of RUN_FILES, and every other file swarm wrote
+    there (swarm.files: its figures over another run, its animation)."""
+    from swarm import files
+
+    mine = files.present(out)
+    return [name for name in RUN_FILES if name in mine] + [name for name in mine
+                                                           if name not in RUN_FILES]
+
+
+def _kinds() -> dict[str, tuple[str, ...]]:
+    """The files that make a folder a run's, a sweep's or a margin search's."""
+    from swarm.apps import margin, sweep
+
+    return {"run": RUN_FILES, "sweep": sweep.FILES, "margin search": margin.FILES}
+
+
+def check_writes(folder: Path, names, what: str, where: str, instead: Optional[str],
+                 source: Optional[Path] = None) -> None:
+    """Exit 2 if ``folder`` holds a file of one of ``names`` that swarm did not write (not in
+    its .swarm-files), which ``what`` would replace: ``where`` starts the line (an option and
+    its value), ``instead`` ends it (what to do). ``source``, the file being run, may be there
+    under its own name (a sweep's sweep.toml, copied onto itself: nothing is written)."""
+    from swarm import files
+
+    for name in files.foreign(folder, names):
+        path = folder / name
+        try:
+            if source is not None and path.samefile(source):
+                continue
+        except OSError:
+            pass
+        fail(f"{where}{clip_path(path)} is not a file swarm wrote and {what} would replace it; "
+             f"move it away{f' or {instead}' if instead else ''}")
+
+
+def _listed(names: list[str], most: int = 6) -> str:
+    return ", ".join(names[:most]) + (f", and {len(names) - most} more" if len(names) > most
+                                      else "")
 
 
 def prepare_out(out: Optional[Path], cfg: Optional[dict], force: bool = False,
-                config: Optional[Path] = None, runs: bool = True) -> Path:
-    """The run directory, made, locked for this process and checked writable (exit 2 if not).
-    With ``runs``: a folder that holds a run already is refused unless ``force``, which
-    removes that run's files first; an empty folder, or one holding other files only, is
-    fine. A folder whose only run file is ``config`` itself (a run directory prepared and
-    never run, as a sweep's processes engine makes) is fine too."""
+                config: Optional[Path] = None, kind: str = "run", writes: tuple = ()) -> Path:
+    """The directory of a run (or of a sweep or a margin search: ``kind``), made, locked for
+    this process and checked writable (exit 2 if not). Refused, with or without ``force``: a
+    folder holding a file of a name the command writes (the kind's, and ``writes``) that
+    swarm did not write (a user's config.toml; swarm.files), or a folder of another kind (a
+    run into a sweep's folder).
+    A run's folder that holds a run already (files swarm wrote there) is refused unless
+    ``force``, which removes every file swarm wrote there first, and only those; a folder of
+    other files only is fine, and so is one whose only file swarm wrote is ``config`` itself
+    (a run directory prepared and never run, as a sweep's processes engine makes). A sweep's
+    or margin search's folder is resumed: what is there stays."""
+    from swarm import files
+
     if out is None:
         out = _fresh_default(cfg["run"]["name"] if cfg else "run")
     else:
@@ -199,7 +242,19 @@ def prepare_out(out: Optional[Path], cfg: Optional[dict], force: bool = False,
         except OSError as exc:
             fail(f"--out {shown}: cannot create it ({exc.strerror})")
     lock_folder(out)
-    found = run_files(out) if runs else []
+    kinds = _kinds()
+    check_writes(out, (*kinds[kind], *writes), "a run" if kind == "run" else f"the {kind}",
+                 f"--out {clip_path(out)}: ", "choose another --out",
+                 source=config if kind != "run" else None)
+    mine = files.present(out)
+    for other, names in kinds.items():
+        found = [name for name in names if name in mine]
+        if other != kind and found:
+            fail(f"--out {clip_path(out)}: holds a {other} ({_listed(found)}); a {kind} needs "
+                 f"a folder of its own: choose another --out")
+    if kind != "run":
+        return out
+    found = run_files(out)
     if found == ["config.toml"] and config is not None:
         try:
             if (out / "config.toml").samefile(config):
@@ -207,14 +262,14 @@ def prepare_out(out: Optional[Path], cfg: Optional[dict], force: bool = False,
         except OSError:
             pass
     if found and not force:
-        fail(f"--out {clip_path(out)}: holds a run already ({', '.join(found)}); use --force "
+        fail(f"--out {clip_path(out)}: holds a run already ({_listed(found)}); use --force "
              f"to replace it, or choose another --out")
-    for name in found:
+    if found:
         try:
-            (out / name).unlink()
+            files.clear(out)
         except OSError as exc:
-            fail(f"--out {clip_path(out)}: cannot remove {name} of the run there "
-                 f"({exc.strerror})")
+            fail(f"--out {clip_path(out)}: cannot remove {Path(exc.filename or '?').name} of "
+                 f"the run there ({exc.strerror})")
     return out
 
 
@@ -291,8 +346,8 @@ def up(
     external: Annotated[list[str], typer.Option(help="A role started by hand, elsewhere: "
                                                      "world, monitor, recorder or agent:<id> "
                                                      "(repeatable)")] = [],
-    force: Annotated[bool, typer.Option(help="Replace a run already in --out (its files are "
-                                             "removed first)")] = False,
+    force: Annotated[bool, typer.Option(help="Replace a run already in --out (the files "
+                                             "swarm wrote there are removed first)")] = False,
     view: Annotated[Optional[str], typer.Option(
         "--view", help="Watch it in Rerun (view extra): bare, a window; web, on "
                        "127.0.0.1; or a viewer's URL")] = None,
@@ -526,7 +581,7 @@ def plot(
         help="Also write animation.gif: the agents moving, d_i traced beside them")] = False,
 ) -> None:
     """Redraw a run's figures, optionally over a second run the way the paper's Fig. 5-6 do."""
-    from swarm.apps.plot import ANIMATION_FILE, animate_run, plot_run
+    from swarm.apps.plot import ANIMATION_FILE, animate_run, figure_names, plot_run
 
     for d in [run_dir] + ([overlay] if overlay else []):
         if not (d / "trajectory.npz").is_file():
@@ -534,6 +589,8 @@ def plot(
     if to is not None and to.exists() and not to.is_dir():
         fail(f"--to {clip_path(to)}: expected a directory, found a file")
     target = to if to is not None else run_dir
+    check_plot_target(run_dir, to, [*figure_names(overlay), *([ANIMATION_FILE] if animate
+                                                              else [])])
     try:
         paths = plot_run(run_dir, overlay, target)
         if animate:
@@ -544,6 +601,24 @@ def plot(
         fail(_cannot_finish(target, exc, "the figures"), 4)
     for path in paths:
         typer.echo(path)
+
+
+def check_plot_target(run_dir: Path, to: Optional[Path], names: list[str]) -> None:
+    """Exit 2 if swarm plot would replace a file swarm did not write (a user's
+    trajectories.png), or draw a run's figures into another run's directory (--to)."""
+    if to is None:
+        return check_writes(run_dir, names, "swarm plot", "",
+                            "write the figures elsewhere with --to DIR")
+    try:
+        same = to.is_dir() and to.samefile(run_dir)
+    except OSError:
+        same = False
+    if to.is_dir() and not same:
+        held = [name for name in RUN_FILES if not name.endswith(".png") and (to / name).exists()]
+        if held:
+            fail(f"--to {clip_path(to)}: holds a run of its own ({', '.join(held)}), whose "
+                 f"figures would be {clip_path(run_dir)}'s; choose another --to")
+        check_writes(to, names, "swarm plot", f"--to {clip_path(to)}: ", "choose another --to")
 
 
 def _run_dir(d: Path) -> None:
@@ -696,9 +771,15 @@ def sweep(
             client = cluster_mod.connect(cluster, connect_timeout)
         except cluster_mod.ClusterError as exc:
             fail(str(exc))
-    # A sweep resumes into its --out on purpose: no refusal of what is there, but one sweep
-    # at a time (the lock is held until the sweep ends).
-    prepare_out(out, None, runs=False)
+    # A sweep resumes into its --out on purpose: no refusal of what it wrote there, but one
+    # sweep at a time (the lock is held until the sweep ends).
+    from swarm.apps.report import FILES as REPORT_FILES
+
+    prepare_out(out, None, config=sweep_file, kind="sweep", writes=REPORT_FILES)
+    for run in sw.runs:  # the directories of the runs to do hold no file swarm did not write
+        if not (out / "runs" / run.dirname / "done").exists():
+            check_writes(out / "runs" / run.dirname, (*RUN_FILES, "done"), "the sweep",
+                         f"--out {clip_path(out)}: ", "choose another --out")
     try:
         if client is None:
             ran, skipped = sweep_mod.execute(sw, out, jobs, engine.value, keep=keep_runs.value)
@@ -742,7 +823,7 @@ def margin(
         m = margin_mod.load(margin_file, only, axis)
     except ConfigError as exc:
         fail(f"{clip_path(margin_file)}: {exc}" if exc.path else str(exc))
-    prepare_out(out, None, runs=False)
+    prepare_out(out, None, config=margin_file, kind="margin search")
     try:
         margin_mod.execute(m, out, jobs, say=lambda line: typer.echo(line, err=True))
     except OSError as exc:
@@ -776,7 +857,10 @@ def report(out: Annotated[Path, typer.Argument(help="A sweep directory")]) -> No
     """Draw a sweep's figures and write its report.md."""
     if not (out / "results.csv").is_file():
         fail(f"{clip_path(out)}: expected a sweep directory with results.csv")
+    from swarm.apps.report import FILES
     from swarm.apps.report import report as write_report
+
+    check_writes(out, FILES, "swarm report", "", None)
 
     try:
         typer.echo(write_report(out, say=typer.echo))
@@ -968,6 +1052,10 @@ def recorder_cmd(config: Annotated[Path, typer.Argument()], run_id: RunIdOpt,
     if not out.is_dir() or not os.access(out, os.W_OK | os.X_OK):
         fail(f"--out {clip_path(out)}: expected a folder this process can write in (the "
              f"supervisor's run directory)")
+    from swarm.roles.recorder.recorder import JOURNAL
+
+    check_writes(out, [JOURNAL], "the recorder", f"--out {clip_path(out)}: ",
+                 "choose another --out")
     from swarm.engines.processes.child import body_of
 
     _child("recorder", 0, supervised, body_of("recorder", cfg, run_id, lis, con, out=out))

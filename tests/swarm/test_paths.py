@@ -12,6 +12,7 @@ import contextlib
 import fcntl
 import os
 import resource
+import shutil
 import signal
 import subprocess
 import sys
@@ -22,10 +23,11 @@ from typing import Iterator
 
 import pytest
 import typer
-
 from cli_checks import one_line, run_main, swarm
-from swarm import config
+
+from swarm import config, files
 from swarm.apps import cli
+from swarm.roles.recorder.recorder import write_config
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
@@ -103,9 +105,15 @@ def test_the_default_folder_is_under_runs_and_fresh(tmp_path, monkeypatch) -> No
 # ---- --out holding a run ----------------------------------------------------------------------
 
 
+def written(path: Path, data: bytes = b"recorded") -> Path:
+    """A file as swarm writes it: named in its folder's .swarm-files first."""
+    files.claim(path).write_bytes(data)
+    return path
+
+
 @pytest.mark.parametrize("name", cli.RUN_FILES)
 def test_a_folder_holding_a_run_is_refused(tmp_path, capsys, name: str) -> None:
-    (tmp_path / name).write_bytes(b"recorded")
+    written(tmp_path / name)
     code, err = in_process_fails(lambda: cli.prepare_out(tmp_path, None), capsys)
     assert code == 2
     assert err == (f"error: --out {tmp_path}: holds a run already ({name}); use --force to "
@@ -113,12 +121,33 @@ def test_a_folder_holding_a_run_is_refused(tmp_path, capsys, name: str) -> None:
     assert (tmp_path / name).read_bytes() == b"recorded"  # nothing lost
 
 
-def test_force_removes_the_runs_files_and_nothing_else(tmp_path) -> None:
-    for name in cli.RUN_FILES:
-        (tmp_path / name).write_text("old")
-    (tmp_path / "notes.txt").write_text("mine")
+@pytest.mark.parametrize("name", cli.RUN_FILES)
+@pytest.mark.parametrize("force", [False, True])
+def test_a_users_file_of_a_runs_name_is_refused_even_with_force(tmp_path, capsys, name: str,
+                                                                 force: bool) -> None:
+    """A file of a name a run writes that swarm did not write (a user's config.toml, notes
+    named summary.json) was replaced by the run, or removed by --force."""
+    (tmp_path / name).write_bytes(b"mine")
+    written(tmp_path / ("errors.png" if name != "errors.png" else "summary.json"))
+    code, err = in_process_fails(lambda: cli.prepare_out(tmp_path, None, force=force), capsys)
+    assert code == 2
+    assert err == (f"error: --out {tmp_path}: {tmp_path / name} is not a file swarm wrote and "
+                   f"a run would replace it; move it away or choose another --out")
+    assert (tmp_path / name).read_bytes() == b"mine"
+    assert len(files.present(tmp_path)) == 1  # and nothing of the old run removed either
+
+
+def test_force_removes_every_file_swarm_wrote_and_nothing_else(tmp_path) -> None:
+    """An old run's animation.gif and *-vs-*.png (swarm plot) were left beside the new run's
+    files: --force removes every file swarm wrote in the folder, and keeps a user's files."""
+    for name in [*cli.RUN_FILES, "animation.gif", "errors-vs-nominal.png"]:
+        written(tmp_path / name)
+    for name in ["notes.txt", "errors-vs-mine.png", "animation-2.gif"]:
+        (tmp_path / name).write_text("mine")
     assert cli.prepare_out(tmp_path, None, force=True) == tmp_path
-    assert sorted(p.name for p in tmp_path.iterdir()) == [cli.LOCK_FILE, "notes.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [cli.LOCK_FILE, "notes.txt", "errors-vs-mine.png", "animation-2.gif"])
+    assert files.listed(tmp_path) == set()
 
 
 def test_an_empty_folder_or_one_of_other_files_is_fine(tmp_path) -> None:
@@ -132,15 +161,31 @@ def test_an_empty_folder_or_one_of_other_files_is_fine(tmp_path) -> None:
 
 def test_a_prepared_folder_holding_only_the_config_being_run_is_fine(tmp_path, capsys) -> None:
     """What swarm sweep's processes engine does: write DIR/config.toml, swarm up it into DIR."""
-    (tmp_path / "config.toml").write_text(PAPER.read_text())
+    write_config(tmp_path, config.load(PAPER))
     assert cli.prepare_out(tmp_path, None, config=tmp_path / "config.toml") == tmp_path
     cli.release_locks()
     code, _ = in_process_fails(lambda: cli.prepare_out(tmp_path, None, config=PAPER), capsys)
     assert code == 2  # another config into a folder holding one: refused
-    (tmp_path / "summary.json").write_text("{}")  # and once it holds results, refused too
+    written(tmp_path / "summary.json", b"{}")  # and once it holds results, refused too
     code, _ = in_process_fails(
         lambda: cli.prepare_out(tmp_path, None, config=tmp_path / "config.toml"), capsys)
     assert code == 2
+
+
+def test_a_users_config_run_into_its_own_folder_is_refused(tmp_path: Path) -> None:
+    """`swarm up mine/config.toml --out mine` replaced the user's config (its comments) with
+    the resolved one: refused, with or without --force, before anything starts."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    text = "# my notes\n" + PAPER.read_text()
+    (mine / "config.toml").write_text(text)
+    for extra in ([], ["--force"]):
+        proc = run_main(["up", mine / "config.toml", "--engine", "inprocess", "--out", mine,
+                         *SHORT, *extra])
+        one_line(proc, 2, f"--out {mine}: {mine / 'config.toml'} is not a file swarm wrote and "
+                          f"a run would replace it; move it away or choose another --out")
+        assert (mine / "config.toml").read_text() == text
+        assert sorted(p.name for p in mine.iterdir()) == ["config.toml"]  # nor a lock left
 
 
 def test_out_that_is_a_file(tmp_path, capsys) -> None:
@@ -288,6 +333,12 @@ def test_the_lock_is_removed_however_the_command_ends(tmp_path, monkeypatch) -> 
         cli._terminated.clear()
         assert done.returncode == code, done.stderr
         assert (out / "config.toml").is_file() and not (out / cli.LOCK_FILE).exists(), code
+    mistake = tmp_path / "mistake"  # refused after the lock: a user's figure of a run's name
+    mistake.mkdir()
+    (mistake / "errors.png").write_text("mine")
+    one_line(run_main(["up", PAPER, "--engine", "inprocess", "--out", mistake, *SHORT]), 2,
+             "errors.png is not a file swarm wrote")
+    assert sorted(p.name for p in mistake.iterdir()) == ["errors.png"]
 
 
 def test_a_stale_lock_is_taken_and_then_removed(tmp_path: Path) -> None:
@@ -467,3 +518,179 @@ def test_a_sweep_name_follows_the_run_name_rule(tmp_path: Path) -> None:
     proc = swarm("sweep", sweep_file, "--out", tmp_path / "out", "--no-report")
     one_line(proc, 2, f"{sweep_file}: name: expected a name of letters", "got 'a [/] b'")
     assert not (tmp_path / "out").exists()
+
+
+# ---- what swarm wrote: figures, reports, sweeps, recordings -------------------------------------
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    """A short in-process run, no figures: each test copies it."""
+    out = tmp_path_factory.mktemp("recorded") / "run"
+    done = run_main(["up", PAPER, "--engine", "inprocess", "--no-plots", "--out", out, *SHORT])
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def a_run(recorded: Path, where: Path) -> Path:
+    shutil.copytree(recorded, where)
+    return where
+
+
+def test_swarm_plot_never_replaces_a_users_file(recorded, tmp_path) -> None:
+    """swarm plot wrote its figures (and --to DIR its figures, --animate animation.gif) over
+    files of those names whoever wrote them, and drew a run's figures into another run's."""
+    run = a_run(recorded, tmp_path / "run")
+    (run / "trajectories.png").write_text("mine")
+    one_line(run_main(["plot", run]), 2,
+             f"error: {run / 'trajectories.png'} is not a file swarm wrote and swarm plot would "
+             f"replace it; move it away or write the figures elsewhere with --to DIR")
+    figs = tmp_path / "figs"
+    figs.mkdir()
+    (figs / "animation.gif").write_text("mine")
+    one_line(run_main(["plot", run, "--to", figs, "--animate"]), 2,
+             f"--to {figs}: {figs / 'animation.gif'} is not a file swarm wrote")
+    other = a_run(recorded, tmp_path / "other")
+    one_line(run_main(["plot", run, "--to", other]), 2,
+             f"--to {other}: holds a run of its own (config.toml, summary.json, trajectory.npz)"
+             f", whose figures would be {run}'s; choose another --to")
+    assert (run / "trajectories.png").read_text() == (figs / "animation.gif").read_text() == \
+        "mine"
+    assert not any(p.suffix == ".png" for p in other.iterdir())
+    assert run_main(["plot", run, "--to", figs]).returncode == 0  # a folder of its own: fine
+    assert files.listed(figs) == {"trajectories.png", "distances.png", "errors.png"}
+    assert run_main(["plot", run, "--to", figs]).returncode == 0  # and again: its own files
+
+
+@pytest.mark.slow
+def test_force_clears_the_old_runs_animation_and_overlays(recorded, tmp_path) -> None:
+    """`swarm up --force --out D` kept the old run's animation.gif (swarm plot --animate) and
+    *-vs-*.png (swarm plot --overlay) beside the new run's files."""
+    run = a_run(recorded, tmp_path / "run")
+    other = a_run(recorded, tmp_path / "nominal")
+    assert run_main(["plot", run, "--animate", "--overlay", other]).returncode == 0
+    (run / "notes.txt").write_text("mine")
+    assert {"animation.gif", "errors-vs-nominal.png"} <= {p.name for p in run.iterdir()}
+    done = run_main(["up", PAPER, "--engine", "inprocess", "--no-plots", "--out", run, *SHORT,
+                     "--force", "--set", "controller.barrier=none"])
+    assert done.returncode == 0, done.stderr
+    assert sorted(p.name for p in run.iterdir()) == [
+        files.MANIFEST, "config.toml", "notes.txt", "summary.json", "trajectory.npz"]
+
+
+def results(out: Path, rows: int = 2) -> Path:
+    """A sweep's folder as swarm sweep leaves it: sweep.toml, results.csv."""
+    out.mkdir()
+    files.copy_in(PAPER, out / "sweep.toml")  # the text does not matter here
+    (out / "sweep.toml").write_text('base = "paper.toml"\nrepeats = 2\n[initial]\n'
+                                    'position_spread = 1.0\n')
+    lines = ["run,seed,collided,min_d,converged,settling_time,qp_infeasible"]
+    lines += [f"r{k},{k},False,{0.1 + 0.01 * k},True,3.0,0" for k in range(rows)]
+    files.claim(out / "results.csv").write_text("\n".join(lines) + "\n")
+    return out
+
+
+def test_swarm_report_never_replaces_a_users_file(tmp_path) -> None:
+    out = results(tmp_path / "sweep")
+    (out / "report.md").write_text("my notes")
+    one_line(run_main(["report", out]), 2,
+             f"error: {out / 'report.md'} is not a file swarm wrote and swarm report would "
+             f"replace it; move it away")
+    assert (out / "report.md").read_text() == "my notes"
+
+
+def test_a_report_removes_its_own_figures_it_no_longer_draws(tmp_path) -> None:
+    """An earlier report's heatmap stayed beside a report that draws none (it read as this
+    report's); one that swarm did not write stays."""
+    from swarm.apps.report import report
+
+    out = results(tmp_path / "sweep")
+    written(out / "heatmap-collided.png")
+    (out / "heatmap-min_d.png").write_text("mine")
+    report(out)
+    assert not (out / "heatmap-collided.png").exists()
+    assert (out / "heatmap-min_d.png").read_text() == "mine"
+    assert (out / "min-d-points.png").is_file() and "report.md" in files.listed(out)
+
+
+def test_a_sweep_and_a_run_never_share_a_folder(tmp_path) -> None:
+    """A sweep into a run's folder, or a run (even --force) into a sweep's, mixed their files
+    (and --force would then remove the sweep's results with the run's)."""
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(f'base = "{PAPER}"\nduration = 0.05\n[grid]\n"run.seed" = [1]\n')
+    run = tmp_path / "run"
+    run.mkdir()
+    written(run / "summary.json")
+    one_line(run_main(["sweep", sweep_file, "--out", run]), 2,
+             f"--out {run}: holds a run (summary.json); a sweep needs a folder of its own: "
+             f"choose another --out")
+    sweep = results(tmp_path / "sweep")
+    one_line(run_main(["up", PAPER, "--engine", "inprocess", "--out", sweep, "--force"]), 2,
+             f"--out {sweep}: holds a sweep (sweep.toml, results.csv); a run needs a folder of "
+             f"its own")
+    assert sorted(p.name for p in run.iterdir()) == [files.MANIFEST, "summary.json"]
+    assert sorted(p.name for p in sweep.iterdir()) == [files.MANIFEST, "results.csv",
+                                                       "sweep.toml"]
+
+
+def test_a_sweep_never_replaces_a_users_file(tmp_path) -> None:
+    from swarm.apps import sweep as sweep_mod
+
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(f'base = "{PAPER}"\nduration = 0.05\n[grid]\n"run.seed" = [1]\n')
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "results.csv").write_text("my table")
+    one_line(run_main(["sweep", sweep_file, "--out", mine]), 2,
+             f"--out {mine}: {mine / 'results.csv'} is not a file swarm wrote and the sweep "
+             f"would replace it")
+    (mine / "results.csv").unlink()
+    d = mine / "runs" / sweep_mod.load(sweep_file).runs[0].dirname
+    d.mkdir(parents=True)
+    (d / "config.toml").write_text("mine")
+    one_line(run_main(["sweep", sweep_file, "--out", mine]), 2,
+             f"--out {mine}: {d / 'config.toml'} is not a file swarm wrote and the sweep")
+    assert (d / "config.toml").read_text() == "mine" and not (mine / "sweep.toml").exists()
+
+
+def test_a_sweep_run_from_its_own_folder_keeps_its_file(tmp_path) -> None:
+    """`swarm sweep D/sweep.toml --out D`: its copy would be itself; the file is left as it
+    is (its comments too), and the sweep runs."""
+    out = tmp_path / "sweep"
+    out.mkdir()
+    text = f'# my sweep\nbase = "{PAPER}"\nduration = 0.05\n[grid]\n"run.seed" = [1]\n'
+    (out / "sweep.toml").write_text(text)
+    done = run_main(["sweep", out / "sweep.toml", "--out", out, "--jobs", "1", "--no-report"])
+    assert done.returncode == 0, done.stderr
+    assert (out / "sweep.toml").read_text() == text and not (out / cli.LOCK_FILE).exists()
+    assert files.listed(out) == {"results.csv"}
+
+
+def test_a_recorder_started_by_hand_never_appends_to_a_users_file(tmp_path) -> None:
+    (tmp_path / "frames.msgpack").write_bytes(b"mine")
+    one_line(run_main(["recorder", PAPER, "--run-id", "demo", "--out", tmp_path]), 2,
+             f"--out {tmp_path}: {tmp_path / 'frames.msgpack'} is not a file swarm wrote and "
+             f"the recorder would replace it")
+    assert (tmp_path / "frames.msgpack").read_bytes() == b"mine"
+
+
+def test_a_sweeps_pruning_and_a_clusters_rewrite_remove_only_what_swarm_wrote(tmp_path
+                                                                              ) -> None:
+    """--keep-runs summary removed every file of a run directory, and a cluster sweep's
+    client every file of one it wrote again, whoever wrote them (and the manifest)."""
+    from swarm.apps import cluster
+    from swarm.apps import sweep as sweep_mod
+
+    d = tmp_path / "run"
+    d.mkdir()
+    for name in ("config.toml", "summary.json", "trajectory.npz", "frames.msgpack"):
+        written(d / name)
+    (d / "notes.txt").write_text("mine")
+    sweep_mod.prune(d, "summary")
+    assert sorted(p.name for p in d.iterdir()) == [files.MANIFEST, "config.toml", "notes.txt",
+                                                   "summary.json"]
+    assert files.listed(d) == {"config.toml", "summary.json"}
+    cluster.write_run(d, {"config.toml": b"new", "summary.json": b"{}"})
+    assert sorted(p.name for p in d.iterdir()) == [files.MANIFEST, "config.toml", "done",
+                                                   "notes.txt", "summary.json"]
+    assert (d / "config.toml").read_bytes() == b"new"
