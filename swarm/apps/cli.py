@@ -621,6 +621,15 @@ def check_plot_target(run_dir: Path, to: Optional[Path], names: list[str]) -> No
         check_writes(to, names, "swarm plot", f"--to {clip_path(to)}: ", "choose another --to")
 
 
+def check_target(option: str, path: Path, force: bool) -> None:
+    """Exit 2 unless ``path``, a file a user named to be written, can be: not a folder, and
+    not there already unless ``force``."""
+    if path.is_dir():
+        fail(f"{option} {clip_path(path)}: is a folder; expected the name of the file to write")
+    if os.path.lexists(path) and not force:
+        fail(f"{option} {clip_path(path)}: already exists (use --force to overwrite)")
+
+
 def _run_dir(d: Path) -> None:
     """Exit 2 unless ``d`` is a run directory: config.toml and a trajectory (trajectory.npz,
     or the journal of a run cut short)."""
@@ -644,6 +653,7 @@ def view(
     trail: Annotated[Optional[float], typer.Option(help="Seconds of path behind each agent "
                                                         "(default: the run's view.trail)")
                      ] = None,
+    force: Annotated[bool, typer.Option(help="Overwrite --save")] = False,
 ) -> None:
     """Replay a run in Rerun's 3-D viewer, or save it as an .rrd recording."""
     from swarm.roles.viewer.viewer import missing
@@ -662,6 +672,7 @@ def view(
             fail(f"--save {clip_path(save)}: expected a file name ending in .rrd")
         if not save.parent.is_dir():
             fail(f"--save {clip_path(save)}: its folder does not exist")
+        check_target("--save", save, force)
     else:
         check_view(viewer, None)
     from swarm.apps.view import replay
@@ -698,10 +709,9 @@ def export(
     _run_dir(run_dir)
     if mcap.suffix != ".mcap":
         fail(f"--mcap {clip_path(mcap)}: expected a file name ending in .mcap")
-    if mcap.exists() and not force:
-        fail(f"--mcap {clip_path(mcap)}: already exists (use --force to overwrite)")
     if not mcap.parent.is_dir():
         fail(f"--mcap {clip_path(mcap)}: its folder does not exist")
+    check_target("--mcap", mcap, force)
     from swarm.apps.export import export_mcap
 
     try:

@@ -666,6 +666,25 @@ def test_a_sweep_run_from_its_own_folder_keeps_its_file(tmp_path) -> None:
     assert files.listed(out) == {"results.csv"}
 
 
+def test_view_save_and_export_mcap_never_replace_a_file_unasked(recorded, tmp_path) -> None:
+    """swarm view --save replaced an existing .rrd file without a word (swarm export asks for
+    --force); a folder named like the file was a traceback or exit 4."""
+    pytest.importorskip("rerun")
+    pytest.importorskip("mcap")
+    run = a_run(recorded, tmp_path / "run")
+    rrd = tmp_path / "kept.rrd"
+    rrd.write_text("mine")
+    one_line(run_main(["view", run, "--save", rrd]), 2,
+             f"--save {rrd}: already exists (use --force to overwrite)")
+    assert rrd.read_text() == "mine"
+    for option, name, command in (("--save", "dir.rrd", "view"),
+                                  ("--mcap", "dir.mcap", "export")):
+        (tmp_path / name).mkdir()
+        one_line(run_main([command, run, option, tmp_path / name, "--force"]), 2,
+                 f"{option} {tmp_path / name}: is a folder; expected the name of the file "
+                 f"to write")
+
+
 def test_a_recorder_started_by_hand_never_appends_to_a_users_file(tmp_path) -> None:
     (tmp_path / "frames.msgpack").write_bytes(b"mine")
     one_line(run_main(["recorder", PAPER, "--run-id", "demo", "--out", tmp_path]), 2,
