@@ -213,7 +213,8 @@ def test_cluster_sweep_equals_local(dask_cluster, local_mixed, tmp_path):
     assert p.returncode == 0, p.stderr
     assert without_wall_time(rows(small)) == without_wall_time(rows(local))
     for d in (small / "runs").iterdir():
-        assert sorted(f.name for f in d.iterdir()) == ["config.toml", "done", "summary.json"]
+        assert sorted(f.name for f in d.iterdir()) == [".swarm-files", "config.toml", "done",
+                                                       "summary.json"]
     # a sweep done on the cluster is done for a local sweep too
     p = swarm("sweep", sweep_file, "--out", small, "--jobs", "1", "--no-report")
     assert p.returncode == 0, p.stderr
@@ -350,7 +351,8 @@ def test_keep_runs_summary_locally(tmp_path):
     assert p.returncode == 0, p.stderr
     assert len(rows(tmp_path / "out")) == 8
     for d in (tmp_path / "out" / "runs").iterdir():
-        assert sorted(f.name for f in d.iterdir()) == ["config.toml", "done", "summary.json"]
+        assert sorted(f.name for f in d.iterdir()) == [".swarm-files", "config.toml", "done",
+                                                       "summary.json"]
 
 
 @pytest.mark.slow
