@@ -8,7 +8,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from swarm import config, safety, strict_json
 from swarm.apps import plot, sweep
