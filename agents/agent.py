@@ -28,7 +28,8 @@ from swarm.wire.protocol import LOSS_GRACE, check_window
 class Agent:
     """Agent index ``i`` (id i + 1). Index 0 is the leader, which tracks its own reference."""
 
-    def __init__(self, scenario: Scenario, i: int, realtime: bool = False):
+    def __init__(self, scenario: Scenario, i: int, realtime: bool = False,
+                 law: Callable[[user_law.LawInput], np.ndarray] | None = None):
         cfg = scenario.cfg
         self.realtime = realtime
         self.s = scenario
@@ -51,9 +52,11 @@ class Agent:
         self.history = (predict.history(cfg, i, realtime=realtime)
                         if ctl["predict"] == "model" else None)
         self.barrier = ctl["barrier"]
-        #: controller.law: a user's law (swarm.law) in place of the built-in one, or None
-        self.user_law = (user_law.load(ctl["law"])
-                         if ctl["law"] != user_law.BUILTIN and not self.leader else None)
+        #: controller.law: a user's law (swarm.law) in place of the built-in one, or None;
+        #: ``law`` calls it (a swarm.law.Hosted the engine shares), else it is called here
+        self.user_law = None
+        if ctl["law"] != user_law.BUILTIN and not self.leader:
+            self.user_law = law if law is not None else user_law.Direct(ctl["law"])
         self.ko_gain = agent["gains"]["ko"]
         self.communicated = ctl["nominal"] == "communicated"
         self.r = ctl["r"]
@@ -209,7 +212,8 @@ class Agent:
     def _user_input(self, meas: Sense, k: int, t: float, e, nu, e_star, u_nb, d_dot
                     ) -> tuple[np.ndarray, float]:
         """controller.law: the user's function computes u_i (swarm.law); phi_i is computed
-        as for every law, for the record. A raise or a bad return ends the run (RunFailure)."""
+        as for every law, for the record. However the law fails, the run ends (RunFailure, one
+        line naming this agent, the tick and the cause)."""
         e = np.asarray(e, dtype=float)
         nu = np.asarray(nu, dtype=float)
         age = (t - meas.t) if self.realtime else (k - meas.tick) * self.s.dt
@@ -220,10 +224,9 @@ class Agent:
             a_max=self.a_max, dt=self.s.dt * self.s.period,
             d_dot=None if d_dot is None else float(d_dot))
         try:
-            u = user_law.call(self.user_law, x)
-        except ValueError as exc:
-            raise RunFailure(f"agent {self.id}, tick {k}: controller.law "
-                             f"{self.s.cfg['controller']['law']} {exc}") from None
+            u = self.user_law(x)
+        except user_law.LawError as err:
+            raise RunFailure(err.line(self.id, k, self.s.cfg["controller"]["law"])) from None
         phi = control.divergent_flow(control.relative_state(e, nu, self.r, d_dot),
                                      self.d_floor)
         return control.saturate(u, self.a_max), phi
@@ -235,9 +238,10 @@ class AgentRole:
 
     def __init__(self, scenario: Scenario, i: int, bus: Bus, run_id: str,
                  on_wire_error: Callable[[WireError], None] | None = None,
-                 realtime: bool = False, clock: Callable[[], float] = time.monotonic):
+                 realtime: bool = False, clock: Callable[[], float] = time.monotonic,
+                 law: Callable[[user_law.LawInput], np.ndarray] | None = None):
         self.s = scenario
-        self.agent = Agent(scenario, i, realtime)
+        self.agent = Agent(scenario, i, realtime, law)
         self.clock = clock  # wall clock for the parent's grace (see presence())
         self._parent_gone_at: float | None = None
         a = self.agent

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 from agents.agent import AgentRole
+from swarm import law as user_law
 from swarm.runtime import drive
 from swarm.wire import keys
 from swarm.bus import security
@@ -30,8 +32,12 @@ def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list
                   extra=security.zenoh_settings(cfg, "agent", agent_id)) as bus:
         node = Node(bus, run_id, "agent", agent_id, cfg)
         holder.append(node)
+        spec = cfg["controller"]["law"]
+        # a user's law runs here; the supervisor reads where it is from its mark
+        law = (user_law.Direct(spec, os.environ.get(user_law.MARK_ENV))
+               if spec != user_law.BUILTIN and agent_id > 1 else None)
         role = AgentRole(scenario, agent_id - 1, bus, run_id, on_wire_error=node.wire_errors,
-                         realtime=realtime)
+                         realtime=realtime, law=law)
         a = role.agent
         publish = {keys.cmd(run_id, a.id): role.pub_cmd}
         if role.pub_peer is not None:

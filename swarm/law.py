@@ -13,13 +13,35 @@ box ``controller.a_max`` as it does for every law. The leader keeps its own trac
 
 The interface is stable: fields may be added at the end of :class:`LawInput`, never removed,
 renamed or changed in meaning. See docs/custom-law.md.
+
+However a law fails, the run ends with one line naming the agent, the tick and the cause
+(:class:`LawError`), never with a traceback, an exit 0 or a hang. How a law is called:
+
+* :class:`Direct` calls it in this process (an agent process of ``swarm up``). Everything it
+  raises is caught, SystemExit and a KeyboardInterrupt of its own included; a real interrupt
+  (SIGINT, SIGTERM) that lands inside it still interrupts. While it runs, its agent, tick and
+  start time are in a small shared file (:class:`Mark`) when the supervisor gave one, so that
+  the supervisor can name a law that ended its process (``os._exit``, a crash) and end a call
+  that passes CALL_LIMIT.
+* :class:`Hosted` calls it in a helper process (the in-process engine: one for the run), so
+  that a law that exits, crashes or loops cannot take the run with it: a call that passes
+  CALL_LIMIT, or whose process ends, ends the run, and what was recorded is kept.
 """
 
 from __future__ import annotations
 
 import importlib
 import importlib.util
+import json
+import mmap
+import os
+import select
+import signal
+import struct
+import subprocess
 import sys
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -82,28 +104,32 @@ def load(spec: str) -> Law:
     where, sep, name = spec.rpartition(":")
     if not sep or not where or not name.isidentifier():
         raise ValueError("expected 'path/to/file.py:function' or 'package.module:function'")
+    module_spec = None
+    if _is_file(where):
+        path = Path(where)
+        if not path.is_file():
+            raise ValueError(f"{where}: no such file")
+        mod_name = f"swarm_user_law_{abs(hash(str(path.resolve())))}"
+        module_spec = importlib.util.spec_from_file_location(mod_name, path)
+        if module_spec is None or module_spec.loader is None:
+            raise ValueError(f"{where}: not a Python file")
+    watched = watch_signals()
+    before = _arrived[0]
     try:
-        if _is_file(where):
-            path = Path(where)
-            if not path.is_file():
-                raise ValueError(f"{where}: no such file")
-            mod_name = f"swarm_user_law_{abs(hash(str(path.resolve())))}"
-            module_spec = importlib.util.spec_from_file_location(mod_name, path)
-            if module_spec is None or module_spec.loader is None:
-                raise ValueError(f"{where}: not a Python file")
+        if module_spec is not None:
             module = importlib.util.module_from_spec(module_spec)
-            sys.modules[mod_name] = module
+            sys.modules[module_spec.name] = module
             module_spec.loader.exec_module(module)
         else:
             module = importlib.import_module(where)
-    except ValueError:
-        raise
     except ModuleNotFoundError as exc:
         raise ValueError(f"cannot import {where}: {exc}") from None
     except BaseException as exc:  # the user's module failed while it was imported
-        if isinstance(exc, KeyboardInterrupt):
+        if _interrupted(before):  # a real Ctrl-C or SIGTERM during the import
             raise
-        raise ValueError(f"importing {where} failed: {type(exc).__name__}: {exc}") from None
+        raise ValueError(f"importing {where} failed: {_raised(exc)}") from None
+    finally:
+        unwatch_signals(watched)
     fn = getattr(module, name, None)
     if fn is None:
         raise ValueError(f"{where} has no function {name!r}")
@@ -113,19 +139,410 @@ def load(spec: str) -> Law:
     return fn
 
 
-def call(law: Law, x: LawInput) -> np.ndarray:
-    """u_i from the user's law; ValueError with one line if it raised or did not return 3
-    finite numbers."""
+
+
+# ---- calling a law ---------------------------------------------------------------------------
+
+#: Seconds one call of a user's law may take (SWARM_LAW_TIMEOUT overrides it): past that the
+#: run ends (the in-process engine and an agent started by swarm up; an agent started by hand
+#: has the world's stall timeout, 30 s). A first call that compiles (numba, jax) counts too.
+CALL_LIMIT = 20.0
+#: Seconds the helper process of Hosted has to import numpy and the law's module.
+START_LIMIT = 120.0
+#: The environment variable that gives an agent process the path of its Mark.
+MARK_ENV = "SWARM_LAW_MARK"
+#: The longest exception message a failure line echoes.
+MESSAGE_MAX = 200
+
+
+def call_limit() -> float:
+    """CALL_LIMIT, or SWARM_LAW_TIMEOUT (seconds > 0) where it is set to one."""
+    text = os.environ.get("SWARM_LAW_TIMEOUT", "")
     try:
-        out = law(x)
-    except Exception as exc:
-        text = str(exc) if len(str(exc)) <= 200 else str(exc)[:197] + "..."
-        raise ValueError(f"raised {type(exc).__name__}: {text}") from None
+        value = float(text)
+    except ValueError:
+        return CALL_LIMIT
+    return value if 0 < value < float("inf") else CALL_LIMIT
+
+
+class LawError(Exception):
+    """The user's law failed: ``what`` it did ("raised ZeroDivisionError", "returned [1. 2.]",
+    "did not return within 20 s", "ended its process") and a ``detail`` (its message, what
+    was expected), for :meth:`line`."""
+
+    def __init__(self, what: str, detail: str = ""):
+        super().__init__(f"{what}: {detail}" if detail else what)
+        self.what = what
+        self.detail = detail
+
+    def line(self, agent: int, tick: int, spec: str) -> str:
+        """The one line a run ends with: "agent 2's law (x.py:law) raised ZeroDivisionError at
+        tick 20: division by zero"."""
+        head = f"agent {agent}'s law ({shown(spec)}) {self.what} at tick {tick}"
+        return f"{head}: {self.detail}" if self.detail else head
+
+
+def shown(spec: str) -> str:
+    """A law's spec as a message shows it: its file relative to the working directory when it
+    is inside it."""
+    where, sep, name = spec.rpartition(":")
+    if sep and _is_file(where):
+        try:
+            rel = os.path.relpath(where)
+        except ValueError:
+            rel = where
+        if not rel.startswith(".."):
+            where = rel
+    text = f"{where}:{name}" if sep else spec
+    return text if len(text) <= MESSAGE_MAX else "..." + text[-(MESSAGE_MAX - 3):]
+
+
+def _one_line(text: str) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= MESSAGE_MAX else text[:MESSAGE_MAX - 3] + "..."
+
+
+def _raised(exc: BaseException) -> str:
+    """What an exception of the user's code says, in one line."""
+    try:
+        message = _one_line(str(exc))
+    except BaseException:  # its __str__ raised too
+        message = "(its message could not be shown)"
+    return f"{type(exc).__name__}: {message}" if message else type(exc).__name__
+
+
+def failure(exc: BaseException) -> LawError:
+    """The LawError of an exception that escaped the user's law."""
+    if isinstance(exc, SystemExit):
+        try:
+            code = _one_line(repr(exc.code))
+        except BaseException:
+            code = "..."
+        return LawError(f"called sys.exit({'' if exc.code is None else code})")
+    try:
+        detail = _one_line(str(exc))
+    except BaseException:
+        detail = "(its message could not be shown)"
+    return LawError(f"raised {type(exc).__name__}", detail)
+
+
+def checked(out: object) -> np.ndarray:
+    """The law's result as 3 finite float64 numbers; LawError if it is not that (whatever it
+    is: an object whose conversion raises or exits is a bad result too)."""
     try:
         u = np.array(out, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(f"returned {type(out).__name__}: expected 3 finite numbers") from None
+    except BaseException as exc:
+        if isinstance(exc, KeyboardInterrupt) and _arrived[0] != _at_call[0]:
+            raise
+        reason = "" if isinstance(exc, (TypeError, ValueError)) else f" ({_raised(exc)})"
+        raise LawError(f"returned {type(out).__name__}",
+                       f"expected 3 finite numbers{reason}") from None
     if u.shape != (3,) or not np.all(np.isfinite(u)):
-        shown = np.array2string(u, precision=4, threshold=6)
-        raise ValueError(f"returned {shown}: expected 3 finite numbers")
+        shown_u = np.array2string(u, precision=4, threshold=6)
+        raise LawError(f"returned {_one_line(shown_u)}", "expected 3 finite numbers")
     return u
+
+
+# Real interrupts. SIGINT and SIGTERM reach a process's Python handlers, which raise (a
+# KeyboardInterrupt, the processes' Stop) wherever the main thread is, also inside a law. A
+# law may raise KeyboardInterrupt itself: that is the law failing, not an interrupt. The
+# handlers are wrapped so that they count what arrives; an exception that escapes a call
+# while a signal arrived is the interrupt's and goes on as it would have.
+
+_arrived = [0]  # signals that reached a wrapped handler
+_at_call = [0]  # _arrived when the current call started
+_last: list[BaseException | None] = [None]  # what the last wrapped handler raised
+
+
+def watch_signals() -> dict:
+    """Wrap the Python handlers of SIGINT and SIGTERM, where they are Python handlers (in the
+    main thread only), so that _arrived counts them; returns what unwatch_signals() needs to
+    put the handlers back. Handlers wrapped already are left as they are."""
+    wrapped: dict = {}
+    if threading.current_thread() is not threading.main_thread():
+        return wrapped
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(sig)
+        if not callable(handler) or getattr(handler, "swarm_counts", False):
+            continue
+
+        def counted(signum, frame, handler=handler):
+            _arrived[0] += 1
+            try:
+                handler(signum, frame)
+            except BaseException as exc:
+                _last[0] = exc
+                raise
+
+        counted.swarm_counts = True  # type: ignore[attr-defined]
+        signal.signal(sig, counted)
+        wrapped[sig] = (handler, counted)
+    return wrapped
+
+
+def unwatch_signals(wrapped: dict) -> None:
+    """Put back the handlers watch_signals() wrapped (where nobody replaced them since)."""
+    for sig, (handler, counted) in wrapped.items():
+        if signal.getsignal(sig) is counted:
+            signal.signal(sig, handler)
+
+
+def _interrupted(before: int) -> bool:
+    return _arrived[0] != before
+
+
+class Mark:
+    """A small shared file where an agent process notes that it is in its law: int64 in_law,
+    tick, the call's start (CLOCK_MONOTONIC ns, the same clock in every process of a
+    machine). It outlives the process (os._exit, a crash, SIGKILL): its supervisor reads it."""
+
+    SIZE = 32
+
+    def __init__(self, path: str | os.PathLike, create: bool = False):
+        self.path = Path(path)
+        if create:
+            self.path.write_bytes(bytes(self.SIZE))
+        fd = os.open(self.path, os.O_RDWR)
+        try:
+            self.map = mmap.mmap(fd, self.SIZE)
+        finally:
+            os.close(fd)
+        self.words = np.frombuffer(self.map, dtype=np.int64, count=4)
+
+    def enter(self, tick: int) -> None:
+        w = self.words
+        w[1] = tick
+        w[2] = time.monotonic_ns()
+        w[0] = 1
+
+    def leave(self) -> None:
+        self.words[0] = 0
+
+    def read(self) -> tuple[int, float] | None:
+        """(tick, seconds in the law) while a call is under way, else None."""
+        w = self.words
+        if not w[0]:
+            return None
+        return int(w[1]), (time.monotonic_ns() - int(w[2])) / 1e9
+
+    def close(self) -> None:
+        del self.words
+        self.map.close()
+
+
+class Direct:
+    """The law of ``spec`` called in this process; ``mark``: the path of its Mark (the
+    supervisor's, in SWARM_LAW_MARK), or None."""
+
+    def __init__(self, spec: str, mark: str | None = None):
+        self.spec = spec
+        self.fn = load(spec)
+        self.mark = Mark(mark) if mark else None
+        self._watched = watch_signals()  # until close()
+
+    def __call__(self, x: LawInput) -> np.ndarray:
+        """u_i; LawError if the law failed (KeyboardInterrupt, Stop: a real interrupt)."""
+        before = _at_call[0] = _arrived[0]
+        _last[0] = None
+        if self.mark is not None:
+            self.mark.enter(x.tick)
+        try:
+            out = self.fn(x)
+            u = checked(out)
+        except LawError:
+            raise
+        except BaseException as exc:
+            if _interrupted(before):
+                raise
+            raise failure(exc) from None
+        finally:
+            if self.mark is not None:
+                self.mark.leave()
+        if _interrupted(before) and _last[0] is not None:
+            swallowed, _last[0] = _last[0], None
+            raise swallowed  # the law caught the interrupt: it still interrupts
+        return u
+
+    def close(self) -> None:
+        unwatch_signals(self._watched)
+        self._watched = {}
+        if self.mark is not None:
+            self.mark.close()
+            self.mark = None
+
+
+# The helper process of Hosted: requests and replies on two pipes (never its stdin/stdout,
+# which stay the user's for print()). A request is one packed LawInput; a reply is b"u" and 3
+# float64, or b"e" and a JSON [what, detail].
+
+_REQUEST = struct.Struct("<qq26dB")
+_REPLY_U = struct.Struct("<3d")
+_HEAD = struct.Struct("<cI")
+
+
+def _pack(x: LawInput) -> bytes:
+    none = (x.omega is None) | (x.a_max is None) << 1 | (x.d_dot is None) << 2
+    omega = (0.0, 0.0, 0.0) if x.omega is None else x.omega
+    return _REQUEST.pack(x.agent, x.tick, x.t, *x.e, *x.nu, x.age, *x.e_star, *omega,
+                         *x.u_neighbour, x.kp, x.kv, x.ko, x.eta, x.r, x.d_floor,
+                         0.0 if x.a_max is None else x.a_max, x.dt,
+                         0.0 if x.d_dot is None else x.d_dot, none)
+
+
+def _unpack(data: bytes) -> LawInput:
+    v = _REQUEST.unpack(data)
+    agent, tick, t = v[0], v[1], v[2]
+    f = np.array(v[3:28], dtype=float)
+    none = v[28]
+    return LawInput(agent=agent, tick=tick, t=t, e=f[0:3].copy(), nu=f[3:6].copy(), age=f[6],
+                    e_star=f[7:10].copy(), omega=None if none & 1 else f[10:13].copy(),
+                    u_neighbour=f[13:16].copy(), kp=f[16], kv=f[17], ko=f[18], eta=f[19],
+                    r=f[20], d_floor=f[21], a_max=None if none & 2 else f[22], dt=f[23],
+                    d_dot=None if none & 4 else f[24])
+
+
+def _die_with_parent(parent: int) -> None:
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PDEATHSIG
+        except OSError:
+            pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _serve(spec: str, rfd: int, wfd: int, parent: int) -> None:
+    """The helper process: load the law, say so, then answer requests until the pipe
+    closes."""
+    _die_with_parent(parent)
+
+    def reply(kind: bytes, body: bytes) -> None:
+        os.write(wfd, _HEAD.pack(kind, len(body)) + body)
+
+    def error(err: LawError) -> None:
+        reply(b"e", json.dumps([err.what, err.detail]).encode())
+
+    try:
+        fn = load(spec)
+    except BaseException as exc:  # noqa: BLE001 - reported, the parent ends the run
+        error(LawError("could not be loaded in its process", _one_line(str(exc))))
+        return
+    reply(b"r", b"")
+    size = _REQUEST.size
+    reader = os.fdopen(rfd, "rb", buffering=0)
+    while True:
+        data = b""
+        while len(data) < size:
+            chunk = reader.read(size - len(data))
+            if not chunk:
+                os._exit(0)  # the run is over
+            data += chunk
+        try:
+            u = checked(fn(_unpack(data)))
+        except LawError as err:
+            error(err)
+            continue
+        except BaseException as exc:  # SIGINT is ignored here: every exception is the law's
+            error(failure(exc))
+            continue
+        reply(b"u", _REPLY_U.pack(*u))
+
+
+class Hosted:
+    """The law of ``spec`` called in a helper process of its own (one for every agent of a
+    run; the calls run one at a time, in the order the engine makes them, so a law that keeps
+    state sees what it would in process). ``limit``: seconds a call may take."""
+
+    def __init__(self, spec: str, limit: float | None = None):
+        self.spec = spec
+        self.limit = call_limit() if limit is None else limit
+        req_r, self._req = os.pipe()
+        self._rep, rep_w = os.pipe()
+        code = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); import sys, json; "
+                "sys.path[:] = json.loads(sys.argv[1]); from swarm.law import _serve; "
+                "_serve(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]))")
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-c", code, json.dumps(sys.path), spec, str(req_r),
+                 str(rep_w), str(os.getpid())],
+                pass_fds=(req_r, rep_w), stdin=subprocess.DEVNULL)
+        finally:
+            os.close(req_r)
+            os.close(rep_w)
+        try:
+            self._reply(START_LIMIT, "did not load within")
+        except BaseException:
+            self.close()
+            raise
+
+    def __call__(self, x: LawInput) -> np.ndarray:
+        """u_i; LawError if the law failed, passed the limit or ended its process."""
+        try:
+            os.write(self._req, _pack(x))
+        except BrokenPipeError:
+            raise self._ended() from None
+        return np.array(_REPLY_U.unpack(self._reply(self.limit, "did not return within")))
+
+    def _reply(self, limit: float, late: str) -> bytes:
+        """The helper's next reply's body; LawError if it is an error, comes late (the helper
+        is killed) or never comes (the helper ended)."""
+        deadline = time.monotonic() + limit
+        kind, size = _HEAD.unpack(self._read(_HEAD.size, deadline, limit, late))
+        body = self._read(size, deadline, limit, late)
+        if kind == b"e":
+            what, detail = json.loads(body)
+            raise LawError(what, detail)
+        return body
+
+    def _read(self, n: int, deadline: float, limit: float, late: str) -> bytes:
+        data = b""
+        while len(data) < n:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.proc.kill()
+                raise LawError(f"{late} {limit:g} s")
+            if not select.select([self._rep], [], [], left)[0]:
+                continue  # the deadline is checked above
+            chunk = os.read(self._rep, n - len(data))
+            if not chunk:
+                raise self._ended()
+            data += chunk
+        return data
+
+    def _ended(self) -> BaseException:
+        """The helper process is gone: how it ended (SIGINT: an interrupt of the whole group,
+        Ctrl-C, which the caller is about to see too)."""
+        try:
+            code = self.proc.wait(timeout=START_LIMIT)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait()
+        if code == -signal.SIGINT:
+            return KeyboardInterrupt()
+        return LawError("ended its process", exit_text(code))
+
+    def close(self) -> None:
+        """End the helper process and reap it."""
+        for fd in (self._req, self._rep):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        if self.proc.poll() is None:
+            try:
+                self.proc.wait(timeout=1.0)  # it leaves once its pipe is closed
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.proc.wait()
+
+
+def exit_text(code: int | None) -> str:
+    """How a process ended, from its exit status: "exited with code 0", "killed by SIGSEGV"."""
+    if code is not None and code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exited with code {code}"

@@ -343,7 +343,7 @@ def _run(engine: Engine, cfg: dict, directory: Path, run_id: Optional[str], list
                 summary = inprocess.run(cfg, directory, view_url=view_url,
                                         on_interrupt=_ignore_interrupts)
             except RunFailure as exc:  # what was recorded is written; the run failed
-                fail(f"{exc} (recorded up to there in {clip_path(directory)})", 4)
+                fail(f"{exc} ({_recorded(directory)})", 4)
             except RunInterrupted as stop:  # what was recorded is written: say where it got
                 summary = stop.summary
                 code = 128 + signal.SIGTERM if _terminated else 130
@@ -367,6 +367,17 @@ def _run(engine: Engine, cfg: dict, directory: Path, run_id: Optional[str], list
     except OSError as exc:  # the folder made unwritable, the disk full: what is written stays
         fail(_cannot_finish(directory, exc), 4)
     return summary, code
+
+
+def _recorded(directory: Path) -> str:
+    """What a failed run left: "20 of 201 ticks recorded in DIR"."""
+    import json
+
+    try:
+        s = json.loads((directory / "summary.json").read_text())
+        return f"{s['ticks']} of {s['ticks_expected']} ticks recorded in {clip_path(directory)}"
+    except (OSError, ValueError, KeyError, TypeError):
+        return f"nothing recorded in {clip_path(directory)}"
 
 
 VIEW_KINDS = ("native", "web")
@@ -434,7 +445,11 @@ def summary_lines(s: dict, width: int) -> list[str]:
     """The final lines of a run, laid out for a terminal ``width`` wide: the verdict on the
     edges (a collision is some d_i <= 0) and, apart, the pairs of agents that are not
     neighbours and came within r (the paper does not cover them); tracking; the run's speed,
-    how far an interrupted run got; a realtime run's timing."""
+    how far an interrupted run got; a realtime run's timing. A run that failed (``failure``)
+    has no verdict: it says so, and what was recorded."""
+    if s.get("failure"):
+        return lay_out([f"FAILED: the run did not finish, {s['ticks']} of "
+                        f"{s['ticks_expected']} ticks recorded (no verdict)"], width)
     ordered = sorted(s["min_d"].items(), key=lambda kv: kv[1])
     mins = ", ".join(f"d{k} {v:.3f}" for k, v in (ordered if len(ordered) <= 6 else ordered[:3]))
     if len(ordered) > 6:
@@ -474,7 +489,7 @@ def _print_summary(directory: Path, s: dict) -> None:
         con.print(f"no trajectory recorded -> {directory}", style="red", markup=False)
         return
     for line in summary_lines(s, con.width):
-        style = "red" if line.startswith("COLLISION") else "green" if \
+        style = "red" if line.startswith(("COLLISION", "FAILED")) else "green" if \
             line.startswith("no collision") else None
         con.print(line, style=style, markup=False, soft_wrap=True)
     con.print(f"run directory: {directory}", markup=False, soft_wrap=True)

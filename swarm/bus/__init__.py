@@ -61,8 +61,17 @@ class Bus(ABC):
     def close(self) -> None:
         """Undeclare everything and close the session; idempotent."""
 
+    def on_failure(self, hook: Callable[[BaseException], None]) -> None:
+        """Call ``hook(exc)`` when an exception leaves this bus's ``with`` block, before the
+        session closes: a process can still say why it failed."""
+        self.__dict__.setdefault("_failure_hooks", []).append(hook)
+
     def __enter__(self) -> "Bus":
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, _type: object, exc: BaseException | None, _tb: object) -> None:
+        try:
+            for hook in self.__dict__.get("_failure_hooks", []) if exc is not None else []:
+                hook(exc)
+        finally:
+            self.close()

@@ -17,6 +17,7 @@ from typing import Any, Callable
 import numpy.random  # noqa: F401
 
 from agents.agent import AgentRole
+from swarm import law as user_law
 from swarm.bus.memory import MemoryBus, MemoryNetwork
 from swarm.errors import RunFailure, RunInterrupted
 from swarm.roles.monitor.monitor import SafetyMonitor
@@ -46,20 +47,34 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
                 viewer.alert(alert.as_dict())
 
     world = WorldRole(scenario, MemoryBus(net), run_id, on_frame=on_frame)
-    agents = [AgentRole(scenario, i, MemoryBus(net), run_id) for i in range(scenario.n)]
-    roles = [world, *agents]
-    start = time.perf_counter()
-    while not world.done:
-        moved = False
-        for role in roles:
-            while (item := role.inbox.get_nowait()) is not None:
-                role.handle(*item)
-                moved = True
-            moved = role.progress() or moved
-        if not moved:
-            raise Deadlock(f"no role can advance at tick {world.k}: world waits for "
-                           f"{world.world.waiting_for(world.k)}")
-    wall = time.perf_counter() - start
+    spec = scenario.cfg["controller"]["law"]
+    # A user's law runs in a helper process (swarm.law.Hosted): however it fails (an exit, a
+    # crash, a call past the limit), this process goes on to write what was recorded.
+    law = None
+    if spec != user_law.BUILTIN and scenario.n > 1:
+        try:
+            law = user_law.Hosted(spec)
+        except user_law.LawError as err:
+            raise RunFailure(f"controller.law {user_law.shown(spec)}: {err}") from None
+    try:
+        agents = [AgentRole(scenario, i, MemoryBus(net), run_id, law=law)
+                  for i in range(scenario.n)]
+        roles = [world, *agents]
+        start = time.perf_counter()
+        while not world.done:
+            moved = False
+            for role in roles:
+                while (item := role.inbox.get_nowait()) is not None:
+                    role.handle(*item)
+                    moved = True
+                moved = role.progress() or moved
+            if not moved:
+                raise Deadlock(f"no role can advance at tick {world.k}: world waits for "
+                               f"{world.world.waiting_for(world.k)}")
+        wall = time.perf_counter() - start
+    finally:
+        if law is not None:
+            law.close()
     return {
         "engine": "inprocess",
         "wall_time": wall,

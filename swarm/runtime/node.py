@@ -152,6 +152,22 @@ class Node:
         self.start_info: dict = {}
         self.stopping = False
         self.wire_errors = WireErrors(f"{role} {ident}" if role == "agent" else role)
+        self.error_reported = False
+        bus.on_failure(self.report_error)
+
+    def report_error(self, exc: BaseException) -> None:
+        """Report why this process fails (once; not for a stop or an interrupt), while its
+        session is still open: the supervisor names the cause."""
+        if self.error_reported or not isinstance(exc, Exception) or isinstance(exc, Stop):
+            return
+        self.error_reported = True
+        tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+        try:
+            self.report("error", {"role": self.role, "id": self.ident,
+                                  "type": type(exc).__name__, "message": str(exc),
+                                  "traceback": tb})
+        except Exception:
+            pass
 
     def report(self, what: str, info: dict | str = "") -> None:
         """Report to the supervisor; a 'done' report carries this process's memory too (a
@@ -280,13 +296,9 @@ def run_child(role: str, ident: int, body: Callable[[], dict],
         tb = traceback.format_exc()
         # A user's mistake or a lost peer gets one line; anything else is a bug: full traceback.
         detail = "" if isinstance(exc, (RunFailure, TimeoutError)) else "\n" + tb
-        print(f"[{role} {ident}] failed: {type(exc).__name__}: {exc}{detail}", file=sys.stderr,
-              flush=True)
+        what = "" if type(exc) is RunFailure else f"{type(exc).__name__}: "  # its text says
+        print(f"[{role} {ident}] failed: {what}{exc}{detail}", file=sys.stderr, flush=True)
         node = node_getter()
-        if node is not None:
-            try:
-                node.report("error", {"role": role, "id": ident, "type": type(exc).__name__,
-                                      "message": str(exc), "traceback": tb})
-            except Exception:
-                pass
+        if node is not None:  # (reported already if it failed inside its bus's with block)
+            node.report_error(exc)
         return 1

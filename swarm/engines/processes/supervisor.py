@@ -13,14 +13,17 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from swarm import law as user_law
 from swarm.wire import keys
 from swarm.bus import security
 from swarm.engines.processes import topology
@@ -36,7 +39,8 @@ GRACE = 3.0  # s a child has to exit after the stop message, then SIGTERM, then 
 EXIT_FAILED = 4  # a child failed or died
 WIRE_TIMEOUT = 60.0
 #: s a vanished hand-started process, or a child that exited with code 0, has to show its
-#: done report
+#: done report; and a child that exited with code 1 (a child's code after it reported an
+#: error) its error report
 LOST_GRACE = 2.0
 
 
@@ -55,6 +59,8 @@ class Child:
     lost_at: float = 0.0
     silent_since: float | None = None  # exited with code 0 and no done report yet (when)
     restarts: int = 0
+    mark: user_law.Mark | None = None  # an agent with a user's law: where its law is
+    law: str = ""  # that law (controller.law)
 
     @property
     def name(self) -> str:
@@ -133,11 +139,12 @@ def child_listen(hub: list[str], configured: list[str]) -> list[str]:
 ROLE_THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-def spawn(role: str, args: list[str]) -> subprocess.Popen:
+def spawn(role: str, args: list[str], env_extra: dict[str, str] | None = None
+          ) -> subprocess.Popen:
     """A fresh interpreter (never a fork of this process, which holds a Zenoh session). It
     learns our pid so that it can tell, from its first instruction on, if we are gone."""
     env = {**ROLE_THREADS, **os.environ, "PYTHONUNBUFFERED": "1",
-           "SWARM_SUPERVISOR_PID": str(os.getpid())}
+           "SWARM_SUPERVISOR_PID": str(os.getpid()), **(env_extra or {})}
     return subprocess.Popen([sys.executable, "-m", "swarm.engines.processes.child", role, *args], env=env,
                             stdin=subprocess.DEVNULL)
 
@@ -190,6 +197,13 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                               child_listen(hub, cfg["transport"]["listen"]),
                               [int(p) for p in scenario.parent],
                               cfg["controller"]["nominal"] == "communicated")
+    # Each follower with a user's law notes in a mark where its law is (swarm.law.Mark): a law
+    # that ends its process, or a call past the limit, is then named with its tick.
+    law = cfg["controller"]["law"]
+    marks_dir = (tempfile.mkdtemp(prefix=f"swarm-law-{os.getpid()}-")
+                 if law != user_law.BUILTIN else None)
+    marks = {("agent", i + 1): user_law.Mark(Path(marks_dir) / f"agent-{i + 1}", create=True)
+             for i in range(1, scenario.n)} if marks_dir else {}
     started = time.monotonic()
     children: list[Child] = []
     signals = Signals()
@@ -217,7 +231,9 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                         events("external", role=role, id=ident)
                     else:
                         args = [*common, *endpoints.args((role, ident)), *extra]
-                        children.append(Child(role, ident, spawn(role, args)))
+                        mark = marks.get((role, ident))
+                        children.append(Child(role, ident, spawn(role, args, _mark_env(mark)),
+                                              mark=mark, law=law if mark else ""))
                         events("spawned", role=role, id=ident, pid=children[-1].pid)
                 if external:
                     print(f"waiting for processes started by hand: run id {run_id}, hub "
@@ -233,13 +249,16 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 def respawn(c: Child) -> None:
                     args = [*common, *endpoints.args(("agent", c.ident)), "--id",
                             str(c.ident), "--rejoin", json.dumps(start)]
-                    c.proc = spawn("agent", args)
+                    if c.mark is not None:
+                        c.mark.leave()
+                    c.proc = spawn("agent", args, _mark_env(c.mark))
                     events("spawned", role=c.role, id=c.ident, pid=c.pid, restart=c.restarts)
 
                 failed = _watch(children, reports, events, cfg["run"], errors, respawn,
                                 signals.check)
                 if failed:
                     code = EXIT_FAILED
+                    stats["failure"] = failed
                 # what each child measured of itself at its end, else /proc now
                 stats["rss_mb"] = {c.name: (c.done or {}).get("rss_mb") or rss_mb(c.pid)
                                    for c in children if c.pid or c.done}
@@ -251,6 +270,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 announced = True
             except _Failure as why:
                 code = EXIT_FAILED
+                stats["failure"] = str(why)
                 print(f"error: {why}", file=sys.stderr, flush=True)
             finally:
                 noted = len(signals.got)
@@ -262,6 +282,10 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
             if c.running():
                 c.proc.kill()
                 c.proc.wait()
+        for mark in marks.values():
+            mark.close()
+        if marks_dir:
+            shutil.rmtree(marks_dir, ignore_errors=True)
     try:
         if signals.got:
             clock.setdefault("end", time.time())
@@ -341,6 +365,36 @@ def _take(children: list[Child], events: Events, key: str, payload: bytes | str)
         events("error", role=c.role, id=c.ident, type=body["type"], message=body["message"])
 
 
+def _mark_env(mark: user_law.Mark | None) -> dict[str, str] | None:
+    """The environment that gives an agent process its mark."""
+    return {user_law.MARK_ENV: str(mark.path)} if mark is not None else None
+
+
+def _law_ended(c: Child) -> bool:
+    """Whether a child that exited was inside its user's law (its mark says so): then its law
+    ended the process (os._exit, a crash, a signal), and that is its error."""
+    where = c.mark.read() if c.mark is not None and c.error is None else None
+    if where is None:
+        return False
+    c.mark.leave()
+    tick, _ = where
+    line = user_law.LawError("ended its process", user_law.exit_text(c.exited)).line(
+        c.ident, tick, c.law)
+    c.error = {"role": c.role, "id": c.ident, "type": "RunFailure", "message": line,
+               "traceback": ""}
+    return True
+
+
+def _slow_law(children: list[Child], limit: float) -> str:
+    """The failure line of a user's law whose call has lasted more than ``limit`` s, or ''."""
+    for c in children:
+        where = c.mark.read() if c.mark is not None and c.running() else None
+        if where is not None and where[1] > limit:
+            return user_law.LawError(f"did not return within {limit:g} s").line(
+                c.ident, where[0], c.law)
+    return ""
+
+
 def _check_exits(children: list[Child], events: Events) -> list[Child]:
     """Children that died or vanished before reporting done (exit codes are recorded)."""
     dead = []
@@ -349,15 +403,25 @@ def _check_exits(children: list[Child], events: Events) -> list[Child]:
         if c.proc is not None and c.exited is None and c.proc.poll() is not None:
             c.exited = c.proc.returncode
             events("exited", role=c.role, id=c.ident, pid=c.pid, code=c.exited)
-            if c.exited != 0:
+            if _law_ended(c):
+                events("error", role=c.role, id=c.ident, type=c.error["type"],
+                       message=c.error["message"])
+                dead.append(c)
+            elif c.exited == 1 and c.error is None:
+                c.silent_since = now  # a child that failed reports why: it may be on its way
+            elif c.exited != 0:
                 dead.append(c)
             elif c.done is None:
                 c.silent_since = now  # its done report may still be on its way
         elif c.proc is not None and c.silent_since is not None:
             # A child's report and its exit travel apart (the report through Zenoh, the exit
             # through waitpid): a clean exit whose report does not follow within the grace
-            # period is a child that ended without reporting.
-            if c.done is not None:
+            # period is a child that ended without reporting; a failed one (code 1) whose
+            # error report does not follow is a failure of unknown cause.
+            if c.error is not None or (c.exited != 0 and now - c.silent_since > LOST_GRACE):
+                c.silent_since = None
+                dead.append(c)
+            elif c.done is not None:
                 c.silent_since = None
             elif now - c.silent_since > LOST_GRACE:
                 c.silent_since = None
@@ -392,6 +456,8 @@ def _wire(children: list[Child], reports: Any, ctl: Any, events: Events,
 
 
 def _describe(c: Child) -> str:
+    if c.error and c.error.get("type") == "RunFailure":  # one line that names what failed
+        return str(c.error.get("message"))
     if c.error:
         return f"{c.name} failed: {c.error.get('type')}: {c.error.get('message')}"
     if c.proc is None:
@@ -406,10 +472,11 @@ def _describe(c: Child) -> str:
 
 def _watch(children: list[Child], reports: Any, events: Events, run: dict,
            errors: Callable[[WireError], None], respawn: Callable[[Child], None] | None = None,
-           check: Callable[[], None] = lambda: None) -> bool:
+           check: Callable[[], None] = lambda: None) -> str:
     """Until the world, monitor and recorder are done (and in lockstep every agent). Returns
-    whether the run failed: True if a child failed or died first (the reason is printed), so
-    that the caller still collects what the children measured before it stops them. A dead
+    why the run failed ('' if it did not): a child failed or died first, or a user's law
+    passed swarm.law's call limit (the reason is printed), so that the caller still collects
+    what the children measured before it stops them. A dead
     agent is restarted (run.restart = 'on-failure', at most run.max_restarts times, after
     run.restart_backoff doubled at each restart); beyond that, with run.on_agent_loss = hold
     or zero, it is reported and the run goes on (the world applies the policy). ``check``
@@ -421,17 +488,19 @@ def _watch(children: list[Child], reports: Any, events: Events, run: dict,
     due: dict[str, float] = {}  # agents waiting for their restart -> when
     world = next(c for c in children if c.role == "world")
     world_done_at: float | None = None
+    limit = user_law.call_limit()
     while not all(c.done is not None for c in needed):
         check()
         _drain(children, reports, events, 0.05, errors)
         now = time.monotonic()
         if world.done is not None and world_done_at is None:
             world_done_at = now
-        late = _late(needed, world_done_at, now, run["end_timeout"])
+        late = _late(needed, world_done_at, now, run["end_timeout"]) or \
+            _slow_law(children, limit)
         if late:
             print(f"error: {late}; ending the run", file=sys.stderr, flush=True)
             events("timeout", message=late)
-            return True
+            return late
         for c in children:
             if c.name in due and time.monotonic() >= due[c.name]:
                 del due[c.name]
@@ -443,6 +512,8 @@ def _watch(children: list[Child], reports: Any, events: Events, run: dict,
         for c in _check_exits(children, events) + [c for c in children if c.error]:
             if c not in dead and c.name not in tolerated and c.name not in due:
                 dead.append(c)
+        # an agent's failure first: the world's loss of that agent follows from it
+        dead.sort(key=lambda c: not (c.role == "agent" and c.error))
         for c in list(dead):
             if c.role != "agent":
                 continue
@@ -466,14 +537,15 @@ def _watch(children: list[Child], reports: Any, events: Events, run: dict,
                       f"= {on_agent_loss!r}", file=sys.stderr, flush=True)
                 events("policy", role=c.role, id=c.ident, on_agent_loss=on_agent_loss)
             elif restart:
-                print(f"error: {_describe(c)}, and its run.max_restarts = "
-                      f"{run['max_restarts']} restarts are used; ending the run",
-                      file=sys.stderr, flush=True)
-                return True
+                why = (f"{_describe(c)}, and its run.max_restarts = {run['max_restarts']} "
+                       f"restarts are used")
+                print(f"error: {why}; ending the run", file=sys.stderr, flush=True)
+                return why
         if dead:
-            print(f"error: {_describe(dead[0])}; ending the run", file=sys.stderr, flush=True)
-            return True
-    return False
+            why = _describe(dead[0])
+            print(f"error: {why}; ending the run", file=sys.stderr, flush=True)
+            return why
+    return ""
 
 
 def _late(needed: list[Child], world_done_at: float | None, now: float,
