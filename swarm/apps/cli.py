@@ -383,10 +383,12 @@ def _recorded(directory: Path) -> str:
 VIEW_KINDS = ("native", "web")
 
 
-def check_view(kind: str, cfg: Optional[dict], processes: bool = False) -> None:
+def check_view(kind: str, cfg: Optional[dict], processes: bool = False,
+               flag: str = "--view") -> None:
     """Exit 2 unless a 3-D view of ``kind`` can be had: rerun-sdk installed, ``kind`` one of
     native, web or a loopback Rerun URL, a display for native, no [transport.auth] for the
-    viewer process (the users file has no viewer user)."""
+    viewer process (the users file has no viewer user). ``flag``: the command's option that
+    gave ``kind``, which the messages name."""
     from swarm.roles.viewer.viewer import missing
 
     problem = missing()
@@ -395,12 +397,12 @@ def check_view(kind: str, cfg: Optional[dict], processes: bool = False) -> None:
     if kind not in VIEW_KINDS:
         from swarm.apps.view import url_problem
 
-        problem = url_problem(kind)
+        problem = url_problem(kind, flag)
         if problem:
-            fail(f"--view: {problem}")
+            fail(f"{flag}: {problem}")
     if kind == "native" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        fail("--view: the native viewer needs a display (DISPLAY is not set): use --view web "
-             "and open its page in a browser")
+        fail(f"{flag}: the native viewer needs a display (DISPLAY is not set): use {flag} web "
+             f"and open its page in a browser")
     if processes and cfg is not None:
         check_viewer_auth(cfg, "--view")
 
@@ -412,12 +414,12 @@ def check_viewer_auth(cfg: dict, what: str) -> None:
              f"file; use --engine inprocess, or run without it and replay with swarm view")
 
 
-def start_view(kind: str):
+def start_view(kind: str, flag: str = "--view"):
     """Start the Rerun viewer or server for ``kind`` (exit 4 if it cannot start)."""
     from swarm.apps.view import start
 
     try:
-        sink = start(kind)
+        sink = start(kind, flag)
     except RuntimeError as exc:
         fail(str(exc), 4)
     if sink.page:
@@ -575,10 +577,10 @@ def view(
         if not save.parent.is_dir():
             fail(f"--save {clip_path(save)}: its folder does not exist")
     else:
-        check_view(viewer, None)
+        check_view(viewer, None, flag="--viewer")
     from swarm.apps.view import replay
 
-    sink = start_view(viewer) if save is None else None
+    sink = start_view(viewer, "--viewer") if save is None else None
     try:
         done = replay(run_dir, overlay, save, sink.url if sink else None, given)
         for name, what in done.items():
@@ -587,7 +589,7 @@ def view(
         if save is not None:
             typer.echo(f"recording: {save}")
         else:
-            sink.hold()
+            sink.hold(always=True)  # serving the replay is the command's job: until Ctrl-C
     except (OSError, ValueError, RuntimeError) as exc:  # ConfigError is a ValueError
         fail(f"{clip_path(run_dir)}: cannot replay it ({clip(str(exc), 300)})", 4)
     finally:
@@ -688,7 +690,8 @@ def sweep(
     prepare_out(out, None, runs=False)
     try:
         if client is None:
-            ran, skipped = sweep_mod.execute(sw, out, jobs, engine.value, keep=keep_runs.value)
+            ran, skipped, failed = sweep_mod.execute(sw, out, jobs, engine.value,
+                                                     keep=keep_runs.value)
         else:
             ran, skipped, failed = cluster_mod.execute(sw, out, client, engine.value,
                                                        keep_runs.value)
@@ -730,10 +733,14 @@ def margin(
     except ConfigError as exc:
         fail(f"{clip_path(margin_file)}: {exc}" if exc.path else str(exc))
     prepare_out(out, None, runs=False)
+    from swarm.errors import RunFailure
+
     try:
         margin_mod.execute(m, out, jobs, say=lambda line: typer.echo(line, err=True))
     except OSError as exc:
         fail(_cannot_finish(out, exc, "the margin search"), 4)
+    except RunFailure as exc:  # a run with no result: the search cannot go on
+        fail(f"the margin search stopped: {exc}", 4)
     typer.echo((out / "margin.md").read_text().rstrip())
     typer.echo(f"table: {out / 'margin.md'}  figure: {out / 'margin.png'}")
 

@@ -146,8 +146,8 @@ def _error_text(exc: BaseException) -> str:
 def _run_located(item: tuple, root: Path, keep: str) -> dict[str, str]:
     """Run an item under ``root``; returns the error text of each run that failed."""
     try:
-        sweep_mod._work(_located(item, root), keep)
-        return {}
+        return {Path(d).name: why for d, why in sweep_mod._work(_located(item, root), keep)
+                if why is not None}
     except Exception as exc:  # a bug in a run: tell which run, go on with the others
         kind, payload = item
         if kind != "chunk" or len(payload) == 1:

@@ -43,6 +43,7 @@ from typing import Any, Callable
 
 from swarm import config as config_mod
 from swarm.config import ConfigError
+from swarm.errors import RunFailure
 
 MARGIN_KEYS = {"base", "name", "seeds", "duration", "tolerance", "max_latency", "axes",
                "dropout", "set", "controllers"}
@@ -247,18 +248,21 @@ def _todo(m: Margin, out: Path, runs: list[tuple[Search, float, int]]
 
 
 def _run_all(sweep_mod, todo: list[tuple[str, str, str]], jobs: int) -> None:
-    import multiprocessing as mp
+    """Run the items (sweep.run_items); RunFailure naming the first run that failed: a
+    margin cannot be bisected past a run that has no result."""
+    failed: list[tuple[str, str]] = []
+
+    def on_result(d: str, why: str | None) -> None:
+        if why is not None:
+            failed.append((d, why))
 
     items = sweep_mod.plan(todo, "batch", jobs)
-    if not items:
-        return
-    if jobs == 1 or len(items) <= 1:
-        for item in items:
-            sweep_mod._work(item)
-        return
-    with mp.get_context("spawn").Pool(min(jobs, len(items))) as pool:
-        for _ in pool.imap_unordered(sweep_mod._work, items):
-            pass
+    if items:
+        sweep_mod.run_items(items, jobs, on_result=on_result)
+    if failed:
+        d, why = failed[0]
+        more = f" (and {len(failed) - 1} more)" if len(failed) > 1 else ""
+        raise RunFailure(f"run {d} failed{more}: {why}")
 
 
 def _collided(d: Path) -> bool:

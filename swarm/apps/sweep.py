@@ -42,6 +42,7 @@ import numpy as np
 
 from swarm import config as config_mod
 from swarm.config import ConfigError
+from swarm.errors import RunFailure
 
 SWEEP_KEYS = {"base", "name", "repeats", "seeds", "grid", "points", "random", "initial",
               "duration", "set", "sample_seed"}
@@ -246,11 +247,101 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _work(item: tuple, keep: str = "all") -> int:
+def _work(item: tuple, keep: str = "all") -> list[tuple[str, str | None]]:
+    """Worker: run a work item; returns (run directory, None or why it failed) for each of its
+    runs. A run that fails (RunFailure: a user's law, a processes run that exited non-zero)
+    keeps what it recorded and gets no ``done`` marker: a later sweep runs it again."""
     if item[0] == "chunk":
-        return run_chunk(item[1], keep)
-    run_one(item[1], keep)
-    return 1
+        run_chunk(item[1], keep)
+        return [(d, None) for _, d in item[1]]
+    try:
+        run_one(item[1], keep)
+    except RunFailure as exc:
+        return [(item[1][1], str(exc))]
+    return [(item[1][1], None)]
+
+
+def _dirs(item: tuple) -> list[str]:
+    return [d for _, d in item[1]] if item[0] == "chunk" else [item[1][1]]
+
+
+def run_items(items: list[tuple], jobs: int, keep: str = "all",
+              on_result: Any = lambda d, why: None, work: Any = None) -> None:
+    """Run work items, ``jobs`` at a time in worker processes (in this one with 1 job or 1
+    item); ``on_result(run directory, None or why it failed)`` for each run as it ends.
+
+    A worker process that dies (a crash, an os._exit, the OOM killer) breaks the pool: the
+    items that were not done are run again one at a time, each in a pool of its own, so that
+    the one that kills its worker again is named failed and the others are done. ``work``:
+    what runs an item (default _work; a module-level function, for the workers)."""
+    work = work or _work
+    if jobs == 1 or len(items) == 1:
+        for item in items:
+            for d, why in work(item, keep):
+                on_result(d, why)
+        return
+    left = _pooled(items, min(jobs, len(items)), keep, on_result, work)
+    for item in left:  # after a broken pool: alone, to tell which one breaks it
+        if _pooled([item], 1, keep, on_result, work):
+            for d in _dirs(item):
+                on_result(d, "its worker process died (it was killed, crashed or exited)")
+
+
+def _pooled(items: list[tuple], workers: int, keep: str, on_result: Any, work: Any
+            ) -> list[tuple]:
+    """Run items in a pool of ``workers`` spawned processes; returns those not done when a
+    worker died (the pool is then broken), else []."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+    import signal
+
+    ctx = mp.get_context("spawn")  # never fork: children may open Zenoh sessions
+    # Workers inherit an ignored SIGINT from their first instruction on (an exec keeps
+    # SIG_IGN); the parent gets its handler back once they exist.
+    main = threading_main()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        pool = cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_ignore_sigint)
+        futures = {pool.submit(work, item, keep): item for item in items}
+        pool_processes = list(getattr(pool, "_processes", {}).values())
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
+    left: list[tuple] = []
+    try:
+        for fut in cf.as_completed(futures):
+            try:
+                results = fut.result()
+            except cf.process.BrokenProcessPool:
+                left.append(futures[fut])
+                continue
+            for d, why in results:
+                on_result(d, why)
+    except BaseException:  # an interrupt: end the workers now, not after their runs
+        _end_workers(pool, pool_processes)
+        raise
+    pool.shutdown(wait=True)
+    return left
+
+
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _end_workers(pool: Any, known: list) -> None:
+    """Terminate a pool's worker processes and reap them (an interrupted sweep)."""
+    procs = {id(p): p for p in [*known, *getattr(pool, "_processes", {}).values()]}
+    for proc in procs.values():
+        if proc.is_alive():
+            proc.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs.values():
+        proc.join(timeout=10)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
 
 
 def plan(todo: list[tuple[str, str, str]], engine: str, jobs: int) -> list[tuple]:
@@ -301,8 +392,11 @@ def run_one(args: tuple[str, str, str], keep: str = "all") -> dict:
         proc = subprocess.run([sys.executable, "-m", "swarm", "up", str(out / "config.toml"),
                                "--out", str(out), "--no-plots", "--no-live", "--force"],
                               capture_output=True, text=True)
-        if not (out / "summary.json").exists():
-            raise RuntimeError(f"swarm up failed for {out}: {proc.stderr.strip()[-500:]}")
+        if proc.returncode != 0 or not (out / "summary.json").exists():
+            errors = [line[len("error: "):] for line in proc.stderr.splitlines()
+                      if line.startswith("error: ")]
+            why = errors[0] if errors else f"swarm up exited with code {proc.returncode}"
+            raise RunFailure(config_mod.clip(" ".join(why.split()), 500))
         summary = json.loads((out / "summary.json").read_text())
     prune(out, keep)
     (out / "done").write_text("")
@@ -340,7 +434,9 @@ def write_results(sweep: Sweep, out: Path) -> Path:
     for run in sweep.runs:
         s = out / "runs" / run.dirname / "summary.json"
         if s.exists():
-            rows.append(row(sweep, run, json.loads(s.read_text())))
+            summary = json.loads(s.read_text())
+            if not summary.get("failure"):  # a failed run's partial record is no result
+                rows.append(row(sweep, run, summary))
     fields: list[str] = []
     for r in rows:
         fields += [k for k in r if k not in fields]
@@ -376,39 +472,35 @@ def progress_columns(name: str, *extra: Any) -> list:
 
 
 def execute(sweep: Sweep, out: Path, jobs: int | None = None, engine: str = "inprocess",
-            progress: bool = True, keep: str = "all") -> tuple[int, int]:
-    """Run every run not already done; returns (ran now, skipped as done)."""
-    import functools
-    import multiprocessing as mp
+            progress: bool = True, keep: str = "all") -> tuple[int, int, int]:
+    """Run every run not already done; returns (ran now, skipped as done, failed). Each
+    failed run is named on stderr with its point and seed as it ends; the others go on."""
+    import sys
 
     todo = pending(sweep, out, engine)
     skipped = len(sweep.runs) - len(todo)
     jobs = jobs or os.cpu_count() or 1
     if not todo:
         write_results(sweep, out)
-        return 0, skipped
+        return 0, skipped, 0
     from rich.progress import Progress
 
+    runs = {run.dirname: run for run in sweep.runs}
     columns = progress_columns(sweep.name)
-    ctx = mp.get_context("spawn")  # never fork: children may open Zenoh sessions
     items = plan(todo, engine, jobs)
+    failed = 0
     with Progress(*columns, disable=not progress) as bar:
         task = bar.add_task("runs", total=len(todo))
-        if jobs == 1 or len(items) == 1:
-            for item in items:
-                bar.advance(task, _work(item, keep))
-        else:
-            import signal
 
-            # Workers inherit an ignored SIGINT from their first instruction on (an exec keeps
-            # SIG_IGN); the parent gets its handler back once they exist.
-            previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-            try:
-                pool = ctx.Pool(min(jobs, len(items)), initializer=_ignore_sigint)
-            finally:
-                signal.signal(signal.SIGINT, previous)
-            with pool:
-                for n in pool.imap_unordered(functools.partial(_work, keep=keep), items):
-                    bar.advance(task, n)
+        def on_result(d: str, why: str | None) -> None:
+            nonlocal failed
+            if why is not None:
+                failed += 1
+                run = runs[Path(d).name]
+                print(f"error: run {run.dirname} failed (point {dict(run.point)}, seed "
+                      f"{run.seed}): {why}", file=sys.stderr, flush=True)
+            bar.advance(task, 1)
+
+        run_items(items, jobs, keep, on_result)
     write_results(sweep, out)
-    return len(todo), skipped
+    return len(todo) - failed, skipped, failed

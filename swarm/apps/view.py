@@ -32,9 +32,10 @@ START_TIMEOUT = 30.0
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
 
 
-def url_problem(url: str) -> str | None:
+def url_problem(url: str, flag: str = "--view") -> str | None:
     """Why ``url`` is not the gRPC proxy of a Rerun viewer or server on this machine
-    (rerun+http://127.0.0.1:PORT/proxy), or None."""
+    (rerun+http://127.0.0.1:PORT/proxy), or None; ``flag``: the option of the command that
+    was given it, which its hints name."""
     parts = urlsplit(url)
     try:
         port = parts.port
@@ -45,8 +46,9 @@ def url_problem(url: str) -> str | None:
         return (f"expected native, web, or the URL of a Rerun viewer on this machine, "
                 f"rerun+http://127.0.0.1:PORT/proxy, got {config_mod.clip(repr(url))}")
     if not _listening(port, parts.hostname):
+        alone = "--view alone" if flag == "--view" else f"{flag} native"
         return (f"nothing listens on {config_mod.clip(repr(url))}: start the viewer first "
-                f"(rerun --port {port}), or use --view alone")
+                f"(rerun --port {port}), or use {alone}")
     return None
 
 
@@ -84,10 +86,10 @@ class Sink:
                 except subprocess.TimeoutExpired:
                     pass
 
-    def hold(self) -> None:
-        """On a terminal, keep the viewer open until its window is closed or Ctrl-C; the
-        caller's stop() ends it either way."""
-        if self.proc is None or not sys.stdin.isatty():
+    def hold(self, always: bool = False) -> None:
+        """On a terminal (``always``: wherever the command runs), keep the viewer open until
+        its window is closed or Ctrl-C (or SIGTERM); the caller's stop() ends it either way."""
+        if self.proc is None or not (always or sys.stdin.isatty()):
             return
         how = (f"the web viewer stays at {self.page}: press Ctrl-C to end it" if self.page
                else "the viewer stays open: close its window or press Ctrl-C to end it")
@@ -169,15 +171,15 @@ def spawn(cmd: list[str], **kwargs) -> subprocess.Popen:
                             preexec_fn=_die_with_parent, **kwargs)
 
 
-def start(kind: str) -> Sink:
+def start(kind: str, flag: str = "--view") -> Sink:
     """A sink for ``kind``: 'native' (a Rerun window), 'web' (the web viewer, served on
     127.0.0.1) or the URL of a Rerun viewer already running. RuntimeError if it cannot
-    start."""
+    start; ``flag``: the option that chose ``kind``, which the hints name."""
     if kind not in ("native", "web"):
         return Sink(kind)
     if kind == "native" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise RuntimeError("the native viewer needs a display (DISPLAY is not set): use "
-                           "--view web and open its page in a browser")
+        raise RuntimeError(f"the native viewer needs a display (DISPLAY is not set): use "
+                           f"{flag} web and open its page in a browser")
     port = free_port()
     if kind == "native":
         cmd = rerun_command("--port", str(port), "--expect-data-soon")

@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -100,34 +101,148 @@ def test_custom_law_with_cbf_qp_is_a_config_error(monkeypatch):
 
 
 FAILING = """
-import math
+import ctypes, math, os, signal, sys, time
+class Unfloatable:
+    def __float__(self):
+        raise RuntimeError("no float for you")
 def law(x):
-    if x.tick >= 300:
+    if x.tick >= 30:
         {what}
     return [0.0, 0.0, 0.0]
 """
 
+# (what the law does at tick 30, the line's text after "agent 2's law (SPEC) ")
+FAILURES = [
+    ("raise ZeroDivisionError('my bad')", "raised ZeroDivisionError at tick 30: my bad"),
+    ("sys.exit(0)", "called sys.exit(0) at tick 30"),
+    ("raise KeyboardInterrupt", "raised KeyboardInterrupt at tick 30"),
+    ("os._exit(0)", "ended its process at tick 30: exited with code 0"),
+    ("os.kill(os.getpid(), signal.SIGKILL)", "ended its process at tick 30: killed by SIGKILL"),
+    ("ctypes.string_at(0)", "ended its process at tick 30: killed by SIGSEGV"),
+    ("while True: pass", "did not return within 1 s at tick 30"),
+    ("return [Unfloatable(), 0.0, 0.0]",
+     "returned list at tick 30: expected 3 finite numbers (RuntimeError: no float for you)"),
+    ("return ['a', 'b', 'c']", "returned list at tick 30: expected 3 finite numbers"),
+    ("return [math.nan, 0.0, 0.0]", "returned [nan 0. 0.] at tick 30: expected 3 finite numbers"),
+    ("return [1.0, 2.0]", "returned [1. 2.] at tick 30: expected 3 finite numbers"),
+]
 
-@pytest.mark.parametrize("what, fragment", [
-    ("raise ZeroDivisionError('my bad')", "raised ZeroDivisionError: my bad"),
-    ("return [math.nan, 0.0, 0.0]", "expected 3 finite numbers"),
-    ("return [1.0, 2.0]", "expected 3 finite numbers"),
-])
-def test_failing_law_ends_the_run_keeping_the_record(tmp_path, what, fragment):
+
+@pytest.mark.parametrize("what, fragment", FAILURES, ids=[w[:24] for w, _ in FAILURES])
+def test_failing_law_ends_the_run_keeping_the_record(tmp_path, monkeypatch, what, fragment):
+    """However a law fails (a raise, an exit, a crash of its process, a call past the limit, a
+    result that is no 3 numbers), the in-process run ends with one line naming the agent, the
+    tick and the cause, and keeps the 30 ticks before, marked failed."""
+    monkeypatch.setenv("SWARM_LAW_TIMEOUT", "1")
     law = tmp_path / "failing.py"
     law.write_text(FAILING.format(what=what))
-    cfg = config.load(PAPER, ["run.duration=0.5", f"controller.law={law}:law"])
+    cfg = config.load(PAPER, ["run.duration=0.1", f"controller.law={law}:law"])
     out = tmp_path / "run"
     out.mkdir()
     with pytest.raises(RunFailure) as err:
         inprocess.run(cfg, out)
     message = str(err.value)
-    assert message.startswith("agent 2, tick 300: controller.law"), message
-    assert fragment in message
+    assert message.startswith(f"agent 2's law ({law}:law) {fragment}"), message
+    assert "\n" not in message
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failure"] == message
-    assert 250 < summary["ticks"] < 501  # what ran before it is kept
-    assert len(np.load(out / "trajectory.npz")["t"]) == summary["ticks"]
+    assert summary["ticks"] == 30  # what ran before it is kept
+    assert len(np.load(out / "trajectory.npz")["t"]) == 30
+
+
+def test_a_real_interrupt_inside_a_law_interrupts_the_run(tmp_path):
+    """Ctrl-C while the law computes (here: waits) is the user's interrupt, not the law's
+    failure: the run is interrupted as any other, keeping its ticks."""
+    import signal
+    import threading
+    import time
+
+    from swarm.errors import RunInterrupted
+
+    inside = tmp_path / "inside"
+    law = tmp_path / "slow.py"
+    law.write_text(FAILING.format(what=f"open({str(inside)!r}, 'w').close(); time.sleep(60)"))
+    cfg = config.load(PAPER, ["run.duration=0.1", f"controller.law={law}:law"])
+    out = tmp_path / "run"
+    out.mkdir()
+
+    def interrupt() -> None:
+        deadline = time.monotonic() + 60
+        while not inside.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)  # polling for the law's file, not a synchronization by delay
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=interrupt, daemon=True).start()
+    with pytest.raises(RunInterrupted) as got:
+        inprocess.run(cfg, out)
+    assert got.value.summary["interrupted"] is True
+    assert got.value.summary["ticks"] == 30
+
+
+DIRECT = """
+import os, signal
+def own(x):
+    raise KeyboardInterrupt
+def real(x):
+    os.kill(os.getpid(), signal.SIGINT)
+    return [0.0, 0.0, 0.0]
+def swallowed(x):
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+    except KeyboardInterrupt:
+        pass
+    return [0.0, 0.0, 0.0]
+def exits(x):
+    raise SystemExit(3)
+def marked(x):
+    from swarm.law import Mark
+    tick, since = Mark(os.environ["MARK"]).read()
+    return [float(tick), since, 0.0]
+"""
+
+
+def _input(tick: int = 7):
+    from swarm.law import LawInput
+
+    z = np.zeros(3)
+    return LawInput(2, tick, 0.007, z, z, 0.0, z, None, z, 1.0, 1.0, 1.0, 1.0, 0.3, 1e-6, None,
+                    0.001, None)
+
+
+@pytest.mark.parametrize("name, interrupts", [("own", False), ("real", True),
+                                              ("swallowed", True), ("exits", False)])
+def test_direct_law_tells_its_own_interrupt_from_a_real_one(tmp_path, name, interrupts):
+    """In an agent process (swarm.law.Direct) a law raising KeyboardInterrupt or SystemExit
+    fails; a SIGINT that arrives during the call interrupts, even if the law caught it."""
+    from swarm import law as user_law
+
+    (tmp_path / "direct.py").write_text(DIRECT)
+    d = user_law.Direct(f"{tmp_path / 'direct.py'}:{name}")
+    try:
+        if interrupts:
+            with pytest.raises(KeyboardInterrupt):
+                d(_input())
+        else:
+            with pytest.raises(user_law.LawError):
+                d(_input())
+    finally:
+        d.close()
+
+
+def test_direct_law_notes_where_it_is_in_its_mark(tmp_path, monkeypatch):
+    from swarm import law as user_law
+
+    (tmp_path / "direct.py").write_text(DIRECT)
+    mark = user_law.Mark(tmp_path / "mark", create=True)
+    monkeypatch.setenv("MARK", str(mark.path))
+    d = user_law.Direct(f"{tmp_path / 'direct.py'}:marked", str(mark.path))
+    try:
+        u = d(_input(tick=41))
+    finally:
+        d.close()
+    assert u[0] == 41 and 0 <= u[1] < 60  # inside the call: the tick, the time in it
+    assert mark.read() is None  # after it: not in the law
+    mark.close()
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
@@ -164,8 +279,8 @@ def test_swarm_up_failing_law_exits_4(tmp_path, engine):
                "--no-live")
     assert proc.returncode == 4, (proc.returncode, proc.stderr)
     assert "Traceback" not in proc.stderr
-    assert "agent 2, tick 300: controller.law" in proc.stderr
-    assert "raised ZeroDivisionError: my bad" in proc.stderr
+    assert "agent 2's law (" in proc.stderr
+    assert "raised ZeroDivisionError at tick 30: my bad" in proc.stderr
     assert (out / "trajectory.npz").exists()
 
 
