@@ -52,10 +52,60 @@ def test_a_clean_exit_without_report_fails_after_the_grace(clock) -> None:
     assert supervisor._check_exits([c], _events) == []  # reported once
 
 
-def test_a_failed_exit_is_a_failure_at_once(clock) -> None:
+def test_a_failed_exit_waits_for_its_error_report_which_is_the_cause(clock) -> None:
+    """A child that fails reports why, then exits 1; the report may come after the exit."""
     c = Child("agent", 3, _Proc(1))
+    assert supervisor._check_exits([c], _events) == []
+    c.error = {"role": "agent", "id": 3, "type": "RunFailure", "traceback": "",
+               "message": "agent 3's law (x.py:law) raised ZeroDivisionError at tick 9: boom"}
+    assert supervisor._check_exits([c], _events) == [c]
+    assert supervisor._describe(c) == c.error["message"]
+
+
+def test_a_failed_exit_without_report_fails_after_the_grace(clock) -> None:
+    c = Child("agent", 3, _Proc(1))
+    assert supervisor._check_exits([c], _events) == []
+    clock[0] += supervisor.LOST_GRACE * 1.5
     assert supervisor._check_exits([c], _events) == [c]
     assert "exited with code 1" in supervisor._describe(c)
+
+
+def test_a_signal_death_is_a_failure_at_once(clock) -> None:
+    c = Child("agent", 3, _Proc(-9))
+    assert supervisor._check_exits([c], _events) == [c]
+    assert "was killed by SIGKILL" in supervisor._describe(c)
+
+
+def test_an_agent_that_died_in_its_law_is_named_with_its_tick(clock, tmp_path) -> None:
+    """The agent's mark (swarm.law.Mark) says it was inside its law at tick 17 when its
+    process ended: the law ended it (os._exit, a crash), whatever the exit code."""
+    from swarm.law import Mark
+
+    mark = Mark(tmp_path / "agent-2", create=True)
+    mark.enter(17)
+    c = Child("agent", 2, _Proc(0), mark=mark, law="/nowhere/mine.py:law")
+    assert supervisor._check_exits([c], _events) == [c]  # at once: no grace for a report
+    assert supervisor._describe(c) == ("agent 2's law (/nowhere/mine.py:law) ended its "
+                                       "process at tick 17: exited with code 0")
+    mark.close()
+
+
+def test_a_law_call_past_the_limit_is_named(tmp_path) -> None:
+    from swarm.law import Mark
+
+    mark = Mark(tmp_path / "agent-2", create=True)
+
+    class Running(_Proc):
+        def poll(self) -> None:
+            return None
+
+    c = Child("agent", 2, Running(None), mark=mark, law="/nowhere/mine.py:law")
+    assert supervisor._slow_law([c], 1e9) == ""
+    mark.enter(5)
+    assert supervisor._slow_law([c], 1e9) == ""
+    assert supervisor._slow_law([c], 0.0) == ("agent 2's law (/nowhere/mine.py:law) did not "
+                                              "return within 0 s at tick 5")
+    mark.close()
 
 
 def test_a_signal_is_only_noted_and_acted_on_where_the_supervisor_checks() -> None:

@@ -624,3 +624,73 @@ def test_pool_workers_leave_ctrl_c_to_the_parent(tmp_path):
     assert proc.returncode == 0, err
     assert workers, "no pool worker found"
     assert all(ign for _, ign in workers), workers
+
+
+# ---- failed runs -----------------------------------------------------------------------------
+
+FAILING_LAWS = """
+import os, sys
+def exits(x):
+    if x.tick >= 20:
+        sys.exit(0)
+    return [0.0, 0.0, 0.0]
+def ends(x):
+    if x.tick >= 20:
+        os._exit(0)
+    return [0.0, 0.0, 0.0]
+def fine(x):
+    return [0.0, 0.0, 0.0]
+"""
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_failing_laws_are_named_the_others_done_and_the_sweep_exits_4(tmp_path, jobs):
+    """A law that calls sys.exit(0) or os._exit(0) (which used to end a --jobs 1 sweep with
+    exit 0 after 0 runs, and to hang a --jobs 2 one) fails its runs: each is named with its
+    point and seed, the others are done, results.csv has them alone, and the exit is 4."""
+    laws = tmp_path / "laws.py"
+    laws.write_text(FAILING_LAWS)
+    specs = [f"{laws}:exits", f"{laws}:ends", f"{laws}:fine"]
+    sweep_file = write(tmp_path, f'duration = 0.05\nrepeats = 2\n[grid]\n"controller.law" = '
+                                 f'{json.dumps(specs)}\n')
+    out = tmp_path / "out"
+    p = cli("sweep", sweep_file, "--out", out, "--jobs", jobs, "--engine", "inprocess",
+            "--no-report", timeout=300)
+    assert p.returncode == 4, (p.returncode, p.stdout, p.stderr)
+    assert "Traceback" not in p.stderr, p.stderr
+    assert "2 runs done now, 0 already done, 4 failed" in p.stdout
+    named = [line for line in p.stderr.splitlines() if line.startswith("error: run ")]
+    assert len(named) == 4, p.stderr
+    for seed in (1, 2):
+        assert any(f"seed {seed}): agent 2's law ({laws}:exits) called sys.exit(0) at tick 20"
+                   in line for line in named), named
+        assert any(f"seed {seed}): agent 2's law ({laws}:ends) ended its process at tick 20: "
+                   f"exited with code 0" in line for line in named), named
+    assert p.stderr.splitlines()[-1].startswith("error: 4 of 6 runs failed")
+    rows = read_rows(out)
+    assert sorted(r["controller.law"] for r in rows) == [specs[2]] * 2
+    for d in run_dirs(out):
+        s = json.loads((d / "summary.json").read_text())
+        if s.get("failure"):  # what the failed run recorded is kept, and it is run again
+            assert s["ticks"] == 20 and not (d / "done").exists()
+            assert len(np.load(d / "trajectory.npz")["t"]) == 20
+
+
+def dies_on_b(item: tuple, keep: str) -> list:
+    """A work function for run_items whose worker dies on item 'b' (module level: the pool's
+    workers import it)."""
+    if item[1][1] == "b":
+        os._exit(1)
+    return [(item[1][1], None)]
+
+
+def test_a_dying_worker_does_not_hang_the_pool_and_is_named():
+    """A worker process that dies breaks the pool: the items not done run again one at a
+    time, the one that kills its worker is named failed, the others are done."""
+    got: dict[str, str | None] = {}
+    items = [("one", ("", name, "inprocess")) for name in ("a", "b", "c", "d")]
+    sweep_mod.run_items(items, 2, on_result=lambda d, why: got.__setitem__(d, why),
+                        work=dies_on_b)
+    assert sorted(got) == ["a", "b", "c", "d"]
+    assert got["b"] is not None and "worker process died" in got["b"]
+    assert [got[k] for k in "acd"] == [None, None, None]

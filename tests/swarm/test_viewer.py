@@ -375,3 +375,88 @@ def test_a_viewer_process_under_authentication_is_refused(tmp_path: Path, capsys
                             monkeypatch)
         assert code == 2 and len(lines) == 1 and "[transport.auth]" in lines[0], lines
         assert not (tmp_path / "r").exists()
+
+
+def test_swarm_view_hints_name_its_own_flag(tmp_path: Path, capsys, monkeypatch) -> None:
+    """swarm view's option is --viewer: its hints name it, not swarm up's --view."""
+    if importlib.util.find_spec("rerun") is None:
+        pytest.skip("the view extra is not installed")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    (tmp_path / "config.toml").write_text(config_mod.dumps(config_mod.load(PAPER)))
+    (tmp_path / "trajectory.npz").write_bytes(b"")
+    code, lines = _main(["view", str(tmp_path)], capsys, monkeypatch)
+    assert code == 2 and lines == [
+        "error: --viewer: the native viewer needs a display (DISPLAY is not set): use "
+        "--viewer web and open its page in a browser"], lines
+    code, lines = _main(["view", str(tmp_path), "--viewer", "rerun+http://127.0.0.1:1/proxy"],
+                        capsys, monkeypatch)
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: --viewer: "), lines
+    assert "--view " not in lines[0] and "use --viewer native" in lines[0], lines
+
+
+def _group_alive(pgid: int) -> list[str]:
+    alive = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        if fields[0] != "Z" and (int(fields[2]) == pgid or int(fields[3]) == pgid):
+            alive.append(stat[:stat.rindex(")") + 1])
+    return alive
+
+
+@pytest.mark.slow
+def test_the_web_viewer_of_a_replay_serves_until_ctrl_c(short_run: Path, tmp_path: Path) -> None:
+    """swarm view RUN --viewer web, without a terminal: the address it prints stays served
+    (it was dead about 3 s later) until SIGINT, which ends it and its Rerun server, exit 0."""
+    import re
+    import signal
+    import socket
+    import time
+
+    pytest.importorskip("rerun")
+    from swarm.apps.view import analytics_off
+
+    env = {**analytics_off(tmp_path / "rerun-config"), "PYTHONPATH": str(ROOT)}
+    err = tmp_path / "view.err"
+    with open(err, "w") as f:
+        proc = subprocess.Popen([sys.executable, "-m", "swarm", "view", str(short_run / "paper"),
+                                 "--viewer", "web"], cwd=ROOT, env=env, stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=f, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (m := re.search(r"web viewer: http://127\.0\.0\.1:(\d+)/", err.read_text())):
+            assert proc.poll() is None, err.read_text()
+            assert time.monotonic() < deadline, err.read_text()
+            time.sleep(0.05)  # polling its output, not a synchronization by delay
+        port = int(m.group(1))
+        deadline = time.monotonic() + 120
+        while "stays at" not in err.read_text():  # the replay is logged: now it only serves
+            assert proc.poll() is None, err.read_text()
+            assert time.monotonic() < deadline, err.read_text()
+            time.sleep(0.05)
+        served_since = time.monotonic()
+        connects = 0
+        while time.monotonic() - served_since < 6.0:  # connect again and again for 6 s
+            with socket.create_connection(("127.0.0.1", port), timeout=5):
+                connects += 1
+            assert proc.poll() is None, err.read_text()
+            time.sleep(0.2)
+        assert connects >= 5
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=60) == 0, err.read_text()
+        deadline = time.monotonic() + 30
+        while (left := _group_alive(proc.pid)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not left, left
+        with pytest.raises(OSError):
+            socket.create_connection(("127.0.0.1", port), timeout=2).close()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
