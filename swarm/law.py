@@ -97,6 +97,13 @@ def _is_file(where: str) -> bool:
     return where.endswith(".py") or "/" in where or "\\" in where
 
 
+#: Whether load() first imports a law's module in a helper process (Hosted), so that a module
+#: that ends its process (os._exit, a crash) or hangs while it is imported is a config error
+#: instead of ending or holding the command. Off in that helper and in the processes that
+#: swarm up spawns (it checked already).
+PROBE = "SWARM_SUPERVISOR_PID" not in os.environ
+
+
 def load(spec: str) -> Law:
     """The function ``spec`` names; ValueError with one line saying what is wrong."""
     if spec in _loaded:
@@ -104,11 +111,18 @@ def load(spec: str) -> Law:
     where, sep, name = spec.rpartition(":")
     if not sep or not where or not name.isidentifier():
         raise ValueError("expected 'path/to/file.py:function' or 'package.module:function'")
+    if _is_file(where) and not Path(where).is_file():
+        raise ValueError(f"{where}: no such file")
+    if PROBE:
+        try:
+            Hosted(spec).close()
+        except LawError as err:
+            if err.what == "could not be loaded in its process":
+                raise ValueError(err.detail) from None  # load()'s own message, from there
+            raise ValueError(f"importing {where} {err}") from None
     module_spec = None
     if _is_file(where):
         path = Path(where)
-        if not path.is_file():
-            raise ValueError(f"{where}: no such file")
         mod_name = f"swarm_user_law_{abs(hash(str(path.resolve())))}"
         module_spec = importlib.util.spec_from_file_location(mod_name, path)
         if module_spec is None or module_spec.loader is None:
@@ -375,30 +389,34 @@ class Direct:
 # which stay the user's for print()). A request is one packed LawInput; a reply is b"u" and 3
 # float64, or b"e" and a JSON [what, detail].
 
-_REQUEST = struct.Struct("<qq26dB")
+_HEAD_IN = struct.Struct("<qqq")  # agent, tick, which optional fields are None
+_FLOATS = 26
+_REQUEST_SIZE = _HEAD_IN.size + 8 * _FLOATS
 _REPLY_U = struct.Struct("<3d")
 _HEAD = struct.Struct("<cI")
+_NO_OMEGA = np.zeros(3)
 
 
 def _pack(x: LawInput) -> bytes:
     none = (x.omega is None) | (x.a_max is None) << 1 | (x.d_dot is None) << 2
-    omega = (0.0, 0.0, 0.0) if x.omega is None else x.omega
-    return _REQUEST.pack(x.agent, x.tick, x.t, *x.e, *x.nu, x.age, *x.e_star, *omega,
-                         *x.u_neighbour, x.kp, x.kv, x.ko, x.eta, x.r, x.d_floor,
-                         0.0 if x.a_max is None else x.a_max, x.dt,
-                         0.0 if x.d_dot is None else x.d_dot, none)
+    vectors = np.concatenate((x.e, x.nu, x.e_star, _NO_OMEGA if x.omega is None else x.omega,
+                              x.u_neighbour, (x.t, x.age, x.kp, x.kv, x.ko, x.eta, x.r,
+                                              x.d_floor, 0.0 if x.a_max is None else x.a_max,
+                                              x.dt, 0.0 if x.d_dot is None else x.d_dot)))
+    return _HEAD_IN.pack(x.agent, x.tick, none) + vectors.astype(float, copy=False).tobytes()
 
 
 def _unpack(data: bytes) -> LawInput:
-    v = _REQUEST.unpack(data)
-    agent, tick, t = v[0], v[1], v[2]
-    f = np.array(v[3:28], dtype=float)
-    none = v[28]
-    return LawInput(agent=agent, tick=tick, t=t, e=f[0:3].copy(), nu=f[3:6].copy(), age=f[6],
-                    e_star=f[7:10].copy(), omega=None if none & 1 else f[10:13].copy(),
-                    u_neighbour=f[13:16].copy(), kp=f[16], kv=f[17], ko=f[18], eta=f[19],
-                    r=f[20], d_floor=f[21], a_max=None if none & 2 else f[22], dt=f[23],
-                    d_dot=None if none & 4 else f[24])
+    agent, tick, none = _HEAD_IN.unpack_from(data)
+    f = np.frombuffer(data, dtype=np.float64, count=_FLOATS, offset=_HEAD_IN.size).copy()
+    s = f[15:].tolist()
+    x = LawInput.__new__(LawInput)  # a frozen dataclass: its fields filled as its __init__ does
+    x.__dict__.update(
+        agent=agent, tick=tick, t=s[0], e=f[0:3], nu=f[3:6], age=s[1], e_star=f[6:9],
+        omega=None if none & 1 else f[9:12], u_neighbour=f[12:15], kp=s[2], kv=s[3], ko=s[4],
+        eta=s[5], r=s[6], d_floor=s[7], a_max=None if none & 2 else s[8], dt=s[9],
+        d_dot=None if none & 4 else s[10])
+    return x
 
 
 def _die_with_parent(parent: int) -> None:
@@ -416,7 +434,9 @@ def _die_with_parent(parent: int) -> None:
 def _serve(spec: str, rfd: int, wfd: int, parent: int) -> None:
     """The helper process: load the law, say so, then answer requests until the pipe
     closes."""
+    global PROBE
     _die_with_parent(parent)
+    PROBE = False
 
     def reply(kind: bytes, body: bytes) -> None:
         os.write(wfd, _HEAD.pack(kind, len(body)) + body)
@@ -430,7 +450,7 @@ def _serve(spec: str, rfd: int, wfd: int, parent: int) -> None:
         error(LawError("could not be loaded in its process", _one_line(str(exc))))
         return
     reply(b"r", b"")
-    size = _REQUEST.size
+    size = _REQUEST_SIZE
     reader = os.fdopen(rfd, "rb", buffering=0)
     while True:
         data = b""
@@ -460,6 +480,9 @@ class Hosted:
         self.limit = call_limit() if limit is None else limit
         req_r, self._req = os.pipe()
         self._rep, rep_w = os.pipe()
+        self._buf = b""
+        self._poll = select.poll()
+        self._poll.register(self._rep, select.POLLIN)
         code = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); import sys, json; "
                 "sys.path[:] = json.loads(sys.argv[1]); from swarm.law import _serve; "
                 "_serve(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]))")
@@ -472,7 +495,7 @@ class Hosted:
             os.close(req_r)
             os.close(rep_w)
         try:
-            self._reply(START_LIMIT, "did not load within")
+            self._reply(START_LIMIT, "did not finish within")
         except BaseException:
             self.close()
             raise
@@ -497,18 +520,19 @@ class Hosted:
         return body
 
     def _read(self, n: int, deadline: float, limit: float, late: str) -> bytes:
-        data = b""
-        while len(data) < n:
+        """``n`` bytes of the helper's replies (what came beyond them is kept for the next)."""
+        while len(self._buf) < n:
             left = deadline - time.monotonic()
             if left <= 0:
                 self.proc.kill()
                 raise LawError(f"{late} {limit:g} s")
-            if not select.select([self._rep], [], [], left)[0]:
+            if not self._poll.poll(max(1, int(left * 1000) + 1)):
                 continue  # the deadline is checked above
-            chunk = os.read(self._rep, n - len(data))
+            chunk = os.read(self._rep, 65536)
             if not chunk:
                 raise self._ended()
-            data += chunk
+            self._buf += chunk
+        data, self._buf = self._buf[:n], self._buf[n:]
         return data
 
     def _ended(self) -> BaseException:

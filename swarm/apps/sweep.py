@@ -388,14 +388,22 @@ def run_one(args: tuple[str, str, str], keep: str = "all") -> dict:
         import subprocess
         import sys
 
-        # --force: a run interrupted mid-way left its partial files; it runs again from the start
-        proc = subprocess.run([sys.executable, "-m", "swarm", "up", str(out / "config.toml"),
-                               "--out", str(out), "--no-plots", "--no-live", "--force"],
-                              capture_output=True, text=True)
+        import tempfile
+
+        # --force: a run interrupted mid-way left its partial files; it runs again from the
+        # start. Its output goes to a file, not to memory (a law may print on every call),
+        # and only the end of stderr is read, where the run's own lines are.
+        with tempfile.TemporaryFile() as err:
+            proc = subprocess.run([sys.executable, "-m", "swarm", "up", str(out / "config.toml"),
+                                   "--out", str(out), "--no-plots", "--no-live", "--force"],
+                                  stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err)
+            err.seek(max(0, err.seek(0, os.SEEK_END) - 65536))
+            tail = err.read().decode(errors="replace")
         if proc.returncode != 0 or not (out / "summary.json").exists():
-            errors = [line[len("error: "):] for line in proc.stderr.splitlines()
+            errors = [line[len("error: "):] for line in tail.splitlines()
                       if line.startswith("error: ")]
-            why = errors[0] if errors else f"swarm up exited with code {proc.returncode}"
+            why = (errors[0].removesuffix("; ending the run") if errors
+                   else f"swarm up exited with code {proc.returncode}")
             raise RunFailure(config_mod.clip(" ".join(why.split()), 500))
         summary = json.loads((out / "summary.json").read_text())
     prune(out, keep)

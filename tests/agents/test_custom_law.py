@@ -80,12 +80,20 @@ def test_module_form(tmp_path, monkeypatch):
     ("examples/custom_law.py", "expected 'path/to/file.py:function'"),
     ("no_such_module_xyz:law", "cannot import no_such_module_xyz"),
     ("broken.py:law", "importing"),
+    ("broken.py:law raise ValueError('mine')", "failed: ValueError: mine"),
+    ("broken.py:law raise KeyboardInterrupt", "failed: KeyboardInterrupt"),
+    ("broken.py:law import sys; sys.exit(0)", "failed: SystemExit: 0"),
+    ("broken.py:law import os; os._exit(0)", "ended its process: exited with code 0"),
 ])
 def test_bad_law_is_a_config_error(tmp_path, monkeypatch, spec, fragment):
+    """A module that raises (KeyboardInterrupt, SystemExit included) or ends its process
+    while it is imported is a config error: it used to end swarm up with exit 0, or as if
+    interrupted."""
     monkeypatch.chdir(ROOT)
     if spec.startswith("broken"):
         monkeypatch.chdir(tmp_path)
-        (tmp_path / "broken.py").write_text("raise RuntimeError('at import')\n")
+        spec, _, body = spec.partition(" ")
+        (tmp_path / "broken.py").write_text((body or "raise RuntimeError('at import')") + "\n")
     with pytest.raises(ConfigError) as err:
         config.load(PAPER, [f"controller.law={spec}"])
     assert str(err.value).startswith("controller.law:"), str(err.value)
@@ -268,20 +276,40 @@ def test_swarm_up_with_the_example_law(tmp_path, engine):
     assert np.max(np.abs(p - p_ref)) <= 1e-12
 
 
+UP_FAILURES = [FAILURES[0], FAILURES[1], FAILURES[3], FAILURES[5], FAILURES[6], FAILURES[7]]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("engine", ["processes", "inprocess"])
-def test_swarm_up_failing_law_exits_4(tmp_path, engine):
+@pytest.mark.parametrize("what, fragment", UP_FAILURES, ids=[w[:16] for w, _ in UP_FAILURES])
+def test_swarm_up_failing_law_exits_4(tmp_path, engine, what, fragment):
+    """Through `swarm up`, in both engines: exit 4, the last error line is the law's (agent,
+    tick, cause; it was "agent 2 (pid ...) exited with code 1" under processes), no verdict
+    in the final lines but the ticks recorded, and the record kept, marked failed."""
     law = tmp_path / "failing.py"
-    law.write_text(FAILING.format(what="raise ZeroDivisionError('my bad')"))
+    law.write_text(FAILING.format(what=what))
     out = tmp_path / "run"
-    proc = cli("up", str(PAPER), "--set", f"controller.law={law}:law", "--set",
-               "run.duration=1.0", "--engine", engine, "--out", str(out), "--no-plots",
-               "--no-live")
-    assert proc.returncode == 4, (proc.returncode, proc.stderr)
+    proc = subprocess.run(
+        [sys.executable, "-m", "swarm", "up", str(PAPER), "--set", f"controller.law={law}:law",
+         "--set", "run.duration=0.2", "--engine", engine, "--out", str(out), "--no-plots",
+         "--no-live"], capture_output=True, text=True, cwd=ROOT, timeout=300,
+        env={**os.environ, "SWARM_LAW_TIMEOUT": "1", "COLUMNS": "200"})
+    assert proc.returncode == 4, (proc.returncode, proc.stdout, proc.stderr)
     assert "Traceback" not in proc.stderr
-    assert "agent 2's law (" in proc.stderr
-    assert "raised ZeroDivisionError at tick 30: my bad" in proc.stderr
-    assert (out / "trajectory.npz").exists()
+    errors = [x for x in proc.stderr.splitlines() if x.startswith("error: ")]
+    # every follower fails at tick 30: in processes the first to report is named
+    agent = errors[-1][len("error: agent "):][:1] if errors else "?"
+    line = f"agent {agent}'s law ({law}:law) {fragment}"
+    assert agent in "234" and errors[-1].startswith(f"error: {line}"), proc.stderr
+    assert "collision" not in proc.stdout and "speed unknown" not in proc.stdout, proc.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failure"].startswith(line), summary["failure"]
+    ticks = len(np.load(out / "trajectory.npz")["t"])
+    assert ticks == summary["ticks"] <= 30
+    if engine == "processes":  # the final lines: it failed, and what was recorded
+        assert f"FAILED: the run did not finish, {ticks} of 201 ticks recorded" in proc.stdout
+    else:
+        assert errors[-1].endswith(f"({ticks} of 201 ticks recorded in {out})"), errors[-1]
 
 
 @pytest.mark.slow

@@ -676,6 +676,28 @@ def test_failing_laws_are_named_the_others_done_and_the_sweep_exits_4(tmp_path, 
             assert len(np.load(d / "trajectory.npz")["t"]) == 20
 
 
+def test_a_failed_processes_run_is_not_done(tmp_path):
+    """Under --engine processes a run whose swarm up exits 4 (a law that raised) is a failed
+    run named with its cause, not a done one (its partial summary.json was taken as done)."""
+    laws = tmp_path / "laws.py"
+    laws.write_text("def bad(x):\n    if x.tick >= 20:\n        1 / 0\n    return [0.0, 0.0, 0.0]\n"
+                    "def fine(x):\n    return [0.0, 0.0, 0.0]\n")
+    specs = [f"{laws}:bad", f"{laws}:fine"]
+    sweep_file = write(tmp_path, f'duration = 0.05\n[grid]\n"controller.law" = '
+                                 f'{json.dumps(specs)}\n')
+    out = tmp_path / "out"
+    p = cli("sweep", sweep_file, "--out", out, "--jobs", 1, "--engine", "processes",
+            "--no-report", timeout=300)
+    assert p.returncode == 4, (p.returncode, p.stdout, p.stderr)
+    assert "1 runs done now, 0 already done, 1 failed" in p.stdout
+    named = [line for line in p.stderr.splitlines() if line.startswith("error: run ")]
+    assert len(named) == 1, p.stderr
+    cause = named[0].partition("seed 1): ")[2]  # any follower may be the first to report
+    assert cause in [f"agent {i}'s law ({laws}:bad) raised ZeroDivisionError at tick 20: "
+                     f"division by zero" for i in (2, 3, 4)], named
+    assert [r["controller.law"] for r in read_rows(out)] == [specs[1]]
+
+
 def dies_on_b(item: tuple, keep: str) -> list:
     """A work function for run_items whose worker dies on item 'b' (module level: the pool's
     workers import it)."""
