@@ -450,8 +450,9 @@ def summary_lines(s: dict, width: int) -> list[str]:
     how far an interrupted run got; a realtime run's timing. A run that failed (``failure``)
     has no verdict: it says so, and what was recorded."""
     if s.get("failure"):
-        return lay_out([f"FAILED: the run did not finish, {s['ticks']} of "
-                        f"{s['ticks_expected']} ticks recorded (no verdict)"], width)
+        failed = (f"FAILED: the run did not finish, {s['ticks']} of {s['ticks_expected']} "
+                  f"ticks recorded (no verdict)")
+        return lay_out([failed], width)
     ordered = sorted(s["min_d"].items(), key=lambda kv: kv[1])
     mins = ", ".join(f"d{k} {v:.3f}" for k, v in (ordered if len(ordered) <= 6 else ordered[:3]))
     if len(ordered) > 6:
