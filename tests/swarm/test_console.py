@@ -53,6 +53,15 @@ def test_an_interrupted_run_says_where_and_how_fast() -> None:
     assert "interrupted at tick 8852 of 20001, 1023 ticks/s" in cli.summary_lines(s, 80)[-1]
 
 
+def test_a_failed_run_says_so_and_what_was_recorded_not_a_verdict() -> None:
+    """A run that failed (its ticks' edges kept d_i > 0 only because it stopped) gets no "no
+    collision" verdict and no "speed unknown": it says it failed and how far it got."""
+    s = {**SUMMARY, "ticks": 11, "ticks_per_second": None,
+         "failure": "agent 2's law (x.py:law) raised ZeroDivisionError at tick 20: boom"}
+    lines = cli.summary_lines(s, 80)
+    assert lines == ["FAILED: the run did not finish, 11 of 20001 ticks recorded (no verdict)"]
+
+
 def test_a_realtime_run_prints_its_timing_and_warns_past_one_percent(capsys) -> None:
     late = {**SUMMARY, "late_ticks_fraction": 0.13, "lateness_s": {"p99": 0.257}}
     cli._print_summary("runs/x", late)
