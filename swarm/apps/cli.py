@@ -426,7 +426,7 @@ def _run(engine: Engine, cfg: dict, directory: Path, run_id: Optional[str], list
                 summary = inprocess.run(cfg, directory, view_url=view_url,
                                         on_interrupt=_ignore_interrupts)
             except RunFailure as exc:  # what was recorded is written; the run failed
-                fail(f"{exc} (recorded up to there in {clip_path(directory)})", 4)
+                fail(f"{exc} ({_recorded(directory)})", 4)
             except RunInterrupted as stop:  # what was recorded is written: say where it got
                 summary = stop.summary
                 code = 128 + signal.SIGTERM if _terminated else 130
@@ -452,13 +452,26 @@ def _run(engine: Engine, cfg: dict, directory: Path, run_id: Optional[str], list
     return summary, code
 
 
+def _recorded(directory: Path) -> str:
+    """What a failed run left: "20 of 201 ticks recorded in DIR"."""
+    import json
+
+    try:
+        s = json.loads((directory / "summary.json").read_text())
+        return f"{s['ticks']} of {s['ticks_expected']} ticks recorded in {clip_path(directory)}"
+    except (OSError, ValueError, KeyError, TypeError):
+        return f"nothing recorded in {clip_path(directory)}"
+
+
 VIEW_KINDS = ("native", "web")
 
 
-def check_view(kind: str, cfg: Optional[dict], processes: bool = False) -> None:
+def check_view(kind: str, cfg: Optional[dict], processes: bool = False,
+               flag: str = "--view") -> None:
     """Exit 2 unless a 3-D view of ``kind`` can be had: rerun-sdk installed, ``kind`` one of
     native, web or a loopback Rerun URL, a display for native, no [transport.auth] for the
-    viewer process (the users file has no viewer user)."""
+    viewer process (the users file has no viewer user). ``flag``: the command's option that
+    gave ``kind``, which the messages name."""
     from swarm.roles.viewer.viewer import missing
 
     problem = missing()
@@ -467,12 +480,12 @@ def check_view(kind: str, cfg: Optional[dict], processes: bool = False) -> None:
     if kind not in VIEW_KINDS:
         from swarm.apps.view import url_problem
 
-        problem = url_problem(kind)
+        problem = url_problem(kind, flag)
         if problem:
-            fail(f"--view: {problem}")
+            fail(f"{flag}: {problem}")
     if kind == "native" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        fail("--view: the native viewer needs a display (DISPLAY is not set): use --view web "
-             "and open its page in a browser")
+        fail(f"{flag}: the native viewer needs a display (DISPLAY is not set): use {flag} web "
+             f"and open its page in a browser")
     if processes and cfg is not None:
         check_viewer_auth(cfg, "--view")
 
@@ -484,12 +497,12 @@ def check_viewer_auth(cfg: dict, what: str) -> None:
              f"file; use --engine inprocess, or run without it and replay with swarm view")
 
 
-def start_view(kind: str):
+def start_view(kind: str, flag: str = "--view"):
     """Start the Rerun viewer or server for ``kind`` (exit 4 if it cannot start)."""
     from swarm.apps.view import start
 
     try:
-        sink = start(kind)
+        sink = start(kind, flag)
     except RuntimeError as exc:
         fail(str(exc), 4)
     if sink.page:
@@ -517,7 +530,12 @@ def summary_lines(s: dict, width: int) -> list[str]:
     """The final lines of a run, laid out for a terminal ``width`` wide: the verdict on the
     edges (a collision is some d_i <= 0) and, apart, the pairs of agents that are not
     neighbours and came within r (the paper does not cover them); tracking; the run's speed,
-    how far an interrupted run got; a realtime run's timing."""
+    how far an interrupted run got; a realtime run's timing. A run that failed (``failure``)
+    has no verdict: it says so, and what was recorded."""
+    if s.get("failure"):
+        failed = (f"FAILED: the run did not finish, {s['ticks']} of {s['ticks_expected']} "
+                  f"ticks recorded (no verdict)")
+        return lay_out([failed], width)
     ordered = sorted(s["min_d"].items(), key=lambda kv: kv[1])
     mins = ", ".join(f"d{k} {v:.3f}" for k, v in (ordered if len(ordered) <= 6 else ordered[:3]))
     if len(ordered) > 6:
@@ -571,8 +589,8 @@ def _print_summary(directory: Path, s: dict) -> None:
         con.print(f"no trajectory recorded -> {directory}", style="red", markup=False)
         return
     for line in summary_lines(s, con.width):
-        style = "red" if line.startswith(("COLLISION", "DIVERGED", "NO VERDICT")) else \
-            "green" if line.startswith("no collision") else None
+        style = "red" if line.startswith(("COLLISION", "DIVERGED", "NO VERDICT", "FAILED")) \
+            else "green" if line.startswith("no collision") else None
         con.print(line, style=style, markup=False, soft_wrap=True)
     con.print(f"run directory: {directory}", markup=False, soft_wrap=True)
     late = s.get("late_ticks_fraction")
@@ -688,10 +706,10 @@ def view(
             fail(f"--save {clip_path(save)}: its folder does not exist")
         check_target("--save", save, force)
     else:
-        check_view(viewer, None)
+        check_view(viewer, None, flag="--viewer")
     from swarm.apps.view import replay
 
-    sink = start_view(viewer) if save is None else None
+    sink = start_view(viewer, "--viewer") if save is None else None
     try:
         done = replay(run_dir, overlay, save, sink.url if sink else None, given)
         for name, what in done.items():
@@ -700,7 +718,7 @@ def view(
         if save is not None:
             typer.echo(f"recording: {save}")
         else:
-            sink.hold()
+            sink.hold(always=True)  # serving the replay is the command's job: until Ctrl-C
     except (OSError, ValueError, RuntimeError) as exc:  # ConfigError is a ValueError
         fail(f"{clip_path(run_dir)}: cannot replay it ({clip(str(exc), 300)})", 4)
     finally:
@@ -806,7 +824,8 @@ def sweep(
                          f"--out {clip_path(out)}: ", "choose another --out")
     try:
         if client is None:
-            ran, skipped = sweep_mod.execute(sw, out, jobs, engine.value, keep=keep_runs.value)
+            ran, skipped, failed = sweep_mod.execute(sw, out, jobs, engine.value,
+                                                     keep=keep_runs.value)
         else:
             ran, skipped, failed = cluster_mod.execute(sw, out, client, engine.value,
                                                        keep_runs.value)
@@ -848,10 +867,14 @@ def margin(
     except ConfigError as exc:
         fail(f"{clip_path(margin_file)}: {exc}" if exc.path else str(exc))
     prepare_out(out, None, config=margin_file, kind="margin search")
+    from swarm.errors import RunFailure
+
     try:
         margin_mod.execute(m, out, jobs, say=lambda line: typer.echo(line, err=True))
     except OSError as exc:
         fail(_cannot_finish(out, exc, "the margin search"), 4)
+    except RunFailure as exc:  # a run with no result: the search cannot go on
+        fail(f"the margin search stopped: {exc}", 4)
     typer.echo((out / "margin.md").read_text().rstrip())
     typer.echo(f"table: {out / 'margin.md'}  figure: {out / 'margin.png'}")
 

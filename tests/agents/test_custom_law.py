@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -79,12 +80,20 @@ def test_module_form(tmp_path, monkeypatch):
     ("examples/custom_law.py", "expected 'path/to/file.py:function'"),
     ("no_such_module_xyz:law", "cannot import no_such_module_xyz"),
     ("broken.py:law", "importing"),
+    ("broken.py:law raise ValueError('mine')", "failed: ValueError: mine"),
+    ("broken.py:law raise KeyboardInterrupt", "failed: KeyboardInterrupt"),
+    ("broken.py:law import sys; sys.exit(0)", "failed: SystemExit: 0"),
+    ("broken.py:law import os; os._exit(0)", "ended its process: exited with code 0"),
 ])
 def test_bad_law_is_a_config_error(tmp_path, monkeypatch, spec, fragment):
+    """A module that raises (KeyboardInterrupt, SystemExit included) or ends its process
+    while it is imported is a config error: it used to end swarm up with exit 0, or as if
+    interrupted."""
     monkeypatch.chdir(ROOT)
     if spec.startswith("broken"):
         monkeypatch.chdir(tmp_path)
-        (tmp_path / "broken.py").write_text("raise RuntimeError('at import')\n")
+        spec, _, body = spec.partition(" ")
+        (tmp_path / "broken.py").write_text((body or "raise RuntimeError('at import')") + "\n")
     with pytest.raises(ConfigError) as err:
         config.load(PAPER, [f"controller.law={spec}"])
     assert str(err.value).startswith("controller.law:"), str(err.value)
@@ -100,33 +109,147 @@ def test_custom_law_with_cbf_qp_is_a_config_error(monkeypatch):
 
 
 FAILING = """
-import math
+import ctypes, math, os, signal, sys, time
+class Unfloatable:
+    def __float__(self):
+        raise RuntimeError("no float for you")
 def law(x):
-    if x.tick >= 300:
+    if x.tick >= 30:
         {what}
     return [0.0, 0.0, 0.0]
 """
 
+# (what the law does at tick 30, the line's text after "agent 2's law (SPEC) ")
+FAILURES = [
+    ("raise ZeroDivisionError('my bad')", "raised ZeroDivisionError at tick 30: my bad"),
+    ("sys.exit(0)", "called sys.exit(0) at tick 30"),
+    ("raise KeyboardInterrupt", "raised KeyboardInterrupt at tick 30"),
+    ("os._exit(0)", "ended its process at tick 30: exited with code 0"),
+    ("os.kill(os.getpid(), signal.SIGKILL)", "ended its process at tick 30: killed by SIGKILL"),
+    ("ctypes.string_at(0)", "ended its process at tick 30: killed by SIGSEGV"),
+    ("while True: pass", "did not return within 1 s at tick 30"),
+    ("return [Unfloatable(), 0.0, 0.0]",
+     "returned list at tick 30: expected 3 numbers (RuntimeError: no float for you)"),
+    ("return ['a', 'b', 'c']", "returned list at tick 30: expected 3 numbers"),
+    ("return [1.0, 2.0]", "returned [1. 2.] at tick 30: expected 3 numbers"),
+]
 
-@pytest.mark.parametrize("what, fragment", [
-    ("raise ZeroDivisionError('my bad')", "raised ZeroDivisionError: my bad"),
-    ("return [1.0, 2.0]", "expected 3 numbers"),
-])
-def test_failing_law_ends_the_run_keeping_the_record(tmp_path, what, fragment):
+
+@pytest.mark.parametrize("what, fragment", FAILURES, ids=[w[:24] for w, _ in FAILURES])
+def test_failing_law_ends_the_run_keeping_the_record(tmp_path, monkeypatch, what, fragment):
+    """However a law fails (a raise, an exit, a crash of its process, a call past the limit, a
+    result that is no 3 numbers), the in-process run ends with one line naming the agent, the
+    tick and the cause, and keeps the 30 ticks before, marked failed."""
+    monkeypatch.setenv("SWARM_LAW_TIMEOUT", "1")
     law = tmp_path / "failing.py"
     law.write_text(FAILING.format(what=what))
-    cfg = config.load(PAPER, ["run.duration=0.5", f"controller.law={law}:law"])
+    cfg = config.load(PAPER, ["run.duration=0.1", f"controller.law={law}:law"])
     out = tmp_path / "run"
     out.mkdir()
     with pytest.raises(RunFailure) as err:
         inprocess.run(cfg, out)
     message = str(err.value)
-    assert message.startswith("agent 2, tick 300: controller.law"), message
-    assert fragment in message
+    assert message.startswith(f"agent 2's law ({law}:law) {fragment}"), message
+    assert "\n" not in message
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failure"] == message
-    assert 250 < summary["ticks"] < 501  # what ran before it is kept
-    assert len(np.load(out / "trajectory.npz")["t"]) == summary["ticks"]
+    assert summary["ticks"] == 30  # what ran before it is kept
+    assert len(np.load(out / "trajectory.npz")["t"]) == 30
+
+
+def test_a_real_interrupt_inside_a_law_interrupts_the_run(tmp_path):
+    """Ctrl-C while the law computes (here: waits) is the user's interrupt, not the law's
+    failure: the run is interrupted as any other, keeping its ticks."""
+    import signal
+    import threading
+    import time
+
+    from swarm.errors import RunInterrupted
+
+    inside = tmp_path / "inside"
+    law = tmp_path / "slow.py"
+    law.write_text(FAILING.format(what=f"open({str(inside)!r}, 'w').close(); time.sleep(60)"))
+    cfg = config.load(PAPER, ["run.duration=0.1", f"controller.law={law}:law"])
+    out = tmp_path / "run"
+    out.mkdir()
+
+    def interrupt() -> None:
+        deadline = time.monotonic() + 60
+        while not inside.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)  # polling for the law's file, not a synchronization by delay
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=interrupt, daemon=True).start()
+    with pytest.raises(RunInterrupted) as got:
+        inprocess.run(cfg, out)
+    assert got.value.summary["interrupted"] is True
+    assert got.value.summary["ticks"] == 30
+
+
+DIRECT = """
+import os, signal
+def own(x):
+    raise KeyboardInterrupt
+def real(x):
+    os.kill(os.getpid(), signal.SIGINT)
+    return [0.0, 0.0, 0.0]
+def swallowed(x):
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+    except KeyboardInterrupt:
+        pass
+    return [0.0, 0.0, 0.0]
+def exits(x):
+    raise SystemExit(3)
+def marked(x):
+    from swarm.law import Mark
+    tick, since = Mark(os.environ["MARK"]).read()
+    return [float(tick), since, 0.0]
+"""
+
+
+def _input(tick: int = 7):
+    from swarm.law import LawInput
+
+    z = np.zeros(3)
+    return LawInput(2, tick, 0.007, z, z, 0.0, z, None, z, 1.0, 1.0, 1.0, 1.0, 0.3, 1e-6, None,
+                    0.001, None)
+
+
+@pytest.mark.parametrize("name, interrupts", [("own", False), ("real", True),
+                                              ("swallowed", True), ("exits", False)])
+def test_direct_law_tells_its_own_interrupt_from_a_real_one(tmp_path, name, interrupts):
+    """In an agent process (swarm.law.Direct) a law raising KeyboardInterrupt or SystemExit
+    fails; a SIGINT that arrives during the call interrupts, even if the law caught it."""
+    from swarm import law as user_law
+
+    (tmp_path / "direct.py").write_text(DIRECT)
+    d = user_law.Direct(f"{tmp_path / 'direct.py'}:{name}")
+    try:
+        if interrupts:
+            with pytest.raises(KeyboardInterrupt):
+                d(_input())
+        else:
+            with pytest.raises(user_law.LawError):
+                d(_input())
+    finally:
+        d.close()
+
+
+def test_direct_law_notes_where_it_is_in_its_mark(tmp_path, monkeypatch):
+    from swarm import law as user_law
+
+    (tmp_path / "direct.py").write_text(DIRECT)
+    mark = user_law.Mark(tmp_path / "mark", create=True)
+    monkeypatch.setenv("MARK", str(mark.path))
+    d = user_law.Direct(f"{tmp_path / 'direct.py'}:marked", str(mark.path))
+    try:
+        u = d(_input(tick=41))
+    finally:
+        d.close()
+    assert u[0] == 41 and 0 <= u[1] < 60  # inside the call: the tick, the time in it
+    assert mark.read() is None  # after it: not in the law
+    mark.close()
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
@@ -152,20 +275,40 @@ def test_swarm_up_with_the_example_law(tmp_path, engine):
     assert np.max(np.abs(p - p_ref)) <= 1e-12
 
 
+UP_FAILURES = [FAILURES[0], FAILURES[1], FAILURES[3], FAILURES[5], FAILURES[6], FAILURES[7]]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("engine", ["processes", "inprocess"])
-def test_swarm_up_failing_law_exits_4(tmp_path, engine):
+@pytest.mark.parametrize("what, fragment", UP_FAILURES, ids=[w[:16] for w, _ in UP_FAILURES])
+def test_swarm_up_failing_law_exits_4(tmp_path, engine, what, fragment):
+    """Through `swarm up`, in both engines: exit 4, the last error line is the law's (agent,
+    tick, cause; it was "agent 2 (pid ...) exited with code 1" under processes), no verdict
+    in the final lines but the ticks recorded, and the record kept, marked failed."""
     law = tmp_path / "failing.py"
-    law.write_text(FAILING.format(what="raise ZeroDivisionError('my bad')"))
+    law.write_text(FAILING.format(what=what))
     out = tmp_path / "run"
-    proc = cli("up", str(PAPER), "--set", f"controller.law={law}:law", "--set",
-               "run.duration=1.0", "--engine", engine, "--out", str(out), "--no-plots",
-               "--no-live")
-    assert proc.returncode == 4, (proc.returncode, proc.stderr)
+    proc = subprocess.run(
+        [sys.executable, "-m", "swarm", "up", str(PAPER), "--set", f"controller.law={law}:law",
+         "--set", "run.duration=0.2", "--engine", engine, "--out", str(out), "--no-plots",
+         "--no-live"], capture_output=True, text=True, cwd=ROOT, timeout=300,
+        env={**os.environ, "SWARM_LAW_TIMEOUT": "1", "COLUMNS": "200"})
+    assert proc.returncode == 4, (proc.returncode, proc.stdout, proc.stderr)
     assert "Traceback" not in proc.stderr
-    assert "agent 2, tick 300: controller.law" in proc.stderr
-    assert "raised ZeroDivisionError: my bad" in proc.stderr
-    assert (out / "trajectory.npz").exists()
+    errors = [x for x in proc.stderr.splitlines() if x.startswith("error: ")]
+    # every follower fails at tick 30: in processes the first to report is named
+    agent = errors[-1][len("error: agent "):][:1] if errors else "?"
+    line = f"agent {agent}'s law ({law}:law) {fragment}"
+    assert agent in "234" and errors[-1].startswith(f"error: {line}"), proc.stderr
+    assert "collision" not in proc.stdout and "speed unknown" not in proc.stdout, proc.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failure"].startswith(line), summary["failure"]
+    ticks = len(np.load(out / "trajectory.npz")["t"])
+    assert ticks == summary["ticks"] <= 30
+    if engine == "processes":  # the final lines: it failed, and what was recorded
+        assert f"FAILED: the run did not finish, {ticks} of 201 ticks recorded" in proc.stdout
+    else:
+        assert errors[-1].endswith(f"({ticks} of 201 ticks recorded in {out})"), errors[-1]
 
 
 @pytest.mark.slow
