@@ -47,13 +47,19 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
         drive.handle_items(role, node.wire(role.inbox, publish, expect, wire_timeout))
         stats: dict = {"mode": cfg["run"]["mode"]}
         start = time.perf_counter()
+
+        def end_frames() -> bytes:
+            """The frames computed so far, then their end (blocking: never dropped), so
+            that a consumer keeps every tick the world made however the run ends."""
+            batcher.flush()
+            end = encode(Control("end", strict_json.dumps({"tick": role.k})))
+            role.pub_frame(end)
+            return end
+
         try:
             if realtime:
                 stats.update(_realtime(node, role, drive.RunClock(node.start_info["t0"])))
-                # the frames' end, never dropped: a consumer whose last frames were dropped
-                # knows the run is over
-                batcher.flush()
-                role.pub_frame(encode(Control("end", strict_json.dumps({"tick": role.k}))))
+                end_frames()  # a consumer whose last frames were dropped knows it is over
             else:
                 drive.lockstep(node, role, stall_timeout,
                                lambda: role.behind() or f"commands of agents "
@@ -62,13 +68,16 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
                 stats.update(wall_time=wall, ticks_per_second=scenario.ticks / wall)
         except Diverged as exc:
             # The run ends here: the frames so far, then the end, in order on each key.
-            batcher.flush()
-            end = encode(Control("end", strict_json.dumps({"tick": role.k})))
-            role.pub_sense(end)
-            role.pub_frame(end)  # (blocking: the end is never dropped)
+            role.pub_sense(end_frames())
             wall = time.perf_counter() - start
             stats.update(diverged=exc.record, ended_at=role.k, wall_time=wall,
                          ticks_per_second=role.k / wall if wall > 0 else None)
+        except BaseException:  # stopped (a failure elsewhere, an interrupt) or failed
+            try:
+                end_frames()
+            except Exception:  # the session may be going: what was sent is kept
+                pass
+            raise
         stats["links"] = {"command": role.world.link_stats()}
         stats["agent_losses"] = role.members.losses
         stats["agent_events"] = role.members.events

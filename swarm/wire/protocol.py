@@ -30,6 +30,11 @@ HISTORY = 2048
 #: it held), and a consumer that stalls, however long, only holds the run back.
 FRAME_WINDOW_BYTES = 1 << 20
 
+#: Seconds a frame consumer still takes frames after a stop, until the world's 'end' (the world
+#: flushes what it computed before it leaves, so a run stopped early keeps every tick it made);
+#: within the supervisor's grace before SIGTERM (3 s).
+FLUSH_GRACE = 1.5
+
 #: Who takes the world's frames and so paces a lockstep run (a viewer, when there is one, too).
 FRAME_CONSUMERS = ("monitor", "recorder")
 

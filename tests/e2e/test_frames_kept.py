@@ -113,3 +113,25 @@ def test_divergence_is_the_same_verdict_in_both_engines(tmp_path: Path, case: st
     assert_same_trajectory(ref, out)
     assert "DIVERGED" in so
     assert_no_leftovers(out, [s["run_id"], str(out)])
+
+
+FAILS = '''
+def law(x):
+    if x.tick >= 30:
+        raise ZeroDivisionError("my bad")
+    return [0.0, 0.0, 0.0]
+'''
+
+
+def test_a_failed_run_keeps_every_tick_before_the_failure(tmp_path: Path) -> None:
+    """A law that raises at tick 30 stops the run; the world flushes the frames it computed
+    before it leaves, so the processes engine keeps the same 30 ticks as the in-process one."""
+    law = tmp_path / "fails.py"
+    law.write_text(FAILS)
+    sets = ["run.duration=1", f"controller.law={law}:law"]
+    code, _, se, ref = run_up(tmp_path / "inprocess", sets, engine="inprocess")
+    assert code == 4, se
+    code, so, se, out = run_up(tmp_path / "processes", sets)
+    assert code == 4, f"stdout:\n{so}\nstderr:\n{se}"
+    assert summary(out)["ticks"] == summary(ref)["ticks"] == 30
+    assert_same_trajectory(ref, out)

@@ -14,6 +14,7 @@ from swarm.safety import Alert
 from swarm.runtime.node import POLL, Node, Stop
 from swarm.scenario import Scenario
 from swarm.wire import codec, keys
+from swarm.wire.protocol import FLUSH_GRACE
 from swarm.wire.codec import encode
 
 #: Seconds between two redraws of the live view.
@@ -94,6 +95,13 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
                     last_line = time.monotonic()
         except Stop as why:
             stopped = str(why)
+            # stopped early: the world flushes the frames it computed, then its 'end'
+            deadline = time.monotonic() + FLUSH_GRACE
+            while not role.done and time.monotonic() < deadline:
+                item = inbox.get(timeout=POLL)
+                while item is not None:
+                    role.handle(*item)
+                    item = inbox.get_nowait()
         finally:
             if view:
                 view.stop()

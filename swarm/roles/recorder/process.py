@@ -3,6 +3,7 @@ run's journal, out of the world's hot loop."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 from swarm.bus.security import zenoh_settings
@@ -15,6 +16,7 @@ from swarm.wire import keys
 from swarm.wire import codec
 from swarm.wire.codec import encode, end_tick, next_frames
 from swarm.wire.messages import WireError
+from swarm.wire.protocol import FLUSH_GRACE
 
 
 def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str],
@@ -35,31 +37,40 @@ def main(cfg: dict, run_id: str, out: Path, listen: list[str], connect: list[str
         written = 0  # ticks journaled, or skipped (realtime drops them: counted in missing)
         missing = 0
         ended = ticks  # the world's 'end', where it ended the run before its last tick
+
+        def take(payload: bytes) -> None:
+            nonlocal written, missing, ended
+            try:
+                end = end_tick(payload)
+                if end is not None:
+                    ended = end
+                    return
+                frames = next_frames(payload, written, n, gaps=realtime)
+                missing += frames.tick - written
+                journal.write(payload)  # as it came: it was checked
+                written = frames.tick + frames.count
+            except WireError as err:
+                node.wire_errors(err)
+
+        def take_all(item: tuple | None) -> None:
+            while item is not None and written < ended:
+                if isinstance(item[1], bytes):
+                    take(item[1])
+                item = pending.pop(0) if pending else inbox.get_nowait()
+            journal.flush()
+
         try:
             while written < ended:
-                item = pending.pop(0) if pending else inbox.get(timeout=POLL)
                 took = written
-                while item is not None and written < ended:
-                    _, payload = item
-                    if isinstance(payload, bytes):
-                        try:
-                            end = end_tick(payload)
-                            if end is not None:
-                                ended = end
-                            else:
-                                frames = next_frames(payload, written, n, gaps=realtime)
-                                missing += frames.tick - written
-                                journal.write(payload)  # as it came: it was checked
-                                written = frames.tick + frames.count
-                        except WireError as err:
-                            node.wire_errors(err)
-                    item = pending.pop(0) if pending else inbox.get_nowait()
-                journal.flush()
+                take_all(pending.pop(0) if pending else inbox.get(timeout=POLL))
                 if ack is not None and written > took:
                     ack(encode(codec.ack(written)))
                 node.poll_control()
         except Stop:
-            pass
+            # stopped early: the world flushes the frames it computed, then its 'end'
+            deadline = time.monotonic() + FLUSH_GRACE
+            while written < ended and time.monotonic() < deadline:
+                take_all(inbox.get(timeout=POLL))
         stats = {"frames_written": written - missing, "frames_missing": missing,
                  "wire_errors": node.wire_errors.counts}
         node.report("done", stats)
