@@ -296,9 +296,11 @@ def run_child(role: str, ident: int, body: Callable[[], dict],
     except Exception as exc:  # a child must report every failure, not die silently
         tb = traceback.format_exc()
         # A user's mistake or a lost peer gets one line; anything else is a bug: full traceback.
-        detail = "" if isinstance(exc, (RunFailure, TimeoutError)) else "\n" + tb
+        expected = isinstance(exc, (RunFailure, TimeoutError))
+        detail = "" if expected else "\n" + tb
         what = "" if type(exc) is RunFailure else f"{type(exc).__name__}: "  # its text says
-        print(f"[{role} {ident}] failed: {what}{exc}{detail}", file=sys.stderr, flush=True)
+        if not (expected and supervisor_pid()):  # a supervisor says it, in its one line
+            print(f"[{role} {ident}] failed: {what}{exc}{detail}", file=sys.stderr, flush=True)
         node = node_getter()
         if node is not None:  # (reported already if it failed inside its bus's with block)
             node.report_error(exc)
