@@ -35,6 +35,7 @@ import math
 import numpy as np
 
 from swarm.config import link_params
+from swarm.wire.links import delay_ticks
 from swarm.wire.protocol import longest_delay
 
 Array = np.ndarray
@@ -136,7 +137,7 @@ def expected_delay(link: dict, dt: float | None) -> float:
     delay = link["latency"] + jitter
     if dt is None:
         return delay
-    return max(0, math.ceil(delay / dt - 1e-9)) * dt
+    return delay_ticks(delay, dt) * dt
 
 
 def capacity(longest_window: float, control_dt: float) -> int:

@@ -36,6 +36,15 @@ def link_rng(seed: int, link_class: str, agent_id: int) -> np.random.Generator:
                                                          agent_id]))
 
 
+def delay_ticks(delay: Any, dt: float) -> Any:
+    """A delay [s] (a float or an array) in whole ticks of ``dt``: the first tick at or after
+    it, ceil(delay / dt) with 1e-9 of a tick of slack (a delay of a whole number of ticks,
+    up to rounding, is that number), never below 0. An int for a float, int64 for an array.
+    The one rounding of delays to ticks: the links' schedules and agents.predict use it."""
+    ticks = np.maximum(np.ceil(np.asarray(delay) / dt - 1e-9), 0).astype(np.int64)
+    return ticks if ticks.ndim else int(ticks)
+
+
 class LinkModel:
     """The seeded schedule of one link. ``fate(seq)`` is None (dropped) or the delay in ticks."""
 
@@ -51,15 +60,16 @@ class LinkModel:
         self.burst = params.get("burst")
         self.dt = dt
         self._rng = rng
-        self.bad = False
+        self.bad = False  # the burst chain's state after the last message drawn
         self._fates: list[int | None] = []
         self._base = 0  # the seq of _fates[0]: older fates are forgotten (see fate())
-        self._draws = np.empty((0, 4))
-        # fixed: every message has the same delay, so no draw is needed (the draws of _next()
-        # would not change any fate); perfect: that delay is 0
+        # fates drawn (a block at a time) and not yet handed out, the next one last
+        self._ahead: list[int | None] = []
+        # fixed: every message has the same delay, so no draw is needed (the draws of
+        # _block() would not change any fate); perfect: that delay is 0
         self.fixed = self.jitter == 0 and self.dropout == 0 and self.burst is None
         self.perfect = self.fixed and self.latency == 0
-        self._fixed_delay = max(0, math.ceil(self.latency / dt - 1e-9))
+        self._fixed_delay = delay_ticks(self.latency, dt)
 
     @property
     def rng(self) -> np.random.Generator:
@@ -78,72 +88,84 @@ class LinkModel:
         i = seq - self._base
         if i < 0:
             return None
-        while len(self._fates) <= i:
-            self._fates.append(self._next())
-        if len(self._fates) > 2 * self.KEEP:
-            del self._fates[:self.KEEP]
-            self._base += self.KEEP
-            i -= self.KEEP
-        return self._fates[i]
-
-    def _next(self) -> int | None:
-        if self.fixed:
-            return self._fixed_delay
-        if not len(self._draws):
-            self._draws = self.rng.random((_BLOCK, 4))
-        u_drop, u_loss, u_step, u_jitter = self._draws[0]
-        self._draws = self._draws[1:]
-        lost = u_drop < self.dropout
-        if self.burst is not None:
-            b = self.burst
-            lost = lost or u_loss < (b["loss_bad"] if self.bad else b["loss_good"])
-            self.bad = (u_step >= b["p_bad_to_good"]) if self.bad else (u_step < b["p_good_to_bad"])
-        if lost:
-            return None
-        if self.exponential:
-            jitter = -self.jitter * math.log1p(-u_jitter)
-        else:
-            jitter = self.jitter * u_jitter
-        return max(0, math.ceil((self.latency + jitter) / self.dt - 1e-9))
+        fates = self._fates
+        if len(fates) <= i:
+            if len(fates) == i and self._ahead:  # the usual case: the next one
+                fates.append(self._ahead.pop())
+            else:
+                fates.extend(self._take(i + 1 - len(fates)))
+            if len(fates) > 2 * self.KEEP:
+                del fates[:self.KEEP]
+                self._base += self.KEEP
+                i -= self.KEEP
+        return fates[i]
 
     def schedule(self, n: int) -> np.ndarray:
-        """The fates of messages 0 .. n-1 at once, as fate() would give them one by one
-        (the same random draws in the same order): delay in ticks, -1 for dropped."""
+        """The fates of messages 0 .. n-1 at once, as fate() gives them one by one: delay in
+        ticks, -1 for dropped."""
         if self._base:
             raise RuntimeError("schedule() after fate() forgot old fates: use a fresh model")
         done = len(self._fates)
         if n > done:
-            if self.fixed:
-                self._fates.extend([self._fixed_delay] * (n - done))
-            elif self.burst is not None:
-                for seq in range(done, n):
-                    self.fate(seq)
-            else:
-                self._fates.extend(self._vector_fates(n - done))
+            self._fates.extend(self._take(n - done))
         return np.array([-1 if f is None else f for f in self._fates[:n]], dtype=np.int64)
 
-    def _vector_fates(self, count: int) -> list[int | None]:
-        """_next() for ``count`` messages without burst loss, vectorized over whole blocks."""
-        rows = [self._draws]
-        have = len(self._draws)
-        while have < count:
-            block = self.rng.random((_BLOCK, 4))
-            rows.append(block)
-            have += _BLOCK
-        draws = np.concatenate(rows)
-        self._draws = draws[count:]
-        u = draws[:count]
+    def _take(self, count: int) -> list[int | None]:
+        """The fates of the next ``count`` messages (after every one handed out before)."""
+        ahead = self._ahead
+        while len(ahead) < count:
+            ahead[:0] = self._block()[::-1]
+        rest = len(ahead) - count
+        out = ahead[rest:][::-1]
+        del ahead[rest:]
+        return out
+
+    def _block(self) -> list[int | None]:
+        """The fates of the next _BLOCK messages, from the next _BLOCK rows of 4 uniform draws
+        (u_drop, u_loss, u_step, u_jitter) of the link's stream: the one definition of a
+        message's fate, vectorized; the burst chain carries its state from block to block.
+        A fixed link draws nothing."""
+        if self.fixed:
+            return [self._fixed_delay] * _BLOCK
+        u = self.rng.random((_BLOCK, 4))
         lost = u[:, 0] < self.dropout
+        if self.burst is not None:
+            b = self.burst
+            bad = self._burst_states(u[:, 2])
+            lost |= u[:, 1] < np.where(bad, b["loss_bad"], b["loss_good"])
         if self.exponential:
             jitter = -self.jitter * np.log1p(-u[:, 3])
         else:
             jitter = self.jitter * u[:, 3]
-        delay = np.maximum(0, np.ceil((self.latency + jitter) / self.dt - 1e-9)).astype(np.int64)
-        return [None if x else int(d) for x, d in zip(lost, delay)]
+        delay = delay_ticks(self.latency + jitter, self.dt)
+        return [None if x else d for x, d in zip(lost.tolist(), delay.tolist())]
+
+    def _burst_states(self, u_step: np.ndarray) -> np.ndarray:
+        """The Gilbert-Elliott state (True: bad) in which each message of a block is sent,
+        from ``self.bad`` on; leaves ``self.bad`` at the state after the last. After message k
+        the chain goes to bad if u_step[k] < p_good_to_bad (from good) or u_step[k] >=
+        p_bad_to_good (from bad): where both tests agree the next state is that whatever the
+        state was, elsewhere it flips (from good and from bad alike) or stays. So the state
+        after k is the one set at the last message m <= k where the tests agreed (or the
+        block's first state), flipped once per flip since m: a scan done with cumulative sums."""
+        b = self.burst
+        assert b is not None
+        to_bad = u_step < b["p_good_to_bad"]
+        stays_bad = u_step >= b["p_bad_to_good"]
+        set_here = to_bad == stays_bad
+        flips = np.cumsum(to_bad & ~stays_bad)
+        last_set = np.maximum.accumulate(np.where(set_here, np.arange(len(u_step)), -1))
+        was_set = last_set >= 0
+        start = np.where(was_set, to_bad[last_set], self.bad)
+        since = flips - np.where(was_set, flips[last_set], 0)
+        after = start ^ (since % 2 == 1)  # the state after each message
+        before = np.concatenate(([self.bad], after[:-1]))
+        self.bad = bool(after[-1])
+        return before
 
     def lookahead(self) -> int:
         """The smallest delay in ticks any message can have (what PDES calls lookahead)."""
-        return 0 if self.perfect else max(0, math.ceil(self.latency / self.dt - 1e-9))
+        return 0 if self.perfect else self._fixed_delay
 
 
 @dataclass

@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarm.bus.memory import MemoryBus, MemoryNetwork, key_matches
-from swarm.wire.links import LINK_CLASS_INDEX, LinkModel, Receiver, link_rng
+from swarm.wire.links import LINK_CLASS_INDEX, LinkModel, Receiver, delay_ticks, link_rng
 
 N = 20000
 DT = 0.001
@@ -196,6 +196,70 @@ def test_burst_that_never_ends_loses_everything_after_entering() -> None:
     f = fates(m, 500)
     assert f[0] == 0  # the chain starts good
     assert all(x is None for x in f[1:])
+
+
+def test_delay_ticks_rounds_up_to_whole_ticks() -> None:
+    """The one rounding of a delay to ticks: up, with slack for a delay of whole ticks that
+    division leaves a hair above (0.003 / 0.001 is 2.9999999999999996, 0.007 / 0.001 is
+    7.000000000000001), never below 0; an array rounds as each of its values."""
+    assert delay_ticks(0.003, 0.001) == 3 and type(delay_ticks(0.003, 0.001)) is int
+    assert delay_ticks(0.007, 0.001) == 7
+    assert delay_ticks(0.0031, 0.001) == 4
+    assert delay_ticks(0.0, 0.001) == 0 and delay_ticks(-0.002, 0.001) == 0
+    x = np.random.default_rng(2).uniform(-0.001, 0.02, 500)
+    assert delay_ticks(x, DT).tolist() == [delay_ticks(float(v), DT) for v in x]
+
+
+def _fates_one_by_one(p: dict, seed: int, n: int) -> list[int | None]:
+    """The definition of the fates, message by message, from the link's stream: rows of 4
+    uniform draws (u_drop, u_loss, u_step, u_jitter), 1024 rows at a time; the burst chain
+    starts good and moves after each message."""
+    rng = link_rng(seed, "sense", 2)
+    u = np.concatenate([rng.random((1024, 4)) for _ in range(n // 1024 + 1)])[:n]
+    jitter = p["jitter"] * (-np.log1p(-u[:, 3]) if p["jitter_dist"] == "exponential"
+                            else u[:, 3])
+    delays = np.maximum(np.ceil((p["latency"] + jitter) / DT - 1e-9), 0).astype(int).tolist()
+    out, bad, b = [], False, p["burst"]
+    for (u_drop, u_loss, u_step, _), delay in zip(u.tolist(), delays):
+        lost = u_drop < p["dropout"]
+        if b is not None:
+            lost = lost or u_loss < (b["loss_bad"] if bad else b["loss_good"])
+            bad = (u_step >= b["p_bad_to_good"]) if bad else (u_step < b["p_good_to_bad"])
+        out.append(None if lost else delay)
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(p_gb=st.sampled_from([0.0, 0.02, 0.3, 0.5, 0.97, 1.0]),
+       p_bg=st.sampled_from([1e-300, 0.05, 0.5, 0.99, 1.0]),
+       l_good=st.sampled_from([0.0, 0.1]), l_bad=st.sampled_from([0.6, 1.0]),
+       dropout=st.sampled_from([0.0, 0.2]), dist=st.sampled_from(["uniform", "exponential"]),
+       seed=st.integers(0, 50))
+def test_vectorized_fates_follow_the_chain_message_by_message(
+        p_gb: float, p_bg: float, l_good: float, l_bad: float, dropout: float, dist: str,
+        seed: int) -> None:
+    """The fates are drawn a block at a time, the burst chain scanned over the block: the
+    same fates as the chain stepped message by message, across blocks, asked one by one
+    or all at once."""
+    burst = {"p_good_to_bad": p_gb, "p_bad_to_good": p_bg, "loss_good": l_good,
+             "loss_bad": l_bad}
+    p = params(latency=0.002, jitter=0.003, jitter_dist=dist, dropout=dropout, burst=burst)
+    want = _fates_one_by_one(p, seed, 3000)
+    assert fates(model(seed=seed, **p), 3000) == want
+    sched = model(seed=seed, **p).schedule(3000)
+    assert sched.tolist() == [-1 if f is None else f for f in want]
+
+
+def test_schedule_of_a_long_run_with_burst_loss() -> None:
+    """schedule() of more messages than fate() keeps (2 KEEP) gives every one of them, with
+    burst loss as without (it once stepped fate() and lost the oldest half)."""
+    n = 2 * LinkModel.KEEP + 3000
+    p = params(latency=0.002, jitter=0.003, burst={"p_good_to_bad": 0.05,
+                                                   "p_bad_to_good": 0.3, "loss_good": 0.0,
+                                                   "loss_bad": 1.0})
+    sched = model(**p).schedule(n)
+    one = model(**p)
+    assert sched.tolist() == [-1 if f is None else f for f in (one.fate(s) for s in range(n))]
 
 
 # ---- Receiver ---------------------------------------------------------------------------------
