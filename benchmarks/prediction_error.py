@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 from agents.predict import InputHistory  # noqa: E402
 from swarm import config  # noqa: E402
 from swarm.engines import inprocess  # noqa: E402
-from swarm.engines.batch import _held  # noqa: E402
+from swarm.wire.links import held_seqs  # noqa: E402
 from swarm.scenario import Scenario  # noqa: E402
 
 
@@ -41,7 +41,8 @@ def prediction_errors(cfg: dict, traj) -> tuple[np.ndarray, np.ndarray]:
     dt = sc.dt
     for i in range(1, N):
         par = sc.parent[i]
-        held, _ = _held(sc.receiver("sense", i).model, (T - 1) // sc.period + 1, sc.period, T)
+        fates = sc.receiver("sense", i).model.schedule((T - 1) // sc.period + 1)
+        held = held_seqs(fates, sc.period, T)
         hist = InputHistory((), 0.0, T + 1)  # the applied input, tick by tick, all of it
         for k in range(T - 1):
             hist.record(k * dt, u[k, i])

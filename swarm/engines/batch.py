@@ -30,7 +30,7 @@ from agents import control, predict
 from swarm import safety
 from swarm.roles.recorder.recorder import Recorder
 from swarm.scenario import Scenario
-from swarm.wire.links import LinkStats
+from swarm.wire.links import LinkStats, held_seqs
 from world import dynamics
 from world.sensing import Sensor, relative_measurements
 
@@ -53,32 +53,6 @@ def group_key(cfg: dict) -> str | None:
         if k:  # followers' starts are per-run state; the leader's may anchor its reference
             a.pop("p0", None)
     return json.dumps(c, sort_keys=True)
-
-
-def _held(model, n_msgs: int, period: int, ticks: int) -> tuple[np.ndarray, np.ndarray]:
-    """(held seq at every tick (-1: none yet), fates) of one link."""
-    fates = model.schedule(n_msgs)
-    best = np.full(ticks, -1, dtype=np.int64)
-    seqs = np.nonzero(fates >= 0)[0]
-    due = seqs * period + fates[seqs]
-    ok = due < ticks
-    np.maximum.at(best, due[ok], seqs[ok])
-    return np.maximum.accumulate(best), fates
-
-
-def _link_stats(held: np.ndarray, fates: np.ndarray, period: int, takes: np.ndarray,
-                dt: float) -> dict:
-    """What Receiver.stats.summary() says after take() at each tick in ``takes``."""
-    last = int(takes[-1])
-    n = last // period + 1
-    f = fates[:n]
-    sent_ticks = np.arange(n) * period
-    st = LinkStats(sent=n, dropped=int(np.sum(f < 0)),
-                   delivered=int(np.sum((f >= 0) & (sent_ticks + f <= last))))
-    h = held[takes]
-    have = h >= 0
-    st.add_ages(takes[have] - h[have] * period)
-    return st.summary(dt)
 
 
 class Batch:
@@ -117,8 +91,8 @@ class Batch:
             fates = np.empty((B, N, self.M), dtype=np.int64)
             for b, sc in enumerate(self.scenarios):
                 for i in range(N):
-                    rx = sc.receiver(cls, i)
-                    held[b, i], fates[b, i] = _held(rx.model, self.M, self.P, self.T)
+                    fates[b, i] = sc.receiver(cls, i).model.schedule(self.M)
+                    held[b, i] = held_seqs(fates[b, i], self.P, self.T)
             self.held[cls], self.fates[cls] = held, fates
             longest = max(longest, int(fates.max(initial=0)))
         self.W = longest // self.P + 2  # ring size in messages
@@ -240,16 +214,11 @@ class Batch:
         links: dict[str, dict] = {"command": {}, "sense": {}, "peer": {}}
         for i in range(self.N):
             ident = str(i + 1)
-            links["command"][ident] = _link_stats(self.held["command"][b, i],
-                                                  self.fates["command"][b, i], self.P, every,
-                                                  self.dt)
-            links["sense"][ident] = _link_stats(self.held["sense"][b, i],
-                                                self.fates["sense"][b, i], self.P, ctl_ticks,
-                                                self.dt)
-            if self.communicated and i > 0:
-                links["peer"][ident] = _link_stats(self.held["peer"][b, i],
-                                                   self.fates["peer"][b, i], self.P, ctl_ticks,
-                                                   self.dt)
+            for cls, takes in (("command", every), ("sense", ctl_ticks), ("peer", ctl_ticks)):
+                if cls == "peer" and not (self.communicated and i > 0):
+                    continue
+                links[cls][ident] = LinkStats.from_schedule(
+                    self.held[cls][b, i], self.fates[cls][b, i], self.P, takes).summary(self.dt)
         return links
 
 

@@ -168,6 +168,19 @@ class LinkModel:
         return 0 if self.perfect else self._fixed_delay
 
 
+def held_seqs(fates: np.ndarray, period: int, ticks: int) -> np.ndarray:
+    """The seq a lockstep receiver holds at each tick 0 .. ticks-1 by its link's fates
+    (``fates[seq]``: delay in ticks, -1 dropped; LinkModel.schedule): the freshest message
+    whose delivery tick seq * period + delay is at or before the tick, -1 before the first.
+    A running maximum over a scatter of the schedule."""
+    best = np.full(ticks, -1, dtype=np.int64)
+    seqs = np.nonzero(fates >= 0)[0]
+    due = seqs * period + fates[seqs]
+    ok = due < ticks
+    np.maximum.at(best, due[ok], seqs[ok])
+    return np.maximum.accumulate(best)
+
+
 @dataclass
 class LinkStats:
     """What a receiver saw. The ages of the held message (in ticks, one per take) are kept as a
@@ -179,6 +192,24 @@ class LinkStats:
     age_counts: dict[int, int] = field(default_factory=dict)
     last_age: int | None = None
     n_ages: int = 0
+
+    @classmethod
+    def from_schedule(cls, held: np.ndarray, fates: np.ndarray, period: int,
+                      takes: np.ndarray) -> LinkStats:
+        """What a lockstep Receiver counts after take() at each tick of ``takes`` (increasing),
+        from its link's fates (``fates[seq]``: delay in ticks, -1 dropped; LinkModel.schedule)
+        and the seq it holds at every tick (``held[j]``, -1 before the first): how the batch
+        engine, which computes both as arrays, reports its links."""
+        last = int(takes[-1])
+        n = last // period + 1  # the messages sent by the last take
+        f = fates[:n]
+        sent_ticks = np.arange(n) * period
+        stats = cls(sent=n, dropped=int(np.sum(f < 0)),
+                    delivered=int(np.sum((f >= 0) & (sent_ticks + f <= last))))
+        h = held[takes]
+        have = h >= 0
+        stats.add_ages(takes[have] - h[have] * period)
+        return stats
 
     def add_age(self, age: int) -> None:
         self.age_counts[age] = self.age_counts.get(age, 0) + 1
@@ -374,10 +405,7 @@ class Receiver:
     def due_at(self, j: int) -> int:
         """Lockstep: the seq of the freshest message delivered by tick j per the schedule (-1
         if none), whether or not it has arrived; computed without changing this receiver."""
-        n = j // self.period + 1
-        fates = self.model.schedule(n)
-        ok = (fates >= 0) & (np.arange(n) * self.period + fates <= j)
-        return int(np.flatnonzero(ok)[-1]) if ok.any() else -1
+        return int(held_seqs(self.model.schedule(j // self.period + 1), self.period, j + 1)[j])
 
     def next_due(self) -> float | None:
         """Realtime: the run time at which the earliest buffered message becomes usable."""

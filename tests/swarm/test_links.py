@@ -14,7 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarm.bus.memory import MemoryBus, MemoryNetwork, key_matches
-from swarm.wire.links import LINK_CLASS_INDEX, LinkModel, Receiver, delay_ticks, link_rng
+from swarm.wire.links import (LINK_CLASS_INDEX, LinkModel, Receiver, delay_ticks, held_seqs,
+                              link_rng)
 
 N = 20000
 DT = 0.001
@@ -273,6 +274,22 @@ def expected_held(oracle: LinkModel, period: int, j: int) -> int | None:
         if f is not None and seq * period + f <= j:
             best = seq
     return best
+
+
+@pytest.mark.parametrize("period", [1, 3])
+def test_due_at_and_held_seqs_name_the_freshest_delivered(period: int) -> None:
+    """held_seqs() (the batch engine's held message at every tick) and Receiver.due_at() (a
+    rejoin's first measurement) are the one running maximum: at each tick the freshest seq
+    whose scheduled delivery has come, -1 before the first."""
+    kw = dict(seed=4, latency=0.002, jitter=0.006, dropout=0.3)
+    oracle, ticks = model(**kw), 400
+    want = [expected_held(oracle, period, j) for j in range(ticks)]
+    want = [-1 if w is None else w for w in want]
+    held = held_seqs(model(**kw).schedule((ticks - 1) // period + 1), period, ticks)
+    assert held.tolist() == want
+    rx = Receiver(model(**kw), period)
+    assert [rx.due_at(j) for j in range(ticks)] == want
+    assert -1 in want and len(set(want)) > 50
 
 
 def test_take_is_none_before_the_first_delivery() -> None:
