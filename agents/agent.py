@@ -51,7 +51,6 @@ class Agent:
         #: controller.predict = "model": the commands this agent sent (agents.predict)
         self.history = (predict.history(cfg, i, realtime=realtime)
                         if ctl["predict"] == "model" else None)
-        self.barrier = ctl["barrier"]
         #: controller.law: a user's law (swarm.law) in place of the built-in one, or None
         self.user_law = (user_law.load(ctl["law"])
                          if ctl["law"] != user_law.BUILTIN and not self.leader else None)
@@ -153,19 +152,19 @@ class Agent:
         ref = self._leader_ref or [x(t) for x in self._leader_trajectory]
         p, v = meas.a, meas.b
         if self.history is not None:
-            p, v = self._predicted(meas, k, t, self.zero)
+            p, v = self._carried(meas, k, t, False, self.zero)
         return control.saturate(control.leader_input(p, v, *ref, self.kp, self.kv),
                                 self.a_max), 0.0
 
-    def _predicted(self, meas: Sense, k: int, t: float, u_nb: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        """controller.predict = "model": the measurement carried to when this command acts
-        (agents.predict), from its time stamp in realtime, its tick in lockstep."""
-        assert self.history is not None
-        if self.realtime:
-            return self.history.predict(meas.a, meas.b, meas.t, t, u_nb)
+    def _carried(self, meas: Sense, k: int, t: float, constant_velocity: bool, u_nb
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """The measurement as the law takes it (controller.predict, control.carried): its age
+        counted in ticks; the model's window from its time stamp in realtime, its tick in
+        lockstep."""
         dt = self.s.dt
-        return self.history.predict(meas.a, meas.b, meas.tick * dt, k * dt, u_nb)
+        t_m, now = (meas.t, t) if self.realtime else (meas.tick * dt, k * dt)
+        return control.carried(meas.a, meas.b, (k - meas.tick) * dt, constant_velocity,
+                               self.history, t_m, now, u_nb)
 
     def _neighbour_input(self, k: int, t: float) -> np.ndarray:
         """u_{i-1}: the neighbour's input as it arrived (communicated), else (and before the
@@ -184,17 +183,13 @@ class Agent:
         if u_nb is None:
             u_nb = self._neighbour_input(k, t)
         e, nu = meas.a, meas.b
-        if self.predict:  # latency-aware: carry the measurement forward by its age
-            e = control.predict_constant_velocity(np.asarray(e, dtype=float), nu,
-                                                  (k - meas.tick) * self.s.dt)
-        elif self.history is not None:
-            e, nu = self._predicted(meas, k, t, np.asarray(u_nb, dtype=float))
+        if self.predict or self.history is not None:  # latency-aware: carry it forward
+            e, nu = self._carried(meas, k, t, self.predict, u_nb)
         e_star = self._e_star if self._e_star is not None else self.s.formation.edge(self.i, t)
         omega_dot = None if self.omega is None else self.zero
         d_dot = None
         if self.range_rate is not None:
-            d = control.relative_state(e, nu, self.r).d
-            d_dot = self.range_rate.update(meas.tick, d)
+            d_dot = self.range_rate.measure(meas.tick, e, self.r)
         if self.user_law is not None:
             return self._user_input(meas, k, t, e, nu, e_star, u_nb, d_dot)
         if self.cbf is None:

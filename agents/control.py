@@ -165,6 +165,20 @@ def predict_constant_velocity(e: Array, nu: Array, age: Array) -> Array:
     return e + nu * np.asarray(age)[..., None]
 
 
+def carried(e: Array, nu: Array, age: Array, constant_velocity: bool, history, t_m: Array,
+            now: float, u_neighbour: Array) -> tuple[Array, Array]:
+    """The measurement (e_i, nu_i) as the law takes it (``controller.predict``): carried
+    forward by its ``age`` [s] at constant velocity (``constant_velocity``), else by the model
+    (``history``, an agents.predict.InputHistory: "model") from its time t_m [s] to when the
+    command made at run time ``now`` acts, u_neighbour held over the window; else as it came.
+    The agent (3-vectors) and the batch engine ((B, 3) rows of B runs) both call it."""
+    if constant_velocity:
+        return predict_constant_velocity(np.asarray(e, dtype=float), nu, age), nu
+    if history is not None:
+        return history.predict(e, nu, t_m, now, np.asarray(u_neighbour, dtype=float))
+    return e, nu
+
+
 class RangeRate:
     """d_i' estimated from range alone, for ``controller.flow_source = "range"``: a first-order
     low-pass (time constant tau [s]) of the finite difference of successive measured d_i, over
@@ -176,6 +190,12 @@ class RangeRate:
         self.prev_tick = np.full(shape, -1, dtype=np.int64)
         self.prev_d = np.zeros(shape)
         self.d_hat = np.zeros(shape)
+
+    def measure(self, tick: Array, e: Array, safety_distance: float,
+                have: Array | bool = True) -> Array:
+        """update() with the gap d_i = |e_i| - r of the relative position e_i measured at
+        ``tick`` (the agent's and the batch engine's call)."""
+        return self.update(tick, norm(np.asarray(e, dtype=float)) - safety_distance, have)
 
     def update(self, tick: Array, d: Array, have: Array | bool = True) -> Array:
         """The estimate after measurements of d taken at ``tick`` (where ``have``)."""

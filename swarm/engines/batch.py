@@ -167,13 +167,15 @@ class Batch:
 
     def _act(self, i: int, k: int, t: float, e: np.ndarray, nu: np.ndarray, seq: np.ndarray,
              hp, ring_u, peer_u, peer_seq) -> np.ndarray:
-        """Agent i's command in every run at control tick k (agents.agent.Agent._act)."""
+        """Agent i's command in every run at control tick k: the functions Agent._act calls,
+        in its order, over the run axis (docs/architecture.md says where the two differ)."""
         f = self.s.formation
         have = seq >= 0
         hist = None if self.histories is None else self.histories[i]
+        measured = seq * self.P  # the tick of each run's measurement
+        t_m, now = measured * self.dt, k * self.dt
         if i == 0:
-            if hist is not None:
-                e, nu = hist.predict(e, nu, seq * self.P * self.dt, k * self.dt, np.zeros(3))
+            e, nu = control.carried(e, nu, None, False, hist, t_m, now, np.zeros(3))
             u = control.leader_input(e, nu, f.leader.position(t), f.leader.velocity(t),
                                      f.leader.acceleration(t), self.kp[0], self.kv[0])
         else:
@@ -188,15 +190,12 @@ class Batch:
                                 f.desired_input(int(self.s.parent[i]), t))
             else:
                 u_nb = f.desired_input(int(self.s.parent[i]), t)
-            if self.predict:
-                e = control.predict_constant_velocity(e, nu, (k - seq * self.P) * self.dt)
-            elif hist is not None:
-                e, nu = hist.predict(e, nu, seq * self.P * self.dt, k * self.dt, u_nb)
+            e, nu = control.carried(e, nu, (k - measured) * self.dt, self.predict, hist, t_m,
+                                    now, u_nb)
             e = np.where(have[:, None], e, 1.0)  # rows without a measurement: unused
             d_dot = None
             if self.range_rate is not None:
-                d = control.relative_state(e, nu, self.r).d
-                d_dot = self.range_rate[i].update(seq * self.P, d, have)
+                d_dot = self.range_rate[i].measure(measured, e, self.r, have)
             omega = f.omega[i] if f.rotating(i) else None
             u, _ = control.follower_input(e, nu, f.edge(i, t), omega,
                                           None if omega is None else np.zeros(3), u_nb,

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from agents import control
-from swarm.vectors import cross, skew
+from swarm.vectors import cross, norm, skew
 
 FINITE = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False)
 VEC = arrays(np.float64, (3,), elements=FINITE)
@@ -381,3 +381,34 @@ def test_scalar_gains_broadcast_over_a_batch():
     vector = control.nominal(e, nu, e_star, None, None, u_nb, np.full(5, 3.0), np.full(5, 2.0),
                              1.0)
     np.testing.assert_allclose(scalar, vector, rtol=1e-14)
+
+
+def test_carried_is_the_prediction_stage_of_every_mode() -> None:
+    """control.carried, the stage the agent and the batch engine put in front of the law:
+    constant velocity carries e_i by its age, the model asks the history, "none" hands the
+    measurement on as it came; one agent's 3-vectors and a batch's rows alike."""
+    from agents.predict import InputHistory
+
+    e, nu, u_nb = np.array([1.0, 0.5, 0.0]), np.array([-0.2, 0.1, 0.3]), np.ones(3)
+    got_e, got_nu = control.carried(e, nu, 0.004, True, None, 0.0, 0.004, u_nb)
+    assert np.array_equal(got_e, e + nu * 0.004) and got_nu is nu
+    hist = InputHistory((), 0.002, 10)
+    hist.record(0.0, np.array([0.5, -1.0, 2.0]))
+    assert all(np.array_equal(a, b) for a, b in zip(
+        control.carried(e, nu, 0.004, False, hist, 0.0, 0.004, u_nb),
+        hist.predict(e, nu, 0.0, 0.004, u_nb)))
+    same = control.carried(e, nu, 0.004, False, None, 0.0, 0.004, u_nb)
+    assert same[0] is e and same[1] is nu
+    rows = np.stack([e, 2 * e]), np.stack([nu, nu])
+    batch_e, _ = control.carried(*rows, np.array([0.004, 0.0]), True, None, 0.0, 0.004, u_nb)
+    assert np.array_equal(batch_e, np.stack([e + nu * 0.004, 2 * e]))
+
+
+def test_range_rate_measures_the_gap_of_a_relative_position() -> None:
+    """RangeRate.measure(tick, e, r) is update(tick, |e| - r): the first measurement gives 0,
+    the next the filtered finite difference of the gaps."""
+    a, b = control.RangeRate((), 0.01, 0.001), control.RangeRate((), 0.01, 0.001)
+    for tick, e in enumerate([[1.0, 0.0, 0.0], [0.99, 0.0, 0.0], [0.97, 0.02, 0.0]]):
+        e = np.array(e)
+        assert a.measure(tick, e, 0.3) == b.update(tick, norm(e) - 0.3)
+    assert a.d_hat != 0.0
