@@ -24,8 +24,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
 
-from swarm.apps.view import Sink, analytics_off, rerun_command, spawn  # noqa: E402
+from rerun_env import analytics_off  # noqa: E402  (tests/rerun_env.py)
+from swarm.apps.view import Sink, rerun_command, spawn  # noqa: E402
 from swarm.bus.zenoh_bus import free_port  # noqa: E402
 
 

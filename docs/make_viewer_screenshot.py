@@ -25,8 +25,11 @@ import time
 from pathlib import Path
 from urllib.parse import quote
 
-from swarm.apps.view import Sink, analytics_off, end, replay, rerun_command, spawn
-from swarm.bus.zenoh_bus import free_port
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from rerun_env import analytics_off  # noqa: E402  (tests/rerun_env.py)
+from swarm.apps.view import Sink, end, replay, rerun_command, spawn  # noqa: E402
+from swarm.bus.zenoh_bus import free_port  # noqa: E402
 
 #: Seconds the viewer has to draw the recording (it loads its wasm, then the data).
 DRAW_TIMEOUT = 400.0

@@ -129,7 +129,7 @@ def _rerun_analytics_off(config: pytest.Config) -> None:
         return
     from pathlib import Path
 
-    from swarm.apps.view import analytics_off
+    from rerun_env import analytics_off  # tests/rerun_env.py
 
     folder = Path(tempfile.mkdtemp(prefix="swarm-tests-xdg-"))
     env = analytics_off(folder)

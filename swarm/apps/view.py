@@ -25,6 +25,7 @@ from swarm.bus.zenoh_bus import free_port
 from swarm.safety import check_trajectory
 from swarm.roles.recorder.recorder import JOURNAL, read_journal
 from swarm.roles.viewer.viewer import Scene, close_stream, open_stream, sampled, stride
+from swarm.runtime.node import term_with_parent
 from swarm.scenario import Scenario
 
 #: Seconds a Rerun viewer or server has to listen on its port once started.
@@ -137,36 +138,11 @@ def rerun_command(*args: str) -> list[str]:
     return [*rerun_binary(), "--bind", "127.0.0.1", *args]
 
 
-def analytics_off(folder: Path) -> dict[str, str]:
-    """An environment in which the Rerun processes started with it keep their anonymous usage
-    reports off: a Rerun config folder of their own (XDG_CONFIG_HOME=folder) where
-    ``rerun analytics disable`` was run. For tests and the scripts in docs/ and benchmarks/;
-    the viewers swarm starts for a user follow the user's own setting."""
-    env = {**os.environ, "XDG_CONFIG_HOME": str(folder)}
-    folder.mkdir(parents=True, exist_ok=True)
-    subprocess.run([*rerun_binary(), "analytics", "disable"], env=env, check=True,
-                   stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL, timeout=60)
-    return env
-
-
-def _die_with_parent() -> None:
-    """In the child, before exec: SIGTERM when the command that started it dies, even by
-    SIGKILL (PR_SET_PDEATHSIG)."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        try:
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
-        except OSError:
-            pass
-
-
 def spawn(cmd: list[str], **kwargs) -> subprocess.Popen:
     """A Rerun process in a session of its own (Ctrl-C in the terminal reaches the command,
     which stops it; Sink.stop ends the whole session), that dies with the command."""
     return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, start_new_session=True,
-                            preexec_fn=_die_with_parent, **kwargs)
+                            preexec_fn=term_with_parent, **kwargs)
 
 
 def start(kind: str) -> Sink:

@@ -83,16 +83,23 @@ _PARENT_CHECK_PERIOD = 0.1  # s between two getppid() calls on the hot path
 _parent_checked = [0.0]
 
 
-def die_with_parent() -> None:
-    """Ask Linux to send SIGTERM to this process when its parent dies (PR_SET_PDEATHSIG), so
-    that no child outlives a supervisor killed with SIGKILL; and exit now if the parent already
-    died before the request was made (the kernel would never send that signal)."""
+def term_with_parent() -> None:
+    """Ask Linux to send SIGTERM to this process when its parent dies, even by SIGKILL
+    (PR_SET_PDEATHSIG); nothing elsewhere. Also the ``preexec_fn`` of the Rerun processes a
+    command starts (swarm.apps.view.spawn)."""
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL("libc.so.6", use_errno=True)
             libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
         except OSError:
             pass
+
+
+def die_with_parent() -> None:
+    """term_with_parent(), so that no child outlives a supervisor killed with SIGKILL; and exit
+    now if the supervisor already died before the request was made (the kernel would never
+    send that signal)."""
+    term_with_parent()
     parent = supervisor_pid()
     if parent is not None and os.getppid() != parent:
         sys.exit(1)

@@ -19,7 +19,8 @@ import pytest
 
 pytest.importorskip("rerun")
 
-from swarm.apps.view import Sink, analytics_off, end, rerun_command, spawn  # noqa: E402
+from rerun_env import analytics_off  # noqa: E402  (tests/rerun_env.py)
+from swarm.apps.view import Sink, end, rerun_command, spawn  # noqa: E402
 from swarm.bus.zenoh_bus import free_port  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
