@@ -1,5 +1,5 @@
 """The CBF-QP baseline the paper argues against: the decentralized double-integrator safety
-filter of Wang, Ames and Egerstedt (IEEE T-RO 2017), as written in shared BASELINES.md.
+filter of Wang, Ames and Egerstedt (IEEE T-RO 2017), as docs/baselines.md writes it.
 
 For robots with p'' = u and |u|_inf <= a_max, a pair with dp = p_i - p_j, dv = v_i - v_j and
 safety distance Ds (our r) has the braking-distance barrier
@@ -19,7 +19,7 @@ whole constraint (share 1, not the reciprocal 1/2). The barrier's braking budget
 written, that of two robots braking (4 a_max under the root); ``controller.cbf_braking =
 "follower"`` uses the budget of the follower alone (2 a_max), which is what the chain gives it.
 The QP is solved by DAQP (dual active set;
-about 9 us per solve here, against 22 us for quadprog, see BASELINES.md and
+about 9 us per solve here, against 22 us for quadprog, see docs/baselines.md and
 benchmarks/bench_control.py). When it is infeasible (|dp| <= Ds, or the box cannot satisfy the
 constraint) the filter falls back to the box vertex that pushes hardest away from the
 neighbour, u = a_max sign(dp), and counts it.

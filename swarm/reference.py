@@ -182,9 +182,3 @@ class Formation:
         for i in range(1, self.n):
             p.append(p[self.parent[i]] + self.edge(i, t))
         return np.stack(p, axis=-2)
-
-    def desired_velocities(self, t: Array) -> Array:
-        v = [self.leader.velocity(t)]
-        for i in range(1, self.n):
-            v.append(v[self.parent[i]] + self.edge_velocity(i, t))
-        return np.stack(v, axis=-2)

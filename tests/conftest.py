@@ -96,6 +96,22 @@ def values() -> Callable[[Any], Any]:
     return _values
 
 
+def _desired_velocities(formation: Any, t: Any) -> np.ndarray:
+    """v*_i(t) for every agent of a swarm.reference.Formation: the leader's reference velocity
+    plus nu*_i along the tree, shape t.shape + (N, 3)."""
+    v = [formation.leader.velocity(t)]
+    for i in range(1, formation.n):
+        v.append(v[formation.parent[i]] + formation.edge_velocity(i, t))
+    return np.stack(v, axis=-2)
+
+
+@pytest.fixture(scope="session")
+def desired_velocities() -> Callable[[Any, Any], np.ndarray]:
+    """desired_velocities(formation, t): the desired velocities of a formation's agents (what
+    Formation.desired_positions is to positions; only tests need them)."""
+    return _desired_velocities
+
+
 #: Examples per property-based test in the fast tier (`python -m pytest -m "not slow"`); the
 #: whole suite runs each with the number its test asks for.
 FAST_EXAMPLES = 10

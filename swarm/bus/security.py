@@ -1,7 +1,9 @@
 """Security for runs across machines: TLS, user/password authentication, access control.
 
-All three are Zenoh's own (see ../shared/ZENOH-NOTES.md); this module turns the config's
-``[transport]`` table into the Zenoh settings of one process of a run.
+All three are Zenoh's own (its ``transport/link/tls``, ``transport/auth/usrpwd`` and
+``access_control`` settings, see :func:`zenoh_settings`); this module turns the config's
+``[transport]`` table into the Zenoh settings of one process of a run (docs/security.md sets
+up two machines).
 
 - ``[transport.tls]``: ``ca``, ``cert``, ``key``, ``mutual``. Endpoints ``tls/host:port`` use it;
   every process listens and connects with the same certificate (one per machine is the usual

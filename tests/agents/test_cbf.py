@@ -1,4 +1,4 @@
-"""Tests of agents/cbf.py, the CBF-QP baseline of shared BASELINES.md (Wang, Ames, Egerstedt 2017).
+"""Tests of agents/cbf.py, the CBF-QP baseline of docs/baselines.md (Wang, Ames, Egerstedt 2017).
 
 * ``constraint()``: its right-hand side b is checked against the exact time derivative of
   ``barrier()`` along the motion p(t) = p + v t + u t^2 / 2 of both robots, taken by a central

@@ -167,12 +167,12 @@ def converging_case(draw):
 @settings(max_examples=5, deadline=None, database=None, phases=NO_SHRINK, print_blob=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(converging_case())
-def test_random_starts_not_behind_converge_to_the_desired_formation(cfg):
+def test_random_starts_not_behind_converge_to_the_desired_formation(desired_velocities, cfg):
     scenario, a, verdict = simulate(cfg)
     assert np.all(a["d"].min(axis=0) > 0)
     err = tracking_errors(a)
     assert err[-1].max() < 0.01, f"final tracking errors {err[-1]}"
-    assert np.linalg.norm(a["v"][-1] - scenario.formation.desired_velocities(a["t"][-1]),
+    assert np.linalg.norm(a["v"][-1] - desired_velocities(scenario.formation, a["t"][-1]),
                           axis=-1).max() < 0.05
 
 

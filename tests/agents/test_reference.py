@@ -62,7 +62,7 @@ def test_rotate_is_rodrigues() -> None:
     assert np.isclose(np.linalg.norm(rotate(w, x)), np.linalg.norm(x))
 
 
-def test_formation_positions_follow_the_tree_and_rotate() -> None:
+def test_formation_positions_follow_the_tree_and_rotate(desired_velocities) -> None:
     parent = (-1, 0, 1, 1)
     c = np.array([0.0, 1.0, 2.0, 0.5])
     g0 = np.array([[0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
@@ -80,7 +80,7 @@ def test_formation_positions_follow_the_tree_and_rotate() -> None:
         v_fd = (f.edge_velocity(i, t + H) - f.edge_velocity(i, t - H)) / (2 * H)
         assert np.allclose(f.edge_acceleration(i, t), v_fd, atol=1e-5)
     assert np.allclose(f.desired_input(3, t), f.edge_acceleration(1, t) + f.edge_acceleration(3, t))
-    v = f.desired_velocities(t)
+    v = desired_velocities(f, t)
     v_fd = (f.desired_positions(t + H) - f.desired_positions(t - H)) / (2 * H)
     assert np.allclose(v, v_fd, atol=1e-6)
 

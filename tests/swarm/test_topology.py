@@ -1,5 +1,5 @@
-"""Who dials whom (swarm/topology.py): the choice of topology, the sparse graph, the
-endpoints each spawned process gets, and the two mistakes the CLI refuses."""
+"""Who dials whom (swarm/engines/processes/topology.py): the choice of topology, the sparse
+graph, the endpoints each spawned process gets, and the two mistakes the CLI refuses."""
 
 from __future__ import annotations
 
