@@ -22,7 +22,8 @@ from swarm.vectors import all_finite
 from swarm.scenario import Scenario
 from swarm.wire import keys
 from swarm.wire.codec import encode, end_tick, receive, sense_rows
-from swarm.wire.messages import Command, CommandBatch, Control, Peer, Resume, Sense, WireError
+from swarm.wire.messages import (Command, CommandBatch, Control, Payload, Peer, Resume, Sense,
+                                 WireError)
 from swarm.wire.protocol import LOSS_GRACE, check_window
 
 
@@ -308,7 +309,7 @@ class AgentRole:
         if a.peer is not None:
             a.peer.eager = True  # the parent's earlier inputs were sent before we were here
 
-    def handle(self, key: str, payload: bytes) -> None:
+    def handle(self, key: str, payload: Payload) -> None:
         try:
             if key == self.sense_key:
                 for row in sense_rows(payload, self.agent.id, self.s.n, self.s.period):
@@ -337,7 +338,7 @@ class AgentRole:
                 raise
             self.on_wire_error(err)
 
-    def _end(self, payload: bytes | Control) -> bool:
+    def _end(self, payload: Payload) -> bool:
         """The world's Control 'end' on the measurement key: no measurement from its tick on
         (the run diverged). True if the payload was one."""
         self.ended_at = end_tick(payload)

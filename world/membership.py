@@ -25,7 +25,7 @@ from swarm.errors import RunFailure
 from swarm.scenario import Scenario
 from swarm.wire import keys
 from swarm.wire.codec import control_of, encode
-from swarm.wire.messages import Control, Resume, SenseAll, WireError
+from swarm.wire.messages import Control, Payload, Resume, SenseAll, WireError
 from swarm.wire.protocol import HISTORY, LOSS_GRACE
 
 
@@ -119,7 +119,7 @@ class Membership:
         self._event("agent_rejoined", agent_id, k, seq=seq)
         return True
 
-    def rejoin_request(self, key: str, payload: bytes, k: int) -> bool:
+    def rejoin_request(self, key: str, payload: Payload, k: int) -> bool:
         """A restarted agent asks to rejoin (a Control 'rejoin' on its command key): answer
         with a Resume on its resume key. True if the payload was such a request."""
         ctl = control_of(payload, "rejoin")

@@ -19,8 +19,8 @@ from swarm.wire.bodies import check_diverged, parse
 from swarm.scenario import Scenario
 from swarm.wire import keys
 from swarm.wire.codec import ack_tick, control_of, encode, receive
-from swarm.wire.messages import (Command, CommandBatch, Frame, Frames, SenseAll, SenseBatch,
-                                 WireError)
+from swarm.wire.messages import (Command, CommandBatch, Frame, Frames, Payload, SenseAll,
+                                 SenseBatch, WireError)
 from swarm.wire.protocol import check_window, frame_window
 from world import dynamics
 from world.membership import Membership
@@ -173,7 +173,7 @@ class WorldRole:
     def done(self) -> bool:
         return self.k >= self.s.ticks
 
-    def handle(self, key: str, payload: bytes) -> None:
+    def handle(self, key: str, payload: Payload) -> None:
         if key in self._ack_keys:
             return self._ack(key, payload)
         try:
@@ -210,7 +210,7 @@ class WorldRole:
             if self.world.may_complete(self.k, cmd.agent - 1):
                 self._stale = True
 
-    def _agent_diverged(self, key: str, payload: bytes) -> bool:
+    def _agent_diverged(self, key: str, payload: Payload) -> bool:
         """An agent's law gave a command that is not finite: its Control 'diverged' on its
         command key, in order after its last command. True if the payload was one."""
         ctl = control_of(payload, "diverged")

@@ -66,10 +66,12 @@ class MemoryBus(Bus):
         self._boxes: list[MemoryInbox] = []
         self.closed = False
 
-    def publisher(self, key: str, drop: bool = False) -> Callable[[bytes], None]:
+    def publisher(self, key: str, drop: bool = False) -> Callable[[Any], None]:
+        """Puts bytes, or the values message_publisher() is given as they are (Messages: a
+        role's handle() takes either, swarm.wire.messages.Payload)."""
         net = self.net  # (nothing is ever dropped in memory)
 
-        def put(payload: bytes) -> None:
+        def put(payload: Any) -> None:
             for box in net.route(key):
                 box.items.append((key, payload))
 

@@ -21,8 +21,8 @@ import numpy as np
 from swarm import native
 from swarm.wire.bodies import check_end, parse
 from swarm.wire.messages import (ABSURD_SCALAR, MAX_MESSAGE_BYTES, MAX_TEXT,
-                                 SCHEMA_VERSION, TYPES, Command, Control, Frames, Message, Sense,
-                                 SenseAll, SenseBatch, WireError)
+                                 SCHEMA_VERSION, TYPES, Command, Control, Frames, Message,
+                                 Payload, Sense, SenseAll, SenseBatch, WireError)
 
 _packer = msgpack.Packer(use_bin_type=True)
 
@@ -117,7 +117,7 @@ def decode(data: bytes, expect: type[Message] | tuple[type[Message], ...] | None
     return _fields(cls, body[2:])
 
 
-def receive(payload: Any, expect: type[Message] | tuple[type[Message], ...]) -> Any:
+def receive(payload: Payload, expect: type[Message] | tuple[type[Message], ...]) -> Any:
     """A received payload as a message of type ``expect`` (or one of several): bytes are
     decoded (and checked); a Message handed over by an in-memory bus is only type-checked."""
     if isinstance(payload, Message):
@@ -129,7 +129,7 @@ def receive(payload: Any, expect: type[Message] | tuple[type[Message], ...]) -> 
 
 
 @native.accelerated
-def sense_rows(payload: Any, agent_id: int, n: int, period: int) -> list[Sense]:
+def sense_rows(payload: Payload, agent_id: int, n: int, period: int) -> list[Sense]:
     """Agent ``agent_id``'s own measurements in a SenseAll or SenseBatch of ``n`` agents, as
     Sense messages, one per control period it carries (tick = seq * period).
 
@@ -202,7 +202,7 @@ def next_frames(payload: bytes, tick: int, n: int, gaps: bool = False) -> Frames
     return batch
 
 
-def control_of(payload: Any, what: str) -> Control | None:
+def control_of(payload: Payload, what: str) -> Control | None:
     """``payload`` as a Control of kind ``what`` (a key's other kind of message: a rejoin or a
     divergence on a command key, an end on the measurement or frame key), else None."""
     try:
@@ -212,7 +212,7 @@ def control_of(payload: Any, what: str) -> Control | None:
     return ctl if ctl.what == what else None
 
 
-def end_tick(payload: Any) -> int | None:
+def end_tick(payload: Payload) -> int | None:
     """The tick of the world's Control 'end' (the run ended there, before its last tick: no
     frame and no measurement from that tick on), if ``payload`` is one, else None; raises
     WireError for an 'end' whose body is not {tick}."""

@@ -280,6 +280,13 @@ class Report(Message):
     info: str
 
 
+#: What a role's handle() takes: the bytes that crossed a wire (decode() checks them), or, over
+#: an in-memory bus (swarm.bus.memory), a Message handed over as it is: the engine's own
+#: world or agent made it in the same process, so only its type is checked (codec.receive,
+#: codec.sense_rows).
+Payload = bytes | Message
+
+
 TYPES: dict[str, type[Message]] = {
     cls.TAG: cls for cls in (Sense, SenseAll, SenseBatch, Command, CommandBatch, Peer, Frame,
                              Frames, Resume, Control, Report)
