@@ -20,7 +20,6 @@ process engine equal the in-process engine bit for bit, whatever the real transp
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
