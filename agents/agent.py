@@ -22,7 +22,8 @@ from swarm.vectors import all_finite
 from swarm.scenario import Scenario
 from swarm.wire import keys
 from swarm.wire.codec import encode, end_tick, receive, sense_rows
-from swarm.wire.messages import Command, CommandBatch, Control, Peer, Resume, Sense, WireError
+from swarm.wire.messages import (Command, CommandBatch, Control, Payload, Peer, Resume, Sense,
+                                 WireError)
 from swarm.wire.protocol import LOSS_GRACE, check_window
 
 
@@ -52,7 +53,6 @@ class Agent:
         #: controller.predict = "model": the commands this agent sent (agents.predict)
         self.history = (predict.history(cfg, i, realtime=realtime)
                         if ctl["predict"] == "model" else None)
-        self.barrier = ctl["barrier"]
         #: controller.law: a user's law (swarm.law) in place of the built-in one, or None;
         #: ``law`` calls it (a swarm.law.Hosted the engine shares), else it is called here
         self.user_law = None
@@ -156,19 +156,19 @@ class Agent:
         ref = self._leader_ref or [x(t) for x in self._leader_trajectory]
         p, v = meas.a, meas.b
         if self.history is not None:
-            p, v = self._predicted(meas, k, t, self.zero)
+            p, v = self._carried(meas, k, t, False, self.zero)
         return control.saturate(control.leader_input(p, v, *ref, self.kp, self.kv),
                                 self.a_max), 0.0
 
-    def _predicted(self, meas: Sense, k: int, t: float, u_nb: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        """controller.predict = "model": the measurement carried to when this command acts
-        (agents.predict), from its time stamp in realtime, its tick in lockstep."""
-        assert self.history is not None
-        if self.realtime:
-            return self.history.predict(meas.a, meas.b, meas.t, t, u_nb)
+    def _carried(self, meas: Sense, k: int, t: float, constant_velocity: bool, u_nb
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """The measurement as the law takes it (controller.predict, control.carried): its age
+        counted in ticks; the model's window from its time stamp in realtime, its tick in
+        lockstep."""
         dt = self.s.dt
-        return self.history.predict(meas.a, meas.b, meas.tick * dt, k * dt, u_nb)
+        t_m, now = (meas.t, t) if self.realtime else (meas.tick * dt, k * dt)
+        return control.carried(meas.a, meas.b, (k - meas.tick) * dt, constant_velocity,
+                               self.history, t_m, now, u_nb)
 
     def _neighbour_input(self, k: int, t: float) -> np.ndarray:
         """u_{i-1}: the neighbour's input as it arrived (communicated), else (and before the
@@ -187,17 +187,13 @@ class Agent:
         if u_nb is None:
             u_nb = self._neighbour_input(k, t)
         e, nu = meas.a, meas.b
-        if self.predict:  # latency-aware: carry the measurement forward by its age
-            e = control.predict_constant_velocity(np.asarray(e, dtype=float), nu,
-                                                  (k - meas.tick) * self.s.dt)
-        elif self.history is not None:
-            e, nu = self._predicted(meas, k, t, np.asarray(u_nb, dtype=float))
+        if self.predict or self.history is not None:  # latency-aware: carry it forward
+            e, nu = self._carried(meas, k, t, self.predict, u_nb)
         e_star = self._e_star if self._e_star is not None else self.s.formation.edge(self.i, t)
         omega_dot = None if self.omega is None else self.zero
         d_dot = None
         if self.range_rate is not None:
-            d = control.relative_state(e, nu, self.r).d
-            d_dot = self.range_rate.update(meas.tick, d)
+            d_dot = self.range_rate.measure(meas.tick, e, self.r)
         if self.user_law is not None:
             return self._user_input(meas, k, t, e, nu, e_star, u_nb, d_dot)
         if self.cbf is None:
@@ -317,7 +313,7 @@ class AgentRole:
         if a.peer is not None:
             a.peer.eager = True  # the parent's earlier inputs were sent before we were here
 
-    def handle(self, key: str, payload: bytes) -> None:
+    def handle(self, key: str, payload: Payload) -> None:
         try:
             if key == self.sense_key:
                 for row in sense_rows(payload, self.agent.id, self.s.n, self.s.period):
@@ -346,7 +342,7 @@ class AgentRole:
                 raise
             self.on_wire_error(err)
 
-    def _end(self, payload: bytes | Control) -> bool:
+    def _end(self, payload: Payload) -> bool:
         """The world's Control 'end' on the measurement key: no measurement from its tick on
         (the run diverged). True if the payload was one."""
         self.ended_at = end_tick(payload)

@@ -48,6 +48,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from swarm.lifetime import signal_on_parent_death
+
 BUILTIN = "builtin"
 
 
@@ -421,13 +423,7 @@ def _unpack(data: bytes) -> LawInput:
 
 
 def _die_with_parent(parent: int) -> None:
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        try:
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PDEATHSIG
-        except OSError:
-            pass
+    signal_on_parent_death(signal.SIGKILL)
     if os.getppid() != parent:
         os._exit(1)
 

@@ -12,7 +12,6 @@ synchronization: nothing proceeds until the probes have been heard.
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import signal
@@ -25,6 +24,7 @@ from typing import Callable
 from swarm.wire import keys
 from swarm.bus import Bus, Inbox
 from swarm import strict_json
+from swarm.lifetime import signal_on_parent_death
 from swarm.errors import RunFailure
 from swarm.wire.bodies import check_start, start_body
 from swarm.wire.codec import decode, encode
@@ -83,16 +83,18 @@ _PARENT_CHECK_PERIOD = 0.1  # s between two getppid() calls on the hot path
 _parent_checked = [0.0]
 
 
+def term_with_parent() -> None:
+    """Ask Linux to send SIGTERM to this process when its parent dies, even by SIGKILL
+    (PR_SET_PDEATHSIG); nothing elsewhere. Also the ``preexec_fn`` of the Rerun processes a
+    command starts (swarm.apps.view.spawn)."""
+    signal_on_parent_death(signal.SIGTERM)
+
+
 def die_with_parent() -> None:
-    """Ask Linux to send SIGTERM to this process when its parent dies (PR_SET_PDEATHSIG), so
-    that no child outlives a supervisor killed with SIGKILL; and exit now if the parent already
-    died before the request was made (the kernel would never send that signal)."""
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL("libc.so.6", use_errno=True)
-            libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
-        except OSError:
-            pass
+    """term_with_parent(), so that no child outlives a supervisor killed with SIGKILL; and exit
+    now if the supervisor already died before the request was made (the kernel would never
+    send that signal)."""
+    term_with_parent()
     parent = supervisor_pid()
     if parent is not None and os.getppid() != parent:
         sys.exit(1)
