@@ -29,8 +29,18 @@ from swarm.wire.bodies import check_start, start_body
 from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Control, Report, WireError
 
-PROBE_PERIOD = 0.02  # s between two probes while wiring
+PROBE_PERIOD = 0.02  # s between two probes while wiring, at first
+PROBE_PERIOD_MAX = 0.5  # s: the longest period between two probes of a slow start
 POLL = 0.05  # s: the longest a blocked process takes to notice a stop
+
+
+def probe_period(waited: float) -> float:
+    """The period of the wiring probes and ``wired`` reports of a process that has been wiring
+    for ``waited`` s: PROBE_PERIOD at first, then a 20th of the time waited (at most
+    PROBE_PERIOD_MAX). A slow start (a large swarm, a loaded machine) sends far fewer of
+    them, so that the world and the supervisor, which hear every process's, read them faster
+    than they arrive; it delays a route that forms late by at most about 5 % of the wait."""
+    return min(PROBE_PERIOD_MAX, max(PROBE_PERIOD, waited / 20))
 
 
 def config_digest(cfg: dict) -> str:
@@ -213,13 +223,19 @@ class Node:
         -> put function of this process's data keys; ``expect``: the concrete keys it must
         hear a probe on. The control key counts too: the coordinator probes it. ``alive``:
         liveliness tokens it must have seen (watched into ``data``) before it reports wired,
-        for a process that must see those processes go, however soon after the start."""
+        for a process that must see those processes go, however soon after the start.
+
+        ``timeout`` bounds a wait for a coordinator that is not there: it counts from the
+        start of the wiring or from the coordinator's last probe on the control key, so that a
+        process waits as long as the supervisor is wiring the others (however slow their
+        start), and the supervisor's own deadline decides when wiring failed."""
         probe = encode(Control("probe", f"{self.role}/{self.ident}"))
         expect = set(expect) | {keys.control(self.run_id)}
         heard: set[str] = set()
         seen: set[str] = set()
         early: list[tuple[str, bytes | str]] = []
-        deadline = time.monotonic() + timeout
+        began = time.monotonic()
+        deadline = began + timeout
         next_probe = 0.0
         while True:
             now = time.monotonic()
@@ -229,15 +245,19 @@ class Node:
                 elif alive - seen:
                     why = f"never saw {sorted(alive - seen)}"
                 else:
-                    why = "heard every key, but no start came"
-                raise TimeoutError(f"not wired after {timeout:g} s; {why}")
+                    why = f"heard every key, but no start came and no probe for {timeout:g} s"
+                raise TimeoutError(f"not wired after {now - began:.0f} s; {why}")
             if now >= next_probe:
                 for put in publish.values():
                     put(probe)
                 if heard >= expect and seen >= alive:
                     self.report("wired")
-                next_probe = now + PROBE_PERIOD
+                next_probe = now + probe_period(now - began)
             item = data.get(timeout=PROBE_PERIOD / 2)
+            # What arrived, for at most a probe period: messages that come faster than this
+            # process reads them (a flood, a slow machine) must not keep it from probing,
+            # reporting and hearing the start; the rest waits in the inbox for the next turn.
+            until = time.monotonic() + PROBE_PERIOD
             while item is not None:
                 key, payload = item
                 if isinstance(payload, bytes) and is_probe(payload):
@@ -246,13 +266,15 @@ class Node:
                     if payload == "put":
                         seen.add(key)
                     early.append(item)
-                item = data.get_nowait()
+                item = data.get_nowait() if time.monotonic() < until else None
             if parent_gone():
                 raise Stop("the supervisor is gone")
-            while (c := self.ctl.get_nowait()) is not None:
+            until = time.monotonic() + PROBE_PERIOD
+            while time.monotonic() < until and (c := self.ctl.get_nowait()) is not None:
                 key, payload = c
                 if isinstance(payload, bytes) and is_probe(payload):
                     heard.add(key)
+                    deadline = time.monotonic() + timeout  # the coordinator is still wiring
                     continue
                 self._on_control(c)
                 if self.start_info:

@@ -34,6 +34,8 @@ from swarm.scenario import Scenario
 
 GRACE = 3.0  # s a child has to exit after the stop message, then SIGTERM, then SIGKILL
 EXIT_FAILED = 4  # a child failed or died
+#: s without a process newly wired after which wiring failed (a start that is only slow, a
+#: large swarm or a loaded machine, goes on)
 WIRE_TIMEOUT = 60.0
 #: s a vanished hand-started process, or a child that exited with code 0, has to show its
 #: done report
@@ -288,18 +290,21 @@ class _Failure(Exception):
 
 
 def _drain(children: list[Child], reports: Any, events: Events, timeout: float,
-           errors: Callable[[WireError], None]) -> None:
-    """Take report and presence items for up to ``timeout`` s (returns at the first one). A
-    report that is not a Report, comes from no process of the run or on another's key, or
-    whose body does not follow its schema (swarm.wire.bodies), and a liveliness token of no
-    process of the run, are dropped and counted in ``errors``."""
+           errors: Callable[[WireError], None], budget: float | None = None) -> None:
+    """Wait up to ``timeout`` s for report and presence items and take those there, for at
+    most ``budget`` s (None: all of them): items that come faster than the supervisor reads
+    them (a flood, a slow machine) must not keep its loop from its other checks; the rest
+    waits for the next call. A report that is not a Report, comes from no process of the run
+    or on another's key, or whose body does not follow its schema (swarm.wire.bodies), and a
+    liveliness token of no process of the run, are dropped and counted in ``errors``."""
     item = reports.get(timeout=timeout)
+    until = None if budget is None else time.monotonic() + budget
     while item is not None:
         try:
             _take(children, events, item[0], item[1])
         except WireError as err:
             errors(err)
-        item = reports.get_nowait()
+        item = reports.get_nowait() if until is None or time.monotonic() < until else None
 
 
 def _child(children: list[Child], role: str, ident: str) -> Child | None:
@@ -375,20 +380,27 @@ def _check_exits(children: list[Child], events: Events) -> list[Child]:
 def _wire(children: list[Child], reports: Any, ctl: Any, events: Events,
           errors: Callable[[WireError], None], check: Callable[[], None] = lambda: None
           ) -> None:
-    """Probe the control key until every child reported wired; ``check`` raises to end it
-    (an interrupt)."""
+    """Probe the control key until every child reported wired; fails once WIRE_TIMEOUT s
+    pass with no child newly wired. ``check`` raises to end it (an interrupt)."""
     probe = encode(Control("probe", "supervisor/0"))
-    deadline = time.monotonic() + WIRE_TIMEOUT
+    began = time.monotonic()
+    deadline = began + WIRE_TIMEOUT
+    wired = 0
     while not all(c.wired for c in children):
         check()
         ctl(probe)
-        _drain(children, reports, events, PROBE_PERIOD, errors)
+        _drain(children, reports, events, PROBE_PERIOD, errors, PROBE_PERIOD)
         dead = _check_exits(children, events)
         if dead:
             raise _Failure(_describe(dead[0]) + " before the run started")
-        if time.monotonic() > deadline:
+        now = time.monotonic()
+        if sum(c.wired for c in children) > wired:
+            wired = sum(c.wired for c in children)
+            deadline = now + WIRE_TIMEOUT
+        elif now > deadline:
             late = [c.name for c in children if not c.wired]
-            raise _Failure(f"processes not wired after {WIRE_TIMEOUT:g} s: {', '.join(late)}")
+            raise _Failure(f"processes not wired after {now - began:.0f} s (none newly in the "
+                           f"last {WIRE_TIMEOUT:g} s): {', '.join(late)}")
 
 
 def _describe(c: Child) -> str:

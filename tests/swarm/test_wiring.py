@@ -1,0 +1,244 @@
+"""The wiring handshake on a slow start (a large swarm, a loaded machine), without processes:
+a child's Node.wire and the supervisor's _wire on fake inboxes and a fake clock. Messages that
+come faster than a process reads them must not keep it from probing, reporting and taking
+the start; a child waits as long as the supervisor is still wiring the others; the supervisor
+gives up only when no process got wired for WIRE_TIMEOUT s; and a slow start sends far fewer
+probes and reports than a quick one would in the same time."""
+
+from __future__ import annotations
+
+import json
+import types
+from pathlib import Path
+
+import pytest
+
+from swarm import config
+from swarm.bus.memory import MemoryBus, MemoryNetwork
+from swarm.engines.processes import supervisor
+from swarm.engines.processes.supervisor import Child, Events
+from swarm.runtime import node as node_mod
+from swarm.runtime.node import Node, WireErrors, config_digest
+from swarm.wire import keys
+from swarm.wire.codec import encode
+from swarm.wire.messages import Control, Report
+
+ROOT = Path(__file__).resolve().parents[2]
+RUN = "r"
+PROBE = encode(Control("probe", "supervisor/0"))
+#: more items than a reader takes in the few probe periods of these tests (the fake inboxes
+#: count 10 us of reading per item): a reader that takes this many before it looks elsewhere
+#: drains until its inbox is empty, which a flood never lets happen
+FLOOD = 50_000
+READ = 1e-5  # s of fake time per item read
+
+
+class _Clock:
+    """A fake monotonic clock; the fake inboxes advance it by what a blocking get waits."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def monotonic(self) -> float:
+        return self.now
+
+
+@pytest.fixture
+def clock(monkeypatch) -> _Clock:
+    c = _Clock()
+    fake = types.SimpleNamespace(monotonic=c.monotonic, time=lambda: 1.7e9 + c.now)
+    monkeypatch.setattr(node_mod, "time", fake)
+    monkeypatch.setattr(supervisor, "time", fake)
+    return c
+
+
+def _node(role: str = "world") -> tuple[Node, dict, MemoryBus]:
+    """A child's node on an in-memory network, and a second session there (the supervisor's
+    side: it hears the node's reports)."""
+    cfg = config.load(ROOT / "configs" / "paper.toml", ["run.duration=0.05"])
+    net = MemoryNetwork(objects=False)
+    return Node(MemoryBus(net), RUN, role, 0, cfg), cfg, MemoryBus(net)
+
+
+def _start(cfg: dict) -> tuple[str, bytes]:
+    info = {"t0": 1.7e9, "config_digest": config_digest(cfg)}
+    return keys.control(RUN), encode(Control("start", json.dumps(info)))
+
+
+class _Flood:
+    """A data inbox that is never empty: garbage on a data key, item after item."""
+
+    def __init__(self, clock: _Clock) -> None:
+        self.clock = clock
+        self.taken = 0
+
+    def get(self, timeout: float | None = None):
+        return self.get_nowait()
+
+    def get_nowait(self):
+        self.taken += 1
+        assert self.taken < FLOOD, "the flood kept the reader from everything else"
+        self.clock.now += READ
+        return keys.cmd(RUN, 1), b"\x00\xffgarbage"
+
+
+class _Quiet:
+    """A data inbox where nothing arrives: a get waits its whole timeout."""
+
+    def __init__(self, clock: _Clock) -> None:
+        self.clock = clock
+
+    def get(self, timeout: float | None = None):
+        self.clock.now += timeout or 0.0
+        return None
+
+    def get_nowait(self):
+        return None
+
+
+class _Ctl:
+    """A control inbox: the supervisor's probe at every turn of the wiring loop until
+    ``start_at`` (fake time), then the start."""
+
+    def __init__(self, clock: _Clock, start: tuple[str, bytes], start_at: float,
+                 probing: bool = True) -> None:
+        self.clock, self.start, self.start_at, self.probing = clock, start, start_at, probing
+        self.turn = None
+
+    def get_nowait(self):
+        if self.clock.now >= self.start_at:
+            return self.start
+        if self.probing and self.turn != self.clock.now:  # one probe per turn
+            self.turn = self.clock.now
+            return keys.control(RUN), PROBE
+        return None
+
+
+def test_a_flood_does_not_keep_a_node_from_probing_and_taking_the_start(clock) -> None:
+    node, cfg, sup = _node()
+    reports = sup.inbox([keys.report(RUN, "*", "*")])
+    node.ctl = _Ctl(clock, _start(cfg), start_at=clock.now + 0.1)
+    flood = _Flood(clock)
+    early = node.wire(flood, {}, set(), timeout=60.0)
+    assert node.start_info["config_digest"] == config_digest(cfg)
+    assert 0 < len(early) < FLOOD
+    assert reports.get_nowait() is not None  # it reported wired meanwhile
+
+
+def test_a_wired_node_waits_as_long_as_the_supervisor_is_wiring(clock) -> None:
+    """The others take 5 timeouts to start; the supervisor probes meanwhile: no timeout."""
+    node, cfg, _ = _node()
+    began = clock.now
+    node.ctl = _Ctl(clock, _start(cfg), start_at=began + 5.0)
+    node.wire(_Quiet(clock), {}, set(), timeout=1.0)
+    assert node.start_info and clock.now >= began + 5.0
+
+
+def test_a_node_without_a_supervisor_still_times_out(clock) -> None:
+    node, cfg, _ = _node()
+    began = clock.now
+    node.ctl = _Ctl(clock, _start(cfg), start_at=began + 5.0, probing=False)
+    with pytest.raises(TimeoutError, match="never heard a probe on"):
+        node.wire(_Quiet(clock), {}, set(), timeout=1.0)
+    assert clock.now < began + 1.5
+
+
+def test_a_slow_start_sends_few_probes_and_a_quick_one_is_not_delayed(clock) -> None:
+    """Probes and 'wired' reports: every PROBE_PERIOD at first, then at a 20th of the time
+    waited (at most PROBE_PERIOD_MAX): over a 60 s start about 130, not 3000."""
+    node, cfg, sup = _node()
+    reports = sup.inbox([keys.report(RUN, "*", "*")])
+    probes: list[float] = []
+    node.ctl = _Ctl(clock, _start(cfg), start_at=clock.now + 60.0)
+    began = clock.now
+    node.wire(_Quiet(clock), {"k": lambda _p: probes.append(clock.now - began)}, set(),
+              timeout=60.0)
+    wired = 0
+    while reports.get_nowait() is not None:
+        wired += 1
+    assert len(probes) < 200 and wired < 200, (len(probes), wired)
+    quick = [t for t in probes if t < 0.4]
+    assert len(quick) >= 0.4 / node_mod.PROBE_PERIOD - 2, quick  # unchanged at first
+    gaps = [b - a for a, b in zip(probes, probes[1:])]
+    assert max(gaps) <= node_mod.PROBE_PERIOD_MAX + 0.05
+    assert all(gap <= max(node_mod.PROBE_PERIOD, t / 20) + 0.05 for t, gap in zip(probes, gaps))
+
+
+# ---- the supervisor --------------------------------------------------------------------------
+
+
+def _children() -> list[Child]:
+    return ([Child("world", 0, None)] + [Child("agent", i, None) for i in range(1, 5)]
+            + [Child("monitor", 0, None), Child("recorder", 0, None)])
+
+
+def _wired(c: Child) -> tuple[str, bytes]:
+    return keys.report(RUN, c.role, c.ident), encode(Report(c.role, c.ident, "wired", ""))
+
+
+class _Reports:
+    """The supervisor's report inbox: ``script(now)`` says what has arrived by fake time now
+    (a list of items, taken in order, again and again when ``repeat``)."""
+
+    def __init__(self, clock: _Clock, script, repeat: bool = False) -> None:
+        self.clock, self.script, self.repeat = clock, script, repeat
+        self.taken = 0
+        self.sent: list = []
+
+    def get(self, timeout: float | None = None):
+        item = self.get_nowait()
+        if item is None:
+            self.clock.now += timeout or 0.0
+        return item
+
+    def get_nowait(self):
+        due = self.script(self.clock.now)
+        if self.repeat and due:
+            self.taken += 1
+            assert self.taken < FLOOD, "the reports kept the supervisor from everything else"
+            self.clock.now += READ
+            return due[self.taken % len(due)]
+        if len(self.sent) < len(due):
+            self.sent.append(due[len(self.sent)])
+            return self.sent[-1]
+        return None
+
+
+def _run_wire(children: list[Child], reports: _Reports, tmp_path: Path) -> list[bytes]:
+    sent: list[bytes] = []
+    supervisor._wire(children, reports, sent.append, Events(tmp_path / "events.jsonl"),
+                     WireErrors("supervisor", late_probes=False))
+    return sent
+
+
+def test_the_supervisor_wires_a_start_that_is_only_slow(clock, tmp_path: Path) -> None:
+    """One process newly wired every 40 s: 280 s in all, more than WIRE_TIMEOUT, and no
+    60 s without progress."""
+    children = _children()
+    began = clock.now
+    reports = _Reports(clock, lambda now: [_wired(c) for i, c in enumerate(children)
+                                           if now >= began + 40.0 * (i + 1)])
+    _run_wire(children, reports, tmp_path)
+    assert all(c.wired for c in children) and clock.now >= began + 280.0
+
+
+def test_the_supervisor_gives_up_after_wire_timeout_without_progress(clock, tmp_path: Path
+                                                                     ) -> None:
+    children = _children()
+    began = clock.now
+    reports = _Reports(clock, lambda now: [_wired(c) for c in children[:5]])
+    with pytest.raises(supervisor._Failure, match=r"none newly in the last 60 s\): monitor, "
+                                                  r"recorder"):
+        _run_wire(children, reports, tmp_path)
+    assert began + supervisor.WIRE_TIMEOUT <= clock.now < began + supervisor.WIRE_TIMEOUT + 1
+
+
+def test_reports_that_keep_coming_do_not_keep_the_supervisor_from_the_start(clock,
+                                                                          tmp_path: Path
+                                                                          ) -> None:
+    """Every child repeats its 'wired' report faster than the supervisor reads them: once
+    each was read, the wiring ends (the rest are read later)."""
+    children = _children()
+    reports = _Reports(clock, lambda now: [_wired(c) for c in children], repeat=True)
+    sent = _run_wire(children, reports, tmp_path)
+    assert all(c.wired for c in children) and reports.taken < FLOOD and sent == [PROBE] * len(sent)
