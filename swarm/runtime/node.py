@@ -226,9 +226,9 @@ class Node:
         for a process that must see those processes go, however soon after the start.
 
         ``timeout`` bounds a wait for a coordinator that is not there: it counts from the
-        start of the wiring or from the coordinator's last probe on the control key, so that a
-        process waits as long as the supervisor is wiring the others (however slow their
-        start), and the supervisor's own deadline decides when wiring failed."""
+        start of the wiring or from the coordinator's last probe on the control key, and a
+        supervised child waits as long as its supervisor lives: however slow the start of the
+        others, the supervisor's own deadline decides when wiring failed."""
         probe = encode(Control("probe", f"{self.role}/{self.ident}"))
         expect = set(expect) | {keys.control(self.run_id)}
         heard: set[str] = set()
@@ -239,7 +239,7 @@ class Node:
         next_probe = 0.0
         while True:
             now = time.monotonic()
-            if now > deadline:
+            if now > deadline and _SUPERVISOR is None:
                 if expect - heard:
                     why = f"never heard a probe on {sorted(expect - heard)}"
                 elif alive - seen:

@@ -32,7 +32,9 @@ from swarm.runtime.node import PROBE_PERIOD, WireErrors, config_digest, memory_m
 from swarm.roles.recorder.recorder import JOURNAL, Recorder, read_journal
 from swarm.scenario import Scenario
 
-GRACE = 3.0  # s a child has to exit after the stop message, then SIGTERM, then SIGKILL
+#: s a child has to exit after the stop message (or after the last child that exited, so
+#: that many children leaving on a slow machine are not cut short), then SIGTERM, then SIGKILL
+GRACE = 3.0
 EXIT_FAILED = 4  # a child failed or died
 #: s without a process newly wired after which wiring failed (a start that is only slow, a
 #: large swarm or a loaded machine, goes on)
@@ -516,15 +518,19 @@ def _reap(c: Child, events: Events) -> None:
 def _stop(children: list[Child], ctl: Any, reports: Any, events: Events,
           errors: Callable[[WireError], None], hurry: Callable[[], bool] = lambda: False,
           why: str = "end of run") -> None:
-    """Stop message (saying ``why``), grace period (cut short once ``hurry()``), SIGTERM,
-    SIGKILL; returns when every child is reaped."""
+    """Stop message (saying ``why``), grace period (GRACE s from the stop or from the last
+    child that exited; cut short once ``hurry()``), SIGTERM, SIGKILL; returns when every
+    child is reaped."""
     try:
         ctl(encode(Control("stop", why)))
     except Exception:
         pass
     deadline = time.monotonic() + GRACE
-    while any(c.running() for c in children) and time.monotonic() < deadline and not hurry():
+    running = sum(c.running() for c in children)
+    while running and time.monotonic() < deadline and not hurry():
         _drain(children, reports, events, 0.05, errors)
+        if (left := sum(c.running() for c in children)) < running:
+            running, deadline = left, time.monotonic() + GRACE
     for sig in (signal.SIGTERM, signal.SIGKILL):
         alive = [c for c in children if c.running()]
         for c in alive:

@@ -1,9 +1,10 @@
-"""The wiring handshake on a slow start (a large swarm, a loaded machine), without processes:
-a child's Node.wire and the supervisor's _wire on fake inboxes and a fake clock. Messages that
-come faster than a process reads them must not keep it from probing, reporting and taking
-the start; a child waits as long as the supervisor is still wiring the others; the supervisor
-gives up only when no process got wired for WIRE_TIMEOUT s; and a slow start sends far fewer
-probes and reports than a quick one would in the same time."""
+"""The processes engine's handshakes on a slow start and a slow end (a large swarm, a loaded
+machine), without processes: a child's Node.wire and the supervisor's _wire and _stop on fake
+inboxes, fake processes and a fake clock. Messages that come faster than a process reads them
+must not keep it from probing, reporting and taking the start; a child waits as long as the
+supervisor is still wiring the others; the supervisor gives up only when no process got wired
+for WIRE_TIMEOUT s; a slow start sends far fewer probes and reports than a quick one would in
+the same time; and children that leave one by one after the stop are not cut short."""
 
 from __future__ import annotations
 
@@ -134,6 +135,19 @@ def test_a_wired_node_waits_as_long_as_the_supervisor_is_wiring(clock) -> None:
     assert node.start_info and clock.now >= began + 5.0
 
 
+def test_a_supervised_node_waits_as_long_as_its_supervisor_lives(clock, monkeypatch
+                                                                  ) -> None:
+    """No probe from the supervisor for 5 timeouts (its routes are slow to form), but it is
+    alive: the child waits for it."""
+    node, cfg, _ = _node()
+    monkeypatch.setattr(node_mod, "_SUPERVISOR", 4242)
+    monkeypatch.setattr(node_mod, "parent_gone", lambda: False)
+    began = clock.now
+    node.ctl = _Ctl(clock, _start(cfg), start_at=began + 5.0, probing=False)
+    node.wire(_Quiet(clock), {}, set(), timeout=1.0)
+    assert node.start_info and clock.now >= began + 5.0
+
+
 def test_a_node_without_a_supervisor_still_times_out(clock) -> None:
     node, cfg, _ = _node()
     began = clock.now
@@ -242,3 +256,41 @@ def test_reports_that_keep_coming_do_not_keep_the_supervisor_from_the_start(cloc
     reports = _Reports(clock, lambda now: [_wired(c) for c in children], repeat=True)
     sent = _run_wire(children, reports, tmp_path)
     assert all(c.wired for c in children) and reports.taken < FLOOD and sent == [PROBE] * len(sent)
+
+
+class _Proc:
+    """A child process that exits (code 0) at fake time ``exits_at``, or when signalled."""
+
+    def __init__(self, clock: _Clock, exits_at: float) -> None:
+        self.clock, self.exits_at, self.pid = clock, exits_at, 4242
+        self.returncode: int | None = None
+        self.signals: list[int] = []
+
+    def poll(self) -> int | None:
+        if self.returncode is None and self.clock.now >= self.exits_at:
+            self.returncode = 0
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        self.signals.append(sig)
+        self.returncode = -sig
+
+    def wait(self, timeout: float | None = None) -> int | None:
+        return self.poll()
+
+
+def test_children_that_leave_one_by_one_after_the_stop_are_not_signalled(clock,
+                                                                         tmp_path: Path
+                                                                         ) -> None:
+    """Ten children, one leaving every 2 s after the stop (20 s in all, more than GRACE):
+    none gets a SIGTERM; one that never leaves gets it GRACE s after the last one left."""
+    began = clock.now
+    children = [Child("agent", i, _Proc(clock, began + 2.0 * (i + 1))) for i in range(10)]
+    stuck = Child("monitor", 0, _Proc(clock, float("inf")))
+    sent: list[bytes] = []
+    supervisor._stop(children + [stuck], sent.append, _Quiet(clock),
+                     Events(tmp_path / "events.jsonl"), WireErrors("supervisor"))
+    assert [c.proc.signals for c in children] == [[]] * 10
+    assert [c.proc.returncode for c in children] == [0] * 10
+    assert stuck.proc.signals[:1] == [supervisor.signal.SIGTERM]
+    assert began + 20.0 + supervisor.GRACE <= clock.now < began + 20.0 + supervisor.GRACE + 1
