@@ -11,12 +11,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+from deadlines import deadline
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def swarm(*args, cwd: Path = ROOT, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "swarm", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd, timeout=120, **kwargs)
+                          text=True, cwd=cwd, timeout=deadline(120), **kwargs)
 
 
 def run_main(args: list[str]) -> subprocess.CompletedProcess:

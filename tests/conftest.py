@@ -7,6 +7,7 @@ import os
 import struct
 from typing import Any, Callable
 
+import deadlines
 import numpy as np
 import pytest
 
@@ -103,6 +104,24 @@ FAST_EXAMPLES = 10
 def pytest_configure(config: pytest.Config) -> None:
     _sigint_reaches_children()
     _rerun_analytics_off(config)
+    try:
+        deadlines.slowdown()
+    except ValueError as err:
+        raise pytest.UsageError(str(err)) from None
+
+
+def pytest_report_header(config: pytest.Config) -> str:
+    how = (f"{deadlines.ENV}" if os.environ.get(deadlines.ENV, "").strip()
+           else "load average / cores, now")
+    return f"swarm: deadlines x{deadlines.slowdown():.2f} ({how}; tests/deadlines.py)"
+
+
+@pytest.hookimpl(hookwrapper=True, tryfirst=True)
+def pytest_runtest_protocol(item: pytest.Item) -> Any:
+    """Each test's pytest-timeout is a time on a quiet machine: scaled by the slowdown when
+    the test starts, like every deadline of the suite (before pytest-timeout reads it)."""
+    deadlines.scale_timeout(item)
+    yield
 
 
 def _sigint_reaches_children() -> None:

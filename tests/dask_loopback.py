@@ -9,10 +9,10 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import distributed
+from deadlines import deadline, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The environment of every process started here: this tree's swarm first.
@@ -39,11 +39,11 @@ class DaskCluster:
                     "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
                     "--scheduler-file", sched_file,
                     *([] if self.tls is None else ["--protocol", "tls"]), *self._tls_args())
-        deadline = time.monotonic() + 60
-        while not sched_file.is_file() or not sched_file.read_text().strip():
+        def written() -> bool:
             assert self.procs[0].poll() is None, self.log("scheduler")
-            assert time.monotonic() < deadline, "the scheduler did not start within 60 s"
-            time.sleep(0.05)
+            return sched_file.is_file() and bool(sched_file.read_text().strip())
+
+        wait_for(written, 60, "the scheduler's address file")
         self.address = json.loads(sched_file.read_text())["address"]
         scheme = "tcp" if self.tls is None else "tls"
         assert self.address.startswith(f"{scheme}://127.0.0.1:"), self.address
@@ -53,10 +53,11 @@ class DaskCluster:
         security = None if self.tls is None else distributed.security.Security(
             tls_ca_file=str(self.tls["ca"]), tls_client_cert=str(self.tls["cert"]),
             tls_client_key=str(self.tls["key"]), require_encryption=True)
-        self.client = distributed.Client(self.address, timeout=30, set_as_default=False,
+        self.client = distributed.Client(self.address, timeout=deadline(30),
+                                         set_as_default=False,
                                          security=security)
         if workers:
-            self.client.wait_for_workers(workers, timeout=60)
+            self.client.wait_for_workers(workers, timeout=deadline(60))
 
     def add_worker(self) -> None:
         """One more `dask worker --nthreads 1 --no-nanny` (its registration is not waited for)."""
@@ -90,7 +91,7 @@ class DaskCluster:
         if self.client is not None:
             self.client.close()
         # The workers first, each ended before the scheduler is: a worker whose scheduler
-        # went first hangs on trying to reach it (then, after 5 s, SIGKILL).
+        # went first hangs on trying to reach it (then, after deadline(5) s, SIGKILL).
         workers, scheduler = self.procs[1:], self.procs[:1]
         for group in (workers, scheduler):
             for p in group:
@@ -98,7 +99,7 @@ class DaskCluster:
                     p.send_signal(signal.SIGTERM)
             for p in group:
                 try:
-                    p.wait(timeout=5)
+                    p.wait(timeout=deadline(5))
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()

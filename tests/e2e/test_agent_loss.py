@@ -9,12 +9,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import read_events
+from deadlines import deadline, slowdown, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]  # real processes: not the fast tier
@@ -35,18 +35,18 @@ def _run_and_kill(out: Path, policy: str, mode: str, victim: int = 3, *sets: str
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
     try:
-        deadline = time.monotonic() + 90
         journal = out / "frames.msgpack"
-        # mid-run: the run has started and frames are being recorded
-        while not (any(e["event"] == "started" for e in _events(out))
-                   and (at_start or journal.exists() and journal.stat().st_size > 20000)):
+
+        def going() -> bool:  # mid-run: the run has started and frames are being recorded
             assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the run never got going"
-            time.sleep(0.02)  # polling files for progress, not a synchronization by delay
+            return (any(e["event"] == "started" for e in _events(out))
+                    and (at_start or journal.exists() and journal.stat().st_size > 20000))
+
+        wait_for(going, 90, "the run to get going", step=0.02)
         pid = next(e["pid"] for e in _events(out)
                    if e["event"] == "spawned" and e["role"] == "agent" and e["id"] == victim)
         os.kill(pid, signal.SIGKILL)
-        _, err = proc.communicate(timeout=120)
+        _, err = proc.communicate(timeout=deadline(120))
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -116,11 +116,12 @@ def test_realtime_hold(tmp_path: Path) -> None:
     assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
     # the survivors kept taking measurements and commanding for the whole 6 s: agent 2's
     # input changes through the last second. (How many of the 6001 measurements an agent
-    # takes depends on how loaded the machine is: it takes the freshest one when it wakes.)
+    # takes depends on how loaded the machine is: it takes the freshest one when it wakes;
+    # a quiet machine's rates, over the slowdown.)
     assert s["wire_errors"] == {}, s["wire_errors"]
-    assert s["links"]["sense"]["2"]["delivered"] > 1000, s["links"]["sense"]["2"]
+    assert s["links"]["sense"]["2"]["delivered"] > 1000 / slowdown(), s["links"]["sense"]["2"]
     u2 = np.load(out / "trajectory.npz")["u"][-1000:, 1]
-    assert len(np.unique(u2, axis=0)) > 100
+    assert len(np.unique(u2, axis=0)) > 100 / slowdown()
 
 
 # ---- restarts (run.restart = 'on-failure') ------------------------------------------------------
@@ -162,7 +163,7 @@ def test_lockstep_restart_rejoins_and_equals_in_process(tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, "-m", "swarm", "up",
                            str(ROOT / "configs" / "paper.toml"), "--engine", "inprocess",
                            "--out", str(twin), "--no-plots", "--set", "run.duration=6"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+                          cwd=ROOT, capture_output=True, text=True, timeout=deadline(120))
     assert done.returncode == 0, done.stderr
     a, b = np.load(out / "trajectory.npz"), np.load(twin / "trajectory.npz")
     for name in ("p", "v", "u"):

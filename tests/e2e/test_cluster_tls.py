@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from deadlines import deadline
 
 pytest.importorskip("distributed")
 
@@ -28,7 +29,7 @@ repeats = 2
 def sweep(*args, env: dict) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "swarm", "sweep", *map(str, args),
                            "--no-report"], capture_output=True, text=True, cwd=ROOT, env=env,
-                          timeout=120)
+                          timeout=deadline(120))
 
 
 def test_a_sweep_over_dask_tls(tmp_path):

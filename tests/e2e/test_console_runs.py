@@ -12,6 +12,7 @@ import threading
 from pathlib import Path
 
 import pytest
+from deadlines import deadline
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
@@ -43,15 +44,15 @@ def test_progress_lines_then_an_interrupt_says_where_it_stopped(tmp_path: Path) 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     try:
-        assert progress.wait(120), "".join(lines)
+        assert progress.wait(deadline(120)), "".join(lines)
         os.killpg(proc.pid, signal.SIGINT)
         stdout = proc.stdout.read()
-        assert proc.wait(60) == 130
+        assert proc.wait(deadline(60)) == 130
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(30)
-    reader.join(10)
+            proc.wait(deadline(30))
+    reader.join(deadline(10))
     first = next(line for line in lines if line.startswith("[monitor] tick"))
     assert " of 600001 (" in first and "alerts: " in first, first
     summary = json.loads((out / "summary.json").read_text())
@@ -67,7 +68,7 @@ def test_progress_lines_then_an_interrupt_says_where_it_stopped(tmp_path: Path) 
 def test_a_realtime_run_prints_its_timing(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = _up(out, "--mode", "realtime", "--no-live", "--set", "run.duration=2")
-    stdout, stderr = proc.communicate(timeout=120)
+    stdout, stderr = proc.communicate(timeout=deadline(120))
     assert proc.returncode == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is False

@@ -17,13 +17,13 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import psutil
 import pytest
 from conftest import read_events
+from deadlines import deadline, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]  # real processes: not the fast tier
@@ -41,14 +41,14 @@ def _up(out: Path, sets: list[str]) -> subprocess.Popen:
 
 
 def _wait_for(pred, proc: subprocess.Popen, what: str, timeout: float = 120.0):
-    deadline = time.monotonic() + timeout
-    while True:
+    """``pred()`` once true (polling a file), failing if the run ended first."""
+    def check():
         value = pred()
-        if value:
-            return value
-        assert proc.poll() is None, f"the run ended (code {proc.returncode}) before {what}"
-        assert time.monotonic() < deadline, f"no {what} within {timeout:g} s"
-        time.sleep(0.02)  # polling a file, not a synchronization by delay
+        assert value or proc.poll() is None, \
+            f"the run ended (code {proc.returncode}) before {what}"
+        return value
+
+    return wait_for(check, timeout, what, step=0.02)
 
 
 def _trajectory(out: Path) -> dict | None:
@@ -66,14 +66,14 @@ def _trajectory(out: Path) -> dict | None:
 
 def _no_process_left(out: Path) -> None:
     """No process of the run is left (their command lines name the run directory)."""
-    deadline = time.monotonic() + 15
-    while True:
-        left = [p for p in psutil.process_iter(["cmdline"])
+    def left() -> list:
+        return [p.info["cmdline"] for p in psutil.process_iter(["cmdline"])
                 if any(str(out) in part for part in (p.info["cmdline"] or []))]
-        if not left:
-            return
-        assert time.monotonic() < deadline, [p.info["cmdline"] for p in left]
-        time.sleep(0.05)
+
+    try:
+        wait_for(lambda: not left(), 15, "every process of the run to exit")
+    except AssertionError:
+        raise AssertionError(f"left behind: {left()}") from None
 
 
 def _kill(proc: subprocess.Popen) -> None:
@@ -82,7 +82,7 @@ def _kill(proc: subprocess.Popen) -> None:
             os.killpg(proc.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
-        proc.wait(timeout=30)
+        proc.wait(timeout=deadline(30))
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
@@ -112,7 +112,7 @@ def test_a_signal_while_the_run_is_written_still_writes_it(tmp_path: Path, signu
         else:
             proc.send_signal(signal.SIGTERM)
         reader.start()
-        code = proc.wait(timeout=60)
+        code = proc.wait(timeout=deadline(60))
     finally:
         _kill(proc)
         if reader.is_alive():  # the supervisor never opened summary.json: let the reader go
@@ -121,7 +121,7 @@ def test_a_signal_while_the_run_is_written_still_writes_it(tmp_path: Path, signu
             except OSError:
                 pass
         if reader.ident:
-            reader.join(timeout=10)
+            reader.join(timeout=deadline(10))
     se = (tmp_path / "stderr").read_text()
     assert code == 128 + signum, se
     assert "Traceback" not in se, se
@@ -137,9 +137,11 @@ def test_a_signal_while_the_run_is_written_still_writes_it(tmp_path: Path, signu
 def test_a_signal_while_a_child_is_being_stopped_still_writes_the_run(tmp_path: Path) -> None:
     """A monitor stopped with SIGSTOP reports nothing and does not leave: after
     run.end_timeout the supervisor stops it (stop message, grace, SIGTERM, grace, SIGKILL).
-    Ctrl-C while it waits after the SIGTERM still leaves trajectory.npz and summary.json."""
+    Ctrl-C while it waits after the SIGTERM still leaves trajectory.npz and summary.json.
+    (The recorder, not stopped, must be done within run.end_timeout: 1 s on a quiet machine,
+    scaled like every deadline.)"""
     out = tmp_path / "run"
-    proc = _up(out, ["run.duration=1.0", "run.end_timeout=1"])
+    proc = _up(out, ["run.duration=1.0", f"run.end_timeout={round(deadline(1.0), 1):g}"])
     try:
         spawned = _wait_for(lambda: {(e["role"], e["id"]): e["pid"] for e in read_events(out)
                                      if e["event"] == "spawned"} if any(
@@ -150,7 +152,7 @@ def test_a_signal_while_a_child_is_being_stopped_still_writes_the_run(tmp_path: 
                               and e["role"] == "monitor" for e in read_events(out)), proc,
                   "the SIGTERM to the monitor")
         os.killpg(proc.pid, signal.SIGINT)
-        code = proc.wait(timeout=60)
+        code = proc.wait(timeout=deadline(60))
     finally:
         _kill(proc)
     se = (tmp_path / "stderr").read_text()

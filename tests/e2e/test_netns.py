@@ -21,13 +21,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from deadlines import deadline
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]  # real processes: not the fast tier
 
 
 def _sh(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(list(args), capture_output=True, text=True, check=check, timeout=30)
+    return subprocess.run(list(args), capture_output=True, text=True, check=check,
+                          timeout=deadline(30))
 
 
 @pytest.fixture
@@ -81,7 +83,7 @@ def _run_split(tmp: Path, a: str, b: str, addr: str, sets: list[str]) -> Path:
             procs.append(_spawn(b, ["agent", cfg, "--id", str(ident), "--run-id", run_id,
                                     "--connect", hub, *setargs], tmp / f"agent{ident}.log"))
         for p in procs:
-            p.wait(timeout=180)
+            p.wait(timeout=deadline(180))
     finally:
         for p in procs:
             if p.poll() is None:
@@ -97,7 +99,7 @@ def _inprocess(tmp: Path, sets: list[str]) -> Path:
     args = [sys.executable, "-m", "swarm", "up", str(ROOT / "configs" / "paper.toml"),
             "--engine", "inprocess", "--out", str(out), "--no-plots"]
     r = subprocess.run(args + [x for s in sets for x in ("--set", s)], cwd=ROOT,
-                       capture_output=True, text=True, timeout=120)
+                       capture_output=True, text=True, timeout=deadline(120))
     assert r.returncode == 0, r.stderr
     return out
 

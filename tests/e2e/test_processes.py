@@ -5,7 +5,8 @@ that a test can Ctrl-C the whole group the way a terminal does, and so that clea
 whatever is left of a run (the supervisor and its children share that group). Runs are short
 (0.3 .. 1 s of simulated time, no plots, no live view): the machine has 2 cores.
 
-Synchronization is always a poll with a deadline (events.jsonl, psutil), never a fixed sleep.
+Synchronization is always a poll with a deadline (events.jsonl, psutil), never a fixed sleep;
+every deadline is a quiet machine's time scaled by the machine's slowdown (tests/deadlines.py).
 """
 
 from __future__ import annotations
@@ -18,11 +19,11 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import psutil
 import pytest
+from deadlines import deadline, wait_for
 
 pytestmark = pytest.mark.timeout(240)
 # The fast tier keeps one whole run under the processes engine (every role's process, the
@@ -35,6 +36,7 @@ DT = 0.001  # paper.toml's run.dt
 
 EXIT_COLLISION = 3
 EXIT_FAILED = 4
+# Quiet-machine limits, scaled by deadline():
 RUN_TIMEOUT = 150.0  # s: hard limit for one short `swarm up` (startup ~1-3 s on 2 cores)
 STARTED_TIMEOUT = 90.0  # s: from launch to the "started" event
 LEFTOVER_DEADLINE = 15.0  # s: every process of a run is gone within this
@@ -70,7 +72,7 @@ def _kill_group(proc: subprocess.Popen) -> None:
     except (ProcessLookupError, PermissionError):
         pass
     try:
-        proc.wait(timeout=10)
+        proc.wait(timeout=deadline(10))
     except subprocess.TimeoutExpired:
         pass
 
@@ -98,29 +100,19 @@ def outputs(out: Path) -> tuple[str, str]:
 
 def run_up(out: Path, sets: list[str], extra: list[str] = (), engine: str = "processes",
            timeout: float = RUN_TIMEOUT, config: Path = PAPER) -> tuple[int, str, str, Path]:
-    """Run `swarm up` to its end; returns (returncode, stdout, stderr, out_dir)."""
+    """Run `swarm up` to its end (within deadline(timeout)); returns (returncode, stdout,
+    stderr, out_dir)."""
     args = ["--engine", engine, "--no-plots", "--no-live", *extra]
     if "--plots" in extra:
         args.remove("--no-plots")
     proc = start_up(out, sets, args, config)
     try:
-        proc.wait(timeout=timeout)
+        proc.wait(timeout=deadline(timeout))
     finally:
         if proc.poll() is None:
             _kill_group(proc)
     so, se = outputs(out)
     return proc.returncode, so, se, out
-
-
-def wait_for(pred: Callable[[], object], timeout: float, what: str, step: float = 0.05):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = pred()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(step)  # poll period, not synchronization
 
 
 def events(out: Path) -> list[dict]:
@@ -390,7 +382,7 @@ def test_interrupt_mid_run_leaves_trajectory_and_no_process(tmp_path: Path, how:
         else:
             proc.send_signal(signal.SIGTERM)
             expected = 128 + signal.SIGTERM
-        proc.wait(timeout=60)
+        proc.wait(timeout=deadline(60))
         so, se = outputs(out)
         assert proc.returncode == expected, f"stdout:\n{so}\nstderr:\n{se}"
         assert any(e["event"] == "interrupted" for e in events(out))
@@ -415,7 +407,7 @@ def test_agent_killed_mid_run_fails_the_run(tmp_path: Path) -> None:
         pids = spawned(wait_started(out, proc))
         victim = pids[("agent", 3)]
         os.kill(victim, signal.SIGKILL)
-        proc.wait(timeout=60)
+        proc.wait(timeout=deadline(60))
         so, se = outputs(out)
         assert proc.returncode == EXIT_FAILED, f"stdout:\n{so}\nstderr:\n{se}"
         assert "agent 3" in se and str(victim) in se and "SIGKILL" in se, se
@@ -437,16 +429,19 @@ def test_a_process_that_never_finishes_ends_the_run_after_end_timeout(tmp_path: 
     """A needed process that is still there but will never report its end (the monitor,
     stopped with SIGSTOP once the run started) does not hold the run forever: run.end_timeout
     s after the world's end the run ends with an error naming it, keeps what was recorded, and
-    leaves no process behind."""
+    leaves no process behind. (The recorder, not stopped, must be done within the timeout:
+    2 s on a quiet machine, scaled like every deadline.)"""
     out = tmp_path / "frozen"
-    proc = start_up(out, ["run.duration=2", "run.end_timeout=2"], ["--no-plots", "--no-live"])
+    end = round(deadline(2.0), 1)
+    proc = start_up(out, ["run.duration=2", f"run.end_timeout={end:g}"],
+                    ["--no-plots", "--no-live"])
     try:
         monitor = spawned(wait_started(out, proc))[("monitor", 0)]
         os.kill(monitor, signal.SIGSTOP)
-        proc.wait(timeout=120)
+        proc.wait(timeout=deadline(120))
         so, se = outputs(out)
         assert proc.returncode == EXIT_FAILED, f"stdout:\n{so}\nstderr:\n{se}"
-        assert "no end-of-run report from monitor within run.end_timeout = 2 s" in se, se
+        assert f"no end-of-run report from monitor within run.end_timeout = {end:g} s" in se, se
         assert "Traceback" not in se
         s = summary(out)
         assert s["ticks"] == ticks_for(2.0)  # the recorder has every tick
@@ -467,7 +462,7 @@ def test_supervisor_killed_mid_run_children_follow(tmp_path: Path) -> None:
         assert len(pids) == 4 + 3
         assert all(_alive(p) for p in pids.values())
         os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=10)
+        proc.wait(timeout=deadline(10))
         assert proc.returncode == -signal.SIGKILL
         # no summary.json here: scan command lines for the out dir (the children's config path)
         assert_no_leftovers(out, [str(out)])
@@ -489,14 +484,14 @@ def test_repeated_ctrl_c_during_stop(tmp_path: Path, request: pytest.FixtureRequ
         wait_started(out, proc)
         wait_for(lambda: (out / "frames.msgpack").exists()
                  and (out / "frames.msgpack").stat().st_size > 0, 30, "the first frames")
-        deadline = time.monotonic() + 60
-        while proc.poll() is None and time.monotonic() < deadline:
+        end = time.monotonic() + deadline(60)
+        while proc.poll() is None and time.monotonic() < end:
             try:
                 os.killpg(proc.pid, signal.SIGINT)
             except ProcessLookupError:
                 break
             time.sleep(0.02)  # the Ctrl-C rate, not synchronization
-        proc.wait(timeout=30)
+        proc.wait(timeout=deadline(30))
         assert_no_leftovers(out, [str(out)])
         so, se = outputs(out)
         assert (out / "trajectory.npz").is_file(), f"rc {proc.returncode}; stderr:\n{se}"
@@ -517,7 +512,7 @@ def test_supervisor_killed_during_startup_children_follow(tmp_path: Path) -> Non
         wait_for(lambda: len(spawned(events(out))) == 7 and spawned(events(out)), 60,
                  "7 'spawned' lines", step=0.005)
         os.kill(proc.pid, signal.SIGKILL)  # before "started": the children are still booting
-        proc.wait(timeout=10)
+        proc.wait(timeout=deadline(10))
         assert not any(e["event"] == "started" for e in events(out))
         assert_no_leftovers(out, [str(out)])
     finally:
@@ -548,7 +543,7 @@ def test_two_concurrent_runs_do_not_interfere(tmp_path: Path) -> None:
         for code, _, se, _ in refs:
             assert code == 0, se
         for name, proc in procs.items():
-            proc.wait(timeout=RUN_TIMEOUT)
+            proc.wait(timeout=deadline(RUN_TIMEOUT))
             so, se = outputs(tmp_path / f"proc-{name}")
             assert proc.returncode == 0, f"{name}: stdout:\n{so}\nstderr:\n{se}"
         ids = set()

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from deadlines import deadline
 from test_processes import assert_no_leftovers, assert_same_trajectory, run_up, summary
 
 pytestmark = [pytest.mark.timeout(400), pytest.mark.slow]  # real processes: not the fast tier
@@ -22,7 +23,7 @@ def grid(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("grid") / f"grid-{N}.toml"
     done = subprocess.run([sys.executable, "-m", "swarm", "new", "--agents", str(N), "--shape",
                            "grid", "--out", str(path)], capture_output=True, text=True,
-                          cwd=ROOT, timeout=60)
+                          cwd=ROOT, timeout=deadline(60))
     assert done.returncode == 0, done.stderr
     return path
 

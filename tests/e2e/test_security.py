@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import make_certs
+from deadlines import deadline
 
 from swarm import config
 from swarm.wire import keys
@@ -29,7 +30,7 @@ pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]  # real processes: not
 
 def _swarm(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "swarm", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=timeout)
+                          text=True, timeout=deadline(timeout))
 
 
 def _users(tmp: Path, n: int = 4) -> Path:
@@ -124,9 +125,9 @@ def _command(agent: int, seq: int) -> bytes:
 def _collect(inbox, until, deadline_s: float = 20.0) -> list[tuple[str, int]]:
     """Items (key, seq) until ``until(items)`` holds; the deadline only bounds a failure."""
     got: list[tuple[str, int]] = []
-    deadline = time.monotonic() + deadline_s
+    end = time.monotonic() + deadline(deadline_s)
     while not until(got):
-        assert time.monotonic() < deadline, f"only got {got}"
+        assert time.monotonic() < end, f"only got {got}"
         item = inbox.get(timeout=0.1)
         if item is not None and isinstance(item[1], bytes):
             got.append((item[0], decode(item[1], Command).seq))
@@ -150,14 +151,14 @@ def test_a_forged_publish_is_refused_under_access_control(tmp_path: Path, acl: b
         # Routes form asynchronously: repeat own commands until one is heard (a retransmit
         # timer), then send the forged one followed by one more own command.
         seq = 0
-        deadline = time.monotonic() + 20
+        end = time.monotonic() + deadline(20)
         while True:
             own(_command(2, seq))
             item = inbox.get(timeout=0.1)
             if item is not None:
                 break
             seq += 1
-            assert time.monotonic() < deadline, "no route from agent 2 to the world"
+            assert time.monotonic() < end, "no route from agent 2 to the world"
         forged(_command(3, 1000))
         own(_command(2, 2000))
         got = _collect(inbox, lambda g: any(s == 2000 for _, s in g))
@@ -177,9 +178,9 @@ def test_a_wrong_password_never_joins(tmp_path: Path) -> None:
         good = agent2.publisher(keys.cmd(run, 2))
         seq = 0
         got: list[tuple[str, int]] = []
-        deadline = time.monotonic() + 20
+        end = time.monotonic() + deadline(20)
         while sum(k == keys.cmd(run, 2) for k, _ in got) < 20:
-            assert time.monotonic() < deadline, got
+            assert time.monotonic() < end, got
             bad(_command(3, seq))
             good(_command(2, seq))
             seq += 1
@@ -236,7 +237,7 @@ def test_the_two_machine_recipe_on_two_loopback_addresses(tmp_path: Path) -> Non
              "--set", f"transport.tls.cert={b['cert']}", "--set", f"transport.tls.key={b['key']}"],
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     try:
-        outs = [p.communicate(timeout=150) for p in procs]
+        outs = [p.communicate(timeout=deadline(150)) for p in procs]
     finally:
         for p in procs:
             if p.poll() is None:

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
+from deadlines import deadline, wait_for
 
 pytest.importorskip("rerun")
 
@@ -71,7 +72,7 @@ def rerun_server(tmp_path: Path):
 def swarm_up(out: Path, engine: str, extra: list[str]) -> dict:
     done = subprocess.run([sys.executable, "-m", "swarm", "up", str(PAPER), *SETS, "--engine",
                            engine, "--out", str(out), "--no-plots", "--no-live", *extra],
-                          capture_output=True, text=True, timeout=240,
+                          capture_output=True, text=True, timeout=deadline(240),
                           env={**os.environ, "COLUMNS": "80"})
     assert done.returncode == 0, done.stderr
     return json.loads((out / "summary.json").read_text())
@@ -80,10 +81,10 @@ def swarm_up(out: Path, engine: str, extra: list[str]) -> dict:
 def wait_for_samples(rrd: Path, samples: int, timeout: float = 30.0) -> dict[str, list[int]]:
     """The server's recording once it holds every sample of /world/agents (it writes what
     it receives as it comes)."""
-    deadline = time.monotonic() + timeout
+    until = time.monotonic() + deadline(timeout)
     while True:
         ticks = entity_ticks(rrd) if rrd.exists() else {}
-        if len(ticks.get("/world/agents", [])) >= samples or time.monotonic() > deadline:
+        if len(ticks.get("/world/agents", [])) >= samples or time.monotonic() > until:
             return ticks
         time.sleep(0.2)  # the poll period of the condition above
 
@@ -129,7 +130,7 @@ def test_view_web_serves_on_loopback_and_stops_with_the_run(tmp_path: Path) -> N
     done = subprocess.run([sys.executable, "-m", "swarm", "up", str(PAPER), "--set",
                            "run.duration=0.5", "--engine", "inprocess", "--view", "web",
                            "--out", str(tmp_path / "run"), "--no-plots"],
-                          capture_output=True, text=True, timeout=240,
+                          capture_output=True, text=True, timeout=deadline(240),
                           env={**quiet_env(tmp_path), "COLUMNS": "80"})
     assert done.returncode == 0, done.stderr
     pages = [line for line in done.stderr.splitlines() if line.startswith("web viewer: ")]
@@ -161,15 +162,16 @@ def test_a_viewer_that_goes_away_mid_run_costs_the_run_nothing(tmp_path: Path) -
                                "run.duration=6.0", "--out", str(out), "--no-plots", "--no-live",
                                "--view", server.url], stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True)
+        def started() -> bool:
+            assert up.poll() is None, "swarm up ended before the start"
+            events = out / "events.jsonl"
+            return events.exists() and '"started"' in events.read_text()
+
         try:
-            deadline = time.monotonic() + 120
-            while not (out / "events.jsonl").exists() or \
-                    '"started"' not in (out / "events.jsonl").read_text():
-                assert up.poll() is None and time.monotonic() < deadline
-                time.sleep(0.05)  # the poll period of the condition above
+            wait_for(started, 120, "the start")
         finally:
             server.stop()  # mid-run (or at once, if the start failed)
-        _, err = up.communicate(timeout=240)
+        _, err = up.communicate(timeout=deadline(240))
     finally:
         if up is not None and up.poll() is None:
             up.kill()
@@ -198,8 +200,9 @@ def test_a_viewer_started_by_hand_joins_the_run(tmp_path: Path, rerun_server) ->
     try:
         viewer = subprocess.run([sys.executable, "-m", "swarm", "viewer", str(PAPER), *sets,
                                  "--run-id", "byhand", "--connect", hub, "--view", url],
-                                capture_output=True, text=True, timeout=240, env=env)
-        _, err = up.communicate(timeout=240)
+                                capture_output=True, text=True, timeout=deadline(240),
+                                env=env)
+        _, err = up.communicate(timeout=deadline(240))
     finally:
         if up.poll() is None:
             up.kill()
@@ -243,7 +246,7 @@ def test_the_native_viewer_opens_and_closes_with_the_run(tmp_path: Path, x_displ
     done = subprocess.run([sys.executable, "-m", "swarm", "up", str(PAPER), "--set",
                            "run.duration=0.5", "--engine", "inprocess", "--view", "--out",
                            str(tmp_path / "run"), "--no-plots"], capture_output=True,
-                          text=True, timeout=240, stdin=subprocess.DEVNULL,
+                          text=True, timeout=deadline(240), stdin=subprocess.DEVNULL,
                           env={**quiet_env(tmp_path), "COLUMNS": "80", "DISPLAY": x_display})
     assert done.returncode == 0, done.stderr
     view = json.loads((tmp_path / "run" / "summary.json").read_text())["view"]

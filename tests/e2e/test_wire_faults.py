@@ -29,6 +29,7 @@ import msgpack
 import numpy as np
 import pytest
 from conftest import read_events
+from deadlines import deadline, slowdown
 
 from swarm.bus.zenoh_bus import ZenohBus, free_port
 from swarm.wire.codec import encode
@@ -139,16 +140,19 @@ def _up(out: Path, sets: list[str], run_id: str, hub: str) -> tuple[list[str], s
 
 def _flood(proc: subprocess.Popen, out: Path, run_id: str, hub: str,
            data: list[tuple[str, bytes, str]], control: list[tuple[str, bytes]],
-           deadline: float) -> int:
-    """From the moment the children are spawned (the hub is up) to the run's end, publish
-    every bad message again and again, and declare and undeclare the ghost tokens; returns
-    how many messages were published."""
+           until: float) -> int:
+    """From the moment the children are spawned (the hub is up) to the run's end (or the
+    monotonic time ``until``), publish every bad message again and again, and declare and
+    undeclare the ghost tokens; returns how many messages were published. The pause between
+    two rounds is a quiet machine's times the slowdown, so that the flood takes about the
+    same share of a busy machine as of a quiet one."""
     while not any(e["event"] == "spawned" for e in _events(out)):
         assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, "nothing was spawned"
+        assert time.monotonic() < until, "nothing was spawned"
         time.sleep(0.02)  # polling a file for the spawn, not a synchronization by delay
     sent = 0
     rounds = 0
+    pause = 0.01 * slowdown()
     with ZenohBus(connect=[hub]) as bus:
         payloads = [(key, p) for key, p, _ in data] + control
         pubs = {key: bus.publisher(key) for key, _ in payloads}
@@ -157,7 +161,7 @@ def _flood(proc: subprocess.Popen, out: Path, run_id: str, hub: str,
         tokens: list = []
         # Keep injecting while the run goes on: publications before our session's routes
         # exist are lost, so the test counts on repetition and checks counts at the end.
-        while proc.poll() is None and time.monotonic() < deadline:
+        while proc.poll() is None and time.monotonic() < until:
             for key, payload in payloads:
                 pubs[key](payload)
                 sent += 1
@@ -170,7 +174,7 @@ def _flood(proc: subprocess.Popen, out: Path, run_id: str, hub: str,
                 tokens = []
             else:  # ... and comes ('put')
                 tokens = [liveliness.declare_token(f"swarm/{run_id}/{g}") for g in GHOSTS]
-            time.sleep(0.01)  # the injection rate (bounded), not synchronization
+            time.sleep(pause)  # the injection rate (bounded), not synchronization
         for tok in tokens:
             tok.undeclare()
     return sent
@@ -184,8 +188,8 @@ def _flooded_run(out: Path, sets: list[str], run_id: str, hub: str,
     args, proc = _up(out, sets, run_id, hub)
     try:
         sent = _flood(proc, out, run_id, hub, data, _bad_control(run_id),
-                      time.monotonic() + 150)
-        _, se = proc.communicate(timeout=120)
+                      time.monotonic() + deadline(150))
+        _, se = proc.communicate(timeout=deadline(120))
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -198,7 +202,7 @@ def _flooded_run(out: Path, sets: list[str], run_id: str, hub: str,
 def _twin_equal(args: list[str], sets: list[str], out: Path, twin: Path) -> None:
     rc = subprocess.run(args[:5] + ["--engine", "inprocess", "--out", str(twin), "--no-plots"]
                         + [x for s in sets for x in ("--set", s)], cwd=ROOT,
-                        capture_output=True, text=True, timeout=120)
+                        capture_output=True, text=True, timeout=deadline(120))
     assert rc.returncode == 0, rc.stderr
     a, b = np.load(out / "trajectory.npz"), np.load(twin / "trajectory.npz")
     assert sorted(a.files) == sorted(b.files)
