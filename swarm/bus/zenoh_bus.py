@@ -341,7 +341,13 @@ class ZenohBus(Bus):
                 for tok in self._tokens:
                     _quietly(tok.undeclare)
             finally:
-                self.session.close()
+                try:
+                    self.session.close()
+                except zenoh.ZError as exc:
+                    # A peer that no longer reads (frozen, stopped with SIGSTOP) holds the
+                    # close until Zenoh's own timeout: closed for this process all the same.
+                    if "timed out" not in str(exc):
+                        raise
             for thread in self._pumps:
                 thread.join(timeout=1.0)
             for box in self._boxes:

@@ -17,11 +17,12 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 import pytest
+from deadlines import deadline
 
 from swarm.bus.zenoh_bus import ZenohBus, ZenohInbox, free_port
 
 ROOT = Path(__file__).resolve().parents[2]
-WAIT = 20.0  # seconds: generous upper bound of any wait for an event
+WAIT = deadline(20.0)  # s: generous upper bound of any wait for an event (tests/deadlines.py)
 
 
 @pytest.fixture
@@ -47,8 +48,8 @@ def probe_until_received(put: Callable[[bytes], None], box: ZenohInbox, key: str
                          payload: bytes = b"probe") -> None:
     """Publish ``payload`` until ``box`` receives it on ``key``: then the subscription is known
     to the publisher's session and later messages of this publisher on this key arrive."""
-    deadline = time.monotonic() + WAIT
-    while time.monotonic() < deadline:
+    end = time.monotonic() + WAIT
+    while time.monotonic() < end:
         put(payload)
         item = box.get(timeout=0.05)
         while item is not None:
@@ -165,7 +166,7 @@ def test_get_timeout_returns_none(pair: tuple[ZenohBus, ZenohBus]) -> None:
     t0 = time.monotonic()
     assert box.get(timeout=0.2) is None
     elapsed = time.monotonic() - t0
-    assert 0.15 <= elapsed < 5.0
+    assert 0.15 <= elapsed < deadline(5.0)
 
 
 @pytest.mark.timeout(60)
@@ -193,6 +194,38 @@ def test_close_is_idempotent_and_wakes_blocked_get(hub_port: int) -> None:
         bus.inbox(["swarm/test/y"])
 
 
+class _SlowToClose:
+    """A session whose close fails as Zenoh's does when a peer no longer reads (its own
+    timeout), or with another error; the real session is closed after."""
+
+    def __init__(self, session, message: str) -> None:
+        self.real, self.message = session, message
+
+    def close(self) -> None:
+        import zenoh
+
+        raise zenoh.ZError(self.message)
+
+
+@pytest.mark.timeout(60)
+def test_a_close_that_timed_out_is_a_close_and_another_error_is_not(hub_port: int) -> None:
+    for message, fails in (("close operation timed out! at close.rs:135", False),
+                           ("something else went wrong", True)):
+        bus = ZenohBus(listen=[f"tcp/127.0.0.1:{hub_port}"])
+        box = bus.inbox(["swarm/test/x"])
+        real = bus.session
+        bus.session = _SlowToClose(real, message)
+        try:
+            if fails:
+                with pytest.raises(Exception, match="something else"):
+                    bus.close()
+            else:
+                bus.close()
+                assert bus.closed and box.get(timeout=1) is None
+        finally:
+            real.close()
+
+
 @pytest.mark.timeout(60)
 def test_watch_rejects_foreign_inbox(pair: tuple[ZenohBus, ZenohBus]) -> None:
     from swarm.bus.memory import MemoryInbox
@@ -213,7 +246,7 @@ CHILD = textwrap.dedent("""
     bus.token("swarm/test/child/alive")
     reply = bus.publisher("swarm/test/child/out")
     while True:
-        item = box.get(timeout=30)
+        item = box.get(timeout=WAIT_S)
         if item is None:
             sys.exit(3)
         if item[0] == "swarm/test/child/in":
@@ -222,7 +255,7 @@ CHILD = textwrap.dedent("""
     if close:
         bus.close()
     # else: exit with the session and its subscribers still declared
-""")
+""").replace("WAIT_S", repr(WAIT))
 
 
 @pytest.mark.timeout(60)
@@ -237,13 +270,11 @@ def test_child_process_exits_without_hanging(hub_port: int, how: str) -> None:
         try:
             assert presence.get(timeout=WAIT) == ("swarm/test/child/alive", "put")
             put = hub.publisher("swarm/test/child/in")
-            deadline = time.monotonic() + WAIT
+            end = time.monotonic() + WAIT
             while replies.get(timeout=0.05) is None:  # publish until the child answers
-                assert time.monotonic() < deadline, "child never answered"
+                assert time.monotonic() < end, "child never answered"
                 put(b"go")
-            t0 = time.monotonic()
-            assert child.wait(timeout=15) == 0
-            assert time.monotonic() - t0 < 10
+            assert child.wait(timeout=deadline(10)) == 0  # a hang would be forever
             assert presence.get(timeout=WAIT) == ("swarm/test/child/alive", "delete")
         finally:
             if child.poll() is None:
