@@ -11,12 +11,14 @@ import threading
 import time
 
 import pytest
+from deadlines import deadline
 
 from swarm.bus.zenoh_bus import ZenohInbox
 
 #: A get that takes this long waited for the rescuer's put, not for its own timeout (a 1 s
-#: pause of the test process itself would be needed to count a working get).
-STUCK = 1.0
+#: pause of the test process itself, on a quiet machine, would be needed to count a working
+#: get; tests/deadlines.py).
+STUCK = deadline(1.0)
 
 
 def _stuck_gets(get_item, put, take_nowait, seconds: float, timeout: float) -> list[float]:

@@ -22,7 +22,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -33,6 +32,7 @@ from swarm.apps import sweep as sweep_mod
 distributed = pytest.importorskip("distributed")
 
 from dask_loopback import ENV, DaskCluster, alive  # noqa: E402  (tests/dask_loopback.py)
+from deadlines import deadline, wait_for as _wait_for  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
@@ -58,7 +58,8 @@ def write(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
 
 def swarm(*args, timeout: float = 180) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "swarm", *map(str, args)], capture_output=True,
-                          text=True, cwd=ROOT, env={**ENV, "COLUMNS": "80"}, timeout=timeout)
+                          text=True, cwd=ROOT, env={**ENV, "COLUMNS": "80"},
+                          timeout=deadline(timeout))
 
 
 def one_error_line(proc: subprocess.CompletedProcess, code: int, *fragments: str) -> str:
@@ -121,7 +122,7 @@ def test_cli_without_dask_says_how_to_install(tmp_path):
             f"sys.argv = ['swarm', 'sweep', {str(sweep_file)!r}, '--out', "
             f"{str(tmp_path / 'o')!r}, '--cluster', 'tcp://127.0.0.1:8786']; main()")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          cwd=ROOT, env=ENV, timeout=60)
+                          cwd=ROOT, env=ENV, timeout=deadline(60))
     one_error_line(proc, 2, "--cluster needs Dask distributed", "pip install 'swarm[cluster]'",
                    ".[cluster]")
     assert not (tmp_path / "o").exists()
@@ -247,11 +248,13 @@ def sweep_process(*args: str):
 
 def wait_for(condition, proc: subprocess.Popen, what: str, seconds: float = 60) -> None:
     """Poll ``condition`` until it holds, while the sweep ``proc`` runs."""
-    deadline = time.monotonic() + seconds
-    while not condition():
+    def check() -> bool:
+        if condition():
+            return True
         assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, f"{what} within {seconds:g} s"
-        time.sleep(0.02)
+        return False
+
+    _wait_for(check, seconds, what, step=0.02)
 
 
 @pytest.mark.slow
@@ -271,7 +274,7 @@ def test_a_worker_killed_mid_task_costs_no_row(dask_cluster, tmp_path):
         victim = sorted(held)[0]  # killed in the middle of its chunk
         assert not done_runs(out), "a chunk finished before the kill"
         os.kill(pids[victim], signal.SIGKILL)
-        stdout, stderr = proc.communicate(timeout=120)
+        stdout, stderr = proc.communicate(timeout=deadline(120))
     assert proc.returncode == 0, stderr
     assert "Traceback" not in stderr, stderr
     assert "8 runs done now, 0 already done" in stdout
@@ -305,7 +308,7 @@ def test_an_interrupted_client_resumes(dask_cluster, tmp_path):
     with sweep_process(*args) as proc:
         wait_for(lambda: done_runs(out), proc, "no run finished")
         os.killpg(proc.pid, signal.SIGINT)
-        _, stderr = proc.communicate(timeout=60)
+        _, stderr = proc.communicate(timeout=deadline(60))
     assert proc.returncode == 130, stderr
     assert "Traceback" not in stderr, stderr
     assert stderr.strip().splitlines()[-1] == "error: interrupted", stderr
@@ -335,7 +338,7 @@ def test_a_sweep_waits_for_its_first_worker(tmp_path):
             assert line == f"waiting for a Dask worker to join {c.address} (Ctrl-C to stop)\n"
             assert proc.poll() is None
             c.add_worker()
-            stdout, stderr = proc.communicate(timeout=120)
+            stdout, stderr = proc.communicate(timeout=deadline(120))
         assert proc.returncode == 0, stderr
         assert "8 runs done now, 0 already done" in stdout
     finally:

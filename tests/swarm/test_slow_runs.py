@@ -4,7 +4,8 @@ inboxes, fake processes and a fake clock. Messages that come faster than a proce
 must not keep it from probing, reporting and taking the start; a child waits as long as the
 supervisor is still wiring the others; the supervisor gives up only when no process got wired
 for WIRE_TIMEOUT s; a slow start sends far fewer probes and reports than a quick one would in
-the same time; and children that leave one by one after the stop are not cut short."""
+the same time; children that leave or report one by one after the stop are not cut short,
+and what a SIGTERM makes them report is kept."""
 
 from __future__ import annotations
 
@@ -294,3 +295,31 @@ def test_children_that_leave_one_by_one_after_the_stop_are_not_signalled(clock,
     assert [c.proc.returncode for c in children] == [0] * 10
     assert stuck.proc.signals[:1] == [supervisor.signal.SIGTERM]
     assert began + 20.0 + supervisor.GRACE <= clock.now < began + 20.0 + supervisor.GRACE + 1
+
+
+def _done(c: Child) -> tuple[str, bytes]:
+    return keys.report(RUN, c.role, c.ident), encode(Report(c.role, c.ident, "done", "{}"))
+
+
+def test_children_that_report_their_end_one_by_one_are_not_signalled(clock, tmp_path: Path
+                                                                     ) -> None:
+    """Ten children report their end one every 2 s after the stop, then all leave at 22 s:
+    each report is progress, none gets a SIGTERM."""
+    began = clock.now
+    children = [Child("agent", i, _Proc(clock, began + 22.0)) for i in range(10)]
+    reports = _Reports(clock, lambda now: [_done(c) for i, c in enumerate(children)
+                                           if now >= began + 2.0 * (i + 1)])
+    supervisor._stop(children, [].append, reports, Events(tmp_path / "events.jsonl"),
+                     WireErrors("supervisor"))
+    assert [c.proc.signals for c in children] == [[]] * 10
+    assert all(c.done == {} for c in children)
+
+
+def test_a_report_sent_on_the_way_out_after_a_sigterm_is_kept(clock, tmp_path: Path) -> None:
+    """A child that reports its end only once SIGTERM reaches it (a realtime agent the
+    grace cut short): its report is read after the signals, not lost."""
+    child = Child("agent", 1, _Proc(clock, float("inf")))
+    reports = _Reports(clock, lambda now: [_done(child)] if child.proc.signals else [])
+    supervisor._stop([child], [].append, reports, Events(tmp_path / "events.jsonl"),
+                     WireErrors("supervisor"))
+    assert child.proc.signals == [supervisor.signal.SIGTERM] and child.done == {}

@@ -32,8 +32,9 @@ from swarm.runtime.node import PROBE_PERIOD, WireErrors, config_digest, memory_m
 from swarm.roles.recorder.recorder import JOURNAL, Recorder, read_journal
 from swarm.scenario import Scenario
 
-#: s a child has to exit after the stop message (or after the last child that exited, so
-#: that many children leaving on a slow machine are not cut short), then SIGTERM, then SIGKILL
+#: s a child has to exit after the stop message (or after the last child that exited or
+#: reported its end, so that many children leaving a slow machine are not cut short), then
+#: SIGTERM, then SIGKILL
 GRACE = 3.0
 EXIT_FAILED = 4  # a child failed or died
 #: s without a process newly wired after which wiring failed (a start that is only slow, a
@@ -519,18 +520,23 @@ def _stop(children: list[Child], ctl: Any, reports: Any, events: Events,
           errors: Callable[[WireError], None], hurry: Callable[[], bool] = lambda: False,
           why: str = "end of run") -> None:
     """Stop message (saying ``why``), grace period (GRACE s from the stop or from the last
-    child that exited; cut short once ``hurry()``), SIGTERM, SIGKILL; returns when every
-    child is reaped."""
+    child that exited or reported its end; cut short once ``hurry()``), SIGTERM, SIGKILL;
+    returns when every child is reaped, with the reports they sent on their way out."""
     try:
         ctl(encode(Control("stop", why)))
     except Exception:
         pass
     deadline = time.monotonic() + GRACE
-    running = sum(c.running() for c in children)
+
+    def progress() -> tuple[int, int]:  # (children left, children that reported their end)
+        return sum(c.running() for c in children), sum(c.done is not None for c in children)
+
+    (running, reported) = progress()
     while running and time.monotonic() < deadline and not hurry():
-        _drain(children, reports, events, 0.05, errors)
-        if (left := sum(c.running() for c in children)) < running:
-            running, deadline = left, time.monotonic() + GRACE
+        _drain(children, reports, events, 0.05, errors, 0.05)
+        (left, done) = progress()
+        if left < running or done > reported:
+            running, reported, deadline = left, done, time.monotonic() + GRACE
     for sig in (signal.SIGTERM, signal.SIGKILL):
         alive = [c for c in children if c.running()]
         for c in alive:
@@ -541,6 +547,7 @@ def _stop(children: list[Child], ctl: Any, reports: Any, events: Events,
                 c.proc.wait(timeout=GRACE)
             except subprocess.TimeoutExpired:
                 pass
+    _drain(children, reports, events, 0.05, errors, GRACE)  # what a SIGTERM had them report
     _check_exits(children, events)
 
 
