@@ -20,6 +20,7 @@ process engine equal the in-process engine bit for bit, whatever the real transp
 
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -251,12 +252,16 @@ class Receiver:
         # A perfect link (no latency, jitter or loss) delivers message seq at tick seq *
         # period: _advance() counts that without drawing fates or scheduling.
         self._perfect = model.perfect
-        self._scheduled: list[tuple[int, int]] = []  # (deliver tick, seq), not yet due
+        self._scheduled: list[tuple[int, int]] = []  # heap of (deliver tick, seq) not due
         self._next_seq = 0  # the first seq not yet scheduled
         self._due_seq = -1  # the freshest seq whose delivery tick has come
         self._held_seq = -1
         self._held: Any = None
         self._buffer: dict[int, Any] = {}
+        # heap of the seqs push() buffered (some taken since): take() drops the superseded
+        # ones from the lowest up, not by a scan of the buffer, which holds a whole run of
+        # messages sent ahead when a latency is longer than the run
+        self._buffered: list[int] = []
         self.lost = False  # the sender is gone: never wait, serve ``_lost_value``
         self._lost_value: Any = None
         # Best effort: never wait, hold the freshest message pushed (a link whose past
@@ -294,6 +299,8 @@ class Receiver:
             self.stats.sent += 1
             self.stats.delivered += 1
         if seq > self._held_seq:
+            if seq not in self._buffer:
+                heapq.heappush(self._buffered, seq)
             self._buffer[seq] = payload
 
     def _advance(self, j: int) -> None:
@@ -315,16 +322,13 @@ class Receiver:
             if delay is None:
                 self.stats.dropped += 1
             else:
-                self._scheduled.append((seq * self.period + delay, seq))
-        if self._scheduled:
-            still = []
-            for tick, seq in self._scheduled:
-                if tick <= j:
-                    self.stats.delivered += 1
-                    self._due_seq = max(self._due_seq, seq)
-                else:
-                    still.append((tick, seq))
-            self._scheduled = still
+                heapq.heappush(self._scheduled, (seq * self.period + delay, seq))
+        scheduled = self._scheduled  # a heap: the next delivery first (a latency longer than
+        while scheduled and scheduled[0][0] <= j:  # the run keeps every message here)
+            _, seq = heapq.heappop(scheduled)
+            self.stats.delivered += 1
+            if seq > self._due_seq:
+                self._due_seq = seq
 
     @property
     def held_seq(self) -> int:
@@ -361,9 +365,9 @@ class Receiver:
             held = buffer.pop(due, _MISSING)
             if held is not _MISSING:
                 self._held_seq, self._held = due, held
-                if buffer:  # what was superseded while it waited
-                    for seq in [s for s in buffer if s < due]:
-                        del buffer[seq]
+                order = self._buffered  # drop what was superseded while it waited
+                while order and order[0] <= due:
+                    buffer.pop(heapq.heappop(order), None)
         if self._held_seq >= 0:
             self.stats.add_age(j - self._held_seq * self.period)
         return self._held

@@ -389,6 +389,24 @@ def test_receiver_holds_the_freshest_due_message(seed: int, period: int) -> None
     assert 0 <= summary["age_s"]["p50"] <= summary["age_s"]["p99"] <= summary["age_s"]["max"]
 
 
+@pytest.mark.timeout(120)  # each was quadratic in the messages of the run: hours here
+def test_a_latency_longer_than_the_run_costs_a_constant_per_message() -> None:
+    """Every message of a run in flight on one link (a latency longer than the run) was
+    scanned at every tick, and on the link back every message a sender sent ahead (it waits
+    for nothing) at every take: 10^5 messages are 10^10 steps that way."""
+    n = 100_000
+    late = Receiver(model(latency=3600.0, jitter=1.0), period=1)  # nothing ever falls due
+    ahead = Receiver(model(), period=1)  # a perfect link, its whole run pushed first
+    for seq in range(n):
+        ahead.push(seq, seq)
+    for j in range(n):
+        late.push(j, j)
+        assert late.waiting_for(j) is None and late.take(j) is None
+        assert ahead.waiting_for(j) is None and ahead.take(j) == j
+    assert (late.stats.sent, late.stats.delivered) == (n, 0)
+    assert not ahead._buffer  # nothing superseded is kept
+
+
 def test_late_older_message_is_ignored() -> None:
     """seq s has a long delay and s + 1 a short one: s + 1 is held first, and s, arriving
     (and falling due) later, never replaces it."""
