@@ -140,10 +140,12 @@ def expected_delay(link: dict, dt: float | None) -> float:
     return delay_ticks(delay, dt) * dt
 
 
-def capacity(longest_window: float, control_dt: float) -> int:
+def capacity(longest_window: float, control_dt: float, commands: int | None = None) -> int:
     """Commands to remember for windows up to ``longest_window`` [s], with room for 64 control
-    periods of held (dropped) measurements on top."""
-    return int(math.ceil(longest_window / control_dt)) + 66
+    periods of held (dropped) measurements on top; never more than ``commands``, all that a
+    run sends (a window longer than the run, an hour of latency, needs no more)."""
+    periods = math.ceil(longest_window / control_dt)
+    return int(periods if commands is None else min(periods, commands)) + 66
 
 
 def parameters(cfg: dict, i: int, realtime: bool = False) -> tuple[float, int]:
@@ -153,7 +155,9 @@ def parameters(cfg: dict, i: int, realtime: bool = False) -> tuple[float, int]:
     delay = expected_delay(link_params(cfg, "command", i), None if realtime else dt)
     sense = link_params(cfg, "sense", i)
     window = longest_delay(sense["latency"], sense["jitter"], sense["jitter_dist"]) + delay
-    return delay, capacity(window, cfg["run"]["control_dt"])
+    run = cfg["run"]
+    commands = int(round(run["duration"] / run["control_dt"])) + 1
+    return delay, capacity(window, run["control_dt"], commands)
 
 
 def history(cfg: dict, i: int, realtime: bool = False) -> InputHistory:

@@ -95,7 +95,9 @@ class Batch:
                     held[b, i] = held_seqs(fates[b, i], self.P, self.T)
             self.held[cls], self.fates[cls] = held, fates
             longest = max(longest, int(fates.max(initial=0)))
-        self.W = longest // self.P + 2  # ring size in messages
+        # ring size in messages: the longest delay's, or every message of the run (no slot
+        # is reused then; a delay of an hour needs no more)
+        self.W = min(longest // self.P + 2, self.M)
 
     def run(self) -> tuple[list[dict[str, np.ndarray]], float]:
         """Simulate every run; returns per-run arrays (t, p, v, u) and the wall time."""

@@ -117,6 +117,16 @@ def test_parameters_from_the_config():
     assert expected_delay(cfg["links"]["command"], None) == pytest.approx(0.0121)
 
 
+def test_a_window_longer_than_the_run_remembers_no_more_than_the_run_sends():
+    """An hour of latency at a 1 us step asked for 3.6e9 commands (MemoryError): a run of
+    0.005 s sends 5001."""
+    cfg = config.load(PAPER, ["run.duration=0.005", "run.dt=1e-6", "links.sense.latency=3600",
+                              "links.command.latency=3600"])
+    delay, cap = parameters(cfg, 2)
+    assert delay == pytest.approx(3600.0)
+    assert cap == 5001 + 66
+
+
 def test_zero_latency_changes_nothing(tmp_path):
     """Perfect links: every window is empty, so the run is the one without prediction, bit
     for bit (the C backend and the reference alike)."""

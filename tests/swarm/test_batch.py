@@ -106,3 +106,13 @@ def test_model_prediction_batches_over_sense_latency(tmp_path: Path) -> None:
     cfgs = [config.load(PAPER, [*sets, f"links.sense.latency={lat}", "run.seed=2"])
             for lat in (0.0, 0.03, 0.12)]
     _compare(cfgs, tmp_path)
+
+
+def test_the_ring_of_messages_is_no_longer_than_the_run() -> None:
+    """Its slots covered the longest delay: an hour at a 1 us step was a ring of 3.6e9
+    messages (MemoryError); no delay needs more slots than the run has messages."""
+    cfgs = [config.load(PAPER, ["run.duration=0.005", "run.dt=1e-6", f"run.seed={seed}",
+                                "links.sense.latency=3600", "links.command.jitter=3600"])
+            for seed in (1, 2)]
+    b = batch.Batch(cfgs)
+    assert b.M == 5001 and b.W <= b.M
