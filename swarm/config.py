@@ -165,6 +165,10 @@ def _endpoints(dial: bool) -> Checker:
 Checker = Callable[[str, Any], Any]
 
 
+def _bound(x: float) -> str:
+    return str(x) if isinstance(x, int) else f"{x:g}"
+
+
 def number(low: float | None = None, *, strict: bool = True, high: float | None = None,
            high_strict: bool = False, integer: bool = False) -> Checker:
     if integer:
@@ -173,9 +177,9 @@ def number(low: float | None = None, *, strict: bool = True, high: float | None 
         what = "a number"
     bounds = []
     if low is not None:
-        bounds.append(f"{'>' if strict else '>='} {low:g}")
+        bounds.append(f"{'>' if strict else '>='} {_bound(low)}")
     if high is not None:
-        bounds.append(f"{'<' if high_strict else '<='} {high:g}")
+        bounds.append(f"{'<' if high_strict else '<='} {_bound(high)}")
     expected = what + (" " + " and ".join(bounds) if bounds else "")
 
     def check(path: str, value: Any) -> Any:
@@ -209,20 +213,31 @@ def text(path: str, value: Any) -> str:
     return value
 
 
-def vec3(path: str, value: Any) -> list[float]:
+def _vec3(path: str, value: Any, limit: float | None) -> list[float]:
     if (
         not isinstance(value, list)
         or len(value) != 3
         or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in value)
         or not all(_finite(x) for x in value)
+        or (limit is not None and not all(abs(x) <= limit for x in value))
     ):
-        raise ConfigError(path, f"expected a list of 3 finite numbers, got {_show(value)}")
+        within = f", each at most {limit:g} in magnitude" if limit is not None else ""
+        raise ConfigError(path, f"expected a list of 3 finite numbers{within}, got "
+                                f"{_show(value)}")
     return [float(x) for x in value]
 
 
+def vec3(limit: float) -> Checker:
+    """A 3-vector whose every component is at most ``limit`` in magnitude."""
+    return lambda path, value: _vec3(path, value, limit)
+
+
 def unit_vec3(path: str, value: Any) -> list[float]:
-    v = vec3(path, value)
+    """A direction: any finite non-zero 3-vector, normalized."""
+    v = _vec3(path, value, None)
     n = math.sqrt(sum(x * x for x in v))
+    if math.isinf(n):  # squares past the largest float (g came out 0): hypot scales them;
+        n = math.hypot(*v)  # only here, as its last bit may differ and move every run's g
     if n < 1e-9:
         raise ConfigError(path, f"expected a non-zero direction, got {_show(value)}")
     if abs(n - 1.0) < 1e-12:
@@ -296,9 +311,31 @@ def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
 
-POSITIVE = number(0.0)
-NON_NEGATIVE = number(0.0, strict=False)
+# ---- bounds: generous physical limits, far from where the arithmetic of ticks, delays and
+# states overflows or a buffer outgrows memory; every number the config takes has one (README,
+# Configs) ----------------------------------------------------------------------------------
+
+MAX_DURATION = 1e6  # s: run.duration (11.6 days; and at most MAX_STEPS steps)
+MAX_STEPS = 1e8  # run.duration / run.dt
+MIN_DT = 1e-6  # s: run.dt
+MAX_DELAY = 3600.0  # s: a link's latency and jitter (a message due after the run never arrives)
+MAX_TIMEOUT = 3600.0  # s: run.end_timeout
+MAX_LENGTH = 1e6  # m: positions, distances, r, c, radius, noise, tolerances
+MAX_SPEED = 1e4  # m/s: initial and reference velocities, velocity noise
+MAX_RATE = 1e3  # rad/s: angular rates (leader.omega, formation and edge omega)
+MAX_ANGLE = 1e6  # rad: leader.phase
+MAX_GAIN = 1e6  # kp, kv, ko, eta, gamma
+MAX_ACCEL = 1e12  # m/s^2: controller.a_max
+MIN_D_FLOOR = 1e-12  # m: controller.d_floor (phi <= |nu| / d_floor stays finite)
+MAX_SEED = 2**63 - 1  # run.seed
+
 PROBABILITY = number(0.0, strict=False, high=1.0)
+LENGTH = number(0.0, high=MAX_LENGTH)
+GAIN = number(0.0, high=MAX_GAIN)
+DELAY = number(0.0, strict=False, high=MAX_DELAY)
+POSITION = vec3(MAX_LENGTH)
+VELOCITY = vec3(MAX_SPEED)
+RATES = vec3(MAX_RATE)
 
 BURST = Table({
     "p_good_to_bad": (PROBABILITY, REQUIRED),
@@ -312,8 +349,8 @@ def _link(defaults: bool) -> Table:
     """A link class; per-agent overrides have no defaults so that they inherit the global one."""
     d = (lambda v: v) if defaults else (lambda v: None)
     return Table({
-        "latency": (NON_NEGATIVE, d(0.0)),
-        "jitter": (NON_NEGATIVE, d(0.0)),
+        "latency": (DELAY, d(0.0)),
+        "jitter": (DELAY, d(0.0)),
         "jitter_dist": (choice("uniform", "exponential"), d("uniform")),
         "dropout": (number(0.0, strict=False, high=1.0, high_strict=True), d(0.0)),
         "burst": (BURST, None),
@@ -324,20 +361,20 @@ LINKS = Table({name: (_link(True), {}) for name in LINK_CLASSES})
 AGENT_LINKS = Table({name: (_link(False), None) for name in LINK_CLASSES})
 
 GAINS = Table({
-    "kp": (POSITIVE, REQUIRED),
-    "kv": (POSITIVE, REQUIRED),
-    "ko": (NON_NEGATIVE, 0.0),
+    "kp": (GAIN, REQUIRED),
+    "kv": (GAIN, REQUIRED),
+    "ko": (number(0.0, strict=False, high=MAX_GAIN), 0.0),
 })
 
 EDGE = Table({
-    "c": (POSITIVE, REQUIRED),
+    "c": (LENGTH, REQUIRED),
     "g": (unit_vec3, REQUIRED),
-    "omega": (vec3, None),
+    "omega": (RATES, None),
 })
 
 AGENT = Table({
-    "p0": (vec3, REQUIRED),
-    "v0": (vec3, [0.0, 0.0, 0.0]),
+    "p0": (POSITION, REQUIRED),
+    "v0": (VELOCITY, [0.0, 0.0, 0.0]),
     "parent": (number(integer=True), None),
     "edge": (EDGE, None),
     "gains": (GAINS, None),
@@ -347,49 +384,49 @@ AGENT = Table({
 SCHEMA = Table({
     "run": (Table({
         "name": (run_name, "run"),
-        "duration": (POSITIVE, REQUIRED),
-        "dt": (POSITIVE, REQUIRED),
-        "control_dt": (POSITIVE, None),
-        "seed": (number(0, strict=False, integer=True), 0),
+        "duration": (number(0.0, high=MAX_DURATION), REQUIRED),
+        "dt": (number(MIN_DT, strict=False, high=MAX_DURATION), REQUIRED),
+        "control_dt": (number(MIN_DT, strict=False, high=MAX_DURATION), None),
+        "seed": (number(0, strict=False, high=MAX_SEED, integer=True), 0),
         "mode": (choice("lockstep", "realtime"), "lockstep"),
         "on_agent_loss": (choice("abort", "hold", "zero"), "abort"),
         "restart": (choice("never", "on-failure"), "never"),
         "max_restarts": (number(0, strict=False, high=100, integer=True), 3),
         "restart_backoff": (number(0.0, strict=False, high=60.0), 0.5),
         "rejoin_timeout": (number(0.0, high=20.0), 10.0),
-        "end_timeout": (POSITIVE, 30.0),
+        "end_timeout": (number(0.0, high=MAX_TIMEOUT), 30.0),
     }), REQUIRED),
     "controller": (Table({
         "nominal": (choice("distributed", "communicated"), "distributed"),
         "barrier": (choice("divergent_flow", "none", "cbf_qp"), "divergent_flow"),
-        "r": (POSITIVE, REQUIRED),
-        "eta": (POSITIVE, 1.0),
-        "d_floor": (POSITIVE, 1e-6),
-        "a_max": (POSITIVE, None),
-        "gamma": (POSITIVE, 1.0),
+        "r": (LENGTH, REQUIRED),
+        "eta": (GAIN, 1.0),
+        "d_floor": (number(MIN_D_FLOOR, strict=False, high=MAX_LENGTH), 1e-6),
+        "a_max": (number(0.0, high=MAX_ACCEL), None),
+        "gamma": (GAIN, 1.0),
         "cbf_braking": (choice("reciprocal", "follower"), "reciprocal"),
         "flow_source": (choice("velocity", "range"), "velocity"),
-        "flow_filter_tau": (NON_NEGATIVE, 0.02),
+        "flow_filter_tau": (number(0.0, strict=False, high=MAX_DURATION), 0.02),
         "predict": (choice("none", "constant_velocity", "model"), "none"),
         "law": (law_spec, "builtin"),
     }), REQUIRED),
     "leader": (Table({
         "trajectory": (choice("static", "line", "circle", "helix"), "static"),
-        "start": (vec3, None),
-        "velocity": (vec3, None),
-        "center": (vec3, None),
-        "radius": (POSITIVE, None),
-        "omega": (number(), None),
-        "phase": (number(), 0.0),
-        "climb": (number(), 0.0),
+        "start": (POSITION, None),
+        "velocity": (VELOCITY, None),
+        "center": (POSITION, None),
+        "radius": (LENGTH, None),
+        "omega": (number(-MAX_RATE, strict=False, high=MAX_RATE), None),
+        "phase": (number(-MAX_ANGLE, strict=False, high=MAX_ANGLE), 0.0),
+        "climb": (number(-MAX_SPEED, strict=False, high=MAX_SPEED), 0.0),
     }), {}),
-    "formation": (Table({"omega": (vec3, [0.0, 0.0, 0.0])}), {}),
+    "formation": (Table({"omega": (RATES, [0.0, 0.0, 0.0])}), {}),
     "sensing": (Table({
-        "position_noise": (NON_NEGATIVE, 0.0),
-        "velocity_noise": (NON_NEGATIVE, 0.0),
+        "position_noise": (number(0.0, strict=False, high=MAX_LENGTH), 0.0),
+        "velocity_noise": (number(0.0, strict=False, high=MAX_SPEED), 0.0),
     }), {}),
     "links": (LINKS, {}),
-    "metrics": (Table({"settle_tol": (POSITIVE, 0.05)}), {}),
+    "metrics": (Table({"settle_tol": (LENGTH, 0.05)}), {}),
     # the 3-D view (swarm up --view, swarm view): samples per second of sim time, seconds of
     # trail behind each agent
     "view": (Table({"rate": (number(0.0, high=120.0), 30.0),
@@ -467,8 +504,8 @@ def validate(raw: Any) -> dict:
         raise ConfigError("run.dt", f"expected a step of at most run.duration = "
                                     f"{run['duration']:g} s, got {run['dt']:g}")
     steps = run["duration"] / run["dt"]
-    if not steps <= 1e8:
-        raise ConfigError("run.dt", f"expected a step giving at most 1e8 steps over "
+    if not steps <= MAX_STEPS:
+        raise ConfigError("run.dt", f"expected a step giving at most {MAX_STEPS:g} steps over "
                                     f"run.duration = {run['duration']:g} s, got {run['dt']:g}")
     control_dt = run.get("control_dt", run["dt"])
     ratio = control_dt / run["dt"]
@@ -570,6 +607,8 @@ class OverrideError(ConfigError):
 
 
 def read_toml(path: Path) -> dict:
+    """A TOML file as a dict; UTF-8, with or without a byte-order mark (editors on Windows
+    write one); anything else is a ConfigError naming the file."""
     try:
         data = path.read_bytes()
     except FileNotFoundError:
@@ -577,7 +616,7 @@ def read_toml(path: Path) -> dict:
     except OSError as exc:
         raise ConfigError("", f"{clip_path(path)}: cannot read ({exc.strerror})") from None
     try:
-        return tomllib.loads(data.decode("utf-8"))
+        return tomllib.loads(data.decode("utf-8-sig"))
     except UnicodeDecodeError:
         raise ConfigError("", f"{clip_path(path)}: expected a UTF-8 TOML file") from None
     except tomllib.TOMLDecodeError as exc:
@@ -595,7 +634,9 @@ def load(path: str | Path, overrides: list[str] | None = None) -> dict:
     try:
         return resolve_files(validate(doc), Path(path).parent)
     except ConfigError as exc:
-        for item in overrides:
+        # the last override of a key is the one in effect (apply_overrides applies them in
+        # order): it is the one to blame
+        for item in reversed(overrides):
             key = item.partition("=")[0].strip()
             cut = exc.path.endswith("...") and key.startswith(exc.path[:-3])  # a long key
             if cut or exc.path == key or exc.path.startswith((key + ".", key + "[")) \

@@ -97,12 +97,14 @@ def infinite(x):
 '''
 
 
-@pytest.mark.parametrize("case", ["noise", "law"])
+@pytest.mark.parametrize("case", ["spinning", "law"])
 def test_divergence_is_the_same_verdict_in_both_engines(tmp_path: Path, case: str) -> None:
+    """A formation spinning at the bound of its rates (1000 rad/s: a radian a step, the
+    sampled feed-forward grows without bound), and a law that returns inf."""
     law = tmp_path / "laws.py"
     law.write_text(LAWS)
-    sets = ["run.duration=1", "sensing.position_noise=1e308" if case == "noise"
-            else f"controller.law={law}:infinite"]
+    sets = (["run.duration=2", "formation.omega=[1e3, -1e3, 1e3]"] if case == "spinning"
+            else ["run.duration=1", f"controller.law={law}:infinite"])
     code, _, se, ref = run_up(tmp_path / "inprocess", sets, engine="inprocess")
     assert code == 0, se
     code, so, se, out = run_up(tmp_path / "processes", sets)

@@ -132,7 +132,7 @@ FILE_CASES = [
      ["controller.barier", "unknown key", "barrier"]),
     ("unknown-agent-key", _set(["agents", 1, "gainz"], {"kp": 1.0}),
      ["agents[1].gainz", "unknown key"]),
-    ("wrong-type-dt", _set(["run", "dt"], "fast"), ["run.dt", "expected a number > 0", "'fast'"]),
+    ("wrong-type-dt", _set(["run", "dt"], "fast"), ["run.dt", "expected a number >= 1e-06 and <= 1e+06", "'fast'"]),
     ("wrong-type-vector", _set(["agents", 1, "p0"], [1.0, 2.0]),
      ["agents[1].p0", "expected a list of 3 finite numbers"]),
     ("missing-gains", _delete(["agents", 1, "gains"]), ["agents[1].gains", "missing"]),
@@ -142,8 +142,8 @@ FILE_CASES = [
     ("r-zero", _set(["controller", "r"], 0.0), ["controller.r", "expected a number > 0"]),
     ("r-negative", _set(["controller", "r"], -0.3), ["controller.r", "expected a number > 0",
                                                       "-0.3"]),
-    ("dt-zero", _set(["run", "dt"], 0.0), ["run.dt", "expected a number > 0"]),
-    ("dt-negative", _set(["run", "dt"], -0.001), ["run.dt", "expected a number > 0"]),
+    ("dt-zero", _set(["run", "dt"], 0.0), ["run.dt", "expected a number >= 1e-06 and <= 1e+06, got 0"]),
+    ("dt-negative", _set(["run", "dt"], -0.001), ["run.dt", "expected a number >= 1e-06 and <= 1e+06, got -0.001"]),
     ("c-equal-r", _set(["agents", 1, "edge", "c"], 0.3),
      ["agents[1].edge.c", "expected a desired distance c > r"]),
     ("c-below-r", _set(["agents", 3, "edge", "c"], 0.1),
@@ -170,12 +170,14 @@ FILE_CASES = [
      ["run.control_dt", CONTROL_DT, "got 100"]),
     ("control-dt-a-step-above-duration", _set(["run", "control_dt"], 20.001),  # was let by
      ["run.control_dt", CONTROL_DT, "got 20.001"]),
-    ("control-dt-ratio-overflow", _set(["run", "control_dt"], 1e308),  # control_dt / dt = inf
-     ["run.control_dt", CONTROL_DT, "got 1e+308"]),
-    ("dt-tiny", _set(["run", "dt"], 1e-12),
-     ["run.dt: expected a step giving at most 1e8 steps over run.duration = 20 s, got 1e-12"]),
+    ("control-dt-huge", _set(["run", "control_dt"], 1e308),  # control_dt / dt was inf
+     ["run.control_dt: expected a number >= 1e-06 and <= 1e+06, got 1e+308"]),
+    ("dt-below-the-least", _set(["run", "dt"], 1e-12), ["run.dt: expected a number >= 1e-06 and <= 1e+06, got 1e-12"]),
+    ("dt-tiny", lambda doc: doc["run"].update(duration=1000.0, dt=1e-6),
+     ["run.dt: expected a step giving at most 1e+08 steps over run.duration = 1000 s, "
+      "got 1e-06"]),
     ("huge-integer", _set(["run", "duration"], 10**400),  # too large for a float
-     ["run.duration: expected a number > 0, got a huge integer"]),
+     ["run.duration: expected a number > 0 and <= 1e+06, got a huge integer"]),
     ("huge-integer-in-vector", _set(["agents", 1, "p0"], [10**400, 0, 0]),
      ["agents[1].p0: expected a list of 3 finite numbers"]),
     ("circle-without-radius", _circle_without_radius, ["leader.radius", "missing", "'circle'"]),
@@ -256,22 +258,22 @@ SET_CASES = [
      blamed("controller.barier=none", "controller.barier", "unknown key")),
     ("unknown-top-level-key", ["colour=1"], blamed("colour=1", "colour", "unknown key")),
     ("wrong-type", ["run.dt=fast"],
-     blamed("run.dt=fast", "run.dt", "expected a number > 0", "'fast'")),
+     blamed("run.dt=fast", "run.dt", "expected a number >= 1e-06 and <= 1e+06", "'fast'")),
     ("bad-enum", ["controller.barrier=magic"],
      blamed("controller.barrier=magic", "controller.barrier", "expected one of")),
     ("control-dt", ["run.control_dt=0.0015"],
      blamed("run.control_dt=0.0015", "run.control_dt", CONTROL_DT, "got 0.0015")),
-    ("control-dt-ratio-overflow", ["run.control_dt=1e308"],
-     blamed("run.control_dt=1e308", "run.control_dt", CONTROL_DT)),
-    ("dt-tiny", ["run.dt=1e-12"],
-     blamed("run.dt=1e-12", "run.dt", "expected a step giving at most 1e8 steps", "got 1e-12")),
+    ("control-dt-huge", ["run.control_dt=1e308"],
+     blamed("run.control_dt=1e308", "run.control_dt", "expected a number >= 1e-06 and <= 1e+06, got 1e+308")),
+    ("dt-tiny", ["run.duration=1000", "run.dt=1e-6"],
+     blamed("run.dt=1e-6", "run.dt", "expected a step giving at most 1e+08 steps", "got 1e-06")),
     ("parent-zero", ["agents[1].parent=0"],
      blamed("agents[1].parent=0", "agents[1].parent",
             "expected the id of an agent before this one", "got 0")),
     ("table-missing-key", ["agents[1].gains={ kp = 1.0 }"],
      blamed("agents[1].gains={ kp = 1.0 }", "agents[1].gains.kv", "missing")),
     ("huge-integer", [f"run.duration={HUGE}"],
-     blamed(f"run.duration={HUGE}", "run.duration", "expected a number > 0, got a huge integer")),
+     blamed(f"run.duration={HUGE}", "run.duration", "expected a number > 0 and <= 1e+06, got a huge integer")),
     # tomllib refuses the digits (ValueError): the value is then taken as a string
     ("integer-over-4300-digits", [f"run.seed={DIGITS}"],
      blamed(f"run.seed={DIGITS}", "run.seed", "expected an integer >= 0")),
@@ -280,7 +282,17 @@ SET_CASES = [
      blamed(f"agents[1].p0={NESTED}", "agents[1].p0", "expected a list of 3 finite numbers")),
     # of several items, the one that wrote the bad key is named
     ("second-item", ["run.duration=0.05", "run.dt=-1"],
-     blamed("run.dt=-1", "run.dt", "expected a number > 0")),
+     blamed("run.dt=-1", "run.dt", "expected a number >= 1e-06 and <= 1e+06, got -1")),
+    # of two items of one key the later wins: it is the one named (the first was)
+    ("one-key-twice", ["run.dt=0.002", "run.dt=-1"],
+     blamed("run.dt=-1", "run.dt", "expected a number >= 1e-06 and <= 1e+06, got -1")),
+    # an overflow in the receive window's arithmetic (swarm.wire.protocol.horizon) once
+    ("latency-past-its-bound", ["links.sense.latency=1e308"],
+     blamed("links.sense.latency=1e308", "links.sense.latency",
+            "expected a number >= 0 and <= 3600, got 1e+308")),
+    ("agent-latency-past-its-bound", ["agents[2].links.command.jitter=3601"],
+     blamed("agents[2].links.command.jitter=3601", "agents[2].links.command.jitter",
+            "expected a number >= 0 and <= 3600, got 3601")),
     ("name-wildcard", ["run.name=a*b"], blamed("run.name=a*b", "run.name", NAME_RULE)),
     ("name-escapes-runs", ["run.name=../../escaped"],
      blamed("run.name=../../escaped", "run.name", "got '../../escaped'")),
@@ -332,6 +344,7 @@ def _file_and_set_case(edit: Callable[[dict], None], *sets: str
 
 
 BROKEN_SYNTAX = PAPER_TEXT.replace("dt = 0.001", "dt = = 0.001").encode()
+BOM = b"\xef\xbb\xbf"  # UTF-8's byte-order mark: read as if it were not there
 LATIN1 = PAPER_TEXT.replace('name = "paper"', 'name = "caf\u00e9"').encode("latin-1")
 HUGE_INT_FILE = PAPER_TEXT.replace("seed = 1", "seed = " + DIGITS).encode()
 NESTED_FILE = PAPER_TEXT.replace("seed = 1", "seed = " + NESTED).encode()
@@ -345,6 +358,9 @@ CASES: dict[str, tuple[Callable[[Path], tuple[Path, list[str]]], Want]] = {
     "toml-syntax-error": (_text_case("broken.toml", BROKEN_SYNTAX),
                           Want(["not valid TOML", "line"], start=FILE_START)),
     "missing-file": (lambda tmp: (tmp / "nope.toml", []), Want(["no such file"], FILE_START)),
+    "bom-file-with-a-mistake": (_text_case("bom.toml", BOM + PAPER_TEXT.replace(
+        "r = 0.3", "r = -0.3").encode()), Want(["controller.r: expected a number > 0 and <= "
+                                                  "1e+06, got -0.3"], start=FILE_START)),
     "non-utf8-file": (_text_case("latin1.toml", LATIN1),
                       Want(["expected a UTF-8 TOML file"], start=FILE_START)),
     "directory-as-config": (lambda tmp: (tmp, []), Want(["cannot read"], start=FILE_START)),
@@ -357,11 +373,11 @@ CASES: dict[str, tuple[Callable[[Path], tuple[Path, list[str]]], Want]] = {
     "file-mistake-with-unrelated-set": (
         _file_and_set_case(_set(["controller", "r"], -0.3), "run.duration=0.05",
                            "agents[1].gains.kp=3"),
-        Want(["controller.r: expected a number > 0, got -0.3"], start=FILE_START)),
+        Want(["controller.r: expected a number > 0 and <= 1e+06, got -0.3"], start=FILE_START)),
     # ... and a --set that writes the bad key takes the blame from the file
     "set-over-file-mistake": (
         _file_and_set_case(_set(["controller", "r"], -0.3), "controller.r=-0.5"),
-        blamed("controller.r=-0.5", "controller.r", "expected a number > 0, got -0.5")),
+        blamed("controller.r=-0.5", "controller.r", "expected a number > 0 and <= 1e+06, got -0.5")),
     **{f"set-{name}": (_set_case(*sets), want) for name, sets, want in SET_CASES},
 }
 
@@ -371,6 +387,8 @@ OK_RUNS = {
                      "--set", "agents[1].p0=[-1.0, 0.2, 0.0]", "--set", "agents[3].gains.kp=20"],
     "ok-plain": ["--set", "run.duration=0.05"],
 }
+#: Accepted runs of a config file other than the paper's: (name, its bytes, extra args).
+OK_FILES = {"ok-bom": (BOM + PAPER_TEXT.encode(), ["--set", "run.duration=0.05"])}
 
 
 @pytest.fixture(scope="module")
@@ -389,6 +407,10 @@ def outcomes(tmp_path_factory) -> dict[str, tuple[subprocess.CompletedProcess, P
     for name, extra in OK_RUNS.items():
         tmp = tmp_path_factory.mktemp(name)
         jobs.append((name, PAPER, tmp / "out", extra))
+    for name, (data, extra) in OK_FILES.items():
+        tmp = tmp_path_factory.mktemp(name)
+        (tmp / "config.toml").write_bytes(data)
+        jobs.append((name, tmp / "config.toml", tmp / "out", extra))
     with ThreadPoolExecutor(max_workers=max(2, 2 * (os.cpu_count() or 1))) as pool:
         procs = list(pool.map(lambda job: run_up(job[1], job[2], *job[3]), jobs))
     results.update({name: (proc, config, out)
@@ -429,6 +451,13 @@ def test_long_values_are_echoed_once_and_cut(outcomes) -> None:
         assert len(line) < 6 * ECHO_MAX, (name, len(line))
         assert "x" * ECHO_MAX not in line and "1" * ECHO_MAX not in line, name
         assert "..." in line, (name, line)
+
+
+def test_a_config_with_a_byte_order_mark_runs(outcomes) -> None:
+    """It was "not valid TOML: Invalid statement (at line 1, column 1)"."""
+    proc, _, out = outcomes["ok-bom"]
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "trajectory.npz").is_file()
 
 
 def test_a_good_name_names_the_run(outcomes) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import datetime as dt_mod
+import json
 import re
 import subprocess
 import sys
@@ -18,6 +19,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import tomli_w
 from hypothesis import HealthCheck, assume, example, given, settings
@@ -493,8 +495,159 @@ def test_toml_limits_in_a_file_raise_config_error(tmp_path, text: str, name: str
 def test_datetime_values_are_rejected_cleanly() -> None:
     doc = copy.deepcopy(PAPER_DOC)
     doc["run"]["dt"] = dt_mod.datetime(1979, 5, 27)
-    with pytest.raises(ConfigError, match=r"^run\.dt: expected a number > 0, got 1979-05-27"):
+    with pytest.raises(ConfigError, match=r"^run\.dt: expected a number >= 1e-06 and <= 1e\+06, "
+                                          r"got 1979-05-27"):
         config.validate(doc)
+
+
+# ---- every number has a bound ------------------------------------------------------------------
+
+
+def _leaves(table: config.Table, path: str = "") -> list[tuple[str, Any]]:
+    out = []
+    for key, (check, _) in table.fields.items():
+        sub = f"{path}.{key}" if path else key
+        out += _leaves(check, sub) if isinstance(check, config.Table) else [(sub, check)]
+    return out
+
+
+#: Every leaf of the schema, an agent's (its link overrides too) as agents[1]'s.
+LEAVES = [(p, c) for p, c in _leaves(config.SCHEMA) if p != "agents"] + \
+    [(f"agents[1].{p}", c) for p, c in _leaves(config.AGENT)]
+
+
+@pytest.mark.parametrize("path, check", LEAVES, ids=[p for p, _ in LEAVES])
+def test_no_key_takes_the_largest_floats(path: str, check: Any) -> None:
+    """Every number a config takes is bounded (README, Configs), far from where the tick,
+    delay and state arithmetic overflows: a latency of 1e308 s was an OverflowError in
+    swarm.wire.protocol.horizon. Only a direction (edge.g, normalized) is scale-free."""
+    values: list[Any] = [1e308, -1e308, [1e308, 1e308, 1e308], [-1e308, 0.0, 0.0]]
+    if path == "agents[1].edge.g":
+        assert check(path, values[2]) == pytest.approx([3 ** -0.5] * 3)
+        return
+    for value in values:
+        with pytest.raises(ConfigError) as info:
+            check(path, value)
+        assert str(info.value).startswith(path), str(info.value)  # (lists: path[k])
+
+
+def test_a_direction_of_huge_components_is_normalized() -> None:
+    """Its squares overflowed to inf and g came out (0, 0, 0): accepted, as no direction."""
+    doc = copy.deepcopy(PAPER_DOC)
+    doc["agents"][1]["edge"]["g"] = [1e300, -1e300, 0.0]
+    g = config.validate(doc)["agents"][1]["edge"]["g"]
+    assert g == pytest.approx([2 ** -0.5, -(2 ** -0.5), 0.0])
+
+
+BOUNDS = [  # (dotted key, the largest value taken, the bound the message names)
+    ("links.sense.latency", 3600.0, ">= 0 and <= 3600"),
+    ("links.peer.jitter", 3600.0, ">= 0 and <= 3600"),
+    ("agents[2].links.command.latency", 3600.0, ">= 0 and <= 3600"),
+    ("run.end_timeout", 3600.0, "> 0 and <= 3600"),
+    ("controller.eta", 1e6, "> 0 and <= 1e+06"),
+    ("controller.a_max", 1e12, "> 0 and <= 1e+12"),
+    ("controller.gamma", 1e6, "> 0 and <= 1e+06"),
+    ("controller.d_floor", 1e6, ">= 1e-12 and <= 1e+06"),
+    ("controller.flow_filter_tau", 1e6, ">= 0 and <= 1e+06"),
+    ("leader.phase", 1e6, ">= -1e+06 and <= 1e+06"),
+    ("leader.climb", 1e4, ">= -10000 and <= 10000"),
+    ("sensing.position_noise", 1e6, ">= 0 and <= 1e+06"),
+    ("sensing.velocity_noise", 1e4, ">= 0 and <= 10000"),
+    ("metrics.settle_tol", 1e6, "> 0 and <= 1e+06"),
+    ("agents[1].gains.kp", 1e6, "> 0 and <= 1e+06"),
+    ("agents[3].gains.ko", 1e6, ">= 0 and <= 1e+06"),
+    ("run.seed", 2**63 - 1, ">= 0 and <= 9223372036854775807"),
+]
+
+
+@pytest.mark.parametrize("key, largest, bound", BOUNDS, ids=[k for k, _, _ in BOUNDS])
+def test_a_bound_is_taken_and_what_is_past_it_named(key: str, largest: float, bound: str) -> None:
+    assert config.load(PAPER, [f"{key}={largest!r}"]) is not None
+    past = largest + 1 if isinstance(largest, int) else largest * 1.5
+    with pytest.raises(config.OverrideError) as info:
+        config.load(PAPER, [f"{key}={past!r}"])
+    what = "an integer" if isinstance(largest, int) else "a number"
+    assert str(info.value).startswith(f"{key}: expected {what} {bound}, got "), str(info.value)
+
+
+#: Configs at the bounds, together (README, Configs): each validates, and runs to its end in
+#: every engine (tests/e2e/test_extreme_links.py).
+EXTREMES = {
+    "hour-long-delays-at-the-smallest-step": [
+        "run.duration=0.005", "run.dt=1e-6", "controller.nominal=communicated",
+        "controller.predict=model",
+        *[f"links.{c}.{k}=3600.0" for c in config.LINK_CLASSES for k in ("latency", "jitter")],
+        "links.sense.jitter_dist=exponential", "links.command.jitter_dist=exponential"],
+    "the-longest-run": ["run.duration=1e6", "run.dt=1e4", "run.end_timeout=3600",
+                        "links.sense.latency=3600", "controller.predict=model"],
+    "the-largest-states-and-gains": [
+        "run.duration=0.5", "controller.r=1.0", "controller.eta=1e6", "controller.d_floor=1e-12",
+        "agents[0].p0=[1e6, 1e6, 1e6]", "agents[1].p0=[-1e6, 1e6, -1e6]",
+        "agents[2].p0=[1e6, -1e6, 1e6]", "agents[3].p0=[-1e6, -1e6, -1e6]",
+        "agents[1].v0=[1e4, -1e4, 1e4]", "agents[2].v0=[-1e4, 1e4, -1e4]",
+        "agents[3].v0=[1e4, 1e4, 1e4]",
+        *[f"agents[{i}].gains={{kp = 1e6, kv = 1e6, ko = 1e6}}" for i in (1, 2, 3)],
+        *[f"agents[{i}].edge.c=1e6" for i in (1, 2, 3)]],
+}
+
+
+@pytest.mark.parametrize("sets", EXTREMES.values(), ids=EXTREMES)
+def test_the_extremes_validate(sets: list[str]) -> None:
+    assert config.load(PAPER, sets)["agents"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("sets", EXTREMES.values(), ids=EXTREMES)
+def test_the_extremes_run_to_the_end_in_every_engine(tmp_path, sets: list[str]) -> None:
+    """In process, as processes and in the batch engine (a sweep): every tick recorded and
+    checked, the same trajectory. An hour of latency at a 1 us step was a ring buffer (batch)
+    and a command history (model prediction) of billions of entries: MemoryError."""
+    from cli_checks import swarm
+
+    setargs = [a for item in sets for a in ("--set", item)]
+    runs = {}
+    for engine in ("inprocess", "processes"):
+        proc = swarm("up", PAPER, "--engine", engine, "--out", tmp_path / engine, "--no-plots",
+                     "--no-live", *setargs)
+        assert proc.returncode == 0, proc.stderr
+        runs[engine] = tmp_path / engine
+    fixed = dict(item.split("=", 1) for item in sets)
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(tomli_w.dumps({"base": str(PAPER), "grid": {"run.seed": [1]},
+                                    "set": {k: config.parse_value(v) for k, v in fixed.items()}}))
+    proc = swarm("sweep", sweep, "--out", tmp_path / "batch", "--engine", "batch", "--jobs", "1",
+                 "--no-report")
+    assert proc.returncode == 0, proc.stderr
+    [runs["batch"]] = (tmp_path / "batch" / "runs").iterdir()
+    with np.load(runs["inprocess"] / "trajectory.npz") as z:
+        ref = {k: z[k] for k in ("t", "p", "v", "u")}
+    for engine, out in runs.items():
+        s = json.loads((out / "summary.json").read_text())
+        assert s["ticks"] == s["ticks_expected"] == s["monitor"]["ticks_checked"], engine
+        with np.load(out / "trajectory.npz") as z:
+            for k, want in ref.items():
+                assert np.array_equal(z[k], want, equal_nan=True), (engine, k)
+
+
+# ---- overrides and files --------------------------------------------------------------------------
+
+
+def test_of_two_overrides_of_a_key_the_later_wins_and_takes_the_blame() -> None:
+    assert config.load(PAPER, ["run.dt=-1", "run.dt=0.002"])["run"]["dt"] == 0.002
+    with pytest.raises(config.OverrideError) as info:
+        config.load(PAPER, ["run.dt=0.002", "run.dt=-1"])
+    assert str(info.value).endswith("got -1 (from --set run.dt=-1)"), str(info.value)
+    with pytest.raises(config.OverrideError) as info:  # a table, then a key of it
+        config.load(PAPER, ["agents[1].gains={kp = 1.0, kv = 1.0}", "agents[1].gains.kp=-2"])
+    assert str(info.value).endswith("(from --set agents[1].gains.kp=-2)"), str(info.value)
+
+
+def test_a_utf8_file_with_a_byte_order_mark_reads_as_without(tmp_path) -> None:
+    """Windows editors write one: it was "Invalid statement (line 1, column 1)"."""
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + PAPER.read_bytes())
+    assert config.load(path) == config.load(PAPER)
 
 
 # ---- a handful through the CLI ----------------------------------------------------------------

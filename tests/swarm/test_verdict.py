@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from swarm import config, safety, strict_json
 from swarm.apps import plot, sweep
@@ -101,11 +102,17 @@ def test_strict_json_turns_non_finite_numbers_into_null() -> None:
 # ---- diverged ------------------------------------------------------------------------------
 
 
-def test_noise_past_float_range_diverges_and_never_reads_safe(tmp_path: Path) -> None:
-    s = run(tmp_path, ["run.duration=0.5", "sensing.position_noise=1e308"])
+#: A formation spinning at the bound of its rates, 1000 rad/s, a radian a step: the sampled
+#: feed-forward grows without bound and agent 4's command is not finite at tick 1491 (noise of
+#: 1e308 m did it at tick 0; it is past sensing.position_noise's bound now).
+SPINNING = ["run.duration=2", "formation.omega=[1e3, -1e3, 1e3]"]
+
+
+def test_a_run_past_float_range_diverges_and_never_reads_safe(tmp_path: Path) -> None:
+    s = run(tmp_path, SPINNING)
     assert s["verdict"] == "diverged" and s["collided"] is None
-    assert s["diverged"] == {"agent": 1, "tick": 0, "t": 0.0, "quantity": "command"}
-    assert s["ticks"] == 0
+    assert s["diverged"] == {"agent": 4, "tick": 1491, "t": 1.491, "quantity": "command"}
+    assert s["ticks"] == 1491
 
 
 def test_a_law_past_float_range_diverges_where_the_state_does(tmp_path: Path) -> None:
@@ -132,21 +139,23 @@ def test_a_law_returning_inf_diverges_at_its_tick(tmp_path: Path) -> None:
 
 def test_fail_on_collision_refuses_a_diverged_run(tmp_path: Path) -> None:
     got = run_main(["up", PAPER, "--engine", "inprocess", "--out", tmp_path / "run",
-                    "--no-plots", "--set", "run.duration=0.2", "--set",
-                    "sensing.position_noise=1e308", "--fail-on-collision"])
+                    "--no-plots", *[a for item in SPINNING for a in ("--set", item)],
+                    "--fail-on-collision"])
     assert got.returncode == 3, got.stderr
-    assert "DIVERGED" in got.stdout and "not finite at tick 0" in got.stdout
+    assert "DIVERGED" in got.stdout and "not finite at tick 1491" in got.stdout
     assert "no collision:" not in got.stdout
 
 
 SWEEP = """
 base = "{base}"
-duration = 0.2
+duration = 2.0
 [grid]
-"sensing.position_noise" = [0.0, 1e308]
+"formation.omega" = [[0.0, 0.0, 0.0], [1e3, -1e3, 1e3]]
 """
+STILL, SPUN = "[0.0, 0.0, 0.0]", "[1000.0, -1000.0, 1000.0]"  # as results.csv has them
 
 
+@pytest.mark.slow  # three runs of 2 s
 def test_the_batch_engine_gives_the_in_process_verdict(tmp_path: Path) -> None:
     """A batch with a diverging run: that run is the in-process engine's, verdict included, and
     results.csv says diverged, collided unknown."""
@@ -155,9 +164,9 @@ def test_the_batch_engine_gives_the_in_process_verdict(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
     sweep.execute(sweep.load(spec), out, jobs=1, engine="batch")
     with open(out / "results.csv") as f:
-        rows = {float(r["sensing.position_noise"]): r for r in csv.DictReader(f)}
-    assert rows[0.0]["verdict"] == "safe" and rows[0.0]["collided"] == "False"
-    assert rows[1e308]["verdict"] == "diverged" and rows[1e308]["collided"] == ""
-    ref = run(tmp_path, ["run.duration=0.2", "sensing.position_noise=1e308"], "ref")
-    got = strict(out / "runs" / rows[1e308]["run"] / "summary.json")
+        rows = {r["formation.omega"]: r for r in csv.DictReader(f)}
+    assert rows[STILL]["verdict"] == "safe" and rows[STILL]["collided"] == "False"
+    assert rows[SPUN]["verdict"] == "diverged" and rows[SPUN]["collided"] == ""
+    ref = run(tmp_path, SPINNING, "ref")
+    got = strict(out / "runs" / rows[SPUN]["run"] / "summary.json")
     assert got["diverged"] == ref["diverged"] and got["ticks"] == ref["ticks"]
