@@ -775,10 +775,15 @@ def sweep(
     connect_timeout: Annotated[float, typer.Option(
         help="With --cluster: seconds to reach the scheduler before giving up")
     ] = 10.0,
+    max_runs: Annotated[Optional[int], typer.Option(
+        help="Refuse a sweep of more runs than this (default 100000) before it starts")
+    ] = None,
 ) -> None:
     """Run a base config over a grid, a list or random samples of dotted keys, with seeds."""
     from swarm.apps import sweep as sweep_mod
 
+    if max_runs is not None and max_runs < 1:
+        fail(f"--max-runs {clip(str(max_runs))}: expected an integer >= 1")
     if jobs is not None and not 1 <= jobs <= MAX_JOBS:
         fail(f"--jobs {clip(str(jobs))}: expected an integer from 1 to {MAX_JOBS}")
     if cluster is not None:
@@ -793,7 +798,7 @@ def sweep(
             fail(f"--connect-timeout {clip(str(connect_timeout))}: expected seconds above 0 "
                  f"and at most {cluster_mod.MAX_CONNECT_TIMEOUT:g}")
     try:
-        sw = sweep_mod.load(sweep_file)
+        sw = sweep_mod.load(sweep_file, max_runs or sweep_mod.MAX_RUNS)
     except ConfigError as exc:
         hint = _run_config_hint(sweep_file)
         if hint:

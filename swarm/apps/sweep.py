@@ -77,13 +77,33 @@ class Sweep:
     initial: dict | None
 
 
+#: The most runs a sweep may have unless told otherwise (``swarm sweep --max-runs``): every
+#: run is checked and listed before the first starts, and each leaves a directory.
+MAX_RUNS = 100_000
+SPREADS = {"position_spread": config_mod.MAX_LENGTH, "velocity_spread": config_mod.MAX_SPEED,
+           "min_gap": config_mod.MAX_LENGTH}
+
+
 def _expect(cond: bool, path: str, message: str) -> None:
     if not cond:
         raise ConfigError(path, message)
 
 
-def load(path: str | Path) -> Sweep:
-    """Read and validate a sweep file, and every config it will run (before anything runs)."""
+def _shown(value: Any) -> str:
+    return config_mod.clip(repr(value))
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}{'' if n == 1 else 's'}"
+
+
+def _integer(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def load(path: str | Path, max_runs: int = MAX_RUNS) -> Sweep:
+    """Read and validate a sweep file, and every config it will run (before anything runs).
+    A sweep of more than ``max_runs`` runs is refused, counted before any point is made."""
     path = Path(path)
     doc = config_mod.read_toml(path)
     unknown = sorted(set(doc) - SWEEP_KEYS)
@@ -94,37 +114,47 @@ def load(path: str | Path) -> Sweep:
     _expect(isinstance(doc["base"], str), "base", "expected a path string")
     base_path = (path.parent / doc["base"]).resolve()
     base = config_mod.read_toml(base_path)
-    points: list[dict[str, Any]] = []
     grid = doc.get("grid", {})
     _expect(isinstance(grid, dict), "grid", "expected a table of dotted keys to lists")
     for key, values in grid.items():
         _expect(isinstance(values, list) and len(values) > 0, f"grid.{key!r}",
                 "expected a non-empty list of values")
+    explicit = doc.get("points", [])
+    _expect(isinstance(explicit, list) and all(isinstance(p, dict) for p in explicit),
+            "points", "expected an array of tables [[points]]")
+    rand = doc.get("random")
+    if rand is not None:
+        _check_random(rand, doc)
+    repeats = doc.get("repeats", 1)
+    _expect(_integer(repeats) and repeats >= 1, "repeats",
+            f"expected an integer >= 1, got {_shown(repeats)}")
+    seeds = doc.get("seeds")
+    if seeds is not None:
+        _expect(isinstance(seeds, list) and seeds and all(_integer(s) for s in seeds),
+                "seeds", "expected a non-empty list of integers")
+    n_points = (math.prod(len(v) for v in grid.values()) if grid else 0) + len(explicit) \
+        + (rand["samples"] if rand is not None else 0)
+    n_points = n_points or (1 if "initial" in doc else 0)
+    n_seeds = len(seeds) if seeds is not None else repeats
+    if n_points * n_seeds > max_runs:
+        raise ConfigError("", f"{config_mod.clip_path(path)}: expected at most {max_runs} runs "
+                              f"(--max-runs), got {n_points * n_seeds} ("
+                              f"{_count(n_points, 'point')} x {_count(n_seeds, 'seed')})")
+    points: list[dict[str, Any]] = []
     if grid:
         names = list(grid)
         for combo in itertools.product(*(grid[n] for n in names)):
             points.append(dict(zip(names, combo)))
-    explicit = doc.get("points", [])
-    _expect(isinstance(explicit, list) and all(isinstance(p, dict) for p in explicit),
-            "points", "expected an array of tables [[points]]")
     points += [dict(p) for p in explicit]
-    rand = doc.get("random")
     if rand is not None:
         points += _random_points(rand, doc)
     if not points and "initial" in doc:
         points = [{}]
     _expect(bool(points), "grid", "the sweep has no points: give a non-empty [grid], "
                                   "[[points]], [random] or [initial]")
-    repeats = doc.get("repeats", 1)
-    _expect(isinstance(repeats, int) and not isinstance(repeats, bool) and repeats >= 1,
-            "repeats", f"expected an integer >= 1, got {repeats!r}")
-    seeds = doc.get("seeds")
-    if seeds is not None:
-        _expect(isinstance(seeds, list) and seeds and all(isinstance(s, int) for s in seeds),
-                "seeds", "expected a non-empty list of integers")
-    else:
+    if seeds is None:
         first = base.get("run", {}).get("seed", 0)
-        first = first if isinstance(first, int) else 0
+        first = first if _integer(first) else 0
         seeds = [first + r for r in range(repeats)]
     extra = {"run.duration": doc["duration"]} if "duration" in doc else {}
     fixed = doc.get("set", {})
@@ -140,9 +170,11 @@ def load(path: str | Path) -> Sweep:
     initial = doc.get("initial")
     if initial is not None:
         _expect(isinstance(initial, dict), "initial", "expected a table")
-        bad = sorted(set(initial) - {"position_spread", "velocity_spread", "min_gap"})
+        bad = sorted(set(initial) - set(SPREADS))
         _expect(not bad, f"initial.{bad[0]}" if bad else "", "unknown key (known: "
                 "position_spread, velocity_spread, min_gap)")
+        initial = {k: config_mod.number(0.0, strict=False, high=high)(f"initial.{k}", initial[k])
+                   for k, high in SPREADS.items() if k in initial}
     sweep = Sweep(path, doc.get("name", path.stem), base, swept, runs, initial)
     for run in runs:  # every point must be a valid config: fail before the first run
         try:
@@ -150,23 +182,38 @@ def load(path: str | Path) -> Sweep:
         except ConfigError as exc:
             detail = str(exc)[len(exc.path) + 2:] if exc.path else str(exc)
             raise ConfigError(exc.path, f"{detail} (in the sweep point "
-                                        f"{dict(run.point)}, seed {run.seed})") from None
+                                        f"{config_mod.clip(str(dict(run.point)), 200)}, "
+                                        f"seed {run.seed})") from None
     return sweep
 
 
-def _random_points(rand: Any, doc: dict) -> list[dict[str, Any]]:
+def _check_random(rand: Any, doc: dict) -> None:
+    """[random]: samples = n, then "dotted.key" = [low, high] of finite numbers; and the
+    sweep's sample_seed."""
     _expect(isinstance(rand, dict), "random", "expected a table")
     n = rand.get("samples")
-    _expect(isinstance(n, int) and not isinstance(n, bool) and n >= 1, "random.samples", f"expected an integer >= 1, "
-                                                             f"got {n!r}")
+    _expect(_integer(n) and n >= 1, "random.samples",
+            f"expected an integer >= 1, got {_shown(n)}")
     ranges = {k: v for k, v in rand.items() if k != "samples"}
     _expect(bool(ranges), "random", "expected at least one \"dotted.key\" = [low, high]")
     for k, v in ranges.items():
-        _expect(isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float))
-                                                           for x in v) and v[0] <= v[1],
-                f"random.{k!r}", "expected [low, high] with low <= high")
+        ok = isinstance(v, list) and len(v) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and config_mod._finite(x)
+            for x in v)
+        _expect(ok and v[0] <= v[1], f"random.{k!r}", "expected [low, high] with low <= high, "
+                                                      f"two finite numbers, got {_shown(v)}")
+        _expect(math.isfinite(float(v[1]) - float(v[0])), f"random.{k!r}",
+                f"expected [low, high] less than the largest float apart, got {_shown(v)}")
+    seed = doc.get("sample_seed", 0)
+    _expect(_integer(seed) and 0 <= seed <= config_mod.MAX_SEED, "sample_seed",
+            f"expected an integer >= 0 and <= {config_mod.MAX_SEED}, got {_shown(seed)}")
+
+
+def _random_points(rand: dict, doc: dict) -> list[dict[str, Any]]:
+    ranges = {k: v for k, v in rand.items() if k != "samples"}
     rng = np.random.default_rng(np.random.SeedSequence([doc.get("sample_seed", 0), 99]))
-    return [{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()} for _ in range(n)]
+    return [{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()}
+            for _ in range(rand["samples"])]
 
 
 def resolve(sweep: Sweep, run: Run) -> dict:
@@ -182,18 +229,20 @@ def resolve(sweep: Sweep, run: Run) -> dict:
 
 def _random_start(doc: dict, spec: dict, seed: int) -> None:
     """Move every follower's start at random, redrawing until every d_i(0) >= min_gap."""
-    agents = doc.get("agents")
-    if not isinstance(agents, list):
-        return  # validate() will say what is wrong
+    try:  # the base's starts, r and neighbours, as validate() reads them
+        agents = doc["agents"]
+        r = config_mod.LENGTH("", doc.get("controller", {}).get("r", 0.0))
+        base = [(config_mod.POSITION("", a.get("p0", [0.0, 0.0, 0.0])),
+                 config_mod.VELOCITY("", a.get("v0", [0.0, 0.0, 0.0]))) for a in agents]
+        parents = [int(a.get("parent", i)) - 1 if i else -1 for i, a in enumerate(agents)]
+    except (ConfigError, KeyError, TypeError, AttributeError, ValueError, OverflowError):
+        return  # not a config to move the starts of: validate() will say what is wrong
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
     ps, vs = spec.get("position_spread", 1.0), spec.get("velocity_spread", 0.0)
     gap = spec.get("min_gap", 0.05)
-    r = doc.get("controller", {}).get("r", 0.0)
-    base = [(list(a.get("p0", [0, 0, 0])), list(a.get("v0", [0, 0, 0]))) for a in agents]
     for _ in range(1000):
         p0 = [np.asarray(p, float) + (rng.uniform(-ps, ps, 3) if i else 0.0)
               for i, (p, _) in enumerate(base)]
-        parents = [a.get("parent", i) - 1 if i else -1 for i, a in enumerate(agents)]
         if all(np.linalg.norm(p0[i] - p0[parents[i]]) - r >= gap
                for i in range(1, len(agents)) if 0 <= parents[i] < len(agents)):
             break

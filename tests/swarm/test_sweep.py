@@ -224,6 +224,10 @@ def test_initial_impossible_gap_is_an_error(tmp_path):
 # ---- validation ------------------------------------------------------------------------------
 
 GRID = f'[grid]\n"{LAT}" = [0.0]\n'
+#: 8 keys of 10 values: 10^8 points
+GRID_1E8 = "[grid]\n" + "".join(
+    f'"agents[{i}].gains.{k}" = {[float(v) for v in range(1, 11)]}\n'
+    for k, i in [(k, i) for k in ("kp", "kv", "ko") for i in (1, 2, 3)][:8])
 
 ERRORS = {
     "unknown-top-level": (BASE + "bogus = 1\n" + GRID, "bogus", ["bogus", "unknown key"]),
@@ -254,6 +258,29 @@ ERRORS = {
     "bad-duration": (BASE + "duration = -1.0\n" + GRID, "run.duration", ["in the sweep point"]),
     "bad-set": (BASE + '[set]\n"controller.a_max" = -2.0\n' + GRID, "controller.a_max", []),
     "set-not-a-table": (BASE + 'set = 3\n' + GRID, "set", ["table"]),
+    # an OverflowError in the receive window's arithmetic, and numpy's, once
+    "latency-past-its-bound": (BASE + f'[grid]\n"{LAT}" = [1e308]\n', LAT,
+                               ["expected a number >= 0 and <= 3600, got 1e+308",
+                                "in the sweep point"]),
+    "initial-spread-past-its-bound": (BASE + "[initial]\nposition_spread = 1e308\n",
+                                      "initial.position_spread",
+                                      ["expected a number >= 0 and <= 1e+06, got 1e+308"]),
+    "initial-spread-text": (BASE + '[initial]\nvelocity_spread = "wide"\n',
+                            "initial.velocity_spread", ["expected a number >= 0", "'wide'"]),
+    "random-range-overflows": (BASE + f'[random]\nsamples = 2\n"{LAT}" = [-1e308, 1e308]\n',
+                               f"random.'{LAT}'", ["less than the largest float apart"]),
+    "random-infinite": (BASE + f'[random]\nsamples = 2\n"{LAT}" = [0.0, inf]\n',
+                        f"random.'{LAT}'", ["two finite numbers", "inf"]),
+    "sample-seed-negative": (BASE + f'sample_seed = -1\n[random]\nsamples = 2\n"{LAT}" = [0, 1]\n',
+                             "sample_seed", ["expected an integer >= 0", "got -1"]),
+    # refused before a point is made: each was a MemoryError after minutes
+    "repeats-a-billion": (BASE + "repeats = 1000000000\n" + GRID, "",
+                          ["s.toml: expected at most 100000 runs (--max-runs), got 1000000000 "
+                           "(1 point x 1000000000 seeds)"]),
+    "random-samples-1e8": (BASE + f'[random]\nsamples = 100000000\n"{LAT}" = [0.0, 0.1]\n',
+                           "", ["got 100000000 (100000000 points x 1 seed)"]),
+    "grid-of-1e8": (BASE + "seeds = [1, 2]\n" + GRID_1E8, "",
+                    ["got 200000000 (100000000 points x 2 seeds)"]),
 }
 
 
@@ -280,6 +307,30 @@ def test_shipped_sweeps_load(path):
     sw = sweep_mod.load(path)
     assert sw.runs
     assert len({r.dirname for r in sw.runs}) == len(sw.runs)
+
+
+def test_max_runs_is_the_limit(tmp_path):
+    path = write(tmp_path, f'repeats = 3\n[grid]\n"{LAT}" = [0.0, 0.01]\n')
+    assert len(sweep_mod.load(path, max_runs=6).runs) == 6
+    with pytest.raises(ConfigError, match=r"expected at most 5 runs \(--max-runs\), got 6 "
+                                          r"\(2 points x 3 seeds\)$"):
+        sweep_mod.load(path, max_runs=5)
+
+
+def test_initial_starts_of_a_base_that_is_no_config_are_its_errors(tmp_path):
+    """[initial] drew around the base's p0 and r before validate() read them: a TypeError."""
+    base = tmp_path / "base.toml"
+    base.write_text(PAPER.read_text().replace("r = 0.3", 'r = "wide"'))
+    with pytest.raises(ConfigError) as exc:
+        sweep_mod.load(write(tmp_path, f'base = "{base}"\n[initial]\n', base=False))
+    assert exc.value.path == "controller.r", str(exc.value)
+
+
+def test_files_with_a_byte_order_mark_load(tmp_path):
+    bom = b"\xef\xbb\xbf"
+    (tmp_path / "base.toml").write_bytes(bom + PAPER.read_bytes())
+    (tmp_path / "s.toml").write_bytes(bom + f'base = "base.toml"\n{GRID}'.encode())
+    assert len(sweep_mod.load(tmp_path / "s.toml").runs) == 1
 
 
 def test_missing_base_file(tmp_path):
@@ -322,6 +373,20 @@ def test_cli_sweep_error(tmp_path, name):
                             path, *fragments)
     assert line.startswith(f"error: {sweep_file}: {path}"), line
     assert not out.exists()  # failed before anything ran or was written
+
+
+def test_cli_sweep_too_many_runs(tmp_path):
+    """One line naming the count and the limit, before anything is made or written."""
+    sweep_file = write(tmp_path, "repeats = 1000000000\n" + GRID)
+    out = tmp_path / "out"
+    assert_cli_error(cli("sweep", sweep_file, "--out", out),
+                     f"error: {sweep_file}: expected at most 100000 runs (--max-runs), got "
+                     f"1000000000 (1 point x 1000000000 seeds)")
+    assert_cli_error(cli("sweep", write(tmp_path, "repeats = 3\n" + GRID), "--out", out,
+                         "--max-runs", "2"), "expected at most 2 runs", "got 3")
+    assert_cli_error(cli("sweep", sweep_file, "--out", out, "--max-runs", "0"),
+                     "--max-runs 0: expected an integer >= 1")
+    assert not out.exists()
 
 
 def test_cli_sweep_bad_jobs(tmp_path):
