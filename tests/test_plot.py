@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from swarm.apps import plot
+from swarm.apps.rundir import RunFileError
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 NAMES = ["trajectories.png", "distances.png", "errors.png"]
@@ -114,10 +115,10 @@ def test_plot_run_n20_defaults_to_run_dir(tmp_path: Path) -> None:
 def test_missing_trajectory_raises(tmp_path: Path) -> None:
     empty = tmp_path / "empty_run"
     empty.mkdir()
-    with pytest.raises(FileNotFoundError, match="trajectory.npz"):
+    with pytest.raises(RunFileError, match="empty_run: no trajectory.npz"):
         plot.plot_run(empty)
     run = make_run(tmp_path / "df", 4)
-    with pytest.raises(FileNotFoundError, match="trajectory.npz"):
+    with pytest.raises(RunFileError, match="empty_run: no trajectory.npz"):
         plot.plot_run(run, overlay=empty)
 
 

@@ -623,10 +623,14 @@ def plot(
     target = to if to is not None else run_dir
     check_plot_target(run_dir, to, [*figure_names(overlay), *([ANIMATION_FILE] if animate
                                                               else [])])
+    from swarm.apps.rundir import RunFileError
+
     try:
         paths = plot_run(run_dir, overlay, target)
         if animate:
             paths.append(animate_run(run_dir, target / ANIMATION_FILE))
+    except RunFileError as exc:  # a damaged file: named in the message
+        fail(str(exc))
     except ValueError as exc:  # a run that cannot be drawn, an overlay of another formation
         fail(clip(str(exc), 2 * config_mod.ECHO_MAX))
     except OSError as exc:
@@ -707,11 +711,17 @@ def view(
         check_target("--save", save, force)
     else:
         check_view(viewer, None, flag="--viewer")
-    from swarm.apps.view import replay
+    from swarm.apps.rundir import RunFileError
+    from swarm.apps.view import load_run, replay
 
+    try:  # read and checked before any viewer starts
+        runs = [load_run(d) for d in [run_dir] + ([overlay] if overlay else [])]
+    except RunFileError as exc:
+        fail(str(exc))
     sink = start_view(viewer, "--viewer") if save is None else None
     try:
-        done = replay(run_dir, overlay, save, sink.url if sink else None, given)
+        done = replay(runs[0], runs[1] if overlay else None, save, sink.url if sink else None,
+                      given)
         for name, what in done.items():
             typer.echo(f"{name}: {what['samples']} samples of {what['ticks']} ticks, "
                        f"{what['alerts']} alerts")
@@ -745,9 +755,12 @@ def export(
         fail(f"--mcap {clip_path(mcap)}: its folder does not exist")
     check_target("--mcap", mcap, force)
     from swarm.apps.export import export_mcap
+    from swarm.apps.rundir import RunFileError
 
     try:
         counts = export_mcap(run_dir, mcap)
+    except RunFileError as exc:  # a damaged file of the run: named in the message
+        fail(str(exc))
     except (OSError, ValueError, ConfigError) as exc:
         fail(f"{clip_path(run_dir)}: cannot export it ({clip(str(exc), 300)})", 4)
     typer.echo(f"{mcap}: {sum(counts.values())} messages on {len(counts)} channels")

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm import config as config_mod
-from swarm.apps.view import load_run
+from swarm.apps import rundir
 from swarm.metrics import edge_gaps
 from swarm.safety import check_trajectory
 from swarm.roles.viewer.viewer import gap_colour, sampled, stride
@@ -119,7 +119,8 @@ def export_mcap(run_dir: Path, path: Path) -> dict[str, int]:
     """Write the run in ``run_dir`` to the MCAP file ``path``; returns messages per topic."""
     from mcap.writer import Writer
 
-    cfg, arrays, _ = load_run(run_dir)
+    run = rundir.load(run_dir)  # every file checked: a RunFileError names a damaged one
+    cfg, arrays = run.config, run.arrays
     scenario = Scenario.from_config(cfg)
     n, parent, r = scenario.n, scenario.parent, float(cfg["controller"]["r"])
     t, p, v, u = arrays["t"], arrays["p"], arrays["v"], arrays["u"]

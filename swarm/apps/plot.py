@@ -12,7 +12,6 @@ j = parent(i); d_i = |e_i| - r (the safety distance r); e*_i = p*_i - p*_j and n
 
 from __future__ import annotations
 
-import json
 import re
 import warnings
 from dataclasses import dataclass
@@ -31,11 +30,11 @@ from matplotlib.colors import Normalize, to_rgba  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import MaxNLocator, NullLocator  # noqa: E402
 
+from swarm.apps.rundir import load  # noqa: E402
 from swarm.files import claim  # noqa: E402
 
 TRAJECTORY_FILE = "trajectory.npz"
 SUMMARY_FILE = "summary.json"
-REQUIRED_ARRAYS = ("t", "p", "v", "d", "p_star", "parent", "r")
 MAX_POINTS = 2000  # per plotted series; more is invisible at dpi 120 and slow to render
 MAX_LEGEND_AGENTS = 12  # beyond this, per-agent legends and per-edge lines become unreadable
 DPI = 120
@@ -71,61 +70,29 @@ class Run:
         return self.barrier if self.barrier is not None else self.name
 
 
-def _read_summary(run_dir: Path) -> dict[str, Any]:
-    path = run_dir / SUMMARY_FILE
-    if not path.is_file():
-        return {}
-    try:
-        summary = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from exc
-    if not isinstance(summary, dict):
-        raise ValueError(f"{path}: expected a JSON object, got {type(summary).__name__}")
-    return summary
-
-
 def load_run(run_dir: Path) -> Run:
-    """Read and shape-check one run directory; raises FileNotFoundError naming the missing file."""
+    """Read one run directory (swarm.apps.rundir: every file checked; a RunFileError, a
+    ValueError, names a damaged one) and what its figures need."""
     run_dir = Path(run_dir)
     if run_dir.name == TRAJECTORY_FILE:  # accept the file itself as well as its directory
         run_dir = run_dir.parent
-    path = run_dir / TRAJECTORY_FILE
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no {TRAJECTORY_FILE} in run directory {run_dir}")
-    with np.load(path) as npz:
-        missing = [k for k in REQUIRED_ARRAYS if k not in npz.files]
-        if missing:
-            raise ValueError(f"{path}: missing arrays {', '.join(missing)}")
-        arrays = {k: np.asarray(npz[k]) for k in REQUIRED_ARRAYS}
-    t, p = arrays["t"].astype(float), arrays["p"]
-    if t.ndim == 1 and t.size == 0:
+    loaded = load(run_dir, config=False)
+    arrays = dict(loaded.arrays)
+    t = arrays["t"].astype(float)
+    if t.size == 0:
         raise ValueError(f"{run_dir}: the run recorded no tick; there is nothing to draw")
-    if t.ndim != 1 or t.size < 1:
-        raise ValueError(f"{path}: t: expected shape (T,) with T >= 1, got {t.shape}")
-    n_steps = t.size
-    if p.ndim != 3 or p.shape[0] != n_steps or p.shape[2] != 3 or p.shape[1] < 2:
-        raise ValueError(f"{path}: p: expected shape ({n_steps}, N >= 2, 3), got {p.shape}")
-    n = p.shape[1]
-    expected = {"v": (n_steps, n, 3), "p_star": (n_steps, n, 3), "d": (n_steps, n - 1),
-                "parent": (n,), "r": ()}
-    for key, shape in expected.items():
-        if arrays[key].shape != shape:
-            raise ValueError(f"{path}: {key}: expected shape {shape}, got {arrays[key].shape}")
-    parent = arrays["parent"].astype(int)
-    if parent[0] != -1 or any(not 0 <= parent[i] < i for i in range(1, n)):
-        raise ValueError(f"{path}: parent: expected -1 for the leader and an earlier agent's "
-                         f"index for every follower, got {parent.tolist()}")
-
+    parent = arrays["parent"]
     for key in ("p", "v", "d", "p_star"):
         # A run whose numbers grew past any physical scale (a law's 1e308) is not drawn there:
         # as NaN it is skipped by nan-aware reductions, instead of axis limits and 3-D
         # projections failing on inf or on a 1e300 m box.
         x = arrays[key].astype(float)
         arrays[key] = np.where(np.abs(x) < DRAWABLE, x, np.nan)
-    summary = _read_summary(run_dir)
+    summary = loaded.summary
     config = summary.get("config") if isinstance(summary.get("config"), dict) else {}
-    name = (config.get("run") or {}).get("name") or run_dir.name
-    barrier = (config.get("controller") or {}).get("barrier")
+    table = {k: v if isinstance(v, dict) else {} for k, v in config.items()}
+    name = table.get("run", {}).get("name") or run_dir.name
+    barrier = table.get("controller", {}).get("barrier")
     d = arrays["d"]
     collided = summary.get("collided")
     if "verdict" not in summary:

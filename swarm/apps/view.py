@@ -7,6 +7,7 @@ The Rerun processes started here are children of the command: :class:`Sink` stop
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import signal
@@ -18,12 +19,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote, urlsplit
 
-import numpy as np
-
 from swarm import config as config_mod
+from swarm.apps import rundir
+from swarm.apps.rundir import RunDir
 from swarm.bus.zenoh_bus import free_port
 from swarm.safety import check_trajectory
-from swarm.roles.recorder.recorder import JOURNAL, read_journal
 from swarm.roles.viewer.viewer import Scene, close_stream, open_stream, sampled, stride
 from swarm.runtime.node import term_with_parent
 from swarm.scenario import Scenario
@@ -180,30 +180,21 @@ def start(kind: str, flag: str = "--view") -> Sink:
 
 # ---- replays -----------------------------------------------------------------------------------
 
-def load_run(run_dir: Path) -> tuple[dict, dict[str, np.ndarray], dict]:
+def load_run(run_dir: Path) -> RunDir:
     """A run directory's resolved config, trajectory arrays (from trajectory.npz, or from
-    the journal of a run cut short before it was written) and summary ({} if none)."""
-    cfg = config_mod.load(run_dir / "config.toml")
-    if (run_dir / "trajectory.npz").is_file():
-        with np.load(run_dir / "trajectory.npz") as z:
-            arrays = {k: z[k] for k in z.files}
-    else:
-        arrays = read_journal(run_dir / JOURNAL, Scenario.from_config(cfg)).arrays()
-    summary = {}
-    if (run_dir / "summary.json").is_file():
-        try:
-            summary = json.loads((run_dir / "summary.json").read_text())
-        except ValueError:
-            summary = {}
-    return cfg, arrays, summary
+    the journal of a run cut short before it was written) and summary ({} if none), every
+    file checked (swarm.apps.rundir; a RunFileError names a damaged one)."""
+    return rundir.load(Path(run_dir), config=True)
 
 
-def log_run(rec: object, run_dir: Path, prefix: str = "", view: dict | None = None) -> dict:
+def log_run(rec: object, run_dir: Path | RunDir, prefix: str = "", view: dict | None = None
+            ) -> dict:
     """Log a finished or interrupted run into ``rec`` under ``prefix``: its ticks sampled at
     view.rate, the monitor's alerts (SafetyMonitor over the whole trajectory, the check the
     monitor ran live), the config and the summary; ``view`` overrides keys of the run's view
     table (rate, trail; checked by the caller). Returns what was logged."""
-    cfg, arrays, summary = load_run(run_dir)
+    run = run_dir if isinstance(run_dir, RunDir) else load_run(run_dir)
+    cfg, arrays, summary = copy.deepcopy(run.config), run.arrays, run.summary
     cfg["view"].update(view or {})
     scenario = Scenario.from_config(cfg)
     scene = Scene(scenario, rec, prefix)
@@ -219,16 +210,20 @@ def log_run(rec: object, run_dir: Path, prefix: str = "", view: dict | None = No
     return {"ticks": int(len(t)), "samples": scene.logged, "alerts": len(alerts)}
 
 
-def replay(run_dir: Path, overlay: Path | None, save: Path | None, url: str | None,
-           view: dict | None = None) -> dict:
+def replay(run_dir: Path | RunDir, overlay: Path | RunDir | None, save: Path | None,
+           url: str | None, view: dict | None = None) -> dict:
     """Log ``run_dir`` (and ``overlay`` under overlay/) to the file ``save`` or the viewer
-    at ``url``; returns what was logged per run."""
-    rec = open_stream(f"view-{run_dir.name}", url=url, save=str(save) if save else None,
+    at ``url``; returns what was logged per run. Both are read (and checked) before anything
+    is logged."""
+    runs = {"run": run_dir if isinstance(run_dir, RunDir) else load_run(run_dir)}
+    if overlay is not None:
+        runs["overlay"] = overlay if isinstance(overlay, RunDir) else load_run(overlay)
+    rec = open_stream(f"view-{runs['run'].path.name}", url=url,
+                      save=str(save) if save else None,
                       prefixes=("", "overlay/") if overlay is not None else ("",))
     try:
-        done = {"run": log_run(rec, run_dir, "", view)}
-        if overlay is not None:
-            done["overlay"] = log_run(rec, overlay, "overlay/", view)
+        done = {name: log_run(rec, run, "" if name == "run" else "overlay/", view)
+                for name, run in runs.items()}
     finally:
         lost = close_stream(rec, timeout=30.0)
     if lost:

@@ -119,19 +119,41 @@ def write_config(out: Path, cfg: dict) -> None:
     part.replace(claim(out / "config.toml"))
 
 
-def read_journal(path: Path, scenario: Scenario, buffer_bytes: int = 2 * MAX_MESSAGE_BYTES
-                 ) -> Recorder:
+def read_journal(path: Path, scenario: Scenario, buffer_bytes: int = 2 * MAX_MESSAGE_BYTES,
+                 strict: bool = False) -> Recorder:
     """Rebuild a Recorder from frames.msgpack, streamed (a long run's journal is hundreds of
     MB; ``buffer_bytes`` bounds what is held at once, at least one record); a torn last record
-    (a crash mid-write) is ignored."""
+    (a crash mid-write) is ignored. A record that is not a batch of frames (the recorder
+    journals only those) means the file is damaged: the frames before it are kept, or with
+    ``strict`` a ValueError names the file and the record."""
     rec = Recorder(scenario)
     with open(path, "rb") as f:
         unpacker = msgpack.Unpacker(f, raw=False, max_buffer_size=buffer_bytes,
                                     read_size=min(buffer_bytes, 1 << 20))
-        for body in unpacker:
+        k = 0
+        while True:
+            k += 1
             try:
-                for frame in decode(msgpack.packb(body), Frames).split():
-                    rec.add(frame)
-            except WireError:
+                body = next(unpacker)
+            except StopIteration:  # the end, or a torn last record
                 break
+            except (msgpack.UnpackException, ValueError, TypeError):
+                if strict:  # (msgpack's errors are ValueErrors; their text means nothing here)
+                    raise ValueError(f"{config_mod.clip_path(path)}: not a readable frame "
+                                     f"journal (record {k} is not msgpack)") from None
+                break
+            try:
+                frames = decode(msgpack.packb(body), Frames)
+                if frames.check() != 3 * scenario.n:
+                    raise WireError("malformed", f"frames of {frames.check() // 3} agents, "
+                                                 f"the config has {scenario.n}")
+            except (WireError, TypeError, ValueError) as err:
+                if strict:
+                    why = f": {config_mod.clip(str(err))}" if isinstance(err, WireError) else ""
+                    raise ValueError(f"{config_mod.clip_path(path)}: not a readable frame "
+                                     f"journal (record {k} is not a batch of frames"
+                                     f"{why})") from None
+                break
+            for frame in frames.split():
+                rec.add(frame)
     return rec

@@ -1,0 +1,174 @@
+"""Reading a run directory back: ``trajectory.npz``, ``summary.json``, ``config.toml`` and the
+journal ``frames.msgpack``, each checked against what a run writes (see
+swarm/roles/recorder/recorder.py). Every command that reads a run goes through here (``swarm
+plot``, ``swarm view``, ``swarm export``, the margin search's results): a file that is not what
+a run leaves is a :class:`RunFileError` whose str() is one line naming the file and what is
+wrong with it, e.g. ``runs/x/trajectory.npz: not a readable trajectory (truncated or not a
+.npz file)``."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm import config as config_mod
+from swarm.config import ConfigError, clip, clip_path
+from swarm.roles.recorder.recorder import JOURNAL, read_journal
+
+TRAJECTORY = "trajectory.npz"
+SUMMARY = "summary.json"
+CONFIG = "config.toml"
+#: The arrays of trajectory.npz (README, "file in the run directory").
+ARRAYS = ("t", "p", "v", "u", "d", "phi", "p_star", "parent", "r")
+
+
+class RunFileError(ValueError):
+    """A file of a run directory that cannot be read as what a run writes there."""
+
+
+@dataclass
+class RunDir:
+    """What a run directory holds: its resolved config (None if not asked for), its
+    trajectory arrays (ARRAYS; from trajectory.npz, or from the journal of a run cut short
+    before it was written) and its summary ({} if there is none)."""
+
+    path: Path
+    config: dict | None
+    arrays: dict[str, np.ndarray]
+    summary: dict[str, Any]
+
+
+def _shown(path: Path) -> str:
+    return clip_path(path)
+
+
+def read_summary(path: Path) -> dict[str, Any]:
+    """summary.json as a dict; RunFileError unless it is a JSON object."""
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+        summary = json.loads(text)
+    except OSError as exc:
+        raise RunFileError(f"{_shown(path)}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise RunFileError(f"{_shown(path)}: not valid JSON (not UTF-8 text)") from None
+    except json.JSONDecodeError as exc:
+        raise RunFileError(f"{_shown(path)}: not valid JSON ({exc})") from None
+    except (ValueError, RecursionError) as exc:  # nesting, huge integers
+        raise RunFileError(f"{_shown(path)}: not valid JSON ({type(exc).__name__})") from None
+    if not isinstance(summary, dict):
+        raise RunFileError(f"{_shown(path)}: expected a JSON object, got "
+                           f"{type(summary).__name__}")
+    return summary
+
+
+def read_config(path: Path) -> dict:
+    """config.toml, validated as any config is; RunFileError naming the file otherwise."""
+    try:
+        return config_mod.load(path)
+    except ConfigError as exc:
+        text = str(exc)
+        if not exc.path:  # read_toml's messages start with the file already
+            raise RunFileError(text) from None
+        raise RunFileError(f"{_shown(path)}: not a run's config ({clip(text, 200)})") from None
+
+
+def read_trajectory(path: Path) -> dict[str, np.ndarray]:
+    """trajectory.npz's arrays (never unpickling anything), their shapes checked against
+    each other: t (T,); p, v, u, p_star (T, N, 3) with N >= 2; d, phi (T, N-1); parent (N,),
+    -1 then an earlier agent's index; r ()."""
+    shown = _shown(path)
+    unreadable = RunFileError(f"{shown}: not a readable trajectory (truncated or not a .npz "
+                              f"file)")
+    arrays: dict[str, np.ndarray] = {}
+    try:
+        with open(path, "rb") as f:
+            try:
+                npz = np.load(f, allow_pickle=False)
+            except ValueError:  # neither a zip nor an array: np.load took it for a pickle
+                raise unreadable from None
+            if not isinstance(npz, np.lib.npyio.NpzFile):  # a bare .npy array
+                raise unreadable
+            with npz:
+                missing = [k for k in ARRAYS if k not in npz.files]
+                if missing:
+                    raise RunFileError(f"{shown}: missing arrays {', '.join(missing)} (a "
+                                       f"run's trajectory has {', '.join(ARRAYS)})")
+                for k in ARRAYS:
+                    try:
+                        arrays[k] = np.asarray(npz[k])
+                    except ValueError as exc:
+                        if "allow_pickle" not in str(exc):
+                            raise
+                        raise RunFileError(f"{shown}: {k}: expected numbers, got Python "
+                                           f"objects (which are not read)") from None
+    except RunFileError:
+        raise
+    except OSError as exc:
+        if exc.strerror:
+            raise RunFileError(f"{shown}: cannot read ({exc.strerror})") from None
+        raise unreadable from None
+    except (ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError,
+            NotImplementedError, RuntimeError):
+        # a truncated zip, a member torn or compressed otherwise
+        raise unreadable from None
+    for k, a in arrays.items():
+        if not (np.issubdtype(a.dtype, np.number) or a.dtype == bool):
+            raise RunFileError(f"{shown}: {k}: expected numbers, got an array of {a.dtype}")
+    t, p = arrays["t"], arrays["p"]
+    if t.ndim != 1:
+        raise RunFileError(f"{shown}: t: expected shape (T,), got {t.shape}")
+    steps = t.size
+    if p.ndim != 3 or p.shape[0] != steps or p.shape[2] != 3 or p.shape[1] < 2:
+        raise RunFileError(f"{shown}: p: expected shape ({steps}, N >= 2, 3), got {p.shape}")
+    n = p.shape[1]
+    expected = {"v": (steps, n, 3), "u": (steps, n, 3), "p_star": (steps, n, 3),
+                "d": (steps, n - 1), "phi": (steps, n - 1), "parent": (n,), "r": ()}
+    for k, shape in expected.items():
+        if arrays[k].shape != shape:
+            raise RunFileError(f"{shown}: {k}: expected shape {shape}, got {arrays[k].shape}")
+    parent = arrays["parent"]
+    if not np.all(np.isfinite(parent)) or np.any(parent != np.round(parent)) or \
+            parent[0] != -1 or any(not 0 <= parent[i] < i for i in range(1, n)):
+        raise RunFileError(f"{shown}: parent: expected -1 for the leader and an earlier "
+                           f"agent's index for every follower, got "
+                           f"{clip(str(parent.tolist()))}")
+    arrays["parent"] = parent.astype(int)
+    return arrays
+
+
+def load(run_dir: Path, config: bool = True) -> RunDir:
+    """A run directory, checked. ``config``: read (and need) its config.toml, the trajectory
+    from the journal if trajectory.npz is not there (a run cut short before it was written),
+    and check that the trajectory is of the config's agents."""
+    run_dir = Path(run_dir)
+    cfg = read_config(run_dir / CONFIG) if config else None
+    npz, journal = run_dir / TRAJECTORY, run_dir / JOURNAL
+    if npz.is_file():
+        arrays = read_trajectory(npz)
+    elif cfg is not None and journal.is_file():
+        from swarm.scenario import Scenario
+
+        try:
+            arrays = read_journal(journal, Scenario.from_config(cfg), strict=True).arrays()
+        except OSError as exc:
+            raise RunFileError(f"{_shown(journal)}: cannot read ({exc.strerror})") from None
+        except ValueError as exc:
+            raise RunFileError(str(exc)) from None
+    else:
+        raise RunFileError(f"{_shown(run_dir)}: no {TRAJECTORY} in this run directory")
+    if cfg is not None:
+        want = [-1] + [a["parent"] - 1 for a in cfg["agents"][1:]]
+        got = arrays["parent"].tolist()
+        if got != want:
+            what = (f"{len(got)} agents, config.toml {len(want)}" if len(got) != len(want)
+                    else f"parent {clip(str(got))}, config.toml's agents {clip(str(want))}")
+            raise RunFileError(f"{_shown(npz)}: not the trajectory of this run's config "
+                               f"({what})")
+    summary = read_summary(run_dir / SUMMARY) if (run_dir / SUMMARY).is_file() else {}
+    return RunDir(run_dir, cfg, arrays, summary)
