@@ -885,10 +885,13 @@ def margin(
     except ConfigError as exc:
         fail(f"{clip_path(margin_file)}: {exc}" if exc.path else str(exc))
     prepare_out(out, None, config=margin_file, kind="margin search")
+    from swarm.apps.rundir import RunFileError
     from swarm.errors import RunFailure
 
     try:
         margin_mod.execute(m, out, jobs, say=lambda line: typer.echo(line, err=True))
+    except RunFileError as exc:  # a damaged file of an earlier search in --out
+        fail(str(exc))
     except OSError as exc:
         fail(_cannot_finish(out, exc, "the margin search"), 4)
     except RunFailure as exc:  # a run with no result: the search cannot go on

@@ -33,8 +33,6 @@ from __future__ import annotations
 
 import copy
 import csv
-import json
-import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -42,6 +40,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from swarm import config as config_mod
+from swarm.apps.rundir import RunFileError, read_summary
 from swarm.config import ConfigError
 from swarm.files import claim, copy_in
 from swarm.errors import RunFailure
@@ -114,12 +113,20 @@ class Margin:
     all_axes: list[str] = field(default_factory=list)  # every axis of the file
 
 
-def _number(doc: dict, key: str, default: float, low: float = 0.0) -> float:
-    value = doc.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > low \
-            or not math.isfinite(value):
-        raise ConfigError(key, f"expected a number > {low:g}, got {value!r}")
-    return float(value)
+#: The narrowest bracket a search may aim at [s]: run directories are named by the latency
+#: in microseconds, and the points of a round must differ there.
+MIN_TOLERANCE = 1e-5
+NUMBERS = {  # key: (checker, default)
+    "duration": (config_mod.number(0.0, high=config_mod.MAX_DURATION), 5.0),
+    "tolerance": (config_mod.number(MIN_TOLERANCE, strict=False, high=config_mod.MAX_DELAY),
+                  0.005),
+    "max_latency": (config_mod.number(0.0, high=config_mod.MAX_DELAY), 0.4),
+}
+
+
+def _number(doc: dict, key: str) -> float:
+    check, default = NUMBERS[key]
+    return check(key, doc.get(key, default))
 
 
 def _chosen(option: str, what: str, names: list[str], chosen: list[str] | None) -> list[str]:
@@ -145,29 +152,44 @@ def load(path: str | Path, only: list[str] | None = None,
     base = config_mod.read_toml(path.parent / doc["base"])
     seeds = doc.get("seeds", 5)
     if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= 100:
-        raise ConfigError("seeds", f"expected an integer from 1 to 100, got {seeds!r}")
+        raise ConfigError("seeds", f"expected an integer from 1 to 100, got "
+                                   f"{config_mod.clip(repr(seeds))}")
     axes = doc.get("axes", list(AXES))
     if not isinstance(axes, list) or not axes or any(a not in AXES for a in axes):
-        raise ConfigError("axes", f"expected a list of {', '.join(AXES)}, got {axes!r}")
+        raise ConfigError("axes", f"expected a list of {', '.join(AXES)}, got "
+                                  f"{config_mod.clip(repr(axes))}")
     all_axes = list(axes)
     axes = _chosen("--axis", "an axis", axes, axes_only)
     dropout = doc.get("dropout", [0.0])
     if not isinstance(dropout, list) or not dropout or any(
             isinstance(x, bool) or not isinstance(x, (int, float)) or not 0 <= x < 1
             for x in dropout):
-        raise ConfigError("dropout", f"expected a list of rates in [0, 1), got {dropout!r}")
+        raise ConfigError("dropout", f"expected a list of rates in [0, 1), got "
+                                     f"{config_mod.clip(repr(dropout))}")
     controllers = doc.get("controllers")
     if not isinstance(controllers, dict) or not controllers or not all(
             isinstance(v, dict) for v in controllers.values()):
         raise ConfigError("controllers", "expected a table of name = { dotted key = value }")
     order = list(controllers)
+    folders: dict[str, str] = {}
+    for name in order:  # a controller's runs are in folders named by its letters and digits
+        slug, where = _slug(name), f"controllers.{config_mod.clip(name)}"
+        if not slug or len(slug) > config_mod.NAME_MAX:
+            raise ConfigError(where, f"expected a name with 1 to {config_mod.NAME_MAX} letters "
+                                     f"and digits (its runs' folders are named by them)")
+        if slug in folders:
+            raise ConfigError(where, f"expected a name that differs from "
+                                     f"{config_mod.clip(repr(folders[slug]))} in its letters "
+                                     f"and digits (the runs of both would share the folders "
+                                     f"{slug}-...)")
+        folders[slug] = name
     controllers = {k: controllers[k] for k in _chosen("--only", "a controller", order, only)}
     fixed = doc.get("set", {})
     if not isinstance(fixed, dict):
         raise ConfigError("set", "expected a table of dotted key = value")
     m = Margin(path=path, name=str(doc.get("name", path.stem)), base=base, seeds=seeds,
-               duration=_number(doc, "duration", 5.0), tolerance=_number(doc, "tolerance", 0.005),
-               max_latency=_number(doc, "max_latency", 0.4), axes=axes,
+               duration=_number(doc, "duration"), tolerance=_number(doc, "tolerance"),
+               max_latency=_number(doc, "max_latency"), axes=axes,
                dropout=[float(x) for x in dropout], fixed=fixed, controllers=controllers,
                order=order, all_axes=all_axes)
     for name in controllers:
@@ -209,6 +231,7 @@ def execute(m: Margin, out: Path, jobs: int | None = None,
     from swarm.apps import sweep as sweep_mod
     from swarm.engines.batch import group_key
 
+    _earlier(m, out)  # an unreadable margin.csv of an earlier search: said before any run
     out.mkdir(parents=True, exist_ok=True)
     copy_in(m.path, out / "margin.toml")
     searches = [Search(c, d, a, group_key(resolve(m, c, d, a, 0.0, 0)) is not None)
@@ -270,7 +293,7 @@ def _run_all(sweep_mod, todo: list[tuple[str, str, str]], jobs: int) -> None:
 
 def _collided(d: Path) -> bool:
     """Whether the run is not shown safe: it collided, diverged or has no verdict."""
-    return json.loads((d / "summary.json").read_text()).get("verdict") != "safe"
+    return read_summary(d / "summary.json").get("verdict") != "safe"
 
 
 def _ms(x: float | None) -> str:
@@ -299,10 +322,15 @@ def _earlier(m: Margin, out: Path) -> list[dict[str, Any]]:
                 "latencies_tried": int(r["latencies_tried"]),
                 "non_monotone": r["non_monotone"] == "True"}
 
-    with open(path, newline="") as f:
-        return [typed(r) for r in csv.DictReader(f)
-                if r["controller"] in m.order and r["axis"] in m.all_axes
-                and not (r["controller"] in m.controllers and r["axis"] in m.axes)]
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            return [typed(r) for r in csv.DictReader(f)
+                    if r["controller"] in m.order and r["axis"] in m.all_axes
+                    and not (r["controller"] in m.controllers and r["axis"] in m.axes)]
+    except (KeyError, TypeError, ValueError, csv.Error) as exc:  # UnicodeDecodeError too
+        why = f"no column {exc}" if isinstance(exc, KeyError) else type(exc).__name__
+        raise RunFileError(f"{config_mod.clip_path(path)}: not a table of swarm margin ({why}): "
+                           f"remove it, or search into another --out") from None
 
 
 def write(m: Margin, out: Path, rows: list[dict[str, Any]]) -> None:

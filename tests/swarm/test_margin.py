@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from swarm.apps import margin
+from swarm.apps.rundir import RunFileError
 from swarm.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -65,6 +66,18 @@ def test_shipped_file_loads():
     ('[controllers]\na = { "controller.barrier" = "nope" }\n', "controllers.a"),
     ('tolerance = -1\n[controllers]\na = {}\n', "tolerance"),
     ('grid = 1\n[controllers]\na = {}\n', "grid"),
+    # an OverflowError once (1e308 s), and a search that never narrowed to its tolerance
+    ('max_latency = 1e308\n[controllers]\na = {}\n',
+     "max_latency: expected a number > 0 and <= 3600, got 1e+308"),
+    ('tolerance = 1e-300\n[controllers]\na = {}\n',
+     "tolerance: expected a number >= 1e-05 and <= 3600, got 1e-300"),
+    ('duration = 1e308\n[controllers]\na = {}\n',
+     "duration: expected a number > 0 and <= 1e+06, got 1e+308"),
+    ('dropout = [0.5, "high"]\n[controllers]\na = {}\n', "dropout"),
+    # two controllers whose runs would share folders, one whose runs would have none
+    ('[controllers]\n"a+b" = {}\n"a-b" = {}\n', "controllers.a-b: expected a name that differs "
+                                                "from 'a+b' in its letters and digits"),
+    ('[controllers]\n"+" = {}\n', "controllers.+: expected a name with 1 to 64 letters"),
 ])
 def test_mistakes_name_their_key(tmp_path, body, where):
     path = tmp_path / "m.toml"
@@ -72,6 +85,48 @@ def test_mistakes_name_their_key(tmp_path, body, where):
     with pytest.raises(ConfigError) as err:
         margin.load(path)
     assert str(err.value).startswith(where), str(err.value)
+
+
+def test_the_issue_s_margin_file_is_one_line(tmp_path):
+    """max_latency = 1e308 in a margin file: an OverflowError traceback once."""
+    from cli_checks import one_line, run_main
+
+    path = tmp_path / "m.toml"
+    path.write_text(f'base = "{PAPER}"\nmax_latency = 1e308\n[controllers]\na = {{}}\n')
+    line = one_line(run_main(["margin", str(path), "--out", str(tmp_path / "out")]), 2)
+    assert line == (f"error: {path}: max_latency: expected a number > 0 and <= 3600, got "
+                    f"1e+308")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_file_with_a_byte_order_mark_loads(tmp_path):
+    path = tmp_path / "m.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + f'base = "{PAPER}"\n[controllers]\na = {{}}\n'.encode())
+    assert list(margin.load(path).controllers) == ["a"]
+
+
+def test_a_damaged_table_of_an_earlier_search_is_said_before_any_run(tmp_path):
+    """An earlier search's margin.csv is merged into the new table at the end: a damaged one
+    was a KeyError after the whole search."""
+    from cli_checks import one_line, run_main
+
+    path = tmp_path / "m.toml"
+    path.write_text(f'base = "{PAPER}"\n[controllers]\na = {{}}\n')
+    from swarm.files import claim
+
+    out = tmp_path / "out"
+    out.mkdir()
+    claim(out / "margin.csv").write_text("not,a\nmargin,table\n")  # written, then damaged
+    line = one_line(run_main(["margin", str(path), "--out", str(out)]), 2)
+    assert line.startswith(f"error: {out / 'margin.csv'}: not a table of swarm margin (no "
+                           f"column 'controller')"), line
+    assert not (out / "runs").exists()
+
+
+def test_a_damaged_summary_of_a_run_names_it(tmp_path):
+    (tmp_path / "summary.json").write_text("{")
+    with pytest.raises(RunFileError, match="summary.json: not valid JSON"):
+        margin._collided(tmp_path)
 
 
 @pytest.mark.slow
