@@ -305,6 +305,17 @@ def check_listen(option: str, endpoints: list[str]) -> None:
             fail(f"{option}: cannot listen on {clip(repr(ep))} ({exc.strerror})")
 
 
+def check_dial(option: str, endpoints: list[str], listen: list[str]) -> None:
+    """Exit 2 unless something answers at every endpoint to dial (a probe, see
+    zenoh_bus.unreachable; this process's own ``listen`` endpoints aside)."""
+    from swarm.bus import zenoh_bus
+
+    for ep in endpoints:
+        problem = None if ep in listen else zenoh_bus.unreachable(ep, zenoh_bus.DIAL_WAIT)
+        if problem:
+            fail(f"{option}: {problem}")
+
+
 def check_run_id(run_id: Optional[str]) -> None:
     """A run id becomes part of every key (swarm/<run-id>/...): the run name's rule."""
     if run_id is not None:
@@ -387,6 +398,8 @@ def up(
     if engine is Engine.processes:
         check_listen("--listen", listen)
         check_listen("transport.listen", cfg["transport"]["listen"])
+        check_dial("--connect" if connect else "transport.connect",
+                   connect or cfg["transport"]["connect"], listen)
     if engine is Engine.inprocess:  # loaded before the run directory is: an interrupt from
         from swarm.engines import inprocess  # noqa: F401  then on finds the run's writer ready
     directory = prepare_out(out, cfg, force, config)
@@ -1044,6 +1057,7 @@ def _endpoints(cfg: dict, listen: list[str], connect: list[str], run_id: str
     if problem:
         fail(problem)
     check_listen("--listen" if listen else "transport.listen", lis)
+    check_dial("--connect" if connect else "transport.connect", con, lis)
     return lis, con
 
 

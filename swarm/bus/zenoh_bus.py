@@ -72,6 +72,7 @@ import json
 import queue
 import socket
 import threading
+import time
 import weakref
 from typing import Any, Callable
 
@@ -79,7 +80,7 @@ import zenoh
 
 from swarm.bus import Bus, Inbox
 
-__all__ = ["ZenohBus", "ZenohInbox", "free_port", "free_ports"]
+__all__ = ["ZenohBus", "ZenohInbox", "free_port", "free_ports", "unreachable"]
 
 #: Zenoh's link lease [ms] (its default is 10 s): a process stopped longer than the lease
 #: (SIGSTOP, a debugger, a machine that stalls) has its links closed by its peers and loses
@@ -115,6 +116,48 @@ def free_ports(host: str, count: int, avoid: set[int] = frozenset()) -> list[int
     finally:
         for s in held:
             s.close()
+
+
+#: Seconds a process tries to reach an endpoint it is to dial before it says that nothing
+#: answers there: a hub started at the same moment has that long to listen.
+DIAL_WAIT = 10.0
+
+
+def unreachable(endpoint: str, wait: float = DIAL_WAIT) -> str | None:
+    """Why nothing can be dialled at ``endpoint`` (one endpoint_problem accepts), or None
+    once something accepts a connection there, tried every 0.2 s for up to ``wait`` s; each
+    probe is closed at once. tcp/ and tls/ endpoints are probed over TCP (a TLS listener
+    accepts the TCP part), unixsock-stream/ ones on their socket; udp/ and quic/ ones have no
+    connection to probe (None)."""
+    address = endpoint.split("#", 1)[0].split("?", 1)[0]
+    proto, _, rest = address.partition("/")
+    shown = repr(endpoint) if len(endpoint) <= 80 else repr(endpoint[:77] + "...")
+    if proto == "unixsock-stream":
+        family, targets = socket.AF_UNIX, [rest]
+    elif proto in ("tcp", "tls"):
+        host, _, port = rest.rpartition(":")
+        try:
+            found = socket.getaddrinfo(host.strip("[]"), int(port), type=socket.SOCK_STREAM)
+        except (socket.gaierror, UnicodeError, ValueError) as exc:
+            return (f"cannot resolve the host of {shown} "
+                    f"({getattr(exc, 'strerror', None) or exc})")
+        family = found[0][0]
+        targets = [a[4] for a in found if a[0] == family]
+    else:
+        return None
+    deadline = time.monotonic() + wait
+    while True:
+        for target in targets:
+            with socket.socket(family, socket.SOCK_STREAM) as probe:
+                probe.settimeout(max(0.05, min(1.0, deadline - time.monotonic())))
+                try:
+                    probe.connect(target)
+                    return None
+                except OSError as exc:
+                    why = exc.strerror or str(exc) or type(exc).__name__
+        if time.monotonic() >= deadline:
+            return f"nothing answers at {shown} ({why}; tried for {wait:g} s)"
+        time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
 
 
 class _Closed:

@@ -122,3 +122,75 @@ def test_a_long_endpoint_is_echoed_cut() -> None:
 def test_check_listen_accepts_what_can_be_bound() -> None:
     cli.check_listen("--listen", ["tcp/127.0.0.1:0", "udp/127.0.0.1:0", "tls/localhost:0",
                                   "unixsock-stream//tmp/x.sock"])
+
+
+# ---- what a process dials answers -----------------------------------------------------------------
+
+
+@pytest.fixture
+def quick_dial(monkeypatch: pytest.MonkeyPatch) -> float:
+    """A probe of half a second (DIAL_WAIT, 10 s, gives a hub started at the same moment time
+    to listen)."""
+    from swarm.bus import zenoh_bus
+
+    monkeypatch.setattr(zenoh_bus, "DIAL_WAIT", 0.5)
+    return 0.5
+
+
+@pytest.mark.parametrize("role", [["up"], ["agent", "--id", "2", "--run-id", "x"],
+                                  ["world", "--run-id", "x"], ["monitor", "--run-id", "x"]],
+                         ids=lambda r: r[0])
+def test_nothing_answering_at_connect_is_said_at_once(tmp_path: Path, quick_dial: float,
+                                                      role: list[str]) -> None:
+    """swarm up --connect to a dead endpoint waited 60 s and listed unwired processes without
+    naming it; a role started by hand waited for a start that never came."""
+    from cli_checks import run_main
+    from swarm.bus.zenoh_bus import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "out"
+    proc = run_main([role[0], str(PAPER), *role[1:], "--connect", ep,
+                     *(["--out", str(out)] if role[0] == "up" else [])])
+    assert one_line(proc, 2) == (f"error: --connect: nothing answers at {ep!r} (Connection "
+                                 f"refused; tried for 0.5 s)")
+    assert not out.exists()
+
+
+def test_nothing_answering_at_transport_connect_is_said_at_once(tmp_path: Path,
+                                                                quick_dial: float) -> None:
+    from cli_checks import run_main
+    from swarm.bus.zenoh_bus import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    proc = run_main(["agent", str(PAPER), "--id", "3", "--run-id", "x", "--set",
+                     f'transport.connect=["{ep}"]'])
+    one_line(proc, 2, f"transport.connect: nothing answers at {ep!r}")
+
+
+def test_a_listener_answers_the_probe_even_a_late_one(tmp_path: Path) -> None:
+    """The probe retries until its wait is over: a hub started beside the process dialling it
+    (examples/join_agent.py) is found once it listens."""
+    import threading
+
+    from swarm.bus.zenoh_bus import unreachable
+
+    with socket.socket() as now:
+        now.bind(("127.0.0.1", 0))
+        now.listen()
+        assert unreachable(f"tcp/127.0.0.1:{now.getsockname()[1]}#x=1", 5.0) is None
+        assert unreachable(f"tls/127.0.0.1:{now.getsockname()[1]}", 5.0) is None  # its TCP
+    late = socket.socket()
+    late.bind(("127.0.0.1", 0))
+    timer = threading.Timer(0.5, late.listen)
+    timer.start()
+    try:
+        assert unreachable(f"tcp/127.0.0.1:{late.getsockname()[1]}", 30.0) is None
+    finally:
+        timer.join()
+        late.close()
+    path = tmp_path / "hub.sock"
+    with socket.socket(socket.AF_UNIX) as unix:
+        unix.bind(str(path))
+        unix.listen()
+        assert unreachable(f"unixsock-stream/{path}", 5.0) is None
+    assert unreachable("udp/127.0.0.1:1", 0.1) is None  # no connection to probe
