@@ -63,16 +63,41 @@ def _set(x: Any) -> bool:
     return x is not None and str(x).strip() != ""
 
 
+#: The columns of results.csv the report reads (swarm.apps.sweep.row writes every one).
+COLUMNS = ("collided", "min_d", "converged", "settling_time")
+
+
 def read_results(path: Path) -> list[dict[str, Any]]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+    """results.csv's rows; a RunFileError (a ValueError) naming the file unless it is a
+    table with COLUMNS."""
+    from swarm.apps.rundir import RunFileError
+
+    what = f"{config_mod.clip_path(path)}: not a results table of swarm sweep"
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            rows = list(reader)
+            fields = reader.fieldnames or []
+    except UnicodeDecodeError:
+        raise RunFileError(f"{what} (not UTF-8 text)") from None
+    except csv.Error as exc:
+        raise RunFileError(f"{what} ({exc})") from None
+    missing = [c for c in COLUMNS if c not in fields]
+    if rows and missing:
+        raise RunFileError(f"{what} (no column {', '.join(missing)})")
+    return rows
 
 
 def _swept(out: Path, rows: list[dict]) -> list[str]:
     sweep = config_mod.read_toml(out / "sweep.toml")
-    keys = set(sweep.get("grid", {}))
-    keys |= {k for p in sweep.get("points", []) for k in p}
-    keys |= {k for k in sweep.get("random", {}) if k != "samples"}
+
+    def tables(key: str) -> list[dict]:  # (sweep.load checked the file; it may be edited since)
+        value = sweep.get(key, {})
+        value = value if isinstance(value, list) else [value]
+        return [t for t in value if isinstance(t, dict)]
+
+    keys = {k for t in tables("grid") + tables("points") for k in t}
+    keys |= {k for t in tables("random") for k in t if k != "samples"}
     return sorted(k for k in keys if rows and k in rows[0])
 
 
@@ -298,7 +323,8 @@ def _table(groups: dict, facet: str | None) -> list[str]:
         g = groups[name]
         md = [float(r["min_d"]) for r in g if _num(r["min_d"]) is not None]
         st = [float(r["settling_time"]) for r in g if _num(r["settling_time"]) is not None]
-        inf = sum(int(float(r.get("qp_infeasible") or 0)) for r in g)
+        inf = sum(int(v) for r in g if (v := _num(r.get("qp_infeasible"))) is not None
+                  and math.isfinite(v))
         lines.append("| " + " | ".join([
             name, str(len(g)),
             _rate([_collided(r["collided"]) for r in g]),

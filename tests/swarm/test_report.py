@@ -89,3 +89,20 @@ def test_initial_conditions_only_draw_the_spread_of_min_d(tmp_path: Path) -> Non
     assert "| all | 5 |" in text and "(min-d-points.png)" in text
     assert said == ["report: no heatmap: it needs two numeric swept keys, and the sweep has "
                     "none"]
+
+
+def test_a_results_table_that_is_none_is_one_line(tmp_path: Path) -> None:
+    """Binary garbage was 'error: 'utf-8' codec can't decode ...' without the file's name,
+    a table of other columns a KeyError traceback."""
+    from cli_checks import one_line, run_main
+
+    out = _sweep(tmp_path / "s", MIXED, [{"controller.predict": "none"}])
+    csv_path = out / "results.csv"
+    csv_path.write_bytes(b"\xff\xfe\x00" * 100)
+    assert one_line(run_main(["report", str(out)]), 2) == (
+        f"error: {csv_path}: not a results table of swarm sweep (not UTF-8 text)")
+    csv_path.write_text("a,b\n1,2\n")
+    assert one_line(run_main(["report", str(out)]), 2) == (
+        f"error: {csv_path}: not a results table of swarm sweep (no column collided, min_d, "
+        f"converged, settling_time)")
+    assert not (out / "report.md").exists()
