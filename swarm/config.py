@@ -664,6 +664,10 @@ def resolve_files(cfg: dict, base: Path) -> dict:
             why = exc.strerror if isinstance(exc, OSError) else "not a text file"
             raise ConfigError(where, f"cannot read {str(path)!r} ({why})") from None
         t[table][key] = str(path)
+        if text.startswith(("\ufeff", "\xef\xbb\xbf")):  # (as UTF-8 or as Latin-1)
+            raise ConfigError(where, f"{str(path)!r} starts with a byte-order mark, which "
+                                     f"Zenoh reads as part of its first line: expected it "
+                                     f"saved without one")
         if key == "users":
             try:
                 users = security.read_users(path)

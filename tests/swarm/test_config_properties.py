@@ -650,6 +650,21 @@ def test_a_utf8_file_with_a_byte_order_mark_reads_as_without(tmp_path) -> None:
     assert config.load(path) == config.load(PAPER)
 
 
+def test_a_users_file_with_a_byte_order_mark_is_named(tmp_path) -> None:
+    """Zenoh reads the users file itself: a mark would be part of the first user's name (it
+    said only "has no line for supervisor"), and of a PEM file's BEGIN line."""
+    from swarm.bus.security import make_users
+
+    (tmp_path / "users.txt").write_bytes(b"\xef\xbb\xbf" + make_users(4).encode())
+    path = tmp_path / "secured.toml"
+    path.write_text(PAPER.read_text(encoding="utf-8") + '\n[transport.auth]\nusers = '
+                    '"users.txt"\n', encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"^transport\.auth\.users: '.*users\.txt' starts "
+                                          r"with a byte-order mark, which Zenoh reads as part "
+                                          r"of its first line: expected it saved without one$"):
+        config.load(path)
+
+
 # ---- a handful through the CLI ----------------------------------------------------------------
 
 
