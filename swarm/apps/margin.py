@@ -264,10 +264,12 @@ def execute(m: Margin, out: Path, jobs: int | None = None,
 def _todo(m: Margin, out: Path, runs: list[tuple[Search, float, int]]
           ) -> list[tuple[str, str, str]]:
     """The runs not already done, as swarm.apps.sweep's work items."""
+    from swarm.apps.sweep import done
+
     todo = []
     for s, x, seed in runs:
         d = run_dir(out, s, x, seed)
-        if not ((d / "done").exists() and (d / "summary.json").exists()):
+        if not done(d):
             cfg = resolve(m, s.controller, s.dropout, s.axis, x, seed)
             todo.append((config_mod.dumps(cfg), str(d), "inprocess"))
     return todo

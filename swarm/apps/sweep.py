@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from swarm import config as config_mod
+from swarm.apps.rundir import RunFileError, read_summary
 from swarm.config import ConfigError
 from swarm import files
 from swarm.errors import RunFailure
@@ -497,7 +498,10 @@ def write_results(sweep: Sweep, out: Path) -> Path:
     for run in sweep.runs:
         s = out / "runs" / run.dirname / "summary.json"
         if s.exists():
-            summary = json.loads(s.read_text())
+            try:
+                summary = read_summary(s)
+            except RunFileError:  # not a result (pending() runs a done one again)
+                continue
             if not summary.get("failure"):  # a failed run's partial record is no result
                 rows.append(row(sweep, run, summary))
     fields: list[str] = []
@@ -511,6 +515,18 @@ def write_results(sweep: Sweep, out: Path) -> Path:
     return path
 
 
+def done(d: Path) -> bool:
+    """Whether the run in folder ``d`` is done: its marker and a summary.json that reads (a
+    damaged one makes it a run to do again)."""
+    if not ((d / "done").exists() and (d / "summary.json").exists()):
+        return False
+    try:
+        read_summary(d / "summary.json")
+    except RunFileError:
+        return False
+    return True
+
+
 def pending(sweep: Sweep, out: Path, engine: str) -> list[tuple[str, str, str]]:
     """(config text, run directory, engine) of every run not done yet in ``out``, which gets
     the sweep file's copy."""
@@ -519,7 +535,7 @@ def pending(sweep: Sweep, out: Path, engine: str) -> list[tuple[str, str, str]]:
     todo = []
     for run in sweep.runs:
         d = out / "runs" / run.dirname
-        if (d / "done").exists() and (d / "summary.json").exists():
+        if done(d):
             continue
         todo.append((config_mod.dumps(resolve(sweep, run)), str(d), engine))
     return todo

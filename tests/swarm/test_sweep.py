@@ -533,8 +533,9 @@ def tree_mtimes(out: Path, names: list[str]) -> dict[str, int]:
     return {n: (out / "runs" / n / "summary.json").stat().st_mtime_ns for n in names}
 
 
-@pytest.mark.parametrize("remove", ["dir", "done", "summary.json"])
+@pytest.mark.parametrize("remove", ["dir", "done", "summary.json", "damaged summary.json"])
 def test_resume_reruns_only_the_missing_run(small, tmp_path, remove):
+    """... and a run whose summary.json does not read (it was a JSONDecodeError traceback)."""
     sweep_file, out, _ = small
     out = Path(shutil.copytree(out, tmp_path / "copy"))
     names = [d.name for d in run_dirs(out)]
@@ -542,6 +543,8 @@ def test_resume_reruns_only_the_missing_run(small, tmp_path, remove):
     before = tree_mtimes(out, others)
     if remove == "dir":
         shutil.rmtree(out / "runs" / victim)
+    elif remove == "damaged summary.json":
+        (out / "runs" / victim / "summary.json").write_text('{"collided": tru')
     else:
         (out / "runs" / victim / remove).unlink()
     p = cli("sweep", sweep_file, "--out", out, "--jobs", "1", "--no-report")
