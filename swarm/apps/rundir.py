@@ -44,25 +44,21 @@ class RunDir:
     summary: dict[str, Any]
 
 
-def _shown(path: Path) -> str:
-    return clip_path(path)
-
-
 def read_summary(path: Path) -> dict[str, Any]:
     """summary.json as a dict; RunFileError unless it is a JSON object."""
     try:
         text = Path(path).read_bytes().decode("utf-8")
         summary = json.loads(text)
     except OSError as exc:
-        raise RunFileError(f"{_shown(path)}: cannot read ({exc.strerror})") from None
+        raise RunFileError(f"{clip_path(path)}: cannot read ({exc.strerror})") from None
     except UnicodeDecodeError:
-        raise RunFileError(f"{_shown(path)}: not valid JSON (not UTF-8 text)") from None
+        raise RunFileError(f"{clip_path(path)}: not valid JSON (not UTF-8 text)") from None
     except json.JSONDecodeError as exc:
-        raise RunFileError(f"{_shown(path)}: not valid JSON ({exc})") from None
+        raise RunFileError(f"{clip_path(path)}: not valid JSON ({exc})") from None
     except (ValueError, RecursionError) as exc:  # nesting, huge integers
-        raise RunFileError(f"{_shown(path)}: not valid JSON ({type(exc).__name__})") from None
+        raise RunFileError(f"{clip_path(path)}: not valid JSON ({type(exc).__name__})") from None
     if not isinstance(summary, dict):
-        raise RunFileError(f"{_shown(path)}: expected a JSON object, got "
+        raise RunFileError(f"{clip_path(path)}: expected a JSON object, got "
                            f"{type(summary).__name__}")
     return summary
 
@@ -75,14 +71,14 @@ def read_config(path: Path) -> dict:
         text = str(exc)
         if not exc.path:  # read_toml's messages start with the file already
             raise RunFileError(text) from None
-        raise RunFileError(f"{_shown(path)}: not a run's config ({clip(text, 200)})") from None
+        raise RunFileError(f"{clip_path(path)}: not a run's config ({clip(text, 200)})") from None
 
 
 def read_trajectory(path: Path) -> dict[str, np.ndarray]:
     """trajectory.npz's arrays (never unpickling anything), their shapes checked against
     each other: t (T,); p, v, u, p_star (T, N, 3) with N >= 2; d, phi (T, N-1); parent (N,),
     -1 then an earlier agent's index; r ()."""
-    shown = _shown(path)
+    shown = clip_path(path)
     unreadable = RunFileError(f"{shown}: not a readable trajectory (truncated or not a .npz "
                               f"file)")
     arrays: dict[str, np.ndarray] = {}
@@ -157,18 +153,18 @@ def load(run_dir: Path, config: bool = True) -> RunDir:
         try:
             arrays = read_journal(journal, Scenario.from_config(cfg), strict=True).arrays()
         except OSError as exc:
-            raise RunFileError(f"{_shown(journal)}: cannot read ({exc.strerror})") from None
+            raise RunFileError(f"{clip_path(journal)}: cannot read ({exc.strerror})") from None
         except ValueError as exc:
             raise RunFileError(str(exc)) from None
     else:
-        raise RunFileError(f"{_shown(run_dir)}: no {TRAJECTORY} in this run directory")
+        raise RunFileError(f"{clip_path(run_dir)}: no {TRAJECTORY} in this run directory")
     if cfg is not None:
         want = [-1] + [a["parent"] - 1 for a in cfg["agents"][1:]]
         got = arrays["parent"].tolist()
         if got != want:
             what = (f"{len(got)} agents, config.toml {len(want)}" if len(got) != len(want)
                     else f"parent {clip(str(got))}, config.toml's agents {clip(str(want))}")
-            raise RunFileError(f"{_shown(npz)}: not the trajectory of this run's config "
+            raise RunFileError(f"{clip_path(npz)}: not the trajectory of this run's config "
                                f"({what})")
     summary = read_summary(run_dir / SUMMARY) if (run_dir / SUMMARY).is_file() else {}
     return RunDir(run_dir, cfg, arrays, summary)
