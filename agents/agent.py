@@ -269,7 +269,11 @@ class AgentRole:
 
     @property
     def done(self) -> bool:
-        return self.k >= self.s.ticks or self.diverged is not None or self.ended_at is not None
+        """At the run's end; or diverged; or the world ended the run and every measurement it
+        sent before has been acted on (the end may be read before them: they come first)."""
+        if self.k >= self.s.ticks or self.diverged is not None:
+            return True
+        return self.ended_at is not None and self.agent.waiting_for(self.k) is not None
 
     def diverge(self, exc: Diverged) -> None:
         """Stop acting and tell the world, on the command key, after the commands sent."""

@@ -420,7 +420,7 @@ def test_the_web_viewer_of_a_replay_serves_until_ctrl_c(short_run: Path, tmp_pat
     import time
 
     pytest.importorskip("rerun")
-    from swarm.apps.view import analytics_off
+    from rerun_env import analytics_off  # tests/rerun_env.py
 
     env = {**analytics_off(tmp_path / "rerun-config"), "PYTHONPATH": str(ROOT)}
     err = tmp_path / "view.err"
