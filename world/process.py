@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
+from typing import Callable
 
 import numpy as np
 
@@ -15,7 +18,7 @@ from swarm import strict_json
 from swarm.errors import Diverged, first_divergence
 from swarm.wire.messages import Control, Frames
 from swarm.runtime.node import POLL, Node, Stop
-from swarm.wire.protocol import FRAME_CONSUMERS
+from swarm.wire.protocol import FRAME_CONSUMERS, frame_window
 from swarm.scenario import Scenario
 from world.world import WorldRole
 
@@ -36,10 +39,11 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
                          frame_consumers=frame_consumers)
         bus.watch(keys.alive(run_id, "agent", "*"), role.inbox)
         publish = {keys.sense(run_id): role.pub_sense, keys.frame(run_id): role.pub_frame}
-        # Realtime never waits: a frame a consumer cannot take is dropped (and counted by it)
-        # rather than holding the world's clock back.
-        frames_pub = bus.publisher(keys.frame(run_id), drop=realtime)
-        batcher = FrameBatcher(lambda msg: frames_pub(encode(msg)),
+        # Realtime never waits: its frames go out through a thread of their own (FrameSender),
+        # so that a consumer that is behind holds that thread back, never the world's clock.
+        sender = FrameSender(role.pub_frame, frame_window(scenario.n)) if realtime else \
+            role.pub_frame
+        batcher = FrameBatcher(lambda msg: sender(encode(msg)),
                                1 if realtime else FRAMES_PER_MESSAGE, scenario.ticks)
         role.on_frame = batcher.add
         role.members.on_event = lambda rec: node.report("event", rec)
@@ -53,7 +57,11 @@ def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: 
             that a consumer keeps every tick the world made however the run ends."""
             batcher.flush()
             end = encode(Control("end", strict_json.dumps({"tick": role.k})))
-            role.pub_frame(end)
+            if isinstance(sender, FrameSender):
+                sender.close(end)  # after every frame queued: the same order on the wire
+                stats["frames_dropped"] = sender.dropped
+            else:
+                role.pub_frame(end)
             return end
 
         try:
@@ -118,6 +126,39 @@ class FrameBatcher:
         if self.pending:
             self.send(Frames.join(self.pending))
             self.pending = []
+
+
+class FrameSender:
+    """Realtime frames put on the wire by a thread of their own, through a queue of at most
+    ``capacity`` messages: a consumer that is behind blocks that thread (the put waits, as in
+    lockstep), never the world's clock; what does not fit in the queue meanwhile (a consumer
+    stalled for seconds) is dropped here, counted, and seen missing by the consumers."""
+
+    def __init__(self, put: Callable[[bytes], None], capacity: int):
+        self.put = put
+        self.queue: queue.Queue = queue.Queue(maxsize=capacity)
+        self.dropped = 0
+        self.thread = threading.Thread(target=self._run, name="frames", daemon=True)
+        self.thread.start()
+
+    def __call__(self, payload: bytes) -> None:
+        try:
+            self.queue.put_nowait(payload)
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        while (payload := self.queue.get()) is not None:
+            try:
+                self.put(payload)
+            except Exception:  # the session is closing: nothing more can go out
+                return
+
+    def close(self, last: bytes) -> None:
+        """Send ``last`` after everything queued, then end the thread once it is all out."""
+        self.queue.put(last)
+        self.queue.put(None)
+        self.thread.join()
 
 
 def _realtime(node: Node, role: WorldRole, clock: drive.RunClock) -> dict:

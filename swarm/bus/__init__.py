@@ -34,10 +34,9 @@ class Bus(ABC):
     """A session on the message bus; a context manager that closes everything it declared."""
 
     @abstractmethod
-    def publisher(self, key: str, drop: bool = False) -> Callable[[bytes], None]:
-        """Declare a publisher on ``key`` once; the returned function puts one payload. It
-        waits while the transport cannot take the payload, unless ``drop``: then the payload
-        is dropped instead (realtime frames: the clock must not wait for a slow receiver)."""
+    def publisher(self, key: str) -> Callable[[bytes], None]:
+        """Declare a publisher on ``key`` once; the returned function puts one payload (it
+        waits while the transport cannot take it)."""
 
     def message_publisher(self, key: str, encode: Callable[[Any], bytes]
                           ) -> Callable[[Any], None]:

@@ -66,10 +66,10 @@ class MemoryBus(Bus):
         self._boxes: list[MemoryInbox] = []
         self.closed = False
 
-    def publisher(self, key: str, drop: bool = False) -> Callable[[Any], None]:
+    def publisher(self, key: str) -> Callable[[Any], None]:
         """Puts bytes, or the values message_publisher() is given as they are (Messages: a
         role's handle() takes either, swarm.wire.messages.Payload)."""
-        net = self.net  # (nothing is ever dropped in memory)
+        net = self.net
 
         def put(payload: Any) -> None:
             for box in net.route(key):

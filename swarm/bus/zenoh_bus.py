@@ -295,8 +295,8 @@ class ZenohBus(Bus):
         for key, value in (extra or {}).items():
             conf.insert_json5(key, json.dumps(value))
         self._lock = threading.Lock()
-        self._publishers: dict[tuple[str, bool], Any] = {}
-        self._puts: dict[tuple[str, bool], Callable[[bytes], None]] = {}
+        self._publishers: dict[str, Any] = {}
+        self._puts: dict[str, Callable[[bytes], None]] = {}
         self._subscribers: list[Any] = []
         self._pumps: list[threading.Thread] = []
         self._tokens: list[Any] = []
@@ -309,23 +309,21 @@ class ZenohBus(Bus):
 
     # -- publishing ---------------------------------------------------------------------------
 
-    def publisher(self, key: str, drop: bool = False) -> Callable[[bytes], None]:
-        """Declare (once per key and kind) an express, real-time-priority publisher on ``key``,
-        blocking (``CongestionControl.BLOCK``) or with ``drop`` dropping, and return its
-        ``put``; calling it after close() raises."""
+    def publisher(self, key: str) -> Callable[[bytes], None]:
+        """Declare (once per key) an express, blocking, real-time-priority publisher on ``key``
+        and return its ``put``; calling it after close() raises."""
         with self._lock:
             self._check_open()
-            put = self._puts.get((key, drop))
+            put = self._puts.get(key)
             if put is None:
                 pub = self.session.declare_publisher(
                     key,
                     express=True,
-                    congestion_control=(zenoh.CongestionControl.DROP if drop
-                                        else zenoh.CongestionControl.BLOCK),
+                    congestion_control=zenoh.CongestionControl.BLOCK,
                     priority=zenoh.Priority.REAL_TIME,
                 )
-                self._publishers[(key, drop)] = pub
-                put = self._puts[key, drop] = pub.put  # the bound method: no extra frame
+                self._publishers[key] = pub
+                put = self._puts[key] = pub.put  # the bound method: no extra Python frame
             return put
 
     # -- receiving ----------------------------------------------------------------------------

@@ -115,6 +115,7 @@ DONE_FIELDS: dict[str, Callable[[Any], bool]] = {
     "monitor": _CHECKS["dict"],  # and its fields, MONITOR_FIELDS
     "frames_written": _is_int,
     "frames_missing": _is_int,
+    "frames_dropped": _is_int,
     "diverged": lambda v: v is None or (isinstance(v, dict) and bool(check_diverged(v))),
     "ended_at": _is_int,
     "wire_errors": _dict_of(_is_int),

@@ -67,23 +67,28 @@ def test_a_stalled_consumer_holds_lockstep_back_and_loses_nothing(tmp_path: Path
         reap_leftovers(out)
 
 
-def test_a_stalled_recorder_in_realtime_is_reported_not_judged(tmp_path: Path) -> None:
+def test_a_stalled_recorder_in_realtime_never_holds_the_clock(tmp_path: Path) -> None:
+    """The recorder stopped for 5 s of a 10 s realtime run: the world keeps its clock (its
+    frames wait in a queue of their own, FrameSender), and the record says exactly what it
+    holds: every tick, or the ticks it got with the missing ones counted and no verdict."""
     out = tmp_path / "realtime"
-    proc = start_up(out, ["run.mode=realtime", "run.duration=6"], ["--no-plots", "--no-live"])
+    proc = start_up(out, ["run.mode=realtime", "run.duration=10"], ["--no-plots", "--no-live"])
     try:
-        _stop_for(out, proc, "recorder", 2.0)
+        _stop_for(out, proc, "recorder", 5.0)
         proc.wait(timeout=300)
         so, se = outputs(out)
         assert proc.returncode == 0, f"stdout:\n{so}\nstderr:\n{se}"
         assert "Traceback" not in se
         s = summary(out)
-        missing = s["frames_missing"]["recorder"]
-        assert missing > 0 and s["complete"] is False
-        assert s["ticks"] + missing == ticks_for(6.0)  # every other frame is kept
-        assert s["verdict"] == "unknown" and s["collided"] is None
-        assert "warning: the record is incomplete" in se
-        assert f"{missing} frames dropped for the recorder" in se
-        assert "NO VERDICT" in so and "no collision:" not in so
+        assert s["lateness_s"]["max"] < 2.5, s["lateness_s"]  # not held for the 5 s stall
+        missing = s["frames_missing"].get("recorder", 0)
+        assert s["ticks"] + missing == ticks_for(10.0)
+        if missing:
+            assert s["complete"] is False and s["verdict"] == "unknown"
+            assert f"{missing} frames dropped for the recorder" in se
+            assert "NO VERDICT" in so and "no collision:" not in so
+        else:
+            assert s["complete"] is True and s["verdict"] == "safe"
         assert_no_leftovers(out, [s["run_id"], str(out)])
     finally:
         if proc.poll() is None:
