@@ -4,6 +4,8 @@ on plain floats in that order gives the same bits."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 Array = np.ndarray
@@ -44,8 +46,28 @@ def skew(w: Array) -> Array:
 
 
 def all_finite(*arrays: Array) -> bool:
-    """Whether every value of every array is finite (neither NaN nor infinite)."""
-    return all(bool(np.isfinite(a).all()) for a in arrays)
+    """Whether every value of every array is finite (neither NaN nor infinite).
+
+    Asked on every tick (the world's state and measurements, each command), so it is cheap:
+    a 3-vector's three values are asked one by one, and a larger array's dot product with
+    zeros is NaN exactly when some value is not finite (0 x a finite value is 0: no overflow),
+    half the cost of np.isfinite(a).all() on the (N, 3) arrays of a run."""
+    for a in arrays:
+        if len(a) == 3 and np.ndim(a) == 1:
+            if not (_isfinite(a[0]) and _isfinite(a[1]) and _isfinite(a[2])):
+                return False
+        else:
+            flat = np.reshape(a, -1)
+            zeros = _ZEROS.get(flat.size)
+            if zeros is None:
+                zeros = _ZEROS[flat.size] = np.zeros(flat.size)
+            if not _isfinite(flat.dot(zeros)):
+                return False
+    return True
+
+
+_isfinite = math.isfinite
+_ZEROS: dict[int, Array] = {}  # the zeros of all_finite's dot product, by size
 
 
 def first_not_finite(x: Array) -> int:
