@@ -59,3 +59,21 @@ def one_line(proc: subprocess.CompletedProcess, code: int, *fragments: str,
     for fragment in fragments:
         assert fragment in lines[0], (fragment, lines[0])
     return lines[0]
+
+
+def group_alive(pgid: int, session: bool = False) -> list[str]:
+    """Live (non-zombie) processes of a process group (or, with ``session``, of the group or
+    the session ``pgid``), from /proc: "pid (name)" each."""
+    alive = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        if fields[0] != "Z" and (int(fields[2]) == pgid
+                                 or (session and int(fields[3]) == pgid)):
+            alive.append(stat[:stat.rindex(")") + 1])
+    return alive

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cli_checks import group_alive
 from swarm.apps import sweep as sweep_mod
 from swarm.config import ConfigError
 
@@ -569,22 +570,6 @@ repeats = 2
 "{LAT}" = [0.0, 0.01]
 "{DROP}" = [0.0, 0.2]
 """
-
-
-def group_alive(pgid: int) -> list[str]:
-    """Live (non-zombie) processes of a process group, from /proc."""
-    alive = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2:].split()
-        if int(fields[2]) == pgid and fields[0] != "Z":
-            alive.append(f"{entry.name} {stat[:stat.rindex(')') + 1]}")
-    return alive
 
 
 def done_runs(out: Path) -> dict[str, int]:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cli_checks import run_main
+from cli_checks import group_alive, run_main
 from swarm import config as config_mod
 from swarm.apps.cli import bare_view
 from swarm.config import ConfigError
@@ -395,21 +395,6 @@ def test_swarm_view_hints_name_its_own_flag(tmp_path: Path, capsys, monkeypatch)
     assert "--view " not in lines[0] and "use --viewer native" in lines[0], lines
 
 
-def _group_alive(pgid: int) -> list[str]:
-    alive = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2:].split()
-        if fields[0] != "Z" and (int(fields[2]) == pgid or int(fields[3]) == pgid):
-            alive.append(stat[:stat.rindex(")") + 1])
-    return alive
-
-
 @pytest.mark.slow
 def test_the_web_viewer_of_a_replay_serves_until_ctrl_c(short_run: Path, tmp_path: Path) -> None:
     """swarm view RUN --viewer web, without a terminal: the address it prints stays served
@@ -451,7 +436,7 @@ def test_the_web_viewer_of_a_replay_serves_until_ctrl_c(short_run: Path, tmp_pat
         os.killpg(proc.pid, signal.SIGINT)
         assert proc.wait(timeout=60) == 0, err.read_text()
         deadline = time.monotonic() + 30
-        while (left := _group_alive(proc.pid)) and time.monotonic() < deadline:
+        while (left := group_alive(proc.pid, session=True)) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert not left, left
         with pytest.raises(OSError):
