@@ -6,6 +6,9 @@ from __future__ import annotations
 class RunFailure(RuntimeError):
     """An expected way for a run to fail (not a bug): reported in one line, no traceback."""
 
+    #: summary.json as written with what was recorded, where the engine got that far
+    summary: dict | None = None
+
 
 class RunInterrupted(KeyboardInterrupt):
     """A run cut short by an interrupt (Ctrl-C, or SIGTERM where it is made one) after what it

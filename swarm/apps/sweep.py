@@ -228,6 +228,19 @@ def resolve(sweep: Sweep, run: Run) -> dict:
     return config_mod.validate(doc)
 
 
+def check_engine(sweep: Sweep, engine: str) -> None:
+    """Refused (swarm.engines) with the first run the engine cannot run, before any runs."""
+    from swarm import engines
+
+    runner = engines.get(engine)
+    for run in sweep.runs:
+        try:
+            runner.check(resolve(sweep, run))
+        except engines.Refused as exc:
+            raise engines.Refused(f"run {run.dirname} (point {dict(run.point)}): {exc}"
+                                  ) from None
+
+
 def _random_start(doc: dict, spec: dict, seed: int) -> None:
     """Move every follower's start at random, redrawing until every d_i(0) >= min_gap."""
     try:  # the base's starts, r and neighbours, as validate() reads them
@@ -275,19 +288,13 @@ def run_chunk(items: list[tuple[str, str]], keep: str = "all") -> int:
     """Worker: run configs of one batch group together with the batch engine."""
     import tomllib
 
-    from swarm.engines import batch
-    from swarm.roles.recorder.recorder import write_config
+    from swarm import engines
 
     cfgs = [config_mod.validate(tomllib.loads(text)) for text, _ in items]
     outs = [Path(d) for _, d in items]
-    for cfg, out in zip(cfgs, outs):
-        out.mkdir(parents=True, exist_ok=True)
-        write_config(out, cfg)
-    for cfg, out, summary in zip(cfgs, outs, batch.run(cfgs, outs)):
-        if summary is None:  # it diverged: the in-process engine says where
-            from swarm.engines import inprocess
-
-            inprocess.run(cfg, out)
+    for out, outcome in zip(outs, engines.get("batch").run_many(cfgs, outs)):
+        if outcome.code:  # the batch engine's runs cannot fail but in the reference's hands
+            raise RunFailure(outcome.failure or f"the run ended with code {outcome.code}")
     for out in outs:
         prune(out, keep)
         files.claim(out / "done").write_text("")
@@ -400,20 +407,19 @@ def _end_workers(pool: Any, known: list) -> None:
 
 
 def plan(todo: list[tuple[str, str, str]], engine: str, jobs: int) -> list[tuple]:
-    """Work items: with the batch engine, runs that can share a batch are grouped (split in
+    """Work items: runs the engine can run together (its share_key) are grouped (split in
     ``jobs`` chunks or more, at most MAX_BATCH each); the others run one by one."""
-    if engine != "batch":
-        return [("one", t) for t in todo]
     import tomllib
 
-    from swarm.engines.batch import group_key
+    from swarm import engines
 
+    share_key = engines.get(engine).share_key
     groups: dict[str, list[tuple[str, str]]] = {}
     items: list[tuple] = []
     for text, out, _ in todo:
-        key = group_key(config_mod.validate(tomllib.loads(text)))
+        key = share_key(config_mod.validate(tomllib.loads(text)))
         if key is None:
-            items.append(("one", (text, out, "inprocess")))
+            items.append(("one", (text, out, engine)))
         else:
             groups.setdefault(key, []).append((text, out))
     for members in groups.values():
@@ -426,44 +432,27 @@ MAX_BATCH = 50
 
 
 def run_one(args: tuple[str, str, str], keep: str = "all") -> dict:
-    """Worker: run one config in process and return its results row (fresh interpreter)."""
+    """Worker: run one config in its engine and return its summary; RunFailure if it failed.
+    The engine's lines to its user are kept to the failure's one line, which the sweep shows
+    with the run's point and seed."""
     cfg_text, out_dir, engine = args
     import tomllib
 
-    from swarm.engines import inprocess
-    from swarm.roles.recorder.recorder import write_config
+    from swarm import engines
 
     cfg = config_mod.validate(tomllib.loads(cfg_text))
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    write_config(out, cfg)
-    if engine == "inprocess":
-        summary = inprocess.run(cfg, out)
-    else:
-        import subprocess
-        import sys
-
-        import tempfile
-
-        # --force: a run interrupted mid-way left its partial files; it runs again from the
-        # start. Its output goes to a file, not to memory (a law may print on every call),
-        # and only the end of stderr is read, where the run's own lines are.
-        with tempfile.TemporaryFile() as err:
-            proc = subprocess.run([sys.executable, "-m", "swarm", "up", str(out / "config.toml"),
-                                   "--out", str(out), "--no-plots", "--no-live", "--force"],
-                                  stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err)
-            err.seek(max(0, err.seek(0, os.SEEK_END) - 65536))
-            tail = err.read().decode(errors="replace")
-        if proc.returncode != 0 or not (out / "summary.json").exists():
-            errors = [line[len("error: "):] for line in tail.splitlines()
-                      if line.startswith("error: ")]
-            why = (errors[0].removesuffix("; ending the run") if errors
-                   else f"swarm up exited with code {proc.returncode}")
-            raise RunFailure(config_mod.clip(" ".join(why.split()), 500))
-        summary = json.loads((out / "summary.json").read_text())
+    # a run interrupted mid-way left its partial files: it runs again from the start
+    if out.exists():
+        files.clear(out)
+    outcome = engines.get(engine).run(cfg, out, engines.RunOptions(say=lambda line: None))
+    if outcome.code == engines.FAILED:
+        raise RunFailure(config_mod.clip(" ".join(str(outcome.failure).split()), 500))
+    if outcome.code:
+        raise KeyboardInterrupt
     prune(out, keep)
     files.claim(out / "done").write_text("")
-    return summary
+    return outcome.summary
 
 
 def row(sweep: Sweep, run: Run, summary: dict) -> dict[str, Any]:

@@ -28,6 +28,7 @@ import numpy as np
 
 from agents import control, predict
 from swarm import safety
+from swarm.engines.base import Capabilities, Engine, Outcome, RunOptions, prepare
 from swarm.roles.recorder.recorder import Recorder
 from swarm.scenario import Scenario
 from swarm.wire.links import LinkStats, held_seqs
@@ -247,3 +248,49 @@ def run(cfgs: list[dict], outs: list[Path]) -> list[dict | None]:
                                                     arr["t"], arr["p"]).live()}
         summaries.append(rec.finish(out, extra))
     return summaries
+
+
+class BatchEngine(Engine):
+    """Runs sharing a group_key run as one Batch; the others, and a run that stopped being
+    finite, go to the reference engine (through the registry), which runs them alone."""
+
+    name = "batch"
+    summary = ("runs that differ only in seed, links and noise share one vectorized "
+               "simulation (the same results as inprocess)")
+    capabilities = Capabilities(frozenset({"lockstep"}))
+
+    def _run(self, cfg: dict, out: Path, options: RunOptions) -> Outcome:
+        return self._many([cfg], [out])[0]
+
+    def share_key(self, cfg: dict) -> str | None:
+        return group_key(cfg)
+
+    def run_many(self, cfgs: list[dict], outs: list[Path]) -> list[Outcome]:
+        for cfg, out in zip(cfgs, outs):
+            self.check(cfg)
+            prepare(out, cfg)
+        return self._many(cfgs, outs)
+
+    def _many(self, cfgs: list[dict], outs: list[Path]) -> list[Outcome]:
+        from swarm import engines
+
+        groups: dict[str, list[int]] = {}
+        alone: list[int] = []
+        for j, cfg in enumerate(cfgs):
+            key = group_key(cfg)
+            (alone if key is None else groups.setdefault(key, [])).append(j)
+        done: dict[int, Outcome] = {}
+        for members in groups.values():
+            summaries = run([cfgs[j] for j in members], [outs[j] for j in members])
+            for j, summary in zip(members, summaries):
+                if summary is None:  # it diverged: the reference says where
+                    alone.append(j)
+                else:
+                    done[j] = Outcome(summary)
+        reference = engines.get(engines.REFERENCE)
+        for j in sorted(alone):
+            done[j] = reference.run(cfgs[j], outs[j])
+        return [done[j] for j in range(len(cfgs))]
+
+
+ENGINE = BatchEngine()

@@ -20,6 +20,7 @@ import numpy.random  # noqa: F401
 from agents.agent import AgentRole
 from swarm import law as user_law
 from swarm.bus.memory import MemoryBus, MemoryNetwork
+from swarm.engines.base import FAILED, INTERRUPTED, Capabilities, Engine, Outcome, RunOptions
 from swarm.errors import Diverged, RunFailure, RunInterrupted, first_divergence
 from swarm.roles.recorder.recorder import Recorder, reserve
 from swarm.roles.viewer.viewer import close_stream
@@ -126,8 +127,8 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
             stats = simulate(scenario, recorder, monitor, viewer=viewer)
     except RunFailure as exc:  # e.g. a user's law raised: keep what was recorded, then say so
         if recorder is not None and monitor is not None:
-            recorder.finish(out, {"engine": "inprocess", "failure": str(exc),
-                                  "monitor": monitor.live()})
+            exc.summary = recorder.finish(out, {"engine": "inprocess", "failure": str(exc),
+                                                "monitor": monitor.live()})
         raise
     except KeyboardInterrupt:  # a tick cut short is not recorded (Recorder.add marks it last)
         if on_interrupt is not None:
@@ -162,3 +163,30 @@ def _viewer(cfg: dict, scenario: Scenario, view_url: str) -> Any:
     scene = Scene(scenario, rec)
     scene.setup(config_mod.dumps(cfg))
     return ViewerRole(scenario, "inprocess", scene, lambda err: None)
+
+
+class InProcess(Engine):
+    name = "inprocess"
+    summary = "one process, every role over the in-memory bus (lockstep)"
+    capabilities = Capabilities(frozenset({"lockstep"}), frozenset({"view_url"}))
+
+    def _run(self, cfg: dict, out: Path, options: RunOptions) -> Outcome:
+        try:
+            return Outcome(run(cfg, out, view_url=options.view_url,
+                               on_interrupt=options.on_interrupt))
+        except RunFailure as exc:  # what was recorded is written: say so, and what it was
+            summary = exc.summary or {"failure": str(exc), "ticks": 0}
+            options.tell(f"error: {exc} ({recorded(summary, out)})")
+            return Outcome(summary, FAILED)
+        except RunInterrupted as stop:
+            return Outcome(stop.summary, INTERRUPTED)
+
+
+def recorded(summary: dict, out: Path) -> str:
+    """What a failed run left: "20 of 201 ticks recorded in DIR"."""
+    if not summary.get("ticks"):
+        return f"nothing recorded in {out}"
+    return f"{summary['ticks']} of {summary['ticks_expected']} ticks recorded in {out}"
+
+
+ENGINE = InProcess()

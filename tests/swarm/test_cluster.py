@@ -388,10 +388,10 @@ def test_a_failing_run_is_reported_once_and_the_sweep_goes_on(tmp_path, monkeypa
     bad = next(r for r in sweep.runs if dict(r.point)["controller.barrier"] == "cbf_qp")
     real = inprocess.run
 
-    def run(cfg, out):
+    def run(cfg, out, **options):
         if Path(out).name == bad.dirname:
             raise ZeroDivisionError("the bug")
-        return real(cfg, out)
+        return real(cfg, out, **options)
 
     monkeypatch.setattr(inprocess, "run", run)
     # thread workers, in-process transport; their HTTP servers on loopback (None: 0.0.0.0)

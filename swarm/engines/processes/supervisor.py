@@ -18,6 +18,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -88,6 +89,10 @@ class Events:
 
     path: Path
     t0: float = field(default_factory=time.monotonic)
+    #: where the run's lines to its user go as they happen (errors, warnings): stderr unless
+    #: the caller takes them (RunOptions.say)
+    say: Callable[[str], None] = field(default=lambda line: print(line, file=sys.stderr,
+                                                                  flush=True))
 
     def __post_init__(self) -> None:
         claim(self.path)
@@ -179,8 +184,8 @@ def parse_external(items: list[str], n: int) -> set[tuple[str, int]]:
 
 def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | None = None,
         connect: list[str] | None = None, live: bool = True,
-        external: set[tuple[str, int]] = frozenset(), view_url: str | None = None
-        ) -> tuple[dict, int]:
+        external: set[tuple[str, int]] = frozenset(), view_url: str | None = None,
+        say: Callable[[str], None] | None = None) -> tuple[dict, int]:
     """Run a validated config as processes; returns (summary, exit code). Roles in
     ``external`` are not spawned: they are started by hand (possibly on other machines) with
     the same run id and connect to this supervisor's hub. With ``view_url`` a viewer process
@@ -191,6 +196,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     hub = (listen or [security.loopback(cfg, free_port())])
     links = list(connect or cfg["transport"]["connect"]) or hub
     events = Events(out / "events.jsonl")
+    if say is not None:
+        events.say = say
     journal = claim(out / JOURNAL)
     if journal.exists():
         journal.unlink()
@@ -221,7 +228,9 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     started = time.monotonic()
     children: list[Child] = []
     signals = Signals()
-    old = {s: signal.signal(s, signals) for s in (signal.SIGINT, signal.SIGTERM)}
+    # signals reach the main thread only: run from another (a Dask worker's), it has none
+    old = ({s: signal.signal(s, signals) for s in (signal.SIGINT, signal.SIGTERM)}
+           if threading.current_thread() is threading.main_thread() else {})
     # what the supervisor drops of its reports and presence items
     errors = WireErrors("supervisor", late_probes=False)
     announced = False  # the interrupt is in events.jsonl
@@ -250,8 +259,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                                               mark=mark, law=law if mark else ""))
                         events("spawned", role=role, id=ident, pid=children[-1].pid)
                 if external:
-                    print(f"waiting for processes started by hand: run id {run_id}, hub "
-                          f"{', '.join(hub)}", file=sys.stderr, flush=True)
+                    events.say(f"waiting for processes started by hand: run id {run_id}, hub "
+                          f"{', '.join(hub)}")
                 _wire(children, reports, ctl, events, errors, signals.check)
                 stats["startup_s"] = time.monotonic() - started
                 start = {"t0": time.time() + 0.2, "config_digest": config_digest(cfg)}
@@ -285,7 +294,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
             except _Failure as why:
                 code = EXIT_FAILED
                 stats["failure"] = str(why)
-                print(f"error: {why}", file=sys.stderr, flush=True)
+                events.say(f"error: {why}")
             finally:
                 noted = len(signals.got)
                 # a signal during the stop's grace period hurries it (SIGTERM at once)
@@ -311,12 +320,11 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
         elif code == 0:
             why = incomplete(summary, scenario.ticks)
             if why:
-                print(f"error: the run is incomplete: {why}", file=sys.stderr, flush=True)
+                events.say(f"error: the run is incomplete: {why}")
                 code = EXIT_FAILED
             elif summary["frames_missing"]:  # realtime: the world does not wait, it drops
-                print(f"warning: the record is incomplete, no verdict from it but a "
-                      f"collision: {dropped(summary['frames_missing'])}", file=sys.stderr,
-                      flush=True)
+                events.say(f"warning: the record is incomplete, no verdict from it but a "
+                      f"collision: {dropped(summary['frames_missing'])}")
     finally:
         for s, h in old.items():
             signal.signal(s, h)
@@ -547,7 +555,7 @@ def _watch(children: list[Child], reports: Any, events: Events, run: dict,
         late = _late(needed, world_done_at, now, run["end_timeout"]) or \
             _slow_law(children, limit)
         if late:
-            print(f"error: {late}; ending the run", file=sys.stderr, flush=True)
+            events.say(f"error: {late}; ending the run")
             events("timeout", message=late)
             return late
         for c in children:
@@ -571,8 +579,8 @@ def _watch(children: list[Child], reports: Any, events: Events, run: dict,
                 delay = run["restart_backoff"] * 2 ** (c.restarts - 1)
                 due[c.name] = time.monotonic() + delay
                 dead.remove(c)
-                print(f"warning: {_describe(c)}; restarting it in {delay:g} s (restart "
-                      f"{c.restarts} of {run['max_restarts']})", file=sys.stderr, flush=True)
+                events.say(f"warning: {_describe(c)}; restarting it in {delay:g} s (restart "
+                      f"{c.restarts} of {run['max_restarts']})")
                 events("restarting", role=c.role, id=c.ident, attempt=c.restarts,
                        backoff_s=delay, cause=_describe(c))
             elif on_agent_loss != "abort" and (not c.error or restart):
@@ -582,17 +590,17 @@ def _watch(children: list[Child], reports: Any, events: Events, run: dict,
                     needed.remove(c)
                 spent = (f" (run.max_restarts = {run['max_restarts']} restarts used)"
                          if restart else "")
-                print(f"warning: {_describe(c)}{spent}; the world applies run.on_agent_loss "
-                      f"= {on_agent_loss!r}", file=sys.stderr, flush=True)
+                events.say(f"warning: {_describe(c)}{spent}; the world applies run.on_agent_loss "
+                      f"= {on_agent_loss!r}")
                 events("policy", role=c.role, id=c.ident, on_agent_loss=on_agent_loss)
             elif restart:
                 why = (f"{_describe(c)}, and its run.max_restarts = {run['max_restarts']} "
                        f"restarts are used")
-                print(f"error: {why}; ending the run", file=sys.stderr, flush=True)
+                events.say(f"error: {why}; ending the run")
                 return why
         if dead:
             why = _describe(dead[0])
-            print(f"error: {why}; ending the run", file=sys.stderr, flush=True)
+            events.say(f"error: {why}; ending the run")
             return why
     return ""
 

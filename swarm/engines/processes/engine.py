@@ -1,0 +1,124 @@
+"""The processes engine as the registry gives it: its capabilities and checks, then the
+supervisor's run."""
+
+from __future__ import annotations
+
+import signal
+import socket
+from pathlib import Path
+
+from swarm import config as config_mod
+from swarm.engines.base import (FAILED, INTERRUPTED, TERMINATED, Capabilities, Engine, Outcome,
+                                Refused, RunOptions)
+
+#: The most agents the processes engine is tested with (tests/e2e/test_scale.py runs 64). 128
+#: did not wire within the supervisor's 60 s on the 2-core machine of the tests (2026-12).
+MAX_AGENTS = 64
+
+
+class Processes(Engine):
+    name = "processes"
+    summary = "one OS process per role over Zenoh"
+    capabilities = Capabilities(
+        frozenset({"lockstep", "realtime"}),
+        frozenset({"run_id", "listen", "connect", "external", "view_url"}),
+        MAX_AGENTS, "; the in-process engine runs it: --engine inprocess (lockstep only)")
+
+    def _check(self, cfg: dict, options: RunOptions) -> None:
+        from swarm.bus import security
+        from swarm.engines.processes import topology
+        from swarm.engines.processes.supervisor import parse_external
+
+        if options.run_id is not None:
+            problem = config_mod.name_problem(options.run_id, config_mod.RUN_ID_MAX)
+            if problem:
+                raise Refused(f"--run-id: {problem}")
+        for option, endpoints, dial in (("--listen", options.listen, False),
+                                        ("--connect", options.connect, True)):
+            for ep in endpoints:
+                problem = config_mod.endpoint_problem(ep, dial)
+                if problem:
+                    raise Refused(f"{option}: {problem}")
+        try:
+            external = parse_external(list(options.external), len(cfg["agents"]))
+            topology.resolve(cfg, external)
+        except ValueError as exc:
+            raise Refused(str(exc)) from None
+        viewer = options.view_url is not None or ("viewer", 0) in external
+        if viewer and cfg["transport"].get("auth"):
+            what = "--view" if options.view_url is not None else "--external viewer"
+            raise Refused(f"{what} with [transport.auth]: the viewer process has no user in "
+                          f"the users file; use --engine inprocess, or run without it and "
+                          f"replay with swarm view")
+        problem = security.check_endpoints(cfg, [*options.listen, *options.connect,
+                                                 *cfg["transport"]["listen"],
+                                                 *cfg["transport"]["connect"]])
+        if problem:
+            raise Refused(problem)
+        check_listen("--listen", options.listen)
+        check_listen("transport.listen", cfg["transport"]["listen"])
+        check_dial("--connect" if options.connect else "transport.connect",
+                   options.connect or cfg["transport"]["connect"], options.listen)
+
+    def _run(self, cfg: dict, out: Path, options: RunOptions) -> Outcome:
+        from swarm.engines.processes import supervisor
+
+        import zenoh
+
+        external = supervisor.parse_external(list(options.external), len(cfg["agents"]))
+        try:
+            summary, code = supervisor.run(cfg, out, run_id=options.run_id,
+                                           listen=list(options.listen),
+                                           connect=list(options.connect), live=options.live,
+                                           external=external, view_url=options.view_url,
+                                           say=options.tell)
+        except zenoh.ZError as exc:  # e.g. an endpoint taken since it was checked
+            why = f"the transport failed: {config_mod.clip(str(exc).split(' at /')[0], 300)}"
+            options.tell(f"error: {why}")
+            return Outcome({"failure": why, "ticks": 0}, FAILED)
+        if code > 128:
+            code = TERMINATED if code == 128 + signal.SIGTERM else INTERRUPTED
+            if options.on_interrupt is not None:
+                options.on_interrupt()
+        elif code:
+            code = FAILED
+        return Outcome(summary, code)
+
+
+def check_listen(option: str, endpoints) -> None:
+    """Refused unless every tcp/udp/tls/quic endpoint to listen on can be bound now: its host
+    resolves to an address of this machine and its port is free (a probe, closed at once)."""
+    from swarm.engines.processes.topology import split_endpoint
+
+    for ep in endpoints:
+        proto, host, port = split_endpoint(ep)
+        if proto not in ("tcp", "udp", "tls", "quic"):
+            continue
+        kind = socket.SOCK_DGRAM if proto in ("udp", "quic") else socket.SOCK_STREAM
+        try:
+            family, kind, _, _, address = socket.getaddrinfo(host.strip("[]"), int(port),
+                                                             type=kind)[0]
+        except (socket.gaierror, UnicodeError) as exc:
+            raise Refused(f"{option}: cannot resolve the host of {config_mod.clip(repr(ep))} "
+                          f"({getattr(exc, 'strerror', None) or exc})") from None
+        try:
+            with socket.socket(family, kind) as probe:
+                probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                probe.bind(address)
+        except OSError as exc:
+            raise Refused(f"{option}: cannot listen on {config_mod.clip(repr(ep))} "
+                          f"({exc.strerror})") from None
+
+
+def check_dial(option: str, endpoints, listen) -> None:
+    """Refused unless something answers at every endpoint to dial (a probe, see
+    zenoh_bus.unreachable; this process's own ``listen`` endpoints aside)."""
+    from swarm.bus import zenoh_bus
+
+    for ep in endpoints:
+        problem = None if ep in listen else zenoh_bus.unreachable(ep, zenoh_bus.DIAL_WAIT)
+        if problem:
+            raise Refused(f"{option}: {problem}")
+
+
+ENGINE = Processes()
