@@ -275,6 +275,19 @@ class AgentRole:
             return True
         return self.ended_at is not None and self.agent.waiting_for(self.k) is not None
 
+    def stats(self) -> dict:
+        """What the agent reports at its end: its links and its controller's statistics,
+        and where it diverged or the world ended the run."""
+        a, dt = self.agent, self.s.dt
+        stats: dict = {"links": {"sense": a.sense.stats.summary(dt)}, "controller": a.stats()}
+        if a.peer is not None:
+            stats["links"]["peer"] = a.peer.stats.summary(dt)
+        if self.diverged is not None:
+            stats["diverged"] = self.diverged
+        if self.ended_at is not None:
+            stats["ended_at"] = self.ended_at
+        return stats
+
     def diverge(self, exc: Diverged) -> None:
         """Stop acting and tell the world, on the command key, after the commands sent."""
         self.diverged = exc.record

@@ -7,73 +7,68 @@ import time
 
 from agents.agent import AgentRole
 from swarm import law as user_law
+from swarm.errors import Diverged
 from swarm.runtime import drive
+from swarm.runtime.node import PROBE_PERIOD, Node, Stop, is_probe
+from swarm.runtime.process import STALL_TIMEOUT, WIRE_TIMEOUT, Context, Hosting
 from swarm.wire import keys
-from swarm.bus import security
-from swarm.bus.zenoh_bus import ZenohBus
 from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Control, Resume, WireError
 from swarm.wire.protocol import HISTORY
-from swarm.runtime.node import PROBE_PERIOD, Node, Stop, is_probe
-from swarm.errors import Diverged
-from swarm.scenario import Scenario
 
 
-def main(cfg: dict, agent_id: int, run_id: str, listen: list[str], connect: list[str],
-         holder: list, wire_timeout: float = 60.0, stall_timeout: float = 30.0,
-         rejoin: dict | None = None) -> dict:
-    """Run agent ``agent_id`` (1 = the leader) until the run's last control tick (lockstep) or
-    until stopped (realtime); returns its statistics. ``rejoin``: this is a restart of an
-    agent that died; the run's start information (the supervisor's start message)."""
-    scenario = Scenario.from_config(cfg)
-    if not 1 <= agent_id <= scenario.n:
-        raise ValueError(f"--id {agent_id}: expected an agent id in 1..{scenario.n}")
-    realtime = cfg["run"]["mode"] == "realtime"
-    with ZenohBus(listen=listen, connect=connect,
-                  extra=security.zenoh_settings(cfg, "agent", agent_id)) as bus:
-        node = Node(bus, run_id, "agent", agent_id, cfg)
-        holder.append(node)
-        spec = cfg["controller"]["law"]
+class AgentHosting(Hosting):
+    """One agent in a process of its own: until the run's last control tick (lockstep) or
+    until stopped (realtime). ``args.rejoin``: this is a restart of an agent that died; the
+    run's start information (the supervisor's start message)."""
+
+    role = "agent"
+
+    def open(self, ctx: Context):
+        n, agent_id, run_id = ctx.scenario.n, ctx.args.ident, ctx.args.run_id
+        if not 1 <= agent_id <= n:
+            raise ValueError(f"--id {agent_id}: expected an agent id in 1..{n}")
+        spec = ctx.cfg["controller"]["law"]
         # a user's law runs here; the supervisor reads where it is from its mark
         law = (user_law.Direct(spec, os.environ.get(user_law.MARK_ENV))
                if spec != user_law.BUILTIN and agent_id > 1 else None)
-        role = AgentRole(scenario, agent_id - 1, bus, run_id, on_wire_error=node.wire_errors,
-                         realtime=realtime, law=law)
-        a = role.agent
-        publish = {keys.cmd(run_id, a.id): role.pub_cmd}
+        role = AgentRole(ctx.scenario, agent_id - 1, ctx.bus, run_id,
+                         on_wire_error=ctx.node.wire_errors, realtime=ctx.realtime, law=law)
+        publish = {keys.cmd(run_id, agent_id): role.pub_cmd}
         if role.pub_peer is not None:
-            publish[keys.peer(run_id, a.id)] = role.pub_peer
+            publish[keys.peer(run_id, agent_id)] = role.pub_peer
         expect = {role.sense_key} | ({role.peer_key} if role.peer_key else set())
         if role.parent_alive_key:
-            bus.watch(role.parent_alive_key, role.inbox)
-        if rejoin is None:
-            drive.handle_items(role, node.wire(role.inbox, publish, expect, wire_timeout))
-        else:
-            node.accept_start(rejoin)  # checked like a start message
-            resume_inbox = bus.inbox([keys.resume(run_id, a.id)])
-            resume, early = _rejoin(node, role, resume_inbox, wire_timeout)
-            role.resume(resume)
-            drive.handle_items(role, early)
-            node.report("rejoined", {"first_seq": resume.first, "world_tick": resume.tick,
-                                     "measurements_resent": resume.count})
-        if realtime:
+            ctx.bus.watch(role.parent_alive_key, role.inbox)
+        return role, publish, expect, set()
+
+    def start(self, ctx: Context, role: AgentRole, publish: dict, expect: set[str],
+              alive: set[str]) -> None:
+        if ctx.args.rejoin is None:
+            return super().start(ctx, role, publish, expect, alive)
+        node = ctx.node
+        node.accept_start(ctx.args.rejoin)  # checked like a start message
+        resume_inbox = ctx.bus.inbox([keys.resume(ctx.args.run_id, ctx.args.ident)])
+        resume, early = _rejoin(node, role, resume_inbox, WIRE_TIMEOUT)
+        role.resume(resume)
+        drive.handle_items(role, early)
+        node.report("rejoined", {"first_seq": resume.first, "world_tick": resume.tick,
+                                 "measurements_resent": resume.count})
+
+    def run(self, ctx: Context, role: AgentRole) -> dict:
+        a, node = role.agent, ctx.node
+        if ctx.realtime:
             try:
                 _realtime(node, role, drive.RunClock(node.start_info["t0"]))
             except Stop:
                 pass  # the normal end of a realtime agent: the world is done
         else:
-            drive.lockstep(node, role, stall_timeout,
+            drive.lockstep(node, role, STALL_TIMEOUT,
                            lambda: f"{a.waiting_for(role.k)} at tick {role.k}")
-        stats = {"links": {"sense": a.sense.stats.summary(scenario.dt)},
-                 "controller": a.stats(), "wire_errors": node.wire_errors.counts}
-        if role.diverged is not None:
-            stats["diverged"] = role.diverged
-        if role.ended_at is not None:
-            stats["ended_at"] = role.ended_at
-        if a.peer is not None:
-            stats["links"]["peer"] = a.peer.stats.summary(scenario.dt)
-        node.report("done", stats)
-        return stats
+        return role.stats()
+
+
+HOSTING = AgentHosting()
 
 
 def _rejoin(node: Node, role: AgentRole, resume_inbox, timeout: float

@@ -154,10 +154,12 @@ class SafetyMonitor:
         self.presence.append(rec)
         return rec
 
-    def live(self) -> dict:
+    def live(self, missing: int = 0, ended_at: int | None = None) -> dict:
         """What the live monitor saw (summary.json's ``monitor``): how many ticks it checked,
-        its alerts, who left. The verdict itself is :func:`verdict`'s, from the same rule."""
-        return {
+        the ticks it never got (``missing``: realtime drops them), its alerts, who left, and
+        where the world ended the run early. The verdict itself is :func:`verdict`'s, from
+        the same rule."""
+        out = {
             "agent_presence": self.presence,
             "ticks_checked": self.ticks_checked,
             "alerts": len(self.alerts),
@@ -166,7 +168,11 @@ class SafetyMonitor:
             "first_alerts": [a.as_dict() for a in self.alerts[:20]],
             "first_edge_alert": next((a.as_dict() for a in self.alerts if a.kind == "edge"),
                                      None),
+            "frames_missing": missing,
         }
+        if ended_at is not None:
+            out["ended_at"] = ended_at
+        return out
 
 
 #: Ticks checked at once when a whole trajectory is judged (bounds the (ticks, pairs) arrays).

@@ -22,10 +22,15 @@ from swarm import law as user_law
 from swarm.bus.memory import MemoryBus, MemoryNetwork
 from swarm.engines.base import FAILED, INTERRUPTED, Capabilities, Engine, Outcome, RunOptions
 from swarm.errors import Diverged, RunFailure, RunInterrupted, first_divergence
-from swarm.roles.recorder.recorder import Recorder, reserve
-from swarm.roles.viewer.viewer import close_stream
+from swarm.roles.monitor.monitor import MonitorRole
+from swarm.roles.recorder.recorder import Recorder, RecorderRole, reserve
+from swarm.roles.viewer.viewer import ViewerRole, close_stream
+from swarm.runtime import drive
+from swarm.wire import keys
+from swarm.wire.codec import encode
 from swarm.safety import SafetyMonitor
 from swarm.scenario import Scenario
+from world.frames import FRAMES_PER_MESSAGE, FrameOutput
 from world.world import WorldRole
 
 
@@ -34,21 +39,23 @@ class Deadlock(RuntimeError):
 
 
 def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | None = None,
-             run_id: str = "inprocess", serialize: bool = False, viewer: Any = None) -> dict:
-    """Run every tick; frames go to the recorder (and monitor, and a ViewerRole's ``frame``,
-    with the monitor's alerts). Returns run statistics. With ``serialize``, every message
-    crosses the in-memory bus as msgpack bytes, as over Zenoh (slower, same result)."""
+             run_id: str = "inprocess", serialize: bool = False, scene: Any = None) -> dict:
+    """Run every tick: the world, every agent, the monitor, the recorder (into ``recorder``)
+    and, with a viewer's ``scene``, the viewer, all over one in-memory bus, driven together
+    (swarm.runtime.drive.together). Returns run statistics. ``monitor``: the SafetyMonitor the
+    monitor role keeps (default a fresh one). With ``serialize``, every message crosses the
+    bus as msgpack bytes, as over Zenoh (slower, same result)."""
     net = MemoryNetwork(objects=not serialize)
-
-    def on_frame(frame):
-        recorder.add(frame)
-        alerts = monitor.check(frame) if monitor is not None else []
-        if viewer is not None:
-            viewer.frame(frame)
-            for alert in alerts:
-                viewer.alert(alert.as_dict())
-
-    world = WorldRole(scenario, MemoryBus(net), run_id, on_frame=on_frame)
+    bus = MemoryBus(net)
+    # no frame consumers to wait for: one scheduler runs every role
+    world = WorldRole(scenario, bus, run_id, on_frame=lambda frame: None)
+    frames = FrameOutput(bus.message_publisher(keys.frame(run_id), encode), FRAMES_PER_MESSAGE,
+                         scenario.ticks)
+    world.on_frame = frames.add
+    watch = MonitorRole(scenario, MemoryBus(net), run_id, safety=monitor)
+    consumers: list[Any] = [watch, RecorderRole(scenario, MemoryBus(net), run_id, recorder)]
+    if scene is not None:
+        consumers.append(ViewerRole(scenario, MemoryBus(net), run_id, scene))
     spec = scenario.cfg["controller"]["law"]
     # A user's law runs in a helper process (swarm.law.Hosted): however it fails (an exit, a
     # crash, a call past the limit), this process goes on to write what was recorded.
@@ -59,35 +66,34 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
         except user_law.LawError as err:
             raise RunFailure(f"controller.law {user_law.shown(spec)}: {err}") from None
     found: list[dict] = []  # divergences: the world's, then the agents' (first_divergence)
+
+    def world_diverged(role: Any, exc: Diverged) -> None:
+        # The run ends here: the frames so far, then the end, in order on each key.
+        found.append(exc.record)
+        world.send_sense(frames.end(world.k))
+
+    agents: list[AgentRole] = []
     try:
         agents = [AgentRole(scenario, i, MemoryBus(net), run_id, law=law)
                   for i in range(scenario.n)]
-        roles: list[Any] = [world, *agents]
+        roles: list[Any] = [world, *agents, *consumers]
         start = time.perf_counter()
-        while not world.done:
-            moved = False
-            for role in roles:
-                while (item := role.inbox.get_nowait()) is not None:
-                    role.handle(*item)
-                    moved = True
-                try:
-                    moved = role.progress() or moved
-                except Diverged as exc:  # the world's: it ends there, as in its own process
-                    found.append(exc.record)
-                    roles.remove(world)
-                    moved = True
-                    break
-            if not moved:
-                if found or any(a.diverged for a in agents):
-                    break  # every agent has acted on every measurement sent before the end
-                raise Deadlock(f"no role can advance at tick {world.k}: world waits for "
-                               f"{world.world.waiting_for(world.k)}")
+        drive.together(roles, world_diverged)
         wall = time.perf_counter() - start
+        stuck = [r for r in roles if not r.done]
+        if stuck and not (found or any(a.diverged for a in agents)):
+            raise Deadlock(f"no role can advance at tick {world.k}: world waits for "
+                           f"{world.world.waiting_for(world.k)}")
+    except BaseException:  # a failure or an interrupt: the frames computed are recorded
+        if not found:
+            frames.end(world.k)
+        drive.together(consumers)
+        raise
     finally:
         if law is not None:
             law.close()
     diverged = first_divergence(found + [a.diverged for a in agents if a.diverged])
-    return {
+    stats = {
         "diverged": diverged,
         "engine": "inprocess",
         "wall_time": wall,
@@ -100,6 +106,11 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
                      for a in agents if a.agent.peer is not None},
         },
     }
+    for role in consumers:
+        if role is not watch:
+            stats.update(role.stats())
+    stats["monitor"] = watch.live()
+    return stats
 
 
 def run(cfg: dict, out: Path, view_url: str | None = None,
@@ -114,17 +125,17 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
     reserve(out)
     recorder: Recorder | None = None
     monitor: SafetyMonitor | None = None
-    viewer = None
+    scene = None
     try:
         scenario = Scenario.from_config(cfg)
         recorder = Recorder(scenario)
         monitor = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
         if view_url is not None:
-            viewer = _viewer(cfg, scenario, view_url)
+            scene = _scene(cfg, scenario, view_url)
         # a law or a state past float64's range overflows: that is the verdict 'diverged'
         # (or, finite, the run's numbers), not a warning per operation
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            stats = simulate(scenario, recorder, monitor, viewer=viewer)
+            stats = simulate(scenario, recorder, monitor, scene=scene)
     except RunFailure as exc:  # e.g. a user's law raised: keep what was recorded, then say so
         if recorder is not None and monitor is not None:
             exc.summary = recorder.finish(out, {"engine": "inprocess", "failure": str(exc),
@@ -144,25 +155,22 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
             "monitor": monitor.live()})
         raise RunInterrupted(summary) from None
     finally:
-        lost = close_stream(viewer.scene.rec) if viewer is not None else None
-    if viewer is not None:
-        stats["view"] = viewer.stats()
-        if lost:
-            print(f"warning: the Rerun viewer went away: {lost}", file=sys.stderr, flush=True)
-            stats["view"]["sink_error"] = lost
-    stats["monitor"] = monitor.live()
+        lost = close_stream(scene.rec) if scene is not None else None
+    if lost:
+        print(f"warning: the Rerun viewer went away: {lost}", file=sys.stderr, flush=True)
+        stats["view"]["sink_error"] = lost
     return recorder.finish(out, stats, stats.pop("diverged"))
 
 
-def _viewer(cfg: dict, scenario: Scenario, view_url: str) -> Any:
-    """A ViewerRole logging the run to the Rerun gRPC proxy at ``view_url``."""
+def _scene(cfg: dict, scenario: Scenario, view_url: str) -> Any:
+    """The viewer role's Scene, logging the run to the Rerun gRPC proxy at ``view_url``."""
     from swarm import config as config_mod
-    from swarm.roles.viewer.viewer import Scene, ViewerRole, open_stream
+    from swarm.roles.viewer.viewer import Scene, open_stream
 
     rec = open_stream(f"{cfg['run']['name']}-inprocess", url=view_url)
     scene = Scene(scenario, rec)
     scene.setup(config_mod.dumps(cfg))
-    return ViewerRole(scenario, "inprocess", scene, lambda err: None)
+    return scene
 
 
 class InProcess(Engine):

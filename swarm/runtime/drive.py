@@ -6,18 +6,31 @@ from __future__ import annotations
 import time
 from typing import Any, Protocol
 
-from swarm.runtime.node import POLL, Node
+from swarm.errors import Diverged
+from swarm.runtime.node import POLL, Node, Stop
+from swarm.wire import codec, keys
+from swarm.wire.codec import encode
+from swarm.wire.protocol import FLUSH_GRACE
 
 
 class Role(Protocol):
+    """What every role is to the runtime (world, agent, monitor, recorder, viewer): an inbox
+    its bus fills, what it does with each message, a step that advances it as far as its
+    messages allow, when it is done, and what it reports at its end."""
+
     inbox: Any
 
     @property
     def done(self) -> bool: ...
 
-    def handle(self, key: str, payload: bytes) -> None: ...
+    def handle(self, key: str, payload: Any) -> None: ...
 
-    def progress(self) -> bool: ...
+    def progress(self) -> bool:
+        """Advance as far as the messages so far allow; True if it moved (a consumer: True
+        if it has more to do before its next message)."""
+
+    def stats(self) -> dict:
+        """What it reports at its end (its 'done' report, its part of summary.json)."""
 
 
 def handle_items(role: Role, items: list) -> None:
@@ -28,10 +41,10 @@ def handle_items(role: Role, items: list) -> None:
 def dispatch(role: Role, item: tuple) -> None:
     """One inbox item to the role: data to handle(), liveliness events to presence()."""
     key, payload = item
-    if isinstance(payload, bytes):
-        role.handle(key, payload)
-    else:
+    if isinstance(payload, str):
         presence(role, key, payload)
+    else:  # bytes over Zenoh, a Message over the in-memory bus
+        role.handle(key, payload)
 
 
 def drain(role: Role, item: tuple | None) -> bool:
@@ -105,4 +118,67 @@ class RunClock:
             got = drain(role, item)
             node.poll_control()
             if left <= 0 or (got and wake_on_message):
+                break
+
+
+def consume(node: Node, role: Role, on_turn: Any = None) -> str | None:
+    """A frame consumer's loop (monitor, recorder, viewer): take its messages and progress
+    until done. A stop (a failure elsewhere, an interrupt) is not the end of what the world
+    computed: it flushes its frames, then its 'end', which the consumer takes for FLUSH_GRACE
+    more. ``on_turn`` runs once per turn (the monitor's live view). Returns why it was
+    stopped, or None."""
+    busy = False
+    try:
+        while not role.done:
+            drain(role, role.inbox.get_nowait() if busy else role.inbox.get(timeout=POLL))
+            busy = role.progress()
+            node.poll_control()
+            if on_turn is not None:
+                on_turn()
+        return None
+    except Stop as why:
+        deadline = time.monotonic() + FLUSH_GRACE
+        while not role.done and time.monotonic() < deadline:
+            drain(role, role.inbox.get(timeout=POLL))
+            role.progress()
+        return str(why)
+
+
+class Acks:
+    """A frame consumer's acknowledgements in lockstep (swarm.wire.protocol.frame_window): the
+    world runs at most a window ahead of the last tick acked. ``on`` False (realtime, where
+    the world never waits, or in process, where one scheduler runs every role): none."""
+
+    def __init__(self, bus: Any, run_id: str, role: str, on: bool):
+        self.put = bus.publisher(keys.ack(run_id, role)) if on else None
+        self.sent = 0
+
+    def __call__(self, tick: int) -> None:
+        """The consumer has taken the frames of ticks 0 .. tick - 1."""
+        if self.put is not None and tick > self.sent:
+            self.put(encode(codec.ack(tick)))
+            self.sent = tick
+
+
+def together(roles: list, on_diverged: Any = None) -> None:
+    """Every role in this one thread (the in-process engine, over the memory bus): hand each
+    its messages and let it advance, in turn, until none can move. A role whose progress
+    raises Diverged (the world's) goes to ``on_diverged(role, exc)`` and advances no more."""
+    active = list(roles)
+    moved = True
+    while moved:
+        moved = False
+        for role in active:
+            get = role.inbox.get_nowait
+            while (item := get()) is not None:
+                dispatch(role, item)
+                moved = True
+            try:
+                moved = role.progress() or moved
+            except Diverged as exc:
+                if on_diverged is None:
+                    raise
+                on_diverged(role, exc)
+                active.remove(role)
+                moved = True
                 break

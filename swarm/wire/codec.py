@@ -188,13 +188,13 @@ _LAYOUTS = {cls: (cls.TAG.encode(), tuple((name, b"v" if kind is None else
 native.bind(Command=Command, Sense=Sense, layouts=_LAYOUTS)
 
 
-def next_frames(payload: bytes, tick: int, n: int, gaps: bool = False) -> Frames:
+def next_frames(payload: Payload, tick: int, n: int, gaps: bool = False) -> Frames:
     """A Frames message decoded and checked as the world sends it: every tick once, in order,
     N agents wide. ``tick`` is the next one the receiver expects; raises WireError
     (``out_of_order`` for a batch that does not follow). With ``gaps`` (realtime, where the
     world drops the frames a receiver cannot take) a batch may start past ``tick``: the
     receiver counts the ticks it missed."""
-    batch = decode(payload, Frames)
+    batch = receive(payload, Frames)
     width = batch.check()
     if not (batch.tick == tick or (gaps and batch.tick > tick)) or width != 3 * n:
         raise WireError("out_of_order", f"frames of tick {batch.tick} ({width // 3} agents), "

@@ -244,8 +244,8 @@ def test_a_restarted_agent_s_start_information_is_checked_too() -> None:
 
 def _monitor() -> tuple[MonitorRole, list[WireError]]:
     errors: list[WireError] = []
-    role = MonitorRole(Scenario.from_config(_cfg()), RUN, lambda a: None, lambda r: None,
-                       errors.append, clock=lambda: 0.0)
+    role = MonitorRole(Scenario.from_config(_cfg()), MemoryBus(MemoryNetwork()), RUN,
+                       lambda a: None, lambda r: None, errors.append, clock=lambda: 0.0)
     return role, errors
 
 
@@ -374,7 +374,8 @@ def test_the_monitor_refuses_a_report_on_another_agents_key() -> None:
 
     s = Scenario.from_config(config.load(ROOT / "configs" / "paper.toml"))
     errors: list = []
-    role = MonitorRole(s, "r", lambda a: None, lambda p: None, errors.append)
+    role = MonitorRole(s, MemoryBus(MemoryNetwork()), "r", lambda a: None, lambda p: None,
+                       errors.append)
     role.handle("swarm/r/report/agent/3", encode(Report("agent", 2, "done", "{}")))
     assert [e.kind for e in errors] == ["wrong_sender"] and not role.done_agents
     role.handle("swarm/r/report/agent/2", encode(Report("agent", 2, "done", "{}")))

@@ -11,7 +11,6 @@ import pytest
 from swarm import config
 from swarm.engines import inprocess
 from swarm.errors import RunInterrupted
-from swarm.roles.recorder.recorder import Recorder
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
@@ -19,16 +18,19 @@ PAPER = ROOT / "configs" / "paper.toml"
 
 @pytest.mark.parametrize("at", [0, 1, 700])
 def test_an_interrupt_at_a_tick_writes_the_ticks_before_it(tmp_path, monkeypatch, at):
-    """KeyboardInterrupt raised while tick ``at`` is being recorded (where Ctrl-C can land):
-    ticks 0 .. at-1 are written, marked interrupted, and on_interrupt ran first."""
-    add = Recorder.add
+    """KeyboardInterrupt raised while tick ``at`` is being made (where Ctrl-C can land):
+    ticks 0 .. at-1 are written (the frames not yet sent are flushed to the recorder and the
+    monitor), marked interrupted, and on_interrupt ran first."""
+    from world.world import World
 
-    def add_until(self, frame):
-        if frame.tick == at:
+    step = World.step
+
+    def step_until(self, k, *args, **kwargs):
+        if k == at:
             raise KeyboardInterrupt
-        add(self, frame)
+        return step(self, k, *args, **kwargs)
 
-    monkeypatch.setattr(Recorder, "add", add_until)
+    monkeypatch.setattr(World, "step", step_until)
     calls = []
     cfg = config.load(PAPER, ["run.duration=1.0"])
     with pytest.raises(RunInterrupted) as stop:
@@ -37,13 +39,13 @@ def test_an_interrupt_at_a_tick_writes_the_ticks_before_it(tmp_path, monkeypatch
     s = stop.value.summary
     assert s == json.loads((tmp_path / "summary.json").read_text())
     assert s["interrupted"] is True and s["ticks"] == at and s["ticks_expected"] == 1001
-    assert s["monitor"]["ticks_checked"] == at  # the monitor saw the frame after the recorder
+    assert s["monitor"]["ticks_checked"] == at  # the monitor saw every frame recorded
     with np.load(tmp_path / "trajectory.npz") as z:
         assert z["p"].shape == (at, 4, 3)
     if at:  # the same ticks as a run that was not interrupted
         whole = tmp_path / "whole"
         whole.mkdir()
-        monkeypatch.setattr(Recorder, "add", add)
+        monkeypatch.setattr(World, "step", step)
         inprocess.run(cfg, whole)
         with np.load(tmp_path / "trajectory.npz") as z, np.load(whole / "trajectory.npz") as w:
             np.testing.assert_array_equal(z["p"], w["p"][:at])

@@ -14,6 +14,7 @@ import pytest
 
 from cli_checks import one_line, swarm
 from swarm import config
+from swarm.bus.endpoints import split_endpoint
 from swarm.bus import security
 from swarm.engines.processes import topology
 from swarm.bus.zenoh_bus import free_port, free_ports
@@ -155,7 +156,7 @@ def test_concurrent_supervisors_never_share_a_port(tmp_path) -> None:
     ("tcp/host-a", ("tcp", "host-a", "")),
 ])
 def test_split_endpoint(endpoint: str, want: tuple) -> None:
-    assert topology.split_endpoint(endpoint) == want
+    assert split_endpoint(endpoint) == want
 
 
 def test_sparse_plan_on_ipv6_loopback() -> None:

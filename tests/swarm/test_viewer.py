@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from swarm.bus.memory import MemoryBus, MemoryNetwork
+
 from cli_checks import group_alive, run_main
 from swarm import config as config_mod
 from swarm.apps.cli import bare_view
@@ -99,7 +101,7 @@ def test_viewer_samples_frames_and_logs_them_in_order() -> None:
     s = scenario("run.duration=0.2")  # 201 ticks, a sample every 33
     scene = FakeScene()
     errors: list[WireError] = []
-    role = ViewerRole(s, "r", scene, errors.append)
+    role = ViewerRole(s, MemoryBus(MemoryNetwork()), "r", scene, errors.append)
     key = keys.frame("r")
     for tick in range(0, s.ticks, 32):
         role.handle(key, frames(s, tick, min(32, s.ticks - tick)))
@@ -107,14 +109,14 @@ def test_viewer_samples_frames_and_logs_them_in_order() -> None:
             pass
     assert role.done and not errors
     assert scene.samples == [0, 33, 66, 99, 132, 165, 198, 200]
-    assert role.stats()["samples_dropped"] == 0
-    assert role.stats()["ticks_seen"] == s.ticks
+    assert role.stats()["view"]["samples_dropped"] == 0
+    assert role.stats()["view"]["ticks_seen"] == s.ticks
 
 
 def test_viewer_drops_the_oldest_samples_it_cannot_log_and_counts_them() -> None:
     s = scenario("run.duration=1.0", "view.rate=120")  # stride 8: 126 samples
     scene = FakeScene()
-    role = ViewerRole(s, "r", scene, lambda err: None, queue=10)
+    role = ViewerRole(s, MemoryBus(MemoryNetwork()), "r", scene, lambda err: None, queue=10)
     key = keys.frame("r")
     for tick in range(0, s.ticks, 32):  # the whole run arrives before a single log
         role.handle(key, frames(s, tick, min(32, s.ticks - tick)))
@@ -124,7 +126,7 @@ def test_viewer_drops_the_oldest_samples_it_cannot_log_and_counts_them() -> None
     while role.pump():
         pass
     assert scene.samples == expected[-10:]  # the newest ones are kept
-    assert role.stats()["samples_dropped"] + role.stats()["samples_logged"] == len(expected)
+    assert role.stats()["view"]["samples_dropped"] + role.stats()["view"]["samples_logged"] == len(expected)
     assert QUEUE >= 10
 
 
@@ -132,7 +134,7 @@ def test_viewer_refuses_what_does_not_follow_and_counts_it() -> None:
     s = scenario("run.duration=0.2")
     scene = FakeScene()
     errors: list[WireError] = []
-    role = ViewerRole(s, "r", scene, errors.append)
+    role = ViewerRole(s, MemoryBus(MemoryNetwork()), "r", scene, errors.append)
     key = keys.frame("r")
     role.handle(key, frames(s, 32, 4))  # not the first ticks
     role.handle(key, b"\x93garbage")

@@ -4,7 +4,6 @@ supervisor's run."""
 from __future__ import annotations
 
 import signal
-import socket
 from pathlib import Path
 
 from swarm import config as config_mod
@@ -25,7 +24,7 @@ class Processes(Engine):
         MAX_AGENTS, "; the in-process engine runs it: --engine inprocess (lockstep only)")
 
     def _check(self, cfg: dict, options: RunOptions) -> None:
-        from swarm.bus import security
+        from swarm.bus import endpoints, security
         from swarm.engines.processes import topology
         from swarm.engines.processes.supervisor import parse_external
 
@@ -55,10 +54,14 @@ class Processes(Engine):
                                                  *cfg["transport"]["connect"]])
         if problem:
             raise Refused(problem)
-        check_listen("--listen", options.listen)
-        check_listen("transport.listen", cfg["transport"]["listen"])
-        check_dial("--connect" if options.connect else "transport.connect",
-                   options.connect or cfg["transport"]["connect"], options.listen)
+        problem = (endpoints.listen_problem("--listen", options.listen)
+                   or endpoints.listen_problem("transport.listen", cfg["transport"]["listen"])
+                   or endpoints.dial_problem("--connect" if options.connect
+                                             else "transport.connect",
+                                             options.connect or cfg["transport"]["connect"],
+                                             options.listen))
+        if problem:
+            raise Refused(problem)
 
     def _run(self, cfg: dict, out: Path, options: RunOptions) -> Outcome:
         from swarm.engines.processes import supervisor
@@ -83,42 +86,6 @@ class Processes(Engine):
         elif code:
             code = FAILED
         return Outcome(summary, code)
-
-
-def check_listen(option: str, endpoints) -> None:
-    """Refused unless every tcp/udp/tls/quic endpoint to listen on can be bound now: its host
-    resolves to an address of this machine and its port is free (a probe, closed at once)."""
-    from swarm.engines.processes.topology import split_endpoint
-
-    for ep in endpoints:
-        proto, host, port = split_endpoint(ep)
-        if proto not in ("tcp", "udp", "tls", "quic"):
-            continue
-        kind = socket.SOCK_DGRAM if proto in ("udp", "quic") else socket.SOCK_STREAM
-        try:
-            family, kind, _, _, address = socket.getaddrinfo(host.strip("[]"), int(port),
-                                                             type=kind)[0]
-        except (socket.gaierror, UnicodeError) as exc:
-            raise Refused(f"{option}: cannot resolve the host of {config_mod.clip(repr(ep))} "
-                          f"({getattr(exc, 'strerror', None) or exc})") from None
-        try:
-            with socket.socket(family, kind) as probe:
-                probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                probe.bind(address)
-        except OSError as exc:
-            raise Refused(f"{option}: cannot listen on {config_mod.clip(repr(ep))} "
-                          f"({exc.strerror})") from None
-
-
-def check_dial(option: str, endpoints, listen) -> None:
-    """Refused unless something answers at every endpoint to dial (a probe, see
-    zenoh_bus.unreachable; this process's own ``listen`` endpoints aside)."""
-    from swarm.bus import zenoh_bus
-
-    for ep in endpoints:
-        problem = None if ep in listen else zenoh_bus.unreachable(ep, zenoh_bus.DIAL_WAIT)
-        if problem:
-            raise Refused(f"{option}: {problem}")
 
 
 ENGINE = Processes()

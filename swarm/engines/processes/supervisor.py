@@ -29,6 +29,7 @@ from swarm.errors import first_divergence
 from swarm import law as user_law
 from swarm.wire import keys
 from swarm.bus import security
+from swarm.bus.endpoints import split_endpoint
 from swarm.engines.processes import topology
 from swarm.bus.zenoh_bus import ZenohBus, free_port
 from swarm.files import claim
@@ -143,7 +144,7 @@ def child_listen(hub: list[str], configured: list[str]) -> list[str]:
         return list(configured)
     out = []
     for ep in hub:
-        proto, host, _ = topology.split_endpoint(ep)
+        proto, host, _ = split_endpoint(ep)
         if proto in ("tcp", "udp", "tls", "quic") and host:
             out.append(f"{proto}/{host}:0")
     return out or ["tcp/127.0.0.1:0"]

@@ -33,6 +33,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from swarm.bus.endpoints import split_endpoint
 from swarm.bus.zenoh_bus import free_ports
 
 Name = tuple[str, int]  # (role, id): ("world", 0), ("agent", 3), ...
@@ -40,14 +41,6 @@ Name = tuple[str, int]  # (role, id): ("world", 0), ("agent", 3), ...
 #: Dial again after 20 ms, then back off to 200 ms: a process may dial a peer that is still
 #: starting (Zenoh's default is 1 s, which would add a second to the start-up).
 RETRY = "#retry_period_init_ms=20;retry_period_max_ms=200"
-
-
-def split_endpoint(endpoint: str) -> tuple[str, str, str]:
-    """``"tcp/127.0.0.1:7447#options"`` -> ``("tcp", "127.0.0.1", "7447")``; the port is ""
-    when the endpoint has none."""
-    proto, _, rest = endpoint.split("#")[0].partition("/")
-    host, sep, port = rest.rpartition(":")
-    return (proto, host, port) if sep else (proto, rest, "")
 
 
 #: Ports picked by a supervisor are kept from every other supervisor on this machine for this

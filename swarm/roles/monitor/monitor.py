@@ -8,32 +8,38 @@ a bus's items (frames, the agents' reports and presence) and publishes its alert
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Callable
 
+from swarm.bus import Bus
+from swarm.runtime.drive import Acks
 from swarm.safety import Alert, SafetyMonitor
 from swarm.scenario import Scenario
 from swarm.wire import keys
 from swarm.wire.bodies import report_body
-from swarm.wire.codec import decode, end_tick, next_frames
-from swarm.wire.messages import Report, WireError
+from swarm.wire.codec import end_tick, next_frames, receive
+from swarm.wire.messages import Payload, Report, WireError
 from swarm.wire.protocol import LOSS_GRACE
 
 
 class MonitorRole:
-    """A SafetyMonitor fed from a bus's items: the world's frames, the agents' reports and their
-    liveliness. An agent whose token vanishes is gone unless its 'done' report shows up within
-    LOSS_GRACE (presence and reports travel apart; in lockstep agents leave at the end).
-    ``on_alert`` receives every alert, ``on_presence`` every gone/back record, ``on_wire_error``
-    every message dropped."""
+    """A SafetyMonitor fed from a bus: the world's frames, the agents' reports and their
+    liveliness; its alerts go out on the alerts key. An agent whose token vanishes is gone
+    unless its 'done' report shows up within LOSS_GRACE (presence and reports travel apart; in
+    lockstep agents leave at the end). ``on_alert`` receives every alert too, ``on_presence``
+    every gone/back record, ``on_wire_error`` every message dropped; ``acks``: it acknowledges
+    the frames it took (lockstep over Zenoh, drive.Acks); ``safety``: the SafetyMonitor to
+    keep (default a fresh one)."""
 
-    def __init__(self, scenario: Scenario, run_id: str,
-                 on_alert: Callable[[Alert], None],
-                 on_presence: Callable[[dict], None],
-                 on_wire_error: Callable[[WireError], None],
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(self, scenario: Scenario, bus: Bus, run_id: str,
+                 on_alert: Callable[[Alert], None] = lambda alert: None,
+                 on_presence: Callable[[dict], None] = lambda rec: None,
+                 on_wire_error: Callable[[WireError], None] = lambda err: None,
+                 acks: bool = False, clock: Callable[[], float] = time.monotonic,
+                 safety: SafetyMonitor | None = None):
         self.s = scenario
-        self.mon = SafetyMonitor(scenario.parent, scenario.cfg["controller"]["r"])
+        self.mon = safety or SafetyMonitor(scenario.parent, scenario.cfg["controller"]["r"])
         self.on_alert, self.on_presence, self.on_wire_error = on_alert, on_presence, \
             on_wire_error
         self.clock = clock
@@ -46,15 +52,21 @@ class MonitorRole:
         self.ended_at: int | None = None  # the world's 'end' before the run's last tick
         self.suspects: dict[int, float] = {}  # agent id -> when its token vanished
         self.done_agents: set[int] = set()
+        self.inbox = bus.inbox([self.frame_key, keys.report(run_id, "agent", "*")])
+        # The agents' presence is watched from the first moment: an agent that dies in the
+        # run's first moments is seen going.
+        bus.watch(keys.alive(run_id, "agent", "*"), self.inbox)
+        self.pub_alert = bus.publisher(keys.alerts(run_id))
+        self.acks = Acks(bus, run_id, "monitor", acks and not self.realtime)
 
     @property
     def done(self) -> bool:
         return self.next_tick >= (self.s.ticks if self.ended_at is None else self.ended_at)
 
-    def handle(self, key: str, payload: bytes | str) -> None:
+    def handle(self, key: str, payload: Payload) -> None:
         """One inbox item: a liveliness event (payload 'put' / 'delete'), a report or frames."""
         if isinstance(payload, str):
-            self._presence(key, payload)
+            self.presence(key, payload)
         elif key.startswith(self.report_prefix):
             self._report(key, payload)
         elif key == self.frame_key:
@@ -62,7 +74,7 @@ class MonitorRole:
         else:
             self.on_wire_error(WireError("unexpected_key", key))
 
-    def _presence(self, key: str, what: str) -> None:
+    def presence(self, key: str, what: str) -> None:
         ident = key[len(self.alive_prefix):] if key.startswith(self.alive_prefix) else ""
         if not ident.isdigit() or not 1 <= int(ident) <= self.s.n:
             return  # not an agent of this run
@@ -79,7 +91,7 @@ class MonitorRole:
         that is not an agent's of this run, comes on another agent's key, or whose body does
         not follow its schema (swarm.wire.bodies), is dropped and counted."""
         try:
-            rep = decode(payload, Report)
+            rep = receive(payload, Report)
             if rep.role != "agent" or not 1 <= rep.ident <= self.s.n \
                     or key != self.report_prefix + str(rep.ident):
                 raise WireError("wrong_sender", f"a report of {rep.role[:40]} {rep.ident} on "
@@ -105,15 +117,21 @@ class MonitorRole:
         self.missing += batch.tick - self.next_tick
         self.next_tick = batch.tick + batch.count
         for alert in self.mon.check_frames(batch):
+            self.pub_alert(json.dumps(alert.as_dict()).encode())
             self.on_alert(alert)
+
+    def progress(self) -> bool:
+        """Acknowledge the frames taken; record the agents gone (check_suspects)."""
+        self.acks(self.next_tick)
+        self.check_suspects()
+        return False
+
+    def stats(self) -> dict:
+        return {"monitor": self.live()}
 
     def live(self) -> dict:
         """What this monitor saw (summary.json's ``monitor``)."""
-        out = self.mon.live()
-        out["frames_missing"] = self.missing
-        if self.ended_at is not None:
-            out["ended_at"] = self.ended_at
-        return out
+        return self.mon.live(self.missing, self.ended_at)
 
     def check_suspects(self) -> None:
         """Record as gone the agents whose token vanished LOSS_GRACE ago without 'done'."""

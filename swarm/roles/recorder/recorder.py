@@ -9,15 +9,17 @@ trajectory up to its last tick: :func:`read_journal` turns it back into arrays.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import msgpack
 import numpy as np
 
 from swarm import config as config_mod
 from swarm.files import claim
-from swarm.wire.codec import decode
-from swarm.wire.messages import MAX_MESSAGE_BYTES, Frame, Frames, WireError
+from swarm.runtime.drive import Acks
+from swarm.wire import keys
+from swarm.wire.codec import decode, end_tick, next_frames
+from swarm.wire.messages import MAX_MESSAGE_BYTES, Frame, Frames, Payload, WireError
 from swarm import safety, strict_json
 from swarm.metrics import edge_gaps, summarize
 from swarm.scenario import Scenario
@@ -51,6 +53,27 @@ class Recorder:
         self.u[k] = np.reshape(frame.u, (n, 3))
         self.seen[k] = True
         self.count += 1
+
+    def add_frames(self, frames: Frames) -> None:
+        """A checked batch of frames (swarm.wire.codec.next_frames), as add() of each."""
+        k, c, n = frames.tick, frames.count, self.s.n
+        if 0 <= k and k + c <= self.s.ticks and not self.seen[k:k + c].any():
+            self.t[k:k + c] = frames.t
+            self.p[k:k + c] = np.reshape(frames.p, (c, n, 3))
+            self.v[k:k + c] = np.reshape(frames.v, (c, n, 3))
+            self.u[k:k + c] = np.reshape(frames.u, (c, n, 3))
+            self.seen[k:k + c] = True
+            self.count += c
+        else:  # out of range or repeated ticks: each as add() takes it
+            for frame in frames.split():
+                self.add(frame)
+
+    def take(self, payload: Payload, frames: Frames) -> None:
+        """RecorderRole's sink in process: the frames into the arrays."""
+        self.add_frames(frames)
+
+    def flush(self) -> None:
+        """(Nothing is buffered.)"""
 
     @property
     def recorded(self) -> int:
@@ -96,6 +119,67 @@ class Recorder:
         summary["config"] = self.s.cfg
         write_summary(out, summary)
         return summary
+
+
+class Journal:
+    """RecorderRole's sink in a process of its own: each Frames message appended to
+    ``out/frames.msgpack`` as it came (checked), flushed once per batch of messages; the
+    supervisor turns it into trajectory.npz (read_journal)."""
+
+    def __init__(self, out: Path):
+        self.file = open(claim(out / JOURNAL), "ab")
+
+    def take(self, payload: Payload, frames: Frames) -> None:
+        self.file.write(payload)
+
+    def flush(self) -> None:
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+class RecorderRole:
+    """Every frame the world publishes, into a sink (Journal or Recorder), in tick order.
+    Realtime may skip ticks (the world drops what a consumer cannot take): they are counted
+    missing. ``acks``: it acknowledges the frames it took (lockstep over Zenoh)."""
+
+    def __init__(self, scenario: Scenario, bus: Any, run_id: str, sink: Journal | Recorder,
+                 on_wire_error: Callable[[WireError], None] = lambda err: None,
+                 acks: bool = False):
+        self.s, self.sink, self.on_wire_error = scenario, sink, on_wire_error
+        self.realtime = scenario.cfg["run"]["mode"] == "realtime"
+        self.inbox = bus.inbox([keys.frame(run_id)])
+        self.acks = Acks(bus, run_id, "recorder", acks and not self.realtime)
+        self.written = 0  # ticks taken, or skipped (counted in missing)
+        self.missing = 0
+        self.ended = scenario.ticks  # the world's 'end', where it ended the run early
+
+    @property
+    def done(self) -> bool:
+        return self.written >= self.ended
+
+    def handle(self, key: str, payload: Payload) -> None:
+        try:
+            end = end_tick(payload)
+            if end is not None:
+                self.ended = end
+                return
+            frames = next_frames(payload, self.written, self.s.n, gaps=self.realtime)
+        except WireError as err:
+            self.on_wire_error(err)
+            return
+        self.missing += frames.tick - self.written
+        self.sink.take(payload, frames)
+        self.written = frames.tick + frames.count
+
+    def progress(self) -> bool:
+        self.sink.flush()
+        self.acks(self.written)
+        return False
+
+    def stats(self) -> dict:
+        return {"frames_written": self.written - self.missing, "frames_missing": self.missing}
 
 
 def write_summary(out: Path, summary: dict) -> None:
@@ -154,6 +238,5 @@ def read_journal(path: Path, scenario: Scenario, buffer_bytes: int = 2 * MAX_MES
                                      f"journal (record {k} is not a batch of frames"
                                      f"{why})") from None
                 break
-            for frame in frames.split():
-                rec.add(frame)
+            rec.add_frames(frames)
     return rec

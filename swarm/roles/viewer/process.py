@@ -7,61 +7,40 @@ import os
 import sys
 
 from swarm import config as config_mod
-from swarm.bus.security import zenoh_settings
-from swarm.bus.zenoh_bus import ZenohBus
 from swarm.roles.viewer.viewer import Scene, ViewerRole, close_stream, open_stream
-from swarm.runtime.node import POLL, Node, Stop
-from swarm.scenario import Scenario
-from swarm.wire import codec, keys
-from swarm.wire.codec import encode
+from swarm.runtime.process import Context, Hosting
+from swarm.wire import keys
 
 
-def main(cfg: dict, run_id: str, listen: list[str], connect: list[str], holder: list,
-         url: str, wire_timeout: float = 60.0) -> dict:
-    """Stream the run to the Rerun gRPC proxy at ``url`` until its last tick or a stop;
-    returns what was logged and dropped."""
-    scenario = Scenario.from_config(cfg)
-    rec = open_stream(run_id, url=url)
-    stopped = None
-    with ZenohBus(listen=listen, connect=connect,
-                  extra=zenoh_settings(cfg, "viewer", 0)) as bus:
-        node = Node(bus, run_id, "viewer", 0, cfg)
-        holder.append(node)
-        inbox = bus.inbox([keys.frame(run_id), keys.alerts(run_id)])
-        scene = Scene(scenario, rec)
-        scene.setup(config_mod.dumps(cfg))
-        role = ViewerRole(scenario, run_id, scene, node.wire_errors)
-        early = node.wire(inbox, {}, {keys.frame(run_id)}, wire_timeout)
+class ViewerHosting(Hosting):
+    role = "viewer"
+
+    def open(self, ctx: Context):
+        assert ctx.args.view_url is not None
+        rec = open_stream(ctx.args.run_id, url=ctx.args.view_url)
+        scene = Scene(ctx.scenario, rec)
+        scene.setup(config_mod.dumps(ctx.cfg))
+        role = ViewerRole(ctx.scenario, ctx.bus, ctx.args.run_id, scene, ctx.node.wire_errors,
+                          acks=True)
+        return role, {}, {keys.frame(ctx.args.run_id)}, set()
+
+    def run(self, ctx: Context, role: ViewerRole) -> dict:
         started = os.times()
         try:
-            for item in early:
-                role.handle(*item)
-            ack = None if role.realtime else bus.publisher(keys.ack(run_id, "viewer"))
-            while not role.done:
-                # block only when nothing is left to log: frames first, then one sample
-                item = inbox.get_nowait() if role.pending else inbox.get(timeout=POLL)
-                took = role.ticks_seen
-                while item is not None:
-                    role.handle(*item)
-                    item = inbox.get_nowait()
-                if ack is not None and role.ticks_seen > took:
-                    ack(encode(codec.ack(role.ticks_seen)))
-                role.pump()
-                node.poll_control()
-        except Stop as why:
-            stopped = str(why)
-        lost = close_stream(rec)
+            stats = super().run(ctx, role)
+        finally:
+            lost = close_stream(role.scene.rec)
+        view = stats["view"]
+        if "stopped" in stats:
+            view["stopped"] = stats.pop("stopped")
         if lost:
             print(f"[viewer] the Rerun viewer went away: {lost}", file=sys.stderr, flush=True)
-        stats = role.stats()
-        if lost:
-            stats["sink_error"] = lost
+            view["sink_error"] = lost
         times = os.times()
         # this process's CPU time in all, and from the start of the run on
-        stats["cpu_s"] = round(times.user + times.system, 3)
-        stats["cpu_run_s"] = round(times.user + times.system - started.user - started.system, 3)
-        if stopped:
-            stats["stopped"] = stopped
-        report = {"view": stats, "wire_errors": node.wire_errors.counts}
-        node.report("done", report)
-        return report
+        view["cpu_s"] = round(times.user + times.system, 3)
+        view["cpu_run_s"] = round(times.user + times.system - started.user - started.system, 3)
+        return stats
+
+
+HOSTING = ViewerHosting()

@@ -26,10 +26,11 @@ from typing import Any, Callable
 import numpy as np
 
 from swarm.metrics import edge_gaps
+from swarm.runtime.drive import Acks
 from swarm.scenario import Scenario
 from swarm.wire import keys
 from swarm.wire.codec import end_tick, next_frames
-from swarm.wire.messages import WireError
+from swarm.wire.messages import Payload, WireError
 
 #: Samples waiting to be logged, at most; past it the oldest is dropped (and counted).
 QUEUE = 64
@@ -252,8 +253,9 @@ class ViewerRole:
     queued, the oldest dropped past ``queue``) and the monitor's alerts. ``pump()`` logs one
     queued sample; the process calls it whenever its inbox is empty."""
 
-    def __init__(self, scenario: Scenario, run_id: str, scene: Scene,
-                 on_wire_error: Callable[[WireError], None], queue: int = QUEUE):
+    def __init__(self, scenario: Scenario, bus: Any, run_id: str, scene: Scene,
+                 on_wire_error: Callable[[WireError], None] = lambda err: None,
+                 queue: int = QUEUE, acks: bool = False):
         self.s = scenario
         self.scene = scene
         self.on_wire_error = on_wire_error
@@ -267,15 +269,15 @@ class ViewerRole:
         self.alerts = 0
         self.frame_key = keys.frame(run_id)
         self.alert_key = keys.alerts(run_id)
+        self.inbox = bus.inbox([self.frame_key, self.alert_key])
+        self.acks = Acks(bus, run_id, "viewer", acks and not self.realtime)
 
     @property
     def done(self) -> bool:
         end = self.s.ticks if self.ended_at is None else self.ended_at
         return self.ticks_seen >= end and not self.pending
 
-    def handle(self, key: str, payload: bytes | str) -> None:
-        if not isinstance(payload, bytes):
-            return  # no liveliness is watched; nothing to do with one
+    def handle(self, key: str, payload: Payload) -> None:
         if key == self.frame_key:
             self._frames(payload)
         elif key == self.alert_key:
@@ -288,7 +290,7 @@ class ViewerRole:
         else:
             self.on_wire_error(WireError("unexpected_key", key[:80]))
 
-    def _frames(self, payload: bytes) -> None:
+    def _frames(self, payload: Payload) -> None:
         try:
             end = end_tick(payload)
             if end is not None:
@@ -316,20 +318,16 @@ class ViewerRole:
             self.dropped += 1
         self.pending.append((tick, t, p, v, u))
 
-    def frame(self, frame: Any) -> None:
-        """One tick handed over in process (a Frame): sampled, and logged at once (a caller
-        that logs synchronously never falls behind)."""
-        if sampled(frame.tick, 1, self.every, self.s.ticks):
-            n = self.s.n
-            self.add(frame.tick, frame.t, np.reshape(frame.p, (n, 3)),
-                     np.reshape(frame.v, (n, 3)), np.reshape(frame.u, (n, 3)))
-            self.pump()
-        self.ticks_seen = max(self.ticks_seen, frame.tick + 1)
-
     def alert(self, body: dict) -> None:
         """A monitor alert ({kind, ids, t, tick, value}), logged at once (they are rare)."""
         self.scene.alert(body)
         self.alerts += 1
+
+    def progress(self) -> bool:
+        """Acknowledge the frames taken and log one queued sample; True if more are queued."""
+        self.acks(self.ticks_seen)
+        self.pump()
+        return bool(self.pending)
 
     def pump(self) -> bool:
         """Log the oldest queued sample; False if there was none."""
@@ -339,6 +337,7 @@ class ViewerRole:
         return True
 
     def stats(self) -> dict:
-        return {"rate": self.s.cfg["view"]["rate"], "stride_ticks": self.every,
-                "ticks_seen": self.ticks_seen, "samples_logged": self.scene.logged,
-                "samples_dropped": self.dropped, "alerts_logged": self.alerts}
+        """summary.json's ``view``: what was logged and dropped."""
+        return {"view": {"rate": self.s.cfg["view"]["rate"], "stride_ticks": self.every,
+                         "ticks_seen": self.ticks_seen, "samples_logged": self.scene.logged,
+                         "samples_dropped": self.dropped, "alerts_logged": self.alerts}}
