@@ -19,7 +19,7 @@ import typer
 
 from cli_checks import one_line, swarm
 from swarm import config
-from swarm.apps import cli, new
+from swarm.apps import checks, console, new
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
@@ -37,7 +37,7 @@ PAPER = ROOT / "configs" / "paper.toml"
 def test_more_agents_than_the_processes_engine_is_tested_with(tmp_path: Path) -> None:
     """200 agents timed out wiring after 60 s: beyond the tested size the processes engine
     is refused at once, naming the limit and the in-process engine, which runs it."""
-    n = cli.PROCESSES_MAX_AGENTS + 1
+    n = checks.PROCESSES_MAX_AGENTS + 1
     big = tmp_path / "big.toml"
     big.write_text(tomli_w.dumps(new.make(n, "grid", duration=0.002)))
     sweep_file = tmp_path / "sweep.toml"
@@ -50,7 +50,7 @@ def test_more_agents_than_the_processes_engine_is_tested_with(tmp_path: Path) ->
     with ThreadPoolExecutor(max_workers=len(calls)) as pool:
         refused, refused_sweep, ran = pool.map(lambda c: swarm(*c), calls)
     want = (f"error: agents: {n} agents is more than the processes engine is tested with (at "
-            f"most {cli.PROCESSES_MAX_AGENTS}); the in-process engine runs it: --engine "
+            f"most {checks.PROCESSES_MAX_AGENTS}); the in-process engine runs it: --engine "
             f"inprocess (lockstep only)")
     assert one_line(refused, 2) == want
     assert one_line(refused_sweep, 2) == want
@@ -152,16 +152,16 @@ def test_clip() -> None:
 def test_a_long_line_loses_its_middle(capsys) -> None:
     """The last resort for a value that no check cut (a sweep file's, say)."""
     with pytest.raises(typer.Exit) as exc:
-        cli.fail("head " + "v" * 100_000 + " tail (from --set x)")
+        console.fail("head " + "v" * 100_000 + " tail (from --set x)")
     line = capsys.readouterr().err
     assert exc.value.exit_code == 2 and line.count("\n") == 1
     assert line.startswith("error: head vvv") and line.endswith(" tail (from --set x)\n")
-    assert len(line) <= cli.LINE_MAX + len("error: \n")
+    assert len(line) <= console.LINE_MAX + len("error: \n")
 
 
 def test_a_message_with_newlines_stays_one_line(capsys) -> None:
     with pytest.raises(typer.Exit):
-        cli.fail("first\nsecond", 4)
+        console.fail("first\nsecond", 4)
     assert capsys.readouterr().err == "error: first second\n"
 
 

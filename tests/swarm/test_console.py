@@ -10,7 +10,7 @@ import types
 import numpy as np
 import pytest
 
-from swarm.apps import cli
+from swarm.apps import cli, console
 from swarm.roles.monitor.live import progress_line
 from swarm.safety import SafetyMonitor
 from swarm.roles.monitor.process import describe
@@ -27,7 +27,7 @@ SUMMARY = {
 
 @pytest.mark.parametrize("width", [40, 80, 120, 250])
 def test_final_lines_fit_the_terminal_and_never_cut_a_field(width: int) -> None:
-    lines = cli.summary_lines(SUMMARY, width)
+    lines = console.summary_lines(SUMMARY, width)
     fields = [f for line in lines for f in line.split("  |  ")]
     assert all(len(line) <= width for line in lines if "  |  " in line), lines
     assert not any(line.endswith("|") or line.startswith("|") for line in lines)
@@ -44,14 +44,14 @@ def test_final_lines_count_edge_collisions_apart_from_pairs() -> None:
     s = {**SUMMARY, "verdict": "collided", "collided": True, "collided_edges": ["2", "4"],
          "min_d": {"2": -0.2, "3": 0.1, "4": -0.01},
          "non_neighbour_pairs_inside_r": {"count": 0, "pairs": [], "min_distance": None}}
-    text = "\n".join(cli.summary_lines(s, 80))
+    text = "\n".join(console.summary_lines(s, 80))
     assert text.startswith("COLLISION: 2 of 3 edges reached d_i <= 0")
     assert "non-neighbour" not in text and "min pair distance 0.047 m" in text
 
 
 def test_an_interrupted_run_says_where_and_how_fast() -> None:
     s = {**SUMMARY, "ticks": 8852, "interrupted": True, "ticks_per_second": 1023.0}
-    assert "interrupted at tick 8852 of 20001, 1023 ticks/s" in cli.summary_lines(s, 80)[-1]
+    assert "interrupted at tick 8852 of 20001, 1023 ticks/s" in console.summary_lines(s, 80)[-1]
 
 
 def test_a_failed_run_says_so_and_what_was_recorded_not_a_verdict() -> None:
@@ -59,19 +59,19 @@ def test_a_failed_run_says_so_and_what_was_recorded_not_a_verdict() -> None:
     collision" verdict and no "speed unknown": it says it failed and how far it got."""
     s = {**SUMMARY, "ticks": 11, "ticks_per_second": None,
          "failure": "agent 2's law (x.py:law) raised ZeroDivisionError at tick 20: boom"}
-    lines = cli.summary_lines(s, 80)
+    lines = console.summary_lines(s, 80)
     assert lines == ["FAILED: the run did not finish, 11 of 20001 ticks recorded (no verdict)"]
 
 
 def test_a_realtime_run_prints_its_timing_and_warns_past_one_percent(capsys) -> None:
     late = {**SUMMARY, "late_ticks_fraction": 0.13, "lateness_s": {"p99": 0.257}}
-    cli._print_summary("runs/x", late)
+    console.print_summary("runs/x", late)
     out, err = capsys.readouterr()
     assert "realtime: 13.0 % of ticks late, lateness p99 257 ms" in out
     assert err.strip() == ("warning: 13.0 % of ticks late (over 1 %): real delays added to the "
                            "emulated ones")
     assert len(err.strip()) <= 80
-    cli._print_summary("runs/x", {**late, "late_ticks_fraction": 0.006})
+    console.print_summary("runs/x", {**late, "late_ticks_fraction": 0.006})
     out, err = capsys.readouterr()
     assert "realtime: 0.6 % of ticks late" in out and err == ""
 

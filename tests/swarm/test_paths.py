@@ -26,7 +26,8 @@ import typer
 from cli_checks import one_line, run_main, swarm
 
 from swarm import config, files
-from swarm.apps import cli
+from swarm.apps import outdir, signals
+from swarm.apps.commands import run as run_cmd
 from swarm.roles.recorder.recorder import write_config
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -46,7 +47,7 @@ def up(out: Path, *extra: str, **kwargs) -> subprocess.CompletedProcess:
 def release_locks() -> Iterator[None]:
     """prepare_out() called here holds its folder's lock for the process: let go after."""
     yield
-    cli.release_locks()
+    outdir.release_locks()
 
 
 def in_process_fails(call, capsys) -> tuple[int, str]:
@@ -96,8 +97,8 @@ def test_a_run_id_of_a_role_started_by_hand_is_checked() -> None:
 def test_the_default_folder_is_under_runs_and_fresh(tmp_path, monkeypatch) -> None:
     """Two runs of one name started in the same second got the same folder."""
     monkeypatch.chdir(tmp_path)
-    first = cli.prepare_out(None, {"run": {"name": "paper"}})
-    second = cli.prepare_out(None, {"run": {"name": "paper"}})
+    first = outdir.prepare_out(None, {"run": {"name": "paper"}})
+    second = outdir.prepare_out(None, {"run": {"name": "paper"}})
     assert first != second and first.parent == second.parent == Path("runs")
     assert first.name.startswith("paper-") and second.name.startswith(first.name)
 
@@ -111,17 +112,17 @@ def written(path: Path, data: bytes = b"recorded") -> Path:
     return path
 
 
-@pytest.mark.parametrize("name", cli.RUN_FILES)
+@pytest.mark.parametrize("name", outdir.RUN_FILES)
 def test_a_folder_holding_a_run_is_refused(tmp_path, capsys, name: str) -> None:
     written(tmp_path / name)
-    code, err = in_process_fails(lambda: cli.prepare_out(tmp_path, None), capsys)
+    code, err = in_process_fails(lambda: outdir.prepare_out(tmp_path, None), capsys)
     assert code == 2
     assert err == (f"error: --out {tmp_path}: holds a run already ({name}); use --force to "
                    f"replace it, or choose another --out")
     assert (tmp_path / name).read_bytes() == b"recorded"  # nothing lost
 
 
-@pytest.mark.parametrize("name", cli.RUN_FILES)
+@pytest.mark.parametrize("name", outdir.RUN_FILES)
 @pytest.mark.parametrize("force", [False, True])
 def test_a_users_file_of_a_runs_name_is_refused_even_with_force(tmp_path, capsys, name: str,
                                                                  force: bool) -> None:
@@ -129,7 +130,7 @@ def test_a_users_file_of_a_runs_name_is_refused_even_with_force(tmp_path, capsys
     named summary.json) was replaced by the run, or removed by --force."""
     (tmp_path / name).write_bytes(b"mine")
     written(tmp_path / ("errors.png" if name != "errors.png" else "summary.json"))
-    code, err = in_process_fails(lambda: cli.prepare_out(tmp_path, None, force=force), capsys)
+    code, err = in_process_fails(lambda: outdir.prepare_out(tmp_path, None, force=force), capsys)
     assert code == 2
     assert err == (f"error: --out {tmp_path}: {tmp_path / name} is not a file swarm wrote and "
                    f"a run would replace it; move it away or choose another --out")
@@ -140,13 +141,13 @@ def test_a_users_file_of_a_runs_name_is_refused_even_with_force(tmp_path, capsys
 def test_force_removes_every_file_swarm_wrote_and_nothing_else(tmp_path) -> None:
     """An old run's animation.gif and *-vs-*.png (swarm plot) were left beside the new run's
     files: --force removes every file swarm wrote in the folder, and keeps a user's files."""
-    for name in [*cli.RUN_FILES, "animation.gif", "errors-vs-nominal.png"]:
+    for name in [*outdir.RUN_FILES, "animation.gif", "errors-vs-nominal.png"]:
         written(tmp_path / name)
     for name in ["notes.txt", "errors-vs-mine.png", "animation-2.gif"]:
         (tmp_path / name).write_text("mine")
-    assert cli.prepare_out(tmp_path, None, force=True) == tmp_path
+    assert outdir.prepare_out(tmp_path, None, force=True) == tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        [cli.LOCK_FILE, "notes.txt", "errors-vs-mine.png", "animation-2.gif"])
+        [outdir.LOCK_FILE, "notes.txt", "errors-vs-mine.png", "animation-2.gif"])
     assert files.listed(tmp_path) == set()
 
 
@@ -154,21 +155,21 @@ def test_an_empty_folder_or_one_of_other_files_is_fine(tmp_path) -> None:
     (tmp_path / "empty").mkdir()
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("mine")
-    assert cli.prepare_out(tmp_path / "empty", None) == tmp_path / "empty"
-    assert cli.prepare_out(tmp_path / "other", None) == tmp_path / "other"
+    assert outdir.prepare_out(tmp_path / "empty", None) == tmp_path / "empty"
+    assert outdir.prepare_out(tmp_path / "other", None) == tmp_path / "other"
     assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
 
 
 def test_a_prepared_folder_holding_only_the_config_being_run_is_fine(tmp_path, capsys) -> None:
     """What swarm sweep's processes engine does: write DIR/config.toml, swarm up it into DIR."""
     write_config(tmp_path, config.load(PAPER))
-    assert cli.prepare_out(tmp_path, None, config=tmp_path / "config.toml") == tmp_path
-    cli.release_locks()
-    code, _ = in_process_fails(lambda: cli.prepare_out(tmp_path, None, config=PAPER), capsys)
+    assert outdir.prepare_out(tmp_path, None, config=tmp_path / "config.toml") == tmp_path
+    outdir.release_locks()
+    code, _ = in_process_fails(lambda: outdir.prepare_out(tmp_path, None, config=PAPER), capsys)
     assert code == 2  # another config into a folder holding one: refused
     written(tmp_path / "summary.json", b"{}")  # and once it holds results, refused too
     code, _ = in_process_fails(
-        lambda: cli.prepare_out(tmp_path, None, config=tmp_path / "config.toml"), capsys)
+        lambda: outdir.prepare_out(tmp_path, None, config=tmp_path / "config.toml"), capsys)
     assert code == 2
 
 
@@ -190,7 +191,7 @@ def test_a_users_config_run_into_its_own_folder_is_refused(tmp_path: Path) -> No
 
 def test_out_that_is_a_file(tmp_path, capsys) -> None:
     (tmp_path / "f").write_text("")
-    code, err = in_process_fails(lambda: cli.prepare_out(tmp_path / "f", None), capsys)
+    code, err = in_process_fails(lambda: outdir.prepare_out(tmp_path / "f", None), capsys)
     assert code == 2 and "expected a directory, found a file" in err
 
 
@@ -199,7 +200,7 @@ def test_cli_refuses_a_run_directory_and_force_replaces_it(tmp_path: Path) -> No
     out = tmp_path / "run"
     assert up(out).returncode == 0
     recorded = lambda: {p.name: p.read_bytes() for p in out.iterdir()  # noqa: E731
-                        if p.name != cli.LOCK_FILE}
+                        if p.name != outdir.LOCK_FILE}
     before = recorded()
     again = up(out, "--set", "controller.barrier=none")
     one_line(again, 2, f"--out {out}: holds a run already (config.toml, summary.json, "
@@ -219,7 +220,7 @@ def test_cli_refuses_a_run_directory_and_force_replaces_it(tmp_path: Path) -> No
 def held(folder: Path) -> Iterator[None]:
     """Hold ``folder``'s lock as a running swarm up does."""
     folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / cli.LOCK_FILE, "a+") as lock:
+    with open(folder / outdir.LOCK_FILE, "a+") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         lock.truncate(0)
         lock.write("4242\n")
@@ -239,7 +240,7 @@ def test_a_folder_in_use_is_refused(tmp_path: Path) -> None:
     one_line(procs[0], 2, f"--out {out}: another swarm process (pid 4242) is using this "
                           f"folder; wait for it to end or choose another --out")
     one_line(procs[1], 2, f"--out {out}: another swarm process (pid 4242)")
-    assert sorted(p.name for p in out.iterdir()) == [cli.LOCK_FILE]  # nothing written
+    assert sorted(p.name for p in out.iterdir()) == [outdir.LOCK_FILE]  # nothing written
 
 
 @pytest.mark.slow
@@ -261,7 +262,7 @@ def test_two_runs_started_at_once_never_share_a_folder(tmp_path: Path) -> None:
         first.send_signal(signal.SIGINT)
         _, err = first.communicate(timeout=60)
     assert first.returncode == 130, err
-    assert not (out / cli.LOCK_FILE).exists()  # Ctrl-C: the folder is free, and looks it
+    assert not (out / outdir.LOCK_FILE).exists()  # Ctrl-C: the folder is free, and looks it
 
 
 def _ends_by(proc: subprocess.Popen, ready, signum: int) -> int:
@@ -293,7 +294,7 @@ def test_the_lock_goes_after_ctrl_c_of_a_processes_run_and_sigterm_of_a_sweep(tm
     started = lambda: (out / "events.jsonl").exists() and (  # noqa: E731
         '"started"' in (out / "events.jsonl").read_text())
     assert _ends_by(run, started, signal.SIGINT) == 130
-    assert (out / "summary.json").is_file() and not (out / cli.LOCK_FILE).exists()
+    assert (out / "summary.json").is_file() and not (out / outdir.LOCK_FILE).exists()
     sweep_file = tmp_path / "sweep.toml"
     sweep_file.write_text(f'base = "{PAPER}"\nduration = 60\n[grid]\n"run.seed" = [1, 2]\n')
     folder = tmp_path / "sweep"
@@ -303,7 +304,7 @@ def test_the_lock_goes_after_ctrl_c_of_a_processes_run_and_sigterm_of_a_sweep(tm
                              start_new_session=True)
     assert _ends_by(sweep, lambda: (folder / "runs").is_dir() and any(
         (d / "config.toml").exists() for d in (folder / "runs").iterdir()), signal.SIGTERM) == 143
-    assert (folder / "sweep.toml").is_file() and not (folder / cli.LOCK_FILE).exists()
+    assert (folder / "sweep.toml").is_file() and not (folder / outdir.LOCK_FILE).exists()
 
 
 def test_the_lock_is_removed_however_the_command_ends(tmp_path, monkeypatch) -> None:
@@ -319,20 +320,20 @@ def test_the_lock_is_removed_however_the_command_ends(tmp_path, monkeypatch) -> 
     def run(cfg, directory, **kwargs):
         end = ends[code]
         if code == 143:
-            cli._terminated.append(signal.SIGTERM)
+            signals.terminated.append(signal.SIGTERM)
         if isinstance(end, BaseException):
             raise end
         return end(cfg, directory, **kwargs)
 
     monkeypatch.setattr(inprocess, "run", run)
-    monkeypatch.setattr(cli, "_exit_quietly", sys.exit)  # not os._exit: this is the test's
+    monkeypatch.setattr(signals, "exit_quietly", sys.exit)  # not os._exit: this is the test's
     for code in ends:
         out = tmp_path / str(code)
         done = run_main(["up", PAPER, "--engine", "inprocess", "--no-plots", "--out", out,
                          *SHORT])
-        cli._terminated.clear()
+        signals.terminated.clear()
         assert done.returncode == code, done.stderr
-        assert (out / "config.toml").is_file() and not (out / cli.LOCK_FILE).exists(), code
+        assert (out / "config.toml").is_file() and not (out / outdir.LOCK_FILE).exists(), code
     mistake = tmp_path / "mistake"  # refused after the lock: a user's figure of a run's name
     mistake.mkdir()
     (mistake / "errors.png").write_text("mine")
@@ -343,18 +344,18 @@ def test_the_lock_is_removed_however_the_command_ends(tmp_path, monkeypatch) -> 
 
 def test_a_stale_lock_is_taken_and_then_removed(tmp_path: Path) -> None:
     """A lock left by a process killed outright (SIGKILL) is held by none: it is taken."""
-    (tmp_path / cli.LOCK_FILE).write_text("4242\n")
-    cli.lock_folder(tmp_path)
-    assert (tmp_path / cli.LOCK_FILE).read_text() == f"{os.getpid()}\n"
-    cli.release_locks()
-    assert not (tmp_path / cli.LOCK_FILE).exists()
+    (tmp_path / outdir.LOCK_FILE).write_text("4242\n")
+    outdir.lock_folder(tmp_path)
+    assert (tmp_path / outdir.LOCK_FILE).read_text() == f"{os.getpid()}\n"
+    outdir.release_locks()
+    assert not (tmp_path / outdir.LOCK_FILE).exists()
 
 
 def test_a_lock_removed_as_it_is_taken_is_taken_anew(tmp_path, monkeypatch) -> None:
     """The owner removes its lock file as it ends: a process that opened that file just
     before holds a lock on a file no longer there; it takes a new one instead, or two
     processes would each hold a lock of one folder."""
-    path = tmp_path / cli.LOCK_FILE
+    path = tmp_path / outdir.LOCK_FILE
     real = fcntl.flock
     calls = []
 
@@ -365,21 +366,21 @@ def test_a_lock_removed_as_it_is_taken_is_taken_anew(tmp_path, monkeypatch) -> N
         calls.append(os.fstat(f.fileno()).st_ino)
         return real(f, op)
 
-    monkeypatch.setattr(cli.fcntl, "flock", flock)
-    cli.lock_folder(tmp_path)
+    monkeypatch.setattr(outdir.fcntl, "flock", flock)
+    outdir.lock_folder(tmp_path)
     assert len(calls) == 2 and calls[1] == path.stat().st_ino != calls[0]
-    monkeypatch.setattr(cli.fcntl, "flock", real)
+    monkeypatch.setattr(outdir.fcntl, "flock", real)
     with pytest.raises(typer.Exit):  # the lock held is the one there
-        cli.lock_folder(tmp_path)
+        outdir.lock_folder(tmp_path)
 
 
 def test_a_lock_file_replaced_meanwhile_is_not_removed(tmp_path: Path) -> None:
     """release_locks removes the lock file it holds, not one another process made since."""
-    cli.lock_folder(tmp_path)
-    (tmp_path / cli.LOCK_FILE).unlink()
-    (tmp_path / cli.LOCK_FILE).write_text("4343\n")
-    cli.release_locks()
-    assert (tmp_path / cli.LOCK_FILE).read_text() == "4343\n"
+    outdir.lock_folder(tmp_path)
+    (tmp_path / outdir.LOCK_FILE).unlink()
+    (tmp_path / outdir.LOCK_FILE).write_text("4343\n")
+    outdir.release_locks()
+    assert (tmp_path / outdir.LOCK_FILE).read_text() == "4343\n"
 
 
 # ---- folders that cannot be written ------------------------------------------------------------
@@ -442,9 +443,9 @@ def test_an_oserror_while_writing_is_caught_by_the_cli(tmp_path, monkeypatch, ca
     monkeypatch.setattr(inprocess, "run", denied)
     out = tmp_path / "run"
     with pytest.raises(typer.Exit) as exc:
-        cli.up(PAPER, engine=cli.Engine.inprocess, out=out, set_=["run.duration=0.05"],
-               mode=None, fail_on_collision=False, plots=False, live=False, run_id=None,
-               listen=[], connect=[], external=[], force=False)
+        run_cmd.up(PAPER, engine=run_cmd.Engine.inprocess, out=out,
+                   set_=["run.duration=0.05"], mode=None, fail_on_collision=False, plots=False,
+                   live=False, run_id=None, listen=[], connect=[], external=[], force=False)
     assert exc.value.exit_code == 4
     assert capsys.readouterr().err.strip() == (
         f"error: cannot write {out / 'trajectory.npz'} (Permission denied); the run in {out} "
@@ -662,7 +663,7 @@ def test_a_sweep_run_from_its_own_folder_keeps_its_file(tmp_path) -> None:
     (out / "sweep.toml").write_text(text)
     done = run_main(["sweep", out / "sweep.toml", "--out", out, "--jobs", "1", "--no-report"])
     assert done.returncode == 0, done.stderr
-    assert (out / "sweep.toml").read_text() == text and not (out / cli.LOCK_FILE).exists()
+    assert (out / "sweep.toml").read_text() == text and not (out / outdir.LOCK_FILE).exists()
     assert files.listed(out) == {"results.csv"}
 
 

@@ -1,0 +1,1 @@
+"""The commands of `swarm`, by group; swarm.apps.cli assembles them into one app."""
