@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import signal
 import sys
+import types
+import typing
+from enum import Enum
 
 import typer
 
@@ -45,55 +48,69 @@ def command():
     """The click command of ``app`` with a value name for every option and argument that takes
     a value (typer's own are type names in angle brackets, such as <list[str]>, and <bool>
     for flags): KEY=VALUE for --set, [a|b] for choices, the type's name (PATH, INTEGER, ...)
-    otherwise, the argument's name for arguments."""
+    otherwise, the argument's name for arguments. The type is the one the command's function
+    declares."""
     cmd = typer.main.get_command(app)
-    for sub in getattr(cmd, "commands", {}).values():
+    for name, sub in cmd.commands.items():
+        hints = typing.get_type_hints(COMMANDS[name])
         for param in sub.params:
-            if param.metavar is not None or getattr(param, "is_flag", False):
-                continue
-            desc = param.type_descriptor
-            if param.param_type_name == "argument":
-                param.metavar = param.name.upper()
-            elif desc.is_choice and desc.choices:
-                param.metavar = "[" + "|".join(str(getattr(c, "value", c))
-                                               for c in desc.choices) + "]"
-            else:
-                bare = param.bare_type().removeprefix("list[").removesuffix("]")
-                param.metavar = METAVARS.get(param.name, TYPE_NAMES.get(bare, bare.upper()))
+            if param.metavar is None and not getattr(param, "is_flag", False):
+                param.metavar = _value_name(param, hints[param.name])
     return cmd
+
+
+def _value_name(param, hint) -> str:
+    if param.param_type_name == "argument":
+        return param.name.upper()
+    kind = _one_value(hint)
+    if isinstance(kind, type) and issubclass(kind, Enum):
+        return "[" + "|".join(str(member.value) for member in kind) + "]"
+    name = getattr(kind, "__name__", str(kind))
+    return METAVARS.get(param.name, TYPE_NAMES.get(name, name.upper()))
+
+
+def _one_value(hint):
+    """The type of one value of an option declared ``hint``: Optional[list[Path]] -> Path."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType, list):
+        return _one_value(next(a for a in typing.get_args(hint) if a is not type(None)))
+    return hint
 
 
 def main() -> None:
     """The console entry: usage mistakes get one line on stderr and exit 2, like config ones."""
-    try:
-        from typer import _click as click  # typer >= 0.20 vendors click
-    except ImportError:  # pragma: no cover
-        import click  # type: ignore[no-redef]
-
-    abort = getattr(click.exceptions, "Abort", KeyboardInterrupt)
     signal.signal(signal.SIGTERM, signals.on_sigterm)
+    args = bare_view(sys.argv[1:])
     try:
-        code = command()(args=bare_view(sys.argv[1:]), standalone_mode=False)
-    except getattr(click.exceptions, "NoArgsIsHelpError", ()) as exc:  # bare `swarm`: usage
-        typer.echo(exc.ctx.get_help(), err=True)
-        sys.exit(2)
-    except click.exceptions.UsageError as exc:
-        where = exc.ctx.command_path if exc.ctx else "swarm"
-        message = " ".join(exc.format_message().split())
-        typer.echo(f"error: {clip(message, 2 * config_mod.ECHO_MAX)} (see '{where} --help')",
-                   err=True)
-        sys.exit(2)
-    except (abort, KeyboardInterrupt):
+        code = command()(args=args, standalone_mode=False)
+    except typer.TyperException as exc:  # what typer (its click) refuses as it parses
+        if exc.exit_code != 2:  # not a usage mistake: as any other exception
+            raise
+        _usage_mistake(exc, bare=not args)
+    except KeyboardInterrupt:
         code = 130
     finally:  # however the command ended (an exit code, an interrupt, a bug): its folder is free
         signals.ignore_interrupts()
         outdir.release_locks()
-    if code == 130 and signals.terminated:  # typer turns the KeyboardInterrupt into Exit(130)
-        code = 128 + signal.SIGTERM
+    if code == 130:  # typer turns the KeyboardInterrupt into Exit(130); SIGTERM's is 143
+        code = signals.interrupted_code()
     if code in (130, 128 + signal.SIGTERM):  # Ctrl-C or SIGTERM: say what happened
         signals.ignore_interrupts()  # before printing: a signal inside the print would escape
         typer.echo("error: interrupted", err=True)
     signals.exit_quietly(code if isinstance(code, int) else 0)
+
+
+def _usage_mistake(exc: typer.TyperException, bare: bool) -> None:
+    """Exit 2: a bare `swarm` with its usage on stderr, any other mistake with one line that
+    names it and the command's --help."""
+    if bare:  # typer's message is the help
+        typer.echo(exc.format_message(), err=True)
+        sys.exit(2)
+    ctx = getattr(exc, "ctx", None)
+    where = ctx.command_path if ctx else "swarm"
+    message = " ".join(exc.format_message().split())
+    typer.echo(f"error: {clip(message, 2 * config_mod.ECHO_MAX)} (see '{where} --help')",
+               err=True)
+    sys.exit(2)
 
 
 def bare_view(args: list[str]) -> list[str]:
