@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from swarm.apps import plot
+from swarm.apps import animation, plot
 from swarm.apps.rundir import RunFileError
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -310,7 +310,7 @@ def test_animate_writes_a_gif(tmp_path: Path) -> None:
     from PIL import Image
 
     run = make_run(tmp_path / "df", 4, steps=101)
-    path = plot.animate_run(run, tmp_path / "a.gif", frames=4, dpi=30)
+    path = animation.animate_run(run, tmp_path / "a.gif", frames=4, dpi=30)
     with Image.open(path) as gif:
         assert gif.format == "GIF" and gif.n_frames >= 3
     assert plot.plt.get_fignums() == []

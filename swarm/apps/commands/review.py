@@ -27,7 +27,8 @@ def plot(
         help="Also write animation.gif: the agents moving, d_i traced beside them")] = False,
 ) -> None:
     """Redraw a run's figures, optionally over a second run the way the paper's Fig. 5-6 do."""
-    from swarm.apps.plot import ANIMATION_FILE, animate_run, figure_names, plot_run
+    from swarm.apps.animation import ANIMATION_FILE, animate_run
+    from swarm.apps.plot import figure_names, plot_run
 
     for d in [run_dir] + ([overlay] if overlay else []):
         if not (d / "trajectory.npz").is_file():
