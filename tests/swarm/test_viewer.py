@@ -226,6 +226,28 @@ def test_view_mistakes_get_one_line_and_exit_2(tmp_path: Path, capsys, monkeypat
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize("option, suffix", [("--save", ".rrd"), ("--mcap", ".mcap")])
+def test_the_file_to_write_is_checked_before_the_run_is_read(tmp_path: Path, option, suffix,
+                                                             capsys, monkeypatch) -> None:
+    """swarm view --save and swarm export --mcap: the name, its folder, a folder of that name,
+    a file already there (without --force); nothing of the run is read before."""
+    if importlib.util.find_spec("rerun") is None or importlib.util.find_spec("mcap") is None:
+        pytest.skip("the view extra is not installed")
+    run = tmp_path / "run"  # a run directory by its files' names: empty, never read
+    run.mkdir()
+    for name in ("config.toml", "trajectory.npz", f"there{suffix}"):
+        (run / name).touch()
+    (run / f"folder{suffix}").mkdir()
+    command = "view" if option == "--save" else "export"
+    for target, expected in [
+            (run / "x.txt", f"expected a file name ending in {suffix}"),
+            (tmp_path / "nowhere" / f"x{suffix}", "its folder does not exist"),
+            (run / f"folder{suffix}", "is a folder; expected the name of the file to write"),
+            (run / f"there{suffix}", "already exists (use --force to overwrite)")]:
+        code, lines = _main([command, str(run), option, str(target)], capsys, monkeypatch)
+        assert code == 2 and lines == [f"error: {option} {target}: {expected}"], lines
+
+
 def test_native_view_without_a_display_says_so(tmp_path: Path, capsys, monkeypatch) -> None:
     if importlib.util.find_spec("rerun") is None:
         pytest.skip("the view extra is not installed")

@@ -72,9 +72,13 @@ def check_plot_target(run_dir: Path, to: Optional[Path], names: list[str]) -> No
         check_writes(to, names, "swarm plot", f"--to {clip_path(to)}: ", "choose another --to")
 
 
-def check_target(option: str, path: Path, force: bool) -> None:
-    """Exit 2 unless ``path``, a file a user named to be written, can be: not a folder, and
-    not there already unless ``force``."""
+def check_target(option: str, path: Path, force: bool, suffix: str) -> None:
+    """Exit 2 unless ``path``, a file a user named to be written, can be: a name ending in
+    ``suffix``, in a folder that exists, not a folder, and not there already unless ``force``."""
+    if path.suffix != suffix:
+        fail(f"{option} {clip_path(path)}: expected a file name ending in {suffix}")
+    if not path.parent.is_dir():
+        fail(f"{option} {clip_path(path)}: its folder does not exist")
     if path.is_dir():
         fail(f"{option} {clip_path(path)}: is a folder; expected the name of the file to write")
     if os.path.lexists(path) and not force:
@@ -118,11 +122,7 @@ def view(
     for d in [run_dir] + ([overlay] if overlay else []):
         _run_dir(d)
     if save is not None:
-        if save.suffix != ".rrd":
-            fail(f"--save {clip_path(save)}: expected a file name ending in .rrd")
-        if not save.parent.is_dir():
-            fail(f"--save {clip_path(save)}: its folder does not exist")
-        check_target("--save", save, force)
+        check_target("--save", save, force, ".rrd")
     else:
         check_view(viewer, None, flag="--viewer")
     from swarm.apps.rundir import RunFileError
@@ -162,11 +162,7 @@ def export(
     except ImportError:
         fail("swarm export needs mcap, which is not installed: pip install -e '.[view]'")
     _run_dir(run_dir)
-    if mcap.suffix != ".mcap":
-        fail(f"--mcap {clip_path(mcap)}: expected a file name ending in .mcap")
-    if not mcap.parent.is_dir():
-        fail(f"--mcap {clip_path(mcap)}: its folder does not exist")
-    check_target("--mcap", mcap, force)
+    check_target("--mcap", mcap, force, ".mcap")
     from swarm.apps.export import export_mcap
     from swarm.apps.rundir import RunFileError
 
