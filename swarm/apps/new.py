@@ -20,7 +20,7 @@ SHAPES = ("line", "v", "grid", "helix", "sphere")
 TOPOLOGIES = ("chain", "tree")
 
 #: The bounds of swarm new's arguments: a config it writes is one the engines can hold (the
-#: in-process engine runs 1000 agents; the processes engine is tested up to 64, see cli.py).
+#: in-process engine runs 1000 agents; the processes engine is tested up to 64, see checks.py).
 MAX_AGENTS = 1000
 MAX_SPACING = 1e4  # m
 MAX_R = 1e3  # m
