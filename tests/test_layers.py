@@ -5,8 +5,12 @@ no module imports another package's private module."""
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
 
+import pytest
 from importlinter.cli import lint_imports
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -18,7 +22,39 @@ def test_the_layering_contracts_hold(capsys, monkeypatch) -> None:
                         no_logo=True)
     out = capsys.readouterr().out
     assert code == 0, out
-    assert "2 kept, 0 broken" in out
+    assert "4 kept, 0 broken" in out
+
+
+@pytest.mark.parametrize("where, line, broken", [
+    ("swarm/apps/intruder.py", "from swarm.engines import inprocess",
+     "through the engine registry"),
+    ("swarm/engines/batch_helper.py", "import swarm.engines.inprocess",
+     "Engines never import each other"),
+    ("swarm/roles/monitor/intruder.py", "import agents.agent", "Roles never import each other"),
+])
+def test_a_contract_bites(tmp_path, where, line, broken) -> None:
+    """A copy of the tree with one import that a contract forbids: that contract breaks.
+    (batch_helper: a module of the batch engine's, as swarm.engines.batch is one module.)"""
+    import shutil
+
+    for name in ("swarm", "agents", "world"):
+        shutil.copytree(ROOT / name, tmp_path / name,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.c"))
+    shutil.copy(ROOT / "pyproject.toml", tmp_path)
+    target = tmp_path / where
+    if where.startswith("swarm/engines/batch_helper"):  # the batch engine as a package
+        pkg = tmp_path / "swarm/engines/batch"
+        pkg.mkdir()
+        (tmp_path / "swarm/engines/batch.py").rename(pkg / "__init__.py")
+        target = pkg / "helper.py"
+    target.write_text(line + "\n")
+    # a fresh interpreter, which finds the copy first (this one has imported the tree)
+    run = "import sys; from importlinter.cli import lint_imports; " \
+          "sys.exit(lint_imports(config_filename='pyproject.toml', no_cache=True, no_logo=True))"
+    proc = subprocess.run([sys.executable, "-c", run], cwd=tmp_path, capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": str(tmp_path)})
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert broken in proc.stdout.split("Broken contracts")[-1], proc.stdout
 
 
 def test_no_private_module_of_a_library_is_imported() -> None:

@@ -1,5 +1,5 @@
 """The `swarm` command line: one typer app of the commands in swarm.apps.commands, by group.
-It only parses and dispatches; every role has its own main()."""
+It only parses and dispatches: the engines (swarm.engines) check and run."""
 
 from __future__ import annotations
 
@@ -36,7 +36,9 @@ COMMANDS = {
 HIDDEN = ("recorder",)
 
 for _name, _function in COMMANDS.items():
-    app.command(_name, hidden=_name in HIDDEN)(_function)
+    _settings = roles.PASS_THROUGH if _function in roles.ROLE_COMMANDS.values() else {}
+    app.command(_name, hidden=_name in HIDDEN, context_settings=_settings,
+                add_help_option=not _settings)(_function)
 
 #: The value names --help shows for options whose type does not say it.
 METAVARS = {"set_": "KEY=VALUE", "listen": "ENDPOINT", "connect": "ENDPOINT", "external": "ROLE",

@@ -228,13 +228,15 @@ def run_dir(out: Path, s: Search, latency: float, seed: int) -> Path:
 def execute(m: Margin, out: Path, jobs: int | None = None,
             say: Callable[[str], None] = print) -> list[dict[str, Any]]:
     """Run every search to its tolerance; returns the rows of margin.csv (and writes them)."""
+    from swarm import engines
     from swarm.apps import sweep as sweep_mod
-    from swarm.engines.batch import group_key
+
+    share_key = engines.get("batch").share_key
 
     _earlier(m, out)  # an unreadable margin.csv of an earlier search: said before any run
     out.mkdir(parents=True, exist_ok=True)
     copy_in(m.path, out / "margin.toml")
-    searches = [Search(c, d, a, group_key(resolve(m, c, d, a, 0.0, 0)) is not None)
+    searches = [Search(c, d, a, share_key(resolve(m, c, d, a, 0.0, 0)) is not None)
                 for c in m.controllers for d in m.dropout for a in m.axes]
     jobs = jobs or os.cpu_count() or 1
     rounds = 0

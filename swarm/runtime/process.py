@@ -27,7 +27,16 @@ from swarm.runtime.node import Node, Stop, die_with_parent, raise_stop_on_signal
     supervisor_pid
 from swarm.scenario import Scenario
 
-ROLES = ("world", "agent", "monitor", "recorder", "viewer")
+#: Every role, and what its command does (its --help, and swarm --help's line).
+ROLES = {
+    "world": "Run the world process of a run (dynamics and sensing).",
+    "agent": "Run one agent's process (its controller).",
+    "monitor": "Run the monitor process: checks d_i > 0 and every pair on every tick, in "
+               "real time.",
+    "recorder": "Run the recorder process: journals every frame to OUT/frames.msgpack.",
+    "viewer": "Run the viewer process: the run in 3-D in Rerun (swarm up ... --external "
+              "viewer).",
+}
 WIRE_TIMEOUT = 60.0  # s: the longest a process started by hand waits for its coordinator
 STALL_TIMEOUT = 30.0  # s: the longest a lockstep role waits for a message it needs
 
@@ -65,25 +74,26 @@ def parser(role: str | None = None) -> argparse.ArgumentParser:
     """The role commands' parser: ``ROLE CONFIG --run-id ID ...`` (``role`` given: without the
     ROLE argument, as ``swarm ROLE`` takes it)."""
     ap = _Parser(prog=f"swarm {role}" if role else "python -m swarm.engines.processes.child",
-                 description="Run one role of a run in this process.")
+                 description=ROLES.get(role or "", "Run one role of a run in this process."))
     if role is None:
-        ap.add_argument("role", choices=ROLES)
+        ap.add_argument("role", choices=list(ROLES))
     ap.add_argument("config", type=Path, help="the run's TOML config")
-    ap.add_argument("--run-id", required=True, help="the run's id: every key lives under "
+    ap.add_argument("--run-id", required=True, metavar="ID", help="the run's id: every key lives under "
                                                     "swarm/<run-id>/ (the supervisor's)")
     ap.add_argument("--set", dest="overrides", action="append", default=[],
                     metavar="KEY=VALUE", help="override a key of the config (repeatable)")
     ap.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                    help="Zenoh endpoint to listen on (default transport.listen, else a free "
-                         "loopback port)")
+                    help="Zenoh endpoint to listen on (default transport.listen, else "
+                         "127.0.0.1:0, tls/ if the config has [transport.tls], else tcp/)")
     ap.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                    help="Zenoh endpoint to connect to, e.g. the hub's (default "
+                    help="Zenoh endpoint to connect to: the hub (default "
                          "transport.connect)")
     if role in (None, "agent"):
-        ap.add_argument("--id", dest="ident", type=int, default=0 if role is None else None,
+        ap.add_argument("--id", dest="ident", type=int, metavar="ID",
+                        default=0 if role is None else None,
                         required=role == "agent", help="the agent's id, 1 = the leader")
     if role in (None, "recorder"):
-        ap.add_argument("--out", type=Path, required=role == "recorder",
+        ap.add_argument("--out", type=Path, required=role == "recorder", metavar="OUT",
                         help="the run directory the journal goes to")
     if role in (None, "monitor"):
         ap.add_argument("--live", action=argparse.BooleanOptionalAction, default=role is not None,

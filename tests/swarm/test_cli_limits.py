@@ -19,7 +19,8 @@ import typer
 
 from cli_checks import one_line, swarm
 from swarm import config
-from swarm.apps import checks, console, new
+from swarm.apps import console, new
+from swarm.engines.processes.engine import MAX_AGENTS
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
@@ -37,7 +38,7 @@ PAPER = ROOT / "configs" / "paper.toml"
 def test_more_agents_than_the_processes_engine_is_tested_with(tmp_path: Path) -> None:
     """200 agents timed out wiring after 60 s: beyond the tested size the processes engine
     is refused at once, naming the limit and the in-process engine, which runs it."""
-    n = checks.PROCESSES_MAX_AGENTS + 1
+    n = MAX_AGENTS + 1
     big = tmp_path / "big.toml"
     big.write_text(tomli_w.dumps(new.make(n, "grid", duration=0.002)))
     sweep_file = tmp_path / "sweep.toml"
@@ -50,10 +51,12 @@ def test_more_agents_than_the_processes_engine_is_tested_with(tmp_path: Path) ->
     with ThreadPoolExecutor(max_workers=len(calls)) as pool:
         refused, refused_sweep, ran = pool.map(lambda c: swarm(*c), calls)
     want = (f"error: agents: {n} agents is more than the processes engine is tested with (at "
-            f"most {checks.PROCESSES_MAX_AGENTS}); the in-process engine runs it: --engine "
+            f"most {MAX_AGENTS}); the in-process engine runs it: --engine "
             f"inprocess (lockstep only)")
     assert one_line(refused, 2) == want
-    assert one_line(refused_sweep, 2) == want
+    # a sweep names the run the engine refuses (swarm.apps.sweep.check_engine)
+    line = one_line(refused_sweep, 2)
+    assert line.startswith("error: run 00000-") and line.endswith(want[len("error: "):]), line
     assert not (tmp_path / "a").exists() and not (tmp_path / "s").exists()
     assert ran.returncode == 0, ran.stderr
     assert (tmp_path / "b" / "trajectory.npz").is_file()

@@ -14,7 +14,7 @@ import pytest
 
 from cli_checks import one_line, swarm
 from swarm import config
-from swarm.apps import checks
+
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
@@ -120,8 +120,10 @@ def test_a_long_endpoint_is_echoed_cut() -> None:
 
 
 def test_check_listen_accepts_what_can_be_bound() -> None:
-    checks.check_listen("--listen", ["tcp/127.0.0.1:0", "udp/127.0.0.1:0", "tls/localhost:0",
-                                  "unixsock-stream//tmp/x.sock"])
+    from swarm.bus.endpoints import listen_problem
+
+    assert listen_problem("--listen", ["tcp/127.0.0.1:0", "udp/127.0.0.1:0", "tls/localhost:0",
+                                       "unixsock-stream//tmp/x.sock"]) is None
 
 
 # ---- what a process dials answers -----------------------------------------------------------------

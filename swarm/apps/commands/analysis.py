@@ -9,16 +9,14 @@ from typing import Annotated, Optional
 import typer
 
 from swarm import config as config_mod
-from swarm.apps.checks import check_processes_scale
+from swarm import engines
 from swarm.apps.console import cannot_finish, fail
 from swarm.apps.outdir import RUN_FILES, check_writes, prepare_out
 from swarm.config import ConfigError, clip, clip_path
 
 
-class SweepEngine(str, Enum):
-    batch = "batch"
-    inprocess = "inprocess"
-    processes = "processes"
+#: --engine: every engine of the registry, by name (the batch engine by default).
+SweepEngine = Enum("SweepEngine", {name: name for name in engines.NAMES}, type=str)
 
 
 class KeepRuns(str, Enum):
@@ -39,7 +37,7 @@ def sweep(
     engine: Annotated[SweepEngine, typer.Option(
         help="batch: runs that differ only in seed, links and noise share one vectorized "
              "simulation (the same results as inprocess); inprocess; processes")
-    ] = SweepEngine.batch,
+    ] = SweepEngine["batch"],
     report_: Annotated[bool, typer.Option("--report/--no-report", help="Write the report at "
                                                                        "the end")] = True,
     cluster: Annotated[Optional[str], typer.Option(
@@ -104,9 +102,10 @@ def _load_sweep(sweep_file: Path, max_runs: Optional[int], engine: SweepEngine):
     # name given in the file was a MarkupError traceback: it follows the run name's rule.
     if config_mod.name_problem(sw.name) and "name" in config_mod.read_toml(sweep_file):
         fail(f"{clip_path(sweep_file)}: name: {config_mod.name_problem(sw.name)}")
-    if engine is SweepEngine.processes:
-        for run in sw.runs:
-            check_processes_scale(len(sweep_mod.resolve(sw, run)["agents"]))
+    try:  # every run, before any starts: what the engine cannot run is refused now
+        sweep_mod.check_engine(sw, engine.value)
+    except engines.Refused as exc:
+        fail(str(exc))
     return sw
 
 

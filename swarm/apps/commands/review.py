@@ -124,7 +124,7 @@ def view(
     if save is not None:
         check_target("--save", save, force, ".rrd")
     else:
-        check_view(viewer, None, flag="--viewer")
+        check_view(viewer, flag="--viewer")
     from swarm.apps.rundir import RunFileError
     from swarm.apps.view import load_run, replay
 

@@ -26,16 +26,16 @@ def hosting(role: str):
     return import_module(HOSTINGS[role]).HOSTING
 
 
-def prepare(role: str, argv: list[str]):
-    """A role started by hand: its arguments, parsed and checked, and its config (with its
-    --set overrides); raises UsageError or ConfigError (its message the one line to show).
-    Returns (RoleArgs, config, the parsed namespace)."""
+def prepare(role: str, argv: list[str], load):
+    """A role started by hand: its arguments, parsed and checked, and its config as
+    ``load(path, overrides)`` gives it; raises UsageError naming what is wrong. Returns
+    (RoleArgs, config, the parsed namespace)."""
     from swarm import config as config_mod
     from swarm.bus import endpoints, security
     from swarm.runtime.process import UsageError, parse
 
     args, ns = parse(argv, role)
-    cfg = config_mod.load(args.config, args.overrides)
+    cfg = load(args.config, args.overrides)
     problem = config_mod.name_problem(args.run_id, config_mod.RUN_ID_MAX)
     if problem:
         raise UsageError(f"--run-id: {problem}")

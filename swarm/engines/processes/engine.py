@@ -32,9 +32,9 @@ class Processes(Engine):
             problem = config_mod.name_problem(options.run_id, config_mod.RUN_ID_MAX)
             if problem:
                 raise Refused(f"--run-id: {problem}")
-        for option, endpoints, dial in (("--listen", options.listen, False),
-                                        ("--connect", options.connect, True)):
-            for ep in endpoints:
+        for option, given, dial in (("--listen", options.listen, False),
+                                    ("--connect", options.connect, True)):
+            for ep in given:
                 problem = config_mod.endpoint_problem(ep, dial)
                 if problem:
                     raise Refused(f"{option}: {problem}")
@@ -86,6 +86,20 @@ class Processes(Engine):
         elif code:
             code = FAILED
         return Outcome(summary, code)
+
+    def prepare_role(self, role: str, argv: list[str], load=None):
+        """A role started by hand (``swarm ROLE ...``): its arguments parsed and checked, and
+        its config loaded by ``load(path, overrides)`` (default swarm.config.load). Returns
+        (RoleArgs, config, parsed namespace); raises UsageError naming what is wrong."""
+        from swarm.engines.processes import child
+
+        return child.prepare(role, argv, load or config_mod.load)
+
+    def run_role(self, args, cfg: dict) -> int:
+        """Run a role in this process (swarm.runtime.process.run_process); its exit code."""
+        from swarm.engines.processes import child
+
+        return child.run(args, cfg)
 
 
 ENGINE = Processes()

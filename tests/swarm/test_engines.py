@@ -1,0 +1,150 @@
+"""The engines through their one protocol (swarm.engines): found by name, refusing what they
+cannot run with one line before anything is written, the same line through the Python API and
+the CLI, and running a config into a run directory they make."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+import tomli_w
+
+from cli_checks import one_line, run_main
+from swarm import config as config_mod
+from swarm import engines
+from swarm.apps import new
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def small(n: int = 3, **run) -> dict:
+    cfg = new.make(n, "line", duration=0.02)
+    cfg["run"].update(run)
+    return config_mod.validate(cfg)
+
+
+def test_every_engine_is_found_by_name_and_an_unknown_name_is_refused() -> None:
+    for name in engines.NAMES:
+        assert engines.get(name).name == name
+    with pytest.raises(engines.Refused, match="engine 'turbo': expected one of inprocess, "
+                                              "batch, processes"):
+        engines.get("turbo")
+
+
+#: (engine, config changes, options, CLI arguments, the one line) of every refusal a
+#: capability implies; each is refused through the API and the CLI with the same line.
+REFUSALS = [
+    ("inprocess", {"mode": "realtime"}, {}, [],
+     "run.mode = 'realtime' needs the processes engine (the inprocess engine runs lockstep "
+     "only)"),
+    ("batch", {"mode": "realtime"}, {}, [],
+     "run.mode = 'realtime' needs the processes engine (the batch engine runs lockstep only)"),
+    ("inprocess", {}, {"external": ("agent:2",)}, ["--external", "agent:2"],
+     "--external needs the processes engine (the inprocess engine does not take it)"),
+    ("inprocess", {}, {"run_id": "mine"}, ["--run-id", "mine"],
+     "--run-id needs the processes engine (the inprocess engine does not take it)"),
+    ("inprocess", {}, {"connect": ("tcp/127.0.0.1:7447",)}, ["--connect", "tcp/127.0.0.1:7447"],
+     "--connect needs the processes engine (the inprocess engine does not take it)"),
+    ("processes", {}, {"external": ("agent:9",)}, ["--external", "agent:9"],
+     "--external 'agent:9': expected agent:<id> with id in 1..3"),
+    ("processes", {}, {"run_id": "a/b"}, ["--run-id", "a/b"], "--run-id: "),
+]
+
+
+@pytest.mark.parametrize("engine, run, options, args, line", REFUSALS)
+def test_a_refusal_is_one_line_from_the_api_and_from_the_cli(tmp_path, engine, run, options,
+                                                              args, line) -> None:
+    cfg = small(**run)
+    out = tmp_path / "api"
+    with pytest.raises(engines.Refused) as refused:
+        engines.get(engine).run(cfg, out, engines.RunOptions(**options))
+    assert str(refused.value).startswith(line), str(refused.value)
+    assert not out.exists()  # refused before anything was written
+    if engine == "batch":
+        return  # swarm up has no batch engine: swarm sweep's refusal is below
+    path = tmp_path / "run.toml"
+    path.write_text(tomli_w.dumps(cfg))
+    proc = run_main(["up", path, "--engine", engine, "--out", tmp_path / "cli", "--no-plots",
+                     "--no-live", *args])
+    assert one_line(proc, 2) == f"error: {refused.value}"
+    assert not (tmp_path / "cli").exists()
+
+
+def test_too_many_agents_for_processes_is_refused_and_the_sweep_names_the_run(tmp_path) -> None:
+    from swarm.apps import sweep as sweep_mod
+    from swarm.engines.processes.engine import MAX_AGENTS
+
+    cfg = small(MAX_AGENTS + 1)
+    with pytest.raises(engines.Refused, match=f"agents: {MAX_AGENTS + 1} agents is more than "
+                                              f"the processes engine is tested with"):
+        engines.get("processes").check(cfg)
+    base = tmp_path / "base.toml"
+    base.write_text(tomli_w.dumps(cfg))
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(f'base = "{base}"\n[grid]\n"run.seed" = [1, 2]\n')
+    sw = sweep_mod.load(sweep_file)
+    with pytest.raises(engines.Refused) as refused:
+        sweep_mod.check_engine(sw, "processes")
+    assert str(refused.value).startswith(f"run {sw.runs[0].dirname} (point {{'run.seed': 1}}): "
+                                         f"agents: {MAX_AGENTS + 1} agents")
+    proc = run_main(["sweep", sweep_file, "--out", tmp_path / "s", "--engine", "processes",
+                     "--no-report"])
+    assert one_line(proc, 2) == f"error: {refused.value}"
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_realtime_sweep_in_the_batch_engine_is_refused_not_run_in_lockstep(tmp_path) -> None:
+    base = tmp_path / "base.toml"
+    base.write_text(tomli_w.dumps(small(mode="realtime")))
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(f'base = "{base}"\n[grid]\n"run.seed" = [1]\n')
+    proc = run_main(["sweep", sweep_file, "--out", tmp_path / "s", "--no-report"])
+    one_line(proc, 2, "run.mode = 'realtime' needs the processes engine (the batch engine")
+    assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.parametrize("engine", ["inprocess", "batch"])
+def test_a_run_into_a_folder_not_there_makes_it(tmp_path, engine) -> None:
+    out = tmp_path / "not" / "yet"
+    outcome = engines.get(engine).run(small(), out)
+    assert outcome.code == engines.DONE and outcome.failure is None
+    assert outcome.summary == json.loads((out / "summary.json").read_text())
+    assert outcome.summary["verdict"] == "safe"
+    assert (out / "config.toml").is_file() and (out / "trajectory.npz").is_file()
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes in a read-only folder")
+def test_a_folder_that_cannot_be_written_is_refused_before_the_run(tmp_path) -> None:
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        with pytest.raises(engines.Refused, match="cannot write the run directory there"):
+            engines.get("inprocess").run(small(), locked / "run")
+    finally:
+        locked.chmod(0o700)
+
+
+def test_a_file_in_the_way_is_refused_before_the_run(tmp_path) -> None:
+    (tmp_path / "file").write_text("")
+    with pytest.raises(engines.Refused, match="cannot write the run directory there"):
+        engines.get("inprocess").run(small(), tmp_path / "file" / "run")
+
+
+def test_batch_and_inprocess_give_the_same_run_and_the_batch_hands_what_it_cannot_batch(
+        tmp_path) -> None:
+    import numpy as np
+
+    plain, cbf = small(), small()
+    cbf["controller"].update(barrier="cbf_qp", a_max=20.0)
+    cbf = config_mod.validate(cbf)
+    batch = engines.get("batch")
+    assert batch.share_key(plain) is not None and batch.share_key(cbf) is None
+    outs = [tmp_path / "b0", tmp_path / "b1"]
+    got = batch.run_many([plain, cbf], outs)
+    assert [o.summary["engine"] for o in got] == ["batch", "inprocess"]
+    ref = engines.get("inprocess").run(plain, tmp_path / "ref")
+    a, b = (np.load(d / "trajectory.npz") for d in (outs[0], tmp_path / "ref"))
+    assert np.array_equal(a["p"], b["p"]) and ref.summary["min_d"] == got[0].summary["min_d"]
