@@ -168,15 +168,8 @@ def load(path: str | Path, max_runs: int = MAX_RUNS) -> Sweep:
         for seed in seeds:
             items = tuple(sorted({**extra, **point}.items()))
             runs.append(Run(len(runs), items, seed))
-    initial = doc.get("initial")
-    if initial is not None:
-        _expect(isinstance(initial, dict), "initial", "expected a table")
-        bad = sorted(set(initial) - set(SPREADS))
-        _expect(not bad, f"initial.{bad[0]}" if bad else "", "unknown key (known: "
-                "position_spread, velocity_spread, min_gap)")
-        initial = {k: config_mod.number(0.0, strict=False, high=high)(f"initial.{k}", initial[k])
-                   for k, high in SPREADS.items() if k in initial}
-    sweep = Sweep(path, doc.get("name", path.stem), base, swept, runs, initial)
+    sweep = Sweep(path, doc.get("name", path.stem), base, swept, runs,
+                  _initial(doc.get("initial")))
     for run in runs:  # every point must be a valid config: fail before the first run
         try:
             resolve(sweep, run)
@@ -186,6 +179,18 @@ def load(path: str | Path, max_runs: int = MAX_RUNS) -> Sweep:
                                         f"{config_mod.clip(str(dict(run.point)), 200)}, "
                                         f"seed {run.seed})") from None
     return sweep
+
+
+def _initial(initial: Any) -> dict | None:
+    """The sweep's [initial] table checked: the spreads of each run's random start."""
+    if initial is None:
+        return None
+    _expect(isinstance(initial, dict), "initial", "expected a table")
+    bad = sorted(set(initial) - set(SPREADS))
+    _expect(not bad, f"initial.{bad[0]}" if bad else "", "unknown key (known: "
+            "position_spread, velocity_spread, min_gap)")
+    return {k: config_mod.number(0.0, strict=False, high=high)(f"initial.{k}", initial[k])
+            for k, high in SPREADS.items() if k in initial}
 
 
 def _check_random(rand: Any, doc: dict) -> None:
