@@ -29,15 +29,16 @@ if __name__ == "__main__":  # run as a script: this law against the built-in one
     import tempfile
     from pathlib import Path
 
-    from swarm import config
-    from swarm.engines import inprocess
+    from swarm import config, engines
 
     paper = Path(__file__).resolve().parents[1] / "configs" / "paper.toml"
     runs = {}
     for name, law_spec in (("builtin", "builtin"), ("custom", f"{Path(__file__).resolve()}:law")):
         cfg = config.load(paper, ["run.duration=3", f"controller.law={law_spec}"])
         with tempfile.TemporaryDirectory() as out:
-            inprocess.run(cfg, Path(out))
+            outcome = engines.get("inprocess").run(cfg, Path(out))
+            if outcome.code:  # the law failed: its engine said why on stderr
+                raise SystemExit(outcome.code)
             runs[name] = np.load(Path(out) / "trajectory.npz")["p"]
     gap = float(np.max(np.abs(runs["custom"] - runs["builtin"])))
     print(f"max |p_custom - p_builtin| over {len(runs['custom'])} ticks = {gap:.3g} m")

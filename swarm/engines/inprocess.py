@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 # Loaded with the engine, not at the first random draw of a run: an interrupt that lands inside
 # the import of numpy.random's compiled modules is lost (the run went on and exited 0).
@@ -39,12 +39,15 @@ class Deadlock(RuntimeError):
 
 
 def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | None = None,
-             run_id: str = "inprocess", serialize: bool = False, scene: Any = None) -> dict:
+             run_id: str = "inprocess", serialize: bool = False, scene: Any = None,
+             roles: Iterable[Callable[[MemoryBus], Any]] = ()) -> dict:
     """Run every tick: the world, every agent, the monitor, the recorder (into ``recorder``)
     and, with a viewer's ``scene``, the viewer, all over one in-memory bus, driven together
     (swarm.runtime.drive.together). Returns run statistics. ``monitor``: the SafetyMonitor the
-    monitor role keeps (default a fresh one). With ``serialize``, every message crosses the
-    bus as msgpack bytes, as over Zenoh (slower, same result)."""
+    monitor role keeps (default a fresh one). ``roles``: factories of roles of the caller's
+    own, each made on the run's bus (docs/architecture.md, "Adding a role"). With
+    ``serialize``, every message crosses the bus as msgpack bytes, as over Zenoh (slower, same
+    result)."""
     net = MemoryNetwork(objects=not serialize)
     bus = MemoryBus(net)
     # no frame consumers to wait for: one scheduler runs every role
@@ -53,9 +56,11 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
                          scenario.ticks)
     world.on_frame = frames.add
     watch = MonitorRole(scenario, MemoryBus(net), run_id, safety=monitor)
-    consumers: list[Any] = [watch, RecorderRole(scenario, MemoryBus(net), run_id, recorder)]
+    # the recorder's and the viewer's stats go into the summary
+    reporting: list[Any] = [RecorderRole(scenario, MemoryBus(net), run_id, recorder)]
     if scene is not None:
-        consumers.append(ViewerRole(scenario, MemoryBus(net), run_id, scene))
+        reporting.append(ViewerRole(scenario, MemoryBus(net), run_id, scene))
+    consumers = [watch, *reporting, *(make(MemoryBus(net)) for make in roles)]
     spec = scenario.cfg["controller"]["law"]
     # A user's law runs in a helper process (swarm.law.Hosted): however it fails (an exit, a
     # crash, a call past the limit), this process goes on to write what was recorded.
@@ -76,11 +81,11 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
     try:
         agents = [AgentRole(scenario, i, MemoryBus(net), run_id, law=law)
                   for i in range(scenario.n)]
-        roles: list[Any] = [world, *agents, *consumers]
+        everyone: list[Any] = [world, *agents, *consumers]
         start = time.perf_counter()
-        drive.together(roles, world_diverged)
+        drive.together(everyone, world_diverged)
         wall = time.perf_counter() - start
-        stuck = [r for r in roles if not r.done]
+        stuck = [r for r in everyone if not r.done]
         if stuck and not (found or any(a.diverged for a in agents)):
             raise Deadlock(f"no role can advance at tick {world.k}: world waits for "
                            f"{world.world.waiting_for(world.k)}")
@@ -106,9 +111,8 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
                      for a in agents if a.agent.peer is not None},
         },
     }
-    for role in consumers:
-        if role is not watch:
-            stats.update(role.stats())
+    for role in reporting:
+        stats.update(role.stats())
     stats["monitor"] = watch.live()
     return stats
 
