@@ -1,5 +1,5 @@
 """The readers of the control plane drop, count and survive what is wrong: the supervisor's
-reports and presence (supervisor._drain), every child's control key (Node._on_control), the
+reports and presence (children.drain), every child's control key (Node._on_control), the
 monitor's agent reports, the world's agent tokens, a restarted agent's Resume. Each over an
 in-memory bus or a fake inbox, without processes."""
 
@@ -16,7 +16,7 @@ from agents.process import checked_resume
 from swarm import config
 from swarm.bus.memory import MemoryBus, MemoryNetwork
 from swarm.engines.processes import supervisor
-from swarm.engines.processes.supervisor import Child, Events
+from swarm.engines.processes.children import Child, Events, drain
 from swarm.roles.monitor.monitor import MonitorRole
 from swarm.runtime.node import ConfigMismatch, Node, Stop, WireErrors, config_digest
 from swarm.scenario import Scenario
@@ -63,7 +63,7 @@ def _drain(items: list, tmp_path: Path) -> tuple[list[Child], WireErrors, list[d
     children = _children()
     errors = WireErrors("supervisor", late_probes=False)
     events = Events(tmp_path / "events.jsonl")
-    supervisor._drain(children, _Inbox(items), events, 0.0, errors)
+    drain(children, _Inbox(items), events, 0.0, errors)
     path = tmp_path / "events.jsonl"
     written = [json.loads(x) for x in path.read_text().splitlines()] if path.exists() else []
     return children, errors, written

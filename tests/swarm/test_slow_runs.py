@@ -18,7 +18,8 @@ import pytest
 from swarm import config
 from swarm.bus.memory import MemoryBus, MemoryNetwork
 from swarm.engines.processes import supervisor
-from swarm.engines.processes.supervisor import Child, Events
+from swarm.engines.processes import children as children_mod
+from swarm.engines.processes.children import Child, Events
 from swarm.runtime import node as node_mod
 from swarm.runtime.node import Node, WireErrors, config_digest
 from swarm.wire import keys
@@ -51,6 +52,7 @@ def clock(monkeypatch) -> _Clock:
     fake = types.SimpleNamespace(monotonic=c.monotonic, time=lambda: 1.7e9 + c.now)
     monkeypatch.setattr(node_mod, "time", fake)
     monkeypatch.setattr(supervisor, "time", fake)
+    monkeypatch.setattr(children_mod, "time", fake)
     return c
 
 
