@@ -1,5 +1,5 @@
 """The processes engine's handshakes on a slow start and a slow end (a large swarm, a loaded
-machine), without processes: a child's Node.wire and the supervisor's _wire and _stop on fake
+machine), without processes: a child's Node.wire and the supervisor's wire and stop on fake
 inboxes, fake processes and a fake clock. Messages that come faster than a process reads them
 must not keep it from probing, reporting and taking the start; a child waits as long as the
 supervisor is still wiring the others; the supervisor gives up only when no process got wired
@@ -17,8 +17,8 @@ import pytest
 
 from swarm import config
 from swarm.bus.memory import MemoryBus, MemoryNetwork
-from swarm.engines.processes import supervisor
 from swarm.engines.processes import children as children_mod
+from swarm.engines.processes import lifecycle
 from swarm.engines.processes.children import Child, Events
 from swarm.runtime import node as node_mod
 from swarm.runtime.node import Node, WireErrors, config_digest
@@ -51,7 +51,7 @@ def clock(monkeypatch) -> _Clock:
     c = _Clock()
     fake = types.SimpleNamespace(monotonic=c.monotonic, time=lambda: 1.7e9 + c.now)
     monkeypatch.setattr(node_mod, "time", fake)
-    monkeypatch.setattr(supervisor, "time", fake)
+    monkeypatch.setattr(lifecycle, "time", fake)
     monkeypatch.setattr(children_mod, "time", fake)
     return c
 
@@ -223,8 +223,8 @@ class _Reports:
 
 def _run_wire(children: list[Child], reports: _Reports, tmp_path: Path) -> list[bytes]:
     sent: list[bytes] = []
-    supervisor._wire(children, reports, sent.append, Events(tmp_path / "events.jsonl"),
-                     WireErrors("supervisor", late_probes=False))
+    lifecycle.wire(children, reports, sent.append, Events(tmp_path / "events.jsonl"),
+                    WireErrors("supervisor", late_probes=False))
     return sent
 
 
@@ -244,10 +244,10 @@ def test_the_supervisor_gives_up_after_wire_timeout_without_progress(clock, tmp_
     children = _children()
     began = clock.now
     reports = _Reports(clock, lambda now: [_wired(c) for c in children[:5]])
-    with pytest.raises(supervisor._Failure, match=r"none newly in the last 60 s\): monitor, "
+    with pytest.raises(lifecycle.Failure, match=r"none newly in the last 60 s\): monitor, "
                                                   r"recorder"):
         _run_wire(children, reports, tmp_path)
-    assert began + supervisor.WIRE_TIMEOUT <= clock.now < began + supervisor.WIRE_TIMEOUT + 1
+    assert began + lifecycle.WIRE_TIMEOUT <= clock.now < began + lifecycle.WIRE_TIMEOUT + 1
 
 
 def test_reports_that_keep_coming_do_not_keep_the_supervisor_from_the_start(clock,
@@ -291,12 +291,12 @@ def test_children_that_leave_one_by_one_after_the_stop_are_not_signalled(clock,
     children = [Child("agent", i, _Proc(clock, began + 2.0 * (i + 1))) for i in range(10)]
     stuck = Child("monitor", 0, _Proc(clock, float("inf")))
     sent: list[bytes] = []
-    supervisor._stop(children + [stuck], sent.append, _Quiet(clock),
-                     Events(tmp_path / "events.jsonl"), WireErrors("supervisor"))
+    lifecycle.stop(children + [stuck], sent.append, _Quiet(clock),
+                    Events(tmp_path / "events.jsonl"), WireErrors("supervisor"))
     assert [c.proc.signals for c in children] == [[]] * 10
     assert [c.proc.returncode for c in children] == [0] * 10
-    assert stuck.proc.signals[:1] == [supervisor.signal.SIGTERM]
-    assert began + 20.0 + supervisor.GRACE <= clock.now < began + 20.0 + supervisor.GRACE + 1
+    assert stuck.proc.signals[:1] == [lifecycle.signal.SIGTERM]
+    assert began + 20.0 + lifecycle.GRACE <= clock.now < began + 20.0 + lifecycle.GRACE + 1
 
 
 def _done(c: Child) -> tuple[str, bytes]:
@@ -311,8 +311,8 @@ def test_children_that_report_their_end_one_by_one_are_not_signalled(clock, tmp_
     children = [Child("agent", i, _Proc(clock, began + 22.0)) for i in range(10)]
     reports = _Reports(clock, lambda now: [_done(c) for i, c in enumerate(children)
                                            if now >= began + 2.0 * (i + 1)])
-    supervisor._stop(children, [].append, reports, Events(tmp_path / "events.jsonl"),
-                     WireErrors("supervisor"))
+    lifecycle.stop(children, [].append, reports, Events(tmp_path / "events.jsonl"),
+                    WireErrors("supervisor"))
     assert [c.proc.signals for c in children] == [[]] * 10
     assert all(c.done == {} for c in children)
 
@@ -322,6 +322,6 @@ def test_a_report_sent_on_the_way_out_after_a_sigterm_is_kept(clock, tmp_path: P
     grace cut short): its report is read after the signals, not lost."""
     child = Child("agent", 1, _Proc(clock, float("inf")))
     reports = _Reports(clock, lambda now: [_done(child)] if child.proc.signals else [])
-    supervisor._stop([child], [].append, reports, Events(tmp_path / "events.jsonl"),
-                     WireErrors("supervisor"))
-    assert child.proc.signals == [supervisor.signal.SIGTERM] and child.done == {}
+    lifecycle.stop([child], [].append, reports, Events(tmp_path / "events.jsonl"),
+                    WireErrors("supervisor"))
+    assert child.proc.signals == [lifecycle.signal.SIGTERM] and child.done == {}

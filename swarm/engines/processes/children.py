@@ -121,8 +121,8 @@ def spawn(role: str, args: list[str], env_extra: dict[str, str] | None = None
     learns our pid so that it can tell, from its first instruction on, if we are gone."""
     env = {**ROLE_THREADS, **os.environ, "PYTHONUNBUFFERED": "1",
            "SWARM_SUPERVISOR_PID": str(os.getpid()), **(env_extra or {})}
-    return subprocess.Popen([sys.executable, "-m", "swarm.engines.processes.child", role, *args], env=env,
-                            stdin=subprocess.DEVNULL)
+    return subprocess.Popen([sys.executable, "-m", "swarm.engines.processes.child", role, *args],
+                            env=env, stdin=subprocess.DEVNULL)
 
 
 def mark_env(mark: user_law.Mark | None) -> dict[str, str] | None:

@@ -15,7 +15,6 @@ import os
 import secrets
 import shutil
 import signal
-import subprocess
 import tempfile
 import threading
 import time
@@ -28,25 +27,18 @@ from swarm.wire import keys
 from swarm.bus import security
 from swarm.bus.endpoints import split_endpoint
 from swarm.engines.processes import topology
-from swarm.engines.processes.children import (Child, Events, Interrupted, Signals, check_exits,
-                                              describe, drain, mark_env, reap, rss_mb,
-                                              slow_law, spawn)
+from swarm.engines.processes.children import (Child, Events, Interrupted, Signals, mark_env,
+                                              rss_mb, spawn)
+from swarm.engines.processes.lifecycle import Failure, stop, watch, wire
 from swarm.bus.zenoh_bus import ZenohBus, free_port
 from swarm.files import claim
 from swarm.wire.codec import encode
-from swarm.wire.messages import Control, WireError
-from swarm.runtime.node import PROBE_PERIOD, WireErrors, config_digest
+from swarm.wire.messages import Control
+from swarm.runtime.node import WireErrors, config_digest
 from swarm.roles.recorder.recorder import JOURNAL, Recorder, read_journal, reserve
 from swarm.scenario import Scenario
 
-#: s a child has to exit after the stop message (or after the last child that exited or
-#: reported its end, so that many children leaving a slow machine are not cut short), then
-#: SIGTERM, then SIGKILL
-GRACE = 3.0
 EXIT_FAILED = 4  # a child failed or died
-#: s without a process newly wired after which wiring failed (a start that is only slow, a
-#: large swarm or a loaded machine, goes on)
-WIRE_TIMEOUT = 60.0
 
 
 def child_listen(hub: list[str], configured: list[str]) -> list[str]:
@@ -159,7 +151,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 if external:
                     events.say(f"waiting for processes started by hand: run id {run_id}, hub "
                           f"{', '.join(hub)}")
-                _wire(children, reports, ctl, events, errors, signals.check)
+                wire(children, reports, ctl, events, errors, signals.check)
                 stats["startup_s"] = time.monotonic() - started
                 start = {"t0": time.time() + 0.2, "config_digest": config_digest(cfg)}
                 ctl(encode(Control("start", json.dumps(start))))
@@ -175,8 +167,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                     c.proc = spawn("agent", args, mark_env(c.mark))
                     events("spawned", role=c.role, id=c.ident, pid=c.pid, restart=c.restarts)
 
-                failed = _watch(children, reports, events, cfg["run"], errors, respawn,
-                                signals.check)
+                failed = watch(children, reports, events, cfg["run"], errors, respawn,
+                               signals.check)
                 if failed:
                     code = EXIT_FAILED
                     stats["failure"] = failed
@@ -189,15 +181,15 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                 clock["end"] = time.time()
                 events("interrupted", signal=str(why))
                 announced = True
-            except _Failure as why:
+            except Failure as why:
                 code = EXIT_FAILED
                 stats["failure"] = str(why)
                 events.say(f"error: {why}")
             finally:
                 noted = len(signals.got)
                 # a signal during the stop's grace period hurries it (SIGTERM at once)
-                _stop(children, ctl, reports, events, errors, lambda: len(signals.got) > noted,
-                      "interrupted" if signals.got else "end of run")
+                stop(children, ctl, reports, events, errors, lambda: len(signals.got) > noted,
+                     "interrupted" if signals.got else "end of run")
     finally:
         for c in children:  # belt and braces: nothing outlives the run
             if c.running():
@@ -229,10 +221,6 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     return summary, code
 
 
-class _Failure(Exception):
-    pass
-
-
 def incomplete(summary: dict, ticks: int) -> str:
     """Why a run could not finish its record ('' if it did): ticks the recorder or the
     monitor never got, up to the run's end (its last tick, or where it diverged), besides the
@@ -254,158 +242,6 @@ def dropped(missing: dict[str, int]) -> str:
              for i, (who, n) in enumerate(missing.items())]
     return ", ".join(parts) + (" (it fell behind)" if len(parts) == 1 else
                                " (they fell behind)")
-
-
-def _wire(children: list[Child], reports: Any, ctl: Any, events: Events,
-          errors: Callable[[WireError], None], check: Callable[[], None] = lambda: None
-          ) -> None:
-    """Probe the control key until every child reported wired; fails once WIRE_TIMEOUT s
-    pass with no child newly wired. ``check`` raises to end it (an interrupt)."""
-    probe = encode(Control("probe", "supervisor/0"))
-    began = time.monotonic()
-    deadline = began + WIRE_TIMEOUT
-    wired = 0
-    while not all(c.wired for c in children):
-        check()
-        ctl(probe)
-        drain(children, reports, events, PROBE_PERIOD, errors, PROBE_PERIOD)
-        dead = check_exits(children, events)
-        if dead:
-            raise _Failure(describe(dead[0]) + " before the run started")
-        now = time.monotonic()
-        if sum(c.wired for c in children) > wired:
-            wired = sum(c.wired for c in children)
-            deadline = now + WIRE_TIMEOUT
-        elif now > deadline:
-            late = [c.name for c in children if not c.wired]
-            raise _Failure(f"processes not wired after {now - began:.0f} s (none newly in the "
-                           f"last {WIRE_TIMEOUT:g} s): {', '.join(late)}")
-
-
-def _watch(children: list[Child], reports: Any, events: Events, run: dict,
-           errors: Callable[[WireError], None], respawn: Callable[[Child], None] | None = None,
-           check: Callable[[], None] = lambda: None) -> str:
-    """Until the world, monitor and recorder are done (and in lockstep every agent). Returns
-    why the run failed ('' if it did not): a child failed or died first, or a user's law
-    passed swarm.law's call limit (the reason is printed), so that the caller still collects
-    what the children measured before it stops them. A dead
-    agent is restarted (run.restart = 'on-failure', at most run.max_restarts times, after
-    run.restart_backoff doubled at each restart); beyond that, with run.on_agent_loss = hold
-    or zero, it is reported and the run goes on (the world applies the policy). ``check``
-    raises to end it (an interrupt)."""
-    mode, on_agent_loss = run["mode"], run["on_agent_loss"]
-    restart = run["restart"] == "on-failure" and respawn is not None
-    needed = [c for c in children if c.role != "agent" or mode == "lockstep"]
-    tolerated: set[str] = set()
-    due: dict[str, float] = {}  # agents waiting for their restart -> when
-    world = next(c for c in children if c.role == "world")
-    world_done_at: float | None = None
-    limit = user_law.call_limit()
-    while not all(c.done is not None for c in needed):
-        check()
-        drain(children, reports, events, 0.05, errors)
-        now = time.monotonic()
-        if world.done is not None and world_done_at is None:
-            world_done_at = now
-        late = _late(needed, world_done_at, now, run["end_timeout"]) or \
-            slow_law(children, limit)
-        if late:
-            events.say(f"error: {late}; ending the run")
-            events("timeout", message=late)
-            return late
-        for c in children:
-            if c.name in due and time.monotonic() >= due[c.name]:
-                del due[c.name]
-                reap(c, events)
-                c.exited = c.error = c.done = c.silent_since = None
-                c.wired = False
-                respawn(c)
-        dead = []
-        for c in check_exits(children, events) + [c for c in children if c.error]:
-            if c not in dead and c.name not in tolerated and c.name not in due:
-                dead.append(c)
-        # an agent's failure first: the world's loss of that agent follows from it
-        dead.sort(key=lambda c: not (c.role == "agent" and c.error))
-        for c in list(dead):
-            if c.role != "agent":
-                continue
-            if restart and c.proc is not None and c.restarts < run["max_restarts"]:
-                c.restarts += 1
-                delay = run["restart_backoff"] * 2 ** (c.restarts - 1)
-                due[c.name] = time.monotonic() + delay
-                dead.remove(c)
-                events.say(f"warning: {describe(c)}; restarting it in {delay:g} s (restart "
-                      f"{c.restarts} of {run['max_restarts']})")
-                events("restarting", role=c.role, id=c.ident, attempt=c.restarts,
-                       backoff_s=delay, cause=describe(c))
-            elif on_agent_loss != "abort" and (not c.error or restart):
-                tolerated.add(c.name)
-                dead.remove(c)
-                if c in needed:
-                    needed.remove(c)
-                spent = (f" (run.max_restarts = {run['max_restarts']} restarts used)"
-                         if restart else "")
-                events.say(f"warning: {describe(c)}{spent}; the world applies run.on_agent_loss "
-                      f"= {on_agent_loss!r}")
-                events("policy", role=c.role, id=c.ident, on_agent_loss=on_agent_loss)
-            elif restart:
-                why = (f"{describe(c)}, and its run.max_restarts = {run['max_restarts']} "
-                       f"restarts are used")
-                events.say(f"error: {why}; ending the run")
-                return why
-        if dead:
-            why = describe(dead[0])
-            events.say(f"error: {why}; ending the run")
-            return why
-    return ""
-
-
-def _late(needed: list[Child], world_done_at: float | None, now: float,
-          end_timeout: float) -> str:
-    """Why the run can no longer end by itself ('' while it still can): the world is done but
-    a process the run needs has not reported its end within run.end_timeout s. A process
-    that is still running but will never finish (a lost frame, a hang) then ends the run with
-    an error naming it, instead of holding the supervisor forever."""
-    if world_done_at is None or now - world_done_at <= end_timeout:
-        return ""
-    late = [c.name for c in needed if c.done is None]
-    return (f"no end-of-run report from {', '.join(late)} within run.end_timeout = "
-            f"{end_timeout:g} s of the world's" if late else "")
-
-
-def _stop(children: list[Child], ctl: Any, reports: Any, events: Events,
-          errors: Callable[[WireError], None], hurry: Callable[[], bool] = lambda: False,
-          why: str = "end of run") -> None:
-    """Stop message (saying ``why``), grace period (GRACE s from the stop or from the last
-    child that exited or reported its end; cut short once ``hurry()``), SIGTERM, SIGKILL;
-    returns when every child is reaped, with the reports they sent on their way out."""
-    try:
-        ctl(encode(Control("stop", why)))
-    except Exception:
-        pass
-    deadline = time.monotonic() + GRACE
-
-    def progress() -> tuple[int, int]:  # (children left, children that reported their end)
-        return sum(c.running() for c in children), sum(c.done is not None for c in children)
-
-    (running, reported) = progress()
-    while running and time.monotonic() < deadline and not hurry():
-        drain(children, reports, events, 0.05, errors, 0.05)
-        (left, done) = progress()
-        if left < running or done > reported:
-            running, reported, deadline = left, done, time.monotonic() + GRACE
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        alive = [c for c in children if c.running()]
-        for c in alive:
-            events("signal", role=c.role, id=c.ident, pid=c.pid, signal=sig.name)
-            c.proc.send_signal(sig)
-        for c in alive:
-            try:
-                c.proc.wait(timeout=GRACE)
-            except subprocess.TimeoutExpired:
-                pass
-    drain(children, reports, events, 0.05, errors, GRACE)  # what a SIGTERM had them report
-    check_exits(children, events)
 
 
 def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
