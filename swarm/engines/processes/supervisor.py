@@ -1,11 +1,15 @@
 """The supervisor of ``swarm up --engine processes``: it does no physics and no control.
 
 It opens the hub session, starts one fresh interpreter per role (world, every agent, monitor,
-recorder), runs the wiring handshake (see swarm.runtime.node), announces the start, watches the children
-and their reports, and ends the run however it ends: the world's last tick, Ctrl-C, SIGTERM, or
-a child that fails or dies. Ending is: stop message, grace period, SIGTERM, SIGKILL, and every
-child reaped. Children also die with it if it is killed (PR_SET_PDEATHSIG and its liveliness
-token). At the end it turns the recorder's journal into trajectory.npz and summary.json.
+recorder), runs the wiring handshake (see swarm.runtime.node), announces the start, watches
+the children and their reports, and ends the run however it ends: the world's last tick,
+Ctrl-C, SIGTERM, or a child that fails or dies. Ending is: stop message, grace period,
+SIGTERM, SIGKILL, and every child reaped. Children also die with it if it is killed
+(PR_SET_PDEATHSIG and its liveliness token). At the end it turns the recorder's journal into
+trajectory.npz and summary.json.
+
+Here: run() as its steps, and the summary and exit code; the bookkeeping of the children is
+in children.py, the wiring, watching and stopping in lifecycle.py.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import signal
 import tempfile
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -72,6 +77,37 @@ def parse_external(items: list[str], n: int) -> set[tuple[str, int]]:
     return out
 
 
+@dataclass
+class _Run:
+    """One run as the steps of run() pass it on: its plan, then what happens to it."""
+
+    cfg: dict
+    out: Path
+    scenario: Scenario
+    run_id: str
+    hub: list[str]  # where the hub listens
+    dial: list[str]  # whom the hub dials (of the caller's connect: what it does not listen on)
+    external: set[tuple[str, int]]  # the processes started by hand
+    events: Events
+    journal: Path
+    roles: list[tuple[str, int, list[str]]]  # (role, id, that process's own arguments)
+    common: list[str]  # every process's arguments
+    endpoints: topology.Plan
+    stats: dict[str, Any]
+    marks_dir: str | None = None
+    marks: dict[tuple[str, int], user_law.Mark] = field(default_factory=dict)
+    started: float = 0.0  # time.monotonic() at the start of the spawning
+    children: list[Child] = field(default_factory=list)
+    signals: Signals = field(default_factory=Signals)
+    # what the supervisor drops of its reports and presence items
+    errors: WireErrors = field(default_factory=lambda: WireErrors("supervisor",
+                                                                  late_probes=False))
+    announced: bool = False  # the interrupt is in events.jsonl
+    #: the run's wall-clock start (t0) and where an interrupt cut it (end)
+    clock: dict[str, float] = field(default_factory=dict)
+    code: int = 0
+
+
 def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | None = None,
         connect: list[str] | None = None, live: bool = True,
         external: set[tuple[str, int]] = frozenset(), view_url: str | None = None,
@@ -81,6 +117,27 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     the same run id and connect to this supervisor's hub. With ``view_url`` a viewer process
     streams the run to the Rerun gRPC proxy there (a viewer started by hand is
     ``external``)."""
+    r = _plan(cfg, out, run_id, listen, connect, live, external, view_url, say)
+    r.started = time.monotonic()
+    # signals reach the main thread only: run from another (a Dask worker's), it has none
+    old = ({s: signal.signal(s, r.signals) for s in (signal.SIGINT, signal.SIGTERM)}
+           if threading.current_thread() is threading.main_thread() else {})
+    try:
+        _session(r)
+    finally:
+        _reap_all(r)
+    try:
+        return _conclude(r)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _plan(cfg: dict, out: Path, run_id: str | None, listen: list[str] | None,
+          connect: list[str] | None, live: bool, external: set[tuple[str, int]],
+          view_url: str | None, say: Callable[[str], None] | None) -> _Run:
+    """The run's id, hub, files in ``out``, processes and their endpoints, and the marks of a
+    user's law."""
     scenario = Scenario.from_config(cfg)
     run_id = run_id or f"{cfg['run']['name']}-{secrets.token_hex(4)}"
     hub = (listen or [security.loopback(cfg, free_port())])
@@ -94,13 +151,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     reserve(out)
     cfg_path = out / "config.toml"
     common = [str(cfg_path), "--run-id", run_id, "--supervised"]
-    viewer = bool(view_url) or ("viewer", 0) in external
-    consumers = ",".join(["monitor", "recorder"] + ["viewer"] * viewer)
-    roles = [("world", 0, ["--frame-consumers", consumers])]
-    roles += [("agent", i + 1, ["--id", str(i + 1)]) for i in range(scenario.n)]
-    roles += [("monitor", 0, ["--live"] if live else []), ("recorder", 0, ["--out", str(out)])]
-    if viewer:
-        roles.append(("viewer", 0, ["--view-url", view_url] if view_url else []))
+    roles = _roles(scenario, out, live, external, view_url)
     shape = topology.resolve(cfg, external)
     if shape == "sparse":
         common += ["--topology", "sparse"]
@@ -108,117 +159,151 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                               child_listen(hub, cfg["transport"]["listen"]),
                               [int(p) for p in scenario.parent],
                               cfg["controller"]["nominal"] == "communicated")
+    r = _Run(cfg=cfg, out=out, scenario=scenario, run_id=run_id, hub=hub,
+             dial=[ep for ep in (connect or []) if ep not in hub], external=external,
+             events=events, journal=journal, roles=roles, common=common, endpoints=endpoints,
+             stats={"engine": "processes", "run_id": run_id, "mode": cfg["run"]["mode"],
+                    "endpoints": {"hub": hub, "connect": links}, "topology": shape})
     # Each follower with a user's law notes in a mark where its law is (swarm.law.Mark): a law
     # that ends its process, or a call past the limit, is then named with its tick.
-    law = cfg["controller"]["law"]
-    marks_dir = (tempfile.mkdtemp(prefix=f"swarm-law-{os.getpid()}-")
-                 if law != user_law.BUILTIN else None)
-    marks = {("agent", i + 1): user_law.Mark(Path(marks_dir) / f"agent-{i + 1}", create=True)
-             for i in range(1, scenario.n)} if marks_dir else {}
-    started = time.monotonic()
-    children: list[Child] = []
-    signals = Signals()
-    # signals reach the main thread only: run from another (a Dask worker's), it has none
-    old = ({s: signal.signal(s, signals) for s in (signal.SIGINT, signal.SIGTERM)}
-           if threading.current_thread() is threading.main_thread() else {})
-    # what the supervisor drops of its reports and presence items
-    errors = WireErrors("supervisor", late_probes=False)
-    announced = False  # the interrupt is in events.jsonl
-    clock: dict[str, float] = {}  # the run's wall-clock start (t0) and where an interrupt cut it
-    code = 0
-    stats: dict[str, Any] = {"engine": "processes", "run_id": run_id, "mode": cfg["run"]["mode"],
-                             "endpoints": {"hub": hub, "connect": links}, "topology": shape}
-    hub_cfg = {**cfg, "transport": {**cfg["transport"], "topology": shape}}
-    try:
-        with ZenohBus(listen=hub, connect=[ep for ep in (connect or []) if ep not in hub],
-                      extra=security.zenoh_settings(hub_cfg, "supervisor", 0)) as bus:
-            bus.token(keys.alive(run_id, "supervisor", 0))
-            reports = bus.inbox([keys.report(run_id, "*", "*")])
-            bus.watch(keys.alive(run_id, "*", "*"), reports)
-            ctl = bus.publisher(keys.control(run_id))
-            try:
-                for role, ident, extra in roles:
-                    signals.check()
-                    if (role, ident) in external:
-                        children.append(Child(role, ident, None))
-                        events("external", role=role, id=ident)
-                    else:
-                        args = [*common, *endpoints.args((role, ident)), *extra]
-                        mark = marks.get((role, ident))
-                        children.append(Child(role, ident, spawn(role, args, mark_env(mark)),
-                                              mark=mark, law=law if mark else ""))
-                        events("spawned", role=role, id=ident, pid=children[-1].pid)
-                if external:
-                    events.say(f"waiting for processes started by hand: run id {run_id}, hub "
-                          f"{', '.join(hub)}")
-                wire(children, reports, ctl, events, errors, signals.check)
-                stats["startup_s"] = time.monotonic() - started
-                start = {"t0": time.time() + 0.2, "config_digest": config_digest(cfg)}
-                ctl(encode(Control("start", json.dumps(start))))
-                clock["t0"] = start["t0"]
-                events("started", startup_s=round(stats["startup_s"], 4), run_id=run_id,
-                       hub=hub)
+    if cfg["controller"]["law"] != user_law.BUILTIN:
+        r.marks_dir = tempfile.mkdtemp(prefix=f"swarm-law-{os.getpid()}-")
+        r.marks = {("agent", i + 1): user_law.Mark(Path(r.marks_dir) / f"agent-{i + 1}",
+                                                   create=True)
+                   for i in range(1, scenario.n)}
+    return r
 
-                def respawn(c: Child) -> None:
-                    args = [*common, *endpoints.args(("agent", c.ident)), "--id",
-                            str(c.ident), "--rejoin", json.dumps(start)]
-                    if c.mark is not None:
-                        c.mark.leave()
-                    c.proc = spawn("agent", args, mark_env(c.mark))
-                    events("spawned", role=c.role, id=c.ident, pid=c.pid, restart=c.restarts)
 
-                failed = watch(children, reports, events, cfg["run"], errors, respawn,
-                               signals.check)
-                if failed:
-                    code = EXIT_FAILED
-                    stats["failure"] = failed
-                # what each child measured of itself at its end, else /proc now
-                stats["rss_mb"] = {c.name: (c.done or {}).get("rss_mb") or rss_mb(c.pid)
-                                   for c in children if c.pid or c.done}
-                stats["peak_rss_mb"] = {c.name: c.done["peak_rss_mb"] for c in children
-                                        if c.done and "peak_rss_mb" in c.done}
-            except Interrupted as why:
-                clock["end"] = time.time()
-                events("interrupted", signal=str(why))
-                announced = True
-            except Failure as why:
-                code = EXIT_FAILED
-                stats["failure"] = str(why)
-                events.say(f"error: {why}")
-            finally:
-                noted = len(signals.got)
-                # a signal during the stop's grace period hurries it (SIGTERM at once)
-                stop(children, ctl, reports, events, errors, lambda: len(signals.got) > noted,
-                     "interrupted" if signals.got else "end of run")
-    finally:
-        for c in children:  # belt and braces: nothing outlives the run
-            if c.running():
-                c.proc.kill()
-                c.proc.wait()
-        for mark in marks.values():
-            mark.close()
-        if marks_dir:
-            shutil.rmtree(marks_dir, ignore_errors=True)
-    try:
-        if signals.got:
-            clock.setdefault("end", time.time())
-        summary = _finish(scenario, out, journal, children, stats, errors, clock)
-        if signals.got:  # however late it came, the run was interrupted
-            if not announced:
-                events("interrupted", signal=signal.Signals(signals.got[0]).name)
-            code = 128 + signals.got[0]
-        elif code == 0:
-            why = incomplete(summary, scenario.ticks)
-            if why:
-                events.say(f"error: the run is incomplete: {why}")
-                code = EXIT_FAILED
-            elif summary["frames_missing"]:  # realtime: the world does not wait, it drops
-                events.say(f"warning: the record is incomplete, no verdict from it but a "
-                      f"collision: {dropped(summary['frames_missing'])}")
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-    return summary, code
+def _roles(scenario: Scenario, out: Path, live: bool, external: set[tuple[str, int]],
+           view_url: str | None) -> list[tuple[str, int, list[str]]]:
+    """The run's processes in the order they start: (role, id, that process's arguments)."""
+    viewer = bool(view_url) or ("viewer", 0) in external
+    consumers = ",".join(["monitor", "recorder"] + ["viewer"] * viewer)
+    roles = [("world", 0, ["--frame-consumers", consumers])]
+    roles += [("agent", i + 1, ["--id", str(i + 1)]) for i in range(scenario.n)]
+    roles += [("monitor", 0, ["--live"] if live else []), ("recorder", 0, ["--out", str(out)])]
+    if viewer:
+        roles.append(("viewer", 0, ["--view-url", view_url] if view_url else []))
+    return roles
+
+
+def _session(r: _Run) -> None:
+    """The hub's session: spawn, wire, start and watch the run, then stop every child,
+    however the run ended (its end, an interrupt, a failure)."""
+    hub_cfg = {**r.cfg, "transport": {**r.cfg["transport"], "topology": r.stats["topology"]}}
+    with ZenohBus(listen=r.hub, connect=r.dial,
+                  extra=security.zenoh_settings(hub_cfg, "supervisor", 0)) as bus:
+        bus.token(keys.alive(r.run_id, "supervisor", 0))
+        reports = bus.inbox([keys.report(r.run_id, "*", "*")])
+        bus.watch(keys.alive(r.run_id, "*", "*"), reports)
+        ctl = bus.publisher(keys.control(r.run_id))
+        try:
+            _spawn(r)
+            start = _start(r, reports, ctl)
+            _watch_and_collect(r, reports, start)
+        except Interrupted as why:
+            r.clock["end"] = time.time()
+            r.events("interrupted", signal=str(why))
+            r.announced = True
+        except Failure as why:
+            r.code = EXIT_FAILED
+            r.stats["failure"] = str(why)
+            r.events.say(f"error: {why}")
+        finally:
+            noted = len(r.signals.got)
+            # a signal during the stop's grace period hurries it (SIGTERM at once)
+            stop(r.children, ctl, reports, r.events, r.errors,
+                 lambda: len(r.signals.got) > noted,
+                 "interrupted" if r.signals.got else "end of run")
+
+
+def _spawn(r: _Run) -> None:
+    """A child for every process of the plan: spawned, or noted as started by hand."""
+    law = r.cfg["controller"]["law"]
+    for role, ident, extra in r.roles:
+        r.signals.check()
+        if (role, ident) in r.external:
+            r.children.append(Child(role, ident, None))
+            r.events("external", role=role, id=ident)
+        else:
+            args = [*r.common, *r.endpoints.args((role, ident)), *extra]
+            mark = r.marks.get((role, ident))
+            r.children.append(Child(role, ident, spawn(role, args, mark_env(mark)),
+                                    mark=mark, law=law if mark else ""))
+            r.events("spawned", role=role, id=ident, pid=r.children[-1].pid)
+    if r.external:
+        r.events.say(f"waiting for processes started by hand: run id {r.run_id}, hub "
+                     f"{', '.join(r.hub)}")
+
+
+def _start(r: _Run, reports: Any, ctl: Any) -> dict:
+    """Wire every child, then announce the start; returns the start's info (t0, digest)."""
+    wire(r.children, reports, ctl, r.events, r.errors, r.signals.check)
+    r.stats["startup_s"] = time.monotonic() - r.started
+    start = {"t0": time.time() + 0.2, "config_digest": config_digest(r.cfg)}
+    ctl(encode(Control("start", json.dumps(start))))
+    r.clock["t0"] = start["t0"]
+    r.events("started", startup_s=round(r.stats["startup_s"], 4), run_id=r.run_id, hub=r.hub)
+    return start
+
+
+def _watch_and_collect(r: _Run, reports: Any, start: dict) -> None:
+    """Watch the run to its end (restarting agents as run.restart says), then collect what
+    the children measured of themselves."""
+
+    def respawn(c: Child) -> None:
+        args = [*r.common, *r.endpoints.args(("agent", c.ident)), "--id",
+                str(c.ident), "--rejoin", json.dumps(start)]
+        if c.mark is not None:
+            c.mark.leave()
+        c.proc = spawn("agent", args, mark_env(c.mark))
+        r.events("spawned", role=c.role, id=c.ident, pid=c.pid, restart=c.restarts)
+
+    failed = watch(r.children, reports, r.events, r.cfg["run"], r.errors, respawn,
+                   r.signals.check)
+    if failed:
+        r.code = EXIT_FAILED
+        r.stats["failure"] = failed
+    # what each child measured of itself at its end, else /proc now
+    r.stats["rss_mb"] = {c.name: (c.done or {}).get("rss_mb") or rss_mb(c.pid)
+                         for c in r.children if c.pid or c.done}
+    r.stats["peak_rss_mb"] = {c.name: c.done["peak_rss_mb"] for c in r.children
+                              if c.done and "peak_rss_mb" in c.done}
+
+
+def _reap_all(r: _Run) -> None:
+    """Belt and braces: nothing outlives the run (a child the stop missed is killed), and the
+    marks of the users' laws go."""
+    for c in r.children:
+        if c.running():
+            c.proc.kill()
+            c.proc.wait()
+    for mark in r.marks.values():
+        mark.close()
+    if r.marks_dir:
+        shutil.rmtree(r.marks_dir, ignore_errors=True)
+
+
+def _conclude(r: _Run) -> tuple[dict, int]:
+    """summary.json and the exit code: 128 + the first signal's number if one came (however
+    late), EXIT_FAILED for a failure or an incomplete record, else 0."""
+    signals, events = r.signals, r.events
+    if signals.got:
+        r.clock.setdefault("end", time.time())
+    summary = _finish(r.scenario, r.out, r.journal, r.children, r.stats, r.errors, r.clock)
+    if signals.got:  # however late it came, the run was interrupted
+        if not r.announced:
+            events("interrupted", signal=signal.Signals(signals.got[0]).name)
+        r.code = 128 + signals.got[0]
+    elif r.code == 0:
+        why = incomplete(summary, r.scenario.ticks)
+        if why:
+            events.say(f"error: the run is incomplete: {why}")
+            r.code = EXIT_FAILED
+        elif summary["frames_missing"]:  # realtime: the world does not wait, it drops
+            events.say(f"warning: the record is incomplete, no verdict from it but a "
+                       f"collision: {dropped(summary['frames_missing'])}")
+    return summary, r.code
 
 
 def incomplete(summary: dict, ticks: int) -> str:
