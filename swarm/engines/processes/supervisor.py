@@ -1,11 +1,15 @@
 """The supervisor of ``swarm up --engine processes``: it does no physics and no control.
 
 It opens the hub session, starts one fresh interpreter per role (world, every agent, monitor,
-recorder), runs the wiring handshake (see swarm.runtime.node), announces the start, watches the children
-and their reports, and ends the run however it ends: the world's last tick, Ctrl-C, SIGTERM, or
-a child that fails or dies. Ending is: stop message, grace period, SIGTERM, SIGKILL, and every
-child reaped. Children also die with it if it is killed (PR_SET_PDEATHSIG and its liveliness
-token). At the end it turns the recorder's journal into trajectory.npz and summary.json.
+recorder), runs the wiring handshake (see swarm.runtime.node), announces the start, watches
+the children and their reports, and ends the run however it ends: the world's last tick,
+Ctrl-C, SIGTERM, or a child that fails or dies. Ending is: stop message, grace period,
+SIGTERM, SIGKILL, and every child reaped. Children also die with it if it is killed
+(PR_SET_PDEATHSIG and its liveliness token). At the end it turns the recorder's journal into
+trajectory.npz and summary.json.
+
+Here: run() as its steps, and the summary and exit code; the bookkeeping of the children is
+in children.py, the wiring, watching and stopping in lifecycle.py.
 """
 
 from __future__ import annotations
@@ -15,8 +19,6 @@ import os
 import secrets
 import shutil
 import signal
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -24,116 +26,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from swarm import strict_json
 from swarm.errors import first_divergence
 from swarm import law as user_law
 from swarm.wire import keys
 from swarm.bus import security
 from swarm.bus.endpoints import split_endpoint
 from swarm.engines.processes import topology
+from swarm.engines.processes.children import (Child, Events, Interrupted, Signals, mark_env,
+                                              rss_mb, spawn)
+from swarm.engines.processes.lifecycle import Failure, stop, watch, wire
 from swarm.bus.zenoh_bus import ZenohBus, free_port
 from swarm.files import claim
-from swarm.wire.bodies import report_body
-from swarm.wire.codec import decode, encode
-from swarm.wire.messages import Control, Report, WireError
-from swarm.runtime.node import PROBE_PERIOD, WireErrors, config_digest, memory_mb
+from swarm.wire.codec import encode
+from swarm.wire.messages import Control
+from swarm.runtime.node import WireErrors, config_digest
 from swarm.roles.recorder.recorder import JOURNAL, Recorder, read_journal, reserve
 from swarm.scenario import Scenario
 
-#: s a child has to exit after the stop message (or after the last child that exited or
-#: reported its end, so that many children leaving a slow machine are not cut short), then
-#: SIGTERM, then SIGKILL
-GRACE = 3.0
 EXIT_FAILED = 4  # a child failed or died
-#: s without a process newly wired after which wiring failed (a start that is only slow, a
-#: large swarm or a loaded machine, goes on)
-WIRE_TIMEOUT = 60.0
-#: s a vanished hand-started process, or a child that exited with code 0, has to show its
-#: done report; and a child that exited with code 1 (a child's code after it reported an
-#: error) its error report
-LOST_GRACE = 2.0
-
-
-@dataclass
-class Child:
-    """A process of the run: spawned here (proc) or started by hand elsewhere (proc None)."""
-
-    role: str
-    ident: int
-    proc: subprocess.Popen | None
-    wired: bool = False
-    done: dict | None = None
-    error: dict | None = None
-    exited: int | None = None
-    lost: bool = False  # its liveliness token vanished before it reported done
-    lost_at: float = 0.0
-    silent_since: float | None = None  # exited with code 0 and no done report yet (when)
-    restarts: int = 0
-    mark: user_law.Mark | None = None  # an agent with a user's law: where its law is
-    law: str = ""  # that law (controller.law)
-
-    @property
-    def name(self) -> str:
-        return f"{self.role} {self.ident}" if self.role == "agent" else self.role
-
-    @property
-    def pid(self) -> int | None:
-        return self.proc.pid if self.proc else None
-
-    def running(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-
-@dataclass
-class Events:
-    """events.jsonl: what happened to the run's processes, with run and wall time."""
-
-    path: Path
-    t0: float = field(default_factory=time.monotonic)
-    #: where the run's lines to its user go as they happen (errors, warnings): stderr unless
-    #: the caller takes them (RunOptions.say)
-    say: Callable[[str], None] = field(default=lambda line: print(line, file=sys.stderr,
-                                                                  flush=True))
-
-    def __post_init__(self) -> None:
-        claim(self.path)
-
-    def __call__(self, event: str, **info: Any) -> None:
-        rec = {"event": event, "wall_time": time.time(),
-               "since_start_s": round(time.monotonic() - self.t0, 4), **info}
-        with open(self.path, "a") as f:
-            f.write(strict_json.dumps(rec) + "\n")
-
-
-class Interrupted(Exception):
-    def __init__(self, signum: int):
-        self.signum = signum
-        super().__init__(signal.Signals(signum).name)
-
-
-class Signals:
-    """The handler of SIGINT and SIGTERM during a run: it only notes them. The loops of the
-    run (spawning, wiring, watching) end it at their next turn (``check``, at most 50 ms
-    later); once the run ends (the stop, the reaping, the journal turned into arrays) signals
-    are only noted, so that whenever one comes the run directory is written in full, and the
-    first one gives the exit code (128 + its number). Nothing is raised from the handler,
-    which could land anywhere (in a write of summary.json, in a cleanup)."""
-
-    def __init__(self) -> None:
-        self.got: list[int] = []
-
-    def __call__(self, signum: int, _frame: object) -> None:
-        self.got.append(signum)
-
-    def check(self) -> None:
-        """Raise Interrupted if a signal came."""
-        if self.got:
-            raise Interrupted(self.got[0])
-
-
-def rss_mb(pid: int) -> float | None:
-    """The resident memory of process ``pid`` in MB (None if it is gone), from /proc."""
-    return memory_mb(pid).get("rss_mb")
 
 
 def child_listen(hub: list[str], configured: list[str]) -> list[str]:
@@ -148,22 +58,6 @@ def child_listen(hub: list[str], configured: list[str]) -> list[str]:
         if proto in ("tcp", "udp", "tls", "quic") and host:
             out.append(f"{proto}/{host}:0")
     return out or ["tcp/127.0.0.1:0"]
-
-
-#: A role computes on 3-vectors and small matrices, where a BLAS thread pool only costs: each
-#: process would start one thread per core at numpy's import (`import numpy` took 0.26 s of
-#: CPU with them, 0.18 s without, on 2 cores) and keep them. A value the user set is kept.
-ROLE_THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
-def spawn(role: str, args: list[str], env_extra: dict[str, str] | None = None
-          ) -> subprocess.Popen:
-    """A fresh interpreter (never a fork of this process, which holds a Zenoh session). It
-    learns our pid so that it can tell, from its first instruction on, if we are gone."""
-    env = {**ROLE_THREADS, **os.environ, "PYTHONUNBUFFERED": "1",
-           "SWARM_SUPERVISOR_PID": str(os.getpid()), **(env_extra or {})}
-    return subprocess.Popen([sys.executable, "-m", "swarm.engines.processes.child", role, *args], env=env,
-                            stdin=subprocess.DEVNULL)
 
 
 def parse_external(items: list[str], n: int) -> set[tuple[str, int]]:
@@ -183,6 +77,37 @@ def parse_external(items: list[str], n: int) -> set[tuple[str, int]]:
     return out
 
 
+@dataclass
+class _Run:
+    """One run as the steps of run() pass it on: its plan, then what happens to it."""
+
+    cfg: dict
+    out: Path
+    scenario: Scenario
+    run_id: str
+    hub: list[str]  # where the hub listens
+    dial: list[str]  # whom the hub dials (of the caller's connect: what it does not listen on)
+    external: set[tuple[str, int]]  # the processes started by hand
+    events: Events
+    journal: Path
+    roles: list[tuple[str, int, list[str]]]  # (role, id, that process's own arguments)
+    common: list[str]  # every process's arguments
+    endpoints: topology.Plan
+    stats: dict[str, Any]
+    marks_dir: str | None = None
+    marks: dict[tuple[str, int], user_law.Mark] = field(default_factory=dict)
+    started: float = 0.0  # time.monotonic() at the start of the spawning
+    children: list[Child] = field(default_factory=list)
+    signals: Signals = field(default_factory=Signals)
+    # what the supervisor drops of its reports and presence items
+    errors: WireErrors = field(default_factory=lambda: WireErrors("supervisor",
+                                                                  late_probes=False))
+    announced: bool = False  # the interrupt is in events.jsonl
+    #: the run's wall-clock start (t0) and where an interrupt cut it (end)
+    clock: dict[str, float] = field(default_factory=dict)
+    code: int = 0
+
+
 def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | None = None,
         connect: list[str] | None = None, live: bool = True,
         external: set[tuple[str, int]] = frozenset(), view_url: str | None = None,
@@ -192,6 +117,27 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     the same run id and connect to this supervisor's hub. With ``view_url`` a viewer process
     streams the run to the Rerun gRPC proxy there (a viewer started by hand is
     ``external``)."""
+    r = _plan(cfg, out, run_id, listen, connect, live, external, view_url, say)
+    r.started = time.monotonic()
+    # signals reach the main thread only: run from another (a Dask worker's), it has none
+    old = ({s: signal.signal(s, r.signals) for s in (signal.SIGINT, signal.SIGTERM)}
+           if threading.current_thread() is threading.main_thread() else {})
+    try:
+        _session(r)
+    finally:
+        _reap_all(r)
+    try:
+        return _conclude(r)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _plan(cfg: dict, out: Path, run_id: str | None, listen: list[str] | None,
+          connect: list[str] | None, live: bool, external: set[tuple[str, int]],
+          view_url: str | None, say: Callable[[str], None] | None) -> _Run:
+    """The run's id, hub, files in ``out``, processes and their endpoints, and the marks of a
+    user's law."""
     scenario = Scenario.from_config(cfg)
     run_id = run_id or f"{cfg['run']['name']}-{secrets.token_hex(4)}"
     hub = (listen or [security.loopback(cfg, free_port())])
@@ -205,13 +151,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     reserve(out)
     cfg_path = out / "config.toml"
     common = [str(cfg_path), "--run-id", run_id, "--supervised"]
-    viewer = bool(view_url) or ("viewer", 0) in external
-    consumers = ",".join(["monitor", "recorder"] + ["viewer"] * viewer)
-    roles = [("world", 0, ["--frame-consumers", consumers])]
-    roles += [("agent", i + 1, ["--id", str(i + 1)]) for i in range(scenario.n)]
-    roles += [("monitor", 0, ["--live"] if live else []), ("recorder", 0, ["--out", str(out)])]
-    if viewer:
-        roles.append(("viewer", 0, ["--view-url", view_url] if view_url else []))
+    roles = _roles(scenario, out, live, external, view_url)
     shape = topology.resolve(cfg, external)
     if shape == "sparse":
         common += ["--topology", "sparse"]
@@ -219,121 +159,151 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
                               child_listen(hub, cfg["transport"]["listen"]),
                               [int(p) for p in scenario.parent],
                               cfg["controller"]["nominal"] == "communicated")
+    r = _Run(cfg=cfg, out=out, scenario=scenario, run_id=run_id, hub=hub,
+             dial=[ep for ep in (connect or []) if ep not in hub], external=external,
+             events=events, journal=journal, roles=roles, common=common, endpoints=endpoints,
+             stats={"engine": "processes", "run_id": run_id, "mode": cfg["run"]["mode"],
+                    "endpoints": {"hub": hub, "connect": links}, "topology": shape})
     # Each follower with a user's law notes in a mark where its law is (swarm.law.Mark): a law
     # that ends its process, or a call past the limit, is then named with its tick.
-    law = cfg["controller"]["law"]
-    marks_dir = (tempfile.mkdtemp(prefix=f"swarm-law-{os.getpid()}-")
-                 if law != user_law.BUILTIN else None)
-    marks = {("agent", i + 1): user_law.Mark(Path(marks_dir) / f"agent-{i + 1}", create=True)
-             for i in range(1, scenario.n)} if marks_dir else {}
-    started = time.monotonic()
-    children: list[Child] = []
-    signals = Signals()
-    # signals reach the main thread only: run from another (a Dask worker's), it has none
-    old = ({s: signal.signal(s, signals) for s in (signal.SIGINT, signal.SIGTERM)}
-           if threading.current_thread() is threading.main_thread() else {})
-    # what the supervisor drops of its reports and presence items
-    errors = WireErrors("supervisor", late_probes=False)
-    announced = False  # the interrupt is in events.jsonl
-    clock: dict[str, float] = {}  # the run's wall-clock start (t0) and where an interrupt cut it
-    code = 0
-    stats: dict[str, Any] = {"engine": "processes", "run_id": run_id, "mode": cfg["run"]["mode"],
-                             "endpoints": {"hub": hub, "connect": links}, "topology": shape}
-    hub_cfg = {**cfg, "transport": {**cfg["transport"], "topology": shape}}
-    try:
-        with ZenohBus(listen=hub, connect=[ep for ep in (connect or []) if ep not in hub],
-                      extra=security.zenoh_settings(hub_cfg, "supervisor", 0)) as bus:
-            bus.token(keys.alive(run_id, "supervisor", 0))
-            reports = bus.inbox([keys.report(run_id, "*", "*")])
-            bus.watch(keys.alive(run_id, "*", "*"), reports)
-            ctl = bus.publisher(keys.control(run_id))
-            try:
-                for role, ident, extra in roles:
-                    signals.check()
-                    if (role, ident) in external:
-                        children.append(Child(role, ident, None))
-                        events("external", role=role, id=ident)
-                    else:
-                        args = [*common, *endpoints.args((role, ident)), *extra]
-                        mark = marks.get((role, ident))
-                        children.append(Child(role, ident, spawn(role, args, _mark_env(mark)),
-                                              mark=mark, law=law if mark else ""))
-                        events("spawned", role=role, id=ident, pid=children[-1].pid)
-                if external:
-                    events.say(f"waiting for processes started by hand: run id {run_id}, hub "
-                          f"{', '.join(hub)}")
-                _wire(children, reports, ctl, events, errors, signals.check)
-                stats["startup_s"] = time.monotonic() - started
-                start = {"t0": time.time() + 0.2, "config_digest": config_digest(cfg)}
-                ctl(encode(Control("start", json.dumps(start))))
-                clock["t0"] = start["t0"]
-                events("started", startup_s=round(stats["startup_s"], 4), run_id=run_id,
-                       hub=hub)
-
-                def respawn(c: Child) -> None:
-                    args = [*common, *endpoints.args(("agent", c.ident)), "--id",
-                            str(c.ident), "--rejoin", json.dumps(start)]
-                    if c.mark is not None:
-                        c.mark.leave()
-                    c.proc = spawn("agent", args, _mark_env(c.mark))
-                    events("spawned", role=c.role, id=c.ident, pid=c.pid, restart=c.restarts)
-
-                failed = _watch(children, reports, events, cfg["run"], errors, respawn,
-                                signals.check)
-                if failed:
-                    code = EXIT_FAILED
-                    stats["failure"] = failed
-                # what each child measured of itself at its end, else /proc now
-                stats["rss_mb"] = {c.name: (c.done or {}).get("rss_mb") or rss_mb(c.pid)
-                                   for c in children if c.pid or c.done}
-                stats["peak_rss_mb"] = {c.name: c.done["peak_rss_mb"] for c in children
-                                        if c.done and "peak_rss_mb" in c.done}
-            except Interrupted as why:
-                clock["end"] = time.time()
-                events("interrupted", signal=str(why))
-                announced = True
-            except _Failure as why:
-                code = EXIT_FAILED
-                stats["failure"] = str(why)
-                events.say(f"error: {why}")
-            finally:
-                noted = len(signals.got)
-                # a signal during the stop's grace period hurries it (SIGTERM at once)
-                _stop(children, ctl, reports, events, errors, lambda: len(signals.got) > noted,
-                      "interrupted" if signals.got else "end of run")
-    finally:
-        for c in children:  # belt and braces: nothing outlives the run
-            if c.running():
-                c.proc.kill()
-                c.proc.wait()
-        for mark in marks.values():
-            mark.close()
-        if marks_dir:
-            shutil.rmtree(marks_dir, ignore_errors=True)
-    try:
-        if signals.got:
-            clock.setdefault("end", time.time())
-        summary = _finish(scenario, out, journal, children, stats, errors, clock)
-        if signals.got:  # however late it came, the run was interrupted
-            if not announced:
-                events("interrupted", signal=signal.Signals(signals.got[0]).name)
-            code = 128 + signals.got[0]
-        elif code == 0:
-            why = incomplete(summary, scenario.ticks)
-            if why:
-                events.say(f"error: the run is incomplete: {why}")
-                code = EXIT_FAILED
-            elif summary["frames_missing"]:  # realtime: the world does not wait, it drops
-                events.say(f"warning: the record is incomplete, no verdict from it but a "
-                      f"collision: {dropped(summary['frames_missing'])}")
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-    return summary, code
+    if cfg["controller"]["law"] != user_law.BUILTIN:
+        r.marks_dir = tempfile.mkdtemp(prefix=f"swarm-law-{os.getpid()}-")
+        r.marks = {("agent", i + 1): user_law.Mark(Path(r.marks_dir) / f"agent-{i + 1}",
+                                                   create=True)
+                   for i in range(1, scenario.n)}
+    return r
 
 
-class _Failure(Exception):
-    pass
+def _roles(scenario: Scenario, out: Path, live: bool, external: set[tuple[str, int]],
+           view_url: str | None) -> list[tuple[str, int, list[str]]]:
+    """The run's processes in the order they start: (role, id, that process's arguments)."""
+    viewer = bool(view_url) or ("viewer", 0) in external
+    consumers = ",".join(["monitor", "recorder"] + ["viewer"] * viewer)
+    roles = [("world", 0, ["--frame-consumers", consumers])]
+    roles += [("agent", i + 1, ["--id", str(i + 1)]) for i in range(scenario.n)]
+    roles += [("monitor", 0, ["--live"] if live else []), ("recorder", 0, ["--out", str(out)])]
+    if viewer:
+        roles.append(("viewer", 0, ["--view-url", view_url] if view_url else []))
+    return roles
+
+
+def _session(r: _Run) -> None:
+    """The hub's session: spawn, wire, start and watch the run, then stop every child,
+    however the run ended (its end, an interrupt, a failure)."""
+    hub_cfg = {**r.cfg, "transport": {**r.cfg["transport"], "topology": r.stats["topology"]}}
+    with ZenohBus(listen=r.hub, connect=r.dial,
+                  extra=security.zenoh_settings(hub_cfg, "supervisor", 0)) as bus:
+        bus.token(keys.alive(r.run_id, "supervisor", 0))
+        reports = bus.inbox([keys.report(r.run_id, "*", "*")])
+        bus.watch(keys.alive(r.run_id, "*", "*"), reports)
+        ctl = bus.publisher(keys.control(r.run_id))
+        try:
+            _spawn(r)
+            start = _start(r, reports, ctl)
+            _watch_and_collect(r, reports, start)
+        except Interrupted as why:
+            r.clock["end"] = time.time()
+            r.events("interrupted", signal=str(why))
+            r.announced = True
+        except Failure as why:
+            r.code = EXIT_FAILED
+            r.stats["failure"] = str(why)
+            r.events.say(f"error: {why}")
+        finally:
+            noted = len(r.signals.got)
+            # a signal during the stop's grace period hurries it (SIGTERM at once)
+            stop(r.children, ctl, reports, r.events, r.errors,
+                 lambda: len(r.signals.got) > noted,
+                 "interrupted" if r.signals.got else "end of run")
+
+
+def _spawn(r: _Run) -> None:
+    """A child for every process of the plan: spawned, or noted as started by hand."""
+    law = r.cfg["controller"]["law"]
+    for role, ident, extra in r.roles:
+        r.signals.check()
+        if (role, ident) in r.external:
+            r.children.append(Child(role, ident, None))
+            r.events("external", role=role, id=ident)
+        else:
+            args = [*r.common, *r.endpoints.args((role, ident)), *extra]
+            mark = r.marks.get((role, ident))
+            r.children.append(Child(role, ident, spawn(role, args, mark_env(mark)),
+                                    mark=mark, law=law if mark else ""))
+            r.events("spawned", role=role, id=ident, pid=r.children[-1].pid)
+    if r.external:
+        r.events.say(f"waiting for processes started by hand: run id {r.run_id}, hub "
+                     f"{', '.join(r.hub)}")
+
+
+def _start(r: _Run, reports: Any, ctl: Any) -> dict:
+    """Wire every child, then announce the start; returns the start's info (t0, digest)."""
+    wire(r.children, reports, ctl, r.events, r.errors, r.signals.check)
+    r.stats["startup_s"] = time.monotonic() - r.started
+    start = {"t0": time.time() + 0.2, "config_digest": config_digest(r.cfg)}
+    ctl(encode(Control("start", json.dumps(start))))
+    r.clock["t0"] = start["t0"]
+    r.events("started", startup_s=round(r.stats["startup_s"], 4), run_id=r.run_id, hub=r.hub)
+    return start
+
+
+def _watch_and_collect(r: _Run, reports: Any, start: dict) -> None:
+    """Watch the run to its end (restarting agents as run.restart says), then collect what
+    the children measured of themselves."""
+
+    def respawn(c: Child) -> None:
+        args = [*r.common, *r.endpoints.args(("agent", c.ident)), "--id",
+                str(c.ident), "--rejoin", json.dumps(start)]
+        if c.mark is not None:
+            c.mark.leave()
+        c.proc = spawn("agent", args, mark_env(c.mark))
+        r.events("spawned", role=c.role, id=c.ident, pid=c.pid, restart=c.restarts)
+
+    failed = watch(r.children, reports, r.events, r.cfg["run"], r.errors, respawn,
+                   r.signals.check)
+    if failed:
+        r.code = EXIT_FAILED
+        r.stats["failure"] = failed
+    # what each child measured of itself at its end, else /proc now
+    r.stats["rss_mb"] = {c.name: (c.done or {}).get("rss_mb") or rss_mb(c.pid)
+                         for c in r.children if c.pid or c.done}
+    r.stats["peak_rss_mb"] = {c.name: c.done["peak_rss_mb"] for c in r.children
+                              if c.done and "peak_rss_mb" in c.done}
+
+
+def _reap_all(r: _Run) -> None:
+    """Belt and braces: nothing outlives the run (a child the stop missed is killed), and the
+    marks of the users' laws go."""
+    for c in r.children:
+        if c.running():
+            c.proc.kill()
+            c.proc.wait()
+    for mark in r.marks.values():
+        mark.close()
+    if r.marks_dir:
+        shutil.rmtree(r.marks_dir, ignore_errors=True)
+
+
+def _conclude(r: _Run) -> tuple[dict, int]:
+    """summary.json and the exit code: 128 + the first signal's number if one came (however
+    late), EXIT_FAILED for a failure or an incomplete record, else 0."""
+    signals, events = r.signals, r.events
+    if signals.got:
+        r.clock.setdefault("end", time.time())
+    summary = _finish(r.scenario, r.out, r.journal, r.children, r.stats, r.errors, r.clock)
+    if signals.got:  # however late it came, the run was interrupted
+        if not r.announced:
+            events("interrupted", signal=signal.Signals(signals.got[0]).name)
+        r.code = 128 + signals.got[0]
+    elif r.code == 0:
+        why = incomplete(summary, r.scenario.ticks)
+        if why:
+            events.say(f"error: the run is incomplete: {why}")
+            r.code = EXIT_FAILED
+        elif summary["frames_missing"]:  # realtime: the world does not wait, it drops
+            events.say(f"warning: the record is incomplete, no verdict from it but a "
+                       f"collision: {dropped(summary['frames_missing'])}")
+    return summary, r.code
 
 
 def incomplete(summary: dict, ticks: int) -> str:
@@ -357,313 +327,6 @@ def dropped(missing: dict[str, int]) -> str:
              for i, (who, n) in enumerate(missing.items())]
     return ", ".join(parts) + (" (it fell behind)" if len(parts) == 1 else
                                " (they fell behind)")
-
-
-def _drain(children: list[Child], reports: Any, events: Events, timeout: float,
-           errors: Callable[[WireError], None], budget: float | None = None) -> None:
-    """Wait up to ``timeout`` s for report and presence items and take those there, for at
-    most ``budget`` s (None: all of them): items that come faster than the supervisor reads
-    them (a flood, a slow machine) must not keep its loop from its other checks; the rest
-    waits for the next call. A report that is not a Report, comes from no process of the run
-    or on another's key, or whose body does not follow its schema (swarm.wire.bodies), and a
-    liveliness token of no process of the run, are dropped and counted in ``errors``."""
-    item = reports.get(timeout=timeout)
-    until = None if budget is None else time.monotonic() + budget
-    while item is not None:
-        try:
-            _take(children, events, item[0], item[1])
-        except WireError as err:
-            errors(err)
-        item = reports.get_nowait() if until is None or time.monotonic() < until else None
-
-
-def _child(children: list[Child], role: str, ident: str) -> Child | None:
-    return next((c for c in children if c.role == role and str(c.ident) == ident), None)
-
-
-def _take(children: list[Child], events: Events, key: str, payload: bytes | str) -> None:
-    """One item of the supervisor's inbox: a report on report/<role>/<id> or a liveliness
-    event on alive/<role>/<id>; raises WireError if it must be dropped."""
-    role, _, ident = key.rpartition("/")
-    role = role.rpartition("/")[2]
-    if isinstance(payload, str):  # a token appeared ('put') or vanished ('delete')
-        c = _child(children, role, ident)
-        if c is None:
-            if (role, ident) != ("supervisor", "0"):  # our own token is seen too
-                raise WireError("wrong_sender", f"a liveliness token {role[:40]}/"
-                                                f"{ident[:40]}: no process of this run")
-        elif payload == "delete" and c.done is None and c.proc is None and not c.lost:
-            # A local child's end is known from its exit code; presence matters for the ones
-            # started by hand elsewhere.
-            c.lost, c.lost_at = True, time.monotonic()
-        return
-    rep = decode(payload, Report)
-    c = _child(children, rep.role, str(rep.ident))
-    if c is None or (rep.role, str(rep.ident)) != (role, ident):
-        raise WireError("wrong_sender", f"a report of {rep.role[:40]} {rep.ident} on "
-                                        f"report/{role[:40]}/{ident[:40]}")
-    body = report_body(rep)
-    if rep.what == "wired":
-        c.wired = True
-    elif rep.what == "rejoined":
-        events("rejoined", role=c.role, id=c.ident, pid=c.pid, **body)
-    elif rep.what == "event":  # the world's record, live (sim time in it)
-        events(body.pop("event"), source=c.name, **body)
-    elif rep.what == "done":
-        c.done = body
-    elif rep.what == "error":
-        c.error = body
-        events("error", role=c.role, id=c.ident, type=body["type"], message=body["message"])
-
-
-def _mark_env(mark: user_law.Mark | None) -> dict[str, str] | None:
-    """The environment that gives an agent process its mark."""
-    return {user_law.MARK_ENV: str(mark.path)} if mark is not None else None
-
-
-def _law_ended(c: Child) -> bool:
-    """Whether a child that exited was inside its user's law (its mark says so): then its law
-    ended the process (os._exit, a crash, a signal), and that is its error."""
-    where = c.mark.read() if c.mark is not None and c.error is None else None
-    if where is None:
-        return False
-    c.mark.leave()
-    tick, _ = where
-    line = user_law.LawError("ended its process", user_law.exit_text(c.exited)).line(
-        c.ident, tick, c.law)
-    c.error = {"role": c.role, "id": c.ident, "type": "RunFailure", "message": line,
-               "traceback": ""}
-    return True
-
-
-def _slow_law(children: list[Child], limit: float) -> str:
-    """The failure line of a user's law whose call has lasted more than ``limit`` s, or ''."""
-    for c in children:
-        where = c.mark.read() if c.mark is not None and c.running() else None
-        if where is not None and where[1] > limit:
-            return user_law.LawError(f"did not return within {limit:g} s").line(
-                c.ident, where[0], c.law)
-    return ""
-
-
-def _check_exits(children: list[Child], events: Events) -> list[Child]:
-    """Children that died or vanished before reporting done (exit codes are recorded)."""
-    dead = []
-    now = time.monotonic()
-    for c in children:
-        if c.proc is not None and c.exited is None and c.proc.poll() is not None:
-            c.exited = c.proc.returncode
-            events("exited", role=c.role, id=c.ident, pid=c.pid, code=c.exited)
-            if _law_ended(c):
-                events("error", role=c.role, id=c.ident, type=c.error["type"],
-                       message=c.error["message"])
-                dead.append(c)
-            elif c.exited == 1 and c.error is None:
-                c.silent_since = now  # a child that failed reports why: it may be on its way
-            elif c.exited != 0:
-                dead.append(c)
-            elif c.done is None:
-                c.silent_since = now  # its done report may still be on its way
-        elif c.proc is not None and c.silent_since is not None:
-            # A child's report and its exit travel apart (the report through Zenoh, the exit
-            # through waitpid): a clean exit whose report does not follow within the grace
-            # period is a child that ended without reporting; a failed one (code 1) whose
-            # error report does not follow is a failure of unknown cause.
-            if c.error is not None or (c.exited != 0 and now - c.silent_since > LOST_GRACE):
-                c.silent_since = None
-                dead.append(c)
-            elif c.done is not None:
-                c.silent_since = None
-            elif now - c.silent_since > LOST_GRACE:
-                c.silent_since = None
-                dead.append(c)
-        elif c.proc is None and c.lost and c.done is None and c.exited is None:
-            # Presence and reports travel apart: a process that reported done and left may be
-            # seen leaving first. Only a silence past the grace period is a loss.
-            if time.monotonic() - c.lost_at > LOST_GRACE:
-                c.exited = -1
-                events("lost", role=c.role, id=c.ident)
-                dead.append(c)
-    return dead
-
-
-def _wire(children: list[Child], reports: Any, ctl: Any, events: Events,
-          errors: Callable[[WireError], None], check: Callable[[], None] = lambda: None
-          ) -> None:
-    """Probe the control key until every child reported wired; fails once WIRE_TIMEOUT s
-    pass with no child newly wired. ``check`` raises to end it (an interrupt)."""
-    probe = encode(Control("probe", "supervisor/0"))
-    began = time.monotonic()
-    deadline = began + WIRE_TIMEOUT
-    wired = 0
-    while not all(c.wired for c in children):
-        check()
-        ctl(probe)
-        _drain(children, reports, events, PROBE_PERIOD, errors, PROBE_PERIOD)
-        dead = _check_exits(children, events)
-        if dead:
-            raise _Failure(_describe(dead[0]) + " before the run started")
-        now = time.monotonic()
-        if sum(c.wired for c in children) > wired:
-            wired = sum(c.wired for c in children)
-            deadline = now + WIRE_TIMEOUT
-        elif now > deadline:
-            late = [c.name for c in children if not c.wired]
-            raise _Failure(f"processes not wired after {now - began:.0f} s (none newly in the "
-                           f"last {WIRE_TIMEOUT:g} s): {', '.join(late)}")
-
-
-def _describe(c: Child) -> str:
-    if c.error and c.error.get("type") == "RunFailure":  # one line that names what failed
-        return str(c.error.get("message"))
-    if c.error:
-        return f"{c.name} failed: {c.error.get('type')}: {c.error.get('message')}"
-    if c.proc is None:
-        return f"{c.name} (started by hand) vanished without reporting the end of its run"
-    if c.exited is not None and c.exited < 0:
-        return f"{c.name} (pid {c.pid}) was killed by {signal.Signals(-c.exited).name}"
-    if c.exited == 0 and c.done is None:
-        return (f"{c.name} (pid {c.pid}) exited with code 0 without reporting the end of its "
-                f"run within {LOST_GRACE:g} s")
-    return f"{c.name} (pid {c.pid}) exited with code {c.exited}"
-
-
-def _watch(children: list[Child], reports: Any, events: Events, run: dict,
-           errors: Callable[[WireError], None], respawn: Callable[[Child], None] | None = None,
-           check: Callable[[], None] = lambda: None) -> str:
-    """Until the world, monitor and recorder are done (and in lockstep every agent). Returns
-    why the run failed ('' if it did not): a child failed or died first, or a user's law
-    passed swarm.law's call limit (the reason is printed), so that the caller still collects
-    what the children measured before it stops them. A dead
-    agent is restarted (run.restart = 'on-failure', at most run.max_restarts times, after
-    run.restart_backoff doubled at each restart); beyond that, with run.on_agent_loss = hold
-    or zero, it is reported and the run goes on (the world applies the policy). ``check``
-    raises to end it (an interrupt)."""
-    mode, on_agent_loss = run["mode"], run["on_agent_loss"]
-    restart = run["restart"] == "on-failure" and respawn is not None
-    needed = [c for c in children if c.role != "agent" or mode == "lockstep"]
-    tolerated: set[str] = set()
-    due: dict[str, float] = {}  # agents waiting for their restart -> when
-    world = next(c for c in children if c.role == "world")
-    world_done_at: float | None = None
-    limit = user_law.call_limit()
-    while not all(c.done is not None for c in needed):
-        check()
-        _drain(children, reports, events, 0.05, errors)
-        now = time.monotonic()
-        if world.done is not None and world_done_at is None:
-            world_done_at = now
-        late = _late(needed, world_done_at, now, run["end_timeout"]) or \
-            _slow_law(children, limit)
-        if late:
-            events.say(f"error: {late}; ending the run")
-            events("timeout", message=late)
-            return late
-        for c in children:
-            if c.name in due and time.monotonic() >= due[c.name]:
-                del due[c.name]
-                _reap(c, events)
-                c.exited = c.error = c.done = c.silent_since = None
-                c.wired = False
-                respawn(c)
-        dead = []
-        for c in _check_exits(children, events) + [c for c in children if c.error]:
-            if c not in dead and c.name not in tolerated and c.name not in due:
-                dead.append(c)
-        # an agent's failure first: the world's loss of that agent follows from it
-        dead.sort(key=lambda c: not (c.role == "agent" and c.error))
-        for c in list(dead):
-            if c.role != "agent":
-                continue
-            if restart and c.proc is not None and c.restarts < run["max_restarts"]:
-                c.restarts += 1
-                delay = run["restart_backoff"] * 2 ** (c.restarts - 1)
-                due[c.name] = time.monotonic() + delay
-                dead.remove(c)
-                events.say(f"warning: {_describe(c)}; restarting it in {delay:g} s (restart "
-                      f"{c.restarts} of {run['max_restarts']})")
-                events("restarting", role=c.role, id=c.ident, attempt=c.restarts,
-                       backoff_s=delay, cause=_describe(c))
-            elif on_agent_loss != "abort" and (not c.error or restart):
-                tolerated.add(c.name)
-                dead.remove(c)
-                if c in needed:
-                    needed.remove(c)
-                spent = (f" (run.max_restarts = {run['max_restarts']} restarts used)"
-                         if restart else "")
-                events.say(f"warning: {_describe(c)}{spent}; the world applies run.on_agent_loss "
-                      f"= {on_agent_loss!r}")
-                events("policy", role=c.role, id=c.ident, on_agent_loss=on_agent_loss)
-            elif restart:
-                why = (f"{_describe(c)}, and its run.max_restarts = {run['max_restarts']} "
-                       f"restarts are used")
-                events.say(f"error: {why}; ending the run")
-                return why
-        if dead:
-            why = _describe(dead[0])
-            events.say(f"error: {why}; ending the run")
-            return why
-    return ""
-
-
-def _late(needed: list[Child], world_done_at: float | None, now: float,
-          end_timeout: float) -> str:
-    """Why the run can no longer end by itself ('' while it still can): the world is done but
-    a process the run needs has not reported its end within run.end_timeout s. A process
-    that is still running but will never finish (a lost frame, a hang) then ends the run with
-    an error naming it, instead of holding the supervisor forever."""
-    if world_done_at is None or now - world_done_at <= end_timeout:
-        return ""
-    late = [c.name for c in needed if c.done is None]
-    return (f"no end-of-run report from {', '.join(late)} within run.end_timeout = "
-            f"{end_timeout:g} s of the world's" if late else "")
-
-
-def _reap(c: Child, events: Events) -> None:
-    """Make sure a dead child's process is gone and its exit recorded (before a restart)."""
-    if c.proc is None:
-        return
-    if c.proc.poll() is None:
-        c.proc.kill()
-    c.proc.wait()
-    if c.exited is None:
-        c.exited = c.proc.returncode
-        events("exited", role=c.role, id=c.ident, pid=c.pid, code=c.exited)
-
-
-def _stop(children: list[Child], ctl: Any, reports: Any, events: Events,
-          errors: Callable[[WireError], None], hurry: Callable[[], bool] = lambda: False,
-          why: str = "end of run") -> None:
-    """Stop message (saying ``why``), grace period (GRACE s from the stop or from the last
-    child that exited or reported its end; cut short once ``hurry()``), SIGTERM, SIGKILL;
-    returns when every child is reaped, with the reports they sent on their way out."""
-    try:
-        ctl(encode(Control("stop", why)))
-    except Exception:
-        pass
-    deadline = time.monotonic() + GRACE
-
-    def progress() -> tuple[int, int]:  # (children left, children that reported their end)
-        return sum(c.running() for c in children), sum(c.done is not None for c in children)
-
-    (running, reported) = progress()
-    while running and time.monotonic() < deadline and not hurry():
-        _drain(children, reports, events, 0.05, errors, 0.05)
-        (left, done) = progress()
-        if left < running or done > reported:
-            running, reported, deadline = left, done, time.monotonic() + GRACE
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        alive = [c for c in children if c.running()]
-        for c in alive:
-            events("signal", role=c.role, id=c.ident, pid=c.pid, signal=sig.name)
-            c.proc.send_signal(sig)
-        for c in alive:
-            try:
-                c.proc.wait(timeout=GRACE)
-            except subprocess.TimeoutExpired:
-                pass
-    _drain(children, reports, events, 0.05, errors, GRACE)  # what a SIGTERM had them report
-    _check_exits(children, events)
 
 
 def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
