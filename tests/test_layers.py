@@ -75,3 +75,25 @@ def test_no_private_module_of_a_library_is_imported() -> None:
                       and any(part.startswith("_") and not part.startswith("__")
                               for part in name.split("."))]
     assert not found, found
+
+
+#: Functions allowed past 80 lines, with the reason (docs/architecture.md, "Layers and
+#: folders"): none today.
+LONG_FUNCTIONS: dict[str, str] = {}
+
+
+def test_no_module_over_600_lines_and_no_function_over_80() -> None:
+    """What a reader meets in one sitting: a module under 600 lines, a function under 80."""
+    too_long = []
+    for package in ("swarm", "agents", "world"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            src = path.read_text()
+            name = str(path.relative_to(ROOT))
+            if src.count("\n") > 600:
+                too_long.append(f"{name}: {src.count(chr(10))} lines")
+            for node in ast.walk(ast.parse(src)):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    lines = node.end_lineno - node.lineno + 1
+                    if lines > 80 and f"{name}:{node.name}" not in LONG_FUNCTIONS:
+                        too_long.append(f"{name}: {node.name}() {lines} lines")
+    assert not too_long, too_long

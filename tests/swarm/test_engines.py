@@ -148,3 +148,27 @@ def test_batch_and_inprocess_give_the_same_run_and_the_batch_hands_what_it_canno
     ref = engines.get("inprocess").run(plain, tmp_path / "ref")
     a, b = (np.load(d / "trajectory.npz") for d in (outs[0], tmp_path / "ref"))
     assert np.array_equal(a["p"], b["p"]) and ref.summary["min_d"] == got[0].summary["min_d"]
+
+
+def test_a_run_that_fails_to_open_its_session_gives_the_callers_signals_back(tmp_path,
+                                                                             monkeypatch):
+    """The supervisor notes SIGINT and SIGTERM during a run; a run that fails at its hub's
+    session (an endpoint taken since it was checked) is a failed outcome with the caller's
+    handlers back, not a process that ignores Ctrl-C from then on."""
+    import signal
+
+    import zenoh
+
+    from swarm.engines.processes import supervisor
+
+    def taken(*args, **kwargs):
+        raise zenoh.ZError("Can not create a new TCP listener bound to tcp/127.0.0.1:1 at /x")
+
+    monkeypatch.setattr(supervisor, "ZenohBus", taken)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    said: list[str] = []
+    outcome = engines.get("processes").run(small(), tmp_path / "run",
+                                           engines.RunOptions(say=said.append))
+    assert outcome.code == engines.FAILED
+    assert said == [f"error: {outcome.failure}"] and "the transport failed" in outcome.failure
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before

@@ -122,11 +122,11 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     # signals reach the main thread only: run from another (a Dask worker's), it has none
     old = ({s: signal.signal(s, r.signals) for s in (signal.SIGINT, signal.SIGTERM)}
            if threading.current_thread() is threading.main_thread() else {})
-    try:
-        _session(r)
-    finally:
-        _reap_all(r)
-    try:
+    try:  # the caller's handlers come back however the run ends (an error included)
+        try:
+            _session(r)
+        finally:
+            _reap_all(r)
         return _conclude(r)
     finally:
         for s, h in old.items():
