@@ -42,6 +42,7 @@ MAX_GAIN = 1e6  # kp, kv, ko, eta, gamma
 MAX_ACCEL = 1e12  # m/s^2: controller.a_max
 MIN_D_FLOOR = 1e-12  # m: controller.d_floor (phi <= |nu| / d_floor stays finite)
 MAX_SEED = 2**63 - 1  # run.seed
+MAX_RATE_BPS = 1e11  # bit/s: network.rate
 
 PROBABILITY = number(0.0, strict=False, high=1.0)
 LENGTH = number(0.0, high=MAX_LENGTH)
@@ -71,6 +72,17 @@ def _link(defaults: bool) -> Table:
     })
 
 
+def _network(defaults: bool) -> dict:
+    """A kernel link's impairments (network.namespaces): each direction of an agent's veth."""
+    d = (lambda v: v) if defaults else (lambda v: None)
+    return {
+        "loss": (number(0.0, strict=False, high=1.0, high_strict=True), d(0.0)),
+        "rate": (number(0.0, strict=False, high=MAX_RATE_BPS), d(0.0)),  # bit/s, 0: none
+        "delay": (DELAY, d(0.0)),
+        "jitter": (DELAY, d(0.0)),
+    }
+
+
 LINKS = Table({name: (_link(True), {}) for name in LINK_CLASSES})
 AGENT_LINKS = Table({name: (_link(False), None) for name in LINK_CLASSES})
 
@@ -93,6 +105,7 @@ AGENT = Table({
     "edge": (EDGE, None),
     "gains": (GAINS, None),
     "links": (AGENT_LINKS, None),
+    "network": (Table(_network(False)), None),
 })
 
 SCHEMA = Table({
@@ -158,6 +171,8 @@ SCHEMA = Table({
         }), None),
         "auth": (Table({"users": (text, REQUIRED)}), None),
     }), {}),
+    # runs across real kernel network stacks (docs/network.md)
+    "network": (Table({"namespaces": (boolean, False), **_network(True)}), {}),
     "agents": (lambda path, value: value, REQUIRED),
 })
 
@@ -204,6 +219,20 @@ def _agents(agents_raw: list, r: float) -> list[dict]:
     return agents
 
 
+def _check_network(cfg: dict) -> None:
+    """A kernel impairment is applied on an agent's own link: it needs its namespaces."""
+    if cfg["network"]["namespaces"]:
+        return
+    tables = [("network", cfg["network"])] + [(f"agents[{k}].network", a["network"])
+                                              for k, a in enumerate(cfg["agents"])
+                                              if a.get("network")]
+    for path, table in tables:
+        for key in ("loss", "rate", "delay", "jitter"):
+            if table.get(key):
+                raise ConfigError(f"{path}.{key}", "a kernel impairment needs network.namespaces "
+                                                   "= true (each agent on a link of its own)")
+
+
 def validate(raw: Any) -> dict:
     """Check a parsed TOML document and return the resolved config (defaults filled in)."""
     cfg = SCHEMA("", raw)
@@ -246,6 +275,7 @@ def validate(raw: Any) -> dict:
         raise ConfigError("transport.access_control", "expected a [transport.auth] table too: "
                                                       "access control tells processes apart "
                                                       "by the user they sign in as")
+    _check_network(cfg)
     leader = cfg["leader"]
     for key in LEADER_NEEDS.get(leader["trajectory"], ()):
         if key not in leader:

@@ -71,6 +71,7 @@ class Capabilities:
     options: frozenset[str] = frozenset()  # RunOptions fields it takes beyond the defaults
     max_agents: int | None = None  # None: the config's own bound
     why_max: str = ""  # what the bound is, for the refusal
+    namespaces: bool = False  # network.namespaces: runs across real kernel network stacks
 
 
 @dataclass
@@ -102,6 +103,9 @@ class Engine:
             if name not in caps.options:
                 raise Refused(f"{OPTION_FLAGS[name]} needs the processes engine (the "
                               f"{self.name} engine does not take it)")
+        if cfg["network"]["namespaces"] and not caps.namespaces:
+            raise Refused(f"network.namespaces = true needs the processes engine (the "
+                          f"{self.name} engine runs in one process, on no network)")
         n = len(cfg["agents"])
         if caps.max_agents is not None and n > caps.max_agents:
             raise Refused(f"agents: {n} agents is more than the {self.name} engine is tested "

@@ -172,3 +172,10 @@ def test_a_run_that_fails_to_open_its_session_gives_the_callers_signals_back(tmp
     assert outcome.code == engines.FAILED
     assert said == [f"error: {outcome.failure}"] and "the transport failed" in outcome.failure
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_a_kernel_impairment_without_namespaces_is_a_config_error() -> None:
+    for sets in (["network.loss=0.1"], ["agents[2].network.rate=1e6"]):
+        with pytest.raises(config_mod.ConfigError, match="a kernel impairment needs "
+                                                         "network.namespaces = true"):
+            config_mod.load(ROOT / "configs" / "paper.toml", sets)

@@ -115,14 +115,16 @@ def rss_mb(pid: int) -> float | None:
 ROLE_THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-def spawn(role: str, args: list[str], env_extra: dict[str, str] | None = None
-          ) -> subprocess.Popen:
+def spawn(role: str, args: list[str], env_extra: dict[str, str] | None = None,
+          enter: list[str] = ()) -> subprocess.Popen:
     """A fresh interpreter (never a fork of this process, which holds a Zenoh session). It
-    learns our pid so that it can tell, from its first instruction on, if we are gone."""
+    learns our pid so that it can tell, from its first instruction on, if we are gone.
+    ``enter``: a prefix that execs it in a network namespace of the run (nsenter: the
+    interpreter is still our child)."""
     env = {**ROLE_THREADS, **os.environ, "PYTHONUNBUFFERED": "1",
            "SWARM_SUPERVISOR_PID": str(os.getpid()), **(env_extra or {})}
-    return subprocess.Popen([sys.executable, "-m", "swarm.engines.processes.child", role, *args],
-                            env=env, stdin=subprocess.DEVNULL)
+    return subprocess.Popen([*enter, sys.executable, "-m", "swarm.engines.processes.child", role,
+                             *args], env=env, stdin=subprocess.DEVNULL)
 
 
 def mark_env(mark: user_law.Mark | None) -> dict[str, str] | None:

@@ -7,6 +7,7 @@ import signal
 from pathlib import Path
 
 from swarm import config as config_mod
+from swarm.errors import RunFailure
 from swarm.engines.base import (FAILED, INTERRUPTED, TERMINATED, Capabilities, Engine, Outcome,
                                 Refused, RunOptions)
 
@@ -21,7 +22,8 @@ class Processes(Engine):
     capabilities = Capabilities(
         frozenset({"lockstep", "realtime"}),
         frozenset({"run_id", "listen", "connect", "external", "view_url"}),
-        MAX_AGENTS, "; the in-process engine runs it: --engine inprocess (lockstep only)")
+        MAX_AGENTS, "; the in-process engine runs it: --engine inprocess (lockstep only)",
+        namespaces=True)
 
     def _check(self, cfg: dict, options: RunOptions) -> None:
         from swarm.bus import endpoints, security
@@ -38,6 +40,8 @@ class Processes(Engine):
                 problem = config_mod.endpoint_problem(ep, dial)
                 if problem:
                     raise Refused(f"{option}: {problem}")
+        if cfg["network"]["namespaces"]:
+            self._check_namespaces(cfg, options)
         try:
             external = parse_external(list(options.external), len(cfg["agents"]))
             topology.resolve(cfg, external)
@@ -63,6 +67,24 @@ class Processes(Engine):
         if problem:
             raise Refused(problem)
 
+    @staticmethod
+    def _check_namespaces(cfg: dict, options: RunOptions) -> None:
+        """network.namespaces: the run makes every address itself, on this machine."""
+        from swarm.engines.processes import netns
+
+        given = [flag for flag, value in (("--external", options.external),
+                                          ("--listen", options.listen),
+                                          ("--connect", options.connect),
+                                          ("transport.listen", cfg["transport"]["listen"]),
+                                          ("transport.connect", cfg["transport"]["connect"]))
+                 if value]
+        if given:
+            raise Refused(f"{given[0]} with network.namespaces = true: the run makes every "
+                          f"process's address in its own namespaces; expected none")
+        problem = netns.problem(cfg)
+        if problem:
+            raise Refused(problem)
+
     def _run(self, cfg: dict, out: Path, options: RunOptions) -> Outcome:
         from swarm.engines.processes import supervisor
 
@@ -79,6 +101,9 @@ class Processes(Engine):
             why = f"the transport failed: {config_mod.clip(str(exc).split(' at /')[0], 300)}"
             options.tell(f"error: {why}")
             return Outcome({"failure": why, "ticks": 0}, FAILED)
+        except RunFailure as exc:  # e.g. the run's network namespaces could not be made
+            options.tell(f"error: {exc}")
+            return Outcome({"failure": str(exc), "ticks": 0}, FAILED)
         if code > 128:
             code = TERMINATED if code == 128 + signal.SIGTERM else INTERRUPTED
             if options.on_interrupt is not None:

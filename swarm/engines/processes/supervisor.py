@@ -31,7 +31,7 @@ from swarm import law as user_law
 from swarm.wire import keys
 from swarm.bus import security
 from swarm.bus.endpoints import split_endpoint
-from swarm.engines.processes import topology
+from swarm.engines.processes import netns, topology
 from swarm.engines.processes.children import (Child, Events, Interrupted, Signals, mark_env,
                                               rss_mb, spawn)
 from swarm.engines.processes.lifecycle import Failure, stop, watch, wire
@@ -106,6 +106,11 @@ class _Run:
     #: the run's wall-clock start (t0) and where an interrupt cut it (end)
     clock: dict[str, float] = field(default_factory=dict)
     code: int = 0
+    net: Any = None  # the run's namespaces (network.namespaces: netns.RunNetwork)
+
+    def enter(self, name: tuple[str, int]) -> list[str]:
+        """The command prefix that starts process ``name`` in its namespace."""
+        return self.net.enter(name) if self.net is not None else []
 
 
 def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | None = None,
@@ -117,7 +122,15 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
     the same run id and connect to this supervisor's hub. With ``view_url`` a viewer process
     streams the run to the Rerun gRPC proxy there (a viewer started by hand is
     ``external``)."""
-    r = _plan(cfg, out, run_id, listen, connect, live, external, view_url, say)
+    net = netns.RunNetwork(cfg) if cfg["network"]["namespaces"] else None
+    if net is not None:  # made first: the hub's address is the run's uplink
+        net.up()
+    try:
+        r = _plan(cfg, out, run_id, listen, connect, live, external, view_url, say, net)
+    except BaseException:
+        if net is not None:
+            net.down()
+        raise
     r.started = time.monotonic()
     # signals reach the main thread only: run from another (a Dask worker's), it has none
     old = ({s: signal.signal(s, r.signals) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -127,6 +140,8 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
             _session(r)
         finally:
             _reap_all(r)
+            if net is not None:  # after every child: nothing is left in its namespace
+                net.down()
         return _conclude(r)
     finally:
         for s, h in old.items():
@@ -135,12 +150,16 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
 
 def _plan(cfg: dict, out: Path, run_id: str | None, listen: list[str] | None,
           connect: list[str] | None, live: bool, external: set[tuple[str, int]],
-          view_url: str | None, say: Callable[[str], None] | None) -> _Run:
+          view_url: str | None, say: Callable[[str], None] | None,
+          net: netns.RunNetwork | None = None) -> _Run:
     """The run's id, hub, files in ``out``, processes and their endpoints, and the marks of a
     user's law."""
     scenario = Scenario.from_config(cfg)
     run_id = run_id or f"{cfg['run']['name']}-{secrets.token_hex(4)}"
     hub = (listen or [security.loopback(cfg, free_port())])
+    if net is not None:  # the supervisor's uplink into the run's bridge
+        hub = [security.loopback(cfg, free_port()).replace("127.0.0.1",
+                                                            net.host(("supervisor", 0)))]
     links = list(connect or cfg["transport"]["connect"]) or hub
     events = Events(out / "events.jsonl")
     if say is not None:
@@ -158,12 +177,18 @@ def _plan(cfg: dict, out: Path, run_id: str | None, listen: list[str] | None,
     endpoints = topology.plan(shape, [(role, ident) for role, ident, _ in roles], links,
                               child_listen(hub, cfg["transport"]["listen"]),
                               [int(p) for p in scenario.parent],
-                              cfg["controller"]["nominal"] == "communicated")
+                              cfg["controller"]["nominal"] == "communicated",
+                              host_of=net.host if net is not None else None)
     r = _Run(cfg=cfg, out=out, scenario=scenario, run_id=run_id, hub=hub,
              dial=[ep for ep in (connect or []) if ep not in hub], external=external,
              events=events, journal=journal, roles=roles, common=common, endpoints=endpoints,
              stats={"engine": "processes", "run_id": run_id, "mode": cfg["run"]["mode"],
-                    "endpoints": {"hub": hub, "connect": links}, "topology": shape})
+                    "endpoints": {"hub": hub, "connect": links}, "topology": shape},
+             net=net)
+    if net is not None:
+        r.stats["network"] = net.describe()
+        events("network", subnet=str(net.subnet), uplink=net.uplink,
+               holders=[h.pid for h in net.holders.values()])
     # Each follower with a user's law notes in a mark where its law is (swarm.law.Mark): a law
     # that ends its process, or a call past the limit, is then named with its tick.
     if cfg["controller"]["law"] != user_law.BUILTIN:
@@ -228,7 +253,8 @@ def _spawn(r: _Run) -> None:
         else:
             args = [*r.common, *r.endpoints.args((role, ident)), *extra]
             mark = r.marks.get((role, ident))
-            r.children.append(Child(role, ident, spawn(role, args, mark_env(mark)),
+            r.children.append(Child(role, ident, spawn(role, args, mark_env(mark),
+                                                       r.enter((role, ident))),
                                     mark=mark, law=law if mark else ""))
             r.events("spawned", role=role, id=ident, pid=r.children[-1].pid)
     if r.external:
@@ -256,7 +282,7 @@ def _watch_and_collect(r: _Run, reports: Any, start: dict) -> None:
                 str(c.ident), "--rejoin", json.dumps(start)]
         if c.mark is not None:
             c.mark.leave()
-        c.proc = spawn("agent", args, mark_env(c.mark))
+        c.proc = spawn("agent", args, mark_env(c.mark), r.enter(("agent", c.ident)))
         r.events("spawned", role=c.role, id=c.ident, pid=c.pid, restart=c.restarts)
 
     failed = watch(r.children, reports, r.events, r.cfg["run"], r.errors, respawn,

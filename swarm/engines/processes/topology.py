@@ -32,6 +32,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 from swarm.bus.endpoints import split_endpoint
 from swarm.bus.zenoh_bus import free_ports
@@ -237,17 +238,22 @@ class Plan:
 
 
 def plan(topology: str, names: list[Name], hub_links: list[str], child_listen: list[str],
-         parents: list[int], communicated: bool) -> Plan:
+         parents: list[int], communicated: bool,
+         host_of: Callable[[Name], str] | None = None) -> Plan:
     """Endpoints for the processes ``names``. Everyone dials ``hub_links``. In the mesh each
     listens on ``child_listen`` (ephemeral ports); sparse, each listens on a port picked now
-    on the address of ``child_listen[0]`` and dials what :func:`dials` says."""
+    on the address of ``child_listen[0]`` and dials what :func:`dials` says. ``host_of``:
+    each process's own address instead (network namespaces: one address per namespace)."""
+    proto, host, _ = split_endpoint(child_listen[0])
     if topology == "mesh":
+        if host_of is not None:
+            return Plan({n: [f"{proto}/{host_of(n)}:0"] for n in names},
+                        {n: list(hub_links) for n in names})
         return Plan({n: list(child_listen) for n in names},
                     {n: list(hub_links) for n in names})
-    proto, host, _ = split_endpoint(child_listen[0])
     taken = {int(port) for _, _, port in map(split_endpoint, hub_links) if port.isdigit()}
     ports = dict(zip(names, reserve_ports(host.strip("[]"), len(names), taken)))
-    mine = {n: f"{proto}/{host}:{ports[n]}" for n in names}
+    mine = {n: f"{proto}/{host_of(n) if host_of else host}:{ports[n]}" for n in names}
     graph = dials(parents, communicated)
     return Plan({n: [mine[n]] for n in names},
                 {n: [*hub_links, *(mine[m] + RETRY for m in graph.get(n, []) if m in mine)]

@@ -1,0 +1,246 @@
+"""``network.namespaces``: a run across real kernel network stacks.
+
+Every agent gets a network namespace of its own, and so do the world, the monitor and the
+recorder, which share one (the "core"). Each namespace is joined by a veth pair to a bridge in
+the run's namespace, and the supervisor reaches it through one more veth (its uplink, the hub's
+address). Every agent's link can then be impaired in the kernel, in both directions: ``loss``
+(nftables, on the agent's side), ``rate`` (tbf, on both ends of its veth), ``delay`` and
+``jitter`` (netem, where the kernel has it). The emulated ``[links]`` still apply on top.
+
+Each namespace is held by a small process (``setpriv --pdeathsig KILL unshare --net``), so the
+namespaces, their veths and their nftables tables go with it. They are gone when the run ends,
+however it ends, a SIGKILL of the supervisor included. Addresses are only those of the run's
+own subnet, inside namespaces the run makes (and the uplink's root end).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import secrets
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass, field
+
+from swarm.errors import RunFailure
+
+Name = tuple[str, int]
+
+#: The roles that share the core namespace; the viewer stays in the supervisor's (it streams
+#: to a Rerun viewer there, on loopback).
+CORE = ("world", "monitor", "recorder")
+TOOLS = {"ip": "iproute2", "nft": "nftables", "tc": "iproute2", "setpriv": "util-linux",
+         "unshare": "util-linux", "nsenter": "util-linux"}
+
+
+def problem(cfg: dict) -> str | None:
+    """Why this machine cannot make the run's namespaces, or None (Linux, root, the tools,
+    netem where a delay is asked)."""
+    if sys.platform != "linux":
+        return "network.namespaces = true needs Linux (network namespaces)"
+    if os.geteuid() != 0:
+        return "network.namespaces = true needs root (it makes network namespaces and veths)"
+    wanted = ["ip", "setpriv", "unshare", "nsenter"]
+    links = [impairment(cfg, i) for i in range(len(cfg["agents"]))]
+    if any(link["loss"] > 0 for link in links):
+        wanted.append("nft")
+    if any(link["rate"] > 0 or link["delay"] > 0 or link["jitter"] > 0 for link in links):
+        wanted.append("tc")
+    for tool in wanted:
+        if shutil.which(tool) is None:
+            return f"network.namespaces = true needs {tool} ({TOOLS[tool]} package), not found"
+    if any(link["delay"] > 0 or link["jitter"] > 0 for link in links) and not netem():
+        return ("network.delay and network.jitter need the kernel's netem qdisc "
+                "(CONFIG_NET_SCH_NETEM), which this kernel lacks: expected 0 for both")
+    return None
+
+
+def netem() -> bool:
+    """Whether the kernel has netem: a netem qdisc on the loopback of a throwaway namespace."""
+    probe = subprocess.run(["unshare", "--net", "--", "tc", "qdisc", "add", "dev", "lo", "root",
+                            "netem", "delay", "1ms"], capture_output=True, text=True)
+    return probe.returncode == 0
+
+
+def impairment(cfg: dict, index: int) -> dict:
+    """Agent ``index``'s kernel link: [network] with its agents[k].network on top."""
+    net = cfg["network"]
+    own = cfg["agents"][index].get("network", {})
+    return {key: own.get(key, net[key]) for key in ("loss", "rate", "delay", "jitter")}
+
+
+@dataclass
+class Holder:
+    """A namespace, held by a process: it exists as long as the process does."""
+
+    proc: subprocess.Popen
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    @property
+    def enter(self) -> list[str]:
+        """The prefix that runs a command inside the namespace."""
+        return ["nsenter", f"--net=/proc/{self.pid}/ns/net", "--"]
+
+
+def _hold() -> Holder:
+    """A fresh network namespace, its holder killed by the kernel if this process dies. The
+    holder says 'ready' once it is inside (a line on its stdout: no polling)."""
+    proc = subprocess.Popen(["setpriv", "--pdeathsig", "KILL", "--", "unshare", "--net", "--",
+                             "sh", "-c", "echo ready; exec sleep infinity"],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    if line.strip() != "ready":
+        proc.kill()
+        proc.wait()
+        raise RunFailure(f"network namespaces: cannot make one: {proc.stderr.read().strip()}")
+    return Holder(proc)
+
+
+def _sh(args: list[str], stdin: str | None = None) -> None:
+    done = subprocess.run(args, input=stdin, capture_output=True, text=True)
+    if done.returncode != 0:
+        command = " ".join(args[args.index("--") + 1:] if "--" in args else args)
+        raise RunFailure(f"network namespaces: {command} failed: "
+                         f"{done.stderr.strip() or done.returncode}")
+
+
+@dataclass
+class RunNetwork:
+    """The namespaces of one run (``up``), their addresses, and their end (``down``)."""
+
+    cfg: dict
+    subnet: ipaddress.IPv4Network = field(default_factory=lambda: _subnet())
+    tag: str = field(default_factory=lambda: secrets.token_hex(3))
+    holders: dict[str, Holder] = field(default_factory=dict)
+
+    @property
+    def uplink(self) -> str:
+        """The supervisor's end of its veth into the run's bridge (the one interface the run
+        adds to this namespace)."""
+        return f"swarm{self.tag}"
+
+    def host(self, name: Name) -> str:
+        """The address a process listens on: the uplink's for the supervisor, the core's for
+        the world, monitor and recorder, its own for each agent."""
+        role, ident = name
+        if role == "supervisor" or role == "viewer":
+            return str(self.subnet[1])
+        if role in CORE:
+            return str(self.subnet[2])
+        return str(self.subnet[10 + ident])
+
+    def enter(self, name: Name) -> list[str]:
+        """The command prefix that puts process ``name`` in its namespace ([] for the root)."""
+        role, ident = name
+        if role in ("supervisor", "viewer"):
+            return []
+        return self.holders["core" if role in CORE else f"agent{ident}"].enter
+
+    def up(self) -> None:
+        """Make the namespaces, the bridge, the veths, the addresses and the impairments."""
+        n = len(self.cfg["agents"])
+        try:
+            for name in ("run", "core", *(f"agent{i + 1}" for i in range(n))):
+                self.holders[name] = _hold()
+            self._links(n)
+            for i in range(n):
+                self._impair(i)
+        except BaseException:
+            self.down()
+            raise
+
+    def _links(self, n: int) -> None:
+        run = self.holders["run"].pid
+        prefix = self.subnet.prefixlen
+        links = [f"link add {self.uplink} type veth peer name uplink netns {run}"]
+        members = [("core", self.subnet[2])] + [(f"agent{i + 1}", self.subnet[11 + i])
+                                                for i in range(n)]
+        for k, (name, _) in enumerate(members):
+            links.append(f"link add eth0 netns {self.holders[name].pid} type veth peer name "
+                         f"p{k} netns {run}")
+        _sh(["ip", "-batch", "-"], "\n".join(links) + "\n")
+        _sh(["ip", "addr", "add", f"{self.subnet[1]}/{prefix}", "dev", self.uplink])
+        _sh(["ip", "link", "set", self.uplink, "up"])
+        bridge = ["link add br0 type bridge", "link set br0 up", "link set uplink master br0",
+                  "link set uplink up", "link set lo up"]
+        bridge += [f"link set p{k} master br0\nlink set p{k} up" for k in range(len(members))]
+        _sh([*self.holders["run"].enter, "ip", "-batch", "-"], "\n".join(bridge) + "\n")
+        for name, address in members:
+            _sh([*self.holders[name].enter, "ip", "-batch", "-"],
+                f"addr add {address}/{prefix} dev eth0\nlink set eth0 up\nlink set lo up\n")
+
+    def _impair(self, index: int) -> None:
+        """Agent ``index``'s link as [network] says, both directions."""
+        link = impairment(self.cfg, index)
+        inside = self.holders[f"agent{index + 1}"].enter
+        if link["loss"] > 0:
+            # numgen random mod 1e6 < p 1e6: the kernel's coin, per packet, each direction
+            share = int(round(link["loss"] * 1_000_000))
+            _sh([*inside, "nft", "-f", "-"], f"""table inet swarm {{
+  chain out {{ type filter hook output priority 0; oifname "eth0" numgen random mod 1000000 < {share} drop; }}
+  chain in {{ type filter hook input priority 0; iifname "eth0" numgen random mod 1000000 < {share} drop; }}
+}}
+""")
+        for enter, dev in ((inside, "eth0"), (self.holders["run"].enter, f"p{index + 1}")):
+            qdisc = _qdisc(link)
+            if qdisc:
+                _sh([*enter, "tc", "qdisc", "add", "dev", dev, "root", *qdisc])
+
+    def describe(self) -> dict:
+        """summary.json's ``network``: the subnet and each agent's kernel link."""
+        return {"subnet": str(self.subnet),
+                "agents": {str(i + 1): impairment(self.cfg, i)
+                           for i in range(len(self.cfg["agents"]))}}
+
+    def down(self) -> None:
+        """End every holder: its namespace, veths and tables go with it (the kernel frees a
+        namespace a moment later: the uplink, the one veth end in this namespace, is deleted
+        here first, so that nothing of the run is left when this returns)."""
+        subprocess.run(["ip", "link", "del", self.uplink], capture_output=True)
+        for holder in self.holders.values():
+            if holder.proc.poll() is None:
+                holder.proc.kill()
+            holder.proc.wait()
+            for pipe in (holder.proc.stdout, holder.proc.stderr):
+                if pipe is not None:
+                    pipe.close()
+        self.holders.clear()
+
+
+def _qdisc(link: dict) -> list[str]:
+    """The tc qdisc of a link: netem for a delay (with the rate), tbf for a rate alone."""
+    if link["delay"] > 0 or link["jitter"] > 0:
+        out = ["netem", "delay", f"{link['delay'] * 1e3:g}ms"]
+        if link["jitter"] > 0:
+            out.append(f"{link['jitter'] * 1e3:g}ms")
+        if link["rate"] > 0:
+            out += ["rate", f"{link['rate']:g}bit"]
+        return out
+    if link["rate"] > 0:
+        # a bucket of at least one full packet, and 50 ms of queue before the kernel drops
+        burst = max(1600, int(link["rate"] / 8 / 100))
+        return ["tbf", "rate", f"{link['rate']:g}bit", "burst", str(burst), "latency", "50ms"]
+    return []
+
+
+def _subnet() -> ipaddress.IPv4Network:
+    """A /16 under 10.0.0.0/8 that no route or address of this machine uses (the run's own)."""
+    routes = subprocess.run(["ip", "-4", "route", "show", "table", "all"],
+                            capture_output=True, text=True).stdout
+    used = []
+    for word in routes.split():
+        try:
+            net = ipaddress.ip_network(word, strict=False)
+        except ValueError:
+            continue
+        if net.version == 4 and net.prefixlen > 0:
+            used.append(net)
+    while True:
+        net = ipaddress.ip_network(f"10.{secrets.randbelow(200) + 30}.0.0/16")
+        if not any(net.overlaps(u) for u in used):
+            return net

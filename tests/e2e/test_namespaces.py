@@ -1,0 +1,134 @@
+"""network.namespaces: every agent behind a kernel link of its own (swarm.engines.processes.
+netns), the kernel dropping packets on it; lockstep still equals the in-process run bit for
+bit, and nothing of the run's network is left after it, after Ctrl-C, after a SIGKILL of the
+supervisor.
+
+Skipped, with the reason, when not root or without the tools. Every address is inside the
+namespaces the run makes (and its uplink's end), in a /16 of 10.0.0.0/8 no route uses."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from deadlines import deadline
+
+from cli_checks import one_line, run_main
+from swarm import config, engines
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.toml"
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+
+
+def _needs_namespaces() -> None:
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root")
+    for tool in ("ip", "nft", "setpriv", "unshare", "nsenter"):
+        if shutil.which(tool) is None:
+            pytest.skip(f"{tool} is not installed (.ci/run installs nftables)")
+
+
+def _links() -> set[str]:
+    out = subprocess.run(["ip", "-br", "link"], capture_output=True, text=True).stdout
+    return {line.split()[0] for line in out.splitlines() if line.strip()}
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    try:  # a zombie of ours is gone as a namespace holder
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def _left_behind(out: Path, before: set[str]) -> list[str]:
+    """What of the run's network is still here, waiting (with a deadline) for the kernel,
+    which frees a namespace a moment after its last process."""
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    (net,) = [e for e in events if e["event"] == "network"]
+    end = time.monotonic() + deadline(30)
+    while True:
+        left = [f"holder {pid}" for pid in net["holders"] if not _gone(pid)]
+        left += sorted(_links() - before)
+        if not left or time.monotonic() > end:
+            return left
+        time.sleep(0.05)  # polling the kernel's cleanup, which has no event to wait on
+
+
+def test_lockstep_across_lossy_kernel_links_equals_in_process(tmp_path) -> None:
+    _needs_namespaces()
+    before = _links()
+    sets = ["run.duration=0.3", "network.namespaces=true", "network.loss=0.1"]
+    cfg = config.load(PAPER, sets)
+    outcome = engines.get("processes").run(cfg, tmp_path / "net")
+    assert outcome.code == 0, outcome.summary.get("failure")
+    ref = engines.get("inprocess").run(config.load(PAPER, ["run.duration=0.3"]),
+                                       tmp_path / "ref")
+    with np.load(tmp_path / "net" / "trajectory.npz") as a, \
+            np.load(tmp_path / "ref" / "trajectory.npz") as b:
+        for key in ("p", "v", "u"):
+            np.testing.assert_array_equal(a[key], b[key])
+    s = outcome.summary
+    assert s["network"]["agents"]["3"]["loss"] == 0.1 and s["verdict"] == ref.summary["verdict"]
+    assert s["endpoints"]["hub"][0].startswith("tcp/10.")
+    assert _left_behind(tmp_path / "net", before) == []
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "sigkill"])
+def test_nothing_is_left_after_an_interrupt_or_a_sigkill(tmp_path, sig) -> None:
+    _needs_namespaces()
+    before = _links()
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "swarm", "up", str(PAPER), "--out", str(out),
+                             "--no-plots", "--no-live", "--set", "run.duration=600", "--set",
+                             "network.namespaces=true", "--set", "network.loss=0.01"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        started = out / "events.jsonl"
+        end = time.monotonic() + deadline(120)
+        while not (started.exists() and '"started"' in started.read_text()):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < end, "the run did not start"
+            time.sleep(0.05)
+        proc.send_signal(sig)
+        proc.communicate(timeout=deadline(60))
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert _left_behind(out, before) == []
+
+
+def test_what_cannot_run_across_namespaces_is_refused_in_one_line(tmp_path) -> None:
+    _needs_namespaces()
+    cfg = config.load(PAPER, ["network.namespaces=true"])
+    path = tmp_path / "ns.toml"
+    path.write_text(config.dumps(cfg))
+    for engine in ("inprocess", "batch"):
+        with pytest.raises(engines.Refused, match="network.namespaces = true needs the "
+                                                  "processes engine"):
+            engines.get(engine).check(cfg)
+    proc = run_main(["up", path, "--engine", "inprocess", "--out", tmp_path / "a"])
+    one_line(proc, 2, "network.namespaces = true needs the processes engine")
+    proc = run_main(["up", path, "--external", "agent:2", "--out", tmp_path / "b"])
+    one_line(proc, 2, "--external with network.namespaces = true")
+    from swarm.engines.processes import netns
+
+    if not netns.netem():
+        proc = run_main(["up", path, "--set", "network.delay=0.01", "--out", tmp_path / "c"])
+        one_line(proc, 2, "network.delay and network.jitter need the kernel's netem")
+    assert not any((tmp_path / d).exists() for d in "abc")
