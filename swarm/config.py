@@ -69,6 +69,10 @@ def _link(defaults: bool) -> Table:
         "jitter_dist": (choice("uniform", "exponential"), d("uniform")),
         "dropout": (number(0.0, strict=False, high=1.0, high_strict=True), d(0.0)),
         "burst": (BURST, None),
+        # lossy: a lost message is gone (datagrams); reliable: it is sent again after rto,
+        # doubling, and holds back those behind it (TCP; swarm calibrate measures rto)
+        "model": (choice("lossy", "reliable"), d("lossy")),
+        "rto": (number(0.0, high=MAX_DELAY), d(0.2)),
     })
 
 

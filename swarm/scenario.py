@@ -57,7 +57,7 @@ class Scenario:
         i -> world; peer: parent(i) -> i), with its own seeded schedule."""
         seed = self.cfg["run"]["seed"]
         model = LinkModel(link_params(self.cfg, link_class, i), self.dt,
-                          lambda: link_rng(seed, link_class, i + 1))
+                          lambda: link_rng(seed, link_class, i + 1), self.period)
         return Receiver(model, self.period)
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:

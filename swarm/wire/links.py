@@ -49,15 +49,24 @@ class LinkModel:
     """The seeded schedule of one link. ``fate(seq)`` is None (dropped) or the delay in ticks."""
 
     def __init__(self, params: dict, dt: float,
-                 rng: np.random.Generator | Callable[[], np.random.Generator]):
+                 rng: np.random.Generator | Callable[[], np.random.Generator], period: int = 1):
         """``rng``: the link's random stream, or a function that makes it when the first draw
         is needed (a link with neither jitter nor loss never draws: a process whose links are
-        all like that never imports numpy.random, which loads OpenSSL, 4 MB of RSS)."""
+        all like that never imports numpy.random, which loads OpenSSL, 4 MB of RSS).
+        ``period``: ticks between two messages (the reliable model's head-of-line blocking
+        needs their send times)."""
         self.latency = params["latency"]
         self.jitter = params["jitter"]
         self.exponential = params["jitter_dist"] == "exponential"
         self.dropout = params["dropout"]
         self.burst = params.get("burst")
+        #: "lossy" (a lost message is gone: datagrams) or "reliable" (a lost transmission is
+        #: sent again after rto, doubling, and holds back the messages behind it: TCP)
+        self.reliable = params.get("model", "lossy") == "reliable"
+        self.rto = params.get("rto", 0.2)
+        self.period = period
+        self._sent = 0  # reliable: the seq of the next message _block() draws
+        self._arrival = -np.inf  # reliable: when the message before it arrives [s]
         self.dt = dt
         self._rng = rng
         self.bad = False  # the burst chain's state after the last message drawn
@@ -127,18 +136,44 @@ class LinkModel:
         A fixed link draws nothing."""
         if self.fixed:
             return [self._fixed_delay] * _BLOCK
-        u = self.rng.random((_BLOCK, 4))
+        u = self.rng.random((_BLOCK, 5 if self.reliable else 4))
         lost = u[:, 0] < self.dropout
+        p_lost = np.full(_BLOCK, float(self.dropout))
         if self.burst is not None:
             b = self.burst
             bad = self._burst_states(u[:, 2])
-            lost |= u[:, 1] < np.where(bad, b["loss_bad"], b["loss_good"])
+            p_burst = np.where(bad, b["loss_bad"], b["loss_good"])
+            lost |= u[:, 1] < p_burst
+            p_lost = 1 - (1 - p_lost) * (1 - p_burst)
         if self.exponential:
             jitter = -self.jitter * np.log1p(-u[:, 3])
         else:
             jitter = self.jitter * u[:, 3]
+        if self.reliable:
+            return self._retransmitted(self.latency + jitter, lost, p_lost, u[:, 4])
         delay = delay_ticks(self.latency + jitter, self.dt)
         return [None if x else d for x, d in zip(lost.tolist(), delay.tolist())]
+
+    #: The most retransmissions of one message the reliable model counts (rto * (2^12 - 1)
+    #: after the first: 819 s at rto = 0.2 s, beyond any run's end)
+    MAX_RETRANSMISSIONS = 12
+
+    def _retransmitted(self, delay: np.ndarray, lost: np.ndarray, p_lost: np.ndarray,
+                       u_again: np.ndarray) -> list[int]:
+        """The reliable model's delays [ticks] of a block: a message whose first transmission
+        is lost (``lost``) is sent again after rto, each retransmission lost again with the
+        same probability (``p_lost``; their count beyond the first is geometric, from
+        ``u_again``) and its timeout doubled (TCP's backoff); and it arrives no earlier than
+        the message before it (one connection, in order: head-of-line blocking)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            again = np.where(p_lost > 0, np.floor(np.log(u_again) / np.log(p_lost)), 0)
+        tries = np.where(lost, 1 + np.minimum(again, self.MAX_RETRANSMISSIONS - 1), 0)
+        own = delay + self.rto * (2.0 ** tries - 1)
+        sent = (self._sent + np.arange(_BLOCK)) * self.period * self.dt
+        arrival = np.maximum.accumulate(np.maximum(sent + own, self._arrival))
+        self._arrival = float(arrival[-1])
+        self._sent += _BLOCK
+        return delay_ticks(arrival - sent, self.dt).tolist()
 
     def _burst_states(self, u_step: np.ndarray) -> np.ndarray:
         """The Gilbert-Elliott state (True: bad) in which each message of a block is sent,

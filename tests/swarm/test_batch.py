@@ -35,6 +35,9 @@ CASES = {
                            "links.peer.latency=0.005", "links.command.latency=0.003",
                            "links.command.jitter=0.002", "links.command.dropout=0.2",
                            "controller.barrier=none"],
+    "reliable": ["links.sense.model=reliable", "links.sense.dropout=0.2", "links.sense.rto=0.01",
+                 "links.command.model=reliable", "links.command.jitter=0.002",
+                 "links.command.dropout=0.1", "links.command.rto=0.005"],
     "saturated": ["controller.a_max=5"],
     "no-barrier": ["controller.barrier=none"],
     "rotating-tree": None,  # configs/rotating.toml

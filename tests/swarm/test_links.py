@@ -704,3 +704,43 @@ def test_take_after_a_complete_look_equals_a_take_that_looks_again(kw: dict, see
             raised += op == "take" and outcome[0][0] == "raised"
             assert memo.held_seq == looks.held_seq and memo.stats == looks.stats
     assert raised > 0 and skipped > 0  # both the memo and the refusals were exercised
+
+
+# ---- the reliable model (links.<class>.model = "reliable") ------------------------------------
+
+
+def reliable(rto: float = 0.05, **kw) -> LinkModel:
+    p = {**params(**kw), "model": "reliable", "rto": rto}
+    return LinkModel(p, DT, link_rng(7, "command", 3), period=2)
+
+
+def test_a_reliable_link_loses_nothing_delivers_in_order_and_retransmits_after_rto() -> None:
+    m = reliable(latency=0.002, dropout=0.2, rto=0.05)
+    fates = m.schedule(20_000)
+    assert (fates >= 0).all()  # nothing lost: a lost transmission is sent again
+    arrival = np.arange(len(fates)) * 2 + fates
+    assert (np.diff(arrival) >= 0).all()  # head of line: never before the one ahead of it
+    base = delay_ticks(0.002, DT)
+    rto = delay_ticks(0.05, DT)
+    late = fates >= base + rto  # held back by a retransmission, its own or one ahead of it
+    assert 0.2 < late.mean() < 1.0
+    assert fates.min() == base  # and the others keep the link's own delay
+
+
+def test_a_reliable_link_without_loss_keeps_its_delay_and_its_order() -> None:
+    """No loss, no jitter: the lossy link's fates. With jitter: in order (a message that
+    drew less jitter than the one before it waits for it), never earlier than its own."""
+    lossy = LinkModel(params(latency=0.003), DT, link_rng(7, "command", 3), period=2)
+    assert np.array_equal(reliable(latency=0.003).schedule(3000), lossy.schedule(3000))
+    fates = reliable(latency=0.001, jitter=0.006).schedule(3000)
+    arrival = np.arange(3000) * 2 + fates
+    assert (np.diff(arrival) >= 0).all() and fates.min() >= delay_ticks(0.001, DT)
+    assert fates.max() <= delay_ticks(0.007, DT)
+
+
+def test_a_reliable_links_fates_one_by_one_are_its_schedule() -> None:
+    """fate(seq) in order, across blocks (the head of line carries from one to the next), is
+    schedule(n): the receivers and the batch engine see the same link."""
+    kw = {"latency": 0.002, "jitter": 0.001, "dropout": 0.05}
+    one = reliable(**kw)
+    assert [one.fate(s) for s in range(5000)] == list(reliable(**kw).schedule(5000))
