@@ -266,6 +266,8 @@ class AgentRole:
         self.diverged: dict | None = None
         #: the tick the world ended the run at before its last (its Control 'end')
         self.ended_at: int | None = None
+        #: realtime: the run clock, to time each message's arrival (LinkStats.arrived)
+        self.now: Callable[[], float] | None = None
 
     @property
     def done(self) -> bool:
@@ -337,6 +339,9 @@ class AgentRole:
                     check_window(row.seq, row.tick, self.s.period, self.k, self.s.horizon,
                                  self.s.last_seq, self.agent.realtime)
                     self.agent.push_sense_seq(row.seq, row)
+                    if self.now is not None:
+                        self.agent.sense.stats.arrived(row.seq, self.now() - row.t,
+                                                       self.s.period * self.s.dt)
             elif key == self.peer_key:
                 peer = receive(payload, Peer)
                 if peer.agent != self.agent.parent + 1:
@@ -346,6 +351,9 @@ class AgentRole:
                 check_window(peer.seq, peer.tick, self.s.period, self.k, self.s.horizon,
                              self.s.last_seq, self.agent.realtime)
                 self.agent.push_peer(peer)
+                if self.now is not None and self.agent.peer is not None:
+                    self.agent.peer.stats.arrived(peer.seq, self.now() - peer.t,
+                                                  self.s.period * self.s.dt)
             else:
                 raise WireError("unexpected_key", key)
         except WireError as err:

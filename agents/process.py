@@ -58,8 +58,10 @@ class AgentHosting(Hosting):
     def run(self, ctx: Context, role: AgentRole) -> dict:
         a, node = role.agent, ctx.node
         if ctx.realtime:
+            clock = drive.RunClock(node.start_info["t0"])
+            role.now = clock.now
             try:
-                _realtime(node, role, drive.RunClock(node.start_info["t0"]))
+                _realtime(node, role, clock)
             except Stop:
                 pass  # the normal end of a realtime agent: the world is done
         else:

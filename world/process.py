@@ -60,7 +60,9 @@ class WorldHosting(Hosting):
 
         try:
             if ctx.realtime:
-                stats.update(_realtime(ctx.node, role, drive.RunClock(ctx.node.start_info["t0"])))
+                clock = drive.RunClock(ctx.node.start_info["t0"])
+                role.now = clock.now
+                stats.update(_realtime(ctx.node, role, clock))
                 end_frames()  # a consumer whose last frames were dropped knows it is over
             else:
                 drive.lockstep(ctx.node, role, STALL_TIMEOUT,

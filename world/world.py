@@ -162,6 +162,8 @@ class WorldRole:
         self.members = Membership(scenario, self.world, bus, run_id, clock, self.pub_sense,
                                   on_wire_error)
         self.k = 0
+        #: realtime: the run clock, to time each command's arrival (LinkStats.arrived)
+        self.now: Callable[[], float] | None = None
         #: agents whose law gave a command that is not finite (their Control 'diverged')
         self.diverged_agents: list[dict] = []
         self._sensed = -1
@@ -206,6 +208,9 @@ class WorldRole:
             self._stale = True
         for cmd in cmds:
             self.world.push_command(cmd)
+            if self.now is not None:  # realtime: how the real transport brought it
+                self.world.commands[cmd.agent - 1].stats.arrived(
+                    cmd.seq, self.now() - cmd.t, self.s.period * self.s.dt)
             # Only a command on the link ready() found missing at this tick can complete it.
             if self.world.may_complete(self.k, cmd.agent - 1):
                 self._stale = True

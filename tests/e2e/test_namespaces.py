@@ -132,3 +132,22 @@ def test_what_cannot_run_across_namespaces_is_refused_in_one_line(tmp_path) -> N
         proc = run_main(["up", path, "--set", "network.delay=0.01", "--out", tmp_path / "c"])
         one_line(proc, 2, "network.delay and network.jitter need the kernel's netem")
     assert not any((tmp_path / d).exists() for d in "abc")
+
+
+def test_realtime_over_a_lossy_kernel_link_shows_in_the_arrival_ages(tmp_path) -> None:
+    """What the real stack did to each message, per class: 10 % kernel loss on agent 3's
+    link changes its measurements' ages on arrival (TCP resends what was lost: late, or
+    missing) against the same run without loss."""
+    _needs_namespaces()
+    got = {}
+    for loss in (0.0, 0.1):
+        sets = ["run.duration=1.5", "run.mode=realtime", "network.namespaces=true",
+                f"agents[2].network.loss={loss}"]
+        outcome = engines.get("processes").run(config.load(PAPER, sets), tmp_path / str(loss))
+        assert outcome.code == 0, outcome.summary.get("failure")
+        got[loss] = outcome.summary["links"]["sense"]["3"]["arrival"]
+        for cls in ("sense", "command"):
+            assert "age_s" in outcome.summary["links"][cls]["3"]["arrival"]
+    clean, lossy = got[0.0], got[0.1]
+    assert (lossy["age_s"]["p99"] > 2 * clean["age_s"]["p99"]
+            or lossy["missing_fraction"] > clean["missing_fraction"] + 0.02), (clean, lossy)

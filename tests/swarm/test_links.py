@@ -744,3 +744,29 @@ def test_a_reliable_links_fates_one_by_one_are_its_schedule() -> None:
     kw = {"latency": 0.002, "jitter": 0.001, "dropout": 0.05}
     one = reliable(**kw)
     assert [one.fate(s) for s in range(5000)] == list(reliable(**kw).schedule(5000))
+
+
+# ---- what the real transport brought (realtime: LinkStats.arrived) ----------------------------
+
+
+def test_arrivals_count_ages_late_and_missing_messages_in_seq_order() -> None:
+    from swarm.wire.links import Arrivals
+
+    a = Arrivals(late_after=0.01)
+    ages = {s: 0.002 for s in range(1000)}
+    for s in (100, 101, 102):  # three late in a row
+        ages[s] = 0.05
+    for s in (500, 501, 502, 503):  # four missing in a row, then one late
+        del ages[s]
+    ages[504] = 0.02
+    order = sorted(ages)
+    order[10], order[11] = order[11], order[10]  # one reordered pair: neither is missing
+    for s in order:
+        a.add(s, ages[s])
+    a.add(5, 0.9)  # a repeat is ignored
+    out = a.summary(sent=1000)
+    assert out["received"] == 996 and out["missing"] == 4
+    assert out["missing_fraction"] == pytest.approx(4 / 1000)
+    assert out["longest_late_or_missing"] == 5
+    assert out["age_s"]["p50"] == pytest.approx(0.002, abs=Arrivals.BIN)
+    assert out["age_s"]["max"] == 0.05
