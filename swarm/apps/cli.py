@@ -28,6 +28,7 @@ COMMANDS = {
     "up": run.up,
     "plot": review.plot, "view": review.view, "export": review.export,
     "sweep": analysis.sweep, "margin": analysis.margin, "report": analysis.report,
+    "calibrate": analysis.calibrate,
     "new": scaffold.new, "users": scaffold.users,
     "world": roles.world, "agent": roles.agent, "monitor": roles.monitor,
     "viewer": roles.viewer, "recorder": roles.recorder,

@@ -151,3 +151,27 @@ def test_realtime_over_a_lossy_kernel_link_shows_in_the_arrival_ages(tmp_path) -
     clean, lossy = got[0.0], got[0.1]
     assert (lossy["age_s"]["p99"] > 2 * clean["age_s"]["p99"]
             or lossy["missing_fraction"] > clean["missing_fraction"] + 0.02), (clean, lossy)
+
+
+def test_calibrate_measures_the_kernel_links_and_writes_a_loadable_fragment(tmp_path) -> None:
+    """swarm calibrate: what it writes is [links.*] tables of the reliable model that a
+    config takes as they are (the benchmark, not this test, compares their ages)."""
+    import tomllib
+
+    _needs_namespaces()
+    out = tmp_path / "fragment.toml"
+    proc = run_main(["calibrate", PAPER, "--out", out, "--duration", "1", "--set",
+                     "network.namespaces=true", "--set", "network.loss=0.05"])
+    assert proc.returncode == 0, proc.stderr
+    fragment = tomllib.loads(out.read_text())
+    assert set(fragment["links"]) >= {"sense", "command"}
+    for table in fragment["links"].values():
+        assert table["model"] == "reliable" and table["dropout"] == 0.05 and table["rto"] > 0
+    doc = config.read_toml(PAPER)
+    doc.setdefault("links", {}).update(fragment["links"])
+    cfg = config.validate(doc)
+    assert cfg["links"]["sense"]["model"] == "reliable"
+    ran = engines.get("inprocess").run(cfg, tmp_path / "emulated")
+    assert ran.code == 0
+    refused = run_main(["calibrate", PAPER, "--out", tmp_path / "x.toml"])
+    one_line(refused, 2, "expected network.namespaces = true")

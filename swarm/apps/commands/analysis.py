@@ -10,6 +10,7 @@ import typer
 
 from swarm import config as config_mod
 from swarm import engines
+from swarm.apps.commands.options import SetOpt
 from swarm.apps.console import cannot_finish, fail
 from swarm.apps.outdir import RUN_FILES, check_writes, prepare_out
 from swarm.config import ConfigError, clip, clip_path
@@ -196,6 +197,42 @@ def margin(
         fail(f"the margin search stopped: {exc}", 4)
     typer.echo((out / "margin.md").read_text().rstrip())
     typer.echo(f"table: {out / 'margin.md'}  figure: {out / 'margin.png'}")
+
+
+def calibrate(
+    config: Annotated[Path, typer.Argument(help="A config with network.namespaces = true")],
+    out: Annotated[Path, typer.Option("--out", help="The TOML fragment to write")],
+    set_: SetOpt = [],
+    duration: Annotated[float, typer.Option(help="Seconds of realtime to measure")] = 5.0,
+    force: Annotated[bool, typer.Option(help="Replace --out if it exists")] = False,
+) -> None:
+    """Measure the kernel links of [network] and write the reliable link model that fits."""
+    from swarm.apps import calibrate as calibrate_mod
+    from swarm.apps.checks import load_config
+
+    cfg = load_config(config, set_)
+    if not cfg["network"]["namespaces"]:
+        fail(f"{clip_path(config)}: swarm calibrate measures the kernel links of [network]: "
+             f"expected network.namespaces = true (--set network.namespaces=true)")
+    if not 0.5 <= duration <= 3600:
+        fail(f"--duration {clip(str(duration))}: expected seconds from 0.5 to 3600")
+    if out.exists() and not force:
+        fail(f"--out {clip_path(out)}: exists; choose another or pass --force")
+    try:
+        engines.get("processes").check({**cfg, "run": {**cfg["run"], "mode": "realtime"}})
+        summary = calibrate_mod.measure(cfg, duration)
+    except engines.Refused as exc:
+        fail(str(exc))
+    except RuntimeError as exc:
+        fail(str(exc), 4)
+    fitted = calibrate_mod.fit(cfg, summary)
+    if not fitted:
+        fail("the calibration run timed no message: nothing to fit", 4)
+    try:
+        out.write_text(calibrate_mod.fragment(str(config), cfg, fitted, duration))
+    except OSError as exc:
+        fail(f"--out {clip_path(out)}: cannot write it ({exc.strerror})")
+    typer.echo(out.read_text().rstrip())
 
 
 def report(out: Annotated[Path, typer.Argument(help="A sweep directory")]) -> None:
