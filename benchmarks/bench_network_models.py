@@ -1,0 +1,164 @@
+"""The emulated link models against the real kernel stack, run by hand (root, Linux; not in CI):
+
+    python benchmarks/bench_network_models.py [--loss 0 1 5 10 20] [--duration 5]
+                                              [--out benchmarks/results/network-models]
+
+For each kernel loss (percent, each direction of every agent's link), the paper's scenario in
+realtime:
+
+1. **real**: across network namespaces (network.namespaces = true, network.loss), the emulated
+   links perfect: each class's ages on arrival and missing messages, as measured;
+2. **lossy**: the emulated lossy model (latency = the real run's median age, dropout = the
+   loss), without namespaces: its ages and losses from its schedule (LinkModel, the same
+   fates the receivers apply);
+3. **reliable**: the reliable model swarm calibrate fits to run 1 (swarm.apps.calibrate.fit).
+
+and the run's min d_i for each. Prints a table, writes results.json and a figure (per class,
+the ages' p50 and p99 against the loss) in --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from swarm import config, engines  # noqa: E402
+from swarm.apps import calibrate  # noqa: E402
+from swarm.wire.links import LinkModel, link_rng  # noqa: E402
+
+CLASSES = ("sense", "command")
+
+
+def realtime(cfg: dict, duration: float, out: Path) -> dict:
+    run = copy.deepcopy(cfg)
+    run["run"].update(mode="realtime", duration=duration)
+    outcome = engines.get("processes").run(config.validate(run), out)
+    if outcome.code:
+        raise SystemExit(f"a run failed: {outcome.failure}")
+    return outcome.summary
+
+
+def real_ages(summary: dict) -> dict:
+    """Per class: the agents' median p50, p99 of the ages on arrival, and missing fraction."""
+    out = {}
+    for cls in CLASSES:
+        arrivals = [s["arrival"] for s in summary["links"][cls].values()
+                    if s.get("arrival", {}).get("age_s")]
+        out[cls] = {"p50": float(np.median([a["age_s"]["p50"] for a in arrivals])),
+                    "p99": float(np.median([a["age_s"]["p99"] for a in arrivals])),
+                    "missing": float(np.median([a["missing_fraction"] for a in arrivals]))}
+    return out
+
+
+def model_ages(table: dict, cfg: dict, n: int) -> dict:
+    """A link model's ages [s] and lost fraction over its first n messages (its schedule)."""
+    dt = cfg["run"]["dt"]
+    period = max(1, round(cfg["run"]["control_dt"] / dt))
+    params = {"latency": table["latency"], "jitter": 0.0, "jitter_dist": "uniform",
+              "dropout": table["dropout"], "model": table.get("model", "lossy"),
+              "rto": table.get("rto", 0.2)}
+    fates = LinkModel(params, dt, link_rng(cfg["run"]["seed"], "sense", 2), period).schedule(n)
+    ages = fates[fates >= 0] * dt
+    return {"p50": float(np.percentile(ages, 50)), "p99": float(np.percentile(ages, 99)),
+            "missing": float(np.mean(fates < 0))}
+
+
+def emulated(cfg: dict, tables: dict) -> dict:
+    run = copy.deepcopy(cfg)
+    run["network"] = {"namespaces": False, "loss": 0.0, "rate": 0.0, "delay": 0.0,
+                      "jitter": 0.0}
+    for cls, table in tables.items():
+        run["links"][cls].update({k: v for k, v in table.items()
+                                  if k in ("model", "latency", "dropout", "rto")})
+    return config.validate(run)
+
+
+def min_d(summary: dict) -> float:
+    return min(summary["min_d"].values())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--loss", type=float, nargs="+", default=[0, 1, 5, 10, 20])
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/network-models")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    paper = config.load(ROOT / "configs" / "paper.toml")
+    n = int(args.duration / paper["run"]["control_dt"])
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-network-models-") as tmp:
+        for pct in args.loss:
+            loss = pct / 100
+            real_cfg = config.load(ROOT / "configs" / "paper.toml",
+                                   ["network.namespaces=true", f"network.loss={loss}"])
+            real = realtime(real_cfg, args.duration, Path(tmp) / f"real-{pct}")
+            measured = real_ages(real)
+            fitted = calibrate.fit(real_cfg, real)
+            lossy_tables = {cls: {"model": "lossy", "latency": round(measured[cls]["p50"], 4),
+                                  "dropout": loss} for cls in CLASSES}
+            reliable_tables = {cls: {k: fitted[cls][k] for k in ("model", "latency",
+                                                                "dropout", "rto")}
+                               for cls in CLASSES if cls in fitted}
+            row = {"loss": pct, "real": {"ages": measured, "min_d": min_d(real),
+                                         "late": real.get("late_ticks_fraction")}}
+            for name, tables in (("lossy", lossy_tables), ("reliable", reliable_tables)):
+                s = realtime(emulated(paper, tables), args.duration, Path(tmp) / f"{name}-{pct}")
+                row[name] = {"ages": {cls: model_ages(t, paper, n) for cls, t in tables.items()},
+                             "tables": tables, "min_d": min_d(s),
+                             "late": s.get("late_ticks_fraction")}
+            rows.append(row)
+            _print(row)
+    (args.out / "results.json").write_text(json.dumps(rows, indent=2))
+    _figure(rows, args.out / "network-models.png")
+    print(f"results: {args.out / 'results.json'}  figure: {args.out / 'network-models.png'}")
+
+
+def _print(row: dict) -> None:
+    for name in ("real", "lossy", "reliable"):
+        r = row[name]
+        ages = "  ".join(f"{cls} p50 {a['p50'] * 1e3:7.2f} ms p99 {a['p99'] * 1e3:7.2f} ms "
+                         f"missing {100 * a['missing']:4.1f} %" for cls, a in r["ages"].items())
+        late = "" if r["late"] is None else f"  late {100 * r['late']:.1f} %"
+        print(f"loss {row['loss']:4g} %  {name:8s}  {ages}  min d {r['min_d']:.3f}{late}",
+              flush=True)
+
+
+def _figure(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(CLASSES), figsize=(10, 4), sharey=True)
+    losses = [r["loss"] for r in rows]
+    styles = {"real": ("k", "o"), "lossy": ("tab:blue", "s"), "reliable": ("tab:red", "^")}
+    for ax, cls in zip(axes, CLASSES):
+        for name, (color, marker) in styles.items():
+            for q, line in (("p50", "-"), ("p99", "--")):
+                ys = [max(r[name]["ages"].get(cls, {}).get(q, np.nan) * 1e3, 1e-2)
+                      for r in rows]
+                ax.plot(losses, ys, line, color=color, marker=marker,
+                        label=f"{name} {q}")
+        ax.set_yscale("log")
+        ax.set_title(f"{cls} messages: age on arrival")
+        ax.set_xlabel("kernel loss per direction [%]")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("age [ms]")
+    axes[-1].legend(fontsize=8, loc="lower right")
+    fig.suptitle("paper scenario, realtime: the real stack (TCP) against the emulated models")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    main()
