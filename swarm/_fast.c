@@ -16,6 +16,7 @@
  *   encode          swarm.wire.codec.encode: a message of ints, floats and vectors
  *   decode          swarm.wire.codec.decode: the plain layout of a Command
  *   sense_rows      swarm.wire.codec.sense_rows: an agent's row of a plain SenseAll
+ *   all_finite      swarm.vectors.all_finite: float64 arrays, lists and tuples of floats
  *
  * A 3-vector is a list or tuple of 3 floats, or a 1-D float64 buffer (a numpy array) of 3.
  * Results are lists of floats (the reference gives numpy arrays of the same values). The
@@ -188,10 +189,10 @@ static PyObject *list3(const double v[3])
 /* ---- the registry: references to fall back on, classes to build ---- */
 
 enum { FOLLOWER_INPUT, LEADER_INPUT, SATURATE, STEP, RELATIVE_MEASUREMENTS, ENCODE, DECODE,
-       SENSE_ROWS, N_FALLBACKS };
+       SENSE_ROWS, ALL_FINITE, N_FALLBACKS };
 static const char *fallback_names[N_FALLBACKS] = {
     "follower_input", "leader_input", "saturate", "step", "relative_measurements", "encode",
-    "decode", "sense_rows"};
+    "decode", "sense_rows", "all_finite"};
 static PyObject *fallbacks[N_FALLBACKS];
 static PyObject *command_type, *sense_type;
 /* class -> (tag bytes, ((field name, kind 'i' | 'f' | 'v'), ...)): what encode() writes */
@@ -504,6 +505,51 @@ static PyObject *step(PyObject *self, PyObject *args, PyObject *kw)
     if (result || PyErr_Occurred())
         return result;
     return decline(STEP, args, kw);
+}
+
+/* all_finite(*arrays): whether every value of every argument is finite. Each argument is a
+ * C-contiguous float64 numpy array of at least one dimension, or a list or tuple of floats;
+ * the arguments are looked at in order and the answer is False at the first one holding a
+ * value that is not finite (where the reference answers it too). Anything else (another dtype
+ * or array type, a 0-d array, a nested list, a keyword) is the reference's, from the first
+ * argument on. */
+static PyObject *all_finite(PyObject *self, PyObject *args, PyObject *kw)
+{
+    if (kw && PyDict_GET_SIZE(kw) != 0)
+        return decline(ALL_FINITE, args, kw);
+    Py_ssize_t n = PyTuple_GET_SIZE(args);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *o = PyTuple_GET_ITEM(args, i);
+        if (PyList_CheckExact(o) || PyTuple_CheckExact(o)) {
+            Py_ssize_t m = PySequence_Fast_GET_SIZE(o);
+            PyObject **items = PySequence_Fast_ITEMS(o);
+            int finite = 1;
+            for (Py_ssize_t j = 0; j < m; j++) {
+                if (!PyFloat_Check(items[j]))
+                    return decline(ALL_FINITE, args, kw);
+                finite = finite && isfinite(PyFloat_AS_DOUBLE(items[j]));
+            }
+            if (!finite)
+                Py_RETURN_FALSE;
+            continue;
+        }
+        Py_buffer view;
+        if (strcmp(Py_TYPE(o)->tp_name, "numpy.ndarray") != 0 || !doubles(o, &view, 0))
+            return decline(ALL_FINITE, args, kw);
+        if (view.ndim == 0) {
+            PyBuffer_Release(&view);
+            return decline(ALL_FINITE, args, kw);
+        }
+        const double *x = view.buf;
+        Py_ssize_t m = view.len / 8;
+        int finite = 1;
+        for (Py_ssize_t j = 0; j < m && finite; j++)
+            finite = isfinite(x[j]);
+        PyBuffer_Release(&view);
+        if (!finite)
+            Py_RETURN_FALSE;
+    }
+    Py_RETURN_TRUE;
 }
 
 /* relative_measurements(p, v, parent) for (N, 3) states: e_i = p_i - p_parent(i) and
@@ -850,6 +896,7 @@ static PyMethodDef methods[] = {
     {"encode", KW encode, METH_VARARGS | METH_KEYWORDS, "swarm.wire.codec.encode"},
     {"decode", KW decode, METH_VARARGS | METH_KEYWORDS, "swarm.wire.codec.decode"},
     {"sense_rows", KW sense_rows, METH_VARARGS | METH_KEYWORDS, "swarm.wire.codec.sense_rows"},
+    {"all_finite", KW all_finite, METH_VARARGS | METH_KEYWORDS, "swarm.vectors.all_finite"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "swarm._fast",

@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 
+from swarm.native import accelerated
+
 Array = np.ndarray
 
 
@@ -45,13 +47,15 @@ def skew(w: Array) -> Array:
     return out
 
 
+@accelerated
 def all_finite(*arrays: Array) -> bool:
     """Whether every value of every array is finite (neither NaN nor infinite).
 
     Asked on every tick (the world's state and measurements, each command), so it is cheap:
     a 3-vector's three values are asked one by one, and a larger array's dot product with
     zeros is NaN exactly when some value is not finite (0 x a finite value is 0: no overflow),
-    half the cost of np.isfinite(a).all() on the (N, 3) arrays of a run."""
+    half the cost of np.isfinite(a).all() on the (N, 3) arrays of a run. The C backend
+    (swarm.native) checks float64 arrays and lists of floats value by value."""
     for a in arrays:
         if len(a) == 3 and np.ndim(a) == 1:
             if not (_isfinite(a[0]) and _isfinite(a[1]) and _isfinite(a[2])):

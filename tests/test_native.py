@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from agents import control
-from swarm import native
+from swarm import native, vectors
 from swarm.wire import codec
 from swarm.wire.messages import (ABSURD_SCALAR, TYPES, Command, CommandBatch, Control,
                                  Frame, Frames, Peer, Report, Resume, Sense, SenseAll,
@@ -39,7 +39,7 @@ BOUND: dict[str, Callable[..., Any]] = {
     "follower_input": control.follower_input, "leader_input": control.leader_input,
     "saturate": control.saturate, "step": dynamics.step,
     "relative_measurements": sensing.relative_measurements, "encode": codec.encode,
-    "decode": codec.decode, "sense_rows": codec.sense_rows,
+    "decode": codec.decode, "sense_rows": codec.sense_rows, "all_finite": vectors.all_finite,
 }
 SETTINGS = settings(max_examples=150, deadline=None, derandomize=True, database=None)
 encode_ref = REF["encode"]
@@ -454,6 +454,51 @@ def test_relative_measurements_computes_a_leader_own_parent_and_inf(check) -> No
 
 def test_relative_measurements_with_the_leaders_parent_out_of_range(check) -> None:
     check("relative_measurements", P4, V4, np.array([4, 0, 1, 1]))
+
+
+# ---- the checks ---------------------------------------------------------------------------------
+
+maybe_finite = st.floats(-1e300, 1e300) | st.sampled_from([0.0, -0.0, NAN, INF, -INF, 5e-324])
+checked = (arrays(np.float64, st.sampled_from([(3,), (1,), (0,), (4, 3), (0, 3), (2, 4, 3), (7,)]),
+                  elements=maybe_finite)
+           | st.lists(maybe_finite, max_size=7) | st.lists(maybe_finite, max_size=4).map(tuple))
+
+
+@SETTINGS
+@given(args=st.lists(checked, max_size=3))
+def test_all_finite(check, args) -> None:
+    check("all_finite", *args, declines=False)
+
+
+ALL_FINITE_DECLINES = {
+    "float32": (np.array([1.0, NAN, 2.0], dtype=np.float32),),
+    "ints": (np.arange(6).reshape(2, 3),),
+    "a list of ints": ([1, 2, 3],),
+    "a nested list": ([[1.0, 2.0, 3.0], [4.0, 5.0, INF]],),
+    "a 0-d array": (np.array(1.0),),
+    "strided": (np.full((4, 6), INF)[:, ::2],),
+    "Fortran order": (np.asfortranarray(np.full((4, 3), 1.0)),),
+    "a masked array": (np.ma.masked_invalid([1.0, NAN, 3.0]),),
+    "a str among floats, after a NaN": ([NAN, 1.0, "2"],),
+    "a float, then a list of ints": (np.zeros(3), [0, 1]),
+}
+
+
+@pytest.mark.parametrize("args", ALL_FINITE_DECLINES.values(), ids=ALL_FINITE_DECLINES.keys())
+def test_all_finite_declines(check, args) -> None:
+    check("all_finite", *args, declines=True)
+
+
+def test_all_finite_declines_keywords(check) -> None:
+    check("all_finite", a=np.zeros(3), declines=True)
+
+
+def test_all_finite_stops_at_the_first_argument_that_is_not(check) -> None:
+    """False at the first argument holding a NaN or an infinity, without reading the next (which
+    the reference would not read either)."""
+    assert check("all_finite", np.full((4, 3), INF), [0, 1], declines=False)[0] == ("ok", ("bool", False))
+    assert check("all_finite", [1.0, -INF], "x", declines=False)[0] == ("ok", ("bool", False))
+    assert check("all_finite", np.zeros((4, 3)), [1.0, 2.0, 3.0])[0] == ("ok", ("bool", True))
 
 
 # ---- the codec: encode -------------------------------------------------------------------------
