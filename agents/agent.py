@@ -356,11 +356,15 @@ class AgentRole:
         """Act at every control tick whose inputs have arrived; True if anything happened."""
         if self._parent_gone_at is not None:
             self._check_parent()
-        a, period = self.agent, self.s.period
+        if self.diverged is not None:
+            return False  # it acts no more
+        a, ticks, period = self.agent, self.s.ticks, self.s.period
         cmds: list[Command] = []  # sent together once nothing more can be computed
         diverged = None
         try:
-            while not self.done and a.waiting_for(self.k) is None:
+            # until done: after the world's end (ended_at) too, it acts while its inputs are
+            # here, which is what this asks
+            while self.k < ticks and a.waiting_for(self.k) is None:
                 cmd, peer = a.act(self.k)
                 cmds.append(cmd)
                 if peer is not None and self.send_peer is not None:

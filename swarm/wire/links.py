@@ -258,9 +258,11 @@ class Receiver:
         self._held_seq = -1
         self._held: Any = None
         self._buffer: dict[int, Any] = {}
-        # heap of the seqs push() buffered (some taken since): take() drops the superseded
-        # ones from the lowest up, not by a scan of the buffer, which holds a whole run of
-        # messages sent ahead when a latency is longer than the run
+        # The seqs of _buffer as a heap, once it holds two or more (empty while it holds at most
+        # one, as it does in a lockstep run whose messages arrive before they are due, one at a
+        # time): take() drops the superseded ones from the lowest up, not by a scan of the
+        # buffer, which holds a whole run of messages sent ahead when a latency is longer
+        # than the run.
         self._buffered: list[int] = []
         self.lost = False  # the sender is gone: never wait, serve ``_lost_value``
         self._lost_value: Any = None
@@ -299,9 +301,13 @@ class Receiver:
             self.stats.sent += 1
             self.stats.delivered += 1
         if seq > self._held_seq:
-            if seq not in self._buffer:
-                heapq.heappush(self._buffered, seq)
-            self._buffer[seq] = payload
+            buffer = self._buffer
+            if buffer and seq not in buffer:  # a second one: from now on, order them
+                order = self._buffered
+                if not order:
+                    order.extend(buffer)
+                heapq.heappush(order, seq)
+            buffer[seq] = payload
 
     def _advance(self, j: int) -> None:
         if self._perfect:  # every message is delivered in the tick it is sent
@@ -365,8 +371,8 @@ class Receiver:
             held = buffer.pop(due, _MISSING)
             if held is not _MISSING:
                 self._held_seq, self._held = due, held
-                order = self._buffered  # drop what was superseded while it waited
-                while order and order[0] <= due:
+                order = self._buffered  # drop what was superseded while it waited (if
+                while order and order[0] <= due:  # empty, the buffer held only `due`)
                     buffer.pop(heapq.heappop(order), None)
         if self._held_seq >= 0:
             self.stats.add_age(j - self._held_seq * self.period)

@@ -407,6 +407,32 @@ def test_a_latency_longer_than_the_run_costs_a_constant_per_message() -> None:
     assert not ahead._buffer  # nothing superseded is kept
 
 
+@pytest.mark.parametrize("kw", [{}, {"latency": 0.003}, {"jitter": 0.003, "dropout": 0.2},
+                                {"latency": 0.002, "jitter": 0.006, "dropout": 0.2}])
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_buffer_keeps_exactly_what_is_not_superseded(kw: dict, seed: int) -> None:
+    """Messages arriving one at a time (one buffered, the lockstep case), in bursts ahead, out
+    of order and twice: each take serves the freshest delivered one, and the buffer holds the
+    arrived messages fresher than it, no other."""
+    rx, oracle, period = Receiver(model(seed=seed, **kw), 2), model(seed=seed, **kw), 2
+    rnd = random.Random(seed)
+    pushed: set[int] = set()
+    nxt = 0  # the first seq not pushed yet
+    for j in range(600):
+        if nxt * period <= j:  # every message arrives by its send tick: nothing is missing
+            burst = rnd.choice([1, 1, 1, 2, 5, 12])
+            seqs = list(range(nxt, nxt + burst))
+            rnd.shuffle(seqs)
+            for seq in seqs + rnd.sample(seqs, rnd.choice([0, 0, 1])):  # (a duplicate)
+                rx.push(seq, ("payload", seq))
+                pushed.add(seq)
+            nxt += burst
+        assert rx.waiting_for(j) is None
+        want = expected_held(oracle, period, j)
+        assert rx.take(j) == (None if want is None else ("payload", want))
+        assert set(rx._buffer) == {q for q in pushed if q > rx.held_seq}, j
+
+
 def test_late_older_message_is_ignored() -> None:
     """seq s has a long delay and s + 1 a short one: s + 1 is held first, and s, arriving
     (and falling due) later, never replaces it."""
