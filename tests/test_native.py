@@ -478,7 +478,7 @@ ALL_FINITE_DECLINES = {
     "a 0-d array": (np.array(1.0),),
     "strided": (np.full((4, 6), INF)[:, ::2],),
     "Fortran order": (np.asfortranarray(np.full((4, 3), 1.0)),),
-    "a masked array": (np.ma.masked_invalid([1.0, NAN, 3.0]),),
+    "a masked array": (np.ma.array([1.0, NAN, 3.0]),),
     "a str among floats, after a NaN": ([NAN, 1.0, "2"],),
     "a float, then a list of ints": (np.zeros(3), [0, 1]),
 }
