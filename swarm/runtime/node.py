@@ -306,26 +306,3 @@ def is_probe(payload: bytes) -> bool:
         return decode(payload, Control).what == "probe"
     except WireError:
         return False
-
-
-def run_child(role: str, ident: int, body: Callable[[], dict],
-              node_getter: Callable[[], Node | None]) -> int:
-    """Run a child's body (which reports 'done' itself, while its session is open); report
-    'error' with the traceback if it raises. Returns the process exit code."""
-    try:
-        body()
-        return 0
-    except Stop:
-        return 0
-    except Exception as exc:  # a child must report every failure, not die silently
-        tb = traceback.format_exc()
-        # A user's mistake or a lost peer gets one line; anything else is a bug: full traceback.
-        expected = isinstance(exc, (RunFailure, TimeoutError))
-        detail = "" if expected else "\n" + tb
-        what = "" if type(exc) is RunFailure else f"{type(exc).__name__}: "  # its text says
-        if not (expected and supervisor_pid()):  # a supervisor says it, in its one line
-            print(f"[{role} {ident}] failed: {what}{exc}{detail}", file=sys.stderr, flush=True)
-        node = node_getter()
-        if node is not None:  # (reported already if it failed inside its bus's with block)
-            node.report_error(exc)
-        return 1

@@ -131,6 +131,22 @@ def parse(argv: list[str], role: str | None = None) -> tuple[RoleArgs, argparse.
     return args, ns
 
 
+def options_problem(run_id: str | None, listen, connect) -> str | None:
+    """What is wrong with a role process's --run-id, --listen or --connect (the run name's
+    rule; config.endpoint_problem), or None: the one check of those options, whether a role
+    is started by hand or swarm up is given them."""
+    if run_id is not None:
+        problem = config_mod.name_problem(run_id, config_mod.RUN_ID_MAX)
+        if problem:
+            return f"--run-id: {problem}"
+    for option, given, dial in (("--listen", listen, False), ("--connect", connect, True)):
+        for ep in given:
+            problem = config_mod.endpoint_problem(ep, dial)
+            if problem:
+                return f"{option}: {problem}"
+    return None
+
+
 @dataclass
 class Context:
     """What a role is made from in its own process."""

@@ -32,19 +32,13 @@ def prepare(role: str, argv: list[str], load):
     (RoleArgs, config, the parsed namespace)."""
     from swarm import config as config_mod
     from swarm.bus import endpoints, security
-    from swarm.runtime.process import UsageError, parse
+    from swarm.runtime.process import UsageError, options_problem, parse
 
     args, ns = parse(argv, role)
     cfg = load(args.config, args.overrides)
-    problem = config_mod.name_problem(args.run_id, config_mod.RUN_ID_MAX)
+    problem = options_problem(args.run_id, args.listen, args.connect)
     if problem:
-        raise UsageError(f"--run-id: {problem}")
-    for option, given, dial in (("--listen", args.listen, False),
-                                ("--connect", args.connect, True)):
-        for ep in given:
-            problem = config_mod.endpoint_problem(ep, dial)
-            if problem:
-                raise UsageError(f"{option}: {problem}")
+        raise UsageError(problem)
     if role == "agent" and not 1 <= args.ident <= len(cfg["agents"]):
         raise UsageError(f"--id {config_mod.clip(str(args.ident))}: expected an agent id in "
                          f"1..{len(cfg['agents'])}")

@@ -29,17 +29,11 @@ class Processes(Engine):
         from swarm.bus import endpoints, security
         from swarm.engines.processes import topology
         from swarm.engines.processes.supervisor import parse_external
+        from swarm.runtime.process import options_problem
 
-        if options.run_id is not None:
-            problem = config_mod.name_problem(options.run_id, config_mod.RUN_ID_MAX)
-            if problem:
-                raise Refused(f"--run-id: {problem}")
-        for option, given, dial in (("--listen", options.listen, False),
-                                    ("--connect", options.connect, True)):
-            for ep in given:
-                problem = config_mod.endpoint_problem(ep, dial)
-                if problem:
-                    raise Refused(f"{option}: {problem}")
+        problem = options_problem(options.run_id, options.listen, options.connect)
+        if problem:
+            raise Refused(problem)
         if cfg["network"]["namespaces"]:
             self._check_namespaces(cfg, options)
         try:
