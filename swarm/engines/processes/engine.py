@@ -11,9 +11,10 @@ from swarm.errors import RunFailure
 from swarm.engines.base import (FAILED, INTERRUPTED, TERMINATED, Capabilities, Engine, Outcome,
                                 Refused, RunOptions)
 
-#: The most agents the processes engine is tested with (tests/e2e/test_scale.py runs 64). 128
-#: did not wire within the supervisor's 60 s on the 2-core machine of the tests (2026-12).
-MAX_AGENTS = 64
+#: The most agents the processes engine runs: 256, one process each, started in 97 s and ran
+#: 2 s of lockstep equal to the in-process engine's on the 2-core, 24 GB machine of the tests
+#: (2026-12-24, docs/performance-history.md); each takes about 47 MB.
+MAX_AGENTS = 256
 
 
 class Processes(Engine):
