@@ -32,6 +32,8 @@ class AgentHosting(Hosting):
         # a user's law runs here; the supervisor reads where it is from its mark
         law = (user_law.Direct(spec, os.environ.get(user_law.MARK_ENV))
                if spec != user_law.BUILTIN and agent_id > 1 else None)
+        if ctx.realtime:  # a command a link cannot take now is dropped, never waited for
+            ctx.bus.drop_when_congested([keys.cmd(run_id, agent_id), keys.peer(run_id, agent_id)])
         role = AgentRole(ctx.scenario, agent_id - 1, ctx.bus, run_id,
                          on_wire_error=ctx.node.wire_errors, realtime=ctx.realtime, law=law)
         publish = {keys.cmd(run_id, agent_id): role.pub_cmd}

@@ -29,6 +29,8 @@ class WorldHosting(Hosting):
         s, run_id = ctx.scenario, ctx.args.run_id
         consumers = FRAME_CONSUMERS if ctx.args.frame_consumers is None else \
             ctx.args.frame_consumers
+        if ctx.realtime:  # a measurement a link cannot take now is dropped, never waited for
+            ctx.bus.drop_when_congested([keys.sense(run_id)])
         role = WorldRole(s, ctx.bus, run_id, on_frame=lambda f: None,
                          on_wire_error=ctx.node.wire_errors, realtime=ctx.realtime,
                          clock=time.monotonic, frame_consumers=consumers)

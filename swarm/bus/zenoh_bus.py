@@ -48,7 +48,12 @@ Choices, and the measurements behind them (2 cores, loopback, see benchmarks/raw
   running exits at once, so forgetting close() cannot hang the interpreter.
 - Publishers: ``express=True`` (no batching), ``CongestionControl.BLOCK`` (lockstep must not
   lose a message), ``Priority.REAL_TIME`` (measured no slower: medians 11.4k vs 9.1k ticks/s
-  at N=1, 2456 vs 2238 at N=4, 1210 vs 1176 at N=8).
+  at N=1, 2456 vs 2238 at N=4, 1210 vs 1176 at N=8). Keys named in
+  :meth:`ZenohBus.drop_when_congested` get ``CongestionControl.DROP`` instead, with no wait
+  (``DROP_WAIT_US``): a realtime process's data, of which a stale message is better dropped
+  than waited for. A link that loses packets (TCP waiting out a retransmission timeout)
+  otherwise holds a blocking put for as long: a realtime world whose two agents' links lost
+  10 % of their packets had 32 to 55 % of its ticks late (docs/network.md).
 
 - Shared memory off (``transport/shared_memory/enabled: false``). Zenoh 1.x otherwise puts
   every message over 3 KB (a batch of frames, a large swarm's batch of measurements) in a
@@ -86,6 +91,10 @@ __all__ = ["ZenohBus", "ZenohInbox", "free_port", "free_ports", "unreachable"]
 #: (SIGSTOP, a debugger, a machine that stalls) has its links closed by its peers and loses
 #: what they had queued for it. A process that dies closes its sockets and is seen at once.
 LEASE_MS = 60_000
+
+#: How long [us] a put of a dropping publisher (drop_when_congested) waits for room on a link
+#: before it drops the message (Zenoh's default is 1000: a whole tick of a realtime world).
+DROP_WAIT_US = 0
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -292,6 +301,9 @@ class ZenohBus(Bus):
         # A peer silent for the lease is dropped with everything queued for it: long enough
         # that a process (or a laptop) stalled for seconds loses nothing (LEASE_MS).
         conf.insert_json5("transport/link/tx/lease", json.dumps(LEASE_MS))
+        # Only the publishers of drop_when_congested drop: they never wait for a link.
+        conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                          json.dumps(DROP_WAIT_US))
         for key, value in (extra or {}).items():
             conf.insert_json5(key, json.dumps(value))
         self._lock = threading.Lock()
@@ -301,6 +313,7 @@ class ZenohBus(Bus):
         self._pumps: list[threading.Thread] = []
         self._tokens: list[Any] = []
         self._boxes: list[ZenohInbox] = []
+        self._dropping: list[zenoh.KeyExpr] = []
         self.closed = False
         self.session = zenoh.open(conf)
         #: This session's Zenoh id (hex string), e.g. to tell processes apart in logs.
@@ -310,8 +323,9 @@ class ZenohBus(Bus):
     # -- publishing ---------------------------------------------------------------------------
 
     def publisher(self, key: str) -> Callable[[bytes], None]:
-        """Declare (once per key) an express, blocking, real-time-priority publisher on ``key``
-        and return its ``put``; calling it after close() raises."""
+        """Declare (once per key) an express, real-time-priority publisher on ``key`` and return
+        its ``put``; calling it after close() raises. Its put waits while a link cannot take the
+        message (CongestionControl.BLOCK), unless ``key`` was named in drop_when_congested()."""
         with self._lock:
             self._check_open()
             put = self._puts.get(key)
@@ -319,12 +333,35 @@ class ZenohBus(Bus):
                 pub = self.session.declare_publisher(
                     key,
                     express=True,
-                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    congestion_control=self.congestion_control(key),
                     priority=zenoh.Priority.REAL_TIME,
                 )
                 self._publishers[key] = pub
                 put = self._puts[key] = pub.put  # the bound method: no extra Python frame
             return put
+
+    def drop_when_congested(self, key_exprs: list[str]) -> None:
+        """Publishers on keys matching one of ``key_exprs`` (wildcards allowed), declared from
+        now on, drop a message a link cannot take at once (CongestionControl.DROP, waiting
+        DROP_WAIT_US) instead of waiting for room: for data of which only the freshest
+        matters (a realtime run's measurements and commands, whose receivers see the gap in
+        the seqs). Raises ValueError if a publisher matching one is already declared."""
+        if isinstance(key_exprs, str):
+            raise TypeError("drop_when_congested() takes a list of key expressions, not a str")
+        with self._lock:
+            self._check_open()
+            exprs = [zenoh.KeyExpr(e) for e in key_exprs]
+            declared = [k for k in self._publishers if any(e.includes(k) for e in exprs)]
+            if declared:
+                raise ValueError(f"drop_when_congested: publishers already declared on "
+                                 f"{sorted(declared)}")
+            self._dropping.extend(exprs)
+
+    def congestion_control(self, key: str) -> zenoh.CongestionControl:
+        """What a publisher declared now on ``key`` does when a link cannot take a message."""
+        if any(e.includes(key) for e in self._dropping):
+            return zenoh.CongestionControl.DROP
+        return zenoh.CongestionControl.BLOCK
 
     # -- receiving ----------------------------------------------------------------------------
 

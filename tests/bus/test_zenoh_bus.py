@@ -280,3 +280,23 @@ def test_child_process_exits_without_hanging(hub_port: int, how: str) -> None:
             if child.poll() is None:
                 child.kill()
                 child.wait()
+
+
+@pytest.mark.timeout(60)
+def test_publishers_named_to_drop_drop_and_the_others_block(hub_port: int) -> None:
+    import zenoh
+
+    with ZenohBus(listen=[f"tcp/127.0.0.1:{hub_port}"]) as bus:
+        bus.publisher("swarm/r/ctl")
+        bus.drop_when_congested(["swarm/r/agent/*/cmd"])
+        bus.publisher("swarm/r/agent/3/cmd")
+        bus.publisher("swarm/r/agent/3/report")
+        modes = {k: p.congestion_control for k, p in bus._publishers.items()}
+        assert modes == {"swarm/r/ctl": zenoh.CongestionControl.BLOCK,
+                         "swarm/r/agent/3/cmd": zenoh.CongestionControl.DROP,
+                         "swarm/r/agent/3/report": zenoh.CongestionControl.BLOCK}
+        # a publisher already declared keeps what it was: saying so afterwards is a mistake
+        with pytest.raises(ValueError, match="already declared"):
+            bus.drop_when_congested(["swarm/r/ctl"])
+        with pytest.raises(TypeError):
+            bus.drop_when_congested("swarm/r/ctl")
