@@ -58,7 +58,10 @@ def test_progress_lines_then_an_interrupt_says_where_it_stopped(tmp_path: Path) 
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and summary["ticks"] > 0
     assert summary["ticks_per_second"] > 0
-    assert summary["monitor"]["stopped"] == "interrupted"
+    # the monitor was stopped, or it had already taken the world's end, after every frame
+    # made (the stop and the end travel apart: either may come first)
+    mon = summary["monitor"]
+    assert mon.get("stopped") == "interrupted" or mon.get("ended_at") == summary["ticks"], mon
     assert (f"interrupted at tick {summary['ticks']} of 600001, "
             f"{summary['ticks_per_second']:.0f} ticks/s") in stdout, stdout
     assert all(len(line) <= 80 for line in stdout.splitlines()[:-1]), stdout
