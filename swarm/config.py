@@ -176,7 +176,11 @@ SCHEMA = Table({
         "auth": (Table({"users": (text, REQUIRED)}), None),
     }), {}),
     # runs across real kernel network stacks (docs/network.md)
-    "network": (Table({"namespaces": (boolean, False), **_network(True)}), {}),
+    "network": (Table({"namespaces": (boolean, False),
+                       # s: TCP's retransmission floor on the run's routes (0: the kernel's,
+                       # 200 ms on Linux), with quick ACKs when set
+                       "rto_min": (number(0.0, strict=False, high=1.0), 0.0),
+                       **_network(True)}), {}),
     "agents": (lambda path, value: value, REQUIRED),
 })
 

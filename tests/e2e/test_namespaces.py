@@ -71,7 +71,8 @@ def _left_behind(out: Path, before: set[str]) -> list[str]:
 def test_lockstep_across_lossy_kernel_links_equals_in_process(tmp_path) -> None:
     _needs_namespaces()
     before = _links()
-    sets = ["run.duration=0.3", "network.namespaces=true", "network.loss=0.1"]
+    sets = ["run.duration=0.3", "network.namespaces=true", "network.loss=0.1",
+            "network.rto_min=0.005"]
     cfg = config.load(PAPER, sets)
     outcome = engines.get("processes").run(cfg, tmp_path / "net")
     assert outcome.code == 0, outcome.summary.get("failure")
@@ -175,3 +176,20 @@ def test_calibrate_measures_the_kernel_links_and_writes_a_loadable_fragment(tmp_
     assert ran.code == 0
     refused = run_main(["calibrate", PAPER, "--out", tmp_path / "x.toml"])
     one_line(refused, 2, "expected network.namespaces = true")
+
+
+def test_rto_min_lowers_tcps_retransmission_floor_on_every_route_of_the_run() -> None:
+    from swarm.engines.processes.netns import RunNetwork
+
+    _needs_namespaces()
+    net = RunNetwork(config.load(PAPER, ["network.namespaces=true", "network.rto_min=0.005"]))
+    net.up()
+    try:
+        routes = [subprocess.run([*net.holders[name].enter, "ip", "route"], capture_output=True,
+                                 text=True).stdout for name in ("core", "agent1", "agent4")]
+        routes.append(subprocess.run(["ip", "route", "show", "dev", net.uplink],
+                                     capture_output=True, text=True).stdout)
+    finally:
+        net.down()
+    for shown in routes:
+        assert f"{net.subnet} " in shown and "rto_min lock 5ms quickack 1" in shown, shown

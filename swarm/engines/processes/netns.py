@@ -172,7 +172,19 @@ class RunNetwork:
         _sh([*self.holders["run"].enter, "ip", "-batch", "-"], "\n".join(bridge) + "\n")
         for name, address in members:
             _sh([*self.holders[name].enter, "ip", "-batch", "-"],
-                f"addr add {address}/{prefix} dev eth0\nlink set eth0 up\nlink set lo up\n")
+                f"addr add {address}/{prefix} dev eth0\nlink set eth0 up\nlink set lo up\n"
+                + self._route("eth0", address))
+        if self.cfg["network"]["rto_min"] > 0:
+            _sh(["ip", "-batch", "-"], self._route(self.uplink, self.subnet[1]))
+
+    def _route(self, dev: str, address) -> str:
+        """network.rto_min: the run's route through ``dev`` with TCP's retransmission floor
+        lowered and quick ACKs on (a lost segment is sent again after rto_min, not 200 ms)."""
+        rto = self.cfg["network"]["rto_min"]
+        if rto <= 0:
+            return ""
+        return (f"route replace {self.subnet} dev {dev} proto kernel scope link src {address} "
+                f"rto_min {rto * 1e3:g}ms quickack 1\n")
 
     def _impair(self, index: int) -> None:
         """Agent ``index``'s link as [network] says, both directions."""
