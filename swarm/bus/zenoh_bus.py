@@ -73,7 +73,9 @@ liveliness either (they travel at different priorities), so do not rely on it.
 from __future__ import annotations
 
 import atexit
+import errno
 import json
+import os
 import queue
 import socket
 import threading
@@ -85,12 +87,25 @@ import zenoh
 
 from swarm.bus import Bus, Inbox
 
-__all__ = ["ZenohBus", "ZenohInbox", "free_port", "free_ports", "unreachable"]
+__all__ = ["ZenohBus", "ZenohInbox", "free_port", "free_ports", "session_config", "unreachable"]
 
 #: Zenoh's link lease [ms] (its default is 10 s): a process stopped longer than the lease
 #: (SIGSTOP, a debugger, a machine that stalls) has its links closed by its peers and loses
 #: what they had queued for it. A process that dies closes its sockets and is seen at once.
 LEASE_MS = 60_000
+
+#: How long [ms] opening a link may take (the TCP connection and Zenoh's handshake over it,
+#: either end; Zenoh's default is 10 s). TCP sends its SYN again after 1, 2, 3, 4, 6, 10 s
+#: (and 1 s apart under swarm.bus.kernel.tune_namespace): at 30 % loss on each end of a veth
+#: 10 s often ran out, and a peer learnt by gossip is dialled once, so that pair of processes
+#: stayed unlinked and the run never started (docs/network.md). Half the wiring's 60 s, so
+#: that a link Zenoh dials again (the hub) gets a second attempt within them.
+OPEN_TIMEOUT_MS = 30_000
+
+#: How long [ms] a blocking put waits for a link to take a message before Zenoh closes the link
+#: with what it queued (Zenoh's default is 5 s): as long as the lease, so that a link that
+#: loses packets (TCP backing off its retransmissions for seconds) loses nothing either.
+BLOCK_CLOSE_MS = LEASE_MS
 
 #: How long [us] a put of a dropping publisher (drop_when_congested) waits for room on a link
 #: before it drops the message (Zenoh's default is 1000: a whole tick of a realtime world).
@@ -132,12 +147,22 @@ def free_ports(host: str, count: int, avoid: set[int] = frozenset()) -> list[int
 DIAL_WAIT = 10.0
 
 
+#: Seconds between two connection attempts of :func:`unreachable`; each stays open (the kernel
+#: retransmitting its SYN) until one is accepted or the wait is over.
+DIAL_PERIOD = 0.2
+
+
 def unreachable(endpoint: str, wait: float = DIAL_WAIT) -> str | None:
     """Why nothing can be dialled at ``endpoint`` (one endpoint_problem accepts), or None
-    once something accepts a connection there, tried every 0.2 s for up to ``wait`` s; each
-    probe is closed at once. tcp/ and tls/ endpoints are probed over TCP (a TLS listener
-    accepts the TCP part), unixsock-stream/ ones on their socket; udp/ and quic/ ones have no
-    connection to probe (None)."""
+    once something accepts a connection there, tried for up to ``wait`` s; each probe is
+    closed at once. tcp/ and tls/ endpoints are probed over TCP (a TLS listener accepts the
+    TCP part), unixsock-stream/ ones on their socket; udp/ and quic/ ones have no connection
+    to probe (None).
+
+    A new attempt starts every DIAL_PERIOD s while the earlier ones are still under way: one
+    refused at once (a hub not listening yet) is tried again, and one whose packets are lost
+    is not abandoned before TCP has sent its SYN again (at 30 % loss on each end of a link,
+    attempts of 1 s each found nothing in 10 s in one run in three)."""
     address = endpoint.split("#", 1)[0].split("?", 1)[0]
     proto, _, rest = address.partition("/")
     shown = repr(endpoint) if len(endpoint) <= 80 else repr(endpoint[:77] + "...")
@@ -154,19 +179,48 @@ def unreachable(endpoint: str, wait: float = DIAL_WAIT) -> str | None:
         targets = [a[4] for a in found if a[0] == family]
     else:
         return None
+    return _dial(family, targets, wait, shown)
+
+
+def _dial(family: int, targets: list[Any], wait: float, shown: str) -> str | None:
+    """unreachable()'s attempts: non-blocking connects to every target, a new round every
+    DIAL_PERIOD s, all of them kept until one connects or ``wait`` s have passed."""
+    import selectors
+
     deadline = time.monotonic() + wait
-    while True:
-        for target in targets:
-            with socket.socket(family, socket.SOCK_STREAM) as probe:
-                probe.settimeout(max(0.05, min(1.0, deadline - time.monotonic())))
-                try:
-                    probe.connect(target)
-                    return None
-                except OSError as exc:
-                    why = exc.strerror or str(exc) or type(exc).__name__
-        if time.monotonic() >= deadline:
-            return f"nothing answers at {shown} ({why}; tried for {wait:g} s)"
-        time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
+    why = "timed out"
+    with selectors.DefaultSelector() as pending:
+        try:
+            while True:
+                for target in targets:
+                    probe = socket.socket(family, socket.SOCK_STREAM)
+                    probe.setblocking(False)
+                    code = probe.connect_ex(target)
+                    if code == 0:
+                        probe.close()
+                        return None
+                    if code in (errno.EINPROGRESS, errno.EAGAIN):
+                        pending.register(probe, selectors.EVENT_WRITE)
+                    else:
+                        why = os.strerror(code)
+                        probe.close()
+                round_end = min(deadline, time.monotonic() + DIAL_PERIOD)
+                while (left := round_end - time.monotonic()) > 0:
+                    for key, _ in pending.select(left) if pending.get_map() else ():
+                        probe = key.fileobj
+                        code = probe.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+                        pending.unregister(probe)
+                        probe.close()
+                        if code == 0:
+                            return None
+                        why = os.strerror(code)
+                    if not pending.get_map():
+                        time.sleep(max(0.0, left))
+                if time.monotonic() >= deadline:
+                    return f"nothing answers at {shown} ({why}; tried for {wait:g} s)"
+        finally:
+            for key in list(pending.get_map().values()):
+                key.fileobj.close()
 
 
 class _Closed:
@@ -274,6 +328,34 @@ def _close_forgotten_buses() -> None:
             pass
 
 
+def session_config(listen: list[str] | None = None, connect: list[str] | None = None,
+                   extra: dict[str, Any] | None = None) -> zenoh.Config:
+    """The Zenoh config of a ZenohBus (its arguments, see there) before the session opens."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps("peer"))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(False))
+    conf.insert_json5("listen/endpoints",
+                      json.dumps(list(listen) if listen else ["tcp/127.0.0.1:0"]))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    # Zenoh 1.x moves messages over 3 KB through a 16 MB shared-memory pool per sender,
+    # which every receiver maps: see "Shared memory" in the module docstring.
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(False))
+    # A peer silent for the lease is dropped with everything queued for it: long enough
+    # that a process (or a laptop) stalled for seconds loses nothing (LEASE_MS).
+    conf.insert_json5("transport/link/tx/lease", json.dumps(LEASE_MS))
+    conf.insert_json5("transport/unicast/open_timeout", json.dumps(OPEN_TIMEOUT_MS))
+    conf.insert_json5("transport/unicast/accept_timeout", json.dumps(OPEN_TIMEOUT_MS))
+    conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                      json.dumps(BLOCK_CLOSE_MS * 1000))  # (in us)
+    # Only the publishers of drop_when_congested drop: they never wait for a link.
+    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                      json.dumps(DROP_WAIT_US))
+    for key, value in (extra or {}).items():
+        conf.insert_json5(key, json.dumps(value))
+    return conf
+
+
 class ZenohBus(Bus):
     """A Zenoh peer session and everything declared on it; see the module docstring.
 
@@ -288,24 +370,7 @@ class ZenohBus(Bus):
         connect: list[str] | None = None,
         extra: dict[str, Any] | None = None,
     ) -> None:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps("peer"))
-        conf.insert_json5("scouting/multicast/enabled", json.dumps(False))
-        conf.insert_json5("listen/endpoints",
-                          json.dumps(list(listen) if listen else ["tcp/127.0.0.1:0"]))
-        if connect:
-            conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-        # Zenoh 1.x moves messages over 3 KB through a 16 MB shared-memory pool per sender,
-        # which every receiver maps: see "Shared memory" in the module docstring.
-        conf.insert_json5("transport/shared_memory/enabled", json.dumps(False))
-        # A peer silent for the lease is dropped with everything queued for it: long enough
-        # that a process (or a laptop) stalled for seconds loses nothing (LEASE_MS).
-        conf.insert_json5("transport/link/tx/lease", json.dumps(LEASE_MS))
-        # Only the publishers of drop_when_congested drop: they never wait for a link.
-        conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
-                          json.dumps(DROP_WAIT_US))
-        for key, value in (extra or {}).items():
-            conf.insert_json5(key, json.dumps(value))
+        conf = session_config(listen, connect, extra)
         self._lock = threading.Lock()
         self._publishers: dict[str, Any] = {}
         self._puts: dict[str, Callable[[bytes], None]] = {}

@@ -300,3 +300,26 @@ def test_publishers_named_to_drop_drop_and_the_others_block(hub_port: int) -> No
             bus.drop_when_congested(["swarm/r/ctl"])
         with pytest.raises(TypeError):
             bus.drop_when_congested("swarm/r/ctl")
+
+
+def test_the_session_gives_a_lossy_link_time_and_drops_only_when_told() -> None:
+    """Zenoh's defaults gave up opening a link after 10 s and closed a link whose blocking put
+    had waited 5 s (at 30 % loss on each end of a veth, a run never started, and a lockstep
+    run would lose what was queued); a dropping publisher waited 1 ms, a realtime tick."""
+    import json
+
+    from swarm.bus.zenoh_bus import LEASE_MS, session_config
+
+    conf = session_config()
+
+    def get(key: str):
+        return json.loads(conf.get_json(key))
+
+    assert get("transport/unicast/open_timeout") >= 30_000
+    assert get("transport/unicast/accept_timeout") >= 30_000
+    assert get("transport/link/tx/queue/congestion_control/block/wait_before_close") == \
+        LEASE_MS * 1000  # us
+    assert get("transport/link/tx/queue/congestion_control/drop/wait_before_drop") == 0
+    # what a caller passes still comes last
+    assert json.loads(session_config(extra={"transport/unicast/open_timeout": 5}).get_json(
+        "transport/unicast/open_timeout")) == 5
