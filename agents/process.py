@@ -9,6 +9,7 @@ from agents.agent import AgentRole
 from swarm import law as user_law
 from swarm.errors import Diverged
 from swarm.runtime import drive
+from swarm.runtime.group import Group, GroupBus
 from swarm.runtime.node import PROBE_PERIOD, Node, Stop, is_probe
 from swarm.runtime.process import STALL_TIMEOUT, WIRE_TIMEOUT, Context, Hosting
 from swarm.wire import keys
@@ -18,69 +19,94 @@ from swarm.wire.protocol import HISTORY
 
 
 class AgentHosting(Hosting):
-    """One agent in a process of its own: until the run's last control tick (lockstep) or
-    until stopped (realtime). ``args.rejoin``: this is a restart of an agent that died; the
-    run's start information (the supervisor's start message)."""
+    """The agents of a process (``--id``: one; ``--ids``: a host of several, each still its
+    own participant: keys, presence, reports, links), until the run's last control tick
+    (lockstep) or until stopped (realtime). Its role is a swarm.runtime.group.Group of their
+    AgentRoles, on one session. ``args.rejoin``: this is a restart of an agent that died (one
+    agent); the run's start information (the supervisor's start message)."""
 
     role = "agent"
 
     def open(self, ctx: Context):
-        n, agent_id, run_id = ctx.scenario.n, ctx.args.ident, ctx.args.run_id
-        if not 1 <= agent_id <= n:
-            raise ValueError(f"--id {agent_id}: expected an agent id in 1..{n}")
+        n, run_id = ctx.scenario.n, ctx.args.run_id
+        ids = ctx.args.agent_ids
+        for agent_id in ids:
+            if not 1 <= agent_id <= n:
+                raise ValueError(f"--id {agent_id}: expected an agent id in 1..{n}")
         spec = ctx.cfg["controller"]["law"]
-        # a user's law runs here; the supervisor reads where it is from its mark
-        law = (user_law.Direct(spec, os.environ.get(user_law.MARK_ENV))
-               if spec != user_law.BUILTIN and agent_id > 1 else None)
-        if ctx.realtime:  # a command a link cannot take now is dropped, never waited for
-            ctx.bus.drop_when_congested([keys.cmd(run_id, agent_id), keys.peer(run_id, agent_id)])
-        role = AgentRole(ctx.scenario, agent_id - 1, ctx.bus, run_id,
-                         on_wire_error=ctx.node.wire_errors, realtime=ctx.realtime, law=law)
-        publish = {keys.cmd(run_id, agent_id): role.pub_cmd}
-        if role.pub_peer is not None:
-            publish[keys.peer(run_id, agent_id)] = role.pub_peer
-        expect = {role.sense_key} | ({role.peer_key} if role.peer_key else set())
-        if role.parent_alive_key:
-            ctx.bus.watch(role.parent_alive_key, role.inbox)
-        return role, publish, expect, set()
+        gbus = GroupBus(ctx.bus)
+        ctx.members = [Node(ctx.bus, run_id, "agent", i, ctx.cfg, lead=ctx.node)
+                       for i in ids[1:]]
+        roles, publish, expect = [], {}, set()
+        for node, agent_id in zip([ctx.node, *ctx.members], ids):
+            # a user's law runs here; the supervisor reads where it is from its mark
+            law = (user_law.Direct(spec, os.environ.get(user_law.MARK_ENV))
+                   if spec != user_law.BUILTIN and agent_id > 1 else None)
+            if ctx.realtime:  # a command a link cannot take now is dropped, never waited for
+                ctx.bus.drop_when_congested([keys.cmd(run_id, agent_id),
+                                             keys.peer(run_id, agent_id)])
+            role = AgentRole(ctx.scenario, agent_id - 1, gbus, run_id,
+                             on_wire_error=node.wire_errors, realtime=ctx.realtime, law=law)
+            publish[keys.cmd(run_id, agent_id)] = role.pub_cmd
+            if role.pub_peer is not None:
+                publish[keys.peer(run_id, agent_id)] = role.pub_peer
+            expect |= {role.sense_key} | ({role.peer_key} if role.peer_key else set())
+            if role.parent_alive_key:
+                gbus.watch(role.parent_alive_key, role.inbox)
+            roles.append(role)
+        return Group(gbus, roles, stay=ctx.realtime), publish, expect, set()
 
-    def start(self, ctx: Context, role: AgentRole, publish: dict, expect: set[str],
+    def start(self, ctx: Context, group: Group, publish: dict, expect: set[str],
               alive: set[str]) -> None:
-        if ctx.args.rejoin is None:
-            return super().start(ctx, role, publish, expect, alive)
         node = ctx.node
+        if ctx.args.rejoin is None:
+            drive.handle_items(group, node.wire(group.inbox, publish, expect, WIRE_TIMEOUT,
+                                                alive=alive, members=ctx.members))
+            return
         node.accept_start(ctx.args.rejoin)  # checked like a start message
         resume_inbox = ctx.bus.inbox([keys.resume(ctx.args.run_id, ctx.args.ident)])
-        resume, early = _rejoin(node, role, resume_inbox, WIRE_TIMEOUT)
+        role = group.roles[0]
+        resume, early = _rejoin(node, role, group.inbox, resume_inbox, WIRE_TIMEOUT)
         role.resume(resume)
-        drive.handle_items(role, early)
+        drive.handle_items(group, early)
         node.report("rejoined", {"first_seq": resume.first, "world_tick": resume.tick,
                                  "measurements_resent": resume.count})
 
-    def run(self, ctx: Context, role: AgentRole) -> dict:
-        a, node = role.agent, ctx.node
+    def run(self, ctx: Context, group: Group) -> dict:
+        node, roles = ctx.node, group.roles
         if ctx.realtime:
             clock = drive.RunClock(node.start_info["t0"])
-            role.now = clock.now
+            for role in roles:
+                role.now = clock.now
             try:
-                _realtime(node, role, clock)
+                _realtime(node, group, clock)
             except Stop:
                 pass  # the normal end of a realtime agent: the world is done
         else:
-            drive.lockstep(node, role, STALL_TIMEOUT,
-                           lambda: f"{a.waiting_for(role.k)} at tick {role.k}")
-        return role.stats()
+            drive.lockstep(node, group, STALL_TIMEOUT, lambda: _waiting(roles))
+        stats = group.stats()
+        for member, mine in zip(ctx.members, stats[1:]):
+            mine["wire_errors"] = member.wire_errors.counts
+            member.report("done", mine)
+        return stats[0]
+
+
+def _waiting(roles: list[AgentRole]) -> str:
+    """What the first agent that is not done waits for, at which tick."""
+    role = next((r for r in roles if not r.done), roles[0])
+    who = f"agent {role.agent.id}'s " if len(roles) > 1 else ""
+    return f"{who}{role.agent.waiting_for(role.k)} at tick {role.k}"
 
 
 HOSTING = AgentHosting()
 
 
-def _rejoin(node: Node, role: AgentRole, resume_inbox, timeout: float
+def _rejoin(node: Node, role: AgentRole, inbox, resume_inbox, timeout: float
             ) -> tuple[Resume, list]:
     """Ask the world to take this restarted agent back: repeat a 'rejoin' request on the
     command key (a retransmit timer, as in the wiring handshake) until the world's Resume has
     arrived and something was heard on the measurement key (so both routes exist). Returns
-    the Resume and the data items that arrived meanwhile."""
+    the Resume and the data items that arrived meanwhile in ``inbox`` (the role's)."""
     request = encode(Control("rejoin", f"agent/{role.agent.id}"))
     resume: Resume | None = None
     heard = False
@@ -95,7 +121,7 @@ def _rejoin(node: Node, role: AgentRole, resume_inbox, timeout: float
         if now >= next_request:
             role.pub_cmd(request)
             next_request = now + PROBE_PERIOD
-        item = role.inbox.get(timeout=PROBE_PERIOD / 2)
+        item = inbox.get(timeout=PROBE_PERIOD / 2)
         while item is not None:
             key, payload = item
             if key == role.sense_key and isinstance(payload, bytes):
@@ -104,7 +130,7 @@ def _rejoin(node: Node, role: AgentRole, resume_inbox, timeout: float
                     early.append(item)
             elif isinstance(payload, bytes) or key == role.parent_alive_key:
                 early.append(item)
-            item = role.inbox.get_nowait()
+            item = inbox.get_nowait()
         while (got := resume_inbox.get_nowait()) is not None:
             try:
                 resume = checked_resume(got[1], role.agent.id, role.s.ticks, role.s.period,
@@ -145,25 +171,30 @@ def checked_resume(payload: bytes, agent_id: int, ticks: int, period: int, realt
     return msg
 
 
-def _realtime(node: Node, role: AgentRole, clock: drive.RunClock) -> None:
-    """Answer each measurement as soon as it is usable (arrived and its emulated delay
-    elapsed), until the stop message (the world may run late: an agent never leaves first)."""
-    a = role.agent
+def _realtime(node: Node, group: Group, clock: drive.RunClock) -> None:
+    """Answer each agent's measurement as soon as it is usable (arrived and its emulated
+    delay elapsed), until the stop message (the world may run late: an agent never leaves
+    first)."""
+    roles, dt = group.roles, group.roles[0].s.dt
     while True:
-        role.k = int(clock.now() / role.s.dt)  # the receive window's reference
-        due = a.sense.next_due()
         now = clock.now()
-        target = min(due if due is not None else now + 0.05, now + 0.05)
-        clock.wait_until(node, role, target, wake_on_message=True)
-        if role.diverged is not None:
-            continue  # it acts no more; it stays until the stop, as every realtime agent
-        try:
-            out = a.act_realtime(clock.now())
-        except Diverged as exc:
-            role.diverge(exc)
-            continue
-        if out is not None:
-            cmd, peer = out
-            role.send_cmd(cmd)
-            if peer is not None and role.send_peer is not None:
-                role.send_peer(peer)
+        target = now + 0.05
+        for role in roles:
+            role.k = int(now / dt)  # the receive window's reference
+            due = role.agent.sense.next_due() if role.diverged is None else None
+            if due is not None:
+                target = min(target, due)
+        clock.wait_until(node, group, target, wake_on_message=True)
+        for role in roles:
+            if role.diverged is not None:
+                continue  # it acts no more; it stays until the stop, as every realtime agent
+            try:
+                out = role.agent.act_realtime(clock.now())
+            except Diverged as exc:
+                role.diverge(exc)
+                continue
+            if out is not None:
+                cmd, peer = out
+                role.send_cmd(cmd)
+                if peer is not None and role.send_peer is not None:
+                    role.send_peer(peer)

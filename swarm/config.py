@@ -42,6 +42,7 @@ MAX_GAIN = 1e6  # kp, kv, ko, eta, gamma
 MAX_ACCEL = 1e12  # m/s^2: controller.a_max
 MIN_D_FLOOR = 1e-12  # m: controller.d_floor (phi <= |nu| / d_floor stays finite)
 MAX_SEED = 2**63 - 1  # run.seed
+MAX_HOSTED = 4096  # run.agents_per_process
 MAX_RATE_BPS = 1e11  # bit/s: network.rate
 
 PROBABILITY = number(0.0, strict=False, high=1.0)
@@ -126,6 +127,9 @@ SCHEMA = Table({
         "restart_backoff": (number(0.0, strict=False, high=60.0), 0.5),
         "rejoin_timeout": (number(0.0, high=20.0), 10.0),
         "end_timeout": (number(0.0, high=MAX_TIMEOUT), 30.0),
+        # the processes engine: agents in one process (an agent host), each still its own
+        # participant on the wire (docs/architecture.md)
+        "agents_per_process": (number(1, strict=False, high=MAX_HOSTED, integer=True), 1),
     }), REQUIRED),
     "controller": (Table({
         "nominal": (choice("distributed", "communicated"), "distributed"),

@@ -30,7 +30,7 @@ COMMANDS = {
     "sweep": analysis.sweep, "margin": analysis.margin, "report": analysis.report,
     "calibrate": analysis.calibrate,
     "new": scaffold.new, "users": scaffold.users,
-    "world": roles.world, "agent": roles.agent, "monitor": roles.monitor,
+    "world": roles.world, "agent": roles.agent, "agents": roles.agents, "monitor": roles.monitor,
     "viewer": roles.viewer, "recorder": roles.recorder,
 }
 #: Commands --help does not list (swarm up's processes engine starts them).

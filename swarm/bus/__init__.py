@@ -46,8 +46,9 @@ class Bus(ABC):
         return lambda msg: put(encode(msg))
 
     @abstractmethod
-    def inbox(self, key_exprs: list[str]) -> Inbox:
-        """Subscribe to every key expression (wildcards allowed) and merge them into one FIFO."""
+    def inbox(self, key_exprs: list[str], into: Inbox | None = None) -> Inbox:
+        """Subscribe to every key expression (wildcards allowed) and merge them into one FIFO:
+        ``into`` if given (an inbox of this bus's kind), else a new one."""
 
     @abstractmethod
     def token(self, key: str) -> None:

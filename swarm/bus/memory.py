@@ -83,11 +83,14 @@ class MemoryBus(Bus):
             return super().message_publisher(key, encode)
         return self.publisher(key)  # the Message itself is the payload
 
-    def inbox(self, key_exprs: list[str]) -> MemoryInbox:
-        box = MemoryInbox()
+    def inbox(self, key_exprs: list[str], into: Inbox | None = None) -> MemoryInbox:
+        if into is not None and not isinstance(into, MemoryInbox):
+            raise TypeError(f"inbox() needs a MemoryInbox, got {type(into).__name__}")
+        box = into if into is not None else MemoryInbox()
         self.net.subscriptions.extend((expr, box) for expr in key_exprs)
         self.net._routes.clear()
-        self._boxes.append(box)
+        if into is None:
+            self._boxes.append(box)
         return box
 
     def token(self, key: str) -> None:

@@ -430,14 +430,18 @@ class ZenohBus(Bus):
 
     # -- receiving ----------------------------------------------------------------------------
 
-    def inbox(self, key_exprs: list[str]) -> ZenohInbox:
-        """One FIFO fed by a subscription on each key expression (wildcards allowed)."""
+    def inbox(self, key_exprs: list[str], into: Inbox | None = None) -> ZenohInbox:
+        """One FIFO fed by a subscription on each key expression (wildcards allowed): ``into``
+        (a ZenohInbox of this bus) if given, else a new one."""
         if isinstance(key_exprs, str):
             raise TypeError("inbox() takes a list of key expressions, not a str")
-        box = ZenohInbox()
+        if into is not None and not isinstance(into, ZenohInbox):
+            raise TypeError(f"inbox() needs a ZenohInbox, got {type(into).__name__}")
+        box = into if into is not None else ZenohInbox()
         with self._lock:
             self._check_open()
-            self._boxes.append(box)
+            if into is None:
+                self._boxes.append(box)
             for expr in key_exprs:
                 sub = self.session.declare_subscriber(expr)
                 self._start_pump(sub, _pump_data, box, expr)

@@ -51,9 +51,12 @@ def config_digest(cfg: dict) -> str:
     # Detects an honest mistake (another file, other --set); not a security check, so a
     # CRC does, without loading OpenSSL into every process for hashlib.
     # The transport table is left out: endpoints and certificate paths differ between the
-    # machines of one run; so is the view table (a viewer's own rate and trail).
-    text = json.dumps({k: v for k, v in cfg.items() if k not in ("transport", "view")},
-                      sort_keys=True).encode()
+    # machines of one run; so is the view table (a viewer's own rate and trail), and how many
+    # agents share a process (run.agents_per_process: how a machine hosts them).
+    shared = {k: v for k, v in cfg.items() if k not in ("transport", "view")}
+    if "run" in shared:
+        shared["run"] = {k: v for k, v in shared["run"].items() if k != "agents_per_process"}
+    text = json.dumps(shared, sort_keys=True).encode()
     return f"{zlib.crc32(text):08x}{len(text):08x}"
 
 
@@ -152,14 +155,21 @@ class WireErrors:
 class Node:
     """One process's membership of a run: role name and id, its session, control inbox."""
 
-    def __init__(self, bus: Bus, run_id: str, role: str, ident: int, cfg: dict):
+    def __init__(self, bus: Bus, run_id: str, role: str, ident: int, cfg: dict,
+                 lead: "Node | None" = None):
+        """``lead``: the Node of another role in this process (an agent host's first agent)
+        that hears the control key for both: this one has its own presence and reports, and
+        takes the lead's start (``members`` of wire())."""
         self.bus = bus
         self.config_digest = config_digest(cfg)
         self.run_id = run_id
         self.role = role
         self.ident = ident
-        self.ctl: Inbox = bus.inbox([keys.control(run_id)])
-        bus.watch(keys.alive(run_id, "supervisor", 0), self.ctl)
+        if lead is None:
+            self.ctl: Inbox = bus.inbox([keys.control(run_id)])
+            bus.watch(keys.alive(run_id, "supervisor", 0), self.ctl)
+        else:
+            self.ctl = lead.ctl
         bus.token(keys.alive(run_id, role, ident))
         self.report_pub = bus.publisher(keys.report(run_id, role, ident))
         self.start_info: dict = {}
@@ -235,8 +245,8 @@ class Node:
             raise Stop("the supervisor is gone")
 
     def wire(self, data: Inbox, publish: dict[str, Callable[[bytes], None]],
-             expect: set[str], timeout: float, alive: set[str] = frozenset()
-             ) -> list[tuple[str, bytes | str]]:
+             expect: set[str], timeout: float, alive: set[str] = frozenset(),
+             members: list["Node"] = ()) -> list[tuple[str, bytes | str]]:
         """Run the wiring handshake until ``start``; returns data items that arrived meanwhile
         (presence events, and data in the rare case; kept rather than lost). ``publish``: key
         -> put function of this process's data keys; ``expect``: the concrete keys it must
@@ -247,7 +257,11 @@ class Node:
         ``timeout`` bounds a wait for a coordinator that is not there: it counts from the
         start of the wiring or from the coordinator's last probe on the control key, and a
         supervised child waits as long as its supervisor lives: however slow the start of the
-        others, the supervisor's own deadline decides when wiring failed."""
+        others, the supervisor's own deadline decides when wiring failed.
+
+        ``members``: the Nodes of the other roles of this process (made with ``lead`` this
+        one), wired with it: ``publish`` and ``expect`` are theirs too, each reports wired
+        when this one does and takes its start."""
         probe = encode(Control("probe", f"{self.role}/{self.ident}"))
         expect = set(expect) | {keys.control(self.run_id)}
         heard: set[str] = set()
@@ -270,7 +284,8 @@ class Node:
                 for put in publish.values():
                     put(probe)
                 if heard >= expect and seen >= alive:
-                    self.report("wired")
+                    for node in (self, *members):
+                        node.report("wired")
                 next_probe = now + probe_period(now - began)
             item = data.get(timeout=PROBE_PERIOD / 2)
             # What arrived, for at most a probe period: messages that come faster than this
@@ -297,6 +312,8 @@ class Node:
                     continue
                 self._on_control(c)
                 if self.start_info:
+                    for node in members:
+                        node.accept_start(self.start_info)
                     return early
 
 

@@ -30,7 +30,7 @@ from swarm.scenario import Scenario
 #: Every role, and what its command does (its --help, and swarm --help's line).
 ROLES = {
     "world": "Run the world process of a run (dynamics and sensing).",
-    "agent": "Run one agent's process (its controller).",
+    "agent": "Run one agent's process (its controller); with --ids, an agent host.",
     "monitor": "Run the monitor process: checks d_i > 0 and every pair on every tick, in "
                "real time.",
     "recorder": "Run the recorder process: journals every frame to OUT/frames.msgpack.",
@@ -61,8 +61,33 @@ class RoleArgs:
     view_url: str | None = None  # the viewer's Rerun gRPC proxy
     frame_consumers: tuple[str, ...] | None = None  # the world: whose acks lockstep waits for
     rejoin: dict | None = None  # a restarted agent: the run's start information
+    ids: tuple[int, ...] = ()  # an agent host's agents (--ids); ident is the first
     topology: str = "mesh"  # the topology swarm up resolved
     supervised: bool = False
+
+    @property
+    def agent_ids(self) -> tuple[int, ...]:
+        """The agents this process runs: --ids, else --id."""
+        return self.ids or (self.ident,)
+
+
+def parse_ids(text: str) -> tuple[int, ...]:
+    """'65-128', '1,3,5-7' -> the agent ids, in increasing order; UsageError unless it is
+    such a list of ids >= 1, each once."""
+    ids: list[int] = []
+    for part in text.split(","):
+        low, dash, high = part.strip().partition("-")
+        if not (low.isdigit() and (not dash or high.isdigit())):
+            raise UsageError(f"--ids {text[:40]!r}: expected agent ids and ranges such as "
+                             f"65-128 or 1,3,5-7")
+        first, last = int(low), int(high) if dash else int(low)
+        if not 1 <= first <= last:
+            raise UsageError(f"--ids {part.strip()[:40]!r}: expected a range FIRST-LAST with "
+                             f"1 <= FIRST <= LAST")
+        ids.extend(range(first, last + 1))
+    if len(set(ids)) != len(ids):
+        raise UsageError(f"--ids {text[:40]!r}: an agent id is listed twice")
+    return tuple(sorted(ids))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -89,9 +114,12 @@ def parser(role: str | None = None) -> argparse.ArgumentParser:
                     help="Zenoh endpoint to connect to: the hub (default "
                          "transport.connect)")
     if role in (None, "agent"):
-        ap.add_argument("--id", dest="ident", type=int, metavar="ID",
-                        default=0 if role is None else None,
-                        required=role == "agent", help="the agent's id, 1 = the leader")
+        which = ap.add_mutually_exclusive_group(required=role == "agent")
+        which.add_argument("--id", dest="ident", type=int, metavar="ID",
+                           default=0 if role is None else None,
+                           help="the agent's id, 1 = the leader")
+        which.add_argument("--ids", metavar="IDS", help="an agent host: the agents it runs, "
+                                                        "e.g. 65-128 or 1,3,5-7")
     if role in (None, "recorder"):
         ap.add_argument("--out", type=Path, required=role == "recorder", metavar="OUT",
                         help="the run directory the journal goes to")
@@ -120,6 +148,9 @@ def parse(argv: list[str], role: str | None = None) -> tuple[RoleArgs, argparse.
                     ns.listen, ns.connect, ns.overrides, getattr(ns, "out", None),
                     getattr(ns, "live", True), getattr(ns, "view_url", None),
                     supervised=ns.supervised, topology=getattr(ns, "topology", "mesh"))
+    if getattr(ns, "ids", None):
+        args.ids = parse_ids(ns.ids)
+        args.ident = args.ids[0]
     consumers = getattr(ns, "frame_consumers", None)
     if consumers is not None:
         args.frame_consumers = tuple(c for c in consumers.split(",") if c)
@@ -156,6 +187,9 @@ class Context:
     scenario: Scenario
     bus: Any
     node: Node
+    #: the Nodes of the other roles this process runs (an agent host's agents after the
+    #: first, whose Node is ``node``)
+    members: list[Node] = field(default_factory=list)
 
     @property
     def realtime(self) -> bool:

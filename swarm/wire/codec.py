@@ -128,6 +128,11 @@ def receive(payload: Payload, expect: type[Message] | tuple[type[Message], ...])
     return decode(payload, expect)
 
 
+#: The last measurement payload sense_rows() unpacked, and its envelope (never changed there):
+#: the K agents of a host (swarm.runtime.group) hand it the same bytes object in turn.
+_last_sense: list = [None, None]
+
+
 @native.accelerated
 def sense_rows(payload: Payload, agent_id: int, n: int, period: int) -> list[Sense]:
     """Agent ``agent_id``'s own measurements in a SenseAll or SenseBatch of ``n`` agents, as
@@ -142,7 +147,11 @@ def sense_rows(payload: Payload, agent_id: int, n: int, period: int) -> list[Sen
         msg = receive(payload, (SenseAll, SenseBatch))
         batches = [msg] if type(msg) is SenseAll else msg.split(period)
         return [_row(b.seq, b.tick, b.t, b.a, b.b, agent_id, n) for b in batches]
-    body = _unpack(payload)
+    if payload is _last_sense[0]:  # the agents of a host read one message each in turn
+        body = _last_sense[1]
+    else:
+        body = _unpack(payload)
+        _last_sense[:] = payload, body
     tag = body[1]
     if tag not in ("senseall", "senses"):
         raise WireError("unexpected_type", f"tag {_short(tag)}")

@@ -36,8 +36,9 @@ PAPER = ROOT / "configs" / "paper.toml"
 
 
 def test_more_agents_than_the_processes_engine_is_tested_with(tmp_path: Path) -> None:
-    """200 agents timed out wiring after 60 s: beyond the tested size the processes engine
-    is refused at once, naming the limit and the in-process engine, which runs it."""
+    """200 agents timed out wiring after 60 s: beyond the tested number of processes the
+    processes engine is refused at once, naming the limit, agent hosts and the in-process
+    engine, which run it."""
     n = MAX_AGENTS + 1
     big = tmp_path / "big.toml"
     big.write_text(tomli_w.dumps(new.make(n, "grid", duration=0.002)))
@@ -50,9 +51,10 @@ def test_more_agents_than_the_processes_engine_is_tested_with(tmp_path: Path) ->
     ]
     with ThreadPoolExecutor(max_workers=len(calls)) as pool:
         refused, refused_sweep, ran = pool.map(lambda c: swarm(*c), calls)
-    want = (f"error: agents: {n} agents is more than the processes engine is tested with (at "
-            f"most {MAX_AGENTS}); the in-process engine runs it: --engine "
-            f"inprocess (lockstep only)")
+    want = (f"error: agents: {n} agents at run.agents_per_process = 1 are {n} agent "
+            f"processes, more than the processes engine is tested with (at most {MAX_AGENTS}): "
+            f"expected run.agents_per_process >= 2 (agent hosts), or --engine inprocess "
+            f"(lockstep only)")
     assert one_line(refused, 2) == want
     # a sweep names the run the engine refuses (swarm.apps.sweep.check_engine)
     line = one_line(refused_sweep, 2)

@@ -20,8 +20,10 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def small(n: int = 3, **run) -> dict:
+    """A short line formation; ``run``: run.* keys, or dotted paths (``transport.topology``)."""
     cfg = new.make(n, "line", duration=0.02)
-    cfg["run"].update(run)
+    for key, value in run.items():
+        config_mod.set_path(cfg, key if "." in key else f"run.{key}", value)
     return config_mod.validate(cfg)
 
 
@@ -48,7 +50,15 @@ REFUSALS = [
     ("inprocess", {}, {"connect": ("tcp/127.0.0.1:7447",)}, ["--connect", "tcp/127.0.0.1:7447"],
      "--connect needs the processes engine (the inprocess engine does not take it)"),
     ("processes", {}, {"external": ("agent:9",)}, ["--external", "agent:9"],
-     "--external 'agent:9': expected agent:<id> with id in 1..3"),
+     "--external 'agent:9': expected agent:<id> or agent:<first>-<last> (an agent host) with "
+     "ids in 1..3"),
+    ("processes", {}, {"external": ("agent:2-9",)}, ["--external", "agent:2-9"],
+     "--external 'agent:2-9': expected agent:<id> or agent:<first>-<last>"),
+    ("processes", {"agents_per_process": 2, "transport.topology": "sparse"}, {}, [],
+     "run.agents_per_process = 2: transport.topology = 'sparse' dials each agent's process by "
+     "its id; hosts, few processes, run in the mesh: expected 'auto' or 'mesh'"),
+    ("processes", {"agents_per_process": 2, "network.namespaces": True}, {}, [],
+     "run.agents_per_process = 2: network.namespaces gives each agent a namespace of its own"),
     ("processes", {}, {"run_id": "a/b"}, ["--run-id", "a/b"], "--run-id: "),
 ]
 
@@ -77,9 +87,12 @@ def test_too_many_agents_for_processes_is_refused_and_the_sweep_names_the_run(tm
     from swarm.engines.processes.engine import MAX_AGENTS
 
     cfg = small(MAX_AGENTS + 1)
-    with pytest.raises(engines.Refused, match=f"agents: {MAX_AGENTS + 1} agents is more than "
-                                              f"the processes engine is tested with"):
+    with pytest.raises(engines.Refused, match=f"agents: {MAX_AGENTS + 1} agents at "
+                                              f"run.agents_per_process = 1 are {MAX_AGENTS + 1} "
+                                              f"agent processes, more than the processes "
+                                              f"engine is tested with"):
         engines.get("processes").check(cfg)
+    engines.get("processes").check(small(MAX_AGENTS + 1, agents_per_process=2))  # hosts
     base = tmp_path / "base.toml"
     base.write_text(tomli_w.dumps(cfg))
     sweep_file = tmp_path / "sweep.toml"
@@ -93,6 +106,21 @@ def test_too_many_agents_for_processes_is_refused_and_the_sweep_names_the_run(tm
                      "--no-report"])
     assert one_line(proc, 2) == f"error: {refused.value}"
     assert not (tmp_path / "s").exists()
+
+
+def test_more_agents_than_the_processes_engine_hosts_is_refused() -> None:
+    from swarm.engines.processes.engine import MAX_HOSTED
+
+    doc = new.make(new.MAX_AGENTS, "line", duration=0.02)  # and more, further along the line
+    last = doc["agents"][-1]
+    doc["agents"] += [{**last, "p0": [last["p0"][0] - 2.0 * (j + 1), *last["p0"][1:]],
+                       "parent": len(doc["agents"]) + j}
+                      for j in range(MAX_HOSTED + 1 - len(doc["agents"]))]
+    doc["run"]["agents_per_process"] = 64
+    with pytest.raises(engines.Refused, match=f"agents: {MAX_HOSTED + 1} agents is more than "
+                                              f"the processes engine is tested with \\(at "
+                                              f"most {MAX_HOSTED}\\)"):
+        engines.get("processes").check(config_mod.validate(doc))
 
 
 def test_a_realtime_sweep_in_the_batch_engine_is_refused_not_run_in_lockstep(tmp_path) -> None:

@@ -55,3 +55,15 @@ def _command(role: str):
 ROLE_COMMANDS = {role: _command(role) for role in ("world", "agent", "monitor", "viewer",
                                                    "recorder")}
 world, agent, monitor, viewer, recorder = ROLE_COMMANDS.values()
+
+
+def agents(ctx: typer.Context) -> None:
+    """Run an agent host: the agents --ids names (65-128, 1,3,5-7) in this one process, each
+    its own participant of the run (swarm agent --ids)."""
+    if not any(a == "--ids" or a.startswith("--ids=") for a in ctx.args) and \
+            "--help" not in ctx.args and "-h" not in ctx.args:
+        fail("swarm agents: expected --ids IDS, the agents of this host (e.g. --ids 65-128)")
+    _run("agent", ctx)
+
+
+ROLE_COMMANDS["agents"] = agents

@@ -37,6 +37,9 @@ def up(
     out: OutOpt = None,
     set_: SetOpt = [],
     mode: Annotated[Optional[Mode], typer.Option(help="Override run.mode")] = None,
+    agents_per_process: Annotated[Optional[int], typer.Option(
+        metavar="K", min=1, max=4096, help="Override run.agents_per_process: K agents to a process "
+                          "(processes)")] = None,
     fail_on_collision: Annotated[bool, typer.Option(help="Exit 3 if some d_i <= 0 was seen")
                                  ] = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end")] = True,
@@ -55,6 +58,8 @@ def up(
                        "127.0.0.1; or a viewer's URL")] = None,
 ) -> None:
     """Run a config: the world, every agent and the monitor, and leave a run directory."""
+    if agents_per_process is not None:  # checked by the config's validator, as --set is
+        set_ = [*set_, f"run.agents_per_process={agents_per_process}"]
     cfg = load_config(config, set_, mode.value if mode is not None else None)
     runner = engines.get(engine.value)
     options = engines.RunOptions(run_id=run_id, listen=tuple(listen), connect=tuple(connect),

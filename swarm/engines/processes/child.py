@@ -12,6 +12,8 @@ import os
 import sys
 from importlib import import_module
 
+from swarm.engines.processes.hosts import host_problem
+
 #: Role -> the module whose HOSTING runs it in a process of its own.
 HOSTINGS = {
     "world": "world.process",
@@ -39,9 +41,15 @@ def prepare(role: str, argv: list[str], load):
     problem = options_problem(args.run_id, args.listen, args.connect)
     if problem:
         raise UsageError(problem)
-    if role == "agent" and not 1 <= args.ident <= len(cfg["agents"]):
-        raise UsageError(f"--id {config_mod.clip(str(args.ident))}: expected an agent id in "
+    if role == "agent" and not all(1 <= i <= len(cfg["agents"]) for i in args.agent_ids):
+        flag = "--ids" if args.ids else "--id"
+        given = ns.ids if args.ids else str(args.ident)
+        raise UsageError(f"{flag} {config_mod.clip(given)}: expected agent ids in "
                          f"1..{len(cfg['agents'])}")
+    if role == "agent" and len(args.agent_ids) > 1:
+        problem = host_problem(cfg)
+        if problem:
+            raise UsageError(f"--ids: {problem}")
     if cfg["transport"]["topology"] == "sparse":
         raise UsageError("transport.topology = 'sparse' is for processes that swarm up "
                          "spawns (it gives each the endpoints to dial); a process started by "

@@ -15,6 +15,9 @@ from swarm.engines.base import (FAILED, INTERRUPTED, TERMINATED, Capabilities, E
 #: 2 s of lockstep equal to the in-process engine's on the 2-core, 24 GB machine of the tests
 #: (2026-12-24, docs/performance-history.md); each takes about 47 MB.
 MAX_AGENTS = 256
+#: The most agents in agent hosts (run.agents_per_process): 1,024, at most MAX_AGENTS
+#: processes of them.
+MAX_HOSTED = 1024
 
 
 class Processes(Engine):
@@ -23,7 +26,7 @@ class Processes(Engine):
     capabilities = Capabilities(
         frozenset({"lockstep", "realtime"}),
         frozenset({"run_id", "listen", "connect", "external", "view_url"}),
-        MAX_AGENTS, "; the in-process engine runs it: --engine inprocess (lockstep only)",
+        MAX_HOSTED, "; the in-process engine runs it: --engine inprocess (lockstep only)",
         namespaces=True)
 
     def _check(self, cfg: dict, options: RunOptions) -> None:
@@ -35,6 +38,7 @@ class Processes(Engine):
         problem = options_problem(options.run_id, options.listen, options.connect)
         if problem:
             raise Refused(problem)
+        self._check_hosts(cfg)
         if cfg["network"]["namespaces"]:
             self._check_namespaces(cfg, options)
         try:
@@ -61,6 +65,21 @@ class Processes(Engine):
                                              options.listen))
         if problem:
             raise Refused(problem)
+
+    @staticmethod
+    def _check_hosts(cfg: dict) -> None:
+        """run.agents_per_process: what agent hosts run, and at most MAX_AGENTS processes."""
+        from swarm.engines.processes.hosts import host_problem
+
+        n, k = len(cfg["agents"]), cfg["run"]["agents_per_process"]
+        if k > 1 and host_problem(cfg):
+            raise Refused(f"run.agents_per_process = {k}: {host_problem(cfg)}")
+        if -(-n // k) > MAX_AGENTS:
+            raise Refused(f"agents: {n} agents at run.agents_per_process = {k} are "
+                          f"{-(-n // k)} agent processes, more than the processes engine is "
+                          f"tested with (at most {MAX_AGENTS}): expected "
+                          f"run.agents_per_process >= {-(-n // MAX_AGENTS)} (agent hosts), "
+                          f"or --engine inprocess (lockstep only)")
 
     @staticmethod
     def _check_namespaces(cfg: dict, options: RunOptions) -> None:

@@ -32,6 +32,7 @@ from swarm.wire import keys
 from swarm.bus import security
 from swarm.bus.endpoints import split_endpoint
 from swarm.engines.processes import netns, topology
+from swarm.engines.processes.hosts import hosts, ids_text
 from swarm.engines.processes.children import (Child, Events, Interrupted, Signals, mark_env,
                                               rss_mb, spawn)
 from swarm.engines.processes.lifecycle import Failure, stop, watch, wire
@@ -61,14 +62,22 @@ def child_listen(hub: list[str], configured: list[str]) -> list[str]:
 
 
 def parse_external(items: list[str], n: int) -> set[tuple[str, int]]:
-    """'agent:3', 'world', 'monitor' -> {(role, id)}; raises ValueError with a clear message."""
+    """'agent:3', 'agent:65-128', 'world', 'monitor' -> {(role, id)}; raises ValueError with a
+    clear message."""
+    from swarm.runtime.process import UsageError, parse_ids
+
     out = set()
     for item in items:
         role, _, ident = item.partition(":")
         if role == "agent":
-            if not ident.isdigit() or not 1 <= int(ident) <= n:
-                raise ValueError(f"--external {item!r}: expected agent:<id> with id in 1..{n}")
-            out.add(("agent", int(ident)))
+            try:
+                ids = parse_ids(ident)
+            except UsageError:
+                ids = ()
+            if not ids or not all(1 <= i <= n for i in ids):
+                raise ValueError(f"--external {item!r}: expected agent:<id> or "
+                                 f"agent:<first>-<last> (an agent host) with ids in 1..{n}")
+            out.update(("agent", i) for i in ids)
         elif role in ("world", "monitor", "recorder", "viewer") and not ident:
             out.add((role, 0))
         else:
@@ -243,13 +252,31 @@ def _session(r: _Run) -> None:
 
 
 def _spawn(r: _Run) -> None:
-    """A child for every process of the plan: spawned, or noted as started by hand."""
+    """A child for every process of the plan: spawned, or noted as started by hand. Agents
+    share processes K to a host (run.agents_per_process): the host's first agent's process,
+    started with --ids, is each of its agents' Child's."""
     law = r.cfg["controller"]["law"]
+    spawned = [ident for role, ident, _ in r.roles
+               if role == "agent" and (role, ident) not in r.external]
+    host_of = {ids[0]: ids for ids in hosts(spawned, r.cfg["run"]["agents_per_process"])
+               if len(ids) > 1}
+    shared: dict[int, tuple[Any, str]] = {}  # agent id -> its host's process, its --ids
     for role, ident, extra in r.roles:
         r.signals.check()
         if (role, ident) in r.external:
             r.children.append(Child(role, ident, None))
             r.events("external", role=role, id=ident)
+        elif role == "agent" and ident in shared:
+            proc, text = shared[ident]
+            r.children.append(Child(role, ident, proc))
+            r.events("spawned", role=role, id=ident, pid=proc.pid, host=text)
+        elif role == "agent" and ident in host_of:
+            ids = host_of[ident]
+            args = [*r.common, *r.endpoints.args((role, ident)), "--ids", ids_text(ids)]
+            proc = spawn(role, args, None, r.enter((role, ident)))
+            shared.update((i, (proc, ids_text(ids))) for i in ids)
+            r.children.append(Child(role, ident, proc))
+            r.events("spawned", role=role, id=ident, pid=proc.pid, host=ids_text(ids))
         else:
             args = [*r.common, *r.endpoints.args((role, ident)), *extra]
             mark = r.marks.get((role, ident))
@@ -295,6 +322,10 @@ def _watch_and_collect(r: _Run, reports: Any, start: dict) -> None:
                          for c in r.children if c.pid or c.done}
     r.stats["peak_rss_mb"] = {c.name: c.done["peak_rss_mb"] for c in r.children
                               if c.done and "peak_rss_mb" in c.done}
+    # the agents of a host share its process, and its memory: each process counted once
+    by_process = {c.pid: r.stats["rss_mb"].get(c.name) for c in r.children if c.pid}
+    r.stats["process_count"] = len(by_process)
+    r.stats["rss_mb_total"] = sum(v for v in by_process.values() if v)
 
 
 def _reap_all(r: _Run) -> None:

@@ -10,8 +10,9 @@
   every agent (it watches their presence and reports). Each spawned child listens on a port
   that the supervisor picked and reserved from the other runs starting on this machine
   (:func:`reserve_ports`). About 3N links. Every process still dials the hub.
-- ``auto`` (the default): ``sparse`` when swarm up spawns every process, ``mesh`` when some
-  are started by hand (``--external``).
+- ``auto`` (the default): ``sparse`` when swarm up spawns every process one agent each,
+  ``mesh`` when some are started by hand (``--external``) or agents share processes
+  (``run.agents_per_process``: few processes, so few links).
 
 Measured with 64 agents in lockstep (benchmarks/bench_scale.py, medians of 3 rounds; the
 README's Scale table has every size): agent RSS 67.1 MB in the mesh and 47.3 MB sparse, 16.4 s
@@ -200,7 +201,7 @@ def resolve(cfg: dict, external: set[Name] | frozenset = frozenset()) -> str:
                          "up (processes started by hand find the others by gossip): expected "
                          "'auto' or 'mesh' with --external")
     if asked == "auto":
-        return "mesh" if external else "sparse"
+        return "mesh" if external or cfg["run"]["agents_per_process"] > 1 else "sparse"
     return asked
 
 
