@@ -223,6 +223,11 @@ def _dial(family: int, targets: list[Any], wait: float, shown: str) -> str | Non
                 key.fileobj.close()
 
 
+#: Slots of a liveliness watch's FIFO: more than the tokens a run has (one per process and
+#: per agent, at most 4,096 agents).
+LIVELINESS_SLOTS = 1 << 16
+
+
 class _Closed:
     """Sentinel put into an inbox when its bus closes, so that a blocked get() wakes up."""
 
@@ -464,7 +469,11 @@ class ZenohBus(Bus):
             box = inbox if inbox is not None else ZenohInbox()
             if inbox is None:
                 self._boxes.append(box)
-            sub = self.session.liveliness().declare_subscriber(key_expr, history=True)
+            # The tokens already there are handed over inside the declaration, before the
+            # pump runs: a FIFO of Zenoh's default 256 slots filled and the declaration waited
+            # forever (a monitor declaring its watch among 1,000 agents' tokens).
+            sub = self.session.liveliness().declare_subscriber(
+                key_expr, zenoh.handlers.FifoChannel(LIVELINESS_SLOTS), history=True)
             self._start_pump(sub, _pump_liveliness, box, key_expr)
         return box
 

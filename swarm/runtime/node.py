@@ -35,13 +35,21 @@ PROBE_PERIOD_MAX = 0.5  # s: the longest period between two probes of a slow sta
 POLL = 0.05  # s: the longest a blocked process takes to notice a stop
 
 
-def probe_period(waited: float) -> float:
+#: Probes per second the world and the supervisor are asked to read while a run wires: each
+#: agent's probes and reports come at most every n / PROBE_RATE s (n agents).
+PROBE_RATE = 5000.0
+
+
+def probe_period(waited: float, n: int = 1) -> float:
     """The period of the wiring probes and ``wired`` reports of a process that has been wiring
-    for ``waited`` s: PROBE_PERIOD at first, then a 20th of the time waited (at most
-    PROBE_PERIOD_MAX). A slow start (a large swarm, a loaded machine) sends far fewer of
-    them, so that the world and the supervisor, which hear every process's, read them faster
-    than they arrive; it delays a route that forms late by at most about 5 % of the wait."""
-    return min(PROBE_PERIOD_MAX, max(PROBE_PERIOD, waited / 20))
+    for ``waited`` s, in a run of ``n`` agents: PROBE_PERIOD at first, then a 20th of the time
+    waited (at most PROBE_PERIOD_MAX), and never under n / PROBE_RATE. A slow start (a large
+    swarm, a loaded machine) sends far fewer of them, so that the world and the supervisor,
+    which hear every agent's, read them faster than they arrive (1,000 agents probing every
+    20 ms are 50,000 a second: a world on a loaded machine fell behind, its transport stopped
+    reading, and the agents' probes blocked); it delays a route that forms late by at most
+    about 5 % of the wait."""
+    return min(PROBE_PERIOD_MAX, max(PROBE_PERIOD, waited / 20, n / PROBE_RATE))
 
 
 def config_digest(cfg: dict) -> str:
@@ -161,10 +169,12 @@ class Node:
         that hears the control key for both: this one has its own presence and reports, and
         takes the lead's start (``members`` of wire())."""
         self.bus = bus
-        self.config_digest = config_digest(cfg)
+        # (a lead's: the digest of a large config costs tens of ms, for each agent of a host)
+        self.config_digest = lead.config_digest if lead is not None else config_digest(cfg)
         self.run_id = run_id
         self.role = role
         self.ident = ident
+        self.agents = len(cfg.get("agents", ())) or 1  # the run's size: how fast to probe
         if lead is None:
             self.ctl: Inbox = bus.inbox([keys.control(run_id)])
             bus.watch(keys.alive(run_id, "supervisor", 0), self.ctl)
@@ -286,7 +296,7 @@ class Node:
                 if heard >= expect and seen >= alive:
                     for node in (self, *members):
                         node.report("wired")
-                next_probe = now + probe_period(now - began)
+                next_probe = now + probe_period(now - began, self.agents)
             item = data.get(timeout=PROBE_PERIOD / 2)
             # What arrived, for at most a probe period: messages that come faster than this
             # process reads them (a flood, a slow machine) must not keep it from probing,

@@ -323,3 +323,15 @@ def test_the_session_gives_a_lossy_link_time_and_drops_only_when_told() -> None:
     # what a caller passes still comes last
     assert json.loads(session_config(extra={"transport/unicast/open_timeout": 5}).get_json(
         "transport/unicast/open_timeout")) == 5
+
+
+@pytest.mark.timeout(60, method="thread")  # a declaration that hangs holds the main thread
+def test_a_watch_declared_among_many_tokens_gets_them_all(hub_port: int) -> None:
+    """The tokens already there are handed over inside the watch's declaration: with Zenoh's
+    default 256-slot FIFO, 1,000 of them hung it for good (a monitor among 1,000 agents)."""
+    with ZenohBus(listen=[f"tcp/127.0.0.1:{hub_port}"]) as bus:
+        for i in range(1000):
+            bus.token(f"swarm/test/many/{i}")
+        box = bus.watch("swarm/test/many/*")
+        got = {box.get(timeout=WAIT) for _ in range(1000)}
+        assert got == {(f"swarm/test/many/{i}", "put") for i in range(1000)}

@@ -181,6 +181,15 @@ def test_a_slow_start_sends_few_probes_and_a_quick_one_is_not_delayed(clock) -> 
     assert all(gap <= max(node_mod.PROBE_PERIOD, t / 20) + 0.05 for t, gap in zip(probes, gaps))
 
 
+def test_a_large_swarm_probes_no_faster_than_its_readers_read() -> None:
+    """1,000 agents at PROBE_PERIOD would be 50,000 probes a second for the world: each
+    probes at most every n / PROBE_RATE s; a small run keeps PROBE_PERIOD."""
+    assert node_mod.probe_period(0.0, 4) == node_mod.PROBE_PERIOD
+    assert node_mod.probe_period(0.0, 1000) == pytest.approx(1000 / node_mod.PROBE_RATE)
+    assert node_mod.probe_period(0.0, 1000) > node_mod.PROBE_PERIOD
+    assert node_mod.probe_period(1e6, 10**6) == node_mod.PROBE_PERIOD_MAX
+
+
 # ---- the supervisor --------------------------------------------------------------------------
 
 
@@ -250,6 +259,18 @@ def test_the_supervisor_gives_up_after_wire_timeout_without_progress(clock, tmp_
     assert began + lifecycle.WIRE_TIMEOUT <= clock.now < began + lifecycle.WIRE_TIMEOUT + 1
 
 
+def test_the_processes_not_wired_are_named_in_one_line(clock, tmp_path: Path) -> None:
+    """Among 1,000 agents, those not wired read as ranges, not 1,000 names."""
+    children = [Child("world", 0, None)] + [Child("agent", i, None) for i in range(1, 1001)]
+    late = {0, 3, 4, 5, 7, *range(100, 1001)}  # positions in children: world, agents 3-5, ...
+    reports = _Reports(clock, lambda now: [_wired(c) for i, c in enumerate(children)
+                                           if i not in late])
+    with pytest.raises(lifecycle.Failure) as failed:
+        _run_wire(children, reports, tmp_path)
+    assert str(failed.value).endswith("): world, agents 3-5,7,100-1000"), str(failed.value)
+    assert lifecycle.names([Child("agent", 9, None)]) == "agent 9"
+
+
 def test_reports_that_keep_coming_do_not_keep_the_supervisor_from_the_start(clock,
                                                                           tmp_path: Path
                                                                           ) -> None:
@@ -259,6 +280,10 @@ def test_reports_that_keep_coming_do_not_keep_the_supervisor_from_the_start(cloc
     reports = _Reports(clock, lambda now: [_wired(c) for c in children], repeat=True)
     sent = _run_wire(children, reports, tmp_path)
     assert all(c.wired for c in children) and reports.taken < FLOOD and sent == [PROBE] * len(sent)
+    # the events say when each was first wired, once
+    wired = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    wired = [(e["role"], e["id"]) for e in wired if e["event"] == "wired"]
+    assert sorted(wired) == sorted((c.role, c.ident) for c in children)
 
 
 class _Proc:

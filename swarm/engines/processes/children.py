@@ -270,6 +270,8 @@ def _take(children: list[Child], events: Events, key: str, payload: bytes | str)
                                         f"report/{role[:40]}/{ident[:40]}")
     body = report_body(rep)
     if rep.what == "wired":
+        if not c.wired:  # (a process repeats its report until the start)
+            events("wired", role=c.role, id=c.ident)
         c.wired = True
     elif rep.what == "rejoined":
         events("rejoined", role=c.role, id=c.ident, pid=c.pid, **body)

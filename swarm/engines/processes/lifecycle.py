@@ -11,6 +11,7 @@ from typing import Any, Callable
 from swarm import law as user_law
 from swarm.engines.processes.children import (Child, Events, check_exits, describe, drain,
                                               reap, slow_law)
+from swarm.engines.processes.hosts import ids_text
 from swarm.runtime.node import PROBE_PERIOD
 from swarm.wire.codec import encode
 from swarm.wire.messages import Control, WireError
@@ -50,9 +51,21 @@ def wire(children: list[Child], reports: Any, ctl: Any, events: Events,
             wired = sum(c.wired for c in children)
             deadline = now + WIRE_TIMEOUT
         elif now > deadline:
-            late = [c.name for c in children if not c.wired]
+            late = names([c for c in children if not c.wired])
             raise Failure(f"processes not wired after {now - began:.0f} s (none newly in the "
-                           f"last {WIRE_TIMEOUT:g} s): {', '.join(late)}")
+                           f"last {WIRE_TIMEOUT:g} s): {late}")
+
+
+def names(children: list[Child]) -> str:
+    """'world, monitor, agents 3-40,52': the children named, agents as ranges (a failure
+    among 1,000 agents reads in one line)."""
+    others = [c.name for c in children if c.role != "agent"]
+    agents = sorted({c.ident for c in children if c.role == "agent"})
+    if len(agents) == 1:
+        others.append(f"agent {agents[0]}")
+    elif agents:
+        others.append(f"agents {ids_text(tuple(agents))}")
+    return ", ".join(others)
 
 
 def watch(children: list[Child], reports: Any, events: Events, run: dict,
