@@ -47,9 +47,12 @@ class AgentHosting(Hosting):
                                              keys.peer(run_id, agent_id)])
             role = AgentRole(ctx.scenario, agent_id - 1, gbus, run_id,
                              on_wire_error=node.wire_errors, realtime=ctx.realtime, law=law)
-            publish[keys.cmd(run_id, agent_id)] = role.pub_cmd
+            # the probes wait for room: a host's, put back to back, must not be dropped
+            publish[keys.cmd(run_id, agent_id)] = ctx.bus.publisher(keys.cmd(run_id, agent_id),
+                                                                 block=True)
             if role.pub_peer is not None:
-                publish[keys.peer(run_id, agent_id)] = role.pub_peer
+                publish[keys.peer(run_id, agent_id)] = ctx.bus.publisher(
+                    keys.peer(run_id, agent_id), block=True)
             expect |= {role.sense_key} | ({role.peer_key} if role.peer_key else set())
             if role.parent_alive_key:
                 gbus.watch(role.parent_alive_key, role.inbox)

@@ -1,7 +1,7 @@
 """Scaling with the number of agents, run by hand (not in CI):
 
     python benchmarks/bench_scale.py [--sizes 2 4 8 16 32 64] [--ticks 500] [--rounds 3]
-                                     [--out benchmarks/results]
+                                     [--hosted N:K ...] [--out benchmarks/results]
 
 For each N, in one run: the raw Zenoh fan-out ceiling with N repliers; `swarm up` lockstep on a
 `swarm new --shape grid` config with zero latency and with 2 ms of sense and command latency
@@ -12,6 +12,13 @@ in the gossip mesh (``transport.topology = 'mesh'``) for its ticks/s, start-up a
 ticks/s measures run ``--rounds`` times, alternating, and the table shows their medians (a
 single run of each on a shared 2-core machine moves by 15 % or more); realtime runs once. Writes
 scale.json and scale.png (each measure against N) and prints a Markdown table.
+
+``--hosted 256:1 256:32 1000:64`` (``--sizes`` with no value skips the part above): for each N
+agents in processes of K agents (``run.agents_per_process``; K = 1 is one process per agent),
+at dt = control_dt = 0.01: a ``--hosted-seconds`` lockstep run (time to the first tick,
+ticks/s, process count, RSS per process and in total) compared bit for bit with the in-process
+engine's trajectory, and a realtime run at 100 Hz (late fraction, lateness p99). Writes
+hosted.json and prints a Markdown table.
 """
 
 from __future__ import annotations
@@ -34,9 +41,9 @@ from raw_fanout import measure  # noqa: E402
 from swarm.apps import new  # noqa: E402
 
 
-def up(cfg_path: Path, out: Path, *sets: str) -> dict:
+def up(cfg_path: Path, out: Path, *sets: str, options: tuple[str, ...] = ()) -> dict:
     args = [sys.executable, "-m", "swarm", "up", str(cfg_path), "--out", str(out),
-            "--no-plots", "--no-live"]
+            "--no-plots", "--no-live", *options]
     for s in sets:
         args += ["--set", s]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=1800)
@@ -47,15 +54,23 @@ def up(cfg_path: Path, out: Path, *sets: str) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 8, 16, 32, 64])
+    ap.add_argument("--sizes", type=int, nargs="*", default=[2, 4, 8, 16, 32, 64])
     ap.add_argument("--ticks", type=int, default=500, help="lockstep ticks per run")
     ap.add_argument("--rounds", type=int, default=3,
                     help="alternating rounds of the ticks/s measures (medians are shown)")
     ap.add_argument("--realtime-seconds", type=float, default=5.0)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--replot", action="store_true", help="only redraw OUT/scale.png")
+    ap.add_argument("--hosted", nargs="*", default=[], metavar="N:K",
+                    help="N agents in processes of K agents (dt = 0.01)")
+    ap.add_argument("--hosted-seconds", type=float, default=2.0,
+                    help="duration of each --hosted run, lockstep and realtime")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.hosted:
+        hosted(args.hosted, args.hosted_seconds, args.out)
+    if not args.sizes:
+        return
     if args.replot:
         _plot(json.loads((args.out / "scale.json").read_text()), args.out / "scale.png")
         return
@@ -119,6 +134,50 @@ def main() -> None:
               f"{r['realtime_lateness_s']['p99'] * 1e3:.1f} ms | {r['startup_s']:.1f} s | "
               f"{r['rss_agent_mb_max']:.1f} MB | {r['mesh_ticks_per_second']:.0f} | "
               f"{r['mesh_startup_s']:.1f} s | {r['mesh_rss_agent_mb_max']:.1f} MB |")
+
+
+def hosted(pairs: list[str], seconds: float, out: Path) -> None:
+    """The --hosted runs (see the module's docstring): one of each, in the order given."""
+    import numpy as np
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for pair in pairs:
+            n, k = (int(x) for x in pair.split(":"))
+            cfg = Path(tmp) / f"grid-{n}.toml"
+            cfg.write_text(tomli_w.dumps(new.make(n, "grid", "chain", duration=seconds)))
+            sets = ("run.dt=0.01", f"run.agents_per_process={k}")
+            lock = up(cfg, Path(tmp) / f"h{n}-{k}", *sets)
+            ref = Path(tmp) / f"i{n}"
+            if not ref.exists():
+                up(cfg, ref, "run.dt=0.01", options=("--engine", "inprocess"))
+            with np.load(Path(tmp) / f"h{n}-{k}" / "trajectory.npz") as a, \
+                    np.load(ref / "trajectory.npz") as b:
+                equal = all(np.array_equal(a[x], b[x]) for x in b.files)
+            rt = up(cfg, Path(tmp) / f"r{n}-{k}", *sets, "run.mode=realtime")
+            agents = [v for c, v in lock["rss_mb"].items() if c.startswith("agent") and v]
+            row = {"n": n, "k": k, "ticks": lock["ticks"],
+                   "startup_s": lock["startup_s"],
+                   "lockstep_ticks_per_second": lock["ticks_per_second"],
+                   "equals_inprocess": equal, "verdict": lock["verdict"],
+                   "process_count": lock["process_count"],
+                   "rss_process_mb_max": max(agents), "rss_mb_total": lock["rss_mb_total"],
+                   "realtime_startup_s": rt["startup_s"],
+                   "realtime_late_fraction": rt["late_ticks_fraction"],
+                   "realtime_lateness_s": rt["lateness_s"],
+                   "realtime_checked": rt["monitor"]["ticks_checked"] == rt["ticks"]}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    (out / "hosted.json").write_text(json.dumps(rows, indent=2))
+    print("\n| N | agents per process | processes | start-up | lockstep ticks/s "
+          "| equals in-process | RSS per agent process | RSS total | realtime 100 Hz late "
+          "| lateness p99 |\n|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['n']} | {r['k']} | {r['process_count']} | {r['startup_s']:.1f} s | "
+              f"{r['lockstep_ticks_per_second']:.1f} | {'yes' if r['equals_inprocess'] else 'NO'}"
+              f" | {r['rss_process_mb_max']:.0f} MB | {r['rss_mb_total']:.0f} MB | "
+              f"{r['realtime_late_fraction']:.1%} | "
+              f"{r['realtime_lateness_s']['p99'] * 1e3:.0f} ms |")
 
 
 def _median_run(summaries: list[dict]) -> dict:

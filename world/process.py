@@ -46,7 +46,9 @@ class WorldHosting(Hosting):
                                       s.ticks)
         role.on_frame = role.frames.add
         role.members.on_event = lambda rec: ctx.node.report("event", rec)
-        publish = {keys.sense(run_id): role.pub_sense, keys.frame(run_id): pub_frame}
+        # (the probes wait for room even where realtime data is dropped: they must arrive)
+        publish = {keys.sense(run_id): ctx.bus.publisher(keys.sense(run_id), block=True),
+                   keys.frame(run_id): pub_frame}
         return role, publish, {keys.cmd(run_id, i + 1) for i in range(s.n)}, set()
 
     def run(self, ctx: Context, role: WorldRole) -> dict:

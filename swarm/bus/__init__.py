@@ -34,9 +34,11 @@ class Bus(ABC):
     """A session on the message bus; a context manager that closes everything it declared."""
 
     @abstractmethod
-    def publisher(self, key: str) -> Callable[[bytes], None]:
+    def publisher(self, key: str, block: bool = False) -> Callable[[bytes], None]:
         """Declare a publisher on ``key`` once; the returned function puts one payload (it
-        waits while the transport cannot take it)."""
+        waits while the transport cannot take it). ``block``: it waits even on a key whose
+        data the bus drops when congested (ZenohBus.drop_when_congested): for the wiring's
+        probes, which must arrive."""
 
     def message_publisher(self, key: str, encode: Callable[[Any], bytes]
                           ) -> Callable[[Any], None]:

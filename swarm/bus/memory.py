@@ -66,9 +66,10 @@ class MemoryBus(Bus):
         self._boxes: list[MemoryInbox] = []
         self.closed = False
 
-    def publisher(self, key: str) -> Callable[[Any], None]:
+    def publisher(self, key: str, block: bool = False) -> Callable[[Any], None]:
         """Puts bytes, or the values message_publisher() is given as they are (Messages: a
-        role's handle() takes either, swarm.wire.messages.Payload)."""
+        role's handle() takes either, swarm.wire.messages.Payload). It never drops: ``block``
+        changes nothing."""
         net = self.net
 
         def put(payload: Any) -> None:

@@ -49,8 +49,8 @@ Choices, and the measurements behind them (2 cores, loopback, see benchmarks/raw
 - Publishers: ``express=True`` (no batching), ``CongestionControl.BLOCK`` (lockstep must not
   lose a message), ``Priority.REAL_TIME`` (measured no slower: medians 11.4k vs 9.1k ticks/s
   at N=1, 2456 vs 2238 at N=4, 1210 vs 1176 at N=8). Keys named in
-  :meth:`ZenohBus.drop_when_congested` get ``CongestionControl.DROP`` instead, with no wait
-  (``DROP_WAIT_US``): a realtime process's data, of which a stale message is better dropped
+  :meth:`ZenohBus.drop_when_congested` get ``CongestionControl.DROP`` instead, waiting at most
+  100 us for room (``DROP_WAIT_US``, ``REAL_TIME_QUEUE``): a realtime process's data, of which a stale message is better dropped
   than waited for. A link that loses packets (TCP waiting out a retransmission timeout)
   otherwise holds a blocking put for as long: a realtime world whose two agents' links lost
   10 % of their packets had 32 to 55 % of its ticks late (docs/network.md).
@@ -109,7 +109,14 @@ BLOCK_CLOSE_MS = LEASE_MS
 
 #: How long [us] a put of a dropping publisher (drop_when_congested) waits for room on a link
 #: before it drops the message (Zenoh's default is 1000: a whole tick of a realtime world).
-DROP_WAIT_US = 0
+#: Not 0: the transmit thread needs about 10 us a message to drain the queue, and with no wait
+#: every put of a burst beyond the queue was dropped though no link was congested (a host's
+#: agents answering one measurement: 3 of 4 agents' commands lost, 75 % of 64 put back to
+#: back; with 100 us none of 64, the burst taking 0.65 ms).
+DROP_WAIT_US = 100
+#: Batches a link's real-time priority queue holds (Zenoh's default is 2, its maximum 16): a
+#: burst of up to 16 express messages goes out without waiting.
+REAL_TIME_QUEUE = 16
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -356,6 +363,7 @@ def session_config(listen: list[str] | None = None, connect: list[str] | None = 
     # Only the publishers of drop_when_congested drop: they never wait for a link.
     conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
                       json.dumps(DROP_WAIT_US))
+    conf.insert_json5("transport/link/tx/queue/size/real_time", json.dumps(REAL_TIME_QUEUE))
     for key, value in (extra or {}).items():
         conf.insert_json5(key, json.dumps(value))
     return conf
@@ -377,8 +385,9 @@ class ZenohBus(Bus):
     ) -> None:
         conf = session_config(listen, connect, extra)
         self._lock = threading.Lock()
-        self._publishers: dict[str, Any] = {}
-        self._puts: dict[str, Callable[[bytes], None]] = {}
+        # (key, congestion control) -> the publisher, its put
+        self._publishers: dict[tuple[str, int], Any] = {}
+        self._puts: dict[tuple[str, int], Callable[[bytes], None]] = {}
         self._subscribers: list[Any] = []
         self._pumps: list[threading.Thread] = []
         self._tokens: list[Any] = []
@@ -392,22 +401,27 @@ class ZenohBus(Bus):
 
     # -- publishing ---------------------------------------------------------------------------
 
-    def publisher(self, key: str) -> Callable[[bytes], None]:
+    def publisher(self, key: str, block: bool = False) -> Callable[[bytes], None]:
         """Declare (once per key) an express, real-time-priority publisher on ``key`` and return
         its ``put``; calling it after close() raises. Its put waits while a link cannot take the
-        message (CongestionControl.BLOCK), unless ``key`` was named in drop_when_congested()."""
+        message (CongestionControl.BLOCK), unless ``key`` was named in drop_when_congested()
+        and ``block`` is False. (A dropping publisher drops every put of a burst beyond the
+        link's queue, two batches: the wiring's probes of a host's agents, put back to back,
+        must use ``block``, a publisher of its own on the same key.)"""
         with self._lock:
             self._check_open()
-            put = self._puts.get(key)
+            control = zenoh.CongestionControl.BLOCK if block else self.congestion_control(key)
+            at = (key, int(control))  # (CongestionControl is not hashable)
+            put = self._puts.get(at)
             if put is None:
                 pub = self.session.declare_publisher(
                     key,
                     express=True,
-                    congestion_control=self.congestion_control(key),
+                    congestion_control=control,
                     priority=zenoh.Priority.REAL_TIME,
                 )
-                self._publishers[key] = pub
-                put = self._puts[key] = pub.put  # the bound method: no extra Python frame
+                self._publishers[at] = pub
+                put = self._puts[at] = pub.put  # the bound method: no extra Python frame
             return put
 
     def drop_when_congested(self, key_exprs: list[str]) -> None:
@@ -421,7 +435,7 @@ class ZenohBus(Bus):
         with self._lock:
             self._check_open()
             exprs = [zenoh.KeyExpr(e) for e in key_exprs]
-            declared = [k for k in self._publishers if any(e.includes(k) for e in exprs)]
+            declared = [k for k, _ in self._publishers if any(e.includes(k) for e in exprs)]
             if declared:
                 raise ValueError(f"drop_when_congested: publishers already declared on "
                                  f"{sorted(declared)}")

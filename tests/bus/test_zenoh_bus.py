@@ -291,10 +291,13 @@ def test_publishers_named_to_drop_drop_and_the_others_block(hub_port: int) -> No
         bus.drop_when_congested(["swarm/r/agent/*/cmd"])
         bus.publisher("swarm/r/agent/3/cmd")
         bus.publisher("swarm/r/agent/3/report")
-        modes = {k: p.congestion_control for k, p in bus._publishers.items()}
-        assert modes == {"swarm/r/ctl": zenoh.CongestionControl.BLOCK,
-                         "swarm/r/agent/3/cmd": zenoh.CongestionControl.DROP,
-                         "swarm/r/agent/3/report": zenoh.CongestionControl.BLOCK}
+        bus.publisher("swarm/r/agent/3/cmd", block=True)  # (the wiring's probes)
+        modes: dict[str, set[str]] = {}
+        for (key, _), pub in bus._publishers.items():
+            modes.setdefault(key, set()).add(str(pub.congestion_control))
+        block, drop = str(zenoh.CongestionControl.BLOCK), str(zenoh.CongestionControl.DROP)
+        assert modes == {"swarm/r/ctl": {block}, "swarm/r/agent/3/cmd": {drop, block},
+                         "swarm/r/agent/3/report": {block}}
         # a publisher already declared keeps what it was: saying so afterwards is a mistake
         with pytest.raises(ValueError, match="already declared"):
             bus.drop_when_congested(["swarm/r/ctl"])
@@ -319,7 +322,8 @@ def test_the_session_gives_a_lossy_link_time_and_drops_only_when_told() -> None:
     assert get("transport/unicast/accept_timeout") >= 30_000
     assert get("transport/link/tx/queue/congestion_control/block/wait_before_close") == \
         LEASE_MS * 1000  # us
-    assert get("transport/link/tx/queue/congestion_control/drop/wait_before_drop") == 0
+    assert get("transport/link/tx/queue/congestion_control/drop/wait_before_drop") == 100
+    assert get("transport/link/tx/queue/size/real_time") == 16
     # what a caller passes still comes last
     assert json.loads(session_config(extra={"transport/unicast/open_timeout": 5}).get_json(
         "transport/unicast/open_timeout")) == 5
@@ -335,3 +339,26 @@ def test_a_watch_declared_among_many_tokens_gets_them_all(hub_port: int) -> None
         box = bus.watch("swarm/test/many/*")
         got = {box.get(timeout=WAIT) for _ in range(1000)}
         assert got == {(f"swarm/test/many/{i}", "put") for i in range(1000)}
+
+
+@pytest.mark.timeout(60)
+def test_a_burst_of_probes_on_dropping_keys_all_arrive(hub_port: int) -> None:
+    """A host's agents probe their keys back to back; keys whose realtime data is dropped when
+    congested drop every put beyond the link's queue with no wait. The probes' publishers
+    (block=True) lose none, whatever the wait and the queue."""
+    tight = {"transport/link/tx/queue/congestion_control/drop/wait_before_drop": 0,
+             "transport/link/tx/queue/size/real_time": 2}
+    with ZenohBus(listen=[f"tcp/127.0.0.1:{hub_port}"]) as hub, \
+            ZenohBus(connect=[f"tcp/127.0.0.1:{hub_port}"], extra=tight) as host:
+        box = hub.inbox(["swarm/b/**"])
+        host.drop_when_congested(["swarm/b/**"])
+        probe_until_received(host.publisher("swarm/b/0", block=True), box, "swarm/b/0")
+        while box.get(timeout=0.2) is not None:
+            pass
+        puts = [host.publisher(f"swarm/b/{i}", block=True) for i in range(40)]
+        for _ in range(10):
+            for put in puts:
+                put(b"probe")
+        got = [box.get(timeout=WAIT) for _ in range(400)]
+        assert None not in got
+        assert sorted(k for k, _ in got) == sorted([f"swarm/b/{i}" for i in range(40)] * 10)

@@ -55,6 +55,20 @@ def test_hosts_equal_inprocess_with_impaired_links(tmp_path: Path, k: int,
     assert_no_leftovers(out, [s["run_id"], str(out)])
 
 
+def test_a_realtime_host_wires_and_delivers_every_agents_commands(tmp_path: Path) -> None:
+    """In realtime a host's agents answer the same measurement back to back, on publishers
+    that drop when a link is congested: the wiring's probes must all arrive (they hung the
+    start), and each agent's commands must get through, not only the first two of a burst."""
+    sets = ["run.mode=realtime", "run.dt=0.01", "run.duration=1"]
+    code, so, se, out = run_up(tmp_path / "rt", sets, ["--agents-per-process", "4"])
+    assert code == 0, f"stdout:\n{so}\nstderr:\n{se}"
+    s = summary(out)
+    assert s["process_count"] == 4
+    delivered = {i: st["delivered"] for i, st in s["links"]["command"].items()}
+    assert min(delivered.values()) >= 0.5 * max(delivered.values()) > 0, delivered
+    assert_no_leftovers(out, [s["run_id"], str(out)])
+
+
 def test_a_host_killed_mid_run_restarts_each_agent_and_equals_inprocess(tmp_path: Path) -> None:
     """Agents 3 and 4 share a process; it is SIGKILLed mid-run: each of them is restarted in
     a process of its own and rejoins, and the run still equals the in-process one."""

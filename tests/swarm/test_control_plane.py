@@ -152,8 +152,8 @@ def test_the_supervisor_still_takes_the_good_reports_around_the_bad(tmp_path: Pa
     assert by["world"].wired and by["world"].done == {"wall_time": 1.0}
     assert by["agent 3"].error == ERROR
     assert by["monitor"].lost  # started by hand (proc None), its token vanished
-    assert [e["event"] for e in written] == ["agent_down", "rejoined", "error"]
-    assert written[0]["source"] == "world" and written[1]["first_seq"] == 3
+    assert [e["event"] for e in written] == ["wired", "agent_down", "rejoined", "error"]
+    assert written[1]["source"] == "world" and written[2]["first_seq"] == 3
     assert sum(errors.counts.values()) == 2 * len(bad) + 2 * len(good)
 
 
