@@ -1,5 +1,5 @@
-"""The monitor's vectorized checks against a plain loop over every edge and every pair, and its
-live view at N = 64 (a summary, not 63 rows)."""
+"""The monitor's vectorized checks (both pair backends) against a plain loop over every edge and
+every pair, and its live view at N = 64 (a summary, not 63 rows)."""
 
 from __future__ import annotations
 
@@ -45,14 +45,15 @@ def brute_force(parent: list[int], frames: list[np.ndarray]) -> tuple[list, floa
     return alerts, min_pair, min_d
 
 
+@pytest.mark.parametrize("backend", ["all", "near"])
 @settings(deadline=None, max_examples=60, database=None)
 @given(st.integers(2, 12), st.integers(0, 2**32 - 1))
-def test_checks_equal_a_loop_over_every_edge_and_pair(n: int, seed: int) -> None:
+def test_checks_equal_a_loop_over_every_edge_and_pair(backend: str, n: int, seed: int) -> None:
     rng = np.random.default_rng(seed)
     parent = [-1] + [int(rng.integers(0, i)) for i in range(1, n)]
     # a small box, so that edges and pairs cross r and come back out now and then
     frames = [rng.uniform(-0.6, 0.6, (n, 3)) for _ in range(8)]
-    mon = SafetyMonitor(np.array(parent), R)
+    mon = SafetyMonitor(np.array(parent), R, backend=backend)
     got = []
     for tick, p in enumerate(frames):
         got += [(a.kind, a.ids, a.tick) for a in mon.check(
@@ -68,16 +69,18 @@ def test_checks_equal_a_loop_over_every_edge_and_pair(n: int, seed: int) -> None
 
 
 
+@pytest.mark.parametrize("backend", ["all", "near"])
 @settings(deadline=None, max_examples=80, database=None)
 @given(st.integers(2, 12), st.integers(0, 2**32 - 1), st.lists(st.integers(1, 9), min_size=1,
                                                              max_size=5))
-def test_a_batch_is_checked_as_its_frames_one_by_one(n: int, seed: int, sizes: list[int]
-                                                     ) -> None:
+def test_a_batch_is_checked_as_its_frames_one_by_one(backend: str, n: int, seed: int,
+                                                     sizes: list[int]) -> None:
     """check_frames() on batches of frames (as the world sends them) against check() on each
     frame: the same alerts in the same order, the same minima and last gaps, bit for bit."""
     rng = np.random.default_rng(seed)
     parent = np.array([-1] + [int(rng.integers(0, i)) for i in range(1, n)])
-    one, batched = SafetyMonitor(parent, R), SafetyMonitor(parent, R)
+    one, batched = SafetyMonitor(parent, R, backend=backend), SafetyMonitor(parent, R,
+                                                                            backend=backend)
     tick = 0
     for size in sizes:
         frames = [Frame(tick + j, (tick + j) * 0.001, rng.uniform(-0.6, 0.6, 3 * n),
@@ -87,10 +90,12 @@ def test_a_batch_is_checked_as_its_frames_one_by_one(n: int, seed: int, sizes: l
         assert [a.as_dict() for a in got] == [a.as_dict() for a in want]
         tick += size
     assert [a.as_dict() for a in batched.alerts] == [a.as_dict() for a in one.alerts]
-    for name in ("ticks_checked", "last_tick", "min_pair"):
+    for name in ("ticks_checked", "last_tick", "min_pair", "min_pair_at"):
         assert getattr(batched, name) == getattr(one, name), name
-    for name in ("min_d", "last_d", "_edge_in", "_pair_in"):
+    for name in ("min_d", "last_d", "_edge_in"):
         assert getattr(batched, name).tobytes() == getattr(one, name).tobytes(), name
+    for got, want in zip(batched.pairs.close(), one.pairs.close()):
+        assert got.tobytes() == want.tobytes()
 
 
 def _render(n: int, closest: tuple[int, ...] = (5,), ticks: int = 1) -> str:
