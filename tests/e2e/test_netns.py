@@ -69,19 +69,26 @@ def _spawn(ns: str, args: list[str], log: Path) -> subprocess.Popen:
                             start_new_session=True)
 
 
-def _run_split(tmp: Path, a: str, b: str, addr: str, sets: list[str]) -> Path:
+def _run_split(tmp: Path, a: str, b: str, addr: str, sets: list[str],
+               hosts: bool = False) -> Path:
+    """Agents 3 and 4 in namespace b, the rest of the run in a. ``hosts``: agents 1-2 in one
+    host the supervisor spawns, 3-4 in one started by hand (`swarm agents --ids 3-4`), one
+    command per machine; else an agent process each."""
     out = tmp / "split"
     hub = f"tcp/{addr}:7447"
     run_id = f"netns-{secrets.token_hex(3)}"
     cfg = str(ROOT / "configs" / "paper.toml")
     setargs = [x for s in sets for x in ("--set", s)]
+    external = ["--agents-per-process", "2", "--external", "agent:3-4"] if hosts else \
+        ["--external", "agent:3", "--external", "agent:4"]
     procs = [_spawn(a, ["up", cfg, "--out", str(out), "--no-plots", "--no-live", "--listen",
-                        hub, "--run-id", run_id, "--external", "agent:3", "--external",
-                        "agent:4", *setargs], tmp / "up.log")]
+                        hub, "--run-id", run_id, *external, *setargs], tmp / "up.log")]
+    by_hand = [["agents", "--ids", "3-4"]] if hosts else [["agent", "--id", "3"],
+                                                         ["agent", "--id", "4"]]
     try:
-        for ident in (3, 4):
-            procs.append(_spawn(b, ["agent", cfg, "--id", str(ident), "--run-id", run_id,
-                                    "--connect", hub, *setargs], tmp / f"agent{ident}.log"))
+        for n, which in enumerate(by_hand):
+            procs.append(_spawn(b, [which[0], cfg, *which[1:], "--run-id", run_id,
+                                    "--connect", hub, *setargs], tmp / f"agents{n}.log"))
         for p in procs:
             p.wait(timeout=deadline(180))
     finally:
@@ -90,7 +97,7 @@ def _run_split(tmp: Path, a: str, b: str, addr: str, sets: list[str]) -> Path:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
     logs = {f.name: f.read_text() for f in tmp.glob("*.log")}
-    assert [p.returncode for p in procs] == [0, 0, 0], logs
+    assert [p.returncode for p in procs] == [0] * (1 + len(by_hand)), logs
     return out
 
 
@@ -118,6 +125,18 @@ SETS = ["run.duration=0.5", "links.sense.latency=0.002", "links.command.dropout=
 def test_run_across_two_network_stacks_equals_inprocess(two_hosts, tmp_path: Path) -> None:
     a, b, addr, _ = two_hosts
     _assert_equal(_run_split(tmp_path, a, b, addr, SETS), _inprocess(tmp_path, SETS))
+
+
+def test_two_agent_hosts_on_two_network_stacks_equal_inprocess(two_hosts, tmp_path: Path
+                                                              ) -> None:
+    """The spread of a large swarm over machines: a host of agents per machine, one command
+    each (here agents 1-2 spawned by the supervisor, 3-4 started by hand in the other stack)."""
+    a, b, addr, _ = two_hosts
+    out = _run_split(tmp_path, a, b, addr, SETS, hosts=True)
+    _assert_equal(out, _inprocess(tmp_path, SETS))
+    s = json.loads((out / "summary.json").read_text())
+    assert s["config"]["run"]["agents_per_process"] == 2
+    assert s["links"]["command"]["3"]["delivered"] > 0
 
 
 def test_netem_delay_on_the_veth_keeps_lockstep_exact(two_hosts, tmp_path: Path) -> None:
