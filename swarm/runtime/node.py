@@ -100,6 +100,13 @@ def supervisor_pid() -> int | None:
 
 
 _SUPERVISOR = supervisor_pid()
+
+
+def adopt_supervisor() -> None:
+    """Read SWARM_SUPERVISOR_PID again: a process forked from one that imported this module
+    before (swarm.engines.processes.forks) has its own."""
+    global _SUPERVISOR
+    _SUPERVISOR = supervisor_pid()
 _PARENT_CHECK_PERIOD = 0.1  # s between two getppid() calls on the hot path
 _parent_checked = [0.0]
 

@@ -31,7 +31,7 @@ from swarm import law as user_law
 from swarm.wire import keys
 from swarm.bus import security
 from swarm.bus.endpoints import split_endpoint
-from swarm.engines.processes import netns, topology
+from swarm.engines.processes import forks, netns, topology
 from swarm.engines.processes.hosts import hosts, ids_text
 from swarm.engines.processes.children import (Child, Events, Interrupted, Signals, mark_env,
                                               rss_mb, spawn)
@@ -335,6 +335,7 @@ def _reap_all(r: _Run) -> None:
         if c.running():
             c.proc.kill()
             c.proc.wait()
+    forks.stop()
     for mark in r.marks.values():
         mark.close()
     if r.marks_dir:

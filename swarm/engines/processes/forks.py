@@ -1,0 +1,229 @@
+"""Role processes forked from one interpreter that imported their modules once (a fork server),
+instead of N fresh interpreters that each import numpy and Zenoh: the start of a large swarm
+is bound by those imports on a small machine (256 agents: 94.5 s to start as fresh
+interpreters, 17.1 s forked, on 2 cores).
+
+The server (``python -m swarm.engines.processes.forks``) is a fresh interpreter: it holds no
+Zenoh session and no thread (ROLE_THREADS keeps numpy's pool at one thread). It imports the
+role modules, then reads requests on its stdin, one JSON line each (role, arguments,
+environment), forks a child for each and answers on a pipe of its own with the child's pid,
+and later with its exit status. A child closes the server's pipes, takes the environment it
+was given, makes the server the process it must not outlive (PR_SET_PDEATHSIG, as a spawned
+child does with the supervisor) and runs the role's entry as ``python -m
+swarm.engines.processes.child`` would; it leaves through the interpreter's own exit (atexit
+handlers, threads joined), with the role's exit code.
+
+The server exits when its stdin closes: at the end of a run (:func:`stop`) or when the
+supervisor dies (the server's own PR_SET_PDEATHSIG does it too); then every child it forked
+gets SIGTERM. :class:`Forked` gives the supervisor the ``subprocess.Popen`` surface it uses.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+from typing import Any
+
+#: What the fork server imports before it forks the first child.
+PRELOAD = ["numpy", "zenoh", "swarm.engines.processes.child", "swarm.runtime.process",
+           "agents.process", "world.process", "swarm.roles.monitor.process",
+           "swarm.roles.recorder.process"]
+
+
+class _Server:
+    """The supervisor's end of a running fork server: its requests, and a thread that reads
+    its answers (pids in the order asked, exit statuses as they come)."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        read, write = os.pipe()
+        self.proc = subprocess.Popen([sys.executable, "-m", "swarm.engines.processes.forks",
+                                      str(write)], stdin=subprocess.PIPE, pass_fds=(write,),
+                                     env=env)
+        os.close(write)
+        self.answers = os.fdopen(read, "r")
+        self.lock = threading.Condition()
+        self.pids: list[int] = []  # answered, not yet taken
+        self.codes: dict[int, int] = {}
+        self.closed = False
+        self.reader = threading.Thread(target=self._read, name="forks", daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        for line in self.answers:
+            what, pid, *code = line.split()
+            with self.lock:
+                if what == "pid":
+                    self.pids.append(int(pid))
+                else:
+                    self.codes[int(pid)] = int(code[0])
+                self.lock.notify_all()
+        with self.lock:
+            self.closed = True
+            self.lock.notify_all()
+
+    def fork(self, role: str, args: list[str], env: dict[str, str]) -> int:
+        with self.lock:
+            self.proc.stdin.write(json.dumps({"role": role, "args": args, "env": env}).encode()
+                                  + b"\n")
+            self.proc.stdin.flush()
+            while not self.pids:
+                if self.closed:
+                    raise RuntimeError("the fork server exited: "
+                                       f"code {self.proc.poll()} (its errors are above)")
+                self.lock.wait()
+            return self.pids.pop(0)
+
+    def stop(self) -> None:
+        """Close its stdin: it exits; wait for it and for its last answers."""
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+        self.proc.wait()
+        self.reader.join()
+        self.answers.close()
+
+
+_server: list[_Server] = []
+
+
+def fork(role: str, args: list[str], env: dict[str, str]) -> "Forked":
+    """A role process forked from the fork server (started on the first call of a run, with
+    ``env``, the children's environment, as its own)."""
+    if not _server or _server[0].closed:
+        _server[:] = [_Server(env)]
+    server = _server[0]
+    return Forked(server, server.fork(role, args, env))
+
+
+def stop() -> None:
+    """Stop the fork server, if one runs (at a run's end: nothing outlives a run, whoever
+    started it; the next run starts one again)."""
+    if _server:
+        _server.pop().stop()
+
+
+class Forked:
+    """A forked child, with what the supervisor uses of subprocess.Popen: ``returncode`` is
+    its exit code, or -N for signal N."""
+
+    def __init__(self, server: _Server, pid: int) -> None:
+        self._server = server
+        self.pid = pid
+
+    @property
+    def returncode(self) -> int | None:
+        return self._server.codes.get(self.pid)
+
+    def poll(self) -> int | None:
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        with self._server.lock:
+            if not self._server.lock.wait_for(
+                    lambda: self.pid in self._server.codes or self._server.closed, timeout):
+                raise subprocess.TimeoutExpired(f"forked child {self.pid}", timeout or 0.0)
+        code = self.returncode
+        if code is None:  # the server is gone: its children got SIGTERM
+            raise RuntimeError(f"the fork server exited before child {self.pid}")
+        return code
+
+    def send_signal(self, sig: int) -> None:
+        if self.returncode is None:  # (not after its exit: its pid may be reused)
+            try:
+                os.kill(self.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+# ---- the server ------------------------------------------------------------------------------
+
+
+def _serve(answer_fd: int) -> None:
+    """The fork server's loop (see the module docstring). Returns in the server at the end of
+    its stdin; in a child it never returns: it raises SystemExit with the role's code. Every
+    answer is written here, never in a signal handler: a SIGCHLD that came while the handler
+    wrote would run it again inside that write (a reentrant call, which ended a server)."""
+    from importlib import import_module
+
+    from swarm.runtime import node
+
+    node.die_with_parent()  # the supervisor's death ends the server, and so its children
+    for name in PRELOAD:
+        import_module(name)
+    answers = os.fdopen(answer_fd, "w", buffering=1)
+    wake_r, wake_w = os.pipe()  # SIGCHLD wakes the select() below (signal.set_wakeup_fd)
+    for fd in (wake_r, wake_w):
+        os.set_blocking(fd, False)
+    signal.set_wakeup_fd(wake_w)
+    signal.signal(signal.SIGCHLD, lambda _sig, _frame: None)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # (Ctrl-C is the supervisor's and the roles')
+    server, stdin, pending = os.getpid(), sys.stdin.fileno(), b""
+    while True:
+        ready = select.select([stdin, wake_r], [], [])[0]
+        if wake_r in ready:
+            while True:
+                try:
+                    if not os.read(wake_r, 4096):
+                        break
+                except BlockingIOError:
+                    break
+        while True:  # every child that ended, whatever woke us
+            try:
+                pid, status = os.waitpid(-1, os.WNOHANG)
+            except ChildProcessError:
+                break
+            if pid == 0:
+                break
+            answers.write(f"exit {pid} {os.waitstatus_to_exitcode(status)}\n")
+        if stdin not in ready:
+            continue
+        data = os.read(stdin, 1 << 16)
+        if not data:
+            return
+        *lines, pending = (pending + data).split(b"\n")
+        for line in lines:
+            pid = os.fork()
+            if pid == 0:
+                signal.set_wakeup_fd(-1)
+                for fd in (wake_r, wake_w):
+                    os.close(fd)
+                _child(json.loads(line), answers, server)  # raises SystemExit
+            answers.write(f"pid {pid}\n")
+
+
+def _child(request: dict, answers: Any, server: int) -> None:
+    """A forked child of ``server``: the role process's entry (swarm.engines.processes.child).
+    (Not getppid(): the server may be gone already, and the child would take init for it.)"""
+    signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    answers.close()
+    devnull = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(devnull, 0)
+    os.close(devnull)
+    sys.stdin = open(0, closefd=False)
+    os.environ.clear()
+    os.environ.update(request["env"], SWARM_SUPERVISOR_PID=str(server))
+    from swarm import law
+    from swarm.engines.processes import child
+    from swarm.runtime import node
+
+    node.adopt_supervisor()
+    law.PROBE = False  # (what it is in a process spawned with SWARM_SUPERVISOR_PID set)
+    node.die_with_parent()
+    raise SystemExit(child.main([request["role"], *request["args"]]))
+
+
+if __name__ == "__main__":
+    _serve(int(sys.argv[1]))
