@@ -124,7 +124,7 @@ SPAWN_ENV = "SWARM_SPAWN"
 def spawn(role: str, args: list[str], env_extra: dict[str, str] | None = None,
           enter: list[str] = ()) -> subprocess.Popen | forks.Forked:
     """A role process: forked from the fork server, which imported the role modules once
-    (swarm.engines.processes.forks; 256 agents started in 17.1 s, not 94.5 s), or a fresh
+    (swarm.engines.processes.forks; 256 agents started in 9.5-12.8 s, not 94.5 s), or a fresh
     interpreter; never a fork of this process, which holds a Zenoh session. It learns its
     parent's pid so that it can tell, from its first instruction on, if that is gone.
     ``enter``: a prefix that execs it in a network namespace of the run (nsenter: the

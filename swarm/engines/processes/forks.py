@@ -1,7 +1,7 @@
 """Role processes forked from one interpreter that imported their modules once (a fork server),
 instead of N fresh interpreters that each import numpy and Zenoh: the start of a large swarm
 is bound by those imports on a small machine (256 agents: 94.5 s to start as fresh
-interpreters, 17.1 s forked, on 2 cores).
+interpreters, 9.5 and 12.8 s forked, on 2 cores).
 
 The server (``python -m swarm.engines.processes.forks``) is a fresh interpreter: it holds no
 Zenoh session and no thread (ROLE_THREADS keeps numpy's pool at one thread). It imports the
