@@ -49,11 +49,12 @@ Choices, and the measurements behind them (2 cores, loopback, see benchmarks/raw
 - Publishers: ``express=True`` (no batching), ``CongestionControl.BLOCK`` (lockstep must not
   lose a message), ``Priority.REAL_TIME`` (measured no slower: medians 11.4k vs 9.1k ticks/s
   at N=1, 2456 vs 2238 at N=4, 1210 vs 1176 at N=8). Keys named in
-  :meth:`ZenohBus.drop_when_congested` get ``CongestionControl.DROP`` instead, waiting at most
-  100 us for room (``DROP_WAIT_US``, ``REAL_TIME_QUEUE``): a realtime process's data, of which a stale message is better dropped
-  than waited for. A link that loses packets (TCP waiting out a retransmission timeout)
-  otherwise holds a blocking put for as long: a realtime world whose two agents' links lost
-  10 % of their packets had 32 to 55 % of its ticks late (docs/network.md).
+  :meth:`ZenohBus.drop_when_congested` get ``CongestionControl.DROP`` instead, waiting at
+  most 100 us for room (``DROP_WAIT_US``, ``REAL_TIME_QUEUE``): a realtime process's data, of
+  which a stale message is better dropped than waited for. A link that loses packets (TCP
+  waiting out a retransmission timeout) otherwise holds a blocking put for as long: a realtime
+  world whose two agents' links lost 10 % of their packets had 32 to 55 % of its ticks late
+  (docs/network.md).
 
 - Shared memory off (``transport/shared_memory/enabled: false``). Zenoh 1.x otherwise puts
   every message over 3 KB (a batch of frames, a large swarm's batch of measurements) in a
@@ -360,7 +361,7 @@ def session_config(listen: list[str] | None = None, connect: list[str] | None = 
     conf.insert_json5("transport/unicast/accept_timeout", json.dumps(OPEN_TIMEOUT_MS))
     conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
                       json.dumps(BLOCK_CLOSE_MS * 1000))  # (in us)
-    # Only the publishers of drop_when_congested drop: they never wait for a link.
+    # Only the publishers of drop_when_congested drop, after DROP_WAIT_US without room.
     conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
                       json.dumps(DROP_WAIT_US))
     conf.insert_json5("transport/link/tx/queue/size/real_time", json.dumps(REAL_TIME_QUEUE))
@@ -405,9 +406,9 @@ class ZenohBus(Bus):
         """Declare (once per key) an express, real-time-priority publisher on ``key`` and return
         its ``put``; calling it after close() raises. Its put waits while a link cannot take the
         message (CongestionControl.BLOCK), unless ``key`` was named in drop_when_congested()
-        and ``block`` is False. (A dropping publisher drops every put of a burst beyond the
-        link's queue, two batches: the wiring's probes of a host's agents, put back to back,
-        must use ``block``, a publisher of its own on the same key.)"""
+        and ``block`` is False. (A dropping publisher drops what a link cannot take within
+        DROP_WAIT_US: the wiring's probes, which must arrive, use ``block``, a publisher of
+        its own on the same key.)"""
         with self._lock:
             self._check_open()
             control = zenoh.CongestionControl.BLOCK if block else self.congestion_control(key)

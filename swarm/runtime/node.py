@@ -100,6 +100,8 @@ def supervisor_pid() -> int | None:
 
 
 _SUPERVISOR = supervisor_pid()
+_PARENT_CHECK_PERIOD = 0.1  # s between two getppid() calls on the hot path
+_parent_checked = [0.0]
 
 
 def adopt_supervisor() -> None:
@@ -107,8 +109,6 @@ def adopt_supervisor() -> None:
     before (swarm.engines.processes.forks) has its own."""
     global _SUPERVISOR
     _SUPERVISOR = supervisor_pid()
-_PARENT_CHECK_PERIOD = 0.1  # s between two getppid() calls on the hot path
-_parent_checked = [0.0]
 
 
 def term_with_parent() -> None:

@@ -11,9 +11,10 @@ from swarm.errors import RunFailure
 from swarm.engines.base import (FAILED, INTERRUPTED, TERMINATED, Capabilities, Engine, Outcome,
                                 Refused, RunOptions)
 
-#: The most agents the processes engine runs: 256, one process each, started in 97 s and ran
-#: 2 s of lockstep equal to the in-process engine's on the 2-core, 24 GB machine of the tests
-#: (2026-12-24, docs/performance-history.md); each takes about 47 MB.
+#: The most agent processes the processes engine runs: 256, one agent each, started in 9.3 s
+#: (forked, swarm.engines.processes.forks) and ran 2 s of lockstep equal to the in-process
+#: engine's on the 2-core, 24 GB machine of the tests (docs/large-swarms.md); each takes
+#: about 43 MB.
 MAX_AGENTS = 256
 #: The most agents in agent hosts (run.agents_per_process): 1,024, at most MAX_AGENTS
 #: processes of them.
@@ -72,11 +73,13 @@ class Processes(Engine):
         from swarm.engines.processes.hosts import host_problem
 
         n, k = len(cfg["agents"]), cfg["run"]["agents_per_process"]
-        if k > 1 and host_problem(cfg):
-            raise Refused(f"run.agents_per_process = {k}: {host_problem(cfg)}")
-        if -(-n // k) > MAX_AGENTS:
+        problem = host_problem(cfg) if k > 1 else ""
+        if problem:
+            raise Refused(f"run.agents_per_process = {k}: {problem}")
+        processes = -(-n // k)
+        if processes > MAX_AGENTS:
             raise Refused(f"agents: {n} agents at run.agents_per_process = {k} are "
-                          f"{-(-n // k)} agent processes, more than the processes engine is "
+                          f"{processes} agent processes, more than the processes engine is "
                           f"tested with (at most {MAX_AGENTS}): expected "
                           f"run.agents_per_process >= {-(-n // MAX_AGENTS)} (agent hosts), "
                           f"or --engine inprocess (lockstep only)")

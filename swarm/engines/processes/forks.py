@@ -95,8 +95,10 @@ _server: list[_Server] = []
 def fork(role: str, args: list[str], env: dict[str, str]) -> "Forked":
     """A role process forked from the fork server (started on the first call of a run, with
     ``env``, the children's environment, as its own)."""
-    if not _server or _server[0].closed:
-        _server[:] = [_Server(env)]
+    if _server and _server[0].closed:  # (it died: reap it, start another)
+        stop()
+    if not _server:
+        _server.append(_Server(env))
     server = _server[0]
     return Forked(server, server.fork(role, args, env))
 
@@ -215,12 +217,10 @@ def _child(request: dict, answers: Any, server: int) -> None:
     sys.stdin = open(0, closefd=False)
     os.environ.clear()
     os.environ.update(request["env"], SWARM_SUPERVISOR_PID=str(server))
-    from swarm import law
     from swarm.engines.processes import child
     from swarm.runtime import node
 
-    node.adopt_supervisor()
-    law.PROBE = False  # (what it is in a process spawned with SWARM_SUPERVISOR_PID set)
+    node.adopt_supervisor()  # (swarm.law.PROBE only asks whether it is set: it is, as here)
     node.die_with_parent()
     raise SystemExit(child.main([request["role"], *request["args"]]))
 
