@@ -12,11 +12,13 @@ class RunFailure(RuntimeError):
 
 class RunInterrupted(KeyboardInterrupt):
     """A run cut short by an interrupt (Ctrl-C, or SIGTERM where it is made one) after what it
-    had recorded was written: ``summary`` is its summary.json."""
+    had recorded was written: ``summary`` is its summary.json, ``signum`` the signal's number
+    where the run noted it (None: a KeyboardInterrupt)."""
 
-    def __init__(self, summary: dict):
+    def __init__(self, summary: dict, signum: int | None = None):
         super().__init__("interrupted")
         self.summary = summary
+        self.signum = signum
 
 
 #: What stopped being finite, in the order a tick meets them (ties between records of one tick

@@ -467,14 +467,23 @@ def _serve(spec: str, rfd: int, wfd: int, parent: int) -> None:
         reply(b"u", _REPLY_U.pack(*u))
 
 
+#: Seconds between two checks (Hosted's ``check``) while a law's reply is awaited: how late
+#: an interrupt may end the wait for a slow law (a reply that comes ends it at once).
+CHECK_PERIOD = 0.05
+
+
 class Hosted:
     """The law of ``spec`` called in a helper process of its own (one for every agent of a
     run; the calls run one at a time, in the order the engine makes them, so a law that keeps
-    state sees what it would in process). ``limit``: seconds a call may take."""
+    state sees what it would in process). ``limit``: seconds a call may take. ``check()``
+    runs every CHECK_PERIOD s while a reply is awaited, and what it raises ends the wait (the
+    in-process engine's noted signals: an interrupt while a slow law computes)."""
 
-    def __init__(self, spec: str, limit: float | None = None):
+    def __init__(self, spec: str, limit: float | None = None,
+                 check: Callable[[], None] | None = None):
         self.spec = spec
         self.limit = call_limit() if limit is None else limit
+        self.check = check
         req_r, self._req = os.pipe()
         self._rep, rep_w = os.pipe()
         self._buf = b""
@@ -523,6 +532,9 @@ class Hosted:
             if left <= 0:
                 self.proc.kill()
                 raise LawError(f"{late} {limit:g} s")
+            if self.check is not None:
+                self.check()
+                left = min(left, CHECK_PERIOD)
             if not self._poll.poll(max(1, int(left * 1000) + 1)):
                 continue  # the deadline is checked above
             chunk = os.read(self._rep, 65536)

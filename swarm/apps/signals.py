@@ -18,6 +18,13 @@ def on_sigterm(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def took(code: int) -> None:
+    """An engine noted the signal itself and ended its run with ``code``: 143 (TERMINATED)
+    means SIGTERM, which the command's own exit code then says too."""
+    if code == 128 + signal.SIGTERM:
+        terminated.append(signal.SIGTERM)
+
+
 def ignore_interrupts() -> None:
     """From now on Ctrl-C and SIGTERM cannot cut what is left (reporting, cleanup)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from swarm import config as config_mod
+from swarm.apps import signals
 from swarm.apps.rundir import RunFileError, read_summary
 from swarm.config import ConfigError
 from swarm import files
@@ -453,7 +454,8 @@ def run_one(args: tuple[str, str, str], keep: str = "all") -> dict:
     outcome = engines.get(engine).run(cfg, out, engines.RunOptions(say=lambda line: None))
     if outcome.code == engines.FAILED:
         raise RunFailure(config_mod.clip(" ".join(str(outcome.failure).split()), 500))
-    if outcome.code:
+    if outcome.code:  # interrupted: the sweep ends, with the signal's exit code
+        signals.took(outcome.code)
         raise KeyboardInterrupt
     prune(out, keep)
     files.claim(out / "done").write_text("")

@@ -116,10 +116,24 @@ class Engine:
         """Checks of this engine's own (endpoints, topology...); raise Refused."""
 
     def run(self, cfg: dict, out: Path, options: RunOptions = RunOptions()) -> Outcome:
-        """Run a validated config and write its run directory ``out`` (made if missing)."""
+        """Run a validated config and write its run directory ``out`` (made if missing).
+
+        From its config.toml on, a run directory gets its summary.json, however early an
+        interrupt comes: one that lands before the engine notes signals itself (between
+        config.toml and the engine's first steps) leaves the summary of a run with nothing
+        recorded."""
         self.check(cfg, options)
-        prepare(out, cfg)
-        return self._run(cfg, out, options)
+        try:
+            prepare(out, cfg)
+            return self._run(cfg, out, options)
+        except KeyboardInterrupt:
+            from swarm.roles.recorder.recorder import SUMMARY
+
+            if not (out / "config.toml").is_file() or (out / SUMMARY).exists():
+                raise  # no run started here, or its summary is written: nothing to add
+            if options.on_interrupt is not None:
+                options.on_interrupt()
+            return Outcome(nothing_recorded(cfg, out, self.name), INTERRUPTED)
 
     def _run(self, cfg: dict, out: Path, options: RunOptions) -> Outcome:
         raise NotImplementedError
@@ -132,6 +146,19 @@ class Engine:
         """Several runs with default options (a sweep's): one after the other, unless the
         engine shares work between them (share_key)."""
         return [self.run(cfg, out) for cfg, out in zip(cfgs, outs)]
+
+
+def nothing_recorded(cfg: dict, out: Path, engine: str, wall: float = 0.0) -> dict:
+    """Write the summary.json (and the empty trajectory.npz) of a run interrupted before its
+    first tick; returns the summary: no ticks, no verdict."""
+    from swarm.roles.recorder.recorder import Recorder
+    from swarm.safety import SafetyMonitor
+    from swarm.scenario import Scenario
+
+    recorder = Recorder(Scenario.from_config(cfg))
+    return recorder.finish(out, {
+        "engine": engine, "interrupted": True, "wall_time": wall, "ticks_per_second": None,
+        "monitor": SafetyMonitor(recorder.s.parent, cfg["controller"]["r"]).live()})
 
 
 def prepare(out: Path, cfg: dict) -> None:

@@ -7,6 +7,7 @@ emulator must equal, and the fast path for tests and sweeps.
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 from pathlib import Path
@@ -20,7 +21,9 @@ import numpy.random  # noqa: F401
 from agents.agent import AgentRole
 from swarm import law as user_law
 from swarm.bus.memory import MemoryBus, MemoryNetwork
-from swarm.engines.base import FAILED, INTERRUPTED, Capabilities, Engine, Outcome, RunOptions
+from swarm.engines.base import (FAILED, INTERRUPTED, TERMINATED, Capabilities, Engine, Outcome,
+                               RunOptions, nothing_recorded)
+from swarm.engines.interrupts import Interrupted, Signals
 from swarm.errors import Diverged, RunFailure, RunInterrupted, first_divergence
 from swarm.roles.monitor.monitor import MonitorRole
 from swarm.roles.recorder.recorder import Recorder, RecorderRole, reserve
@@ -40,14 +43,17 @@ class Deadlock(RuntimeError):
 
 def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | None = None,
              run_id: str = "inprocess", serialize: bool = False, scene: Any = None,
-             roles: Iterable[Callable[[MemoryBus], Any]] = ()) -> dict:
+             roles: Iterable[Callable[[MemoryBus], Any]] = (),
+             check: Callable[[], None] | None = None) -> dict:
     """Run every tick: the world, every agent, the monitor, the recorder (into ``recorder``)
     and, with a viewer's ``scene``, the viewer, all over one in-memory bus, driven together
     (swarm.runtime.drive.together). Returns run statistics. ``monitor``: the SafetyMonitor the
     monitor role keeps (default a fresh one). ``roles``: factories of roles of the caller's
     own, each made on the run's bus (docs/architecture.md, "Adding a role"). With
     ``serialize``, every message crosses the bus as msgpack bytes, as over Zenoh (slower, same
-    result)."""
+    result). ``check()`` runs between two roles' turns (drive.together); what it raises ends
+    the run there, after the consumers took every frame computed, as any other exception does:
+    raised anywhere else, an interrupt may cut one role's handling of one message."""
     net = MemoryNetwork(objects=not serialize)
     bus = MemoryBus(net)
     # no frame consumers to wait for: one scheduler runs every role
@@ -67,7 +73,7 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
     law = None
     if spec != user_law.BUILTIN and scenario.n > 1:
         try:
-            law = user_law.Hosted(spec)
+            law = user_law.Hosted(spec, check=check)
         except user_law.LawError as err:
             raise RunFailure(f"controller.law {user_law.shown(spec)}: {err}") from None
     found: list[dict] = []  # divergences: the world's, then the agents' (first_divergence)
@@ -83,7 +89,7 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
                   for i in range(scenario.n)]
         everyone: list[Any] = [world, *agents, *consumers]
         start = time.perf_counter()
-        drive.together(everyone, world_diverged)
+        drive.together(everyone, world_diverged, check)
         wall = time.perf_counter() - start
         stuck = [r for r in everyone if not r.done]
         if stuck and not (found or any(a.diverged for a in agents)):
@@ -122,48 +128,59 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
     """Run a validated config in process, write the run directory, return the summary. With
     ``view_url``, the run is logged as it goes to the Rerun gRPC proxy there.
 
-    An interrupt (KeyboardInterrupt) mid-run writes the ticks recorded so far, marked
-    ``"interrupted": true``, and raises RunInterrupted with that summary; ``on_interrupt`` is
-    called first (the CLI ignores further signals there, so that they cannot cut the writing)."""
+    Ctrl-C and SIGTERM are only noted while the run goes (swarm.engines.interrupts): the run
+    ends at the next turn of its loop, writes the ticks recorded so far, marked
+    ``"interrupted": true``, and raises RunInterrupted with that summary and the signal's
+    number; ``on_interrupt`` is called then (the CLI ignores further signals there, so that
+    they cannot cut what it has left to say)."""
     start = time.perf_counter()
-    reserve(out)
+    signals = Signals()
     recorder: Recorder | None = None
     monitor: SafetyMonitor | None = None
     scene = None
-    try:
-        scenario = Scenario.from_config(cfg)
-        recorder = Recorder(scenario)
-        monitor = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
-        if view_url is not None:
-            scene = _scene(cfg, scenario, view_url)
-        # a law or a state past float64's range overflows: that is the verdict 'diverged'
-        # (or, finite, the run's numbers), not a warning per operation
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            stats = simulate(scenario, recorder, monitor, scene=scene)
-    except RunFailure as exc:  # e.g. a user's law raised: keep what was recorded, then say so
-        if recorder is not None and monitor is not None:
-            exc.summary = recorder.finish(out, {"engine": "inprocess", "failure": str(exc),
-                                                "monitor": monitor.live()})
-        raise
-    except KeyboardInterrupt:  # a tick cut short is not recorded (Recorder.add marks it last)
-        if on_interrupt is not None:
-            on_interrupt()
-        wall = time.perf_counter() - start
-        if recorder is None:  # interrupted before the first tick
-            recorder = Recorder(Scenario.from_config(cfg))
-        if monitor is None:
-            monitor = SafetyMonitor(recorder.s.parent, cfg["controller"]["r"])
-        summary = recorder.finish(out, {
-            "engine": "inprocess", "interrupted": True, "wall_time": wall,
-            "ticks_per_second": recorder.recorded / wall if wall > 0 else None,
-            "monitor": monitor.live()})
-        raise RunInterrupted(summary) from None
-    finally:
-        lost = close_stream(scene.rec) if scene is not None else None
-    if lost:
-        print(f"warning: the Rerun viewer went away: {lost}", file=sys.stderr, flush=True)
-        stats["view"]["sink_error"] = lost
-    return recorder.finish(out, stats, stats.pop("diverged"))
+    stopped: dict | None = None  # the summary of a run interrupted
+    with signals.installed():
+        try:
+            reserve(out)
+            scenario = Scenario.from_config(cfg)
+            recorder = Recorder(scenario)
+            monitor = SafetyMonitor(scenario.parent, cfg["controller"]["r"])
+            if view_url is not None:
+                scene = _scene(cfg, scenario, view_url)
+            # a law or a state past float64's range overflows: that is the verdict 'diverged'
+            # (or, finite, the run's numbers), not a warning per operation
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                stats = simulate(scenario, recorder, monitor, scene=scene, check=signals.check)
+        except RunFailure as exc:  # e.g. a user's law raised: keep what was recorded, say so
+            if recorder is not None and monitor is not None:
+                exc.summary = recorder.finish(out, {"engine": "inprocess", "failure": str(exc),
+                                                    "monitor": monitor.live()})
+            raise
+        except (Interrupted, KeyboardInterrupt):  # (KeyboardInterrupt: off the main thread)
+            wall = time.perf_counter() - start
+            if recorder is None:  # interrupted before the first tick
+                stopped = nothing_recorded(cfg, out, "inprocess", wall)
+            else:
+                stopped = recorder.finish(out, {
+                    "engine": "inprocess", "interrupted": True, "wall_time": wall,
+                    "ticks_per_second": recorder.recorded / wall if wall > 0 else None,
+                    "monitor": (monitor or SafetyMonitor(recorder.s.parent,
+                                                         cfg["controller"]["r"])).live()})
+        finally:
+            lost = close_stream(scene.rec) if scene is not None else None
+        if stopped is None:
+            if lost:
+                print(f"warning: the Rerun viewer went away: {lost}", file=sys.stderr,
+                      flush=True)
+                stats["view"]["sink_error"] = lost
+            if signals.got:  # however late it came, the run was interrupted
+                stats["interrupted"] = True
+            stopped = recorder.finish(out, stats, stats.pop("diverged"))
+            if not signals.got:
+                return stopped
+    if on_interrupt is not None:
+        on_interrupt()
+    raise RunInterrupted(stopped, signals.got[0] if signals.got else None)
 
 
 def _scene(cfg: dict, scenario: Scenario, view_url: str) -> Any:
@@ -191,7 +208,8 @@ class InProcess(Engine):
             options.tell(f"error: {exc} ({recorded(summary, out)})")
             return Outcome(summary, FAILED)
         except RunInterrupted as stop:
-            return Outcome(stop.summary, INTERRUPTED)
+            return Outcome(stop.summary, TERMINATED if stop.signum == signal.SIGTERM
+                           else INTERRUPTED)
 
 
 def recorded(summary: dict, out: Path) -> str:

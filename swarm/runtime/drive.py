@@ -160,13 +160,17 @@ class Acks:
             self.sent = tick
 
 
-def together(roles: list, on_diverged: Any = None) -> None:
+def together(roles: list, on_diverged: Any = None, check: Any = None) -> None:
     """Every role in this one thread (the in-process engine, over the memory bus): hand each
     its messages and let it advance, in turn, until none can move. A role whose progress
-    raises Diverged (the world's) goes to ``on_diverged(role, exc)`` and advances no more."""
+    raises Diverged (the world's) goes to ``on_diverged(role, exc)`` and advances no more.
+    ``check()`` runs before each round, between two roles' turns, never inside one: what it
+    raises (swarm.engines.interrupts.Signals.check) ends the loop there."""
     active = list(roles)
     moved = True
     while moved:
+        if check is not None:
+            check()
         moved = False
         for role in active:
             get = role.inbox.get_nowait

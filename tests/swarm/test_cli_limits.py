@@ -121,11 +121,9 @@ def test_sigterm_and_ctrl_c_say_the_same_line(tmp_path: Path, sig: int) -> None:
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] is True and s["engine"] == "inprocess"
     assert 0 <= s["ticks"] < s["ticks_expected"] == 60001
-    # the monitor checks the frames a message at a time, as the recorder takes them: the
-    # interrupt may fall in between, or cut the monitor's check of one message
-    from world.frames import FRAMES_PER_MESSAGE
-
-    assert s["ticks"] - FRAMES_PER_MESSAGE <= s["monitor"]["ticks_checked"] <= s["ticks"]
+    # the signal is acted on between two roles' turns, never inside one: the monitor checked
+    # every tick the recorder kept
+    assert s["monitor"]["ticks_checked"] == s["ticks"]
     with np.load(out / "trajectory.npz") as z:
         assert z["p"].shape == (s["ticks"], 4, 3) and np.isfinite(z["p"]).all()
     said = (f"interrupted at tick {s['ticks']} of 60001" if s["ticks"] else

@@ -54,3 +54,65 @@ def test_an_interrupt_at_a_tick_writes_the_ticks_before_it(tmp_path, monkeypatch
 def test_a_run_that_is_not_interrupted_is_not_marked(tmp_path):
     s = inprocess.run(config.load(PAPER, ["run.duration=0.05"]), tmp_path)
     assert "interrupted" not in s and s["ticks"] == s["ticks_expected"] == 51
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_in_the_middle_of_a_message_is_acted_on_between_turns(tmp_path, monkeypatch,
+                                                                        sig):
+    """A real signal that comes while the monitor checks a batch of frames: the run ends at
+    the next turn of the loop, so the monitor finishes that batch and checks every tick the
+    recorder keeps; the outcome's code says which signal it was."""
+    import os
+    import signal
+
+    from swarm.engines.base import INTERRUPTED, TERMINATED
+    from swarm.roles.monitor.monitor import MonitorRole
+
+    frames = MonitorRole._frames
+    seen = []
+
+    def frames_then_signal(self, payload):
+        seen.append(1)
+        if len(seen) == 3:
+            os.kill(os.getpid(), getattr(signal, sig))  # handled here, mid-message
+        return frames(self, payload)
+
+    monkeypatch.setattr(MonitorRole, "_frames", frames_then_signal)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    cfg = config.load(PAPER, ["run.duration=5"])
+    outcome = inprocess.ENGINE.run(cfg, tmp_path)
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    assert outcome.code == (TERMINATED if sig == "SIGTERM" else INTERRUPTED)
+    s = outcome.summary
+    assert s["interrupted"] is True and 0 < s["ticks"] < s["ticks_expected"]
+    assert s["monitor"]["ticks_checked"] == s["ticks"]
+
+
+def test_an_interrupt_before_the_engine_notes_signals_leaves_a_summary(tmp_path, monkeypatch):
+    """Between config.toml and the engine's first steps an interrupt is still a
+    KeyboardInterrupt: the run directory gets the summary of a run with nothing recorded."""
+    from swarm.engines.base import INTERRUPTED, RunOptions
+
+    def cut(cfg, out, view_url=None, on_interrupt=None):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(inprocess, "run", cut)
+    calls = []
+    options = RunOptions(on_interrupt=lambda: calls.append(1))
+    outcome = inprocess.ENGINE.run(config.load(PAPER), tmp_path, options)
+    assert outcome.code == INTERRUPTED and calls == [1]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s == outcome.summary
+    assert s["interrupted"] is True and s["ticks"] == 0 and s["verdict"] == "unknown"
+
+
+def test_an_interrupt_after_the_summary_is_written_keeps_it(tmp_path, monkeypatch):
+    """One that escapes after the engine wrote summary.json changes nothing in it."""
+    def written_then_cut(cfg, out, view_url=None, on_interrupt=None):
+        (out / "summary.json").write_text('{"ticks": 7}')
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(inprocess, "run", written_then_cut)
+    with pytest.raises(KeyboardInterrupt):
+        inprocess.ENGINE.run(config.load(PAPER), tmp_path)
+    assert json.loads((tmp_path / "summary.json").read_text()) == {"ticks": 7}

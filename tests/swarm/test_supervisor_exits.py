@@ -7,6 +7,7 @@ import types
 
 import pytest
 
+from swarm.engines import interrupts
 from swarm.engines.processes import children
 from swarm.engines.processes.children import Child
 
@@ -113,11 +114,11 @@ def test_a_signal_is_only_noted_and_acted_on_where_the_supervisor_checks() -> No
     the run's loops call check(), which raises Interrupted with the first signal's number."""
     import signal
 
-    signals = children.Signals()
+    signals = interrupts.Signals()
     signals.check()  # nothing came: nothing happens
     signals(signal.SIGINT, None)
     signals(signal.SIGTERM, None)
     assert signals.got == [signal.SIGINT, signal.SIGTERM]
-    with pytest.raises(children.Interrupted) as got:
+    with pytest.raises(interrupts.Interrupted) as got:
         signals.check()
     assert got.value.signum == signal.SIGINT and str(got.value) == "SIGINT"

@@ -1,6 +1,6 @@
 """The supervisor's bookkeeping of the run's processes: each child (spawned or started by
-hand) and what is known of it, events.jsonl, the signals that end a run, and the reading of
-the children's reports, presence and exits."""
+hand) and what is known of it, events.jsonl, and the reading of the children's reports,
+presence and exits."""
 
 from __future__ import annotations
 
@@ -77,32 +77,6 @@ class Events:
                "since_start_s": round(time.monotonic() - self.t0, 4), **info}
         with open(self.path, "a") as f:
             f.write(strict_json.dumps(rec) + "\n")
-
-
-class Interrupted(Exception):
-    def __init__(self, signum: int):
-        self.signum = signum
-        super().__init__(signal.Signals(signum).name)
-
-
-class Signals:
-    """The handler of SIGINT and SIGTERM during a run: it only notes them. The loops of the
-    run (spawning, wiring, watching) end it at their next turn (``check``, at most 50 ms
-    later); once the run ends (the stop, the reaping, the journal turned into arrays) signals
-    are only noted, so that whenever one comes the run directory is written in full, and the
-    first one gives the exit code (128 + its number). Nothing is raised from the handler,
-    which could land anywhere (in a write of summary.json, in a cleanup)."""
-
-    def __init__(self) -> None:
-        self.got: list[int] = []
-
-    def __call__(self, signum: int, _frame: object) -> None:
-        self.got.append(signum)
-
-    def check(self) -> None:
-        """Raise Interrupted if a signal came."""
-        if self.got:
-            raise Interrupted(self.got[0])
 
 
 def rss_mb(pid: int) -> float | None:

@@ -20,7 +20,6 @@ import secrets
 import shutil
 import signal
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,8 +32,8 @@ from swarm.bus import security
 from swarm.bus.endpoints import split_endpoint
 from swarm.engines.processes import forks, netns, topology
 from swarm.engines.processes.hosts import hosts, ids_text
-from swarm.engines.processes.children import (Child, Events, Interrupted, Signals, mark_env,
-                                              rss_mb, spawn)
+from swarm.engines.interrupts import Interrupted, Signals
+from swarm.engines.processes.children import Child, Events, mark_env, rss_mb, spawn
 from swarm.engines.processes.lifecycle import Failure, stop, watch, wire
 from swarm.bus.zenoh_bus import ZenohBus, free_port
 from swarm.files import claim
@@ -141,10 +140,7 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
             net.down()
         raise
     r.started = time.monotonic()
-    # signals reach the main thread only: run from another (a Dask worker's), it has none
-    old = ({s: signal.signal(s, r.signals) for s in (signal.SIGINT, signal.SIGTERM)}
-           if threading.current_thread() is threading.main_thread() else {})
-    try:  # the caller's handlers come back however the run ends (an error included)
+    with r.signals.installed():  # the caller's handlers come back however the run ends
         try:
             _session(r)
         finally:
@@ -152,9 +148,6 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
             if net is not None:  # after every child: nothing is left in its namespace
                 net.down()
         return _conclude(r)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 def _plan(cfg: dict, out: Path, run_id: str | None, listen: list[str] | None,
