@@ -1,6 +1,7 @@
 """Runs across a lossy network, run by hand as root (not in CI): the README's two-machine recipe
 in two Linux network namespaces joined by a veth pair, with nftables dropping a share of the
-packets on both ends of the veth.
+packets on both ends of the veth as they arrive (``--hooks output`` drops them as they leave
+too, which TCP takes for local congestion).
 
     sudo python benchmarks/bench_network.py [--loss 0 5 10 30] [--mode realtime lockstep]
                                             [--duration 5] [--tune | --no-tune]
@@ -84,7 +85,7 @@ class TwoHosts:
     def ends(self) -> list[tuple[str, str]]:
         return [(self.a, self.dev_a), (self.b, self.dev_b)]
 
-    def set_loss(self, percent: int, hooks: tuple[str, ...] = ("output", "input")) -> None:
+    def set_loss(self, percent: int, hooks: tuple[str, ...] = ("input",)) -> None:
         """Drop ``percent`` % of the packets leaving (hook output) and entering (input) each end
         of the veth."""
         for ns, dev in self.ends():
@@ -231,10 +232,11 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=5.0, help="run.duration [s]")
     ap.add_argument("--remote", type=int, nargs="+", default=[3, 4],
                     help="the agents started in the other namespace")
-    ap.add_argument("--hooks", nargs="+", choices=["output", "input"],
-                    default=["output", "input"],
-                    help="where on each end the packets are dropped: as they leave (output: "
-                         "the sender's TCP sees its own send fail) and/or as they arrive")
+    ap.add_argument("--hooks", nargs="+", choices=["output", "input"], default=["input"],
+                    help="where on each end the packets are dropped: as they arrive (input, "
+                         "the default: lost on the way, as network.loss does) and/or as they "
+                         "leave (output: the sender's TCP sees its own send fail, local "
+                         "congestion, which it retries after 200 ms whatever rto_min says)")
     ap.add_argument("--tune", action=argparse.BooleanOptionalAction, default=False,
                     help="swarm.bus.kernel.tune_route on the veth's route and tune_namespace "
                          "in both namespaces")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -85,7 +86,42 @@ def test_lockstep_across_lossy_kernel_links_equals_in_process(tmp_path) -> None:
     s = outcome.summary
     assert s["network"]["agents"]["3"]["loss"] == 0.1 and s["verdict"] == ref.summary["verdict"]
     assert s["endpoints"]["hub"][0].startswith("tcp/10.")
+    for ident, link in s["network"]["agents"].items():  # the kernel's own counts
+        p = link["packets"]
+        for way in ("from_agent", "to_agent"):
+            assert p[way] > 500, (ident, p)  # a few thousand: the share is near 10 %
+            assert 0.05 < p[f"{way}_dropped"] / p[way] < 0.15, (ident, p)
     assert _left_behind(tmp_path / "net", before) == []
+
+
+def test_kernel_loss_is_on_the_way_never_in_the_senders_own_stack(tmp_path) -> None:
+    """A packet its own host drops is local congestion to TCP, retried after 200 ms whatever
+    rto_min says: network.loss drops in the run's bridge, as a lossy radio would, on the
+    agent's port only, both ways; nothing is filtered inside any process's namespace."""
+    from swarm.engines.processes.netns import RunNetwork
+
+    _needs_namespaces()
+    net = RunNetwork(config.load(PAPER, ["network.namespaces=true",
+                                         "agents[1].network.loss=0.25"]))
+    net.up()
+    try:
+        inside = {name: subprocess.run([*net.holders[name].enter, "nft", "list", "ruleset"],
+                                       capture_output=True, text=True, check=True).stdout
+                  for name in ("core", "agent1", "agent2", "agent3", "agent4")}
+        bridge = subprocess.run([*net.holders["run"].enter, "nft", "list", "ruleset"],
+                                capture_output=True, text=True, check=True).stdout
+        counted = net.packets()
+    finally:
+        net.down()
+    assert all(not shown.strip() for shown in inside.values()), inside
+    drops = [re.sub(r"counter packets \d+ bytes \d+", "counter", line.strip())
+             for line in bridge.splitlines() if line.strip().endswith("drop")]
+    assert drops == ['iifname "p2" numgen random mod 1000000 < 250000 counter drop',
+                     'oifname "p2" numgen random mod 1000000 < 250000 counter drop'], bridge
+    assert set(counted) == {"1", "2", "3", "4"}  # every agent's port is counted
+    for c in counted.values():
+        assert c["from_agent_dropped"] <= c["from_agent"] and c["to_agent_dropped"] <= \
+            c["to_agent"], counted
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "sigkill"])

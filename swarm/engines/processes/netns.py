@@ -4,8 +4,9 @@ Every agent gets a network namespace of its own, and so do the world, the monito
 recorder, which share one (the "core"). Each namespace is joined by a veth pair to a bridge in
 the run's namespace, and the supervisor reaches it through one more veth (its uplink, the hub's
 address). Every agent's link can then be impaired in the kernel, in both directions: ``loss``
-(nftables, on the agent's side), ``rate`` (tbf, on both ends of its veth), ``delay`` and
-``jitter`` (netem, where the kernel has it). The emulated ``[links]`` still apply on top.
+(nftables, in the bridge: packets lost on the way, as on a lossy radio), ``rate`` (tbf, on
+both ends of its veth), ``delay`` and ``jitter`` (netem, where the kernel has it). The
+emulated ``[links]`` still apply on top.
 
 Each namespace is held by a small process (``setpriv --pdeathsig KILL unshare --net``), so the
 namespaces, their veths and their nftables tables go with it. They are gone when the run ends,
@@ -16,6 +17,7 @@ own subnet, inside namespaces the run makes (and the uplink's root end).
 from __future__ import annotations
 
 import ipaddress
+import json
 import os
 import secrets
 import shutil
@@ -148,6 +150,7 @@ class RunNetwork:
             for name in ("run", "core", *(f"agent{i + 1}" for i in range(n))):
                 self.holders[name] = _hold()
             self._links(n)
+            self._lose(n)
             for i in range(n):
                 self._impair(i)
         except BaseException:
@@ -186,18 +189,57 @@ class RunNetwork:
         return (f"route replace {self.subnet} dev {dev} proto kernel scope link src {address} "
                 f"rto_min {rto * 1e3:g}ms quickack 1\n")
 
+    def _lose(self, n: int) -> None:
+        """network.loss: each agent's packets dropped in transit, in the run's bridge, as it
+        forwards them from and to the agent's port (both directions), with counters of what
+        crossed and what was dropped (``packets``). Never in the sending namespace: a packet
+        that its own host drops (an nftables rule on its output hook) is to TCP local
+        congestion, which it waits at least 200 ms to retry whatever rto_min says
+        (tcp_probe0_base); one lost on the way is a loss, which rto_min and fast retransmits
+        recover (docs/network.md)."""
+        coin = "numgen random mod 1000000 <"  # the kernel's coin, per packet
+        chains = {"from_agents": ("prerouting", "iifname"),
+                  "to_agents": ("postrouting", "oifname")}
+        text = "table bridge swarm {\n"
+        for chain, (hook, match) in chains.items():
+            text += f"  chain {chain} {{\n    type filter hook {hook} priority 0;\n"
+            for i in range(n):
+                port = f'{match} "p{i + 1}"'
+                text += f"    {port} counter\n"
+                loss = impairment(self.cfg, i)["loss"]
+                if loss > 0:
+                    text += f"    {port} {coin} {int(round(loss * 1_000_000))} counter drop\n"
+            text += "  }\n"
+        _sh([*self.holders["run"].enter, "nft", "-f", "-"], text + "}\n")
+
+    def packets(self) -> dict[str, dict[str, int]] | None:
+        """What crossed each agent's port of the bridge, by agent id: ``from_agent`` and
+        ``to_agent`` packets, and of those the ``..._dropped`` (network.loss); None if the
+        kernel's counters cannot be read (the run's namespace is gone)."""
+        try:
+            shown = subprocess.run([*self.holders["run"].enter, "nft", "-j", "list", "table",
+                                    "bridge", "swarm"], capture_output=True, text=True,
+                                   timeout=30)
+            rules = [item["rule"] for item in json.loads(shown.stdout)["nftables"]
+                     if "rule" in item]
+        except (OSError, KeyError, ValueError, TypeError, subprocess.TimeoutExpired):
+            return None
+        counts: dict[str, dict[str, int]] = {}
+        for rule in rules:
+            expr = rule["expr"]
+            port = next(e["match"]["right"] for e in expr if "match" in e)
+            packets = next(e["counter"]["packets"] for e in expr if "counter" in e)
+            what = "from_agent" if rule["chain"] == "from_agents" else "to_agent"
+            if any("drop" in e for e in expr):
+                what += "_dropped"
+            counts.setdefault(port[1:], {"from_agent": 0, "from_agent_dropped": 0,
+                                         "to_agent": 0, "to_agent_dropped": 0})[what] = packets
+        return counts
+
     def _impair(self, index: int) -> None:
-        """Agent ``index``'s link as [network] says, both directions."""
+        """Agent ``index``'s rate, delay and jitter as [network] says, on both ends of its veth."""
         link = impairment(self.cfg, index)
         inside = self.holders[f"agent{index + 1}"].enter
-        if link["loss"] > 0:
-            # numgen random mod 1e6 < p 1e6: the kernel's coin, per packet, each direction
-            share = int(round(link["loss"] * 1_000_000))
-            _sh([*inside, "nft", "-f", "-"], f"""table inet swarm {{
-  chain out {{ type filter hook output priority 0; oifname "eth0" numgen random mod 1000000 < {share} drop; }}
-  chain in {{ type filter hook input priority 0; iifname "eth0" numgen random mod 1000000 < {share} drop; }}
-}}
-""")
         for enter, dev in ((inside, "eth0"), (self.holders["run"].enter, f"p{index + 1}")):
             qdisc = _qdisc(link)
             if qdisc:

@@ -146,8 +146,23 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
         finally:
             _reap_all(r)
             if net is not None:  # after every child: nothing is left in its namespace
+                _note_packets(r, net)
                 net.down()
         return _conclude(r)
+
+
+def _note_packets(r: _Run, net: netns.RunNetwork) -> None:
+    """summary.json's ``network.agents.<id>.packets``: what crossed each agent's kernel link
+    and what the kernel dropped on it, read before the namespaces go (absent, and said so in
+    events.jsonl, if the counters could not be read)."""
+    counts = net.packets()
+    agents = r.stats.get("network", {}).get("agents", {})
+    if counts is None:
+        r.events("network_counters_unread")
+        return
+    for ident, link in agents.items():
+        if ident in counts:
+            link["packets"] = counts[ident]
 
 
 def _plan(cfg: dict, out: Path, run_id: str | None, listen: list[str] | None,
