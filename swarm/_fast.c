@@ -130,18 +130,26 @@ static int scalar_ok(int64_t x)
     return -ABSURD_SCALAR <= x && x <= ABSURD_SCALAR;
 }
 
-/* A list of `width` float64s; row[0..2] gets elements i..i+2. */
-static int read_floats(cursor *c, Py_ssize_t width, Py_ssize_t i, double row[3])
+/* A list of `width` float64s; row[0..2] gets elements i..i+2. `checked`: every element of
+ * this list was seen to be a float64 already (the same bytes object, read for another agent
+ * of the host), so only row i's are looked at again. */
+static int read_floats(cursor *c, Py_ssize_t width, Py_ssize_t i, double row[3], int checked)
 {
     Py_ssize_t len;
     if (!read_array(c, &len) || len != width || c->end - c->p < 9 * width)
         return 0;
     const unsigned char *p = c->p;
-    for (Py_ssize_t j = 0; j < width; j++, p += 9)
-        if (p[0] != 0xcb)
+    if (checked)
+        p += 9 * width;
+    else
+        for (Py_ssize_t j = 0; j < width; j++, p += 9)
+            if (p[0] != 0xcb)
+                return 0;
+    for (int j = 0; j < 3; j++) {
+        if (c->p[9 * (i + j)] != 0xcb)
             return 0;
-    for (int j = 0; j < 3; j++)
         row[j] = as_double(c->p + 9 * (i + j) + 1);
+    }
     c->p = p;
     return 1;
 }
@@ -846,6 +854,12 @@ static PyObject *decode(PyObject *self, PyObject *args, PyObject *kw)
     return build(command_type, items, 6);
 }
 
+/* The last SenseAll whose every element sense_rows saw to be a float64, for n agents. */
+static struct {
+    PyObject *data;
+    int64_t n;
+} shaped = {NULL, 0};
+
 static PyObject *sense_rows(PyObject *self, PyObject *args, PyObject *kw)
 {
     int64_t agent_id, n;
@@ -859,11 +873,20 @@ static PyObject *sense_rows(PyObject *self, PyObject *args, PyObject *kw)
     Py_ssize_t width = 3 * (Py_ssize_t)n, i = 3 * (Py_ssize_t)(agent_id - 1);
     int64_t seq, tick;
     double t, e[3], nu[3];
-    if (!read_head(&c, PyTuple_GET_ITEM(args, 0), MAX_MESSAGE_BYTES, 7, "senseall")
+    PyObject *data = PyTuple_GET_ITEM(args, 0);
+    /* The agents of a host read one message in turn: its shape is checked for the first. */
+    int checked = data == shaped.data && n == shaped.n;
+    if (!read_head(&c, data, MAX_MESSAGE_BYTES, 7, "senseall")
             || !read_int(&c, &seq) || !read_int(&c, &tick) || !read_double(&c, &t)
             || !scalar_ok(seq) || !scalar_ok(tick) || !isfinite(t)
-            || !read_floats(&c, width, i, e) || !read_floats(&c, width, i, nu) || c.p != c.end)
+            || !read_floats(&c, width, i, e, checked) || !read_floats(&c, width, i, nu, checked)
+            || c.p != c.end)
         return decline(SENSE_ROWS, args, kw);
+    if (!checked) {  /* held, so that its address names these bytes until the next one */
+        Py_INCREF(data);
+        Py_XSETREF(shaped.data, data);
+        shaped.n = n;
+    }
     for (int j = 0; j < 3; j++)
         if (!isfinite(e[j]) || !isfinite(nu[j]))
             return decline(SENSE_ROWS, args, kw);

@@ -893,3 +893,20 @@ def test_sense_rows_computes_what_it_does_not_check(check) -> None:
     (row,) = codec.sense_rows(VALID_S3, 3, 3, 7)
     assert (row.agent, row.seq, row.tick, row.t) == (3, 4, 8, 0.008)
     assert row.a == [6.0, 7.0, 8.0] and row.b == [-6.0, -7.0, -8.0]
+
+
+def test_sense_rows_checks_a_messages_shape_once_for_the_agents_of_a_host(check) -> None:
+    """The K agents of a host read one bytes object in turn: its shape (every value a float64)
+    is checked at the first read only, and never carried over to other bytes, even bytes
+    equal to it but for one value of another agent's."""
+    for agent_id in (1, 2, 3, 1):  # the same object: the first read checks, the others trust
+        check("sense_rows", VALID_S3, agent_id, 3, 1, declines=False)
+        (row,) = codec.sense_rows(VALID_S3, agent_id, 3, 1)
+        assert row.a == S3.a[3 * (agent_id - 1):3 * agent_id]
+    other = msgpack.packb([1, "senseall", 4, 8, 0.008, [*S3.a[:8], "x" * 8], S3.b])
+    assert len(other) == len(VALID_S3) and other != VALID_S3
+    check("sense_rows", other, 1, 3, 1, declines=True)  # new bytes: checked again
+    check("sense_rows", VALID_S3, 2, 3, 1, declines=False)
+    copy = bytes(bytearray(VALID_S3))  # equal bytes, another object: checked again, fine
+    assert copy is not VALID_S3
+    check("sense_rows", copy, 3, 3, 1, declines=False)
