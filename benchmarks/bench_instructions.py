@@ -16,6 +16,7 @@ dt = control_dt = 0.01; the distributed nominal law (no neighbour input to wait 
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import subprocess
@@ -25,6 +26,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from swarm.engines.processes.children import ROLE_THREADS  # noqa: E402
 
 RUN = "bench"
 
@@ -66,9 +69,13 @@ def count(n: int, host: int, ticks: int) -> int:
     """Total instructions of a run of feed() under callgrind."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "callgrind.out"
+        # numpy's BLAS pool at one thread, as in a role process (its idle threads' spinning
+        # would be counted with the ticks), and one hash seed (dicts and sets probe the same
+        # slots in every run)
         subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
                         sys.executable, __file__, "--inner", str(n), str(host), str(ticks)],
-                       check=True, capture_output=True, text=True)
+                       check=True, capture_output=True, text=True,
+                       env={**os.environ, **ROLE_THREADS, "PYTHONHASHSEED": "0"})
         m = re.search(r"^(?:summary|totals):\s*(\d+)", out.read_text(), re.M)
         assert m, "no totals in callgrind's output"
         return int(m.group(1))
