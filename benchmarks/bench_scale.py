@@ -162,6 +162,9 @@ def hosted(pairs: list[str], seconds: float, out: Path) -> None:
                    "equals_inprocess": equal, "verdict": lock["verdict"],
                    "process_count": lock["process_count"],
                    "rss_process_mb_max": max(agents), "rss_mb_total": lock["rss_mb_total"],
+                   "pss_process_mb_max": max((v for c, v in lock["pss_mb"].items()
+                                              if c.startswith("agent")), default=None),
+                   "pss_mb_total": lock.get("pss_mb_total"),
                    "realtime_startup_s": rt["startup_s"],
                    "realtime_late_fraction": rt["late_ticks_fraction"],
                    "realtime_lateness_s": rt["lateness_s"],
@@ -170,12 +173,18 @@ def hosted(pairs: list[str], seconds: float, out: Path) -> None:
             print(json.dumps(row), flush=True)
     (out / "hosted.json").write_text(json.dumps(rows, indent=2))
     print("\n| N | agents per process | processes | start-up | lockstep ticks/s "
-          "| equals in-process | RSS per agent process | RSS total | realtime 100 Hz late "
-          "| lateness p99 |\n|---|---|---|---|---|---|---|---|---|---|")
+          "| equals in-process | RSS per agent process | RSS summed | PSS per agent process "
+          "| PSS summed | realtime 100 Hz late | lateness p99 |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|---|")
+
+    def mb(x: float | None) -> str:
+        return "-" if x is None else f"{x:.0f} MB"
+
     for r in rows:
         print(f"| {r['n']} | {r['k']} | {r['process_count']} | {r['startup_s']:.1f} s | "
               f"{r['lockstep_ticks_per_second']:.1f} | {'yes' if r['equals_inprocess'] else 'NO'}"
-              f" | {r['rss_process_mb_max']:.0f} MB | {r['rss_mb_total']:.0f} MB | "
+              f" | {mb(r['rss_process_mb_max'])} | {mb(r['rss_mb_total'])} | "
+              f"{mb(r['pss_process_mb_max'])} | {mb(r['pss_mb_total'])} | "
               f"{r['realtime_late_fraction']:.1%} | "
               f"{r['realtime_lateness_s']['p99'] * 1e3:.0f} ms |")
 

@@ -69,9 +69,16 @@ def config_digest(cfg: dict) -> str:
 
 
 def memory_mb(pid: int | str = "self") -> dict[str, float]:
-    """The resident memory of process ``pid`` (default: this one) now (``rss_mb``) and at its
-    peak (``peak_rss_mb``), in MB, from /proc; empty where there is no /proc or no such
-    process."""
+    """The resident memory of process ``pid`` (default: this one) now (``rss_mb``), at its
+    peak (``peak_rss_mb``) and its proportional share (``pss_mb``), in MB, from /proc; empty
+    where there is no /proc or no such process, without ``pss_mb`` where the kernel does not
+    say it.
+
+    RSS counts every page a process maps in full, also those it shares: a role forked from
+    the fork server shares most of its imported modules' pages with the server and its
+    siblings, and N processes' RSS summed counts those N times. PSS divides each shared page
+    among the processes that map it, so that PSS summed over a run's processes is the memory
+    they take together."""
     out: dict[str, float] = {}
     try:
         with open(f"/proc/{pid}/status") as f:
@@ -82,6 +89,14 @@ def memory_mb(pid: int | str = "self") -> dict[str, float]:
                 out[name] = int(line.split()[1]) / 1024
     except (OSError, ValueError, IndexError):
         return {}
+    try:  # Linux 4.14 on; a walk of the page tables, a few ms: asked once, at the end
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            for line in f:
+                if line.startswith("Pss:"):
+                    out["pss_mb"] = int(line.split()[1]) / 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
     return out
 
 

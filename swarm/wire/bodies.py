@@ -121,6 +121,7 @@ DONE_FIELDS: dict[str, Callable[[Any], bool]] = {
     "wire_errors": _dict_of(_is_int),
     "rss_mb": _is_number,
     "peak_rss_mb": _is_number,
+    "pss_mb": _is_number,
 }
 
 #: The fields of the monitor's verdict (done["monitor"]).

@@ -235,8 +235,13 @@ def test_lockstep_processes_equal_inprocess_with_impaired_links(tmp_path: Path) 
     assert s["engine"] == "processes"
     assert s["topology"] == "sparse"  # transport.topology = 'auto', every process spawned
     # every process's memory, as it measured itself at its end (it may be gone since)
-    assert set(s["rss_mb"]) == set(s["peak_rss_mb"]) == set(s["processes"])
+    assert set(s["rss_mb"]) == set(s["peak_rss_mb"]) == set(s["pss_mb"]) == set(s["processes"])
     assert all(10 < s["rss_mb"][p] <= s["peak_rss_mb"][p] < 1000 for p in s["processes"])
+    # forked from one server, they share its pages: each one's share is less than its RSS,
+    # and their sum is what they take together
+    assert all(0 < s["pss_mb"][p] < s["rss_mb"][p] for p in s["processes"])
+    assert s["pss_mb_total"] == pytest.approx(sum(s["pss_mb"].values()))
+    assert s["pss_mb_total"] < s["rss_mb_total"]
     assert s["ticks"] == n == s["ticks_expected"]
     assert s["monitor"]["ticks_checked"] == n
     assert s["collided"] is False and s["verdict"] == "safe"

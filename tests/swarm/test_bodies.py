@@ -27,6 +27,7 @@ WORLD_DONE = {
                      {"event": "agent_lost", "agent": 3, "tick": 5, "t": 0.005,
                       "policy": "hold", "why": "not back"}],
     "wire_errors": {"malformed": 3}, "rss_mb": 40.5, "peak_rss_mb": 41.0,
+    "pss_mb": 12.5,
 }
 REALTIME_WORLD_DONE = {
     "mode": "realtime", "wall_time": 1.0, "ticks_per_second": None,

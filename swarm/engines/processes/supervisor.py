@@ -330,10 +330,16 @@ def _watch_and_collect(r: _Run, reports: Any, start: dict) -> None:
                          for c in r.children if c.pid or c.done}
     r.stats["peak_rss_mb"] = {c.name: c.done["peak_rss_mb"] for c in r.children
                               if c.done and "peak_rss_mb" in c.done}
+    r.stats["pss_mb"] = {c.name: c.done["pss_mb"] for c in r.children
+                         if c.done and "pss_mb" in c.done}
     # the agents of a host share its process, and its memory: each process counted once
     by_process = {c.pid: r.stats["rss_mb"].get(c.name) for c in r.children if c.pid}
     r.stats["process_count"] = len(by_process)
     r.stats["rss_mb_total"] = sum(v for v in by_process.values() if v)
+    # what the processes take together; absent unless every process said its share
+    pss = {c.pid: r.stats["pss_mb"].get(c.name) for c in r.children if c.pid}
+    if pss and all(v is not None for v in pss.values()):
+        r.stats["pss_mb_total"] = sum(pss.values())
 
 
 def _reap_all(r: _Run) -> None:
