@@ -65,7 +65,8 @@ def model_ages(table: dict, cfg: dict, n: int) -> dict:
     period = max(1, round(cfg["run"]["control_dt"] / dt))
     params = {"latency": table["latency"], "jitter": 0.0, "jitter_dist": "uniform",
               "dropout": table["dropout"], "model": table.get("model", "lossy"),
-              "rto": table.get("rto", 0.2)}
+              "rto": table.get("rto", 0.2), "fast_share": table.get("fast_share", 0.0),
+              "fast_retransmit": table.get("fast_retransmit", 0.001)}
     fates = LinkModel(params, dt, link_rng(cfg["run"]["seed"], "sense", 2), period).schedule(n)
     ages = fates[fates >= 0] * dt
     return {"p50": float(np.percentile(ages, 50)), "p99": float(np.percentile(ages, 99)),
@@ -78,8 +79,19 @@ def emulated(cfg: dict, tables: dict) -> dict:
                       "jitter": 0.0}
     for cls, table in tables.items():
         run["links"][cls].update({k: v for k, v in table.items()
-                                  if k in ("model", "latency", "dropout", "rto")})
+                                  if k in ("model", "latency", "dropout", *RELIABLE)})
     return config.validate(run)
+
+
+#: The reliable model's own keys of a [links.<class>] table.
+RELIABLE = ("rto", "fast_share", "fast_retransmit")
+
+
+def within_30(real: dict, model: dict, dt: float) -> dict:
+    """Per class and quantile (p50, p99): whether the model's age is within 30 % of the real
+    one, both counted in the emulator's resolution (an age under a tick is a tick)."""
+    return {cls: {q: bool(abs(max(model[cls][q], dt) / max(real[cls][q], dt) - 1) <= 0.3)
+                  for q in ("p50", "p99")} for cls in model}
 
 
 def min_d(summary: dict) -> float:
@@ -107,7 +119,7 @@ def main() -> None:
             lossy_tables = {cls: {"model": "lossy", "latency": round(measured[cls]["p50"], 4),
                                   "dropout": loss} for cls in CLASSES}
             reliable_tables = {cls: {k: fitted[cls][k] for k in ("model", "latency",
-                                                                "dropout", "rto")}
+                                                                "dropout", *RELIABLE)}
                                for cls in CLASSES if cls in fitted}
             row = {"loss": pct, "real": {"ages": measured, "min_d": min_d(real),
                                          "late": real.get("late_ticks_fraction")}}
@@ -116,6 +128,8 @@ def main() -> None:
                 row[name] = {"ages": {cls: model_ages(t, paper, n) for cls, t in tables.items()},
                              "tables": tables, "min_d": min_d(s),
                              "late": s.get("late_ticks_fraction")}
+            row["reliable"]["within_30"] = within_30(measured, row["reliable"]["ages"],
+                                                     paper["run"]["dt"])
             rows.append(row)
             _print(row)
     (args.out / "results.json").write_text(json.dumps(rows, indent=2))
@@ -129,7 +143,9 @@ def _print(row: dict) -> None:
         ages = "  ".join(f"{cls} p50 {a['p50'] * 1e3:7.2f} ms p99 {a['p99'] * 1e3:7.2f} ms "
                          f"missing {100 * a['missing']:4.1f} %" for cls, a in r["ages"].items())
         late = "" if r["late"] is None else f"  late {100 * r['late']:.1f} %"
-        print(f"loss {row['loss']:4g} %  {name:8s}  {ages}  min d {r['min_d']:.3f}{late}",
+        near = "".join(f"  {cls} {q} {'within' if ok else 'not within'} 30 %"
+                       for cls, qs in r.get("within_30", {}).items() for q, ok in qs.items())
+        print(f"loss {row['loss']:4g} %  {name:8s}  {ages}  min d {r['min_d']:.3f}{late}{near}",
               flush=True)
 
 

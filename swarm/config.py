@@ -71,9 +71,13 @@ def _link(defaults: bool) -> Table:
         "dropout": (number(0.0, strict=False, high=1.0, high_strict=True), d(0.0)),
         "burst": (BURST, None),
         # lossy: a lost message is gone (datagrams); reliable: it is sent again after rto,
-        # doubling, and holds back those behind it (TCP; swarm calibrate measures rto)
+        # doubling, and holds back those behind it (TCP; swarm calibrate measures rto); of
+        # the lost, fast_share are sent again after fast_retransmit instead (TCP's fast
+        # retransmit, once later segments are acknowledged), the rest after rto
         "model": (choice("lossy", "reliable"), d("lossy")),
         "rto": (number(0.0, high=MAX_DELAY), d(0.2)),
+        "fast_share": (PROBABILITY, d(0.0)),
+        "fast_retransmit": (DELAY, d(0.001)),
     })
 
 

@@ -64,6 +64,10 @@ class LinkModel:
         #: sent again after rto, doubling, and holds back the messages behind it: TCP)
         self.reliable = params.get("model", "lossy") == "reliable"
         self.rto = params.get("rto", 0.2)
+        #: reliable: the share of lost transmissions sent again after fast_retransmit s (TCP's
+        #: fast retransmit), not after rto; 0: every one waits for rto (and draws nothing more)
+        self.fast_share = params.get("fast_share", 0.0) if self.reliable else 0.0
+        self.fast_retransmit = params.get("fast_retransmit", 0.001)
         self.period = period
         self._sent = 0  # reliable: the seq of the next message _block() draws
         self._arrival = -np.inf  # reliable: when the message before it arrives [s]
@@ -136,7 +140,7 @@ class LinkModel:
         A fixed link draws nothing."""
         if self.fixed:
             return [self._fixed_delay] * _BLOCK
-        u = self.rng.random((_BLOCK, 5 if self.reliable else 4))
+        u = self.rng.random((_BLOCK, 4 + self.reliable + (self.fast_share > 0)))
         lost = u[:, 0] < self.dropout
         p_lost = np.full(_BLOCK, float(self.dropout))
         if self.burst is not None:
@@ -150,7 +154,8 @@ class LinkModel:
         else:
             jitter = self.jitter * u[:, 3]
         if self.reliable:
-            return self._retransmitted(self.latency + jitter, lost, p_lost, u[:, 4])
+            return self._retransmitted(self.latency + jitter, lost, p_lost, u[:, 4],
+                                       u[:, 5] if self.fast_share > 0 else None)
         delay = delay_ticks(self.latency + jitter, self.dt)
         return [None if x else d for x, d in zip(lost.tolist(), delay.tolist())]
 
@@ -159,16 +164,22 @@ class LinkModel:
     MAX_RETRANSMISSIONS = 12
 
     def _retransmitted(self, delay: np.ndarray, lost: np.ndarray, p_lost: np.ndarray,
-                       u_again: np.ndarray) -> list[int]:
+                       u_again: np.ndarray, u_fast: np.ndarray | None = None) -> list[int]:
         """The reliable model's delays [ticks] of a block: a message whose first transmission
         is lost (``lost``) is sent again after rto, each retransmission lost again with the
         same probability (``p_lost``; their count beyond the first is geometric, from
         ``u_again``) and its timeout doubled (TCP's backoff); and it arrives no earlier than
-        the message before it (one connection, in order: head-of-line blocking)."""
+        the message before it (one connection, in order: head-of-line blocking). With
+        ``u_fast`` (fast_share > 0), a lost message for which ``u_fast < fast_share`` is sent
+        again after fast_retransmit instead of its first rto, the later ones as before."""
         with np.errstate(divide="ignore", invalid="ignore"):
             again = np.where(p_lost > 0, np.floor(np.log(u_again) / np.log(p_lost)), 0)
         tries = np.where(lost, 1 + np.minimum(again, self.MAX_RETRANSMISSIONS - 1), 0)
         own = delay + self.rto * (2.0 ** tries - 1)
+        if u_fast is not None:  # the first wait fast_retransmit, the backoff one step less
+            fast = lost & (u_fast < self.fast_share)
+            own = np.where(fast, delay + self.fast_retransmit
+                           + self.rto * (2.0 ** (tries - 1) - 1), own)
         sent = (self._sent + np.arange(_BLOCK)) * self.period * self.dt
         arrival = np.maximum.accumulate(np.maximum(sent + own, self._arrival))
         self._arrival = float(arrival[-1])

@@ -37,7 +37,8 @@ CASES = {
                            "controller.barrier=none"],
     "reliable": ["links.sense.model=reliable", "links.sense.dropout=0.2", "links.sense.rto=0.01",
                  "links.command.model=reliable", "links.command.jitter=0.002",
-                 "links.command.dropout=0.1", "links.command.rto=0.005"],
+                 "links.command.dropout=0.1", "links.command.rto=0.005",
+                 "links.command.fast_share=0.6", "links.command.fast_retransmit=0.002"],
     "saturated": ["controller.a_max=5"],
     "no-barrier": ["controller.barrier=none"],
     "rotating-tree": None,  # configs/rotating.toml

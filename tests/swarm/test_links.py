@@ -772,6 +772,41 @@ def test_a_reliable_links_fates_one_by_one_are_its_schedule() -> None:
     assert [one.fate(s) for s in range(5000)] == list(reliable(**kw).schedule(5000))
 
 
+def test_a_fast_retransmit_resends_a_share_of_the_losses_after_its_own_delay() -> None:
+    """fast_share of the lost transmissions are sent again after fast_retransmit, the rest
+    after rto: messages 20 ticks apart and a timeout of 15, so that one retransmission holds
+    back nobody."""
+    def link(share: float) -> np.ndarray:
+        p = {**params(latency=0.0, dropout=0.1), "model": "reliable", "rto": 0.015,
+             "fast_share": share, "fast_retransmit": 0.003}
+        return LinkModel(p, DT, link_rng(7, "command", 3), period=20).schedule(40_000)
+
+    for share in (0.0, 0.7, 1.0):
+        fates = link(share)
+        # 10 % lost, and a few held back by one lost twice (15 + 30 ticks) just ahead
+        assert 0.09 < (fates > 0).mean() < 0.14
+        # resent fast and not lost again: 0.1 * share * 0.9
+        fast = fates == delay_ticks(0.003, DT)
+        assert abs(fast.mean() - 0.09 * share) < 0.01, fast.mean()
+        # waited for a timeout: the rest of the lost (and the few held back)
+        timeouts = fates >= delay_ticks(0.015, DT)
+        assert abs(timeouts.mean() - 0.1 * (1 - 0.9 * share)) < 0.025, timeouts.mean()
+
+
+def test_a_reliable_link_without_a_fast_share_draws_as_before() -> None:
+    """fast_share = 0 (the default) draws nothing more: the fates of a config written before
+    the fast retransmit existed do not change."""
+    kw = {"latency": 0.002, "jitter": 0.001, "dropout": 0.05}
+    before = reliable(**kw).schedule(5000)
+    p = {**params(**kw), "model": "reliable", "rto": 0.05, "fast_share": 0.0,
+         "fast_retransmit": 0.004}
+    assert np.array_equal(LinkModel(p, DT, link_rng(7, "command", 3), period=2).schedule(5000),
+                          before)
+    one = LinkModel({**p, "fast_share": 0.5}, DT, link_rng(7, "command", 3), period=2)
+    many = LinkModel({**p, "fast_share": 0.5}, DT, link_rng(7, "command", 3), period=2)
+    assert [one.fate(s) for s in range(5000)] == list(many.schedule(5000))
+
+
 # ---- what the real transport brought (realtime: LinkStats.arrived) ----------------------------
 
 
