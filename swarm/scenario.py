@@ -8,8 +8,8 @@ import numpy as np
 
 from swarm.reference import Formation, leader_trajectory
 from swarm.config import link_params
-from swarm.wire.links import LinkModel, Receiver, link_rng
-from swarm.wire.protocol import horizon, longest_delay
+from swarm.wire.links import LinkModel, Receiver, link_rng, longest_link_delay
+from swarm.wire.protocol import horizon
 
 
 @dataclass(frozen=True)
@@ -40,8 +40,9 @@ class Scenario:
             omega[i] = a["edge"].get("omega", default_omega)
         formation = Formation(tuple(int(x) for x in parent), c, g0, omega,
                               leader_trajectory(cfg["leader"], agents[0]["p0"]))
-        delays = [max(longest_delay(lp["latency"], lp["jitter"], lp["jitter_dist"])
-                      for lp in (link_params(cfg, cls_, i) for i in range(n)))
+        duration = cfg["run"]["duration"]
+        delays = [max(longest_link_delay(link_params(cfg, cls_, i), duration)
+                      for i in range(n))
                   for cls_ in ("sense", "command", "peer")]
         period = int(round(cfg["run"]["control_dt"] / dt))
         ticks = int(round(cfg["run"]["duration"] / dt)) + 1

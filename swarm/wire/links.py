@@ -26,6 +26,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from swarm.wire.protocol import longest_delay
+
 LINK_CLASS_INDEX = {"sense": 1, "command": 2, "peer": 3}
 _BLOCK = 1024
 
@@ -43,6 +45,20 @@ def delay_ticks(delay: Any, dt: float) -> Any:
     The one rounding of delays to ticks: the links' schedules and agents.predict use it."""
     ticks = np.maximum(np.ceil(np.asarray(delay) / dt - 1e-9), 0).astype(np.int64)
     return ticks if ticks.ndim else int(ticks)
+
+
+def longest_link_delay(params: dict, duration: float) -> float:
+    """The longest delay [s] a link's schedule can give a message in a run of ``duration``
+    s: its own (latency and jitter, swarm.wire.protocol.longest_delay) and, on a reliable
+    link, every retransmission the model counts (MAX_RETRANSMISSIONS, the timeouts doubling;
+    head-of-line blocking holds a message no longer than the one ahead of it); never more
+    than the run, after which nothing is delivered."""
+    own = longest_delay(params["latency"], params["jitter"], params["jitter_dist"])
+    if params.get("model", "lossy") == "reliable" and (params["dropout"] > 0
+                                                      or params.get("burst") is not None):
+        own += (params.get("fast_retransmit", 0.001)
+                + params.get("rto", 0.2) * (2.0 ** LinkModel.MAX_RETRANSMISSIONS - 1))
+    return min(own, duration)
 
 
 class LinkModel:

@@ -6,6 +6,7 @@ failure means the schedule's distribution is wrong, not bad luck."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 import random
 
 import numpy as np
@@ -831,3 +832,35 @@ def test_arrivals_count_ages_late_and_missing_messages_in_seq_order() -> None:
     assert out["longest_late_or_missing"] == 5
     assert out["age_s"]["p50"] == pytest.approx(0.002, abs=Arrivals.BIN)
     assert out["age_s"]["max"] == 0.05
+
+
+# ---- how far ahead a message may be (swarm.wire.protocol.horizon) -----------------------------
+
+
+def test_a_reliable_links_longest_delay_counts_its_retransmissions_within_the_run() -> None:
+    from swarm.wire.links import longest_link_delay
+
+    p = {**params(latency=0.002, jitter=0.001, dropout=0.2), "model": "reliable", "rto": 0.3,
+         "fast_share": 0.5, "fast_retransmit": 0.004}
+    assert longest_link_delay(p, 1e6) == pytest.approx(
+        0.003 + 0.004 + 0.3 * (2 ** LinkModel.MAX_RETRANSMISSIONS - 1))
+    assert longest_link_delay(p, 20.0) == 20.0  # nothing is delivered after the run
+    assert longest_link_delay({**p, "model": "lossy"}, 20.0) == 0.003
+    assert longest_link_delay({**p, "dropout": 0.0}, 20.0) == 0.003  # nothing to resend
+
+
+@pytest.mark.parametrize("engine", ["inprocess", "batch",
+                                    pytest.param("processes", marks=pytest.mark.slow)])
+def test_retransmissions_longer_than_the_window_run_to_the_end(tmp_path, engine) -> None:
+    """A measurement and a command held back by timeouts of 0.3, 0.6, 1.2 s...: the world and
+    an agent drift more than WINDOW periods apart, which a lossy link's delays never allowed;
+    the run goes on to its end (it once stopped on an out_of_window error)."""
+    from swarm import config, engines
+
+    sets = ["run.duration=4", "links.sense.model=reliable", "links.sense.dropout=0.3",
+            "links.sense.rto=0.3", "links.command.model=reliable",
+            "links.command.dropout=0.3", "links.command.rto=0.3"]
+    cfg = config.load(Path(__file__).resolve().parents[2] / "configs" / "paper.toml", sets)
+    outcome = engines.get(engine).run(cfg, tmp_path / engine)
+    assert outcome.code == 0, outcome.summary.get("failure")
+    assert outcome.summary["ticks"] == outcome.summary["ticks_expected"] == 4001
