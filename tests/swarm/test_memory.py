@@ -20,15 +20,17 @@ def test_a_process_says_its_resident_peak_and_proportional_memory() -> None:
 def test_shared_pages_count_once_in_the_proportional_share() -> None:
     """Two processes that share this one's pages (forked children would): their RSS counts
     those pages whole, their PSS only in part."""
-    child = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdin.read()"],
-                             stdin=subprocess.PIPE)
+    child = subprocess.Popen([sys.executable, "-c",
+                              "import sys; print('ready', flush=True); sys.stdin.read()"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
+        assert child.stdout.readline() == "ready\n"  # started, and now waits: it holds still
         other = memory_mb(child.pid)
         assert other and other["rss_mb"] > 0
         if "pss_mb" in other:
             assert other["pss_mb"] < other["rss_mb"]  # libpython's pages, shared with us
     finally:
-        child.communicate(b"")
+        child.communicate("")
 
 
 def test_a_process_that_is_gone_has_no_reading() -> None:
