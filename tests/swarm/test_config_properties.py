@@ -580,6 +580,11 @@ EXTREMES = {
         "links.sense.jitter_dist=exponential", "links.command.jitter_dist=exponential"],
     "the-longest-run": ["run.duration=1e6", "run.dt=1e4", "run.end_timeout=3600",
                         "links.sense.latency=3600", "controller.predict=model"],
+    "reliable-links-at-their-bounds": [
+        "run.duration=0.5", "controller.nominal=communicated",
+        *[f"links.{c}.{k}" for c in config.LINK_CLASSES for k in (
+            "model=reliable", "dropout=0.99", "rto=3600.0", "fast_retransmit=3600.0")],
+        "links.sense.fast_share=1.0", "links.command.fast_share=0.5"],
     "the-largest-states-and-gains": [
         "run.duration=0.5", "controller.r=1.0", "controller.eta=1e6", "controller.d_floor=1e-12",
         "agents[0].p0=[1e6, 1e6, 1e6]", "agents[1].p0=[-1e6, 1e6, -1e6]",
