@@ -436,7 +436,10 @@ def _serve(spec: str, rfd: int, wfd: int, parent: int) -> None:
     PROBE = False
 
     def reply(kind: bytes, body: bytes) -> None:
-        os.write(wfd, _HEAD.pack(kind, len(body)) + body)
+        try:
+            os.write(wfd, _HEAD.pack(kind, len(body)) + body)
+        except OSError:  # the engine stopped waiting (an interrupt) and closed the pipe
+            os._exit(0)
 
     def error(err: LawError) -> None:
         reply(b"e", json.dumps([err.what, err.detail]).encode())
@@ -489,7 +492,10 @@ class Hosted:
         self._buf = b""
         self._poll = select.poll()
         self._poll.register(self._rep, select.POLLIN)
-        code = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); import sys, json; "
+        # Ctrl-C and SIGTERM to the whole group are the engine's to act on, not the law's:
+        # the helper leaves when its pipe closes (or its parent dies)
+        code = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+                "signal.signal(signal.SIGTERM, signal.SIG_IGN); import sys, json; "
                 "sys.path[:] = json.loads(sys.argv[1]); from swarm.law import _serve; "
                 "_serve(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]))")
         try:
@@ -539,6 +545,8 @@ class Hosted:
                 continue  # the deadline is checked above
             chunk = os.read(self._rep, 65536)
             if not chunk:
+                if self.check is not None:  # an interrupt that ended it too is the interrupt
+                    self.check()
                 raise self._ended()
             self._buf += chunk
         data, self._buf = self._buf[:n], self._buf[n:]

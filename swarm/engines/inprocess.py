@@ -152,20 +152,16 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
                 stats = simulate(scenario, recorder, monitor, scene=scene, check=signals.check)
         except RunFailure as exc:  # e.g. a user's law raised: keep what was recorded, say so
-            if recorder is not None and monitor is not None:
-                exc.summary = recorder.finish(out, {"engine": "inprocess", "failure": str(exc),
-                                                    "monitor": monitor.live()})
-            raise
+            if not signals.got:
+                if recorder is not None and monitor is not None:
+                    exc.summary = recorder.finish(out, {"engine": "inprocess",
+                                                        "failure": str(exc),
+                                                        "monitor": monitor.live()})
+                raise
+            # a signal to the whole group ended the law's helper too: the interrupt it is
+            stopped = _interrupted(cfg, out, recorder, monitor, time.perf_counter() - start)
         except (Interrupted, KeyboardInterrupt):  # (KeyboardInterrupt: off the main thread)
-            wall = time.perf_counter() - start
-            if recorder is None:  # interrupted before the first tick
-                stopped = nothing_recorded(cfg, out, "inprocess", wall)
-            else:
-                stopped = recorder.finish(out, {
-                    "engine": "inprocess", "interrupted": True, "wall_time": wall,
-                    "ticks_per_second": recorder.recorded / wall if wall > 0 else None,
-                    "monitor": (monitor or SafetyMonitor(recorder.s.parent,
-                                                         cfg["controller"]["r"])).live()})
+            stopped = _interrupted(cfg, out, recorder, monitor, time.perf_counter() - start)
         finally:
             lost = close_stream(scene.rec) if scene is not None else None
         if stopped is None:
@@ -173,14 +169,28 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
                 print(f"warning: the Rerun viewer went away: {lost}", file=sys.stderr,
                       flush=True)
                 stats["view"]["sink_error"] = lost
-            if signals.got:  # however late it came, the run was interrupted
+            late = list(signals.got)  # read once: a signal may come while this writes
+            if late:  # however late it came, the run was interrupted
                 stats["interrupted"] = True
             stopped = recorder.finish(out, stats, stats.pop("diverged"))
-            if not signals.got:
+            if not late:
                 return stopped
-    if on_interrupt is not None:
-        on_interrupt()
+        if on_interrupt is not None:  # inside: the handlers it sets stay (installed())
+            on_interrupt()
     raise RunInterrupted(stopped, signals.got[0] if signals.got else None)
+
+
+def _interrupted(cfg: dict, out: Path, recorder: Recorder | None,
+                 monitor: SafetyMonitor | None, wall: float) -> dict:
+    """Write the summary of a run interrupted after ``wall`` s: the ticks recorded, marked
+    ``"interrupted": true`` (none before the first tick)."""
+    if recorder is None:
+        return nothing_recorded(cfg, out, "inprocess", wall)
+    return recorder.finish(out, {
+        "engine": "inprocess", "interrupted": True, "wall_time": wall,
+        "ticks_per_second": recorder.recorded / wall if wall > 0 else None,
+        "monitor": (monitor or SafetyMonitor(recorder.s.parent,
+                                             cfg["controller"]["r"])).live()})
 
 
 def _scene(cfg: dict, scenario: Scenario, view_url: str) -> Any:

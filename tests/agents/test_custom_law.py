@@ -333,3 +333,38 @@ def test_sweep_varies_the_law(tmp_path):
     assert engines == ["batch", "inprocess"]  # the custom law falls back to in process
     p = [np.load(r / "trajectory.npz")["p"] for r in runs]
     assert np.max(np.abs(p[0] - p[1])) <= 1e-12
+
+
+@pytest.mark.slow
+def test_sigterm_to_the_whole_group_while_a_law_computes_is_an_interrupt(tmp_path):
+    """timeout, systemd and kill -- -PGID signal the whole process group, the law's helper
+    with it: the run is interrupted (143, what was recorded kept), not failed, and the
+    helper says nothing on the user's terminal."""
+    import signal
+    import time
+
+    inside = tmp_path / "inside"
+    law = tmp_path / "slow.py"
+    law.write_text(FAILING.format(what=f"open({str(inside)!r}, 'w').close(); time.sleep(60)"))
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "swarm", "up", str(PAPER), "--out", str(out),
+                             "--engine", "inprocess", "--no-plots", "--set", "run.duration=1",
+                             "--set", f"controller.law={law}:law"],
+                            cwd=PAPER.parents[1], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not inside.exists():  # polling for the law's file, not a wait by delay
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the law was not called within 60 s"
+            time.sleep(0.01)
+        os.killpg(proc.pid, signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 143, err
+    assert [line for line in err.splitlines() if line.strip()] == ["error: interrupted"], err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] is True and s["ticks"] == 30 and "failure" not in s
