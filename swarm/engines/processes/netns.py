@@ -216,24 +216,27 @@ class RunNetwork:
         """What crossed each agent's port of the bridge, by agent id: ``from_agent`` and
         ``to_agent`` packets, and of those the ``..._dropped`` (network.loss); None if the
         kernel's counters cannot be read (the run's namespace is gone)."""
+        counts: dict[str, dict[str, int]] = {}
         try:
             shown = subprocess.run([*self.holders["run"].enter, "nft", "-j", "list", "table",
                                     "bridge", "swarm"], capture_output=True, text=True,
                                    timeout=30)
-            rules = [item["rule"] for item in json.loads(shown.stdout)["nftables"]
-                     if "rule" in item]
-        except (OSError, KeyError, ValueError, TypeError, subprocess.TimeoutExpired):
-            return None
-        counts: dict[str, dict[str, int]] = {}
-        for rule in rules:
-            expr = rule["expr"]
-            port = next(e["match"]["right"] for e in expr if "match" in e)
-            packets = next(e["counter"]["packets"] for e in expr if "counter" in e)
-            what = "from_agent" if rule["chain"] == "from_agents" else "to_agent"
-            if any("drop" in e for e in expr):
-                what += "_dropped"
-            counts.setdefault(port[1:], {"from_agent": 0, "from_agent_dropped": 0,
-                                         "to_agent": 0, "to_agent_dropped": 0})[what] = packets
+            for item in json.loads(shown.stdout)["nftables"]:
+                if "rule" not in item:
+                    continue
+                rule = item["rule"]
+                expr = rule["expr"]
+                port = next(e["match"]["right"] for e in expr if "match" in e)
+                packets = next(e["counter"]["packets"] for e in expr if "counter" in e)
+                what = "from_agent" if rule["chain"] == "from_agents" else "to_agent"
+                if any("drop" in e for e in expr):
+                    what += "_dropped"
+                counts.setdefault(port[1:], {"from_agent": 0, "from_agent_dropped": 0,
+                                             "to_agent": 0, "to_agent_dropped": 0})[what] = \
+                    int(packets)
+        except (OSError, KeyError, ValueError, TypeError, AttributeError, StopIteration,
+                subprocess.TimeoutExpired):
+            return None  # not what this run wrote: no reading rather than a wrong one
         return counts
 
     def _impair(self, index: int) -> None:

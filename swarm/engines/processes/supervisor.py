@@ -146,8 +146,10 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
         finally:
             _reap_all(r)
             if net is not None:  # after every child: nothing is left in its namespace
-                _note_packets(r, net)
-                net.down()
+                try:
+                    _note_packets(r, net)
+                finally:
+                    net.down()
         return _conclude(r)
 
 
