@@ -190,6 +190,9 @@ class LinkModel:
         again after fast_retransmit instead of its first rto, the later ones as before."""
         with np.errstate(divide="ignore", invalid="ignore"):
             again = np.where(p_lost > 0, np.floor(np.log(u_again) / np.log(p_lost)), 0)
+        # a sure loss (a burst state's loss of 1) loses every retransmission too: as many as
+        # are counted, far beyond any run (log(p_lost) = 0 gave none)
+        again = np.where(p_lost >= 1, self.MAX_RETRANSMISSIONS - 1, again)
         tries = np.where(lost, 1 + np.minimum(again, self.MAX_RETRANSMISSIONS - 1), 0)
         own = delay + self.rto * (2.0 ** tries - 1)
         if u_fast is not None:  # the first wait fast_retransmit, the backoff one step less

@@ -834,6 +834,19 @@ def test_arrivals_count_ages_late_and_missing_messages_in_seq_order() -> None:
     assert out["age_s"]["max"] == 0.05
 
 
+def test_a_reliable_link_in_a_burst_that_loses_everything_delivers_nothing_in_time() -> None:
+    """loss_bad = 1 (the README's burst): every transmission in the bad state is lost, and
+    so is every retransmission, so its messages are held back for as long as the model
+    counts; they were once delivered at once (log(1) = 0 gave no retransmission at all)."""
+    burst = {"p_good_to_bad": 0.01, "p_bad_to_good": 0.2, "loss_good": 0.0, "loss_bad": 1.0}
+    m = reliable(latency=0.001, rto=0.05, burst=burst)
+    fates = m.schedule(20_000)
+    assert (fates >= 0).all()
+    held = delay_ticks(0.05 * (2 ** LinkModel.MAX_RETRANSMISSIONS - 1), DT)
+    assert fates.max() >= held  # a message lost in the bad state waits every timeout
+    assert (fates >= held - 2 * 20_000).mean() > 0.5  # and from the first on, all behind it
+
+
 # ---- how far ahead a message may be (swarm.wire.protocol.horizon) -----------------------------
 
 
