@@ -8,8 +8,8 @@ fits, per link class, ``links.<class>`` with ``model = "reliable"``:
 - ``latency``, ``rto``, ``fast_share`` and ``fast_retransmit``: the values whose model ages
   come closest to the measured p50 and p99 (squared differences of their logarithms,
   ages under a tick counted as one: the emulator's resolution), found on grids (``rto`` from
-  1 ms to 2 s) one parameter at a time, from the best single-timeout model on, until none
-  improves. TCP resends most lost segments after about a round trip (a fast retransmit,
+  1 ms to 2 s): all four together on a coarse one, then each in turn on its fine one, until
+  none improves. TCP resends most lost segments after about a round trip (a fast retransmit,
   once later ones are acknowledged) and the rest after its timeout: one ``rto`` alone cannot
   give both the many near-immediate deliveries and the rare long waits.
 

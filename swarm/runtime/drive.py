@@ -164,8 +164,9 @@ def together(roles: list, on_diverged: Any = None, check: Any = None) -> None:
     """Every role in this one thread (the in-process engine, over the memory bus): hand each
     its messages and let it advance, in turn, until none can move. A role whose progress
     raises Diverged (the world's) goes to ``on_diverged(role, exc)`` and advances no more.
-    ``check()`` runs before each round, between two roles' turns, never inside one: what it
-    raises (swarm.engines.interrupts.Signals.check) ends the loop there."""
+    ``check()`` runs before each round, between two roles' turns, never inside one (a role
+    may check inside its own turn, as a user's law awaited does): what it raises
+    (swarm.engines.interrupts.Signals.check) ends the loop there."""
     active = list(roles)
     moved = True
     while moved:

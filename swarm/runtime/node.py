@@ -77,8 +77,8 @@ def memory_mb(pid: int | str = "self") -> dict[str, float]:
     RSS counts every page a process maps in full, also those it shares: a role forked from
     the fork server shares most of its imported modules' pages with the server and its
     siblings, and N processes' RSS summed counts those N times. PSS divides each shared page
-    among the processes that map it, so that PSS summed over a run's processes is the memory
-    they take together."""
+    among the processes that map it, so that PSS summed over a run's processes is about the
+    memory they take together (less the fork server's own share)."""
     out: dict[str, float] = {}
     try:
         with open(f"/proc/{pid}/status") as f:
