@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from swarm.config import ConfigError
 
@@ -133,7 +133,7 @@ class Engine:
                 raise  # no run started here, or its summary is written: nothing to add
             if options.on_interrupt is not None:
                 options.on_interrupt()
-            return Outcome(nothing_recorded(cfg, out, self.name), INTERRUPTED)
+            return Outcome(interrupted_summary(cfg, out, self.name), INTERRUPTED)
 
     def _run(self, cfg: dict, out: Path, options: RunOptions) -> Outcome:
         raise NotImplementedError
@@ -148,17 +148,25 @@ class Engine:
         return [self.run(cfg, out) for cfg, out in zip(cfgs, outs)]
 
 
-def nothing_recorded(cfg: dict, out: Path, engine: str, wall: float = 0.0) -> dict:
-    """Write the summary.json (and the empty trajectory.npz) of a run interrupted before its
-    first tick; returns the summary: no ticks, no verdict."""
+def interrupted_summary(cfg: dict, out: Path, engine: str, wall: float = 0.0,
+                        recorder: Any = None, monitor: Any = None) -> dict:
+    """Write the summary.json and trajectory.npz of a run interrupted after ``wall`` s: the
+    ticks ``recorder`` (a Recorder) holds, marked ``"interrupted": true``, with what
+    ``monitor`` (a SafetyMonitor) saw; without a recorder, a run interrupted before its first
+    tick: no ticks, no verdict. Returns the summary."""
     from swarm.roles.recorder.recorder import Recorder
     from swarm.safety import SafetyMonitor
     from swarm.scenario import Scenario
 
-    recorder = Recorder(Scenario.from_config(cfg))
-    return recorder.finish(out, {
-        "engine": engine, "interrupted": True, "wall_time": wall, "ticks_per_second": None,
-        "monitor": SafetyMonitor(recorder.s.parent, cfg["controller"]["r"]).live()})
+    rate = None
+    if recorder is None:
+        recorder = Recorder(Scenario.from_config(cfg))
+    elif wall > 0:
+        rate = recorder.recorded / wall
+    if monitor is None:
+        monitor = SafetyMonitor(recorder.s.parent, cfg["controller"]["r"])
+    return recorder.finish(out, {"engine": engine, "interrupted": True, "wall_time": wall,
+                                 "ticks_per_second": rate, "monitor": monitor.live()})
 
 
 def prepare(out: Path, cfg: dict) -> None:

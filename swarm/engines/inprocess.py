@@ -22,7 +22,7 @@ from agents.agent import AgentRole
 from swarm import law as user_law
 from swarm.bus.memory import MemoryBus, MemoryNetwork
 from swarm.engines.base import (FAILED, INTERRUPTED, TERMINATED, Capabilities, Engine, Outcome,
-                               RunOptions, nothing_recorded)
+                               RunOptions, interrupted_summary)
 from swarm.engines.interrupts import Interrupted, Signals
 from swarm.errors import Diverged, RunFailure, RunInterrupted, first_divergence
 from swarm.roles.monitor.monitor import MonitorRole
@@ -151,17 +151,17 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
             # (or, finite, the run's numbers), not a warning per operation
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
                 stats = simulate(scenario, recorder, monitor, scene=scene, check=signals.check)
-        except RunFailure as exc:  # e.g. a user's law raised: keep what was recorded, say so
-            if not signals.got:
-                if recorder is not None and monitor is not None:
+        except (RunFailure, Interrupted, KeyboardInterrupt) as exc:
+            if isinstance(exc, RunFailure) and not signals.got:  # e.g. a user's law raised:
+                if recorder is not None and monitor is not None:  # keep what was recorded
                     exc.summary = recorder.finish(out, {"engine": "inprocess",
                                                         "failure": str(exc),
                                                         "monitor": monitor.live()})
                 raise
-            # a signal to the whole group ended the law's helper too: the interrupt it is
-            stopped = _interrupted(cfg, out, recorder, monitor, time.perf_counter() - start)
-        except (Interrupted, KeyboardInterrupt):  # (KeyboardInterrupt: off the main thread)
-            stopped = _interrupted(cfg, out, recorder, monitor, time.perf_counter() - start)
+            # an interrupt (KeyboardInterrupt: off the main thread), or a failure a signal to
+            # the whole group caused (it ended the law's helper too): the interrupt it is
+            stopped = interrupted_summary(cfg, out, "inprocess", time.perf_counter() - start,
+                                          recorder, monitor)
         finally:
             lost = close_stream(scene.rec) if scene is not None else None
         if stopped is None:
@@ -178,19 +178,6 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
         if on_interrupt is not None:  # inside: the handlers it sets stay (installed())
             on_interrupt()
     raise RunInterrupted(stopped, signals.got[0] if signals.got else None)
-
-
-def _interrupted(cfg: dict, out: Path, recorder: Recorder | None,
-                 monitor: SafetyMonitor | None, wall: float) -> dict:
-    """Write the summary of a run interrupted after ``wall`` s: the ticks recorded, marked
-    ``"interrupted": true`` (none before the first tick)."""
-    if recorder is None:
-        return nothing_recorded(cfg, out, "inprocess", wall)
-    return recorder.finish(out, {
-        "engine": "inprocess", "interrupted": True, "wall_time": wall,
-        "ticks_per_second": recorder.recorded / wall if wall > 0 else None,
-        "monitor": (monitor or SafetyMonitor(recorder.s.parent,
-                                             cfg["controller"]["r"])).live()})
 
 
 def _scene(cfg: dict, scenario: Scenario, view_url: str) -> Any:
