@@ -68,11 +68,11 @@ def config_digest(cfg: dict) -> str:
     return f"{zlib.crc32(text):08x}{len(text):08x}"
 
 
-def memory_mb(pid: int | str = "self") -> dict[str, float]:
-    """The resident memory of process ``pid`` (default: this one) now (``rss_mb``), at its
-    peak (``peak_rss_mb``) and its proportional share (``pss_mb``), in MB, from /proc; empty
-    where there is no /proc or no such process, without ``pss_mb`` where the kernel does not
-    say it.
+def memory_mb(pid: int | str = "self", proportional: bool = False) -> dict[str, float]:
+    """The resident memory of process ``pid`` (default: this one) now (``rss_mb``) and at its
+    peak (``peak_rss_mb``), with ``proportional`` its proportional share too (``pss_mb``), in
+    MB, from /proc; empty where there is no /proc or no such process, without ``pss_mb``
+    where the kernel does not say it.
 
     RSS counts every page a process maps in full, also those it shares: a role forked from
     the fork server shares most of its imported modules' pages with the server and its
@@ -89,6 +89,8 @@ def memory_mb(pid: int | str = "self") -> dict[str, float]:
                 out[name] = int(line.split()[1]) / 1024
     except (OSError, ValueError, IndexError):
         return {}
+    if not proportional:
+        return out
     try:  # Linux 4.14 on; a walk of the page tables, a few ms: asked once, at the end
         with open(f"/proc/{pid}/smaps_rollup") as f:
             for line in f:
@@ -229,7 +231,7 @@ class Node:
         process may be gone by the time the supervisor could read it from /proc, and may run
         on another machine)."""
         if what == "done" and isinstance(info, dict):
-            info = {**info, **memory_mb()}
+            info = {**info, **memory_mb(proportional=True)}
         text = info if isinstance(info, str) else strict_json.dumps(info)
         self.report_pub(encode(Report(self.role, self.ident, what, text)))
 

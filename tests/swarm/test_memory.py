@@ -11,10 +11,11 @@ from swarm.runtime.node import memory_mb
 
 
 def test_a_process_says_its_resident_peak_and_proportional_memory() -> None:
-    m = memory_mb()
+    m = memory_mb(proportional=True)
     if "pss_mb" not in m:
         pytest.skip("this kernel has no /proc/self/smaps_rollup")
     assert 0 < m["pss_mb"] <= m["rss_mb"] <= m["peak_rss_mb"]
+    assert "pss_mb" not in memory_mb()  # a page-table walk, asked for only where it is used
 
 
 def test_shared_pages_count_once_in_the_proportional_share() -> None:
@@ -25,7 +26,7 @@ def test_shared_pages_count_once_in_the_proportional_share() -> None:
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout.readline() == "ready\n"  # started, and now waits: it holds still
-        other = memory_mb(child.pid)
+        other = memory_mb(child.pid, proportional=True)
         assert other and other["rss_mb"] > 0
         if "pss_mb" in other:
             assert other["pss_mb"] < other["rss_mb"]  # libpython's pages, shared with us
@@ -36,4 +37,4 @@ def test_shared_pages_count_once_in_the_proportional_share() -> None:
 def test_a_process_that_is_gone_has_no_reading() -> None:
     child = subprocess.Popen([sys.executable, "-c", "pass"])
     child.wait()
-    assert memory_mb(child.pid) == {}
+    assert memory_mb(child.pid) == memory_mb(child.pid, proportional=True) == {}
