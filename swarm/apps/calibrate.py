@@ -110,8 +110,7 @@ def _search(loss: float, dt: float, period: int, measured: dict[str, float]
     for _ in range(6):
         moved = False
         for name, grid in grids.items():
-            value = min(grid, key=lambda v: error(**{name: v}))
-            got = error(**{name: value})
+            got, value = min((error(**{name: v}), v) for v in grid)
             if got < best - 1e-12:
                 params[name], best, moved = float(value), got, True
         if not moved:
