@@ -45,8 +45,9 @@ class Signals:
         """This handler for SIGINT and SIGTERM inside the block, the caller's again after it
         however the block ends, unless the block set one of its own (the CLI ignores them
         once only its reporting is left). A signal the caller ignores stays ignored (a sweep's
-        pool worker leaves Ctrl-C to its parent), and one handled in C is left alone. Signals reach the main thread only: from another
-        thread (a Dask worker's) nothing is installed and ``check`` never raises."""
+        pool worker leaves Ctrl-C to its parent), and one handled in C is left alone. Signals
+        reach the main thread only: from another thread (a Dask worker's) nothing is
+        installed and ``check`` never raises."""
         main = threading.current_thread() is threading.main_thread()
         old = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)
                if signal.getsignal(s) not in (signal.SIG_IGN, None)} if main else {}
