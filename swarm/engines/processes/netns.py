@@ -192,11 +192,11 @@ class RunNetwork:
     def _lose(self, n: int) -> None:
         """network.loss: each agent's packets dropped in transit, in the run's bridge, as it
         forwards them from and to the agent's port (both directions), with counters of what
-        crossed and what was dropped (``packets``). Never in the sending namespace: a packet
-        that its own host drops (an nftables rule on its output hook) is to TCP local
-        congestion, which it waits at least 200 ms to retry whatever rto_min says
-        (tcp_probe0_base); one lost on the way is a loss, which rto_min and fast retransmits
-        recover (docs/network.md)."""
+        crossed, how much of it was UDP (network.protocol), and what was dropped
+        (``packets``). Never in the sending namespace: a packet that its own host drops (an
+        nftables rule on its output hook) is to TCP local congestion, which it waits at least
+        200 ms to retry whatever rto_min says (tcp_probe0_base); one lost on the way is a
+        loss, which rto_min and fast retransmits recover (docs/network.md)."""
         coin = "numgen random mod 1000000 <"  # the kernel's coin, per packet
         chains = {"from_agents": ("prerouting", "iifname"),
                   "to_agents": ("postrouting", "oifname")}
@@ -205,7 +205,7 @@ class RunNetwork:
             text += f"  chain {chain} {{\n    type filter hook {hook} priority 0;\n"
             for i in range(n):
                 port = f'{match} "p{i + 1}"'
-                text += f"    {port} counter\n"
+                text += f"    {port} counter\n    {port} meta l4proto udp counter\n"
                 loss = impairment(self.cfg, i)["loss"]
                 if loss > 0:
                     text += f"    {port} {coin} {int(round(loss * 1_000_000))} counter drop\n"
@@ -214,8 +214,9 @@ class RunNetwork:
 
     def packets(self) -> dict[str, dict[str, int]] | None:
         """What crossed each agent's port of the bridge, by agent id: ``from_agent`` and
-        ``to_agent`` packets, and of those the ``..._dropped`` (network.loss); None if the
-        kernel's counters cannot be read (the run's namespace is gone)."""
+        ``to_agent`` packets, and of those the ``..._udp`` ones (network.protocol) and the
+        ``..._dropped`` (network.loss); None if the kernel's counters cannot be read (the
+        run's namespace is gone)."""
         counts: dict[str, dict[str, int]] = {}
         try:
             shown = subprocess.run([*self.holders["run"].enter, "nft", "-j", "list", "table",
@@ -231,8 +232,11 @@ class RunNetwork:
                 what = "from_agent" if rule["chain"] == "from_agents" else "to_agent"
                 if any("drop" in e for e in expr):
                     what += "_dropped"
-                counts.setdefault(port[1:], {"from_agent": 0, "from_agent_dropped": 0,
-                                             "to_agent": 0, "to_agent_dropped": 0})[what] = \
+                elif sum("match" in e for e in expr) > 1:  # the port's udp packets
+                    what += "_udp"
+                counts.setdefault(port[1:], {f"{way}{kind}": 0 for way in ("from_agent",
+                                                                           "to_agent")
+                                             for kind in ("", "_udp", "_dropped")})[what] = \
                     int(packets)
         except (OSError, KeyError, ValueError, TypeError, AttributeError, StopIteration,
                 subprocess.TimeoutExpired):
