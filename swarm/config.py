@@ -188,6 +188,9 @@ SCHEMA = Table({
                        # s: TCP's retransmission floor on the run's routes (0: the kernel's,
                        # 200 ms on Linux), with quick ACKs when set
                        "rto_min": (number(0.0, strict=False, high=1.0), 0.0),
+                       # what carries a realtime run's data: tcp, or udp datagrams (the
+                       # control plane stays on tcp)
+                       "protocol": (choice("tcp", "udp"), "tcp"),
                        **_network(True)}), {}),
     "agents": (lambda path, value: value, REQUIRED),
 })
@@ -236,7 +239,20 @@ def _agents(agents_raw: list, r: float) -> list[dict]:
 
 
 def _check_network(cfg: dict) -> None:
-    """A kernel impairment is applied on an agent's own link: it needs its namespaces."""
+    """A kernel impairment is applied on an agent's own link: it needs its namespaces. UDP
+    carries a realtime run's data, across namespaces, unencrypted."""
+    if datagrams(cfg):
+        needs = [(not cfg["network"]["namespaces"], "network.namespaces = true (the kernel "
+                                                     "links it runs over)"),
+                 (cfg["run"]["mode"] != "realtime", "run.mode = 'realtime' (lockstep waits "
+                                                    "for every message, which a lost "
+                                                    "datagram never brings)"),
+                 (bool(cfg["transport"].get("tls")), "no [transport.tls] (datagrams are not "
+                                                     "encrypted)")]
+        for unmet, what in needs:
+            if unmet:
+                raise ConfigError("network.protocol", f"'udp' needs {what}: expected "
+                                                      f"'tcp' or {what.split(' (')[0]}")
     if cfg["network"]["namespaces"]:
         return
     tables = [("network", cfg["network"])] + [(f"agents[{k}].network", a["network"])
@@ -247,6 +263,11 @@ def _check_network(cfg: dict) -> None:
             if table.get(key):
                 raise ConfigError(f"{path}.{key}", "a kernel impairment needs network.namespaces "
                                                    "= true (each agent on a link of its own)")
+
+
+def datagrams(cfg: dict) -> bool:
+    """Whether a run's data travels as datagrams: network.protocol = 'udp' (docs/network.md)."""
+    return cfg["network"]["protocol"] == "udp"
 
 
 def validate(raw: Any) -> dict:

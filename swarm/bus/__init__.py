@@ -65,6 +65,11 @@ class Bus(ABC):
     def close(self) -> None:
         """Undeclare everything and close the session; idempotent."""
 
+    def links_up(self) -> bool:
+        """Whether every link this session dials for its data is up (a bus with links of one
+        kind only: always)."""
+        return True
+
     def on_failure(self, hook: Callable[[BaseException], None]) -> None:
         """Call ``hook(exc)`` when an exception leaves this bus's ``with`` block, before the
         session closes: a process can still say why it failed."""

@@ -115,6 +115,14 @@ BLOCK_CLOSE_MS = LEASE_MS
 #: agents answering one measurement: 3 of 4 agents' commands lost, 75 % of 64 put back to
 #: back; with 100 us none of 64, the burst taking 0.65 ms).
 DROP_WAIT_US = 100
+#: Open timeout [ms] with datagrams: a udp/ handshake that lost a datagram is dialled again
+#: after it (every link of such a run is an explicit dial with retries, never by gossip).
+DATAGRAM_OPEN_MS = 2_000
+#: Link lease [ms] with datagrams (Zenoh's default). A udp/ handshake whose last datagram is
+#: lost leaves the listener a link the dialler never had, and with max_links = 2 every new
+#: dial is refused until the lease closes it: with LEASE_MS runs at 10 and 30 % loss took 62
+#: to 129 s to start, or never did (docs/network.md).
+DATAGRAM_LEASE_MS = 10_000
 #: Batches a link's real-time priority queue holds (Zenoh's default is 2, its maximum 16): a
 #: burst of up to 16 express messages goes out without waiting.
 REAL_TIME_QUEUE = 16
@@ -342,7 +350,8 @@ def _close_forgotten_buses() -> None:
 
 
 def session_config(listen: list[str] | None = None, connect: list[str] | None = None,
-                   extra: dict[str, Any] | None = None) -> zenoh.Config:
+                   extra: dict[str, Any] | None = None, datagrams: bool = False
+                   ) -> zenoh.Config:
     """The Zenoh config of a ZenohBus (its arguments, see there) before the session opens."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps("peer"))
@@ -365,6 +374,12 @@ def session_config(listen: list[str] | None = None, connect: list[str] | None = 
     conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
                       json.dumps(DROP_WAIT_US))
     conf.insert_json5("transport/link/tx/queue/size/real_time", json.dumps(REAL_TIME_QUEUE))
+    if datagrams:  # a udp/ link beside each tcp/ one, for the best-effort data
+        conf.insert_json5("transport/unicast/max_links", json.dumps(2))
+        conf.insert_json5("transport/unicast/open_timeout", json.dumps(DATAGRAM_OPEN_MS))
+        conf.insert_json5("transport/unicast/accept_timeout", json.dumps(DATAGRAM_OPEN_MS))
+        conf.insert_json5("transport/link/tx/lease", json.dumps(DATAGRAM_LEASE_MS))
+        conf.insert_json5("adminspace/enabled", json.dumps(True))  # for links_up()
     for key, value in (extra or {}).items():
         conf.insert_json5(key, json.dumps(value))
     return conf
@@ -376,15 +391,20 @@ class ZenohBus(Bus):
     ``listen``: endpoints to listen on (default ``["tcp/127.0.0.1:0"]``, fine for every process
     but the hub); ``connect``: endpoints to connect to (the hub's); ``extra``: further config
     entries, key path -> JSON-able value (e.g. ``{"transport/auth/usrpwd/user": "a"}`` or TLS
-    under ``transport/link/tls``), applied last so they may override the defaults."""
+    under ``transport/link/tls``), applied last so they may override the defaults.
+    ``datagrams``: a ``udp/`` link beside ``tcp/`` (:meth:`publisher`, :meth:`links_up`)."""
 
     def __init__(
         self,
         listen: list[str] | None = None,
         connect: list[str] | None = None,
         extra: dict[str, Any] | None = None,
+        datagrams: bool = False,
     ) -> None:
-        conf = session_config(listen, connect, extra)
+        conf = session_config(listen, connect, extra, datagrams)
+        self.datagrams = datagrams
+        self._connect = list(connect or [])
+        self._links_up = False
         self._lock = threading.Lock()
         # (key, congestion control) -> the publisher, its put
         self._publishers: dict[tuple[str, int], Any] = {}
@@ -408,18 +428,22 @@ class ZenohBus(Bus):
         message (CongestionControl.BLOCK), unless ``key`` was named in drop_when_congested()
         and ``block`` is False. (A dropping publisher drops what a link cannot take within
         DROP_WAIT_US: the wiring's probes, which must arrive, use ``block``, a publisher of
-        its own on the same key.)"""
+        its own on the same key.) With ``datagrams`` a dropping publisher is best effort too:
+        Zenoh sends it over the peer's ``udp/`` link, where a lost packet is a lost message."""
         with self._lock:
             self._check_open()
             control = zenoh.CongestionControl.BLOCK if block else self.congestion_control(key)
             at = (key, int(control))  # (CongestionControl is not hashable)
             put = self._puts.get(at)
             if put is None:
+                dropping = control == zenoh.CongestionControl.DROP
                 pub = self.session.declare_publisher(
                     key,
                     express=True,
                     congestion_control=control,
                     priority=zenoh.Priority.REAL_TIME,
+                    reliability=(zenoh.Reliability.BEST_EFFORT if self.datagrams and dropping
+                                 else zenoh.Reliability.RELIABLE),
                 )
                 self._publishers[at] = pub
                 put = self._puts[at] = pub.put  # the bound method: no extra Python frame
@@ -491,6 +515,24 @@ class ZenohBus(Bus):
                 key_expr, zenoh.handlers.FifoChannel(LIVELINESS_SLOTS), history=True)
             self._start_pump(sub, _pump_liveliness, box, key_expr)
         return box
+
+    def links_up(self) -> bool:
+        """With ``datagrams``: whether every ``udp/`` endpoint it dials is a link's far end
+        (Zenoh's admin space); until then best-effort data to that peer goes over tcp/."""
+        if not self.datagrams or self._links_up:
+            return True
+        wanted = {ep.split("#")[0] for ep in self._connect if ep.startswith("udp/")}
+        links = set()
+        for reply in self.session.get(f"@/{self.zid}/peer", timeout=1.0):
+            if reply.ok is None:
+                continue
+            try:
+                info = json.loads(reply.ok.payload.to_bytes())
+                links |= {link["dst"] for s in info["sessions"] for link in s["links"]}
+            except (ValueError, KeyError, TypeError):
+                continue  # not Zenoh's listing as this bus knows it: the links not seen
+        self._links_up = wanted <= links
+        return self._links_up
 
     def _start_pump(self, sub: Any, pump: Callable[[Any, Callable[[Any], None]], None],
                     box: ZenohInbox, expr: str) -> None:

@@ -286,7 +286,8 @@ class Node:
         -> put function of this process's data keys; ``expect``: the concrete keys it must
         hear a probe on. The control key counts too: the coordinator probes it. ``alive``:
         liveliness tokens it must have seen (watched into ``data``) before it reports wired,
-        for a process that must see those processes go, however soon after the start.
+        for a process that must see those processes go, however soon after the start. And
+        the bus's data links must be up (Bus.links_up: a udp/ link beside a tcp/ one).
 
         ``timeout`` bounds a wait for a coordinator that is not there: it counts from the
         start of the wiring or from the coordinator's last probe on the control key, and a
@@ -311,13 +312,15 @@ class Node:
                     why = f"never heard a probe on {sorted(expect - heard)}"
                 elif alive - seen:
                     why = f"never saw {sorted(alive - seen)}"
+                elif not self.bus.links_up():
+                    why = "its udp/ links to its data peers never came up"
                 else:
                     why = f"heard every key, but no start came and no probe for {timeout:g} s"
                 raise TimeoutError(f"not wired after {now - began:.0f} s; {why}")
             if now >= next_probe:
                 for put in publish.values():
                     put(probe)
-                if heard >= expect and seen >= alive:
+                if heard >= expect and seen >= alive and self.bus.links_up():
                     for node in (self, *members):
                         node.report("wired")
                 next_probe = now + probe_period(now - began, self.agents)

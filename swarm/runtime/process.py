@@ -251,7 +251,8 @@ def run_process(hosting: Hosting, args: RoleArgs, cfg: dict | None = None) -> in
         listen = args.listen or config["transport"]["listen"] or [security.loopback(config)]
         connect = args.connect or config["transport"]["connect"]
         with ZenohBus(listen=listen, connect=connect,
-                      extra=security.zenoh_settings(config, args.role, args.ident)) as bus:
+                      extra=security.zenoh_settings(config, args.role, args.ident),
+                      datagrams=config_mod.datagrams(config)) as bus:
             node = Node(bus, args.run_id, args.role, args.ident, config)
             ctx = Context(args, config, Scenario.from_config(config), bus, node)
             role, publish, expect, alive = hosting.open(ctx)

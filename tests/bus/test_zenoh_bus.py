@@ -362,3 +362,44 @@ def test_a_burst_of_probes_on_dropping_keys_all_arrive(hub_port: int) -> None:
         got = [box.get(timeout=WAIT) for _ in range(400)]
         assert None not in got
         assert sorted(k for k, _ in got) == sorted([f"swarm/b/{i}" for i in range(40)] * 10)
+
+
+def test_datagrams_send_the_dropping_data_best_effort_over_a_udp_link(hub_port: int) -> None:
+    """network.protocol = 'udp': a dropping publisher is best effort, a blocking one (the
+    probes, the control plane) reliable; links_up() holds once the udp/ endpoint the session
+    dials is one of its links (Zenoh's admin space), and a bus without datagrams has nothing
+    to wait for."""
+    import zenoh
+
+    from swarm.bus.zenoh_bus import DATAGRAM_LEASE_MS, session_config
+
+    both = [f"tcp/127.0.0.1:{hub_port}", f"udp/127.0.0.1:{hub_port}"]
+    with ZenohBus(listen=both, datagrams=True) as hub, \
+            ZenohBus(connect=[both[0] + "#exit_on_failure=true", both[1]],
+                     datagrams=True) as peer:
+        peer.drop_when_congested(["swarm/r/agent/*/cmd"])
+        peer.publisher("swarm/r/agent/3/cmd")
+        peer.publisher("swarm/r/agent/3/cmd", block=True)
+        peer.publisher("swarm/r/ctl")
+        kinds = {(key, str(pub.reliability)) for (key, _), pub in peer._publishers.items()}
+        best, reliable = str(zenoh.Reliability.BEST_EFFORT), str(zenoh.Reliability.RELIABLE)
+        assert kinds == {("swarm/r/agent/3/cmd", best), ("swarm/r/agent/3/cmd", reliable),
+                         ("swarm/r/ctl", reliable)}
+        end = time.monotonic() + WAIT
+        while not peer.links_up():  # the udp/ link's handshake, after the tcp/ one
+            assert time.monotonic() < end, "the udp/ link never came up"
+            time.sleep(0.02)  # (polling Zenoh's admin space, which has no event for it)
+        assert hub.links_up()  # it dials nothing
+        box = hub.inbox(["swarm/r/agent/3/cmd"])
+        probe_until_received(peer.publisher("swarm/r/agent/3/cmd"), box, "swarm/r/agent/3/cmd")
+    with ZenohBus(connect=[f"udp/127.0.0.1:{free_port()}"], datagrams=True) as alone:
+        assert not alone.links_up()  # nobody listens there
+    with ZenohBus() as plain:
+        assert plain.links_up()
+        plain.drop_when_congested(["swarm/r/x"])
+        plain.publisher("swarm/r/x")
+        (pub,) = plain._publishers.values()
+        assert str(pub.reliability) == reliable  # dropping, but no datagrams: over tcp/
+    conf = session_config(datagrams=True)
+    assert conf.get_json("transport/unicast/max_links") == "2"
+    assert conf.get_json("transport/link/tx/lease") == str(DATAGRAM_LEASE_MS)

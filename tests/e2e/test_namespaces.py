@@ -190,6 +190,42 @@ def test_realtime_over_a_lossy_kernel_link_shows_in_the_arrival_ages(tmp_path) -
             or lossy["missing_fraction"] > clean["missing_fraction"] + 0.02), (clean, lossy)
 
 
+def test_realtime_over_udp_carries_the_data_as_datagrams_that_loss_loses(tmp_path) -> None:
+    """network.protocol = 'udp': the measurements and commands cross the bridge as UDP (its
+    counters), so 10 % kernel loss on agent 3's link loses about that share of its
+    measurements instead of delaying them, and agent 1 on a clean link loses next to none."""
+    _needs_namespaces()
+    sets = ["run.duration=1.5", "run.mode=realtime", "network.namespaces=true",
+            "network.protocol=udp", "agents[2].network.loss=0.1"]
+    outcome = engines.get("processes").run(config.load(PAPER, sets), tmp_path / "udp")
+    assert outcome.code == 0, outcome.summary.get("failure")
+    summary = outcome.summary
+    ticks = summary["ticks"]
+    for ident in ("1", "3"):
+        packets = summary["network"]["agents"][ident]["packets"]
+        # one measurement to the agent and one command from it a control step, as datagrams
+        assert packets["to_agent_udp"] > 0.8 * ticks and packets["from_agent_udp"] > 0.8 * ticks
+        assert packets["to_agent_udp"] > 0.5 * packets["to_agent"], packets
+    lossy = summary["links"]["sense"]["3"]["arrival"]
+    clean = summary["links"]["sense"]["1"]["arrival"]
+    assert 0.04 < lossy["missing_fraction"] < 0.25, lossy
+    assert lossy["missing_fraction"] > clean["missing_fraction"] + 0.03, (clean, lossy)
+    refused = run_main(["up", PAPER, "--set", "network.namespaces=true", "--set",
+                        "network.protocol=udp", "--out", tmp_path / "lockstep"])
+    one_line(refused, 2, "network.protocol: 'udp' needs run.mode = 'realtime'")
+    refused = run_main(["up", PAPER, *(x for kv in ("run.mode=realtime",
+                                                    "network.namespaces=true",
+                                                    "network.protocol=udp",
+                                                    "transport.topology=mesh")
+                                       for x in ("--set", kv)), "--out", tmp_path / "mesh"])
+    one_line(refused, 2, "network.protocol = 'udp' dials every udp/ link after its tcp/ one")
+    refused = run_main(["calibrate", PAPER, "--out", tmp_path / "x.toml", *(
+        x for kv in ("run.mode=realtime", "network.namespaces=true", "network.protocol=udp")
+        for x in ("--set", kv))])
+    one_line(refused, 2, "swarm calibrate fits the reliable model of links over TCP")
+    assert not any((tmp_path / d).exists() for d in ("lockstep", "mesh"))
+
+
 def test_calibrate_measures_the_kernel_links_and_writes_a_loadable_fragment(tmp_path) -> None:
     """swarm calibrate: what it writes is [links.*] tables of the reliable model that a
     config takes as they are (the benchmark, not this test, compares their ages)."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -207,3 +208,21 @@ def test_a_kernel_impairment_without_namespaces_is_a_config_error() -> None:
         with pytest.raises(config_mod.ConfigError, match="a kernel impairment needs "
                                                          "network.namespaces = true"):
             config_mod.load(ROOT / "configs" / "paper.toml", sets)
+
+
+@pytest.mark.parametrize("sets, needs", [
+    ([], "network.namespaces = true"),
+    (["network.namespaces=true"], "run.mode = 'realtime'"),
+    (["network.namespaces=true", "run.mode=realtime", "transport.tls.ca='ca.pem'",
+      "transport.tls.cert='c.pem'", "transport.tls.key='k.pem'"], "no [transport.tls]"),
+])
+def test_udp_is_refused_where_it_cannot_carry_the_run(sets: list[str], needs: str) -> None:
+    """network.protocol = 'udp' runs a realtime run's data across the run's namespaces,
+    unencrypted: anything else is one config error naming what it needs."""
+    with pytest.raises(config_mod.ConfigError, match=re.escape(f"'udp' needs {needs}")):
+        config_mod.load(ROOT / "configs" / "paper.toml", ["network.protocol=udp", *sets])
+    assert not config_mod.datagrams(config_mod.load(ROOT / "configs" / "paper.toml"))
+    cfg = config_mod.load(ROOT / "configs" / "paper.toml", ["network.protocol=udp",
+                                                            "network.namespaces=true",
+                                                            "run.mode=realtime"])
+    assert config_mod.datagrams(cfg)

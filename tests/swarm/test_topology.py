@@ -98,6 +98,37 @@ def test_sparse_plan_gives_each_process_its_port_and_whom_to_dial(proto: str) ->
     assert plan.connect[("recorder", 0)] == [*hub, at[("world", 0)]]
 
 
+def test_datagrams_give_data_processes_a_udp_link_dialled_after_the_tcp_one() -> None:
+    """network.protocol = 'udp': the world and the agents listen on udp/ too (same port, their
+    own namespace's address); an agent dials each data peer's tcp/ first and waits for it
+    (TCP_FIRST), then its udp/; the monitor and recorder carry no data: tcp/ only."""
+    hosts = {("world", 0): "10.9.0.2", ("monitor", 0): "10.9.0.2", ("recorder", 0): "10.9.0.2",
+             **{("agent", i): f"10.9.0.{10 + i}" for i in (1, 2, 3)}}
+    hub = ["tcp/10.9.0.1:7447"]
+    plan = topology.plan("sparse", NAMES, hub, ["tcp/127.0.0.1:0"], [-1, 0, 1],
+                         communicated=True, host_of=hosts.__getitem__, datagrams=True)
+    port = {n: plan.listen[n][0].rsplit(":", 1)[1] for n in NAMES}
+    for n in NAMES:
+        tcp = f"tcp/{hosts[n]}:{port[n]}"
+        udp = [f"udp/{hosts[n]}:{port[n]}"] if n[0] in ("world", "agent") else []
+        assert plan.listen[n] == [tcp, *udp]
+    retry = topology.RETRY
+    hub_ = [hub[0] + retry]  # dialled again after a lost handshake
+    tcp = {n: f"tcp/{hosts[n]}:{port[n]}" for n in NAMES}
+    udp = {n: f"udp/{hosts[n]}:{port[n]}" for n in NAMES}
+    world, a2 = ("world", 0), ("agent", 2)
+    assert plan.connect[("agent", 3)] == [*hub_, tcp[world] + retry + topology.TCP_FIRST,
+                                          tcp[a2] + retry + topology.TCP_FIRST,
+                                          udp[world] + retry, udp[a2] + retry]
+    assert plan.connect[world] == hub_
+    assert plan.connect[("monitor", 0)] == [*hub_, tcp[world] + retry,
+                                            *(tcp[("agent", i)] + retry for i in (1, 2, 3))]
+    for shape, host_of in (("mesh", hosts.__getitem__), ("sparse", None)):
+        with pytest.raises(ValueError, match="datagrams need the sparse topology"):
+            topology.plan(shape, NAMES, hub, ["tcp/10.9.0.1:0"], [-1, 0, 1], True,
+                          host_of=host_of, datagrams=True)
+
+
 def test_sparse_ports_are_distinct_and_not_the_hubs() -> None:
     names = [("agent", i) for i in range(1, 201)]
     hub = free_port()

@@ -214,6 +214,10 @@ def calibrate(
     if not cfg["network"]["namespaces"]:
         fail(f"{clip_path(config)}: swarm calibrate measures the kernel links of [network]: "
              f"expected network.namespaces = true (--set network.namespaces=true)")
+    if cfg["network"]["protocol"] != "tcp":
+        fail(f"{clip_path(config)}: swarm calibrate fits the reliable model of links over "
+             f"TCP (over UDP a lost packet is a lost message: the lossy model, dropout = "
+             f"network.loss): expected network.protocol = 'tcp'")
     if not 0.5 <= duration <= 3600:
         fail(f"--duration {clip(str(duration))}: expected seconds from 0.5 to 3600")
     if out.exists() and not force:

@@ -101,6 +101,10 @@ class Processes(Engine):
         problem = netns.problem(cfg)
         if problem:
             raise Refused(problem)
+        if config_mod.datagrams(cfg) and cfg["transport"]["topology"] == "mesh":
+            raise Refused("network.protocol = 'udp' dials every udp/ link after its tcp/ one, "
+                          "which the mesh's gossip does not: expected transport.topology "
+                          "'auto' or 'sparse'")
 
     def _run(self, cfg: dict, out: Path, options: RunOptions) -> Outcome:
         from swarm.engines.processes import supervisor

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from swarm.errors import first_divergence
+from swarm import config as config_mod
 from swarm import law as user_law
 from swarm.wire import keys
 from swarm.bus import security
@@ -197,7 +198,8 @@ def _plan(cfg: dict, out: Path, run_id: str | None, listen: list[str] | None,
                               child_listen(hub, cfg["transport"]["listen"]),
                               [int(p) for p in scenario.parent],
                               cfg["controller"]["nominal"] == "communicated",
-                              host_of=net.host if net is not None else None)
+                              host_of=net.host if net is not None else None,
+                              datagrams=config_mod.datagrams(cfg))
     r = _Run(cfg=cfg, out=out, scenario=scenario, run_id=run_id, hub=hub,
              dial=[ep for ep in (connect or []) if ep not in hub], external=external,
              events=events, journal=journal, roles=roles, common=common, endpoints=endpoints,
@@ -236,7 +238,8 @@ def _session(r: _Run) -> None:
     however the run ended (its end, an interrupt, a failure)."""
     hub_cfg = {**r.cfg, "transport": {**r.cfg["transport"], "topology": r.stats["topology"]}}
     with ZenohBus(listen=r.hub, connect=r.dial,
-                  extra=security.zenoh_settings(hub_cfg, "supervisor", 0)) as bus:
+                  extra=security.zenoh_settings(hub_cfg, "supervisor", 0),
+                  datagrams=config_mod.datagrams(r.cfg)) as bus:
         bus.token(keys.alive(r.run_id, "supervisor", 0))
         reports = bus.inbox([keys.report(r.run_id, "*", "*")])
         bus.watch(keys.alive(r.run_id, "*", "*"), reports)

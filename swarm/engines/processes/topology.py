@@ -45,6 +45,12 @@ Name = tuple[str, int]  # (role, id): ("world", 0), ("agent", 3), ...
 RETRY = "#retry_period_init_ms=20;retry_period_max_ms=200"
 
 
+#: With datagrams, an agent's dial of a data peer's tcp/ endpoint: awaited (retried until it
+#: links) before the next endpoint is dialed. Zenoh sends what it has over whichever link a
+#: peer has, reliable or not, so a udp/ link that came up first would carry the declarations
+#: (subscribers, liveliness tokens) as datagrams, and a lost one would never be sent again.
+TCP_FIRST = ";exit_on_failure=true"
+
 #: Ports picked by a supervisor are kept from every other supervisor on this machine for this
 #: long: its children bind them within their start-up.
 RESERVE_S = 300.0
@@ -238,14 +244,25 @@ class Plan:
         return out
 
 
+#: The processes that send and receive a realtime run's data (measurements, commands,
+#: neighbour inputs): with datagrams, each listens on a udp/ endpoint too.
+DATA_ROLES = ("world", "agent")
+
+
 def plan(topology: str, names: list[Name], hub_links: list[str], child_listen: list[str],
          parents: list[int], communicated: bool,
-         host_of: Callable[[Name], str] | None = None) -> Plan:
+         host_of: Callable[[Name], str] | None = None, datagrams: bool = False) -> Plan:
     """Endpoints for the processes ``names``. Everyone dials ``hub_links``. In the mesh each
     listens on ``child_listen`` (ephemeral ports); sparse, each listens on a port picked now
     on the address of ``child_listen[0]`` and dials what :func:`dials` says. ``host_of``:
-    each process's own address instead (network namespaces: one address per namespace)."""
+    each process's own address instead (network namespaces: one address per namespace).
+    ``datagrams`` (network.protocol = 'udp'; sparse, with ``host_of``): the world and every
+    agent also listen on ``udp/`` at the same port as on TCP (their namespaces' own
+    addresses), and an agent dials the ``udp/`` of each data peer it dials, after its
+    ``tcp/``: see :data:`TCP_FIRST`."""
     proto, host, _ = split_endpoint(child_listen[0])
+    if datagrams and (topology != "sparse" or host_of is None):
+        raise ValueError("datagrams need the sparse topology and each process's own address")
     if topology == "mesh":
         if host_of is not None:
             return Plan({n: [f"{proto}/{host_of(n)}:0"] for n in names},
@@ -256,6 +273,22 @@ def plan(topology: str, names: list[Name], hub_links: list[str], child_listen: l
     ports = dict(zip(names, reserve_ports(host.strip("[]"), len(names), taken)))
     mine = {n: f"{proto}/{host_of(n) if host_of else host}:{ports[n]}" for n in names}
     graph = dials(parents, communicated)
-    return Plan({n: [mine[n]] for n in names},
-                {n: [*hub_links, *(mine[m] + RETRY for m in graph.get(n, []) if m in mine)]
-                 for n in names})
+    listen = {n: [mine[n]] for n in names}
+    connect = {n: [*hub_links, *(mine[m] + RETRY for m in graph.get(n, []) if m in mine)]
+               for n in names}
+    if datagrams:
+        # a link that loses its handshake is dialled again after the short open timeout of
+        # a session with datagrams (DATAGRAM_OPEN_MS), the hub's too
+        hub_links = [ep if "#" in ep else ep + RETRY for ep in hub_links]
+        for n in names:
+            if n[0] in DATA_ROLES:
+                listen[n].append(f"udp/{host_of(n)}:{ports[n]}")
+            connect[n] = [*hub_links, *connect[n][len(hub_links):]]
+        for n in names:
+            if n[0] != "agent":
+                continue
+            peers = [m for m in graph.get(n, []) if m in mine and m[0] in DATA_ROLES]
+            connect[n] = [*hub_links, *(mine[m] + RETRY + TCP_FIRST for m in peers),
+                          *(f"udp/{host_of(m)}:{ports[m]}{RETRY}" for m in peers),
+                          *(mine[m] + RETRY for m in graph[n] if m in mine and m not in peers)]
+    return Plan(listen, connect)
