@@ -1,7 +1,7 @@
 """The emulated link models against the real kernel stack, run by hand (root, Linux; not in CI):
 
     python benchmarks/bench_network_models.py [--loss 0 1 5 10 20] [--duration 5]
-                                              [--out benchmarks/results/network-models]
+                                              [--protocol tcp|udp] [--out DIR]
 
 For each kernel loss (percent, each direction of every agent's link), the paper's scenario in
 realtime:
@@ -14,7 +14,13 @@ realtime:
 3. **reliable**: the reliable model swarm calibrate fits to run 1 (swarm.apps.calibrate.fit).
 
 and the run's min d_i for each. Prints a table, writes results.json and a figure (per class,
-the ages' p50 and p99 against the loss) in --out.
+the ages' p50 and p99 against the loss) in --out (default benchmarks/results/network-models,
+or network-models-udp).
+
+With ``--protocol udp`` the real runs carry their data as datagrams (network.protocol), which
+the lossy model describes: it is the only model compared (swarm calibrate fits TCP's). A real
+command is missing when its datagram was lost and also when the measurement that prompts it
+was, so its missing share compounds the two links' losses; the model's is its own link's.
 """
 
 from __future__ import annotations
@@ -102,8 +108,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--loss", type=float, nargs="+", default=[0, 1, 5, 10, 20])
     ap.add_argument("--duration", type=float, default=5.0)
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/network-models")
+    ap.add_argument("--protocol", choices=("tcp", "udp"), default="tcp")
+    ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
+    udp = args.protocol == "udp"
+    if args.out is None:
+        args.out = ROOT / "benchmarks/results" / ("network-models-udp" if udp
+                                                  else "network-models")
     args.out.mkdir(parents=True, exist_ok=True)
     paper = config.load(ROOT / "configs" / "paper.toml")
     n = int(args.duration / paper["run"]["control_dt"])
@@ -112,10 +123,11 @@ def main() -> None:
         for pct in args.loss:
             loss = pct / 100
             real_cfg = config.load(ROOT / "configs" / "paper.toml",
-                                   ["network.namespaces=true", f"network.loss={loss}"])
+                                   ["run.mode=realtime", "network.namespaces=true",
+                                    f"network.loss={loss}", f"network.protocol={args.protocol}"])
             real = realtime(real_cfg, args.duration, Path(tmp) / f"real-{pct}")
             measured = real_ages(real)
-            fitted = calibrate.fit(real_cfg, real)
+            fitted = {} if udp else calibrate.fit(real_cfg, real)
             lossy_tables = {cls: {"model": "lossy", "latency": round(measured[cls]["p50"], 4),
                                   "dropout": loss} for cls in CLASSES}
             reliable_tables = {cls: {k: fitted[cls][k] for k in ("model", "latency",
@@ -123,22 +135,25 @@ def main() -> None:
                                for cls in CLASSES if cls in fitted}
             row = {"loss": pct, "real": {"ages": measured, "min_d": min_d(real),
                                          "late": real.get("late_ticks_fraction")}}
-            for name, tables in (("lossy", lossy_tables), ("reliable", reliable_tables)):
+            models = [("lossy", lossy_tables)] + ([] if udp else [("reliable", reliable_tables)])
+            for name, tables in models:
                 s = realtime(emulated(paper, tables), args.duration, Path(tmp) / f"{name}-{pct}")
                 row[name] = {"ages": {cls: model_ages(t, paper, n) for cls, t in tables.items()},
                              "tables": tables, "min_d": min_d(s),
                              "late": s.get("late_ticks_fraction")}
-            row["reliable"]["within_30"] = within_30(measured, row["reliable"]["ages"],
-                                                     paper["run"]["dt"])
+            best = "lossy" if udp else "reliable"
+            row[best]["within_30"] = within_30(measured, row[best]["ages"], paper["run"]["dt"])
             rows.append(row)
             _print(row)
     (args.out / "results.json").write_text(json.dumps(rows, indent=2))
-    _figure(rows, args.out / "network-models.png")
+    _figure(rows, args.out / "network-models.png", args.protocol)
     print(f"results: {args.out / 'results.json'}  figure: {args.out / 'network-models.png'}")
 
 
 def _print(row: dict) -> None:
     for name in ("real", "lossy", "reliable"):
+        if name not in row:
+            continue
         r = row[name]
         ages = "  ".join(f"{cls} p50 {a['p50'] * 1e3:7.2f} ms p99 {a['p99'] * 1e3:7.2f} ms "
                          f"missing {100 * a['missing']:4.1f} %" for cls, a in r["ages"].items())
@@ -149,17 +164,30 @@ def _print(row: dict) -> None:
               flush=True)
 
 
-def _figure(rows: list[dict], path: Path) -> None:
+def _figure(rows: list[dict], path: Path, protocol: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(CLASSES), figsize=(10, 4), sharey=True)
+    fig, axes = plt.subplots(1, len(CLASSES) + 1, figsize=(14, 4))
     losses = [r["loss"] for r in rows]
     styles = {"real": ("k", "o"), "lossy": ("tab:blue", "s"), "reliable": ("tab:red", "^")}
+    for name, (color, marker) in styles.items():
+        for cls, line in zip(CLASSES, ("-", ":")):
+            if name in rows[0]:
+                axes[-1].plot(losses, [100 * r[name]["ages"].get(cls, {}).get("missing", np.nan)
+                                       for r in rows], line, color=color, marker=marker,
+                              label=f"{name} {cls}")
+    axes[-1].set_title("messages missing")
+    axes[-1].set_xlabel("kernel loss per direction [%]")
+    axes[-1].set_ylabel("missing [%]")
+    axes[-1].grid(True, alpha=0.3)
+    axes[-1].legend(fontsize=8)
     for ax, cls in zip(axes, CLASSES):
         for name, (color, marker) in styles.items():
+            if name not in rows[0]:
+                continue
             for q, line in (("p50", "-"), ("p99", "--")):
                 ys = [max(r[name]["ages"].get(cls, {}).get(q, np.nan) * 1e3, 1e-2)
                       for r in rows]
@@ -170,8 +198,9 @@ def _figure(rows: list[dict], path: Path) -> None:
         ax.set_xlabel("kernel loss per direction [%]")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("age [ms]")
-    axes[-1].legend(fontsize=8, loc="lower right")
-    fig.suptitle("paper scenario, realtime: the real stack (TCP) against the emulated models")
+    axes[-2].legend(fontsize=8, loc="lower right")
+    fig.suptitle(f"paper scenario, realtime: the real stack ({protocol.upper()}) against the "
+                 f"emulated models")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
