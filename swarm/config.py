@@ -186,8 +186,9 @@ SCHEMA = Table({
     # runs across real kernel network stacks (docs/network.md)
     "network": (Table({"namespaces": (boolean, False),
                        # s: TCP's retransmission floor on the run's routes (0: the kernel's,
-                       # 200 ms on Linux), with quick ACKs when set
-                       "rto_min": (number(0.0, strict=False, high=1.0), 0.0),
+                       # 200 ms on Linux), with quick ACKs when set; unset: 0, or
+                       # UDP_RTO_MIN with protocol 'udp'
+                       "rto_min": (number(0.0, strict=False, high=1.0), None),
                        # what carries a realtime run's data: tcp, or udp datagrams (the
                        # control plane stays on tcp)
                        "protocol": (choice("tcp", "udp"), "tcp"),
@@ -265,6 +266,12 @@ def _check_network(cfg: dict) -> None:
                                                    "= true (each agent on a link of its own)")
 
 
+#: s: network.rto_min when unset in a run with protocol 'udp', whose sessions keep Zenoh's
+#: 10 s lease (swarm.bus.zenoh_bus.DATAGRAM_LEASE_MS): at 30 % loss 4 of 10 such runs started
+#: with the kernel's 200 ms floor, 9 of 13 with 2 ms (docs/network.md).
+UDP_RTO_MIN = 0.002
+
+
 def datagrams(cfg: dict) -> bool:
     """Whether a run's data travels as datagrams: network.protocol = 'udp' (docs/network.md)."""
     return cfg["network"]["protocol"] == "udp"
@@ -313,6 +320,8 @@ def validate(raw: Any) -> dict:
                                                       "access control tells processes apart "
                                                       "by the user they sign in as")
     _check_network(cfg)
+    if cfg["network"].get("rto_min") is None:
+        cfg["network"]["rto_min"] = UDP_RTO_MIN if datagrams(cfg) else 0.0
     leader = cfg["leader"]
     for key in LEADER_NEEDS.get(leader["trajectory"], ()):
         if key not in leader:

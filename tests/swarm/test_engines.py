@@ -226,3 +226,9 @@ def test_udp_is_refused_where_it_cannot_carry_the_run(sets: list[str], needs: st
                                                             "network.namespaces=true",
                                                             "run.mode=realtime"])
     assert config_mod.datagrams(cfg)
+    # the control plane's TCP floor: lowered unless set, the kernel's own in a tcp run
+    assert cfg["network"]["rto_min"] == config_mod.UDP_RTO_MIN
+    assert config_mod.load(ROOT / "configs" / "paper.toml")["network"]["rto_min"] == 0.0
+    assert config_mod.load(ROOT / "configs" / "paper.toml", [
+        "network.protocol=udp", "network.namespaces=true", "run.mode=realtime",
+        "network.rto_min=0"])["network"]["rto_min"] == 0.0
