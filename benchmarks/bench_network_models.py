@@ -1,17 +1,20 @@
 """The emulated link models against the real kernel stack, run by hand (root, Linux; not in CI):
 
-    python benchmarks/bench_network_models.py [--loss 0 1 5 10 20] [--duration 5]
+    python benchmarks/bench_network_models.py [--loss 0 1 5 10 20] [--duration 5] [--runs 3]
                                               [--protocol tcp|udp] [--out DIR]
 
 For each kernel loss (percent, each direction of every agent's link), the paper's scenario in
 realtime:
 
 1. **real**: across network namespaces (network.namespaces = true, network.loss), the emulated
-   links perfect: each class's ages on arrival and missing messages, as measured;
+   links perfect: each class's ages on arrival and missing messages, as measured, the median
+   of --runs runs (each run's are kept, as ``runs``: one run moves by more than 30 %);
 2. **lossy**: the emulated lossy model (latency = the real run's median age, dropout = the
-   loss), without namespaces: its ages and losses from its schedule (LinkModel, the same
-   fates the receivers apply);
-3. **reliable**: the reliable model swarm calibrate fits to run 1 (swarm.apps.calibrate.fit).
+   loss), without namespaces: its ages and losses from its schedule, the fates its receivers
+   apply (calibrate.model_ages: the median over calibrate.STREAMS seeds, about as many as
+   the real runs' agents times runs);
+3. **reliable**: the reliable model swarm calibrate fits to those runs
+   (swarm.apps.calibrate.fit).
 
 and the run's min d_i for each. Prints a table, writes results.json and a figure (per class,
 the ages' p50 and p99 against the loss) in --out (default benchmarks/results/network-models,
@@ -39,7 +42,6 @@ sys.path.insert(0, str(ROOT))
 
 from swarm import config, engines  # noqa: E402
 from swarm.apps import calibrate  # noqa: E402
-from swarm.wire.links import LinkModel, link_rng  # noqa: E402
 
 CLASSES = ("sense", "command")
 
@@ -53,30 +55,22 @@ def realtime(cfg: dict, duration: float, out: Path) -> dict:
     return outcome.summary
 
 
-def real_ages(summary: dict) -> dict:
-    """Per class: the agents' median p50, p99 of the ages on arrival, and missing fraction."""
+def real_ages(summaries: list[dict]) -> dict:
+    """Per class: the runs' median of the agents' median p50 and p99 of the ages on arrival
+    (calibrate.measured_ages) and of their missing fraction; ``runs``: each run's."""
     out = {}
     for cls in CLASSES:
-        arrivals = [s["arrival"] for s in summary["links"][cls].values()
-                    if s.get("arrival", {}).get("age_s")]
-        out[cls] = {"p50": float(np.median([a["age_s"]["p50"] for a in arrivals])),
-                    "p99": float(np.median([a["age_s"]["p99"] for a in arrivals])),
-                    "missing": float(np.median([a["missing_fraction"] for a in arrivals]))}
+        runs = []
+        for summary in summaries:
+            arrivals = [s["arrival"] for s in summary["links"][cls].values()
+                        if s.get("arrival", {}).get("age_s")]
+            ages = calibrate.measured_ages(summary, cls)
+            runs.append({"p50": ages["p50"], "p99": ages["p99"],
+                         "missing": float(np.median([a["missing_fraction"]
+                                                     for a in arrivals]))})
+        out[cls] = {q: float(np.median([r[q] for r in runs])) for q in ("p50", "p99", "missing")}
+        out[cls]["runs"] = runs
     return out
-
-
-def model_ages(table: dict, cfg: dict, n: int) -> dict:
-    """A link model's ages [s] and lost fraction over its first n messages (its schedule)."""
-    dt = cfg["run"]["dt"]
-    period = max(1, round(cfg["run"]["control_dt"] / dt))
-    params = {"latency": table["latency"], "jitter": 0.0, "jitter_dist": "uniform",
-              "dropout": table["dropout"], "model": table.get("model", "lossy"),
-              "rto": table.get("rto", 0.2), "fast_share": table.get("fast_share", 0.0),
-              "fast_retransmit": table.get("fast_retransmit", 0.001)}
-    fates = LinkModel(params, dt, link_rng(cfg["run"]["seed"], "sense", 2), period).schedule(n)
-    ages = fates[fates >= 0] * dt
-    return {"p50": float(np.percentile(ages, 50)), "p99": float(np.percentile(ages, 99)),
-            "missing": float(np.mean(fates < 0))}
 
 
 def emulated(cfg: dict, tables: dict) -> dict:
@@ -108,6 +102,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--loss", type=float, nargs="+", default=[0, 1, 5, 10, 20])
     ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--runs", type=int, default=3, help="real runs per loss (median taken)")
     ap.add_argument("--protocol", choices=("tcp", "udp"), default="tcp")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
@@ -118,6 +113,8 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     paper = config.load(ROOT / "configs" / "paper.toml")
     n = int(args.duration / paper["run"]["control_dt"])
+    dt = paper["run"]["dt"]
+    period = max(1, round(paper["run"]["control_dt"] / dt))
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-network-models-") as tmp:
         for pct in args.loss:
@@ -125,20 +122,25 @@ def main() -> None:
             real_cfg = config.load(ROOT / "configs" / "paper.toml",
                                    ["run.mode=realtime", "network.namespaces=true",
                                     f"network.loss={loss}", f"network.protocol={args.protocol}"])
-            real = realtime(real_cfg, args.duration, Path(tmp) / f"real-{pct}")
-            measured = real_ages(real)
-            fitted = {} if udp else calibrate.fit(real_cfg, real)
+            reals = [realtime(real_cfg, args.duration, Path(tmp) / f"real-{pct}-{k}")
+                     for k in range(args.runs)]
+            measured = real_ages(reals)
+            fitted = {} if udp else calibrate.fit(real_cfg, reals)
             lossy_tables = {cls: {"model": "lossy", "latency": round(measured[cls]["p50"], 4),
                                   "dropout": loss} for cls in CLASSES}
             reliable_tables = {cls: {k: fitted[cls][k] for k in ("model", "latency",
                                                                 "dropout", *RELIABLE)}
                                for cls in CLASSES if cls in fitted}
-            row = {"loss": pct, "real": {"ages": measured, "min_d": min_d(real),
-                                         "late": real.get("late_ticks_fraction")}}
+            row = {"loss": pct, "real": {"ages": measured,
+                                         "min_d": float(np.median([min_d(r) for r in reals])),
+                                         "min_d_runs": [min_d(r) for r in reals],
+                                         "late": float(np.median([r.get("late_ticks_fraction")
+                                                                  or 0.0 for r in reals]))}}
             models = [("lossy", lossy_tables)] + ([] if udp else [("reliable", reliable_tables)])
             for name, tables in models:
                 s = realtime(emulated(paper, tables), args.duration, Path(tmp) / f"{name}-{pct}")
-                row[name] = {"ages": {cls: model_ages(t, paper, n) for cls, t in tables.items()},
+                row[name] = {"ages": {cls: calibrate.model_ages(t, dt, period, n)
+                                      for cls, t in tables.items()},
                              "tables": tables, "min_d": min_d(s),
                              "late": s.get("late_ticks_fraction")}
             best = "lossy" if udp else "reliable"
@@ -150,13 +152,18 @@ def main() -> None:
     print(f"results: {args.out / 'results.json'}  figure: {args.out / 'network-models.png'}")
 
 
+def _p99s(runs: list[dict]) -> str:
+    return ", ".join(f"{run['p99'] * 1e3:.1f}" for run in runs)
+
+
 def _print(row: dict) -> None:
     for name in ("real", "lossy", "reliable"):
         if name not in row:
             continue
         r = row[name]
         ages = "  ".join(f"{cls} p50 {a['p50'] * 1e3:7.2f} ms p99 {a['p99'] * 1e3:7.2f} ms "
-                         f"missing {100 * a['missing']:4.1f} %" for cls, a in r["ages"].items())
+                         + (f"(runs {_p99s(a['runs'])}) " if "runs" in a else "")
+                         + f"missing {100 * a['missing']:4.1f} %" for cls, a in r["ages"].items())
         late = "" if r["late"] is None else f"  late {100 * r['late']:.1f} %"
         near = "".join(f"  {cls} {q} {'within' if ok else 'not within'} 30 %"
                        for cls, qs in r.get("within_30", {}).items() for q, ok in qs.items())
@@ -192,7 +199,11 @@ def _figure(rows: list[dict], path: Path, protocol: str) -> None:
                 ys = [max(r[name]["ages"].get(cls, {}).get(q, np.nan) * 1e3, 1e-2)
                       for r in rows]
                 ax.plot(losses, ys, line, color=color, marker=marker,
-                        label=f"{name} {q}")
+                        label=f"{name} {q}" + (" (median of runs)" if name == "real" else ""))
+                for r in rows:  # each real run's, around the median
+                    for run in r[name]["ages"].get(cls, {}).get("runs", []):
+                        ax.plot(r["loss"], max(run[q] * 1e3, 1e-2), ".", color=color,
+                                alpha=0.4)
         ax.set_yscale("log")
         ax.set_title(f"{cls} messages: age on arrival")
         ax.set_xlabel("kernel loss per direction [%]")

@@ -6,7 +6,8 @@ fits, per link class, ``links.<class>`` with ``model = "reliable"``:
 
 - ``dropout``: the kernel's loss on that class's links (the agents' mean);
 - ``latency``, ``rto``, ``fast_share`` and ``fast_retransmit``: the values whose model ages
-  come closest to the measured p50 and p99 (squared differences of their logarithms,
+  come closest to the measured p50 and p99, the median of the runs' (one run's quantiles move
+  by more than 30 % from run to run on the real stack; squared differences of their logarithms,
   ages under a tick counted as one: the emulator's resolution), found on grids (``rto`` from
   1 ms to 2 s): all four together on a coarse one, then each in turn on its fine one, until
   none improves. TCP resends most lost segments after about a round trip (a fast retransmit,
@@ -56,24 +57,37 @@ def measure(cfg: dict, duration: float, out: Path | None = None) -> dict[str, An
     return outcome.summary
 
 
-def fit(cfg: dict, summary: dict) -> dict[str, dict[str, Any]]:
-    """The reliable model of each link class that carried messages, from a calibration
-    run's summary: {class: {model, latency, dropout, rto, fast_share, fast_retransmit,
-    measured, fitted}}."""
+def measured_ages(summary: dict, cls: str) -> dict[str, float] | None:
+    """One run's ages [s] on a link class: the agents' median p50, p90 and p99 on arrival
+    (None if no agent timed a message)."""
+    per_agent = summary.get("links", {}).get(cls, {})
+    arrivals = [s["arrival"] for s in per_agent.values() if s.get("arrival", {}).get("age_s")]
+    if not arrivals:
+        return None
+    return {q: float(np.median([a["age_s"][q] for a in arrivals])) for q in ("p50", "p90", "p99")}
+
+
+def fit(cfg: dict, summaries: list[dict]) -> dict[str, dict[str, Any]]:
+    """The reliable model of each link class that carried messages in every calibration run,
+    from their summaries: {class: {model, latency, dropout, rto, fast_share, fast_retransmit,
+    measured (the runs' median quantiles), runs (each run's), fitted}}."""
     dt, period = cfg["run"]["dt"], max(1, round(cfg["run"]["control_dt"] / cfg["run"]["dt"]))
+    # as many messages a stream as a calibration run gave each link (within bounds)
+    n = min(20_000, max(1_000, int(summaries[0].get("ticks", 4_000)) // period)) \
+        if summaries else 4_000
     out: dict[str, dict[str, Any]] = {}
     for cls in LINK_CLASSES:
-        per_agent = summary.get("links", {}).get(cls, {})
-        arrivals = [s["arrival"] for s in per_agent.values() if s.get("arrival", {}).get("age_s")]
-        if not arrivals:
+        runs = [measured_ages(s, cls) for s in summaries]
+        if not runs or None in runs:
             continue
-        measured = {q: float(np.median([a["age_s"][q] for a in arrivals]))
-                    for q in ("p50", "p90", "p99")}
+        measured = {q: float(np.median([r[q] for r in runs])) for q in ("p50", "p90", "p99")}
+        per_agent = summaries[0]["links"][cls]
         loss = _loss(cfg, [int(i) for i, s in per_agent.items() if "arrival" in s])
-        best = _search(loss, dt, period, measured)
-        model = _quantiles(loss, dt, period, **best)
+        best = _search(loss, dt, period, measured, n)
+        model = _quantiles(loss, dt, period, **best, n=n)
         out[cls] = {"model": "reliable", **{k: round(v, 4) for k, v in best.items()},
-                    "dropout": round(loss, 4), "measured": measured, "fitted": model}
+                    "dropout": round(loss, 4), "measured": measured, "runs": runs,
+                    "fitted": model}
     return out
 
 
@@ -84,7 +98,7 @@ SHARE_GRID = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99)
 FAST_GRID = np.geomspace(0.001, 0.05, 10)
 
 
-def _search(loss: float, dt: float, period: int, measured: dict[str, float]
+def _search(loss: float, dt: float, period: int, measured: dict[str, float], n: int = 4000
             ) -> dict[str, float]:
     """The parameters of least _error: all four together on a coarse grid, then each over
     its fine grid in turn, the others held, until a round improves nothing (at most 6)."""
@@ -99,7 +113,7 @@ def _search(loss: float, dt: float, period: int, measured: dict[str, float]
               "fast_retransmit": 0.001}
 
     def error(**change: float) -> float:
-        return _error(_quantiles(loss, dt, period, **{**params, **change}), measured, dt)
+        return _error(_quantiles(loss, dt, period, **{**params, **change}, n=n), measured, dt)
 
     coarse = [{"latency": v, "rto": r, "fast_share": f, "fast_retransmit": x}
               for v in grids["latency"][::2] for r in grids["rto"][::2] for f in SHARE_GRID
@@ -126,15 +140,45 @@ def _loss(cfg: dict, agent_ids: list[int]) -> float:
     return float(np.mean(losses)) if losses else net["loss"]
 
 
+#: How many streams of messages a model's quantiles are the median of, each of its own seed:
+#: as the real stack's are the median of its agents' and runs' (3 or 4 agents, 3 runs). One
+#: stream's p99 is a poor estimate of a reliable link's: at 5 % loss, fast_share 0.99 and rto
+#: 191 ms, 4,000 messages of eight seeds gave 188 to 535 ms.
+STREAMS = 9
+
+
+def link_params(table: dict[str, Any]) -> dict[str, Any]:
+    """A LinkModel's parameters from a [links.<class>] table's model, latency, dropout and
+    (reliable) rto, fast_share, fast_retransmit; no jitter, no bursts."""
+    return {"latency": table["latency"], "jitter": 0.0, "jitter_dist": "uniform",
+            "dropout": table["dropout"], "model": table.get("model", "lossy"),
+            "rto": table.get("rto", 0.2), "fast_share": table.get("fast_share", 0.0),
+            "fast_retransmit": table.get("fast_retransmit", 0.001)}
+
+
+def model_ages(table: dict[str, Any], dt: float, period: int, n: int = 4000,
+               streams: int = STREAMS) -> dict[str, float]:
+    """A link model's ages [s] on arrival (p50, p90, p99) and the fraction of its messages
+    it loses (``missing``): the median over ``streams`` seeds of each one's first n
+    messages (its schedule, the fates its receivers apply)."""
+    runs = []
+    for seed in range(streams):
+        fates = LinkModel(link_params(table), dt, link_rng(seed, "sense", 1),
+                          period).schedule(n)
+        ages = fates[fates >= 0] * dt
+        runs.append([*(np.percentile(ages, q) if ages.size else np.nan for q in (50, 90, 99)),
+                     np.mean(fates < 0)])
+    p50, p90, p99, missing = np.median(np.array(runs), axis=0)
+    return {"p50": float(p50), "p90": float(p90), "p99": float(p99), "missing": float(missing)}
+
+
 def _quantiles(loss: float, dt: float, period: int, latency: float, rto: float,
                fast_share: float = 0.0, fast_retransmit: float = 0.001, n: int = 4000
                ) -> dict[str, float]:
-    """The model's ages [s] at those parameters: p50, p90, p99 of n messages."""
-    params = {"latency": latency, "jitter": 0.0, "jitter_dist": "uniform", "dropout": loss,
-              "model": "reliable", "rto": rto, "fast_share": fast_share,
-              "fast_retransmit": fast_retransmit}
-    ages = LinkModel(params, dt, link_rng(0, "sense", 1), period).schedule(n) * dt
-    return {f"p{q}": float(np.percentile(ages, q)) for q in (50, 90, 99)}
+    """The reliable model's ages [s] at those parameters (model_ages)."""
+    return model_ages({"model": "reliable", "latency": latency, "dropout": loss, "rto": rto,
+                       "fast_share": fast_share, "fast_retransmit": fast_retransmit},
+                      dt, period, n)
 
 
 def _error(model: dict[str, float], measured: dict[str, float], dt: float) -> float:
@@ -142,18 +186,21 @@ def _error(model: dict[str, float], measured: dict[str, float], dt: float) -> fl
                for q in QUANTILES)
 
 
-def fragment(source: str, cfg: dict, fitted: dict[str, dict[str, Any]], duration: float
-             ) -> str:
+def fragment(source: str, cfg: dict, fitted: dict[str, dict[str, Any]], duration: float,
+             runs: int = 1) -> str:
     """The TOML fragment: a comment saying what was measured, then the [links.*] tables."""
-    lines = [f"# swarm calibrate {source}, {date.today().isoformat()}: {duration:g} s in "
-             f"realtime across network namespaces (network.loss = {cfg['network']['loss']:g},"
-             f" rate = {cfg['network']['rate']:g} bit/s)",
+    lines = [f"# swarm calibrate {source}, {date.today().isoformat()}: {runs} run(s) of "
+             f"{duration:g} s in realtime across network namespaces (network.loss = "
+             f"{cfg['network']['loss']:g}, rate = {cfg['network']['rate']:g} bit/s)",
              "# Paste into the config (network.namespaces off) to emulate that stack."]
     for cls, fit_ in fitted.items():
         m, f = fit_["measured"], fit_["fitted"]
+        spread = ", ".join(f"{r['p99'] * 1e3:.2f}" for r in fit_["runs"])
         lines += ["", f"# measured ages p50 {m['p50'] * 1e3:.2f} ms, p90 {m['p90'] * 1e3:.2f} ms,"
-                      f" p99 {m['p99'] * 1e3:.2f} ms; this model p50 {f['p50'] * 1e3:.2f}, "
-                      f"p90 {f['p90'] * 1e3:.2f}, p99 {f['p99'] * 1e3:.2f} ms",
+                      f" p99 {m['p99'] * 1e3:.2f} ms (the runs' median; each run's p99: "
+                      f"{spread} ms)",
+                  f"# this model p50 {f['p50'] * 1e3:.2f}, p90 {f['p90'] * 1e3:.2f}, p99 "
+                  f"{f['p99'] * 1e3:.2f} ms",
                   f"[links.{cls}]", 'model = "reliable"', f"latency = {fit_['latency']!r}",
                   f"dropout = {fit_['dropout']!r}", f"rto = {fit_['rto']!r}",
                   f"fast_share = {fit_['fast_share']!r}",

@@ -233,8 +233,8 @@ def test_calibrate_measures_the_kernel_links_and_writes_a_loadable_fragment(tmp_
 
     _needs_namespaces()
     out = tmp_path / "fragment.toml"
-    proc = run_main(["calibrate", PAPER, "--out", out, "--duration", "1", "--set",
-                     "network.namespaces=true", "--set", "network.loss=0.05"])
+    proc = run_main(["calibrate", PAPER, "--out", out, "--duration", "1", "--runs", "2",
+                     "--set", "network.namespaces=true", "--set", "network.loss=0.05"])
     assert proc.returncode == 0, proc.stderr
     fragment = tomllib.loads(out.read_text())
     assert set(fragment["links"]) >= {"sense", "command"}
@@ -248,6 +248,9 @@ def test_calibrate_measures_the_kernel_links_and_writes_a_loadable_fragment(tmp_
     assert ran.code == 0
     refused = run_main(["calibrate", PAPER, "--out", tmp_path / "x.toml"])
     one_line(refused, 2, "expected network.namespaces = true")
+    refused = run_main(["calibrate", PAPER, "--out", tmp_path / "x.toml", "--runs", "0",
+                        "--set", "network.namespaces=true"])
+    one_line(refused, 2, "--runs 0: expected a number of runs from 1 to 100")
 
 
 def test_rto_min_lowers_tcps_retransmission_floor_on_every_route_of_the_run() -> None:

@@ -14,9 +14,15 @@ PAPER = Path(__file__).resolve().parents[2] / "configs" / "paper.toml"
 pytestmark = pytest.mark.slow  # a fit searches a few thousand models: seconds each
 
 
+#: Messages a link of the summaries below carried (the fit models as many a stream): few, so
+#: that a fit takes a second or two.
+N = 1000
+
+
 def _summary(ages: dict[str, float]) -> dict:
     """A calibration run's summary whose agents all met ``ages`` on the sense links."""
-    return {"links": {"sense": {str(i): {"arrival": {"age_s": ages}} for i in (2, 3, 4)}}}
+    return {"ticks": N, "links": {"sense": {str(i): {"arrival": {"age_s": ages}}
+                                            for i in (2, 3, 4)}}}
 
 
 @pytest.mark.parametrize("truth", [
@@ -26,8 +32,8 @@ def _summary(ages: dict[str, float]) -> dict:
 def test_the_fit_finds_a_model_that_meets_the_ages_it_was_given(truth: dict) -> None:
     cfg = config.load(PAPER, ["network.namespaces=true", "network.loss=0.05"])
     dt = cfg["run"]["dt"]
-    measured = calibrate._quantiles(0.05, dt, 1, **truth)
-    (fitted,) = calibrate.fit(cfg, _summary(measured)).values()
+    measured = calibrate._quantiles(0.05, dt, 1, **truth, n=N)
+    (fitted,) = calibrate.fit(cfg, [_summary(measured)]).values()
     assert fitted["model"] == "reliable" and fitted["dropout"] == 0.05
     for q in ("p50", "p99"):  # in the emulator's resolution: under a tick is a tick
         got, want = max(fitted["fitted"][q], dt), max(measured[q], dt)
@@ -40,13 +46,26 @@ def test_the_fit_finds_a_model_that_meets_the_ages_it_was_given(truth: dict) -> 
     assert f"fast_share = {fitted['fast_share']!r}" in table
 
 
+def test_several_runs_are_fitted_at_their_median_quantiles() -> None:
+    """--runs: the real stack's quantiles move by more than 30 % from run to run, so the fit
+    takes the runs' median; a class missing from a run is not fitted."""
+    cfg = config.load(PAPER, ["network.namespaces=true", "network.loss=0.05"])
+    runs = [{"p50": 0.0005, "p90": 0.001, "p99": p99} for p99 in (0.4, 0.2, 0.6)]
+    (fitted,) = calibrate.fit(cfg, [_summary(r) for r in runs]).values()
+    assert fitted["measured"]["p99"] == 0.4 and fitted["runs"] == runs
+    table = calibrate.fragment("paper.toml", cfg, {"sense": fitted}, 5.0, 3)
+    assert "3 run(s)" in table and "each run's p99: 400.00, 200.00, 600.00 ms" in table
+    assert calibrate.fit(cfg, [_summary(runs[0]), {"links": {}}]) == {}
+
+
 def test_a_single_timeout_cannot_meet_fast_retransmits_and_timeouts_at_once() -> None:
     """Why the fit has fast_share: ages of many fast retransmits and a few timeouts are out
     of reach of every rto alone."""
     cfg = config.load(PAPER, ["network.namespaces=true", "network.loss=0.05"])
     dt = cfg["run"]["dt"]
-    measured = calibrate._quantiles(0.05, dt, 1, 0.0005, 0.2, 0.9, 0.002)
-    best = min(calibrate._error(calibrate._quantiles(0.05, dt, 1, 0.0005, rto), measured, dt)
+    measured = calibrate._quantiles(0.05, dt, 1, 0.0005, 0.2, 0.9, 0.002, n=N)
+    best = min(calibrate._error(calibrate._quantiles(0.05, dt, 1, 0.0005, rto, n=N), measured,
+                                dt)
                for rto in calibrate.RTO_GRID)
-    (fitted,) = calibrate.fit(cfg, _summary(measured)).values()
+    (fitted,) = calibrate.fit(cfg, [_summary(measured)]).values()
     assert calibrate._error(fitted["fitted"], measured, dt) < best / 10

@@ -204,6 +204,8 @@ def calibrate(
     out: Annotated[Path, typer.Option("--out", help="The TOML fragment to write")],
     set_: SetOpt = [],
     duration: Annotated[float, typer.Option(help="Seconds of realtime to measure")] = 5.0,
+    runs: Annotated[int, typer.Option(help="Runs to measure; the fit takes their median "
+                                           "quantiles")] = 3,
     force: Annotated[bool, typer.Option(help="Replace --out if it exists")] = False,
 ) -> None:
     """Measure the kernel links of [network] and write the reliable link model that fits."""
@@ -220,20 +222,22 @@ def calibrate(
              f"network.loss): expected network.protocol = 'tcp'")
     if not 0.5 <= duration <= 3600:
         fail(f"--duration {clip(str(duration))}: expected seconds from 0.5 to 3600")
+    if not 1 <= runs <= 100:
+        fail(f"--runs {runs}: expected a number of runs from 1 to 100")
     if out.exists() and not force:
         fail(f"--out {clip_path(out)}: exists; choose another or pass --force")
     try:
         engines.get("processes").check({**cfg, "run": {**cfg["run"], "mode": "realtime"}})
-        summary = calibrate_mod.measure(cfg, duration)
+        summaries = [calibrate_mod.measure(cfg, duration) for _ in range(runs)]
     except engines.Refused as exc:
         fail(str(exc))
     except RuntimeError as exc:
         fail(str(exc), 4)
-    fitted = calibrate_mod.fit(cfg, summary)
+    fitted = calibrate_mod.fit(cfg, summaries)
     if not fitted:
         fail("the calibration run timed no message: nothing to fit", 4)
     try:
-        out.write_text(calibrate_mod.fragment(str(config), cfg, fitted, duration))
+        out.write_text(calibrate_mod.fragment(str(config), cfg, fitted, duration, runs))
     except OSError as exc:
         fail(f"--out {clip_path(out)}: cannot write it ({exc.strerror})")
     typer.echo(out.read_text().rstrip())
