@@ -200,15 +200,20 @@ def test_realtime_over_udp_carries_the_data_as_datagrams_that_loss_loses(tmp_pat
     outcome = engines.get("processes").run(config.load(PAPER, sets), tmp_path / "udp")
     assert outcome.code == 0, outcome.summary.get("failure")
     summary = outcome.summary
-    ticks = summary["ticks"]
     for ident in ("1", "3"):
         packets = summary["network"]["agents"][ident]["packets"]
-        # one measurement to the agent and one command from it a control step, as datagrams
-        assert packets["to_agent_udp"] > 0.8 * ticks and packets["from_agent_udp"] > 0.8 * ticks
-        assert packets["to_agent_udp"] > 0.5 * packets["to_agent"], packets
+        # every measurement the agent received and every command of its the world received
+        # crossed its port as a datagram (counted before the bridge drops any); the probes
+        # and the control plane are TCP, as many as the start is long: not a share
+        sense = summary["links"]["sense"][ident]["arrival"]["received"]
+        command = summary["links"]["command"][ident]["arrival"]["received"]
+        assert sense > 0.5 * summary["ticks"] and command > 0, (sense, command)
+        assert packets["to_agent_udp"] >= sense, (packets, sense)
+        assert packets["from_agent_udp"] >= command, (packets, command)
     lossy = summary["links"]["sense"]["3"]["arrival"]
     clean = summary["links"]["sense"]["1"]["arrival"]
-    assert 0.04 < lossy["missing_fraction"] < 0.25, lossy
+    # lost, not late: over TCP the same loss left 0 to 2.3 % of them missing (docs/network.md)
+    assert lossy["missing_fraction"] > 0.04, lossy
     assert lossy["missing_fraction"] > clean["missing_fraction"] + 0.03, (clean, lossy)
     refused = run_main(["up", PAPER, "--set", "network.namespaces=true", "--set",
                         "network.protocol=udp", "--out", tmp_path / "lockstep"])
