@@ -145,6 +145,15 @@ def die_with_parent() -> None:
         sys.exit(1)
 
 
+def supervisor_alive() -> bool:
+    """Whether this process is a supervised child whose supervisor (its parent) still runs.
+    Then a supervisor's token that vanishes is a link Zenoh closed, which it dials again (the
+    token comes back with it): at 30 % kernel loss over UDP such a close had children stop
+    before the start (docs/network.md); the supervisor's death still ends them, by
+    PR_SET_PDEATHSIG and parent_gone(). A process started by hand has only the token."""
+    return _SUPERVISOR is not None and os.getppid() == _SUPERVISOR
+
+
 def parent_gone() -> bool:
     if _SUPERVISOR is None:
         return False
@@ -238,7 +247,7 @@ class Node:
     def _on_control(self, item: tuple[str, bytes | str]) -> None:
         key, payload = item
         if isinstance(payload, str):  # liveliness of the supervisor
-            if payload == "delete":
+            if payload == "delete" and not supervisor_alive():
                 raise Stop("the supervisor is gone")
             return
         try:

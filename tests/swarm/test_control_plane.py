@@ -223,6 +223,28 @@ def test_a_node_takes_the_start_once_and_stops_on_stop() -> None:
         _ctl(node, encode(Control("stop", "end of run")))
 
 
+def test_the_supervisor_s_token_going_stops_a_child_only_if_its_supervisor_is_gone(
+        monkeypatch) -> None:
+    """A supervised child's supervisor is its parent process: while that lives, its token
+    going is a link Zenoh closed (it comes back with the link). A process started by hand
+    has only the token to go by."""
+    import os
+
+    from swarm.runtime import node as node_mod
+
+    node, _ = _node()
+    gone = (keys.alive(RUN, "supervisor", 0), "delete")
+    monkeypatch.setattr(node_mod, "_SUPERVISOR", os.getppid())
+    node._on_control(gone)  # its parent runs: no stop
+    node._on_control((keys.alive(RUN, "supervisor", 0), "put"))
+    monkeypatch.setattr(node_mod, "_SUPERVISOR", os.getppid() + 100_000)  # not its parent
+    with pytest.raises(Stop, match="the supervisor is gone"):
+        node._on_control(gone)
+    monkeypatch.setattr(node_mod, "_SUPERVISOR", None)  # started by hand
+    with pytest.raises(Stop, match="the supervisor is gone"):
+        node._on_control(gone)
+
+
 def test_a_start_of_another_config_is_still_a_mismatch() -> None:
     node, _ = _node()
     with pytest.raises(ConfigMismatch):
