@@ -119,9 +119,9 @@ DROP_WAIT_US = 100
 #: after it (every link of such a run is an explicit dial with retries, never by gossip).
 DATAGRAM_OPEN_MS = 2_000
 #: Link lease [ms] with datagrams (Zenoh's default). A udp/ handshake whose last datagram is
-#: lost leaves the listener a link the dialler never had, and with max_links = 2 every new
-#: dial is refused until the lease closes it: with LEASE_MS runs at 10 and 30 % loss took 62
-#: to 129 s to start, or never did (docs/network.md).
+#: lost most likely leaves the listener a link the dialler never had, and with max_links = 2
+#: new dials are refused until the lease closes it: with LEASE_MS runs at 10 and 30 % loss
+#: took 62 to 129 s to start, or never did (docs/network.md).
 DATAGRAM_LEASE_MS = 10_000
 #: Batches a link's real-time priority queue holds (Zenoh's default is 2, its maximum 16): a
 #: burst of up to 16 express messages goes out without waiting.
