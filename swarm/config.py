@@ -243,17 +243,16 @@ def _check_network(cfg: dict) -> None:
     """A kernel impairment is applied on an agent's own link: it needs its namespaces. UDP
     carries a realtime run's data, across namespaces, unencrypted."""
     if datagrams(cfg):
-        needs = [(not cfg["network"]["namespaces"], "network.namespaces = true (the kernel "
-                                                     "links it runs over)"),
-                 (cfg["run"]["mode"] != "realtime", "run.mode = 'realtime' (lockstep waits "
-                                                    "for every message, which a lost "
-                                                    "datagram never brings)"),
-                 (bool(cfg["transport"].get("tls")), "no [transport.tls] (datagrams are not "
-                                                     "encrypted)")]
-        for unmet, what in needs:
+        needs = [(not cfg["network"]["namespaces"], "network.namespaces = true",
+                  "the kernel links it runs over"),
+                 (cfg["run"]["mode"] != "realtime", "run.mode = 'realtime'",
+                  "lockstep waits for every message, which a lost datagram never brings"),
+                 (bool(cfg["transport"].get("tls")), "no [transport.tls]",
+                  "datagrams are not encrypted")]
+        for unmet, need, why in needs:
             if unmet:
-                raise ConfigError("network.protocol", f"'udp' needs {what}: expected "
-                                                      f"'tcp' or {what.split(' (')[0]}")
+                raise ConfigError("network.protocol", f"'udp' needs {need} ({why}): expected "
+                                                      f"'tcp' or {need}")
     if cfg["network"]["namespaces"]:
         return
     tables = [("network", cfg["network"])] + [(f"agents[{k}].network", a["network"])

@@ -161,7 +161,7 @@ def parent_gone() -> bool:
     if now - _parent_checked[0] < _PARENT_CHECK_PERIOD:
         return False
     _parent_checked[0] = now
-    return os.getppid() != _SUPERVISOR
+    return not supervisor_alive()
 
 
 def raise_stop_on_signals() -> None:

@@ -272,23 +272,20 @@ def plan(topology: str, names: list[Name], hub_links: list[str], child_listen: l
     taken = {int(port) for _, _, port in map(split_endpoint, hub_links) if port.isdigit()}
     ports = dict(zip(names, reserve_ports(host.strip("[]"), len(names), taken)))
     mine = {n: f"{proto}/{host_of(n) if host_of else host}:{ports[n]}" for n in names}
+    if datagrams:
+        # a link that loses its handshake is dialled again after the short open timeout of
+        # a session with datagrams (DATAGRAM_OPEN_MS), the hub's too
+        hub_links = [ep if "#" in ep else ep + RETRY for ep in hub_links]
     graph = dials(parents, communicated)
     listen = {n: [mine[n]] for n in names}
     connect = {n: [*hub_links, *(mine[m] + RETRY for m in graph.get(n, []) if m in mine)]
                for n in names}
     if datagrams:
-        # a link that loses its handshake is dialled again after the short open timeout of
-        # a session with datagrams (DATAGRAM_OPEN_MS), the hub's too
-        hub_links = [ep if "#" in ep else ep + RETRY for ep in hub_links]
         for n in names:
             if n[0] in DATA_ROLES:
                 listen[n].append(f"udp/{host_of(n)}:{ports[n]}")
-            connect[n] = [*hub_links, *connect[n][len(hub_links):]]
-        for n in names:
-            if n[0] != "agent":
-                continue
-            peers = [m for m in graph.get(n, []) if m in mine and m[0] in DATA_ROLES]
-            connect[n] = [*hub_links, *(mine[m] + RETRY + TCP_FIRST for m in peers),
-                          *(f"udp/{host_of(m)}:{ports[m]}{RETRY}" for m in peers),
-                          *(mine[m] + RETRY for m in graph[n] if m in mine and m not in peers)]
+            if n[0] == "agent":  # whom it dials are data peers: the world, its parent
+                peers = [m for m in graph[n] if m in mine]
+                connect[n] = [*hub_links, *(mine[m] + RETRY + TCP_FIRST for m in peers),
+                              *(f"udp/{host_of(m)}:{ports[m]}{RETRY}" for m in peers)]
     return Plan(listen, connect)
