@@ -131,11 +131,13 @@ def main() -> None:
             reliable_tables = {cls: {k: fitted[cls][k] for k in ("model", "latency",
                                                                 "dropout", *RELIABLE)}
                                for cls in CLASSES if cls in fitted}
-            row = {"loss": pct, "real": {"ages": measured,
-                                         "min_d": float(np.median([min_d(r) for r in reals])),
-                                         "min_d_runs": [min_d(r) for r in reals],
-                                         "late": float(np.median([r.get("late_ticks_fraction")
-                                                                  or 0.0 for r in reals]))}}
+            mins = [min_d(r) for r in reals]
+            lates = [r.get("late_ticks_fraction") for r in reals]
+            row = {"loss": pct, "real": {"ages": measured, "min_d": float(np.median(mins)),
+                                         "min_d_runs": mins,
+                                         # absent unless every run said it
+                                         "late": None if None in lates
+                                         else float(np.median(lates))}}
             models = [("lossy", lossy_tables)] + ([] if udp else [("reliable", reliable_tables)])
             for name, tables in models:
                 s = realtime(emulated(paper, tables), args.duration, Path(tmp) / f"{name}-{pct}")
@@ -144,7 +146,7 @@ def main() -> None:
                              "tables": tables, "min_d": min_d(s),
                              "late": s.get("late_ticks_fraction")}
             best = "lossy" if udp else "reliable"
-            row[best]["within_30"] = within_30(measured, row[best]["ages"], paper["run"]["dt"])
+            row[best]["within_30"] = within_30(measured, row[best]["ages"], dt)
             rows.append(row)
             _print(row)
     (args.out / "results.json").write_text(json.dumps(rows, indent=2))
