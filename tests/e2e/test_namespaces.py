@@ -24,18 +24,19 @@ from deadlines import deadline
 
 from cli_checks import one_line, run_main
 from swarm import config, engines
+from swarm.engines.processes.supervisor import EXIT_FAILED
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "configs" / "paper.toml"
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
 
-def _needs_namespaces() -> None:
+def _needs_namespaces(*more: str) -> None:
     if os.geteuid() != 0:
         pytest.skip("network namespaces need root")
-    for tool in ("ip", "nft", "setpriv", "unshare", "nsenter"):
+    for tool in ("ip", "nft", "setpriv", "unshare", "nsenter", *more):
         if shutil.which(tool) is None:
-            pytest.skip(f"{tool} is not installed (.ci/run installs nftables)")
+            pytest.skip(f"{tool} is not installed (.ci/run installs nftables and iptables)")
 
 
 def _links() -> set[str]:
@@ -55,18 +56,39 @@ def _gone(pid: int) -> bool:
         return True
 
 
+def _network(out: Path) -> dict:
+    """The run's "network" event: its subnet, its namespaces' holders, its delay hold."""
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    (net,) = [e for e in events if e["event"] == "network"]
+    return net
+
+
 def _left_behind(out: Path, before: set[str]) -> list[str]:
     """What of the run's network is still here, waiting (with a deadline) for the kernel,
     which frees a namespace a moment after its last process."""
-    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
-    (net,) = [e for e in events if e["event"] == "network"]
+    net = _network(out)
     end = time.monotonic() + deadline(30)
     while True:
         left = [f"holder {pid}" for pid in net["holders"] if not _gone(pid)]
+        left += [f"delay hold {net['hold']}"] if net.get("hold") and not _gone(net["hold"]) \
+            else []
         left += sorted(_links() - before)
         if not left or time.monotonic() > end:
             return left
         time.sleep(0.05)  # polling the kernel's cleanup, which has no event to wait on
+
+
+def _against_in_process(tmp_path: Path, sets: list[str]):
+    """A lockstep run across namespaces with ``sets`` (run.duration first), and the in-process
+    run of the same scenario; their trajectories equal bit for bit. Returns both outcomes."""
+    outcome = engines.get("processes").run(config.load(PAPER, sets), tmp_path / "net")
+    assert outcome.code == 0, outcome.summary.get("failure")
+    ref = engines.get("inprocess").run(config.load(PAPER, sets[:1]), tmp_path / "ref")
+    with np.load(tmp_path / "net" / "trajectory.npz") as a, \
+            np.load(tmp_path / "ref" / "trajectory.npz") as b:
+        for key in ("p", "v", "u"):
+            np.testing.assert_array_equal(a[key], b[key])
+    return outcome, ref
 
 
 def test_lockstep_across_lossy_kernel_links_equals_in_process(tmp_path) -> None:
@@ -74,15 +96,7 @@ def test_lockstep_across_lossy_kernel_links_equals_in_process(tmp_path) -> None:
     before = _links()
     sets = ["run.duration=0.3", "network.namespaces=true", "network.loss=0.1",
             "network.rto_min=0.005"]
-    cfg = config.load(PAPER, sets)
-    outcome = engines.get("processes").run(cfg, tmp_path / "net")
-    assert outcome.code == 0, outcome.summary.get("failure")
-    ref = engines.get("inprocess").run(config.load(PAPER, ["run.duration=0.3"]),
-                                       tmp_path / "ref")
-    with np.load(tmp_path / "net" / "trajectory.npz") as a, \
-            np.load(tmp_path / "ref" / "trajectory.npz") as b:
-        for key in ("p", "v", "u"):
-            np.testing.assert_array_equal(a[key], b[key])
+    outcome, ref = _against_in_process(tmp_path, sets)
     s = outcome.summary
     assert s["network"]["agents"]["3"]["loss"] == 0.1 and s["verdict"] == ref.summary["verdict"]
     assert s["endpoints"]["hub"][0].startswith("tcp/10.")
@@ -126,12 +140,13 @@ def test_kernel_loss_is_on_the_way_never_in_the_senders_own_stack(tmp_path) -> N
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "sigkill"])
 def test_nothing_is_left_after_an_interrupt_or_a_sigkill(tmp_path, sig) -> None:
-    _needs_namespaces()
+    _needs_namespaces("iptables")
     before = _links()
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "swarm", "up", str(PAPER), "--out", str(out),
                              "--no-plots", "--no-live", "--set", "run.duration=600", "--set",
-                             "network.namespaces=true", "--set", "network.loss=0.01"],
+                             "network.namespaces=true", "--set", "network.loss=0.01",
+                             "--set", "agents[1].network.delay=0.001"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
@@ -147,6 +162,7 @@ def test_nothing_is_left_after_an_interrupt_or_a_sigkill(tmp_path, sig) -> None:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+    assert isinstance(_network(out)["hold"], int)  # the delay hold ran, and must go too
     assert _left_behind(out, before) == []
 
 
@@ -163,12 +179,15 @@ def test_what_cannot_run_across_namespaces_is_refused_in_one_line(tmp_path) -> N
     one_line(proc, 2, "network.namespaces = true needs the processes engine")
     proc = run_main(["up", path, "--external", "agent:2", "--out", tmp_path / "b"])
     one_line(proc, 2, "--external with network.namespaces = true")
-    from swarm.engines.processes import netns
+    assert not any((tmp_path / d).exists() for d in "ab")
 
-    if not netns.netem():
-        proc = run_main(["up", path, "--set", "network.delay=0.01", "--out", tmp_path / "c"])
-        one_line(proc, 2, "network.delay and network.jitter need the kernel's netem")
-    assert not any((tmp_path / d).exists() for d in "abc")
+
+def _realtime(out: Path, *sets: str) -> dict:
+    """The summary of 1.5 s of the paper's scenario in realtime across namespaces."""
+    base = ["run.duration=1.5", "run.mode=realtime", "network.namespaces=true"]
+    outcome = engines.get("processes").run(config.load(PAPER, [*base, *sets]), out)
+    assert outcome.code == 0, outcome.summary.get("failure")
+    return outcome.summary
 
 
 def test_realtime_over_a_lossy_kernel_link_shows_in_the_arrival_ages(tmp_path) -> None:
@@ -178,13 +197,10 @@ def test_realtime_over_a_lossy_kernel_link_shows_in_the_arrival_ages(tmp_path) -
     _needs_namespaces()
     got = {}
     for loss in (0.0, 0.1):
-        sets = ["run.duration=1.5", "run.mode=realtime", "network.namespaces=true",
-                f"agents[2].network.loss={loss}"]
-        outcome = engines.get("processes").run(config.load(PAPER, sets), tmp_path / str(loss))
-        assert outcome.code == 0, outcome.summary.get("failure")
-        got[loss] = outcome.summary["links"]["sense"]["3"]["arrival"]
+        summary = _realtime(tmp_path / str(loss), f"agents[2].network.loss={loss}")
+        got[loss] = summary["links"]["sense"]["3"]["arrival"]
         for cls in ("sense", "command"):
-            assert "age_s" in outcome.summary["links"][cls]["3"]["arrival"]
+            assert "age_s" in summary["links"][cls]["3"]["arrival"]
     clean, lossy = got[0.0], got[0.1]
     assert (lossy["age_s"]["p99"] > 2 * clean["age_s"]["p99"]
             or lossy["missing_fraction"] > clean["missing_fraction"] + 0.02), (clean, lossy)
@@ -195,11 +211,7 @@ def test_realtime_over_udp_carries_the_data_as_datagrams_that_loss_loses(tmp_pat
     counters), so 10 % kernel loss on agent 3's link loses about that share of its
     measurements instead of delaying them, and agent 1 on a clean link loses next to none."""
     _needs_namespaces()
-    sets = ["run.duration=1.5", "run.mode=realtime", "network.namespaces=true",
-            "network.protocol=udp", "agents[2].network.loss=0.1"]
-    outcome = engines.get("processes").run(config.load(PAPER, sets), tmp_path / "udp")
-    assert outcome.code == 0, outcome.summary.get("failure")
-    summary = outcome.summary
+    summary = _realtime(tmp_path / "udp", "network.protocol=udp", "agents[2].network.loss=0.1")
     for ident in ("1", "3"):
         packets = summary["network"]["agents"][ident]["packets"]
         # every measurement the agent received and every command of its the world received
@@ -273,3 +285,66 @@ def test_rto_min_lowers_tcps_retransmission_floor_on_every_route_of_the_run() ->
         net.down()
     for shown in routes:
         assert f"{net.subnet} " in shown and "rto_min lock 5ms quickack 1" in shown, shown
+
+
+def _started(out: Path, proc: subprocess.Popen) -> None:
+    """Wait for the run's "started" event (its processes wired)."""
+    events = out / "events.jsonl"
+    end = time.monotonic() + deadline(120)
+    while not (events.exists() and '"started"' in events.read_text()):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < end, "the run did not start"
+        time.sleep(0.05)  # (events.jsonl is the supervisor's only word: a file to read)
+
+
+def test_a_kernel_delay_holds_each_packet_of_the_agents_link_both_ways(tmp_path) -> None:
+    """network.delay on agent 3's link: the delay hold gives back every packet the bridge
+    forwards from or to its port at least 4 ms later, so its measurements and its commands
+    arrive at least 4 ms old (each crosses its link once), older than the other agents',
+    whose packets are not held."""
+    _needs_namespaces("iptables")
+    s = _realtime(tmp_path / "run", "agents[2].network.delay=0.004",
+                  "agents[2].network.jitter=0.002")
+    for cls in ("sense", "command"):
+        ages = {a: s["links"][cls][a]["arrival"]["age_s"] for a in ("2", "3", "4")}
+        assert ages["3"]["p50"] >= 0.004, (cls, ages)  # never given back early
+        assert ages["3"]["p50"] > max(ages["2"]["p50"], ages["4"]["p50"]), (cls, ages)
+    packets = {a: link["packets"] for a, link in s["network"]["agents"].items()}
+    for way in ("from_agent", "to_agent"):
+        assert packets["3"][f"{way}_held"] > 0.9 * packets["3"][way], packets["3"]
+        assert packets["3"][f"{way}_overflow"] == 0, packets["3"]
+        assert all(packets[a][f"{way}_held"] == 0 for a in ("1", "2", "4")), packets
+
+
+def test_lockstep_across_delayed_kernel_links_equals_in_process(tmp_path) -> None:
+    _needs_namespaces("iptables")
+    sets = ["run.duration=0.2", "network.namespaces=true", "network.delay=0.001",
+            "network.jitter=0.001"]
+    outcome, _ = _against_in_process(tmp_path, sets)
+    assert all(link["packets"]["to_agent_held"] > 0
+               for link in outcome.summary["network"]["agents"].values())
+
+
+def test_a_delay_hold_that_dies_fails_the_run_in_one_line(tmp_path) -> None:
+    """Without its hold, a delayed agent's packets are dropped: the run ends, failed, and
+    says why, not silently with links that no longer carry anything."""
+    _needs_namespaces("iptables")
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "swarm", "up", str(PAPER), "--out", str(out),
+                             "--no-plots", "--no-live", "--mode", "realtime", "--set",
+                             "run.duration=600", "--set", "network.namespaces=true", "--set",
+                             "agents[3].network.delay=0.001"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        _started(out, proc)
+        os.kill(_network(out)["hold"], signal.SIGKILL)
+        _, err = proc.communicate(timeout=deadline(120))
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == EXIT_FAILED, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert "the delay hold" in summary["failure"] and "SIGKILL" in summary["failure"], summary
+    assert "error: the delay hold" in err and "Traceback" not in err, err

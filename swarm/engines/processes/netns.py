@@ -5,13 +5,15 @@ recorder, which share one (the "core"). Each namespace is joined by a veth pair 
 the run's namespace, and the supervisor reaches it through one more veth (its uplink, the hub's
 address). Every agent's link can then be impaired in the kernel, in both directions: ``loss``
 (nftables, in the bridge: packets lost on the way, as on a lossy radio), ``rate`` (tbf, on
-both ends of its veth), ``delay`` and ``jitter`` (netem, where the kernel has it). The
-emulated ``[links]`` still apply on top.
+both ends of its veth), ``delay`` and ``jitter`` (in the bridge too: iptables' NFQUEUE hands
+each of the agent's packets to the run's delay hold, swarm.engines.processes.hold, which
+gives it back later). The emulated ``[links]`` still apply on top.
 
 Each namespace is held by a small process (``setpriv --pdeathsig KILL unshare --net``), so the
-namespaces, their veths and their nftables tables go with it. They are gone when the run ends,
-however it ends, a SIGKILL of the supervisor included. Addresses are only those of the run's
-own subnet, inside namespaces the run makes (and the uplink's root end).
+namespaces, their veths and their nftables and iptables rules go with it; the delay hold dies
+with the supervisor too. They are gone when the run ends, however it ends, a SIGKILL of the
+supervisor included. Addresses are only those of the run's own subnet, inside namespaces the
+run makes (and the uplink's root end).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import json
 import os
 import secrets
 import shutil
+import signal
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -33,12 +36,17 @@ Name = tuple[str, int]
 #: to a Rerun viewer there, on loopback).
 CORE = ("world", "monitor", "recorder")
 TOOLS = {"ip": "iproute2", "nft": "nftables", "tc": "iproute2", "setpriv": "util-linux",
-         "unshare": "util-linux", "nsenter": "util-linux"}
+         "unshare": "util-linux", "nsenter": "util-linux", "iptables": "iptables"}
+#: Packets each queue of the delay hold may hold at once; beyond, the kernel drops them and
+#: counts them (``packets``: ``..._overflow``).
+HOLD_MAXLEN = 16384
+#: The two ways of an agent's link, as its packet counters name them.
+WAYS = ("from_agent", "to_agent")
 
 
 def problem(cfg: dict) -> str | None:
     """Why this machine cannot make the run's namespaces, or None (Linux, root, the tools,
-    netem where a delay is asked)."""
+    and for a delay the kernel's netfilter queue)."""
     if sys.platform != "linux":
         return "network.namespaces = true needs Linux (network namespaces)"
     if os.geteuid() != 0:
@@ -47,22 +55,39 @@ def problem(cfg: dict) -> str | None:
     links = [impairment(cfg, i) for i in range(len(cfg["agents"]))]
     if any(link["loss"] > 0 for link in links):
         wanted.append("nft")
-    if any(link["rate"] > 0 or link["delay"] > 0 or link["jitter"] > 0 for link in links):
+    if any(link["rate"] > 0 for link in links):
         wanted.append("tc")
+    delayed = any(_delayed(link) for link in links)
+    if delayed:
+        wanted.append("iptables")
     for tool in wanted:
         if shutil.which(tool) is None:
             return f"network.namespaces = true needs {tool} ({TOOLS[tool]} package), not found"
-    if any(link["delay"] > 0 or link["jitter"] > 0 for link in links) and not netem():
-        return ("network.delay and network.jitter need the kernel's netem qdisc "
-                "(CONFIG_NET_SCH_NETEM), which this kernel lacks: expected 0 for both")
+    if delayed:
+        refused = nfqueue_problem()
+        if refused:
+            return ("network.delay and network.jitter need iptables' NFQUEUE target on the "
+                    f"bridge's ports, which this machine refused: {refused}")
     return None
 
 
-def netem() -> bool:
-    """Whether the kernel has netem: a netem qdisc on the loopback of a throwaway namespace."""
-    probe = subprocess.run(["unshare", "--net", "--", "tc", "qdisc", "add", "dev", "lo", "root",
-                            "netem", "delay", "1ms"], capture_output=True, text=True)
-    return probe.returncode == 0
+def _delayed(link: dict) -> bool:
+    return link["delay"] > 0 or link["jitter"] > 0
+
+
+def nfqueue_problem() -> str:
+    """Why the kernel cannot hand a bridged packet to a netfilter queue ('' if it can): the
+    rule the delay hold needs, added in a throwaway namespace."""
+    probe = subprocess.run(["unshare", "--net", "--", "iptables", "-t", "mangle", "-A",
+                            "POSTROUTING", "-m", "physdev", "--physdev-out", "lo", "-j",
+                            "NFQUEUE", "--queue-num", "0"], capture_output=True, text=True)
+    return "" if probe.returncode == 0 else (probe.stderr.strip() or f"exit {probe.returncode}")
+
+
+def queue(index: int, way: str) -> int:
+    """The delay hold's queue for agent ``index``'s packets ``way`` ('from_agent',
+    'to_agent')."""
+    return 2 * index + (way == "to_agent")
 
 
 def impairment(cfg: dict, index: int) -> dict:
@@ -119,6 +144,8 @@ class RunNetwork:
     subnet: ipaddress.IPv4Network = field(default_factory=lambda: _subnet())
     tag: str = field(default_factory=lambda: secrets.token_hex(3))
     holders: dict[str, Holder] = field(default_factory=dict)
+    #: the delay hold (network.delay, network.jitter), if an agent's link has a delay
+    hold: subprocess.Popen | None = None
 
     @property
     def uplink(self) -> str:
@@ -153,6 +180,7 @@ class RunNetwork:
             self._lose(n)
             for i in range(n):
                 self._impair(i)
+            self._delay(n)
         except BaseException:
             self.down()
             raise
@@ -214,9 +242,10 @@ class RunNetwork:
 
     def packets(self) -> dict[str, dict[str, int]] | None:
         """What crossed each agent's port of the bridge, by agent id: ``from_agent`` and
-        ``to_agent`` packets, and of those the ``..._udp`` ones (network.protocol) and the
-        ``..._dropped`` (network.loss); None if the kernel's counters cannot be read (the
-        run's namespace is gone)."""
+        ``to_agent`` packets, and of those the ``..._udp`` ones (network.protocol), the
+        ``..._dropped`` (network.loss), the ``..._held`` (network.delay, network.jitter) and
+        the ``..._overflow`` (dropped by the hold's full queue); None if the kernel's
+        counters cannot be read (the run's namespace or its delay hold is gone)."""
         counts: dict[str, dict[str, int]] = {}
         try:
             shown = subprocess.run([*self.holders["run"].enter, "nft", "-j", "list", "table",
@@ -234,23 +263,100 @@ class RunNetwork:
                     what += "_dropped"
                 elif sum("match" in e for e in expr) > 1:  # the port's udp packets
                     what += "_udp"
-                counts.setdefault(port[1:], {f"{way}{kind}": 0 for way in ("from_agent",
-                                                                           "to_agent")
+                counts.setdefault(port[1:], {f"{way}{kind}": 0 for way in WAYS
                                              for kind in ("", "_udp", "_dropped")})[what] = \
                     int(packets)
         except (OSError, KeyError, ValueError, TypeError, AttributeError, StopIteration,
                 subprocess.TimeoutExpired):
             return None  # not what this run wrote: no reading rather than a wrong one
+        held = self.held()
+        if held is None:
+            return None
+        for ident, c in counts.items():
+            index = int(ident) - 1
+            delayed = _delayed(impairment(self.cfg, index))
+            for way in WAYS:
+                q = queue(index, way)
+                if delayed and q not in held:
+                    return None  # (the hold is gone: its counters went with it)
+                c[f"{way}_held"], c[f"{way}_overflow"] = held.get(q, (0, 0))
         return counts
 
     def _impair(self, index: int) -> None:
-        """Agent ``index``'s rate, delay and jitter as [network] says, on both ends of its veth."""
+        """Agent ``index``'s rate as [network] says, on both ends of its veth."""
         link = impairment(self.cfg, index)
         inside = self.holders[f"agent{index + 1}"].enter
         for enter, dev in ((inside, "eth0"), (self.holders["run"].enter, f"p{index + 1}")):
             qdisc = _qdisc(link)
             if qdisc:
                 _sh([*enter, "tc", "qdisc", "add", "dev", dev, "root", *qdisc])
+
+    def _delay(self, n: int) -> None:
+        """network.delay and network.jitter: each delayed agent's packets, as the bridge
+        forwards them from its port (prerouting) and to it (postrouting), go to the delay
+        hold's queue for that agent and way (iptables' NFQUEUE), which gives them back
+        later. A queued packet with no hold bound is dropped: the hold binds first."""
+        queues: dict[str, list[float]] = {}
+        rules = []
+        for i in range(n):
+            link = impairment(self.cfg, i)
+            if not _delayed(link):
+                continue
+            for way, chain, match in (("from_agent", "PREROUTING", "--physdev-in"),
+                                      ("to_agent", "POSTROUTING", "--physdev-out")):
+                q = queue(i, way)
+                queues[str(q)] = [link["delay"], link["jitter"]]
+                rules.append(f"-A {chain} -m physdev {match} p{i + 1} -j NFQUEUE "
+                             f"--queue-num {q}")
+        if not rules:
+            return
+        run = self.holders["run"].enter
+        _sh([*run, "sysctl", "-q", "-w", "net.bridge.bridge-nf-call-iptables=1"])
+        spec = {"queues": queues, "maxlen": HOLD_MAXLEN, "seed": self.cfg["run"]["seed"]}
+        script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "hold.py")
+        self.hold = subprocess.Popen(["setpriv", "--pdeathsig", "KILL", "--", *run,
+                                      sys.executable, "-I", script, json.dumps(spec)],
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        if self.hold.stdout.readline().strip() != "ready":
+            self.hold.wait()
+            raise RunFailure("network namespaces: the delay hold did not start: "
+                             f"{self.hold.stderr.read().strip() or self.hold.returncode}")
+        _sh([*run, "iptables-restore", "--noflush"],
+            "*mangle\n" + "\n".join(rules) + "\nCOMMIT\n")
+
+    def check(self) -> str:
+        """Why the run's network stopped working ('' while it works): the delay hold
+        exited, and every packet of a delayed agent is dropped from then on."""
+        hold = self.hold
+        if hold is None or hold.poll() is None:
+            return ""
+        said = hold.stderr.read().strip() if hold.stderr and not hold.stderr.closed else ""
+        code = hold.returncode
+        how = (f"was killed by {signal.Signals(-code).name}" if code < 0
+               else f"exited with code {code}")
+        return (f"the delay hold (pid {hold.pid}) {how} during the run"
+                f"{': ' + said if said else ''}; the delayed agents' packets were dropped "
+                "from then on")
+
+    def held(self) -> dict[int, tuple[int, int]] | None:
+        """What each queue of the delay hold took and dropped (it was full, or the hold
+        fell behind), by queue: (held, dropped), as the kernel counts them; {} without a
+        hold, None if the counters cannot be read."""
+        if self.hold is None:
+            return {}
+        try:
+            shown = subprocess.run([*self.holders["run"].enter, "cat",
+                                    "/proc/net/netfilter/nfnetlink_queue"],
+                                   capture_output=True, text=True, timeout=30).stdout
+            counts = {}
+            for line in shown.splitlines():
+                # queue, port id, queued now, copy mode, range, dropped, user dropped, last id
+                f = [int(x) for x in line.split()]
+                counts[f[0]] = (f[7], f[5] + f[6])
+        except (OSError, ValueError, IndexError, subprocess.TimeoutExpired):
+            return None
+        return counts
 
     def describe(self) -> dict:
         """summary.json's ``network``: the subnet and each agent's kernel link."""
@@ -263,25 +369,21 @@ class RunNetwork:
         namespace a moment later: the uplink, the one veth end in this namespace, is deleted
         here first, so that nothing of the run is left when this returns)."""
         subprocess.run(["ip", "link", "del", self.uplink], capture_output=True)
-        for holder in self.holders.values():
-            if holder.proc.poll() is None:
-                holder.proc.kill()
-            holder.proc.wait()
-            for pipe in (holder.proc.stdout, holder.proc.stderr):
+        # the hold first: it is inside the run's namespace, which it would keep
+        for proc in [self.hold] * (self.hold is not None) + [h.proc for h in
+                                                             self.holders.values()]:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+            for pipe in (proc.stdout, proc.stderr):
                 if pipe is not None:
                     pipe.close()
+        self.hold = None
         self.holders.clear()
 
 
 def _qdisc(link: dict) -> list[str]:
-    """The tc qdisc of a link: netem for a delay (with the rate), tbf for a rate alone."""
-    if link["delay"] > 0 or link["jitter"] > 0:
-        out = ["netem", "delay", f"{link['delay'] * 1e3:g}ms"]
-        if link["jitter"] > 0:
-            out.append(f"{link['jitter'] * 1e3:g}ms")
-        if link["rate"] > 0:
-            out += ["rate", f"{link['rate']:g}bit"]
-        return out
+    """The tc qdisc of a link's rate: tbf (none without a rate)."""
     if link["rate"] > 0:
         # a bucket of at least one full packet, and 50 ms of queue before the kernel drops
         burst = max(1600, int(link["rate"] / 8 / 100))

@@ -121,6 +121,14 @@ class _Run:
         """The command prefix that starts process ``name`` in its namespace."""
         return self.net.enter(name) if self.net is not None else []
 
+    def check(self) -> None:
+        """Raise Interrupted once a signal came, Failure once the run's network stopped
+        working (its delay hold exited)."""
+        self.signals.check()
+        why = self.net.check() if self.net is not None else ""
+        if why:
+            raise Failure(why)
+
 
 def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | None = None,
         connect: list[str] | None = None, live: bool = True,
@@ -209,7 +217,8 @@ def _plan(cfg: dict, out: Path, run_id: str | None, listen: list[str] | None,
     if net is not None:
         r.stats["network"] = net.describe()
         events("network", subnet=str(net.subnet), uplink=net.uplink,
-               holders=[h.pid for h in net.holders.values()])
+               holders=[h.pid for h in net.holders.values()],
+               hold=net.hold.pid if net.hold is not None else None)
     # Each follower with a user's law notes in a mark where its law is (swarm.law.Mark): a law
     # that ends its process, or a call past the limit, is then named with its tick.
     if cfg["controller"]["law"] != user_law.BUILTIN:
@@ -275,7 +284,7 @@ def _spawn(r: _Run) -> None:
                if len(ids) > 1}
     shared: dict[int, tuple[Any, str]] = {}  # agent id -> its host's process, its --ids
     for role, ident, extra in r.roles:
-        r.signals.check()
+        r.check()
         if (role, ident) in r.external:
             r.children.append(Child(role, ident, None))
             r.events("external", role=role, id=ident)
@@ -304,7 +313,7 @@ def _spawn(r: _Run) -> None:
 
 def _start(r: _Run, reports: Any, ctl: Any) -> dict:
     """Wire every child, then announce the start; returns the start's info (t0, digest)."""
-    wire(r.children, reports, ctl, r.events, r.errors, r.signals.check)
+    wire(r.children, reports, ctl, r.events, r.errors, r.check)
     r.stats["startup_s"] = time.monotonic() - r.started
     start = {"t0": time.time() + 0.2, "config_digest": config_digest(r.cfg)}
     ctl(encode(Control("start", json.dumps(start))))
@@ -326,7 +335,7 @@ def _watch_and_collect(r: _Run, reports: Any, start: dict) -> None:
         r.events("spawned", role=c.role, id=c.ident, pid=c.pid, restart=c.restarts)
 
     failed = watch(r.children, reports, r.events, r.cfg["run"], r.errors, respawn,
-                   r.signals.check)
+                   r.check)
     if failed:
         r.code = EXIT_FAILED
         r.stats["failure"] = failed
