@@ -314,6 +314,9 @@ def test_a_kernel_delay_holds_each_packet_of_the_agents_link_both_ways(tmp_path)
         assert packets["3"][f"{way}_held"] > 0.9 * packets["3"][way], packets["3"]
         assert packets["3"][f"{way}_overflow"] == 0, packets["3"]
         assert all(packets[a][f"{way}_held"] == 0 for a in ("1", "2", "4")), packets
+    hold = s["network"]["hold"]  # what the hold took of the machine, and how it kept time
+    assert hold["cpu_s"] > 0 and hold["released"] >= packets["3"]["from_agent_held"]
+    assert 0 <= hold["late_s"]["p50"] <= hold["late_s"]["p99"] <= hold["late_s"]["max"]
 
 
 def test_lockstep_across_delayed_kernel_links_equals_in_process(tmp_path) -> None:

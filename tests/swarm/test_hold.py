@@ -34,7 +34,7 @@ def test_the_bind_and_verdict_messages_are_laid_out_as_the_kernel_reads_them() -
     assert struct.unpack_from(">IB", params, 24) == (0, 1)  # range 0, the metadata only
     assert struct.unpack_from(">I", maxlen, 24) == (1000,)
     v = hold.verdict(5, 77)
-    assert struct.unpack_from("=IHH", v) == (len(v), (3 << 8) | 1, 1)  # VERDICT, no ack
+    assert struct.unpack_from("=IHH", v) == (len(v), (3 << 8) | 3, 1)  # VERDICT_BATCH, no ack
     assert struct.unpack_from("=HH", v, 20) == (12, 2)
     assert struct.unpack_from(">II", v, 24) == (1, 77)  # NF_ACCEPT, the packet's id
 
@@ -61,6 +61,18 @@ def test_a_packet_is_held_its_delay_and_jitter_and_never_passes_the_one_ahead() 
     held = [s.due(1, t) - t for t in apart]
     assert 0.005 <= min(held) and max(held) < 0.009 and max(held) - min(held) > 0.003
     assert s.due(0, 2.0) == pytest.approx(2.010)  # queues apart: 1's backlog is not 0's
+
+
+def test_the_lateness_quantiles_are_read_from_the_histogram_to_its_resolution() -> None:
+    late = hold.Lateness()
+    assert late.summary() == {"released": 0, "late_s": {"p50": 0.0, "p99": 0.0, "max": 0.0}}
+    for k in range(1000):
+        late.add(k * 1e-6)  # 0 .. 999 us
+    late.add(5.0)  # beyond the last bin: counted there, and the max
+    got = late.summary()
+    assert got["released"] == 1001 and got["late_s"]["max"] == 5.0
+    assert abs(got["late_s"]["p50"] - 0.0005) <= hold.LATE_BIN + 1e-12  # (a bin's top edge)
+    assert abs(got["late_s"]["p99"] - 0.00099) <= hold.LATE_BIN + 1e-12
 
 
 def test_each_agent_and_way_has_a_queue_of_its_own() -> None:

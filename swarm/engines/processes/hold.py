@@ -8,8 +8,10 @@ protocol directly (``linux/netfilter/nfnetlink_queue.h``), with no library.
     python -m swarm.engines.processes.hold SPEC
 
 SPEC is JSON: ``{"queues": {"<number>": [delay_s, jitter_s], ...}, "maxlen": N, "seed": S}``.
-It binds every queue, prints ``ready`` on stdout, and holds packets until it is killed (the
-run's end; its supervisor's death kills it too). A packet is held ``delay`` plus a uniform
+It binds every queue, prints ``ready`` on stdout, and holds packets until SIGTERM (the run's
+end), when it prints one JSON line: how many packets it gave back and how late, past their
+due time (``released``, ``late_s``: p50, p99, max; the hold's own timekeeping). Its
+supervisor's death kills it. A packet is held ``delay`` plus a uniform
 draw in [0, ``jitter``) seconds from the moment it was queued, as an emulated link's latency
 and uniform jitter are, and is never given back before the packet queued ahead of it in the
 same queue: a link's packets keep their order (netem's jitter would reorder them). The kernel
@@ -22,6 +24,7 @@ the kernel, and its verdict is the only thing sent back.
 
 from __future__ import annotations
 
+import errno
 import heapq
 import json
 import random
@@ -35,7 +38,7 @@ import time
 NETLINK_NETFILTER = 12
 SO_RCVBUFFORCE = 33
 NFNL_SUBSYS_QUEUE = 3
-MSG_PACKET, MSG_VERDICT, MSG_CONFIG = 0, 1, 2
+MSG_PACKET, MSG_CONFIG, MSG_VERDICT_BATCH = 0, 2, 3
 NLMSG_ERROR = 2
 NLM_F_REQUEST, NLM_F_ACK = 1, 4
 CFG_CMD, CFG_PARAMS, CFG_QUEUE_MAXLEN = 1, 2, 3  # NFQA_CFG_* attributes
@@ -45,6 +48,8 @@ PACKET_HDR, VERDICT_HDR = 1, 2  # NFQA_PACKET_HDR, NFQA_VERDICT_HDR
 NF_ACCEPT = 1
 #: The socket's receive buffer [bytes]: room for a burst of packets' notices.
 RCVBUF = 1 << 22
+#: The lateness histogram's bins: 10 us wide, up to 1 s.
+LATE_BIN, LATE_BINS = 1e-5, 100_000
 
 _HEADER = struct.Struct("=IHHII")  # struct nlmsghdr: length, type, flags, seq, port id
 _NFGEN = struct.Struct("=BBH")  # struct nfgenmsg: family, version, queue (big endian)
@@ -76,9 +81,10 @@ def bind_messages(queue: int, maxlen: int) -> list[bytes]:
 
 
 def verdict(queue: int, packet_id: int) -> bytes:
-    """Give packet ``packet_id`` of ``queue`` back to the kernel's path (accept it)."""
-    return message(MSG_VERDICT, queue, [_attr(VERDICT_HDR, struct.pack(">II", NF_ACCEPT,
-                                                                       packet_id))])
+    """Give packet ``packet_id`` of ``queue`` back to the kernel's path (accept it), and
+    every packet of that queue queued before it (a batch verdict)."""
+    return message(MSG_VERDICT_BATCH, queue, [_attr(VERDICT_HDR, struct.pack(
+        ">II", NF_ACCEPT, packet_id))])
 
 
 def packets(data: bytes) -> list[tuple[int, int]]:
@@ -130,8 +136,46 @@ class Schedule:
         return at
 
 
-def serve(spec: dict) -> None:
-    """Bind the queues, say ready, and hold packets until killed."""
+class Lateness:
+    """How late [s] the hold let packets go, past their due time: a histogram of
+    LATE_BIN-wide bins up to LATE_BINS of them (the last holds everything beyond), and the
+    largest."""
+
+    def __init__(self) -> None:
+        self.bins = [0] * LATE_BINS
+        self.count = 0
+        self.max = 0.0
+
+    def add(self, late: float) -> None:
+        self.bins[min(int(late / LATE_BIN), LATE_BINS - 1)] += 1
+        self.count += 1
+        self.max = max(self.max, late)
+
+    def quantile(self, q: float) -> float:
+        """The upper edge of the bin that holds quantile ``q`` (the max if that is less)."""
+        need, seen = q * self.count, 0
+        for k, n in enumerate(self.bins):
+            seen += n
+            if seen >= need and seen:
+                return min((k + 1) * LATE_BIN, self.max)
+        return self.max
+
+    def summary(self) -> dict:
+        return {"released": self.count, "late_s": {"p50": self.quantile(0.5),
+                                                   "p99": self.quantile(0.99),
+                                                   "max": self.max}}
+
+
+class Stop(Exception):
+    """SIGTERM: the run's end."""
+
+
+def _stop(_signum: int, _frame: object) -> None:
+    raise Stop
+
+
+def serve(spec: dict, lateness: Lateness) -> None:
+    """Bind the queues, say ready, and hold packets until SIGTERM (Stop) or a kill."""
     queues = {int(q): (float(d), float(j)) for q, (d, j) in spec["queues"].items()}
     schedule = Schedule(queues, random.Random(spec.get("seed", 0)))
     sock = socket.socket(socket.AF_NETLINK, socket.SOCK_RAW, NETLINK_NETFILTER)
@@ -149,18 +193,27 @@ def serve(spec: dict) -> None:
     while True:
         timeout = max(0.0, held[0][0] - time.monotonic()) if held else None
         if select.select([sock], [], [], timeout)[0]:
-            try:
-                data = sock.recv(1 << 16)
-            except OSError:  # ENOBUFS: notices the kernel could not deliver (it counts them)
-                data = b""
-            now = time.monotonic()
-            for q, packet_id in packets(data):
-                if q in queues:
-                    heapq.heappush(held, (schedule.due(q, now), order, q, packet_id))
-                    order += 1
+            while True:  # every notice there is, then the verdicts
+                try:
+                    data = sock.recv(1 << 16, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    break
+                except OSError as exc:  # notices the kernel could not deliver (it counts them)
+                    if exc.errno == errno.ENOBUFS:
+                        continue
+                    raise
+                now = time.monotonic()
+                for q, packet_id in packets(data):
+                    if q in queues:
+                        heapq.heappush(held, (schedule.due(q, now), order, q, packet_id))
+                        order += 1
         now = time.monotonic()
+        last: dict[int, int] = {}  # queue -> the last packet id given back now
         while held and held[0][0] <= now:
-            _, _, q, packet_id = heapq.heappop(held)
+            due, _, q, packet_id = heapq.heappop(held)
+            last[q] = packet_id
+            lateness.add(now - due)
+        for q, packet_id in last.items():  # (a queue's packets go back in their order)
             sock.send(verdict(q, packet_id))
 
 
@@ -169,8 +222,12 @@ def main(argv: list[str]) -> int:
         print("usage: python -m swarm.engines.processes.hold SPEC", file=sys.stderr)
         return 2
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (Ctrl-C is the supervisor's to handle)
+    signal.signal(signal.SIGTERM, _stop)
+    lateness = Lateness()
     try:
-        serve(json.loads(argv[0]))
+        serve(json.loads(argv[0]), lateness)
+    except Stop:
+        print(json.dumps(lateness.summary()), flush=True)
     except (OSError, ValueError, KeyError, TypeError) as exc:
         print(f"delay hold: {exc}", file=sys.stderr, flush=True)
         return 1

@@ -40,6 +40,8 @@ TOOLS = {"ip": "iproute2", "nft": "nftables", "tc": "iproute2", "setpriv": "util
 #: Packets each queue of the delay hold may hold at once; beyond, the kernel drops them and
 #: counts them (``packets``: ``..._overflow``).
 HOLD_MAXLEN = 16384
+#: How long [s] the delay hold has to say what it did once told to stop.
+HOLD_STOP_S = 5.0
 #: The two ways of an agent's link, as its packet counters name them.
 WAYS = ("from_agent", "to_agent")
 
@@ -338,6 +340,27 @@ class RunNetwork:
         return (f"the delay hold (pid {hold.pid}) {how} during the run"
                 f"{': ' + said if said else ''}; the delayed agents' packets were dropped "
                 "from then on")
+
+    def stop_hold(self) -> dict | None:
+        """Stop the delay hold (SIGTERM) and return what it did: ``cpu_s``, the time it ran
+        on a CPU as the scheduler counts it (its system time includes the rest of each
+        packet's path through the kernel, which it runs when it gives the packet back), and
+        its own count of the packets it gave back and how late past their due time
+        (``released``, ``late_s``). None without a hold, or if it cannot say (gone, or no
+        answer within HOLD_STOP_S)."""
+        hold = self.hold
+        if hold is None or hold.poll() is not None:
+            return None
+        try:
+            with open(f"/proc/{hold.pid}/schedstat") as f:
+                cpu = int(f.read().split()[0]) / 1e9
+            hold.terminate()
+            said = json.loads(hold.communicate(timeout=HOLD_STOP_S)[0].splitlines()[-1])
+            return {"cpu_s": cpu, "released": int(said["released"]),
+                    "late_s": {q: float(said["late_s"][q]) for q in ("p50", "p99", "max")}}
+        except (OSError, ValueError, IndexError, KeyError, TypeError,
+                subprocess.TimeoutExpired):
+            return None  # (down() ends it all the same)
 
     def held(self) -> dict[int, tuple[int, int]] | None:
         """What each queue of the delay hold took and dropped (it was full, or the hold

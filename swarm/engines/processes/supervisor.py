@@ -165,8 +165,12 @@ def run(cfg: dict, out: Path, run_id: str | None = None, listen: list[str] | Non
 def _note_packets(r: _Run, net: netns.RunNetwork) -> None:
     """summary.json's ``network.agents.<id>.packets``: what crossed each agent's kernel link
     and what the kernel dropped on it, read before the namespaces go (absent, and said so in
-    events.jsonl, if the counters could not be read)."""
-    counts = net.packets()
+    events.jsonl, if the counters could not be read); and ``network.hold``, what the delay
+    hold did (netns.RunNetwork.stop_hold)."""
+    counts = net.packets()  # (the queues' counters first: they go with the hold)
+    hold = net.stop_hold()
+    if hold is not None:  # what the delay hold took of the machine, and how it kept time
+        r.stats.setdefault("network", {})["hold"] = hold
     agents = r.stats.get("network", {}).get("agents", {})
     if counts is None:
         r.events("network_counters_unread")
