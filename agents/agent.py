@@ -258,6 +258,7 @@ class AgentRole:
         self.send_peer = (bus.message_publisher(keys.peer(run_id, a.id), encode) if talks
                           else None)
         self.on_wire_error = on_wire_error
+        self._last_cmd = self._last_peer = None
         self.parent_alive_key = (keys.alive(run_id, "agent", a.parent + 1)
                                  if a.peer is not None else None)
         self.k = 0
@@ -332,6 +333,14 @@ class AgentRole:
         if a.peer is not None:
             a.peer.eager = True  # the parent's earlier inputs were sent before we were here
 
+    def resend(self) -> None:
+        """Lockstep, waited network.resend_after for inputs: send the last command and the
+        last input to the followers again (swarm.runtime.drive.lockstep)."""
+        if self._last_cmd is not None:
+            self.send_cmd(self._last_cmd)
+        if self._last_peer is not None and self.send_peer is not None:
+            self.send_peer(self._last_peer)
+
     def handle(self, key: str, payload: Payload) -> None:
         try:
             if key == self.sense_key:
@@ -389,12 +398,14 @@ class AgentRole:
                 cmd, peer = a.act(self.k)
                 cmds.append(cmd)
                 if peer is not None and self.send_peer is not None:
+                    self._last_peer = peer
                     self.send_peer(peer)
                 self.k += period
         except Diverged as exc:
             diverged = exc
         if cmds:
-            self.send_cmd(cmds[0] if len(cmds) == 1 else CommandBatch.join(cmds))
+            self._last_cmd = cmds[0] if len(cmds) == 1 else CommandBatch.join(cmds)
+            self.send_cmd(self._last_cmd)
         if diverged is not None:
             self.diverge(diverged)
         return bool(cmds) or diverged is not None

@@ -86,7 +86,8 @@ class AgentHosting(Hosting):
             except Stop:
                 pass  # the normal end of a realtime agent: the world is done
         else:
-            drive.lockstep(node, group, STALL_TIMEOUT, lambda: _waiting(roles))
+            drive.lockstep(node, group, STALL_TIMEOUT, lambda: _waiting(roles),
+                           ctx.cfg["network"]["resend_after"])
         stats = group.stats()
         for member, mine in zip(ctx.members, stats[1:]):
             mine["wire_errors"] = member.wire_errors.counts

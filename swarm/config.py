@@ -189,6 +189,10 @@ SCHEMA = Table({
                        # 200 ms on Linux), with quick ACKs when set; unset: 0, or
                        # UDP_RTO_MIN with protocol 'udp'
                        "rto_min": (number(0.0, strict=False, high=1.0), None),
+                       # s: in lockstep, a process that waited this long for its next
+                       # input sends its last messages again (0: never); unset: RESEND_AFTER
+                       # across namespaces with kernel loss, else 0
+                       "resend_after": (number(0.0, strict=False, high=1.0), None),
                        # what carries a realtime run's data: tcp, or udp datagrams (the
                        # control plane stays on tcp)
                        "protocol": (choice("tcp", "udp"), "tcp"),
@@ -271,6 +275,12 @@ def _check_network(cfg: dict) -> None:
 UDP_RTO_MIN = 0.002
 
 
+#: s: network.resend_after when unset in a run across namespaces with kernel loss. Lockstep
+#: at 10 % loss (paper.toml, rto_min 1 ms): 152 and 148 ticks/s with it at 0.5 and 1 ms,
+#: 130 at 3 ms, 95 without (docs/network.md).
+RESEND_AFTER = 0.001
+
+
 def datagrams(cfg: dict) -> bool:
     """Whether a run's data travels as datagrams: network.protocol = 'udp' (docs/network.md)."""
     return cfg["network"]["protocol"] == "udp"
@@ -321,6 +331,10 @@ def validate(raw: Any) -> dict:
     _check_network(cfg)
     if cfg["network"].get("rto_min") is None:
         cfg["network"]["rto_min"] = UDP_RTO_MIN if datagrams(cfg) else 0.0
+    if cfg["network"].get("resend_after") is None:
+        lossy = cfg["network"]["namespaces"] and (cfg["network"]["loss"] > 0 or any(
+            a.get("network", {}).get("loss", 0) > 0 for a in cfg["agents"]))
+        cfg["network"]["resend_after"] = RESEND_AFTER if lossy else 0.0
     leader = cfg["leader"]
     for key in LEADER_NEEDS.get(leader["trajectory"], ()):
         if key not in leader:

@@ -71,7 +71,8 @@ class WorldHosting(Hosting):
             else:
                 drive.lockstep(ctx.node, role, STALL_TIMEOUT,
                                lambda: role.behind() or f"commands of agents "
-                                       f"{role.world.waiting_for(role.k)} at tick {role.k}")
+                                       f"{role.world.waiting_for(role.k)} at tick {role.k}",
+                               ctx.cfg["network"]["resend_after"])
                 wall = time.perf_counter() - start
                 stats.update(wall_time=wall, ticks_per_second=s.ticks / wall)
         except Diverged as exc:

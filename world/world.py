@@ -141,6 +141,7 @@ class WorldRole:
         self.world = World(scenario, realtime)
         self.pub_sense = bus.publisher(keys.sense(run_id))
         self.send_sense = bus.message_publisher(keys.sense(run_id), encode)
+        self._last_sense = None
         self.pub_frame = None
         if on_frame is None:  # publish every frame at once (world/process.py may batch them)
             self.pub_frame = bus.publisher(keys.frame(run_id))
@@ -174,6 +175,12 @@ class WorldRole:
     @property
     def done(self) -> bool:
         return self.k >= self.s.ticks
+
+    def resend(self) -> None:
+        """Lockstep, waited network.resend_after for commands: send the last measurements
+        again (swarm.runtime.drive.lockstep; an agent takes a copy for nothing)."""
+        if self._last_sense is not None:
+            self.send_sense(self._last_sense)
 
     def handle(self, key: str, payload: Payload) -> None:
         if key in self._ack_keys:
@@ -297,6 +304,7 @@ class WorldRole:
             return moved
         finally:
             if senses:
-                self.send_sense(senses[0] if len(senses) == 1 else SenseBatch.join(senses))
+                self._last_sense = senses[0] if len(senses) == 1 else SenseBatch.join(senses)
+                self.send_sense(self._last_sense)
             if frame is not None:
                 self.on_frame(frame)

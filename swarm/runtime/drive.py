@@ -68,31 +68,45 @@ def presence(role: Role, key: str, what: str) -> None:
 CONTROL_PERIOD = 0.005
 
 
-def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None) -> None:
+def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None,
+             resend_after: float = 0.0) -> None:
     """Advance the role until done; raise TimeoutError if nothing moves for stall_timeout s
     (a lost process or message), naming what it waits for.
 
     progress() advances as far as the messages allow, so after it only a new message can move
     the role: the loop then blocks for one (get() returns at once if one is waiting), and
-    progress() runs once per batch of messages."""
+    progress() runs once per batch of messages.
+
+    With ``resend_after`` > 0, a role that has waited that long with nothing new sends its
+    last messages again (``role.resend()``, if it has one), and again each time as long: over
+    TCP, a lost segment with nothing behind it waits for a retransmission timeout, and a
+    second copy behind it has it sent again on the copy's acknowledgement instead
+    (network.resend_after, docs/network.md). Receivers take a copy for what it is."""
     get = role.inbox.get
     monotonic = time.monotonic
     last = monotonic()
+    quiet = last
     next_poll = last
+    resend = getattr(role, "resend", None) if resend_after > 0 else None
+    wait = min(POLL, resend_after) if resend is not None else POLL
     while True:
         moved = role.progress()
         if role.done:
             return
-        moved = drain(role, get(timeout=POLL)) or moved
+        moved = drain(role, get(timeout=wait)) or moved
         now = monotonic()
         if now >= next_poll:  # not on every message: a stop may wait CONTROL_PERIOD more
             node.poll_control()
             next_poll = now + CONTROL_PERIOD
         if moved:
-            last = now
-        elif now - last > stall_timeout:
-            what = waiting() if waiting else "its inputs"
-            raise TimeoutError(f"stalled for {stall_timeout:g} s waiting for {what}")
+            last = quiet = now
+        else:
+            if resend is not None and now - quiet >= resend_after:
+                resend()
+                quiet = now
+            if now - last > stall_timeout:
+                what = waiting() if waiting else "its inputs"
+                raise TimeoutError(f"stalled for {stall_timeout:g} s waiting for {what}")
 
 
 class RunClock:

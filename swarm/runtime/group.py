@@ -99,6 +99,13 @@ class Group:
             if on is not None and (self.stay or not role.done):
                 on(key, what)
 
+    def resend(self) -> None:
+        """Each role's resend (swarm.runtime.drive.lockstep)."""
+        for role in self.roles:
+            resend = getattr(role, "resend", None)
+            if resend is not None:
+                resend()
+
     def progress(self) -> bool:
         moved = False
         for role in self.roles:

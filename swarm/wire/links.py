@@ -434,7 +434,9 @@ class Receiver:
         self._lost_value = replacement if replacement is not None else self._held
 
     def push(self, seq: int, payload: Any) -> None:
-        if self.eager:  # no schedule to count from: what arrives was sent, and is delivered
+        if self.eager and seq > self._held_seq and seq not in self._buffer:
+            # no schedule to count from: what arrives was sent, and is delivered (once: a
+            # copy, network.resend_after, is not counted again)
             self.stats.sent += 1
             self.stats.delivered += 1
         if seq > self._held_seq:

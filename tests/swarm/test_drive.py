@@ -72,3 +72,43 @@ def test_a_role_that_gets_nothing_stalls_with_what_it_waits_for():
     with pytest.raises(TimeoutError, match="waiting for the test's message"):
         drive.lockstep(QuietNode(), role, stall_timeout=0.0,
                        waiting=lambda: "the test's message")
+
+
+class ResendingRole(CountingRole):
+    """Its resend() stands for the copy that gets a lost message through: the message then
+    arrives (a batch of one in the inbox)."""
+
+    def __init__(self, inbox: ScriptedInbox, ticks: int):
+        super().__init__(inbox, ticks)
+        self.resends = 0
+
+    def resend(self) -> None:
+        self.resends += 1
+        self.inbox.batches.append(deque([("k", b"copy")]))
+
+
+class TimedInbox(ScriptedInbox):
+    """Records the timeout of every get()."""
+
+    def __init__(self, batches):
+        super().__init__(batches)
+        self.timeouts: list[float | None] = []
+
+    def get(self, timeout=None):
+        self.timeouts.append(timeout)
+        return super().get(timeout)
+
+
+def test_a_role_that_waited_resend_after_sends_its_last_messages_again():
+    inbox = TimedInbox([])
+    role = ResendingRole(inbox, ticks=3)
+    drive.lockstep(QuietNode(), role, stall_timeout=60.0, resend_after=0.001)
+    assert role.done and role.resends == 3
+    assert all(t is not None and t <= 0.001 for t in inbox.timeouts)  # it wakes to resend
+
+
+def test_without_resend_after_a_waiting_role_never_resends():
+    role = ResendingRole(ScriptedInbox([]), ticks=1)
+    with pytest.raises(TimeoutError):
+        drive.lockstep(QuietNode(), role, stall_timeout=0.0)
+    assert role.resends == 0

@@ -232,3 +232,22 @@ def test_udp_is_refused_where_it_cannot_carry_the_run(sets: list[str], needs: st
     assert config_mod.load(ROOT / "configs" / "paper.toml", [
         "network.protocol=udp", "network.namespaces=true", "run.mode=realtime",
         "network.rto_min=0"])["network"]["rto_min"] == 0.0
+
+
+@pytest.mark.parametrize("sets, resolved", [
+    ([], 0.0),  # loopback: nothing to recover
+    (["network.namespaces=true"], 0.0),  # kernel links that lose nothing
+    (["network.namespaces=true", "network.loss=0.1"], config_mod.RESEND_AFTER),
+    (["network.namespaces=true", "agents[2].network.loss=0.1"], config_mod.RESEND_AFTER),
+    (["network.namespaces=true", "network.loss=0.1", "network.resend_after=0"], 0.0),
+    (["network.resend_after=0.004"], 0.004),  # set: whatever the links
+])
+def test_resend_after_is_on_where_the_kernel_loses_packets_unless_set(sets, resolved):
+    cfg = config_mod.load(ROOT / "configs" / "paper.toml", sets)
+    assert cfg["network"]["resend_after"] == resolved
+
+
+def test_a_resend_after_out_of_range_is_a_config_error() -> None:
+    for value in ("-0.001", "2.0", "'soon'"):
+        with pytest.raises(config_mod.ConfigError, match="network.resend_after"):
+            config_mod.load(ROOT / "configs" / "paper.toml", [f"network.resend_after={value}"])

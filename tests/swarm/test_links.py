@@ -468,8 +468,11 @@ def test_best_effort_link_holds_the_freshest_and_counts_what_arrives() -> None:
     for q in (40, 42, 41):  # out of order, some missing: nothing is waited for
         rx.push(q, q)
     assert rx.take(43) == 42
-    assert rx.take(44) == 42  # held
-    assert (rx.stats.sent, rx.stats.delivered) == (before[0] + 3, before[1] + 3)
+    rx.push(42, 42)  # copies (network.resend_after): taken for nothing, counted once
+    rx.push(45, 45)
+    rx.push(45, 45)
+    assert rx.take(44) == 45
+    assert (rx.stats.sent, rx.stats.delivered) == (before[0] + 4, before[1] + 4)
 
 
 def test_all_dropped_link_never_holds_anything() -> None:
