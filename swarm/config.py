@@ -276,8 +276,8 @@ UDP_RTO_MIN = 0.002
 
 
 #: s: network.resend_after when unset in a run across namespaces with kernel loss. Lockstep
-#: at 10 % loss (paper.toml, rto_min 1 ms): 152 and 148 ticks/s with it at 0.5 and 1 ms,
-#: 130 at 3 ms, 95 without (docs/network.md).
+#: at 10 % loss (paper.toml, rto_min 1 ms): a median of 22.4 % of the lossless speed over five
+#: rounds with it, 8 to 11 % without; 0.5 ms gained nothing more (docs/network.md).
 RESEND_AFTER = 0.001
 
 

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import time
-from typing import Any, Protocol
+from typing import Any, Callable, Protocol
 
 from swarm.errors import Diverged
 from swarm.runtime.node import POLL, Node, Stop
@@ -68,45 +68,50 @@ def presence(role: Role, key: str, what: str) -> None:
 CONTROL_PERIOD = 0.005
 
 
+#: The longest [s] a waiting lockstep role lets pass between two of its copies: from
+#: resend_after, each wait doubles up to this (a long wait is a slow peer, not a loss).
+RESEND_CAP = 0.05
+
+
 def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None,
-             resend_after: float = 0.0) -> None:
-    """Advance the role until done; raise TimeoutError if nothing moves for stall_timeout s
-    (a lost process or message), naming what it waits for.
+             resend_after: float = 0.0, clock: Callable[[], float] = time.monotonic) -> None:
+    """Advance the role until done; raise TimeoutError if it does not move for stall_timeout
+    s (a lost process or message), naming what it waits for.
 
     progress() advances as far as the messages allow, so after it only a new message can move
     the role: the loop then blocks for one (get() returns at once if one is waiting), and
     progress() runs once per batch of messages.
 
-    With ``resend_after`` > 0, a role that has waited that long with nothing new sends its
-    last messages again (``role.resend()``, if it has one), and again each time as long: over
-    TCP, a lost segment with nothing behind it waits for a retransmission timeout, and a
-    second copy behind it has it sent again on the copy's acknowledgement instead
-    (network.resend_after, docs/network.md). Receivers take a copy for what it is."""
+    With ``resend_after`` > 0, a role that has not moved for that long sends its last
+    messages again (``role.resend()``, if it has one), then again after twice as long, and so
+    on up to RESEND_CAP: over TCP, a lost segment with nothing behind it waits for a
+    retransmission timeout, and a copy behind it has it sent again on the copy's
+    acknowledgement instead (network.resend_after, docs/network.md). Receivers take a copy
+    for what it is. Only the role's own progress counts as moving: a message that moves
+    nothing, a copy of a peer's, resets neither the copies' wait nor the stall timeout."""
     get = role.inbox.get
-    monotonic = time.monotonic
-    last = monotonic()
-    quiet = last
-    next_poll = last
+    now = last = next_poll = clock()
     resend = getattr(role, "resend", None) if resend_after > 0 else None
-    wait = min(POLL, resend_after) if resend is not None else POLL
+    gap = resend_after
+    due = now + gap  # the next copy
     while True:
-        moved = role.progress()
+        if role.progress():
+            last, gap = now, resend_after
+            due = now + gap
         if role.done:
             return
-        moved = drain(role, get(timeout=wait)) or moved
-        now = monotonic()
+        drain(role, get(timeout=POLL if resend is None else min(POLL, max(0.0, due - now))))
+        now = clock()
         if now >= next_poll:  # not on every message: a stop may wait CONTROL_PERIOD more
             node.poll_control()
             next_poll = now + CONTROL_PERIOD
-        if moved:
-            last = quiet = now
-        else:
-            if resend is not None and now - quiet >= resend_after:
-                resend()
-                quiet = now
-            if now - last > stall_timeout:
-                what = waiting() if waiting else "its inputs"
-                raise TimeoutError(f"stalled for {stall_timeout:g} s waiting for {what}")
+        if resend is not None and now >= due:
+            resend()
+            gap = min(2 * gap, RESEND_CAP)
+            due = now + gap
+        if now - last > stall_timeout:
+            what = waiting() if waiting else "its inputs"
+            raise TimeoutError(f"stalled for {stall_timeout:g} s waiting for {what}")
 
 
 class RunClock:

@@ -100,10 +100,10 @@ class Group:
                 on(key, what)
 
     def resend(self) -> None:
-        """Each role's resend (swarm.runtime.drive.lockstep)."""
+        """The resend of each role not done yet (swarm.runtime.drive.lockstep)."""
         for role in self.roles:
             resend = getattr(role, "resend", None)
-            if resend is not None:
+            if resend is not None and not role.done:
                 resend()
 
     def progress(self) -> bool:

@@ -75,40 +75,86 @@ def test_a_role_that_gets_nothing_stalls_with_what_it_waits_for():
 
 
 class ResendingRole(CountingRole):
-    """Its resend() stands for the copy that gets a lost message through: the message then
-    arrives (a batch of one in the inbox)."""
+    """Records when (on ``clock``) it was asked to send its last messages again."""
 
-    def __init__(self, inbox: ScriptedInbox, ticks: int):
+    def __init__(self, inbox, ticks: int, clock):
         super().__init__(inbox, ticks)
-        self.resends = 0
+        self.clock = clock
+        self.resent: list[float] = []
 
     def resend(self) -> None:
-        self.resends += 1
-        self.inbox.batches.append(deque([("k", b"copy")]))
+        self.resent.append(round(self.clock(), 9))
 
 
-class TimedInbox(ScriptedInbox):
-    """Records the timeout of every get()."""
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
 
-    def __init__(self, batches):
-        super().__init__(batches)
-        self.timeouts: list[float | None] = []
+    def __call__(self) -> float:
+        return self.t
+
+
+class WaitingInbox(ScriptedInbox):
+    """get(timeout) with nothing scripted waits the whole timeout on the fake clock; with
+    ``copies``, a peer's copy arrives at each get instead, 1 ms later (it moves nothing)."""
+
+    def __init__(self, clock: FakeClock, batches=(), copies: bool = False):
+        super().__init__(list(batches))
+        self.clock, self.copies = clock, copies
 
     def get(self, timeout=None):
-        self.timeouts.append(timeout)
-        return super().get(timeout)
+        item = super().get(timeout)
+        if item is not None:
+            return item
+        if self.copies:
+            self.clock.t += 0.001
+            return ("k", b"copy")
+        self.clock.t += timeout
+        return None
 
 
-def test_a_role_that_waited_resend_after_sends_its_last_messages_again():
-    inbox = TimedInbox([])
-    role = ResendingRole(inbox, ticks=3)
-    drive.lockstep(QuietNode(), role, stall_timeout=60.0, resend_after=0.001)
-    assert role.done and role.resends == 3
-    assert all(t is not None and t <= 0.001 for t in inbox.timeouts)  # it wakes to resend
+class CopyIgnoringRole(ResendingRole):
+    def handle(self, key: str, payload: bytes) -> None:
+        if payload != b"copy":
+            self.received += 1
+
+
+def test_a_waiting_role_resends_after_resend_after_then_twice_as_long_each_time():
+    clock = FakeClock()
+    role = ResendingRole(WaitingInbox(clock), ticks=1, clock=clock)
+    with pytest.raises(TimeoutError):
+        drive.lockstep(QuietNode(), role, stall_timeout=0.2, resend_after=0.001, clock=clock)
+    # 1, 2, 4 ... ms apart, then at most RESEND_CAP: a long wait is not a loss
+    assert role.resent == [0.001, 0.003, 0.007, 0.015, 0.031, 0.063, 0.113, 0.163, 0.213]
+    assert drive.RESEND_CAP == 0.05
+
+
+def test_a_role_that_moves_waits_resend_after_again_and_copies_are_not_moves():
+    clock = FakeClock()
+    inbox = WaitingInbox(clock, copies=True)
+    role = CopyIgnoringRole(inbox, ticks=2, clock=clock)
+    with pytest.raises(TimeoutError):  # copies arrive all the time: still a stall
+        drive.lockstep(QuietNode(), role, stall_timeout=0.05, resend_after=0.004, clock=clock)
+    assert role.resent[:3] == [0.004, 0.012, 0.028] and role.k == 0
+    clock = FakeClock()
+    inbox = WaitingInbox(clock)
+    role = ResendingRole(inbox, ticks=2, clock=clock)
+    wait = inbox.get
+
+    def get(timeout=None):  # the first message, at the first get from 6 ms on: it moves
+        if clock.t >= 0.006 and role.received == 0:
+            return ("k", b"1")
+        return wait(timeout)
+    inbox.get = get
+    with pytest.raises(TimeoutError):
+        drive.lockstep(QuietNode(), role, stall_timeout=0.05, resend_after=0.004, clock=clock)
+    # 4, 12 ms; moved at 12 ms: 4 ms later, then 8
+    assert role.k == 1 and role.resent[:4] == [0.004, 0.012, 0.016, 0.024]
 
 
 def test_without_resend_after_a_waiting_role_never_resends():
-    role = ResendingRole(ScriptedInbox([]), ticks=1)
+    clock = FakeClock()
+    role = ResendingRole(WaitingInbox(clock), ticks=1, clock=clock)
     with pytest.raises(TimeoutError):
-        drive.lockstep(QuietNode(), role, stall_timeout=0.0)
-    assert role.resends == 0
+        drive.lockstep(QuietNode(), role, stall_timeout=0.2, clock=clock)
+    assert role.resent == []

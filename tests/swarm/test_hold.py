@@ -25,7 +25,7 @@ def _notice(queue: int, packet_id: int, extra: bytes = b"") -> bytes:
 
 
 def test_the_bind_and_verdict_messages_are_laid_out_as_the_kernel_reads_them() -> None:
-    cmd, params, maxlen = hold.bind_messages(5, 1000)
+    cmd, params, maxlen, gso = hold.bind_messages(5, 1000)
     length, kind, flags = struct.unpack_from("=IHH", cmd)
     assert (length, kind, flags) == (len(cmd), (3 << 8) | 2, 1 | 4)  # CONFIG, request + ack
     assert struct.unpack_from("=BBH", cmd, 16) == (socket.AF_UNSPEC, 0, socket.htons(5))
@@ -33,6 +33,9 @@ def test_the_bind_and_verdict_messages_are_laid_out_as_the_kernel_reads_them() -
     assert struct.unpack_from("=HH", params, 20) == (9, 2) and len(params) == 32  # padded
     assert struct.unpack_from(">IB", params, 24) == (0, 1)  # range 0, the metadata only
     assert struct.unpack_from(">I", maxlen, 24) == (1000,)
+    assert struct.unpack_from("=HH", gso, 20) == (8, 4) and struct.unpack_from("=HH", gso, 28) \
+        == (8, 5)  # CFG_MASK, CFG_FLAGS: large segments whole
+    assert struct.unpack_from(">I", gso, 24) == struct.unpack_from(">I", gso, 32) == (1 << 2,)
     v = hold.verdict(5, 77)
     assert struct.unpack_from("=IHH", v) == (len(v), (3 << 8) | 3, 1)  # VERDICT_BATCH, no ack
     assert struct.unpack_from("=HH", v, 20) == (12, 2)

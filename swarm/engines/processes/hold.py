@@ -6,14 +6,16 @@ needs only the netfilter queue (``CONFIG_NETFILTER_NETLINK_QUEUE``) and speaks i
 protocol directly (``linux/netfilter/nfnetlink_queue.h``), with no library.
 
     python -m swarm.engines.processes.hold SPEC
+    python -m swarm.engines.processes.hold --probe    (binds a queue, exit 0 if it can)
 
 SPEC is JSON: ``{"queues": {"<number>": [delay_s, jitter_s], ...}, "maxlen": N, "seed": S}``.
 It binds every queue, prints ``ready`` on stdout, and holds packets until SIGTERM (the run's
 end), when it prints one JSON line: how many packets it gave back and how late, past their
 due time (``released``, ``late_s``: p50, p99, max; the hold's own timekeeping). Its
 supervisor's death kills it. A packet is held ``delay`` plus a uniform
-draw in [0, ``jitter``) seconds from the moment it was queued, as an emulated link's latency
-and uniform jitter are, and is never given back before the packet queued ahead of it in the
+draw in [0, ``jitter``) seconds from the moment the hold reads its notice (a moment after the
+kernel queued it: ``late_s`` leaves that wait out), as an emulated link's latency and uniform
+jitter are, and is never given back before the packet queued ahead of it in the
 same queue: a link's packets keep their order (netem's jitter would reorder them). The kernel
 counts what each queue took and what it dropped when full (read by the run, see
 swarm.engines.processes.netns).
@@ -27,6 +29,7 @@ from __future__ import annotations
 import errno
 import heapq
 import json
+import os
 import random
 import select
 import signal
@@ -41,13 +44,17 @@ NFNL_SUBSYS_QUEUE = 3
 MSG_PACKET, MSG_CONFIG, MSG_VERDICT_BATCH = 0, 2, 3
 NLMSG_ERROR = 2
 NLM_F_REQUEST, NLM_F_ACK = 1, 4
-CFG_CMD, CFG_PARAMS, CFG_QUEUE_MAXLEN = 1, 2, 3  # NFQA_CFG_* attributes
+CFG_CMD, CFG_PARAMS, CFG_QUEUE_MAXLEN, CFG_MASK, CFG_FLAGS = 1, 2, 3, 4, 5  # NFQA_CFG_*
+#: NFQA_CFG_F_GSO: a large segment is queued whole, not cut into packets for the hold first
+F_GSO = 1 << 2
 CMD_BIND = 1  # NFQNL_CFG_CMD_BIND
 COPY_META = 1  # NFQNL_COPY_META: the packet's metadata, not its bytes
 PACKET_HDR, VERDICT_HDR = 1, 2  # NFQA_PACKET_HDR, NFQA_VERDICT_HDR
 NF_ACCEPT = 1
 #: The socket's receive buffer [bytes]: room for a burst of packets' notices.
 RCVBUF = 1 << 22
+#: The most packet notices read in a row before the due packets are given back.
+READ_BURST = 64
 #: The lateness histogram's bins: 10 us wide, up to 1 s.
 LATE_BIN, LATE_BINS = 1e-5, 100_000
 
@@ -69,15 +76,18 @@ def message(kind: int, queue: int, attrs: list[bytes], flags: int = NLM_F_REQUES
 
 
 def bind_messages(queue: int, maxlen: int) -> list[bytes]:
-    """The requests that bind ``queue`` to this socket, copy only the metadata, and let it
-    hold ``maxlen`` packets; each asks the kernel for an acknowledgement."""
+    """The requests that bind ``queue`` to this socket, copy only the metadata, let it hold
+    ``maxlen`` packets and take large segments whole (F_GSO); each asks the kernel for an
+    acknowledgement."""
     flags = NLM_F_REQUEST | NLM_F_ACK
+    gso = struct.pack(">I", F_GSO)
     return [message(MSG_CONFIG, queue, [_attr(CFG_CMD, struct.pack("=BBH", CMD_BIND, 0, 0))],
                     flags),
             message(MSG_CONFIG, queue, [_attr(CFG_PARAMS, struct.pack(">IB", 0, COPY_META))],
                     flags),
             message(MSG_CONFIG, queue, [_attr(CFG_QUEUE_MAXLEN, struct.pack(">I", maxlen))],
-                    flags)]
+                    flags),
+            message(MSG_CONFIG, queue, [_attr(CFG_MASK, gso), _attr(CFG_FLAGS, gso)], flags)]
 
 
 def verdict(queue: int, packet_id: int) -> bytes:
@@ -166,6 +176,21 @@ class Lateness:
                                                    "max": self.max}}
 
 
+def bound(queues: list[int], maxlen: int) -> socket.socket:
+    """A netlink socket bound to every queue; OSError naming the queue the kernel refused."""
+    sock = socket.socket(socket.AF_NETLINK, socket.SOCK_RAW, NETLINK_NETFILTER)
+    sock.bind((0, 0))
+    sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, RCVBUF)
+    for q in queues:
+        for request in bind_messages(q, maxlen):
+            sock.send(request)
+            err = acknowledged(sock.recv(65536))
+            if err:
+                raise OSError(err, f"netfilter queue {q}: the kernel refused the binding "
+                                   f"({os.strerror(err)})")
+    return sock
+
+
 class Stop(Exception):
     """SIGTERM: the run's end."""
 
@@ -178,22 +203,14 @@ def serve(spec: dict, lateness: Lateness) -> None:
     """Bind the queues, say ready, and hold packets until SIGTERM (Stop) or a kill."""
     queues = {int(q): (float(d), float(j)) for q, (d, j) in spec["queues"].items()}
     schedule = Schedule(queues, random.Random(spec.get("seed", 0)))
-    sock = socket.socket(socket.AF_NETLINK, socket.SOCK_RAW, NETLINK_NETFILTER)
-    sock.bind((0, 0))
-    sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, RCVBUF)
-    for q in queues:
-        for request in bind_messages(q, int(spec["maxlen"])):
-            sock.send(request)
-            err = acknowledged(sock.recv(65536))
-            if err:
-                raise OSError(err, f"netfilter queue {q}: the kernel refused the binding")
+    sock = bound(list(queues), int(spec["maxlen"]))
     print("ready", flush=True)
     held: list[tuple[float, int, int, int]] = []  # (due, order, queue, packet id): a heap
     order = 0
     while True:
         timeout = max(0.0, held[0][0] - time.monotonic()) if held else None
         if select.select([sock], [], [], timeout)[0]:
-            while True:  # every notice there is, then the verdicts
+            for _ in range(READ_BURST):  # the notices there are, then the verdicts
                 try:
                     data = sock.recv(1 << 16, socket.MSG_DONTWAIT)
                 except BlockingIOError:
@@ -219,8 +236,15 @@ def serve(spec: dict, lateness: Lateness) -> None:
 
 def main(argv: list[str]) -> int:
     if len(argv) != 1:
-        print("usage: python -m swarm.engines.processes.hold SPEC", file=sys.stderr)
+        print("usage: python -m swarm.engines.processes.hold SPEC|--probe", file=sys.stderr)
         return 2
+    if argv[0] == "--probe":  # can this namespace bind a queue? (netns.nfqueue_problem)
+        try:
+            bound([0], 1).close()
+        except OSError as exc:
+            print(f"delay hold: {exc}", file=sys.stderr, flush=True)
+            return 1
+        return 0
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (Ctrl-C is the supervisor's to handle)
     signal.signal(signal.SIGTERM, _stop)
     lateness = Lateness()

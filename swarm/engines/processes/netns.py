@@ -36,7 +36,10 @@ Name = tuple[str, int]
 #: to a Rerun viewer there, on loopback).
 CORE = ("world", "monitor", "recorder")
 TOOLS = {"ip": "iproute2", "nft": "nftables", "tc": "iproute2", "setpriv": "util-linux",
-         "unshare": "util-linux", "nsenter": "util-linux", "iptables": "iptables"}
+         "unshare": "util-linux", "nsenter": "util-linux", "iptables": "iptables",
+         "iptables-restore": "iptables", "sysctl": "procps"}
+#: The delay hold's program (standard library only: run as a script, no package import).
+HOLD = os.path.join(os.path.dirname(os.path.abspath(__file__)), "hold.py")
 #: Packets each queue of the delay hold may hold at once; beyond, the kernel drops them and
 #: counts them (``packets``: ``..._overflow``).
 HOLD_MAXLEN = 16384
@@ -61,7 +64,7 @@ def problem(cfg: dict) -> str | None:
         wanted.append("tc")
     delayed = any(_delayed(link) for link in links)
     if delayed:
-        wanted.append("iptables")
+        wanted += ["iptables", "iptables-restore", "sysctl"]
     for tool in wanted:
         if shutil.which(tool) is None:
             return f"network.namespaces = true needs {tool} ({TOOLS[tool]} package), not found"
@@ -79,10 +82,12 @@ def _delayed(link: dict) -> bool:
 
 def nfqueue_problem() -> str:
     """Why the kernel cannot hand a bridged packet to a netfilter queue ('' if it can): the
-    rule the delay hold needs, added in a throwaway namespace."""
-    probe = subprocess.run(["unshare", "--net", "--", "iptables", "-t", "mangle", "-A",
-                            "POSTROUTING", "-m", "physdev", "--physdev-out", "lo", "-j",
-                            "NFQUEUE", "--queue-num", "0"], capture_output=True, text=True)
+    rule the delay hold needs, and the hold's binding of a queue, in a throwaway namespace."""
+    rule = ("iptables -t mangle -A POSTROUTING -m physdev --physdev-out lo -j NFQUEUE "
+            "--queue-num 0")
+    probe = subprocess.run(["unshare", "--net", "--", "sh", "-c",
+                            f'{rule} && exec "$0" -I "$1" --probe', sys.executable, HOLD],
+                           capture_output=True, text=True)
     return "" if probe.returncode == 0 else (probe.stderr.strip() or f"exit {probe.returncode}")
 
 
@@ -315,11 +320,12 @@ class RunNetwork:
         run = self.holders["run"].enter
         _sh([*run, "sysctl", "-q", "-w", "net.bridge.bridge-nf-call-iptables=1"])
         spec = {"queues": queues, "maxlen": HOLD_MAXLEN, "seed": self.cfg["run"]["seed"]}
-        script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "hold.py")
+        # a session of its own: a signal to the supervisor's group (Ctrl-C, a `timeout`, a
+        # kill of the group) must not end it before the run's own stop, which needs it
         self.hold = subprocess.Popen(["setpriv", "--pdeathsig", "KILL", "--", *run,
-                                      sys.executable, "-I", script, json.dumps(spec)],
+                                      sys.executable, "-I", HOLD, json.dumps(spec)],
                                      stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
+                                     stderr=subprocess.PIPE, text=True, start_new_session=True)
         if self.hold.stdout.readline().strip() != "ready":
             self.hold.wait()
             raise RunFailure("network namespaces: the delay hold did not start: "
@@ -374,9 +380,10 @@ class RunNetwork:
                                    capture_output=True, text=True, timeout=30).stdout
             counts = {}
             for line in shown.splitlines():
-                # queue, port id, queued now, copy mode, range, dropped, user dropped, last id
+                # queue, port id, queued now, copy mode, range, dropped (full), user dropped
+                # (its notice undelivered, after it got its id), last id
                 f = [int(x) for x in line.split()]
-                counts[f[0]] = (f[7], f[5] + f[6])
+                counts[f[0]] = (f[7] - f[6], f[5] + f[6])
         except (OSError, ValueError, IndexError, subprocess.TimeoutExpired):
             return None
         return counts
