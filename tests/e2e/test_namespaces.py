@@ -156,13 +156,20 @@ def test_nothing_is_left_after_an_interrupt_or_a_sigkill(tmp_path, sig) -> None:
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < end, "the run did not start"
             time.sleep(0.05)
-        proc.send_signal(sig)
+        if sig == signal.SIGINT:  # as a terminal's Ctrl-C: to the whole process group
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
         proc.communicate(timeout=deadline(60))
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert isinstance(_network(out)["hold"], int)  # the delay hold ran, and must go too
+    if sig == signal.SIGINT:  # the namespaces and the hold outlived the Ctrl-C to the stop
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["network"]["hold"]["released"] > 0, summary["network"]
+        assert all("packets" in a for a in summary["network"]["agents"].values())
     assert _left_behind(out, before) == []
 
 

@@ -122,11 +122,13 @@ class Holder:
 
 def _hold() -> Holder:
     """A fresh network namespace, its holder killed by the kernel if this process dies. The
-    holder says 'ready' once it is inside (a line on its stdout: no polling)."""
+    holder says 'ready' once it is inside (a line on its stdout: no polling). It is in a
+    process group of its own: a Ctrl-C at the terminal must not end the run's namespaces
+    before the run's own stop, which still crosses them."""
     proc = subprocess.Popen(["setpriv", "--pdeathsig", "KILL", "--", "unshare", "--net", "--",
                              "sh", "-c", "echo ready; exec sleep infinity"],
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, process_group=0)
     line = proc.stdout.readline()
     if line.strip() != "ready":
         proc.kill()
@@ -320,12 +322,15 @@ class RunNetwork:
         run = self.holders["run"].enter
         _sh([*run, "sysctl", "-q", "-w", "net.bridge.bridge-nf-call-iptables=1"])
         spec = {"queues": queues, "maxlen": HOLD_MAXLEN, "seed": self.cfg["run"]["seed"]}
-        # a session of its own: a signal to the supervisor's group (Ctrl-C, a `timeout`, a
-        # kill of the group) must not end it before the run's own stop, which needs it
+        # a process group of its own: a signal to the supervisor's group (Ctrl-C, a
+        # `timeout`, a kill of the group) must not end it before the run's own stop, which
+        # needs it. Not a session of its own: the scheduler would give that session as much
+        # of the machine as the whole run's (autogroups), and the run less (measured: the
+        # hold took 40 % of a core, not 26 %, and twice the world's ticks were late)
         self.hold = subprocess.Popen(["setpriv", "--pdeathsig", "KILL", "--", *run,
                                       sys.executable, "-I", HOLD, json.dumps(spec)],
                                      stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, start_new_session=True)
+                                     stderr=subprocess.PIPE, text=True, process_group=0)
         if self.hold.stdout.readline().strip() != "ready":
             self.hold.wait()
             raise RunFailure("network namespaces: the delay hold did not start: "
