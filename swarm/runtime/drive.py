@@ -84,7 +84,7 @@ def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None,
 
     With ``resend_after`` > 0, a role that has not moved for that long sends its last
     messages again (``role.resend()``, if it has one), then again after twice as long, and so
-    on up to RESEND_CAP: over TCP, a lost segment with nothing behind it waits for a
+    on up to RESEND_CAP (or resend_after, if longer), counted from its last move: over TCP, a lost segment with nothing behind it waits for a
     retransmission timeout, and a copy behind it has it sent again on the copy's
     acknowledgement instead (network.resend_after, docs/network.md). Receivers take a copy
     for what it is. Only the role's own progress counts as moving: a message that moves
@@ -95,7 +95,8 @@ def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None,
     gap = resend_after
     due = now + gap  # the next copy
     while True:
-        if role.progress():
+        if role.progress():  # (what it sent, it sent now: the copies count from here)
+            now = clock()
             last, gap = now, resend_after
             due = now + gap
         if role.done:
@@ -107,7 +108,7 @@ def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None,
             next_poll = now + CONTROL_PERIOD
         if resend is not None and now >= due:
             resend()
-            gap = min(2 * gap, RESEND_CAP)
+            gap = max(resend_after, min(2 * gap, RESEND_CAP))
             due = now + gap
         if now - last > stall_timeout:
             what = waiting() if waiting else "its inputs"

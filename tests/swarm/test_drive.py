@@ -103,6 +103,7 @@ class WaitingInbox(ScriptedInbox):
         self.clock, self.copies = clock, copies
 
     def get(self, timeout=None):
+        assert self.gets < 10_000, "the loop never ended"  # (a failure, not a hang)
         item = super().get(timeout)
         if item is not None:
             return item
@@ -126,7 +127,6 @@ def test_a_waiting_role_resends_after_resend_after_then_twice_as_long_each_time(
         drive.lockstep(QuietNode(), role, stall_timeout=0.2, resend_after=0.001, clock=clock)
     # 1, 2, 4 ... ms apart, then at most RESEND_CAP: a long wait is not a loss
     assert role.resent == [0.001, 0.003, 0.007, 0.015, 0.031, 0.063, 0.113, 0.163, 0.213]
-    assert drive.RESEND_CAP == 0.05
 
 
 def test_a_role_that_moves_waits_resend_after_again_and_copies_are_not_moves():
@@ -136,6 +136,7 @@ def test_a_role_that_moves_waits_resend_after_again_and_copies_are_not_moves():
     with pytest.raises(TimeoutError):  # copies arrive all the time: still a stall
         drive.lockstep(QuietNode(), role, stall_timeout=0.05, resend_after=0.004, clock=clock)
     assert role.resent[:3] == [0.004, 0.012, 0.028] and role.k == 0
+    assert 0.05 < clock.t <= 0.052  # named at the stall timeout, not reset by the copies
     clock = FakeClock()
     inbox = WaitingInbox(clock)
     role = ResendingRole(inbox, ticks=2, clock=clock)
@@ -158,3 +159,31 @@ def test_without_resend_after_a_waiting_role_never_resends():
     with pytest.raises(TimeoutError):
         drive.lockstep(QuietNode(), role, stall_timeout=0.2, clock=clock)
     assert role.resent == []
+
+
+class SlowRole(CopyIgnoringRole):
+    """Its progress takes 3 ms (of the fake clock): what it sends goes out at its end."""
+
+    def progress(self) -> bool:
+        moved = super().progress()
+        if moved:
+            self.clock.t += 0.003
+        return moved
+
+
+def test_the_copies_count_from_the_end_of_the_move_that_sent_the_messages():
+    clock = FakeClock()
+    inbox = WaitingInbox(clock, batches=[[("k", b"1")], [("k", b"copy")]])
+    role = SlowRole(inbox, ticks=2, clock=clock)
+    with pytest.raises(TimeoutError):
+        drive.lockstep(QuietNode(), role, stall_timeout=0.02, resend_after=0.001, clock=clock)
+    # it moved from 0 to 3 ms, a peer's copy came at once: its own 1 ms after, then 2 more
+    assert role.resent[:2] == [0.004, 0.006]
+
+
+def test_a_resend_after_longer_than_the_cap_keeps_its_own_pace():
+    clock = FakeClock()
+    role = ResendingRole(WaitingInbox(clock), ticks=1, clock=clock)
+    with pytest.raises(TimeoutError):
+        drive.lockstep(QuietNode(), role, stall_timeout=0.7, resend_after=0.2, clock=clock)
+    assert role.resent == [0.2, 0.4, 0.6]  # (then the stall, at 0.75 s)

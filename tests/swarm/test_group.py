@@ -129,3 +129,21 @@ def test_agents_in_groups_compute_what_agents_on_their_own_buses_compute(per_hos
         return groups
 
     np.testing.assert_array_equal(_world_and(hosted, cfg), _world_and(alone, cfg))
+
+
+def test_a_resend_goes_to_the_roles_not_done_yet() -> None:
+    net = MemoryNetwork(objects=False)
+    gbus = GroupBus(MemoryBus(net))
+    short, long = Taker(gbus, ["k"], ticks=1), Taker(gbus, ["k"], ticks=3)
+    resent = []
+    short.resend = lambda: resent.append("short")
+    long.resend = lambda: resent.append("long")
+    group = Group(gbus, [short, long])
+    group.resend()
+    assert resent == ["short", "long"]
+    MemoryBus(net).publisher("k")(b"1")
+    drive.drain(group, group.inbox.get_nowait())
+    assert short.done and not long.done
+    resent.clear()
+    group.resend()
+    assert resent == ["long"]

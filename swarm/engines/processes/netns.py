@@ -83,8 +83,8 @@ def _delayed(link: dict) -> bool:
 def nfqueue_problem() -> str:
     """Why the kernel cannot hand a bridged packet to a netfilter queue ('' if it can): the
     rule the delay hold needs, and the hold's binding of a queue, in a throwaway namespace."""
-    rule = ("iptables -t mangle -A POSTROUTING -m physdev --physdev-out lo -j NFQUEUE "
-            "--queue-num 0")
+    rule = ("iptables -w -t mangle -A POSTROUTING -m physdev --physdev-out lo -j NFQUEUE "
+            "--queue-num 0")  # (-w: wait for the xtables lock rather than fail on it)
     probe = subprocess.run(["unshare", "--net", "--", "sh", "-c",
                             f'{rule} && exec "$0" -I "$1" --probe', sys.executable, HOLD],
                            capture_output=True, text=True)
@@ -335,7 +335,7 @@ class RunNetwork:
             self.hold.wait()
             raise RunFailure("network namespaces: the delay hold did not start: "
                              f"{self.hold.stderr.read().strip() or self.hold.returncode}")
-        _sh([*run, "iptables-restore", "--noflush"],
+        _sh([*run, "iptables-restore", "-w", "--noflush"],
             "*mangle\n" + "\n".join(rules) + "\nCOMMIT\n")
 
     def check(self) -> str:
