@@ -25,7 +25,6 @@ Writes results.json in --out (default benchmarks/results/delay-hold).
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import subprocess
 import sys
@@ -87,7 +86,7 @@ def pings(delay: float, jitter: float, count: int) -> dict:
 
 
 def realtime(delay: float, jitter: float, duration: float, real: bool, out: Path) -> dict:
-    raw = copy.deepcopy(config.load(PAPER))
+    raw = config.load(PAPER)
     raw["run"].update(mode="realtime", duration=duration)
     if real:
         raw["network"].update(namespaces=True, delay=delay, jitter=jitter)

@@ -12,13 +12,14 @@ SPEC is JSON: ``{"queues": {"<number>": [delay_s, jitter_s], ...}, "maxlen": N, 
 It binds every queue, prints ``ready`` on stdout, and holds packets until SIGTERM (the run's
 end), when it prints one JSON line: how many packets it gave back and how late, past their
 due time (``released``, ``late_s``: p50, p99, max; the hold's own timekeeping). Its
-supervisor's death kills it. A packet is held ``delay`` plus a uniform
-draw in [0, ``jitter``) seconds from the moment the hold reads its notice (a moment after the
-kernel queued it: ``late_s`` leaves that wait out), as an emulated link's latency and uniform
-jitter are, and is never given back before the packet queued ahead of it in the
-same queue: a link's packets keep their order (netem's jitter would reorder them). The kernel
-counts what each queue took and what it dropped when full (read by the run, see
-swarm.engines.processes.netns).
+supervisor's death kills it.
+
+A packet is held ``delay`` plus a uniform draw in [0, ``jitter``) seconds from the moment the
+hold reads its notice (a moment after the kernel queued it: ``late_s`` leaves that wait out),
+as an emulated link's latency and uniform jitter are. It is never given back before the
+packet queued ahead of it in the same queue: a link's packets keep their order (netem's
+jitter would reorder them). The kernel counts what each queue took and what it dropped when
+full (read by the run, see swarm.engines.processes.netns).
 
 Only the packet's id crosses to this process (the metadata copy mode): the packet stays in
 the kernel, and its verdict is the only thing sent back.
