@@ -27,6 +27,10 @@ from swarm.wire.messages import (Command, CommandBatch, Control, Payload, Peer, 
 from swarm.wire.protocol import LOSS_GRACE, check_window
 
 
+def _floats(v: np.ndarray) -> tuple[float, ...]:
+    return tuple(float(x) for x in v)
+
+
 class Agent:
     """Agent index ``i`` (id i + 1). Index 0 is the leader, which tracks its own reference."""
 
@@ -58,7 +62,6 @@ class Agent:
         self.user_law = None
         if ctl["law"] != user_law.BUILTIN and not self.leader:
             self.user_law = law if law is not None else user_law.Direct(ctl["law"])
-        self.ko_gain = agent["gains"]["ko"]
         self.communicated = ctl["nominal"] == "communicated"
         self.r = ctl["r"]
         self.eta = ctl["eta"]
@@ -84,10 +87,22 @@ class Agent:
         else:
             self.omega = f.omega[i] if f.rotating(i) else None
             # e*_i and u*_{i-1} once, when they never change (a static edge, a parent whose
-            # desired input is constant)
-            self._e_star = f.edge(i, 0.0) if self.omega is None else None
-            self._u_star_parent = (f.desired_input(self.parent, 0.0)
+            # desired input is constant), as tuples of floats: the law's C backend reads
+            # those without numpy's buffer protocol, to the same bits
+            self._e_star = _floats(f.edge(i, 0.0)) if self.omega is None else None
+            self._u_star_parent = (_floats(f.desired_input(self.parent, 0.0))
                                    if f.constant_input(self.parent) else None)
+        #: the law's arguments but e_i and nu_i, when they are all fixed (a static edge, a
+        #: constant u*_{i-1} taken as u_{i-1}, the measurement as it came, the built-in law
+        #: with the divergent flow or none): _follower_input calls it at once; else None.
+        #: (An Agent keeps under 30 attributes: past that, CPython 3.11 gives the instance a
+        #: dict of its own and its attribute reads slow down, 1.4k instructions a tick.)
+        self._fixed = None
+        if (not self.leader and self._e_star is not None and self._u_star_parent is not None
+                and self.peer is None and not self.predict and self.history is None
+                and self.range_rate is None and self.user_law is None and self.cbf is None):
+            self._fixed = (self._e_star, None, None, self._u_star_parent, self.kp, self.kv,
+                           self.ko, self.eta, self.r, self.d_floor, self.a_max, None)
 
     def stats(self) -> dict:
         """Controller statistics for summary.json (the CBF-QP's solves and fallbacks)."""
@@ -183,6 +198,8 @@ class Agent:
 
     def _follower_input(self, meas: Sense, k: int, t: float) -> tuple[np.ndarray, float]:
         """The follower's saturated input and phi_i from its measurement at tick k."""
+        if self._fixed is not None:  # the call below, with what it would compute
+            return control.follower_input(meas.a, meas.b, *self._fixed)
         u_nb = self._u_star_parent if self.peer is None else None  # (constant: no call)
         if u_nb is None:
             u_nb = self._neighbour_input(k, t)
@@ -219,8 +236,8 @@ class Agent:
         x = user_law.LawInput(
             agent=self.id, tick=k, t=t, e=e, nu=nu, age=age, e_star=np.asarray(e_star),
             omega=self.omega, u_neighbour=np.asarray(u_nb, dtype=float), kp=self.kp,
-            kv=self.kv, ko=self.ko_gain, eta=self.eta, r=self.r, d_floor=self.d_floor,
-            a_max=self.a_max, dt=self.s.dt * self.s.period,
+            kv=self.kv, ko=self.s.cfg["agents"][self.i]["gains"]["ko"], eta=self.eta, r=self.r,
+            d_floor=self.d_floor, a_max=self.a_max, dt=self.s.dt * self.s.period,
             d_dot=None if d_dot is None else float(d_dot))
         try:
             u = self.user_law(x)
