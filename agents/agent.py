@@ -95,8 +95,8 @@ class Agent:
         #: the law's arguments but e_i and nu_i, when they are all fixed (a static edge, a
         #: constant u*_{i-1} taken as u_{i-1}, the measurement as it came, the built-in law
         #: with the divergent flow or none): _follower_input calls it at once; else None.
-        #: (An Agent keeps under 30 attributes: past that, CPython 3.11 gives the instance a
-        #: dict of its own and its attribute reads slow down, 1.4k instructions a tick.)
+        #: (An Agent keeps under 30 attributes: at 30, CPython 3.11 gave the instance a
+        #: dict of its own and its attribute reads slowed down, 1.4k instructions a tick.)
         self._fixed = None
         if (not self.leader and self._e_star is not None and self._u_star_parent is not None
                 and self.peer is None and not self.predict and self.history is None

@@ -79,12 +79,12 @@ def emulated(cfg: dict, tables: dict) -> dict:
                       "jitter": 0.0}
     for cls, table in tables.items():
         run["links"][cls].update({k: v for k, v in table.items()
-                                  if k in ("model", "latency", "dropout", *RELIABLE)})
+                                  if k in ("model", "latency", "dropout", *RELIABLE)
+                                  and v is not None})  # (a queue of None: no bound)
     return config.validate(run)
 
 
-#: The reliable model's own keys of a [links.<class>] table.
-RELIABLE = ("rto", "fast_share", "fast_retransmit")
+RELIABLE = calibrate.RELIABLE_KEYS
 
 
 def within_30(real: dict, model: dict, dt: float) -> dict:

@@ -44,6 +44,7 @@ MIN_D_FLOOR = 1e-12  # m: controller.d_floor (phi <= |nu| / d_floor stays finite
 MAX_SEED = 2**63 - 1  # run.seed
 MAX_HOSTED = 4096  # run.agents_per_process
 MAX_RATE_BPS = 1e11  # bit/s: network.rate
+MAX_QUEUE = 1_000_000  # messages: links.<class>.queue
 
 PROBABILITY = number(0.0, strict=False, high=1.0)
 LENGTH = number(0.0, high=MAX_LENGTH)
@@ -78,6 +79,10 @@ def _link(defaults: bool) -> Table:
         "rto": (number(0.0, high=MAX_DELAY), d(0.2)),
         "fast_share": (PROBABILITY, d(0.0)),
         "fast_retransmit": (DELAY, d(0.001)),
+        # reliable: at most queue messages wait behind a late one, the next are lost until
+        # one arrives on its own time (a sender that drops or skips while stalled); unset:
+        # every one waits
+        "queue": (number(0, strict=False, high=MAX_QUEUE, integer=True), None),
     })
 
 

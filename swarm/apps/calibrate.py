@@ -5,14 +5,17 @@ perfect, so that what each message meets is the kernel's and the transport's alo
 fits, per link class, ``links.<class>`` with ``model = "reliable"``:
 
 - ``dropout``: the kernel's loss on that class's links (the agents' mean);
-- ``latency``, ``rto``, ``fast_share`` and ``fast_retransmit``: the values whose model ages
-  come closest to the measured p50 and p99, the median of the runs' (one run's quantiles move
-  by more than 30 % from run to run on the real stack; squared differences of their logarithms,
-  ages under a tick counted as one: the emulator's resolution), found on grids (``rto`` from
-  1 ms to 2 s): all four together on a coarse one, then each in turn on its fine one, until
-  none improves. TCP resends most lost segments after about a round trip (a fast retransmit,
-  once later ones are acknowledged) and the rest after its timeout: one ``rto`` alone cannot
-  give both the many near-immediate deliveries and the rare long waits.
+- ``latency``, ``rto``, ``fast_share``, ``fast_retransmit`` and ``queue``: the values whose
+  model ages come closest to the measured p50 and p99, the median of the runs' (one run's
+  quantiles move by more than 30 % from run to run on the real stack; squared differences of
+  their logarithms, ages under a tick counted as one: the emulator's resolution), found on
+  grids (``rto`` from 1 ms to 2 s): all five together on a coarse one, then each in turn on
+  its fine one, until none improves. TCP resends most lost segments after about a round trip
+  (a fast retransmit, once later ones are acknowledged) and the rest after its timeout: one
+  ``rto`` alone cannot give both the many near-immediate deliveries and the rare long waits.
+  And a sender that drops or skips what queues behind a stalled segment gives a median of a
+  tick with a tail of hundreds of ms, which a model that holds every message cannot
+  (``queue``: unset, or how many wait).
 
 The result is a TOML fragment of ``[links.*]`` tables. Pasted into the config (with
 ``network.namespaces`` off), it lets the emulated run meet roughly what the real stack did.
@@ -70,7 +73,8 @@ def measured_ages(summary: dict, cls: str) -> dict[str, float] | None:
 def fit(cfg: dict, summaries: list[dict]) -> dict[str, dict[str, Any]]:
     """The reliable model of each link class that carried messages in every calibration run,
     from their summaries: {class: {model, latency, dropout, rto, fast_share, fast_retransmit,
-    measured (the runs' median quantiles), runs (each run's), fitted}}."""
+    queue (None: unbounded), measured (the runs' median quantiles), runs (each run's),
+    fitted}}."""
     dt, period = cfg["run"]["dt"], max(1, round(cfg["run"]["control_dt"] / cfg["run"]["dt"]))
     # as many messages a stream as a calibration run gave each link (within bounds)
     n = min(20_000, max(1_000, int(summaries[0].get("ticks", 4_000)) // period)) \
@@ -85,51 +89,61 @@ def fit(cfg: dict, summaries: list[dict]) -> dict[str, dict[str, Any]]:
         loss = _loss(cfg, [int(i) for i, s in per_agent.items() if "arrival" in s])
         best = _search(loss, dt, period, measured, n)
         model = _quantiles(loss, dt, period, **best, n=n)
-        out[cls] = {"model": "reliable", **{k: round(v, 4) for k, v in best.items()},
+        out[cls] = {"model": "reliable",
+                    **{k: v if v is None else round(v, 4) for k, v in best.items()},
                     "dropout": round(loss, 4), "measured": measured, "runs": runs,
                     "fitted": model}
     return out
 
 
+#: The reliable model's own keys of a [links.<class>] table, which the fit sets.
+RELIABLE_KEYS = ("rto", "fast_share", "fast_retransmit", "queue")
 #: The quantiles of the ages that the fit matches.
 QUANTILES = ("p50", "p99")
 #: The fast_share and fast_retransmit values tried.
 SHARE_GRID = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99)
 FAST_GRID = np.geomspace(0.001, 0.05, 10)
+#: The queue values tried (None: every message waits).
+QUEUE_GRID = (None, 0, 1, 2, 4, 8, 16, 32)
 
 
 def _search(loss: float, dt: float, period: int, measured: dict[str, float], n: int = 4000
-            ) -> dict[str, float]:
-    """The parameters of least _error: all four together on a coarse grid, then each over
-    its fine grid in turn, the others held, until a round improves nothing (at most 6)."""
+            ) -> dict[str, Any]:
+    """The parameters of least _error: the other four together on a coarse grid with no
+    queue bound and on a coarser one with a queue of 0 (the two ends of its range), then
+    each of the five over its fine grid in turn, the others held, until a round improves
+    nothing (at most 6). Of equal errors, the first of a grid wins (the smaller value; no
+    queue bound)."""
     p50 = measured["p50"]
     grids = {
         "latency": sorted({min(p50, dt / 2), *np.geomspace(dt, max(p50, dt), 6).tolist()}),
         "rto": RTO_GRID.tolist(),
         "fast_share": list(SHARE_GRID),
         "fast_retransmit": FAST_GRID.tolist(),
+        "queue": list(QUEUE_GRID),
     }
-    params = {"latency": min(p50, dt / 2), "rto": 0.2, "fast_share": 0.0,
-              "fast_retransmit": 0.001}
+    params: dict[str, Any] = {"latency": min(p50, dt / 2), "rto": 0.2, "fast_share": 0.0,
+                              "fast_retransmit": 0.001, "queue": None}
 
-    def error(**change: float) -> float:
+    def error(**change: Any) -> float:
         return _error(_quantiles(loss, dt, period, **{**params, **change}, n=n), measured, dt)
 
-    coarse = [{"latency": v, "rto": r, "fast_share": f, "fast_retransmit": x}
-              for v in grids["latency"][::2] for r in grids["rto"][::2] for f in SHARE_GRID
-              for x in FAST_GRID[::2]
+    coarse = [{"latency": v, "rto": r, "fast_share": f, "fast_retransmit": x, "queue": q}
+              for q, step in ((None, 2), (0, 4)) for v in grids["latency"][::2]
+              for r in grids["rto"][::step] for f in SHARE_GRID for x in FAST_GRID[::2]
               if f > 0 or x == FAST_GRID[0]]  # (no fast share: its delay is moot)
     params.update(min(coarse, key=lambda change: error(**change)))
     best = error()
     for _ in range(6):
         moved = False
         for name, grid in grids.items():
-            got, value = min((error(**{name: v}), v) for v in grid)
+            got, at = min((error(**{name: v}), i) for i, v in enumerate(grid))
             if got < best - 1e-12:
-                params[name], best, moved = float(value), got, True
+                params[name], best, moved = grid[at], got, True
         if not moved:
             break
-    return {k: float(v) for k, v in params.items()}
+    return {k: v if v is None else (int(v) if k == "queue" else float(v))
+            for k, v in params.items()}
 
 
 def _loss(cfg: dict, agent_ids: list[int]) -> float:
@@ -149,11 +163,12 @@ STREAMS = 9
 
 def link_params(table: dict[str, Any]) -> dict[str, Any]:
     """A LinkModel's parameters from a [links.<class>] table's model, latency, dropout and
-    (reliable) rto, fast_share, fast_retransmit; no jitter, no bursts."""
+    (reliable) rto, fast_share, fast_retransmit, queue; no jitter, no bursts."""
     return {"latency": table["latency"], "jitter": 0.0, "jitter_dist": "uniform",
             "dropout": table["dropout"], "model": table.get("model", "lossy"),
             "rto": table.get("rto", 0.2), "fast_share": table.get("fast_share", 0.0),
-            "fast_retransmit": table.get("fast_retransmit", 0.001)}
+            "fast_retransmit": table.get("fast_retransmit", 0.001),
+            "queue": table.get("queue")}
 
 
 def model_ages(table: dict[str, Any], dt: float, period: int, n: int = 4000,
@@ -173,12 +188,12 @@ def model_ages(table: dict[str, Any], dt: float, period: int, n: int = 4000,
 
 
 def _quantiles(loss: float, dt: float, period: int, latency: float, rto: float,
-               fast_share: float = 0.0, fast_retransmit: float = 0.001, n: int = 4000
-               ) -> dict[str, float]:
+               fast_share: float = 0.0, fast_retransmit: float = 0.001,
+               queue: int | None = None, n: int = 4000) -> dict[str, float]:
     """The reliable model's ages [s] at those parameters (model_ages)."""
     return model_ages({"model": "reliable", "latency": latency, "dropout": loss, "rto": rto,
-                       "fast_share": fast_share, "fast_retransmit": fast_retransmit},
-                      dt, period, n)
+                       "fast_share": fast_share, "fast_retransmit": fast_retransmit,
+                       "queue": queue}, dt, period, n)
 
 
 def _error(model: dict[str, float], measured: dict[str, float], dt: float) -> float:
@@ -205,4 +220,6 @@ def fragment(source: str, cfg: dict, fitted: dict[str, dict[str, Any]], duration
                   f"dropout = {fit_['dropout']!r}", f"rto = {fit_['rto']!r}",
                   f"fast_share = {fit_['fast_share']!r}",
                   f"fast_retransmit = {fit_['fast_retransmit']!r}"]
+        if fit_.get("queue") is not None:
+            lines.append(f"queue = {fit_['queue']!r}")
     return "\n".join(lines) + "\n"

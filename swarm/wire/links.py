@@ -84,6 +84,10 @@ class LinkModel:
         #: fast retransmit), not after rto; 0: every one waits for rto (and draws nothing more)
         self.fast_share = params.get("fast_share", 0.0) if self.reliable else 0.0
         self.fast_retransmit = params.get("fast_retransmit", 0.001)
+        #: reliable: the most messages that wait behind a late one (held back by it, head of
+        #: line); the next are lost until one arrives on its own time. None: no bound
+        self.queue = params.get("queue") if self.reliable else None
+        self._waiting = 0  # reliable, queue: how many wait behind the late one now
         self.period = period
         self._sent = 0  # reliable: the seq of the next message _block() draws
         self._arrival = -np.inf  # reliable: when the message before it arrives [s]
@@ -180,7 +184,8 @@ class LinkModel:
     MAX_RETRANSMISSIONS = 12
 
     def _retransmitted(self, delay: np.ndarray, lost: np.ndarray, p_lost: np.ndarray,
-                       u_again: np.ndarray, u_fast: np.ndarray | None = None) -> list[int]:
+                       u_again: np.ndarray, u_fast: np.ndarray | None = None
+                       ) -> list[int | None]:
         """The reliable model's delays [ticks] of a block: a message whose first transmission
         is lost (``lost``) is sent again after rto, each retransmission lost again with the
         same probability (``p_lost``; their count beyond the first is geometric, from
@@ -200,10 +205,33 @@ class LinkModel:
             own = np.where(fast, delay + self.fast_retransmit
                            + self.rto * (2.0 ** (tries - 1) - 1), own)
         sent = (self._sent + np.arange(_BLOCK)) * self.period * self.dt
+        self._sent += _BLOCK
+        if self.queue is not None:
+            return self._queued(sent, sent + own)
         arrival = np.maximum.accumulate(np.maximum(sent + own, self._arrival))
         self._arrival = float(arrival[-1])
-        self._sent += _BLOCK
         return delay_ticks(arrival - sent, self.dt).tolist()
+
+    def _queued(self, sent: np.ndarray, own: np.ndarray) -> list[int | None]:
+        """The delays [ticks] of a block whose messages would arrive at ``own`` [s] on
+        their own, with at most ``queue`` of them waiting behind a late one: a message due
+        before one ahead of it has arrived waits for it, if fewer than ``queue`` wait
+        already, else it is lost (None); one due at or after every message ahead of it
+        arrives on its own time and ends the wait. A sender that drops or skips messages
+        while its link is stalled (Zenoh's congestion control ``DROP``, an agent that
+        answers its freshest measurement). What holds a message back is the latest arrival
+        ahead of it, a running maximum (waiting and lost ones arrive no later than it); a
+        wait's messages are counted from the last one on its own time."""
+        ahead = np.maximum.accumulate(np.concatenate(([self._arrival], own)))
+        waits = own < ahead[:-1]
+        i = np.arange(len(own))
+        free = np.maximum.accumulate(np.where(waits, -1, i))  # the last on its own time
+        place = np.where(free >= 0, i - free, i + 1 + self._waiting)  # in its wait, from 1
+        kept = ~waits | (place <= self.queue)
+        self._arrival = float(ahead[-1])
+        self._waiting = int(place[-1]) if waits[-1] else 0
+        delay = delay_ticks(np.where(waits, ahead[:-1], own) - sent, self.dt)
+        return [d if k else None for k, d in zip(kept.tolist(), delay.tolist())]
 
     def _burst_states(self, u_step: np.ndarray) -> np.ndarray:
         """The Gilbert-Elliott state (True: bad) in which each message of a block is sent,

@@ -536,7 +536,7 @@ def test_two_concurrent_runs_do_not_interfere(tmp_path: Path) -> None:
               "links.sense.dropout=0.1", "sensing.position_noise=0.001"],
         "b": ["run.duration=0.5", "run.seed=11", "links.command.latency=0.003",
               "links.command.jitter=0.002", "links.command.dropout=0.15",
-              "links.command.model=reliable", "links.command.rto=0.01",
+              "links.command.model=reliable", "links.command.rto=0.01", "links.command.queue=1",
               "sensing.velocity_noise=0.002"],
     }
     procs = {name: start_up(tmp_path / f"proc-{name}", sets,

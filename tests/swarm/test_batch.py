@@ -38,7 +38,8 @@ CASES = {
     "reliable": ["links.sense.model=reliable", "links.sense.dropout=0.2", "links.sense.rto=0.01",
                  "links.command.model=reliable", "links.command.jitter=0.002",
                  "links.command.dropout=0.1", "links.command.rto=0.005",
-                 "links.command.fast_share=0.6", "links.command.fast_retransmit=0.002"],
+                 "links.command.fast_share=0.6", "links.command.fast_retransmit=0.002",
+                 "links.command.queue=2"],
     "saturated": ["controller.a_max=5"],
     "no-barrier": ["controller.barrier=none"],
     "rotating-tree": None,  # configs/rotating.toml

@@ -28,7 +28,9 @@ def _summary(ages: dict[str, float]) -> dict:
 @pytest.mark.parametrize("truth", [
     {"latency": 0.0005, "rto": 0.2, "fast_share": 0.9, "fast_retransmit": 0.002},
     {"latency": 0.0005, "rto": 0.05, "fast_share": 0.0, "fast_retransmit": 0.001},
-], ids=["fast-retransmits", "timeouts-only"])
+    # a median of a tick and a tail of a timeout: only with the messages behind it lost
+    {"latency": 0.0005, "rto": 0.3, "fast_share": 0.5, "fast_retransmit": 0.002, "queue": 0},
+], ids=["fast-retransmits", "timeouts-only", "queue"])
 def test_the_fit_finds_a_model_that_meets_the_ages_it_was_given(truth: dict) -> None:
     cfg = config.load(PAPER, ["network.namespaces=true", "network.loss=0.05"])
     dt = cfg["run"]["dt"]
@@ -40,10 +42,13 @@ def test_the_fit_finds_a_model_that_meets_the_ages_it_was_given(truth: dict) -> 
         assert abs(got / want - 1) <= 0.3, (q, fitted, measured)
     table = calibrate.fragment("paper.toml", cfg, {"sense": fitted}, 5.0)
     loaded = config.load(PAPER, [f"links.sense.{k}={fitted[k]}" for k in
-                                 ("latency", "dropout", "rto", "fast_share", "fast_retransmit")]
+                                 ("latency", "dropout", *calibrate.RELIABLE_KEYS)
+                                 if fitted[k] is not None]
                          + ["links.sense.model=reliable"])
     assert loaded["links"]["sense"]["fast_share"] == fitted["fast_share"]
+    assert loaded["links"]["sense"].get("queue") == fitted["queue"]
     assert f"fast_share = {fitted['fast_share']!r}" in table
+    assert ("queue = " in table) == (fitted["queue"] is not None)
 
 
 def test_several_runs_are_fitted_at_their_median_quantiles() -> None:

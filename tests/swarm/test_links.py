@@ -797,6 +797,76 @@ def test_a_fast_retransmit_resends_a_share_of_the_losses_after_its_own_delay() -
         assert abs(timeouts.mean() - 0.1 * (1 - 0.9 * share)) < 0.025, timeouts.mean()
 
 
+def _queued_by_hand(own: list[float], queue: int) -> list[float | None]:
+    """links.<class>.queue as its docstring says it, one message at a time: each arrives at
+    its own time if no message ahead of it arrives later, else with the latest of them if
+    fewer than ``queue`` wait already, else it is lost."""
+    out: list[float | None] = []
+    last, waiting = -np.inf, 0
+    for due in own:
+        if due >= last:
+            last, waiting = due, 0
+            out.append(due)
+        elif waiting < queue:
+            waiting += 1
+            out.append(last)
+        else:
+            out.append(None)
+    return out
+
+
+@pytest.mark.parametrize("queue", [0, 1, 3, 50])
+def test_a_queue_keeps_at_most_that_many_behind_a_late_message(queue: int) -> None:
+    """_queued, vectorised, block after block, is the rule applied one message at a time."""
+    rng = np.random.default_rng(queue)
+    sent = np.arange(3000) * 0.002
+    # mostly on time, a few stalls of up to 80 ms
+    own = sent + 0.001 + np.where(rng.random(3000) < 0.05, rng.random(3000) * 0.08, 0.0)
+    m = reliable(dropout=0.1)
+    m.queue = queue
+    got = [f for i in range(0, 3000, 1000)
+           for f in m._queued(sent[i:i + 1000], own[i:i + 1000])]
+    want = [None if a is None else delay_ticks(a - s, DT)
+            for a, s in zip(_queued_by_hand(own.tolist(), queue), sent.tolist())]
+    assert got == want
+    lost = sum(f is None for f in got)
+    assert (0 < lost < 3000) if queue < 10 else lost == 0  # (50 never fill up here)
+
+
+def test_a_reliable_link_with_a_queue_loses_what_would_wait_behind_too_many() -> None:
+    """queue: the messages that would wait behind a retransmitted one are delivered with it,
+    up to queue of them, the rest lost; those on their own time keep their delay. Unset (or
+    too large to fill), the link loses nothing and its fates are the unbounded link's."""
+    kw = {"latency": 0.002, "dropout": 0.02, "rto": 0.05}
+    held = reliable(**kw).schedule(20_000)
+    lost = []
+    for queue in (0, 3):
+        m = reliable(**kw)
+        m.queue = queue
+        fates = m.schedule(20_000)
+        kept = fates >= 0
+        lost.append(1 - kept.mean())
+        arrival = (np.arange(20_000) * 2 + fates)[kept]
+        assert (np.diff(arrival) >= 0).all()  # still in order
+        assert (fates[kept] <= held[kept]).all()  # never later than with every one waiting
+    assert 0.1 < lost[1] < lost[0] < 0.9, lost  # a longer queue loses fewer
+    big = reliable(**kw)
+    big.queue = 10**6
+    assert np.array_equal(big.schedule(20_000), held)
+    unset = LinkModel({**params(**kw), "model": "reliable", "queue": None}, DT,
+                      link_rng(7, "command", 3), period=2)
+    assert np.array_equal(unset.schedule(20_000), held)
+
+
+def test_a_queue_on_a_lossy_link_changes_nothing() -> None:
+    lossy = LinkModel({**params(latency=0.002, dropout=0.2), "queue": 0}, DT,
+                      link_rng(7, "command", 3), period=2)
+    plain = LinkModel(params(latency=0.002, dropout=0.2), DT, link_rng(7, "command", 3),
+                      period=2)
+    assert lossy.queue is None
+    assert np.array_equal(lossy.schedule(5000), plain.schedule(5000))
+
+
 def test_a_reliable_link_without_a_fast_share_draws_as_before() -> None:
     """fast_share = 0 (the default) draws nothing more: the fates of a config written before
     the fast retransmit existed do not change."""
