@@ -57,17 +57,11 @@ def realtime(cfg: dict, duration: float, out: Path) -> dict:
 
 def real_ages(summaries: list[dict]) -> dict:
     """Per class: the runs' median of the agents' median p50 and p99 of the ages on arrival
-    (calibrate.measured_ages) and of their missing fraction; ``runs``: each run's."""
+    and of their missing fraction (calibrate.measured_ages); ``runs``: each run's."""
     out = {}
     for cls in CLASSES:
-        runs = []
-        for summary in summaries:
-            arrivals = [s["arrival"] for s in summary["links"][cls].values()
-                        if s.get("arrival", {}).get("age_s")]
-            ages = calibrate.measured_ages(summary, cls)
-            runs.append({"p50": ages["p50"], "p99": ages["p99"],
-                         "missing": float(np.median([a["missing_fraction"]
-                                                     for a in arrivals]))})
+        runs = [calibrate.measured_ages(summary, cls) for summary in summaries]
+        runs = [{q: run[q] for q in ("p50", "p99", "missing")} for run in runs]
         out[cls] = {q: float(np.median([r[q] for r in runs])) for q in ("p50", "p99", "missing")}
         out[cls]["runs"] = runs
     return out

@@ -15,7 +15,8 @@ fits, per link class, ``links.<class>`` with ``model = "reliable"``:
   ``rto`` alone cannot give both the many near-immediate deliveries and the rare long waits.
   And a sender that drops or skips what queues behind a stalled segment gives a median of a
   tick with a tail of hundreds of ms, which a model that holds every message cannot
-  (``queue``: unset, or how many wait).
+  (``queue``: unset, or how many wait). The share of messages a model loses beyond the
+  real stack's missing share counts against it, squared.
 
 The result is a TOML fragment of ``[links.*]`` tables. Pasted into the config (with
 ``network.namespaces`` off), it lets the emulated run meet roughly what the real stack did.
@@ -60,14 +61,19 @@ def measure(cfg: dict, duration: float, out: Path | None = None) -> dict[str, An
     return outcome.summary
 
 
-def measured_ages(summary: dict, cls: str) -> dict[str, float] | None:
-    """One run's ages [s] on a link class: the agents' median p50, p90 and p99 on arrival
-    (None if no agent timed a message)."""
+def measured_ages(summary: dict, cls: str) -> dict[str, float | None] | None:
+    """One run's ages [s] on a link class: the agents' median p50, p90 and p99 on arrival,
+    and of the fraction of messages missing (None where an agent's summary lacks it); None if
+    no agent timed a message."""
     per_agent = summary.get("links", {}).get(cls, {})
     arrivals = [s["arrival"] for s in per_agent.values() if s.get("arrival", {}).get("age_s")]
     if not arrivals:
         return None
-    return {q: float(np.median([a["age_s"][q] for a in arrivals])) for q in ("p50", "p90", "p99")}
+    out: dict[str, float | None] = {
+        q: float(np.median([a["age_s"][q] for a in arrivals])) for q in ("p50", "p90", "p99")}
+    missing = [a.get("missing_fraction") for a in arrivals]
+    out["missing"] = None if None in missing else float(np.median(missing))
+    return out
 
 
 def fit(cfg: dict, summaries: list[dict]) -> dict[str, dict[str, Any]]:
@@ -85,6 +91,8 @@ def fit(cfg: dict, summaries: list[dict]) -> dict[str, dict[str, Any]]:
         if not runs or None in runs:
             continue
         measured = {q: float(np.median([r[q] for r in runs])) for q in ("p50", "p90", "p99")}
+        missing = [r["missing"] for r in runs]
+        measured["missing"] = None if None in missing else float(np.median(missing))
         per_agent = summaries[0]["links"][cls]
         loss = _loss(cfg, [int(i) for i, s in per_agent.items() if "arrival" in s])
         best = _search(loss, dt, period, measured, n)
@@ -196,9 +204,15 @@ def _quantiles(loss: float, dt: float, period: int, latency: float, rto: float,
                        "queue": queue}, dt, period, n)
 
 
-def _error(model: dict[str, float], measured: dict[str, float], dt: float) -> float:
-    return sum((math.log(max(model[q], dt)) - math.log(max(measured[q], dt))) ** 2
+def _error(model: dict[str, float], measured: dict[str, Any], dt: float) -> float:
+    """The squared differences of the quantiles' logarithms, and of the share of messages
+    the model loses beyond the real stack's (where that was measured): a model may lose what
+    the real stack did not deliver, never more (a queue could otherwise meet the ages by
+    losing most messages)."""
+    ages = sum((math.log(max(model[q], dt)) - math.log(max(measured[q], dt))) ** 2
                for q in QUANTILES)
+    real = measured.get("missing")
+    return ages + (0.0 if real is None else max(0.0, model["missing"] - real) ** 2)
 
 
 def fragment(source: str, cfg: dict, fitted: dict[str, dict[str, Any]], duration: float,
@@ -211,11 +225,13 @@ def fragment(source: str, cfg: dict, fitted: dict[str, dict[str, Any]], duration
     for cls, fit_ in fitted.items():
         m, f = fit_["measured"], fit_["fitted"]
         spread = ", ".join(f"{r['p99'] * 1e3:.2f}" for r in fit_["runs"])
+        missing = ("" if m.get("missing") is None
+                   else f"; {100 * m['missing']:.1f} % missing")
         lines += ["", f"# measured ages p50 {m['p50'] * 1e3:.2f} ms, p90 {m['p90'] * 1e3:.2f} ms,"
                       f" p99 {m['p99'] * 1e3:.2f} ms (the runs' median; each run's p99: "
-                      f"{spread} ms)",
+                      f"{spread} ms){missing}",
                   f"# this model p50 {f['p50'] * 1e3:.2f}, p90 {f['p90'] * 1e3:.2f}, p99 "
-                  f"{f['p99'] * 1e3:.2f} ms",
+                  f"{f['p99'] * 1e3:.2f} ms; {100 * f['missing']:.1f} % lost",
                   f"[links.{cls}]", 'model = "reliable"', f"latency = {fit_['latency']!r}",
                   f"dropout = {fit_['dropout']!r}", f"rto = {fit_['rto']!r}",
                   f"fast_share = {fit_['fast_share']!r}",

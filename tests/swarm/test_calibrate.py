@@ -20,17 +20,20 @@ N = 1000
 
 
 def _summary(ages: dict[str, float]) -> dict:
-    """A calibration run's summary whose agents all met ``ages`` on the sense links."""
-    return {"ticks": N, "links": {"sense": {str(i): {"arrival": {"age_s": ages}}
-                                            for i in (2, 3, 4)}}}
+    """A calibration run's summary whose agents all met ``ages`` on the sense links (and
+    missed ``ages["missing"]`` of the messages, where it is given)."""
+    arrival: dict = {"age_s": {q: ages[q] for q in ("p50", "p90", "p99")}}
+    if "missing" in ages:
+        arrival["missing_fraction"] = ages["missing"]
+    return {"ticks": N, "links": {"sense": {str(i): {"arrival": arrival} for i in (2, 3, 4)}}}
 
 
 @pytest.mark.parametrize("truth", [
-    {"latency": 0.0005, "rto": 0.2, "fast_share": 0.9, "fast_retransmit": 0.002},
+    # (many fast retransmits and a few timeouts: the retransmits fixture below)
     {"latency": 0.0005, "rto": 0.05, "fast_share": 0.0, "fast_retransmit": 0.001},
     # a median of a tick and a tail of a timeout: only with the messages behind it lost
     {"latency": 0.0005, "rto": 0.3, "fast_share": 0.5, "fast_retransmit": 0.002, "queue": 0},
-], ids=["fast-retransmits", "timeouts-only", "queue"])
+], ids=["timeouts-only", "queue"])
 def test_the_fit_finds_a_model_that_meets_the_ages_it_was_given(truth: dict) -> None:
     cfg = config.load(PAPER, ["network.namespaces=true", "network.loss=0.05"])
     dt = cfg["run"]["dt"]
@@ -57,20 +60,42 @@ def test_several_runs_are_fitted_at_their_median_quantiles() -> None:
     cfg = config.load(PAPER, ["network.namespaces=true", "network.loss=0.05"])
     runs = [{"p50": 0.0005, "p90": 0.001, "p99": p99} for p99 in (0.4, 0.2, 0.6)]
     (fitted,) = calibrate.fit(cfg, [_summary(r) for r in runs]).values()
-    assert fitted["measured"]["p99"] == 0.4 and fitted["runs"] == runs
+    assert fitted["measured"]["p99"] == 0.4
+    assert fitted["runs"] == [{**r, "missing": None} for r in runs]
     table = calibrate.fragment("paper.toml", cfg, {"sense": fitted}, 5.0, 3)
     assert "3 run(s)" in table and "each run's p99: 400.00, 200.00, 600.00 ms" in table
     assert calibrate.fit(cfg, [_summary(runs[0]), {"links": {}}]) == {}
 
 
-def test_a_single_timeout_cannot_meet_fast_retransmits_and_timeouts_at_once() -> None:
-    """Why the fit has fast_share: ages of many fast retransmits and a few timeouts are out
-    of reach of every rto alone."""
+@pytest.fixture(scope="module")
+def retransmits() -> tuple[dict, dict, float]:
+    """Ages of many fast retransmits and a few timeouts, every message arrived, and the fit
+    of them: (measured, fitted, dt)."""
     cfg = config.load(PAPER, ["network.namespaces=true", "network.loss=0.05"])
     dt = cfg["run"]["dt"]
     measured = calibrate._quantiles(0.05, dt, 1, 0.0005, 0.2, 0.9, 0.002, n=N)
+    (fitted,) = calibrate.fit(cfg, [_summary(measured)]).values()
+    return measured, fitted, dt
+
+
+def test_a_single_timeout_cannot_meet_fast_retransmits_and_timeouts_at_once(
+        retransmits: tuple[dict, dict, float]) -> None:
+    """Why the fit has fast_share: those ages are out of reach of every rto alone."""
+    measured, fitted, dt = retransmits
     best = min(calibrate._error(calibrate._quantiles(0.05, dt, 1, 0.0005, rto, n=N), measured,
                                 dt)
                for rto in calibrate.RTO_GRID)
-    (fitted,) = calibrate.fit(cfg, [_summary(measured)]).values()
     assert calibrate._error(fitted["fitted"], measured, dt) < best / 10
+
+
+def test_the_fit_loses_no_more_than_the_real_stack_did(
+        retransmits: tuple[dict, dict, float]) -> None:
+    """A queue can meet a tail by losing most messages: for those ages, the fit without the
+    missing share chose a model that lost 85 % of them. Told that none was missing, it finds
+    one that loses none and meets the ages."""
+    measured, fitted, dt = retransmits
+    assert measured["missing"] == 0.0 and fitted["measured"]["missing"] == 0.0
+    assert fitted["fitted"]["missing"] < 0.01, fitted
+    for q in ("p50", "p99"):
+        got, want = max(fitted["fitted"][q], dt), max(measured[q], dt)
+        assert abs(got / want - 1) <= 0.3, (q, fitted, measured)
