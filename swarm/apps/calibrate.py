@@ -206,9 +206,9 @@ def _quantiles(loss: float, dt: float, period: int, latency: float, rto: float,
 
 def _error(model: dict[str, float], measured: dict[str, Any], dt: float) -> float:
     """The squared differences of the quantiles' logarithms, and of the share of messages
-    the model loses beyond the real stack's (where that was measured): a model may lose what
-    the real stack did not deliver, never more (a queue could otherwise meet the ages by
-    losing most messages)."""
+    the model loses beyond the real stack's missing share (where that was measured): losing
+    what the real stack did not deliver is free, more counts against the model (a queue
+    could otherwise meet the ages by losing most messages)."""
     ages = sum((math.log(max(model[q], dt)) - math.log(max(measured[q], dt))) ** 2
                for q in QUANTILES)
     real = measured.get("missing")
