@@ -189,7 +189,7 @@ def model_ages(table: dict[str, Any], dt: float, period: int, n: int = 4000,
         fates = LinkModel(link_params(table), dt, link_rng(seed, "sense", 1),
                           period).schedule(n)
         ages = fates[fates >= 0] * dt
-        runs.append([*(np.percentile(ages, q) if ages.size else np.nan for q in (50, 90, 99)),
+        runs.append([*(np.percentile(ages, (50, 90, 99)) if ages.size else [np.nan] * 3),
                      np.mean(fates < 0)])
     p50, p90, p99, missing = np.median(np.array(runs), axis=0)
     return {"p50": float(p50), "p90": float(p90), "p99": float(p99), "missing": float(missing)}
