@@ -63,8 +63,13 @@ class AgentHosting(Hosting):
               alive: set[str]) -> None:
         node = ctx.node
         if ctx.args.rejoin is None:
-            drive.handle_items(group, node.wire(group.inbox, publish, expect, WIRE_TIMEOUT,
-                                                alive=alive, members=ctx.members))
+            early = node.wire(group.inbox, publish, expect, WIRE_TIMEOUT, alive=alive,
+                              members=ctx.members)
+            if ctx.realtime:  # the window is where the run is by now, not its tick 0: a
+                now = drive.RunClock(node.start_info["t0"]).now()  # start that came late
+                for role in group.roles:  # (over a lossy link) meets the run under way
+                    _window_at(role, now)
+            drive.handle_items(group, early)
             return
         node.accept_start(ctx.args.rejoin)  # checked like a start message
         resume_inbox = ctx.bus.inbox([keys.resume(ctx.args.run_id, ctx.args.ident)])
@@ -175,16 +180,21 @@ def checked_resume(payload: bytes, agent_id: int, ticks: int, period: int, realt
     return msg
 
 
+def _window_at(role: AgentRole, now: float) -> None:
+    """Realtime: the receive window's reference, the tick of run time ``now`` [s]."""
+    role.k = int(now / role.s.dt)
+
+
 def _realtime(node: Node, group: Group, clock: drive.RunClock) -> None:
     """Answer each agent's measurement as soon as it is usable (arrived and its emulated
     delay elapsed), until the stop message (the world may run late: an agent never leaves
     first)."""
-    roles, dt = group.roles, group.roles[0].s.dt
+    roles = group.roles
     while True:
         now = clock.now()
         target = now + 0.05
         for role in roles:
-            role.k = int(now / dt)  # the receive window's reference
+            _window_at(role, now)
             due = role.agent.sense.next_due() if role.diverged is None else None
             if due is not None:
                 target = min(target, due)

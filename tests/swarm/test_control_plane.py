@@ -402,3 +402,21 @@ def test_the_monitor_refuses_a_report_on_another_agents_key() -> None:
     assert [e.kind for e in errors] == ["wrong_sender"] and not role.done_agents
     role.handle("swarm/r/report/agent/2", encode(Report("agent", 2, "done", "{}")))
     assert role.done_agents == {2}
+
+
+def test_a_process_whose_end_report_never_came_is_named_in_the_summary(tmp_path: Path) -> None:
+    """Realtime does not wait for the agents' end-of-run reports: one lost on a lossy link as
+    its process closed leaves its statistics absent, and the summary says whose."""
+    scenario = Scenario.from_config(_cfg())
+    children = _children()
+    for c in children:
+        if c.name != "agent 3":
+            c.done = {}
+    summary = supervisor._finish(scenario, tmp_path, tmp_path / "frames.msgpack", children,
+                                 {}, WireErrors("supervisor", late_probes=False))
+    assert summary["reports_missing"] == ["agent 3"]
+    for c in children:
+        c.done = c.done or {}
+    assert supervisor._finish(scenario, tmp_path, tmp_path / "frames.msgpack", children, {},
+                              WireErrors("supervisor", late_probes=False)
+                              )["reports_missing"] == []

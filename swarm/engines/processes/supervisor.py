@@ -393,6 +393,12 @@ def _conclude(r: _Run) -> tuple[dict, int]:
         elif summary["frames_missing"]:  # realtime: the world does not wait, it drops
             events.say(f"warning: the record is incomplete, no verdict from it but a "
                        f"collision: {dropped(summary['frames_missing'])}")
+        # (of a process that was lost or failed, the run has said so already)
+        silent = [c.name for c in r.children if c.name in summary["reports_missing"]
+                  and not c.lost and c.error is None and c.exited in (0, None)]
+        if r.code == 0 and silent:
+            events.say(f"warning: no end-of-run report from {', '.join(silent)} (its "
+                       f"statistics are absent)")
     return summary, r.code
 
 
@@ -439,6 +445,9 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
                 if cls in c.done.get("links", {}):
                     links[cls][str(c.ident)] = c.done["links"][cls]
     stats["links"] = links
+    # a process whose end-of-run report never came (realtime does not wait for the agents':
+    # one lost on a lossy link as it closed): what it would have said is absent, said here
+    stats["reports_missing"] = [c.name for c in children if c.done is None]
     clock = clock or {}
     stats["interrupted"] = "end" in clock
     if "end" in clock:
