@@ -342,6 +342,21 @@ def test_children_that_report_their_end_one_by_one_are_not_signalled(clock, tmp_
     assert all(c.done == {} for c in children)
 
 
+def test_a_report_that_comes_after_its_child_left_is_waited_for(clock, tmp_path: Path
+                                                                 ) -> None:
+    """A child leaves cleanly at 1 s and its end report comes at 2.5 s (a lossy link resent
+    it after the process was gone): it is taken. One whose report never comes is waited for
+    GRACE s after the last child left, no longer."""
+    began = clock.now
+    late, silent = (Child("agent", i, _Proc(clock, began + 1.0)) for i in (1, 2))
+    reports = _Reports(clock, lambda now: [_done(late)] if now >= began + 2.5 else [])
+    lifecycle.stop([late, silent], [].append, reports, Events(tmp_path / "events.jsonl"),
+                    WireErrors("supervisor"))
+    assert late.done == {} and silent.done is None
+    assert [c.proc.signals for c in (late, silent)] == [[], []]
+    assert began + 2.5 + lifecycle.GRACE <= clock.now < began + 2.5 + lifecycle.GRACE + 1
+
+
 def test_a_report_sent_on_the_way_out_after_a_sigterm_is_kept(clock, tmp_path: Path) -> None:
     """A child that reports its end only once SIGTERM reaches it (a realtime agent the
     grace cut short): its report is read after the signals, not lost."""

@@ -178,7 +178,9 @@ def stop(children: list[Child], ctl: Any, reports: Any, events: Events,
          why: str = "end of run") -> None:
     """Stop message (saying ``why``), grace period (GRACE s from the stop or from the last
     child that exited or reported its end; cut short once ``hurry()``), SIGTERM, SIGKILL;
-    returns when every child is reaped, with the reports they sent on their way out."""
+    returns when every child is reaped, with the reports they sent on their way out. A child
+    that exited with code 0 and whose report has not come is waited for within the grace
+    period too."""
     try:
         ctl(encode(Control("stop", why)))
     except Exception:
@@ -188,8 +190,12 @@ def stop(children: list[Child], ctl: Any, reports: Any, events: Events,
     def progress() -> tuple[int, int]:  # (children left, children that reported their end)
         return sum(c.running() for c in children), sum(c.done is not None for c in children)
 
+    def awaited() -> bool:  # one left cleanly and its report is not here: it may be on its
+        return any(c.proc is not None and c.proc.poll() == 0 and c.done is None  # way (a
+                   for c in children)  # lossy link resends it after the process is gone)
+
     (running, reported) = progress()
-    while running and time.monotonic() < deadline and not hurry():
+    while (running or awaited()) and time.monotonic() < deadline and not hurry():
         drain(children, reports, events, 0.05, errors, 0.05)
         (left, done) = progress()
         if left < running or done > reported:
