@@ -346,15 +346,21 @@ def test_a_report_that_comes_after_its_child_left_is_waited_for(clock, tmp_path:
                                                                  ) -> None:
     """A child leaves cleanly at 1 s and its end report comes at 2.5 s (a lossy link resent
     it after the process was gone): it is taken. One whose report never comes is waited for
-    GRACE s after the last child left, no longer."""
-    began = clock.now
-    late, silent = (Child("agent", i, _Proc(clock, began + 1.0)) for i in (1, 2))
-    reports = _Reports(clock, lambda now: [_done(late)] if now >= began + 2.5 else [])
-    lifecycle.stop([late, silent], [].append, reports, Events(tmp_path / "events.jsonl"),
-                    WireErrors("supervisor"))
-    assert late.done == {} and silent.done is None
-    assert [c.proc.signals for c in (late, silent)] == [[], []]
-    assert began + 2.5 + lifecycle.GRACE <= clock.now < began + 2.5 + lifecycle.GRACE + 1
+    GRACE s after the last child left, no longer. A run that was interrupted or failed does
+    not wait for them: the stop cut its children short, and they exit 0 with no report."""
+    for planned in (True, False):
+        began = clock.now
+        late, silent = (Child("agent", i, _Proc(clock, began + 1.0)) for i in (1, 2))
+        reports = _Reports(clock, lambda now: [_done(late)] if now >= began + 2.5 else [])
+        lifecycle.stop([late, silent], [].append, reports, Events(tmp_path / "events.jsonl"),
+                       WireErrors("supervisor"), await_reports=planned)
+        assert [c.proc.signals for c in (late, silent)] == [[], []]
+        if planned:
+            assert late.done == {} and silent.done is None
+            assert began + 2.5 + lifecycle.GRACE <= clock.now < began + 2.5 + lifecycle.GRACE + 1
+        else:
+            assert late.done is None
+            assert clock.now < began + 1.0 + 1
 
 
 def test_a_report_sent_on_the_way_out_after_a_sigterm_is_kept(clock, tmp_path: Path) -> None:

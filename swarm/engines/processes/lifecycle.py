@@ -175,12 +175,13 @@ def _late(needed: list[Child], world_done_at: float | None, now: float,
 
 def stop(children: list[Child], ctl: Any, reports: Any, events: Events,
          errors: Callable[[WireError], None], hurry: Callable[[], bool] = lambda: False,
-         why: str = "end of run") -> None:
+         why: str = "end of run", await_reports: bool = False) -> None:
     """Stop message (saying ``why``), grace period (GRACE s from the stop or from the last
     child that exited or reported its end; cut short once ``hurry()``), SIGTERM, SIGKILL;
-    returns when every child is reaped, with the reports they sent on their way out. A child
-    that exited with code 0 and whose report has not come is waited for within the grace
-    period too."""
+    returns when every child is reaped, with the reports they sent on their way out. With
+    ``await_reports`` (a run that ended as planned), a child that exited with code 0 and
+    whose report has not come is waited for within the grace period too (a child the stop
+    cut short exits 0 with no report: an interrupted or failed run does not wait for it)."""
     try:
         ctl(encode(Control("stop", why)))
     except Exception:
@@ -195,7 +196,8 @@ def stop(children: list[Child], ctl: Any, reports: Any, events: Events,
                    for c in children)  # lossy link resends it after the process is gone)
 
     (running, reported) = progress()
-    while (running or awaited()) and time.monotonic() < deadline and not hurry():
+    while (running or (await_reports and awaited())) and time.monotonic() < deadline \
+            and not hurry():
         drain(children, reports, events, 0.05, errors, 0.05)
         (left, done) = progress()
         if left < running or done > reported:

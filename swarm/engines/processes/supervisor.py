@@ -274,7 +274,8 @@ def _session(r: _Run) -> None:
             # a signal during the stop's grace period hurries it (SIGTERM at once)
             stop(r.children, ctl, reports, r.events, r.errors,
                  lambda: len(r.signals.got) > noted,
-                 "interrupted" if r.signals.got else "end of run")
+                 "interrupted" if r.signals.got else "end of run",
+                 await_reports=r.code == 0 and not r.signals.got)
 
 
 def _spawn(r: _Run) -> None:
