@@ -281,9 +281,11 @@ UDP_RTO_MIN = 0.002
 
 
 #: s: network.resend_after when unset in a run across namespaces with kernel loss. Lockstep
-#: at 10 % loss (paper.toml, rto_min 1 ms): a median of 22.4 % of the lossless speed over five
-#: rounds with it, 8 to 11 % without; 0.5 ms gained nothing more (docs/network.md).
-RESEND_AFTER = 0.001
+#: at 10 % loss (paper.toml, rto_min 1 ms): copies after 1 ms gave a median of 22.4 % of the
+#: lossless speed over five rounds, 8 to 11 % without; after 0.5 ms, a median of 239 ticks/s
+#: against 213 after 1 ms over seven rounds side by side, faster in six; after 0.25 ms, one
+#: round of three fell to 48 (docs/network.md).
+RESEND_AFTER = 0.0005
 
 
 def datagrams(cfg: dict) -> bool:
