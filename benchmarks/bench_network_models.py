@@ -44,6 +44,8 @@ from swarm import config, engines  # noqa: E402
 from swarm.apps import calibrate  # noqa: E402
 
 CLASSES = ("sense", "command")
+#: The keys of a [links.<class>] table the models compared set (a reliable one's own too).
+TABLE_KEYS = ("model", "latency", "dropout", *calibrate.RELIABLE_KEYS)
 
 
 def realtime(cfg: dict, duration: float, out: Path) -> dict:
@@ -72,13 +74,11 @@ def emulated(cfg: dict, tables: dict) -> dict:
     run["network"] = {"namespaces": False, "loss": 0.0, "rate": 0.0, "delay": 0.0,
                       "jitter": 0.0}
     for cls, table in tables.items():
+        # (a queue of None is no bound: the key left out)
         run["links"][cls].update({k: v for k, v in table.items()
-                                  if k in ("model", "latency", "dropout", *RELIABLE)
-                                  and v is not None})  # (a queue of None: no bound)
+                                  if k in TABLE_KEYS and v is not None})
     return config.validate(run)
 
-
-RELIABLE = calibrate.RELIABLE_KEYS
 
 
 def within_30(real: dict, model: dict, dt: float) -> dict:
@@ -122,8 +122,7 @@ def main() -> None:
             fitted = {} if udp else calibrate.fit(real_cfg, reals)
             lossy_tables = {cls: {"model": "lossy", "latency": round(measured[cls]["p50"], 4),
                                   "dropout": loss} for cls in CLASSES}
-            reliable_tables = {cls: {k: fitted[cls][k] for k in ("model", "latency",
-                                                                "dropout", *RELIABLE)}
+            reliable_tables = {cls: {k: fitted[cls][k] for k in TABLE_KEYS}
                                for cls in CLASSES if cls in fitted}
             mins = [min_d(r) for r in reals]
             lates = [r.get("late_ticks_fraction") for r in reals]

@@ -9,8 +9,9 @@ fits, per link class, ``links.<class>`` with ``model = "reliable"``:
   model ages come closest to the measured p50 and p99, the median of the runs' (one run's
   quantiles move by more than 30 % from run to run on the real stack; squared differences of
   their logarithms, ages under a tick counted as one: the emulator's resolution), found on
-  grids (``rto`` from 1 ms to 2 s): all five together on a coarse one, then each in turn on
-  its fine one, until none improves. TCP resends most lost segments after about a round trip
+  grids (``rto`` from 1 ms to 2 s): the first four together on a coarse one with no queue
+  bound and on a coarser one with a queue of 0, then each of the five in turn on its fine
+  one, until none improves. TCP resends most lost segments after about a round trip
   (a fast retransmit, once later ones are acknowledged) and the rest after its timeout: one
   ``rto`` alone cannot give both the many near-immediate deliveries and the rare long waits.
   And a sender that drops or skips what queues behind a stalled segment gives a median of a
@@ -71,9 +72,13 @@ def measured_ages(summary: dict, cls: str) -> dict[str, float | None] | None:
         return None
     out: dict[str, float | None] = {
         q: float(np.median([a["age_s"][q] for a in arrivals])) for q in ("p50", "p90", "p99")}
-    missing = [a.get("missing_fraction") for a in arrivals]
-    out["missing"] = None if None in missing else float(np.median(missing))
+    out["missing"] = _median([a.get("missing_fraction") for a in arrivals])
     return out
+
+
+def _median(values: list[float | None]) -> float | None:
+    """The median, or None if a value is missing (a reading from incomplete data is none)."""
+    return None if None in values else float(np.median(values))
 
 
 def fit(cfg: dict, summaries: list[dict]) -> dict[str, dict[str, Any]]:
@@ -91,8 +96,7 @@ def fit(cfg: dict, summaries: list[dict]) -> dict[str, dict[str, Any]]:
         if not runs or None in runs:
             continue
         measured = {q: float(np.median([r[q] for r in runs])) for q in ("p50", "p90", "p99")}
-        missing = [r["missing"] for r in runs]
-        measured["missing"] = None if None in missing else float(np.median(missing))
+        measured["missing"] = _median([r["missing"] for r in runs])
         per_agent = summaries[0]["links"][cls]
         loss = _loss(cfg, [int(i) for i, s in per_agent.items() if "arrival" in s])
         best = _search(loss, dt, period, measured, n)
@@ -233,9 +237,6 @@ def fragment(source: str, cfg: dict, fitted: dict[str, dict[str, Any]], duration
                   f"# this model p50 {f['p50'] * 1e3:.2f}, p90 {f['p90'] * 1e3:.2f}, p99 "
                   f"{f['p99'] * 1e3:.2f} ms; {100 * f['missing']:.1f} % lost",
                   f"[links.{cls}]", 'model = "reliable"', f"latency = {fit_['latency']!r}",
-                  f"dropout = {fit_['dropout']!r}", f"rto = {fit_['rto']!r}",
-                  f"fast_share = {fit_['fast_share']!r}",
-                  f"fast_retransmit = {fit_['fast_retransmit']!r}"]
-        if fit_.get("queue") is not None:
-            lines.append(f"queue = {fit_['queue']!r}")
+                  f"dropout = {fit_['dropout']!r}"]
+        lines += [f"{k} = {fit_[k]!r}" for k in RELIABLE_KEYS if fit_.get(k) is not None]
     return "\n".join(lines) + "\n"

@@ -87,9 +87,9 @@ def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None,
     on up to RESEND_CAP (or resend_after, if longer), counted from its last move. Over TCP, a
     lost segment with nothing behind it waits for a retransmission timeout, and a copy
     behind it has it sent again on the copy's acknowledgement instead (network.resend_after,
-    docs/network.md). Receivers take a copy
-    for what it is. Only the role's own progress counts as moving: a message that moves
-    nothing, a copy of a peer's, resets neither the copies' wait nor the stall timeout."""
+    docs/network.md). Receivers take a copy for what it is. Only the role's own progress
+    counts as moving: a message that moves nothing, a copy of a peer's, resets neither the
+    copies' wait nor the stall timeout."""
     get = role.inbox.get
     now = last = next_poll = clock()
     resend = getattr(role, "resend", None) if resend_after > 0 else None

@@ -395,8 +395,8 @@ def _conclude(r: _Run) -> tuple[dict, int]:
             events.say(f"warning: the record is incomplete, no verdict from it but a "
                        f"collision: {dropped(summary['frames_missing'])}")
         # (of a process that was lost or failed, the run has said so already)
-        silent = [c.name for c in r.children if c.name in summary["reports_missing"]
-                  and not c.lost and c.error is None and c.exited in (0, None)]
+        silent = [c.name for c in r.children if c.done is None and not c.lost
+                  and c.error is None and c.exited in (0, None)]
         if r.code == 0 and silent:
             events.say(f"warning: no end-of-run report from {', '.join(silent)} (its "
                        f"statistics are absent)")
