@@ -36,6 +36,7 @@ import numpy as np
 
 from swarm import config as config_mod
 from swarm.config import LINK_CLASSES
+from swarm.quantiles import percentiles
 from swarm.wire.links import LinkModel, link_rng
 
 #: The rto values tried [s]: log-spaced from 1 ms to 2 s.
@@ -193,7 +194,7 @@ def model_ages(table: dict[str, Any], dt: float, period: int, n: int = 4000,
         fates = LinkModel(link_params(table), dt, link_rng(seed, "sense", 1),
                           period).schedule(n)
         ages = fates[fates >= 0] * dt
-        runs.append([*(np.percentile(ages, (50, 90, 99)) if ages.size else [np.nan] * 3),
+        runs.append([*(percentiles(ages, (50, 90, 99)) if ages.size else [np.nan] * 3),
                      np.mean(fates < 0)])
     p50, p90, p99, missing = np.median(np.array(runs), axis=0)
     return {"p50": float(p50), "p90": float(p90), "p99": float(p99), "missing": float(missing)}

@@ -26,6 +26,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from swarm.quantiles import percentiles
 from swarm.wire.protocol import longest_delay
 
 LINK_CLASS_INDEX = {"sense": 1, "command": 2, "peer": 3}
@@ -329,13 +330,19 @@ class LinkStats:
         out: dict[str, Any] = {"sent": self.sent, "dropped": self.dropped,
                                "delivered": self.delivered}
         if self.age_counts:
-            values = np.fromiter(self.age_counts.keys(), dtype=float)
-            a = np.repeat(values, np.fromiter(self.age_counts.values(), dtype=np.int64)) * dt
-            out["age_s"] = {f"p{q}": float(np.percentile(a, q)) for q in (50, 90, 99)}
-            out["age_s"]["max"] = float(a.max())
+            ticks = np.fromiter(self.age_counts.keys(), dtype=float)
+            counts = np.fromiter(self.age_counts.values(), dtype=np.int64)
+            out["age_s"] = _quantiles(ticks * dt, counts)
+            out["age_s"]["max"] = float((ticks[counts > 0] * dt).max())
         if self.arrivals is not None:
             out["arrival"] = self.arrivals.summary()
         return out
+
+
+
+def _quantiles(values: np.ndarray, counts: np.ndarray) -> dict[str, float]:
+    """p50, p90 and p99 of a histogram of ages."""
+    return dict(zip(("p50", "p90", "p99"), percentiles(values, (50, 90, 99), counts)))
 
 
 class Arrivals:
@@ -393,8 +400,8 @@ class Arrivals:
                                "late_after_s": self.late_after}
         if self.bins:
             keys = np.fromiter(self.bins.keys(), dtype=float)
-            ages = np.repeat((keys + 0.5) * self.BIN, np.fromiter(self.bins.values(), dtype=int))
-            out["age_s"] = {f"p{q}": float(np.percentile(ages, q)) for q in (50, 90, 99)}
+            out["age_s"] = _quantiles((keys + 0.5) * self.BIN,
+                                      np.fromiter(self.bins.values(), dtype=np.int64))
             out["age_s"]["max"] = self.max_age
         return out
 
