@@ -17,6 +17,7 @@
  *   decode          swarm.wire.codec.decode: the plain layout of a Command
  *   sense_rows      swarm.wire.codec.sense_rows: an agent's row of a plain SenseAll
  *   all_finite      swarm.vectors.all_finite: float64 arrays, lists and tuples of floats
+ *   quiet_get       swarm.bus.zenoh_inbox.quiet_get: a timed get of a queue.SimpleQueue
  *
  * A 3-vector is a list or tuple of 3 floats, or a 1-D float64 buffer (a numpy array) of 3.
  * Results are lists of floats (the reference gives numpy arrays of the same values). The
@@ -25,6 +26,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <signal.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -197,10 +199,10 @@ static PyObject *list3(const double v[3])
 /* ---- the registry: references to fall back on, classes to build ---- */
 
 enum { FOLLOWER_INPUT, LEADER_INPUT, SATURATE, STEP, RELATIVE_MEASUREMENTS, ENCODE, DECODE,
-       SENSE_ROWS, ALL_FINITE, N_FALLBACKS };
+       SENSE_ROWS, ALL_FINITE, QUIET_GET, N_FALLBACKS };
 static const char *fallback_names[N_FALLBACKS] = {
     "follower_input", "leader_input", "saturate", "step", "relative_measurements", "encode",
-    "decode", "sense_rows", "all_finite"};
+    "decode", "sense_rows", "all_finite", "quiet_get"};
 static PyObject *fallbacks[N_FALLBACKS];
 static PyObject *command_type, *sense_type;
 /* class -> (tag bytes, ((field name, kind 'i' | 'f' | 'v'), ...)): what encode() writes */
@@ -558,6 +560,30 @@ static PyObject *all_finite(PyObject *self, PyObject *args, PyObject *kw)
             Py_RETURN_FALSE;
     }
     Py_RETURN_TRUE;
+}
+
+/* quiet_get(q, timeout): q.get(timeout=timeout) with the signals of
+ * swarm.bus.zenoh_inbox.CAUGHT blocked in this thread while it waits (the same list; the
+ * tests read the thread's mask during the wait), then the mask as it was. */
+static PyObject *quiet_get(PyObject *self, PyObject *args, PyObject *kw)
+{
+    static const int caught[] = {SIGINT, SIGTERM, SIGCHLD, SIGHUP,
+                                 SIGQUIT, SIGUSR1, SIGUSR2, SIGALRM};
+    static PyObject *get_name;
+    if ((kw && PyDict_GET_SIZE(kw) != 0) || PyTuple_GET_SIZE(args) != 2)
+        return decline(QUIET_GET, args, kw);
+    if (!get_name && !(get_name = PyUnicode_InternFromString("get")))
+        return NULL;
+    sigset_t block, before;
+    sigemptyset(&block);
+    for (size_t i = 0; i < sizeof caught / sizeof caught[0]; i++)
+        sigaddset(&block, caught[i]);
+    if (pthread_sigmask(SIG_BLOCK, &block, &before) != 0)
+        return decline(QUIET_GET, args, kw);
+    PyObject *item = PyObject_CallMethodObjArgs(PyTuple_GET_ITEM(args, 0), get_name, Py_True,
+                                                PyTuple_GET_ITEM(args, 1), NULL);
+    pthread_sigmask(SIG_SETMASK, &before, NULL);
+    return item;
 }
 
 /* relative_measurements(p, v, parent) for (N, 3) states: e_i = p_i - p_parent(i) and
@@ -920,6 +946,7 @@ static PyMethodDef methods[] = {
     {"decode", KW decode, METH_VARARGS | METH_KEYWORDS, "swarm.wire.codec.decode"},
     {"sense_rows", KW sense_rows, METH_VARARGS | METH_KEYWORDS, "swarm.wire.codec.sense_rows"},
     {"all_finite", KW all_finite, METH_VARARGS | METH_KEYWORDS, "swarm.vectors.all_finite"},
+    {"quiet_get", KW quiet_get, METH_VARARGS | METH_KEYWORDS, "swarm.bus.zenoh_inbox.quiet_get"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "swarm._fast",

@@ -21,12 +21,14 @@ from unittest import mock
 import msgpack
 import numpy as np
 import pytest
+from deadlines import deadline
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from agents import control
 from swarm import native, vectors
+from swarm.bus import zenoh_inbox
 from swarm.wire import codec
 from swarm.wire.messages import (ABSURD_SCALAR, TYPES, Command, CommandBatch, Control,
                                  Frame, Frames, Peer, Report, Resume, Sense, SenseAll,
@@ -40,6 +42,7 @@ BOUND: dict[str, Callable[..., Any]] = {
     "saturate": control.saturate, "step": dynamics.step,
     "relative_measurements": sensing.relative_measurements, "encode": codec.encode,
     "decode": codec.decode, "sense_rows": codec.sense_rows, "all_finite": vectors.all_finite,
+    "quiet_get": zenoh_inbox.quiet_get,
 }
 SETTINGS = settings(max_examples=150, deadline=None, derandomize=True, database=None)
 encode_ref = REF["encode"]
@@ -910,3 +913,80 @@ def test_sense_rows_checks_a_messages_shape_once_for_the_agents_of_a_host(check)
     copy = bytes(bytearray(VALID_S3))  # equal bytes, another object: checked again, fine
     assert copy is not VALID_S3
     check("sense_rows", copy, 3, 3, 1, declines=False)
+
+
+# ---- quiet_get: a timed wait with the caught signals blocked (tests/bus/test_inbox_timeout.py
+# has what it is for) ----------------------------------------------------------------------
+
+
+def _blocked(tid: int) -> int:
+    """Thread ``tid``'s blocked signals, as the mask /proc gives."""
+    for line in Path(f"/proc/self/task/{tid}/status").read_text().splitlines():
+        if line.startswith("SigBlk:"):
+            return int(line.split()[1], 16)
+    raise AssertionError("no SigBlk line")
+
+
+def _mask(signals: Any) -> int:
+    return sum(1 << (int(s) - 1) for s in signals)
+
+
+@pytest.mark.parametrize("backend", ["c", "python"])
+def test_quiet_get_blocks_the_caught_signals_while_it_waits_and_then_restores(
+        c_backend: Any, backend: str) -> None:
+    """While the get waits, this thread blocks CAUGHT besides what it blocked already; after
+    it, what it blocked before, whether it returned an item or raised Empty."""
+    import queue
+    import signal
+    import threading
+
+    get = zenoh_inbox.quiet_get if backend == "c" else REF["quiet_get"]
+    tid = threading.get_native_id()
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGWINCH})  # blocked before: kept
+    try:
+        before = _blocked(tid)
+        seen: list[int] = []
+        over = threading.Event()
+
+        def watch() -> None:  # until the mask changes, then release the get
+            while not seen and not over.is_set():
+                mask = _blocked(tid)
+                if mask != before:
+                    seen.append(mask)
+                    q.put("item")
+
+        watcher = threading.Thread(target=watch)
+        watcher.start()
+        try:
+            got = get(q, deadline(30.0))
+        except queue.Empty:
+            got = None
+        over.set()
+        watcher.join()
+        assert got == "item" and seen == [before | _mask(zenoh_inbox.CAUGHT)]
+        assert _blocked(tid) == before
+        with pytest.raises(queue.Empty):
+            get(q, 0.0)
+        assert _blocked(tid) == before
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGWINCH})
+
+
+def test_quiet_get_hands_keywords_to_the_reference(c_backend: Any) -> None:
+    import queue
+
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    q.put("x")
+    calls = []
+
+    def spy(*a: Any, **k: Any) -> Any:
+        calls.append(k)
+        return REF["quiet_get"](*a, **k)
+
+    c_backend.fallback("quiet_get", spy)
+    try:
+        assert zenoh_inbox.quiet_get(q, timeout=0.0) == "x"
+    finally:
+        c_backend.fallback("quiet_get", REF["quiet_get"])
+    assert calls == [{"timeout": 0.0}]

@@ -26,7 +26,7 @@ Choices, and the measurements behind them (2 cores, loopback, see benchmarks/raw
 - Inboxes: every subscription gets Zenoh's default FIFO channel and one daemon *pump* thread
   that blocks in ``handler.recv()`` (GIL released while waiting) and moves each sample into the
   inbox's ``queue.SimpleQueue``. ``get(timeout)`` is then a ``SimpleQueue.get`` (after a
-  get_nowait() that works around a CPython 3.11 bug, see ZenohInbox.get). Measured in the
+  get_nowait() that works around a CPython 3.11 bug, see swarm.bus.zenoh_inbox). Measured in the
   lockstep fan-out loop (median of 5 runs, ticks/s, N repliers):
 
   ==========================================  ======  ======  ======
@@ -77,7 +77,6 @@ import atexit
 import errno
 import json
 import os
-import queue
 import socket
 import threading
 import time
@@ -87,6 +86,7 @@ from typing import Any, Callable
 import zenoh
 
 from swarm.bus import Bus, Inbox
+from swarm.bus.zenoh_inbox import CLOSED, ZenohInbox
 
 __all__ = ["ZenohBus", "ZenohInbox", "free_port", "free_ports", "session_config", "unreachable"]
 
@@ -242,69 +242,6 @@ def _dial(family: int, targets: list[Any], wait: float, shown: str) -> str | Non
 #: Slots of a liveliness watch's FIFO: more than the tokens a run has (one per process and
 #: per agent, at most 4,096 agents).
 LIVELINESS_SLOTS = 1 << 16
-
-
-class _Closed:
-    """Sentinel put into an inbox when its bus closes, so that a blocked get() wakes up."""
-
-
-_CLOSED = _Closed()
-
-
-class ZenohInbox(Inbox):
-    """One FIFO (a ``queue.SimpleQueue``) that pump threads of one or more subscriptions feed.
-
-    ``SimpleQueue`` because it is the cheapest thread-safe FIFO with a blocking, timed get()
-    (implemented in C, re-entrant, unbounded: a pump never blocks on it)."""
-
-    def __init__(self) -> None:
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
-        self._put = self._q.put
-
-    def get(self, timeout: float | None = None) -> tuple[str, bytes | str] | None:
-        """The next item, waiting up to ``timeout`` seconds (None: forever); None on timeout,
-        and None at once after the bus that made this inbox was closed and it ran dry.
-
-        A timed wait starts with a get_nowait() when the queue looks empty. CPython 3.11's
-        ``SimpleQueue.get(timeout=t)`` (seen with 3.11.7; CPython's main branch has rewritten
-        it since) can otherwise wait until the next put instead of t: when it finds its lock
-        free (an item was put while no one waited, and taken without waiting) it takes the
-        lock, recomputes what is left of t, and if that is already below -1 us (a tiny t, or
-        the thread preempted in between) it waits with a negative timeout, which means
-        forever. A realtime world waiting out the last microseconds of a tick hung there for
-        good (reproduced, see tests/bus/test_inbox_timeout.py). A get_nowait() that finds the
-        queue empty leaves the lock taken, so the timed get that follows waits on it for at
-        most t."""
-        q = self._q
-        try:
-            if timeout is None:
-                item = q.get()
-            elif q.empty():
-                try:
-                    item = q.get_nowait()
-                except queue.Empty:
-                    item = q.get(timeout=max(0.0, timeout))
-            else:
-                item = q.get_nowait()
-        except queue.Empty:
-            return None
-        if item is _CLOSED:
-            self._put(_CLOSED)  # keep waking every other waiter, and every later call
-            return None
-        return item
-
-    def get_nowait(self) -> tuple[str, bytes | str] | None:
-        """The next item if one is already there, else None."""
-        if self._q.empty():  # not raising Empty: the usual case, once per batch of messages
-            return None
-        try:
-            item = self._q.get_nowait()
-        except queue.Empty:
-            return None
-        if item is _CLOSED:
-            self._put(_CLOSED)
-            return None
-        return item
 
 
 def _pump_data(handler: Any, put: Callable[[Any], None]) -> None:
@@ -574,7 +511,7 @@ class ZenohBus(Bus):
             for thread in self._pumps:
                 thread.join(timeout=1.0)
             for box in self._boxes:
-                box._put(_CLOSED)
+                box._put(CLOSED)
             self._subscribers.clear()
             self._publishers.clear()
             self._puts.clear()

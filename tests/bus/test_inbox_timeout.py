@@ -2,11 +2,14 @@
 3.11's SimpleQueue.get(timeout) wait until the next put: the queue empty and its lock free
 (an item was put while no one waited and taken without waiting), and a timeout so short that
 it has run out by the time the queue looks at it again. A realtime world that waited out the
-last microseconds of a tick that way hung for good (no put was coming)."""
+last microseconds of a tick that way hung for good (no put was coming). And a signal whose
+handler returns, landing in the wait when little of it is left, did the same to a supervisor
+that got Ctrl-C: it slept until the world's end-of-run report."""
 
 from __future__ import annotations
 
 import queue
+import signal
 import threading
 import time
 
@@ -60,6 +63,39 @@ def test_timed_get_returns_within_its_timeout_from_a_free_lock_and_an_empty_queu
     box = ZenohInbox()
     stuck = _stuck_gets(box.get, box._put, box.get_nowait, seconds=3.0, timeout=2e-6)
     assert not stuck, f"get(timeout=2e-6) waited {stuck} s"
+
+
+def test_a_signal_during_a_timed_get_does_not_make_it_wait_for_the_next_put() -> None:
+    """SIGUSR1 again and again at this thread, with a handler that returns after longer than
+    the gets' timeout (what the supervisor's does when the machine is loaded): every get
+    still returns within its timeout, the handlers run after it."""
+    box = ZenohInbox()
+    handled = []
+
+    def slow(_signum: int, _frame: object) -> None:
+        t = time.perf_counter()
+        while time.perf_counter() - t < 0.003:
+            pass
+        handled.append(t)
+
+    old = signal.signal(signal.SIGUSR1, slow)
+    main = threading.get_ident()
+    stop = threading.Event()
+
+    def poke() -> None:
+        while not stop.wait(0.0005):
+            signal.pthread_kill(main, signal.SIGUSR1)
+
+    poker = threading.Thread(target=poke, daemon=True)
+    poker.start()
+    try:
+        stuck = _stuck_gets(box.get, box._put, box.get_nowait, seconds=1.0, timeout=0.002)
+    finally:
+        stop.set()
+        poker.join()
+        signal.signal(signal.SIGUSR1, old)
+    assert handled  # the signals came, and were handled
+    assert not stuck, f"get(timeout=0.002) waited {stuck} s"
 
 
 def test_timed_get_still_returns_what_was_put_and_none_on_timeout() -> None:
