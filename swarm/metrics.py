@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm import safety
+from swarm import safety, vectors
 from swarm.scenario import Scenario
 
 
@@ -43,9 +43,9 @@ def set_points(scenario: Scenario, p: np.ndarray, t_end: float, tol: float) -> d
         e = p[i] - p[scenario.parent[i]]
         e_star = f.edge(i, t_end)
         g_star = e_star / f.c[i]
-        if np.linalg.norm(e - e_star) < tol:
+        if vectors.length(e - e_star) < tol:
             out[str(i + 1)] = "desired"
-        elif np.linalg.norm(e - e_star + (r + f.c[i]) * g_star) < tol:
+        elif vectors.length(e - e_star + (r + f.c[i]) * g_star) < tol:
             out[str(i + 1)] = "unstable"
         else:
             out[str(i + 1)] = "moving"
@@ -58,7 +58,7 @@ def summarize(scenario: Scenario, t: np.ndarray, p: np.ndarray, u: np.ndarray,
     swarm.safety.verdict's)."""
     ids = [str(i + 1) for i in range(1, scenario.n)]
     tol = scenario.cfg["metrics"]["settle_tol"]
-    err = np.linalg.norm(p - p_star, axis=-1)  # (T, N)
+    err = vectors.length(p - p_star)  # (T, N)
     worst = err[:, 1:].max(axis=1) if scenario.n > 1 else np.zeros(len(t))
     return {
         "final_tracking_error": float(worst[-1]),
@@ -67,5 +67,5 @@ def summarize(scenario: Scenario, t: np.ndarray, p: np.ndarray, u: np.ndarray,
         "settling_time": settling_time(t, worst, tol),
         "settle_tol": tol,
         "set_points": set_points(scenario, p[-1], float(t[-1]), tol),
-        "peak_u": float(np.linalg.norm(u[:, 1:], axis=-1).max()) if scenario.n > 1 else 0.0,
+        "peak_u": float(vectors.length(u[:, 1:]).max()) if scenario.n > 1 else 0.0,
     }

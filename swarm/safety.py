@@ -28,6 +28,8 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
+from swarm import vectors
+
 
 def inside(gap: np.ndarray) -> np.ndarray:
     """The rule: a gap (d_i, or a pair's distance - r) of 0 or less is inside. NaN is not
@@ -38,7 +40,7 @@ def inside(gap: np.ndarray) -> np.ndarray:
 
 def edge_lengths(p: np.ndarray, parent: np.ndarray) -> np.ndarray:
     """|e_i|, e_i = p_i - p_parent(i), for agents 2..N: p (..., N, 3) -> (..., N-1)."""
-    return np.linalg.norm(p[..., 1:, :] - p[..., parent[1:], :], axis=-1)
+    return vectors.length(p[..., 1:, :] - p[..., parent[1:], :])
 
 
 def edge_gaps(p: np.ndarray, parent: np.ndarray, r: float) -> np.ndarray:
@@ -49,7 +51,7 @@ def edge_gaps(p: np.ndarray, parent: np.ndarray, r: float) -> np.ndarray:
 def pair_distances(p: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """|p_i - p_j| of the pairs (i, j): p (..., N, 3), i and j (K,) -> (..., K). Both pair
     backends take their distances from here, so that they read the same floats."""
-    return np.linalg.norm(p[..., i, :] - p[..., j, :], axis=-1)
+    return vectors.length(p[..., i, :] - p[..., j, :])
 
 
 @dataclass

@@ -23,6 +23,23 @@ def norm(a: Array) -> Array:
     return np.sqrt(dot(a, a))
 
 
+def length(a: Array) -> Array:
+    """|a| over (..., 3) for the readings (d_i, distances, errors): np.linalg.norm, and where
+    the sum of squares overflowed though a is finite (|a| past 1.3e154), the same of a scaled
+    by its largest component, so that a finite vector has a finite length. (``norm`` is the
+    law's, whose bits a backend repeats.)"""
+    a = np.asarray(a, dtype=float)
+    with np.errstate(over="ignore"):  # (what overflows is done again below)
+        n = np.array(np.linalg.norm(a, axis=-1))
+    over = np.isinf(n)
+    if over.any():
+        over &= np.isfinite(a).all(axis=-1)
+        big = a[over]
+        scale = np.abs(big).max(axis=-1)
+        n[over] = scale * np.linalg.norm(big / scale[..., None], axis=-1)
+    return n if n.ndim else n[()]
+
+
 def cross(a: Array, b: Array) -> Array:
     """a x b over (..., 3); numpy's np.cross costs ~50 us per call on 3-vectors, this ~5 us."""
     a = np.asarray(a, dtype=float)

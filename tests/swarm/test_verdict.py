@@ -170,3 +170,18 @@ def test_the_batch_engine_gives_the_in_process_verdict(tmp_path: Path) -> None:
     ref = run(tmp_path, SPINNING, "ref")
     got = strict(out / "runs" / rows[SPUN]["run"] / "summary.json")
     assert got["diverged"] == ref["diverged"] and got["ticks"] == ref["ticks"]
+
+
+def test_finite_positions_give_finite_gaps_and_distances_however_far_apart() -> None:
+    """|e_i| past 1.3e154 overflowed its sum of squares: d_i = inf from finite positions, and
+    a run whose follower flew off (a law of 1e160) read as safe from inf. Now the lengths are
+    finite where the positions are; only an infinite position gives an infinite one."""
+    parent = np.array([-1, 0, 1])
+    p = np.array([[0.0, 0.0, 0.0], [2e158, 0.0, 0.0], [2e158, 1.0, 0.0]])
+    assert safety.edge_gaps(p, parent, 0.3).tolist() == [2e158 - 0.3, 1.0 - 0.3]
+    assert safety.pair_distances(p, np.array([0]), np.array([2])).tolist() == [2e158]
+    far = np.array([[0.0, 0.0, 0.0], [1e300, 1e300, 1e300], [np.inf, 0.0, 0.0]])
+    assert np.isclose(safety.edge_lengths(far, parent)[0], np.sqrt(3) * 1e300)
+    assert np.isinf(safety.edge_lengths(far, parent)[1])
+    assert np.isnan(safety.edge_lengths(np.array([[0.0, 0, 0], [np.nan, 0, 0]]),
+                                        np.array([-1, 0]))[0])
