@@ -8,6 +8,7 @@ both drive this same class.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Callable
 
@@ -25,6 +26,9 @@ from swarm.wire.codec import encode, end_tick, receive, sense_rows
 from swarm.wire.messages import (Command, CommandBatch, Control, Payload, Peer, Resume, Sense,
                                  WireError)
 from swarm.wire.protocol import LOSS_GRACE, check_window
+
+
+_isfinite = math.isfinite
 
 
 def _floats(v: np.ndarray) -> tuple[float, ...]:
@@ -159,7 +163,10 @@ class Agent:
                 self._held_peer(k, t)  # keep the peer link's bookkeeping in step
         else:
             u, phi = self._law(meas, k, t)
-            if not all_finite(u):  # never sent: the world would refuse it (and should)
+            # never sent: the world would refuse it (and should). phi_i too: not finite where
+            # e_i = 0 (no direction g_i), which a user's finite u can reach; a run of
+            # processes stalled on the refused command where the in-process one went on
+            if not (all_finite(u) and _isfinite(phi)):
                 raise Diverged(self.id, k, k * self.s.dt, "command")
         if self.history is not None:
             self.history.record(t, u)

@@ -99,17 +99,23 @@ def test_a_stalled_recorder_in_realtime_never_holds_the_clock(tmp_path: Path) ->
 LAWS = '''
 def infinite(x):
     return [float("inf"), 0.0, 0.0] if x.tick >= 50 else [0.0, 0.0, 0.0]
+
+def onto(x):  # finite, so large that the followers land on one point: e_3 = 0, phi_3 NaN
+    return [1e308, 1e308, 1e308]
 '''
 
 
-@pytest.mark.parametrize("case", ["spinning", "law"])
+@pytest.mark.parametrize("case", ["spinning", "law", "phi"])
 def test_divergence_is_the_same_verdict_in_both_engines(tmp_path: Path, case: str) -> None:
     """A formation spinning at the bound of its rates (1000 rad/s: a radian a step, the
-    sampled feed-forward grows without bound), and a law that returns inf."""
+    sampled feed-forward grows without bound), a law that returns inf, and one whose finite
+    inputs leave a follower on its neighbour, where phi_i has no value (the processes engine
+    refused that command and stalled)."""
     law = tmp_path / "laws.py"
     law.write_text(LAWS)
-    sets = (["run.duration=2", "formation.omega=[1e3, -1e3, 1e3]"] if case == "spinning"
-            else ["run.duration=1", f"controller.law={law}:infinite"])
+    sets = {"spinning": ["run.duration=2", "formation.omega=[1e3, -1e3, 1e3]"],
+            "law": ["run.duration=1", f"controller.law={law}:infinite"],
+            "phi": ["run.duration=0.2", f"controller.law={law}:onto"]}[case]
     code, _, se, ref = run_up(tmp_path / "inprocess", sets, engine="inprocess")
     assert code == 0, se
     code, so, se, out = run_up(tmp_path / "processes", sets)
