@@ -243,20 +243,31 @@ def failure(exc: BaseException) -> LawError:
 
 
 def checked(out: object) -> np.ndarray:
-    """The law's result as 3 float64 numbers; LawError if it is not that (whatever it is: an
-    object whose conversion raises or exits is a bad result too). Numbers that are not all
-    finite are not the law's failure but the run's divergence (agents.agent, swarm.safety)."""
+    """The law's result (3 real numbers: a list, a tuple, an array of shape (3,)) as float64;
+    LawError for anything else, strings, None, booleans, other shapes, which numpy would take
+    for numbers. Numbers not finite are the run's divergence (agents.agent), not a failure."""
+    u = None
     try:
-        u = np.array(out, dtype=float).reshape(-1)
-    except BaseException as exc:
+        a = np.asarray(out)
+        items = out if isinstance(out, (list, tuple)) else a if a.ndim == 1 else ()
+        if not any(x is None or isinstance(x, (str, bytes, bool, np.bool_)) for x in items):
+            if a.dtype.kind in "iuf":
+                u = a.astype(float)
+            elif a.dtype.kind == "O" and a.ndim == 1:  # numbers of other types (__float__)
+                u = np.array(out, dtype=float)
+    except BaseException as exc:  # (its conversion raised, or exited)
         if isinstance(exc, KeyboardInterrupt) and _arrived[0] != _at_call[0]:
             raise
         reason = "" if isinstance(exc, (TypeError, ValueError)) else f" ({_raised(exc)})"
         raise LawError(f"returned {type(out).__name__}",
                        f"expected 3 numbers{reason}") from None
-    if u.shape != (3,):
-        shown_u = np.array2string(u, precision=4, threshold=6)
-        raise LawError(f"returned {_one_line(shown_u)}", "expected 3 numbers")
+    if u is None or u.shape != (3,):
+        try:
+            shown = repr(out) if not isinstance(out, np.ndarray) or out.dtype.kind == "O" \
+                else np.array2string(out, precision=4, threshold=6)
+        except BaseException:  # (its __repr__ raised)
+            shown = type(out).__name__
+        raise LawError(f"returned {_one_line(shown)}", "expected 3 numbers")
     return u
 
 

@@ -130,8 +130,8 @@ FAILURES = [
     ("while True: pass", "did not return within 1 s at tick 30"),
     ("return [Unfloatable(), 0.0, 0.0]",
      "returned list at tick 30: expected 3 numbers (RuntimeError: no float for you)"),
-    ("return ['a', 'b', 'c']", "returned list at tick 30: expected 3 numbers"),
-    ("return [1.0, 2.0]", "returned [1. 2.] at tick 30: expected 3 numbers"),
+    ("return ['a', 'b', 'c']", "returned ['a', 'b', 'c'] at tick 30: expected 3 numbers"),
+    ("return [1.0, 2.0]", "returned [1.0, 2.0] at tick 30: expected 3 numbers"),
 ]
 
 
