@@ -373,7 +373,7 @@ def test_no_leftovers_after_normal_end(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("how", ["sigint_group", "sigterm_supervisor"])
+@pytest.mark.parametrize("how", ["sigint_group", "sigterm_group", "sigterm_supervisor"])
 def test_interrupt_mid_run_leaves_trajectory_and_no_process(tmp_path: Path, how: str) -> None:
     out = tmp_path / how
     proc = start_up(out, ["run.duration=60"], ["--no-plots", "--no-live"])
@@ -385,6 +385,9 @@ def test_interrupt_mid_run_leaves_trajectory_and_no_process(tmp_path: Path, how:
         if how == "sigint_group":  # Ctrl-C in a terminal
             os.killpg(proc.pid, signal.SIGINT)
             expected = 128 + signal.SIGINT
+        elif how == "sigterm_group":  # `timeout`, or a job control's kill %1
+            os.killpg(proc.pid, signal.SIGTERM)
+            expected = 128 + signal.SIGTERM
         else:
             proc.send_signal(signal.SIGTERM)
             expected = 128 + signal.SIGTERM

@@ -159,9 +159,16 @@ def _serve(answer_fd: int) -> None:
     wrote would run it again inside that write (a reentrant call, which ended a server)."""
     from importlib import import_module
 
+    from swarm.lifetime import signal_on_parent_death
     from swarm.runtime import node
 
-    node.die_with_parent()  # the supervisor's death ends the server, and so its children
+    node.die_with_parent()  # the supervisor's death ends the server, and so its children:
+    # by SIGKILL, for the server ignores SIGTERM as it ignores SIGINT. A terminal or `timeout`
+    # sends those to the whole group; the children are the supervisor's to stop, and the
+    # server must answer for them until then (one that died took their exit statuses with
+    # it, and the supervisor failed with a traceback)
+    signal_on_parent_death(signal.SIGKILL)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     for name in PRELOAD:
         import_module(name)
     answers = os.fdopen(answer_fd, "w", buffering=1)
@@ -208,8 +215,8 @@ def _serve(answer_fd: int) -> None:
 def _child(request: dict, answers: Any, server: int) -> None:
     """A forked child of ``server``: the role process's entry (swarm.engines.processes.child).
     (Not getppid(): the server may be gone already, and the child would take init for it.)"""
-    signal.signal(signal.SIGCHLD, signal.SIG_DFL)
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    for sig in (signal.SIGCHLD, signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
     answers.close()
     devnull = os.open(os.devnull, os.O_RDONLY)
     os.dup2(devnull, 0)
