@@ -162,15 +162,16 @@ def parse(argv: list[str], role: str | None = None) -> tuple[RoleArgs, argparse.
     return args, ns
 
 
-def options_problem(run_id: str | None, listen, connect) -> str | None:
+def options_problem(run_id: str | None, listen, connect, hub: bool = False) -> str | None:
     """What is wrong with a role process's --run-id, --listen or --connect (the run name's
     rule; config.endpoint_problem), or None: the one check of those options, whether a role
-    is started by hand or swarm up is given them."""
+    is started by hand or swarm up is given them. ``hub``: --listen is the hub's (swarm up),
+    which every process dials: port 0 (a free one) cannot be told to them."""
     if run_id is not None:
         problem = config_mod.name_problem(run_id, config_mod.RUN_ID_MAX)
         if problem:
             return f"--run-id: {problem}"
-    for option, given, dial in (("--listen", listen, False), ("--connect", connect, True)):
+    for option, given, dial in (("--listen", listen, hub), ("--connect", connect, True)):
         for ep in given:
             problem = config_mod.endpoint_problem(ep, dial)
             if problem:

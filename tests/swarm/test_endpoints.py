@@ -103,6 +103,7 @@ def test_cli_endpoints_more_cases(tmp_path: Path) -> None:
     _check_cases(tmp_path, [
         (["up", "--connect", "foo"], "--connect: expected an endpoint"),
         (["up", "--connect", "tcp/127.0.0.1:0"], "--connect: expected a port 1-65535"),
+        (["up", "--listen", "tcp/127.0.0.1:0"], "--listen: expected a port 1-65535"),
         (["up", "--listen", "tcp/192.0.2.1:7447"],  # TEST-NET-1: no address of ours
          "--listen: cannot listen on 'tcp/192.0.2.1:7447'"),
         (["up", "--set", 'transport.listen=["tcp/192.0.2.1:0"]'],

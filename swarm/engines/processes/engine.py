@@ -36,7 +36,7 @@ class Processes(Engine):
         from swarm.engines.processes.supervisor import parse_external
         from swarm.runtime.process import options_problem
 
-        problem = options_problem(options.run_id, options.listen, options.connect)
+        problem = options_problem(options.run_id, options.listen, options.connect, hub=True)
         if problem:
             raise Refused(problem)
         self._check_hosts(cfg)
