@@ -18,7 +18,7 @@ def edge_gaps(p: np.ndarray, v: np.ndarray, parent: np.ndarray, r: float
     nu = v[..., 1:, :] - v[..., parent[1:], :]
     dist = safety.edge_lengths(p, parent)
     d = dist - r  # safety.edge_gaps, from the lengths phi needs as well
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         phi = np.einsum("...k,...k->...", e, nu) / dist / d
     return d, phi
 

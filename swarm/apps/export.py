@@ -8,11 +8,14 @@ publish time, in ns):
 |---|---|---|---|
 | ``/agents/<id>`` | ``swarm.AgentState`` | tick | t, tick, p, v, u, p_star (3-vectors),
   u_norm, tracking_error |
-| ``/edges/<id>`` | ``swarm.Edge`` | tick | t, tick, agent, parent, d, phi (null where not finite) |
+| ``/edges/<id>`` | ``swarm.Edge`` | tick | t, tick, agent, parent, d, phi |
 | ``/alerts`` | ``swarm.Alert`` | alert | the monitor's {kind, ids, t, tick, value} |
 | ``/config`` | ``swarm.Config`` | run (at t = 0) | toml: the resolved config |
 | ``/scene`` | ``foxglove.SceneUpdate`` | view.rate sample | spheres at the agents, lines
   along the edges (Foxglove's 3D panel) |
+
+A number that is not finite (phi_i where d_i = 0; a damaged or hand-made trajectory) is null:
+JSON has no NaN or infinity.
 """
 
 from __future__ import annotations
@@ -23,25 +26,26 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm import config as config_mod
+from swarm import config as config_mod, vectors
 from swarm.apps import rundir
 from swarm.metrics import edge_gaps
 from swarm.safety import check_trajectory
 from swarm.roles.viewer.viewer import gap_colour, sampled, stride
 from swarm.scenario import Scenario
 
-VEC3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
+NUMBER = {"type": ["number", "null"]}  # (null: not finite)
+VEC3 = {"type": "array", "items": NUMBER, "minItems": 3, "maxItems": 3}
 SCHEMAS = {
     "swarm.AgentState": {
         "title": "swarm.AgentState", "type": "object",
         "properties": {"t": {"type": "number"}, "tick": {"type": "integer"},
                        "p": VEC3, "v": VEC3, "u": VEC3, "p_star": VEC3,
-                       "u_norm": {"type": "number"}, "tracking_error": {"type": "number"}}},
+                       "u_norm": NUMBER, "tracking_error": NUMBER}},
     "swarm.Edge": {
         "title": "swarm.Edge", "type": "object",
         "properties": {"t": {"type": "number"}, "tick": {"type": "integer"},
                        "agent": {"type": "integer"}, "parent": {"type": "integer"},
-                       "d": {"type": "number"}, "phi": {"type": ["number", "null"]}}},
+                       "d": NUMBER, "phi": NUMBER}},
     "swarm.Alert": {
         "title": "swarm.Alert", "type": "object",
         "properties": {"kind": {"type": "string", "enum": ["edge", "pair"]},
@@ -53,7 +57,7 @@ SCHEMAS = {
         "properties": {"toml": {"type": "string"}}},
 }
 
-_XYZ = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
+_XYZ = {"type": "object", "properties": {k: NUMBER for k in "xyz"}}
 _COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}}
 _POSE = {"type": "object", "properties": {
     "position": _XYZ,
@@ -82,6 +86,17 @@ def _ns(t: float) -> int:
 
 def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
+
+
+def _nulls(body: object) -> object:
+    """``body`` with every float that is not finite replaced by None."""
+    if isinstance(body, float):
+        return _finite(body)
+    if isinstance(body, dict):
+        return {k: _nulls(v) for k, v in body.items()}
+    if isinstance(body, list):
+        return [_nulls(v) for v in body]
+    return body
 
 
 def _xyz(p: np.ndarray) -> dict:
@@ -126,8 +141,8 @@ def export_mcap(run_dir: Path, path: Path) -> dict[str, int]:
     t, p, v, u = arrays["t"], arrays["p"], arrays["v"], arrays["u"]
     d, phi = edge_gaps(p, v, parent, r)
     p_star = scenario.formation.desired_positions(t)
-    speed = np.linalg.norm(u, axis=2)
-    error = np.linalg.norm(p - p_star, axis=2)
+    speed = vectors.length(u)
+    error = vectors.length(p - p_star)
     alerts = check_trajectory(parent, r, t, p).alerts
     gap = np.array([a["edge"]["c"] for a in cfg["agents"][1:]]) - r
     counts: dict[str, int] = {}
@@ -152,9 +167,12 @@ def export_mcap(run_dir: Path, path: Path) -> dict[str, int]:
 
         def put(ch: int, stamp: float, body: dict) -> None:
             topic = topics[ch]
+            try:
+                data = json.dumps(body, allow_nan=False)
+            except ValueError:  # a number not finite: null
+                data = json.dumps(_nulls(body), allow_nan=False)
             w.add_message(ch, log_time=_ns(stamp), publish_time=_ns(stamp),
-                          data=json.dumps(body, allow_nan=False).encode(),
-                          sequence=counts[topic])
+                          data=data.encode(), sequence=counts[topic])
             counts[topic] += 1
 
         put(config_ch, float(t[0]) if len(t) else 0.0, {"toml": config_mod.dumps(cfg)})

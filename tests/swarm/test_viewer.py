@@ -469,3 +469,30 @@ def test_the_web_viewer_of_a_replay_serves_until_ctrl_c(short_run: Path, tmp_pat
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def test_numbers_that_are_not_finite_export_as_null(short_run: Path, tmp_path: Path) -> None:
+    """JSON has no NaN: a trajectory holding one (here written in by hand), or lengths past
+    float64's squares (a law's 1e160), exports all the same, the number null."""
+    import shutil
+
+    from mcap.reader import make_reader
+
+    from swarm.apps.export import export_mcap
+
+    run = tmp_path / "run"
+    shutil.copytree(short_run / "paper", run)
+    with np.load(run / "trajectory.npz") as z:
+        traj = {k: z[k].copy() for k in z.files}
+    traj["p"][10, 2, 0] = np.nan
+    traj["u"][20, 1] = [1e160, 0.0, 0.0]
+    np.savez(run / "trajectory.npz", **traj)
+    export_mcap(run, tmp_path / "run.mcap")
+    bodies: dict[str, list] = {}
+    with open(tmp_path / "run.mcap", "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=["/agents/2",
+                                                                        "/agents/3"]):
+            bodies.setdefault(channel.topic, []).append(json.loads(message.data))
+    assert bodies["/agents/3"][10]["p"][0] is None
+    assert bodies["/agents/3"][10]["tracking_error"] is None
+    assert bodies["/agents/2"][20]["u_norm"] == 1e160
