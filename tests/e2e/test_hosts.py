@@ -162,3 +162,16 @@ def test_a_host_started_by_hand_joins_the_run_as_its_agents(tmp_path: Path) -> N
     assert_same_trajectory(ref, out)
     assert not psutil.pid_exists(host.pid) or psutil.Process(host.pid).status() == \
         psutil.STATUS_ZOMBIE
+
+
+def test_a_host_started_by_hand_without_its_options_is_told_which_help_to_read() -> None:
+    from cli_checks import one_line
+
+    for argv, fragment in ((["agents", str(PAPER)], "expected --ids IDS"),
+                           (["agents", str(PAPER), "--ids", "1-4"],
+                            "--run-id (see 'swarm agents --help')"),
+                           (["agent", str(PAPER), "--id", "1"],
+                            "--run-id (see 'swarm agent --help')")):
+        proc = subprocess.run([sys.executable, "-m", "swarm", *argv], capture_output=True,
+                              text=True, cwd=ROOT)
+        one_line(proc, 2, fragment)

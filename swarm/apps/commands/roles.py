@@ -19,12 +19,14 @@ PASS_THROUGH = {"allow_extra_args": True, "ignore_unknown_options": True,
                 "help_option_names": []}
 
 
-def _run(role: str, ctx: typer.Context) -> None:
+def _run(role: str, ctx: typer.Context, command: str | None = None) -> None:
+    """Run ``role`` as ``swarm COMMAND`` (default: the role's name) says."""
     processes = engines.get("processes")
     try:
         args, cfg, ns = processes.prepare_role(role, ctx.args, load_config)
     except UsageError as exc:
-        fail(f"{exc} (see 'swarm {role} --help')" if "argument" in str(exc) else str(exc))
+        fail(f"{exc} (see 'swarm {command or role} --help')" if "argument" in str(exc)
+             else str(exc))
     if role == "recorder":
         from swarm.roles.recorder.recorder import JOURNAL
 
@@ -63,7 +65,7 @@ def agents(ctx: typer.Context) -> None:
     if not any(a == "--ids" or a.startswith("--ids=") for a in ctx.args) and \
             "--help" not in ctx.args and "-h" not in ctx.args:
         fail("swarm agents: expected --ids IDS, the agents of this host (e.g. --ids 65-128)")
-    _run("agent", ctx)
+    _run("agent", ctx, "agents")
 
 
 ROLE_COMMANDS["agents"] = agents
