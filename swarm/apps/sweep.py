@@ -134,6 +134,11 @@ def load(path: str | Path, max_runs: int = MAX_RUNS) -> Sweep:
     if seeds is not None:
         _expect(isinstance(seeds, list) and seeds and all(_integer(s) for s in seeds),
                 "seeds", "expected a non-empty list of integers")
+        _expect("repeats" not in doc, "repeats", "expected either repeats or seeds, not both "
+                                                 "(seeds names every seed of a point)")
+    fixed = doc.get("set", {})
+    _expect(isinstance(fixed, dict), "set", "expected a table of \"dotted.key\" = value "
+                                            "applied to every run")
     n_points = (math.prod(len(v) for v in grid.values()) if grid else 0) + len(explicit) \
         + (rand["samples"] if rand is not None else 0)
     n_points = n_points or (1 if "initial" in doc else 0)
@@ -159,9 +164,6 @@ def load(path: str | Path, max_runs: int = MAX_RUNS) -> Sweep:
         first = first if _integer(first) else 0
         seeds = [first + r for r in range(repeats)]
     extra = {"run.duration": doc["duration"]} if "duration" in doc else {}
-    fixed = doc.get("set", {})
-    _expect(isinstance(fixed, dict), "set", "expected a table of \"dotted.key\" = value "
-                                            "applied to every run")
     extra.update(fixed)
     swept = sorted({k for p in points for k in p})
     runs = []
