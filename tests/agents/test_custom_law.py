@@ -368,3 +368,26 @@ def test_sigterm_to_the_whole_group_while_a_law_computes_is_an_interrupt(tmp_pat
     assert [line for line in err.splitlines() if line.strip()] == ["error: interrupted"], err
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] is True and s["ticks"] == 30 and "failure" not in s
+
+
+@pytest.mark.slow
+def test_a_law_still_in_its_call_when_a_realtime_run_ends_is_said(tmp_path):
+    """Realtime does not wait for a slow law: a call that outlasts the run (within the call
+    limit) leaves its agent without commands from that tick on, and the run says so."""
+    law = tmp_path / "stuck.py"
+    law.write_text("import threading\n\ndef law(x):\n"
+                   "    if x.agent == 2 and x.tick >= 50:\n"
+                   "        threading.Event().wait()  # until the stop\n"
+                   "    return [0.0, 0.0, 0.0]\n")
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "swarm", "up", str(PAPER), "--set", f"controller.law={law}:law",
+         "--set", "run.duration=0.5", "--mode", "realtime", "--out", str(out), "--no-plots",
+         "--no-live"], capture_output=True, text=True, cwd=ROOT, timeout=300,
+        env={**os.environ, "SWARM_LAW_TIMEOUT": "120"})
+    assert proc.returncode == 0, proc.stderr
+    assert "warning: agent 2's law had not returned when the run ended (its call at tick 50" \
+        in proc.stderr, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    [stuck] = summary["laws_unfinished"]
+    assert stuck["agent"] == 2 and stuck["tick"] == 50 and stuck["in_law_s"] > 0.1

@@ -344,6 +344,7 @@ def _watch_and_collect(r: _Run, reports: Any, start: dict) -> None:
     if failed:
         r.code = EXIT_FAILED
         r.stats["failure"] = failed
+    _unfinished_laws(r)
     # what each child measured of itself at its end, else /proc now
     r.stats["rss_mb"] = {c.name: (c.done or {}).get("rss_mb") or rss_mb(c.pid)
                          for c in r.children if c.pid or c.done}
@@ -359,6 +360,28 @@ def _watch_and_collect(r: _Run, reports: Any, start: dict) -> None:
     pss = {c.pid: r.stats["pss_mb"].get(c.name) for c in r.children if c.pid}
     if pss and all(v is not None for v in pss.values()):
         r.stats["pss_mb_total"] = sum(pss.values())
+
+
+#: A law still in a call this long when a run ends, and ten control periods, had stopped
+#: its agent (a call caught in its usual microseconds, or a process preempted, is not).
+UNFINISHED_LAW = 0.1  # s
+
+
+def _unfinished_laws(r: _Run) -> None:
+    """A user's law still inside a call when the run ended (realtime: the world went on
+    without its commands), said in one line and in summary.json's ``laws_unfinished``."""
+    unfinished = []
+    period = r.scenario.dt * r.scenario.period
+    for c in r.children:
+        where = c.mark.read() if c.mark is not None and c.running() else None
+        if where is not None and where[1] > max(UNFINISHED_LAW, 10 * period):
+            unfinished.append({"agent": c.ident, "tick": where[0],
+                               "in_law_s": round(where[1], 3)})
+            r.events.say(f"warning: agent {c.ident}'s law had not returned when the run "
+                         f"ended (its call at tick {where[0]}, {where[1]:.3g} s long): it "
+                         f"sent no command from there on")
+    if unfinished:
+        r.stats["laws_unfinished"] = unfinished
 
 
 def _reap_all(r: _Run) -> None:
