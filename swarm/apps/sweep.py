@@ -300,7 +300,8 @@ def run_chunk(items: list[tuple[str, str]], keep: str = "all") -> int:
 
     cfgs = [config_mod.validate(tomllib.loads(text)) for text, _ in items]
     outs = [Path(d) for _, d in items]
-    for out, outcome in zip(outs, engines.get("batch").run_many(cfgs, outs)):
+    quiet = engines.RunOptions(say=lambda line: None)  # (the sweep names a failed run)
+    for out, outcome in zip(outs, engines.get("batch").run_many(cfgs, outs, quiet)):
         if outcome.code:  # the batch engine's runs cannot fail but in the reference's hands
             raise RunFailure(outcome.failure or f"the run ended with code {outcome.code}")
     for out in outs:

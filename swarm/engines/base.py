@@ -142,10 +142,11 @@ class Engine:
         """Configs with the same key may run together in one run_many call; None: alone."""
         return None
 
-    def run_many(self, cfgs: list[dict], outs: list[Path]) -> list[Outcome]:
-        """Several runs with default options (a sweep's): one after the other, unless the
+    def run_many(self, cfgs: list[dict], outs: list[Path],
+                 options: RunOptions = RunOptions()) -> list[Outcome]:
+        """Several runs with the same options (a sweep's): one after the other, unless the
         engine shares work between them (share_key)."""
-        return [self.run(cfg, out) for cfg, out in zip(cfgs, outs)]
+        return [self.run(cfg, out, options) for cfg, out in zip(cfgs, outs)]
 
 
 def interrupted_summary(cfg: dict, out: Path, engine: str, wall: float = 0.0,

@@ -260,18 +260,19 @@ class BatchEngine(Engine):
     capabilities = Capabilities(frozenset({"lockstep"}))
 
     def _run(self, cfg: dict, out: Path, options: RunOptions) -> Outcome:
-        return self._many([cfg], [out])[0]
+        return self._many([cfg], [out], options)[0]
 
     def share_key(self, cfg: dict) -> str | None:
         return group_key(cfg)
 
-    def run_many(self, cfgs: list[dict], outs: list[Path]) -> list[Outcome]:
+    def run_many(self, cfgs: list[dict], outs: list[Path],
+                 options: RunOptions = RunOptions()) -> list[Outcome]:
         for cfg, out in zip(cfgs, outs):
-            self.check(cfg)
+            self.check(cfg, options)
             prepare(out, cfg)
-        return self._many(cfgs, outs)
+        return self._many(cfgs, outs, options)
 
-    def _many(self, cfgs: list[dict], outs: list[Path]) -> list[Outcome]:
+    def _many(self, cfgs: list[dict], outs: list[Path], options: RunOptions) -> list[Outcome]:
         from swarm import engines
 
         groups: dict[str, list[int]] = {}
@@ -289,7 +290,7 @@ class BatchEngine(Engine):
                     done[j] = Outcome(summary)
         reference = engines.get(engines.REFERENCE)
         for j in sorted(alone):
-            done[j] = reference.run(cfgs[j], outs[j])
+            done[j] = reference.run(cfgs[j], outs[j], options)
         return [done[j] for j in range(len(cfgs))]
 
 

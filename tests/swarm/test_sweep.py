@@ -699,24 +699,26 @@ def fine(x):
 """
 
 
-@pytest.mark.parametrize("jobs", [1, 2])
-def test_failing_laws_are_named_the_others_done_and_the_sweep_exits_4(tmp_path, jobs):
+@pytest.mark.parametrize("jobs, engine", [(1, "inprocess"), (2, "inprocess"), (2, "batch")])
+def test_failing_laws_are_named_the_others_done_and_the_sweep_exits_4(tmp_path, jobs, engine):
     """A law that calls sys.exit(0) or os._exit(0) (which used to end a --jobs 1 sweep with
-    exit 0 after 0 runs, and to hang a --jobs 2 one) fails its runs: each is named with its
-    point and seed, the others are done, results.csv has them alone, and the exit is 4."""
+    exit 0 after 0 runs, and to hang a --jobs 2 one) fails its runs: each is named once with
+    its point and seed (the batch engine's reference said it a second time), the others are
+    done, results.csv has them alone, and the exit is 4."""
     laws = tmp_path / "laws.py"
     laws.write_text(FAILING_LAWS)
     specs = [f"{laws}:exits", f"{laws}:ends", f"{laws}:fine"]
     sweep_file = write(tmp_path, f'duration = 0.05\nrepeats = 2\n[grid]\n"controller.law" = '
                                  f'{json.dumps(specs)}\n')
     out = tmp_path / "out"
-    p = cli("sweep", sweep_file, "--out", out, "--jobs", jobs, "--engine", "inprocess",
+    p = cli("sweep", sweep_file, "--out", out, "--jobs", jobs, "--engine", engine,
             "--no-report", timeout=300)
     assert p.returncode == 4, (p.returncode, p.stdout, p.stderr)
     assert "Traceback" not in p.stderr, p.stderr
     assert "2 runs done now, 0 already done, 4 failed" in p.stdout
     named = [line for line in p.stderr.splitlines() if line.startswith("error: run ")]
     assert len(named) == 4, p.stderr
+    assert len([line for line in p.stderr.splitlines() if line.startswith("error: ")]) == 5
     for seed in (1, 2):
         assert any(f"seed {seed}): agent 2's law ({laws}:exits) called sys.exit(0) at tick 20"
                    in line for line in named), named
