@@ -3,6 +3,7 @@ It only parses and dispatches: the engines (swarm.engines) check and run."""
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import types
@@ -13,7 +14,6 @@ import typer
 
 from swarm import config as config_mod
 from swarm.apps import outdir, signals
-from swarm.apps.checks import VIEW_KINDS
 from swarm.apps.commands import analysis, review, roles, run, scaffold
 from swarm.config import clip
 
@@ -118,11 +118,13 @@ def _usage_mistake(exc: typer.TyperException, bare: bool) -> None:
 
 def bare_view(args: list[str]) -> list[str]:
     """``swarm up ... --view`` with no value means ``--view native``: a bare --view (last,
-    or followed by an option or by the config) gets its value here, before parsing."""
+    or followed by an option or by the config: a .toml name or a file) gets its value here,
+    before parsing. Anything else after it is its value, which check_view judges."""
     out = []
     for k, arg in enumerate(args):
         nxt = args[k + 1] if k + 1 < len(args) else None
-        if arg == "--view" and (nxt is None or not (nxt in VIEW_KINDS or "://" in nxt)):
+        if arg == "--view" and (nxt is None or nxt.startswith("-") or nxt.endswith(".toml")
+                                or os.path.isfile(nxt)):
             arg = "--view=native"
         out.append(arg)
     return out

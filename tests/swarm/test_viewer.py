@@ -179,6 +179,8 @@ def test_a_bare_view_flag_means_native() -> None:
     assert bare_view(["up", "c.toml", "--view", "web"]) == ["up", "c.toml", "--view", "web"]
     url = "rerun+http://127.0.0.1:9876/proxy"
     assert bare_view(["up", "c.toml", "--view", url]) == ["up", "c.toml", "--view", url]
+    # anything else after it is its value, for check_view to name: not an extra argument
+    assert bare_view(["up", "c.toml", "--view", "bogus"]) == ["up", "c.toml", "--view", "bogus"]
 
 
 def _swarm(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
