@@ -386,8 +386,10 @@ def test_a_law_still_in_its_call_when_a_realtime_run_ends_is_said(tmp_path):
          "--no-live"], capture_output=True, text=True, cwd=ROOT, timeout=300,
         env={**os.environ, "SWARM_LAW_TIMEOUT": "120"})
     assert proc.returncode == 0, proc.stderr
-    assert "warning: agent 2's law had not returned when the run ended (its call at tick 50" \
-        in proc.stderr, proc.stderr
     summary = json.loads((out / "summary.json").read_text())
     [stuck] = summary["laws_unfinished"]
-    assert stuck["agent"] == 2 and stuck["tick"] == 50 and stuck["in_law_s"] > 0.1
+    # (realtime acts on the freshest measurement: on a loaded machine the first tick of 50 or
+    # more it answers may be a later one)
+    assert stuck["agent"] == 2 and stuck["tick"] >= 50 and stuck["in_law_s"] > 0.1
+    assert (f"warning: agent 2's law had not returned when the run ended (its call at tick "
+            f"{stuck['tick']}, ") in proc.stderr, proc.stderr
