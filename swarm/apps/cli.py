@@ -83,6 +83,11 @@ def main() -> None:
     """The console entry: usage mistakes get one line on stderr and exit 2, like config ones."""
     signal.signal(signal.SIGTERM, signals.on_sigterm)
     args = bare_view(sys.argv[1:])
+    empty = empty_path(args)
+    if empty:
+        typer.echo(f"error: {empty} '': expected a path (an empty one would be the working "
+                   f"directory; say . for that)", err=True)
+        sys.exit(2)
     try:
         code = command()(args=args, standalone_mode=False)
     except typer.TyperException as exc:  # what typer (its click) refuses as it parses
@@ -114,6 +119,21 @@ def _usage_mistake(exc: typer.TyperException, bare: bool) -> None:
     typer.echo(f"error: {clip(message, 2 * config_mod.ECHO_MAX)} (see '{where} --help')",
                err=True)
     sys.exit(2)
+
+
+#: The options whose value is a path that swarm writes.
+PATH_OPTIONS = ("--out", "--mcap")
+
+
+def empty_path(args: list[str]) -> str | None:
+    """The path option given an empty value (``--out ''``, ``--out=``: an unset shell
+    variable), which typer would take for the working directory; or None."""
+    for k, arg in enumerate(args):
+        name, eq, value = arg.partition("=")
+        if name in PATH_OPTIONS and ((eq and not value) or (
+                not eq and k + 1 < len(args) and args[k + 1] == "")):
+            return name
+    return None
 
 
 def bare_view(args: list[str]) -> list[str]:

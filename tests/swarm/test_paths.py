@@ -714,3 +714,15 @@ def test_a_sweeps_pruning_and_a_clusters_rewrite_remove_only_what_swarm_wrote(tm
     assert sorted(p.name for p in d.iterdir()) == [files.MANIFEST, "config.toml", "done",
                                                    "notes.txt", "summary.json"]
     assert (d / "config.toml").read_bytes() == b"new"
+
+
+def test_an_empty_path_is_refused_not_taken_for_the_working_directory() -> None:
+    """`--out $OUT` with OUT unset quoted: typer would take '' for '.'."""
+    from swarm.apps.cli import empty_path
+
+    assert empty_path(["up", "c.toml", "--out", ""]) == "--out"
+    assert empty_path(["up", "c.toml", "--out="]) == "--out"
+    assert empty_path(["export", "r", "--mcap", ""]) == "--mcap"
+    assert empty_path(["up", "c.toml", "--out", "."]) is None
+    assert empty_path(["up", "c.toml", "--set", ""]) is None
+    assert empty_path(["up", "c.toml", "--out"]) is None  # (typer names the missing value)
