@@ -171,12 +171,14 @@ def test_cli_out_that_is_a_folder_or_cannot_be_written(tmp_path: Path) -> None:
     folder.mkdir()
     blocker = tmp_path / "file"
     blocker.write_text("")
-    cases = [[str(folder), "--force"], [str(blocker / "x.toml")]]
+    cases = [[str(folder), "--force"], [str(blocker / "x.toml")],
+             [str(tmp_path / "typo" / "x.toml")]]
     with ThreadPoolExecutor(max_workers=len(cases)) as pool:
         procs = list(pool.map(lambda c: _swarm("new", "--agents", "3", "--out", *c), cases))
     _one_line(procs[0], "is a folder; expected the name of the config file")
-    _one_line(procs[1], "cannot write it")
-    assert list(folder.iterdir()) == []
+    _one_line(procs[1], "its folder does not exist")
+    _one_line(procs[2], "its folder does not exist")
+    assert list(folder.iterdir()) == [] and not (tmp_path / "typo").exists()
 
 
 def test_cli_users_is_bounded(tmp_path: Path) -> None:

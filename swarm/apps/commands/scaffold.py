@@ -40,6 +40,8 @@ def new(
              f"write, such as grid-16.toml")
     if out.exists() and not force:
         fail(f"--out {clip_path(out)}: already exists (use --force to overwrite)")
+    if not out.parent.is_dir():  # (as for every file swarm writes: a typo makes no folders)
+        fail(f"--out {clip_path(out)}: its folder does not exist")
     try:
         doc = new_mod.make(agents, shape, topology, spacing, r, scatter, seed, duration)
         cfg = config_mod.validate(doc)
@@ -51,7 +53,6 @@ def new(
     import tomli_w
 
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(header + tomli_w.dumps(doc))
     except OSError as exc:
         fail(f"--out {clip_path(out)}: cannot write it ({exc.strerror})")
