@@ -166,6 +166,11 @@ def load(path: str | Path, max_runs: int = MAX_RUNS) -> Sweep:
     extra = {"run.duration": doc["duration"]} if "duration" in doc else {}
     extra.update(fixed)
     swept = sorted({k for p in points for k in p})
+    for where, keys in (("set", fixed), ("grid", grid), ("random", rand or {}),
+                        ("points", {k for p in explicit for k in p})):
+        _expect("run.seed" not in keys, f"{where}.'run.seed'",
+                "the sweep gives each run its seed (it would be overwritten): expected "
+                "seeds = [...] or repeats = N")
     runs = []
     for point in points:
         for seed in seeds:
