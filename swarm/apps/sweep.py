@@ -159,23 +159,14 @@ def load(path: str | Path, max_runs: int = MAX_RUNS) -> Sweep:
         points = [{}]
     _expect(bool(points), "grid", "the sweep has no points: give a non-empty [grid], "
                                   "[[points]], [random] or [initial]")
-    if seeds is None:
-        first = base.get("run", {}).get("seed", 0)
-        first = first if _integer(first) else 0
-        seeds = [first + r for r in range(repeats)]
     extra = {"run.duration": doc["duration"]} if "duration" in doc else {}
     extra.update(fixed)
     swept = sorted({k for p in points for k in p})
-    for where, keys in (("set", fixed), ("grid", grid), ("random", rand or {}),
-                        ("points", {k for p in explicit for k in p})):
-        _expect("run.seed" not in keys, f"{where}.'run.seed'",
-                "the sweep gives each run its seed (it would be overwritten): expected "
-                "seeds = [...] or repeats = N")
     runs = []
     for point in points:
-        for seed in seeds:
-            items = tuple(sorted({**extra, **point}.items()))
-            runs.append(Run(len(runs), items, seed))
+        items = {**extra, **point}
+        for seed in _point_seeds(base, items, seeds, repeats):
+            runs.append(Run(len(runs), tuple(sorted(items.items())), seed))
     sweep = Sweep(path, doc.get("name", path.stem), base, swept, runs,
                   _initial(doc.get("initial")))
     for run in runs:  # every point must be a valid config: fail before the first run
@@ -187,6 +178,25 @@ def load(path: str | Path, max_runs: int = MAX_RUNS) -> Sweep:
                                         f"{config_mod.clip(str(dict(run.point)), 200)}, "
                                         f"seed {run.seed})") from None
     return sweep
+
+
+def _point_seeds(base: dict, items: dict, seeds: list[int] | None, repeats: int
+                 ) -> list[int]:
+    """The seeds of one point: the sweep's ``seeds`` if it names them, else ``repeats`` from
+    the point's own run.seed (a grid over it) or the base config's. (Each run's seed is set
+    after its point's keys: a point's run.seed must be where its seeds start, or a grid over
+    it would run one seed again and again.)"""
+    if "run.seed" not in items:
+        if seeds is not None:
+            return seeds
+        first = base.get("run", {}).get("seed", 0)
+        first = first if _integer(first) else 0
+    else:
+        first = items["run.seed"]
+        _expect(_integer(first), "run.seed", f"expected an integer, got {_shown(first)}")
+        _expect(seeds is None, "seeds", "expected either seeds = [...] or run.seed in the "
+                                        "points, not both")
+    return [first + r for r in range(repeats)]
 
 
 def _initial(initial: Any) -> dict | None:

@@ -246,10 +246,10 @@ ERRORS = {
     "repeats-and-seeds": (BASE + "repeats = 2\nseeds = [1]\n" + GRID, "repeats",
                           ["either repeats or seeds"]),
     "set-not-a-table": (BASE + "set = 3\n", "set", ["expected a table"]),
-    "seed-in-the-grid": (BASE + '[grid]\n"run.seed" = [1, 2]\n', "grid.'run.seed'",
-                         ["gives each run its seed", "seeds = [...]"]),
-    "seed-in-a-point": (BASE + GRID + '[[points]]\n"run.seed" = 3\n', "points.'run.seed'",
-                        ["gives each run its seed"]),
+    "seeds-and-a-seed-in-a-point": (BASE + "seeds = [1]\n" + '[[points]]\n"run.seed" = 3\n',
+                                    "seeds", ["either seeds = [...] or run.seed"]),
+    "a-seed-that-is-no-integer": (BASE + '[grid]\n"run.seed" = ["x"]\n', "run.seed",
+                                  ["expected an integer"]),
     "seeds-empty": (BASE + "seeds = []\n" + GRID, "seeds", ["non-empty list"]),
     "random-reversed": (BASE + f'[random]\nsamples = 3\n"{LAT}" = [0.1, 0.0]\n',
                         f"random.'{LAT}'", ["low <= high"]),
@@ -778,3 +778,11 @@ def test_a_dying_worker_does_not_hang_the_pool_and_is_named():
     assert sorted(got) == ["a", "b", "c", "d"]
     assert got["b"] is not None and "worker process died" in got["b"]
     assert [got[k] for k in "acd"] == [None, None, None]
+
+
+def test_a_grid_over_run_seed_runs_those_seeds(tmp_path) -> None:
+    """Each run's seed is set after its point's keys: a point's run.seed is where its repeats
+    start (the repeats' seeds replaced it, and a grid over it ran one seed again and again)."""
+    sw = sweep_mod.load(write(tmp_path, 'repeats = 2\n[grid]\n"run.seed" = [10, 20]\n'))
+    assert [r.seed for r in sw.runs] == [10, 11, 20, 21]
+    assert [sweep_mod.resolve(sw, r)["run"]["seed"] for r in sw.runs] == [10, 11, 20, 21]
