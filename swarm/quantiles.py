@@ -37,14 +37,22 @@ def percentiles(values: Sequence[float] | np.ndarray, qs: Iterable[float],
     ends = np.cumsum(c[order])  # the index, in x sorted, past each value's last copy
     n = int(ends[-1])
     out = []
-    for q in qs:
-        h = (n - 1) * (q / 100)  # numpy's virtual index
-        if h >= n - 1:
-            out.append(float(v[-1]))
-            continue
+    with np.errstate(invalid="ignore"):  # (inf - inf: NaN, as numpy gives)
+        for q in qs:
+            out.append(_interpolated(v, ends, n, q))
+    return out
+
+
+def _interpolated(v: np.ndarray, ends: np.ndarray, n: int, q: float) -> float:
+    """numpy's linear percentile q of n values, whose distinct ones sorted are ``v`` and the
+    copies of each end at ``ends`` in their sorted order."""
+    h = (n - 1) * (q / 100)  # numpy's virtual index
+    if h >= n - 1:  # numpy's last value, through its interpolation (inf - inf is NaN)
+        a = b = v[-1]
+        t = h + 1
+    else:
         lo = math.floor(h)
         a, b = v[np.searchsorted(ends, [lo, lo + 1], side="right")]
         t = h - lo
-        diff = b - a  # numpy's _lerp, which is exact at both ends
-        out.append(float(b - diff * (1 - t) if t >= 0.5 else a + diff * t))
-    return out
+    diff = b - a  # numpy's _lerp, which is exact at both ends
+    return float(b - diff * (1 - t) if t >= 0.5 else a + diff * t)

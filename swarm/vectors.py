@@ -26,17 +26,17 @@ def norm(a: Array) -> Array:
 def length(a: Array) -> Array:
     """|a| over (..., 3) for the readings (d_i, distances, errors): np.linalg.norm, and where
     the sum of squares overflowed though a is finite (|a| past 1.3e154), the same of a scaled
-    by its largest component, so that a finite vector has a finite length. (``norm`` is the
-    law's, whose bits a backend repeats.)"""
+    by its largest component, so that a finite vector has a finite length unless that length
+    is past float64's range. (``norm`` is the law's, whose bits a backend repeats.)"""
     a = np.asarray(a, dtype=float)
-    with np.errstate(over="ignore"):  # (what overflows is done again below)
-        n = np.array(np.linalg.norm(a, axis=-1))
-    over = np.isinf(n)
-    if over.any():
-        over &= np.isfinite(a).all(axis=-1)
-        big = a[over]
-        scale = np.abs(big).max(axis=-1)
-        n[over] = scale * np.linalg.norm(big / scale[..., None], axis=-1)
+    with np.errstate(over="ignore"):  # (what overflows is done again; past float64's range,
+        n = np.array(np.linalg.norm(a, axis=-1))  # near 1.8e308, it is inf)
+        over = np.isinf(n)
+        if over.any():
+            over &= np.isfinite(a).all(axis=-1)
+            big = a[over]
+            scale = np.abs(big).max(axis=-1)
+            n[over] = scale * np.linalg.norm(big / scale[..., None], axis=-1)
     return n if n.ndim else n[()]
 
 

@@ -990,3 +990,33 @@ def test_quiet_get_hands_keywords_to_the_reference(c_backend: Any) -> None:
     finally:
         c_backend.fallback("quiet_get", REF["quiet_get"])
     assert calls == [{"timeout": 0.0}]
+
+
+def test_quiet_get_restores_the_mask_when_a_handler_raises(monkeypatch) -> None:
+    """A Python handler may run as the reference changes the mask (pthread_sigmask runs
+    pending handlers) and raise there (a role's SIGTERM raises Stop): the mask is restored
+    all the same; the reference left the caught signals blocked for good there. (The C
+    backend runs no handler inside.) The raise is made by a pthread_sigmask that blocks the
+    signals, then raises as such a handler would."""
+    import queue
+    import signal
+    import threading
+
+    class Raised(Exception):
+        pass
+
+    real = signal.pthread_sigmask
+
+    def raising(how: int, mask: Any) -> Any:
+        old = real(how, mask)
+        if how == signal.SIG_BLOCK and set(mask) == set(zenoh_inbox.CAUGHT):
+            raise Raised
+        return old
+
+    tid = threading.get_native_id()
+    before = _blocked(tid)
+    monkeypatch.setattr(signal, "pthread_sigmask", raising)
+    with pytest.raises(Raised):
+        REF["quiet_get"](queue.SimpleQueue(), 0.0)
+    monkeypatch.undo()
+    assert _blocked(tid) == before

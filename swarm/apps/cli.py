@@ -14,6 +14,7 @@ import typer
 
 from swarm import config as config_mod
 from swarm.apps import outdir, signals
+from swarm.apps.checks import VIEW_KINDS
 from swarm.apps.commands import analysis, review, roles, run, scaffold
 from swarm.config import clip
 
@@ -122,7 +123,7 @@ def _usage_mistake(exc: typer.TyperException, bare: bool) -> None:
 
 
 #: The options whose value is a path that swarm writes.
-PATH_OPTIONS = ("--out", "--mcap")
+PATH_OPTIONS = ("--out", "--mcap", "--to")
 
 
 def empty_path(args: list[str]) -> str | None:
@@ -143,8 +144,8 @@ def bare_view(args: list[str]) -> list[str]:
     out = []
     for k, arg in enumerate(args):
         nxt = args[k + 1] if k + 1 < len(args) else None
-        if arg == "--view" and (nxt is None or nxt.startswith("-") or nxt.endswith(".toml")
-                                or os.path.isfile(nxt)):
+        if arg == "--view" and (nxt is None or not (nxt in VIEW_KINDS or "://" in nxt) and (
+                nxt.startswith("-") or nxt.endswith(".toml") or os.path.isfile(nxt))):
             arg = "--view=native"
         out.append(arg)
     return out

@@ -194,8 +194,8 @@ def _point_seeds(base: dict, items: dict, seeds: list[int] | None, repeats: int
     else:
         first = items["run.seed"]
         _expect(_integer(first), "run.seed", f"expected an integer, got {_shown(first)}")
-        _expect(seeds is None, "seeds", "expected either seeds = [...] or run.seed in the "
-                                        "points, not both")
+        _expect(seeds is None, "seeds", "expected either seeds = [...] or a run.seed in the "
+                                        "points or in [set], not both")
     return [first + r for r in range(repeats)]
 
 

@@ -96,8 +96,9 @@ def quiet_get(q: queue.SimpleQueue, timeout: float) -> Any:
     """q.get(timeout=timeout) with CAUGHT blocked in this thread (see ZenohInbox.get); the
     C backend's adds 0.45 us to the get, this one 4.7 us (pthread_sigmask converts its sets
     on every call)."""
-    before = signal.pthread_sigmask(signal.SIG_BLOCK, CAUGHT)
-    try:
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, ())  # (the mask, unchanged)
+    try:  # (a handler may run, and raise, as the mask changes: it is restored all the same)
+        signal.pthread_sigmask(signal.SIG_BLOCK, CAUGHT)
         return q.get(timeout=timeout)
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, before)

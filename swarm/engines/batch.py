@@ -200,11 +200,13 @@ class Batch:
             if self.range_rate is not None:
                 d_dot = self.range_rate[i].measure(measured, e, self.r, have)
             omega = f.omega[i] if f.rotating(i) else None
-            u, _ = control.follower_input(e, nu, f.edge(i, t), omega,
+            u, phi = control.follower_input(e, nu, f.edge(i, t), omega,
                                           None if omega is None else np.zeros(3), u_nb,
                                           self.kp[i], self.kv[i], self.ko[i], self.eta, self.r,
                                           self.d_floor, None, d_dot)
         u = control.saturate(np.where(have[:, None], u, 0.0), self.a_max)
+        if i > 0:  # a phi_i not finite is a command not finite (Agent._act): the run diverged
+            u = np.where((have & ~np.isfinite(phi))[:, None], np.nan, u)
         if hist is not None:
             hist.record(k * self.dt, u)
         return u

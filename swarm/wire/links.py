@@ -339,7 +339,6 @@ class LinkStats:
         return out
 
 
-
 def _quantiles(values: np.ndarray, counts: np.ndarray) -> dict[str, float]:
     """p50, p90 and p99 of a histogram of ages."""
     return dict(zip(("p50", "p90", "p99"), percentiles(values, (50, 90, 99), counts)))

@@ -376,20 +376,18 @@ def test_a_law_still_in_its_call_when_a_realtime_run_ends_is_said(tmp_path):
     limit) leaves its agent without commands from that tick on, and the run says so."""
     law = tmp_path / "stuck.py"
     law.write_text("import threading\n\ndef law(x):\n"
-                   "    if x.agent == 2 and x.tick >= 50:\n"
+                   "    if x.agent == 2:  # from its first call (however late it comes)\n"
                    "        threading.Event().wait()  # until the stop\n"
                    "    return [0.0, 0.0, 0.0]\n")
     out = tmp_path / "run"
     proc = subprocess.run(
         [sys.executable, "-m", "swarm", "up", str(PAPER), "--set", f"controller.law={law}:law",
-         "--set", "run.duration=0.5", "--mode", "realtime", "--out", str(out), "--no-plots",
+         "--set", "run.duration=2", "--mode", "realtime", "--out", str(out), "--no-plots",
          "--no-live"], capture_output=True, text=True, cwd=ROOT, timeout=300,
         env={**os.environ, "SWARM_LAW_TIMEOUT": "120"})
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((out / "summary.json").read_text())
     [stuck] = summary["laws_unfinished"]
-    # (realtime acts on the freshest measurement: on a loaded machine the first tick of 50 or
-    # more it answers may be a later one)
-    assert stuck["agent"] == 2 and stuck["tick"] >= 50 and stuck["in_law_s"] > 0.1
+    assert stuck["agent"] == 2 and stuck["in_law_s"] > 0.1
     assert (f"warning: agent 2's law had not returned when the run ended (its call at tick "
             f"{stuck['tick']}, ") in proc.stderr, proc.stderr

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 import subprocess
 import sys
 
@@ -30,6 +31,15 @@ def test_the_same_bits_as_numpy_on_a_histogram() -> None:
         expanded = np.repeat(values, counts)
         assert percentiles(values, QS, counts) == [float(q) for q in
                                                    np.percentile(expanded, QS)]
+
+
+@pytest.mark.parametrize("x", [[np.inf], [-np.inf], [1.0, np.inf], [-np.inf, 1.0], [-0.0],
+                               [0.0, -0.0], [-0.0, -0.0, 5.0]])
+def test_the_same_bits_as_numpy_at_the_ends_infinities_and_signed_zeros(x) -> None:
+    with np.errstate(invalid="ignore"):
+        want = [float(q) for q in np.percentile(x, QS)]
+    assert [struct.pack("<d", p) for p in percentiles(x, QS)] == \
+        [struct.pack("<d", w) for w in want]
 
 
 def test_nan_gives_nan_and_no_values_is_an_error() -> None:

@@ -247,7 +247,7 @@ ERRORS = {
                           ["either repeats or seeds"]),
     "set-not-a-table": (BASE + "set = 3\n", "set", ["expected a table"]),
     "seeds-and-a-seed-in-a-point": (BASE + "seeds = [1]\n" + '[[points]]\n"run.seed" = 3\n',
-                                    "seeds", ["either seeds = [...] or run.seed"]),
+                                    "seeds", ["either seeds = [...] or a run.seed"]),
     "a-seed-that-is-no-integer": (BASE + '[grid]\n"run.seed" = ["x"]\n', "run.seed",
                                   ["expected an integer"]),
     "seeds-empty": (BASE + "seeds = []\n" + GRID, "seeds", ["non-empty list"]),
