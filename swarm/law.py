@@ -218,27 +218,29 @@ def _one_line(text: str) -> str:
     return text if len(text) <= MESSAGE_MAX else text[:MESSAGE_MAX - 3] + "..."
 
 
+def _user_text(make: Callable[[], str], instead: str) -> str:
+    """make(), text made by the user's objects (their __str__, __repr__), or ``instead`` if it
+    raises; a real interrupt that lands there (a signal came) goes on."""
+    try:
+        return make()
+    except BaseException:
+        if _arrived[0] != _at_call[0]:
+            raise
+        return instead
+
+
 def _raised(exc: BaseException) -> str:
     """What an exception of the user's code says, in one line."""
-    try:
-        message = _one_line(str(exc))
-    except BaseException:  # its __str__ raised too
-        message = "(its message could not be shown)"
+    message = _user_text(lambda: _one_line(str(exc)), "(its message could not be shown)")
     return f"{type(exc).__name__}: {message}" if message else type(exc).__name__
 
 
 def failure(exc: BaseException) -> LawError:
     """The LawError of an exception that escaped the user's law."""
     if isinstance(exc, SystemExit):
-        try:
-            code = _one_line(repr(exc.code))
-        except BaseException:
-            code = "..."
+        code = _user_text(lambda: _one_line(repr(exc.code)), "...")
         return LawError(f"called sys.exit({'' if exc.code is None else code})")
-    try:
-        detail = _one_line(str(exc))
-    except BaseException:
-        detail = "(its message could not be shown)"
+    detail = _user_text(lambda: _one_line(str(exc)), "(its message could not be shown)")
     return LawError(f"raised {type(exc).__name__}", detail)
 
 
@@ -256,17 +258,14 @@ def checked(out: object) -> np.ndarray:
             elif a.dtype.kind == "O" and a.ndim == 1:  # numbers of other types (__float__)
                 u = np.array(out, dtype=float)
     except BaseException as exc:  # (its conversion raised, or exited)
-        if isinstance(exc, KeyboardInterrupt) and _arrived[0] != _at_call[0]:
+        if _arrived[0] != _at_call[0]:  # a real interrupt (a signal came): not the law's
             raise
         reason = "" if isinstance(exc, (TypeError, ValueError)) else f" ({_raised(exc)})"
         raise LawError(f"returned {type(out).__name__}",
                        f"expected 3 numbers{reason}") from None
     if u is None or u.shape != (3,):
-        try:
-            shown = repr(out) if not isinstance(out, np.ndarray) or out.dtype.kind == "O" \
-                else np.array2string(out, precision=4, threshold=6)
-        except BaseException:  # (its __repr__ raised)
-            shown = type(out).__name__
+        shown = _user_text(lambda: np.array2string(out, precision=4, threshold=6) if isinstance(
+            out, np.ndarray) and out.dtype.kind != "O" else repr(out), type(out).__name__)
         raise LawError(f"returned {_one_line(shown)}", "expected 3 numbers")
     return u
 
