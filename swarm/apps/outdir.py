@@ -103,6 +103,24 @@ def release_locks() -> None:
         lock.close()
 
 
+def _same_file_resumed(out: Path, name: str, config: Optional[Path]) -> None:
+    """Exit 2 if ``out`` holds the copy (``name``) of another sweep or margin file than
+    ``config``: its runs are named by their points alone, so another file's would be taken
+    for this one's (a margin search of 1 s runs read the 2.5 s ones already there)."""
+    import tomllib
+
+    kept = out / name
+    if config is None or not kept.is_file():
+        return
+    try:
+        same = tomllib.loads(kept.read_text()) == tomllib.loads(Path(config).read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        same = False
+    if not same:
+        fail(f"--out {clip_path(out)}: holds the results of another file (its {name} is not "
+             f"{clip_path(Path(config))}); choose another --out, or give that file to resume")
+
+
 def run_files(out: Path) -> list[str]:
     """The files of a run that ``out`` holds: of RUN_FILES, and every other file swarm wrote
     there (swarm.files: its figures over another run, its animation)."""
@@ -180,6 +198,7 @@ def prepare_out(out: Optional[Path], cfg: Optional[dict], force: bool = False,
             fail(f"--out {clip_path(out)}: holds a {other} ({_listed(found)}); a {kind} needs "
                  f"a folder of its own: choose another --out")
     if kind != "run":
+        _same_file_resumed(out, kinds[kind][0], config)
         return out
     found = run_files(out)
     if found == ["config.toml"] and config is not None:

@@ -786,3 +786,34 @@ def test_a_grid_over_run_seed_runs_those_seeds(tmp_path) -> None:
     sw = sweep_mod.load(write(tmp_path, 'repeats = 2\n[grid]\n"run.seed" = [10, 20]\n'))
     assert [r.seed for r in sw.runs] == [10, 11, 20, 21]
     assert [sweep_mod.resolve(sw, r)["run"]["seed"] for r in sw.runs] == [10, 11, 20, 21]
+
+
+@pytest.mark.parametrize("kind, name", [("sweep", "sweep.toml"),
+                                        ("margin search", "margin.toml")])
+def test_a_folder_of_another_file_is_not_resumed(tmp_path, kind, name) -> None:
+    """Runs are named by their points alone: another file's runs in --out would be taken for
+    this one's (a margin search of 1 s runs read 2.5 s ones). The same file, even reformatted,
+    resumes; another one is refused, one line."""
+    import typer
+
+    from swarm import files
+    from swarm.apps.outdir import prepare_out, release_locks
+
+    out = tmp_path / "out"
+    first = write(tmp_path, 'duration = 2.5\n[grid]\n"links.sense.latency" = [0.0]\n',
+                  name="a.toml")
+    prepare_out(out, None, config=first, kind=kind)
+    files.copy_in(first, out / name)
+    release_locks()  # (as at the end of that command)
+    same = write(tmp_path, 'duration   =   2.5   # the same\n[grid]\n"links.sense.latency" '
+                           '= [0.0]\n', name="b.toml")
+    prepare_out(out, None, config=same, kind=kind)
+    release_locks()
+    other = write(tmp_path, 'duration = 1.0\n[grid]\n"links.sense.latency" = [0.0]\n',
+                  name="c.toml")
+    try:
+        with pytest.raises(typer.Exit) as exit_:
+            prepare_out(out, None, config=other, kind=kind)
+    finally:
+        release_locks()
+    assert exit_.value.exit_code == 2
