@@ -63,6 +63,37 @@ def read_summary(path: Path) -> dict[str, Any]:
     return summary
 
 
+VERDICTS = ("safe", "collided", "diverged", "unknown")
+
+
+def read_result(path: Path) -> dict[str, Any]:
+    """summary.json as read_summary gives it, with the figures a sweep's results.csv takes
+    of it as swarm writes them; RunFileError naming the first that is not (a damaged or
+    hand-edited summary: its run is one to do again)."""
+    summary = read_summary(path)
+
+    def number(v: Any) -> bool:
+        return v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
+
+    def table(v: Any, ok: Any) -> bool:  # a table whose values are all ok
+        return isinstance(v, dict) and all(ok(x) for x in v.values())
+
+    def counts(*keys: str) -> Any:  # a table whose ``keys`` are numbers where present
+        return lambda v: isinstance(v, dict) and all(number(v.get(k, 0)) for k in keys)
+
+    checks = {"verdict": lambda v: v in VERDICTS, "collided": lambda v: v in (True, False, None),
+              "min_d": lambda v: table(v, lambda x: x is not None and number(x)),
+              "set_points": lambda v: table(v, lambda x: isinstance(x, str)),
+              "links": lambda v: table(v, lambda c: table(c, counts("dropped"))),
+              "controller": lambda v: table(v, counts("qp_infeasible", "qp_solves")),
+              **{k: number for k in ("min_pair_distance", "settling_time",
+                                     "final_tracking_error", "peak_u", "wall_time")}}
+    for key, ok in checks.items():
+        if key in summary and not ok(summary[key]) or key == "verdict" and key not in summary:
+            raise RunFileError(f"{clip_path(path)}: {key} is not what swarm writes")
+    return summary
+
+
 def read_config(path: Path) -> dict:
     """config.toml, validated as any config is; RunFileError naming the file otherwise."""
     try:

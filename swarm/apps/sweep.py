@@ -42,7 +42,7 @@ import numpy as np
 
 from swarm import config as config_mod
 from swarm.apps import signals
-from swarm.apps.rundir import RunFileError, read_summary
+from swarm.apps.rundir import RunFileError, read_result
 from swarm.config import ConfigError
 from swarm import files
 from swarm.errors import RunFailure
@@ -513,7 +513,7 @@ def write_results(sweep: Sweep, out: Path) -> Path:
         s = out / "runs" / run.dirname / "summary.json"
         if s.exists():
             try:
-                summary = read_summary(s)
+                summary = read_result(s)
             except RunFileError:  # not a result (pending() runs a done one again)
                 continue
             if not summary.get("failure"):  # a failed run's partial record is no result
@@ -535,7 +535,7 @@ def done(d: Path) -> bool:
     if not ((d / "done").exists() and (d / "summary.json").exists()):
         return False
     try:
-        read_summary(d / "summary.json")
+        read_result(d / "summary.json")
     except RunFileError:
         return False
     return True

@@ -817,3 +817,23 @@ def test_a_folder_of_another_file_is_not_resumed(tmp_path, kind, name) -> None:
     finally:
         release_locks()
     assert exit_.value.exit_code == 2
+
+
+@pytest.mark.parametrize("damage", [{"min_d": "oops"}, {"collided": "no"}, {"verdict": None},
+                                    {"peak_u": "big"}, {"links": {"sense": {"2": 3}}}])
+def test_a_run_whose_summary_is_not_what_swarm_writes_is_run_again(tmp_path, damage) -> None:
+    """Resuming a sweep reads each done run's summary.json into results.csv: a figure there
+    that is not what swarm writes (a damaged or hand-edited file) made a traceback, or went
+    into results.csv as it was. Such a run is one to do again."""
+    sweep_file = write(tmp_path, 'duration = 0.02\n[grid]\n"links.sense.latency" = [0.0, 0.01]\n')
+    out = tmp_path / "out"
+    first = cli("sweep", sweep_file, "--out", out, "--engine", "inprocess", "--no-report")
+    assert first.returncode == 0, first.stderr
+    [d, _] = run_dirs(out)
+    summary = json.loads((d / "summary.json").read_text())
+    (d / "summary.json").write_text(json.dumps({**summary, **damage}))
+    again = cli("sweep", sweep_file, "--out", out, "--engine", "inprocess", "--no-report")
+    assert again.returncode == 0 and "Traceback" not in again.stderr, again.stderr
+    assert "1 runs done now, 1 already done" in again.stdout, again.stdout
+    assert json.loads((d / "summary.json").read_text())["min_d"] == summary["min_d"]
+    assert len(read_rows(out)) == 2
