@@ -171,7 +171,11 @@ def test_a_host_started_by_hand_without_its_options_is_told_which_help_to_read()
                            (["agents", str(PAPER), "--ids", "1-4"],
                             "--run-id (see 'swarm agents --help')"),
                            (["agent", str(PAPER), "--id", "1"],
-                            "--run-id (see 'swarm agent --help')")):
+                            "--run-id (see 'swarm agent --help')"),
+                           (["agents", str(PAPER), "--ids", "3-4", "--run-id", "x"],
+                            "expected --connect HUB"),  # (it waited, for nothing, silently)
+                           (["world", str(PAPER), "--run-id", "x", "--listen",
+                             "tcp/127.0.0.1:0"], "nothing could reach this process")):
         proc = subprocess.run([sys.executable, "-m", "swarm", *argv], capture_output=True,
                               text=True, cwd=ROOT)
         one_line(proc, 2, fragment)

@@ -32,6 +32,9 @@ def _run(role: str, ctx: typer.Context, command: str | None = None) -> None:
 
         check_writes(args.out, [JOURNAL], "the recorder", f"--out {clip_path(args.out)}: ",
                      "choose another --out")
+    unreachable = processes.alone(args)
+    if unreachable:
+        fail(unreachable)
     if role != "viewer":
         raise typer.Exit(processes.run_role(args, cfg))
     check_view(ns.view)

@@ -69,6 +69,18 @@ def prepare(role: str, argv: list[str], load):
     return args, cfg, ns
 
 
+def alone(args) -> str | None:
+    """Why a role started by hand could never be reached (no --connect, and it listens on
+    free ports only: there is no multicast scouting), or None."""
+    from swarm.bus.endpoints import split_endpoint
+
+    if args.connect or not all(split_endpoint(ep)[0] in ("tcp", "udp", "tls", "quic")
+                               and split_endpoint(ep)[2] == "0" for ep in args.listen):
+        return None
+    return ("expected --connect HUB (the supervisor's --listen), or a --listen on a port the "
+            "hub dials: nothing could reach this process (there is no multicast scouting)")
+
+
 def run(args, cfg: dict | None = None) -> int:
     """Run the role of ``args`` in this process; its exit code."""
     from swarm.runtime.process import run_process

@@ -141,6 +141,12 @@ class Processes(Engine):
 
         return child.prepare(role, argv, load or config_mod.load)
 
+    def alone(self, args) -> str | None:
+        """Why a role started by hand could never be reached, or None (child.alone)."""
+        from swarm.engines.processes import child
+
+        return child.alone(args)
+
     def run_role(self, args, cfg: dict) -> int:
         """Run a role in this process (swarm.runtime.process.run_process); its exit code."""
         from swarm.engines.processes import child
