@@ -32,6 +32,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from swarm.apps import sweep as sweep_mod
+from swarm.apps.results import write_results
 from swarm.files import MANIFEST, claim, clear
 
 INSTALL = "pip install 'swarm[cluster]' (in a clone: pip install -e '.[cluster]')"
@@ -344,4 +345,4 @@ def execute(sweep: sweep_mod.Sweep, out: Path, client: Any, engine: str = "batch
         client.close(timeout=CONNECT_TIMEOUT)
         if ticker is not None:
             ticker.join(timeout=CONNECT_TIMEOUT)
-        sweep_mod.write_results(sweep, out)
+        write_results(sweep, out)

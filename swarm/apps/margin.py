@@ -266,7 +266,7 @@ def execute(m: Margin, out: Path, jobs: int | None = None,
 def _todo(m: Margin, out: Path, runs: list[tuple[Search, float, int]]
           ) -> list[tuple[str, str, str]]:
     """The runs not already done, as swarm.apps.sweep's work items."""
-    from swarm.apps.sweep import done
+    from swarm.apps.results import done
 
     todo = []
     for s, x, seed in runs:

@@ -63,7 +63,7 @@ def _set(x: Any) -> bool:
     return x is not None and str(x).strip() != ""
 
 
-#: The columns of results.csv the report reads (swarm.apps.sweep.row writes every one).
+#: The columns of results.csv the report reads (swarm.apps.results.row writes every one).
 COLUMNS = ("collided", "min_d", "converged", "settling_time")
 
 

@@ -28,7 +28,6 @@ summary.json exists is not run again, so an interrupted sweep resumes where it s
 from __future__ import annotations
 
 import copy
-import csv
 import hashlib
 import itertools
 import json
@@ -42,7 +41,7 @@ import numpy as np
 
 from swarm import config as config_mod
 from swarm.apps import signals
-from swarm.apps.rundir import RunFileError, read_result
+from swarm.apps.results import done, write_results
 from swarm.config import ConfigError
 from swarm import files
 from swarm.errors import RunFailure
@@ -480,67 +479,6 @@ def run_one(args: tuple[str, str, str], keep: str = "all") -> dict:
     return outcome.summary
 
 
-def row(sweep: Sweep, run: Run, summary: dict) -> dict[str, Any]:
-    """One line of results.csv."""
-    point = dict(run.point)
-    out: dict[str, Any] = {k: point.get(k, "") for k in sweep.swept}
-    out["seed"] = run.seed
-    out["run"] = run.dirname
-    out["verdict"] = summary.get("verdict")
-    out["collided"] = summary.get("collided")  # True, False or empty: unknown (swarm.safety)
-    min_d = summary.get("min_d", {})
-    out["min_d"] = min(min_d.values()) if min_d else math.nan
-    for k, v in min_d.items():
-        out[f"min_d_{k}"] = v
-    for k in ("min_pair_distance", "settling_time", "final_tracking_error", "peak_u"):
-        out[k] = summary.get(k)
-    sp = summary.get("set_points", {})
-    out["edges_unstable"] = sum(1 for v in sp.values() if v == "unstable")
-    out["converged"] = bool(sp) and all(v == "desired" for v in sp.values())
-    for cls in ("sense", "command", "peer"):
-        out[f"dropped_{cls}"] = sum(s.get("dropped", 0) for s in
-                                    summary.get("links", {}).get(cls, {}).values())
-    ctl = summary.get("controller", {})
-    out["qp_infeasible"] = sum(c.get("qp_infeasible", 0) for c in ctl.values())
-    out["qp_solves"] = sum(c.get("qp_solves", 0) for c in ctl.values())
-    out["wall_time"] = summary.get("wall_time")
-    return out
-
-
-def write_results(sweep: Sweep, out: Path) -> Path:
-    rows = []
-    for run in sweep.runs:
-        s = out / "runs" / run.dirname / "summary.json"
-        if s.exists():
-            try:
-                summary = read_result(s)
-            except RunFileError:  # not a result (pending() runs a done one again)
-                continue
-            if not summary.get("failure"):  # a failed run's partial record is no result
-                rows.append(row(sweep, run, summary))
-    fields: list[str] = []
-    for r in rows:
-        fields += [k for k in r if k not in fields]
-    path = files.claim(out / "results.csv")
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
-    return path
-
-
-def done(d: Path) -> bool:
-    """Whether the run in folder ``d`` is done: its marker and a summary.json that reads (a
-    damaged one makes it a run to do again)."""
-    if not ((d / "done").exists() and (d / "summary.json").exists()):
-        return False
-    try:
-        read_result(d / "summary.json")
-    except RunFileError:
-        return False
-    return True
-
-
 def pending(sweep: Sweep, out: Path, engine: str) -> list[tuple[str, str, str]]:
     """(config text, run directory, engine) of every run not done yet in ``out``, which gets
     the sweep file's copy."""
@@ -568,13 +506,20 @@ def execute(sweep: Sweep, out: Path, jobs: int | None = None, engine: str = "inp
             progress: bool = True, keep: str = "all") -> tuple[int, int, int]:
     """Run every run not already done; returns (ran now, skipped as done, failed). Each
     failed run is named on stderr with its point and seed as it ends; the others go on."""
-    import sys
-
     todo = pending(sweep, out, engine)
     skipped = len(sweep.runs) - len(todo)
     jobs = jobs or os.cpu_count() or 1
-    if not todo:
+    try:  # results.csv has the runs done, however the sweep ends (an interrupt too)
+        return _execute(sweep, out, todo, skipped, jobs, engine, progress, keep)
+    finally:
         write_results(sweep, out)
+
+
+def _execute(sweep: Sweep, out: Path, todo: list, skipped: int, jobs: int, engine: str,
+             progress: bool, keep: str) -> tuple[int, int, int]:
+    import sys
+
+    if not todo:
         return 0, skipped, 0
     from rich.progress import Progress
 
@@ -595,5 +540,4 @@ def execute(sweep: Sweep, out: Path, jobs: int | None = None, engine: str = "inp
             bar.advance(task, 1)
 
         run_items(items, jobs, keep, on_result)
-    write_results(sweep, out)
     return len(todo) - failed, skipped, failed

@@ -624,6 +624,8 @@ def test_interrupted_sweep_resumes(tmp_path, jobs, sig):
     assert "Traceback" not in err, err
     assert code == (130 if sig == signal.SIGINT else -signal.SIGTERM) or code == 143, (code, err)
     assert 1 <= len(done) < 8, "the interrupt came after the sweep had finished"
+    # results.csv has the runs done before the interrupt (it had none: the sweep never wrote it)
+    assert sorted(r["run"] for r in read_rows(out)) == sorted(done)
     p = cli("sweep", sweep_file, "--out", out, "--jobs", "1", "--engine", "inprocess",
             "--no-report")
     assert p.returncode == 0, p.stderr

@@ -1,0 +1,72 @@
+"""A sweep's results.csv: a row per run done, from its summary.json (swarm.apps.sweep)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from swarm import files
+from swarm.apps.rundir import RunFileError, read_result
+
+if TYPE_CHECKING:
+    from swarm.apps.sweep import Run, Sweep
+
+
+def row(sweep: Sweep, run: Run, summary: dict) -> dict[str, Any]:
+    """One line of results.csv."""
+    point = dict(run.point)
+    out: dict[str, Any] = {k: point.get(k, "") for k in sweep.swept}
+    out["seed"] = run.seed
+    out["run"] = run.dirname
+    out["verdict"] = summary.get("verdict")
+    out["collided"] = summary.get("collided")  # True, False or empty: unknown (swarm.safety)
+    min_d = summary.get("min_d", {})
+    out["min_d"] = min(min_d.values()) if min_d else math.nan
+    for k, v in min_d.items():
+        out[f"min_d_{k}"] = v
+    for k in ("min_pair_distance", "settling_time", "final_tracking_error", "peak_u"):
+        out[k] = summary.get(k)
+    sp = summary.get("set_points", {})
+    out["edges_unstable"] = sum(1 for v in sp.values() if v == "unstable")
+    out["converged"] = bool(sp) and all(v == "desired" for v in sp.values())
+    for cls in ("sense", "command", "peer"):
+        out[f"dropped_{cls}"] = sum(s.get("dropped", 0) for s in
+                                    summary.get("links", {}).get(cls, {}).values())
+    ctl = summary.get("controller", {})
+    out["qp_infeasible"] = sum(c.get("qp_infeasible", 0) for c in ctl.values())
+    out["qp_solves"] = sum(c.get("qp_solves", 0) for c in ctl.values())
+    out["wall_time"] = summary.get("wall_time")
+    return out
+
+
+def write_results(sweep: Sweep, out: Path) -> Path:
+    rows = []
+    for run in sweep.runs:
+        d = out / "runs" / run.dirname
+        if done(d):  # (not a run cut short, nor one whose summary is damaged)
+            summary = read_result(d / "summary.json")
+            if not summary.get("failure"):  # a failed run's partial record is no result
+                rows.append(row(sweep, run, summary))
+    fields: list[str] = []
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    path = files.claim(out / "results.csv")
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def done(d: Path) -> bool:
+    """Whether the run in folder ``d`` is done: its marker and a summary.json that reads (a
+    damaged one makes it a run to do again)."""
+    if not ((d / "done").exists() and (d / "summary.json").exists()):
+        return False
+    try:
+        read_result(d / "summary.json")
+    except RunFileError:
+        return False
+    return True
