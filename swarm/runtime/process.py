@@ -82,8 +82,8 @@ def parse_ids(text: str) -> tuple[int, ...]:
                              f"65-128 or 1,3,5-7")
         first, last = int(low), int(high) if dash else int(low)
         if not 1 <= first <= last:
-            raise UsageError(f"--ids {part.strip()[:40]!r}: expected a range FIRST-LAST with "
-                             f"1 <= FIRST <= LAST")
+            raise UsageError(f"--ids {part.strip()[:40]!r}: expected agent ids from 1, and "
+                             f"ranges FIRST-LAST with FIRST <= LAST")
         ids.extend(range(first, last + 1))
     if len(set(ids)) != len(ids):
         raise UsageError(f"--ids {text[:40]!r}: an agent id is listed twice")
@@ -148,7 +148,7 @@ def parse(argv: list[str], role: str | None = None) -> tuple[RoleArgs, argparse.
                     ns.listen, ns.connect, ns.overrides, getattr(ns, "out", None),
                     getattr(ns, "live", True), getattr(ns, "view_url", None),
                     supervised=ns.supervised, topology=getattr(ns, "topology", "mesh"))
-    if getattr(ns, "ids", None):
+    if getattr(ns, "ids", None) is not None:  # ('' too: not taken for no --ids)
         args.ids = parse_ids(ns.ids)
         args.ident = args.ids[0]
     consumers = getattr(ns, "frame_consumers", None)

@@ -175,7 +175,11 @@ def test_a_host_started_by_hand_without_its_options_is_told_which_help_to_read()
                            (["agents", str(PAPER), "--ids", "3-4", "--run-id", "x"],
                             "expected --connect HUB"),  # (it waited, for nothing, silently)
                            (["world", str(PAPER), "--run-id", "x", "--listen",
-                             "tcp/127.0.0.1:0"], "nothing could reach this process")):
+                             "tcp/127.0.0.1:0"], "nothing could reach this process"),
+                           (["agents", str(PAPER), "--ids", "", "--run-id", "x"],
+                            "--ids '': expected agent ids and ranges"),  # (it said --id 0)
+                           (["agents", str(PAPER), "--ids", "0", "--run-id", "x"],
+                            "--ids '0': expected agent ids from 1")):
         proc = subprocess.run([sys.executable, "-m", "swarm", *argv], capture_output=True,
                               text=True, cwd=ROOT)
         one_line(proc, 2, fragment)
