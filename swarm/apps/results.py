@@ -44,11 +44,10 @@ def row(sweep: Sweep, run: Run, summary: dict) -> dict[str, Any]:
 def write_results(sweep: Sweep, out: Path) -> Path:
     rows = []
     for run in sweep.runs:
-        d = out / "runs" / run.dirname
-        if done(d):  # (not a run cut short, nor one whose summary is damaged)
-            summary = read_result(d / "summary.json")
-            if not summary.get("failure"):  # a failed run's partial record is no result
-                rows.append(row(sweep, run, summary))
+        summary = _result(out / "runs" / run.dirname)  # (None: cut short, or damaged)
+        # a failed run's partial record is no result
+        if summary is not None and not summary.get("failure"):
+            rows.append(row(sweep, run, summary))
     fields: list[str] = []
     for r in rows:
         fields += [k for k in r if k not in fields]
@@ -63,10 +62,14 @@ def write_results(sweep: Sweep, out: Path) -> Path:
 def done(d: Path) -> bool:
     """Whether the run in folder ``d`` is done: its marker and a summary.json that reads (a
     damaged one makes it a run to do again)."""
+    return _result(d) is not None
+
+
+def _result(d: Path) -> dict[str, Any] | None:
+    """The summary of the run in folder ``d`` if it is done, else None."""
     if not ((d / "done").exists() and (d / "summary.json").exists()):
-        return False
+        return None
     try:
-        read_result(d / "summary.json")
+        return read_result(d / "summary.json")
     except RunFileError:
-        return False
-    return True
+        return None

@@ -20,6 +20,7 @@ import numpy as np
 from swarm import config as config_mod
 from swarm.config import ConfigError, clip, clip_path
 from swarm.roles.recorder.recorder import JOURNAL, read_journal
+from swarm.safety import OUTCOMES
 
 TRAJECTORY = "trajectory.npz"
 SUMMARY = "summary.json"
@@ -63,9 +64,6 @@ def read_summary(path: Path) -> dict[str, Any]:
     return summary
 
 
-VERDICTS = ("safe", "collided", "diverged", "unknown")
-
-
 def read_result(path: Path) -> dict[str, Any]:
     """summary.json as read_summary gives it, with the figures a sweep's results.csv takes
     of it as swarm writes them; RunFileError naming the first that is not (a damaged or
@@ -81,7 +79,7 @@ def read_result(path: Path) -> dict[str, Any]:
     def counts(*keys: str) -> Any:  # a table whose ``keys`` are numbers where present
         return lambda v: isinstance(v, dict) and all(number(v.get(k, 0)) for k in keys)
 
-    checks = {"verdict": lambda v: v in VERDICTS, "collided": lambda v: v in (True, False, None),
+    checks = {"verdict": lambda v: v in OUTCOMES, "collided": lambda v: v in (True, False, None),
               "min_d": lambda v: table(v, lambda x: x is not None and number(x)),
               "set_points": lambda v: table(v, lambda x: isinstance(x, str)),
               "links": lambda v: table(v, lambda c: table(c, counts("dropped"))),

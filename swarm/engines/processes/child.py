@@ -74,8 +74,9 @@ def alone(args) -> str | None:
     free ports only: there is no multicast scouting), or None."""
     from swarm.bus.endpoints import split_endpoint
 
-    if args.connect or not all(split_endpoint(ep)[0] in ("tcp", "udp", "tls", "quic")
-                               and split_endpoint(ep)[2] == "0" for ep in args.listen):
+    free = [(proto in ("tcp", "udp", "tls", "quic") and port == "0")
+            for proto, _, port in map(split_endpoint, args.listen)]
+    if args.connect or not all(free):
         return None
     return ("expected --connect HUB (the supervisor's --listen), or a --listen on a port the "
             "hub dials: nothing could reach this process (there is no multicast scouting)")
