@@ -43,6 +43,13 @@ def percentiles(values: Sequence[float] | np.ndarray, qs: Iterable[float],
     return out
 
 
+def named(values: Sequence[float] | np.ndarray, qs: Iterable[float] = (50, 90, 99),
+          counts: Sequence[int] | np.ndarray | None = None) -> dict[str, float]:
+    """percentiles(values, qs, counts) keyed as summary.json has them: {"p50": ..., ...}."""
+    qs = list(qs)
+    return {f"p{q:g}": p for q, p in zip(qs, percentiles(values, qs, counts))}
+
+
 def _interpolated(v: np.ndarray, ends: np.ndarray, n: int, q: float) -> float:
     """numpy's linear percentile q of n values, whose distinct ones sorted are ``v`` and the
     copies of each end at ``ends`` in their sorted order."""

@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from swarm.errors import Diverged, first_divergence
-from swarm.quantiles import percentiles
+from swarm.quantiles import named
 from swarm.runtime import drive
 from swarm.runtime.node import POLL, Node, Stop
 from swarm.runtime.process import STALL_TIMEOUT, Context, Hosting
@@ -129,7 +129,7 @@ def _realtime(node: Node, role: WorldRole, clock: drive.RunClock) -> dict:
         if world.diverged is not None:
             raise world.diverged
     wall = clock.now()
-    q = dict(zip(("p50", "p90", "p99"), percentiles(lateness, (50, 90, 99))))
+    q = named(lateness)
     q["max"] = float(lateness.max())
     return {"wall_time": wall, "ticks_per_second": s.ticks / wall if wall > 0 else None,
             "lateness_s": q, "late_ticks": int(np.sum(lateness > s.dt)),
@@ -145,7 +145,7 @@ def lateness_by_tenth(lateness: np.ndarray, dt: float) -> list[dict]:
     for part in np.array_split(lateness, 10):
         if len(part):
             out.append({"from_s": round(first * dt, 6),
-                        **dict(zip(("p50", "p99"), percentiles(part, (50, 99)))),
+                        **named(part, (50, 99)),
                         "max": float(part.max()), "late_fraction": float(np.mean(part > dt))})
         first += len(part)
     return out

@@ -26,7 +26,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from swarm.quantiles import percentiles
+from swarm.quantiles import named
 from swarm.wire.protocol import longest_delay
 
 LINK_CLASS_INDEX = {"sense": 1, "command": 2, "peer": 3}
@@ -332,16 +332,11 @@ class LinkStats:
         if self.age_counts:
             ticks = np.fromiter(self.age_counts.keys(), dtype=float)
             counts = np.fromiter(self.age_counts.values(), dtype=np.int64)
-            out["age_s"] = _quantiles(ticks * dt, counts)
+            out["age_s"] = named(ticks * dt, counts=counts)
             out["age_s"]["max"] = float((ticks[counts > 0] * dt).max())
         if self.arrivals is not None:
             out["arrival"] = self.arrivals.summary()
         return out
-
-
-def _quantiles(values: np.ndarray, counts: np.ndarray) -> dict[str, float]:
-    """p50, p90 and p99 of a histogram of ages."""
-    return dict(zip(("p50", "p90", "p99"), percentiles(values, (50, 90, 99), counts)))
 
 
 class Arrivals:
@@ -399,8 +394,8 @@ class Arrivals:
                                "late_after_s": self.late_after}
         if self.bins:
             keys = np.fromiter(self.bins.keys(), dtype=float)
-            out["age_s"] = _quantiles((keys + 0.5) * self.BIN,
-                                      np.fromiter(self.bins.values(), dtype=np.int64))
+            out["age_s"] = named((keys + 0.5) * self.BIN,
+                                 counts=np.fromiter(self.bins.values(), dtype=np.int64))
             out["age_s"]["max"] = self.max_age
         return out
 

@@ -57,3 +57,12 @@ def test_it_leaves_numpy_ma_unimported() -> None:
             " print('numpy.ma' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_named_keys_them_as_summary_json_does() -> None:
+    from swarm.quantiles import named
+
+    x, counts = [0.5, 0.1, 0.3], [2, 1, 4]
+    assert named(x, counts=counts) == dict(zip(("p50", "p90", "p99"),
+                                               percentiles(x, (50, 90, 99), counts)))
+    assert list(named(x, (50, 99))) == ["p50", "p99"]
