@@ -99,6 +99,11 @@ class AgentHosting(Hosting):
             member.report("done", mine)
         return stats[0]
 
+    def linger(self, ctx: Context, group: Group) -> None:
+        """Stay until the stop (realtime agents are there already): in lockstep, the world may
+        not have the last commands yet (drive.linger)."""
+        drive.linger(ctx.node, group)
+
 
 def _waiting(roles: list[AgentRole]) -> str:
     """What the first agent that is not done waits for, at which tick."""

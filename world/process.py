@@ -9,7 +9,7 @@ import numpy as np
 from swarm.errors import Diverged, first_divergence
 from swarm.quantiles import named
 from swarm.runtime import drive
-from swarm.runtime.node import POLL, Node, Stop
+from swarm.runtime.node import Node
 from swarm.runtime.process import STALL_TIMEOUT, Context, Hosting
 from swarm.wire import keys
 from swarm.wire.codec import encode
@@ -96,12 +96,7 @@ class WorldHosting(Hosting):
     def linger(self, ctx: Context, role: WorldRole) -> None:
         """Stay until the stop: closing the session now would drop what Zenoh still queues
         for a consumer that is behind (its acks are still taken meanwhile)."""
-        try:
-            while True:
-                drive.drain(role, role.inbox.get(timeout=POLL))
-                ctx.node.poll_control()
-        except Stop:
-            pass
+        drive.linger(ctx.node, role)
 
 
 HOSTING = WorldHosting()

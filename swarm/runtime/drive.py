@@ -116,6 +116,20 @@ def lockstep(node: Node, role: Role, stall_timeout: float, waiting: Any = None,
             raise TimeoutError(f"stalled for {stall_timeout:g} s waiting for {what}")
 
 
+def linger(node: Node, role: Role) -> None:
+    """After a role's 'done' report: stay until the stop, taking what still comes. Closing the
+    session now could lose what the process sent last: Zenoh may still queue it, or TCP
+    retransmit it (a lost segment), and a socket closed with unread data behind it is reset,
+    its unsent data dropped. A lockstep agent that left after its last command was then taken
+    for gone before that command arrived; an agent, like the world, never leaves first."""
+    try:
+        while True:
+            drain(role, role.inbox.get(timeout=POLL))
+            node.poll_control()
+    except Stop:
+        pass
+
+
 class RunClock:
     """Run time in realtime mode: seconds since the start epoch the coordinator announced
     (t0, a time.time() value so that processes on several machines agree if their clocks do),

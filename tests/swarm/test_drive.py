@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from collections import deque
+from types import SimpleNamespace
 
 import pytest
 
+from agents.process import HOSTING as AGENTS
 from swarm.runtime import drive
+from swarm.runtime.node import Stop
+from world.process import HOSTING as WORLD
 
 
 class ScriptedInbox:
@@ -187,3 +191,27 @@ def test_a_resend_after_longer_than_the_cap_keeps_its_own_pace():
     with pytest.raises(TimeoutError):
         drive.lockstep(QuietNode(), role, stall_timeout=0.7, resend_after=0.2, clock=clock)
     assert role.resent == [0.2, 0.4, 0.6]  # (then the stall, at 0.75 s)
+
+
+class StopAfter(QuietNode):
+    """A node whose stop message comes at its ``n``-th look at the control inbox."""
+
+    def __init__(self, n: int):
+        self.n = n
+
+    def poll_control(self) -> None:
+        super().poll_control()
+        if self.polls >= self.n:
+            raise Stop("end of run")
+
+
+@pytest.mark.parametrize("hosting", [AGENTS, WORLD], ids=["agent", "world"])
+def test_a_done_process_stays_until_the_stop_and_takes_what_still_comes(hosting) -> None:
+    """After its 'done' report a process closes its session only at the stop: a lockstep
+    agent that left after its last command had it lost on a lossy link (its socket reset
+    while TCP still retransmitted it) and the world took it for gone."""
+    inbox = ScriptedInbox([[("k", b"late copy")], [], [("k", b"another")]])
+    role = CountingRole(inbox, ticks=0)  # done from the start
+    node = StopAfter(4)
+    hosting.linger(SimpleNamespace(node=node), role)
+    assert node.polls == 4 and role.received == 2 and inbox.gets >= 3
