@@ -37,6 +37,9 @@ ROLES = {
     "viewer": "Run the viewer process: the run in 3-D in Rerun (swarm up ... --external "
               "viewer).",
 }
+#: The agent host's own command, ``swarm agents --ids ...``: the agent role with several ids.
+HOST_COMMAND = ("agents", "Run an agent host: the agents --ids names (65-128, 1,3,5-7) in this "
+                          "one process, each its own participant of the run.")
 WIRE_TIMEOUT = 60.0  # s: the longest a process started by hand waits for its coordinator
 STALL_TIMEOUT = 30.0  # s: the longest a lockstep role waits for a message it needs
 
@@ -95,11 +98,14 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-def parser(role: str | None = None) -> argparse.ArgumentParser:
+def parser(role: str | None = None, host: bool = False) -> argparse.ArgumentParser:
     """The role commands' parser: ``ROLE CONFIG --run-id ID ...`` (``role`` given: without the
-    ROLE argument, as ``swarm ROLE`` takes it)."""
-    ap = _Parser(prog=f"swarm {role}" if role else "python -m swarm.engines.processes.child",
-                 description=ROLES.get(role or "", "Run one role of a run in this process."))
+    ROLE argument, as ``swarm ROLE`` takes it; ``host``: the agent host's ``swarm agents``,
+    whose --ids is required)."""
+    command, about = HOST_COMMAND if host else (role, ROLES.get(role or ""))
+    ap = _Parser(prog=f"swarm {command}" if role else "python -m swarm.engines.processes.child",
+                 allow_abbrev=False,
+                 description=about or "Run one role of a run in this process.")
     if role is None:
         ap.add_argument("role", choices=list(ROLES))
     ap.add_argument("config", type=Path, help="the run's TOML config")
@@ -113,7 +119,10 @@ def parser(role: str | None = None) -> argparse.ArgumentParser:
     ap.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                     help="Zenoh endpoint to connect to: the hub (default "
                          "transport.connect)")
-    if role in (None, "agent"):
+    if host:
+        ap.add_argument("--ids", metavar="IDS", required=True,
+                        help="the agents this host runs, e.g. 65-128 or 1,3,5-7")
+    elif role in (None, "agent"):
         which = ap.add_mutually_exclusive_group(required=role == "agent")
         which.add_argument("--id", dest="ident", type=int, metavar="ID",
                            default=0 if role is None else None,
@@ -139,11 +148,12 @@ def parser(role: str | None = None) -> argparse.ArgumentParser:
     return ap
 
 
-def parse(argv: list[str], role: str | None = None) -> tuple[RoleArgs, argparse.Namespace]:
-    """RoleArgs from a command line (``role``: the command's, else its first argument), and
-    the namespace for the options only a command started by hand has (the viewer's --view);
-    UsageError naming what is wrong."""
-    ns = parser(role).parse_args(argv)
+def parse(argv: list[str], role: str | None = None, host: bool = False
+          ) -> tuple[RoleArgs, argparse.Namespace]:
+    """RoleArgs from a command line (``role``: the command's, else its first argument;
+    ``host``: ``swarm agents``), and the namespace for the options only a command started by
+    hand has (the viewer's --view); UsageError naming what is wrong."""
+    ns = parser(role, host).parse_args(argv)
     args = RoleArgs(role or ns.role, ns.config, ns.run_id, getattr(ns, "ident", 0) or 0,
                     ns.listen, ns.connect, ns.overrides, getattr(ns, "out", None),
                     getattr(ns, "live", True), getattr(ns, "view_url", None),

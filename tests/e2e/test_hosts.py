@@ -167,7 +167,10 @@ def test_a_host_started_by_hand_joins_the_run_as_its_agents(tmp_path: Path) -> N
 def test_a_host_started_by_hand_without_its_options_is_told_which_help_to_read() -> None:
     from cli_checks import one_line
 
-    for argv, fragment in ((["agents", str(PAPER)], "expected --ids IDS"),
+    for argv, fragment in ((["agents", str(PAPER), "--run-id", "x"],
+                            "required: --ids (see 'swarm agents --help')"),
+                           (["agents", str(PAPER), "--run-id", "x", "--id", "3"],
+                            "required: --ids"),  # (--id was taken for --ids, abbreviated)
                            (["agents", str(PAPER), "--ids", "1-4"],
                             "--run-id (see 'swarm agents --help')"),
                            (["agent", str(PAPER), "--id", "1"],
@@ -183,3 +186,7 @@ def test_a_host_started_by_hand_without_its_options_is_told_which_help_to_read()
         proc = subprocess.run([sys.executable, "-m", "swarm", *argv], capture_output=True,
                               text=True, cwd=ROOT)
         one_line(proc, 2, fragment)
+    shown = subprocess.run([sys.executable, "-m", "swarm", "agents", "--help"],
+                           capture_output=True, text=True, cwd=ROOT, check=True).stdout
+    assert shown.startswith("usage: swarm agents ") and "--ids IDS" in shown \
+        and "--id ID" not in shown, shown

@@ -23,7 +23,8 @@ def _run(role: str, ctx: typer.Context, command: str | None = None) -> None:
     """Run ``role`` as ``swarm COMMAND`` (default: the role's name) says."""
     processes = engines.get("processes")
     try:
-        args, cfg, ns = processes.prepare_role(role, ctx.args, load_config)
+        args, cfg, ns = processes.prepare_role(role, ctx.args, load_config,
+                                               host=command == "agents")
     except UsageError as exc:
         fail(f"{exc} (see 'swarm {command or role} --help')" if "argument" in str(exc)
              else str(exc))
@@ -65,9 +66,6 @@ world, agent, monitor, viewer, recorder = ROLE_COMMANDS.values()
 def agents(ctx: typer.Context) -> None:
     """Run an agent host: the agents --ids names (65-128, 1,3,5-7) in this one process, each
     its own participant of the run (swarm agent --ids)."""
-    if not any(a == "--ids" or a.startswith("--ids=") for a in ctx.args) and \
-            "--help" not in ctx.args and "-h" not in ctx.args:
-        fail("swarm agents: expected --ids IDS, the agents of this host (e.g. --ids 65-128)")
     _run("agent", ctx, "agents")
 
 

@@ -28,15 +28,15 @@ def hosting(role: str):
     return import_module(HOSTINGS[role]).HOSTING
 
 
-def prepare(role: str, argv: list[str], load):
-    """A role started by hand: its arguments, parsed and checked, and its config as
-    ``load(path, overrides)`` gives it; raises UsageError naming what is wrong. Returns
-    (RoleArgs, config, the parsed namespace)."""
+def prepare(role: str, argv: list[str], load, host: bool = False):
+    """A role started by hand (``host``: an agent host, ``swarm agents``): its arguments,
+    parsed and checked, and its config as ``load(path, overrides)`` gives it; raises
+    UsageError naming what is wrong. Returns (RoleArgs, config, the parsed namespace)."""
     from swarm import config as config_mod
     from swarm.bus import endpoints, security
     from swarm.runtime.process import UsageError, options_problem, parse
 
-    args, ns = parse(argv, role)
+    args, ns = parse(argv, role, host)
     cfg = load(args.config, args.overrides)
     problem = options_problem(args.run_id, args.listen, args.connect)
     if problem:

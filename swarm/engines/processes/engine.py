@@ -133,13 +133,14 @@ class Processes(Engine):
             code = FAILED
         return Outcome(summary, code)
 
-    def prepare_role(self, role: str, argv: list[str], load=None):
-        """A role started by hand (``swarm ROLE ...``): its arguments parsed and checked, and
-        its config loaded by ``load(path, overrides)`` (default swarm.config.load). Returns
-        (RoleArgs, config, parsed namespace); raises UsageError naming what is wrong."""
+    def prepare_role(self, role: str, argv: list[str], load=None, host: bool = False):
+        """A role started by hand (``swarm ROLE ...``; ``host``: ``swarm agents ...``): its
+        arguments parsed and checked, and its config loaded by ``load(path, overrides)``
+        (default swarm.config.load). Returns (RoleArgs, config, parsed namespace); raises
+        UsageError naming what is wrong."""
         from swarm.engines.processes import child
 
-        return child.prepare(role, argv, load or config_mod.load)
+        return child.prepare(role, argv, load or config_mod.load, host)
 
     def alone(self, args) -> str | None:
         """Why a role started by hand could never be reached, or None (child.alone)."""
