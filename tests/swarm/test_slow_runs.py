@@ -271,6 +271,21 @@ def test_the_processes_not_wired_are_named_in_one_line(clock, tmp_path: Path) ->
     assert lifecycle.names([Child("agent", 9, None)]) == "agent 9"
 
 
+def test_agents_started_by_hand_that_never_came_are_named_first(clock, tmp_path: Path) -> None:
+    """swarm up --external agent:3: the world and the monitor, spawned here, wait for agent 3
+    as it waits for nobody; the failure names it as the one missing."""
+    children = [Child(role, i, None if (role, i) == ("agent", 3) else _Proc(clock, float("inf")))
+                for role, i in [("world", 0), *(("agent", i) for i in range(1, 5)),
+                                ("monitor", 0)]]
+    wired = {("agent", 1), ("agent", 2), ("agent", 4)}
+    reports = _Reports(clock, lambda now: [_wired(c) for c in children
+                                           if (c.role, c.ident) in wired])
+    with pytest.raises(lifecycle.Failure) as failed:
+        _run_wire(children, reports, tmp_path)
+    assert str(failed.value).endswith("): agent 3, to be started by hand (--external), never "
+                                      "joined; world, monitor waited for them"), str(failed.value)
+
+
 def test_reports_that_keep_coming_do_not_keep_the_supervisor_from_the_start(clock,
                                                                           tmp_path: Path
                                                                           ) -> None:

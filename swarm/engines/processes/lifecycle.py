@@ -51,9 +51,20 @@ def wire(children: list[Child], reports: Any, ctl: Any, events: Events,
             wired = sum(c.wired for c in children)
             deadline = now + WIRE_TIMEOUT
         elif now > deadline:
-            late = names([c for c in children if not c.wired])
             raise Failure(f"processes not wired after {now - began:.0f} s (none newly in the "
-                           f"last {WIRE_TIMEOUT:g} s): {late}")
+                           f"last {WIRE_TIMEOUT:g} s): {_unwired(children)}")
+
+
+def _unwired(children: list[Child]) -> str:
+    """The children not wired, named; those started by hand first when the others spawned
+    here wait with them (the world waits for every agent: it is not what is missing)."""
+    late = [c for c in children if not c.wired]
+    by_hand = [c for c in late if c.proc is None]
+    spawned = [c for c in late if c.proc is not None]
+    if not (by_hand and spawned):
+        return names(late)
+    return (f"{names(by_hand)}, to be started by hand (--external), never joined; "
+            f"{names(spawned)} waited for them")
 
 
 def names(children: list[Child]) -> str:
