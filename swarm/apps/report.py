@@ -85,7 +85,35 @@ def read_results(path: Path) -> list[dict[str, Any]]:
     missing = [c for c in COLUMNS if c not in fields]
     if rows and missing:
         raise RunFileError(f"{what} (no column {', '.join(missing)})")
+    for line, r in enumerate(rows, start=2):
+        problem = _row_problem(r, len(fields))
+        if problem:
+            raise RunFileError(f"{config_mod.clip_path(path)}, row {line}: {problem} (a "
+                               f"damaged table: swarm sweep with its file and this --out "
+                               f"writes it again from the runs)")
     return rows
+
+
+#: What each column the report reads may hold, as results.row writes it (None: blank).
+_CELLS = {"collided": ("True", "False", ""), "converged": ("True", "False")}
+
+
+def _row_problem(r: dict, width: int) -> str:
+    """What makes a row of results.csv unreadable, or '': a row cut short or too long, or a
+    cell of COLUMNS that results.row could not have written (csv.DictReader fills a short
+    row with None and puts a long row's rest under None)."""
+    if None in r or any(v is None for v in r.values()):
+        given = len(r) - (None in r) - sum(v is None for v in r.values()) \
+            + len(r.get(None) or ())
+        return f"{given} cell{'s' * (given != 1)}, the header has {width}"
+    for column, allowed in _CELLS.items():
+        if r[column] not in allowed:
+            return f"{column} {config_mod.clip(r[column])!r}: expected {' or '.join(map(repr, allowed))}"
+    for column, blank in (("min_d", False), ("settling_time", True)):
+        if not (blank and r[column] == "") and _num(r[column]) is None:
+            return (f"{column} {config_mod.clip(r[column])!r}: expected a number"
+                    + (" or blank" if blank else ""))
+    return ""
 
 
 def _swept(out: Path, rows: list[dict]) -> list[str]:

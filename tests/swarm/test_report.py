@@ -106,3 +106,28 @@ def test_a_results_table_that_is_none_is_one_line(tmp_path: Path) -> None:
         f"error: {csv_path}: not a results table of swarm sweep (no column collided, min_d, "
         f"converged, settling_time)")
     assert not (out / "report.md").exists()
+
+
+def test_a_damaged_row_is_named_and_nothing_is_drawn_from_it(tmp_path: Path) -> None:
+    """A row cut short, a text cell in a numeric column, a verdict that is no verdict: the
+    report used to draw what it could read of them without a word."""
+    from cli_checks import one_line, run_main
+
+    out = _sweep(tmp_path / "s", MIXED, [{"controller.predict": "none"}])
+    csv_path = out / "results.csv"
+    good = csv_path.read_text()
+    lines = good.splitlines()
+    for damaged, problem in (
+            (lines[:2] + [lines[2][:3]], "row 3: 1 cell, the header has 8"),
+            (lines + [lines[2] + ",1,2"], "row 4: 10 cells, the header has 8"),
+            ([lines[0], lines[1].replace("0.1", "abc", 1), lines[2]],
+             "row 2: min_d 'abc': expected a number"),
+            ([lines[0], lines[1], lines[2].replace("False", "maybe", 1)],
+             "row 3: collided 'maybe': expected 'True' or 'False' or ''")):
+        csv_path.write_text("\n".join(damaged) + "\n")
+        assert one_line(run_main(["report", str(out)]), 2) == (
+            f"error: {csv_path}, {problem} (a damaged table: swarm sweep with its file and "
+            f"this --out writes it again from the runs)")
+        assert not (out / "report.md").exists()
+    csv_path.write_text(good)
+    assert report(out).exists()
