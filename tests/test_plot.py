@@ -203,6 +203,29 @@ def test_mismatched_overlay_is_rejected(tmp_path: Path) -> None:
         plot.plot_run(run, overlay=make_run(tmp_path / "other", 5))
 
 
+def test_every_figure_of_a_failed_run_says_it_is_not_the_whole_run(tmp_path: Path,
+                                                                  monkeypatch) -> None:
+    run = make_run(tmp_path / "df", 4, steps=101)
+    summary = json.loads((run / "summary.json").read_text())
+    summary.update(failure="world failed: AgentLost: agent 1 is gone", complete=False,
+                   ticks_expected=401)
+    (run / "summary.json").write_text(json.dumps(summary))
+    said: list[str] = []
+    titles: list[str] = []
+    real = plot._title
+    monkeypatch.setattr(plot, "_title", lambda *a: titles.append(real(*a)) or titles[-1])
+    plot.plot_run(run, out_dir=tmp_path / "figs", say=said.append)
+    monkeypatch.undo()
+    assert len(titles) == 3 and all(t.endswith("\nNOT THE WHOLE RUN: 101 of 401 ticks "
+                                               "recorded, the run failed") for t in titles)
+    assert said == [f"warning: {run}: not the whole run: 101 of 401 ticks recorded, the run "
+                    f"failed (world failed: AgentLost: agent 1 is gone). Its figures hold "
+                    f"only the ticks recorded"]
+    whole = make_run(tmp_path / "whole", 4, steps=101)
+    assert not plot.load_run(whole).incomplete and "WHOLE" not in plot._title(
+        "Distances", plot.load_run(whole), None)
+
+
 def test_bad_shape_names_the_array(tmp_path: Path) -> None:
     run = make_run(tmp_path / "df", 4)
     arrays = dict(np.load(run / "trajectory.npz"))

@@ -10,7 +10,8 @@ publish time, in ns):
   u_norm, tracking_error |
 | ``/edges/<id>`` | ``swarm.Edge`` | tick | t, tick, agent, parent, d, phi |
 | ``/alerts`` | ``swarm.Alert`` | alert | the monitor's {kind, ids, t, tick, value} |
-| ``/config`` | ``swarm.Config`` | run (at t = 0) | toml: the resolved config |
+| ``/config`` | ``swarm.Config`` | run (at t = 0) | toml: the resolved config; incomplete:
+  why the record is not the whole run ('' if it is: swarm.apps.rundir.incomplete) |
 | ``/scene`` | ``foxglove.SceneUpdate`` | view.rate sample | spheres at the agents, lines
   along the edges (Foxglove's 3D panel) |
 
@@ -23,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
@@ -54,7 +56,7 @@ SCHEMAS = {
                        "value": {"type": "number"}}},
     "swarm.Config": {
         "title": "swarm.Config", "type": "object",
-        "properties": {"toml": {"type": "string"}}},
+        "properties": {"toml": {"type": "string"}, "incomplete": {"type": "string"}}},
 }
 
 _XYZ = {"type": "object", "properties": {k: NUMBER for k in "xyz"}}
@@ -130,11 +132,15 @@ def scene_update(t: float, p: np.ndarray, parent: np.ndarray, d: np.ndarray,
                                            "lines": lines}]}
 
 
-def export_mcap(run_dir: Path, path: Path) -> dict[str, int]:
-    """Write the run in ``run_dir`` to the MCAP file ``path``; returns messages per topic."""
+def export_mcap(run_dir: Path, path: Path, say: Callable[[str], Any] = lambda line: None
+                ) -> dict[str, int]:
+    """Write the run in ``run_dir`` to the MCAP file ``path``; returns messages per topic.
+    ``say`` gets a warning if the record is not the whole run (rundir.incomplete)."""
     from mcap.writer import Writer
 
     run = rundir.load(run_dir)  # every file checked: a RunFileError names a damaged one
+    if run.incomplete:
+        say(rundir.incomplete_warning(run, "its messages hold"))
     cfg, arrays = run.config, run.arrays
     scenario = Scenario.from_config(cfg)
     n, parent, r = scenario.n, scenario.parent, float(cfg["controller"]["r"])
@@ -175,7 +181,8 @@ def export_mcap(run_dir: Path, path: Path) -> dict[str, int]:
                           data=data.encode(), sequence=counts[topic])
             counts[topic] += 1
 
-        put(config_ch, float(t[0]) if len(t) else 0.0, {"toml": config_mod.dumps(cfg)})
+        put(config_ch, float(t[0]) if len(t) else 0.0, {"toml": config_mod.dumps(cfg),
+                                                         "incomplete": run.incomplete})
         alerts_at: dict[int, list] = {}
         for a in alerts:
             alerts_at.setdefault(a.tick, []).append(a)

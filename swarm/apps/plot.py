@@ -16,7 +16,7 @@ import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import matplotlib
 
@@ -30,7 +30,8 @@ from matplotlib.colors import Normalize, to_rgba  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import MaxNLocator, NullLocator  # noqa: E402
 
-from swarm.apps.rundir import load  # noqa: E402
+from swarm.apps.rundir import (CONFIG, INCOMPLETE, OverlayError, RunDir,  # noqa: E402
+                               incomplete_warning, load, overlay_problem)
 from swarm.files import claim  # noqa: E402
 
 TRAJECTORY_FILE = "trajectory.npz"
@@ -59,6 +60,7 @@ class Run:
     p_star: np.ndarray  # (T, N, 3) desired position [m]
     parent: np.ndarray  # (N,) 0-based neighbour index, -1 for the leader
     r: float  # safety distance [m]
+    incomplete: str = ""  # why the record is not the whole run (swarm.apps.rundir)
 
     @property
     def n(self) -> int:
@@ -70,13 +72,20 @@ class Run:
         return self.barrier if self.barrier is not None else self.name
 
 
-def load_run(run_dir: Path) -> Run:
-    """Read one run directory (swarm.apps.rundir: every file checked; a RunFileError, a
-    ValueError, names a damaged one) and what its figures need."""
+def load_dir(run_dir: Path) -> RunDir:
+    """One run directory, or its trajectory.npz, read (swarm.apps.rundir: every file
+    checked, a RunFileError, a ValueError, names a damaged one), with its config.toml where
+    there is one: the trajectory is then checked against the config's agents."""
     run_dir = Path(run_dir)
     if run_dir.name == TRAJECTORY_FILE:  # accept the file itself as well as its directory
         run_dir = run_dir.parent
-    loaded = load(run_dir, config=False)
+    return load(run_dir, config=(run_dir / CONFIG).is_file())
+
+
+def load_run(run_dir: Path | RunDir) -> Run:
+    """What the figures need of a run directory (load_dir) or of one already read."""
+    loaded = run_dir if isinstance(run_dir, RunDir) else load_dir(run_dir)
+    run_dir = loaded.path
     arrays = dict(loaded.arrays)
     t = arrays["t"].astype(float)
     if t.size == 0:
@@ -100,7 +109,8 @@ def load_run(run_dir: Path) -> Run:
         collided = bool(np.any(safety.inside(d)))
     return Run(name=str(name), barrier=None if barrier is None else str(barrier),
                collided=collided, t=t, p=arrays["p"], v=arrays["v"], d=d,
-               p_star=arrays["p_star"], parent=parent, r=float(arrays["r"]))
+               p_star=arrays["p_star"], parent=parent, r=float(arrays["r"]),
+               incomplete=loaded.incomplete)
 
 
 # ---- derived signals -------------------------------------------------------------------------
@@ -212,10 +222,16 @@ def _labels(run: Run, overlay: Run | None) -> tuple[str, str]:
 
 
 def _title(what: str, run: Run, overlay: Run | None) -> str:
+    """A figure's title; a record that is not the whole run is marked (its reason, without
+    the failure's own words: the summary and the terminal have them)."""
     line = f"{what}: {run.name}, barrier = {run.barrier or 'unknown'}"
     if overlay is not None:
         line += (f"\nsolid: this run; dashed: {overlay.name}, "
                  f"barrier = {overlay.barrier or 'unknown'}")
+    for r in (run, overlay):
+        if r is not None and r.incomplete:
+            mark = r.incomplete.split(" (")[0].replace(INCOMPLETE, INCOMPLETE.upper(), 1)
+            line += f"\n{f'{r.name}: ' if overlay else ''}{mark}"
     return line
 
 
@@ -519,24 +535,21 @@ def figure_names(overlay: Path | None) -> list[str]:
     return [f"{name}-vs-{tag}.png" for name in FIGURES]
 
 
-def plot_run(run_dir: Path, overlay: Path | None = None, out_dir: Path | None = None
-             ) -> list[Path]:
+def plot_run(run_dir: Path, overlay: Path | None = None, out_dir: Path | None = None,
+             say: Callable[[str], Any] = lambda line: None) -> list[Path]:
     """Write the three figures of ``run_dir`` (with ``overlay`` drawn dashed, under the names
     of figure_names) into ``out_dir`` (default ``run_dir``); returns the written paths.
     Raises ValueError (one line) for a run that cannot be drawn or an overlay of another
-    formation."""
-    run = load_run(Path(run_dir))
-    other = load_run(Path(overlay)) if overlay is not None else None
-    if other is not None and (other.n != run.n or not np.array_equal(other.parent, run.parent)):
-        # Colours and edge labels are per agent id, so they must mean the same agents.
-        if other.n != run.n:
-            what = f"has {other.n} agents, the run {run_dir} has {run.n}"
-        else:
-            k = int(np.nonzero(other.parent != run.parent)[0][0])
-            what = (f"agent {k + 1} follows agent {other.parent[k] + 1} there, agent "
-                    f"{run.parent[k] + 1} in the run {run_dir}")
-        raise ValueError(f"--overlay {overlay}: {what}; an overlay must be a run of the same "
-                         f"formation (the same agents and neighbours)")
+    formation. ``say`` gets a warning for each run whose record is not the whole run (the
+    figures are marked too)."""
+    loaded = [load_dir(Path(d)) for d in (run_dir, overlay) if d is not None]
+    run, other = [load_run(d) for d in loaded] + [None] * (2 - len(loaded))
+    problem = overlay_problem(run_dir, run.parent, overlay, other.parent) if other else ""
+    if problem:
+        raise OverlayError(problem)
+    for d in loaded:
+        if d.incomplete:
+            say(incomplete_warning(d, "its figures hold"))
     out = Path(out_dir) if out_dir is not None else Path(run_dir)
     if out.name == TRAJECTORY_FILE:
         out = out.parent

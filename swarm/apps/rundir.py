@@ -43,6 +43,8 @@ class RunDir:
     config: dict | None
     arrays: dict[str, np.ndarray]
     summary: dict[str, Any]
+    #: why the record is not the whole run ('' if it is): what every reader of it says
+    incomplete: str = ""
 
 
 def read_summary(path: Path) -> dict[str, Any]:
@@ -196,4 +198,68 @@ def load(run_dir: Path, config: bool = True) -> RunDir:
             raise RunFileError(f"{clip_path(npz)}: not the trajectory of this run's config "
                                f"({what})")
     summary = read_summary(run_dir / SUMMARY) if (run_dir / SUMMARY).is_file() else {}
-    return RunDir(run_dir, cfg, arrays, summary)
+    return RunDir(run_dir, cfg, arrays, summary, incomplete(arrays, summary, cfg))
+
+
+def incomplete(arrays: dict[str, np.ndarray], summary: dict[str, Any], cfg: dict | None
+               ) -> str:
+    """Why a record may not be the whole run, as a sentence, or '' if it is: the run failed
+    or was interrupted, or its journal lost frames (summary.json says so); or it has no
+    summary.json (the run did not end, or this is no run's folder), with the config, how
+    many of its ticks it holds."""
+    rows = len(arrays["t"])
+    whole = INCOMPLETE
+    if summary:
+        if not summary.get("failure") and summary.get("complete", True) is not False:
+            return ""
+        expected = summary.get("ticks_expected")
+        held = f"{rows} of {expected} ticks recorded" if isinstance(expected, int) else \
+            f"{rows} ticks recorded"
+        lost = summary.get("frames_missing")
+        lost = sum(v for v in lost.values() if isinstance(v, int)) \
+            if isinstance(lost, dict) else 0
+        failure = summary.get("failure")
+        why = (f"the run failed ({clip(str(failure), 200)})" if failure
+               else "the run was interrupted" if summary.get("interrupted")
+               else f"{lost} frames lost on their way" if lost else "its checks are partial")
+        return f"{whole}: {held}, {why}"
+    if cfg is not None:
+        from swarm.scenario import Scenario
+
+        expected = Scenario.from_config(cfg).ticks
+        if rows < expected:
+            return f"{whole}: {rows} of {expected} ticks recorded, and no {SUMMARY} (the run " \
+                   f"did not end)"
+    return f"no {SUMMARY}: whether this is the whole run is not known ({rows} ticks recorded)"
+
+
+#: How incomplete() begins where the record is known to be less than the run.
+INCOMPLETE = "not the whole run"
+
+
+def incomplete_warning(run: RunDir, holds: str) -> str:
+    """The line a command that reads ``run`` says when its record may not be the whole run;
+    ``holds``: what it makes of it, with its verb ('the figures hold')."""
+    return (f"warning: {clip_path(run.path)}: {run.incomplete}. {holds[0].upper()}"
+            f"{holds[1:]} only the ticks recorded")
+
+
+class OverlayError(ValueError):
+    """A run drawn or replayed over another that is not of the same formation."""
+
+
+def overlay_problem(run_dir: Path, parent: np.ndarray, overlay: Path, other: np.ndarray
+                    ) -> str:
+    """Why the run in ``overlay`` (its agents' neighbours ``other``) cannot be drawn over the
+    run in ``run_dir`` (``parent``), or '': colours and edge labels are per agent id, so both
+    must be runs of the same formation, the same agents and neighbours."""
+    if len(other) == len(parent) and np.array_equal(other, parent):
+        return ""
+    if len(other) != len(parent):
+        what = f"has {len(other)} agents, the run {clip_path(run_dir)} has {len(parent)}"
+    else:
+        k = int(np.nonzero(other != parent)[0][0])
+        what = (f"agent {k + 1} follows agent {other[k] + 1} there, agent {parent[k] + 1} in "
+                f"the run {clip_path(run_dir)}")
+    return (f"--overlay {clip_path(overlay)}: {what}; an overlay must be a run of the same "
+            f"formation (the same agents and neighbours)")

@@ -35,16 +35,16 @@ def good_run(tmp_path_factory) -> Path:
     return out
 
 
-def _journal(run: Path, tail: bytes = b"") -> None:
-    """No trajectory.npz, the run's frames as the recorder journals them, then ``tail``."""
-    cfg = config.load(run / "config.toml")
-    s = Scenario.from_config(cfg)
+def _journal(run: Path, tail: bytes = b"", keep: int | None = None) -> None:
+    """No trajectory.npz, the run's frames (its first ``keep``) as the recorder journals
+    them, then ``tail``."""
     with np.load(run / "trajectory.npz") as z:
         frames = [Frame(k, float(z["t"][k]), z["p"][k], z["v"][k], z["u"][k])
-                  for k in range(len(z["t"]))]
+                  for k in range(len(z["t"]))][:keep]
     (run / "trajectory.npz").unlink()
     (run / "frames.msgpack").write_bytes(
-        b"".join(encode(Frames.join(frames[i:i + 16])) for i in range(0, s.ticks, 16)) + tail)
+        b"".join(encode(Frames.join(frames[i:i + 16])) for i in range(0, len(frames), 16))
+        + tail)
 
 
 def _arrays(run: Path, **changed: np.ndarray) -> None:
@@ -107,7 +107,7 @@ CASES: dict[str, tuple[Callable[[Path], None], str, tuple[str, ...]]] = {
                    "trajectory.npz: parent: expected -1 for the leader and an earlier agent's "
                    "index for every follower, got [-1, 0, 3, 1]", ("plot", "view", "export")),
     "other-agents": (_other_agents, "trajectory.npz: not the trajectory of this run's config "
-                     "(3 agents, config.toml 4)", ("view", "export")),
+                     "(3 agents, config.toml 4)", ("plot", "view", "export")),
     "summary-not-json": (lambda r: (r / "summary.json").write_text('{"collided": tru'),
                          "summary.json: not valid JSON (Expecting value: line 1 column 14",
                          ("plot", "view", "export")),
@@ -119,7 +119,7 @@ CASES: dict[str, tuple[Callable[[Path], None], str, tuple[str, ...]]] = {
                        ("plot", "view", "export")),
     "config-damaged": (lambda r: (r / "config.toml").write_text("run = 3\n"),
                        "config.toml: not a run's config (run: expected a table, got 3)",
-                       ("view", "export")),
+                       ("plot", "view", "export")),
     "journal-garbage": (lambda r: _journal(r, np.random.default_rng(1).bytes(3000)),
                         "frames.msgpack: not a readable frame journal (record 5 is",
                         ("view", "export")),
@@ -198,3 +198,74 @@ def test_a_summary_is_read_as_a_json_object(tmp_path: Path) -> None:
     path.write_text("[" * 100_000)
     with pytest.raises(rundir.RunFileError, match="summary.json: not valid JSON"):
         rundir.read_summary(path)
+
+
+def _failed(run: Path) -> None:
+    """The summary of a run that failed at its tick 50 of 51 (as the processes engine
+    writes it: an agent lost, abort)."""
+    summary = json.loads((run / "summary.json").read_text())
+    summary.update(failure="world failed: AgentLost: agent 1 is gone at tick 50", verdict=
+                   "unknown", collided=None, complete=False, ticks=51, ticks_expected=51)
+    (run / "summary.json").write_text(json.dumps(summary))
+
+
+def _journal_of_30(run: Path) -> None:
+    """A run cut short at tick 30: the journal of its first 30 frames, no trajectory.npz and
+    no summary.json."""
+    _journal(run, keep=30)
+    (run / "summary.json").unlink()
+
+
+FAILED_SAYS = ("not the whole run: 51 of 51 ticks recorded, the run failed (world failed: "
+               "AgentLost: agent 1 is gone at tick 50). ")
+CUT_SAYS = ("not the whole run: 30 of 51 ticks recorded, and no summary.json (the run did not "
+            "end). ")
+HOLDS = {"plot": "Its figures hold", "view": "Its replay holds", "export": "Its messages hold"}
+
+
+@pytest.mark.parametrize("damage, says, command", [
+    *((_failed, FAILED_SAYS, command) for command in HOLDS),
+    *((_journal_of_30, CUT_SAYS, command) for command in ("view", "export"))])  # (plot: npz)
+def test_a_record_that_is_not_the_whole_run_is_said_so(good_run: Path, tmp_path: Path, damage,
+                                                       says: str, command: str) -> None:
+    """A failed run's figures, replay and MCAP file were made without a word that they hold
+    part of the run, and a journal cut short was replayed as if it were the run."""
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    damage(run)
+    holds = HOLDS[command]
+    proc = run_main(_command(command, run, tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    warned = [line for line in proc.stderr.splitlines() if line.startswith("warning:")]
+    assert warned == [f"warning: {run}: {says}{holds} only the ticks recorded"], proc.stderr
+    if command == "export":
+        from mcap.reader import make_reader
+
+        with open(tmp_path / "run.mcap", "rb") as f:
+            bodies = [json.loads(m.data) for _, c, m in make_reader(f).iter_messages()
+                      if c.topic == "/config"]
+        assert bodies[0]["incomplete"] == says[:-2]
+
+
+def test_a_whole_run_is_not_marked(good_run: Path) -> None:
+    assert rundir.load(good_run).incomplete == ""
+    assert rundir.load(good_run, config=False).incomplete == ""
+
+
+def test_an_overlay_of_another_formation_is_refused_by_view_as_by_plot(good_run: Path,
+                                                                       tmp_path: Path) -> None:
+    """swarm view --overlay replayed a run of other neighbours beside the run, colour for
+    colour as if they were the same agents; swarm plot refused it."""
+    other = tmp_path / "other"
+    shutil.copytree(good_run, other)
+    text = (other / "config.toml").read_text()
+    last = text.rindex("parent = 3")
+    (other / "config.toml").write_text(text[:last] + "parent = 2" + text[last + 10:])
+    _arrays(other, parent=np.array([-1, 0, 1, 1]))
+    assert rundir.load(other).config["agents"][3]["parent"] == 2  # a run of its own, whole
+    says = (f"error: --overlay {other}: agent 4 follows agent 2 there, agent 3 in the run "
+            f"{good_run}; an overlay must be a run of the same formation")
+    for args in (["plot", str(good_run), "--overlay", str(other), "--to", str(tmp_path / "f")],
+                 _command("view", good_run, tmp_path) + ["--overlay", str(other)]):
+        assert one_line(run_main(args), 2).startswith(says), args
+    assert not (tmp_path / "f").exists() and not (tmp_path / "run.rrd").exists()

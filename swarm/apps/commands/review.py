@@ -38,13 +38,13 @@ def plot(
     target = to if to is not None else run_dir
     check_plot_target(run_dir, to, [*figure_names(overlay), *([ANIMATION_FILE] if animate
                                                               else [])])
-    from swarm.apps.rundir import RunFileError
+    from swarm.apps.rundir import OverlayError, RunFileError
 
     try:
-        paths = plot_run(run_dir, overlay, target)
+        paths = plot_run(run_dir, overlay, target, say=lambda line: typer.echo(line, err=True))
         if animate:
             paths.append(animate_run(run_dir, target / ANIMATION_FILE))
-    except RunFileError as exc:  # a damaged file: named in the message
+    except (RunFileError, OverlayError) as exc:  # a damaged file, another formation: named
         fail(str(exc))
     except ValueError as exc:  # a run that cannot be drawn, an overlay of another formation
         fail(clip(str(exc), 2 * config_mod.ECHO_MAX))
@@ -125,13 +125,21 @@ def view(
         check_target("--save", save, force, ".rrd")
     else:
         check_view(viewer, flag="--viewer")
-    from swarm.apps.rundir import RunFileError
+    from swarm.apps.rundir import RunFileError, incomplete_warning, overlay_problem
     from swarm.apps.view import load_run, replay
 
     try:  # read and checked before any viewer starts
         runs = [load_run(d) for d in [run_dir] + ([overlay] if overlay else [])]
     except RunFileError as exc:
         fail(str(exc))
+    if overlay:
+        problem = overlay_problem(run_dir, runs[0].arrays["parent"], overlay,
+                                  runs[1].arrays["parent"])
+        if problem:
+            fail(problem)
+    for run in runs:
+        if run.incomplete:
+            typer.echo(incomplete_warning(run, "its replay holds"), err=True)
     sink = start_view(viewer, "--viewer") if save is None else None
     try:
         done = replay(runs[0], runs[1] if overlay else None, save, sink.url if sink else None,
@@ -167,7 +175,7 @@ def export(
     from swarm.apps.rundir import RunFileError
 
     try:
-        counts = export_mcap(run_dir, mcap)
+        counts = export_mcap(run_dir, mcap, say=lambda line: typer.echo(line, err=True))
     except RunFileError as exc:  # a damaged file of the run: named in the message
         fail(str(exc))
     except (OSError, ValueError, ConfigError) as exc:
