@@ -167,7 +167,10 @@ def _flood(proc: subprocess.Popen, out: Path, run_id: str, hub: str,
     with ZenohBus(connect=[hub]) as bus:
         payloads = [(key, p) for key, p, _ in data] + control
         pubs = {key: bus.publisher(key) for key, _ in payloads}
-        big = bus.publisher(f"swarm/{run_id}/agent/3/cmd")
+        # the world's subscriber is matched (a route exists): the first 9 MiB messages after
+        # that are sent on every round, so that a loaded machine's few rounds still carry one
+        big = bus.session.declare_publisher(f"swarm/{run_id}/agent/3/cmd")
+        bigs_matched = 0
         liveliness = bus.session.liveliness()
         tokens: list = []
         # Keep injecting while the run goes on: publications before our session's routes
@@ -176,8 +179,10 @@ def _flood(proc: subprocess.Popen, out: Path, run_id: str, hub: str,
             for key, payload in payloads:
                 pubs[key](payload)
                 sent += 1
-            if rounds % 20 == 0:  # not at every round: 9 MiB each
-                big(b"\x00" * (9 << 20))
+            matched = bigs_matched < 3 and big.matching_status.matching
+            if matched or rounds % 20 == 0:  # not at every round: 9 MiB each
+                big.put(b"\x00" * (9 << 20))
+                bigs_matched += matched
             rounds += 1
             if tokens:  # a ghost's token goes ('delete') ...
                 for tok in tokens:
@@ -188,6 +193,7 @@ def _flood(proc: subprocess.Popen, out: Path, run_id: str, hub: str,
             time.sleep(pause)  # the injection rate (bounded), not synchronization
         for tok in tokens:
             tok.undeclare()
+        big.undeclare()
     return sent
 
 
