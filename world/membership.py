@@ -6,7 +6,8 @@ arrives, and it has LOSS_GRACE seconds to show it. A suspect that did not finish
 ``run.restart = 'on-failure'``, *down*: the world waits for it (lockstep) or applies the policy
 for the time being (realtime) until it asks to rejoin or ``run.rejoin_timeout`` has passed.
 Only then is it *lost*, and ``run.on_agent_loss`` applies (abort, hold its last command, or
-zero). A restarted agent asks to rejoin with a Control 'rejoin' on its command key; the answer
+zero); at once when it goes down once more than ``run.max_restarts`` (the supervisor, which
+counts the same deaths, starts it no more). A restarted agent asks to rejoin with a Control 'rejoin' on its command key; the answer
 is a Resume on its resume key, with the measurements it must see again (lockstep).
 
 :class:`Membership` keeps that state for a :class:`world.world.World`; the world role feeds it
@@ -53,6 +54,8 @@ class Membership:
         self.policy = run["on_agent_loss"]
         self.restart = run["restart"] == "on-failure" and clock is not None
         self.rejoin_timeout = run["rejoin_timeout"]
+        self.max_restarts = run["max_restarts"]
+        self.downs: dict[int, int] = {}  # agent id -> times it went down
         self.suspects: dict[int, float] = {}  # agent id -> wall time its token vanished
         self.down: dict[int, float] = {}  # agent id -> wall time it went down
         self.rejoining: dict[int, int] = {}  # agent id -> first seq of its new incarnation
@@ -180,6 +183,11 @@ class Membership:
         return rec
 
     def _go_down(self, agent_id: int, k: int) -> None:
+        self.downs[agent_id] = self.downs.get(agent_id, 0) + 1
+        if self.downs[agent_id] > self.max_restarts:  # the supervisor restarts it no more
+            self._lose(agent_id, k, f"its run.max_restarts = {self.max_restarts} restarts are "
+                                    f"used")
+            return
         self.rejoining.pop(agent_id, None)
         self.down[agent_id] = self.clock()
         interim = "wait"

@@ -189,19 +189,21 @@ def test_realtime_restart_rejoins_and_commands_again(tmp_path: Path) -> None:
 
 
 def test_restarts_used_up_then_the_policy(tmp_path: Path) -> None:
-    """max_restarts = 0: nothing restarts it; the world waits run.rejoin_timeout for it (in
-    lockstep), then applies run.on_agent_loss."""
+    """max_restarts = 0: nothing restarts it, and the world, which counts its deaths as the
+    supervisor does, applies run.on_agent_loss at once: it used to wait run.rejoin_timeout
+    for it (lockstep stood still that long, 20 s here)."""
     out = tmp_path / "spent"
     code, err = _run_and_kill(out, "zero", "lockstep", 3, *RESTART, "run.max_restarts=0",
-                              "run.rejoin_timeout=1.0")
+                              "run.rejoin_timeout=20")
     assert code == 0, err
     assert "restarts used" in err
     s = json.loads((out / "summary.json").read_text())
     assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
     ev = s["agent_events"]
-    assert (ev["down"], ev["rejoined"], ev["lost"], ev["restarts"]) == (1, 0, 1, 0), ev
+    assert (ev["down"], ev["rejoined"], ev["lost"], ev["restarts"]) == (0, 0, 1, 0), ev
     lost = next(e for e in ev["events"] if e["event"] == "agent_lost")
-    assert "rejoin_timeout" in lost["why"] and lost["policy"] == "zero"
+    assert lost["why"] == "its run.max_restarts = 0 restarts are used", lost
+    assert lost["policy"] == "zero"
     u3 = np.load(out / "trajectory.npz")["u"][lost["tick"] + 1:, 2]
     assert np.all(u3 == 0.0)
 

@@ -113,6 +113,37 @@ def test_not_back_in_time_is_lost_and_refused() -> None:
     assert "declared lost" in answer.refused
 
 
+def _down(role: WorldRole, clock: Clock, agent: int = 3) -> None:
+    role.presence(keys.alive(RUN, "agent", agent), "delete")
+    clock.now += LOSS_GRACE + 0.01
+    role.check_suspects()
+
+
+@pytest.mark.parametrize("policy", ["zero", "hold"])
+def test_once_its_restarts_are_used_it_is_lost_without_waiting(policy: str) -> None:
+    """The world waited run.rejoin_timeout for an agent the supervisor would not start
+    again: lockstep stood still that long before the policy applied."""
+    role, clock, errors, resume = _world("run.max_restarts=1", f"run.on_agent_loss={policy}")
+    _run_to(role, 5)
+    _down(role, clock)
+    assert 3 in role.members.down  # its one restart: the world waits for it
+    _rejoin(role)
+    assert _answers(resume)[0].refused == ""
+    _feed(role, 3, [5])
+    role.progress()
+    _down(role, clock)
+    assert 3 not in role.members.down and role.world.commands[2].lost
+    lost = role.members.events[-1]
+    assert lost["event"] == "agent_lost" and lost["policy"] == policy
+    assert lost["why"] == "its run.max_restarts = 1 restarts are used"
+
+
+def test_without_any_restart_left_abort_is_at_once() -> None:
+    role, clock, _, _ = _world("run.max_restarts=0", "run.on_agent_loss=abort")
+    with pytest.raises(AgentLost, match="max_restarts = 0"):
+        _down(role, clock)
+
+
 def test_abort_after_the_timeout() -> None:
     role, clock, _, _ = _world("run.on_agent_loss=abort")
     with pytest.raises(AgentLost, match="rejoin_timeout"):
