@@ -29,10 +29,11 @@ import sys
 import threading
 from typing import Any
 
-#: What the fork server imports before it forks the first child.
+#: What the fork server imports before it forks the first child: what every role needs, and
+#: the agents' modules. The world, monitor and recorder (one process each) import their own
+#: after the fork; in the server they would be in every agent's memory too (0.4 MB each).
 PRELOAD = ["numpy", "zenoh", "swarm.engines.processes.child", "swarm.runtime.process",
-           "agents.process", "world.process", "swarm.roles.monitor.process",
-           "swarm.roles.recorder.process"]
+           "agents.process"]
 
 
 class _Server:
