@@ -325,8 +325,13 @@ class AgentRole:
         it sends while down are gone, so from now on its input is used when it comes, never
         waited for (the communicated law falls back on u*_{i-1} until the first one). A parent
         that sent its last input and left is not dead: presence and data travel apart, so it
-        has LOSS_GRACE seconds for that input to show, as an agent has with the world."""
-        if key == self.parent_alive_key and what == "delete" and self.agent.peer is not None:
+        has LOSS_GRACE seconds for that input to show, as an agent has with the world; a token
+        back within them clears it."""
+        if key != self.parent_alive_key or self.agent.peer is None:
+            return
+        if what == "put":  # back within the grace: a route closed, the parent did not leave
+            self._parent_gone_at = None
+        elif what == "delete":
             self._parent_gone_at = self.clock()
             self._check_parent()
 

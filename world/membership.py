@@ -2,7 +2,8 @@
 
 An agent whose liveliness token vanishes is first a *suspect*: presence and data travel apart,
 so an agent that sent its last command and left can be seen leaving before that command
-arrives, and it has LOSS_GRACE seconds to show it. A suspect that did not finish is then, with
+arrives, and it has LOSS_GRACE seconds to show it; a token that comes back within them (a
+route that closed while another stayed up) clears the suspicion. A suspect that did not finish is then, with
 ``run.restart = 'on-failure'``, *down*: the world waits for it (lockstep) or applies the policy
 for the time being (realtime) until it asks to rejoin or ``run.rejoin_timeout`` has passed.
 Only then is it *lost*, and ``run.on_agent_loss`` applies (abort, hold its last command, or
@@ -87,6 +88,9 @@ class Membership:
                 name = "/".join(key.split("/")[-2:])[:80]
                 self.on_wire_error(WireError("wrong_sender", f"a liveliness token {name}: no "
                                                              f"agent of this run"))
+            return
+        if what == "put":  # back within the grace: it was a route, not the agent, that went
+            self.suspects.pop(agent_id, None)  # (a transport Zenoh closed, another still up)
             return
         if what != "delete" or k >= self.s.ticks or agent_id in self.down \
                 or self.world.commands[agent_id - 1].lost:

@@ -72,3 +72,16 @@ def test_a_parent_gone_without_its_last_input_died_after_the_grace() -> None:
     clock.now += 10 * LOSS_GRACE
     other.progress()
     assert other.agent.peer is not None and not other.agent.peer.eager
+
+
+def test_a_parent_token_back_within_the_grace_is_no_death() -> None:
+    """A route of the parent's token closed and another stayed up: the token vanished and came
+    back; its inputs are still waited for (eager would change what the law computes)."""
+    clock = Clock()
+    role, s = _role(clock)
+    role.presence(keys.alive(RUN, "agent", 2), "delete")
+    clock.now += LOSS_GRACE / 2
+    role.presence(keys.alive(RUN, "agent", 2), "put")
+    clock.now += 10 * LOSS_GRACE
+    role.progress()
+    assert role.agent.peer is not None and not role.agent.peer.eager

@@ -144,6 +144,24 @@ def test_without_any_restart_left_abort_is_at_once() -> None:
         _down(role, clock)
 
 
+def test_a_token_back_within_the_grace_is_no_loss() -> None:
+    """Zenoh closing one route of an agent's token (a udp/ transport under loss) while another
+    stays up: the token vanishes and comes back; the agent never left."""
+    role, clock, errors, _ = _world("run.restart=never", "run.on_agent_loss=abort")
+    _run_to(role, 5)
+    role.presence(keys.alive(RUN, "agent", 3), "delete")
+    clock.now += LOSS_GRACE / 2
+    role.presence(keys.alive(RUN, "agent", 3), "put")
+    clock.now += LOSS_GRACE
+    role.check_suspects()  # (it raised AgentLost)
+    assert not role.members.suspects and not role.world.commands[2].lost
+    _run_to(role, 8)
+    role.presence(keys.alive(RUN, "agent", 3), "delete")  # gone for good this time
+    clock.now += LOSS_GRACE + 0.01
+    with pytest.raises(AgentLost):
+        role.check_suspects()
+
+
 def test_abort_after_the_timeout() -> None:
     role, clock, _, _ = _world("run.on_agent_loss=abort")
     with pytest.raises(AgentLost, match="rejoin_timeout"):
