@@ -26,6 +26,7 @@ from swarm.bus import Bus, Inbox
 from swarm import strict_json
 from swarm.lifetime import signal_on_parent_death
 from swarm.errors import RunFailure
+from swarm.text import clip
 from swarm.wire.bodies import check_start, start_body
 from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Control, Report, WireError
@@ -314,24 +315,24 @@ class Node:
         began = time.monotonic()
         deadline = began + timeout
         next_probe = 0.0
+        next_said = began + WIRING_SAID
         while True:
             now = time.monotonic()
             if now > deadline and _SUPERVISOR is None:
-                if expect - heard:
-                    why = f"never heard a probe on {sorted(expect - heard)}"
-                elif alive - seen:
-                    why = f"never saw {sorted(alive - seen)}"
-                elif not self.bus.links_up():
-                    why = "its udp/ links to its data peers never came up"
-                else:
-                    why = f"heard every key, but no start came and no probe for {timeout:g} s"
+                why = (self._wiring_gap(expect - heard, alive - seen) or
+                       f"heard every key, but no start came and no probe for {timeout:g} s")
                 raise TimeoutError(f"not wired after {now - began:.0f} s; {why}")
             if now >= next_probe:
                 for put in publish.values():
                     put(probe)
-                if heard >= expect and seen >= alive and self.bus.links_up():
-                    for node in (self, *members):
+                gap = self._wiring_gap(expect - heard, alive - seen)
+                for node in (self, *members):
+                    if not gap:
                         node.report("wired")
+                    elif now >= next_said:  # what the supervisor names if the wiring fails
+                        node.report("wiring", {"waits_for": gap})
+                if gap and now >= next_said:
+                    next_said = now + WIRING_SAID
                 next_probe = now + probe_period(now - began, self.agents)
             item = data.get(timeout=PROBE_PERIOD / 2)
             # What arrived, for at most a probe period: messages that come faster than this
@@ -361,6 +362,27 @@ class Node:
                     for node in members:
                         node.accept_start(self.start_info)
                     return early
+
+
+    def _wiring_gap(self, unheard: set[str], unseen: set[str]) -> str:
+        """What the wiring still waits for ('' once nothing): the keys it heard no probe on,
+        the liveliness tokens it never saw, its udp/ links; keys without the run's prefix."""
+        prefix = keys.control(self.run_id).rsplit("/", 1)[0] + "/"
+
+        def shown(names: set[str]) -> str:
+            return clip(", ".join(sorted(k.removeprefix(prefix) for k in names)), 160)
+        if unheard:
+            return f"never heard a probe on {shown(unheard)}"
+        if unseen:
+            return f"never saw {shown(unseen)}"
+        if not self.bus.links_up():
+            return "its udp/ links to its data peers never came up"
+        return ""
+
+
+#: Seconds of wiring after which, and between which, a process not yet wired reports what it
+#: waits for (the supervisor names it if the wiring fails).
+WIRING_SAID = 5.0
 
 
 def is_probe(payload: bytes) -> bool:

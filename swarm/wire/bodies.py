@@ -270,6 +270,8 @@ def report_body(rep: Report) -> dict:
         return body
     if what == "event":
         return check_event(parse(rep.info, "event"))
+    if what == "wiring":  # not wired yet: what it waits for
+        return _exactly(parse(rep.info, "wiring"), "wiring", {"waits_for": "str"})
     if what == "rejoined":
         return _exactly(parse(rep.info, "rejoined"), "rejoined",
                         {"first_seq": "int", "world_tick": "int",

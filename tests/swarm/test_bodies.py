@@ -84,6 +84,8 @@ def test_the_other_reports_the_processes_send() -> None:
         assert report_body(_rep("event", rec)) == rec
     rejoined = {"first_seq": 12, "world_tick": 12, "measurements_resent": 3}
     assert report_body(_rep("rejoined", rejoined, "agent", 2)) == rejoined
+    wiring = {"waits_for": "never saw alive/agent/3"}
+    assert report_body(_rep("wiring", wiring, "monitor", 0)) == wiring
 
 
 def test_what_the_node_and_the_world_send_really_passes() -> None:
@@ -159,6 +161,12 @@ def test_a_bad_world_report_is_malformed(what: str, info: object) -> None:
     {"first_seq": 1.0, "world_tick": 2, "measurements_resent": 3}])
 def test_a_bad_rejoined_is_malformed(info: object) -> None:
     assert _kind(report_body, _rep("rejoined", info, "agent", 2)) == "malformed"
+
+
+@pytest.mark.parametrize("info", ["{not json", "[]", {}, {"waits_for": 3},
+                                  {"waits_for": "x", "more": 1}], ids=lambda x: str(x)[:40])
+def test_a_bad_wiring_report_is_malformed(info: object) -> None:
+    assert _kind(report_body, _rep("wiring", info, "agent", 2)) == "malformed"
 
 
 def test_a_kind_its_role_never_sends_or_another_process_s_error_is_a_wrong_sender() -> None:

@@ -23,7 +23,7 @@ from swarm.engines.processes.children import Child, Events
 from swarm.runtime import node as node_mod
 from swarm.runtime.node import Node, WireErrors, config_digest
 from swarm.wire import keys
-from swarm.wire.codec import encode
+from swarm.wire.codec import decode, encode
 from swarm.wire.messages import Control, Report
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -181,6 +181,23 @@ def test_a_slow_start_sends_few_probes_and_a_quick_one_is_not_delayed(clock) -> 
     assert all(gap <= max(node_mod.PROBE_PERIOD, t / 20) + 0.05 for t, gap in zip(probes, gaps))
 
 
+def test_a_node_not_wired_says_what_it_waits_for(clock) -> None:
+    """From WIRING_SAID s of wiring on, every WIRING_SAID s, a 'wiring' report names what is
+    missing (here a key no one probes), so that a failed wiring can say why."""
+    from swarm.wire.bodies import report_body
+
+    node, cfg, sup = _node()
+    reports = sup.inbox([keys.report(RUN, "*", "*")])
+    node.ctl = _Ctl(clock, _start(cfg), start_at=clock.now + 12.0)
+    node.wire(_Quiet(clock), {}, {keys.cmd(RUN, 3)}, timeout=60.0)
+    said = []
+    while (item := reports.get_nowait()) is not None:
+        rep = decode(item[1], Report)
+        assert rep.what == "wiring", rep  # never 'wired': it never heard agent 3's key
+        said.append(report_body(rep)["waits_for"])
+    assert said == ["never heard a probe on agent/3/cmd"] * 2, said  # at 5 and 10 s
+
+
 def test_a_large_swarm_probes_no_faster_than_its_readers_read() -> None:
     """1,000 agents at PROBE_PERIOD would be 50,000 probes a second for the world: each
     probes at most every n / PROBE_RATE s; a small run keeps PROBE_PERIOD."""
@@ -269,6 +286,26 @@ def test_the_processes_not_wired_are_named_in_one_line(clock, tmp_path: Path) ->
         _run_wire(children, reports, tmp_path)
     assert str(failed.value).endswith("): world, agents 3-5,7,100-1000"), str(failed.value)
     assert lifecycle.names([Child("agent", 9, None)]) == "agent 9"
+
+
+def test_a_failed_wiring_names_what_the_first_three_waited_for(clock, tmp_path: Path) -> None:
+    children = _children()
+    waits = {("monitor", 0): "never saw alive/agent/3", ("agent", 2): "never heard a probe "
+             "on agent/1/peer", ("agent", 3): "its udp/ links to its data peers never came up",
+             ("agent", 4): "never saw alive/agent/9"}
+
+    def script(now: float) -> list:
+        return [(keys.report(RUN, c.role, c.ident),
+                 encode(Report(c.role, c.ident, "wiring", json.dumps({"waits_for": w}))))
+                for c in children for (role, ident), w in waits.items()
+                if (c.role, c.ident) == (role, ident)]
+    reports = _Reports(clock, script)
+    with pytest.raises(lifecycle.Failure) as failed:
+        _run_wire(children, reports, tmp_path)
+    assert str(failed.value).endswith(
+        "): world, monitor, recorder, agents 1-4; agent 2 never heard a probe on agent/1/peer; "
+        "agent 3 its udp/ links to its data peers never came up; agent 4 never saw "
+        "alive/agent/9"), str(failed.value)
 
 
 def test_agents_started_by_hand_that_never_came_are_named_first(clock, tmp_path: Path) -> None:

@@ -43,6 +43,7 @@ class Child:
     lost_at: float = 0.0
     silent_since: float | None = None  # exited with code 0 and no done report yet (when)
     restarts: int = 0
+    waits_for: str = ""  # not wired yet: what it said it waits for (its 'wiring' report)
     mark: user_law.Mark | None = None  # an agent with a user's law: where its law is
     law: str = ""  # that law (controller.law)
 
@@ -257,6 +258,8 @@ def _take(children: list[Child], events: Events, key: str, payload: bytes | str)
         if not c.wired:  # (a process repeats its report until the start)
             events("wired", role=c.role, id=c.ident)
         c.wired = True
+    elif rep.what == "wiring":
+        c.waits_for = body["waits_for"][:200]
     elif rep.what == "rejoined":
         events("rejoined", role=c.role, id=c.ident, pid=c.pid, **body)
     elif rep.what == "event":  # the world's record, live (sim time in it)

@@ -57,14 +57,16 @@ def wire(children: list[Child], reports: Any, ctl: Any, events: Events,
 
 def _unwired(children: list[Child]) -> str:
     """The children not wired, named; those started by hand first when the others spawned
-    here wait with them (the world waits for every agent: it is not what is missing)."""
+    here wait with them (the world waits for every agent: it is not what is missing); then
+    what the first few said they wait for (their 'wiring' reports)."""
     late = [c for c in children if not c.wired]
     by_hand = [c for c in late if c.proc is None]
     spawned = [c for c in late if c.proc is not None]
+    said = "".join(f"; {c.name} {c.waits_for}" for c in [c for c in late if c.waits_for][:3])
     if not (by_hand and spawned):
-        return names(late)
+        return names(late) + said
     return (f"{names(by_hand)}, to be started by hand (--external), never joined; "
-            f"{names(spawned)} waited for them")
+            f"{names(spawned)} waited for them{said}")
 
 
 def names(children: list[Child]) -> str:
