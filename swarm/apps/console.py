@@ -53,6 +53,12 @@ def lay_out(fields: list[str], width: int, sep: str = "  |  ") -> list[str]:
     return lines
 
 
+def _metres(v: float) -> str:
+    """A distance of the final lines: 3 decimals, and 3 significant figures where those would
+    read 0.000 (a gap of 2e-05 m is no collision, and -1e-06 m is one)."""
+    return f"{v:.3f}" if abs(v) >= 0.0005 or v == 0 else f"{v:.3g}"
+
+
 def summary_lines(s: dict, width: int) -> list[str]:
     """The final lines of a run, laid out for a terminal ``width`` wide: the verdict on the
     edges (a collision is some d_i <= 0) and, apart, the pairs of agents that are not
@@ -64,7 +70,8 @@ def summary_lines(s: dict, width: int) -> list[str]:
                   f"ticks recorded (no verdict)")
         return lay_out([failed], width)
     ordered = sorted(s["min_d"].items(), key=lambda kv: kv[1])
-    mins = ", ".join(f"d{k} {v:.3f}" for k, v in (ordered if len(ordered) <= 6 else ordered[:3]))
+    mins = ", ".join(f"d{k} {_metres(v)}" for k, v in (ordered if len(ordered) <= 6
+                                                     else ordered[:3]))
     if len(ordered) > 6:
         mins += f" (smallest 3 of {len(ordered)})"
     hit = s.get("collided_edges", [])
@@ -91,9 +98,9 @@ def summary_lines(s: dict, width: int) -> list[str]:
         shown = ", ".join(f"{a}-{b}" for a, b in pairs["pairs"][:3])
         more = ", ..." if pairs["count"] > 3 else ""
         fields.append(f"{pairs['count']} non-neighbour pair{'s' * (pairs['count'] > 1)} "
-                      f"inside r ({shown}{more}; closest {pairs['min_distance']:.3f} m)")
+                      f"inside r ({shown}{more}; closest {_metres(pairs['min_distance'])} m)")
     elif s.get("min_pair_distance") is not None:
-        fields.append(f"min pair distance {s['min_pair_distance']:.3f} m")
+        fields.append(f"min pair distance {_metres(s['min_pair_distance'])} m")
     if "final_tracking_error" in s:
         fields.append(f"final tracking error {s['final_tracking_error']:.2e} m")
     speed = s.get("ticks_per_second")

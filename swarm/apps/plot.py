@@ -88,8 +88,6 @@ def load_run(run_dir: Path | RunDir) -> Run:
     run_dir = loaded.path
     arrays = dict(loaded.arrays)
     t = arrays["t"].astype(float)
-    if t.size == 0:
-        raise ValueError(f"{run_dir}: the run recorded no tick; there is nothing to draw")
     parent = arrays["parent"]
     for key in ("p", "v", "d", "p_star"):
         # A run whose numbers grew past any physical scale (a law's 1e308) is not drawn there:

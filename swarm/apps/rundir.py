@@ -197,6 +197,9 @@ def load(run_dir: Path, config: bool = True) -> RunDir:
                     else f"parent {clip(str(got))}, config.toml's agents {clip(str(want))}")
             raise RunFileError(f"{clip_path(npz)}: not the trajectory of this run's config "
                                f"({what})")
+    if len(arrays["t"]) == 0:
+        raise RunFileError(f"{clip_path(run_dir)}: the run recorded no tick; there is nothing "
+                           f"to draw, replay or export")
     summary = read_summary(run_dir / SUMMARY) if (run_dir / SUMMARY).is_file() else {}
     return RunDir(run_dir, cfg, arrays, summary, incomplete(arrays, summary, cfg))
 
@@ -209,6 +212,10 @@ def incomplete(arrays: dict[str, np.ndarray], summary: dict[str, Any], cfg: dict
     many of its ticks it holds."""
     rows = len(arrays["t"])
     whole = INCOMPLETE
+    recorded = summary.get("ticks")
+    if isinstance(recorded, int) and rows < recorded:  # cut since the run wrote its summary
+        return (f"{whole}: {rows} of the {recorded} ticks the run recorded are here (its "
+                f"trajectory or journal was cut since)")
     if summary:
         if not summary.get("failure") and summary.get("complete", True) is not False:
             return ""

@@ -49,6 +49,15 @@ def test_final_lines_count_edge_collisions_apart_from_pairs() -> None:
     assert "non-neighbour" not in text and "min pair distance 0.047 m" in text
 
 
+def test_a_gap_too_small_for_three_decimals_is_not_printed_as_zero() -> None:
+    """2.36e-05 m read 'min d4 0.000' under 'no collision', and a gap of -1e-06 '-0.000'."""
+    s = {**SUMMARY, "min_d": {"2": 0.005, "3": 0.009, "4": 2.36e-05}}
+    assert "min d4 2.36e-05, d2 0.005, d3 0.009" in "\n".join(console.summary_lines(s, 120))
+    s = {**SUMMARY, "verdict": "collided", "collided": True, "collided_edges": ["4"],
+         "min_d": {"2": 0.005, "3": 0.0, "4": -1e-06}}
+    assert "min d4 -1e-06, d3 0.000, d2 0.005" in "\n".join(console.summary_lines(s, 120))
+
+
 def test_an_interrupted_run_says_where_and_how_fast() -> None:
     s = {**SUMMARY, "ticks": 8852, "interrupted": True, "ticks_per_second": 1023.0}
     assert "interrupted at tick 8852 of 20001, 1023 ticks/s" in console.summary_lines(s, 80)[-1]

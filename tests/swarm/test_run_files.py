@@ -220,12 +220,16 @@ FAILED_SAYS = ("not the whole run: 51 of 51 ticks recorded, the run failed (worl
                "AgentLost: agent 1 is gone at tick 50). ")
 CUT_SAYS = ("not the whole run: 30 of 51 ticks recorded, and no summary.json (the run did not "
             "end). ")
+CUT_SINCE_SAYS = ("not the whole run: 30 of the 51 ticks the run recorded are here (its "
+                  "trajectory or journal was cut since). ")
 HOLDS = {"plot": "Its figures hold", "view": "Its replay holds", "export": "Its messages hold"}
 
 
 @pytest.mark.parametrize("damage, says, command", [
     *((_failed, FAILED_SAYS, command) for command in HOLDS),
-    *((_journal_of_30, CUT_SAYS, command) for command in ("view", "export"))])  # (plot: npz)
+    *((_journal_of_30, CUT_SAYS, command) for command in ("view", "export")),  # (plot: npz)
+    *((lambda r: _journal(r, keep=30), CUT_SINCE_SAYS, command) for command in ("view",
+                                                                                "export"))])
 def test_a_record_that_is_not_the_whole_run_is_said_so(good_run: Path, tmp_path: Path, damage,
                                                        says: str, command: str) -> None:
     """A failed run's figures, replay and MCAP file were made without a word that they hold
@@ -269,3 +273,15 @@ def test_an_overlay_of_another_formation_is_refused_by_view_as_by_plot(good_run:
                  _command("view", good_run, tmp_path) + ["--overlay", str(other)]):
         assert one_line(run_main(args), 2).startswith(says), args
     assert not (tmp_path / "f").exists() and not (tmp_path / "run.rrd").exists()
+
+
+@pytest.mark.parametrize("command", ["view", "export"])
+def test_a_record_without_ticks_is_one_error_line(good_run: Path, tmp_path: Path,
+                                                  command: str) -> None:
+    """A journal cut before its first frame gave '0 samples of 0 ticks', exit 0."""
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    _journal(run, keep=0)
+    line = one_line(run_main(_command(command, run, tmp_path)), 2)
+    assert line == (f"error: {run}: the run recorded no tick; there is nothing to draw, "
+                    f"replay or export"), line
