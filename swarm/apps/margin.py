@@ -266,13 +266,15 @@ def execute(m: Margin, out: Path, jobs: int | None = None,
 def _todo(m: Margin, out: Path, runs: list[tuple[Search, float, int]]
           ) -> list[tuple[str, str, str]]:
     """The runs not already done, as swarm.apps.sweep's work items."""
-    from swarm.apps.results import done
+    from swarm.apps.results import check_same, done
 
     todo = []
     for s, x, seed in runs:
         d = run_dir(out, s, x, seed)
-        if not done(d):
-            cfg = resolve(m, s.controller, s.dropout, s.axis, x, seed)
+        cfg = resolve(m, s.controller, s.dropout, s.axis, x, seed)
+        if done(d):
+            check_same(d, cfg)  # (StaleRun: a run of an edited base is not this one)
+        else:
             todo.append((config_mod.dumps(cfg), str(d), "inprocess"))
     return todo
 

@@ -59,6 +59,54 @@ def write_results(sweep: Sweep, out: Path) -> Path:
     return path
 
 
+class StaleRun(RunFileError):
+    """A run done in a sweep's or margin search's folder from another config than the one
+    its point resolves to now (the base config, or a file it names, was edited since)."""
+
+
+def check_same(d: Path, cfg: dict) -> None:
+    """Raise StaleRun unless the run done in folder ``d`` ran ``cfg``: run folders are named
+    by their point and seed alone, so a run of an edited base would be taken for this one's
+    (a barrier switched off in the base still read 'safe' from the runs already there)."""
+    import tomllib
+
+    from swarm import config as config_mod
+
+    ours = tomllib.loads(config_mod.dumps(cfg))
+    try:
+        theirs = tomllib.loads((d / "config.toml").read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        theirs = None
+    if theirs == ours:
+        return
+    key = "config.toml" if not isinstance(theirs, dict) else _first_difference(theirs, ours)
+    raise StaleRun(f"{config_mod.clip_path(d)}: not a run of this file as it resolves now "
+                   f"({key}): the base config, or a file it names, changed since the run; "
+                   f"choose another --out")
+
+
+def _first_difference(a: Any, b: Any, path: str = "") -> str:
+    """The first key whose values differ, with both ('controller.barrier: 'none' there,
+    'divergent_flow' now')."""
+    from swarm import config as config_mod
+
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b)):
+            if a.get(k, _GONE) != b.get(k, _GONE):
+                return _first_difference(a.get(k, _GONE), b.get(k, _GONE), f"{path}.{k}"
+                                         if path else k)
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        for i, (x, y) in enumerate(zip(a, b)):
+            if x != y:
+                return _first_difference(x, y, f"{path}[{i}]")
+    def shown(v: Any) -> str:
+        return "unset" if v is _GONE else config_mod.clip(repr(v), 60)
+    return f"{path}: {shown(a)} there, {shown(b)} now"
+
+
+_GONE = object()
+
+
 def done(d: Path) -> bool:
     """Whether the run in folder ``d`` is done: its marker and a summary.json that reads (a
     damaged one makes it a run to do again)."""

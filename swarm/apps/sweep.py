@@ -41,7 +41,7 @@ import numpy as np
 
 from swarm import config as config_mod
 from swarm.apps import signals
-from swarm.apps.results import done, write_results
+from swarm.apps.results import check_same, done, write_results
 from swarm.config import ConfigError
 from swarm import files
 from swarm.errors import RunFailure
@@ -487,9 +487,11 @@ def pending(sweep: Sweep, out: Path, engine: str) -> list[tuple[str, str, str]]:
     todo = []
     for run in sweep.runs:
         d = out / "runs" / run.dirname
+        cfg = resolve(sweep, run)
         if done(d):
+            check_same(d, cfg)  # (StaleRun: refused before any run starts)
             continue
-        todo.append((config_mod.dumps(resolve(sweep, run)), str(d), engine))
+        todo.append((config_mod.dumps(cfg), str(d), engine))
     return todo
 
 

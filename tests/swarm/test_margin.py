@@ -172,3 +172,27 @@ def test_searches_of_some_controllers_merge_into_one_table(tmp_path):
         margin.load(path, ["nope"])
     with pytest.raises(ConfigError, match="--axis"):
         margin.load(path, None, ["up"])
+
+
+def test_a_resume_after_the_base_config_changed_is_refused(tmp_path):
+    """As for a sweep: the runs of a margin search are named by controller, latency and
+    seed, so those of an edited base were read as this one's."""
+    from cli_checks import run_main
+
+    base = tmp_path / "base.toml"
+    paper = Path(PAPER).read_text()
+    base.write_text(paper)
+    path = tmp_path / "m.toml"
+    path.write_text('base = "base.toml"\nseeds = 1\nduration = 0.05\ntolerance = 0.05\n'
+                    'max_latency = 0.1\naxes = ["sense"]\n[controllers]\na = {}\n')
+    out = tmp_path / "out"
+    first = run_main(["margin", str(path), "--out", str(out), "--jobs", "1"])
+    assert first.returncode == 0, first.stderr
+    table = (out / "margin.md").read_text()
+    base.write_text(paper.replace("\nr = 0.3", "\nr = 0.2"))
+    again = run_main(["margin", str(path), "--out", str(out), "--jobs", "1"])
+    assert again.returncode == 2 and "Traceback" not in again.stderr, again.stderr
+    line = again.stderr.strip().splitlines()[-1]  # (after the round's progress line)
+    assert line.startswith("error: ") and "not a run of this file as it resolves now "\
+        "(controller.r: 0.3 there, 0.2 now)" in line, line
+    assert (out / "margin.md").read_text() == table

@@ -839,3 +839,30 @@ def test_a_run_whose_summary_is_not_what_swarm_writes_is_run_again(tmp_path, dam
     assert "1 runs done now, 1 already done" in again.stdout, again.stdout
     assert json.loads((d / "summary.json").read_text())["min_d"] == summary["min_d"]
     assert len(read_rows(out)) == 2
+
+
+def test_a_resume_after_the_base_config_changed_is_refused(tmp_path) -> None:
+    """Run folders are named by point and seed: after the barrier was switched off in the
+    base, a resume read 'safe' from the runs already there, where a fresh --out collided."""
+    from cli_checks import one_line
+
+    base = tmp_path / "base.toml"
+    base.write_text(PAPER.read_text())
+    sweep_file = write(tmp_path, 'base = "base.toml"\nduration = 0.02\n[grid]\n'
+                       '"links.sense.latency" = [0.0, 0.01]\n', base=False)
+    out = tmp_path / "out"
+    first = cli("sweep", sweep_file, "--out", out, "--engine", "inprocess", "--no-report")
+    assert first.returncode == 0, first.stderr
+    rows = (out / "results.csv").read_text()
+    base.write_text(PAPER.read_text().replace('barrier = "divergent_flow"', 'barrier = "none"'))
+    assert 'barrier = "none"' in base.read_text()
+    [d, _] = run_dirs(out)
+    line = one_line(cli("sweep", sweep_file, "--out", out, "--engine", "inprocess",
+                        "--no-report"), 2)
+    assert line == (f"error: {d}: not a run of this file as it resolves now "
+                    f"(controller.barrier: 'divergent_flow' there, 'none' now): the base "
+                    f"config, or a file it names, changed since the run; choose another --out")
+    assert (out / "results.csv").read_text() == rows  # nothing recorded is lost
+    base.write_text(PAPER.read_text())  # as it was: the runs there are this file's again
+    again = cli("sweep", sweep_file, "--out", out, "--engine", "inprocess", "--no-report")
+    assert again.returncode == 0 and "0 runs done now, 2 already done" in again.stdout

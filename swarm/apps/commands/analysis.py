@@ -137,6 +137,7 @@ def _execute_sweep(sw, out: Path, jobs: Optional[int], engine: SweepEngine, keep
     """The sweep's runs, here (``client`` None) or on a cluster, and its report: the number
     of runs that failed (exit 4 if the sweep itself cannot go on)."""
     from swarm.apps import sweep as sweep_mod
+    from swarm.apps.results import StaleRun
 
     cluster_errors: tuple = ()
     if client is not None:
@@ -156,6 +157,8 @@ def _execute_sweep(sw, out: Path, jobs: Optional[int], engine: SweepEngine, keep
             from swarm.apps.report import report as write_report
 
             typer.echo(f"report: {write_report(out, say=typer.echo)}")
+    except StaleRun as exc:  # a run done there from an edited base: refused, kept
+        fail(str(exc))
     except OSError as exc:
         fail(cannot_finish(out, exc, "the sweep"), 4)
     except cluster_errors as exc:
