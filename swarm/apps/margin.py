@@ -187,6 +187,12 @@ def load(path: str | Path, only: list[str] | None = None,
     fixed = doc.get("set", {})
     if not isinstance(fixed, dict):
         raise ConfigError("set", "expected a table of dotted key = value")
+    for where, table in [("set", fixed), *((f"controllers.{config_mod.clip(name)}", t)
+                                          for name, t in controllers.items())]:
+        for key in table:
+            if key in SEARCH_SETS:  # resolve() would overwrite it without a word
+                raise ConfigError(f"{where}.{config_mod.clip(key)}", f"the search sets it "
+                                  f"itself: give it as the margin file's {SEARCH_SETS[key]}")
     m = Margin(path=path, name=str(doc.get("name", path.stem)), base=base, seeds=seeds,
                duration=_number(doc, "duration"), tolerance=_number(doc, "tolerance"),
                max_latency=_number(doc, "max_latency"), axes=axes,
@@ -198,6 +204,13 @@ def load(path: str | Path, only: list[str] | None = None,
         except ConfigError as exc:
             raise ConfigError(f"controllers.{name}", str(exc)) from None
     return m
+
+
+#: The keys every run of a search gets from the margin file's own keys (resolve), never from
+#: [set] or a controller's table.
+SEARCH_SETS = {"run.duration": "duration", "links.sense.dropout": "dropout",
+               "links.sense.latency": "axes (the latency searched)",
+               "links.command.latency": "axes (the latency searched)"}
 
 
 def resolve(m: Margin, controller: str, dropout: float, axis: str, latency: float,

@@ -78,6 +78,15 @@ def test_shipped_file_loads():
     ('[controllers]\n"a+b" = {}\n"a-b" = {}\n', "controllers.a-b: expected a name that differs "
                                                 "from 'a+b' in its letters and digits"),
     ('[controllers]\n"+" = {}\n', "controllers.+: expected a name with 1 to 64 letters"),
+    # keys the search sets itself were overwritten without a word
+    ('[set]\n"links.sense.dropout" = 0.5\n[controllers]\na = {}\n',
+     "set.links.sense.dropout: the search sets it itself: give it as the margin file's "
+     "dropout"),
+    ('[set]\n"links.command.latency" = 0.03\n[controllers]\na = {}\n',
+     "set.links.command.latency: the search sets it itself: give it as the margin file's axes"),
+    ('[controllers]\na = { "run.duration" = 0.5 }\n',
+     "controllers.a.run.duration: the search sets it itself: give it as the margin file's "
+     "duration"),
 ])
 def test_mistakes_name_their_key(tmp_path, body, where):
     path = tmp_path / "m.toml"
