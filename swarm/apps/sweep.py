@@ -264,7 +264,8 @@ def check_engine(sweep: Sweep, engine: str) -> None:
 
 
 def _random_start(doc: dict, spec: dict, seed: int) -> None:
-    """Move every follower's start at random, redrawing until every d_i(0) >= min_gap."""
+    """Move every follower's start at random, redrawing until every d_i(0) >= min_gap; a
+    spread not given is 0 (velocity_spread alone moves no start)."""
     try:  # the base's starts, r and neighbours, as validate() reads them
         agents = doc["agents"]
         r = config_mod.LENGTH("", doc.get("controller", {}).get("r", 0.0))
@@ -274,7 +275,7 @@ def _random_start(doc: dict, spec: dict, seed: int) -> None:
     except (ConfigError, KeyError, TypeError, AttributeError, ValueError, OverflowError):
         return  # not a config to move the starts of: validate() will say what is wrong
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
-    ps, vs = spec.get("position_spread", 1.0), spec.get("velocity_spread", 0.0)
+    ps, vs = spec.get("position_spread", 0.0), spec.get("velocity_spread", 0.0)
     gap = spec.get("min_gap", 0.05)
     for _ in range(1000):
         p0 = [np.asarray(p, float) + (rng.uniform(-ps, ps, 3) if i else 0.0)

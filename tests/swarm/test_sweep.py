@@ -187,6 +187,15 @@ def starts(cfg: dict) -> tuple[np.ndarray, np.ndarray]:
             np.array([a["v0"] for a in cfg["agents"]]))
 
 
+def test_a_spread_not_given_moves_nothing(tmp_path):
+    """velocity_spread alone moved every start by up to 1 m (position_spread's default)."""
+    sw = load(tmp_path, "[initial]\nvelocity_spread = 0.3\n")
+    base = tomllib.loads(PAPER.read_text())
+    p, v = starts(sweep_mod.resolve(sw, sw.runs[0]))
+    assert np.array_equal(p, np.array([a["p0"] for a in base["agents"]]))
+    assert not np.array_equal(v[1:], np.array([a["v0"] for a in base["agents"]])[1:])
+
+
 def test_initial_random_starts(tmp_path):
     seeds = list(range(40))
     sw = load(tmp_path, INITIAL.format(seeds=", ".join(map(str, seeds))))
