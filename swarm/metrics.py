@@ -60,11 +60,16 @@ def summarize(scenario: Scenario, t: np.ndarray, p: np.ndarray, u: np.ndarray,
     tol = scenario.cfg["metrics"]["settle_tol"]
     err = vectors.length(p - p_star)  # (T, N)
     worst = err[:, 1:].max(axis=1) if scenario.n > 1 else np.zeros(len(t))
+    # settling is the formation's: every edge e_i within tol of e*_i, as set_points judges it
+    # (an agent's own error adds up its neighbours' along the chain)
+    kids, parents = np.arange(1, scenario.n), scenario.parent[1:]
+    edges = vectors.length((p[:, kids] - p[:, parents]) - (p_star[:, kids] - p_star[:, parents]))
     return {
         "final_tracking_error": float(worst[-1]),
         "final_tracking_error_per_agent": {ids[j]: float(err[-1, j + 1])
                                            for j in range(len(ids))},
-        "settling_time": settling_time(t, worst, tol),
+        "settling_time": settling_time(t, edges.max(axis=1) if scenario.n > 1
+                                       else np.zeros(len(t)), tol),
         "settle_tol": tol,
         "set_points": set_points(scenario, p[-1], float(t[-1]), tol),
         "peak_u": float(vectors.length(u[:, 1:]).max()) if scenario.n > 1 else 0.0,

@@ -1,0 +1,50 @@
+"""summary.json's tracking figures (swarm.metrics.summarize): settling is the formation's, edge
+by edge, as the set points are judged; the tracking error is each agent's own."""
+
+from __future__ import annotations
+
+import tomllib
+
+import numpy as np
+
+from swarm import config
+from swarm.metrics import summarize
+from swarm.scenario import Scenario
+
+CHAIN = """
+[run]
+duration = 0.05
+dt = 0.01
+[controller]
+r = 0.3
+[[agents]]
+p0 = [0.0, 0.0, 0.0]
+gains = { kp = 4.0, kv = 4.0 }
+[[agents]]
+p0 = [1.03, 0.0, 0.0]
+edge = { c = 1.0, g = [1.0, 0.0, 0.0] }
+gains = { kp = 10.0, kv = 7.0, ko = 7.0 }
+[[agents]]
+p0 = [2.06, 0.0, 0.0]
+edge = { c = 1.0, g = [1.0, 0.0, 0.0] }
+gains = { kp = 10.0, kv = 7.0, ko = 7.0 }
+"""
+
+
+def test_settling_is_every_edge_near_its_place_as_set_points_judge() -> None:
+    """Each edge 3 cm long of its place (settle_tol 5 cm): both 'desired', yet settling_time
+    was None, taken on agent 3's own error (6 cm: its neighbour's 3 added to its own)."""
+    s = Scenario.from_config(config.validate(tomllib.loads(CHAIN)))
+    t = np.array([0.0, 0.01, 0.02])
+    p = np.broadcast_to(np.array([[0.0, 0.0, 0.0], [1.03, 0.0, 0.0], [2.06, 0.0, 0.0]]),
+                        (3, 3, 3)).copy()
+    p_star = np.broadcast_to(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]),
+                             (3, 3, 3)).copy()
+    m = summarize(s, t, p, np.zeros_like(p), p_star)
+    assert m["set_points"] == {"2": "desired", "3": "desired"}
+    assert m["settling_time"] == 0.0
+    assert np.isclose(m["final_tracking_error_per_agent"]["3"], 0.06)
+    p[:2, 2, 1] = 0.2  # edge 3 off its place until t = 0.02
+    assert summarize(s, t, p, np.zeros_like(p), p_star)["settling_time"] == 0.02
+    p[2, 2, 1] = 0.2  # and at the end too: not settled
+    assert summarize(s, t, p, np.zeros_like(p), p_star)["settling_time"] is None
