@@ -23,6 +23,29 @@ def edge_gaps(p: np.ndarray, v: np.ndarray, parent: np.ndarray, r: float
     return d, phi
 
 
+def between_ticks(t: np.ndarray, p: np.ndarray, parent: np.ndarray, r: float) -> dict:
+    """Edges whose straight path between two recorded ticks came inside r while both ticks
+    kept d_i > 0: a collision the verdict, which checks the ticks (swarm.safety), cannot see
+    (a run.dt too coarse for the speeds: a follower passed through its neighbour in one
+    tick). {edge id: t of the first such tick}, {} if none. The path between ticks is the
+    straight segment from e_i(t_k) to e_i(t_k+1), not the dynamics' own curve."""
+    if len(t) < 2 or p.shape[1] < 2:
+        return {}
+    e = p[:, 1:, :] - p[:, parent[1:], :]  # (T, N-1, 3)
+    e0, step = e[:-1], np.diff(e, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        s = np.clip(-np.einsum("...k,...k->...", e0, step)
+                    / np.einsum("...k,...k->...", step, step), 0.0, 1.0)
+        closest = vectors.length(e0 + np.nan_to_num(s)[..., None] * step)
+    ends = vectors.length(e) - r
+    hit = safety.inside(closest - r) & ~safety.inside(ends[:-1]) & ~safety.inside(ends[1:])
+    ticks, edges = np.nonzero(hit)
+    out: dict[str, float] = {}
+    for k, j in zip(ticks, edges):  # in tick order: the first of each edge
+        out.setdefault(str(j + 2), float(t[k]))
+    return out
+
+
 def settling_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:
     """The first time after which err stays below tol, or None if it ends above it."""
     above = np.nonzero(err >= tol)[0]
@@ -73,4 +96,6 @@ def summarize(scenario: Scenario, t: np.ndarray, p: np.ndarray, u: np.ndarray,
         "settle_tol": tol,
         "set_points": set_points(scenario, p[-1], float(t[-1]), tol),
         "peak_u": float(vectors.length(u[:, 1:]).max()) if scenario.n > 1 else 0.0,
+        "inside_r_between_ticks": between_ticks(t, p, scenario.parent,
+                                                scenario.cfg["controller"]["r"]),
     }

@@ -86,6 +86,12 @@ def summary_lines(s: dict, width: int) -> list[str]:
         head = (f"NO VERDICT: {s['ticks']} of {s['ticks_expected']} ticks recorded, "
                 f"none collided")
     fields = [head]
+    between = s.get("inside_r_between_ticks") or {}
+    if between:
+        edge, t = min(between.items(), key=lambda kv: kv[1])
+        which = f"edge {edge}" if len(between) == 1 else f"{len(between)} edges"
+        fields.append(f"WARNING: {which} inside r between ticks (t = {t:.3f} s): run.dt too "
+                      f"coarse")  # (the verdict checks the ticks: summary.json says which)
     div = s.get("diverged")
     if div:
         fields.append(f"{div['quantity']} of agent {div['agent']} not finite at tick "

@@ -30,6 +30,7 @@ def row(sweep: Sweep, run: Run, summary: dict) -> dict[str, Any]:
         out[k] = summary.get(k)
     sp = summary.get("set_points", {})
     out["edges_unstable"] = sum(1 for v in sp.values() if v == "unstable")
+    out["edges_inside_r_between_ticks"] = len(summary.get("inside_r_between_ticks") or {})
     out["converged"] = bool(sp) and all(v == "desired" for v in sp.values())
     for cls in ("sense", "command", "peer"):
         out[f"dropped_{cls}"] = sum(s.get("dropped", 0) for s in

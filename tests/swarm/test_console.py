@@ -58,6 +58,17 @@ def test_a_gap_too_small_for_three_decimals_is_not_printed_as_zero() -> None:
     assert "min d4 -1e-06, d3 0.000, d2 0.005" in "\n".join(console.summary_lines(s, 120))
 
 
+def test_an_edge_inside_r_between_two_ticks_is_a_warning_beside_the_verdict() -> None:
+    s = {**SUMMARY, "inside_r_between_ticks": {"2": 0.05}}
+    lines = console.summary_lines(s, 80)
+    assert lines[0].startswith("no collision: every edge kept d_i > 0")
+    assert "WARNING: edge 2 inside r between ticks (t = 0.050 s): run.dt too coarse" in \
+        "\n".join(lines) and all(len(line) <= 80 for line in lines), lines
+    s["inside_r_between_ticks"] = {"3": 0.2, "2": 0.1}
+    assert "WARNING: 2 edges inside r between ticks (t = 0.100 s)" in "\n".join(
+        console.summary_lines(s, 80))
+
+
 def test_an_interrupted_run_says_where_and_how_fast() -> None:
     s = {**SUMMARY, "ticks": 8852, "interrupted": True, "ticks_per_second": 1023.0}
     assert "interrupted at tick 8852 of 20001, 1023 ticks/s" in console.summary_lines(s, 80)[-1]

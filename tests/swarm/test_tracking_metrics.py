@@ -8,7 +8,7 @@ import tomllib
 import numpy as np
 
 from swarm import config
-from swarm.metrics import summarize
+from swarm.metrics import between_ticks, summarize
 from swarm.scenario import Scenario
 
 CHAIN = """
@@ -48,3 +48,19 @@ def test_settling_is_every_edge_near_its_place_as_set_points_judge() -> None:
     assert summarize(s, t, p, np.zeros_like(p), p_star)["settling_time"] == 0.02
     p[2, 2, 1] = 0.2  # and at the end too: not settled
     assert summarize(s, t, p, np.zeros_like(p), p_star)["settling_time"] is None
+
+
+def test_a_follower_through_its_neighbour_in_one_tick_is_seen_between_the_ticks() -> None:
+    """At dt = 0.05 s and 20 m/s a follower went from 0.5 m behind its neighbour to 0.5 m
+    past it in one tick: both ticks keep d = 0.2 m, the run was 'safe' without a word."""
+    parent = np.array([-1, 0])
+    t = np.array([0.0, 0.05, 0.1])
+    p = np.zeros((3, 2, 3))
+    p[:, 1, 0] = [-0.5, 0.5, 1.5]
+    assert between_ticks(t, p, parent, 0.3) == {"2": 0.0}
+    p[:, 1, 1] = 0.31  # passing beside it, 1 cm outside r: nothing
+    assert between_ticks(t, p, parent, 0.3) == {}
+    p[:, 1, 1] = 0.3  # at r exactly: inside, the rule's 0 included
+    assert between_ticks(t, p, parent, 0.3) == {"2": 0.0}
+    p[0, 1] = p[1, 1] = [0.0, 0.2, 0.0]  # already inside at the ticks: the verdict's, not this
+    assert between_ticks(t, p, parent, 0.3) == {}
