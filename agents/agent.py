@@ -62,7 +62,7 @@ class Agent:
         self.history = (predict.history(cfg, i, realtime=realtime)
                         if ctl["predict"] == "model" else None)
         #: controller.law: a user's law (swarm.law) in place of the built-in one, or None;
-        #: ``law`` calls it (a swarm.law.Hosted the engine shares), else it is called here
+        #: ``law`` calls it (a swarm.law_helper.Hosted the engine shares), else it is called here
         self.user_law = None
         if ctl["law"] != user_law.BUILTIN and not self.leader:
             self.user_law = law if law is not None else user_law.Direct(ctl["law"])

@@ -20,6 +20,7 @@ import numpy.random  # noqa: F401
 
 from agents.agent import AgentRole
 from swarm import law as user_law
+from swarm.law_helper import Hosted
 from swarm.bus.memory import MemoryBus, MemoryNetwork
 from swarm.engines.base import (FAILED, INTERRUPTED, TERMINATED, Capabilities, Engine, Outcome,
                                RunOptions, interrupted_summary)
@@ -68,12 +69,12 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
         reporting.append(ViewerRole(scenario, MemoryBus(net), run_id, scene))
     consumers = [watch, *reporting, *(make(MemoryBus(net)) for make in roles)]
     spec = scenario.cfg["controller"]["law"]
-    # A user's law runs in a helper process (swarm.law.Hosted): however it fails (an exit, a
+    # A user's law runs in a helper process (swarm.law_helper.Hosted): however it fails (an exit, a
     # crash, a call past the limit), this process goes on to write what was recorded.
     law = None
     if spec != user_law.BUILTIN and scenario.n > 1:
         try:
-            law = user_law.Hosted(spec, check=check)
+            law = Hosted(spec, check=check)
         except user_law.LawError as err:
             raise RunFailure(f"controller.law {user_law.shown(spec)}: {err}") from None
     found: list[dict] = []  # divergences: the world's, then the agents' (first_divergence)

@@ -125,7 +125,9 @@ FAILURES = [
     ("sys.exit(0)", "called sys.exit(0) at tick 30"),
     ("raise KeyboardInterrupt", "raised KeyboardInterrupt at tick 30"),
     ("os._exit(0)", "ended its process at tick 30: exited with code 0"),
-    ("os.kill(os.getpid(), signal.SIGKILL)", "ended its process at tick 30: killed by SIGKILL"),
+    # (a SIGKILL may come from outside: the law was in its call, no more is known)
+    ("os.kill(os.getpid(), signal.SIGKILL)", "was in its call at tick 30: its process was "
+                                             "killed by SIGKILL (by the law, or from outside)"),
     ("ctypes.string_at(0)", "ended its process at tick 30: killed by SIGSEGV"),
     ("while True: pass", "did not return within 1 s at tick 30"),
     ("return [Unfloatable(), 0.0, 0.0]",

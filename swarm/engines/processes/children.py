@@ -125,8 +125,7 @@ def _law_ended(c: Child) -> bool:
         return False
     c.mark.leave()
     tick, _ = where
-    line = user_law.LawError("ended its process", user_law.exit_text(c.exited)).line(
-        c.ident, tick, c.law)
+    line = user_law.process_ended(c.exited).line(c.ident, tick, c.law)
     c.error = {"role": c.role, "id": c.ident, "type": "RunFailure", "message": line,
                "traceback": ""}
     return True
