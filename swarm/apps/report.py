@@ -173,12 +173,15 @@ def _rate(values: list[float]) -> str:
 
 
 def _heatmap_axes(numeric: list[str], rows: list[dict]) -> tuple[str, str] | None:
-    """The first two numeric keys that vary together: at least 2 x 2 values over the runs
-    that set both."""
+    """The first two numeric keys that vary together over a grid: at least 2 x 2 values over
+    the runs that set both, and at least half the cells of their product filled ([random]
+    samples give every run values of its own: an N x N map of N cells)."""
     for a in range(len(numeric)):
         for b in range(a + 1, len(numeric)):
             both = [r for r in rows if _set(r[numeric[a]]) and _set(r[numeric[b]])]
-            if min(len({r[numeric[a]] for r in both}), len({r[numeric[b]] for r in both})) >= 2:
+            xs, ys = {r[numeric[a]] for r in both}, {r[numeric[b]] for r in both}
+            cells = {(r[numeric[a]], r[numeric[b]]) for r in both}
+            if min(len(xs), len(ys)) >= 2 and 2 * len(cells) >= len(xs) * len(ys):
                 return numeric[a], numeric[b]
     return None
 

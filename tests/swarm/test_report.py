@@ -131,3 +131,21 @@ def test_a_damaged_row_is_named_and_nothing_is_drawn_from_it(tmp_path: Path) -> 
         assert not (out / "report.md").exists()
     csv_path.write_text(good)
     assert report(out).exists()
+
+
+def test_random_samples_of_two_keys_draw_no_heatmap(tmp_path: Path) -> None:
+    """[random] gives every run values of its own: the heatmap was 6 x 6 cells, 6 filled."""
+    toml = """base = "../paper.toml"
+[random]
+samples = 6
+"links.sense.latency" = [0.0, 0.05]
+"links.sense.dropout" = [0.0, 0.3]
+"""
+    points = [{"links.sense.latency": 0.01 * k, "links.sense.dropout": 0.05 * k + 0.01}
+              for k in range(6)]
+    out = _sweep(tmp_path / "random", toml, points, seeds=1)
+    said: list[str] = []
+    text = report(out, say=said.append).read_text()
+    assert not (out / "heatmap-min_d.png").exists() and "(min-d-points.png)" in text
+    assert said and said[0].startswith("report: no heatmap: links.sense.latency and "
+                                       "links.sense.dropout never vary together"), said
