@@ -442,6 +442,50 @@ def read_toml(path: Path) -> dict:
                               f"{type(exc).__name__}") from None
 
 
+#: What each leader trajectory reads of [leader] (swarm.reference.leader_trajectory).
+LEADER_USES = {"static": ("start",), "line": ("start", "velocity"),
+               "circle": ("center", "radius", "omega", "phase"),
+               "helix": ("center", "radius", "omega", "phase", "climb")}
+#: The keys of a link class that only the reliable model reads.
+RELIABLE_ONLY = ("rto", "fast_share", "fast_retransmit", "queue")
+
+
+def unused(doc: dict, cfg: dict) -> list[str]:
+    """The keys of the raw document ``doc`` (its --set applied) that the modes of ``cfg``, its
+    validated config, never read, given a value other than their default (a run's own
+    config.toml, which holds every default, gives none), each as 'key: why': a leader key of
+    another trajectory, the CBF-QP's keys under another barrier, the reliable model's under
+    the lossy one, the leader's ko. Warnings, not errors: a sweep's [set] gives a key to every
+    variant, some of which do not read it."""
+    def table(d: Any, key: str) -> dict:
+        value = d.get(key) if isinstance(d, dict) else None
+        return value if isinstance(value, dict) else {}
+
+    def given(values: dict, schema: Table, keys) -> list[str]:  # set, and not to the default
+        return [k for k in keys if k in values and values[k] != schema.fields[k][1]]
+    out = []
+    kind = cfg["leader"]["trajectory"]
+    uses = LEADER_USES[kind]
+    leader = table(doc, "leader")
+    out += [f"leader.{k}: not read by trajectory {kind!r} (it reads {', '.join(uses)})"
+            for k in given(leader, SCHEMA.fields["leader"][0],
+                           [k for k in leader if k != "trajectory" and k not in uses])]
+    barrier = cfg["controller"]["barrier"]
+    if barrier != "cbf_qp":
+        out += [f"controller.{k}: read by barrier 'cbf_qp' only (this run's is {barrier!r})"
+                for k in given(table(doc, "controller"), SCHEMA.fields["controller"][0],
+                               ("gamma", "cbf_braking"))]
+    for cls, link in table(doc, "links").items():
+        if isinstance(link, dict) and cls in LINKS.fields and \
+                cfg["links"][cls]["model"] != "reliable":
+            out += [f"links.{cls}.{k}: read by model 'reliable' only"
+                    for k in given(link, LINKS.fields[cls][0], RELIABLE_ONLY)]
+    agents = doc.get("agents")
+    if isinstance(agents, list) and agents and table(agents[0], "gains").get("ko", 0.0) != 0.0:
+        out.append("agents[0].gains.ko: the leader tracks its reference without a barrier")
+    return out
+
+
 def load(path: str | Path, overrides: list[str] | None = None) -> dict:
     """Read, override and validate a config file."""
     doc = read_toml(Path(path))

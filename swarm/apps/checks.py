@@ -16,11 +16,17 @@ from swarm.config import ConfigError
 
 
 def load_config(path: Path, overrides: list[str], mode: Optional[str] = None) -> dict:
-    """The config at ``path`` with ``overrides`` (--set) and ``mode`` (run.mode) applied."""
+    """The config at ``path`` with ``overrides`` (--set) and ``mode`` (run.mode) applied; a
+    warning on stderr for each key it gives that the run never reads (config.unused)."""
     try:
         if mode is not None:
             overrides = [*overrides, f"run.mode={mode}"]
-        return config_mod.load(path, overrides)
+        cfg = config_mod.load(path, overrides)
+        doc = config_mod.read_toml(Path(path))
+        config_mod.apply_overrides(doc, overrides)
+        for line in config_mod.unused(doc, cfg):
+            typer.echo(f"warning: {line}", err=True)
+        return cfg
     except config_mod.OverrideError as exc:
         fail(str(exc))
     except ConfigError as exc:
