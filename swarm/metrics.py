@@ -28,22 +28,28 @@ def between_ticks(t: np.ndarray, p: np.ndarray, parent: np.ndarray, r: float) ->
     kept d_i > 0: a collision the verdict, which checks the ticks (swarm.safety), cannot see
     (a run.dt too coarse for the speeds: a follower passed through its neighbour in one
     tick). {edge id: t of the first such tick}, {} if none. The path between ticks is the
-    straight segment from e_i(t_k) to e_i(t_k+1), not the dynamics' own curve."""
-    if len(t) < 2 or p.shape[1] < 2:
-        return {}
-    e = p[:, 1:, :] - p[:, parent[1:], :]  # (T, N-1, 3)
-    e0, step = e[:-1], np.diff(e, axis=0)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        s = np.clip(-np.einsum("...k,...k->...", e0, step)
-                    / np.einsum("...k,...k->...", step, step), 0.0, 1.0)
-        closest = vectors.length(e0 + np.nan_to_num(s)[..., None] * step)
-    ends = vectors.length(e) - r
-    hit = safety.inside(closest - r) & ~safety.inside(ends[:-1]) & ~safety.inside(ends[1:])
-    ticks, edges = np.nonzero(hit)
+    straight segment from e_i(t_k) to e_i(t_k+1), not the dynamics' own curve. Computed over
+    chunks of ticks (a long run of many agents: no array of the trajectory's size)."""
     out: dict[str, float] = {}
-    for k, j in zip(ticks, edges):  # in tick order: the first of each edge
-        out.setdefault(str(j + 2), float(t[k]))
+    if len(t) < 2 or p.shape[1] < 2:
+        return out
+    for k in range(0, len(t) - 1, _chunk(p)):
+        e = p[k:k + _chunk(p) + 1, 1:, :] - p[k:k + _chunk(p) + 1, parent[1:], :]
+        e0, step = e[:-1], np.diff(e, axis=0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            s = np.clip(-np.einsum("...k,...k->...", e0, step)
+                        / np.einsum("...k,...k->...", step, step), 0.0, 1.0)
+            closest = vectors.length(e0 + np.nan_to_num(s)[..., None] * step)
+        ends = vectors.length(e) - r
+        hit = safety.inside(closest - r) & ~safety.inside(ends[:-1]) & ~safety.inside(ends[1:])
+        for tick, j in zip(*np.nonzero(hit)):  # in tick order: the first of each edge
+            out.setdefault(str(j + 2), float(t[k + tick]))
     return out
+
+
+def _chunk(p: np.ndarray) -> int:
+    """Ticks of a (T, N, 3) trajectory taken at once (swarm.safety.CHUNK_ELEMENTS)."""
+    return max(1, safety.CHUNK_ELEMENTS // max(1, 3 * p.shape[1]))
 
 
 def settling_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:
@@ -81,21 +87,25 @@ def summarize(scenario: Scenario, t: np.ndarray, p: np.ndarray, u: np.ndarray,
     swarm.safety.verdict's)."""
     ids = [str(i + 1) for i in range(1, scenario.n)]
     tol = scenario.cfg["metrics"]["settle_tol"]
-    err = vectors.length(p - p_star)  # (T, N)
-    worst = err[:, 1:].max(axis=1) if scenario.n > 1 else np.zeros(len(t))
-    # settling is the formation's: every edge e_i within tol of e*_i, as set_points judges it
-    # (an agent's own error adds up its neighbours' along the chain)
     kids, parents = np.arange(1, scenario.n), scenario.parent[1:]
-    edges = vectors.length((p[:, kids] - p[:, parents]) - (p_star[:, kids] - p_star[:, parents]))
+    worst, edges, peak = np.zeros(len(t)), np.zeros(len(t)), 0.0
+    for k in range(0, len(t), _chunk(p)) if scenario.n > 1 else ():
+        c = slice(k, k + _chunk(p))
+        worst[c] = vectors.length(p[c, 1:] - p_star[c, 1:]).max(axis=1)
+        # settling is the formation's: every edge e_i within tol of e*_i, as set_points judges
+        # it (an agent's own error adds up its neighbours' along the chain)
+        edges[c] = vectors.length((p[c, kids] - p[c, parents])
+                                  - (p_star[c, kids] - p_star[c, parents])).max(axis=1)
+        peak = float(np.max([peak, vectors.length(u[c, 1:]).max()]))  # (NaN stays NaN)
+    last = vectors.length(p[-1] - p_star[-1])
     return {
         "final_tracking_error": float(worst[-1]),
-        "final_tracking_error_per_agent": {ids[j]: float(err[-1, j + 1])
+        "final_tracking_error_per_agent": {ids[j]: float(last[j + 1])
                                            for j in range(len(ids))},
-        "settling_time": settling_time(t, edges.max(axis=1) if scenario.n > 1
-                                       else np.zeros(len(t)), tol),
+        "settling_time": settling_time(t, edges, tol),
         "settle_tol": tol,
         "set_points": set_points(scenario, p[-1], float(t[-1]), tol),
-        "peak_u": float(vectors.length(u[:, 1:]).max()) if scenario.n > 1 else 0.0,
+        "peak_u": peak,
         "inside_r_between_ticks": between_ticks(t, p, scenario.parent,
                                                 scenario.cfg["controller"]["r"]),
     }

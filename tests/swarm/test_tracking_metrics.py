@@ -64,3 +64,31 @@ def test_a_follower_through_its_neighbour_in_one_tick_is_seen_between_the_ticks(
     assert between_ticks(t, p, parent, 0.3) == {"2": 0.0}
     p[0, 1] = p[1, 1] = [0.0, 0.2, 0.0]  # already inside at the ticks: the verdict's, not this
     assert between_ticks(t, p, parent, 0.3) == {}
+
+
+def test_the_figures_are_the_same_taken_in_chunks_of_ticks(monkeypatch) -> None:
+    """A long run of many agents is summarized a chunk of ticks at a time (no array of the
+    trajectory's size beside it): the figures equal those of one chunk, NaN included."""
+    from swarm import safety
+
+    s = Scenario.from_config(config.validate(tomllib.loads(CHAIN)))
+    rng = np.random.default_rng(1)
+    t = np.arange(40) * 0.01
+    p = rng.normal(size=(40, 3, 3)) * 0.4 + np.array([0.0, 1.0, 2.0])[None, :, None]
+    p[21, 1] = p[21, 0] + [-0.6, 0.0, 0.0]  # agent 2 through agent 1 between ticks 21 and 22
+    p[22, 1] = p[22, 0] + [0.6, 0.0, 0.0]
+    p_star = np.broadcast_to(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]),
+                             (40, 3, 3)).copy()
+    finite = rng.normal(size=(40, 3, 3))
+    whole = summarize(s, t, p, finite, p_star)
+    u = finite.copy()
+    u[7, 2, 0] = np.nan
+    with_nan = summarize(s, t, p, u, p_star)
+    for elements in (9, 10, 31):
+        monkeypatch.setattr(safety, "CHUNK_ELEMENTS", elements)
+        assert summarize(s, t, p, finite, p_star) == whole
+        got = summarize(s, t, p, u, p_star)
+        assert np.isnan(got["peak_u"]) and np.isnan(with_nan["peak_u"])
+        assert {k: v for k, v in got.items() if k != "peak_u"} == \
+            {k: v for k, v in with_nan.items() if k != "peak_u"}
+    assert whole["inside_r_between_ticks"]["2"] <= t[21]  # (exercised, whatever the noise adds)
