@@ -463,6 +463,7 @@ def unused(doc: dict, cfg: dict) -> list[str]:
 
     def given(values: dict, schema: Table, keys) -> list[str]:  # set, and not to the default
         return [k for k in keys if k in values and values[k] != schema.fields[k][1]]
+
     out = []
     kind = cfg["leader"]["trajectory"]
     uses = LEADER_USES[kind]

@@ -80,7 +80,8 @@ def check_same(d: Path, cfg: dict) -> None:
         theirs = None
     if theirs == ours:
         return
-    key = "config.toml" if not isinstance(theirs, dict) else _first_difference(theirs, ours)
+    key = ("its config.toml does not read" if not isinstance(theirs, dict)
+           else _first_difference(theirs, ours))
     raise StaleRun(f"{config_mod.clip_path(d)}: not a run of this file as it resolves now "
                    f"({key}): the base config, or a file it names, changed since the run; "
                    f"choose another --out")
@@ -100,6 +101,7 @@ def _first_difference(a: Any, b: Any, path: str = "") -> str:
         for i, (x, y) in enumerate(zip(a, b)):
             if x != y:
                 return _first_difference(x, y, f"{path}[{i}]")
+
     def shown(v: Any) -> str:
         return "unset" if v is _GONE else config_mod.clip(repr(v), 60)
     return f"{path}: {shown(a)} there, {shown(b)} now"

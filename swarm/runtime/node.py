@@ -363,7 +363,6 @@ class Node:
                         node.accept_start(self.start_info)
                     return early
 
-
     def _wiring_gap(self, unheard: set[str], unseen: set[str]) -> str:
         """What the wiring still waits for ('' once nothing): the keys it heard no probe on,
         the liveliness tokens it never saw, its udp/ links; keys without the run's prefix."""
@@ -371,6 +370,7 @@ class Node:
 
         def shown(names: set[str]) -> str:
             return clip(", ".join(sorted(k.removeprefix(prefix) for k in names)), 160)
+
         if unheard:
             return f"never heard a probe on {shown(unheard)}"
         if unseen:
