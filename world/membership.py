@@ -3,13 +3,14 @@
 An agent whose liveliness token vanishes is first a *suspect*: presence and data travel apart,
 so an agent that sent its last command and left can be seen leaving before that command
 arrives, and it has LOSS_GRACE seconds to show it; a token that comes back within them (a
-route that closed while another stayed up) clears the suspicion. A suspect that did not finish is then, with
-``run.restart = 'on-failure'``, *down*: the world waits for it (lockstep) or applies the policy
-for the time being (realtime) until it asks to rejoin or ``run.rejoin_timeout`` has passed.
-Only then is it *lost*, and ``run.on_agent_loss`` applies (abort, hold its last command, or
-zero); at once when it goes down once more than ``run.max_restarts`` (the supervisor, which
-counts the same deaths, starts it no more). A restarted agent asks to rejoin with a Control 'rejoin' on its command key; the answer
-is a Resume on its resume key, with the measurements it must see again (lockstep).
+route that closed while another stayed up) clears the suspicion. A suspect that did not
+finish is then, with ``run.restart = 'on-failure'``, *down*: the world waits for it (lockstep)
+or applies the policy for the time being (realtime) until it asks to rejoin or
+``run.rejoin_timeout`` has passed. Only then is it *lost*, and ``run.on_agent_loss`` applies
+(abort, hold its last command, or zero); at once when it goes down once more than
+``run.max_restarts`` (the supervisor, which counts the same deaths, starts it no more). A
+restarted agent asks to rejoin with a Control 'rejoin' on its command key; the answer is a
+Resume on its resume key, with the measurements it must see again (lockstep).
 
 :class:`Membership` keeps that state for a :class:`world.world.World`; the world role feeds it
 presence events, rejoin requests and the first command of each new incarnation.

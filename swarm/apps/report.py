@@ -108,7 +108,8 @@ def _row_problem(r: dict, width: int) -> str:
         return f"{given} cell{'s' * (given != 1)}, the header has {width}"
     for column, allowed in _CELLS.items():
         if r[column] not in allowed:
-            return f"{column} {config_mod.clip(r[column])!r}: expected {' or '.join(map(repr, allowed))}"
+            expected = " or ".join(map(repr, allowed))
+            return f"{column} {config_mod.clip(r[column])!r}: expected {expected}"
     for column, blank in (("min_d", False), ("settling_time", True)):
         if not (blank and r[column] == "") and _num(r[column]) is None:
             return (f"{column} {config_mod.clip(r[column])!r}: expected a number"
