@@ -100,9 +100,11 @@ class AgentHosting(Hosting):
         return stats[0]
 
     def linger(self, ctx: Context, group: Group) -> None:
-        """Stay until the stop (realtime agents are there already): in lockstep, the world may
-        not have the last commands yet (drive.linger)."""
-        drive.linger(ctx.node, group)
+        """Lockstep: stay until the stop, the world may not have the last commands yet
+        (drive.linger). Realtime: nothing, run() ended at the stop (a second one never
+        comes: the agents waited for it until the supervisor's SIGTERM)."""
+        if not ctx.realtime:
+            drive.linger(ctx.node, group)
 
 
 def _waiting(roles: list[AgentRole]) -> str:

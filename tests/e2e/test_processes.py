@@ -340,6 +340,9 @@ def test_realtime_completes_with_timing_stats_and_figures(tmp_path: Path) -> Non
         assert set(st["age_s"]) >= {"p50", "p90", "p99", "max"}
     u = trajectory(out)["u"]
     assert np.abs(u[:, 1:]).max() > 0, "no follower was ever commanded"
+    # every process left at the stop: none waited for a second one until SIGTERM
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    assert [e for e in events if e["event"] == "signal"] == []
 
 
 

@@ -213,5 +213,13 @@ def test_a_done_process_stays_until_the_stop_and_takes_what_still_comes(hosting)
     inbox = ScriptedInbox([[("k", b"late copy")], [], [("k", b"another")]])
     role = CountingRole(inbox, ticks=0)  # done from the start
     node = StopAfter(4)
-    hosting.linger(SimpleNamespace(node=node), role)
+    hosting.linger(SimpleNamespace(node=node, realtime=False), role)
     assert node.polls == 4 and role.received == 2 and inbox.gets >= 3
+
+
+def test_a_realtime_agent_does_not_wait_for_a_second_stop() -> None:
+    """A realtime agent's run ends at the stop: lingering after it waited for another one, and
+    every agent of every realtime run was ended by SIGTERM after the grace."""
+    node = StopAfter(10**6)
+    AGENTS.linger(SimpleNamespace(node=node, realtime=True), CountingRole(ScriptedInbox([]), 0))
+    assert node.polls == 0
