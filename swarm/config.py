@@ -477,8 +477,10 @@ def unused(doc: dict, cfg: dict) -> list[str]:
                 for k in given(table(doc, "controller"), SCHEMA.fields["controller"][0],
                                ("gamma", "cbf_braking"))]
     for cls, link in table(doc, "links").items():
-        if isinstance(link, dict) and cls in LINKS.fields and \
-                cfg["links"][cls]["model"] != "reliable":
+        models = {cfg["links"][cls]["model"]} | {table(table(a, "links"), cls).get("model")
+                                                  for a in cfg["agents"]} \
+            if cls in LINKS.fields else set()  # (an agent's link may be reliable alone)
+        if isinstance(link, dict) and models and "reliable" not in models:
             out += [f"links.{cls}.{k}: read by model 'reliable' only"
                     for k in given(link, LINKS.fields[cls][0], RELIABLE_ONLY)]
     agents = doc.get("agents")

@@ -23,13 +23,16 @@ def edge_gaps(p: np.ndarray, v: np.ndarray, parent: np.ndarray, r: float
     return d, phi
 
 
-def between_ticks(t: np.ndarray, p: np.ndarray, parent: np.ndarray, r: float) -> dict:
+def between_ticks(t: np.ndarray, p: np.ndarray, parent: np.ndarray, r: float, dt: float
+                  ) -> dict:
     """Edges whose straight path between two recorded ticks came inside r while both ticks
     kept d_i > 0: a collision the verdict, which checks the ticks (swarm.safety), cannot see
     (a run.dt too coarse for the speeds: a follower passed through its neighbour in one
     tick). {edge id: t of the first such tick}, {} if none. The path between ticks is the
-    straight segment from e_i(t_k) to e_i(t_k+1), not the dynamics' own curve. Computed over
-    chunks of ticks (a long run of many agents: no array of the trajectory's size)."""
+    straight segment from e_i(t_k) to e_i(t_k+1), not the dynamics' own curve, and only
+    between rows one tick ``dt`` apart (a realtime record misses the frames that never came:
+    across such a gap the segment is no path). Computed over chunks of ticks (a long run of
+    many agents: no array of the trajectory's size)."""
     out: dict[str, float] = {}
     if len(t) < 2 or p.shape[1] < 2:
         return out
@@ -42,6 +45,7 @@ def between_ticks(t: np.ndarray, p: np.ndarray, parent: np.ndarray, r: float) ->
             closest = vectors.length(e0 + np.nan_to_num(s)[..., None] * step)
         ends = vectors.length(e) - r
         hit = safety.inside(closest - r) & ~safety.inside(ends[:-1]) & ~safety.inside(ends[1:])
+        hit &= (np.diff(t[k:k + _chunk(p) + 1]) <= 1.5 * dt)[:, None]
         for tick, j in zip(*np.nonzero(hit)):  # in tick order: the first of each edge
             out.setdefault(str(j + 2), float(t[k + tick]))
     return out
@@ -107,5 +111,5 @@ def summarize(scenario: Scenario, t: np.ndarray, p: np.ndarray, u: np.ndarray,
         "set_points": set_points(scenario, p[-1], float(t[-1]), tol),
         "peak_u": peak,
         "inside_r_between_ticks": between_ticks(t, p, scenario.parent,
-                                                scenario.cfg["controller"]["r"]),
+                                                scenario.cfg["controller"]["r"], scenario.dt),
     }

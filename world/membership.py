@@ -58,6 +58,7 @@ class Membership:
         self.rejoin_timeout = run["rejoin_timeout"]
         self.max_restarts = run["max_restarts"]
         self.downs: dict[int, int] = {}  # agent id -> times it went down
+        self._lost_why: dict[int, str] = {}  # agent id -> why it was lost (a refusal says it)
         self.suspects: dict[int, float] = {}  # agent id -> wall time its token vanished
         self.down: dict[int, float] = {}  # agent id -> wall time it went down
         self.rejoining: dict[int, int] = {}  # agent id -> first seq of its new incarnation
@@ -140,8 +141,9 @@ class Membership:
         rx = self.world.commands[agent_id - 1]
         empty = np.zeros(0)
         if not self.restart or (rx.lost and agent_id not in self.down):
+            lost = self._lost_why.get(agent_id, "run.rejoin_timeout")
             why = ("run.restart is 'never'" if not self.restart else
-                   f"it was declared lost (run.rejoin_timeout = {self.rejoin_timeout:g} s)")
+                   f"it was declared lost ({lost})")
             self._resume_pub(agent_id)(encode(Resume(agent_id, -1, k, 0, 0, empty, empty,
                                                      empty, why)))
             return True
@@ -202,6 +204,7 @@ class Membership:
         self._event("agent_down", agent_id, k, meanwhile=interim)
 
     def _lose(self, agent_id: int, k: int, why: str = "") -> None:
+        self._lost_why[agent_id] = why or "its token vanished"
         if self.policy == "abort":
             raise AgentLost(f"agent {agent_id} is gone at tick {k} "
                             f"(run.on_agent_loss = 'abort'{'; ' + why if why else ''})")

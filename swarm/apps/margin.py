@@ -285,9 +285,7 @@ def _todo(m: Margin, out: Path, runs: list[tuple[Search, float, int]]
     for s, x, seed in runs:
         d = run_dir(out, s, x, seed)
         cfg = resolve(m, s.controller, s.dropout, s.axis, x, seed)
-        if done(d):
-            check_same(d, cfg)  # (StaleRun: a run of an edited base is not this one)
-        else:
+        if not (done(d) and check_same(d, cfg)):  # (StaleRun: an edited base's run)
             todo.append((config_mod.dumps(cfg), str(d), "inprocess"))
     return todo
 

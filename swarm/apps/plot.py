@@ -30,8 +30,8 @@ from matplotlib.colors import Normalize, to_rgba  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import MaxNLocator, NullLocator  # noqa: E402
 
-from swarm.apps.rundir import (CONFIG, INCOMPLETE, OverlayError, RunDir,  # noqa: E402
-                               incomplete_warning, load, overlay_problem)
+from swarm.apps.rundir import (INCOMPLETE, OverlayError, RunDir,  # noqa: E402
+                               check_agents, incomplete_warning, load, overlay_problem)
 from swarm.files import claim  # noqa: E402
 
 TRAJECTORY_FILE = "trajectory.npz"
@@ -74,12 +74,14 @@ class Run:
 
 def load_dir(run_dir: Path) -> RunDir:
     """One run directory, or its trajectory.npz, read (swarm.apps.rundir: every file
-    checked, a RunFileError, a ValueError, names a damaged one), with its config.toml where
-    there is one: the trajectory is then checked against the config's agents."""
+    checked, a RunFileError, a ValueError, names a damaged one), the trajectory checked
+    against config.toml's agents where there is one (rundir.check_agents)."""
     run_dir = Path(run_dir)
     if run_dir.name == TRAJECTORY_FILE:  # accept the file itself as well as its directory
         run_dir = run_dir.parent
-    return load(run_dir, config=(run_dir / CONFIG).is_file())
+    loaded = load(run_dir, config=False)
+    check_agents(run_dir, loaded.arrays)
+    return loaded
 
 
 def load_run(run_dir: Path | RunDir) -> Run:

@@ -65,10 +65,12 @@ class StaleRun(RunFileError):
     its point resolves to now (the base config, or a file it names, was edited since)."""
 
 
-def check_same(d: Path, cfg: dict) -> None:
-    """Raise StaleRun unless the run done in folder ``d`` ran ``cfg``: run folders are named
-    by their point and seed alone, so a run of an edited base would be taken for this one's
-    (a barrier switched off in the base still read 'safe' from the runs already there)."""
+def check_same(d: Path, cfg: dict) -> bool:
+    """Whether the run done in folder ``d`` can be reused: True if it ran ``cfg``, False if its
+    config.toml does not read (a damaged run, to run again, as a damaged summary.json is);
+    StaleRun if it ran another config. Run folders are named by their point and seed alone,
+    so a run of an edited base would be taken for this one's (a barrier switched off in the
+    base still read 'safe' from the runs already there)."""
     import tomllib
 
     from swarm import config as config_mod
@@ -79,11 +81,12 @@ def check_same(d: Path, cfg: dict) -> None:
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         theirs = None
     if theirs == ours:
-        return
-    key = ("its config.toml does not read" if not isinstance(theirs, dict)
-           else _first_difference(theirs, ours))
+        return True
+    if not isinstance(theirs, dict):
+        return False
     raise StaleRun(f"{config_mod.clip_path(d)}: not a run of this file as it resolves now "
-                   f"({key}): the base config, or a file it names, changed since the run; "
+                   f"({_first_difference(theirs, ours)}): the base config or a file it names "
+                   f"changed since the run, or this swarm resolves the point otherwise; "
                    f"choose another --out")
 
 

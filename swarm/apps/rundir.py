@@ -190,18 +190,39 @@ def load(run_dir: Path, config: bool = True) -> RunDir:
     else:
         raise RunFileError(f"{clip_path(run_dir)}: no {TRAJECTORY} in this run directory")
     if cfg is not None:
-        want = [-1] + [a["parent"] - 1 for a in cfg["agents"][1:]]
-        got = arrays["parent"].tolist()
-        if got != want:
-            what = (f"{len(got)} agents, config.toml {len(want)}" if len(got) != len(want)
-                    else f"parent {clip(str(got))}, config.toml's agents {clip(str(want))}")
-            raise RunFileError(f"{clip_path(npz)}: not the trajectory of this run's config "
-                               f"({what})")
+        _same_agents(npz, arrays, [-1] + [a["parent"] - 1 for a in cfg["agents"][1:]])
     if len(arrays["t"]) == 0:
         raise RunFileError(f"{clip_path(run_dir)}: the run recorded no tick; there is nothing "
                            f"to draw, replay or export")
     summary = read_summary(run_dir / SUMMARY) if (run_dir / SUMMARY).is_file() else {}
     return RunDir(run_dir, cfg, arrays, summary, incomplete(arrays, summary, cfg))
+
+
+def _same_agents(npz: Path, arrays: dict[str, np.ndarray], want: list[int]) -> None:
+    """RunFileError unless the trajectory's agents and neighbours are ``want`` (config.toml's:
+    -1 for the leader, each follower's neighbour's index)."""
+    got = arrays["parent"].tolist()
+    if got != want:
+        what = (f"{len(got)} agents, config.toml {len(want)}" if len(got) != len(want)
+                else f"parent {clip(str(got))}, config.toml's agents {clip(str(want))}")
+        raise RunFileError(f"{clip_path(npz)}: not the trajectory of this run's config "
+                           f"({what})")
+
+
+def check_agents(run_dir: Path, arrays: dict[str, np.ndarray]) -> None:
+    """The trajectory checked against the agents of config.toml where there is one, read as
+    TOML only: a figure needs no more of it, and validating it would import a user's
+    controller.law (a run whose law file is gone could no longer be drawn). RunFileError."""
+    path = Path(run_dir) / CONFIG
+    if not path.is_file():
+        return
+    try:
+        agents = config_mod.read_toml(path).get("agents")
+        want = [-1] + [int(a.get("parent", i)) - 1 for i, a in enumerate(agents) if i]
+    except (ConfigError, AttributeError, TypeError, ValueError):
+        raise RunFileError(f"{clip_path(path)}: not a run's config (no [[agents]] with their "
+                           f"parents)") from None
+    _same_agents(Path(run_dir) / TRAJECTORY, arrays, want)
 
 
 def incomplete(arrays: dict[str, np.ndarray], summary: dict[str, Any], cfg: dict | None
@@ -237,6 +258,7 @@ def incomplete(arrays: dict[str, np.ndarray], summary: dict[str, Any], cfg: dict
         if rows < expected:
             return f"{whole}: {rows} of {expected} ticks recorded, and no {SUMMARY} (the run " \
                    f"did not end)"
+        return ""  # every tick of its config is here
     return f"no {SUMMARY}: whether this is the whole run is not known ({rows} ticks recorded)"
 
 

@@ -489,8 +489,7 @@ def pending(sweep: Sweep, out: Path, engine: str) -> list[tuple[str, str, str]]:
     for run in sweep.runs:
         d = out / "runs" / run.dirname
         cfg = resolve(sweep, run)
-        if done(d):
-            check_same(d, cfg)  # (StaleRun: refused before any run starts)
+        if done(d) and check_same(d, cfg):  # (StaleRun: refused before any run starts)
             continue
         todo.append((config_mod.dumps(cfg), str(d), engine))
     return todo

@@ -12,6 +12,7 @@ The schema (``float`` accepts an int; ``finite`` rejects NaN and infinities):
 
 - Control ``start``: exactly ``{t0: finite float, config_digest: str}``.
 - Report ``wired``: empty text.
+- Report ``wiring`` (not wired yet): exactly ``{waits_for: str}``.
 - Report ``done``: an object (the process's statistics) whose known fields (DONE_FIELDS) have
   their types; other fields are kept as they are (a newer process may say more). Statistics
   may be infinite (a distance never measured) but are numbers.

@@ -269,9 +269,10 @@ class Control(Message):
 
 @dataclass(frozen=True)
 class Report(Message):
-    """A process -> the supervisor: ``what`` is 'wired', 'done' (info: JSON statistics),
-    'error' (info: role, exception and traceback), 'rejoined' (a restarted agent is back) or
-    'event' (info: a JSON record for events.jsonl, e.g. the world's agent_down)."""
+    """A process -> the supervisor: ``what`` is 'wired', 'wiring' (info: what a process not
+    wired yet waits for), 'done' (info: JSON statistics), 'error' (info: role, exception and
+    traceback), 'rejoined' (a restarted agent is back) or 'event' (info: a JSON record for
+    events.jsonl, e.g. the world's agent_down)."""
 
     TAG: ClassVar[str] = "report"
     role: str

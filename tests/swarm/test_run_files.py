@@ -119,7 +119,10 @@ CASES: dict[str, tuple[Callable[[Path], None], str, tuple[str, ...]]] = {
                        ("plot", "view", "export")),
     "config-damaged": (lambda r: (r / "config.toml").write_text("run = 3\n"),
                        "config.toml: not a run's config (run: expected a table, got 3)",
-                       ("plot", "view", "export")),
+                       ("view", "export")),
+    "config-no-agents": (lambda r: (r / "config.toml").write_text("agents = 3\n"),
+                         "config.toml: not a run's config (no [[agents]] with their parents)",
+                         ("plot",)),
     "journal-garbage": (lambda r: _journal(r, np.random.default_rng(1).bytes(3000)),
                         "frames.msgpack: not a readable frame journal (record 5 is",
                         ("view", "export")),
@@ -285,3 +288,19 @@ def test_a_record_without_ticks_is_one_error_line(good_run: Path, tmp_path: Path
     line = one_line(run_main(_command(command, run, tmp_path)), 2)
     assert line == (f"error: {run}: the run recorded no tick; there is nothing to draw, "
                     f"replay or export"), line
+
+
+def test_a_run_whose_law_file_is_gone_is_still_drawn(good_run: Path, tmp_path: Path) -> None:
+    """swarm plot checks the trajectory against config.toml's agents without validating the
+    rest: validating imported the user's controller.law, so a run copied to another machine
+    (or whose law moved) could no longer be drawn."""
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    text = (run / "config.toml").read_text()
+    assert 'law = "builtin"' in text
+    (run / "config.toml").write_text(text.replace('law = "builtin"',
+                                                  f'law = "{tmp_path}/gone.py:law"', 1))
+    assert "gone.py: no such file" in one_line(run_main(_command("export", run, tmp_path)), 2)
+    proc = run_main(_command("plot", run, tmp_path))
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert (tmp_path / "figures" / "distances.png").is_file()

@@ -289,7 +289,7 @@ def test_the_processes_not_wired_are_named_in_one_line(clock, tmp_path: Path) ->
 
 
 def test_a_failed_wiring_names_what_the_first_three_waited_for(clock, tmp_path: Path) -> None:
-    children = _children()
+    children = [Child(c.role, c.ident, _Proc(clock, float("inf"))) for c in _children()]
     waits = {("monitor", 0): "never saw alive/agent/3", ("agent", 2): "never heard a probe "
              "on agent/1/peer", ("agent", 3): "its udp/ links to its data peers never came up",
              ("agent", 4): "never saw alive/agent/9"}
@@ -308,19 +308,26 @@ def test_a_failed_wiring_names_what_the_first_three_waited_for(clock, tmp_path: 
         "alive/agent/9"), str(failed.value)
 
 
-def test_agents_started_by_hand_that_never_came_are_named_first(clock, tmp_path: Path) -> None:
+@pytest.mark.parametrize("said, ends", [
+    ("", "): agent 3, to be started by hand (--external), never joined; world, monitor waited "
+         "for them"),
+    # one that joined and reports what it waits for is no "never joined"
+    ("its udp/ links to its data peers never came up",
+     "): world, monitor, agent 3; agent 3 its udp/ links to its data peers never came up")])
+def test_agents_started_by_hand_that_never_came_are_named_first(clock, tmp_path: Path,
+                                                                said: str, ends: str) -> None:
     """swarm up --external agent:3: the world and the monitor, spawned here, wait for agent 3
     as it waits for nobody; the failure names it as the one missing."""
     children = [Child(role, i, None if (role, i) == ("agent", 3) else _Proc(clock, float("inf")))
                 for role, i in [("world", 0), *(("agent", i) for i in range(1, 5)),
                                 ("monitor", 0)]]
+    children[3].waits_for = said
     wired = {("agent", 1), ("agent", 2), ("agent", 4)}
     reports = _Reports(clock, lambda now: [_wired(c) for c in children
                                            if (c.role, c.ident) in wired])
     with pytest.raises(lifecycle.Failure) as failed:
         _run_wire(children, reports, tmp_path)
-    assert str(failed.value).endswith("): agent 3, to be started by hand (--external), never "
-                                      "joined; world, monitor waited for them"), str(failed.value)
+    assert str(failed.value).endswith(ends), str(failed.value)
 
 
 def test_reports_that_keep_coming_do_not_keep_the_supervisor_from_the_start(clock,

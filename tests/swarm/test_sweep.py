@@ -870,8 +870,14 @@ def test_a_resume_after_the_base_config_changed_is_refused(tmp_path) -> None:
                         "--no-report"), 2)
     assert line == (f"error: {d}: not a run of this file as it resolves now "
                     f"(controller.barrier: 'divergent_flow' there, 'none' now): the base "
-                    f"config, or a file it names, changed since the run; choose another --out")
+                    f"config or a file it names changed since the run, or this swarm "
+                    f"resolves the point otherwise; choose another --out")
+    (d / "config.toml").write_text("garbage [")  # damaged: run again, as a damaged summary
+    assert sweep_mod.check_same(d, sweep_mod.resolve(sweep_mod.load(sweep_file),
+                                                     sweep_mod.load(sweep_file).runs[0])) \
+        is False
     assert (out / "results.csv").read_text() == rows  # nothing recorded is lost
-    base.write_text(PAPER.read_text())  # as it was: the runs there are this file's again
+    base.write_text(PAPER.read_text())  # as it was: the runs there are this file's again,
     again = cli("sweep", sweep_file, "--out", out, "--engine", "inprocess", "--no-report")
-    assert again.returncode == 0 and "0 runs done now, 2 already done" in again.stdout
+    assert again.returncode == 0 and "1 runs done now, 1 already done" in again.stdout  # but
+    assert (d / "config.toml").read_text() != "garbage ["  # the damaged one, run again

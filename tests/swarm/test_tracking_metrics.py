@@ -57,13 +57,21 @@ def test_a_follower_through_its_neighbour_in_one_tick_is_seen_between_the_ticks(
     t = np.array([0.0, 0.05, 0.1])
     p = np.zeros((3, 2, 3))
     p[:, 1, 0] = [-0.5, 0.5, 1.5]
-    assert between_ticks(t, p, parent, 0.3) == {"2": 0.0}
+    assert between_ticks(t, p, parent, 0.3, 0.05) == {"2": 0.0}
     p[:, 1, 1] = 0.31  # passing beside it, 1 cm outside r: nothing
-    assert between_ticks(t, p, parent, 0.3) == {}
+    assert between_ticks(t, p, parent, 0.3, 0.05) == {}
     p[:, 1, 1] = 0.3  # at r exactly: inside, the rule's 0 included
-    assert between_ticks(t, p, parent, 0.3) == {"2": 0.0}
+    assert between_ticks(t, p, parent, 0.3, 0.05) == {"2": 0.0}
     p[0, 1] = p[1, 1] = [0.0, 0.2, 0.0]  # already inside at the ticks: the verdict's, not this
-    assert between_ticks(t, p, parent, 0.3) == {}
+    assert between_ticks(t, p, parent, 0.3, 0.05) == {}
+    p = np.zeros((3, 2, 3))
+    p[:, 1, 0] = [-0.5, 0.5, 1.5]  # through it in the first tick, then a gap in the record
+    assert between_ticks(np.array([0.0, 0.05, 5.0]), p, parent, 0.3, 0.05) == {"2": 0.0}
+    # rows 100 ticks apart (a realtime record's missing frames): the chord is no path
+    q = np.zeros((3, 2, 3))
+    q[:, 1] = [[0.35, 0.0, 0.0], [0.35, 0.0, 0.0], [-0.175, 0.303, 0.0]]  # 120 deg around it
+    assert between_ticks(np.array([0.0, 0.001, 0.101]), q, parent, 0.3, 0.001) == {}
+    assert between_ticks(np.array([0.0, 0.001, 0.002]), q, parent, 0.3, 0.001) == {"2": 0.001}
 
 
 def test_the_figures_are_the_same_taken_in_chunks_of_ticks(monkeypatch) -> None:

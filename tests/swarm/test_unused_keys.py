@@ -46,6 +46,7 @@ def test_each_key_a_run_never_reads_is_named_with_why() -> None:
     assert _unused("links.command.rto=0.1") == ["links.command.rto: read by model 'reliable' "
                                                 "only"]
     assert _unused("links.command.rto=0.1", "links.command.model=reliable") == []
+    assert _unused("links.sense.rto=0.1", "agents[2].links.sense.model=reliable") == []
     assert _unused("agents[0].gains.ko=1.0") == [
         "agents[0].gains.ko: the leader tracks its reference without a barrier"]
     assert _unused("leader.trajectory=line", "leader.velocity=[1.0, 0.0, 0.0]") == []

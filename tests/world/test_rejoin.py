@@ -136,6 +136,9 @@ def test_once_its_restarts_are_used_it_is_lost_without_waiting(policy: str) -> N
     lost = role.members.events[-1]
     assert lost["event"] == "agent_lost" and lost["policy"] == policy
     assert lost["why"] == "its run.max_restarts = 1 restarts are used"
+    _rejoin(role)  # (a refusal says why it was lost)
+    assert _answers(resume)[-1].refused == ("it was declared lost (its run.max_restarts = 1 "
+                                            "restarts are used)")
 
 
 def test_without_any_restart_left_abort_is_at_once() -> None:

@@ -15,6 +15,7 @@ from swarm.apps.checks import check_view, load_config, start_view
 from swarm.apps.commands.options import SetOpt
 from swarm.apps.console import cannot_finish, fail, print_summary
 from swarm.apps.outdir import prepare_out
+from swarm.text import clip
 
 
 #: --engine: every engine of the registry, by name.
@@ -99,7 +100,10 @@ def run_in(runner: engines.Engine, cfg: dict, directory: Path, options: engines.
         if plots and outcome.summary.get("ticks", 0) > 1:
             from swarm.apps.plot import plot_run
 
-            plot_run(directory)
+            try:
+                plot_run(directory)
+            except ValueError as exc:  # (RunFileError) what the run wrote is kept, undrawn
+                typer.echo(f"warning: no figures: {clip(str(exc), 300)}", err=True)
     except engines.Refused as exc:  # the run directory cannot be written
         fail(str(exc))
     except OSError as exc:  # the folder made unwritable, the disk full: what is written stays

@@ -60,8 +60,8 @@ def _unwired(children: list[Child]) -> str:
     here wait with them (the world waits for every agent: it is not what is missing); then
     what the first few said they wait for (their 'wiring' reports)."""
     late = [c for c in children if not c.wired]
-    by_hand = [c for c in late if c.proc is None]
-    spawned = [c for c in late if c.proc is not None]
+    by_hand = [c for c in late if c.proc is None and not c.waits_for]  # (none heard of)
+    spawned = [c for c in late if c not in by_hand]
     said = "".join(f"; {c.name} {c.waits_for}" for c in [c for c in late if c.waits_for][:3])
     if not (by_hand and spawned):
         return names(late) + said
