@@ -100,11 +100,9 @@ class AgentHosting(Hosting):
         return stats[0]
 
     def linger(self, ctx: Context, group: Group) -> None:
-        """Lockstep: stay until the stop, the world may not have the last commands yet
-        (drive.linger). Realtime: nothing, run() ended at the stop (a second one never
-        comes: the agents waited for it until the supervisor's SIGTERM)."""
-        if not ctx.realtime:
-            drive.linger(ctx.node, group)
+        """Stay until the stop: in lockstep the world may not have the last commands yet
+        (drive.linger; a realtime run ended at the stop already)."""
+        drive.linger(ctx.node, group)
 
 
 def _waiting(roles: list[AgentRole]) -> str:

@@ -121,11 +121,12 @@ def linger(node: Node, role: Role) -> None:
     session now could lose what the process sent last: Zenoh may still queue it, or TCP
     retransmit it (a lost segment), and a socket closed with unread data behind it is reset,
     its unsent data dropped. A lockstep agent that left after its last command was then taken
-    for gone before that command arrived; an agent, like the world, never leaves first."""
+    for gone before that command arrived; an agent, like the world, never leaves first. A
+    stop that came already ends it at once (Node.poll_control)."""
     try:
         while True:
-            drain(role, role.inbox.get(timeout=POLL))
             node.poll_control()
+            drain(role, role.inbox.get(timeout=POLL))
     except Stop:
         pass
 

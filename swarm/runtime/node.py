@@ -217,7 +217,8 @@ class Node:
         bus.token(keys.alive(run_id, role, ident))
         self.report_pub = bus.publisher(keys.report(run_id, role, ident))
         self.start_info: dict = {}
-        self.stopping = False
+        #: why the run stopped for this process, once a stop came (it stays stopped)
+        self.stopped: str | None = None
         self.wire_errors = WireErrors(f"{role} {ident}" if role == "agent" else role)
         self.error_reported = False
         bus.on_failure(self.report_error)
@@ -249,12 +250,12 @@ class Node:
         key, payload = item
         if isinstance(payload, str):  # liveliness of the supervisor
             if payload == "delete" and not supervisor_alive():
-                raise Stop("the supervisor is gone")
+                self._stop("the supervisor is gone")
             return
         try:
             msg = decode(payload, Control)
             if msg.what == "stop":  # whatever its reason says: no check can tell a forgery
-                raise Stop(msg.info or "stop")
+                self._stop(msg.info or "stop")
             if msg.what == "probe":
                 return
             if msg.what != "start":
@@ -282,11 +283,18 @@ class Node:
         self.start_info = info
 
     def poll_control(self) -> None:
-        """Raise Stop if a stop arrived or the supervisor vanished."""
+        """Raise Stop if a stop arrived (now or before: a loop that ended at the stop, a
+        realtime one, leaves no second one to wait for) or the supervisor vanished."""
+        if self.stopped is not None:
+            raise Stop(self.stopped)
         while (item := self.ctl.get_nowait()) is not None:
             self._on_control(item)
         if parent_gone():
-            raise Stop("the supervisor is gone")
+            self._stop("the supervisor is gone")
+
+    def _stop(self, why: str) -> None:
+        self.stopped = why
+        raise Stop(why)
 
     def wire(self, data: Inbox, publish: dict[str, Callable[[bytes], None]],
              expect: set[str], timeout: float, alive: set[str] = frozenset(),

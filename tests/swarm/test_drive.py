@@ -217,9 +217,27 @@ def test_a_done_process_stays_until_the_stop_and_takes_what_still_comes(hosting)
     assert node.polls == 4 and role.received == 2 and inbox.gets >= 3
 
 
-def test_a_realtime_agent_does_not_wait_for_a_second_stop() -> None:
-    """A realtime agent's run ends at the stop: lingering after it waited for another one, and
-    every agent of every realtime run was ended by SIGTERM after the grace."""
-    node = StopAfter(10**6)
-    AGENTS.linger(SimpleNamespace(node=node, realtime=True), CountingRole(ScriptedInbox([]), 0))
-    assert node.polls == 0
+def test_a_stop_that_came_already_ends_the_lingering_at_once() -> None:
+    """A realtime agent's run ends at the stop: lingering after it waited for a second one,
+    and every agent of every realtime run was ended by SIGTERM after the grace. A Node stays
+    stopped once a stop came."""
+    from pathlib import Path
+
+    from swarm import config
+    from swarm.bus.memory import MemoryBus, MemoryNetwork
+    from swarm.runtime.node import Node
+    from swarm.wire import keys
+    from swarm.wire.codec import encode
+    from swarm.wire.messages import Control
+
+    cfg = config.load(Path(__file__).resolve().parents[2] / "configs" / "paper.toml")
+    net = MemoryNetwork(objects=False)
+    node = Node(MemoryBus(net), "r", "agent", 2, cfg)
+    MemoryBus(net).publisher(keys.control("r"))(encode(Control("stop", "end of run")))
+    with pytest.raises(Stop, match="end of run"):
+        node.poll_control()  # (where a realtime agent's run ends)
+    inbox = ScriptedInbox([[("k", b"late")]])
+    drive.linger(node, CountingRole(inbox, ticks=0))
+    assert inbox.gets == 0 and node.stopped == "end of run"
+    with pytest.raises(Stop, match="end of run"):
+        node.poll_control()
