@@ -14,9 +14,8 @@ def edge_gaps(p: np.ndarray, v: np.ndarray, parent: np.ndarray, r: float
     phi_i = g_i^T nu_i / d_i for agents 2..N.
 
     p, v: (..., N, 3). Returns (..., N-1) arrays; phi is inf/nan where d_i = 0."""
-    e = p[..., 1:, :] - p[..., parent[1:], :]
-    nu = v[..., 1:, :] - v[..., parent[1:], :]
-    dist = safety.edge_lengths(p, parent)
+    e, nu = safety.edge_vectors(p, parent), safety.edge_vectors(v, parent)
+    dist = vectors.length(e)
     d = dist - r  # safety.edge_gaps, from the lengths phi needs as well
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         phi = np.einsum("...k,...k->...", e, nu) / dist / d
@@ -36,8 +35,9 @@ def between_ticks(t: np.ndarray, p: np.ndarray, parent: np.ndarray, r: float, dt
     out: dict[str, float] = {}
     if len(t) < 2 or p.shape[1] < 2:
         return out
-    for k in range(0, len(t) - 1, _chunk(p)):
-        e = p[k:k + _chunk(p) + 1, 1:, :] - p[k:k + _chunk(p) + 1, parent[1:], :]
+    chunk = _chunk(p)
+    for k in range(0, len(t) - 1, chunk):
+        e = safety.edge_vectors(p[k:k + chunk + 1], parent)
         e0, step = e[:-1], np.diff(e, axis=0)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             s = np.clip(-np.einsum("...k,...k->...", e0, step)
@@ -45,7 +45,7 @@ def between_ticks(t: np.ndarray, p: np.ndarray, parent: np.ndarray, r: float, dt
             closest = vectors.length(e0 + np.nan_to_num(s)[..., None] * step)
         ends = vectors.length(e) - r
         hit = safety.inside(closest - r) & ~safety.inside(ends[:-1]) & ~safety.inside(ends[1:])
-        hit &= (np.diff(t[k:k + _chunk(p) + 1]) <= 1.5 * dt)[:, None]
+        hit &= (np.diff(t[k:k + chunk + 1]) <= 1.5 * dt)[:, None]
         for tick, j in zip(*np.nonzero(hit)):  # in tick order: the first of each edge
             out.setdefault(str(j + 2), float(t[k + tick]))
     return out
@@ -91,15 +91,15 @@ def summarize(scenario: Scenario, t: np.ndarray, p: np.ndarray, u: np.ndarray,
     swarm.safety.verdict's)."""
     ids = [str(i + 1) for i in range(1, scenario.n)]
     tol = scenario.cfg["metrics"]["settle_tol"]
-    kids, parents = np.arange(1, scenario.n), scenario.parent[1:]
     worst, edges, peak = np.zeros(len(t)), np.zeros(len(t)), 0.0
-    for k in range(0, len(t), _chunk(p)) if scenario.n > 1 else ():
-        c = slice(k, k + _chunk(p))
+    chunk = _chunk(p)
+    for k in range(0, len(t), chunk) if scenario.n > 1 else ():
+        c = slice(k, k + chunk)
         worst[c] = vectors.length(p[c, 1:] - p_star[c, 1:]).max(axis=1)
         # settling is the formation's: every edge e_i within tol of e*_i, as set_points judges
         # it (an agent's own error adds up its neighbours' along the chain)
-        edges[c] = vectors.length((p[c, kids] - p[c, parents])
-                                  - (p_star[c, kids] - p_star[c, parents])).max(axis=1)
+        edges[c] = vectors.length(safety.edge_vectors(p[c], scenario.parent)
+                                  - safety.edge_vectors(p_star[c], scenario.parent)).max(axis=1)
         peak = float(np.max([peak, vectors.length(u[c, 1:]).max()]))  # (NaN stays NaN)
     last = vectors.length(p[-1] - p_star[-1])
     return {

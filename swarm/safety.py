@@ -38,9 +38,15 @@ def inside(gap: np.ndarray) -> np.ndarray:
     return gap <= 0
 
 
+def edge_vectors(x: np.ndarray, parent: np.ndarray) -> np.ndarray:
+    """x_i - x_parent(i) for agents 2..N (e_i of positions, nu_i of velocities): x (..., N, 3)
+    -> (..., N-1, 3)."""
+    return x[..., 1:, :] - x[..., parent[1:], :]
+
+
 def edge_lengths(p: np.ndarray, parent: np.ndarray) -> np.ndarray:
     """|e_i|, e_i = p_i - p_parent(i), for agents 2..N: p (..., N, 3) -> (..., N-1)."""
-    return vectors.length(p[..., 1:, :] - p[..., parent[1:], :])
+    return vectors.length(edge_vectors(p, parent))
 
 
 def edge_gaps(p: np.ndarray, parent: np.ndarray, r: float) -> np.ndarray:
