@@ -491,11 +491,17 @@ def unused(doc: dict, cfg: dict) -> list[str]:
 
 def load(path: str | Path, overrides: list[str] | None = None) -> dict:
     """Read, override and validate a config file."""
+    return load_document(path, overrides)[0]
+
+
+def load_document(path: str | Path, overrides: list[str] | None = None) -> tuple[dict, dict]:
+    """:func:`load`'s config, and the document it was validated from (the file as read once,
+    its overrides applied), for :func:`unused`."""
     doc = read_toml(Path(path))
     overrides = overrides or []
     apply_overrides(doc, overrides)
     try:
-        return resolve_files(validate(doc), Path(path).parent)
+        return resolve_files(validate(doc), Path(path).parent), doc
     except ConfigError as exc:
         # the last override of a key is the one in effect (apply_overrides applies them in
         # order): it is the one to blame

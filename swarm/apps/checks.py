@@ -21,9 +21,7 @@ def load_config(path: Path, overrides: list[str], mode: Optional[str] = None) ->
     try:
         if mode is not None:
             overrides = [*overrides, f"run.mode={mode}"]
-        cfg = config_mod.load(path, overrides)
-        doc = config_mod.read_toml(Path(path))
-        config_mod.apply_overrides(doc, overrides)
+        cfg, doc = config_mod.load_document(path, overrides)
         for line in config_mod.unused(doc, cfg):
             typer.echo(f"warning: {line}", err=True)
         return cfg

@@ -59,3 +59,26 @@ def test_swarm_up_warns_and_runs(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "warning: controller.gamma: read by barrier 'cbf_qp' only (this run's is " \
            "'divergent_flow')" in proc.stderr.splitlines()
+
+
+def test_the_warnings_come_from_the_file_as_it_was_validated(tmp_path: Path,
+                                                            monkeypatch) -> None:
+    """The config is read once: the warnings are about the document the run validated, not a
+    second read of a file an editor may have saved in between."""
+    from swarm.apps import checks
+
+    path = tmp_path / "mine.toml"
+    path.write_text(PAPER.read_text() + "\n")
+    reads = []
+    real = config.read_toml
+
+    def read_then_edit(p: Path) -> dict:
+        reads.append(p)
+        doc = real(p)
+        path.write_text(PAPER.read_text().replace("[controller]", "[controller]\ngamma = 2.0"))
+        return doc
+
+    monkeypatch.setattr(config, "read_toml", read_then_edit)
+    cfg = checks.load_config(path, [])
+    assert reads == [path]
+    assert cfg["controller"]["gamma"] == config.load(PAPER)["controller"]["gamma"]
