@@ -12,6 +12,11 @@ from swarm.wire.links import LinkModel, Receiver, link_rng, longest_link_delay
 from swarm.wire.protocol import horizon
 
 
+
+def tick_count(duration: float, dt: float) -> int:
+    """How many ticks a run of ``duration`` s at step ``dt`` has: t = 0 and each step."""
+    return int(round(duration / dt)) + 1
+
 @dataclass(frozen=True)
 class Scenario:
     cfg: dict
@@ -45,7 +50,7 @@ class Scenario:
                       for i in range(n))
                   for cls_ in ("sense", "command", "peer")]
         period = int(round(cfg["run"]["control_dt"] / dt))
-        ticks = int(round(cfg["run"]["duration"] / dt)) + 1
+        ticks = tick_count(cfg["run"]["duration"], dt)
         return cls(cfg=cfg, n=n, dt=dt, period=period, ticks=ticks, parent=parent,
                    formation=formation, horizon=horizon(delays, cfg["run"]["control_dt"]),
                    last_seq=(ticks - 1) // period)

@@ -79,9 +79,7 @@ def load_dir(run_dir: Path) -> RunDir:
     run_dir = Path(run_dir)
     if run_dir.name == TRAJECTORY_FILE:  # accept the file itself as well as its directory
         run_dir = run_dir.parent
-    loaded = load(run_dir, config=False)
-    check_agents(run_dir, loaded.arrays)
-    return loaded
+    return check_agents(load(run_dir, config=False))
 
 
 def load_run(run_dir: Path | RunDir) -> Run:

@@ -195,7 +195,12 @@ def load(run_dir: Path, config: bool = True) -> RunDir:
         raise RunFileError(f"{clip_path(run_dir)}: the run recorded no tick; there is nothing "
                            f"to draw, replay or export")
     summary = read_summary(run_dir / SUMMARY) if (run_dir / SUMMARY).is_file() else {}
-    return RunDir(run_dir, cfg, arrays, summary, incomplete(arrays, summary, cfg))
+    planned = None
+    if cfg is not None:
+        from swarm.scenario import Scenario
+
+        planned = Scenario.from_config(cfg).ticks
+    return RunDir(run_dir, cfg, arrays, summary, incomplete(arrays, summary, planned))
 
 
 def _same_agents(npz: Path, arrays: dict[str, np.ndarray], want: list[int]) -> None:
@@ -209,28 +214,40 @@ def _same_agents(npz: Path, arrays: dict[str, np.ndarray], want: list[int]) -> N
                            f"({what})")
 
 
-def check_agents(run_dir: Path, arrays: dict[str, np.ndarray]) -> None:
-    """The trajectory checked against the agents of config.toml where there is one, read as
-    TOML only: a figure needs no more of it, and validating it would import a user's
-    controller.law (a run whose law file is gone could no longer be drawn). RunFileError."""
-    path = Path(run_dir) / CONFIG
+def check_agents(run: RunDir) -> RunDir:
+    """The run checked against config.toml where there is one, read as TOML only: a figure
+    needs no more of it, and validating it would import a user's controller.law (a run whose
+    law file is gone could no longer be drawn). Its trajectory must be of the config's
+    agents; the run returned knows how many ticks the config planned (RunDir.incomplete).
+    RunFileError."""
+    from dataclasses import replace
+
+    from swarm.scenario import tick_count
+
+    path = run.path / CONFIG
     if not path.is_file():
-        return
+        return run
     try:
-        agents = config_mod.read_toml(path).get("agents")
+        doc = config_mod.read_toml(path)
+        agents = doc.get("agents")
         want = [-1] + [int(a.get("parent", i)) - 1 for i, a in enumerate(agents) if i]
     except (ConfigError, AttributeError, TypeError, ValueError):
         raise RunFileError(f"{clip_path(path)}: not a run's config (no [[agents]] with their "
                            f"parents)") from None
-    _same_agents(Path(run_dir) / TRAJECTORY, arrays, want)
+    _same_agents(run.path / TRAJECTORY, run.arrays, want)
+    try:
+        planned = tick_count(float(doc["run"]["duration"]), float(doc["run"]["dt"]))
+    except (KeyError, TypeError, ValueError, ZeroDivisionError, OverflowError):
+        return run  # (what it planned is not known: incomplete() says so)
+    return replace(run, incomplete=incomplete(run.arrays, run.summary, planned))
 
 
-def incomplete(arrays: dict[str, np.ndarray], summary: dict[str, Any], cfg: dict | None
+def incomplete(arrays: dict[str, np.ndarray], summary: dict[str, Any], planned: int | None
                ) -> str:
     """Why a record may not be the whole run, as a sentence, or '' if it is: the run failed
     or was interrupted, or its journal lost frames (summary.json says so); or it has no
-    summary.json (the run did not end, or this is no run's folder), with the config, how
-    many of its ticks it holds."""
+    summary.json (the run did not end, or this is no run's folder), with the ticks its
+    config ``planned`` (None: no config), how many of them it holds."""
     rows = len(arrays["t"])
     whole = INCOMPLETE
     recorded = summary.get("ticks")
@@ -251,12 +268,9 @@ def incomplete(arrays: dict[str, np.ndarray], summary: dict[str, Any], cfg: dict
                else "the run was interrupted" if summary.get("interrupted")
                else f"{lost} frames lost on their way" if lost else "its checks are partial")
         return f"{whole}: {held}, {why}"
-    if cfg is not None:
-        from swarm.scenario import Scenario
-
-        expected = Scenario.from_config(cfg).ticks
-        if rows < expected:
-            return f"{whole}: {rows} of {expected} ticks recorded, and no {SUMMARY} (the run " \
+    if planned is not None:
+        if rows < planned:
+            return f"{whole}: {rows} of {planned} ticks recorded, and no {SUMMARY} (the run " \
                    f"did not end)"
         return ""  # every tick of its config is here
     return f"no {SUMMARY}: whether this is the whole run is not known ({rows} ticks recorded)"

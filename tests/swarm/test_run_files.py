@@ -219,6 +219,14 @@ def _journal_of_30(run: Path) -> None:
     (run / "summary.json").unlink()
 
 
+def _npz_of_30(run: Path) -> None:
+    """trajectory.npz of the first 30 ticks and no summary.json."""
+    with np.load(run / "trajectory.npz") as npz:
+        arrays = {k: npz[k] if k in ("parent", "r") else npz[k][:30] for k in npz.files}
+    np.savez(run / "trajectory.npz", **arrays)
+    (run / "summary.json").unlink()
+
+
 FAILED_SAYS = ("not the whole run: 51 of 51 ticks recorded, the run failed (world failed: "
                "AgentLost: agent 1 is gone at tick 50). ")
 CUT_SAYS = ("not the whole run: 30 of 51 ticks recorded, and no summary.json (the run did not "
@@ -231,6 +239,7 @@ HOLDS = {"plot": "Its figures hold", "view": "Its replay holds", "export": "Its 
 @pytest.mark.parametrize("damage, says, command", [
     *((_failed, FAILED_SAYS, command) for command in HOLDS),
     *((_journal_of_30, CUT_SAYS, command) for command in ("view", "export")),  # (plot: npz)
+    (_npz_of_30, CUT_SAYS, "plot"),  # (config.toml read as TOML only: its ticks are known)
     *((lambda r: _journal(r, keep=30), CUT_SINCE_SAYS, command) for command in ("view",
                                                                                 "export"))])
 def test_a_record_that_is_not_the_whole_run_is_said_so(good_run: Path, tmp_path: Path, damage,
@@ -257,6 +266,26 @@ def test_a_record_that_is_not_the_whole_run_is_said_so(good_run: Path, tmp_path:
 def test_a_whole_run_is_not_marked(good_run: Path) -> None:
     assert rundir.load(good_run).incomplete == ""
     assert rundir.load(good_run, config=False).incomplete == ""
+
+
+def test_every_planned_tick_without_a_summary_is_a_whole_record(good_run: Path,
+                                                                tmp_path: Path) -> None:
+    """With config.toml the planned ticks are known: all of them recorded is no warning; with
+    neither summary.json nor config.toml, the figures say that it is not known."""
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    (run / "summary.json").unlink()
+    assert _plot_warnings(run, tmp_path) == []
+    (run / "config.toml").unlink()
+    assert _plot_warnings(run, tmp_path) == [
+        f"warning: {run}: no summary.json: whether this is the whole run is not known (51 "
+        f"ticks recorded). Its figures hold only the ticks recorded"]
+
+
+def _plot_warnings(run: Path, tmp_path: Path) -> list[str]:
+    proc = run_main(_command("plot", run, tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    return [line for line in proc.stderr.splitlines() if line.startswith("warning:")]
 
 
 def test_an_overlay_of_another_formation_is_refused_by_view_as_by_plot(good_run: Path,
