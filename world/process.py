@@ -81,7 +81,8 @@ class WorldHosting(Hosting):
             role.send_sense(end_frames())
             wall = time.perf_counter() - start
             stats.update(diverged=exc.record, ended_at=role.k, wall_time=wall,
-                         ticks_per_second=role.k / wall if wall > 0 else None)
+                         ticks_per_second=role.k / wall if wall > 0 else None,
+                         state_at_divergence=role.state_at(exc.record["tick"]))
         except BaseException:  # stopped (a failure elsewhere, an interrupt) or failed
             try:
                 end_frames()

@@ -231,6 +231,11 @@ class WorldRole:
         rec = check_diverged(parse(ctl.info, "diverged"))
         if self._cmd_keys.get(key) != rec["agent"]:
             raise WireError("wrong_sender", f"divergence of agent {rec['agent']} on {key}")
+        period = self.s.period
+        if rec["tick"] % period:
+            raise WireError("malformed", f"diverged.tick {rec['tick']}: not a control tick")
+        check_window(rec["tick"] // period, rec["tick"], period, self.k, self.s.horizon,
+                     self.s.last_seq, self.world.realtime)
         self.diverged_agents.append(rec)
         return True
 
@@ -247,6 +252,14 @@ class WorldRole:
             self.acked[role] = tick
             self._frame_limit = min(self.acked.values()) + self.window
             self._stale = True
+
+    def state_at(self, tick: int) -> list | None:
+        """The agents' positions at ``tick`` as a list (N x 3) if the world holds that state
+        now: stopped there in lockstep, where an agent's law diverged (progress()). Those
+        of realtime's ticks are the frames'."""
+        if self.world.realtime or self.k != tick or not all_finite(self.world.p):
+            return None
+        return self.world.p.tolist()
 
     def behind(self) -> str:
         """The frame consumers the world waits for, if any: 'recorder (taken to tick 384)'."""
@@ -279,11 +292,16 @@ class WorldRole:
         # The newest frame goes out after the measurements: the agents, whom the next tick
         # waits for, get theirs first, and the frame's bookkeeping overlaps their work.
         frame = None
+        # An agent's law gave a command that is not finite at tick `end`: the run ends there,
+        # once every tick before it is stepped (their commands were sent before the
+        # divergence), so that the state at `end`, the one the law was given, is judged too
+        # and each engine records the same ticks (Recorder.finish)
+        end = first_divergence(self.diverged_agents) if self.diverged_agents else None
         try:
-            if self.diverged_agents:  # the run ends here: nothing waits for that command
-                raise Diverged(**first_divergence(self.diverged_agents))
             while self.k < self.s.ticks:
                 k = self.k
+                if end is not None and k >= end["tick"]:
+                    raise Diverged(**end)
                 if k >= self._frame_limit:
                     return moved  # a consumer is behind: its ack moves the run on
                 if self._sensed < k and k % self.s.period == 0:

@@ -81,7 +81,9 @@ def summary_lines(s: dict, width: int) -> list[str]:
     elif verdict == "safe":
         head = "no collision: every edge kept d_i > 0"
     elif verdict == "diverged":
-        head = f"DIVERGED: judged up to tick {s['diverged']['tick']} only, no collision there"
+        judged = s.get("last_tick_judged", s["diverged"]["tick"] - 1)
+        head = (f"DIVERGED: no collision up to tick {judged}, the last judged" if judged >= 0
+                else "DIVERGED: no tick judged")
     else:
         head = (f"NO VERDICT: {s['ticks']} of {s['ticks_expected']} ticks recorded, "
                 f"none collided")

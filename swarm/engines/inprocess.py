@@ -63,8 +63,7 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
                          scenario.ticks)
     world.on_frame = frames.add
     watch = MonitorRole(scenario, MemoryBus(net), run_id, safety=monitor)
-    # the recorder's and the viewer's stats go into the summary
-    reporting: list[Any] = [RecorderRole(scenario, MemoryBus(net), run_id, recorder)]
+    reporting: list[Any] = [RecorderRole(scenario, MemoryBus(net), run_id, recorder)]  # stats
     if scene is not None:
         reporting.append(ViewerRole(scenario, MemoryBus(net), run_id, scene))
     consumers = [watch, *reporting, *(make(MemoryBus(net)) for make in roles)]
@@ -107,6 +106,7 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
     diverged = first_divergence(found + [a.diverged for a in agents if a.diverged])
     stats = {
         "diverged": diverged,
+        "state_at_divergence": diverged and world.state_at(diverged["tick"]),
         "engine": "inprocess",
         "wall_time": wall,
         "ticks_per_second": scenario.ticks / wall if wall > 0 else None,
@@ -173,7 +173,8 @@ def run(cfg: dict, out: Path, view_url: str | None = None,
             late = list(signals.got)  # read once: a signal may come while this writes
             if late:  # however late it came, the run was interrupted
                 stats["interrupted"] = True
-            stopped = recorder.finish(out, stats, stats.pop("diverged"))
+            stopped = recorder.finish(out, stats, stats.pop("diverged"),
+                                      stats.pop("state_at_divergence"))
             if not late:
                 return stopped
         if on_interrupt is not None:  # inside: the handlers it sets stay (installed())

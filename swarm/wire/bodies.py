@@ -119,6 +119,9 @@ DONE_FIELDS: dict[str, Callable[[Any], bool]] = {
     "frames_dropped": _is_int,
     "diverged": lambda v: v is None or (isinstance(v, dict) and bool(check_diverged(v))),
     "ended_at": _is_int,
+    # the positions where a law diverged, if the world stopped there (WorldRole.state_at)
+    "state_at_divergence": lambda v: v is None or _list_of(
+        lambda row: type(row) is list and len(row) == 3 and all(map(_is_finite, row)))(v),
     "wire_errors": _dict_of(_is_int),
     "rss_mb": _is_number,
     "peak_rss_mb": _is_number,

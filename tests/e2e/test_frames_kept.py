@@ -102,29 +102,37 @@ def infinite(x):
 
 def onto(x):  # finite, so large that the followers land on one point: e_3 = 0, phi_3 NaN
     return [1e308, 1e308, 1e308]
+
+def late(x):  # behind a sense latency: computed while the world is 50 ticks behind
+    return [float("nan"), 0.0, 0.0] if x.tick >= 300 and x.agent == 3 else [0.0, 0.0, 0.0]
 '''
 
 
-@pytest.mark.parametrize("case", ["spinning", "law", "phi"])
+@pytest.mark.parametrize("case", ["spinning", "law", "phi", "latency"])
 def test_divergence_is_the_same_verdict_in_both_engines(tmp_path: Path, case: str) -> None:
     """A formation spinning at the bound of its rates (1000 rad/s: a radian a step, the
-    sampled feed-forward grows without bound), a law that returns inf, and one whose finite
+    sampled feed-forward grows without bound), a law that returns inf, one whose finite
     inputs leave a follower on its neighbour, where phi_i has no value (the processes engine
-    refused that command and stalled)."""
+    refused that command and stalled; the state there is judged: a collision), and a law
+    that fails behind a sense latency (each world steps every tick before it)."""
     law = tmp_path / "laws.py"
     law.write_text(LAWS)
     sets = {"spinning": ["run.duration=2", "formation.omega=[1e3, -1e3, 1e3]"],
             "law": ["run.duration=1", f"controller.law={law}:infinite"],
-            "phi": ["run.duration=0.2", f"controller.law={law}:onto"]}[case]
+            "phi": ["run.duration=0.2", f"controller.law={law}:onto"],
+            "latency": ["run.duration=0.5", "links.sense.latency=0.05",
+                        f"controller.law={law}:late"]}[case]
     code, _, se, ref = run_up(tmp_path / "inprocess", sets, engine="inprocess")
     assert code == 0, se
     code, so, se, out = run_up(tmp_path / "processes", sets)
     assert code == 0, f"stdout:\n{so}\nstderr:\n{se}"
     s, r = summary(out), summary(ref)
-    assert s["diverged"] == r["diverged"] and s["verdict"] == r["verdict"] == "diverged"
+    verdict = "collided" if case == "phi" else "diverged"
+    assert s["diverged"] == r["diverged"] and s["verdict"] == r["verdict"] == verdict
     assert s["ticks"] == r["ticks"] == r["diverged"]["tick"]
+    assert s["last_tick_judged"] == r["last_tick_judged"] == r["diverged"]["tick"]
     assert_same_trajectory(ref, out)
-    assert "DIVERGED" in so
+    assert ("COLLISION" if case == "phi" else "DIVERGED") in so
     assert_no_leftovers(out, [s["run_id"], str(out)])
 
 

@@ -73,6 +73,10 @@ def _bad_messages(run_id: str) -> list[tuple[str, bytes, str]]:
         (cmd2, encode(Control("diverged", json.dumps(
             {"agent": 3, "tick": 5, "t": 0.005, "quantity": "command"}))), "wrong_sender"),
         (cmd2, encode(Control("diverged", '{"agent": 2}')), "malformed"),
+        # a divergence far ahead of any tick its sender can be at (the world would step
+        # towards it) or at no control tick
+        (cmd2, encode(Control("diverged", json.dumps(
+            {"agent": 2, "tick": 10**6, "t": 1e3, "quantity": "command"}))), "out_of_window"),
         (cmd2, encode(Control("diverged", "not json")), "malformed"),
         (sense, encode(Control("end", '{"tick": "soon"}')), "malformed"),
         (frame, encode(Control("end", "[1]")), "malformed"),

@@ -141,3 +141,17 @@ def test_help_reads_well_at_80_columns(name: str, monkeypatch, capsys) -> None:
         assert "tls/ if the config has [transport.tls], else tcp/" in " ".join(text.split())
     if name == "up":
         assert "--set KEY=VALUE" in text and "--plots / --no-plots" in text
+
+
+def test_a_diverged_run_says_which_ticks_were_judged() -> None:
+    """'judged up to tick 300 only' was printed of a run that judged 255 ticks (a law behind a
+    sense latency) and of one that judged tick 300's state too."""
+    div = {"agent": 3, "tick": 300, "t": 0.3, "quantity": "command"}
+    s = {**SUMMARY, "verdict": "diverged", "collided": None, "diverged": div, "ticks": 300,
+         "last_tick_judged": 300}
+    fields = [f for line in console.summary_lines(s, 120) for f in line.split("  |  ")]
+    assert fields[:2] == ["DIVERGED: no collision up to tick 300, the last judged",
+                          "command of agent 3 not finite at tick 300 (t = 0.300 s): the run "
+                          "ended there"]
+    none = {**s, "ticks": 0, "last_tick_judged": -1, "min_d": {}}
+    assert console.summary_lines(none, 120)[0].startswith("DIVERGED: no tick judged")

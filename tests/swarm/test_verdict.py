@@ -24,7 +24,33 @@ def huge(x):
 
 def infinite(x):
     return [float("inf"), 0.0, 0.0] if x.tick >= 50 else [0.0, 0.0, 0.0]
+
+def coasting(x):  # no thrust, and no number where the gap is gone (as log(d_i) has none)
+    import math
+    return [0.0 if math.hypot(*x.e) > x.r else float("nan"), 0.0, 0.0]
+
+def nan_at_300(x):
+    return [float("nan"), 0.0, 0.0] if x.tick >= 300 and x.agent == 3 else [0.0, 0.0, 0.0]
 '''
+
+#: A follower 1 m behind its leader at 1 m/s, dt = 0.5 s, no barrier: at tick 2 it is on it.
+ONTO = """
+[run]
+duration = 2.0
+dt = 0.5
+[controller]
+r = 0.3
+barrier = "none"
+law = "{law}"
+[[agents]]
+p0 = [0.0, 0.0, 0.0]
+gains = {{ kp = 1.0, kv = 1.0 }}
+[[agents]]
+p0 = [-1.0, 0.0, 0.0]
+v0 = [1.0, 0.0, 0.0]
+edge = {{ c = 1.0, g = [-1.0, 0.0, 0.0] }}
+gains = {{ kp = 1.0, kv = 1.0, ko = 0.0 }}
+"""
 
 
 def strict(path: Path) -> dict:
@@ -135,6 +161,39 @@ def test_a_law_returning_inf_diverges_at_its_tick(tmp_path: Path) -> None:
     s = run(tmp_path, ["run.duration=0.5", f"controller.law={law}:infinite"])
     assert s["diverged"] == {"agent": 2, "tick": 50, "t": 0.05, "quantity": "command"}
     assert s["verdict"] == "diverged" and s["ticks"] == 50
+
+
+@pytest.mark.parametrize("law", ["builtin", "coasting"])
+def test_a_law_with_no_number_where_the_state_collided_collided(tmp_path: Path, law: str
+                                                                ) -> None:
+    """The state at the tick whose command is not finite is judged: a follower landed on its
+    neighbour (phi_i has no value there), or a law with no number past d_i = 0, was read
+    'diverged, no collision there'."""
+    laws = tmp_path / "laws.py"
+    laws.write_text(LAWS)
+    path = tmp_path / "onto.toml"
+    path.write_text(ONTO.format(law="builtin" if law == "builtin" else f"{laws}:{law}"))
+    cfg = config.load(path, ["controller.a_max=1e-300"] if law == "builtin" else [])
+    out = tmp_path / "run"
+    out.mkdir()
+    s = inprocess.run(cfg, out)
+    assert s["diverged"] == {"agent": 2, "tick": 2, "t": 1.0, "quantity": "command"}
+    assert s["verdict"] == "collided" and s["collided_edges"] == ["2"]
+    assert s["min_d"] == {"2": pytest.approx(-0.3)} and s["last_tick_judged"] == 2
+    assert s["ticks"] == 2  # (the record: the state at tick 2 has no command)
+
+
+def test_a_divergence_behind_a_sense_latency_ends_at_its_tick(tmp_path: Path) -> None:
+    """A law computes tick 300's command from a measurement sent 50 ticks before: the world
+    stopped where it learnt of it (tick 255, judged 'up to tick 300'); it now steps every tick
+    before the divergence, and judges the state at 300."""
+    law = tmp_path / "laws.py"
+    law.write_text(LAWS)
+    s = run(tmp_path, ["run.duration=0.5", "links.sense.latency=0.05",
+                       f"controller.law={law}:nan_at_300"])
+    assert s["diverged"] == {"agent": 3, "tick": 300, "t": 0.3, "quantity": "command"}
+    assert s["ticks"] == 300 and s["complete"] is True and s["last_tick_judged"] == 300
+    assert s["verdict"] == "diverged"
 
 
 def test_fail_on_collision_refuses_a_diverged_run(tmp_path: Path) -> None:

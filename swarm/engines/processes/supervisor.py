@@ -508,4 +508,6 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
                                    "external": c.proc is None, "lost": c.lost,
                                    "restarts": c.restarts}
                           for c in children}
-    return rec.finish(out, stats, diverged)
+    # the state there, where the world stopped at the divergence it names (lockstep)
+    state = world.get("state_at_divergence") if world.get("diverged") == diverged else None
+    return rec.finish(out, stats, diverged, state)

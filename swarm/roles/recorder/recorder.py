@@ -97,21 +97,55 @@ class Recorder:
                 "p_star": self.s.formation.desired_positions(t),
                 "parent": self.s.parent, "r": np.array(r)}
 
-    def finish(self, out: Path, extra: dict[str, Any], diverged: dict | None = None) -> dict:
+    def _state_at(self, diverged: dict | None, state: Any) -> np.ndarray | None:
+        """The positions (N, 3) at the tick where a law's measurement or command stopped
+        being finite, if they are known and finite (finish()); None otherwise."""
+        if diverged is None or diverged["quantity"] not in ("measurement", "command"):
+            return None  # (a state that is not finite is not judged)
+        k = int(diverged["tick"])
+        if not 0 <= k < self.s.ticks:
+            return None
+        if self.seen[k]:
+            at = self.p[k]
+        elif state is not None:
+            at = np.asarray(state, dtype=float)
+            if at.shape != (self.s.n, 3):
+                return None
+        else:
+            return None
+        return at if np.all(np.isfinite(at)) else None
+
+    def finish(self, out: Path, extra: dict[str, Any], diverged: dict | None = None,
+               state: Any = None) -> dict:
         """Write trajectory.npz and summary.json; returns the summary. ``diverged``: where the
         run stopped being finite ({agent, tick, t, quantity}): the ticks from there on are not
         recorded. The verdict (swarm.safety) is the monitor's rule over the recorded ticks,
-        ``complete`` when they are every tick of the run (up to the divergence)."""
+        ``complete`` when they are every tick of the run (up to the divergence), and over the
+        state at the divergence where it was finite (a law's measurement or command was not):
+        the frame of that tick where it was recorded (realtime), else ``state``, the
+        positions there (N x 3) of a world that stopped at that tick (lockstep). A law that
+        gives no number where the state collided (a log barrier at d_i < 0) is judged
+        collided."""
         limit = self.s.ticks if diverged is None else int(diverged["tick"])
         with np.errstate(over="ignore", invalid="ignore"):  # finite but huge: inf figures
             arrays = self.arrays(limit)
             t, p = arrays["t"], arrays["p"]
-            mon = safety.check_trajectory(self.s.parent, self.s.cfg["controller"]["r"], t, p)
+            t_judged, p_judged = t, p
+            last = self._state_at(diverged, state)
+            if last is not None and len(t) == limit:
+                t_judged = np.append(t, limit * self.s.dt)
+                p_judged = np.concatenate([p, last[None]])
+            mon = safety.check_trajectory(self.s.parent, self.s.cfg["controller"]["r"],
+                                          t_judged, p_judged)
         np.savez_compressed(claim(out / TRAJECTORY), **arrays)
         seen = (extra.get("monitor") or {}).get("first_edge_alert")
         live = bool(seen) and 0 <= seen.get("tick", -1) < limit
         summary: dict[str, Any] = {"ticks": int(len(t)), "ticks_expected": self.s.ticks}
         summary.update(safety.verdict(mon, len(t) == limit, diverged, live))
+        # the last tick whose state was judged (-1: none): a diverged run's is the divergence's
+        # where that state was finite, the one before otherwise
+        summary["last_tick_judged"] = (int(round(t_judged[-1] / self.s.dt)) if len(t_judged)
+                                       else -1)
         if len(t):
             with np.errstate(over="ignore", invalid="ignore"):
                 summary.update(summarize(self.s, t, p, arrays["u"], arrays["p_star"]))
