@@ -95,7 +95,7 @@ def read_results(path: Path) -> list[dict[str, Any]]:
 
 
 #: What each column the report reads may hold, as results.row writes it (None: blank).
-_CELLS = {"collided": ("True", "False", ""), "converged": ("True", "False")}
+_CELLS = {"collided": ("True", "False", ""), "converged": ("True", "False", "")}
 
 
 def _row_problem(r: dict, width: int) -> str:
@@ -110,7 +110,7 @@ def _row_problem(r: dict, width: int) -> str:
         if r[column] not in allowed:
             expected = " or ".join(map(repr, allowed))
             return f"{column} {config_mod.clip(r[column])!r}: expected {expected}"
-    for column, blank in (("min_d", False), ("settling_time", True)):
+    for column, blank in (("min_d", True), ("settling_time", True)):
         if not (blank and r[column] == "") and _num(r[column]) is None:
             return (f"{column} {config_mod.clip(r[column])!r}: expected a number"
                     + (" or blank" if blank else ""))
@@ -153,6 +153,16 @@ def _namer(keys: list[str]) -> Callable[[dict], str]:
         parts = [f"{s}={r[k]}" for k, s in zip(keys, short) if _set(r[k])]
         return ", ".join(parts) or "all"
     return name
+
+
+def _finite(rows: list[dict], column: str) -> list[float]:
+    """The finite numbers of ``column`` in ``rows`` (a blank or 'nan' cell is not known)."""
+    return [v for r in rows if (v := _num(r[column])) is not None and math.isfinite(v)]
+
+
+def _of(known: list, rows: list) -> str:
+    """' (k of n runs)' where only k of the n runs of a group give a cell a value."""
+    return f" ({len(known)} of {len(rows)} runs)" if len(known) < len(rows) else ""
 
 
 def _truth(x: str) -> bool:
@@ -353,14 +363,15 @@ def _table(groups: dict, facet: str | None) -> list[str]:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name in sorted(groups):
         g = groups[name]
-        md = [float(r["min_d"]) for r in g if _num(r["min_d"]) is not None]
-        st = [float(r["settling_time"]) for r in g if _num(r["settling_time"]) is not None]
+        md, st = _finite(g, "min_d"), _finite(g, "settling_time")  # (blank: not known)
+        known = [r["converged"] for r in g if r["converged"] != ""]
         inf = sum(int(v) for r in g if (v := _num(r.get("qp_infeasible"))) is not None
                   and math.isfinite(v))
         lines.append("| " + " | ".join([
             name, str(len(g)),
             _rate([_collided(r["collided"]) for r in g]),
-            f"{np.mean(md):.3f}" if md else "-", f"{np.min(md):.3f}" if md else "-",
-            f"{sum(_truth(r['converged']) for r in g)}/{len(g)}",
+            (f"{np.mean(md):.3f}" + _of(md, g)) if md else "-",
+            f"{np.min(md):.3f}" if md else "-",
+            f"{sum(map(_truth, known))}/{len(known)}" + _of(known, g),
             f"{np.median(st):.2f}" if st else "-", str(inf)]) + " |")
     return lines

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -23,7 +22,7 @@ def row(sweep: Sweep, run: Run, summary: dict) -> dict[str, Any]:
     out["verdict"] = summary.get("verdict")
     out["collided"] = summary.get("collided")  # True, False or empty: unknown (swarm.safety)
     min_d = summary.get("min_d", {})
-    out["min_d"] = min(min_d.values()) if min_d else math.nan
+    out["min_d"] = min(min_d.values()) if min_d else ""  # (blank: no tick judged)
     for k, v in min_d.items():
         out[f"min_d_{k}"] = v
     for k in ("min_pair_distance", "settling_time", "final_tracking_error", "peak_u"):
@@ -31,7 +30,8 @@ def row(sweep: Sweep, run: Run, summary: dict) -> dict[str, Any]:
     sp = summary.get("set_points", {})
     out["edges_unstable"] = sum(1 for v in sp.values() if v == "unstable")
     out["edges_inside_r_between_ticks"] = len(summary.get("inside_r_between_ticks") or {})
-    out["converged"] = bool(sp) and all(v == "desired" for v in sp.values())
+    # blank where the record does not reach the run's end (no set points: Recorder.finish)
+    out["converged"] = all(v == "desired" for v in sp.values()) if sp else ""
     for cls in ("sense", "command", "peer"):
         out[f"dropped_{cls}"] = sum(s.get("dropped", 0) for s in
                                     summary.get("links", {}).get(cls, {}).values())

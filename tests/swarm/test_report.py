@@ -121,7 +121,7 @@ def test_a_damaged_row_is_named_and_nothing_is_drawn_from_it(tmp_path: Path) -> 
             (lines[:2] + [lines[2][:3]], "row 3: 1 cell, the header has 8"),
             (lines + [lines[2] + ",1,2"], "row 4: 10 cells, the header has 8"),
             ([lines[0], lines[1].replace("0.1", "abc", 1), lines[2]],
-             "row 2: min_d 'abc': expected a number"),
+             "row 2: min_d 'abc': expected a number or blank"),
             ([lines[0], lines[1], lines[2].replace("False", "maybe", 1)],
              "row 3: collided 'maybe': expected 'True' or 'False' or ''")):
         csv_path.write_text("\n".join(damaged) + "\n")
@@ -149,3 +149,51 @@ samples = 6
     assert not (out / "heatmap-min_d.png").exists() and "(min-d-points.png)" in text
     assert said and said[0].startswith("report: no heatmap: links.sense.latency and "
                                        "links.sense.dropout never vary together"), said
+
+
+def test_runs_that_give_no_min_d_or_convergence_are_counted_apart(tmp_path: Path) -> None:
+    """One run diverged at tick 0 (min_d nan) made the group's 'mean min d nan | worst min d
+    nan'; a diverged run read as converged (its set points where it stopped)."""
+    out = _sweep(tmp_path / "s", "base = \"../paper.toml\"\n[grid]\n\"run.seed\" = [1, 2, 3]\n",
+                 [{}], seeds=3)
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    rows[0].update(min_d="nan", converged="", settling_time="")  # as written before, and now
+    rows[1].update(min_d="", converged="", settling_time="")
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    text = report(out).read_text()
+    line = next(x for x in text.splitlines() if x.startswith("| all |"))
+    assert "| 0.120 (1 of 3 runs) | 0.120 | 1/1 (1 of 3 runs) | 3.00 |" in line, line
+
+
+def test_a_diverged_run_gives_no_figure_of_its_end(tmp_path: Path) -> None:
+    """settling_time 9.04 and every set point 'desired' were read from where a run that
+    diverged stopped, and results.csv said converged."""
+    from swarm import config
+    from swarm.apps import results
+    from swarm.engines import inprocess
+    from swarm.roles.recorder.recorder import END_FIGURES
+
+    law = tmp_path / "late.py"
+    law.write_text("def law(x):\n    return [float('nan'), 0.0, 0.0] if x.tick >= 40 "
+                   "else [0.0, 0.0, 0.0]\n")
+    paper = Path(__file__).resolve().parents[2] / "configs" / "paper.toml"
+    runs = {}
+    for name, sets in (("whole", []), ("diverged", [f"controller.law={law}:law"])):
+        (tmp_path / name).mkdir()
+        runs[name] = inprocess.run(config.load(paper, ["run.duration=0.05", *sets]),
+                                   tmp_path / name)
+    assert runs["diverged"]["verdict"] == "diverged"
+    assert not set(END_FIGURES) & set(runs["diverged"]) and set(END_FIGURES) <= set(
+        runs["whole"])
+
+    class Run:
+        point, seed, dirname = {}, 1, "r"
+
+    class Sweep:
+        swept: list[str] = []
+
+    assert results.row(Sweep(), Run(), runs["diverged"])["converged"] == ""
+    assert results.row(Sweep(), Run(), runs["whole"])["converged"] in (True, False)

@@ -29,6 +29,13 @@ TRAJECTORY = "trajectory.npz"
 SUMMARY = "summary.json"
 
 
+#: The figures of summarize() that describe the end of a run: absent from the summary of a
+#: run whose record does not reach its last tick (diverged, failed, interrupted, or frames
+#: lost there), where a settling time or set points would be read from where it stopped.
+END_FIGURES = ("final_tracking_error", "final_tracking_error_per_agent", "settling_time",
+               "set_points")
+
+
 class Recorder:
     """Frames into (T, N, 3) arrays, in tick order (a repeated or out-of-range tick is ignored)."""
 
@@ -148,7 +155,14 @@ class Recorder:
                                        else -1)
         if len(t):
             with np.errstate(over="ignore", invalid="ignore"):
-                summary.update(summarize(self.s, t, p, arrays["u"], arrays["p_star"]))
+                figures = summarize(self.s, t, p, arrays["u"], arrays["p_star"])
+            ended = (diverged is None and not extra.get("failure")
+                     and not extra.get("interrupted")
+                     and int(round(t[-1] / self.s.dt)) == self.s.ticks - 1)
+            if not ended:  # what the formation did at the end is not known: no figure of it
+                for key in END_FIGURES:
+                    del figures[key]
+            summary.update(figures)
         summary.update(extra)
         summary["config"] = self.s.cfg
         write_summary(out, summary)
