@@ -238,6 +238,21 @@ def run_dir(out: Path, s: Search, latency: float, seed: int) -> Path:
             / f"{latency * 1000:.3f}ms-s{seed}")
 
 
+def check(m: Margin) -> None:
+    """Refused (swarm.engines) unless the in-process engine, which runs every search, runs
+    each controller's config (a [set] run.mode = 'realtime' is refused): before any run."""
+    from swarm import engines
+
+    for c in m.controllers:
+        for d in m.dropout:
+            for a in m.axes:
+                try:
+                    engines.get("inprocess").check(resolve(m, c, d, a, 0.0, 0))
+                except engines.Refused as exc:
+                    raise engines.Refused(f"controller {c!r}: {exc}; swarm margin runs every "
+                                          f"search in process") from None
+
+
 def execute(m: Margin, out: Path, jobs: int | None = None,
             say: Callable[[str], None] = print) -> list[dict[str, Any]]:
     """Run every search to its tolerance; returns the rows of margin.csv (and writes them)."""
@@ -247,10 +262,11 @@ def execute(m: Margin, out: Path, jobs: int | None = None,
     share_key = engines.get("batch").share_key
 
     _earlier(m, out)  # an unreadable margin.csv of an earlier search: said before any run
-    out.mkdir(parents=True, exist_ok=True)
-    copy_in(m.path, out / "margin.toml")
+    check(m)
     searches = [Search(c, d, a, share_key(resolve(m, c, d, a, 0.0, 0)) is not None)
                 for c in m.controllers for d in m.dropout for a in m.axes]
+    out.mkdir(parents=True, exist_ok=True)
+    copy_in(m.path, out / "margin.toml")
     jobs = jobs or os.cpu_count() or 1
     rounds = 0
     while True:

@@ -205,3 +205,17 @@ def test_a_resume_after_the_base_config_changed_is_refused(tmp_path):
     assert line.startswith("error: ") and "not a run of this file as it resolves now "\
         "(controller.r: 0.3 there, 0.2 now)" in line, line
     assert (out / "margin.md").read_text() == table
+
+
+def test_a_mode_the_search_cannot_run_is_one_line_before_any_run(tmp_path):
+    """[set] run.mode = 'realtime' ended the search with the engine's traceback."""
+    from cli_checks import one_line, run_main
+
+    path = tmp_path / "m.toml"
+    path.write_text(f'base = "{PAPER}"\n[set]\n"run.mode" = "realtime"\n[controllers]\n'
+                    f'df = {{}}\n')
+    line = one_line(run_main(["margin", str(path), "--out", str(tmp_path / "out")]), 2)
+    assert line == (f"error: {path}: controller 'df': run.mode = 'realtime' needs the "
+                    f"processes engine (the inprocess engine runs lockstep only); swarm margin "
+                    f"runs every search in process")
+    assert not (tmp_path / "out").exists()

@@ -186,6 +186,12 @@ def margin(
         m = margin_mod.load(margin_file, only, axis)
     except ConfigError as exc:
         fail(f"{clip_path(margin_file)}: {exc}" if exc.path else str(exc))
+    from swarm import engines
+
+    try:
+        margin_mod.check(m)
+    except engines.Refused as exc:
+        fail(f"{clip_path(margin_file)}: {exc}")
     prepare_out(out, None, config=margin_file, kind="margin search")
     from swarm.apps.rundir import RunFileError
     from swarm.errors import RunFailure
