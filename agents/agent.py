@@ -65,7 +65,7 @@ class Agent:
         #: ``law`` calls it (a swarm.law_helper.Hosted the engine shares), else it is called here
         self.user_law = None
         if ctl["law"] != user_law.BUILTIN and not self.leader:
-            self.user_law = law if law is not None else user_law.Direct(ctl["law"])
+            self.user_law = law if law is not None else user_law.Direct(ctl["law"], i + 1)
         self.communicated = ctl["nominal"] == "communicated"
         self.r = ctl["r"]
         self.eta = ctl["eta"]

@@ -40,7 +40,7 @@ class AgentHosting(Hosting):
         roles, publish, expect = [], {}, set()
         for node, agent_id in zip([ctx.node, *ctx.members], ids):
             # a user's law runs here; the supervisor reads where it is from its mark
-            law = (user_law.Direct(spec, os.environ.get(user_law.MARK_ENV))
+            law = (user_law.Direct(spec, agent_id, os.environ.get(user_law.MARK_ENV))
                    if spec != user_law.BUILTIN and agent_id > 1 else None)
             if ctx.realtime:  # a command a link cannot take now is dropped, never waited for
                 ctx.bus.drop_when_congested([keys.cmd(run_id, agent_id),

@@ -77,7 +77,7 @@ class LawInput:
 #: What a law is: LawInput -> 3 numbers.
 Law = Callable[[LawInput], Sequence[float]]
 
-_loaded: dict[str, Law] = {}
+_loaded: dict[tuple[str, int | None], Law] = {}
 
 
 def resolve(spec: str) -> str:
@@ -100,16 +100,19 @@ def _is_file(where: str) -> bool:
 PROBE = "SWARM_SUPERVISOR_PID" not in os.environ
 
 
-def load(spec: str) -> Law:
-    """The function ``spec`` names; ValueError with one line saying what is wrong."""
-    if spec in _loaded:
-        return _loaded[spec]
+def load(spec: str, agent: int | None = None) -> Law:
+    """The function ``spec`` names; ValueError with one line saying what is wrong. With
+    ``agent``, in a module of that agent's own: every agent has its law's module to itself,
+    its globals included, as one process per agent would give it, whatever process it runs
+    in (in process, an agent host). The modules that one imports are shared in a process."""
+    if (spec, agent) in _loaded:
+        return _loaded[spec, agent]
     where, sep, name = spec.rpartition(":")
     if not sep or not where or not name.isidentifier():
         raise ValueError("expected 'path/to/file.py:function' or 'package.module:function'")
     if _is_file(where) and not Path(where).is_file():
         raise ValueError(f"{where}: no such file")
-    if PROBE:
+    if PROBE and not any(loaded == spec for loaded, _ in _loaded):  # (once a spec)
         from swarm.law_helper import Hosted
 
         try:
@@ -119,10 +122,24 @@ def load(spec: str) -> Law:
                 raise ValueError(err.detail) from None  # load()'s own message, from there
             raise ValueError(f"importing {where} {err}") from None
     module_spec = None
+    own = "" if agent is None else f"_swarm_agent_{agent}"
     if _is_file(where):
         path = Path(where)
-        mod_name = f"swarm_user_law_{abs(hash(str(path.resolve())))}"
+        mod_name = f"swarm_user_law_{abs(hash(str(path.resolve())))}{own}"
         module_spec = importlib.util.spec_from_file_location(mod_name, path)
+        if module_spec is None or module_spec.loader is None:
+            raise ValueError(f"{where}: not a Python file")
+    elif own:  # a module of a package, again under a name of its own (the same package)
+        try:
+            found = importlib.util.find_spec(where)
+        except (ImportError, ValueError) as exc:
+            raise ValueError(f"cannot import {where}: {exc}") from None
+        if found is None:
+            raise ValueError(f"cannot import {where}: no module named {where!r}")
+        if found.origin is None or not found.has_location:
+            raise ValueError(f"{where}: not a module of a file, which each agent can have to "
+                             f"itself")
+        module_spec = importlib.util.spec_from_file_location(where + own, found.origin)
         if module_spec is None or module_spec.loader is None:
             raise ValueError(f"{where}: not a Python file")
     watched = watch_signals()
@@ -147,7 +164,7 @@ def load(spec: str) -> Law:
         raise ValueError(f"{where} has no function {name!r}")
     if not callable(fn):
         raise ValueError(f"{where}: {name!r} is not a function")
-    _loaded[spec] = fn
+    _loaded[spec, agent] = fn
     return fn
 
 
@@ -354,12 +371,12 @@ class Mark:
 
 
 class Direct:
-    """The law of ``spec`` called in this process; ``mark``: the path of its Mark (the
-    supervisor's, in SWARM_LAW_MARK), or None."""
+    """The law of ``spec`` called in this process, agent ``agent``'s own (load()); ``mark``:
+    the path of its Mark (the supervisor's, in SWARM_LAW_MARK), or None."""
 
-    def __init__(self, spec: str, mark: str | None = None):
+    def __init__(self, spec: str, agent: int, mark: str | None = None):
         self.spec = spec
-        self.fn = load(spec)
+        self.fn = load(spec, agent)
         self.mark = Mark(mark) if mark else None
         self._watched = watch_signals()  # until close()
 

@@ -78,10 +78,12 @@ def _serve(spec: str, rfd: int, wfd: int, parent: int) -> None:
         reply(b"e", json.dumps([err.what, err.detail]).encode())
 
     try:
-        fn = load(spec)
+        load(spec)
     except BaseException as exc:  # noqa: BLE001 - reported, the parent ends the run
         error(LawError("could not be loaded in its process", _one_line(str(exc))))
         return
+    # each agent's call goes to a module of its own, loaded at its first (load(spec, agent))
+    own: dict[int, Callable] = {}
     reply(b"r", b"")
     size = _REQUEST_SIZE
     reader = os.fdopen(rfd, "rb", buffering=0)
@@ -93,7 +95,15 @@ def _serve(spec: str, rfd: int, wfd: int, parent: int) -> None:
                 os._exit(0)  # the run is over
             data += chunk
         try:
-            u = checked(fn(_unpack(data)))
+            x = _unpack(data)
+            fn = own.get(x.agent)
+            if fn is None:
+                try:
+                    fn = own[x.agent] = load(spec, x.agent)
+                except ValueError as exc:  # (it loaded once: a module that fails now)
+                    raise LawError("could not be loaded in its process",
+                                   _one_line(str(exc))) from None
+            u = checked(fn(x))
         except LawError as err:
             error(err)
             continue

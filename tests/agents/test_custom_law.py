@@ -226,7 +226,7 @@ def test_direct_law_tells_its_own_interrupt_from_a_real_one(tmp_path, name, inte
     from swarm import law as user_law
 
     (tmp_path / "direct.py").write_text(DIRECT)
-    d = user_law.Direct(f"{tmp_path / 'direct.py'}:{name}")
+    d = user_law.Direct(f"{tmp_path / 'direct.py'}:{name}", 2)
     try:
         if interrupts:
             with pytest.raises(KeyboardInterrupt):
@@ -244,7 +244,7 @@ def test_direct_law_notes_where_it_is_in_its_mark(tmp_path, monkeypatch):
     (tmp_path / "direct.py").write_text(DIRECT)
     mark = user_law.Mark(tmp_path / "mark", create=True)
     monkeypatch.setenv("MARK", str(mark.path))
-    d = user_law.Direct(f"{tmp_path / 'direct.py'}:marked", str(mark.path))
+    d = user_law.Direct(f"{tmp_path / 'direct.py'}:marked", 2, str(mark.path))
     try:
         u = d(_input(tick=41))
     finally:
@@ -393,3 +393,46 @@ def test_a_law_still_in_its_call_when_a_realtime_run_ends_is_said(tmp_path):
     assert stuck["agent"] == 2 and stuck["in_law_s"] > 0.1
     assert (f"warning: agent 2's law had not returned when the run ended (its call at tick "
             f"{stuck['tick']}, ") in proc.stderr, proc.stderr
+
+
+STATEFUL = """
+calls = 0
+def law(x):
+    global calls
+    calls += 1
+    return [float("nan"), 0.0, 0.0] if calls > {after} else [0.0, 0.0, 0.0]
+"""
+
+
+def test_each_agent_has_the_law_module_to_itself(tmp_path, monkeypatch):
+    """A law that keeps state in its module's globals: one process per agent gave each agent
+    its own; in process the followers shared one (it diverged at tick 500 for three
+    followers' 1,500 calls, the processes engine read 'no collision')."""
+    from swarm import law as user_law
+
+    (tmp_path / "counting.py").write_text(STATEFUL.format(after=1500))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    for spec in (f"{tmp_path / 'counting.py'}:law", "counting:law"):
+        two, three = user_law.load(spec, 2), user_law.load(spec, 3)
+        assert two is user_law.load(spec, 2) and two is not three
+        assert two.__globals__ is not three.__globals__
+    cfg = config.load(PAPER, ["run.duration=2", f"controller.law={tmp_path / 'counting.py'}:law"])
+    out = tmp_path / "run"
+    out.mkdir()
+    s = inprocess.run(cfg, out)
+    assert s["diverged"] == {"agent": 2, "tick": 1500, "t": 1.5, "quantity": "command"}
+
+
+@pytest.mark.slow
+def test_a_law_that_keeps_state_gives_one_verdict_in_both_engines(tmp_path):
+    (tmp_path / "counting.py").write_text(STATEFUL.format(after=150))
+    law = ("--set", f"controller.law={tmp_path / 'counting.py'}:law", "--set",
+           "run.duration=0.3")
+    said = {}
+    for engine in ("processes", "inprocess"):
+        got = cli("up", str(PAPER), "--engine", engine, "--out", str(tmp_path / engine),
+                  "--no-plots", "--no-live", *law)
+        assert got.returncode == 0, got.stderr
+        said[engine] = json.loads((tmp_path / engine / "summary.json").read_text())
+    assert said["processes"]["diverged"] == said["inprocess"]["diverged"] == {
+        "agent": 2, "tick": 150, "t": 0.15, "quantity": "command"}
