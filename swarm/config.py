@@ -489,6 +489,21 @@ def unused(doc: dict, cfg: dict) -> list[str]:
     return out
 
 
+def warnings(doc: dict, cfg: dict) -> list[str]:
+    """What a user should hear of a valid config before it runs, each as 'key: why': the keys
+    it never reads (:func:`unused`), and a run.duration that is no whole number of steps (the
+    run has round(duration / dt) steps, so it ends before or after it)."""
+    from swarm.scenario import tick_count
+
+    out = unused(doc, cfg)
+    run = cfg["run"]
+    end = (tick_count(run["duration"], run["dt"]) - 1) * run["dt"]
+    if abs(end - run["duration"]) > 1e-9 * run["duration"]:
+        out.append(f"run.duration: {run['duration']:g} s is no whole number of steps of "
+                   f"run.dt = {run['dt']:g} s: the run ends at t = {end:g} s")
+    return out
+
+
 def load(path: str | Path, overrides: list[str] | None = None) -> dict:
     """Read, override and validate a config file."""
     return load_document(path, overrides)[0]

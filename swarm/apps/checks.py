@@ -17,12 +17,13 @@ from swarm.config import ConfigError
 
 def load_config(path: Path, overrides: list[str], mode: Optional[str] = None) -> dict:
     """The config at ``path`` with ``overrides`` (--set) and ``mode`` (run.mode) applied; a
-    warning on stderr for each key it gives that the run never reads (config.unused)."""
+    warning on stderr for each key it gives that the run never reads, and for a duration that
+    is no whole number of steps (config.warnings)."""
     try:
         if mode is not None:
             overrides = [*overrides, f"run.mode={mode}"]
         cfg, doc = config_mod.load_document(path, overrides)
-        for line in config_mod.unused(doc, cfg):
+        for line in config_mod.warnings(doc, cfg):
             typer.echo(f"warning: {line}", err=True)
         return cfg
     except config_mod.OverrideError as exc:

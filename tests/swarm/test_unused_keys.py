@@ -82,3 +82,22 @@ def test_the_warnings_come_from_the_file_as_it_was_validated(tmp_path: Path,
     cfg = checks.load_config(path, [])
     assert reads == [path]
     assert cfg["controller"]["gamma"] == config.load(PAPER)["controller"]["gamma"]
+
+
+@pytest.mark.parametrize("shipped", sorted((ROOT / "configs").glob("*.toml")),
+                         ids=lambda p: p.name)
+def test_the_shipped_configs_give_no_warning(shipped: Path) -> None:
+    assert config.warnings(config.read_toml(shipped), config.load(shipped)) == []
+
+
+@pytest.mark.parametrize("duration, dt, ends", [("0.5", "0.3", "0.6"), ("0.25", "0.1", "0.2")])
+def test_a_duration_of_no_whole_number_of_steps_says_where_the_run_ends(
+        duration: str, dt: str, ends: str) -> None:
+    """A run of 0.5 s at dt = 0.3 s ran to t = 0.6 s, and one of 0.25 s at 0.1 to 0.2 s, without
+    a word."""
+    sets = [f"run.duration={duration}", f"run.dt={dt}"]
+    doc = config.read_toml(PAPER)
+    config.apply_overrides(doc, sets)
+    assert config.warnings(doc, config.load(PAPER, sets)) == [
+        f"run.duration: {duration} s is no whole number of steps of run.dt = {dt} s: the run "
+        f"ends at t = {ends} s"]
