@@ -23,20 +23,26 @@ def norm(a: Array) -> Array:
     return np.sqrt(dot(a, a))
 
 
+#: |a| below which the sum of squares loses digits to float64's subnormals (or is 0).
+_TINY = 1e-150
+
+
 def length(a: Array) -> Array:
-    """|a| over (..., 3) for the readings (d_i, distances, errors): np.linalg.norm, and where
-    the sum of squares overflowed though a is finite (|a| past 1.3e154), the same of a scaled
-    by its largest component, so that a finite vector has a finite length unless that length
-    is past float64's range. (``norm`` is the law's, whose bits a backend repeats.)"""
+    """|a| over (..., 3) for the readings (d_i, distances, errors, peak_u): np.linalg.norm,
+    and where the sum of squares overflowed though a is finite (|a| past 1.3e154) or lost its
+    digits to underflow (|a| under 1e-150: 1e-300 was 0), the same of a scaled by its largest
+    component, so that a finite vector has a finite length unless that length is past
+    float64's range, and a vector that is not 0 a length that is not 0. (``norm`` is the
+    law's, whose bits a backend repeats.)"""
     a = np.asarray(a, dtype=float)
-    with np.errstate(over="ignore"):  # (what overflows is done again; past float64's range,
+    with np.errstate(over="ignore", under="ignore"):  # (done again; past float64's range,
         n = np.array(np.linalg.norm(a, axis=-1))  # near 1.8e308, it is inf)
-        over = np.isinf(n)
-        if over.any():
-            over &= np.isfinite(a).all(axis=-1)
-            big = a[over]
-            scale = np.abs(big).max(axis=-1)
-            n[over] = scale * np.linalg.norm(big / scale[..., None], axis=-1)
+        redo = np.isinf(n) | (n < _TINY)
+        if redo.any():
+            redo &= np.isfinite(a).all(axis=-1) & (a != 0).any(axis=-1)
+            odd = a[redo]
+            scale = np.abs(odd).max(axis=-1)
+            n[redo] = scale * np.linalg.norm(odd / scale[..., None], axis=-1)
     return n if n.ndim else n[()]
 
 

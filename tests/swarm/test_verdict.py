@@ -244,3 +244,12 @@ def test_finite_positions_give_finite_gaps_and_distances_however_far_apart() -> 
     assert np.isinf(safety.edge_lengths(far, parent)[1])
     assert np.isnan(safety.edge_lengths(np.array([[0.0, 0, 0], [np.nan, 0, 0]]),
                                         np.array([-1, 0]))[0])
+
+
+def test_tiny_vectors_have_their_length() -> None:
+    """The sum of squares underflowed: |u| = 1e-300 read 0 (peak_u 0.0 of a run that pushed)."""
+    from swarm import vectors
+
+    assert vectors.length([1e-300, 0.0, 0.0]) == 1e-300
+    assert vectors.length([3e-200, 4e-200, 0.0]) == pytest.approx(5e-200, rel=1e-15)
+    assert vectors.length([[0.0, 0.0, 0.0], [1.0, 2.0, 2.0]]).tolist() == [0.0, 3.0]
