@@ -4,8 +4,8 @@ The desired formation is the shape's points q_1 = 0 (the leader) .. q_N, spaced 
 apart. Topology ``chain``: agent i follows i-1 (the paper's); ``tree``: agent i follows the
 nearest agent before it (shorter edges, a directed spanning tree). Each follower's desired edge
 is e*_i = q_i - q_parent(i) = c_i g*_i. Starts are the desired points moved at random by up to
-``scatter`` x spacing (seeded), redrawn until every pair is more than r + margin apart, so that
-no d_i(0) <= 0 and no pair starts inside r.
+``scatter`` x spacing (seeded), redrawn until every pair is more than r + margin apart (margin:
+0.05 m, or r / 6 for a smaller r), so that no d_i(0) <= 0 and no pair starts inside r.
 """
 
 from __future__ import annotations
@@ -100,12 +100,20 @@ def parents(points: np.ndarray, topology: str) -> list[int]:
     return out
 
 
+def start_margin(r: float) -> float:
+    """How far past r [m] every pair of a new swarm starts: 0.05 m, or r / 6 where that is
+    less (a swarm of millimetres)."""
+    return 0.05 if r >= 0.3 else r / 6
+
+
 def make(n: int, shape: str, topology: str = "chain", spacing: float = 1.0, r: float = 0.3,
          scatter: float = 0.35, seed: int = 1, duration: float = 20.0, dt: float = DT,
-         margin: float = 0.05) -> dict:
+         margin: float | None = None) -> dict:
     """A raw config document (validate it before use); ValueError for an argument out of its
-    bounds (:func:`check_args`)."""
+    bounds (:func:`check_args`). ``margin``: how far past r every pair starts (default
+    :func:`start_margin`)."""
     check_args(n, shape, topology, spacing, r, scatter, seed, duration)
+    margin = start_margin(r) if margin is None else margin
     q = shape_points(shape, n, spacing)
     par = parents(q, topology)
     edges = [q[k] - q[par[k]] for k in range(1, n)]
@@ -113,8 +121,13 @@ def make(n: int, shape: str, topology: str = "chain", spacing: float = 1.0, r: f
     if short <= r:
         raise ValueError(f"shape {shape!r} with {n} agents has an edge of {short:.3g} m <= "
                          f"r = {r:g}: use a larger --spacing")
-    rng = np.random.default_rng(seed)
     iu, ju = np.triu_indices(n, 1)
+    closest = float(np.linalg.norm(q[iu] - q[ju], axis=1).min())
+    if closest <= r + margin:  # (no scatter could part them: every draw starts there)
+        raise ValueError(f"shape {shape!r} with {n} agents puts two of them {closest:.3g} m "
+                         f"apart, within r + {margin:.3g} m = {r + margin:.3g} m: use a larger "
+                         f"--spacing")
+    rng = np.random.default_rng(seed)
     for _ in range(1000):
         start = q + rng.uniform(-scatter, scatter, q.shape) * spacing
         start[0] = q[0]

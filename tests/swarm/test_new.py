@@ -185,3 +185,18 @@ def test_cli_users_is_bounded(tmp_path: Path) -> None:
     proc = _swarm("users", "--agents", "100000000", "--out", str(tmp_path / "u.txt"))
     _one_line(proc, f"--agents 100000000: expected an integer from 2 to {new.MAX_AGENTS}")
     assert not (tmp_path / "u.txt").exists()
+
+
+def test_a_shape_too_tight_for_its_starts_says_spacing_not_scatter() -> None:
+    """--spacing 0.31 with r = 0.3 and --scatter 0 was told to 'lower --scatter'."""
+    with pytest.raises(ValueError, match=r"puts two of them 0.31 m apart, within r \+ 0.05 m "
+                                         r"= 0.35 m: use a larger --spacing"):
+        new.make(4, "line", spacing=0.31, scatter=0.0)
+
+
+def test_a_swarm_of_millimetres_starts_apart() -> None:
+    """The 0.05 m margin past r refused any swarm smaller than that: it is r / 6 below."""
+    cfg = config.validate(new.make(4, "line", spacing=1e-3, r=1e-4))
+    p = np.array([a["p0"] for a in cfg["agents"]])
+    gaps = np.linalg.norm(p[:, None] - p[None], axis=-1)[np.triu_indices(4, 1)]
+    assert gaps.min() > 1e-4 + new.start_margin(1e-4) and new.start_margin(0.3) == 0.05
