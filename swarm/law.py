@@ -260,9 +260,13 @@ def failure(exc: BaseException) -> LawError:
 def checked(out: object) -> np.ndarray:
     """The law's result (3 real numbers: a list, a tuple, an array of shape (3,)) as float64;
     LawError for anything else, strings, None, booleans, other shapes, which numpy would take
-    for numbers. Numbers not finite are the run's divergence (agents.agent), not a failure."""
+    for numbers. Numbers not finite are the run's divergence (agents.agent), not a failure; so
+    are the masked values of a masked array (NaN: numpy would give the data under the mask)."""
     u = None
     try:
+        ma = sys.modules.get("numpy.ma")  # (imported by a law that returns a masked array)
+        if ma is not None and isinstance(out, ma.MaskedArray):
+            out = ma.filled(out.astype(float), np.nan)  # a masked value is no number
         a = np.asarray(out)
         items = out if isinstance(out, (list, tuple)) else a if a.ndim == 1 else ()
         if not any(x is None or isinstance(x, (str, bytes, bool, np.bool_)) for x in items):

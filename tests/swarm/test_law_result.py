@@ -52,3 +52,11 @@ def test_anything_else_is_the_laws_failure_naming_what_it_returned(out, what) ->
 def test_numbers_that_are_not_finite_are_not_its_failure() -> None:
     """(They are the run's divergence: agents.agent.)"""
     assert np.isnan(checked([np.nan, 0.0, 0.0])[0]) and np.isinf(checked((np.inf, 0, 0))[0])
+
+
+def test_a_masked_value_is_no_number() -> None:
+    """np.asarray of a masked array is its data, the masked values included: they were taken
+    as the law's command. A masked value is NaN now (the run diverges there)."""
+    u = checked(np.ma.masked_array([1.0, 2.0, 3.0], mask=[False, True, False]))
+    assert u[0] == 1.0 and np.isnan(u[1]) and u[2] == 3.0
+    assert checked(np.ma.masked_array([1, 2, 3])).tolist() == [1.0, 2.0, 3.0]
