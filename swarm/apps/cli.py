@@ -34,13 +34,9 @@ COMMANDS = {
     "world": roles.world, "agent": roles.agent, "agents": roles.agents, "monitor": roles.monitor,
     "viewer": roles.viewer, "recorder": roles.recorder,
 }
-#: Commands --help does not list (swarm up's processes engine starts them).
-HIDDEN = ("recorder",)
-
 for _name, _function in COMMANDS.items():
     _settings = roles.PASS_THROUGH if _function in roles.ROLE_COMMANDS.values() else {}
-    app.command(_name, hidden=_name in HIDDEN, context_settings=_settings,
-                add_help_option=not _settings)(_function)
+    app.command(_name, context_settings=_settings, add_help_option=not _settings)(_function)
 
 #: The value names --help shows for options whose type does not say it.
 METAVARS = {"set_": "KEY=VALUE", "listen": "ENDPOINT", "connect": "ENDPOINT", "external": "ROLE",

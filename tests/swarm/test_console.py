@@ -111,8 +111,8 @@ def _monitor_with_alerts() -> SafetyMonitor:
 def test_alert_lines_name_the_kind() -> None:
     mon = _monitor_with_alerts()
     lines = [describe(a) for a in mon.alerts]
-    assert lines == ["[monitor] ALERT t=0.001 s pair 1-3 (not neighbours) inside r: "
-                     "dist - r = -0.2000 m",
+    assert lines == ["[monitor] ALERT t=0.001 s pair 1-3, not neighbours, inside r by "
+                     "0.2000 m",
                      "[monitor] ALERT t=0.002 s edge 2-1 collision: d = -0.1000 m"]
     verdict = mon.live()
     assert (verdict["edge_alerts"], verdict["pair_alerts"]) == (1, 1)

@@ -167,8 +167,8 @@ def _execute_sweep(sw, out: Path, jobs: Optional[int], engine: SweepEngine, keep
 
 
 def margin(
-    margin_file: Annotated[Path, typer.Argument(help="The margin file (e.g. "
-                                                     "configs/sweeps/latency-margin.toml)")],
+    margin_file: Annotated[Path, typer.Argument(help="A margin file, e.g. "
+                                                     "configs/sweeps/latency-margin.toml")],
     out: Annotated[Path, typer.Option("--out", help="Its directory (reuse it to resume)")],
     jobs: Annotated[Optional[int], typer.Option(help="Runs in parallel (default: the number "
                                                      "of cores)")] = None,

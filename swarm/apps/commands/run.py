@@ -21,7 +21,8 @@ from swarm.text import clip
 #: --engine: every engine of the registry, by name.
 Engine = Enum("Engine", {name: name for name in engines.NAMES}, type=str)
 ENGINE_HELP = "; ".join(f"{name}: {engines.get(name).summary}" for name in ("processes",
-                                                                             "inprocess"))
+                                                                             "inprocess",
+                                                                             "batch"))
 
 class Mode(str, Enum):
     lockstep = "lockstep"

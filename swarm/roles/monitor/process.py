@@ -26,8 +26,9 @@ def describe(alert: Alert) -> str:
     if alert.kind == "edge":
         return (f"[monitor] ALERT t={alert.t:.3f} s edge {a}-{b} collision: "
                 f"d = {alert.value:.4f} m")
-    return (f"[monitor] ALERT t={alert.t:.3f} s pair {a}-{b} (not neighbours) inside r: "
-            f"dist - r = {alert.value:.4f} m")
+    # (under 80 columns: dist - r < 0, said as how far inside r)
+    return (f"[monitor] ALERT t={alert.t:.3f} s pair {a}-{b}, not neighbours, inside r by "
+            f"{-alert.value:.4f} m")
 
 
 class MonitorHosting(Hosting):
