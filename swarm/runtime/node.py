@@ -274,12 +274,7 @@ class Node:
         does not follow the schema (swarm.wire.bodies), ConfigMismatch if the digest is not
         this process's."""
         info = check_start(info)
-        theirs = info["config_digest"]
-        if theirs != self.config_digest:
-            raise ConfigMismatch(
-                f"this process's resolved config differs from the supervisor's (digest "
-                f"{self.config_digest[:12]} vs {theirs[:12]}): start it with the same "
-                f"config file and --set overrides")
+        self._mismatch(info["config_digest"])
         self.start_info = info
 
     def poll_control(self) -> None:
@@ -362,6 +357,7 @@ class Node:
             while time.monotonic() < until and (c := self.ctl.get_nowait()) is not None:
                 key, payload = c
                 if isinstance(payload, bytes) and is_probe(payload):
+                    self._check_digest(payload)  # (before this process reports wired)
                     heard.add(key)
                     deadline = time.monotonic() + timeout  # the coordinator is still wiring
                     continue
@@ -370,6 +366,21 @@ class Node:
                     for node in members:
                         node.accept_start(self.start_info)
                     return early
+
+    def _check_digest(self, probe: bytes) -> None:
+        """ConfigMismatch if the coordinator's probe on the control key gives a config digest
+        (``supervisor/0 DIGEST``) that is not this process's: refused before the start, the
+        run goes on waiting for one with the same config."""
+        who, _, theirs = decode(probe, Control).info.partition(" ")
+        if who == "supervisor/0" and theirs:
+            self._mismatch(theirs)
+
+    def _mismatch(self, theirs: str) -> None:
+        if theirs != self.config_digest:
+            raise ConfigMismatch(
+                f"this process's resolved config differs from the supervisor's (digest "
+                f"{self.config_digest[:12]} vs {theirs[:12]}): start it with the same "
+                f"config file and --set overrides")
 
     def _wiring_gap(self, unheard: set[str], unseen: set[str]) -> str:
         """What the wiring still waits for ('' once nothing): the keys it heard no probe on,

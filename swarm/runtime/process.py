@@ -23,8 +23,8 @@ from typing import Any, Callable
 from swarm import config as config_mod
 from swarm.errors import RunFailure
 from swarm.runtime import drive
-from swarm.runtime.node import Node, Stop, die_with_parent, raise_stop_on_signals, \
-    supervisor_pid
+from swarm.runtime.node import ConfigMismatch, Node, Stop, die_with_parent, \
+    raise_stop_on_signals, supervisor_pid
 from swarm.scenario import Scenario
 
 #: Every role, and what its command does (its --help, and swarm --help's line).
@@ -288,6 +288,11 @@ def run_process(hosting: Hosting, args: RoleArgs, cfg: dict | None = None) -> in
         return 0
     except Stop:
         return 0
+    except ConfigMismatch as exc:  # a user's mistake: the run goes on without this process
+        print(f"error: {args.role} {args.ident} refused: {exc}", file=sys.stderr, flush=True)
+        if node is not None:
+            node.report_error(exc)  # (the supervisor says it, and waits for another)
+        return 2
     except Exception as exc:  # a process must report every failure, not die silently
         # A user's mistake or a lost peer gets one line; anything else is a bug: traceback.
         expected = isinstance(exc, (RunFailure, TimeoutError))

@@ -164,6 +164,57 @@ def test_a_host_started_by_hand_joins_the_run_as_its_agents(tmp_path: Path) -> N
         psutil.STATUS_ZOMBIE
 
 
+def test_a_host_of_another_config_is_refused_and_the_run_waits_for_one(tmp_path: Path
+                                                                      ) -> None:
+    """A host started by hand with other --set overrides ended the run that waited for it
+    ('agent 4 failed: ConfigMismatch ...; ending the run', the host's exit 1): it is refused
+    before the start (exit 2), the run says so and starts when a host of its config joins."""
+    from swarm.bus.zenoh_bus import free_port
+
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    sets = ["run.duration=0.5"]
+    out = tmp_path / "hand"
+    proc = start_up(out, sets, ["--listen", hub, "--external", "agent:3-4", "--run-id",
+                                "mixed", "--no-plots", "--no-live"])
+    hosts = []
+
+    def host(*more: str) -> subprocess.Popen:
+        hosts.append(subprocess.Popen(
+            [sys.executable, "-m", "swarm", "agents", str(PAPER), "--ids", "3-4", "--run-id",
+             "mixed", "--connect", hub, *(a for s in [*sets, *more] for a in ("--set", s))],
+            cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True))
+        return hosts[-1]
+
+    try:
+        wait_for(lambda: {e.get("id") for e in events(out) if e["event"] == "external"}
+                 == {3, 4}, 90, "the supervisor to wait for agents 3 and 4")
+        wrong = host("controller.eta=0.5")
+        _, wrong_err = wrong.communicate(timeout=deadline(60))
+        assert wrong.returncode == 2, wrong_err
+        assert wrong_err.splitlines()[-1].startswith(
+            "error: agent 3 refused: this process's resolved config differs from the "
+            "supervisor's"), wrong_err
+        wait_for(lambda: {e.get("id") for e in events(out) if e["event"] == "refused"}
+                 == {3, 4}, 60, "the supervisor to refuse agents 3 and 4")
+        right = host()
+        proc.wait(timeout=deadline(150))
+        _, right_err = right.communicate(timeout=deadline(30))
+    finally:
+        for p in (proc, *hosts):
+            if p.poll() is None:
+                p.kill() if p in hosts else _kill_group(p)
+    so, se = outputs(out)
+    assert proc.returncode == 0, f"stdout:\n{so}\nstderr:\n{se}"
+    assert right.returncode == 0, right_err
+    assert "warning: agent 3, started by hand, was refused: its resolved config is not this " \
+           "run's (the same config file and --set overrides are needed); waiting for agent 3 " \
+           "again" in se.splitlines()
+    code, _, se, ref = run_up(tmp_path / "inprocess", sets, engine="inprocess")
+    assert code == 0, se
+    assert_same_trajectory(ref, out)
+
+
 def test_a_host_started_by_hand_without_its_options_is_told_which_help_to_read() -> None:
     from cli_checks import one_line
 

@@ -420,3 +420,14 @@ def test_a_process_whose_end_report_never_came_is_named_in_the_summary(tmp_path:
     assert supervisor._finish(scenario, tmp_path, tmp_path / "frames.msgpack", children, {},
                               WireErrors("supervisor", late_probes=False)
                               )["reports_missing"] == []
+
+
+def test_a_probe_of_another_config_refuses_the_process_before_it_is_wired() -> None:
+    """The supervisor's probe carries its config digest: a process of another config refused
+    itself only at the start, which ended the run that waited for it."""
+    node, cfg = _node()
+    node._check_digest(encode(Control("probe", f"supervisor/0 {config_digest(cfg)}")))
+    node._check_digest(encode(Control("probe", "supervisor/0")))  # (none given: none checked)
+    node._check_digest(encode(Control("probe", "world/0 0000")))  # (not the supervisor's)
+    with pytest.raises(ConfigMismatch, match="differs from the supervisor's"):
+        node._check_digest(encode(Control("probe", "supervisor/0 0000")))

@@ -28,7 +28,8 @@ from swarm.wire.messages import Control, Report
 
 ROOT = Path(__file__).resolve().parents[2]
 RUN = "r"
-PROBE = encode(Control("probe", "supervisor/0"))
+PROBE = encode(Control("probe", "supervisor/0"))  # (no digest: none is checked)
+SENT_PROBE = encode(Control("probe", "supervisor/0 digest"))  # what _run_wire sends
 #: more items than a reader takes in the few probe periods of these tests (the fake inboxes
 #: count 10 us of reading per item): a reader that takes this many before it looks elsewhere
 #: drains until its inbox is empty, which a flood never lets happen
@@ -250,7 +251,7 @@ class _Reports:
 def _run_wire(children: list[Child], reports: _Reports, tmp_path: Path) -> list[bytes]:
     sent: list[bytes] = []
     lifecycle.wire(children, reports, sent.append, Events(tmp_path / "events.jsonl"),
-                    WireErrors("supervisor", late_probes=False))
+                    WireErrors("supervisor", late_probes=False), "digest")
     return sent
 
 
@@ -338,7 +339,8 @@ def test_reports_that_keep_coming_do_not_keep_the_supervisor_from_the_start(cloc
     children = _children()
     reports = _Reports(clock, lambda now: [_wired(c) for c in children], repeat=True)
     sent = _run_wire(children, reports, tmp_path)
-    assert all(c.wired for c in children) and reports.taken < FLOOD and sent == [PROBE] * len(sent)
+    assert all(c.wired for c in children) and reports.taken < FLOOD
+    assert sent == [SENT_PROBE] * len(sent)
     # the events say when each was first wired, once
     wired = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
     wired = [(e["role"], e["id"]) for e in wired if e["event"] == "wired"]

@@ -44,6 +44,9 @@ class Child:
     silent_since: float | None = None  # exited with code 0 and no done report yet (when)
     restarts: int = 0
     waits_for: str = ""  # not wired yet: what it said it waits for (its 'wiring' report)
+    #: started by hand with another config and refused before the start: its token's going
+    #: is still to come, and no loss (another may join in its place)
+    refused: bool = False
     mark: user_law.Mark | None = None  # an agent with a user's law: where its law is
     law: str = ""  # that law (controller.law)
 
@@ -231,6 +234,11 @@ def _child(children: list[Child], role: str, ident: str) -> Child | None:
     return next((c for c in children if c.role == role and str(c.ident) == ident), None)
 
 
+#: The error type of a process refused for a config that is not the supervisor's
+#: (swarm.runtime.node.ConfigMismatch).
+REFUSED = "ConfigMismatch"
+
+
 def _take(children: list[Child], events: Events, key: str, payload: bytes | str) -> None:
     """One item of the supervisor's inbox: a report on report/<role>/<id> or a liveliness
     event on alive/<role>/<id>; raises WireError if it must be dropped."""
@@ -242,6 +250,8 @@ def _take(children: list[Child], events: Events, key: str, payload: bytes | str)
             if (role, ident) != ("supervisor", "0"):  # our own token is seen too
                 raise WireError("wrong_sender", f"a liveliness token {role[:40]}/"
                                                 f"{ident[:40]}: no process of this run")
+        elif payload == "delete" and c.refused:
+            c.refused = False  # the refused one leaving
         elif payload == "delete" and c.done is None and c.proc is None and not c.lost:
             # A local child's end is known from its exit code; presence matters for the ones
             # started by hand elsewhere.
@@ -265,6 +275,17 @@ def _take(children: list[Child], events: Events, key: str, payload: bytes | str)
         events(body.pop("event"), source=c.name, **body)
     elif rep.what == "done":
         c.done = body
+    elif rep.what == "error" and body["type"] == REFUSED and c.proc is None and not c.wired:
+        # one started by hand with another config, refused before the start: the run waits
+        # for one with the same (the wiring's own deadline ends a wait for nothing)
+        events.say(f"warning: {c.name}, started by hand, was refused: its resolved config "
+                   f"is not this run's (the same config file and --set overrides are "
+                   f"needed); waiting for {c.name} again")
+        events("refused", role=c.role, id=c.ident, message=body["message"])
+        if c.lost:  # (its token's going came first)
+            c.lost = False
+        else:
+            c.refused = True
     elif rep.what == "error":
         c.error = body
         events("error", role=c.role, id=c.ident, type=body["type"], message=body["message"])

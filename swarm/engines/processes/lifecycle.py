@@ -31,11 +31,13 @@ class Failure(Exception):
 
 
 def wire(children: list[Child], reports: Any, ctl: Any, events: Events,
-         errors: Callable[[WireError], None], check: Callable[[], None] = lambda: None
-         ) -> None:
+         errors: Callable[[WireError], None], digest: str,
+         check: Callable[[], None] = lambda: None) -> None:
     """Probe the control key until every child reported wired; fails once WIRE_TIMEOUT s
-    pass with no child newly wired. ``check`` raises to end it (an interrupt)."""
-    probe = encode(Control("probe", "supervisor/0"))
+    pass with no child newly wired. ``check`` raises to end it (an interrupt). The probe
+    carries the run's config ``digest``: a process of another config refuses itself before
+    it reports wired (swarm.runtime.node.Node.wire)."""
+    probe = encode(Control("probe", f"supervisor/0 {digest}"))
     began = time.monotonic()
     deadline = began + WIRE_TIMEOUT
     wired = 0

@@ -318,7 +318,7 @@ def _spawn(r: _Run) -> None:
 
 def _start(r: _Run, reports: Any, ctl: Any) -> dict:
     """Wire every child, then announce the start; returns the start's info (t0, digest)."""
-    wire(r.children, reports, ctl, r.events, r.errors, r.check)
+    wire(r.children, reports, ctl, r.events, r.errors, config_digest(r.cfg), r.check)
     r.stats["startup_s"] = time.monotonic() - r.started
     start = {"t0": time.time() + 0.2, "config_digest": config_digest(r.cfg)}
     ctl(encode(Control("start", json.dumps(start))))
