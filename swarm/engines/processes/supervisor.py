@@ -508,6 +508,9 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
                                    "external": c.proc is None, "lost": c.lost,
                                    "restarts": c.restarts}
                           for c in children}
-    # the state there, where the world stopped at the divergence it names (lockstep)
-    state = world.get("state_at_divergence") if world.get("diverged") == diverged else None
+    # the state there, where the world stopped at its tick (lockstep; its record may name
+    # another agent whose law diverged at the same tick, first to reach it)
+    stopped_at = (world.get("diverged") or {}).get("tick")
+    state = world.get("state_at_divergence") if diverged and stopped_at == diverged["tick"] \
+        else None
     return rec.finish(out, stats, diverged, state)
