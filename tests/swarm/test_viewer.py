@@ -419,6 +419,10 @@ def test_swarm_view_hints_name_its_own_flag(tmp_path: Path, capsys, monkeypatch)
                         capsys, monkeypatch)
     assert code == 2 and len(lines) == 1 and lines[0].startswith("error: --viewer: "), lines
     assert "--view " not in lines[0] and "use --viewer native" in lines[0], lines
+    # swarm up's spelling is taken too (a user copying from the README)
+    code, lines = _main(["view", str(tmp_path), "--view", "rerun+http://127.0.0.1:1/proxy"],
+                        capsys, monkeypatch)
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: --viewer: "), lines
 
 
 @pytest.mark.slow

@@ -99,9 +99,10 @@ def view(
                                                       "instead of opening a viewer")] = None,
     overlay: Annotated[Optional[Path], typer.Option(help="A second run shown beside it (e.g. "
                                                          "barrier off)")] = None,
-    viewer: Annotated[str, typer.Option(help="native (a window), web (the web viewer on "
-                                             "127.0.0.1) or rerun+http://127.0.0.1:PORT/proxy "
-                                             "(a viewer already open)")] = "native",
+    viewer: Annotated[str, typer.Option(
+        "--viewer", "--view", help="native (a window), web (the web viewer on 127.0.0.1) or "
+                                   "rerun+http://127.0.0.1:PORT/proxy (a viewer already "
+                                   "open); --view as in swarm up")] = "native",
     rate: Annotated[Optional[float], typer.Option(help="Samples per second of sim time "
                                                        "(default: the run's view.rate)")] = None,
     trail: Annotated[Optional[float], typer.Option(help="Seconds of path behind each agent "
