@@ -46,8 +46,9 @@ def main() -> None:
     print(f"{'controller':<16}{'latency [s]':>12}{'runs':>6}{'collided':>10}{'worst min d':>13}")
     for (barrier, latency), rows in sorted(groups.items()):
         collided = sum(row["collided"] == "True" for row in rows)
-        worst = min(float(row["min_d"]) for row in rows)
-        print(f"{barrier:<16}{latency:>12g}{len(rows):>6}{collided:>10}{worst:>13.3f}")
+        judged = [float(row["min_d"]) for row in rows if row["min_d"]]  # blank: no tick judged
+        worst = f"{min(judged):.3f}" if judged else "-"
+        print(f"{barrier:<16}{latency:>12g}{len(rows):>6}{collided:>10}{worst:>13}")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ import struct
 import subprocess
 import sys
 import time
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -62,9 +62,10 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _serve(spec: str, rfd: int, wfd: int, parent: int) -> None:
-    """The helper process: load the law, say so, then answer requests until the pipe
-    closes."""
+def _serve(spec: str, rfd: int, wfd: int, parent: int, agents: list[int] = ()) -> None:
+    """The helper process: load the law (and its module of each of ``agents``, within the
+    start's limit rather than their first calls'), say so, then answer requests until the
+    pipe closes."""
     _die_with_parent(parent)
     law.PROBE = False  # (this process is the probe)
 
@@ -77,13 +78,16 @@ def _serve(spec: str, rfd: int, wfd: int, parent: int) -> None:
     def error(err: LawError) -> None:
         reply(b"e", json.dumps([err.what, err.detail]).encode())
 
+    # each agent's call goes to a module of its own (load(spec, agent)); one not loaded here
+    # is at its first call
+    own: dict[int, Callable] = {}
     try:
         load(spec)
+        for agent in agents:
+            own[agent] = load(spec, agent)
     except BaseException as exc:  # noqa: BLE001 - reported, the parent ends the run
         error(LawError("could not be loaded in its process", _one_line(str(exc))))
         return
-    # each agent's call goes to a module of its own, loaded at its first (load(spec, agent))
-    own: dict[int, Callable] = {}
     reply(b"r", b"")
     size = _REQUEST_SIZE
     reader = os.fdopen(rfd, "rb", buffering=0)
@@ -126,7 +130,9 @@ class Hosted:
     in-process engine's noted signals: an interrupt while a slow law computes)."""
 
     def __init__(self, spec: str, limit: float | None = None,
-                 check: Callable[[], None] | None = None):
+                 check: Callable[[], None] | None = None, agents: Sequence[int] = ()):
+        """``agents``: the ids whose modules the helper loads before it says it is ready
+        (within START_LIMIT); any other agent's is loaded at its first call."""
         self.spec = spec
         self.limit = call_limit() if limit is None else limit
         self.check = check
@@ -140,11 +146,12 @@ class Hosted:
         code = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "
                 "signal.signal(signal.SIGTERM, signal.SIG_IGN); import sys, json; "
                 "sys.path[:] = json.loads(sys.argv[1]); from swarm.law_helper import _serve; "
-                "_serve(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]))")
+                "_serve(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), "
+                "json.loads(sys.argv[6]))")
         try:
             self.proc = subprocess.Popen(
                 [sys.executable, "-c", code, json.dumps(sys.path), spec, str(req_r),
-                 str(rep_w), str(os.getpid())],
+                 str(rep_w), str(os.getpid()), json.dumps([int(a) for a in agents])],
                 pass_fds=(req_r, rep_w), stdin=subprocess.DEVNULL)
         finally:
             os.close(req_r)

@@ -231,11 +231,11 @@ class WorldRole:
         rec = check_diverged(parse(ctl.info, "diverged"))
         if self._cmd_keys.get(key) != rec["agent"]:
             raise WireError("wrong_sender", f"divergence of agent {rec['agent']} on {key}")
-        period = self.s.period
-        if rec["tick"] % period:
+        period, realtime = self.s.period, self.world.realtime
+        if rec["tick"] % period and not realtime:  # (realtime: the tick the law ran at)
             raise WireError("malformed", f"diverged.tick {rec['tick']}: not a control tick")
         check_window(rec["tick"] // period, rec["tick"], period, self.k, self.s.horizon,
-                     self.s.last_seq, self.world.realtime)
+                     self.s.last_seq, realtime)
         self.diverged_agents.append(rec)
         return True
 

@@ -73,7 +73,7 @@ def simulate(scenario: Scenario, recorder: Recorder, monitor: SafetyMonitor | No
     law = None
     if spec != user_law.BUILTIN and scenario.n > 1:
         try:
-            law = Hosted(spec, check=check)
+            law = Hosted(spec, check=check, agents=range(2, scenario.n + 1))  # followers
         except user_law.LawError as err:
             raise RunFailure(f"controller.law {user_law.shown(spec)}: {err}") from None
     found: list[dict] = []  # divergences: the world's, then the agents' (first_divergence)

@@ -436,3 +436,26 @@ def test_a_law_that_keeps_state_gives_one_verdict_in_both_engines(tmp_path):
         said[engine] = json.loads((tmp_path / engine / "summary.json").read_text())
     assert said["processes"]["diverged"] == said["inprocess"]["diverged"] == {
         "agent": 2, "tick": 150, "t": 0.15, "quantity": "command"}
+
+
+def test_the_helper_loads_each_agent_s_module_before_the_run(tmp_path):
+    """Each follower's module was imported at its first call, under the call's limit (20 s)
+    rather than the start's: a law that loads data at import could fail its first call."""
+    from swarm import law as user_law
+    from swarm.law_helper import Hosted
+
+    marks = tmp_path / "imports.txt"
+    (tmp_path / "loading.py").write_text(
+        f"open({str(marks)!r}, 'a').write('imported\\n')\n"
+        "def law(x):\n    return [0.0, 0.0, 0.0]\n")
+    hosted = Hosted(f"{tmp_path / 'loading.py'}:law", agents=[2, 3])
+    try:
+        assert marks.read_text().count("imported") == 3  # its check, then agents 2 and 3
+        x = user_law.LawInput(agent=2, tick=0, t=0.0, e=np.zeros(3), nu=np.zeros(3), age=0.0,
+                              e_star=np.zeros(3), omega=None, u_neighbour=np.zeros(3),
+                              kp=1.0, kv=1.0, ko=1.0, eta=1.0, r=0.3, d_floor=1e-3,
+                              a_max=None, dt=0.001, d_dot=None)
+        hosted(x)
+        assert marks.read_text().count("imported") == 3
+    finally:
+        hosted.close()

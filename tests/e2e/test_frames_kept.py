@@ -103,6 +103,12 @@ def infinite(x):
 def onto(x):  # finite, so large that the followers land on one point: e_3 = 0, phi_3 NaN
     return [1e308, 1e308, 1e308]
 
+def odd(x):  # slow from tick 40, so that it runs at ticks between control ticks (realtime)
+    import time
+    if x.tick >= 40:
+        time.sleep(0.003)
+    return [float("inf"), 0.0, 0.0] if x.tick >= 50 and x.tick % 2 else [0.0, 0.0, 0.0]
+
 def late(x):  # behind a sense latency: computed while the world is 50 ticks behind
     return [float("nan"), 0.0, 0.0] if x.tick >= 300 and x.agent == 3 else [0.0, 0.0, 0.0]
 '''
@@ -134,6 +140,20 @@ def test_divergence_is_the_same_verdict_in_both_engines(tmp_path: Path, case: st
     assert_same_trajectory(ref, out)
     assert ("COLLISION" if case == "phi" else "DIVERGED") in so
     assert_no_leftovers(out, [s["run_id"], str(out)])
+
+
+def test_a_realtime_divergence_between_control_ticks_ends_the_run(tmp_path: Path) -> None:
+    """In realtime a law runs at the tick it is given time, no multiple of the control
+    period: the world dropped such a divergence record as malformed and ran on to the end."""
+    law = tmp_path / "laws.py"
+    law.write_text(LAWS)
+    code, so, se, out = run_up(tmp_path / "rt", ["run.mode=realtime", "run.duration=1",
+                                                 "run.control_dt=0.002",
+                                                 f"controller.law={law}:odd"])
+    assert code == 0, f"stdout:\n{so}\nstderr:\n{se}"
+    s = summary(out)
+    assert s["verdict"] == "diverged" and s["diverged"]["tick"] % 2 == 1
+    assert "world" not in s["wire_errors"] and "dropped a message" not in se, se
 
 
 FAILS = '''
