@@ -123,9 +123,9 @@ CHECK_PERIOD = 0.05
 
 
 class Hosted:
-    """The law of ``spec`` called in a helper process of its own (one for every agent of a
-    run; the calls run one at a time, in the order the engine makes them, so a law that keeps
-    state sees what it would in process). ``limit``: seconds a call may take. ``check()``
+    """The law of ``spec`` called in a helper process of its own (one for a run, shared by
+    its followers, each calling its own module of the law: swarm.law.load; the calls run one
+    at a time, in the order the engine makes them). ``limit``: seconds a call may take. ``check()``
     runs every CHECK_PERIOD s while a reply is awaited, and what it raises ends the wait (the
     in-process engine's noted signals: an interrupt while a slow law computes)."""
 

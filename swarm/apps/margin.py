@@ -255,14 +255,14 @@ def check(m: Margin) -> None:
 
 def execute(m: Margin, out: Path, jobs: int | None = None,
             say: Callable[[str], None] = print) -> list[dict[str, Any]]:
-    """Run every search to its tolerance; returns the rows of margin.csv (and writes them)."""
+    """Run every search to its tolerance; returns the rows of margin.csv (and writes them).
+    The caller checks ``m`` first (:func:`check`: swarm margin does, before --out is made)."""
     from swarm import engines
     from swarm.apps import sweep as sweep_mod
 
     share_key = engines.get("batch").share_key
 
     _earlier(m, out)  # an unreadable margin.csv of an earlier search: said before any run
-    check(m)
     searches = [Search(c, d, a, share_key(resolve(m, c, d, a, 0.0, 0)) is not None)
                 for c in m.controllers for d in m.dropout for a in m.axes]
     out.mkdir(parents=True, exist_ok=True)

@@ -289,9 +289,9 @@ def run_process(hosting: Hosting, args: RoleArgs, cfg: dict | None = None) -> in
     except Stop:
         return 0
     except ConfigMismatch as exc:  # a user's mistake: the run goes on without this process
+        # (raised inside the bus's block, whose on_failure hook reported it already: the
+        # supervisor says it, and waits for another)
         print(f"error: {args.role} {args.ident} refused: {exc}", file=sys.stderr, flush=True)
-        if node is not None:
-            node.report_error(exc)  # (the supervisor says it, and waits for another)
         return 2
     except Exception as exc:  # a process must report every failure, not die silently
         # A user's mistake or a lost peer gets one line; anything else is a bug: traceback.
