@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import read_events
-from deadlines import deadline, slowdown, wait_for
+from deadlines import deadline, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]  # real processes: not the fast tier
@@ -115,13 +115,16 @@ def test_realtime_hold(tmp_path: Path) -> None:
     assert s["agent_losses"]["events"][0]["agent"] == 3
     assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
     # the survivors kept taking measurements and commanding for the whole 6 s: agent 2's
-    # input changes through the last second. (How many of the 6001 measurements an agent
-    # takes depends on how loaded the machine is: it takes the freshest one when it wakes;
-    # a quiet machine's rates, over the slowdown.)
+    # input changes in each half of the last second. (How many of the 6001 measurements an
+    # agent takes depends on how loaded the machine is: it takes the freshest one when it
+    # wakes; at a load that slowed the machine 2.9 times, 30 distinct commands in that second.
+    # An agent stuck on its last command gives one.)
     assert s["wire_errors"] == {}, s["wire_errors"]
-    assert s["links"]["sense"]["2"]["delivered"] > 1000 / slowdown(), s["links"]["sense"]["2"]
+    assert s["links"]["sense"]["2"]["delivered"] > 100, s["links"]["sense"]["2"]
     u2 = np.load(out / "trajectory.npz")["u"][-1000:, 1]
-    assert len(np.unique(u2, axis=0)) > 100 / slowdown()
+    for half in (u2[:500], u2[500:]):
+        assert len(np.unique(half, axis=0)) > 1, half
+    assert len(np.unique(u2, axis=0)) > 5
 
 
 # ---- restarts (run.restart = 'on-failure') ------------------------------------------------------

@@ -54,7 +54,7 @@ def test_progress_lines_then_an_interrupt_says_where_it_stopped(tmp_path: Path) 
             proc.wait(deadline(30))
     reader.join(deadline(10))
     first = next(line for line in lines if line.startswith("[monitor] tick"))
-    assert " of 600001 (" in first and "alerts: " in first, first
+    assert "/600001, " in first and "alerts: " in first, first
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and summary["ticks"] > 0
     assert summary["ticks_per_second"] > 0

@@ -319,8 +319,9 @@ def test_a_kernel_delay_holds_each_packet_of_the_agents_link_both_ways(tmp_path)
         assert ages["3"]["p50"] >= 0.004, (cls, ages)  # never given back early
         assert ages["3"]["p50"] > max(ages["2"]["p50"], ages["4"]["p50"]), (cls, ages)
     packets = {a: link["packets"] for a, link in s["network"]["agents"].items()}
-    for way in ("from_agent", "to_agent"):
-        assert packets["3"][f"{way}_held"] > 0.9 * packets["3"][way], packets["3"]
+    for way in ("from_agent", "to_agent"):  # (ARP, IPv6 are not held)
+        assert packets["3"][f"{way}_held"] > 0.95 * packets["3"][f"{way}_ipv4"], packets["3"]
+        assert packets["3"][f"{way}_ipv4"] <= packets["3"][way], packets["3"]
         assert packets["3"][f"{way}_overflow"] == 0, packets["3"]
         assert all(packets[a][f"{way}_held"] == 0 for a in ("1", "2", "4")), packets
     hold = s["network"]["hold"]  # what the hold took of the machine, and how it kept time

@@ -120,8 +120,11 @@ def test_alert_lines_name_the_kind() -> None:
 
 def test_the_progress_line_counts_ticks_and_alerts() -> None:
     line = progress_line(types.SimpleNamespace(ticks=12), _monitor_with_alerts())
-    assert line == ("[monitor] tick 3 of 12 (25 %), min d_i -0.100 m, alerts: 1 edge "
-                    "collision, 1 non-neighbour pair inside r")
+    assert line == "[monitor] tick 3/12, min d_i -0.100 m, alerts: 1 edge, 1 pair"
+    mon = _monitor_with_alerts()  # the longest: a run of a million ticks, many alerts
+    mon.ticks_checked, mon.alerts = 999_999, mon.alerts * 500
+    line = progress_line(types.SimpleNamespace(ticks=1_000_001), mon)
+    assert len(line) <= 80, line
 
 
 @pytest.mark.parametrize("name", [name for name, c in cli.command().commands.items()

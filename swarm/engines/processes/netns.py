@@ -47,6 +47,9 @@ HOLD_MAXLEN = 16384
 HOLD_STOP_S = 5.0
 #: The two ways of an agent's link, as its packet counters name them.
 WAYS = ("from_agent", "to_agent")
+#: What the bridge counts of each port's packets each way: all, the IPv4 ones (those the delay
+#: hold can hold), the UDP ones, the ones network.loss dropped.
+KINDS = ("", "_ipv4", "_udp", "_dropped")
 
 
 def problem(cfg: dict) -> str | None:
@@ -242,7 +245,8 @@ class RunNetwork:
             text += f"  chain {chain} {{\n    type filter hook {hook} priority 0;\n"
             for i in range(n):
                 port = f'{match} "p{i + 1}"'
-                text += f"    {port} counter\n    {port} meta l4proto udp counter\n"
+                text += (f"    {port} counter\n    {port} meta protocol ip counter\n"
+                         f"    {port} meta l4proto udp counter\n")
                 loss = impairment(self.cfg, i)["loss"]
                 if loss > 0:
                     text += f"    {port} {coin} {int(round(loss * 1_000_000))} counter drop\n"
@@ -251,7 +255,8 @@ class RunNetwork:
 
     def packets(self) -> dict[str, dict[str, int]] | None:
         """What crossed each agent's port of the bridge, by agent id: ``from_agent`` and
-        ``to_agent`` packets, and of those the ``..._udp`` ones (network.protocol), the
+        ``to_agent`` packets, and of those the ``..._ipv4`` ones (ARP and IPv6's link-local
+        traffic are the others), the ``..._udp`` ones (network.protocol), the
         ``..._dropped`` (network.loss), the ``..._held`` (network.delay, network.jitter) and
         the ``..._overflow`` (dropped by the hold's full queue); None if the kernel's
         counters cannot be read (the run's namespace or its delay hold is gone)."""
@@ -268,13 +273,16 @@ class RunNetwork:
                 port = next(e["match"]["right"] for e in expr if "match" in e)
                 packets = next(e["counter"]["packets"] for e in expr if "counter" in e)
                 what = "from_agent" if rule["chain"] == "from_agents" else "to_agent"
+                keys = [e["match"]["left"].get("meta", {}).get("key") for e in expr
+                        if "match" in e]
                 if any("drop" in e for e in expr):
                     what += "_dropped"
-                elif sum("match" in e for e in expr) > 1:  # the port's udp packets
+                elif "l4proto" in keys:  # the port's udp packets
                     what += "_udp"
+                elif "protocol" in keys:  # its IPv4 packets
+                    what += "_ipv4"
                 counts.setdefault(port[1:], {f"{way}{kind}": 0 for way in WAYS
-                                             for kind in ("", "_udp", "_dropped")})[what] = \
-                    int(packets)
+                                             for kind in KINDS})[what] = int(packets)
         except (OSError, KeyError, ValueError, TypeError, AttributeError, StopIteration,
                 subprocess.TimeoutExpired):
             return None  # not what this run wrote: no reading rather than a wrong one
