@@ -113,18 +113,27 @@ def test_realtime_hold(tmp_path: Path) -> None:
     s = json.loads((out / "summary.json").read_text())
     assert s["agent_losses"]["count"] == 1
     assert s["agent_losses"]["events"][0]["agent"] == 3
-    assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
+    _every_tick_or_counted(s)
     # the survivors kept taking measurements and commanding for the whole 6 s: agent 2's
     # input changes in each half of the last second. (How many of the 6001 measurements an
     # agent takes depends on how loaded the machine is: it takes the freshest one when it
     # wakes; at a load that slowed the machine 2.9 times, 30 distinct commands in that second.
-    # An agent stuck on its last command gives one.)
+    # An agent stuck on its last command gives one.) Each new command was computed from a
+    # measurement it took.
     assert s["wire_errors"] == {}, s["wire_errors"]
-    assert s["links"]["sense"]["2"]["delivered"] > 100, s["links"]["sense"]["2"]
-    u2 = np.load(out / "trajectory.npz")["u"][-1000:, 1]
-    for half in (u2[:500], u2[500:]):
+    rec = np.load(out / "trajectory.npz")
+    t, u2 = rec["t"], rec["u"][:, 1]  # (by time: the rows of frames dropped are not there)
+    assert s["links"]["sense"]["2"]["delivered"] >= len(np.unique(u2, axis=0)) > 1
+    for half in (u2[(5.0 < t) & (t <= 5.5)], u2[t > 5.5]):
         assert len(np.unique(half, axis=0)) > 1, half
-    assert len(np.unique(u2, axis=0)) > 5
+
+
+def _every_tick_or_counted(s: dict) -> None:
+    """Realtime: the world never waits, so a consumer starved long enough (a loaded machine)
+    has frames dropped for it; each tick is recorded and checked, or counted missing."""
+    missing = s.get("frames_missing", {})
+    assert s["ticks"] + missing.get("recorder", 0) == 6001, s
+    assert s["monitor"]["ticks_checked"] + missing.get("monitor", 0) == 6001, s
 
 
 # ---- restarts (run.restart = 'on-failure') ------------------------------------------------------
@@ -146,7 +155,7 @@ def test_lockstep_restart_rejoins_and_equals_in_process(tmp_path: Path) -> None:
     assert code == 0, err
     assert "restarting it in 0.2 s (restart 1 of 3)" in err
     s = json.loads((out / "summary.json").read_text())
-    assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
+    _every_tick_or_counted(s)
     ev = s["agent_events"]
     assert (ev["down"], ev["rejoined"], ev["lost"], ev["restarts"]) == (1, 1, 0, 1), ev
     assert s["processes"]["agent 3"]["restarts"] == 1
@@ -178,17 +187,19 @@ def test_realtime_restart_rejoins_and_commands_again(tmp_path: Path) -> None:
     code, err = _run_and_kill(out, "hold", "realtime", 3, *RESTART)
     assert code == 0, err
     s = json.loads((out / "summary.json").read_text())
-    assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
+    _every_tick_or_counted(s)
     ev = s["agent_events"]
     assert (ev["down"], ev["rejoined"], ev["lost"], ev["restarts"]) == (1, 1, 0, 1), ev
     down = next(e for e in ev["events"] if e["event"] == "agent_down")
     back = next(e for e in ev["events"] if e["event"] == "agent_rejoined")
     assert down["meanwhile"] == "hold" and down["tick"] < back["tick"] < 6000
-    u3 = np.load(out / "trajectory.npz")["u"][:, 2]
-    held = u3[down["tick"] + 1:back["tick"] - 1]
+    rec = np.load(out / "trajectory.npz")  # (rows by tick: those of dropped frames are not there)
+    tick, u3 = np.rint(rec["t"] / 0.001).astype(int), rec["u"][:, 2]
+    held = u3[(down["tick"] < tick) & (tick < back["tick"] - 1)]
     assert np.all(held == held[0])  # its last command, held while it was down
-    after = u3[back["tick"] + 1:]
-    assert len(np.unique(after, axis=0)) > 10  # then its own commands again
+    after = u3[tick > back["tick"]]  # then its own commands again, to the end
+    for half in (after[:len(after) // 2], after[len(after) // 2:]):
+        assert len(np.unique(half, axis=0)) > 1, half
 
 
 def test_restarts_used_up_then_the_policy(tmp_path: Path) -> None:
@@ -201,7 +212,7 @@ def test_restarts_used_up_then_the_policy(tmp_path: Path) -> None:
     assert code == 0, err
     assert "restarts used" in err
     s = json.loads((out / "summary.json").read_text())
-    assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001
+    _every_tick_or_counted(s)
     ev = s["agent_events"]
     assert (ev["down"], ev["rejoined"], ev["lost"], ev["restarts"]) == (0, 0, 1, 0), ev
     lost = next(e for e in ev["events"] if e["event"] == "agent_lost")

@@ -77,5 +77,5 @@ def test_a_realtime_run_prints_its_timing(tmp_path: Path) -> None:
     assert summary["interrupted"] is False
     late = summary["late_ticks_fraction"]
     assert f"realtime: {100 * late:.1f} % of ticks late, lateness p99" in stdout, stdout
-    assert ("warning: " in stderr) == (late > 0.01), stderr
+    assert ("% of ticks late (over 1 %)" in stderr) == (late > 0.01), stderr
     assert not any(line.startswith("[monitor] tick") for line in stderr.splitlines())

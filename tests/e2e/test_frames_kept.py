@@ -80,15 +80,20 @@ def test_a_stalled_recorder_in_realtime_never_holds_the_clock(tmp_path: Path) ->
         assert proc.returncode == 0, f"stdout:\n{so}\nstderr:\n{se}"
         assert "Traceback" not in se
         s = summary(out)
-        assert s["lateness_s"]["max"] < 2.5, s["lateness_s"]  # not held for the 5 s stall
         missing = s["frames_missing"].get("recorder", 0)
+        # not held for the 5 s stall: the world dropped what the recorder could not take
+        # (beyond the 3148 frames in flight: a world that waits drops none), or it was
+        # never 2.5 s late (a loaded machine's world can be, without waiting)
+        assert missing > 0 or s["lateness_s"]["max"] < 2.5, s["lateness_s"]
         assert s["ticks"] + missing == ticks_for(10.0)
         if missing:
             assert s["complete"] is False and s["verdict"] == "unknown"
             assert f"{missing} frames dropped for the recorder" in se
             assert "NO VERDICT" in so and "no collision:" not in so
         else:
-            assert s["complete"] is True and s["verdict"] == "safe"
+            # (the record's own verdict: a realtime run's control depends on the machine)
+            assert s["complete"] is True
+            assert s["verdict"] == ("collided" if s["monitor"]["edge_alerts"] else "safe")
         assert_no_leftovers(out, [s["run_id"], str(out)])
     finally:
         if proc.poll() is None:

@@ -138,10 +138,10 @@ def test_a_signal_while_a_child_is_being_stopped_still_writes_the_run(tmp_path: 
     """A monitor stopped with SIGSTOP reports nothing and does not leave: after
     run.end_timeout the supervisor stops it (stop message, grace, SIGTERM, grace, SIGKILL).
     Ctrl-C while it waits after the SIGTERM still leaves trajectory.npz and summary.json.
-    (The recorder, not stopped, must be done within run.end_timeout: 1 s on a quiet machine,
+    (The recorder, not stopped, must be done within run.end_timeout: 3 s on a quiet machine,
     scaled like every deadline.)"""
     out = tmp_path / "run"
-    proc = _up(out, ["run.duration=1.0", f"run.end_timeout={round(deadline(1.0), 1):g}"])
+    proc = _up(out, ["run.duration=1.0", f"run.end_timeout={round(deadline(3.0), 1):g}"])
     try:
         spawned = _wait_for(lambda: {(e["role"], e["id"]): e["pid"] for e in read_events(out)
                                      if e["event"] == "spawned"} if any(

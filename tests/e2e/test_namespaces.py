@@ -200,17 +200,17 @@ def _realtime(out: Path, *sets: str) -> dict:
 def test_realtime_over_a_lossy_kernel_link_shows_in_the_arrival_ages(tmp_path) -> None:
     """What the real stack did to each message, per class: 10 % kernel loss on agent 3's
     link changes its measurements' ages on arrival (TCP resends what was lost: late, or
-    missing) against the same run without loss."""
+    missing) against those of agents 2 and 4 on clean links in the same run (the same load
+    of the machine on all three)."""
     _needs_namespaces()
-    got = {}
-    for loss in (0.0, 0.1):
-        summary = _realtime(tmp_path / str(loss), f"agents[2].network.loss={loss}")
-        got[loss] = summary["links"]["sense"]["3"]["arrival"]
-        for cls in ("sense", "command"):
-            assert "age_s" in summary["links"][cls]["3"]["arrival"]
-    clean, lossy = got[0.0], got[0.1]
-    assert (lossy["age_s"]["p99"] > 2 * clean["age_s"]["p99"]
-            or lossy["missing_fraction"] > clean["missing_fraction"] + 0.02), (clean, lossy)
+    summary = _realtime(tmp_path / "run", "agents[2].network.loss=0.1")
+    for cls in ("sense", "command"):
+        assert "age_s" in summary["links"][cls]["3"]["arrival"]
+    got = {a: summary["links"]["sense"][a]["arrival"] for a in ("2", "3", "4")}
+    lossy = got.pop("3")
+    assert (lossy["age_s"]["p99"] > 2 * max(c["age_s"]["p99"] for c in got.values())
+            or lossy["missing_fraction"] > max(c["missing_fraction"] for c in got.values())
+            + 0.02), (got, lossy)
 
 
 def test_realtime_over_udp_carries_the_data_as_datagrams_that_loss_loses(tmp_path) -> None:

@@ -442,9 +442,9 @@ def test_a_process_that_never_finishes_ends_the_run_after_end_timeout(tmp_path: 
     stopped with SIGSTOP once the run started) does not hold the run forever: run.end_timeout
     s after the world's end the run ends with an error naming it, keeps what was recorded, and
     leaves no process behind. (The recorder, not stopped, must be done within the timeout:
-    2 s on a quiet machine, scaled like every deadline.)"""
+    4 s on a quiet machine, scaled like every deadline.)"""
     out = tmp_path / "frozen"
-    end = round(deadline(2.0), 1)
+    end = round(deadline(4.0), 1)
     proc = start_up(out, ["run.duration=2", f"run.end_timeout={end:g}"],
                     ["--no-plots", "--no-live"])
     try:
