@@ -3,8 +3,8 @@
 Lockstep: a recorder or a monitor stopped (SIGSTOP) for seconds holds the run back, and every
 frame still reaches it: the run equals the in-process one bit for bit. Realtime: the world never
 waits; frames a stalled consumer cannot take are dropped, counted by that consumer, and the run
-says so (a warning, no verdict from the incomplete record but a collision). A run whose numbers stop being finite
-ends with the same 'diverged' verdict in the processes engine as in process."""
+says so (a warning, no verdict from the incomplete record but a collision). A run whose numbers
+stop being finite ends with the same 'diverged' verdict in the processes engine as in process."""
 
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ def test_a_stalled_consumer_holds_lockstep_back_and_loses_nothing(tmp_path: Path
     out = tmp_path / "processes"
     proc = start_up(out, LONG, ["--no-plots", "--no-live"])
     try:
-        _stop_for(out, proc, role, 10.0)
+        _stop_for(out, proc, role, 6.0)  # (the window fills in about 3 s)
         proc.wait(timeout=300)
         so, se = outputs(out)
         assert proc.returncode == 0, f"stdout:\n{so}\nstderr:\n{se}"

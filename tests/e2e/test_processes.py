@@ -519,11 +519,13 @@ def test_repeated_ctrl_c_during_stop(tmp_path: Path, request: pytest.FixtureRequ
 @pytest.mark.slow
 def test_supervisor_killed_during_startup_children_follow(tmp_path: Path) -> None:
     out = tmp_path / "supkill-early"
-    proc = start_up(out, ["run.duration=60"], ["--no-plots", "--no-live"])
+    # agent 4 is to be started by hand and never is: the run cannot start, whatever the load
+    proc = start_up(out, ["run.duration=60"], ["--no-plots", "--no-live", "--external",
+                                               "agent:4"])
     try:
-        wait_for(lambda: len(spawned(events(out))) == 7 and spawned(events(out)), 60,
-                 "7 'spawned' lines", step=0.005)
-        os.kill(proc.pid, signal.SIGKILL)  # before "started": the children are still booting
+        wait_for(lambda: len(spawned(events(out))) == 6 and spawned(events(out)), 60,
+                 "6 'spawned' lines", step=0.005)
+        os.kill(proc.pid, signal.SIGKILL)  # before "started": booting, or waiting for agent 4
         proc.wait(timeout=deadline(10))
         assert not any(e["event"] == "started" for e in events(out))
         assert_no_leftovers(out, [str(out)])

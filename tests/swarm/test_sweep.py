@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from cli_checks import group_alive
+from deadlines import deadline as scaled
 from swarm.apps import sweep as sweep_mod
 from swarm.config import ConfigError
 
@@ -608,18 +609,18 @@ def interrupt(tmp_path: Path, jobs: int, sig: int) -> tuple[Path, Path, int, str
                             start_new_session=True)
     pgid = proc.pid
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + scaled(60)
         while not done_runs(out):
             assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "no run finished within 60 s"
+            assert time.monotonic() < deadline, "no run finished within deadline(60)"
             time.sleep(0.01)
         os.killpg(pgid, sig)
-        _, err = proc.communicate(timeout=30)
+        _, err = proc.communicate(timeout=scaled(30))
     finally:
         if proc.poll() is None:
             os.killpg(pgid, signal.SIGKILL)
             proc.wait()
-    deadline = time.monotonic() + 15
+    deadline = time.monotonic() + scaled(15)
     while (left := group_alive(pgid)) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not left, f"processes left after the interrupt: {left}"
@@ -669,7 +670,7 @@ def test_pool_workers_leave_ctrl_c_to_the_parent(tmp_path):
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + scaled(60)
         while not ((out / "runs").exists() and any((out / "runs").iterdir())):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline
@@ -687,7 +688,7 @@ def test_pool_workers_leave_ctrl_c_to_the_parent(tmp_path):
                 continue
             if "spawn_main" in cmd:
                 workers.append((entry.name, bool(ignored & (1 << (signal.SIGINT - 1)))))
-        _, err = proc.communicate(timeout=60)  # let it finish: no interrupt, no race
+        _, err = proc.communicate(timeout=scaled(60))  # let it finish: no interrupt, no race
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
