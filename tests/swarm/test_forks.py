@@ -112,3 +112,33 @@ def test_forked_and_fresh_children_run_the_same(tmp_path: Path) -> None:
         assert done.returncode == 0, done.stderr
         runs[spawn] = np.load(out / "trajectory.npz")
     assert all(np.array_equal(runs["fork"][k], runs["exec"][k]) for k in ("t", "p", "v", "u"))
+
+
+
+def test_the_server_imports_its_own_modules_compiled_elsewhere(tmp_path: Path) -> None:
+    """Where Python may not write bytecode, the server's own modules are compiled by a
+    throwaway child into a directory of the server's, and the server loads them from there
+    as bytecode (the compiler's leftovers stay out of every forked child); nothing is left
+    beside the sources or in the temporary directory."""
+    package = tmp_path / "src" / "probe_pkg"
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    (package / "mod.py").write_text("VALUE = 42\n")
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    code = ("import sys; from swarm.engines.processes import forks; "
+            "forks._preload(['probe_pkg.mod'], ('probe_pkg',)); "
+            "import probe_pkg.mod as m; assert m.VALUE == 42; "
+            "assert sys.pycache_prefix is None, sys.pycache_prefix; print(m.__cached__)")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path / "src"), str(ROOT)]),
+           "TMPDIR": str(scratch), "PYTHONVERBOSE": "1", "PYTHONDONTWRITEBYTECODE": "1"}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                          text=True, timeout=deadline(60))
+    assert done.returncode == 0, done.stderr[-3000:]
+    loaded = [line for line in done.stderr.splitlines()
+              if line.startswith("# code object from") and "probe_pkg" in line
+              and "mod." in line]
+    assert loaded, done.stderr[-3000:]  # bytecode, not a compile of the source
+    assert done.stdout.strip().startswith(str(scratch))  # (the directory it came from)
+    assert list(scratch.iterdir()) == []
+    assert not (package / "__pycache__").exists()

@@ -23,17 +23,20 @@ from __future__ import annotations
 import json
 import os
 import select
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
+from importlib import import_module
 from typing import Any
 
 #: What the fork server imports before it forks the first child: what every role needs, and
 #: the agents' modules. The world, monitor and recorder (one process each) import their own
 #: after the fork; in the server they would be in every agent's memory too (0.4 MB each).
 PRELOAD = ["numpy", "zenoh", "swarm.engines.processes.child", "swarm.runtime.process",
-           "agents.process"]
+           "swarm.bus.zenoh_bus", "agents.process"]
 
 
 class _Server:
@@ -158,8 +161,6 @@ def _serve(answer_fd: int) -> None:
     its stdin; in a child it never returns: it raises SystemExit with the role's code. Every
     answer is written here, never in a signal handler: a SIGCHLD that came while the handler
     wrote would run it again inside that write (a reentrant call, which ended a server)."""
-    from importlib import import_module
-
     from swarm.lifetime import signal_on_parent_death
     from swarm.runtime import node
 
@@ -170,8 +171,7 @@ def _serve(answer_fd: int) -> None:
     # it, and the supervisor failed with a traceback)
     signal_on_parent_death(signal.SIGKILL)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    for name in PRELOAD:
-        import_module(name)
+    _preload(PRELOAD)
     answers = os.fdopen(answer_fd, "w", buffering=1)
     wake_r, wake_w = os.pipe()  # SIGCHLD wakes the select() below (signal.set_wakeup_fd)
     for fd in (wake_r, wake_w):
@@ -211,6 +211,55 @@ def _serve(answer_fd: int) -> None:
                     os.close(fd)
                 _child(json.loads(line), answers, server)  # raises SystemExit
             answers.write(f"pid {pid}\n")
+
+
+#: The packages of the project's own, which an editable install leaves as sources only.
+OWN = ("swarm", "agents", "world")
+
+
+def _preload(names: list[str], packages: tuple[str, ...] = OWN) -> None:
+    """Import ``names``. Where Python may not write bytecode (PYTHONDONTWRITEBYTECODE), it
+    compiles every module of ``packages`` as it imports it, and what the compiler leaves of
+    its heap would be in every child's memory (1.2 MB an agent process): a throwaway child
+    then compiles them into a directory of the server's own, the server imports them from
+    there, and the directory is removed. The installed packages (numpy, zenoh), whose
+    bytecode their installation wrote, are imported first, from their own."""
+    own = [n for n in names if n.split(".")[0] in packages] if sys.dont_write_bytecode else []
+    for name in names:
+        if name not in own:
+            import_module(name)
+    if not own:
+        return
+    try:
+        cache: str | None = tempfile.mkdtemp(prefix="swarm-bytecode-")
+    except OSError:  # (no temporary directory to write in: they are compiled here)
+        cache = None
+    try:
+        if cache is not None:
+            sys.pycache_prefix = cache
+            _compile_in_a_child(own)
+        for name in own:
+            import_module(name)
+    finally:
+        sys.pycache_prefix = None
+        if cache is not None:
+            shutil.rmtree(cache, ignore_errors=True)
+
+
+def _compile_in_a_child(names: list[str]) -> None:
+    """Import ``names`` in a throwaway child that may write their bytecode (under
+    sys.pycache_prefix), and wait for it. (The server has no thread yet: a fork is safe.)"""
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            sys.dont_write_bytecode = False
+            for name in names:
+                import_module(name)
+            code = 0
+        finally:
+            os._exit(code)
+    os.waitpid(pid, 0)  # (had it failed, the server's imports compile as they would have)
 
 
 def _child(request: dict, answers: Any, server: int) -> None:
