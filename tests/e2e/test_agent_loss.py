@@ -155,7 +155,7 @@ def test_lockstep_restart_rejoins_and_equals_in_process(tmp_path: Path) -> None:
     assert code == 0, err
     assert "restarting it in 0.2 s (restart 1 of 3)" in err
     s = json.loads((out / "summary.json").read_text())
-    _every_tick_or_counted(s)
+    assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001  # (lockstep: every one)
     ev = s["agent_events"]
     assert (ev["down"], ev["rejoined"], ev["lost"], ev["restarts"]) == (1, 1, 0, 1), ev
     assert s["processes"]["agent 3"]["restarts"] == 1
@@ -212,7 +212,7 @@ def test_restarts_used_up_then_the_policy(tmp_path: Path) -> None:
     assert code == 0, err
     assert "restarts used" in err
     s = json.loads((out / "summary.json").read_text())
-    _every_tick_or_counted(s)
+    assert s["ticks"] == s["monitor"]["ticks_checked"] == 6001  # (lockstep: every one)
     ev = s["agent_events"]
     assert (ev["down"], ev["rejoined"], ev["lost"], ev["restarts"]) == (0, 0, 1, 0), ev
     lost = next(e for e in ev["events"] if e["event"] == "agent_lost")

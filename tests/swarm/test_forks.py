@@ -129,16 +129,16 @@ def test_the_server_imports_its_own_modules_compiled_elsewhere(tmp_path: Path) -
     code = ("import sys; from swarm.engines.processes import forks; "
             "forks._preload(['probe_pkg.mod'], ('probe_pkg',)); "
             "import probe_pkg.mod as m; assert m.VALUE == 42; "
-            "assert sys.pycache_prefix is None, sys.pycache_prefix; print(m.__cached__)")
+            "assert sys.pycache_prefix is None, sys.pycache_prefix")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path / "src"), str(ROOT)]),
            "TMPDIR": str(scratch), "PYTHONVERBOSE": "1", "PYTHONDONTWRITEBYTECODE": "1"}
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                           text=True, timeout=deadline(60))
     assert done.returncode == 0, done.stderr[-3000:]
+    # ("# code object from '<x>.pyc'" for bytecode read; unquoted, the source, for a compile)
     loaded = [line for line in done.stderr.splitlines()
-              if line.startswith("# code object from") and "probe_pkg" in line
-              and "mod." in line]
-    assert loaded, done.stderr[-3000:]  # bytecode, not a compile of the source
-    assert done.stdout.strip().startswith(str(scratch))  # (the directory it came from)
+              if line.startswith(f"# code object from '{scratch}") and "probe_pkg" in line
+              and line.endswith("mod.cpython-%d%d.pyc'" % sys.version_info[:2])]
+    assert loaded, done.stderr[-3000:]  # the server's: the throwaway child compiled it
     assert list(scratch.iterdir()) == []
     assert not (package / "__pycache__").exists()

@@ -3,7 +3,7 @@ instead of N fresh interpreters that each import numpy and Zenoh: the start of a
 is bound by those imports on a small machine (256 agents: 94.5 s to start as fresh
 interpreters, 9.5 and 12.8 s forked, on 2 cores).
 
-The server (``python -m swarm.engines.processes.forks``) is a fresh interpreter: it holds no
+The server (this file, run as ``BOOT`` says) is a fresh interpreter: it holds no
 Zenoh session and no thread (ROLE_THREADS keeps numpy's pool at one thread). It imports the
 role modules, then reads requests on its stdin, one JSON line each (role, arguments,
 environment), forks a child for each and answers on a pipe of its own with the child's pid,
@@ -45,9 +45,8 @@ class _Server:
 
     def __init__(self, env: dict[str, str]) -> None:
         read, write = os.pipe()
-        self.proc = subprocess.Popen([sys.executable, "-m", "swarm.engines.processes.forks",
-                                      str(write)], stdin=subprocess.PIPE, pass_fds=(write,),
-                                     env=env)
+        self.proc = subprocess.Popen([sys.executable, "-c", BOOT, __file__, str(write)],
+                                     stdin=subprocess.PIPE, pass_fds=(write,), env=env)
         os.close(write)
         self.answers = os.fdopen(read, "r")
         self.lock = threading.Condition()
@@ -162,16 +161,19 @@ def _serve(answer_fd: int) -> None:
     answer is written here, never in a signal handler: a SIGCHLD that came while the handler
     wrote would run it again inside that write (a reentrant call, which ended a server)."""
     from swarm.lifetime import signal_on_parent_death
-    from swarm.runtime import node
 
-    node.die_with_parent()  # the supervisor's death ends the server, and so its children:
-    # by SIGKILL, for the server ignores SIGTERM as it ignores SIGINT. A terminal or `timeout`
-    # sends those to the whole group; the children are the supervisor's to stop, and the
-    # server must answer for them until then (one that died took their exit statuses with
-    # it, and the supervisor failed with a traceback)
+    # the supervisor's death ends the server, and so its children: by SIGKILL, for the
+    # server ignores SIGTERM as it ignores SIGINT. A terminal or `timeout` sends those to the
+    # whole group; the children are the supervisor's to stop, and the server must answer for
+    # them until then (one that died took their exit statuses with it, and the supervisor
+    # failed with a traceback)
     signal_on_parent_death(signal.SIGKILL)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _preload(PRELOAD)
+    from swarm.runtime import node  # (after: its imports are swarm's own)
+
+    node.die_with_parent()  # (exits if the supervisor died before the request above)
+    signal_on_parent_death(signal.SIGKILL)  # (die_with_parent asked for SIGTERM)
     answers = os.fdopen(answer_fd, "w", buffering=1)
     wake_r, wake_w = os.pipe()  # SIGCHLD wakes the select() below (signal.set_wakeup_fd)
     for fd in (wake_r, wake_w):
@@ -215,6 +217,13 @@ def _serve(answer_fd: int) -> None:
 
 #: The packages of the project's own, which an editable install leaves as sources only.
 OWN = ("swarm", "agents", "world")
+#: The server's start: this file run by its path under a name of its own, so that nothing of
+#: swarm's is imported (with ``-m``, its packages' __init__ and what they import) before
+#: _preload. (Its own imports are the standard library's.)
+BOOT = ("import importlib.util, sys; "
+        "spec = importlib.util.spec_from_file_location('swarm_fork_server', sys.argv[1]); "
+        "server = importlib.util.module_from_spec(spec); spec.loader.exec_module(server); "
+        "server._serve(int(sys.argv[2]))")
 
 
 def _preload(names: list[str], packages: tuple[str, ...] = OWN) -> None:
@@ -222,8 +231,10 @@ def _preload(names: list[str], packages: tuple[str, ...] = OWN) -> None:
     compiles every module of ``packages`` as it imports it, and what the compiler leaves of
     its heap would be in every child's memory (1.2 MB an agent process): a throwaway child
     then compiles them into a directory of the server's own, the server imports them from
-    there, and the directory is removed. The installed packages (numpy, zenoh), whose
-    bytecode their installation wrote, are imported first, from their own."""
+    there, and the directory is removed (but for a SIGKILL in that second). The installed
+    packages (numpy, zenoh), whose bytecode their installation wrote, are imported first,
+    from their own; standard-library modules that only swarm's import are compiled in the
+    child too, once."""
     own = [n for n in names if n.split(".")[0] in packages] if sys.dont_write_bytecode else []
     for name in names:
         if name not in own:
@@ -234,6 +245,7 @@ def _preload(names: list[str], packages: tuple[str, ...] = OWN) -> None:
         cache: str | None = tempfile.mkdtemp(prefix="swarm-bytecode-")
     except OSError:  # (no temporary directory to write in: they are compiled here)
         cache = None
+    prefix = sys.pycache_prefix
     try:
         if cache is not None:
             sys.pycache_prefix = cache
@@ -241,7 +253,7 @@ def _preload(names: list[str], packages: tuple[str, ...] = OWN) -> None:
         for name in own:
             import_module(name)
     finally:
-        sys.pycache_prefix = None
+        sys.pycache_prefix = prefix
         if cache is not None:
             shutil.rmtree(cache, ignore_errors=True)
 
@@ -253,6 +265,10 @@ def _compile_in_a_child(names: list[str]) -> None:
     if pid == 0:
         code = 1
         try:
+            from swarm.lifetime import signal_on_parent_death
+
+            signal_on_parent_death(signal.SIGKILL)  # (a fork clears it)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
             sys.dont_write_bytecode = False
             for name in names:
                 import_module(name)
@@ -281,6 +297,3 @@ def _child(request: dict, answers: Any, server: int) -> None:
     node.die_with_parent()
     raise SystemExit(child.main([request["role"], *request["args"]]))
 
-
-if __name__ == "__main__":
-    _serve(int(sys.argv[1]))

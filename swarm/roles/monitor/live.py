@@ -10,9 +10,10 @@ from swarm.scenario import Scenario
 
 
 def progress_line(scenario: Scenario, mon: SafetyMonitor) -> str:
-    """One line of how far the run is, within 80 columns: ticks checked of the run's, the
-    smallest d_i so far, the alerts of each kind ('[monitor] tick 3556/12001, min d_i 0.081 m,
-    alerts: 0 edge, 1 pair': as the ALERT lines name the kinds)."""
+    """One line of how far the run is (75 characters at a million ticks and 500 alerts of
+    each kind): ticks checked of the run's, the smallest d_i so far, the alerts of each kind
+    ('[monitor] tick 3556/12001, min d_i 0.081 m, alerts: 0 edge, 1 pair', the kinds as the
+    ALERT lines name them)."""
     done, total = mon.ticks_checked, scenario.ticks
     low = f", min d_i {mon.min_d.min():.3f} m" if done and len(mon.min_d) else ""
     edges = sum(a.kind == "edge" for a in mon.alerts)
