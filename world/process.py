@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from swarm.errors import Diverged, first_divergence
+from swarm.errors import Diverged
 from swarm.quantiles import named
 from swarm.runtime import drive
 from swarm.runtime.node import Node
@@ -114,8 +114,7 @@ def _realtime(node: Node, role: WorldRole, clock: drive.RunClock) -> dict:
         clock.wait_until(node, role, k * s.dt)
         if role.members.watching:
             role.check_suspects()
-        if role.diverged_agents:
-            raise Diverged(**first_divergence(role.diverged_agents))
+        role.end_if_diverged(k)
         now = clock.now()
         lateness[k] = now - k * s.dt
         if k % s.period == 0:

@@ -261,6 +261,17 @@ class WorldRole:
             return None
         return self.world.p.tolist()
 
+    def end_if_diverged(self, k: int) -> None:
+        """Raise Diverged at tick k if an agent's law gave a command that is not finite at k
+        or before: the run ends there, once every tick before it is stepped (their commands
+        were sent before the divergence), so that the state at that tick, the one the law
+        was given, is judged too and each engine records the same ticks (Recorder.finish). A
+        realtime world behind the run clock learns of it early, and steps on to it too."""
+        if self.diverged_agents:
+            end = first_divergence(self.diverged_agents)
+            if k >= end["tick"]:
+                raise Diverged(**end)
+
     def behind(self) -> str:
         """The frame consumers the world waits for, if any: 'recorder (taken to tick 384)'."""
         if not self.acked:
@@ -292,16 +303,10 @@ class WorldRole:
         # The newest frame goes out after the measurements: the agents, whom the next tick
         # waits for, get theirs first, and the frame's bookkeeping overlaps their work.
         frame = None
-        # An agent's law gave a command that is not finite at tick `end`: the run ends there,
-        # once every tick before it is stepped (their commands were sent before the
-        # divergence), so that the state at `end`, the one the law was given, is judged too
-        # and each engine records the same ticks (Recorder.finish)
-        end = first_divergence(self.diverged_agents) if self.diverged_agents else None
         try:
             while self.k < self.s.ticks:
                 k = self.k
-                if end is not None and k >= end["tick"]:
-                    raise Diverged(**end)
+                self.end_if_diverged(k)
                 if k >= self._frame_limit:
                     return moved  # a consumer is behind: its ack moves the run on
                 if self._sensed < k and k % self.s.period == 0:
