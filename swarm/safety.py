@@ -379,17 +379,23 @@ class SafetyMonitor:
         self.presence.append(rec)
         return rec
 
+    def alert_counts(self) -> tuple[int, int]:
+        """The alerts so far of each kind: (edge collisions, non-neighbour pairs inside r)."""
+        edges = sum(a.kind == "edge" for a in self.alerts)
+        return edges, sum(a.kind == "pair" for a in self.alerts)
+
     def live(self, missing: int = 0, ended_at: int | None = None) -> dict:
         """What the live monitor saw (summary.json's ``monitor``): how many ticks it checked,
         the ticks it never got (``missing``: realtime drops them), its alerts, who left, and
         where the world ended the run early. The verdict itself is :func:`verdict`'s, from
         the same rule."""
+        edges, pairs = self.alert_counts()
         out = {
             "agent_presence": self.presence,
             "ticks_checked": self.ticks_checked,
             "alerts": len(self.alerts),
-            "edge_alerts": sum(a.kind == "edge" for a in self.alerts),
-            "pair_alerts": sum(a.kind == "pair" for a in self.alerts),
+            "edge_alerts": edges,
+            "pair_alerts": pairs,
             "first_alerts": [a.as_dict() for a in self.alerts[:20]],
             "first_edge_alert": next((a.as_dict() for a in self.alerts if a.kind == "edge"),
                                      None),

@@ -318,9 +318,10 @@ def _spawn(r: _Run) -> None:
 
 def _start(r: _Run, reports: Any, ctl: Any) -> dict:
     """Wire every child, then announce the start; returns the start's info (t0, digest)."""
-    wire(r.children, reports, ctl, r.events, r.errors, config_digest(r.cfg), r.check)
+    digest = config_digest(r.cfg)
+    wire(r.children, reports, ctl, r.events, r.errors, digest, r.check)
     r.stats["startup_s"] = time.monotonic() - r.started
-    start = {"t0": time.time() + 0.2, "config_digest": config_digest(r.cfg)}
+    start = {"t0": time.time() + 0.2, "config_digest": digest}
     ctl(encode(Control("start", json.dumps(start))))
     r.clock["t0"] = start["t0"]
     r.events("started", startup_s=round(r.stats["startup_s"], 4), run_id=r.run_id, hub=r.hub)

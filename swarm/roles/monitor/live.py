@@ -16,16 +16,14 @@ def progress_line(scenario: Scenario, mon: SafetyMonitor) -> str:
     ALERT lines name them)."""
     done, total = mon.ticks_checked, scenario.ticks
     low = f", min d_i {mon.min_d.min():.3f} m" if done and len(mon.min_d) else ""
-    edges = sum(a.kind == "edge" for a in mon.alerts)
-    pairs = len(mon.alerts) - edges
+    edges, pairs = mon.alert_counts()
     return f"[monitor] tick {done}/{total}{low}, alerts: {edges} edge, {pairs} pair"
 
 
 def alerts(mon: SafetyMonitor) -> str:
     """The alerts so far, of each kind: 'alerts: 0 edge collisions, 1 non-neighbour pair
     inside r'."""
-    edges = sum(a.kind == "edge" for a in mon.alerts)
-    pairs = len(mon.alerts) - edges
+    edges, pairs = mon.alert_counts()
     return (f"alerts: {edges} edge collision{'s' * (edges != 1)}, {pairs} non-neighbour "
             f"pair{'s' * (pairs != 1)} inside r")
 
