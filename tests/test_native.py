@@ -108,6 +108,7 @@ def test_every_accelerated_name_is_bound_to_c(c_backend: Any) -> None:
         assert REF[name] is not f and REF[name].__name__ == name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("value, expect", [(None, "c"), ("1", "python"), ("0", "c"),
                                            ("", "c")])
 def test_swarm_pure_python_switches_the_backend_off_at_import(value: str | None, expect: str,

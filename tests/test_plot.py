@@ -152,6 +152,7 @@ def test_titles_and_labels_from_summary_or_dir_name(tmp_path: Path,
     assert "paper_fig5" in title and "divergent_flow" in title
 
 
+@pytest.mark.slow
 def test_large_n_has_no_per_agent_legend(tmp_path: Path, figures: dict[str, Any]) -> None:
     run = make_run(tmp_path / "df20", 20)
     overlay = make_run(tmp_path / "none20", 20, barrier="none", collide=True)
@@ -203,6 +204,7 @@ def test_mismatched_overlay_is_rejected(tmp_path: Path) -> None:
         plot.plot_run(run, overlay=make_run(tmp_path / "other", 5))
 
 
+@pytest.mark.slow
 def test_every_figure_of_a_failed_run_says_it_is_not_the_whole_run(tmp_path: Path,
                                                                   monkeypatch) -> None:
     run = make_run(tmp_path / "df", 4, steps=101)
@@ -256,6 +258,7 @@ def test_relative_state_errors_vanish_on_the_desired_formation(tmp_path: Path) -
     np.testing.assert_allclose(plot.tracking_error(run)[:, 0], 0.0)  # leader on p*_1
 
 
+@pytest.mark.slow
 def test_an_overlay_never_replaces_the_runs_own_figures(pair: tuple[Path, Path],
                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     def save(fig: Any, path: Path, tight: bool = False) -> Path:  # a file per figure, quickly
@@ -315,6 +318,7 @@ def test_error_axes_hold_every_curve_of_an_overlay(pair: tuple[Path, Path],
             assert not len(y) or y.min() >= low, (ax.get_title(loc="left"), y.min(), low)
 
 
+@pytest.mark.slow
 def test_band_legends_take_the_bands_colour(tmp_path: Path, figures: dict[str, Any]) -> None:
     from matplotlib.colors import to_rgb
 

@@ -263,6 +263,7 @@ def test_lyapunov_derivative_identity_of_lemma_2(e, nu, e_star_dir, w, kp, kv, k
     assert dL <= 1e-9 * scale
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None, database=None)
 @given(VEC, VEC, VEC, GAIN, GAIN, GAIN, R)
 def test_d_double_dot_matches_eq_ddot_d(e, nu, e_star, kp, kv, ko, r):

@@ -60,6 +60,7 @@ def test_example_with_latency_and_a_box(tmp_path, monkeypatch):
     assert np.max(np.abs(mine["p"] - ref["p"])) <= 1e-12
 
 
+@pytest.mark.slow
 def test_relative_path_is_made_absolute(monkeypatch):
     monkeypatch.chdir(ROOT)
     cfg = config.load(PAPER, [f"controller.law={EXAMPLE}"])
@@ -74,6 +75,7 @@ def test_module_form(tmp_path, monkeypatch):
     assert cfg["controller"]["law"] == "my_barrier:law"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spec, fragment", [
     ("nowhere/missing.py:law", "no such file"),
     ("examples/custom_law.py:nolaw", "has no function 'nolaw'"),
@@ -137,6 +139,7 @@ FAILURES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("what, fragment", FAILURES, ids=[w[:24] for w, _ in FAILURES])
 def test_failing_law_ends_the_run_keeping_the_record(tmp_path, monkeypatch, what, fragment):
     """However a law fails (a raise, an exit, a crash of its process, a call past the limit, a
@@ -159,6 +162,7 @@ def test_failing_law_ends_the_run_keeping_the_record(tmp_path, monkeypatch, what
     assert len(np.load(out / "trajectory.npz")["t"]) == 30
 
 
+@pytest.mark.slow
 def test_a_real_interrupt_inside_a_law_interrupts_the_run(tmp_path):
     """Ctrl-C while the law computes (here: waits) is the user's interrupt, not the law's
     failure: the run is interrupted as any other, keeping its ticks."""
@@ -218,6 +222,7 @@ def _input(tick: int = 7):
                     0.001, None)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, interrupts", [("own", False), ("real", True),
                                               ("swallowed", True), ("exits", False)])
 def test_direct_law_tells_its_own_interrupt_from_a_real_one(tmp_path, name, interrupts):
@@ -238,6 +243,7 @@ def test_direct_law_tells_its_own_interrupt_from_a_real_one(tmp_path, name, inte
         d.close()
 
 
+@pytest.mark.slow
 def test_direct_law_notes_where_it_is_in_its_mark(tmp_path, monkeypatch):
     from swarm import law as user_law
 
@@ -404,6 +410,7 @@ def law(x):
 """
 
 
+@pytest.mark.slow
 def test_each_agent_has_the_law_module_to_itself(tmp_path, monkeypatch):
     """A law that keeps state in its module's globals: one process per agent gave each agent
     its own; in process the followers shared one (it diverged at tick 500 for three
@@ -438,6 +445,7 @@ def test_a_law_that_keeps_state_gives_one_verdict_in_both_engines(tmp_path):
         "agent": 2, "tick": 150, "t": 0.15, "quantity": "command"}
 
 
+@pytest.mark.slow
 def test_the_helper_loads_each_agent_s_module_before_the_run(tmp_path):
     """Each follower's module was imported at its first call, under the call's limit (20 s)
     rather than the start's: a law that loads data at import could fail its first call."""

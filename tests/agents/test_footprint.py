@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 PROBE = """
@@ -34,9 +36,11 @@ def _loaded(*sets: str) -> str:
     return out.stdout.strip()
 
 
+@pytest.mark.slow
 def test_an_agent_on_fixed_links_loads_neither_numpy_random_nor_openssl() -> None:
     assert _loaded("links.sense.latency=0.002", "links.command.latency=0.002") == "[]"
 
 
+@pytest.mark.slow
 def test_an_agent_on_a_lossy_link_loads_numpy_random() -> None:
     assert "numpy.random" in _loaded("links.sense.dropout=0.1")

@@ -127,6 +127,7 @@ def test_a_window_longer_than_the_run_remembers_no_more_than_the_run_sends():
     assert cap == 5001 + 66
 
 
+@pytest.mark.slow
 def test_zero_latency_changes_nothing(tmp_path):
     """Perfect links: every window is empty, so the run is the one without prediction, bit
     for bit (the C backend and the reference alike)."""

@@ -65,6 +65,7 @@ def test_timed_get_returns_within_its_timeout_from_a_free_lock_and_an_empty_queu
     assert not stuck, f"get(timeout=2e-6) waited {stuck} s"
 
 
+@pytest.mark.slow
 def test_a_signal_during_a_timed_get_does_not_make_it_wait_for_the_next_put() -> None:
     """SIGUSR1 again and again at this thread, with a handler that returns after longer than
     the gets' timeout (what the supervisor's does when the machine is loaded): every get

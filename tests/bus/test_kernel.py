@@ -67,6 +67,7 @@ def test_tune_route_replaces_the_route_it_finds(tmp_path: Path) -> None:
         kernel.tune_route(prefix, "10.231.7.0/24", "va")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("has_rto_max", [True, False])
 def test_tune_namespace_caps_the_backoff_where_the_kernel_can(tmp_path: Path,
                                                               has_rto_max: bool) -> None:

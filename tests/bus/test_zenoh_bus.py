@@ -258,6 +258,7 @@ CHILD = textwrap.dedent("""
 """).replace("WAIT_S", repr(WAIT))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("how", ["close", "forget"])
 def test_child_process_exits_without_hanging(hub_port: int, how: str) -> None:
@@ -364,6 +365,7 @@ def test_a_burst_of_probes_on_dropping_keys_all_arrive(hub_port: int) -> None:
         assert sorted(k for k, _ in got) == sorted([f"swarm/b/{i}" for i in range(40)] * 10)
 
 
+@pytest.mark.slow
 def test_datagrams_send_the_dropping_data_best_effort_over_a_udp_link(hub_port: int) -> None:
     """network.protocol = 'udp': a dropping publisher is best effort, a blocking one (the
     probes, the control plane) reliable; links_up() holds once the udp/ endpoint the session

@@ -267,6 +267,7 @@ def test_lockstep_processes_equal_inprocess_with_model_prediction(tmp_path: Path
     assert summary(out)["links"] == summary(ref)["links"]
 
 
+@pytest.mark.slow
 def test_lockstep_processes_equal_inprocess_on_perfect_links(tmp_path: Path) -> None:
     """The paper's own links (no latency, no loss): every agent answers on its lane
     (AgentRole._lane) and the world takes the usual command's few lines; still bit for bit

@@ -80,6 +80,7 @@ def test_batch_equals_inprocess(case: str, tmp_path: Path) -> None:
     _compare(cfgs, tmp_path)
 
 
+@pytest.mark.slow
 def test_random_starts_share_a_batch(tmp_path: Path) -> None:
     sw = sweep_mod.load(ROOT / "configs" / "sweeps" / "monte-carlo.toml")
     cfgs = [sweep_mod.resolve(sw, r) for r in sw.runs[:3]]

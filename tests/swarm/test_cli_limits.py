@@ -35,6 +35,7 @@ PAPER = ROOT / "configs" / "paper.toml"
 # ---- the processes engine's size ----------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_more_agents_than_the_processes_engine_is_tested_with(tmp_path: Path) -> None:
     """200 agents timed out wiring after 60 s: beyond the tested number of processes the
     processes engine is refused at once, naming the limit, agent hosts and the in-process
@@ -109,6 +110,7 @@ def _interrupt(proc: subprocess.Popen, ready, sig: int) -> tuple[int, str, str]:
     return proc.returncode, err, so
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["TERM", "INT"])
 def test_sigterm_and_ctrl_c_say_the_same_line(tmp_path: Path, sig: int) -> None:
     """... and the in-process engine writes what it recorded, marked interrupted, and says
@@ -171,6 +173,7 @@ def test_a_message_with_newlines_stays_one_line(capsys) -> None:
     assert capsys.readouterr().err == "error: first second\n"
 
 
+@pytest.mark.slow
 def test_usage_errors_echo_cut(tmp_path: Path) -> None:
     proc = swarm("up", PAPER, "--engine", "x" * 100_000)
     line = one_line(proc, 2, "Invalid value for '--engine'")

@@ -116,6 +116,7 @@ def test_cli_bad_address_and_jobs(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_cli_without_dask_says_how_to_install(tmp_path):
     sweep_file = write(tmp_path, MIXED)
     code = ("import sys; sys.modules['distributed'] = None; from swarm.apps.cli import main; "
@@ -368,6 +369,7 @@ def test_unreachable_scheduler_is_one_line(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "3601", "soon"])
 def test_a_bad_connect_timeout_is_one_line(tmp_path, value):
     sweep_file = write(tmp_path, MIXED)

@@ -117,6 +117,7 @@ def validate_or_config_error(doc: Any) -> dict | None:
 # ---- random documents -------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @FAST
 @given(documents)
 def test_random_documents_only_raise_config_error(doc: dict) -> None:

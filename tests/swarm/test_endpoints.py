@@ -85,6 +85,7 @@ def _check_cases(tmp_path: Path, cases: list[tuple[list[str], str]]) -> None:
     assert list(tmp_path.iterdir()) == []  # nothing started, no run directory
 
 
+@pytest.mark.slow
 def test_cli_endpoints_are_checked_before_the_start(tmp_path: Path) -> None:
     with socket.socket() as taken:  # a port in use on loopback
         taken.bind(("127.0.0.1", 0))
@@ -114,6 +115,7 @@ def test_cli_endpoints_more_cases(tmp_path: Path) -> None:
     ])
 
 
+@pytest.mark.slow
 def test_a_long_endpoint_is_echoed_cut() -> None:
     proc = swarm("up", str(PAPER), "--listen", "tcp/" + "9" * 100_000 + ":1")
     one_line(proc, 2, "--listen: expected a host")
@@ -140,6 +142,7 @@ def quick_dial(monkeypatch: pytest.MonkeyPatch) -> float:
     return 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("role", [["up"], ["agent", "--id", "2", "--run-id", "x"],
                                   ["world", "--run-id", "x"], ["monitor", "--run-id", "x"]],
                          ids=lambda r: r[0])
@@ -159,6 +162,7 @@ def test_nothing_answering_at_connect_is_said_at_once(tmp_path: Path, quick_dial
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_nothing_answering_at_transport_connect_is_said_at_once(tmp_path: Path,
                                                                 quick_dial: float) -> None:
     from cli_checks import run_main
@@ -170,6 +174,7 @@ def test_nothing_answering_at_transport_connect_is_said_at_once(tmp_path: Path,
     one_line(proc, 2, f"transport.connect: nothing answers at {ep!r}")
 
 
+@pytest.mark.slow
 def test_a_listener_answers_the_probe_even_a_late_one(tmp_path: Path) -> None:
     """The probe retries until its wait is over: a hub started beside the process dialling it
     (examples/join_agent.py) is found once it listens."""

@@ -83,6 +83,7 @@ def test_a_refusal_is_one_line_from_the_api_and_from_the_cli(tmp_path, engine, r
     assert not (tmp_path / "cli").exists()
 
 
+@pytest.mark.slow
 def test_too_many_agents_for_processes_is_refused_and_the_sweep_names_the_run(tmp_path) -> None:
     from swarm.apps import sweep as sweep_mod
     from swarm.engines.processes.engine import MAX_AGENTS

@@ -390,6 +390,7 @@ def test_receiver_holds_the_freshest_due_message(seed: int, period: int) -> None
     assert 0 <= summary["age_s"]["p50"] <= summary["age_s"]["p99"] <= summary["age_s"]["max"]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)  # each was quadratic in the messages of the run: hours here
 def test_a_latency_longer_than_the_run_costs_a_constant_per_message() -> None:
     """Every message of a run in flight on one link (a latency longer than the run) was

@@ -92,6 +92,7 @@ def test_cli_writes_a_config_that_runs(tmp_path: Path) -> None:
     assert "Traceback" not in again.stderr and len(again.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_cli_mistake_is_one_line(tmp_path: Path) -> None:
     done = _swarm("new", "--agents", "4", "--shape", "star", "--out", str(tmp_path / "x.toml"))
     assert done.returncode == 2
@@ -151,6 +152,7 @@ def _one_line(proc: subprocess.CompletedProcess, *fragments: str) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_cli_extreme_arguments_are_one_line(tmp_path: Path) -> None:
     """--scatter 1e308 ended in OverflowError, --agents 100000 in MemoryError: now exit 2 with
     the bound; nothing is written."""
@@ -166,6 +168,7 @@ def test_cli_extreme_arguments_are_one_line(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_cli_out_that_is_a_folder_or_cannot_be_written(tmp_path: Path) -> None:
     folder = tmp_path / "configs"
     folder.mkdir()
@@ -181,6 +184,7 @@ def test_cli_out_that_is_a_folder_or_cannot_be_written(tmp_path: Path) -> None:
     assert list(folder.iterdir()) == [] and not (tmp_path / "typo").exists()
 
 
+@pytest.mark.slow
 def test_cli_users_is_bounded(tmp_path: Path) -> None:
     proc = _swarm("users", "--agents", "100000000", "--out", str(tmp_path / "u.txt"))
     _one_line(proc, f"--agents 100000000: expected an integer from 2 to {new.MAX_AGENTS}")

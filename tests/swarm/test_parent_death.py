@@ -24,6 +24,7 @@ time.sleep(600)
 """
 
 
+@pytest.mark.slow
 def test_a_spawned_process_dies_with_the_command_killed() -> None:
     command = subprocess.Popen([sys.executable, "-c", COMMAND], stdout=subprocess.PIPE,
                                text=True)

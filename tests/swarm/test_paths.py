@@ -73,6 +73,7 @@ def test_names_that_are_refused(name) -> None:
     assert config.name_problem(name).startswith("expected a name of letters, digits")
 
 
+@pytest.mark.slow
 def test_a_wildcard_name_is_refused_before_zenoh_sees_it(tmp_path: Path) -> None:
     """`run.name = "a*b"` ended in a zenoh.ZError traceback (the processes engine); and
     '../../escaped' wrote the run outside runs/: both are refused, and nothing is made."""
@@ -89,6 +90,7 @@ def test_a_wildcard_name_is_refused_before_zenoh_sees_it(tmp_path: Path) -> None
     assert list(work.iterdir()) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["work"]
 
 
+@pytest.mark.slow
 def test_a_run_id_of_a_role_started_by_hand_is_checked() -> None:
     proc = swarm("agent", PAPER, "--id", "2", "--run-id", "demo/**")
     one_line(proc, 2, "--run-id: expected a name", "at most 80 characters", "'demo/**'")
@@ -228,6 +230,7 @@ def held(folder: Path) -> Iterator[None]:
         yield
 
 
+@pytest.mark.slow
 def test_a_folder_in_use_is_refused(tmp_path: Path) -> None:
     """Two runs started at once with one --out never share it: the second exits 2."""
     out = tmp_path / "run"
@@ -405,6 +408,7 @@ def unwritable(folder: Path) -> Iterator[None]:
             folder.chmod(0o755)
 
 
+@pytest.mark.slow
 def test_out_that_cannot_be_written_is_refused_before_the_start(tmp_path: Path) -> None:
     folder = tmp_path / "locked"
     folder.mkdir()
@@ -424,6 +428,7 @@ def _file_size_limit(limit: int):
     return apply
 
 
+@pytest.mark.slow
 def test_a_write_that_fails_mid_run_is_exit_4_and_one_line(tmp_path: Path) -> None:
     """The disk 'full' after the run started: its config.toml (a 2 KB file) is written, its
     trajectory.npz is not; exit 4, one line, and what was written stays."""
@@ -484,6 +489,7 @@ def test_out_made_unwritable_mid_run_processes(tmp_path: Path) -> None:
             proc.wait()
 
 
+@pytest.mark.slow
 def test_a_recorder_started_by_hand_needs_a_folder_it_can_write(tmp_path: Path) -> None:
     proc = swarm("recorder", PAPER, "--run-id", "demo", "--out", tmp_path / "nope")
     one_line(proc, 2, "--out", "expected a folder this process can write in")
@@ -492,6 +498,7 @@ def test_a_recorder_started_by_hand_needs_a_folder_it_can_write(tmp_path: Path) 
 # ---- swarm sweep --------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_sweep_given_a_run_config_says_so(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
     proc = swarm("sweep", PAPER, "--out", out)
@@ -501,6 +508,7 @@ def test_sweep_given_a_run_config_says_so(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_sweep_out_that_cannot_be_written(tmp_path: Path) -> None:
     sweep_file = tmp_path / "sweep.toml"
     sweep_file.write_text(f'base = "{PAPER}"\nduration = 0.05\n[grid]\n"run.seed" = [1]\n')
@@ -511,6 +519,7 @@ def test_sweep_out_that_cannot_be_written(tmp_path: Path) -> None:
     one_line(proc, 2, f"--out {folder}: cannot write in it")
 
 
+@pytest.mark.slow
 def test_a_sweep_name_follows_the_run_name_rule(tmp_path: Path) -> None:
     """A sweep's name is printed through rich: '[/]' in it was a MarkupError traceback."""
     sweep_file = tmp_path / "sweep.toml"
@@ -538,6 +547,7 @@ def a_run(recorded: Path, where: Path) -> Path:
     return where
 
 
+@pytest.mark.slow
 def test_swarm_plot_never_replaces_a_users_file(recorded, tmp_path) -> None:
     """swarm plot wrote its figures (and --to DIR its figures, --animate animation.gif) over
     files of those names whoever wrote them, and drew a run's figures into another run's."""

@@ -7,6 +7,8 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+import pytest
+
 from swarm.apps.report import report
 
 FIELDS = ["run", "seed", "collided", "min_d", "converged", "settling_time", "qp_infeasible"]
@@ -62,6 +64,7 @@ def test_grid_and_points_together_name_every_group_and_draw_what_fits(tmp_path: 
     assert "No heatmap:" in text
 
 
+@pytest.mark.slow
 def test_a_full_grid_gets_heatmaps_and_one_text_key_keeps_its_name(tmp_path: Path) -> None:
     toml = """base = "../paper.toml"
 [grid]
@@ -168,6 +171,7 @@ def test_runs_that_give_no_min_d_or_convergence_are_counted_apart(tmp_path: Path
     assert "| 0.120 (1 of 3 runs) | 0.120 | 1/1 (1 of 3 runs) | 3.00 |" in line, line
 
 
+@pytest.mark.slow
 def test_a_diverged_run_gives_no_figure_of_its_end(tmp_path: Path) -> None:
     """settling_time 9.04 and every set point 'desired' were read from where a run that
     diverged stopped, and results.csv said converged."""

@@ -142,6 +142,7 @@ def _command(name: str, run: Path, tmp: Path) -> list[str]:
     return ["export", str(run), "--mcap", str(tmp / "run.mcap")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case, command", [(c, cmd) for c, (_, _, cmds) in CASES.items()
                                            for cmd in cmds])
 def test_a_damaged_file_is_one_line_naming_it(good_run: Path, tmp_path: Path, case: str,
@@ -236,6 +237,7 @@ CUT_SINCE_SAYS = ("not the whole run: 30 of the 51 ticks the run recorded are he
 HOLDS = {"plot": "Its figures hold", "view": "Its replay holds", "export": "Its messages hold"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage, says, command", [
     *((_failed, FAILED_SAYS, command) for command in HOLDS),
     *((_journal_of_30, CUT_SAYS, command) for command in ("view", "export")),  # (plot: npz)
@@ -268,6 +270,7 @@ def test_a_whole_run_is_not_marked(good_run: Path) -> None:
     assert rundir.load(good_run, config=False).incomplete == ""
 
 
+@pytest.mark.slow
 def test_every_planned_tick_without_a_summary_is_a_whole_record(good_run: Path,
                                                                 tmp_path: Path) -> None:
     """With config.toml the planned ticks are known: all of them recorded is no warning; with
@@ -319,6 +322,7 @@ def test_a_record_without_ticks_is_one_error_line(good_run: Path, tmp_path: Path
                     f"replay or export"), line
 
 
+@pytest.mark.slow
 def test_a_run_whose_law_file_is_gone_is_still_drawn(good_run: Path, tmp_path: Path) -> None:
     """swarm plot checks the trajectory against config.toml's agents without validating the
     rest: validating imported the user's controller.law, so a run copied to another machine

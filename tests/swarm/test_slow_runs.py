@@ -277,6 +277,7 @@ def test_the_supervisor_gives_up_after_wire_timeout_without_progress(clock, tmp_
     assert began + lifecycle.WIRE_TIMEOUT <= clock.now < began + lifecycle.WIRE_TIMEOUT + 1
 
 
+@pytest.mark.slow
 def test_the_processes_not_wired_are_named_in_one_line(clock, tmp_path: Path) -> None:
     """Among 1,000 agents, those not wired read as ranges, not 1,000 names."""
     children = [Child("world", 0, None)] + [Child("agent", i, None) for i in range(1, 1001)]

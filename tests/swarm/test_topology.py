@@ -169,6 +169,7 @@ def test_old_and_damaged_reservations_are_dropped(tmp_path) -> None:
     assert "40000" not in json.loads(registry.read_text())
 
 
+@pytest.mark.slow
 def test_concurrent_supervisors_never_share_a_port(tmp_path) -> None:
     """Many processes reserving at once, as parallel runs of a sweep start."""
     code = ("import sys, json; from pathlib import Path; from swarm.engines.processes import topology; "
@@ -210,6 +211,7 @@ def test_sparse_processes_turn_gossip_off() -> None:
 
 
 
+@pytest.mark.slow
 def test_cli_refuses_sparse_with_external(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = swarm("up", str(PAPER), "--out", str(out), "--no-live", "--external", "agent:2",
@@ -218,6 +220,7 @@ def test_cli_refuses_sparse_with_external(tmp_path: Path) -> None:
     assert not out.exists()  # refused before anything was started or written
 
 
+@pytest.mark.slow
 def test_cli_refuses_sparse_for_a_process_started_by_hand(tmp_path: Path) -> None:
     proc = swarm("agent", str(PAPER), "--id", "2", "--run-id", "x", "--set",
                   "transport.topology=sparse", cwd=ROOT)

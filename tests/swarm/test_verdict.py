@@ -134,6 +134,7 @@ def test_strict_json_turns_non_finite_numbers_into_null() -> None:
 SPINNING = ["run.duration=2", "formation.omega=[1e3, -1e3, 1e3]"]
 
 
+@pytest.mark.slow
 def test_a_run_past_float_range_diverges_and_never_reads_safe(tmp_path: Path) -> None:
     s = run(tmp_path, SPINNING)
     assert s["verdict"] == "diverged" and s["collided"] is None
@@ -141,6 +142,7 @@ def test_a_run_past_float_range_diverges_and_never_reads_safe(tmp_path: Path) ->
     assert s["ticks"] == 1491
 
 
+@pytest.mark.slow
 def test_a_law_past_float_range_diverges_where_the_state_does(tmp_path: Path) -> None:
     """u = 1.7e308 is finite; the velocity it builds is not after 1058 ticks. What came before
     is recorded and judged (the agents' positions lose their offsets to rounding: a real
@@ -155,6 +157,7 @@ def test_a_law_past_float_range_diverges_where_the_state_does(tmp_path: Path) ->
     assert len(traj["t"]) == 1058 and np.isfinite(traj["v"]).all()
 
 
+@pytest.mark.slow
 def test_a_law_returning_inf_diverges_at_its_tick(tmp_path: Path) -> None:
     law = tmp_path / "laws.py"
     law.write_text(LAWS)
@@ -163,6 +166,7 @@ def test_a_law_returning_inf_diverges_at_its_tick(tmp_path: Path) -> None:
     assert s["verdict"] == "diverged" and s["ticks"] == 50
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ["builtin", "coasting"])
 def test_a_law_with_no_number_where_the_state_collided_collided(tmp_path: Path, law: str
                                                                 ) -> None:
@@ -183,6 +187,7 @@ def test_a_law_with_no_number_where_the_state_collided_collided(tmp_path: Path, 
     assert s["ticks"] == 2  # (the record: the state at tick 2 has no command)
 
 
+@pytest.mark.slow
 def test_a_divergence_behind_a_sense_latency_ends_at_its_tick(tmp_path: Path) -> None:
     """A law computes tick 300's command from a measurement sent 50 ticks before: the world
     stopped where it learnt of it (tick 255, judged 'up to tick 300'); it now steps every tick
@@ -196,6 +201,7 @@ def test_a_divergence_behind_a_sense_latency_ends_at_its_tick(tmp_path: Path) ->
     assert s["verdict"] == "diverged"
 
 
+@pytest.mark.slow
 def test_fail_on_collision_refuses_a_diverged_run(tmp_path: Path) -> None:
     got = run_main(["up", PAPER, "--engine", "inprocess", "--out", tmp_path / "run",
                     "--no-plots", *[a for item in SPINNING for a in ("--set", item)],
