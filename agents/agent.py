@@ -22,6 +22,7 @@ from swarm.errors import Diverged, RunFailure
 from swarm.vectors import all_finite
 from swarm.scenario import Scenario
 from swarm.wire import keys
+from swarm.wire.arrivals import Sent
 from swarm.wire.codec import encode, end_tick, receive, sense_rows
 from swarm.wire.messages import (Command, CommandBatch, Control, Payload, Peer, Resume, Sense,
                                  WireError)
@@ -293,6 +294,9 @@ class AgentRole:
         self.ended_at: int | None = None
         #: realtime: the run clock, to time each message's arrival (LinkStats.arrived)
         self.now: Callable[[], float] | None = None
+        #: realtime: what it put on its command and peer links, for the share the transport
+        #: lost of it (swarm.wire.arrivals.lost_in_transit)
+        self.sent = {"command": Sent(), "peer": Sent()}
 
     @property
     def done(self) -> bool:
@@ -313,6 +317,9 @@ class AgentRole:
             stats["diverged"] = self.diverged
         if self.ended_at is not None:
             stats["ended_at"] = self.ended_at
+        if a.realtime:
+            stats["sent"] = {cls: sent.summary() for cls, sent in self.sent.items()
+                             if cls == "command" or self.send_peer is not None}
         return stats
 
     def diverge(self, exc: Diverged) -> None:
@@ -361,6 +368,25 @@ class AgentRole:
                 a.push_sense(sense)
         if a.peer is not None:
             a.peer.eager = True  # the parent's earlier inputs were sent before we were here
+
+    def act_realtime(self, now: float) -> None:
+        """Realtime: answer the freshest measurement usable at run time ``now`` [s] if it was
+        not answered yet (Agent.act_realtime), and count what is sent. A diverged agent acts
+        no more; it stays until the stop, as every realtime agent."""
+        if self.diverged is not None:
+            return
+        try:
+            out = self.agent.act_realtime(now)
+        except Diverged as exc:
+            self.diverge(exc)
+            return
+        if out is not None:
+            cmd, peer = out
+            self.send_cmd(cmd)
+            self.sent["command"].add(cmd.seq)
+            if peer is not None and self.send_peer is not None:
+                self.send_peer(peer)
+                self.sent["peer"].add(peer.seq)
 
     def resend(self) -> None:
         """Lockstep, waited network.resend_after for inputs: send the last command and the

@@ -7,7 +7,6 @@ import time
 
 from agents.agent import AgentRole
 from swarm import law as user_law
-from swarm.errors import Diverged
 from swarm.runtime import drive
 from swarm.runtime.group import Group, GroupBus
 from swarm.runtime.node import PROBE_PERIOD, Node, Stop, is_probe
@@ -205,15 +204,4 @@ def _realtime(node: Node, group: Group, clock: drive.RunClock) -> None:
                 target = min(target, due)
         clock.wait_until(node, group, target, wake_on_message=True)
         for role in roles:
-            if role.diverged is not None:
-                continue  # it acts no more; it stays until the stop, as every realtime agent
-            try:
-                out = role.agent.act_realtime(clock.now())
-            except Diverged as exc:
-                role.diverge(exc)
-                continue
-            if out is not None:
-                cmd, peer = out
-                role.send_cmd(cmd)
-                if peer is not None and role.send_peer is not None:
-                    role.send_peer(peer)
+            role.act_realtime(clock.now())

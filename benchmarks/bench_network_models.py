@@ -7,8 +7,10 @@ For each kernel loss (percent, each direction of every agent's link), the paper'
 realtime:
 
 1. **real**: across network namespaces (network.namespaces = true, network.loss), the emulated
-   links perfect: each class's ages on arrival and missing messages, as measured, the median
-   of --runs runs (each run's are kept, as ``runs``: one run moves by more than 30 %);
+   links perfect: each class's ages on arrival and the share of the messages sent that never
+   came (calibrate.measured_ages: a command never sent, for a measurement its agent skipped,
+   is not lost), as measured, the median of --runs runs (each run's are kept, as ``runs``:
+   one run moves by more than 30 %);
 2. **lossy**: the emulated lossy model (latency = the real run's median age, dropout = the
    loss), without namespaces: its ages and losses from its schedule, the fates its receivers
    apply (calibrate.model_ages: the median over calibrate.STREAMS seeds, about as many as
@@ -21,9 +23,7 @@ the ages' p50 and p99 against the loss) in --out (default benchmarks/results/net
 or network-models-udp).
 
 With ``--protocol udp`` the real runs carry their data as datagrams (network.protocol), which
-the lossy model describes: it is the only model compared (swarm calibrate fits TCP's). A real
-command is missing when its datagram was lost and also when the measurement that prompts it
-was, so its missing share compounds the two links' losses; the model's is its own link's.
+the lossy model describes: it is the only model compared (swarm calibrate fits TCP's).
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def realtime(cfg: dict, duration: float, out: Path) -> dict:
 
 def real_ages(summaries: list[dict]) -> dict:
     """Per class: the runs' median of the agents' median p50 and p99 of the ages on arrival
-    and of their missing fraction (calibrate.measured_ages); ``runs``: each run's."""
+    and of the share lost of what was sent (calibrate.measured_ages); ``runs``: each run's."""
     out = {}
     for cls in CLASSES:
         runs = [calibrate.measured_ages(summary, cls) for summary in summaries]
@@ -158,7 +158,7 @@ def _print(row: dict) -> None:
         r = row[name]
         ages = "  ".join(f"{cls} p50 {a['p50'] * 1e3:7.2f} ms p99 {a['p99'] * 1e3:7.2f} ms "
                          + (f"(runs {_p99s(a['runs'])}) " if "runs" in a else "")
-                         + f"missing {100 * a['missing']:4.1f} %" for cls, a in r["ages"].items())
+                         + f"lost {100 * a['missing']:4.1f} %" for cls, a in r["ages"].items())
         late = "" if r["late"] is None else f"  late {100 * r['late']:.1f} %"
         near = "".join(f"  {cls} {q} {'within' if ok else 'not within'} 30 %"
                        for cls, qs in r.get("within_30", {}).items() for q, ok in qs.items())
@@ -181,9 +181,9 @@ def _figure(rows: list[dict], path: Path, protocol: str) -> None:
                 axes[-1].plot(losses, [100 * r[name]["ages"].get(cls, {}).get("missing", np.nan)
                                        for r in rows], line, color=color, marker=marker,
                               label=f"{name} {cls}")
-    axes[-1].set_title("messages missing")
+    axes[-1].set_title("messages lost (of those sent)")
     axes[-1].set_xlabel("kernel loss per direction [%]")
-    axes[-1].set_ylabel("missing [%]")
+    axes[-1].set_ylabel("lost [%]")
     axes[-1].grid(True, alpha=0.3)
     axes[-1].legend(fontsize=8)
     for ax, cls in zip(axes, CLASSES):

@@ -17,7 +17,8 @@ fits, per link class, ``links.<class>`` with ``model = "reliable"``:
   And a sender that drops or skips what queues behind a stalled segment gives a median of a
   tick with a tail of hundreds of ms, which a model that holds every message cannot
   (``queue``: unset, or how many wait). The share of messages a model loses beyond the
-  real stack's missing share counts against it, squared.
+  real stack's lost share (of the messages sent: an agent sends no command for a measurement
+  it skipped, and the emulated run skips those itself) counts against it, squared.
 
 The result is a TOML fragment of ``[links.*]`` tables. Pasted into the config (with
 ``network.namespaces`` off), it lets the emulated run meet roughly what the real stack did.
@@ -65,15 +66,18 @@ def measure(cfg: dict, duration: float, out: Path | None = None) -> dict[str, An
 
 def measured_ages(summary: dict, cls: str) -> dict[str, float | None] | None:
     """One run's ages [s] on a link class: the agents' median p50, p90 and p99 on arrival,
-    and of the fraction of messages missing (None where an agent's summary lacks it); None if
-    no agent timed a message."""
+    and of the share of messages the transport lost (``missing``: of those sent where the
+    sender said what it sent, ``lost_fraction``; else the share of seqs that never came,
+    which counts a command never sent as lost; None where an agent's summary lacks both);
+    None if no agent timed a message."""
     per_agent = summary.get("links", {}).get(cls, {})
     arrivals = [s["arrival"] for s in per_agent.values() if s.get("arrival", {}).get("age_s")]
     if not arrivals:
         return None
     out: dict[str, float | None] = {
         q: float(np.median([a["age_s"][q] for a in arrivals])) for q in ("p50", "p90", "p99")}
-    out["missing"] = _median([a.get("missing_fraction") for a in arrivals])
+    out["missing"] = _median([a["lost_fraction"] if a.get("lost_fraction") is not None
+                              else a.get("missing_fraction") for a in arrivals])
     return out
 
 
@@ -231,7 +235,7 @@ def fragment(source: str, cfg: dict, fitted: dict[str, dict[str, Any]], duration
         m, f = fit_["measured"], fit_["fitted"]
         spread = ", ".join(f"{r['p99'] * 1e3:.2f}" for r in fit_["runs"])
         missing = ("" if m.get("missing") is None
-                   else f"; {100 * m['missing']:.1f} % missing")
+                   else f"; {100 * m['missing']:.1f} % lost")
         lines += ["", f"# measured ages p50 {m['p50'] * 1e3:.2f} ms, p90 {m['p90'] * 1e3:.2f} ms,"
                       f" p99 {m['p99'] * 1e3:.2f} ms (the runs' median; each run's p99: "
                       f"{spread} ms){missing}",

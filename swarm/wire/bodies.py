@@ -88,6 +88,14 @@ def _event_record(v: Any) -> bool:
     return True
 
 
+def _sent(v: Any) -> bool:
+    """An agent's count of what it sent on each link class (swarm.wire.arrivals.Sent)."""
+    return type(v) is dict and all(
+        cls in ("command", "peer") and type(s) is dict and set(s) == {"count", "last_seqs"}
+        and _is_int(s["count"]) and s["count"] >= 0 and _list_of(_is_int)(s["last_seqs"])
+        for cls, s in v.items())
+
+
 _CHECKS: dict[str, Callable[[Any], bool]] = {
     "str": lambda v: type(v) is str,
     "int": _is_int,
@@ -119,6 +127,7 @@ DONE_FIELDS: dict[str, Callable[[Any], bool]] = {
     "frames_dropped": _is_int,
     "diverged": lambda v: v is None or (isinstance(v, dict) and bool(check_diverged(v))),
     "ended_at": _is_int,
+    "sent": _sent,
     # the positions where a law diverged, if the world stopped there (WorldRole.state_at)
     "state_at_divergence": lambda v: v is None or _list_of(
         lambda row: type(row) is list and len(row) == 3 and all(map(_is_finite, row)))(v),

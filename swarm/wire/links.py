@@ -27,6 +27,7 @@ from typing import Any, Callable
 import numpy as np
 
 from swarm.quantiles import named
+from swarm.wire.arrivals import Arrivals
 from swarm.wire.protocol import longest_delay
 
 LINK_CLASS_INDEX = {"sense": 1, "command": 2, "peer": 3}
@@ -336,67 +337,6 @@ class LinkStats:
             out["age_s"]["max"] = float((ticks[counts > 0] * dt).max())
         if self.arrivals is not None:
             out["arrival"] = self.arrivals.summary()
-        return out
-
-
-class Arrivals:
-    """Each message as the real transport brought it (realtime): its age on arrival (the
-    receiver's run clock minus the sender's time stamp, before any emulated delay), or never.
-    A message is late when it arrives more than ``late_after`` s after it was sent (one
-    control period: its successor was already on its way). Messages are resolved in seq
-    order, a seq not there WINDOW messages after a newer one counting as missing (lost on the
-    way, or never sent: a realtime agent sends no command for a measurement it skipped), so
-    that a long run's record takes constant memory (ages in a histogram of 0.1 ms bins)."""
-
-    WINDOW = 256
-    BIN = 1e-4  # s
-
-    def __init__(self, late_after: float):
-        self.late_after = late_after
-        self.bins: dict[int, int] = {}
-        self.late: dict[int, bool] = {}  # seq -> late, of the unresolved messages that came
-        self.next = 0  # the oldest unresolved seq
-        self.newest = -1
-        self.arrived = self.missing = self.run = self.longest = 0
-        self.max_age = 0.0
-
-    def add(self, seq: int, age: float) -> None:
-        """Message ``seq`` arrived ``age`` s after it was sent (a repeat is ignored)."""
-        if seq < self.next or seq in self.late:
-            return
-        age = max(age, 0.0)  # (two processes' clocks: never below 0)
-        self.late[seq] = age > self.late_after
-        self.arrived += 1
-        self.max_age = max(self.max_age, age)
-        b = int(age / self.BIN)
-        self.bins[b] = self.bins.get(b, 0) + 1
-        self.newest = max(self.newest, seq)
-        self._resolve(self.newest - self.WINDOW)
-
-    def _resolve(self, upto: int) -> None:
-        while self.next <= upto:
-            late = self.late.pop(self.next, None)
-            if late is None:
-                self.missing += 1
-            bad = late is None or late
-            self.run = self.run + 1 if bad else 0
-            self.longest = max(self.longest, self.run)
-            self.next += 1
-
-    def summary(self, sent: int | None = None) -> dict:
-        """p50, p90, p99 and max of the ages [s], the fraction of seqs missing and the longest
-        run of late or missing messages, up to seq ``sent`` - 1 (default: the newest seen)."""
-        self._resolve((self.newest if sent is None else sent - 1))
-        out: dict[str, Any] = {"received": self.arrived, "missing": self.missing,
-                               "missing_fraction": self.missing / self.next if self.next
-                               else 0.0,
-                               "longest_late_or_missing": self.longest,
-                               "late_after_s": self.late_after}
-        if self.bins:
-            keys = np.fromiter(self.bins.keys(), dtype=float)
-            out["age_s"] = named((keys + 0.5) * self.BIN,
-                                 counts=np.fromiter(self.bins.values(), dtype=np.int64))
-            out["age_s"]["max"] = self.max_age
         return out
 
 

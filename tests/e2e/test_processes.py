@@ -339,6 +339,10 @@ def test_realtime_completes_with_timing_stats_and_figures(tmp_path: Path) -> Non
         # commands really flowed: the world received and applied some from every agent
         assert st["sent"] > 0 and st["delivered"] > 0, f"agent {ident}: no command: {cmd}"
         assert set(st["age_s"]) >= {"p50", "p90", "p99", "max"}
+        # joined with what the agent said it sent: the world received nothing it did not
+        arrival = st["arrival"]
+        assert 0 < arrival["received"] <= arrival["sent"], arrival
+        assert arrival["lost_fraction"] == pytest.approx(1 - arrival["received"] / arrival["sent"])
     u = trajectory(out)["u"]
     assert np.abs(u[:, 1:]).max() > 0, "no follower was ever commanded"
     # every process left at the stop: none waited for a second one until SIGTERM

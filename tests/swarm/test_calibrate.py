@@ -99,3 +99,16 @@ def test_the_fit_loses_no_more_than_the_real_stack_did(
     for q in ("p50", "p99"):
         got, want = max(fitted["fitted"][q], dt), max(measured[q], dt)
         assert abs(got / want - 1) <= 0.3, (q, fitted, measured)
+
+
+def test_a_command_never_sent_is_not_the_command_link_s_loss() -> None:
+    """A realtime agent sends no command for a measurement it skipped: of 1000 seqs, 400
+    never came, but the agent sent 600 and the world received them all. The fit is told
+    that nothing was lost (lost_fraction), not that 40 % went missing; where the sender's
+    count is absent, the share missing is all there is to go on."""
+    arrival = {"age_s": {"p50": 0.001, "p90": 0.002, "p99": 0.2}, "missing_fraction": 0.4}
+    joined = {**arrival, "sent": 600, "lost_fraction": 0.0}
+    summary = {"links": {"command": {str(i): {"arrival": joined} for i in (1, 2)}}}
+    assert calibrate.measured_ages(summary, "command")["missing"] == 0.0
+    summary["links"]["command"]["2"]["arrival"] = arrival
+    assert calibrate.measured_ages(summary, "command")["missing"] == pytest.approx(0.2)

@@ -886,7 +886,7 @@ def test_a_reliable_link_without_a_fast_share_draws_as_before() -> None:
 
 
 def test_arrivals_count_ages_late_and_missing_messages_in_seq_order() -> None:
-    from swarm.wire.links import Arrivals
+    from swarm.wire.arrivals import Arrivals
 
     a = Arrivals(late_after=0.01)
     ages = {s: 0.002 for s in range(1000)}

@@ -29,6 +29,7 @@ from swarm.errors import first_divergence
 from swarm import config as config_mod
 from swarm import law as user_law
 from swarm.wire import keys
+from swarm.wire.arrivals import lost_in_transit
 from swarm.bus import security
 from swarm.bus.endpoints import split_endpoint
 from swarm.engines.processes import forks, netns, topology
@@ -450,6 +451,26 @@ def dropped(missing: dict[str, int]) -> str:
                                " (they fell behind)")
 
 
+def _lost_in_transit(links: dict[str, dict], children: list[Child], scenario: Scenario,
+                     events: list[dict]) -> dict[str, dict]:
+    """Each command and neighbour-input arrival joined with what its sender said it sent
+    (realtime agents: done["sent"]; swarm.wire.arrivals.lost_in_transit). Not for an agent
+    that rejoined (the world's ``events``): its last process counted only its own."""
+    rejoined = {e.get("agent") for e in events if e.get("event") == "agent_rejoined"}
+    for c in children:
+        sent = (c.done or {}).get("sent") if c.role == "agent" else None
+        if not sent or c.ident in rejoined:
+            continue
+        receivers = {"command": [c.ident],
+                     "peer": [j + 1 for j in scenario.children(c.ident - 1)]}
+        for cls, mine in sent.items():
+            for ident in receivers[cls]:
+                link = links[cls].get(str(ident), {})
+                if "arrival" in link:
+                    link["arrival"] = lost_in_transit(link["arrival"], mine)
+    return links
+
+
 def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
             stats: dict, errors: WireErrors, clock: dict[str, float] | None = None) -> dict:
     """The run's summary.json, written from the journal and the children's reports. With
@@ -469,7 +490,8 @@ def _finish(scenario: Scenario, out: Path, journal: Path, children: list[Child],
             for cls in ("sense", "peer"):
                 if cls in c.done.get("links", {}):
                     links[cls][str(c.ident)] = c.done["links"][cls]
-    stats["links"] = links
+    stats["links"] = _lost_in_transit(links, children, scenario,
+                                      world.get("agent_events", []))
     # a process whose end-of-run report never came (realtime does not wait for the agents':
     # one lost on a lossy link as it closed): what it would have said is absent, said here
     stats["reports_missing"] = [c.name for c in children if c.done is None]
