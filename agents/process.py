@@ -65,9 +65,10 @@ class AgentHosting(Hosting):
             early = node.wire(group.inbox, publish, expect, WIRE_TIMEOUT, alive=alive,
                               members=ctx.members)
             if ctx.realtime:  # the window is where the run is by now, not its tick 0: a
-                now = drive.RunClock(node.start_info["t0"]).now()  # start that came late
-                for role in group.roles:  # (over a lossy link) meets the run under way
-                    _window_at(role, now)
+                clock = drive.RunClock(node.start_info["t0"])  # start that came late
+                for role in group.roles:  # (over a lossy link) meets the run under way;
+                    _window_at(role, clock.now())  # what came meanwhile is timed too
+                    role.now = clock.now
             drive.handle_items(group, early)
             return
         node.accept_start(ctx.args.rejoin)  # checked like a start message
@@ -75,6 +76,8 @@ class AgentHosting(Hosting):
         role = group.roles[0]
         resume, early = _rejoin(node, role, group.inbox, resume_inbox, WIRE_TIMEOUT)
         role.resume(resume)
+        if ctx.realtime:
+            role.now = drive.RunClock(node.start_info["t0"]).now
         drive.handle_items(group, early)
         node.report("rejoined", {"first_seq": resume.first, "world_tick": resume.tick,
                                  "measurements_resent": resume.count})

@@ -64,20 +64,26 @@ def measure(cfg: dict, duration: float, out: Path | None = None) -> dict[str, An
     return outcome.summary
 
 
-def measured_ages(summary: dict, cls: str) -> dict[str, float | None] | None:
+def measured_ages(summary: dict, cls: str) -> dict[str, Any] | None:
     """One run's ages [s] on a link class: the agents' median p50, p90 and p99 on arrival,
-    and of the share of messages the transport lost (``missing``: of those sent where the
-    sender said what it sent, ``lost_fraction``; else the share of seqs that never came,
-    which counts a command never sent as lost; None where an agent's summary lacks both);
-    None if no agent timed a message."""
+    and of the share of the messages sent that the transport lost (``missing``). Every
+    measurement is sent: its share of seqs that never came. Commands and neighbour inputs:
+    their ``lost_fraction``, if every agent's is known; else their share of seqs that never
+    came, which counts those never sent too, and then ``never_sent_counted`` is True. None
+    where an agent's summary has no share; None for the whole if no agent timed a message."""
     per_agent = summary.get("links", {}).get(cls, {})
     arrivals = [s["arrival"] for s in per_agent.values() if s.get("arrival", {}).get("age_s")]
     if not arrivals:
         return None
-    out: dict[str, float | None] = {
+    out: dict[str, Any] = {
         q: float(np.median([a["age_s"][q] for a in arrivals])) for q in ("p50", "p90", "p99")}
-    out["missing"] = _median([a["lost_fraction"] if a.get("lost_fraction") is not None
-                              else a.get("missing_fraction") for a in arrivals])
+    lost = [a.get("lost_fraction") for a in arrivals]
+    if cls != "sense" and None not in lost:
+        out["missing"] = float(np.median(lost))
+    else:
+        out["missing"] = _median([a.get("missing_fraction") for a in arrivals])
+        if cls != "sense":
+            out["never_sent_counted"] = True
     return out
 
 
@@ -102,6 +108,8 @@ def fit(cfg: dict, summaries: list[dict]) -> dict[str, dict[str, Any]]:
             continue
         measured = {q: float(np.median([r[q] for r in runs])) for q in ("p50", "p90", "p99")}
         measured["missing"] = _median([r["missing"] for r in runs])
+        if any(r.get("never_sent_counted") for r in runs):
+            measured["never_sent_counted"] = True
         per_agent = summaries[0]["links"][cls]
         loss = _loss(cfg, [int(i) for i, s in per_agent.items() if "arrival" in s])
         best = _search(loss, dt, period, measured, n)
@@ -235,7 +243,9 @@ def fragment(source: str, cfg: dict, fitted: dict[str, dict[str, Any]], duration
         m, f = fit_["measured"], fit_["fitted"]
         spread = ", ".join(f"{r['p99'] * 1e3:.2f}" for r in fit_["runs"])
         missing = ("" if m.get("missing") is None
-                   else f"; {100 * m['missing']:.1f} % lost")
+                   else f"; {100 * m['missing']:.1f} % " + (
+                       "missing, never sent included" if m.get("never_sent_counted")
+                       else "lost"))
         lines += ["", f"# measured ages p50 {m['p50'] * 1e3:.2f} ms, p90 {m['p90'] * 1e3:.2f} ms,"
                       f" p99 {m['p99'] * 1e3:.2f} ms (the runs' median; each run's p99: "
                       f"{spread} ms){missing}",

@@ -78,9 +78,10 @@ class Arrivals:
 
 class Sent:
     """The messages a sender put on one link (realtime): how many, and the seqs of the last
-    TAIL, which may still have been in flight when the receiver ended."""
+    TAIL (in increasing order), which may still have been in flight when the receiver
+    ended."""
 
-    TAIL = 32
+    TAIL = 512
 
     def __init__(self) -> None:
         self.count = 0
@@ -96,10 +97,16 @@ class Sent:
 
 def lost_in_transit(arrival: dict, sent: dict) -> dict:
     """``arrival`` (Arrivals.summary) with what its sender said it sent (Sent.summary):
-    ``sent``, the messages sent up to the newest seq the receiver saw (later ones were in
-    flight when it ended: up to Sent.TAIL of them are told apart), and ``lost_fraction``, the
-    share of those that never came (None if none was sent)."""
-    newest = arrival.get("newest_seq", -1)
-    upto = sent["count"] - sum(1 for seq in sent["last_seqs"] if seq > newest)
-    lost = max(0, upto - arrival["received"])
-    return {**arrival, "sent": upto, "lost_fraction": lost / upto if upto > 0 else None}
+    ``sender_sent``, the messages sent up to the newest seq the receiver saw (later ones were
+    in flight when it ended), and ``lost_fraction``, the share of those that never came. Both
+    None where that cannot be told: nothing sent up to there, more in flight than the last
+    Sent.TAIL, or more received than sent (the two counts are not of the same messages)."""
+    received, newest = arrival.get("received"), arrival.get("newest_seq")
+    last = sent["last_seqs"]
+    after = sum(1 for seq in last if type(newest) is int and seq > newest)
+    upto = (None if type(received) is not int or type(newest) is not int
+            or (after == len(last) and sent["count"] > len(last))  # the tail all in flight
+            else sent["count"] - after)
+    if upto is None or upto <= 0 or received > upto:
+        return {**arrival, "sender_sent": None, "lost_fraction": None}
+    return {**arrival, "sender_sent": upto, "lost_fraction": (upto - received) / upto}

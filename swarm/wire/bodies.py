@@ -33,6 +33,7 @@ import math
 from typing import Any, Callable
 
 from swarm.errors import QUANTITIES
+from swarm.wire.arrivals import Sent
 from swarm.wire.messages import MAX_TEXT, Control, Report, WireError
 
 #: Characters a body may have (a done report of a run of hundreds of agents fits).
@@ -89,11 +90,15 @@ def _event_record(v: Any) -> bool:
 
 
 def _sent(v: Any) -> bool:
-    """An agent's count of what it sent on each link class (swarm.wire.arrivals.Sent)."""
-    return type(v) is dict and all(
-        cls in ("command", "peer") and type(s) is dict and set(s) == {"count", "last_seqs"}
-        and _is_int(s["count"]) and s["count"] >= 0 and _list_of(_is_int)(s["last_seqs"])
-        for cls, s in v.items())
+    """An agent's count of what it sent on its command link and, if it has followers, its
+    peer link (swarm.wire.arrivals.Sent.summary): a count, and at most that many and at most
+    Sent.TAIL seqs, increasing, from 0."""
+    return type(v) is dict and "command" in v and set(v) <= {"command", "peer"} and all(
+        type(s) is dict and set(s) == {"count", "last_seqs"} and _is_int(s["count"])
+        and _list_of(_is_int)(s["last_seqs"])
+        and len(s["last_seqs"]) <= min(s["count"], Sent.TAIL)
+        and all(a < b for a, b in zip(s["last_seqs"], s["last_seqs"][1:]))
+        and (not s["last_seqs"] or s["last_seqs"][0] >= 0) for s in v.values())
 
 
 _CHECKS: dict[str, Callable[[Any], bool]] = {

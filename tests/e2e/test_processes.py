@@ -341,8 +341,9 @@ def test_realtime_completes_with_timing_stats_and_figures(tmp_path: Path) -> Non
         assert set(st["age_s"]) >= {"p50", "p90", "p99", "max"}
         # joined with what the agent said it sent: the world received nothing it did not
         arrival = st["arrival"]
-        assert 0 < arrival["received"] <= arrival["sent"], arrival
-        assert arrival["lost_fraction"] == pytest.approx(1 - arrival["received"] / arrival["sent"])
+        assert 0 < arrival["received"] <= arrival["sender_sent"], arrival
+        assert arrival["lost_fraction"] == pytest.approx(
+            1 - arrival["received"] / arrival["sender_sent"])
     u = trajectory(out)["u"]
     assert np.abs(u[:, 1:]).max() > 0, "no follower was ever commanded"
     # every process left at the stop: none waited for a second one until SIGTERM

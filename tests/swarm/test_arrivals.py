@@ -36,21 +36,38 @@ def test_commands_never_sent_are_not_lost_and_those_in_flight_are_not_counted() 
            and s < 97]  # 20..22 lost on the way; 97..99 in flight at the receiver's end
     out = lost_in_transit(_arrival(got), sent.summary())
     assert out["newest_seq"] == 96 and out["missing"] == 13  # lost and never sent alike
-    assert out["sent"] == 87 and out["received"] == 84
+    assert out["sender_sent"] == 87 and out["received"] == 84
     assert out["lost_fraction"] == pytest.approx(3 / 87)
 
 
-def test_nothing_sent_is_no_share() -> None:
-    assert lost_in_transit(_arrival([]), Sent().summary())["lost_fraction"] is None
-
-
-def test_more_in_flight_than_the_tail_counts_as_lost() -> None:
+def _sent(seqs) -> dict:
     sent = Sent()
-    for seq in range(100):
+    for seq in seqs:
         sent.add(seq)
-    out = lost_in_transit(_arrival(list(range(100 - Sent.TAIL - 8))), sent.summary())
-    assert out["sent"] == 100 - Sent.TAIL and out["lost_fraction"] == pytest.approx(
-        8 / (100 - Sent.TAIL))
+    return sent.summary()
+
+
+@pytest.mark.parametrize("arrival, sent", [
+    (_arrival([]), _sent([])),  # nothing sent
+    (_arrival([]), _sent(range(10))),  # nothing received: in flight or lost, who can tell
+    (_arrival(range(20)), _sent(range(10))),  # more received than sent: not the same run
+    ({"received": 5}, _sent(range(10))),  # no newest seq: a world of another version
+    ({"received": "5", "newest_seq": 4}, _sent(range(10))),
+], ids=["nothing-sent", "nothing-received", "more-received", "no-newest", "not-a-count"])
+def test_where_the_two_ends_cannot_be_joined_there_is_no_share(arrival, sent) -> None:
+    out = lost_in_transit(arrival, sent)
+    assert out["lost_fraction"] is None and out["sender_sent"] is None
+    assert {k: v for k, v in out.items() if k not in ("lost_fraction", "sender_sent")} == arrival
+
+
+def test_more_in_flight_than_the_tail_tells_is_no_share() -> None:
+    """The last Sent.TAIL seqs sent all came after the newest received: how many more did,
+    the counts cannot tell. One fewer in flight, and they can."""
+    n = 3 * Sent.TAIL
+    assert lost_in_transit(_arrival(range(n - Sent.TAIL)), _sent(range(n)))[
+        "lost_fraction"] is None
+    out = lost_in_transit(_arrival(range(n - Sent.TAIL + 1)), _sent(range(n)))
+    assert out["sender_sent"] == n - Sent.TAIL + 1 and out["lost_fraction"] == 0.0
 
 
 def _realtime_agent(net: MemoryNetwork, i: int = 1) -> tuple[AgentRole, Scenario]:
@@ -89,7 +106,7 @@ def test_a_lockstep_agent_reports_nothing_sent() -> None:
 
 class _Child:
     def __init__(self, role: str, ident: int, done: dict | None):
-        self.role, self.ident, self.done = role, ident, done
+        self.role, self.ident, self.done, self.restarts = role, ident, done, 0
 
 
 def test_the_summary_joins_each_agent_s_commands_and_inputs_with_their_receivers() -> None:
@@ -108,9 +125,14 @@ def test_the_summary_joins_each_agent_s_commands_and_inputs_with_their_receivers
                 _Child("agent", 3, None), _Child("world", 0, {"sent": "not an agent's"})]
     out = _lost_in_transit(copy.deepcopy(links), children, s, [])
     assert out["command"]["2"]["arrival"]["lost_fraction"] == pytest.approx(1 / 10)
-    assert out["peer"]["3"]["arrival"]["sent"] == 8  # 8, 9 in flight
+    assert out["peer"]["3"]["arrival"]["sender_sent"] == 8  # 8, 9 in flight
     assert out["peer"]["3"]["arrival"]["lost_fraction"] == 0.0
     assert out["peer"]["4"] == {"sent": 10}  # agent 3's follower: not agent 2's input
     # an agent that rejoined counted only what its last process sent: no share is said
     back = [{"event": "agent_rejoined", "agent": 2, "tick": 5, "t": 0.005, "seq": 5}]
     assert _lost_in_transit(copy.deepcopy(links), children, s, back) == links
+    # nor a follower restarted: its arrivals are its last process's, the inputs all of them
+    children[1].restarts = 1
+    out = _lost_in_transit(copy.deepcopy(links), children, s, [])
+    assert out["peer"]["3"] == links["peer"]["3"]
+    assert out["command"]["2"]["arrival"]["lost_fraction"] == pytest.approx(1 / 10)

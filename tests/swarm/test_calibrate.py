@@ -104,11 +104,18 @@ def test_the_fit_loses_no_more_than_the_real_stack_did(
 def test_a_command_never_sent_is_not_the_command_link_s_loss() -> None:
     """A realtime agent sends no command for a measurement it skipped: of 1000 seqs, 400
     never came, but the agent sent 600 and the world received them all. The fit is told
-    that nothing was lost (lost_fraction), not that 40 % went missing; where the sender's
-    count is absent, the share missing is all there is to go on."""
+    that nothing was lost (lost_fraction), not that 40 % went missing. Where one agent's
+    count is absent, the share missing is all there is to go on, for every agent, and the
+    fragment says it counts commands never sent."""
     arrival = {"age_s": {"p50": 0.001, "p90": 0.002, "p99": 0.2}, "missing_fraction": 0.4}
-    joined = {**arrival, "sent": 600, "lost_fraction": 0.0}
-    summary = {"links": {"command": {str(i): {"arrival": joined} for i in (1, 2)}}}
-    assert calibrate.measured_ages(summary, "command")["missing"] == 0.0
+    joined = {**arrival, "sender_sent": 600, "lost_fraction": 0.0}
+    summary = {"ticks": N, "links": {"command": {str(i): {"arrival": joined} for i in (1, 2)}}}
+    assert calibrate.measured_ages(summary, "command") == {**arrival["age_s"], "missing": 0.0}
     summary["links"]["command"]["2"]["arrival"] = arrival
-    assert calibrate.measured_ages(summary, "command")["missing"] == pytest.approx(0.2)
+    assert calibrate.measured_ages(summary, "command") == {
+        **arrival["age_s"], "missing": 0.4, "never_sent_counted": True}
+    cfg = config.load(PAPER, ["network.namespaces=true", "network.loss=0.05"])
+    fitted = calibrate.fit(cfg, [summary])
+    assert fitted["command"]["measured"]["never_sent_counted"] is True
+    assert "40.0 % missing, never sent included" in calibrate.fragment("paper.toml", cfg,
+                                                                       fitted, 5.0)

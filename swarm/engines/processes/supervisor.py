@@ -454,19 +454,21 @@ def dropped(missing: dict[str, int]) -> str:
 def _lost_in_transit(links: dict[str, dict], children: list[Child], scenario: Scenario,
                      events: list[dict]) -> dict[str, dict]:
     """Each command and neighbour-input arrival joined with what its sender said it sent
-    (realtime agents: done["sent"]; swarm.wire.arrivals.lost_in_transit). Not for an agent
-    that rejoined (the world's ``events``): its last process counted only its own."""
-    rejoined = {e.get("agent") for e in events if e.get("event") == "agent_rejoined"}
+    (realtime agents: done["sent"]; swarm.wire.arrivals.lost_in_transit). Not where the
+    sender or the receiving agent restarted or rejoined (``Child.restarts``, the world's
+    ``events``): one end then counted only its last process's messages."""
+    again = {e.get("agent") for e in events if e.get("event") == "agent_rejoined"}
+    again |= {c.ident for c in children if c.role == "agent" and c.restarts}
     for c in children:
         sent = (c.done or {}).get("sent") if c.role == "agent" else None
-        if not sent or c.ident in rejoined:
+        if not sent or c.ident in again:
             continue
         receivers = {"command": [c.ident],
                      "peer": [j + 1 for j in scenario.children(c.ident - 1)]}
         for cls, mine in sent.items():
             for ident in receivers[cls]:
                 link = links[cls].get(str(ident), {})
-                if "arrival" in link:
+                if "arrival" in link and ident not in again:
                     link["arrival"] = lost_in_transit(link["arrival"], mine)
     return links
 
