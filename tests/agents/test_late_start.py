@@ -68,3 +68,12 @@ def test_in_lockstep_the_window_is_the_agents_own_tick() -> None:
     node, role = _started("lockstep", 1500, late=1.5)
     assert [e.kind for e in node.errors] == ["out_of_window"]
     assert role.k == 0
+
+
+@pytest.mark.timeout(60)
+def test_what_came_before_the_start_was_handled_is_timed() -> None:
+    """A measurement that arrived while the agent was starting is an arrival like any other:
+    its age counts, and it is not counted missing when later ones come."""
+    node, role = _started("realtime", 1500, late=1.5)
+    arrivals = role.agent.sense.stats.arrivals
+    assert arrivals is not None and arrivals.arrived == 1 and arrivals.newest == 1500
