@@ -65,10 +65,8 @@ class AgentHosting(Hosting):
             early = node.wire(group.inbox, publish, expect, WIRE_TIMEOUT, alive=alive,
                               members=ctx.members)
             if ctx.realtime:  # the window is where the run is by now, not its tick 0: a
-                clock = drive.RunClock(node.start_info["t0"])  # start that came late
-                for role in group.roles:  # (over a lossy link) meets the run under way;
-                    _window_at(role, clock.now())  # what came meanwhile is timed too
-                    role.now = clock.now
+                for role in _clocked(node, group):  # start that came late (over a lossy
+                    _window_at(role, role.now())  # link) meets the run under way
             drive.handle_items(group, early)
             return
         node.accept_start(ctx.args.rejoin)  # checked like a start message
@@ -77,7 +75,7 @@ class AgentHosting(Hosting):
         resume, early = _rejoin(node, role, group.inbox, resume_inbox, WIRE_TIMEOUT)
         role.resume(resume)
         if ctx.realtime:
-            role.now = drive.RunClock(node.start_info["t0"]).now
+            _clocked(node, group)
         drive.handle_items(group, early)
         node.report("rejoined", {"first_seq": resume.first, "world_tick": resume.tick,
                                  "measurements_resent": resume.count})
@@ -85,11 +83,8 @@ class AgentHosting(Hosting):
     def run(self, ctx: Context, group: Group) -> dict:
         node, roles = ctx.node, group.roles
         if ctx.realtime:
-            clock = drive.RunClock(node.start_info["t0"])
-            for role in roles:
-                role.now = clock.now
             try:
-                _realtime(node, group, clock)
+                _realtime(node, group, drive.RunClock(node.start_info["t0"]))
             except Stop:
                 pass  # the normal end of a realtime agent: the world is done
         else:
@@ -185,6 +180,15 @@ def checked_resume(payload: bytes, agent_id: int, ticks: int, period: int, realt
                                      f"{msg.from_seq + msg.count - 1} do not fit")
     msg.senses(period)  # raises WireError unless the sizes add up
     return msg
+
+
+def _clocked(node: Node, group: Group) -> list[AgentRole]:
+    """Realtime: give each agent the run clock, from the start's epoch, before anything that
+    came is handled: each message's arrival is timed by it (LinkStats.arrived)."""
+    clock = drive.RunClock(node.start_info["t0"])
+    for role in group.roles:
+        role.now = clock.now
+    return group.roles
 
 
 def _window_at(role: AgentRole, now: float) -> None:

@@ -102,11 +102,14 @@ def lost_in_transit(arrival: dict, sent: dict) -> dict:
     None where that cannot be told: nothing sent up to there, more in flight than the last
     Sent.TAIL, or more received than sent (the two counts are not of the same messages)."""
     received, newest = arrival.get("received"), arrival.get("newest_seq")
+    unknown = {**arrival, "sender_sent": None, "lost_fraction": None}
+    if type(received) is not int or type(newest) is not int:
+        return unknown
     last = sent["last_seqs"]
-    after = sum(1 for seq in last if type(newest) is int and seq > newest)
-    upto = (None if type(received) is not int or type(newest) is not int
-            or (after == len(last) and sent["count"] > len(last))  # the tail all in flight
-            else sent["count"] - after)
-    if upto is None or upto <= 0 or received > upto:
-        return {**arrival, "sender_sent": None, "lost_fraction": None}
+    after = sum(1 for seq in last if seq > newest)
+    if after == len(last) and sent["count"] > len(last):  # the whole tail in flight
+        return unknown
+    upto = sent["count"] - after
+    if upto <= 0 or received > upto:
+        return unknown
     return {**arrival, "sender_sent": upto, "lost_fraction": (upto - received) / upto}
