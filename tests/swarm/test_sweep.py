@@ -763,7 +763,8 @@ def test_a_failed_processes_run_is_not_done(tmp_path):
     p = cli("sweep", sweep_file, "--out", out, "--jobs", 1, "--engine", "processes",
             "--no-report", timeout=300)
     assert p.returncode == 4, (p.returncode, p.stdout, p.stderr)
-    assert "1 runs done now, 0 already done, 1 failed" in p.stdout
+    # (the stderr too: why a run failed is said there)
+    assert "1 runs done now, 0 already done, 1 failed" in p.stdout, (p.stdout, p.stderr)
     named = [line for line in p.stderr.splitlines() if line.startswith("error: run ")]
     assert len(named) == 1, p.stderr
     cause = named[0].partition("seed 1): ")[2]  # any follower may be the first to report
